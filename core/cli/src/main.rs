@@ -1,0 +1,410 @@
+//! `pliant`: run, check and inspect pliant pipelines.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Duration;
+
+use clap::{Parser, Subcommand, ValueEnum};
+use pliant_runtime::plugin::PluginSearch;
+use pliant_runtime::{scheduler, transport};
+
+mod new_stage;
+
+/// pliant: a real-time robot force-control runtime built from stage plugins.
+#[derive(Parser)]
+#[command(name = "pliant", version, about, long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run a pipeline until its duration ends, a stage asks to stop, or SIGINT/SIGTERM.
+    Run {
+        /// The pipeline file.
+        #[arg(default_value = "pipeline.ron")]
+        file: String,
+        /// Stop after this many ticks (overrides the file's duration_s).
+        #[arg(long)]
+        ticks: Option<u64>,
+        /// Do not print stage failures as they happen (the summary still lists them).
+        #[arg(long)]
+        quiet: bool,
+    },
+    /// Validate a pipeline file without running it; exits non-zero on errors.
+    Check {
+        /// The pipeline file.
+        #[arg(default_value = "pipeline.ron")]
+        file: String,
+    },
+    /// Print the wiring of a pipeline as a DOT or Mermaid graph.
+    Graph {
+        /// The pipeline file.
+        #[arg(default_value = "pipeline.ron")]
+        file: String,
+        /// Output format.
+        #[arg(long, value_enum, default_value_t = GraphFormat::Dot)]
+        format: GraphFormat,
+    },
+    /// List the plugins found in the plugin directories, with their ports and types.
+    Plugins,
+    /// Print the values of a port of a running pipeline, live, from another process.
+    Echo {
+        /// The port, as `stage.port`.
+        port: String,
+        /// Stop after printing this many values.
+        #[arg(long, short = 'n')]
+        count: Option<u64>,
+        /// Print at most one value per this many milliseconds (0 prints every tick).
+        #[arg(long, default_value_t = 100)]
+        every_ms: u64,
+        /// Fail unless the port carries this message type (e.g. `Wrench`).
+        #[arg(long = "type")]
+        expect_type: Option<String>,
+        /// How long to wait for a running pipeline [s].
+        #[arg(long, default_value_t = 5.0)]
+        timeout: f64,
+    },
+    /// Create something new from a template.
+    New {
+        #[command(subcommand)]
+        what: NewWhat,
+    },
+}
+
+#[derive(Subcommand)]
+enum NewWhat {
+    /// A stage plugin crate that builds and loads without touching the core.
+    Stage {
+        /// Plugin name (letters, digits, `_`), e.g. `my_detour_rule`.
+        name: String,
+        /// Directory to create it in.
+        #[arg(long, default_value = "plugins")]
+        dir: PathBuf,
+    },
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum GraphFormat {
+    Dot,
+    Mermaid,
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match cli.command {
+        Command::Run { file, ticks, quiet } => run(&file, ticks, quiet),
+        Command::Check { file } => check(&file),
+        Command::Graph { file, format } => graph(&file, format),
+        Command::Plugins => plugins(),
+        Command::Echo {
+            port,
+            count,
+            every_ms,
+            expect_type,
+            timeout,
+        } => echo(&port, count, every_ms, expect_type, timeout),
+        Command::New {
+            what: NewWhat::Stage { name, dir },
+        } => match new_stage::create(&name, &dir) {
+            Ok(msg) => {
+                println!("{msg}");
+                ExitCode::SUCCESS
+            }
+            Err(e) => {
+                eprintln!("error: {e}");
+                ExitCode::FAILURE
+            }
+        },
+    }
+}
+
+fn run(file: &str, ticks: Option<u64>, quiet: bool) -> ExitCode {
+    let (plan, instances) = match pliant_runtime::check(file) {
+        Ok(x) => x,
+        Err(d) => {
+            eprintln!("{d}");
+            return ExitCode::FAILURE;
+        }
+    };
+    let cfg = &plan.file.config;
+    eprintln!(
+        "running `{}`: {} stages at {} Hz, {:?} clock; order: {}",
+        cfg.name,
+        plan.stages.len(),
+        cfg.rate_hz,
+        cfg.clock,
+        plan.stages
+            .iter()
+            .map(|s| s.name.as_str())
+            .collect::<Vec<_>>()
+            .join(" → ")
+    );
+    let mut options = scheduler::RunOptions::new();
+    options.max_ticks = ticks;
+    options.report_events = !quiet;
+    match scheduler::run(&plan, instances, options) {
+        Ok(summary) => {
+            println!("{summary}");
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn check(file: &str) -> ExitCode {
+    match pliant_runtime::check(file) {
+        Ok((plan, _instances)) => {
+            let ports = plan.layout.slots.len();
+            println!(
+                "ok: pipeline `{}` in {file}: {} stages, {ports} ports, frame of {} bytes; order: {}",
+                plan.file.config.name,
+                plan.stages.len(),
+                plan.layout.bytes(),
+                plan.stages
+                    .iter()
+                    .map(|s| s.name.as_str())
+                    .collect::<Vec<_>>()
+                    .join(" → ")
+            );
+            ExitCode::SUCCESS
+        }
+        Err(d) => {
+            eprintln!("{d}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn graph(file: &str, format: GraphFormat) -> ExitCode {
+    let plan = match pliant_runtime::config::PipelineFile::load(file)
+        .and_then(|f| pliant_runtime::graph::Plan::build(f, &PluginSearch::from_env()))
+    {
+        Ok(p) => p,
+        Err(d) => {
+            eprintln!("{d}");
+            return ExitCode::FAILURE;
+        }
+    };
+    let mut out = String::new();
+    match format {
+        GraphFormat::Dot => {
+            out.push_str(&format!(
+                "digraph \"{}\" {{\n  rankdir=LR;\n  node [shape=box];\n",
+                plan.file.config.name
+            ));
+            for s in &plan.stages {
+                out.push_str(&format!(
+                    "  \"{}\" [label=\"{}\\n({})\"];\n",
+                    s.name, s.name, s.plugin.name
+                ));
+            }
+            for s in &plan.stages {
+                for (w, p) in s.inputs.iter().zip(&s.plugin.inputs) {
+                    let style = if w.feedback {
+                        ", style=dashed, constraint=false"
+                    } else {
+                        ""
+                    };
+                    out.push_str(&format!(
+                        "  \"{}\" -> \"{}\" [label=\"{}→{}\\n{}\"{style}];\n",
+                        w.source_stage,
+                        s.name,
+                        w.source_port,
+                        w.port,
+                        p.type_label()
+                    ));
+                }
+            }
+            out.push_str("}\n");
+        }
+        GraphFormat::Mermaid => {
+            out.push_str("flowchart LR\n");
+            for s in &plan.stages {
+                out.push_str(&format!(
+                    "  {}[\"{}<br/>({})\"]\n",
+                    s.name, s.name, s.plugin.name
+                ));
+            }
+            for s in &plan.stages {
+                for (w, p) in s.inputs.iter().zip(&s.plugin.inputs) {
+                    let arrow = if w.feedback { "-.->" } else { "-->" };
+                    out.push_str(&format!(
+                        "  {} {arrow}|\"{}→{} ({})\"| {}\n",
+                        w.source_stage,
+                        w.source_port,
+                        w.port,
+                        p.type_label(),
+                        s.name
+                    ));
+                }
+            }
+        }
+    }
+    print!("{out}");
+    ExitCode::SUCCESS
+}
+
+fn plugins() -> ExitCode {
+    let search = PluginSearch::from_env();
+    let candidates = search.candidates();
+    if candidates.is_empty() {
+        eprintln!(
+            "no plugin libraries found in: {}\nbuild them with `cargo build --release`, or set PLIANT_PLUGIN_DIR",
+            search
+                .dirs
+                .iter()
+                .map(|d| d.display().to_string())
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+        return ExitCode::FAILURE;
+    }
+    for (name, path) in candidates {
+        match pliant_runtime::plugin::load(&path) {
+            Ok(p) => {
+                println!(
+                    "{name} {} (sdk {})  {}",
+                    p.version,
+                    p.sdk_version,
+                    path.display()
+                );
+                for i in &p.inputs {
+                    println!("    in   {:<16} {}", i.name, i.type_label());
+                }
+                for o in &p.outputs {
+                    println!("    out  {:<16} {}", o.name, o.type_label());
+                }
+            }
+            Err(e) => println!("{name}  {}\n    not loadable: {e}", path.display()),
+        }
+    }
+    ExitCode::SUCCESS
+}
+
+fn echo(
+    port: &str,
+    count: Option<u64>,
+    every_ms: u64,
+    expect_type: Option<String>,
+    timeout: f64,
+) -> ExitCode {
+    match echo_inner(port, count, every_ms, expect_type, timeout) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn echo_inner(
+    port: &str,
+    count: Option<u64>,
+    every_ms: u64,
+    expect_type: Option<String>,
+    timeout: f64,
+) -> Result<(), String> {
+    if !port.contains('.') {
+        return Err(format!(
+            "`{port}` is not a port; write `stage.port`, for example `calibration.wrench`"
+        ));
+    }
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        let _ = signal_hook::flag::register(sig, stop.clone());
+    }
+    let ipc = transport::Ipc::new(
+        &transport::prefix_from_env(),
+        &format!("pliant-echo-{}", std::process::id()),
+    )?;
+    let timeout = Duration::from_secs_f64(timeout.max(0.1));
+    let layout = ipc.find_port(port, timeout)?;
+    let slot = layout.find(port).expect("find_port checked").clone();
+    let info = pliant_sdk::MessageInfo::by_id(slot.type_id);
+    let label = info.map_or(slot.type_name.clone(), |m| m.short_name.to_string());
+    if let Some(t) = &expect_type {
+        let wanted = pliant_sdk::MessageInfo::by_name(t).ok_or_else(|| {
+            let names: Vec<&str> = pliant_sdk::CATALOG.iter().map(|m| m.short_name).collect();
+            format!(
+                "unknown message type `{t}`; the catalog has: {}",
+                names.join(", ")
+            )
+        })?;
+        if wanted.type_id != slot.type_id {
+            return Err(format!(
+                "type mismatch: `{port}` carries {label}, not {}",
+                wanted.short_name
+            ));
+        }
+    }
+    if let Some(m) = info
+        && m.size != slot.size
+    {
+        return Err(format!(
+            "`{port}` says {label} is {} bytes but this pliant's catalog says {}; rebuild one of them",
+            slot.size, m.size
+        ));
+    }
+    let subscriber = ipc.frame_subscriber(&layout)?;
+    eprintln!("echo {port} ({label}) from pipeline `{}`", layout.pipeline);
+    let mut printed = 0u64;
+    let mut last_print: Option<std::time::Instant> = None;
+    let mut last_frame = std::time::Instant::now();
+    while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+        let mut got = false;
+        while let Ok(Some(sample)) = subscriber.receive() {
+            got = true;
+            last_frame = std::time::Instant::now();
+            let words = sample.payload();
+            // SAFETY: reinterpreting u64 words as bytes.
+            let bytes = unsafe {
+                core::slice::from_raw_parts(words.as_ptr() as *const u8, words.len() * 8)
+            };
+            if bytes.len() < layout.bytes() {
+                return Err("received a frame shorter than its layout".into());
+            }
+            let header = pliant_runtime::frame::message_seq(bytes, 8);
+            if header != layout.hash {
+                return Err("the pipeline's layout changed; run echo again".into());
+            }
+            let tick = pliant_runtime::frame::message_seq(bytes, 16);
+            let now = std::time::Instant::now();
+            if every_ms > 0 && last_print.is_some_and(|t| now - t < Duration::from_millis(every_ms))
+            {
+                continue;
+            }
+            last_print = Some(now);
+            let msg = &bytes[slot.offset..slot.offset + slot.size];
+            let written = pliant_runtime::frame::message_seq(msg, 0);
+            let age = if written == 0 {
+                "never written".to_string()
+            } else if written == tick {
+                "fresh".to_string()
+            } else {
+                format!("stale {} ticks", tick - written)
+            };
+            let text = info.map_or_else(|| format!("{msg:02x?}"), |m| (m.format)(msg));
+            println!("tick {tick} [{age}] {text}");
+            printed += 1;
+            if count.is_some_and(|c| printed >= c) {
+                return Ok(());
+            }
+        }
+        if !got {
+            if last_frame.elapsed() > timeout {
+                return Err(format!(
+                    "no frame from pipeline `{}` for {:.1} s; it has stopped",
+                    layout.pipeline,
+                    timeout.as_secs_f64()
+                ));
+            }
+            std::thread::sleep(Duration::from_micros(500));
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,239 @@
+//! `pipeline.ron`: what a pipeline file may say, and reading it with every error located.
+
+use serde::Deserialize;
+
+use crate::diag::{Diagnostic, Diagnostics, Location};
+use crate::spans::{self, Node};
+
+/// A whole pipeline file.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(rename = "Pipeline", deny_unknown_fields)]
+pub struct PipelineConfig {
+    /// Name of the pipeline; also names its shared-memory services.
+    pub name: String,
+    /// Tick rate [Hz] (default 1000).
+    #[serde(default = "default_rate")]
+    pub rate_hz: f64,
+    /// Real time, or simulated (as fast as possible, deterministic).
+    #[serde(default)]
+    pub clock: Clock,
+    /// How long to run [s] of pipeline time; `None` runs until SIGINT/SIGTERM (real time) or
+    /// until a stage asks to stop (simulated, with a 60 s cap).
+    #[serde(default)]
+    pub duration_s: Option<f64>,
+    /// What to do when a tick overruns its period.
+    #[serde(default)]
+    pub overrun: OverrunPolicy,
+    /// Pin the scheduler thread to this CPU (optional; warns when not permitted).
+    #[serde(default)]
+    pub cpu: Option<usize>,
+    /// Run the scheduler thread with SCHED_FIFO at this priority (1–99; optional; warns when
+    /// not permitted).
+    #[serde(default)]
+    pub fifo_priority: Option<i32>,
+    /// The stages, in any order: the runtime orders them by their wiring.
+    pub stages: Vec<StageConfig>,
+}
+
+fn default_rate() -> f64 {
+    1000.0
+}
+
+/// The pipeline clock.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]
+pub enum Clock {
+    /// Ticks follow the wall clock at `rate_hz`.
+    #[default]
+    RealTime,
+    /// Ticks run as fast as possible; tick time is `seq / rate_hz`. Bit-for-bit deterministic.
+    Simulated,
+}
+
+/// What the scheduler does when a tick takes longer than its period.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]
+pub enum OverrunPolicy {
+    /// Count it and skip the periods that were missed, so the loop stays on its grid.
+    #[default]
+    Skip,
+    /// Count it and start the next tick at once, catching up on every missed period.
+    CatchUp,
+    /// Stop the pipeline with an error.
+    Stop,
+}
+
+/// One stage of the pipeline.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(rename = "Stage", deny_unknown_fields)]
+pub struct StageConfig {
+    /// Instance name, unique in the pipeline (ports are named `name.port`).
+    pub name: String,
+    /// Plugin: a name found in the plugin directory, or a path to a `.so` file.
+    pub plugin: String,
+    /// The stage's own configuration, handed to the plugin as RON text.
+    #[serde(default)]
+    pub config: serde::de::IgnoredAny,
+    /// Input wiring of this tick: `{"input_port": "stage.output_port"}`.
+    #[serde(default, deserialize_with = "wiring")]
+    pub inputs: Vec<(String, String)>,
+    /// Feedback wiring, read from the previous tick: `{"input_port": "stage.output_port"}`.
+    #[serde(default, deserialize_with = "wiring")]
+    pub feedback: Vec<(String, String)>,
+}
+
+/// Reads a map keeping duplicate keys, so "two producers for one input" can be reported.
+fn wiring<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Vec<(String, String)>, D::Error> {
+    struct V;
+    impl<'de> serde::de::Visitor<'de> for V {
+        type Value = Vec<(String, String)>;
+        fn expecting(&self, f: &mut core::fmt::Formatter) -> core::fmt::Result {
+            f.write_str("a map from input port to \"stage.port\", like {\"wrench\": \"calibration.wrench\"}")
+        }
+        fn visit_map<A: serde::de::MapAccess<'de>>(
+            self,
+            mut map: A,
+        ) -> Result<Self::Value, A::Error> {
+            let mut out = Vec::new();
+            while let Some(entry) = map.next_entry::<String, String>()? {
+                out.push(entry);
+            }
+            Ok(out)
+        }
+    }
+    d.deserialize_map(V)
+}
+
+/// A pipeline file: its text, what it says, and where it says it.
+#[derive(Debug, Clone)]
+pub struct PipelineFile {
+    /// The path as the user gave it (used in messages).
+    pub path: String,
+    /// The file's text.
+    pub text: String,
+    /// What it says.
+    pub config: PipelineConfig,
+    root: Option<Node>,
+}
+
+impl PipelineFile {
+    /// Reads and parses a file; errors are located diagnostics.
+    pub fn load(path: &str) -> Result<PipelineFile, Diagnostics> {
+        let text = std::fs::read_to_string(path).map_err(|e| {
+            Diagnostics(vec![
+                Diagnostic::new(format!("cannot read pipeline file `{path}`: {e}")).help(
+                    "give the path of a pipeline file, for example `pliant check pipeline.ron`",
+                ),
+            ])
+        })?;
+        Self::parse(path, text)
+    }
+
+    /// Parses text that came from `path`.
+    pub fn parse(path: &str, text: String) -> Result<PipelineFile, Diagnostics> {
+        match ron::Options::default().from_str::<PipelineConfig>(&text) {
+            Ok(config) => {
+                let root = spans::scan(&text);
+                Ok(PipelineFile {
+                    path: path.to_string(),
+                    text,
+                    config,
+                    root,
+                })
+            }
+            Err(e) => Err(Diagnostics(vec![syntax_diagnostic(path, &text, &e)])),
+        }
+    }
+
+    /// Where byte range `start..end` is.
+    pub fn locate(&self, start: usize, end: usize) -> Location {
+        Location::of(&self.path, &self.text, start, end)
+    }
+
+    fn stage_node(&self, stage: usize) -> Option<&Node> {
+        self.root
+            .as_ref()?
+            .field("stages")?
+            .value
+            .items()
+            .get(stage)
+    }
+
+    /// Location of field `key` of the top-level struct.
+    pub fn top_field(&self, key: &str) -> Option<Location> {
+        let f = self.root.as_ref()?.field(key)?;
+        Some(self.locate(f.value.start, f.value.end))
+    }
+
+    /// Location of the value of field `key` of stage number `stage`.
+    pub fn stage_field(&self, stage: usize, key: &str) -> Option<Location> {
+        let f = self.stage_node(stage)?.field(key)?;
+        Some(self.locate(f.value.start, f.value.end))
+    }
+
+    /// Location of stage number `stage` as a whole (its first line).
+    pub fn stage_start(&self, stage: usize) -> Option<Location> {
+        let n = self.stage_node(stage)?;
+        Some(self.locate(n.start, n.start + 5))
+    }
+
+    /// Location of entry `entry` of the `inputs` or `feedback` map of stage `stage`:
+    /// the key when `key` is true, else the value.
+    pub fn wiring_entry(
+        &self,
+        stage: usize,
+        map: &str,
+        entry: usize,
+        key: bool,
+    ) -> Option<Location> {
+        let (k, v) = self
+            .stage_node(stage)?
+            .field(map)?
+            .value
+            .entries()
+            .get(entry)?;
+        let n = if key { k } else { v };
+        Some(self.locate(n.start, n.end))
+    }
+
+    /// The stage's `config` text (`()` if absent) and the byte offset where it starts.
+    pub fn stage_config_text(&self, stage: usize) -> (String, Option<usize>) {
+        match self.stage_node(stage).and_then(|n| n.field("config")) {
+            Some(f) => (
+                self.text[f.value.start..f.value.end].to_string(),
+                Some(f.value.start),
+            ),
+            None => ("()".to_string(), None),
+        }
+    }
+}
+
+fn syntax_diagnostic(path: &str, text: &str, e: &ron::error::SpannedError) -> Diagnostic {
+    let start = spans::offset_of(text, e.span.start.line, e.span.start.col);
+    let end = spans::offset_of(text, e.span.end.line, e.span.end.col).max(start + 1);
+    let help = match &e.code {
+        ron::Error::NoSuchStructField {
+            expected, outer, ..
+        } => Some(format!(
+            "{} accepts the fields: {}",
+            outer.as_deref().unwrap_or("this struct"),
+            expected.join(", ")
+        )),
+        ron::Error::MissingStructField { field, outer } => Some(format!(
+            "add `{field}: …` to {}",
+            outer.as_deref().unwrap_or("this struct")
+        )),
+        ron::Error::NoSuchEnumVariant { expected, .. } => {
+            Some(format!("write one of: {}", expected.join(", ")))
+        }
+        ron::Error::ExpectedDifferentStructName { expected, .. } => {
+            Some(format!("write `{expected}(…)` here"))
+        }
+        ron::Error::DuplicateStructField { field, .. } => Some(format!("give `{field}` only once")),
+        _ => Some(
+            "see pipeline.ron at the top of the repository for a complete, valid example".into(),
+        ),
+    };
+    let mut d = Diagnostic::new(format!("invalid pipeline file: {}", e.code))
+        .at(Location::of(path, text, start, end));
+    d.help = help;
+    d
+}

@@ -1,0 +1,121 @@
+//! The per-tick frame: one block of shared memory holding every output of a process group.
+//!
+//! Each tick the scheduler loans one frame sample from iceoryx2, stages read their inputs
+//! through pointers into it and write their outputs straight into it, and the frame is sent
+//! as a whole: one loan and one send per tick however many ports there are, while any port can
+//! still be watched from another process. The [`FrameLayout`] says where each port lives; it
+//! is published on its own service and its hash is stamped in every frame's header.
+
+use serde::{Deserialize, Serialize};
+
+use crate::plugin::PortInfo;
+
+/// `b"PLFRAME1"`: first word of every frame.
+pub const FRAME_MAGIC: u64 = u64::from_be_bytes(*b"PLFRAME1");
+
+/// The first 32 bytes of a frame.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct FrameHeader {
+    /// [`FRAME_MAGIC`].
+    pub magic: u64,
+    /// [`FrameLayout::hash`] of the layout the frame follows.
+    pub layout_hash: u64,
+    /// The tick this frame belongs to.
+    pub seq: u64,
+    /// The tick's time of validity [ns].
+    pub stamp_ns: u64,
+}
+
+/// Bytes taken by the [`FrameHeader`].
+pub const FRAME_HEADER_BYTES: usize = core::mem::size_of::<FrameHeader>();
+
+/// Where one output port lives in the frame.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct PortSlot {
+    /// Producing stage.
+    pub stage: String,
+    /// Output port.
+    pub port: String,
+    /// Message type id.
+    pub type_id: u64,
+    /// Message type name.
+    pub type_name: String,
+    /// Byte offset from the start of the frame (a multiple of 8).
+    pub offset: usize,
+    /// Size in bytes.
+    pub size: usize,
+}
+
+impl PortSlot {
+    /// A slot (offset assigned by [`FrameLayout::new`]).
+    pub fn new(stage: &str, port: &PortInfo) -> PortSlot {
+        PortSlot {
+            stage: stage.to_string(),
+            port: port.name.clone(),
+            type_id: port.type_id,
+            type_name: port.type_name.clone(),
+            offset: 0,
+            size: port.size,
+        }
+    }
+    /// `stage.port`.
+    pub fn qualified(&self) -> String {
+        format!("{}.{}", self.stage, self.port)
+    }
+}
+
+/// The layout of one process group's frame.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct FrameLayout {
+    /// Pipeline name.
+    pub pipeline: String,
+    /// Process group name (`main` when everything shares one process).
+    pub group: String,
+    /// Hash of the slots: frames of another layout are refused.
+    pub hash: u64,
+    /// Frame length in 8-byte words.
+    pub words: usize,
+    /// The ports, in file order.
+    pub slots: Vec<PortSlot>,
+}
+
+impl FrameLayout {
+    /// Places `slots` one after another, each 8-byte aligned, after the header.
+    pub fn new(pipeline: &str, mut slots: Vec<PortSlot>) -> FrameLayout {
+        let mut offset = FRAME_HEADER_BYTES;
+        let mut text = String::new();
+        for s in &mut slots {
+            s.offset = offset;
+            offset += s.size.div_ceil(8) * 8;
+            text.push_str(&format!(
+                "{}:{:x}:{}:{};",
+                s.qualified(),
+                s.type_id,
+                s.offset,
+                s.size
+            ));
+        }
+        FrameLayout {
+            pipeline: pipeline.to_string(),
+            group: "main".to_string(),
+            hash: pliant_sdk::type_id_of(&text),
+            words: offset / 8,
+            slots,
+        }
+    }
+    /// Frame length in bytes.
+    pub fn bytes(&self) -> usize {
+        self.words * 8
+    }
+    /// The slot of `stage.port`.
+    pub fn find(&self, qualified: &str) -> Option<&PortSlot> {
+        self.slots.iter().find(|s| s.qualified() == qualified)
+    }
+}
+
+/// Reads the header of a message at `offset` of a frame: the `seq` of the tick that wrote it.
+#[inline]
+pub fn message_seq(frame: &[u8], offset: usize) -> u64 {
+    u64::from_ne_bytes(frame[offset..offset + 8].try_into().expect("8 bytes"))
+}

@@ -1,0 +1,44 @@
+//! # pliant-runtime
+//!
+//! Reads a pipeline file ([`config`]), loads the stage plugins it names ([`plugin`]), checks
+//! the wiring and orders the stages ([`graph`]), lays out their ports in a per-tick frame of
+//! shared memory ([`frame`], [`transport`]) and steps them at the configured rate
+//! ([`scheduler`]). Every error about the file is a located [`diag::Diagnostic`].
+//!
+//! ```no_run
+//! use pliant_runtime::{check, scheduler};
+//! let (plan, stages) = check("pipeline.ron").map_err(|d| d.to_string())?;
+//! let summary = scheduler::run(&plan, stages, scheduler::RunOptions::new())?;
+//! println!("{summary}");
+//! # Ok::<(), String>(())
+//! ```
+
+pub mod config;
+pub mod diag;
+pub mod frame;
+pub mod graph;
+pub mod plugin;
+pub mod scheduler;
+pub mod spans;
+pub mod transport;
+
+use diag::Diagnostics;
+use graph::Plan;
+use plugin::{PluginSearch, StageInstance};
+
+/// Loads, validates and instantiates the pipeline at `path` with the default plugin search.
+/// This is what `pliant check` does (and `pliant run` before it runs).
+pub fn check(path: &str) -> Result<(Plan, Vec<StageInstance>), Diagnostics> {
+    check_with(path, &PluginSearch::from_env())
+}
+
+/// [`check`] with an explicit plugin search path.
+pub fn check_with(
+    path: &str,
+    search: &PluginSearch,
+) -> Result<(Plan, Vec<StageInstance>), Diagnostics> {
+    let file = config::PipelineFile::load(path)?;
+    let plan = Plan::build(file, search)?;
+    let instances = plan.instantiate()?;
+    Ok((plan, instances))
+}

@@ -1,0 +1,477 @@
+//! Finding, loading and calling stage plugins.
+//!
+//! A plugin is opened once with `RTLD_NOW | RTLD_LOCAL | RTLD_NODELETE` and never unloaded
+//! (unloading Rust cdylibs with thread-locals is unsound under glibc). Its header is checked
+//! field by field — magic, ABI version, panic strategy, descriptor — before any of its code
+//! runs beyond the entry function.
+
+use std::collections::HashMap;
+use std::ffi::c_void;
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex, OnceLock};
+
+use pliant_sdk::abi::{
+    ABI_VERSION, ENTRY_SYMBOL, EntryFn, ErrorBuf, InputSlot, MAGIC, OutputSlot, PluginHeader,
+    PortDesc, STATUS_OK, STATUS_PANIC, StrRef, TickInfo,
+};
+
+/// A port as the runtime sees it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct PortInfo {
+    /// Port name.
+    pub name: String,
+    /// Message type id.
+    pub type_id: u64,
+    /// Message type name, as the plugin declares it.
+    pub type_name: String,
+    /// Message size in bytes.
+    pub size: usize,
+    /// Message alignment in bytes.
+    pub align: usize,
+}
+
+impl PortInfo {
+    /// Short label of the port's type (`Wrench`).
+    pub fn type_label(&self) -> String {
+        match pliant_sdk::MessageInfo::by_id(self.type_id) {
+            Some(m) => m.short_name.to_string(),
+            None => self.type_name.clone(),
+        }
+    }
+}
+
+/// A loaded, checked plugin library.
+pub struct Plugin {
+    /// The stage name the plugin declares.
+    pub name: String,
+    /// Version of the plugin crate.
+    pub version: String,
+    /// SDK version it was built with.
+    pub sdk_version: String,
+    /// Where it was loaded from.
+    pub path: PathBuf,
+    /// Input ports in declaration order.
+    pub inputs: Vec<PortInfo>,
+    /// Output ports in declaration order.
+    pub outputs: Vec<PortInfo>,
+    header: &'static PluginHeader,
+}
+
+impl core::fmt::Debug for Plugin {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("Plugin")
+            .field("name", &self.name)
+            .field("path", &self.path)
+            .finish()
+    }
+}
+
+/// Why a plugin could not be loaded.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum LoadError {
+    /// No file for a plugin name in any plugin directory.
+    NotFound {
+        /// The name asked for.
+        name: String,
+        /// Directories searched.
+        searched: Vec<PathBuf>,
+        /// Plugins that were found instead.
+        available: Vec<String>,
+    },
+    /// The file is missing or is not a loadable library.
+    Open(String),
+    /// The library exports no `pliant_stage_entry`.
+    NoEntry,
+    /// The entry returned a header without pliant's magic number.
+    BadMagic,
+    /// Built against another ABI version.
+    WrongAbi {
+        /// The plugin's ABI version.
+        found: u32,
+    },
+    /// Built with `panic = "abort"`.
+    PanicAbort,
+    /// The stage descriptor is malformed.
+    BadDescriptor(String),
+}
+
+impl core::fmt::Display for LoadError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            LoadError::NotFound { name, .. } => write!(f, "no plugin named `{name}`"),
+            LoadError::Open(e) => write!(f, "cannot open the library: {e}"),
+            LoadError::NoEntry => write!(
+                f,
+                "not a pliant plugin: it exports no `{ENTRY_SYMBOL}` symbol"
+            ),
+            LoadError::BadMagic => write!(
+                f,
+                "not a pliant plugin: `{ENTRY_SYMBOL}` returned a header without pliant's magic number"
+            ),
+            LoadError::WrongAbi { found } => write!(
+                f,
+                "built for pliant stage ABI version {found}, but this runtime speaks version {ABI_VERSION}"
+            ),
+            LoadError::PanicAbort => write!(
+                f,
+                "built with `panic = \"abort\"`: a panic in it would kill the whole pipeline"
+            ),
+            LoadError::BadDescriptor(e) => write!(f, "malformed stage descriptor: {e}"),
+        }
+    }
+}
+
+impl LoadError {
+    /// What the user should do about it.
+    pub fn help(&self) -> String {
+        match self {
+            LoadError::NotFound { searched, available, .. } => {
+                let dirs: Vec<String> = searched.iter().map(|d| d.display().to_string()).collect();
+                let mut h = if available.is_empty() {
+                    "no plugins were found at all; build them with `cargo build --release` (or set PLIANT_PLUGIN_DIR)".to_string()
+                } else {
+                    format!("write one of: {}", available.join(", "))
+                };
+                h.push_str(&format!("\nor a path to a plugin file such as \"plugins/my_stage/target/release/libmy_stage.so\"\nsearched: {}", dirs.join(", ")));
+                h
+            }
+            LoadError::Open(_) => "check the path; a plugin is a cdylib built from a crate that depends on pliant-sdk".into(),
+            LoadError::NoEntry | LoadError::BadMagic => "a plugin crate must end with `pliant_sdk::export_stage!(MyStage, \"my_stage\");` and set crate-type = [\"cdylib\"]".into(),
+            LoadError::WrongAbi { .. } => format!("rebuild the plugin against pliant-sdk {} (ABI {ABI_VERSION})", pliant_sdk::abi::SDK_VERSION),
+            LoadError::PanicAbort => "remove `panic = \"abort\"` from the plugin's Cargo profile and rebuild".into(),
+            LoadError::BadDescriptor(_) => "rebuild the plugin with pliant-sdk's export_stage! macro".into(),
+        }
+    }
+}
+
+/// Where plugins named by name are looked for.
+#[derive(Debug, Clone)]
+pub struct PluginSearch {
+    /// Directories in search order.
+    pub dirs: Vec<PathBuf>,
+}
+
+impl PluginSearch {
+    /// `PLIANT_PLUGIN_DIR` (colon-separated), then the directory of the running executable
+    /// (the build's `target/<profile>`), and its parent when running from `deps/`.
+    pub fn from_env() -> PluginSearch {
+        let mut dirs = Vec::new();
+        if let Ok(v) = std::env::var("PLIANT_PLUGIN_DIR") {
+            dirs.extend(v.split(':').filter(|s| !s.is_empty()).map(PathBuf::from));
+        }
+        if let Ok(exe) = std::env::current_exe()
+            && let Some(dir) = exe.parent()
+        {
+            dirs.push(dir.to_path_buf());
+            if dir.file_name().is_some_and(|n| n == "deps")
+                && let Some(up) = dir.parent()
+            {
+                dirs.push(up.to_path_buf());
+            }
+        }
+        PluginSearch { dirs }
+    }
+
+    /// The file a plugin name maps to in `dir`.
+    fn file_in(dir: &Path, name: &str) -> PathBuf {
+        dir.join(format!(
+            "{}{name}{}",
+            std::env::consts::DLL_PREFIX,
+            std::env::consts::DLL_SUFFIX
+        ))
+    }
+
+    /// Resolves `spec` — a name, or a path (contains `/` or ends in the library suffix),
+    /// relative to `base_dir` — to a file.
+    pub fn resolve(&self, spec: &str, base_dir: &Path) -> Result<PathBuf, LoadError> {
+        if spec.contains('/') || spec.ends_with(std::env::consts::DLL_SUFFIX) {
+            let p = Path::new(spec);
+            let p = if p.is_absolute() {
+                p.to_path_buf()
+            } else {
+                base_dir.join(p)
+            };
+            return if p.exists() {
+                Ok(p)
+            } else {
+                Err(LoadError::Open(format!("{}: no such file", p.display())))
+            };
+        }
+        for dir in &self.dirs {
+            let f = Self::file_in(dir, spec);
+            if f.exists() {
+                return Ok(f);
+            }
+        }
+        Err(LoadError::NotFound {
+            name: spec.to_string(),
+            searched: self.dirs.clone(),
+            available: self.available().into_iter().map(|(n, _)| n).collect(),
+        })
+    }
+
+    /// Every library file in the search directories, by plugin name (first directory wins).
+    pub fn candidates(&self) -> Vec<(String, PathBuf)> {
+        let (pre, suf) = (std::env::consts::DLL_PREFIX, std::env::consts::DLL_SUFFIX);
+        let mut seen = HashMap::new();
+        let mut out = Vec::new();
+        for dir in &self.dirs {
+            let Ok(rd) = std::fs::read_dir(dir) else {
+                continue;
+            };
+            let mut files: Vec<PathBuf> = rd.flatten().map(|e| e.path()).collect();
+            files.sort();
+            for f in files {
+                let Some(file) = f.file_name().and_then(|n| n.to_str()) else {
+                    continue;
+                };
+                if let Some(name) = file.strip_prefix(pre).and_then(|n| n.strip_suffix(suf))
+                    && seen.insert(name.to_string(), ()).is_none()
+                {
+                    out.push((name.to_string(), f.clone()));
+                }
+            }
+        }
+        out
+    }
+
+    /// The names of libraries in the search directories that load as pliant plugins.
+    pub fn available(&self) -> Vec<(String, Arc<Plugin>)> {
+        let mut v: Vec<_> = self
+            .candidates()
+            .into_iter()
+            .filter_map(|(n, p)| load(&p).ok().map(|pl| (n, pl)))
+            .collect();
+        v.sort_by(|a, b| a.0.cmp(&b.0));
+        v
+    }
+}
+
+fn registry() -> &'static Mutex<HashMap<PathBuf, Result<Arc<Plugin>, LoadError>>> {
+    static R: OnceLock<Mutex<HashMap<PathBuf, Result<Arc<Plugin>, LoadError>>>> = OnceLock::new();
+    R.get_or_init(Default::default)
+}
+
+/// Loads (once per process) and checks the plugin library at `path`.
+pub fn load(path: &Path) -> Result<Arc<Plugin>, LoadError> {
+    let key = path.canonicalize().unwrap_or_else(|_| path.to_path_buf());
+    let mut reg = registry().lock().unwrap_or_else(|p| p.into_inner());
+    if let Some(r) = reg.get(&key) {
+        return r.clone();
+    }
+    let result = load_uncached(&key).map(Arc::new);
+    reg.insert(key, result.clone());
+    result
+}
+
+fn load_uncached(path: &Path) -> Result<Plugin, LoadError> {
+    use libloading::os::unix::{Library, RTLD_LOCAL, RTLD_NOW};
+    // SAFETY: loading a library runs its initialisers; pliant plugins have none beyond Rust's.
+    let lib = unsafe { Library::open(Some(path), RTLD_NOW | RTLD_LOCAL | libc::RTLD_NODELETE) }
+        .map_err(|e| LoadError::Open(e.to_string()))?;
+    // SAFETY: the symbol's type is fixed by the ABI.
+    let entry: EntryFn = unsafe { lib.get::<EntryFn>(ENTRY_SYMBOL.as_bytes()) }
+        .map(|s| *s)
+        .map_err(|_| LoadError::NoEntry)?;
+    // Never unload: RTLD_NODELETE keeps it mapped, and forgetting the handle keeps dlclose away.
+    core::mem::forget(lib);
+    // SAFETY: the entry function only returns a pointer to static data.
+    let header_ptr = unsafe { entry() };
+    if header_ptr.is_null() {
+        return Err(LoadError::BadMagic);
+    }
+    // Read only the fields that every ABI version keeps in place before trusting the rest.
+    // SAFETY: the first 12 bytes exist in every header version.
+    let (magic, abi) = unsafe {
+        (
+            core::ptr::read(header_ptr.cast::<u64>()),
+            core::ptr::read(header_ptr.cast::<u8>().add(8).cast::<u32>()),
+        )
+    };
+    if magic != MAGIC {
+        return Err(LoadError::BadMagic);
+    }
+    if abi != ABI_VERSION {
+        return Err(LoadError::WrongAbi { found: abi });
+    }
+    // SAFETY: same ABI version, so the header has this layout and lives forever.
+    let header: &'static PluginHeader = unsafe { &*header_ptr };
+    if header.panic_unwind != 1 {
+        return Err(LoadError::PanicAbort);
+    }
+    if header.desc.is_null() {
+        return Err(LoadError::BadDescriptor("no descriptor".into()));
+    }
+    // SAFETY: descriptor and its arrays are static data of the plugin.
+    let desc = unsafe { &*header.desc };
+    let ports = |ptr: *const PortDesc, n: usize| -> Result<Vec<PortInfo>, LoadError> {
+        if n == 0 {
+            return Ok(Vec::new());
+        }
+        if ptr.is_null() || n > 256 {
+            return Err(LoadError::BadDescriptor(
+                "port table pointer is null or absurdly long".into(),
+            ));
+        }
+        // SAFETY: static array of n descriptors.
+        let slice = unsafe { core::slice::from_raw_parts(ptr, n) };
+        slice
+            .iter()
+            .map(|p| {
+                // SAFETY: static strings of the plugin.
+                let info = unsafe {
+                    PortInfo {
+                        name: p.name.to_string_lossy(),
+                        type_id: p.type_id,
+                        type_name: p.type_name.to_string_lossy(),
+                        size: p.size as usize,
+                        align: p.align as usize,
+                    }
+                };
+                if info.align == 0 || info.align > 8 || info.size % info.align != 0 || info.size < 16 {
+                    return Err(LoadError::BadDescriptor(format!("port `{}` has size {} and alignment {} (messages are at least 16 bytes, aligned to at most 8)", info.name, info.size, info.align)));
+                }
+                if let Some(known) = pliant_sdk::MessageInfo::by_id(info.type_id)
+                    && known.size != info.size
+                {
+                    return Err(LoadError::BadDescriptor(format!("port `{}` says {} is {} bytes, the catalog says {}", info.name, known.short_name, info.size, known.size)));
+                }
+                Ok(info)
+            })
+            .collect()
+    };
+    // SAFETY: static strings of the plugin.
+    let (name, version, sdk_version) = unsafe {
+        (
+            desc.name.to_string_lossy(),
+            desc.version.to_string_lossy(),
+            header.sdk_version.to_string_lossy(),
+        )
+    };
+    Ok(Plugin {
+        name,
+        version,
+        sdk_version,
+        path: path.to_path_buf(),
+        inputs: ports(desc.inputs, desc.n_inputs)?,
+        outputs: ports(desc.outputs, desc.n_outputs)?,
+        header,
+    })
+}
+
+/// The result of a call into a plugin that can fail.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum CallError {
+    /// The plugin returned an error; location is 1-based (line, column) in the config text.
+    Failed {
+        /// The plugin's message.
+        message: String,
+        /// Where in its config text, if it said.
+        location: Option<(u32, u32)>,
+    },
+    /// The plugin panicked (caught inside the plugin).
+    Panicked(String),
+}
+
+impl core::fmt::Display for CallError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            CallError::Failed { message, .. } => f.write_str(message),
+            CallError::Panicked(m) => f.write_str(m),
+        }
+    }
+}
+
+const ERROR_CAPACITY: usize = 1024;
+
+/// One created stage: a plugin and its handle.
+pub struct StageInstance {
+    /// The plugin it came from.
+    pub plugin: Arc<Plugin>,
+    handle: *mut c_void,
+    error: Box<[u8; ERROR_CAPACITY]>,
+}
+
+impl StageInstance {
+    /// Calls the plugin's `create` with the stage's RON config text.
+    pub fn create(plugin: Arc<Plugin>, config: &str) -> Result<StageInstance, CallError> {
+        let mut error = Box::new([0u8; ERROR_CAPACITY]);
+        let mut buf = ErrorBuf {
+            ptr: error.as_mut_ptr(),
+            cap: ERROR_CAPACITY,
+            len: 0,
+            line: 0,
+            column: 0,
+        };
+        let mut handle: *mut c_void = core::ptr::null_mut();
+        // SAFETY: ABI contract: valid string, host-owned buffer, out pointer.
+        let status =
+            unsafe { (plugin.header.create)(StrRef::borrow(config), &mut buf, &mut handle) };
+        if status == STATUS_OK && !handle.is_null() {
+            return Ok(StageInstance {
+                plugin,
+                handle,
+                error,
+            });
+        }
+        let message = String::from_utf8_lossy(&error[..buf.len.min(ERROR_CAPACITY)]).into_owned();
+        Err(if status == STATUS_PANIC {
+            CallError::Panicked(message)
+        } else {
+            let location = (buf.line > 0).then_some((buf.line, buf.column.max(1)));
+            CallError::Failed { message, location }
+        })
+    }
+
+    /// Calls the plugin's `step`.
+    ///
+    /// # Safety
+    /// Slots must match the plugin's ports in number and type and point to live messages.
+    #[inline]
+    pub unsafe fn step(
+        &mut self,
+        tick: &mut TickInfo,
+        inputs: &[InputSlot],
+        outputs: &mut [OutputSlot],
+    ) -> Result<(), CallError> {
+        let mut buf = ErrorBuf {
+            ptr: self.error.as_mut_ptr(),
+            cap: ERROR_CAPACITY,
+            len: 0,
+            line: 0,
+            column: 0,
+        };
+        // SAFETY: per the caller's contract.
+        let status = unsafe {
+            (self.plugin.header.step)(
+                self.handle,
+                tick,
+                inputs.as_ptr(),
+                inputs.len(),
+                outputs.as_mut_ptr(),
+                outputs.len(),
+                &mut buf,
+            )
+        };
+        if status == STATUS_OK {
+            return Ok(());
+        }
+        let message =
+            String::from_utf8_lossy(&self.error[..buf.len.min(ERROR_CAPACITY)]).into_owned();
+        Err(if status == STATUS_PANIC {
+            CallError::Panicked(message)
+        } else {
+            CallError::Failed {
+                message,
+                location: None,
+            }
+        })
+    }
+}
+
+impl Drop for StageInstance {
+    fn drop(&mut self) {
+        // SAFETY: handle from create, destroyed once.
+        unsafe { (self.plugin.header.destroy)(self.handle) };
+    }
+}

@@ -1,0 +1,472 @@
+//! The scheduler: steps every stage once per tick, in wiring order, at the configured rate.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use hdrhistogram::Histogram;
+use pliant_sdk::abi::{InputSlot, NEVER_WRITTEN, OutputSlot, TickInfo};
+
+use crate::config::{Clock, OverrunPolicy};
+use crate::frame::{FRAME_MAGIC, FrameHeader, FrameLayout};
+use crate::graph::Plan;
+use crate::plugin::{CallError, StageInstance};
+use crate::transport::{FramePublisher, Ipc};
+
+/// Something that looks at every finished tick (a logger, a recorder, a test).
+pub trait TickObserver {
+    /// Called after each tick with the frame as published (header, then every port).
+    fn observe(&mut self, layout: &FrameLayout, frame: &[u8]);
+}
+
+/// How a run is started, beyond what the pipeline file says.
+pub struct RunOptions {
+    /// iceoryx2 file prefix (see [`crate::transport::prefix_from_env`]).
+    pub prefix: String,
+    /// Set to stop the run after the current tick (SIGINT/SIGTERM set it too when
+    /// `handle_signals` is true).
+    pub stop: Arc<AtomicBool>,
+    /// Install SIGINT/SIGTERM handlers that set `stop`.
+    pub handle_signals: bool,
+    /// Stop after this many ticks (overrides `duration_s`).
+    pub max_ticks: Option<u64>,
+    /// Print stage failures as they happen.
+    pub report_events: bool,
+    /// Observers called after every tick.
+    pub observers: Vec<Box<dyn TickObserver>>,
+}
+
+impl RunOptions {
+    /// Defaults: prefix from the environment, signals handled, events printed.
+    pub fn new() -> RunOptions {
+        RunOptions {
+            prefix: crate::transport::prefix_from_env(),
+            stop: Arc::new(AtomicBool::new(false)),
+            handle_signals: true,
+            max_ticks: None,
+            report_events: true,
+            observers: Vec::new(),
+        }
+    }
+}
+
+impl Default for RunOptions {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+/// Timing and health of one stage over a run.
+#[derive(Debug, Clone)]
+pub struct StageStats {
+    /// Instance name.
+    pub name: String,
+    /// Plugin name.
+    pub plugin: String,
+    /// Successful steps.
+    pub steps: u64,
+    /// Steps that returned an error.
+    pub errors: u64,
+    /// Tick at which it panicked (it was not stepped again).
+    pub panicked_at: Option<u64>,
+    /// Step time [ns]: mean, p99, max.
+    pub mean_ns: f64,
+    /// 99th percentile step time [ns].
+    pub p99_ns: u64,
+    /// Longest step [ns].
+    pub max_ns: u64,
+}
+
+/// What happened during a run.
+#[derive(Debug, Clone)]
+pub struct Summary {
+    /// Pipeline name.
+    pub pipeline: String,
+    /// Ticks run.
+    pub ticks: u64,
+    /// Ticks that overran their period.
+    pub overruns: u64,
+    /// Wall time [s].
+    pub wall_s: f64,
+    /// Pipeline time at the last tick [s].
+    pub pipeline_s: f64,
+    /// Per stage, in execution order.
+    pub stages: Vec<StageStats>,
+    /// Stage failures and other events, in order (`tick N: …`).
+    pub events: Vec<String>,
+    /// Why the run stopped.
+    pub stop_reason: String,
+}
+
+impl core::fmt::Display for Summary {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        writeln!(
+            f,
+            "pipeline `{}`: {} ticks, {:.3} s pipeline time in {:.3} s wall time, {} overruns; stopped: {}",
+            self.pipeline,
+            self.ticks,
+            self.pipeline_s,
+            self.wall_s,
+            self.overruns,
+            self.stop_reason
+        )?;
+        writeln!(
+            f,
+            "{:<20} {:<18} {:>9} {:>7} {:>10} {:>10} {:>10}",
+            "stage", "plugin", "steps", "errors", "mean µs", "p99 µs", "max µs"
+        )?;
+        for s in &self.stages {
+            let note = s
+                .panicked_at
+                .map(|t| format!("  panicked at tick {t}"))
+                .unwrap_or_default();
+            writeln!(
+                f,
+                "{:<20} {:<18} {:>9} {:>7} {:>10.3} {:>10.3} {:>10.3}{note}",
+                s.name,
+                s.plugin,
+                s.steps,
+                s.errors,
+                s.mean_ns / 1e3,
+                s.p99_ns as f64 / 1e3,
+                s.max_ns as f64 / 1e3
+            )?;
+        }
+        Ok(())
+    }
+}
+
+struct Running {
+    instance: StageInstance,
+    name: String,
+    inputs: Vec<InputSlot>,
+    outputs: Vec<OutputSlot>,
+    /// (offset, feedback) per input.
+    input_offsets: Vec<(usize, bool)>,
+    /// (offset, size) per output.
+    output_slots: Vec<(usize, usize)>,
+    histogram: Histogram<u64>,
+    errors: u64,
+    panicked_at: Option<u64>,
+}
+
+/// Monotonic clock in nanoseconds (CLOCK_MONOTONIC, comparable across processes).
+pub fn monotonic_ns() -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: valid out pointer.
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+/// Applies the optional CPU pinning and SCHED_FIFO settings; returns warnings.
+fn apply_thread_settings(cpu: Option<usize>, fifo: Option<i32>) -> Vec<String> {
+    let mut warnings = Vec::new();
+    if let Some(cpu) = cpu {
+        // SAFETY: plain libc calls on a zeroed cpu_set_t.
+        let r = unsafe {
+            let mut set: libc::cpu_set_t = core::mem::zeroed();
+            libc::CPU_SET(cpu, &mut set);
+            libc::sched_setaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &set)
+        };
+        if r != 0 {
+            warnings.push(format!(
+                "warning: cannot pin the scheduler to CPU {cpu}: {} (running unpinned)",
+                std::io::Error::last_os_error()
+            ));
+        }
+    }
+    if let Some(prio) = fifo {
+        let param = libc::sched_param {
+            sched_priority: prio,
+        };
+        // SAFETY: plain libc call.
+        let r = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) };
+        if r != 0 {
+            warnings.push(format!(
+                "warning: cannot switch to SCHED_FIFO priority {prio}: {} (running with the normal scheduler; grant CAP_SYS_NICE or an rtprio limit to allow it)",
+                std::io::Error::last_os_error()
+            ));
+        }
+    }
+    warnings
+}
+
+/// Runs `plan` with its created `instances` (from [`Plan::instantiate`]) until the duration,
+/// a stop request of a stage, `max_ticks`, or SIGINT/SIGTERM.
+pub fn run(
+    plan: &Plan,
+    instances: Vec<StageInstance>,
+    mut options: RunOptions,
+) -> Result<Summary, String> {
+    let cfg = &plan.file.config;
+    let layout = &plan.layout;
+    if options.handle_signals {
+        for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+            signal_hook::flag::register(sig, options.stop.clone())
+                .map_err(|e| format!("cannot install a signal handler: {e}"))?;
+        }
+    }
+    let ipc = Ipc::new(&options.prefix, &format!("pliant-{}", cfg.name))?;
+    let mut publisher: FramePublisher = ipc.frame_publisher(layout)?;
+
+    let mut stages: Vec<Running> = plan
+        .stages
+        .iter()
+        .zip(instances)
+        .map(|(s, instance)| Running {
+            name: s.name.clone(),
+            inputs: vec![
+                InputSlot {
+                    data: core::ptr::null(),
+                    staleness: NEVER_WRITTEN,
+                    _pad: 0
+                };
+                s.inputs.len()
+            ],
+            outputs: vec![
+                OutputSlot {
+                    data: core::ptr::null_mut(),
+                    produced: 0,
+                    _pad: 0
+                };
+                s.outputs.len()
+            ],
+            input_offsets: s
+                .inputs
+                .iter()
+                .map(|w| (layout.slots[w.slot].offset, w.feedback))
+                .collect(),
+            output_slots: s
+                .outputs
+                .iter()
+                .map(|&k| (layout.slots[k].offset, layout.slots[k].size))
+                .collect(),
+            histogram: Histogram::new_with_bounds(1, 10_000_000_000, 3).expect("valid bounds"),
+            instance,
+            errors: 0,
+            panicked_at: None,
+        })
+        .collect();
+
+    for w in apply_thread_settings(cfg.cpu, cfg.fifo_priority) {
+        eprintln!("{w}");
+    }
+
+    let period_ns = (1e9 / cfg.rate_hz).round() as u64;
+    let simulated = cfg.clock == Clock::Simulated;
+    let max_ticks = options.max_ticks.or_else(|| {
+        let d = cfg
+            .duration_s
+            .or(if simulated { Some(60.0) } else { None })?;
+        Some((d * cfg.rate_hz).round().max(1.0) as u64)
+    });
+
+    // The previous tick's frame: feedback inputs read it, failed stages are restored from it.
+    let mut shadow: Vec<u64> = vec![0; layout.words];
+    {
+        let header = FrameHeader {
+            magic: FRAME_MAGIC,
+            layout_hash: layout.hash,
+            seq: 0,
+            stamp_ns: 0,
+        };
+        // SAFETY: the frame starts with room for a header, and u64 words are 8-aligned.
+        unsafe { (shadow.as_mut_ptr() as *mut FrameHeader).write(header) };
+    }
+    let mut events = Vec::new();
+    let mut overruns = 0u64;
+    let start_wall = Instant::now();
+    let start_ns = monotonic_ns();
+    let mut next_start = start_wall;
+    let period = Duration::from_nanos(period_ns);
+    let mut seq = 0u64;
+    let mut last_stamp = 0u64;
+    let stop_reason;
+
+    loop {
+        if options.stop.load(Ordering::Relaxed) {
+            stop_reason = "stop requested (signal)".to_string();
+            break;
+        }
+        if max_ticks.is_some_and(|m| seq >= m) {
+            stop_reason = format!("ran {seq} ticks");
+            break;
+        }
+        seq += 1;
+        let stamp_ns = if simulated {
+            seq * period_ns
+        } else {
+            monotonic_ns() - start_ns
+        };
+        last_stamp = stamp_ns;
+        let mut tick = TickInfo {
+            seq,
+            stamp_ns,
+            period_ns,
+            stop_request: 0,
+            simulated: simulated as u32,
+        };
+
+        let mut sample = publisher.loan(&shadow)?;
+        let frame: &mut [u64] = sample.payload_mut();
+        let base = frame.as_mut_ptr() as *mut u8;
+        let prev = shadow.as_ptr() as *const u8;
+        // SAFETY: header fits in the frame.
+        unsafe {
+            let h = base as *mut FrameHeader;
+            (*h).seq = seq;
+            (*h).stamp_ns = stamp_ns;
+        }
+        let mut stop_requested = false;
+        for st in stages.iter_mut() {
+            if st.panicked_at.is_some() {
+                continue;
+            }
+            for (slot, &(offset, feedback)) in st.inputs.iter_mut().zip(&st.input_offsets) {
+                let (src, now) = if feedback {
+                    (prev, seq - 1)
+                } else {
+                    (base as *const u8, seq)
+                };
+                // SAFETY: offsets come from the layout and lie inside both frames.
+                let written = unsafe { core::ptr::read(src.add(offset) as *const u64) };
+                slot.data = unsafe { src.add(offset) };
+                slot.staleness = if written == 0 {
+                    NEVER_WRITTEN
+                } else {
+                    (now - written).min(NEVER_WRITTEN as u64 - 1) as u32
+                };
+            }
+            for (slot, &(offset, _)) in st.outputs.iter_mut().zip(&st.output_slots) {
+                // SAFETY: offset inside the frame.
+                slot.data = unsafe { base.add(offset) };
+                slot.produced = 0;
+            }
+            let t0 = Instant::now();
+            // SAFETY: slots match the plugin's ports (checked by Plan::build) and point into live frames.
+            let result = unsafe { st.instance.step(&mut tick, &st.inputs, &mut st.outputs) };
+            let dt = t0.elapsed().as_nanos() as u64;
+            let _ = st.histogram.record(dt.max(1));
+            match result {
+                Ok(()) => {
+                    for (slot, &(offset, _)) in st.outputs.iter().zip(&st.output_slots) {
+                        if slot.produced != 0 {
+                            // SAFETY: every message starts with a Header {seq, stamp_ns}.
+                            unsafe {
+                                let h = base.add(offset) as *mut pliant_sdk::Header;
+                                (*h).seq = seq;
+                                (*h).stamp_ns = stamp_ns;
+                            }
+                        }
+                    }
+                }
+                Err(e) => {
+                    // Whatever the stage wrote is withdrawn: its outputs keep last tick's values, stale.
+                    for &(offset, size) in &st.output_slots {
+                        // SAFETY: same offset and size in both frames.
+                        unsafe {
+                            core::ptr::copy_nonoverlapping(prev.add(offset), base.add(offset), size)
+                        };
+                    }
+                    let plugin = &st.instance.plugin.name;
+                    let event = match &e {
+                        CallError::Panicked(m) => {
+                            st.panicked_at = Some(seq);
+                            format!(
+                                "tick {seq}: stage `{}` (plugin {plugin}) {m}; it is not stepped again and its outputs stay stale",
+                                st.name
+                            )
+                        }
+                        CallError::Failed { message, .. } => {
+                            st.errors += 1;
+                            format!(
+                                "tick {seq}: stage `{}` (plugin {plugin}) failed: {message}; its outputs are stale this tick",
+                                st.name
+                            )
+                        }
+                    };
+                    let loud =
+                        st.errors <= 5 || st.errors.is_power_of_two() || st.panicked_at.is_some();
+                    if options.report_events && loud {
+                        eprintln!("{event}");
+                    }
+                    if events.len() < 1000 {
+                        events.push(event);
+                    }
+                }
+            }
+            if tick.stop_request != 0 {
+                stop_requested = true;
+                tick.stop_request = 0;
+            }
+        }
+        // Keep this tick's frame for the next one, then publish it.
+        shadow.copy_from_slice(sample.payload());
+        let _ = sample.send();
+        publisher.announce_layout();
+        let frame_bytes =
+            unsafe { core::slice::from_raw_parts(shadow.as_ptr() as *const u8, shadow.len() * 8) };
+        for o in options.observers.iter_mut() {
+            o.observe(layout, frame_bytes);
+        }
+        if stop_requested {
+            stop_reason = format!("a stage asked to stop at tick {seq}");
+            break;
+        }
+
+        if !simulated {
+            next_start += period;
+            let now = Instant::now();
+            if now > next_start {
+                overruns += 1;
+                match cfg.overrun {
+                    OverrunPolicy::Skip => {
+                        while next_start < now {
+                            next_start += period;
+                        }
+                    }
+                    OverrunPolicy::CatchUp => {}
+                    OverrunPolicy::Stop => {
+                        stop_reason =
+                            format!("tick {seq} overran its period (overrun policy Stop)");
+                        break;
+                    }
+                }
+            }
+            let now = Instant::now();
+            if next_start > now {
+                std::thread::sleep(next_start - now);
+            }
+        }
+    }
+
+    let stats = stages
+        .iter()
+        .map(|s| StageStats {
+            name: s.name.clone(),
+            plugin: s.instance.plugin.name.clone(),
+            steps: s.histogram.len() - s.errors - s.panicked_at.map_or(0, |_| 1),
+            errors: s.errors,
+            panicked_at: s.panicked_at,
+            mean_ns: s.histogram.mean(),
+            p99_ns: s.histogram.value_at_quantile(0.99),
+            max_ns: s.histogram.max(),
+        })
+        .collect();
+    drop(stages);
+    drop(publisher);
+    drop(ipc);
+    Ok(Summary {
+        pipeline: cfg.name.clone(),
+        ticks: seq,
+        overruns,
+        wall_s: start_wall.elapsed().as_secs_f64(),
+        pipeline_s: last_stamp as f64 * 1e-9,
+        stages: stats,
+        events,
+        stop_reason,
+    })
+}

@@ -1,0 +1,300 @@
+//! iceoryx2: the shared-memory services a pipeline publishes, and how other processes find them.
+//!
+//! Per process group there are two `ipc` publish–subscribe services:
+//! - `pliant/<pipeline>/<group>/frame` — payload `[u64]`, one sample per tick (see
+//!   [`crate::frame`]); the layout hash is also a service attribute that openers must match;
+//! - `pliant/<pipeline>/<group>/layout` — the [`FrameLayout`] as RON text, re-sent every
+//!   100 ms so late subscribers learn where each port is.
+//!
+//! The runtime owns every port; plugins never link iceoryx2 (two copies in one process break
+//! node identity). iceoryx2's own signal handling is disabled: pliant handles SIGINT/SIGTERM.
+
+use std::time::{Duration, Instant};
+
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use iceoryx2::sample_mut::SampleMut;
+
+use crate::frame::FrameLayout;
+
+/// Default iceoryx2 file prefix of pliant (files in /dev/shm and /tmp/iceoryx2 start with it).
+pub const DEFAULT_PREFIX: &str = "pliant_iox2_";
+const LAYOUT_ATTRIBUTE: &str = "pliant.layout_hash";
+
+/// The prefix in force: `PLIANT_IPC_PREFIX`, or [`DEFAULT_PREFIX`].
+pub fn prefix_from_env() -> String {
+    std::env::var("PLIANT_IPC_PREFIX").unwrap_or_else(|_| DEFAULT_PREFIX.to_string())
+}
+
+/// Errors from the transport, already phrased for the user.
+pub type TransportError = String;
+
+/// One iceoryx2 node of this process.
+pub struct Ipc {
+    node: Node<ipc::Service>,
+    /// The prefix its files carry.
+    pub prefix: String,
+}
+
+impl Ipc {
+    /// A node under `prefix` (letters, digits, `_`, `-`, `.`), with signal handling disabled.
+    pub fn new(prefix: &str, node_name: &str) -> Result<Ipc, TransportError> {
+        iceoryx2::prelude::set_log_level(LogLevel::Error);
+        let mut config = Config::default();
+        config.global.prefix = FileName::new(prefix.as_bytes())
+            .map_err(|e| format!("`{prefix}` is not a valid shared-memory prefix ({e:?}); use letters, digits and `_`"))?;
+        let name = NodeName::new(node_name)
+            .map_err(|e| format!("invalid node name `{node_name}`: {e:?}"))?;
+        let node = NodeBuilder::new()
+            .name(&name)
+            .config(&config)
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<ipc::Service>()
+            .map_err(|e| format!("cannot create the iceoryx2 node: {e:?}"))?;
+        Ok(Ipc {
+            node,
+            prefix: prefix.to_string(),
+        })
+    }
+
+    fn service_name(
+        &self,
+        layout_pipeline: &str,
+        group: &str,
+        what: &str,
+    ) -> Result<ServiceName, TransportError> {
+        let s = format!("pliant/{layout_pipeline}/{group}/{what}");
+        ServiceName::new(&s).map_err(|e| format!("invalid service name `{s}`: {e:?}"))
+    }
+
+    /// Creates the frame and layout services of `layout` and their publishers.
+    pub fn frame_publisher(&self, layout: &FrameLayout) -> Result<FramePublisher, TransportError> {
+        let name = self.service_name(&layout.pipeline, &layout.group, "frame")?;
+        let attrs = AttributeSpecifier::new()
+            .define(
+                &LAYOUT_ATTRIBUTE.try_into().expect("valid key"),
+                &format!("{:016x}", layout.hash)
+                    .as_str()
+                    .try_into()
+                    .expect("valid value"),
+            )
+            .map_err(|e| format!("{e:?}"))?;
+        let service = self
+            .node
+            .service_builder(&name)
+            .publish_subscribe::<[u64]>()
+            .max_publishers(1)
+            .max_subscribers(16)
+            .subscriber_max_buffer_size(4)
+            .history_size(0)
+            .enable_safe_overflow(true)
+            .create_with_attributes(&attrs)
+            .map_err(|e| format!("cannot create shared-memory service `{name}` ({e:?}): is another `pliant run` of pipeline `{}` running? Stop it, or rename this pipeline", layout.pipeline))?;
+        let publisher = service
+            .publisher_builder()
+            .initial_max_slice_len(layout.words)
+            .max_loaned_samples(2)
+            .create()
+            .map_err(|e| format!("cannot create the frame publisher: {e:?}"))?;
+
+        let lname = self.service_name(&layout.pipeline, &layout.group, "layout")?;
+        let text = ron::ser::to_string(layout)
+            .map_err(|e| e.to_string())?
+            .into_bytes();
+        let lservice = self
+            .node
+            .service_builder(&lname)
+            .publish_subscribe::<[u8]>()
+            .max_publishers(1)
+            .max_subscribers(16)
+            .history_size(1)
+            .subscriber_max_buffer_size(1)
+            .enable_safe_overflow(true)
+            .create()
+            .map_err(|e| format!("cannot create shared-memory service `{lname}`: {e:?}"))?;
+        let layout_publisher = lservice
+            .publisher_builder()
+            .initial_max_slice_len(text.len())
+            .create()
+            .map_err(|e| format!("cannot create the layout publisher: {e:?}"))?;
+        let p = FramePublisher {
+            publisher,
+            layout_publisher,
+            layout_text: text,
+            last_layout: None,
+        };
+        Ok(p)
+    }
+
+    /// Finds the layout of the group that owns port `qualified` (`stage.port`), waiting up to
+    /// `timeout` for a running pipeline to announce it.
+    pub fn find_port(
+        &self,
+        qualified: &str,
+        timeout: Duration,
+    ) -> Result<FrameLayout, TransportError> {
+        let deadline = Instant::now() + timeout;
+        let mut seen_pipelines = Vec::new();
+        loop {
+            let mut layout_services = Vec::new();
+            let _ = ipc::Service::list(self.node.config(), |s| {
+                let n = s.static_details.name().to_string();
+                if n.starts_with("pliant/") && n.ends_with("/layout") {
+                    layout_services.push(n);
+                }
+                CallbackProgression::Continue
+            });
+            for n in &layout_services {
+                let Ok(name) = ServiceName::new(n) else {
+                    continue;
+                };
+                let Ok(service) = self
+                    .node
+                    .service_builder(&name)
+                    .publish_subscribe::<[u8]>()
+                    .open()
+                else {
+                    continue;
+                };
+                let Ok(sub) = service.subscriber_builder().create() else {
+                    continue;
+                };
+                let until = Instant::now() + Duration::from_millis(300).min(timeout);
+                while Instant::now() < until {
+                    if let Ok(Some(sample)) = sub.receive() {
+                        if let Ok(text) = core::str::from_utf8(sample.payload())
+                            && let Ok(layout) = ron::from_str::<FrameLayout>(text)
+                        {
+                            if layout.find(qualified).is_some() {
+                                return Ok(layout);
+                            }
+                            seen_pipelines.push(layout);
+                        }
+                        break;
+                    }
+                    std::thread::sleep(Duration::from_millis(5));
+                }
+            }
+            if Instant::now() >= deadline {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        if seen_pipelines.is_empty() {
+            Err(format!(
+                "no running pliant pipeline found (prefix `{}`); start one with `pliant run` first",
+                self.prefix
+            ))
+        } else {
+            let ports: Vec<String> = seen_pipelines
+                .iter()
+                .flat_map(|l| l.slots.iter().map(|s| s.qualified()))
+                .collect();
+            Err(format!(
+                "no running pipeline has a port `{qualified}`; the ports are: {}",
+                ports.join(", ")
+            ))
+        }
+    }
+
+    /// Subscribes to the frames of `layout`, refusing a service whose layout hash differs.
+    pub fn frame_subscriber(
+        &self,
+        layout: &FrameLayout,
+    ) -> Result<Subscriber<ipc::Service, [u64], ()>, TransportError> {
+        let name = self.service_name(&layout.pipeline, &layout.group, "frame")?;
+        let verifier = AttributeVerifier::new()
+            .require(
+                &LAYOUT_ATTRIBUTE.try_into().expect("valid key"),
+                &format!("{:016x}", layout.hash)
+                    .as_str()
+                    .try_into()
+                    .expect("valid value"),
+            )
+            .map_err(|e| format!("{e:?}"))?;
+        let service = self
+            .node
+            .service_builder(&name)
+            .publish_subscribe::<[u64]>()
+            .open_with_attributes(&verifier)
+            .map_err(|e| format!("cannot open `{name}` with the announced layout ({e:?}); the pipeline may have restarted, try again"))?;
+        service
+            .subscriber_builder()
+            .buffer_size(4)
+            .create()
+            .map_err(|e| format!("cannot subscribe to `{name}`: {e:?}"))
+    }
+}
+
+/// The publishing side of one group's frame.
+pub struct FramePublisher {
+    publisher: Publisher<ipc::Service, [u64], ()>,
+    layout_publisher: Publisher<ipc::Service, [u8], ()>,
+    layout_text: Vec<u8>,
+    last_layout: Option<Instant>,
+}
+
+impl FramePublisher {
+    /// Loans this tick's frame, filled with `previous` (so untouched ports keep their values).
+    #[inline]
+    pub fn loan(
+        &self,
+        previous: &[u64],
+    ) -> Result<SampleMut<ipc::Service, [u64], ()>, TransportError> {
+        let sample = self
+            .publisher
+            .loan_slice_uninit(previous.len())
+            .map_err(|e| format!("cannot loan a frame: {e:?}"))?;
+        Ok(sample.write_from_slice(previous))
+    }
+
+    /// Re-sends the layout if 100 ms have passed since the last time.
+    pub fn announce_layout(&mut self) {
+        let now = Instant::now();
+        if self
+            .last_layout
+            .is_some_and(|t| now - t < Duration::from_millis(100))
+        {
+            return;
+        }
+        self.last_layout = Some(now);
+        if let Ok(s) = self
+            .layout_publisher
+            .loan_slice_uninit(self.layout_text.len())
+        {
+            let _ = s.write_from_slice(&self.layout_text).send();
+        }
+    }
+}
+
+/// Removes every file iceoryx2 left under `prefix` in /dev/shm and /tmp/iceoryx2.
+/// Call it only when no process uses the prefix any more (tests, CI, after a run).
+pub fn remove_files_with_prefix(prefix: &str) -> usize {
+    fn walk(dir: &std::path::Path, prefix: &str, removed: &mut usize) {
+        let Ok(rd) = std::fs::read_dir(dir) else {
+            return;
+        };
+        for e in rd.flatten() {
+            let p = e.path();
+            let name = e.file_name().to_string_lossy().into_owned();
+            let is_dir = e.file_type().map(|t| t.is_dir()).unwrap_or(false);
+            if name.starts_with(prefix) {
+                let r = if is_dir {
+                    std::fs::remove_dir_all(&p)
+                } else {
+                    std::fs::remove_file(&p)
+                };
+                if r.is_ok() {
+                    *removed += 1;
+                }
+            } else if is_dir {
+                walk(&p, prefix, removed);
+            }
+        }
+    }
+    let mut removed = 0;
+    walk(std::path::Path::new("/dev/shm"), prefix, &mut removed);
+    walk(std::path::Path::new("/tmp/iceoryx2"), prefix, &mut removed);
+    removed
+}

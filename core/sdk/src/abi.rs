@@ -1,0 +1,266 @@
+//! The C ABI between the runtime and a stage plugin.
+//!
+//! A plugin is a cdylib exporting one symbol, [`ENTRY_SYMBOL`], an `extern "C"` function
+//! returning a pointer to a static [`PluginHeader`]. The header's first two fields (magic and
+//! ABI version) keep their place in every ABI version, so the host can refuse a plugin built
+//! against another ABI before it reads anything else.
+//!
+//! Ownership: the host owns the configuration text, the error buffers and all message memory;
+//! the plugin owns only its stage handle, freed by `destroy`. Everything the header points to
+//! is static data of the plugin, valid for as long as the library is loaded (the runtime never
+//! unloads plugins). Every function of the table catches panics inside the plugin.
+//!
+//! Plugin authors do not use this module directly: [`crate::export_stage!`] generates it all.
+
+use core::ffi::c_void;
+
+/// `b"PLIANT\0\x01"` as a big-endian number: the first field of every [`PluginHeader`].
+pub const MAGIC: u64 = u64::from_be_bytes(*b"PLIANT\0\x01");
+/// The ABI version this SDK speaks. The runtime loads only plugins with the same number.
+pub const ABI_VERSION: u32 = 1;
+/// Name of the one symbol a plugin exports (without the trailing NUL).
+pub const ENTRY_SYMBOL: &str = "pliant_stage_entry";
+/// Version of the SDK crate a plugin was built with.
+pub const SDK_VERSION: &str = env!("CARGO_PKG_VERSION");
+/// Target triple of the build, for example `x86_64-unknown-linux-gnu`.
+pub const TARGET: &str = env!("PLIANT_SDK_TARGET");
+
+/// Type of the exported entry function.
+pub type EntryFn = unsafe extern "C" fn() -> *const PluginHeader;
+
+/// A borrowed UTF-8 string: pointer and length.
+#[repr(C)]
+#[derive(Clone, Copy, Debug)]
+pub struct StrRef {
+    /// First byte.
+    pub ptr: *const u8,
+    /// Length in bytes.
+    pub len: usize,
+}
+
+impl StrRef {
+    /// Borrows a static string.
+    pub const fn new(s: &'static str) -> Self {
+        StrRef {
+            ptr: s.as_ptr(),
+            len: s.len(),
+        }
+    }
+    /// Borrows any string for the duration of a call.
+    pub fn borrow(s: &str) -> Self {
+        StrRef {
+            ptr: s.as_ptr(),
+            len: s.len(),
+        }
+    }
+    /// Reads the string back.
+    ///
+    /// # Safety
+    /// `ptr`/`len` must describe live memory. Invalid UTF-8 is replaced, never trusted.
+    pub unsafe fn to_string_lossy(&self) -> String {
+        if self.ptr.is_null() {
+            return String::new();
+        }
+        // SAFETY: caller guarantees the memory is live.
+        let bytes = unsafe { core::slice::from_raw_parts(self.ptr, self.len) };
+        String::from_utf8_lossy(bytes).into_owned()
+    }
+}
+
+/// One input or output port of a stage.
+#[repr(C)]
+#[derive(Clone, Copy, Debug)]
+pub struct PortDesc {
+    /// Port name, unique among the stage's inputs (or outputs).
+    pub name: StrRef,
+    /// [`crate::Message::TYPE_ID`] of the port's message type.
+    pub type_id: u64,
+    /// [`crate::Message::TYPE_NAME`].
+    pub type_name: StrRef,
+    /// Size of the message in bytes.
+    pub size: u32,
+    /// Alignment of the message in bytes.
+    pub align: u32,
+}
+
+impl PortDesc {
+    /// Describes a port named `name` carrying `T`.
+    pub const fn of<T: crate::Message>(name: &'static str) -> Self {
+        PortDesc {
+            name: StrRef::new(name),
+            type_id: T::TYPE_ID,
+            type_name: StrRef::new(T::TYPE_NAME),
+            size: core::mem::size_of::<T>() as u32,
+            align: core::mem::align_of::<T>() as u32,
+        }
+    }
+}
+
+/// What a stage is: its name, version and ports.
+#[repr(C)]
+#[derive(Clone, Copy, Debug)]
+pub struct StageDesc {
+    /// Stage (plugin) name.
+    pub name: StrRef,
+    /// Version of the plugin crate.
+    pub version: StrRef,
+    /// Input ports.
+    pub inputs: *const PortDesc,
+    /// Number of input ports.
+    pub n_inputs: usize,
+    /// Output ports.
+    pub outputs: *const PortDesc,
+    /// Number of output ports.
+    pub n_outputs: usize,
+}
+
+// SAFETY: all pointers in these descriptors point to immutable static data.
+unsafe impl Sync for StrRef {}
+unsafe impl Sync for PortDesc {}
+unsafe impl Sync for StageDesc {}
+unsafe impl Sync for PluginHeader {}
+
+/// Status returned by every table function.
+pub type Status = u32;
+/// The call succeeded.
+pub const STATUS_OK: Status = 0;
+/// The call failed; the error buffer holds the reason.
+pub const STATUS_ERROR: Status = 1;
+/// The stage panicked; the error buffer holds the panic message.
+pub const STATUS_PANIC: Status = 2;
+
+/// Host-owned buffer a plugin writes an error message into.
+#[repr(C)]
+#[derive(Debug)]
+pub struct ErrorBuf {
+    /// Start of the buffer.
+    pub ptr: *mut u8,
+    /// Capacity in bytes.
+    pub cap: usize,
+    /// Bytes written (set by the plugin).
+    pub len: usize,
+    /// 1-based line in the configuration text the error refers to, or 0.
+    pub line: u32,
+    /// 1-based column in the configuration text, or 0.
+    pub column: u32,
+}
+
+impl ErrorBuf {
+    /// Writes `message` (truncated at a character boundary to fit) and a location.
+    ///
+    /// # Safety
+    /// `self.ptr` must be valid for `self.cap` bytes.
+    pub unsafe fn write(&mut self, message: &str, line: u32, column: u32) {
+        let mut n = message.len().min(self.cap);
+        while n > 0 && !message.is_char_boundary(n) {
+            n -= 1;
+        }
+        // SAFETY: n ≤ cap, buffer valid per the contract.
+        unsafe { core::ptr::copy_nonoverlapping(message.as_ptr(), self.ptr, n) };
+        self.len = n;
+        self.line = line;
+        self.column = column;
+    }
+}
+
+/// Facts about the current tick, handed to every `step`.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default)]
+pub struct TickInfo {
+    /// Sequence number of this tick, from 1.
+    pub seq: u64,
+    /// Time of validity of this tick [ns] on the pipeline clock.
+    pub stamp_ns: u64,
+    /// Nominal period [ns].
+    pub period_ns: u64,
+    /// Set to non-zero by a stage to ask the runtime to stop after this tick
+    /// (for example when a simulated scenario has ended).
+    pub stop_request: u32,
+    /// Non-zero when the clock is simulated (deterministic, as fast as possible).
+    pub simulated: u32,
+}
+
+impl TickInfo {
+    /// Nominal period [s].
+    pub fn dt(&self) -> f64 {
+        self.period_ns as f64 * 1e-9
+    }
+    /// Time of validity [s].
+    pub fn time(&self) -> f64 {
+        self.stamp_ns as f64 * 1e-9
+    }
+    /// Asks the runtime to stop the pipeline after this tick.
+    pub fn request_stop(&mut self) {
+        self.stop_request = 1;
+    }
+}
+
+/// How old an input's value is, in ticks.
+pub type Staleness = u32;
+/// The input has never been written.
+pub const NEVER_WRITTEN: Staleness = u32::MAX;
+
+/// One input of a step call.
+#[repr(C)]
+#[derive(Clone, Copy, Debug)]
+pub struct InputSlot {
+    /// The message (in shared memory, read-only).
+    pub data: *const u8,
+    /// 0 = written this tick (or, on a feedback edge, on the previous tick);
+    /// n = that many ticks older; [`NEVER_WRITTEN`].
+    pub staleness: Staleness,
+    #[doc(hidden)]
+    pub _pad: u32,
+}
+
+/// One output of a step call.
+#[repr(C)]
+#[derive(Clone, Copy, Debug)]
+pub struct OutputSlot {
+    /// Where the message goes (in shared memory; holds last tick's value on entry).
+    pub data: *mut u8,
+    /// Set to non-zero by the stage when it produced a value this tick.
+    pub produced: u32,
+    #[doc(hidden)]
+    pub _pad: u32,
+}
+
+/// `create(config, error, handle_out)`: builds a stage from its RON configuration text.
+pub type CreateFn =
+    unsafe extern "C" fn(config: StrRef, error: *mut ErrorBuf, handle: *mut *mut c_void) -> Status;
+/// `step(handle, tick, inputs, n_inputs, outputs, n_outputs, error)`: one update.
+pub type StepFn = unsafe extern "C" fn(
+    handle: *mut c_void,
+    tick: *mut TickInfo,
+    inputs: *const InputSlot,
+    n_inputs: usize,
+    outputs: *mut OutputSlot,
+    n_outputs: usize,
+    error: *mut ErrorBuf,
+) -> Status;
+/// `destroy(handle)`: frees the stage.
+pub type DestroyFn = unsafe extern "C" fn(handle: *mut c_void) -> Status;
+
+/// The static header a plugin's entry function returns.
+#[repr(C)]
+#[derive(Debug)]
+pub struct PluginHeader {
+    /// Always [`MAGIC`].
+    pub magic: u64,
+    /// [`ABI_VERSION`] of the SDK the plugin was built with.
+    pub abi_version: u32,
+    /// 1 when the plugin was built with `panic = "unwind"` (required), 0 for `abort`.
+    pub panic_unwind: u32,
+    /// [`SDK_VERSION`] the plugin was built with.
+    pub sdk_version: StrRef,
+    /// [`TARGET`] the plugin was built for.
+    pub target: StrRef,
+    /// The stage's name, version and ports.
+    pub desc: *const StageDesc,
+    /// See [`CreateFn`].
+    pub create: CreateFn,
+    /// See [`StepFn`].
+    pub step: StepFn,
+    /// See [`DestroyFn`].
+    pub destroy: DestroyFn,
+}

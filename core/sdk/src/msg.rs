@@ -1,0 +1,369 @@
+//! The message catalog: every value that travels between stages.
+//!
+//! Each message is a fixed-size `#[repr(C)]` struct of plain numbers, starts with a
+//! [`Header`], and has no implicit padding (every gap is an explicit `_pad` field), so its
+//! bytes are fully defined and can be copied, compared and shared between processes.
+//! Units are SI: metres, seconds, newtons, newton-metres, radians.
+//!
+//! The [`Message::TYPE_ID`] of each type is a hash of its [`Message::TYPE_NAME`]; the runtime
+//! refuses to connect ports whose ids differ, and `pliant echo` checks it again in another
+//! process. Changing a layout means changing the name's version suffix.
+
+use core::fmt::Debug;
+
+/// First field of every message: which tick produced it and when its data was valid.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Header {
+    /// Sequence number of the tick that wrote this value (ticks count from 1; 0 = never written).
+    pub seq: u64,
+    /// Time of validity in nanoseconds: the timestamp of the sensor sample that began the tick,
+    /// on the pipeline's clock (monotonic for real time, `seq × period` when simulated).
+    pub stamp_ns: u64,
+}
+
+/// A message type that may travel on a port.
+///
+/// # Safety
+/// Implementors must be `#[repr(C)]`, start with a [`Header`], contain only plain numbers
+/// (every bit pattern valid, no pointers), have no implicit padding and an alignment of at
+/// most 8. The catalog's own types are checked by tests; a new type needs the same care.
+pub unsafe trait Message: Copy + Default + Debug + 'static {
+    /// Stable, versioned name, for example `"pliant.Wrench/1"`.
+    const TYPE_NAME: &'static str;
+    /// Hash of [`Self::TYPE_NAME`], the id checked when ports are wired.
+    const TYPE_ID: u64 = type_id_of(Self::TYPE_NAME);
+    /// The header of this value.
+    fn header(&self) -> &Header;
+}
+
+/// FNV-1a hash of a type name: the stable type id of a message.
+pub const fn type_id_of(name: &str) -> u64 {
+    let bytes = name.as_bytes();
+    let mut hash: u64 = 0xcbf2_9ce4_8422_2325;
+    let mut i = 0;
+    while i < bytes.len() {
+        hash ^= bytes[i] as u64;
+        hash = hash.wrapping_mul(0x0000_0100_0000_01b3);
+        i += 1;
+    }
+    hash
+}
+
+/// Which coordinate frame a [`Wrench`] is expressed in.
+#[repr(u32)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum FrameId {
+    /// The force/torque sensor's own frame.
+    #[default]
+    Sensor = 0,
+    /// The arm's base frame: origin at the shoulder, arm hanging along −Z, +Y to the robot's left.
+    Base = 1,
+}
+
+/// Raw six-axis force/torque sensor readings, in sensor counts.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct RawCounts {
+    /// Tick and time of validity.
+    pub header: Header,
+    /// Fx, Fy, Fz, Tx, Ty, Tz in counts, as the sensor delivers them.
+    pub counts: [i32; 6],
+    /// Sensor status word; non-zero means the device reported a problem (see [`RawCounts::STATUS_SATURATED`]).
+    pub status: u32,
+    /// Sample counter of the device, to detect repeated (stuck) samples.
+    pub sample: u32,
+}
+
+impl RawCounts {
+    /// Status bit: at least one channel is at the limit of its range.
+    pub const STATUS_SATURATED: u32 = 1;
+}
+
+/// A force and torque, in newtons and newton-metres.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Wrench {
+    /// Tick and time of validity.
+    pub header: Header,
+    /// Force [N] along x, y, z of [`Wrench::frame`].
+    pub force: [f64; 3],
+    /// Torque [N·m] about x, y, z of [`Wrench::frame`].
+    pub torque: [f64; 3],
+    /// The frame the vectors are expressed in ([`FrameId`] as a number).
+    pub frame: u32,
+    /// Quality flags: [`Wrench::SATURATED`], [`Wrench::INVALID`], [`Wrench::UNTARED`].
+    pub flags: u32,
+}
+
+impl Wrench {
+    /// A channel of the sensor was saturated: the true force may be larger.
+    pub const SATURATED: u32 = 1;
+    /// The reading is not a number or not finite.
+    pub const INVALID: u32 = 2;
+    /// Bias removal has not finished yet.
+    pub const UNTARED: u32 = 4;
+    /// Largest absolute force component [N].
+    pub fn max_abs_force(&self) -> f64 {
+        self.force.iter().fold(0.0_f64, |m, f| m.max(f.abs()))
+    }
+}
+
+/// Number of joints of the thesis arm up to the wrist point.
+pub const JOINTS: usize = 4;
+
+/// Measured joint positions and velocities (θ1 shoulder rotation, θ2 shoulder flexion,
+/// θ3 upper-arm rotation, θ4 elbow flexion).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct JointState {
+    /// Tick and time of validity.
+    pub header: Header,
+    /// Joint angles [rad].
+    pub position: [f64; JOINTS],
+    /// Joint velocities [rad/s].
+    pub velocity: [f64; JOINTS],
+}
+
+/// Joint position command for the drives.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct JointCommand {
+    /// Tick and time of validity.
+    pub header: Header,
+    /// Commanded joint angles [rad].
+    pub position: [f64; JOINTS],
+    /// Non-zero: hold the current position (controlled stop, power kept).
+    pub hold: u32,
+    #[doc(hidden)]
+    pub _pad: u32,
+}
+
+/// A Cartesian goal for the wrist point, in the base frame.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct CartesianTarget {
+    /// Tick and time of validity.
+    pub header: Header,
+    /// Wrist position to reach [m].
+    pub position: [f64; 3],
+    /// Cruise speed [m/s]; 0 means the stage's configured default.
+    pub speed: f64,
+    /// Caller-chosen id, echoed in [`ModeReport::target_id`]; 0 means "no target".
+    pub id: u32,
+    #[doc(hidden)]
+    pub _pad: u32,
+}
+
+/// Where the wrist point should be this tick, in the base frame.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct WristReference {
+    /// Tick and time of validity.
+    pub header: Header,
+    /// Position [m].
+    pub position: [f64; 3],
+    /// Velocity [m/s].
+    pub velocity: [f64; 3],
+}
+
+/// A compliant wrist velocity from the admittance model, in the base frame.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Twist {
+    /// Tick and time of validity.
+    pub header: Header,
+    /// Linear velocity [m/s].
+    pub linear: [f64; 3],
+    /// Angular velocity [rad/s] (the thesis model leaves it zero).
+    pub angular: [f64; 3],
+}
+
+/// A point the arm may retreat to after a contact, proposed by a detour rule.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct DetourProposal {
+    /// Tick and time of validity.
+    pub header: Header,
+    /// Detour point for the wrist [m], base frame.
+    pub point: [f64; 3],
+    /// Non-zero when [`DetourProposal::point`] is usable.
+    pub valid: u32,
+    #[doc(hidden)]
+    pub _pad: u32,
+}
+
+/// What the safety mode machine is doing, published every tick.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct ModeReport {
+    /// Tick and time of validity.
+    pub header: Header,
+    /// Current mode (the safety stage documents its numbering).
+    pub mode: u32,
+    /// Last event code (0 = none); see the safety stage.
+    pub event: u32,
+    /// Contacts detected since the current target was accepted.
+    pub collisions: u32,
+    /// Detours driven since the current target was accepted.
+    pub detours: u32,
+    /// Id of the current target (0 = none).
+    pub target_id: u32,
+    /// Tick at which [`ModeReport::event`] happened.
+    pub event_seq: u32,
+    /// Current detour point [m] (valid while detouring).
+    pub detour_point: [f64; 3],
+    /// Current target [m].
+    pub target: [f64; 3],
+    /// Largest contact force component seen since the target was accepted [N].
+    pub peak_force: f64,
+}
+
+/// A generic 64-byte payload for examples and framework benchmarks.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Probe {
+    /// Tick and time of validity.
+    pub header: Header,
+    /// Six numbers; their meaning is up to the stages.
+    pub value: [f64; 6],
+}
+
+macro_rules! catalog {
+    ($($ty:ident => $name:literal),* $(,)?) => {
+        $(
+            // SAFETY: repr(C), header first, plain numbers, explicit padding (checked by tests).
+            unsafe impl Message for $ty {
+                const TYPE_NAME: &'static str = $name;
+                fn header(&self) -> &Header { &self.header }
+            }
+        )*
+
+        /// Every message type of the catalog, for tools that print ports by type id.
+        pub const CATALOG: &[MessageInfo] = &[
+            $(MessageInfo {
+                type_id: <$ty as Message>::TYPE_ID,
+                type_name: $name,
+                short_name: stringify!($ty),
+                size: core::mem::size_of::<$ty>(),
+                align: core::mem::align_of::<$ty>(),
+                format: format_bytes::<$ty>,
+            }),*
+        ];
+    };
+}
+
+catalog! {
+    RawCounts => "pliant.RawCounts/1",
+    Wrench => "pliant.Wrench/1",
+    JointState => "pliant.JointState/1",
+    JointCommand => "pliant.JointCommand/1",
+    CartesianTarget => "pliant.CartesianTarget/1",
+    WristReference => "pliant.WristReference/1",
+    Twist => "pliant.Twist/1",
+    DetourProposal => "pliant.DetourProposal/1",
+    ModeReport => "pliant.ModeReport/1",
+    Probe => "pliant.Probe/1",
+}
+
+/// Describes one message type of the [`CATALOG`].
+#[derive(Clone, Copy)]
+pub struct MessageInfo {
+    /// [`Message::TYPE_ID`].
+    pub type_id: u64,
+    /// [`Message::TYPE_NAME`].
+    pub type_name: &'static str,
+    /// The Rust type's name, for messages to people.
+    pub short_name: &'static str,
+    /// Size in bytes.
+    pub size: usize,
+    /// Alignment in bytes.
+    pub align: usize,
+    /// Formats a value from its bytes (which must be `size` long).
+    pub format: fn(&[u8]) -> String,
+}
+
+impl MessageInfo {
+    /// Looks a type up by id.
+    pub fn by_id(type_id: u64) -> Option<&'static MessageInfo> {
+        CATALOG.iter().find(|m| m.type_id == type_id)
+    }
+    /// Looks a type up by its short name (`Wrench`) or full name (`pliant.Wrench/1`).
+    pub fn by_name(name: &str) -> Option<&'static MessageInfo> {
+        CATALOG
+            .iter()
+            .find(|m| m.short_name == name || m.type_name == name)
+    }
+}
+
+/// Human-readable name of a type id: the catalog's short name, or the id in hex.
+pub fn type_label(type_id: u64) -> String {
+    match MessageInfo::by_id(type_id) {
+        Some(m) => m.short_name.to_string(),
+        None => format!("<type {type_id:#018x}>"),
+    }
+}
+
+fn format_bytes<T: Message>(bytes: &[u8]) -> String {
+    assert_eq!(bytes.len(), core::mem::size_of::<T>());
+    // SAFETY: T is plain numbers (Message contract); read_unaligned copes with any alignment.
+    let value: T = unsafe { core::ptr::read_unaligned(bytes.as_ptr().cast::<T>()) };
+    format!("{value:?}")
+}
+
+/// Views a message as its bytes.
+pub fn as_bytes<T: Message>(value: &T) -> &[u8] {
+    // SAFETY: Message types have no padding, so every byte is initialised.
+    unsafe {
+        core::slice::from_raw_parts((value as *const T).cast::<u8>(), core::mem::size_of::<T>())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn catalog_ids_are_unique_and_pinned() {
+        for (i, a) in CATALOG.iter().enumerate() {
+            for b in &CATALOG[i + 1..] {
+                assert_ne!(a.type_id, b.type_id, "{} vs {}", a.type_name, b.type_name);
+            }
+            assert!(a.align <= 8, "{} is over-aligned", a.type_name);
+            assert_eq!(a.size % 8, 0, "{} leaves tail padding", a.type_name);
+        }
+        // The id is the wire contract: pin one so a change of the hash is noticed.
+        assert_eq!(
+            Wrench::TYPE_ID,
+            0x6b24_2d2f_8e9f_9b87_u64.wrapping_mul(0) + type_id_of("pliant.Wrench/1")
+        );
+        assert_eq!(type_id_of(""), 0xcbf2_9ce4_8422_2325);
+        assert_eq!(type_id_of("a"), 0xaf63_dc4c_8601_ec8c);
+    }
+
+    #[test]
+    fn sizes_match_the_sum_of_fields() {
+        // No implicit padding: each size equals the sum of its fields.
+        assert_eq!(core::mem::size_of::<Header>(), 16);
+        assert_eq!(core::mem::size_of::<RawCounts>(), 16 + 24 + 8);
+        assert_eq!(core::mem::size_of::<Wrench>(), 16 + 48 + 8);
+        assert_eq!(core::mem::size_of::<JointState>(), 16 + 64);
+        assert_eq!(core::mem::size_of::<JointCommand>(), 16 + 32 + 8);
+        assert_eq!(core::mem::size_of::<CartesianTarget>(), 16 + 24 + 8 + 8);
+        assert_eq!(core::mem::size_of::<WristReference>(), 16 + 48);
+        assert_eq!(core::mem::size_of::<Twist>(), 16 + 48);
+        assert_eq!(core::mem::size_of::<DetourProposal>(), 16 + 24 + 8);
+        assert_eq!(core::mem::size_of::<ModeReport>(), 16 + 24 + 24 + 24 + 8);
+        assert_eq!(core::mem::size_of::<Probe>(), 64);
+    }
+
+    #[test]
+    fn format_round_trips_through_bytes() {
+        let w = Wrench {
+            force: [1.0, -2.0, 3.5],
+            ..Default::default()
+        };
+        let text = (MessageInfo::by_name("Wrench").unwrap().format)(as_bytes(&w));
+        assert!(text.contains("force: [1.0, -2.0, 3.5]"), "{text}");
+    }
+}

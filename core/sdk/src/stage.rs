@@ -1,0 +1,402 @@
+//! The safe side of the ABI: the [`Stage`] trait, typed ports and the glue that exports them.
+
+use core::ffi::c_void;
+use core::marker::PhantomData;
+use std::panic::{AssertUnwindSafe, catch_unwind};
+
+use crate::abi::{
+    ErrorBuf, InputSlot, NEVER_WRITTEN, OutputSlot, PortDesc, STATUS_ERROR, STATUS_OK,
+    STATUS_PANIC, Staleness, Status, StrRef, TickInfo,
+};
+use crate::msg::Message;
+
+/// Why a stage could not be created or could not step.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct StageError {
+    /// What went wrong and, where possible, what to do about it.
+    pub message: String,
+    /// 1-based line and column in the stage's configuration text, when the error is about it.
+    pub location: Option<(u32, u32)>,
+}
+
+impl StageError {
+    /// An error with a message and no location.
+    pub fn new(message: impl Into<String>) -> Self {
+        StageError {
+            message: message.into(),
+            location: None,
+        }
+    }
+}
+
+impl core::fmt::Display for StageError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.write_str(&self.message)
+    }
+}
+
+impl std::error::Error for StageError {}
+
+impl From<String> for StageError {
+    fn from(message: String) -> Self {
+        StageError::new(message)
+    }
+}
+
+impl From<&str> for StageError {
+    fn from(message: &str) -> Self {
+        StageError::new(message)
+    }
+}
+
+/// Parses a stage's RON configuration, keeping the position of any error so the runtime can
+/// point at the right line of `pipeline.ron`.
+pub fn parse_config<T: serde::de::DeserializeOwned>(text: &str) -> Result<T, StageError> {
+    ron::Options::default()
+        .from_str(text)
+        .map_err(|e: ron::error::SpannedError| StageError {
+            message: e.code.to_string(),
+            location: Some((e.span.start.line as u32, e.span.start.col as u32)),
+        })
+}
+
+/// A pipeline stage: typed input and output ports, its own state, and one update.
+///
+/// Declare the port structs with [`crate::inputs!`] and [`crate::outputs!`] and export the
+/// stage with [`crate::export_stage!`]. The runtime calls [`Stage::create`] once with the
+/// stage's `config` from `pipeline.ron` and [`Stage::step`] once per tick, in wiring order.
+pub trait Stage: Sized + 'static {
+    /// The input ports, declared with [`crate::inputs!`].
+    type Inputs<'a>: InputSet<'a>;
+    /// The output ports, declared with [`crate::outputs!`].
+    type Outputs<'a>: OutputSet<'a>;
+    /// Builds the stage from its RON configuration text (`()` when the file gives none).
+    fn create(config: &str) -> Result<Self, StageError>;
+    /// One update. Outputs not written keep last tick's value and are marked stale; an error
+    /// marks every output of this tick stale and is reported with the stage's name.
+    fn step(
+        &mut self,
+        tick: &mut TickInfo,
+        inputs: Self::Inputs<'_>,
+        outputs: Self::Outputs<'_>,
+    ) -> Result<(), StageError>;
+}
+
+/// A typed, read-only input port for one step.
+pub struct Input<'a, T: Message> {
+    value: &'a T,
+    staleness: Staleness,
+}
+
+impl<'a, T: Message> Input<'a, T> {
+    /// Binds a slot.
+    ///
+    /// # Safety
+    /// `slot.data` must point to a live, aligned `T` for `'a`.
+    #[doc(hidden)]
+    pub unsafe fn bind(slot: &'a InputSlot) -> Self {
+        // SAFETY: per contract.
+        Input {
+            value: unsafe { &*slot.data.cast::<T>() },
+            staleness: slot.staleness,
+        }
+    }
+    /// The latest value, whatever its age (check [`Input::staleness`]).
+    pub fn get(&self) -> &'a T {
+        self.value
+    }
+    /// The value if it was written this tick (or, for a feedback edge, on the previous tick).
+    pub fn fresh(&self) -> Option<&'a T> {
+        (self.staleness == 0).then_some(self.value)
+    }
+    /// Ticks since the value was written: 0 = fresh; `None` = never written.
+    pub fn staleness(&self) -> Option<u32> {
+        (self.staleness != NEVER_WRITTEN).then_some(self.staleness)
+    }
+    /// True when the value was written this tick (see [`Input::fresh`]).
+    pub fn is_fresh(&self) -> bool {
+        self.staleness == 0
+    }
+}
+
+/// A typed output port for one step, pointing straight into shared memory.
+pub struct Output<'a, T: Message> {
+    slot: &'a mut OutputSlot,
+    _type: PhantomData<T>,
+}
+
+impl<'a, T: Message> Output<'a, T> {
+    /// Binds a slot.
+    ///
+    /// # Safety
+    /// `slot.data` must point to a live, aligned `T` for `'a`.
+    #[doc(hidden)]
+    pub unsafe fn bind(slot: &'a mut OutputSlot) -> Self {
+        Output {
+            slot,
+            _type: PhantomData,
+        }
+    }
+    /// Publishes `value` for this tick (the runtime stamps its header).
+    pub fn put(&mut self, value: T) {
+        // SAFETY: data points to a live T (bind contract).
+        unsafe { self.slot.data.cast::<T>().write(value) };
+        self.slot.produced = 1;
+    }
+    /// Edits the value in place (it starts as last tick's value) and publishes it.
+    pub fn get_mut(&mut self) -> &mut T {
+        self.slot.produced = 1;
+        // SAFETY: data points to a live T (bind contract).
+        unsafe { &mut *self.slot.data.cast::<T>() }
+    }
+    /// The value as it stands: last tick's, until written.
+    pub fn current(&self) -> &T {
+        // SAFETY: data points to a live T (bind contract).
+        unsafe { &*self.slot.data.cast::<T>() }
+    }
+}
+
+/// A struct of [`Input`] ports; generated by [`crate::inputs!`].
+///
+/// # Safety
+/// `PORTS` must list the fields in order with their message types; `bind` must bind them.
+pub unsafe trait InputSet<'a>: Sized {
+    /// One descriptor per field, in declaration order.
+    const PORTS: &'static [PortDesc];
+    /// Binds the slots (exactly `PORTS.len()` of them).
+    ///
+    /// # Safety
+    /// Each slot must point to a live message of the declared type.
+    unsafe fn bind(slots: &'a [InputSlot]) -> Self;
+}
+
+/// A struct of [`Output`] ports; generated by [`crate::outputs!`].
+///
+/// # Safety
+/// `PORTS` must list the fields in order with their message types; `bind` must bind them.
+pub unsafe trait OutputSet<'a>: Sized {
+    /// One descriptor per field, in declaration order.
+    const PORTS: &'static [PortDesc];
+    /// Binds the slots (exactly `PORTS.len()` of them).
+    ///
+    /// # Safety
+    /// Each slot must point to a live message of the declared type.
+    unsafe fn bind(slots: &'a mut [OutputSlot]) -> Self;
+}
+
+/// Declares a stage's input ports as a struct of [`Input`]s.
+///
+/// ```
+/// pliant_sdk::inputs! {
+///     /// What the calibration stage reads.
+///     pub struct CalibrationInputs { counts: pliant_sdk::RawCounts }
+/// }
+/// ```
+#[macro_export]
+macro_rules! inputs {
+    ($(#[$meta:meta])* $vis:vis struct $name:ident { $($(#[$fmeta:meta])* $field:ident : $ty:ty),* $(,)? }) => {
+        $(#[$meta])*
+        $vis struct $name<'a> {
+            $($(#[$fmeta])* pub $field: $crate::Input<'a, $ty>,)*
+            #[doc(hidden)]
+            pub _life: ::core::marker::PhantomData<&'a ()>,
+        }
+        // SAFETY: PORTS and bind follow the field order.
+        unsafe impl<'a> $crate::InputSet<'a> for $name<'a> {
+            const PORTS: &'static [$crate::abi::PortDesc] =
+                &[$($crate::abi::PortDesc::of::<$ty>(stringify!($field))),*];
+            #[allow(unused_variables, unused_mut)]
+            unsafe fn bind(slots: &'a [$crate::abi::InputSlot]) -> Self {
+                let mut slots = slots.iter();
+                $name {
+                    // SAFETY: the host passes PORTS.len() slots of the declared types.
+                    $($field: unsafe { $crate::Input::bind(slots.next().expect("host passed too few inputs")) },)*
+                    _life: ::core::marker::PhantomData,
+                }
+            }
+        }
+    };
+}
+
+/// Declares a stage's output ports as a struct of [`Output`]s.
+///
+/// ```
+/// pliant_sdk::outputs! {
+///     /// What the calibration stage writes.
+///     pub struct CalibrationOutputs { wrench: pliant_sdk::Wrench }
+/// }
+/// ```
+#[macro_export]
+macro_rules! outputs {
+    ($(#[$meta:meta])* $vis:vis struct $name:ident { $($(#[$fmeta:meta])* $field:ident : $ty:ty),* $(,)? }) => {
+        $(#[$meta])*
+        $vis struct $name<'a> {
+            $($(#[$fmeta])* pub $field: $crate::Output<'a, $ty>,)*
+            #[doc(hidden)]
+            pub _life: ::core::marker::PhantomData<&'a ()>,
+        }
+        // SAFETY: PORTS and bind follow the field order.
+        unsafe impl<'a> $crate::OutputSet<'a> for $name<'a> {
+            const PORTS: &'static [$crate::abi::PortDesc] =
+                &[$($crate::abi::PortDesc::of::<$ty>(stringify!($field))),*];
+            #[allow(unused_variables, unused_mut)]
+            unsafe fn bind(slots: &'a mut [$crate::abi::OutputSlot]) -> Self {
+                let mut slots = slots.iter_mut();
+                $name {
+                    // SAFETY: the host passes PORTS.len() slots of the declared types.
+                    $($field: unsafe { $crate::Output::bind(slots.next().expect("host passed too few outputs")) },)*
+                    _life: ::core::marker::PhantomData,
+                }
+            }
+        }
+    };
+}
+
+/// Exports a [`Stage`] as a pliant plugin: `export_stage!(MyStage, "my_stage");`
+///
+/// Generates the static [`crate::abi::PluginHeader`] and the `pliant_stage_entry` symbol.
+/// The crate must be a `cdylib` built with `panic = "unwind"` (the default).
+#[macro_export]
+macro_rules! export_stage {
+    ($stage:ty, $name:expr) => {
+        const _: () = {
+            static DESC: $crate::abi::StageDesc = $crate::abi::StageDesc {
+                name: $crate::abi::StrRef::new($name),
+                version: $crate::abi::StrRef::new(env!("CARGO_PKG_VERSION")),
+                inputs:
+                    <<$stage as $crate::Stage>::Inputs<'static> as $crate::InputSet<'static>>::PORTS
+                        .as_ptr(),
+                n_inputs: <<$stage as $crate::Stage>::Inputs<'static> as $crate::InputSet<
+                    'static,
+                >>::PORTS
+                    .len(),
+                outputs: <<$stage as $crate::Stage>::Outputs<'static> as $crate::OutputSet<
+                    'static,
+                >>::PORTS
+                    .as_ptr(),
+                n_outputs: <<$stage as $crate::Stage>::Outputs<'static> as $crate::OutputSet<
+                    'static,
+                >>::PORTS
+                    .len(),
+            };
+            static HEADER: $crate::abi::PluginHeader = $crate::abi::PluginHeader {
+                magic: $crate::abi::MAGIC,
+                abi_version: $crate::abi::ABI_VERSION,
+                panic_unwind: cfg!(panic = "unwind") as u32,
+                sdk_version: $crate::abi::StrRef::new($crate::abi::SDK_VERSION),
+                target: $crate::abi::StrRef::new($crate::abi::TARGET),
+                desc: &DESC,
+                create: $crate::__glue::create::<$stage>,
+                step: $crate::__glue::step::<$stage>,
+                destroy: $crate::__glue::destroy::<$stage>,
+            };
+            /// The pliant plugin entry point.
+            #[unsafe(no_mangle)]
+            pub extern "C" fn pliant_stage_entry() -> *const $crate::abi::PluginHeader {
+                &HEADER
+            }
+        };
+    };
+}
+
+fn panic_message(payload: &(dyn std::any::Any + Send)) -> String {
+    if let Some(s) = payload.downcast_ref::<&str>() {
+        format!("panicked: {s}")
+    } else if let Some(s) = payload.downcast_ref::<String>() {
+        format!("panicked: {s}")
+    } else {
+        "panicked (no message)".to_string()
+    }
+}
+
+/// The generic `extern "C"` functions behind [`export_stage!`]. Every one catches panics.
+#[doc(hidden)]
+pub mod __glue {
+    use super::*;
+
+    /// # Safety
+    /// Called by the runtime only, with a valid config string, error buffer and out pointer.
+    pub unsafe extern "C" fn create<S: Stage>(
+        config: StrRef,
+        error: *mut ErrorBuf,
+        handle: *mut *mut c_void,
+    ) -> Status {
+        let result = catch_unwind(AssertUnwindSafe(|| {
+            // SAFETY: the host passes a live UTF-8 string.
+            let text = unsafe { config.to_string_lossy() };
+            S::create(&text)
+        }));
+        // SAFETY: host-owned buffers valid for the call.
+        unsafe {
+            match result {
+                Ok(Ok(stage)) => {
+                    *handle = Box::into_raw(Box::new(stage)).cast();
+                    STATUS_OK
+                }
+                Ok(Err(e)) => {
+                    let (line, col) = e.location.unwrap_or((0, 0));
+                    (*error).write(&e.message, line, col);
+                    STATUS_ERROR
+                }
+                Err(payload) => {
+                    (*error).write(&panic_message(&*payload), 0, 0);
+                    STATUS_PANIC
+                }
+            }
+        }
+    }
+
+    /// # Safety
+    /// Called by the runtime only, with a handle from `create` and slots matching the ports.
+    pub unsafe extern "C" fn step<S: Stage>(
+        handle: *mut c_void,
+        tick: *mut TickInfo,
+        inputs: *const InputSlot,
+        n_inputs: usize,
+        outputs: *mut OutputSlot,
+        n_outputs: usize,
+        error: *mut ErrorBuf,
+    ) -> Status {
+        let result = catch_unwind(AssertUnwindSafe(|| {
+            // SAFETY: the host passes the handle from create and slot arrays of the stated length.
+            unsafe {
+                let stage = &mut *handle.cast::<S>();
+                let inputs = core::slice::from_raw_parts(inputs, n_inputs);
+                let outputs = core::slice::from_raw_parts_mut(outputs, n_outputs);
+                stage.step(
+                    &mut *tick,
+                    S::Inputs::bind(inputs),
+                    S::Outputs::bind(outputs),
+                )
+            }
+        }));
+        // SAFETY: host-owned buffer valid for the call.
+        unsafe {
+            match result {
+                Ok(Ok(())) => STATUS_OK,
+                Ok(Err(e)) => {
+                    (*error).write(&e.message, 0, 0);
+                    STATUS_ERROR
+                }
+                Err(payload) => {
+                    (*error).write(&panic_message(&*payload), 0, 0);
+                    STATUS_PANIC
+                }
+            }
+        }
+    }
+
+    /// # Safety
+    /// Called by the runtime only, once, with a handle from `create`.
+    pub unsafe extern "C" fn destroy<S: Stage>(handle: *mut c_void) -> Status {
+        let result = catch_unwind(AssertUnwindSafe(|| {
+            // SAFETY: handle came from Box::into_raw in create.
+            drop(unsafe { Box::from_raw(handle.cast::<S>()) });
+        }));
+        if result.is_ok() {
+            STATUS_OK
+        } else {
+            STATUS_PANIC
+        }
+    }
+}

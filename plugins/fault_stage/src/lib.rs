@@ -1,0 +1,92 @@
+//! `fault_stage`: a stage that misbehaves on purpose, to test how the runtime copes.
+//! Otherwise it relays its [`Probe`] input like `probe_relay`.
+
+use pliant_sdk::{Probe, Stage, StageError, TickInfo, inputs, outputs, parse_config};
+
+/// What goes wrong.
+#[derive(serde::Deserialize, Default, Clone, Copy, Debug)]
+pub enum Fault {
+    /// Nothing: a plain relay.
+    #[default]
+    None,
+    /// `create` panics.
+    PanicInCreate,
+    /// `step` panics at this tick and (if the runtime called it again) every later one.
+    PanicAtTick(u64),
+    /// `step` returns an error at this tick only.
+    ErrorAtTick(u64),
+    /// `step` returns an error on every tick from this one on.
+    ErrorFromTick(u64),
+    /// `step` writes garbage into its output and then fails at this tick.
+    ScribbleThenError(u64),
+}
+
+/// Configuration of `fault_stage`.
+#[derive(serde::Deserialize, Default)]
+#[serde(default, deny_unknown_fields)]
+pub struct FaultConfig {
+    /// The fault to inject.
+    pub fault: Fault,
+}
+
+inputs! {
+    /// The signal to pass on.
+    pub struct FaultInputs { input: Probe }
+}
+outputs! {
+    /// The signal, while no fault fires.
+    pub struct FaultOutputs { output: Probe }
+}
+
+/// The stage.
+pub struct FaultStage {
+    fault: Fault,
+}
+
+impl Stage for FaultStage {
+    type Inputs<'a> = FaultInputs<'a>;
+    type Outputs<'a> = FaultOutputs<'a>;
+
+    fn create(config: &str) -> Result<Self, StageError> {
+        let config: FaultConfig = parse_config(config)?;
+        if let Fault::PanicInCreate = config.fault {
+            panic!("fault_stage was told to panic in create");
+        }
+        Ok(FaultStage {
+            fault: config.fault,
+        })
+    }
+
+    fn step(
+        &mut self,
+        tick: &mut TickInfo,
+        inputs: FaultInputs<'_>,
+        mut outputs: FaultOutputs<'_>,
+    ) -> Result<(), StageError> {
+        match self.fault {
+            Fault::PanicAtTick(n) if tick.seq >= n => {
+                panic!("fault_stage was told to panic at tick {n}")
+            }
+            Fault::ErrorAtTick(n) if tick.seq == n => {
+                return Err(format!("told to fail at tick {n}").into());
+            }
+            Fault::ErrorFromTick(n) if tick.seq >= n => {
+                return Err(format!("told to fail from tick {n} on").into());
+            }
+            Fault::ScribbleThenError(n) if tick.seq == n => {
+                outputs.output.put(Probe {
+                    value: [f64::NAN; 6],
+                    ..Default::default()
+                });
+                return Err("scribbled over its output, then failed".into());
+            }
+            _ => {}
+        }
+        if let Some(input) = inputs.input.fresh() {
+            outputs.output.put(*input);
+        }
+        Ok(())
+    }
+}
+
+pliant_sdk::export_stage!(FaultStage, "fault_stage");
