@@ -250,7 +250,7 @@ impl Plan {
                             .help(format!(
                                 "wire an output that gives {}{}",
                                 inp.type_label(),
-                                producers_of(inp.type_id, cfg, &plugins)
+                                producers_of(inp.type_id, &s.name, cfg, &plugins)
                             )),
                         );
                         ok = false;
@@ -276,7 +276,7 @@ impl Plan {
                         .or_else(|| file.stage_start(i));
                     diags.push(Diagnostic::new(format!("input `{}.{}` ({}) is not wired", s.name, inp.name, inp.type_label()))
                         .at_opt(loc)
-                        .help(format!("add `\"{}\": \"stage.port\"` to the stage's `inputs` (or `feedback`, to read the previous tick){}", inp.name, producers_of(inp.type_id, cfg, &plugins))));
+                        .help(format!("add `\"{}\": \"stage.port\"` to the stage's `inputs` (or `feedback`, to read the previous tick){}", inp.name, producers_of(inp.type_id, &s.name, cfg, &plugins))));
                     ok = false;
                 }
             }
@@ -417,11 +417,12 @@ fn port_list(lead: &str, ports: &[plugin::PortInfo]) -> String {
 
 fn producers_of(
     type_id: u64,
+    consumer: &str,
     cfg: &crate::config::PipelineConfig,
     plugins: &[Option<Arc<Plugin>>],
 ) -> String {
     let mut v = Vec::new();
-    for (s, p) in cfg.stages.iter().zip(plugins) {
+    for (s, p) in cfg.stages.iter().zip(plugins).filter(|(s, _)| s.name != consumer) {
         if let Some(p) = p {
             for o in p.outputs.iter().filter(|o| o.type_id == type_id) {
                 v.push(format!("\"{}.{}\"", s.name, o.name));

@@ -299,13 +299,35 @@ macro_rules! export_stage {
     };
 }
 
+std::thread_local! {
+    /// Where the last panic on this thread happened, recorded by the plugin's panic hook.
+    static PANIC_LOCATION: core::cell::RefCell<Option<String>> = const { core::cell::RefCell::new(None) };
+}
+
+/// Replaces this plugin's panic hook (each cdylib has its own std, so the host's hook is not
+/// touched) with one that records the location instead of printing: the runtime reports the
+/// panic once, with the stage's name.
+fn install_panic_hook() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        std::panic::set_hook(Box::new(|info| {
+            let loc = info.location().map(|l| format!("{}:{}:{}", l.file(), l.line(), l.column()));
+            PANIC_LOCATION.with(|p| *p.borrow_mut() = loc);
+        }));
+    });
+}
+
 fn panic_message(payload: &(dyn std::any::Any + Send)) -> String {
-    if let Some(s) = payload.downcast_ref::<&str>() {
-        format!("panicked: {s}")
+    let text = if let Some(s) = payload.downcast_ref::<&str>() {
+        (*s).to_string()
     } else if let Some(s) = payload.downcast_ref::<String>() {
-        format!("panicked: {s}")
+        s.clone()
     } else {
-        "panicked (no message)".to_string()
+        "(no message)".to_string()
+    };
+    match PANIC_LOCATION.with(|p| p.borrow_mut().take()) {
+        Some(loc) => format!("panicked at {loc}: {text}"),
+        None => format!("panicked: {text}"),
     }
 }
 
@@ -321,6 +343,7 @@ pub mod __glue {
         error: *mut ErrorBuf,
         handle: *mut *mut c_void,
     ) -> Status {
+        install_panic_hook();
         let result = catch_unwind(AssertUnwindSafe(|| {
             // SAFETY: the host passes a live UTF-8 string.
             let text = unsafe { config.to_string_lossy() };

@@ -1,0 +1,171 @@
+//! The runtime with real plugins: misbehaving stages, staleness, feedback, determinism.
+
+use std::cell::RefCell;
+use std::rc::Rc;
+
+use pliant_runtime::frame::FrameLayout;
+use pliant_runtime::scheduler::{self, RunOptions, Summary, TickObserver};
+use pliant_sdk::Probe;
+use pliant_tests::IpcPrefix;
+
+/// Records, per tick, the header seq and values of every port.
+#[derive(Default)]
+struct Recorder {
+    /// ticks[k][port] = (seq of the writer, value[0])
+    ticks: Vec<Vec<(u64, f64)>>,
+    names: Vec<String>,
+    raw: Vec<Vec<u8>>,
+}
+
+struct Shared(Rc<RefCell<Recorder>>);
+
+impl TickObserver for Shared {
+    fn observe(&mut self, layout: &FrameLayout, frame: &[u8]) {
+        let mut r = self.0.borrow_mut();
+        if r.names.is_empty() {
+            r.names = layout.slots.iter().map(|s| s.qualified()).collect();
+        }
+        let row = layout
+            .slots
+            .iter()
+            .map(|s| {
+                let p: Probe = unsafe { core::ptr::read_unaligned(frame[s.offset..].as_ptr() as *const Probe) };
+                (p.header.seq, p.value[0])
+            })
+            .collect();
+        r.ticks.push(row);
+        r.raw.push(frame.to_vec());
+    }
+}
+
+impl Recorder {
+    fn port(&self, name: &str) -> usize {
+        self.names.iter().position(|n| n == name).unwrap_or_else(|| panic!("no port {name} in {:?}", self.names))
+    }
+    /// (seq, value) of `port` after tick `t` (1-based).
+    fn at(&self, t: usize, port: &str) -> (u64, f64) {
+        self.ticks[t - 1][self.port(port)]
+    }
+}
+
+fn run_text(text: &str, ticks: u64) -> (Summary, Rc<RefCell<Recorder>>) {
+    let prefix = IpcPrefix::new();
+    let dir = std::env::temp_dir().join(format!("pliant-rt-{}", prefix.0));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("pipeline.ron");
+    std::fs::write(&path, text).unwrap();
+    let (plan, stages) = pliant_runtime::check(path.to_str().unwrap()).unwrap_or_else(|d| panic!("{d}"));
+    let rec = Rc::new(RefCell::new(Recorder::default()));
+    let mut options = RunOptions::new();
+    options.prefix = prefix.0.clone();
+    options.handle_signals = false;
+    options.report_events = false;
+    options.max_ticks = Some(ticks);
+    options.observers.push(Box::new(Shared(rec.clone())));
+    let summary = scheduler::run(&plan, stages, options).unwrap();
+    std::fs::remove_dir_all(&dir).ok();
+    drop(prefix);
+    (summary, rec)
+}
+
+fn pipeline(name: &str, fault: &str) -> String {
+    format!(
+        r#"Pipeline(
+    name: "{name}",
+    clock: Simulated,
+    stages: [
+        Stage(name: "source", plugin: "probe_source", config: (amplitude: 1.0, frequency_hz: 3.0)),
+        Stage(name: "flaky", plugin: "fault_stage", config: (fault: {fault}), inputs: {{"input": "source.sample"}}),
+        Stage(name: "after", plugin: "probe_relay", inputs: {{"input": "flaky.output"}}),
+        Stage(name: "healthy", plugin: "probe_relay", config: (gain: 2.0), inputs: {{"input": "source.sample"}}),
+    ],
+)"#
+    )
+}
+
+#[test]
+fn a_panic_in_step_is_reported_by_name_and_the_rest_keeps_running() {
+    let (summary, rec) = run_text(&pipeline("panic_step", "PanicAtTick(10)"), 50);
+    let rec = rec.borrow();
+    assert_eq!(summary.ticks, 50);
+    let flaky = summary.stages.iter().find(|s| s.name == "flaky").unwrap();
+    assert_eq!(flaky.panicked_at, Some(10));
+    assert!(summary.events.iter().any(|e| e.contains("stage `flaky` (plugin fault_stage) panicked at") && e.contains("told to panic at tick 10")), "{:?}", summary.events);
+    // Its output froze at tick 9 and is stale from then on; so is what depends on it.
+    assert_eq!(rec.at(9, "flaky.output").0, 9);
+    assert_eq!(rec.at(50, "flaky.output").0, 9);
+    assert_eq!(rec.at(50, "after.output").0, 9);
+    // Independent stages keep running.
+    assert_eq!(rec.at(50, "healthy.output").0, 50);
+    assert_eq!(summary.stages.iter().find(|s| s.name == "healthy").unwrap().steps, 50);
+}
+
+#[test]
+fn an_error_in_step_makes_that_ticks_outputs_stale() {
+    let (summary, rec) = run_text(&pipeline("error_step", "ErrorAtTick(5)"), 8);
+    let rec = rec.borrow();
+    assert_eq!(rec.at(4, "flaky.output").0, 4);
+    assert_eq!(rec.at(5, "flaky.output").0, 4, "a failed stage's output must stay at the last good tick");
+    assert_eq!(rec.at(5, "after.output").0, 4, "a stale input gives a stale output downstream");
+    assert_eq!(rec.at(6, "flaky.output").0, 6, "the stage recovers on the next tick");
+    let flaky = summary.stages.iter().find(|s| s.name == "flaky").unwrap();
+    assert_eq!((flaky.errors, flaky.panicked_at), (1, None));
+    assert!(summary.events[0].starts_with("tick 5: stage `flaky` (plugin fault_stage) failed: told to fail at tick 5"), "{:?}", summary.events);
+}
+
+#[test]
+fn a_failing_stage_cannot_leave_garbage_in_its_outputs() {
+    let (_, rec) = run_text(&pipeline("scribble", "ScribbleThenError(5)"), 6);
+    let rec = rec.borrow();
+    let (seq, value) = rec.at(5, "flaky.output");
+    assert_eq!(seq, 4);
+    assert!(value.is_finite(), "the NaN the stage wrote before failing must be withdrawn");
+    assert_eq!(value, rec.at(4, "flaky.output").1);
+}
+
+#[test]
+fn a_feedback_edge_reads_the_previous_tick() {
+    let text = r#"Pipeline(
+    name: "feedback",
+    clock: Simulated,
+    stages: [
+        Stage(name: "late", plugin: "probe_relay", feedback: {"input": "source.sample"}),
+        Stage(name: "source", plugin: "probe_source", config: (frequency_hz: 7.0)),
+    ],
+)"#;
+    let (_, rec) = run_text(text, 20);
+    let rec = rec.borrow();
+    assert_eq!(rec.at(1, "late.output").0, 0, "nothing to read on the first tick");
+    for t in 2..=20 {
+        assert_eq!(rec.at(t, "late.output").1, rec.at(t - 1, "source.sample").1);
+        assert_eq!(rec.at(t, "late.output").0, t as u64);
+    }
+}
+
+#[test]
+fn the_simulated_clock_is_bit_for_bit_deterministic() {
+    let (_, a) = run_text(&pipeline("det_a", "ErrorAtTick(7)"), 200);
+    let (_, b) = run_text(&pipeline("det_a", "ErrorAtTick(7)"), 200);
+    assert_eq!(a.borrow().raw, b.borrow().raw);
+    // Simulated time: tick k is valid at k / rate.
+    let frame = &a.borrow().raw[99];
+    assert_eq!(pliant_runtime::frame::message_seq(frame, 16), 100);
+    assert_eq!(pliant_runtime::frame::message_seq(frame, 24), 100 * 1_000_000);
+}
+
+#[test]
+fn stages_run_in_wiring_order_whatever_the_file_order() {
+    let text = r#"Pipeline(
+    name: "order",
+    clock: Simulated,
+    stages: [
+        Stage(name: "c", plugin: "probe_relay", inputs: {"input": "b.output"}),
+        Stage(name: "b", plugin: "probe_relay", inputs: {"input": "a.sample"}),
+        Stage(name: "a", plugin: "probe_source"),
+    ],
+)"#;
+    let (summary, rec) = run_text(text, 3);
+    let order: Vec<&str> = summary.stages.iter().map(|s| s.name.as_str()).collect();
+    assert_eq!(order, ["a", "b", "c"]);
+    assert_eq!(rec.borrow().at(1, "c.output").0, 1, "the whole chain is fresh within one tick");
+}
