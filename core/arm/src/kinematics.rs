@@ -1,0 +1,331 @@
+//! Kinematics of the thesis arm (chapter 3), with the printed formulas repaired.
+//!
+//! Base frame: origin at the shoulder, the arm hangs along −Z at zero angles, +Y points to
+//! the robot's left. FK (3.28): `T = Ry(θ1)·Rx(θ2)·Rz(θ3)·Tz(−L1)·Ry(θ4)·Tz(−L2)`.
+//! IK: the "redundancy circle" method (3.10–3.32): the elbow lies on a circle around the
+//! shoulder–wrist line; posture coefficients A, B pick the point; then the joint angles follow
+//! from the elbow and the forearm. Repairs (see thesis-notes.md): the elbow is `p_m + k·γ`; the
+//! circle's in-plane direction is `C·(ẑ × p)` (no division by p_x, with a fallback for vertical
+//! p); quadrant-correct `atan2` everywhere; all four (θ2, θ4) branches are formed and the one
+//! within the joint limits nearest the current joints is returned, so no joint jumps.
+
+use nalgebra::{Matrix3, Rotation3, Vector3};
+use serde::{Deserialize, Serialize};
+
+/// Joint ranges [rad] (Table 2.1; sign convention configurable).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct JointLimits {
+    /// Lower limits [rad] of θ1…θ4.
+    pub min: [f64; 4],
+    /// Upper limits [rad] of θ1…θ4.
+    pub max: [f64; 4],
+    /// Continuous output speed limits [rad/s] of θ1…θ4 (Table 2.1: 14.4, 14.4, 57.6, 16 rpm).
+    pub max_speed: [f64; 4],
+}
+
+const RPM: f64 = core::f64::consts::TAU / 60.0;
+
+impl Default for JointLimits {
+    fn default() -> Self {
+        let d = f64::to_radians;
+        JointLimits {
+            min: [d(-180.0), d(-30.0), d(-180.0), d(-105.0)],
+            max: [d(180.0), d(115.0), d(180.0), d(105.0)],
+            max_speed: [14.4 * RPM, 14.4 * RPM, 57.6 * RPM, 16.0 * RPM],
+        }
+    }
+}
+
+impl JointLimits {
+    /// The first joint outside its range, as a message naming it.
+    pub fn violation(&self, q: &[f64; 4]) -> Option<String> {
+        (0..4).find(|&i| q[i] < self.min[i] - 1e-9 || q[i] > self.max[i] + 1e-9).map(|i| {
+            format!(
+                "θ{} = {:.1}° is outside its range {:.0}…{:.0}°",
+                i + 1,
+                q[i].to_degrees(),
+                self.min[i].to_degrees(),
+                self.max[i].to_degrees()
+            )
+        })
+    }
+}
+
+/// Link lengths and posture of the arm.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ArmGeometry {
+    /// Upper arm L1 [m]. The thesis prints only L1 + L2 = 0.522 m (the start pose); the
+    /// default split 0.270 / 0.252 m is ours.
+    pub upper_arm: f64,
+    /// Forearm L2 [m].
+    pub forearm: f64,
+    /// Posture coefficient A (along α, the horizontal direction ⟂ p). Default 0.3.
+    pub posture_a: f64,
+    /// Posture coefficient B (along β = α × p̂). Default −1.0: the elbow hangs below the
+    /// shoulder–wrist line, the thesis's "natural posture".
+    pub posture_b: f64,
+    /// C of the thesis: −1 for the right arm, +1 for the left.
+    pub side: f64,
+}
+
+impl Default for ArmGeometry {
+    fn default() -> Self {
+        ArmGeometry { upper_arm: 0.270, forearm: 0.252, posture_a: 0.3, posture_b: -1.0, side: -1.0 }
+    }
+}
+
+/// Why a wrist position has no joint solution.
+#[derive(Debug, Clone, PartialEq)]
+pub enum IkError {
+    /// Farther than the arm reaches (or closer than it can fold).
+    OutOfReach {
+        /// Distance of the target from the shoulder [m].
+        distance: f64,
+        /// Smallest reachable distance [m].
+        min: f64,
+        /// Largest reachable distance [m].
+        max: f64,
+    },
+    /// Not a finite position.
+    NotFinite,
+    /// Every branch puts some joint outside its range.
+    JointLimit(String),
+}
+
+impl core::fmt::Display for IkError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            IkError::OutOfReach { distance, min, max } => write!(
+                f,
+                "unreachable: the target is {:.1} mm from the shoulder, the arm reaches {:.1}…{:.1} mm",
+                distance * 1e3,
+                min * 1e3,
+                max * 1e3
+            ),
+            IkError::NotFinite => write!(f, "the target is not a finite position"),
+            IkError::JointLimit(m) => write!(f, "outside the joint limits: {m}"),
+        }
+    }
+}
+
+fn rx(a: f64) -> Matrix3<f64> {
+    *Rotation3::from_axis_angle(&Vector3::x_axis(), a).matrix()
+}
+fn ry(a: f64) -> Matrix3<f64> {
+    *Rotation3::from_axis_angle(&Vector3::y_axis(), a).matrix()
+}
+fn rz(a: f64) -> Matrix3<f64> {
+    *Rotation3::from_axis_angle(&Vector3::z_axis(), a).matrix()
+}
+
+impl ArmGeometry {
+    /// L1 + L2 [m].
+    pub fn reach(&self) -> f64 {
+        self.upper_arm + self.forearm
+    }
+
+    /// Wrist position [m] for joint angles [rad] (eq. 3.28).
+    pub fn fk(&self, q: &[f64; 4]) -> Vector3<f64> {
+        let upper = ry(q[0]) * rx(q[1]) * rz(q[2]);
+        upper * (Vector3::new(0.0, 0.0, -self.upper_arm) + ry(q[3]) * Vector3::new(0.0, 0.0, -self.forearm))
+    }
+
+    /// Elbow position [m] (eq. 3.23).
+    pub fn elbow(&self, q: &[f64; 4]) -> Vector3<f64> {
+        (ry(q[0]) * rx(q[1])) * Vector3::new(0.0, 0.0, -self.upper_arm)
+    }
+
+    /// Orientation of the forearm (wrist) frame in the base frame: `Ry(θ1)Rx(θ2)Rz(θ3)Ry(θ4)`.
+    pub fn wrist_orientation(&self, q: &[f64; 4]) -> Matrix3<f64> {
+        ry(q[0]) * rx(q[1]) * rz(q[2]) * ry(q[3])
+    }
+
+    /// Joint angles that put the wrist at `p`, within `limits`, nearest to `current`.
+    pub fn ik(&self, p: &Vector3<f64>, current: &[f64; 4], limits: &JointLimits) -> Result<[f64; 4], IkError> {
+        let candidates = self.ik_candidates(p, current)?;
+        let dist = |q: &[f64; 4]| -> f64 { (0..4).map(|i| (q[i] - current[i]).powi(2)).sum() };
+        let mut best: Option<[f64; 4]> = None;
+        let mut first_violation = None;
+        for q in candidates {
+            match limits.violation(&q) {
+                None => {
+                    if best.is_none_or(|b| dist(&q) < dist(&b)) {
+                        best = Some(q);
+                    }
+                }
+                Some(v) => {
+                    first_violation.get_or_insert(v);
+                }
+            }
+        }
+        best.ok_or_else(|| IkError::JointLimit(first_violation.unwrap_or_default()))
+    }
+
+    /// Every exact solution branch for `p` (up to four), angles wrapped to (−π, π].
+    /// `current` fills in θ3 where it is undetermined (arm stretched straight).
+    pub fn ik_candidates(&self, p: &Vector3<f64>, current: &[f64; 4]) -> Result<Vec<[f64; 4]>, IkError> {
+        let (l1, l2) = (self.upper_arm, self.forearm);
+        if !p.iter().all(|v| v.is_finite()) {
+            return Err(IkError::NotFinite);
+        }
+        let d = p.norm();
+        let (min, max) = ((l1 - l2).abs(), l1 + l2);
+        if d > max + 1e-12 || d < min - 1e-12 || d < 1e-9 {
+            return Err(IkError::OutOfReach { distance: d, min, max });
+        }
+        // Steps 2–3: circle of possible elbows, centre p_m = t·p, radius R.
+        let t = (l1 * l1 - l2 * l2 + d * d) / (2.0 * d * d);
+        let radius = (l1 * l1 - (t * d).powi(2)).max(0.0).sqrt();
+        let pm = p * t;
+        // Step 4 (repaired): α = C·(ẑ × p) normalised; β = α × p̂.
+        let zxp = Vector3::new(-p.y, p.x, 0.0);
+        let alpha = if zxp.norm() > 1e-9 * d { zxp.normalize() * self.side } else { Vector3::new(0.0, self.side, 0.0) };
+        let beta = alpha.cross(&(p / d));
+        // Step 5: γ = A·α + B·β; elbow = p_m + k·γ with k = R/|γ| (the printed k·γ misses p_m).
+        let gamma = alpha * self.posture_a + beta * self.posture_b;
+        let gamma = if gamma.norm() > 1e-12 { gamma.normalize() } else { beta };
+        let e = pm + gamma * radius;
+
+        let mut out = Vec::with_capacity(4);
+        // Step 6: θ1, θ2 from the elbow, both signs of cos θ2.
+        let h = (e.x * e.x + e.z * e.z).sqrt();
+        for c2_sign in [1.0, -1.0] {
+            let th2 = (e.y).atan2(c2_sign * h);
+            let th1 = if h > 1e-12 { (-c2_sign * e.x).atan2(-c2_sign * e.z) } else { current[0] };
+            // Forearm in the upper-arm frame: w = (Ry(θ1)Rx(θ2))ᵀ (p − e) = Rz(θ3)·(−L2 s4, 0, −L2 c4).
+            let w = (ry(th1) * rx(th2)).transpose() * (p - e);
+            let c4 = (-w.z / l2).clamp(-1.0, 1.0);
+            let s4_abs = (w.x * w.x + w.y * w.y).sqrt() / l2;
+            for s4_sign in [1.0, -1.0] {
+                let th4 = (s4_sign * s4_abs).atan2(c4);
+                let th3 = if s4_abs > 1e-12 { (-s4_sign * w.y).atan2(-s4_sign * w.x) } else { current[2] };
+                out.push([wrap(th1), wrap(th2), wrap(th3), wrap(th4)]);
+            }
+        }
+        Ok(out)
+    }
+}
+
+/// Wraps an angle to (−π, π].
+pub fn wrap(a: f64) -> f64 {
+    let t = core::f64::consts::TAU;
+    let mut r = a.rem_euclid(t);
+    if r > core::f64::consts::PI {
+        r -= t;
+    }
+    r
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A small deterministic generator, so the property tests need no extra crate.
+    struct Lcg(u64);
+    impl Lcg {
+        fn next(&mut self) -> f64 {
+            self.0 = self.0.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (self.0 >> 11) as f64 / (1u64 << 53) as f64
+        }
+    }
+
+    #[test]
+    fn fk_of_zero_hangs_straight_down_and_matches_the_printed_elbow() {
+        let g = ArmGeometry::default();
+        let p = g.fk(&[0.0; 4]);
+        assert!((p - Vector3::new(0.0, 0.0, -0.522)).norm() < 1e-12);
+        let q = [0.3, 0.4, -0.2, 0.9];
+        let e = g.elbow(&q);
+        let printed = Vector3::new(-g.upper_arm * q[0].sin() * q[1].cos(), g.upper_arm * q[1].sin(), -g.upper_arm * q[0].cos() * q[1].cos());
+        assert!((e - printed).norm() < 1e-12);
+    }
+
+    #[test]
+    fn fk_of_ik_is_the_identity_over_the_reachable_workspace() {
+        let g = ArmGeometry::default();
+        let lim = JointLimits::default();
+        let mut rng = Lcg(7);
+        let mut solved = 0;
+        for _ in 0..20_000 {
+            let q = [0.0; 4].map(|_| 0.0);
+            let _ = q;
+            let dir = Vector3::new(rng.next() * 2.0 - 1.0, rng.next() * 2.0 - 1.0, rng.next() * 2.0 - 1.0);
+            if dir.norm() < 1e-3 {
+                continue;
+            }
+            let d = g.forearm.max(g.upper_arm) - g.forearm.min(g.upper_arm) + 1e-6 + rng.next() * (g.reach() - 2e-6 - (g.upper_arm - g.forearm).abs());
+            let p = dir.normalize() * d;
+            let cands = g.ik_candidates(&p, &[0.0; 4]).unwrap();
+            for c in &cands {
+                assert!((g.fk(c) - p).norm() < 1e-9, "branch {c:?} misses {p:?} by {}", (g.fk(c) - p).norm());
+            }
+            if g.ik(&p, &[0.0; 4], &lim).is_ok() {
+                solved += 1;
+            }
+        }
+        assert!(solved > 5_000, "most of the workspace is within the joint limits ({solved})");
+    }
+
+    #[test]
+    fn the_elbow_lies_on_the_upper_arm_sphere() {
+        // The printed formula (elbow = k·γ) fails this; the repaired p_m + k·γ holds it.
+        let g = ArmGeometry::default();
+        for p in [Vector3::new(0.3, -0.1, -0.1), Vector3::new(0.0, 0.0, -0.5), Vector3::new(-0.2, 0.2, -0.3)] {
+            let q = g.ik(&p, &[0.0; 4], &JointLimits::default()).unwrap();
+            assert!((g.elbow(&q).norm() - g.upper_arm).abs() < 1e-12);
+            assert!((g.fk(&q) - p).norm() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn targets_with_zero_x_and_the_start_pose_are_not_singular() {
+        let g = ArmGeometry::default();
+        let lim = JointLimits::default();
+        for p in [Vector3::new(0.0, 0.0, -0.522), Vector3::new(0.0, -0.2, -0.3), Vector3::new(0.0, 0.0, -0.4)] {
+            let q = g.ik(&p, &[0.0; 4], &lim).unwrap();
+            assert!(q.iter().all(|v| v.is_finite()));
+            assert!((g.fk(&q) - p).norm() < 1e-9, "{p:?}");
+        }
+    }
+
+    #[test]
+    fn the_safety_test_target_is_rejected_as_unreachable() {
+        let g = ArmGeometry::default();
+        let err = g.ik(&Vector3::new(0.45, -0.1, -0.3), &[0.0; 4], &JointLimits::default()).unwrap_err();
+        assert!(matches!(err, IkError::OutOfReach { .. }));
+        assert_eq!(err.to_string(), "unreachable: the target is 550.0 mm from the shoulder, the arm reaches 18.0…522.0 mm");
+        assert_eq!(g.ik(&Vector3::new(f64::NAN, 0.0, 0.0), &[0.0; 4], &JointLimits::default()), Err(IkError::NotFinite));
+    }
+
+    #[test]
+    fn a_path_through_the_workspace_moves_every_joint_smoothly() {
+        // Nearest-branch selection: along a straight line, no joint jumps (e.g. θ3 at ±180°).
+        let g = ArmGeometry::default();
+        let lim = JointLimits::default();
+        let (a, b) = (Vector3::new(0.3, 0.1, -0.35), Vector3::new(0.3, -0.2, -0.35));
+        let mut q = g.ik(&a, &[0.0; 4], &lim).unwrap();
+        for k in 1..=1000 {
+            let p = a + (b - a) * (k as f64 / 1000.0);
+            let next = g.ik(&p, &q, &lim).unwrap();
+            for i in 0..4 {
+                assert!((next[i] - q[i]).abs() < 0.01, "joint {} jumps at step {k}: {} → {}", i + 1, q[i], next[i]);
+            }
+            q = next;
+        }
+    }
+
+    #[test]
+    fn rotations_preserve_norms() {
+        let g = ArmGeometry::default();
+        let mut rng = Lcg(3);
+        for _ in 0..1000 {
+            let q = [rng.next() * 6.0 - 3.0, rng.next() * 2.0 - 0.5, rng.next() * 6.0 - 3.0, rng.next() * 3.0 - 1.5];
+            let r = g.wrist_orientation(&q);
+            let v = Vector3::new(rng.next() - 0.5, rng.next() - 0.5, rng.next() - 0.5);
+            assert!(((r * v).norm() - v.norm()).abs() < 1e-12);
+            assert!((r.determinant() - 1.0).abs() < 1e-12);
+        }
+    }
+}
