@@ -45,7 +45,16 @@ fn echo_prints_a_port_of_a_pipeline_running_in_another_process() {
         .spawn()
         .unwrap();
     let echo = Command::new(pliant_bin())
-        .args(["echo", "relay.output", "-n", "3", "--every-ms", "0", "--type", "Probe"])
+        .args([
+            "echo",
+            "relay.output",
+            "-n",
+            "3",
+            "--every-ms",
+            "0",
+            "--type",
+            "Probe",
+        ])
         .env("PLIANT_IPC_PREFIX", &prefix.0)
         .output()
         .unwrap();
@@ -63,24 +72,49 @@ fn echo_prints_a_port_of_a_pipeline_running_in_another_process() {
     terminate(&run);
     let out = run.wait_with_output().unwrap();
     let stdout = String::from_utf8_lossy(&echo.stdout);
-    assert!(echo.status.success(), "echo failed: {}", String::from_utf8_lossy(&echo.stderr));
+    assert!(
+        echo.status.success(),
+        "echo failed: {}",
+        String::from_utf8_lossy(&echo.stderr)
+    );
     let lines: Vec<&str> = stdout.lines().collect();
     assert_eq!(lines.len(), 3, "{stdout}");
     for l in &lines {
-        assert!(l.starts_with("tick ") && l.contains("[fresh] Probe {"), "{l}");
+        assert!(
+            l.starts_with("tick ") && l.contains("[fresh] Probe {"),
+            "{l}"
+        );
     }
     assert!(!wrong.status.success());
-    assert!(String::from_utf8_lossy(&wrong.stderr).contains("type mismatch: `relay.output` carries Probe, not Wrench"));
+    assert!(
+        String::from_utf8_lossy(&wrong.stderr)
+            .contains("type mismatch: `relay.output` carries Probe, not Wrench")
+    );
     assert!(String::from_utf8_lossy(&missing.stderr).contains("no running pipeline has a port `relay.nothing`; the ports are: source.sample, relay.output"), "{}", String::from_utf8_lossy(&missing.stderr));
     // SIGTERM stops the run cleanly, with a summary.
-    assert!(out.status.success(), "run exited with {:?}: {}", out.status, String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "run exited with {:?}: {}",
+        out.status,
+        String::from_utf8_lossy(&out.stderr)
+    );
     let summary = String::from_utf8_lossy(&out.stdout);
-    assert!(summary.contains("stopped: stop requested (signal)"), "{summary}");
-    assert!(summary.contains("relay") && summary.contains("p99 µs"), "{summary}");
+    assert!(
+        summary.contains("stopped: stop requested (signal)"),
+        "{summary}"
+    );
+    assert!(
+        summary.contains("relay") && summary.contains("p99 µs"),
+        "{summary}"
+    );
     std::fs::remove_dir_all(path.parent().unwrap()).ok();
     let p = prefix.0.clone();
     drop(prefix);
-    assert!(shm_files(&p).is_empty(), "left in /dev/shm: {:?}", shm_files(&p));
+    assert!(
+        shm_files(&p).is_empty(),
+        "left in /dev/shm: {:?}",
+        shm_files(&p)
+    );
 }
 
 #[test]
@@ -102,7 +136,12 @@ fn sigint_stops_a_run_cleanly() {
     // SAFETY: signal to our child.
     unsafe { libc_kill(run.id() as i32, 2) };
     let out = run.wait_with_output().unwrap();
-    assert!(out.status.success(), "{:?} {}", out.status, String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{:?} {}",
+        out.status,
+        String::from_utf8_lossy(&out.stderr)
+    );
     assert!(String::from_utf8_lossy(&out.stdout).contains("stopped: stop requested (signal)"));
     std::fs::remove_dir_all(path.parent().unwrap()).ok();
 }
@@ -110,26 +149,54 @@ fn sigint_stops_a_run_cleanly() {
 #[test]
 fn check_and_graph_and_plugins_work_on_the_default_pipeline() {
     let root = workspace_root();
-    let graph = Command::new(pliant_bin()).args(["graph", "pipeline.ron", "--format", "mermaid"]).current_dir(&root).output().unwrap();
+    let graph = Command::new(pliant_bin())
+        .args(["graph", "pipeline.ron", "--format", "mermaid"])
+        .current_dir(&root)
+        .output()
+        .unwrap();
     assert!(graph.status.success());
     assert!(String::from_utf8_lossy(&graph.stdout).starts_with("flowchart LR"));
-    let dot = Command::new(pliant_bin()).args(["graph", "pipeline.ron"]).current_dir(&root).output().unwrap();
+    let dot = Command::new(pliant_bin())
+        .args(["graph", "pipeline.ron"])
+        .current_dir(&root)
+        .output()
+        .unwrap();
     assert!(String::from_utf8_lossy(&dot.stdout).contains("digraph"));
     let plugins = Command::new(pliant_bin()).arg("plugins").output().unwrap();
     let text = String::from_utf8_lossy(&plugins.stdout);
-    assert!(text.contains("probe_relay") && text.contains("in   input            Probe"), "{text}");
-    assert!(text.contains("wrong_abi") && text.contains("not loadable: built for pliant stage ABI version 999"), "{text}");
-    let missing = Command::new(pliant_bin()).args(["check", "no/such/file.ron"]).output().unwrap();
+    assert!(
+        text.contains("probe_relay") && text.contains("in   input            Probe"),
+        "{text}"
+    );
+    assert!(
+        text.contains("wrong_abi")
+            && text.contains("not loadable: built for pliant stage ABI version 999"),
+        "{text}"
+    );
+    let missing = Command::new(pliant_bin())
+        .args(["check", "no/such/file.ron"])
+        .output()
+        .unwrap();
     assert_eq!(missing.status.code(), Some(1));
-    assert!(String::from_utf8_lossy(&missing.stderr).contains("cannot read pipeline file `no/such/file.ron`"));
+    assert!(
+        String::from_utf8_lossy(&missing.stderr)
+            .contains("cannot read pipeline file `no/such/file.ron`")
+    );
 }
 
 #[test]
 fn new_stage_creates_a_plugin_crate_that_builds_and_loads() {
     let dir = std::env::temp_dir().join(format!("pliant-new-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
-    let out = Command::new(pliant_bin()).args(["new", "stage", "my_gain", "--dir", dir.to_str().unwrap()]).output().unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = Command::new(pliant_bin())
+        .args(["new", "stage", "my_gain", "--dir", dir.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let krate = dir.join("my_gain");
     assert!(krate.join("src/lib.rs").exists() && krate.join("Cargo.toml").exists());
     // Build it on its own (outside the workspace, with its own target dir), then load it.
@@ -140,14 +207,24 @@ fn new_stage_creates_a_plugin_crate_that_builds_and_loads() {
         .env("CARGO_TARGET_DIR", &target)
         .output()
         .unwrap();
-    assert!(build.status.success(), "{}", String::from_utf8_lossy(&build.stderr));
+    assert!(
+        build.status.success(),
+        "{}",
+        String::from_utf8_lossy(&build.stderr)
+    );
     let lib = target.join("debug/libmy_gain.so");
     let plugin = pliant_runtime::plugin::load(&lib).unwrap();
     assert_eq!(plugin.name, "my_gain");
     assert_eq!(plugin.inputs[0].type_label(), "Wrench");
-    let again = Command::new(pliant_bin()).args(["new", "stage", "my_gain", "--dir", dir.to_str().unwrap()]).output().unwrap();
+    let again = Command::new(pliant_bin())
+        .args(["new", "stage", "my_gain", "--dir", dir.to_str().unwrap()])
+        .output()
+        .unwrap();
     assert!(!again.status.success());
-    let bad = Command::new(pliant_bin()).args(["new", "stage", "My-Gain", "--dir", dir.to_str().unwrap()]).output().unwrap();
+    let bad = Command::new(pliant_bin())
+        .args(["new", "stage", "My-Gain", "--dir", dir.to_str().unwrap()])
+        .output()
+        .unwrap();
     assert!(String::from_utf8_lossy(&bad.stderr).contains("not a valid plugin name"));
     std::fs::remove_dir_all(&dir).ok();
 }

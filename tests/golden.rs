@@ -11,16 +11,42 @@ fn broken_configs_give_located_actionable_errors() {
     let root = workspace_root();
     let dir = root.join("tests/golden/config");
     let bless = std::env::var_os("PLIANT_BLESS").is_some();
-    let mut cases: Vec<_> = std::fs::read_dir(&dir).unwrap().flatten().map(|e| e.path()).filter(|p| p.extension().is_some_and(|e| e == "ron")).collect();
+    let mut cases: Vec<_> = std::fs::read_dir(&dir)
+        .unwrap()
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| p.extension().is_some_and(|e| e == "ron"))
+        .collect();
     cases.sort();
-    assert!(cases.len() >= 15, "expected the whole set of broken configs, found {}", cases.len());
+    assert!(
+        cases.len() >= 15,
+        "expected the whole set of broken configs, found {}",
+        cases.len()
+    );
     let mut failures = Vec::new();
     for case in &cases {
-        let rel = case.strip_prefix(&root).unwrap().to_string_lossy().into_owned();
-        let out = Command::new(pliant_bin()).args(["check", &rel]).current_dir(&root).env_remove("PLIANT_PLUGIN_DIR").output().unwrap();
-        assert!(!out.status.success(), "{rel}: `pliant check` accepted a broken config");
-        assert!(out.status.code() == Some(1), "{rel}: `pliant check` did not exit cleanly with 1 (panic?): {:?}", out.status);
-        let text = String::from_utf8_lossy(&out.stderr).replace(&target_dir().display().to_string(), "$TARGET_DIR");
+        let rel = case
+            .strip_prefix(&root)
+            .unwrap()
+            .to_string_lossy()
+            .into_owned();
+        let out = Command::new(pliant_bin())
+            .args(["check", &rel])
+            .current_dir(&root)
+            .env_remove("PLIANT_PLUGIN_DIR")
+            .output()
+            .unwrap();
+        assert!(
+            !out.status.success(),
+            "{rel}: `pliant check` accepted a broken config"
+        );
+        assert!(
+            out.status.code() == Some(1),
+            "{rel}: `pliant check` did not exit cleanly with 1 (panic?): {:?}",
+            out.status
+        );
+        let text = String::from_utf8_lossy(&out.stderr)
+            .replace(&target_dir().display().to_string(), "$TARGET_DIR");
         let expected_path = case.with_extension("expected");
         if bless {
             std::fs::write(&expected_path, &text).unwrap();
@@ -31,12 +57,25 @@ fn broken_configs_give_located_actionable_errors() {
             failures.push(format!("--- {rel}\nexpected:\n{expected}\nactual:\n{text}"));
         }
     }
-    assert!(failures.is_empty(), "{} golden mismatches (PLIANT_BLESS=1 to regenerate):\n{}", failures.len(), failures.join("\n"));
+    assert!(
+        failures.is_empty(),
+        "{} golden mismatches (PLIANT_BLESS=1 to regenerate):\n{}",
+        failures.len(),
+        failures.join("\n")
+    );
 }
 
 #[test]
 fn the_default_pipeline_checks_clean() {
-    let out = Command::new(pliant_bin()).args(["check", "pipeline.ron"]).current_dir(workspace_root()).output().unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = Command::new(pliant_bin())
+        .args(["check", "pipeline.ron"])
+        .current_dir(workspace_root())
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     assert!(String::from_utf8_lossy(&out.stdout).starts_with("ok: pipeline"));
 }

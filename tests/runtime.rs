@@ -29,7 +29,9 @@ impl TickObserver for Shared {
             .slots
             .iter()
             .map(|s| {
-                let p: Probe = unsafe { core::ptr::read_unaligned(frame[s.offset..].as_ptr() as *const Probe) };
+                let p: Probe = unsafe {
+                    core::ptr::read_unaligned(frame[s.offset..].as_ptr() as *const Probe)
+                };
                 (p.header.seq, p.value[0])
             })
             .collect();
@@ -40,7 +42,10 @@ impl TickObserver for Shared {
 
 impl Recorder {
     fn port(&self, name: &str) -> usize {
-        self.names.iter().position(|n| n == name).unwrap_or_else(|| panic!("no port {name} in {:?}", self.names))
+        self.names
+            .iter()
+            .position(|n| n == name)
+            .unwrap_or_else(|| panic!("no port {name} in {:?}", self.names))
     }
     /// (seq, value) of `port` after tick `t` (1-based).
     fn at(&self, t: usize, port: &str) -> (u64, f64) {
@@ -54,7 +59,8 @@ fn run_text(text: &str, ticks: u64) -> (Summary, Rc<RefCell<Recorder>>) {
     std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join("pipeline.ron");
     std::fs::write(&path, text).unwrap();
-    let (plan, stages) = pliant_runtime::check(path.to_str().unwrap()).unwrap_or_else(|d| panic!("{d}"));
+    let (plan, stages) =
+        pliant_runtime::check(path.to_str().unwrap()).unwrap_or_else(|d| panic!("{d}"));
     let rec = Rc::new(RefCell::new(Recorder::default()));
     let mut options = RunOptions::new();
     options.prefix = prefix.0.clone();
@@ -90,14 +96,29 @@ fn a_panic_in_step_is_reported_by_name_and_the_rest_keeps_running() {
     assert_eq!(summary.ticks, 50);
     let flaky = summary.stages.iter().find(|s| s.name == "flaky").unwrap();
     assert_eq!(flaky.panicked_at, Some(10));
-    assert!(summary.events.iter().any(|e| e.contains("stage `flaky` (plugin fault_stage) panicked at") && e.contains("told to panic at tick 10")), "{:?}", summary.events);
+    assert!(
+        summary.events.iter().any(
+            |e| e.contains("stage `flaky` (plugin fault_stage) panicked at")
+                && e.contains("told to panic at tick 10")
+        ),
+        "{:?}",
+        summary.events
+    );
     // Its output froze at tick 9 and is stale from then on; so is what depends on it.
     assert_eq!(rec.at(9, "flaky.output").0, 9);
     assert_eq!(rec.at(50, "flaky.output").0, 9);
     assert_eq!(rec.at(50, "after.output").0, 9);
     // Independent stages keep running.
     assert_eq!(rec.at(50, "healthy.output").0, 50);
-    assert_eq!(summary.stages.iter().find(|s| s.name == "healthy").unwrap().steps, 50);
+    assert_eq!(
+        summary
+            .stages
+            .iter()
+            .find(|s| s.name == "healthy")
+            .unwrap()
+            .steps,
+        50
+    );
 }
 
 #[test]
@@ -105,12 +126,30 @@ fn an_error_in_step_makes_that_ticks_outputs_stale() {
     let (summary, rec) = run_text(&pipeline("error_step", "ErrorAtTick(5)"), 8);
     let rec = rec.borrow();
     assert_eq!(rec.at(4, "flaky.output").0, 4);
-    assert_eq!(rec.at(5, "flaky.output").0, 4, "a failed stage's output must stay at the last good tick");
-    assert_eq!(rec.at(5, "after.output").0, 4, "a stale input gives a stale output downstream");
-    assert_eq!(rec.at(6, "flaky.output").0, 6, "the stage recovers on the next tick");
+    assert_eq!(
+        rec.at(5, "flaky.output").0,
+        4,
+        "a failed stage's output must stay at the last good tick"
+    );
+    assert_eq!(
+        rec.at(5, "after.output").0,
+        4,
+        "a stale input gives a stale output downstream"
+    );
+    assert_eq!(
+        rec.at(6, "flaky.output").0,
+        6,
+        "the stage recovers on the next tick"
+    );
     let flaky = summary.stages.iter().find(|s| s.name == "flaky").unwrap();
     assert_eq!((flaky.errors, flaky.panicked_at), (1, None));
-    assert!(summary.events[0].starts_with("tick 5: stage `flaky` (plugin fault_stage) failed: told to fail at tick 5"), "{:?}", summary.events);
+    assert!(
+        summary.events[0].starts_with(
+            "tick 5: stage `flaky` (plugin fault_stage) failed: told to fail at tick 5"
+        ),
+        "{:?}",
+        summary.events
+    );
 }
 
 #[test]
@@ -119,7 +158,10 @@ fn a_failing_stage_cannot_leave_garbage_in_its_outputs() {
     let rec = rec.borrow();
     let (seq, value) = rec.at(5, "flaky.output");
     assert_eq!(seq, 4);
-    assert!(value.is_finite(), "the NaN the stage wrote before failing must be withdrawn");
+    assert!(
+        value.is_finite(),
+        "the NaN the stage wrote before failing must be withdrawn"
+    );
     assert_eq!(value, rec.at(4, "flaky.output").1);
 }
 
@@ -135,7 +177,11 @@ fn a_feedback_edge_reads_the_previous_tick() {
 )"#;
     let (_, rec) = run_text(text, 20);
     let rec = rec.borrow();
-    assert_eq!(rec.at(1, "late.output").0, 0, "nothing to read on the first tick");
+    assert_eq!(
+        rec.at(1, "late.output").0,
+        0,
+        "nothing to read on the first tick"
+    );
     for t in 2..=20 {
         assert_eq!(rec.at(t, "late.output").1, rec.at(t - 1, "source.sample").1);
         assert_eq!(rec.at(t, "late.output").0, t as u64);
@@ -150,7 +196,10 @@ fn the_simulated_clock_is_bit_for_bit_deterministic() {
     // Simulated time: tick k is valid at k / rate.
     let frame = &a.borrow().raw[99];
     assert_eq!(pliant_runtime::frame::message_seq(frame, 16), 100);
-    assert_eq!(pliant_runtime::frame::message_seq(frame, 24), 100 * 1_000_000);
+    assert_eq!(
+        pliant_runtime::frame::message_seq(frame, 24),
+        100 * 1_000_000
+    );
 }
 
 #[test]
@@ -167,5 +216,9 @@ fn stages_run_in_wiring_order_whatever_the_file_order() {
     let (summary, rec) = run_text(text, 3);
     let order: Vec<&str> = summary.stages.iter().map(|s| s.name.as_str()).collect();
     assert_eq!(order, ["a", "b", "c"]);
-    assert_eq!(rec.borrow().at(1, "c.output").0, 1, "the whole chain is fresh within one tick");
+    assert_eq!(
+        rec.borrow().at(1, "c.output").0,
+        1,
+        "the whole chain is fresh within one tick"
+    );
 }

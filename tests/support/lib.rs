@@ -8,13 +8,21 @@ use std::sync::atomic::{AtomicU32, Ordering};
 pub fn target_dir() -> PathBuf {
     let exe = std::env::current_exe().expect("test executable path");
     let dir = exe.parent().expect("exe dir");
-    if dir.file_name().is_some_and(|n| n == "deps") { dir.parent().expect("target dir").to_path_buf() } else { dir.to_path_buf() }
+    if dir.file_name().is_some_and(|n| n == "deps") {
+        dir.parent().expect("target dir").to_path_buf()
+    } else {
+        dir.to_path_buf()
+    }
 }
 
 /// The `pliant` binary of this build. Build it first: `cargo build --workspace`.
 pub fn pliant_bin() -> PathBuf {
     let p = target_dir().join("pliant");
-    assert!(p.exists(), "{} is missing: run `cargo build --workspace` before `cargo test --workspace`", p.display());
+    assert!(
+        p.exists(),
+        "{} is missing: run `cargo build --workspace` before `cargo test --workspace`",
+        p.display()
+    );
     p
 }
 
@@ -30,7 +38,11 @@ impl IpcPrefix {
     /// A fresh prefix, unique per process and call.
     pub fn new() -> IpcPrefix {
         static N: AtomicU32 = AtomicU32::new(0);
-        IpcPrefix(format!("pliant_test_{}_{}_", std::process::id(), N.fetch_add(1, Ordering::Relaxed)))
+        IpcPrefix(format!(
+            "pliant_test_{}_{}_",
+            std::process::id(),
+            N.fetch_add(1, Ordering::Relaxed)
+        ))
     }
 }
 
@@ -49,6 +61,11 @@ impl Drop for IpcPrefix {
 /// Files in /dev/shm whose names start with `prefix`.
 pub fn shm_files(prefix: &str) -> Vec<String> {
     std::fs::read_dir("/dev/shm")
-        .map(|rd| rd.flatten().map(|e| e.file_name().to_string_lossy().into_owned()).filter(|n| n.starts_with(prefix)).collect())
+        .map(|rd| {
+            rd.flatten()
+                .map(|e| e.file_name().to_string_lossy().into_owned())
+                .filter(|n| n.starts_with(prefix))
+                .collect()
+        })
         .unwrap_or_default()
 }

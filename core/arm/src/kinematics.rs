@@ -40,15 +40,17 @@ impl Default for JointLimits {
 impl JointLimits {
     /// The first joint outside its range, as a message naming it.
     pub fn violation(&self, q: &[f64; 4]) -> Option<String> {
-        (0..4).find(|&i| q[i] < self.min[i] - 1e-9 || q[i] > self.max[i] + 1e-9).map(|i| {
-            format!(
-                "θ{} = {:.1}° is outside its range {:.0}…{:.0}°",
-                i + 1,
-                q[i].to_degrees(),
-                self.min[i].to_degrees(),
-                self.max[i].to_degrees()
-            )
-        })
+        (0..4)
+            .find(|&i| q[i] < self.min[i] - 1e-9 || q[i] > self.max[i] + 1e-9)
+            .map(|i| {
+                format!(
+                    "θ{} = {:.1}° is outside its range {:.0}…{:.0}°",
+                    i + 1,
+                    q[i].to_degrees(),
+                    self.min[i].to_degrees(),
+                    self.max[i].to_degrees()
+                )
+            })
     }
 }
 
@@ -72,7 +74,13 @@ pub struct ArmGeometry {
 
 impl Default for ArmGeometry {
     fn default() -> Self {
-        ArmGeometry { upper_arm: 0.270, forearm: 0.252, posture_a: 0.3, posture_b: -1.0, side: -1.0 }
+        ArmGeometry {
+            upper_arm: 0.270,
+            forearm: 0.252,
+            posture_a: 0.3,
+            posture_b: -1.0,
+            side: -1.0,
+        }
     }
 }
 
@@ -129,7 +137,9 @@ impl ArmGeometry {
     /// Wrist position [m] for joint angles [rad] (eq. 3.28).
     pub fn fk(&self, q: &[f64; 4]) -> Vector3<f64> {
         let upper = ry(q[0]) * rx(q[1]) * rz(q[2]);
-        upper * (Vector3::new(0.0, 0.0, -self.upper_arm) + ry(q[3]) * Vector3::new(0.0, 0.0, -self.forearm))
+        upper
+            * (Vector3::new(0.0, 0.0, -self.upper_arm)
+                + ry(q[3]) * Vector3::new(0.0, 0.0, -self.forearm))
     }
 
     /// Elbow position [m] (eq. 3.23).
@@ -143,7 +153,12 @@ impl ArmGeometry {
     }
 
     /// Joint angles that put the wrist at `p`, within `limits`, nearest to `current`.
-    pub fn ik(&self, p: &Vector3<f64>, current: &[f64; 4], limits: &JointLimits) -> Result<[f64; 4], IkError> {
+    pub fn ik(
+        &self,
+        p: &Vector3<f64>,
+        current: &[f64; 4],
+        limits: &JointLimits,
+    ) -> Result<[f64; 4], IkError> {
         let candidates = self.ik_candidates(p, current)?;
         let dist = |q: &[f64; 4]| -> f64 { (0..4).map(|i| (q[i] - current[i]).powi(2)).sum() };
         let mut best: Option<[f64; 4]> = None;
@@ -165,7 +180,11 @@ impl ArmGeometry {
 
     /// Every exact solution branch for `p` (up to four), angles wrapped to (−π, π].
     /// `current` fills in θ3 where it is undetermined (arm stretched straight).
-    pub fn ik_candidates(&self, p: &Vector3<f64>, current: &[f64; 4]) -> Result<Vec<[f64; 4]>, IkError> {
+    pub fn ik_candidates(
+        &self,
+        p: &Vector3<f64>,
+        current: &[f64; 4],
+    ) -> Result<Vec<[f64; 4]>, IkError> {
         let (l1, l2) = (self.upper_arm, self.forearm);
         if !p.iter().all(|v| v.is_finite()) {
             return Err(IkError::NotFinite);
@@ -173,7 +192,11 @@ impl ArmGeometry {
         let d = p.norm();
         let (min, max) = ((l1 - l2).abs(), l1 + l2);
         if d > max + 1e-12 || d < min - 1e-12 || d < 1e-9 {
-            return Err(IkError::OutOfReach { distance: d, min, max });
+            return Err(IkError::OutOfReach {
+                distance: d,
+                min,
+                max,
+            });
         }
         // Steps 2–3: circle of possible elbows, centre p_m = t·p, radius R.
         let t = (l1 * l1 - l2 * l2 + d * d) / (2.0 * d * d);
@@ -181,11 +204,19 @@ impl ArmGeometry {
         let pm = p * t;
         // Step 4 (repaired): α = C·(ẑ × p) normalised; β = α × p̂.
         let zxp = Vector3::new(-p.y, p.x, 0.0);
-        let alpha = if zxp.norm() > 1e-9 * d { zxp.normalize() * self.side } else { Vector3::new(0.0, self.side, 0.0) };
+        let alpha = if zxp.norm() > 1e-9 * d {
+            zxp.normalize() * self.side
+        } else {
+            Vector3::new(0.0, self.side, 0.0)
+        };
         let beta = alpha.cross(&(p / d));
         // Step 5: γ = A·α + B·β; elbow = p_m + k·γ with k = R/|γ| (the printed k·γ misses p_m).
         let gamma = alpha * self.posture_a + beta * self.posture_b;
-        let gamma = if gamma.norm() > 1e-12 { gamma.normalize() } else { beta };
+        let gamma = if gamma.norm() > 1e-12 {
+            gamma.normalize()
+        } else {
+            beta
+        };
         let e = pm + gamma * radius;
 
         let mut out = Vec::with_capacity(4);
@@ -193,14 +224,22 @@ impl ArmGeometry {
         let h = (e.x * e.x + e.z * e.z).sqrt();
         for c2_sign in [1.0, -1.0] {
             let th2 = (e.y).atan2(c2_sign * h);
-            let th1 = if h > 1e-12 { (-c2_sign * e.x).atan2(-c2_sign * e.z) } else { current[0] };
+            let th1 = if h > 1e-12 {
+                (-c2_sign * e.x).atan2(-c2_sign * e.z)
+            } else {
+                current[0]
+            };
             // Forearm in the upper-arm frame: w = (Ry(θ1)Rx(θ2))ᵀ (p − e) = Rz(θ3)·(−L2 s4, 0, −L2 c4).
             let w = (ry(th1) * rx(th2)).transpose() * (p - e);
             let c4 = (-w.z / l2).clamp(-1.0, 1.0);
             let s4_abs = (w.x * w.x + w.y * w.y).sqrt() / l2;
             for s4_sign in [1.0, -1.0] {
                 let th4 = (s4_sign * s4_abs).atan2(c4);
-                let th3 = if s4_abs > 1e-12 { (-s4_sign * w.y).atan2(-s4_sign * w.x) } else { current[2] };
+                let th3 = if s4_abs > 1e-12 {
+                    (-s4_sign * w.y).atan2(-s4_sign * w.x)
+                } else {
+                    current[2]
+                };
                 out.push([wrap(th1), wrap(th2), wrap(th3), wrap(th4)]);
             }
         }
@@ -226,7 +265,10 @@ mod tests {
     struct Lcg(u64);
     impl Lcg {
         fn next(&mut self) -> f64 {
-            self.0 = self.0.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            self.0 = self
+                .0
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
             (self.0 >> 11) as f64 / (1u64 << 53) as f64
         }
     }
@@ -238,7 +280,11 @@ mod tests {
         assert!((p - Vector3::new(0.0, 0.0, -0.522)).norm() < 1e-12);
         let q = [0.3, 0.4, -0.2, 0.9];
         let e = g.elbow(&q);
-        let printed = Vector3::new(-g.upper_arm * q[0].sin() * q[1].cos(), g.upper_arm * q[1].sin(), -g.upper_arm * q[0].cos() * q[1].cos());
+        let printed = Vector3::new(
+            -g.upper_arm * q[0].sin() * q[1].cos(),
+            g.upper_arm * q[1].sin(),
+            -g.upper_arm * q[0].cos() * q[1].cos(),
+        );
         assert!((e - printed).norm() < 1e-12);
     }
 
@@ -251,28 +297,45 @@ mod tests {
         for _ in 0..20_000 {
             let q = [0.0; 4].map(|_| 0.0);
             let _ = q;
-            let dir = Vector3::new(rng.next() * 2.0 - 1.0, rng.next() * 2.0 - 1.0, rng.next() * 2.0 - 1.0);
+            let dir = Vector3::new(
+                rng.next() * 2.0 - 1.0,
+                rng.next() * 2.0 - 1.0,
+                rng.next() * 2.0 - 1.0,
+            );
             if dir.norm() < 1e-3 {
                 continue;
             }
-            let d = g.forearm.max(g.upper_arm) - g.forearm.min(g.upper_arm) + 1e-6 + rng.next() * (g.reach() - 2e-6 - (g.upper_arm - g.forearm).abs());
+            let d = g.forearm.max(g.upper_arm) - g.forearm.min(g.upper_arm)
+                + 1e-6
+                + rng.next() * (g.reach() - 2e-6 - (g.upper_arm - g.forearm).abs());
             let p = dir.normalize() * d;
             let cands = g.ik_candidates(&p, &[0.0; 4]).unwrap();
             for c in &cands {
-                assert!((g.fk(c) - p).norm() < 1e-9, "branch {c:?} misses {p:?} by {}", (g.fk(c) - p).norm());
+                assert!(
+                    (g.fk(c) - p).norm() < 1e-9,
+                    "branch {c:?} misses {p:?} by {}",
+                    (g.fk(c) - p).norm()
+                );
             }
             if g.ik(&p, &[0.0; 4], &lim).is_ok() {
                 solved += 1;
             }
         }
-        assert!(solved > 5_000, "most of the workspace is within the joint limits ({solved})");
+        assert!(
+            solved > 5_000,
+            "most of the workspace is within the joint limits ({solved})"
+        );
     }
 
     #[test]
     fn the_elbow_lies_on_the_upper_arm_sphere() {
         // The printed formula (elbow = k·γ) fails this; the repaired p_m + k·γ holds it.
         let g = ArmGeometry::default();
-        for p in [Vector3::new(0.3, -0.1, -0.1), Vector3::new(0.0, 0.0, -0.5), Vector3::new(-0.2, 0.2, -0.3)] {
+        for p in [
+            Vector3::new(0.3, -0.1, -0.1),
+            Vector3::new(0.0, 0.0, -0.5),
+            Vector3::new(-0.2, 0.2, -0.3),
+        ] {
             let q = g.ik(&p, &[0.0; 4], &JointLimits::default()).unwrap();
             assert!((g.elbow(&q).norm() - g.upper_arm).abs() < 1e-12);
             assert!((g.fk(&q) - p).norm() < 1e-12);
@@ -283,7 +346,11 @@ mod tests {
     fn targets_with_zero_x_and_the_start_pose_are_not_singular() {
         let g = ArmGeometry::default();
         let lim = JointLimits::default();
-        for p in [Vector3::new(0.0, 0.0, -0.522), Vector3::new(0.0, -0.2, -0.3), Vector3::new(0.0, 0.0, -0.4)] {
+        for p in [
+            Vector3::new(0.0, 0.0, -0.522),
+            Vector3::new(0.0, -0.2, -0.3),
+            Vector3::new(0.0, 0.0, -0.4),
+        ] {
             let q = g.ik(&p, &[0.0; 4], &lim).unwrap();
             assert!(q.iter().all(|v| v.is_finite()));
             assert!((g.fk(&q) - p).norm() < 1e-9, "{p:?}");
@@ -293,10 +360,26 @@ mod tests {
     #[test]
     fn the_safety_test_target_is_rejected_as_unreachable() {
         let g = ArmGeometry::default();
-        let err = g.ik(&Vector3::new(0.45, -0.1, -0.3), &[0.0; 4], &JointLimits::default()).unwrap_err();
+        let err = g
+            .ik(
+                &Vector3::new(0.45, -0.1, -0.3),
+                &[0.0; 4],
+                &JointLimits::default(),
+            )
+            .unwrap_err();
         assert!(matches!(err, IkError::OutOfReach { .. }));
-        assert_eq!(err.to_string(), "unreachable: the target is 550.0 mm from the shoulder, the arm reaches 18.0…522.0 mm");
-        assert_eq!(g.ik(&Vector3::new(f64::NAN, 0.0, 0.0), &[0.0; 4], &JointLimits::default()), Err(IkError::NotFinite));
+        assert_eq!(
+            err.to_string(),
+            "unreachable: the target is 550.0 mm from the shoulder, the arm reaches 18.0…522.0 mm"
+        );
+        assert_eq!(
+            g.ik(
+                &Vector3::new(f64::NAN, 0.0, 0.0),
+                &[0.0; 4],
+                &JointLimits::default()
+            ),
+            Err(IkError::NotFinite)
+        );
     }
 
     #[test]
@@ -304,13 +387,22 @@ mod tests {
         // Nearest-branch selection: along a straight line, no joint jumps (e.g. θ3 at ±180°).
         let g = ArmGeometry::default();
         let lim = JointLimits::default();
-        let (a, b) = (Vector3::new(0.3, 0.1, -0.35), Vector3::new(0.3, -0.2, -0.35));
+        let (a, b) = (
+            Vector3::new(0.3, 0.1, -0.35),
+            Vector3::new(0.3, -0.2, -0.35),
+        );
         let mut q = g.ik(&a, &[0.0; 4], &lim).unwrap();
         for k in 1..=1000 {
             let p = a + (b - a) * (k as f64 / 1000.0);
             let next = g.ik(&p, &q, &lim).unwrap();
             for i in 0..4 {
-                assert!((next[i] - q[i]).abs() < 0.01, "joint {} jumps at step {k}: {} → {}", i + 1, q[i], next[i]);
+                assert!(
+                    (next[i] - q[i]).abs() < 0.01,
+                    "joint {} jumps at step {k}: {} → {}",
+                    i + 1,
+                    q[i],
+                    next[i]
+                );
             }
             q = next;
         }
@@ -321,11 +413,52 @@ mod tests {
         let g = ArmGeometry::default();
         let mut rng = Lcg(3);
         for _ in 0..1000 {
-            let q = [rng.next() * 6.0 - 3.0, rng.next() * 2.0 - 0.5, rng.next() * 6.0 - 3.0, rng.next() * 3.0 - 1.5];
+            let q = [
+                rng.next() * 6.0 - 3.0,
+                rng.next() * 2.0 - 0.5,
+                rng.next() * 6.0 - 3.0,
+                rng.next() * 3.0 - 1.5,
+            ];
             let r = g.wrist_orientation(&q);
             let v = Vector3::new(rng.next() - 0.5, rng.next() - 0.5, rng.next() - 0.5);
             assert!(((r * v).norm() - v.norm()).abs() < 1e-12);
             assert!((r.determinant() - 1.0).abs() < 1e-12);
         }
     }
+}
+
+impl ArmGeometry {
+    /// `p` moved radially into the reachable shell `[|L1−L2| + margin, L1 + L2 − margin]`.
+    pub fn clamp_to_workspace(&self, p: &Vector3<f64>, margin: f64) -> Vector3<f64> {
+        let d = p.norm();
+        let (lo, hi) = (
+            (self.upper_arm - self.forearm).abs() + margin,
+            self.reach() - margin,
+        );
+        if d < 1e-12 {
+            return Vector3::new(0.0, 0.0, -lo);
+        }
+        p * (d.clamp(lo, hi) / d)
+    }
+
+    /// Orientation of the force sensor in the base frame: the wrist orientation from FK times
+    /// the sensor's mounting rotation. The one formula both the simulated sensor and the
+    /// frame-rotation stage use.
+    pub fn sensor_orientation(&self, q: &[f64; 4], mounting: &Matrix3<f64>) -> Matrix3<f64> {
+        self.wrist_orientation(q) * mounting
+    }
+}
+
+/// Rotation of a sensor mounting from roll, pitch, yaw [rad] (`Rz(yaw)·Ry(pitch)·Rx(roll)`).
+pub fn mounting_rotation(rpy: [f64; 3]) -> Matrix3<f64> {
+    rz(rpy[2]) * ry(rpy[1]) * rx(rpy[0])
+}
+
+/// The thesis's approximate frame rotation (4.2–4.6): rotate about X by φx = −θ3, then about
+/// Z by φz = θ2, then about Y by φy = −90° + |θ1| + |θ4|.
+pub fn thesis_euler_rotation(q: &[f64; 4]) -> Matrix3<f64> {
+    let phi_x = -q[2];
+    let phi_y = (-90f64).to_radians() + q[0].abs() + q[3].abs();
+    let phi_z = q[1];
+    ry(phi_y) * rz(phi_z) * rx(phi_x)
 }

@@ -5,6 +5,7 @@
 //! ([`units`]), and the simulated world of the experiments — pushes, obstacles, targets and
 //! sensor faults ([`scenario`]). SI units throughout; no iceoryx2, no runtime.
 
+pub mod admittance;
 pub mod kinematics;
 pub mod scenario;
 pub mod units;

@@ -155,8 +155,17 @@ pub enum FaultKind {
 impl Scenario {
     /// Reads a scenario file.
     pub fn load(path: &str) -> Result<Scenario, String> {
-        let text = std::fs::read_to_string(path).map_err(|e| format!("cannot read scenario `{path}`: {e} (paths are relative to the working directory)"))?;
-        ron::Options::default().from_str(&text).map_err(|e| format!("scenario `{path}`:{}:{}: {}", e.span.start.line, e.span.start.col, e.code))
+        let text = std::fs::read_to_string(path).map_err(|e| {
+            format!(
+                "cannot read scenario `{path}`: {e} (paths are relative to the working directory)"
+            )
+        })?;
+        ron::Options::default().from_str(&text).map_err(|e| {
+            format!(
+                "scenario `{path}`:{}:{}: {}",
+                e.span.start.line, e.span.start.col, e.code
+            )
+        })
     }
 
     /// The person's push at time `t` [s], base frame [N].
@@ -164,10 +173,20 @@ impl Scenario {
         let mut f = Vector3::zeros();
         for p in &self.pushes {
             match *p {
-                Push::Constant { start_s, duration_s, force } if t >= start_s && t < start_s + duration_s => {
+                Push::Constant {
+                    start_s,
+                    duration_s,
+                    force,
+                } if t >= start_s && t < start_s + duration_s => {
                     f += Vector3::from(force);
                 }
-                Push::Circles { start_s, duration_s, force_n, turns, plane } if t >= start_s && t < start_s + duration_s => {
+                Push::Circles {
+                    start_s,
+                    duration_s,
+                    force_n,
+                    turns,
+                    plane,
+                } if t >= start_s && t < start_s + duration_s => {
                     let a = core::f64::consts::TAU * turns * (t - start_s) / duration_s;
                     let (c, s) = (force_n * a.cos(), force_n * a.sin());
                     f += match plane {
@@ -187,7 +206,12 @@ impl Scenario {
         let mut f = Vector3::zeros();
         for o in &self.obstacles {
             let (pen, n, k, c) = match *o {
-                Obstacle::Sphere { center, radius, stiffness, damping } => {
+                Obstacle::Sphere {
+                    center,
+                    radius,
+                    stiffness,
+                    damping,
+                } => {
                     let r = p - Vector3::from(center);
                     let d = r.norm();
                     if d >= radius || d < 1e-12 {
@@ -195,7 +219,12 @@ impl Scenario {
                     }
                     (radius - d, r / d, stiffness, damping)
                 }
-                Obstacle::Box { min, max, stiffness, damping } => {
+                Obstacle::Box {
+                    min,
+                    max,
+                    stiffness,
+                    damping,
+                } => {
                     let inside = (0..3).all(|i| p[i] > min[i] && p[i] < max[i]);
                     if !inside {
                         continue;
@@ -227,7 +256,10 @@ impl Scenario {
 
     /// The fault active at `t`, if any.
     pub fn fault_at(&self, t: f64) -> Option<FaultKind> {
-        self.faults.iter().find(|f| t >= f.start_s && t < f.start_s + f.duration_s).map(|f| f.kind)
+        self.faults
+            .iter()
+            .find(|f| t >= f.start_s && t < f.start_s + f.duration_s)
+            .map(|f| f.kind)
     }
 }
 
@@ -238,7 +270,13 @@ mod tests {
     #[test]
     fn circles_have_constant_magnitude_and_turn() {
         let s = Scenario {
-            pushes: vec![Push::Circles { start_s: 1.0, duration_s: 3.0, force_n: 4.0, turns: 3.0, plane: Plane::XY }],
+            pushes: vec![Push::Circles {
+                start_s: 1.0,
+                duration_s: 3.0,
+                force_n: 4.0,
+                turns: 3.0,
+                plane: Plane::XY,
+            }],
             ..Default::default()
         };
         assert_eq!(s.push_force(0.5), Vector3::zeros());
@@ -251,17 +289,38 @@ mod tests {
     #[test]
     fn obstacles_push_outward_and_only_on_contact() {
         let s = Scenario {
-            obstacles: vec![Obstacle::Sphere { center: [0.3, 0.0, -0.3], radius: 0.05, stiffness: 1000.0, damping: 0.0 }],
+            obstacles: vec![Obstacle::Sphere {
+                center: [0.3, 0.0, -0.3],
+                radius: 0.05,
+                stiffness: 1000.0,
+                damping: 0.0,
+            }],
             ..Default::default()
         };
         let v = Vector3::zeros();
-        assert_eq!(s.contact_force(&Vector3::new(0.3, 0.06, -0.3), &v), Vector3::zeros());
+        assert_eq!(
+            s.contact_force(&Vector3::new(0.3, 0.06, -0.3), &v),
+            Vector3::zeros()
+        );
         let f = s.contact_force(&Vector3::new(0.3, 0.049, -0.3), &v);
         assert!((f - Vector3::new(0.0, 1.0, 0.0)).norm() < 1e-9, "{f:?}");
         // Moving in adds damping force; moving out faster than the spring never pulls.
-        let s2 = Scenario { obstacles: vec![Obstacle::Sphere { center: [0.0; 3], radius: 0.1, stiffness: 100.0, damping: 50.0 }], ..Default::default() };
+        let s2 = Scenario {
+            obstacles: vec![Obstacle::Sphere {
+                center: [0.0; 3],
+                radius: 0.1,
+                stiffness: 100.0,
+                damping: 50.0,
+            }],
+            ..Default::default()
+        };
         let p = Vector3::new(0.0, 0.099, 0.0);
-        assert!(s2.contact_force(&p, &Vector3::new(0.0, -0.01, 0.0)).y > s2.contact_force(&p, &v).y);
-        assert_eq!(s2.contact_force(&p, &Vector3::new(0.0, 1.0, 0.0)), Vector3::zeros());
+        assert!(
+            s2.contact_force(&p, &Vector3::new(0.0, -0.01, 0.0)).y > s2.contact_force(&p, &v).y
+        );
+        assert_eq!(
+            s2.contact_force(&p, &Vector3::new(0.0, 1.0, 0.0)),
+            Vector3::zeros()
+        );
     }
 }

@@ -31,6 +31,13 @@ enum Command {
         /// Do not print stage failures as they happen (the summary still lists them).
         #[arg(long)]
         quiet: bool,
+        /// Set a text variable of the pipeline: `--var scenario=scenarios/detour_1.ron`.
+        #[arg(long = "var", value_name = "NAME=VALUE")]
+        vars: Vec<String>,
+        /// Shorthand for `--var scenario=scenarios/NAME.ron` (compliance_circles, detour_1,
+        /// detour_2, detour_3, bottle_speed, sensor_faults).
+        #[arg(long)]
+        scenario: Option<String>,
     },
     /// Validate a pipeline file without running it; exits non-zero on errors.
     Check {
@@ -94,7 +101,13 @@ enum GraphFormat {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     match cli.command {
-        Command::Run { file, ticks, quiet } => run(&file, ticks, quiet),
+        Command::Run {
+            file,
+            ticks,
+            quiet,
+            vars,
+            scenario,
+        } => run(&file, ticks, quiet, vars, scenario),
         Command::Check { file } => check(&file),
         Command::Graph { file, format } => graph(&file, format),
         Command::Plugins => plugins(),
@@ -120,14 +133,46 @@ fn main() -> ExitCode {
     }
 }
 
-fn run(file: &str, ticks: Option<u64>, quiet: bool) -> ExitCode {
-    let (plan, instances) = match pliant_runtime::check(file) {
-        Ok(x) => x,
-        Err(d) => {
-            eprintln!("{d}");
-            return ExitCode::FAILURE;
+fn run(
+    file: &str,
+    ticks: Option<u64>,
+    quiet: bool,
+    vars: Vec<String>,
+    scenario: Option<String>,
+) -> ExitCode {
+    let mut pairs = Vec::new();
+    for v in vars {
+        match v.split_once('=') {
+            Some((k, val)) => pairs.push((k.to_string(), val.to_string())),
+            None => {
+                eprintln!(
+                    "error: `--var {v}` needs the form NAME=VALUE, for example --var scenario=scenarios/detour_1.ron"
+                );
+                return ExitCode::FAILURE;
+            }
         }
-    };
+    }
+    if let Some(s) = scenario {
+        let path = if s.ends_with(".ron") {
+            s
+        } else {
+            format!("scenarios/{s}.ron")
+        };
+        let name = std::path::Path::new(&path)
+            .file_stem()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        pairs.push(("scenario".into(), path));
+        pairs.push(("run_name".into(), name));
+    }
+    let (plan, instances) =
+        match pliant_runtime::check_with(file, &PluginSearch::from_env(), &pairs) {
+            Ok(x) => x,
+            Err(d) => {
+                eprintln!("{d}");
+                return ExitCode::FAILURE;
+            }
+        };
     let cfg = &plan.file.config;
     eprintln!(
         "running `{}`: {} stages at {} Hz, {:?} clock; order: {}",

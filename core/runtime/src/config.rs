@@ -31,6 +31,11 @@ pub struct PipelineConfig {
     /// not permitted).
     #[serde(default)]
     pub fifo_priority: Option<i32>,
+    /// Text variables: `${name}` in any stage's `config` is replaced by the value, for
+    /// example `{"scenario": "scenarios/detour_1.ron"}`. `pliant run --var name=value`
+    /// overrides them.
+    #[serde(default, deserialize_with = "wiring")]
+    pub vars: Vec<(String, String)>,
     /// The stages, in any order: the runtime orders them by their wiring.
     pub stages: Vec<StageConfig>,
 }
@@ -194,13 +199,23 @@ impl PipelineFile {
         Some(self.locate(n.start, n.end))
     }
 
-    /// The stage's `config` text (`()` if absent) and the byte offset where it starts.
+    /// Sets (or overrides) text variable `name`.
+    pub fn set_var(&mut self, name: &str, value: &str) {
+        self.config.vars.retain(|(k, _)| k != name);
+        self.config.vars.push((name.to_string(), value.to_string()));
+    }
+
+    /// The stage's `config` text (`()` if absent), with `${var}`s replaced, and the byte
+    /// offset where it starts in the file.
     pub fn stage_config_text(&self, stage: usize) -> (String, Option<usize>) {
         match self.stage_node(stage).and_then(|n| n.field("config")) {
-            Some(f) => (
-                self.text[f.value.start..f.value.end].to_string(),
-                Some(f.value.start),
-            ),
+            Some(f) => {
+                let mut text = self.text[f.value.start..f.value.end].to_string();
+                for (k, v) in &self.config.vars {
+                    text = text.replace(&format!("${{{k}}}"), v);
+                }
+                (text, Some(f.value.start))
+            }
             None => ("()".to_string(), None),
         }
     }

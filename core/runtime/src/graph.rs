@@ -422,7 +422,12 @@ fn producers_of(
     plugins: &[Option<Arc<Plugin>>],
 ) -> String {
     let mut v = Vec::new();
-    for (s, p) in cfg.stages.iter().zip(plugins).filter(|(s, _)| s.name != consumer) {
+    for (s, p) in cfg
+        .stages
+        .iter()
+        .zip(plugins)
+        .filter(|(s, _)| s.name != consumer)
+    {
         if let Some(p) = p {
             for o in p.outputs.iter().filter(|o| o.type_id == type_id) {
                 v.push(format!("\"{}.{}\"", s.name, o.name));

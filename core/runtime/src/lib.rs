@@ -29,15 +29,19 @@ use plugin::{PluginSearch, StageInstance};
 /// Loads, validates and instantiates the pipeline at `path` with the default plugin search.
 /// This is what `pliant check` does (and `pliant run` before it runs).
 pub fn check(path: &str) -> Result<(Plan, Vec<StageInstance>), Diagnostics> {
-    check_with(path, &PluginSearch::from_env())
+    check_with(path, &PluginSearch::from_env(), &[])
 }
 
-/// [`check`] with an explicit plugin search path.
+/// [`check`] with an explicit plugin search path and variable overrides (`name`, `value`).
 pub fn check_with(
     path: &str,
     search: &PluginSearch,
+    vars: &[(String, String)],
 ) -> Result<(Plan, Vec<StageInstance>), Diagnostics> {
-    let file = config::PipelineFile::load(path)?;
+    let mut file = config::PipelineFile::load(path)?;
+    for (k, v) in vars {
+        file.set_var(k, v);
+    }
     let plan = Plan::build(file, search)?;
     let instances = plan.instantiate()?;
     Ok((plan, instances))

@@ -78,6 +78,8 @@ pub struct RawCounts {
 impl RawCounts {
     /// Status bit: at least one channel is at the limit of its range.
     pub const STATUS_SATURATED: u32 = 1;
+    /// Status bit: the device reports the sample as invalid.
+    pub const STATUS_INVALID: u32 = 2;
 }
 
 /// A force and torque, in newtons and newton-metres.

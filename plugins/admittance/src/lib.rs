@@ -1,0 +1,192 @@
+//! `admittance`: the thesis's free-mass model `M·ẍ + B·ẋ = F` per Cartesian axis, in its
+//! implicit discretisation (eq. 4.10, velocity form), from the base-frame wrench to a
+//! compliant wrist velocity. A dead band ignores small forces; a speed limit caps the output.
+//! An unusable wrench (stale, NaN, saturated) resets the model to rest and publishes nothing.
+
+use pliant_arm::admittance::free_mass_velocity;
+use pliant_sdk::{
+    FrameId, Stage, StageError, TickInfo, Twist, Wrench, inputs, outputs, parse_config,
+};
+
+/// Configuration of `admittance`.
+#[derive(serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AdmittanceConfig {
+    /// Virtual mass per axis [kg].
+    pub mass_kg: [f64; 3],
+    /// Virtual damping per axis [N·s/m].
+    pub damping_n_s_per_m: [f64; 3],
+    /// Largest wrist speed [m/s].
+    pub max_speed_m_s: f64,
+    /// Forces below this per axis are ignored [N] (the excess passes, so there is no jump).
+    pub dead_band_n: f64,
+}
+
+impl Default for AdmittanceConfig {
+    fn default() -> Self {
+        AdmittanceConfig {
+            mass_kg: [2.0; 3],
+            damping_n_s_per_m: [20.0; 3],
+            max_speed_m_s: 0.25,
+            dead_band_n: 0.3,
+        }
+    }
+}
+
+inputs! {
+    /// The base-frame wrench.
+    pub struct AdmittanceInputs { wrench: Wrench }
+}
+outputs! {
+    /// The compliant wrist velocity.
+    pub struct AdmittanceOutputs { twist: Twist }
+}
+
+/// The stage: its state is the velocity of the free mass.
+pub struct Admittance {
+    config: AdmittanceConfig,
+    velocity: [f64; 3],
+}
+
+impl Admittance {
+    /// One update with force `f` [N] over `dt` [s]; returns the new velocity [m/s].
+    pub fn update(&mut self, f: [f64; 3], dt: f64) -> [f64; 3] {
+        let db = self.config.dead_band_n;
+        for i in 0..3 {
+            let fi = f[i].signum() * (f[i].abs() - db).max(0.0);
+            self.velocity[i] = free_mass_velocity(
+                self.config.mass_kg[i],
+                self.config.damping_n_s_per_m[i],
+                self.velocity[i],
+                fi,
+                dt,
+            );
+        }
+        let speed = self.velocity.iter().map(|v| v * v).sum::<f64>().sqrt();
+        if speed > self.config.max_speed_m_s {
+            let k = self.config.max_speed_m_s / speed;
+            self.velocity.iter_mut().for_each(|v| *v *= k);
+        }
+        self.velocity
+    }
+}
+
+impl Stage for Admittance {
+    type Inputs<'a> = AdmittanceInputs<'a>;
+    type Outputs<'a> = AdmittanceOutputs<'a>;
+
+    fn create(config: &str) -> Result<Self, StageError> {
+        let config: AdmittanceConfig = parse_config(config)?;
+        if config
+            .mass_kg
+            .iter()
+            .chain(&config.damping_n_s_per_m)
+            .any(|v| !(v.is_finite() && *v > 0.0))
+        {
+            return Err("mass_kg and damping_n_s_per_m must be positive on every axis".into());
+        }
+        Ok(Admittance {
+            config,
+            velocity: [0.0; 3],
+        })
+    }
+
+    fn step(
+        &mut self,
+        tick: &mut TickInfo,
+        inputs: AdmittanceInputs<'_>,
+        mut outputs: AdmittanceOutputs<'_>,
+    ) -> Result<(), StageError> {
+        let usable = inputs.wrench.fresh().filter(|w| {
+            w.frame == FrameId::Base as u32
+                && w.flags & (Wrench::INVALID | Wrench::SATURATED | Wrench::UNTARED) == 0
+                && w.force.iter().all(|f| f.is_finite())
+        });
+        let Some(w) = usable else {
+            self.velocity = [0.0; 3];
+            return Ok(());
+        };
+        let v = self.update(w.force, tick.dt());
+        outputs.twist.put(Twist {
+            linear: v,
+            ..Default::default()
+        });
+        Ok(())
+    }
+}
+
+pliant_sdk::export_stage!(Admittance, "admittance");
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn model(m: f64, b: f64) -> Admittance {
+        Admittance::create(&format!("(mass_kg: ({m}, {m}, {m}), damping_n_s_per_m: ({b}, {b}, {b}), dead_band_n: 0.0, max_speed_m_s: 100.0)")).unwrap()
+    }
+
+    fn rise(m: f64, b: f64, f: f64, steps: usize) -> f64 {
+        let mut a = model(m, b);
+        (0..steps)
+            .map(|_| a.update([f, 0.0, 0.0], 0.001)[0])
+            .last()
+            .unwrap()
+    }
+
+    #[test]
+    fn larger_mass_slows_the_rise() {
+        assert!(rise(1.0, 20.0, 5.0, 50) > rise(4.0, 20.0, 5.0, 50));
+    }
+
+    #[test]
+    fn larger_damping_lowers_the_steady_speed_to_f_over_b() {
+        for b in [10.0, 20.0, 40.0] {
+            let v = rise(2.0, b, 5.0, 20_000);
+            assert!((v - 5.0 / b).abs() < 1e-9, "B = {b}: {v}");
+        }
+        assert!(rise(2.0, 40.0, 5.0, 20_000) < rise(2.0, 10.0, 5.0, 20_000));
+    }
+
+    #[test]
+    fn the_wrist_comes_to_rest_when_the_push_ends_and_energy_only_decreases() {
+        let mut a = model(2.0, 20.0);
+        for _ in 0..500 {
+            a.update([3.0, -1.0, 2.0], 0.001);
+        }
+        let mut energy = f64::INFINITY;
+        for _ in 0..5000 {
+            let v = a.update([0.0; 3], 0.001);
+            let e = 0.5 * 2.0 * v.iter().map(|x| x * x).sum::<f64>();
+            assert!(e <= energy, "kinetic energy grew without a force");
+            energy = e;
+        }
+        assert!(energy < 1e-12);
+    }
+
+    #[test]
+    fn the_implicit_form_is_stable_where_explicit_euler_diverges() {
+        // B·Δt/M = 4 > 2: explicit Euler v += (F − B·v)/M·Δt oscillates with growing amplitude.
+        let (m, b, dt, f) = (0.05, 20.0, 0.01, 1.0);
+        let (mut explicit, mut a) = (0.0_f64, model(m, b));
+        let mut implicit = 0.0;
+        for _ in 0..100 {
+            explicit += (f - b * explicit) / m * dt;
+            implicit = a.update([f, 0.0, 0.0], dt)[0];
+        }
+        assert!(
+            explicit.abs() > 1e6,
+            "explicit Euler should have diverged: {explicit}"
+        );
+        assert!((implicit - f / b).abs() < 1e-9);
+    }
+
+    #[test]
+    fn the_dead_band_and_speed_limit_hold() {
+        let mut a = Admittance::create("(dead_band_n: 1.0, max_speed_m_s: 0.1)").unwrap();
+        assert_eq!(a.update([0.9, -0.9, 0.5], 0.001), [0.0; 3]);
+        for _ in 0..10_000 {
+            a.update([50.0, 0.0, 0.0], 0.001);
+        }
+        assert!((a.velocity[0] - 0.1).abs() < 1e-12);
+    }
+}

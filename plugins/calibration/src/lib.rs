@@ -1,0 +1,192 @@
+//! `calibration`: raw counts → force [N] and torque [N·m] in the sensor frame.
+//!
+//! `wrench = C · (counts − bias)` with a 6×6 calibration matrix C (default: the thesis's
+//! per-axis gains of eq. 4.1, in SI). The bias is the mean of the first `tare_samples`
+//! samples (the sensor must be unloaded then); until it is known the wrench carries
+//! `Wrench::UNTARED`. A saturated channel sets `Wrench::SATURATED`; a sample the device marks
+//! invalid becomes NaN with `Wrench::INVALID`; a repeated sample (stuck sensor) is not passed
+//! on, so downstream sees the wrench go stale.
+
+use pliant_arm::units::THESIS_FORCE_GAINS_N_PER_COUNT;
+use pliant_sdk::{
+    FrameId, RawCounts, Stage, StageError, TickInfo, Wrench, inputs, outputs, parse_config,
+};
+
+/// Configuration of `calibration`.
+#[derive(serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CalibrationConfig {
+    /// Row-major 6×6 matrix, counts → (Fx, Fy, Fz [N], Tx, Ty, Tz [N·m]). `None`: the thesis's gains.
+    pub matrix: Option<[[f64; 6]; 6]>,
+    /// Samples averaged to find the bias; 0 disables taring.
+    pub tare_samples: u32,
+    /// |counts| at or above this is saturation.
+    pub saturation_counts: i32,
+    /// Ticks a repeated sample counter may last before the sensor counts as stuck.
+    pub stuck_ticks: u32,
+}
+
+impl Default for CalibrationConfig {
+    fn default() -> Self {
+        CalibrationConfig {
+            matrix: None,
+            tare_samples: 100,
+            saturation_counts: 32767,
+            stuck_ticks: 2,
+        }
+    }
+}
+
+/// The thesis's gains as a diagonal matrix (torque gains: force gains × 0.01 m, nominal).
+pub fn thesis_matrix() -> [[f64; 6]; 6] {
+    let g = THESIS_FORCE_GAINS_N_PER_COUNT;
+    let d = [g[0], g[1], g[2], g[0] * 0.01, g[1] * 0.01, g[2] * 0.01];
+    core::array::from_fn(|i| core::array::from_fn(|j| if i == j { d[i] } else { 0.0 }))
+}
+
+inputs! {
+    /// Raw counts from the sensor.
+    pub struct CalibrationInputs { counts: RawCounts }
+}
+outputs! {
+    /// The wrench in the sensor frame.
+    pub struct CalibrationOutputs { wrench: Wrench }
+}
+
+/// The stage.
+pub struct Calibration {
+    matrix: [[f64; 6]; 6],
+    config: CalibrationConfig,
+    sum: [f64; 6],
+    seen: u32,
+    bias: Option<[f64; 6]>,
+    last_sample: Option<u32>,
+    repeats: u32,
+}
+
+impl Calibration {
+    /// `C · (counts − bias)`.
+    pub fn apply(&self, counts: &[i32; 6], bias: &[f64; 6]) -> [f64; 6] {
+        core::array::from_fn(|i| {
+            (0..6)
+                .map(|j| self.matrix[i][j] * (counts[j] as f64 - bias[j]))
+                .sum()
+        })
+    }
+}
+
+impl Stage for Calibration {
+    type Inputs<'a> = CalibrationInputs<'a>;
+    type Outputs<'a> = CalibrationOutputs<'a>;
+
+    fn create(config: &str) -> Result<Self, StageError> {
+        let config: CalibrationConfig = parse_config(config)?;
+        let matrix = config.matrix.unwrap_or_else(thesis_matrix);
+        if matrix.iter().flatten().any(|v| !v.is_finite()) {
+            return Err("the calibration matrix must hold finite numbers".into());
+        }
+        let bias = (config.tare_samples == 0).then_some([0.0; 6]);
+        Ok(Calibration {
+            matrix,
+            config,
+            sum: [0.0; 6],
+            seen: 0,
+            bias,
+            last_sample: None,
+            repeats: 0,
+        })
+    }
+
+    fn step(
+        &mut self,
+        _tick: &mut TickInfo,
+        inputs: CalibrationInputs<'_>,
+        mut outputs: CalibrationOutputs<'_>,
+    ) -> Result<(), StageError> {
+        let Some(raw) = inputs.counts.fresh() else {
+            return Ok(());
+        };
+        if self.last_sample == Some(raw.sample) {
+            self.repeats += 1;
+            if self.repeats >= self.config.stuck_ticks {
+                return Ok(()); // stuck: let the wrench go stale
+            }
+        } else {
+            self.repeats = 0;
+        }
+        self.last_sample = Some(raw.sample);
+        let mut w = Wrench {
+            frame: FrameId::Sensor as u32,
+            ..Default::default()
+        };
+        if raw.status & RawCounts::STATUS_INVALID != 0 {
+            w.force = [f64::NAN; 3];
+            w.torque = [f64::NAN; 3];
+            w.flags |= Wrench::INVALID;
+            outputs.wrench.put(w);
+            return Ok(());
+        }
+        let saturated = raw.status & RawCounts::STATUS_SATURATED != 0
+            || raw
+                .counts
+                .iter()
+                .any(|c| c.abs() >= self.config.saturation_counts);
+        if saturated {
+            w.flags |= Wrench::SATURATED;
+        }
+        if self.bias.is_none() && !saturated {
+            for (s, c) in self.sum.iter_mut().zip(raw.counts) {
+                *s += c as f64;
+            }
+            self.seen += 1;
+            if self.seen >= self.config.tare_samples {
+                self.bias = Some(self.sum.map(|s| s / self.seen as f64));
+            }
+        }
+        let bias = match self.bias {
+            Some(b) => b,
+            None => {
+                w.flags |= Wrench::UNTARED;
+                [0.0; 6]
+            }
+        };
+        let v = self.apply(&raw.counts, &bias);
+        w.force = [v[0], v[1], v[2]];
+        w.torque = [v[3], v[4], v[5]];
+        outputs.wrench.put(w);
+        Ok(())
+    }
+}
+
+pliant_sdk::export_stage!(Calibration, "calibration");
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn thesis_gains_turn_counts_into_newtons() {
+        let c = Calibration::create("(tare_samples: 0)").unwrap();
+        let f = c.apply(&[1000, 1000, 1000, 0, 0, 0], &[0.0; 6]);
+        // eq. (4.1): Fx = 0.566153592·Dx/9.8 thesis units; one unit ≈ 0.0961 N.
+        assert!((f[0] - 5.552).abs() < 1e-3, "{f:?}");
+        assert!((f[1] - 5.264).abs() < 1e-3);
+        assert!((f[2] - 14.028).abs() < 1e-2);
+    }
+
+    #[test]
+    fn a_custom_matrix_couples_channels() {
+        let c = Calibration::create("(tare_samples: 0, matrix: Some([[1.0, 0.5, 0.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 0.0, 0.0, 1.0]]))").unwrap();
+        assert_eq!(
+            c.apply(&[2, 4, 0, 0, 0, 0], &[1.0, 0.0, 0.0, 0.0, 0.0, 0.0])[0],
+            1.0 + 2.0
+        );
+    }
+
+    #[test]
+    fn bad_configs_are_rejected_with_their_position() {
+        let e = Calibration::create("(tare: 3)").unwrap_err();
+        assert_eq!(e.location, Some((1, 2)));
+        assert!(e.message.contains("tare_samples"), "{}", e.message);
+    }
+}

@@ -1,0 +1,76 @@
+//! `ik`: the wrist reference → joint commands, by the repaired redundancy-circle IK of
+//! `pliant-arm` (nearest branch within the joint limits). A stale reference gives no command
+//! (the drive then holds); an unreachable reference is an error (the drive holds too).
+
+use nalgebra::Vector3;
+use pliant_arm::{ArmGeometry, JointLimits};
+use pliant_sdk::{
+    JointCommand, JointState, Stage, StageError, TickInfo, WristReference, inputs, outputs,
+    parse_config,
+};
+
+/// Configuration of `ik`.
+#[derive(serde::Deserialize, Default)]
+#[serde(default, deny_unknown_fields)]
+pub struct IkConfig {
+    /// Arm geometry and posture.
+    pub geometry: ArmGeometry,
+    /// Joint limits.
+    pub limits: JointLimits,
+}
+
+inputs! {
+    /// The wrist reference and the measured joints (feedback edge).
+    pub struct IkInputs { reference: WristReference, joints: JointState }
+}
+outputs! {
+    /// Joint position commands.
+    pub struct IkOutputs { command: JointCommand }
+}
+
+/// The stage.
+pub struct Ik {
+    config: IkConfig,
+    last: Option<[f64; 4]>,
+}
+
+impl Stage for Ik {
+    type Inputs<'a> = IkInputs<'a>;
+    type Outputs<'a> = IkOutputs<'a>;
+
+    fn create(config: &str) -> Result<Self, StageError> {
+        Ok(Ik {
+            config: parse_config(config)?,
+            last: None,
+        })
+    }
+
+    fn step(
+        &mut self,
+        _tick: &mut TickInfo,
+        i: IkInputs<'_>,
+        mut o: IkOutputs<'_>,
+    ) -> Result<(), StageError> {
+        let Some(r) = i.reference.fresh() else {
+            return Ok(());
+        };
+        let near = match (self.last, i.joints.staleness()) {
+            (Some(q), _) => q,
+            (None, Some(_)) => i.joints.get().position,
+            (None, None) => return Ok(()),
+        };
+        let q = self
+            .config
+            .geometry
+            .ik(&Vector3::from(r.position), &near, &self.config.limits)
+            .map_err(|e| format!("no joint command for wrist {:?}: {e}", r.position))?;
+        self.last = Some(q);
+        o.command.put(JointCommand {
+            position: q,
+            ..Default::default()
+        });
+        Ok(())
+    }
+}
+
+pliant_sdk::export_stage!(Ik, "ik");

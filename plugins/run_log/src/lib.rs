@@ -1,0 +1,340 @@
+//! `run_log`: what a run leaves behind. Every tick it appends a CSV row (time, mode, event,
+//! wrist position and reference, joints, base-frame force); when the run ends it writes a
+//! summary (per target: reached, collisions, detours, peak contact force; path length,
+//! duration) and SVG plots like the thesis figures: the wrist path (x–y and x–z views),
+//! x/y/z against time, and force against time.
+
+use std::io::Write;
+
+use pliant_arm::ArmGeometry;
+use pliant_sdk::{
+    JointState, ModeReport, Stage, StageError, TickInfo, Wrench, WristReference, inputs, outputs,
+    parse_config,
+};
+use plotters::prelude::*;
+
+/// Configuration of `run_log`.
+#[derive(serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RunLogConfig {
+    /// Folder to write into (created).
+    pub out_dir: String,
+    /// Draw the plots at the end.
+    pub plots: bool,
+    /// Arm geometry (FK of the measured joints).
+    pub geometry: ArmGeometry,
+}
+
+impl Default for RunLogConfig {
+    fn default() -> Self {
+        RunLogConfig {
+            out_dir: "runs/latest".into(),
+            plots: true,
+            geometry: ArmGeometry::default(),
+        }
+    }
+}
+
+inputs! {
+    /// What is logged.
+    pub struct RunLogInputs { mode: ModeReport, reference: WristReference, joints: JointState, wrench: Wrench }
+}
+outputs! {
+    /// No outputs.
+    pub struct RunLogOutputs {}
+}
+
+#[derive(Default, Clone)]
+struct TargetSummary {
+    id: u32,
+    target: [f64; 3],
+    accepted_s: f64,
+    outcome: &'static str,
+    end_s: f64,
+    collisions: u32,
+    detours: u32,
+    peak_force_n: f64,
+}
+
+/// The stage.
+pub struct RunLog {
+    config: RunLogConfig,
+    csv: std::io::BufWriter<std::fs::File>,
+    samples: Vec<(f64, [f64; 3], [f64; 3], [f64; 3], u32)>,
+    targets: Vec<TargetSummary>,
+    events: Vec<(f64, u32)>,
+    last_event_seq: u32,
+    path_length: f64,
+    last_pos: Option<[f64; 3]>,
+    t_end: f64,
+    rows: u64,
+}
+
+fn event_name(e: u32) -> &'static str {
+    [
+        "none",
+        "target accepted",
+        "target rejected",
+        "contact",
+        "detour",
+        "resumed",
+        "target reached",
+        "gave up",
+        "fault",
+        "fault cleared",
+    ]
+    .get(e as usize)
+    .copied()
+    .unwrap_or("unknown")
+}
+
+impl Stage for RunLog {
+    type Inputs<'a> = RunLogInputs<'a>;
+    type Outputs<'a> = RunLogOutputs<'a>;
+
+    fn create(config: &str) -> Result<Self, StageError> {
+        let config: RunLogConfig = parse_config(config)?;
+        std::fs::create_dir_all(&config.out_dir)
+            .map_err(|e| format!("cannot create `{}`: {e}", config.out_dir))?;
+        let file = std::fs::File::create(format!("{}/log.csv", config.out_dir))
+            .map_err(|e| e.to_string())?;
+        let mut csv = std::io::BufWriter::new(file);
+        writeln!(csv, "t_s,mode,event,x_m,y_m,z_m,ref_x_m,ref_y_m,ref_z_m,q1_rad,q2_rad,q3_rad,q4_rad,fx_n,fy_n,fz_n,collisions,detours").map_err(|e| e.to_string())?;
+        Ok(RunLog {
+            config,
+            csv,
+            samples: Vec::new(),
+            targets: Vec::new(),
+            events: Vec::new(),
+            last_event_seq: 0,
+            path_length: 0.0,
+            last_pos: None,
+            t_end: 0.0,
+            rows: 0,
+        })
+    }
+
+    fn step(
+        &mut self,
+        tick: &mut TickInfo,
+        i: RunLogInputs<'_>,
+        _o: RunLogOutputs<'_>,
+    ) -> Result<(), StageError> {
+        let (Some(m), Some(_)) = (i.mode.staleness(), i.joints.staleness()) else {
+            return Ok(());
+        };
+        let _ = m;
+        let (m, q, r, w) = (
+            i.mode.get(),
+            i.joints.get().position,
+            i.reference.get().position,
+            i.wrench.get(),
+        );
+        let t = tick.time();
+        let p: [f64; 3] = self.config.geometry.fk(&q).into();
+        if let Some(lp) = self.last_pos {
+            self.path_length +=
+                ((p[0] - lp[0]).powi(2) + (p[1] - lp[1]).powi(2) + (p[2] - lp[2]).powi(2)).sqrt();
+        }
+        self.last_pos = Some(p);
+        self.t_end = t;
+        let event = if m.event_seq != self.last_event_seq && m.event != 0 {
+            m.event
+        } else {
+            0
+        };
+        if event != 0 {
+            self.last_event_seq = m.event_seq;
+            self.events.push((t, event));
+            match event {
+                1 => self.targets.push(TargetSummary {
+                    id: m.target_id,
+                    target: m.target,
+                    accepted_s: t,
+                    outcome: "running",
+                    ..Default::default()
+                }),
+                6 | 7 | 8 => {
+                    if let Some(ts) = self.targets.last_mut().filter(|ts| ts.outcome == "running") {
+                        ts.outcome = match event {
+                            6 => "reached",
+                            7 => "gave up",
+                            _ => "fault",
+                        };
+                        ts.end_s = t;
+                    }
+                }
+                _ => {}
+            }
+        }
+        if let Some(ts) = self.targets.last_mut().filter(|ts| ts.id == m.target_id) {
+            ts.collisions = m.collisions;
+            ts.detours = m.detours;
+            ts.peak_force_n = m.peak_force;
+        }
+        writeln!(
+            self.csv,
+            "{t:.4},{},{event},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.4},{:.4},{:.4},{},{}",
+            m.mode, p[0], p[1], p[2], r[0], r[1], r[2], q[0], q[1], q[2], q[3], w.force[0], w.force[1], w.force[2], m.collisions, m.detours
+        )
+        .map_err(|e| format!("cannot write the log: {e}"))?;
+        if self.rows % 10 == 0 {
+            self.samples.push((t, p, r, w.force, m.mode));
+        }
+        self.rows += 1;
+        Ok(())
+    }
+}
+
+impl RunLog {
+    fn summary(&self) -> String {
+        let mut s = format!(
+            "duration_s: {:.3}\npath_length_m: {:.4}\ntargets: {}\n",
+            self.t_end,
+            self.path_length,
+            self.targets.len()
+        );
+        for t in &self.targets {
+            s.push_str(&format!(
+                "target {} ({:.3}, {:.3}, {:.3}) m: {} after {:.2} s, collisions {}, detours {}, peak contact force {:.2} N ({:.1} thesis units)\n",
+                t.id, t.target[0], t.target[1], t.target[2], t.outcome, if t.end_s > 0.0 { t.end_s - t.accepted_s } else { self.t_end - t.accepted_s }, t.collisions, t.detours, t.peak_force_n,
+                pliant_arm::units::newtons_to_thesis_units(t.peak_force_n)
+            ));
+        }
+        s.push_str("events:\n");
+        for (t, e) in &self.events {
+            s.push_str(&format!("  {t:.3} s  {}\n", event_name(*e)));
+        }
+        s
+    }
+
+    fn plots(&self) -> Result<(), Box<dyn std::error::Error>> {
+        if self.samples.is_empty() {
+            return Ok(());
+        }
+        let dir = &self.config.out_dir;
+        let range = |f: &dyn Fn(&(f64, [f64; 3], [f64; 3], [f64; 3], u32)) -> [f64; 3]| {
+            let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+            for s in &self.samples {
+                for v in f(s) {
+                    if v.is_finite() {
+                        lo = lo.min(v);
+                        hi = hi.max(v);
+                    }
+                }
+            }
+            if !(lo < hi) {
+                (lo - 0.01, lo + 0.01)
+            } else {
+                (lo - 0.05 * (hi - lo), hi + 0.05 * (hi - lo))
+            }
+        };
+        let t_max = self.t_end.max(1e-3);
+        // Wrist path, two views.
+        let file = format!("{dir}/path.svg");
+        let root = SVGBackend::new(&file, (1000, 500)).into_drawing_area();
+        root.fill(&WHITE)?;
+        let halves = root.split_evenly((1, 2));
+        for (area, (a, b, name)) in halves.iter().zip([(0usize, 1usize, "x–y"), (0, 2, "x–z")])
+        {
+            let (lo, hi) = range(&|s| s.1);
+            let mut chart = ChartBuilder::on(area)
+                .caption(format!("wrist path, {name} view [m]"), ("sans-serif", 18))
+                .margin(10)
+                .x_label_area_size(30)
+                .y_label_area_size(50)
+                .build_cartesian_2d(lo..hi, lo..hi)?;
+            chart.configure_mesh().draw()?;
+            chart
+                .draw_series(LineSeries::new(
+                    self.samples.iter().map(|s| (s.1[a], s.1[b])),
+                    &BLUE,
+                ))?
+                .label("measured");
+            chart
+                .draw_series(LineSeries::new(
+                    self.samples.iter().map(|s| (s.2[a], s.2[b])),
+                    &RED.mix(0.5),
+                ))?
+                .label("reference");
+        }
+        root.present()?;
+        // Position against time.
+        let file = format!("{dir}/xyz.svg");
+        let root = SVGBackend::new(&file, (900, 400)).into_drawing_area();
+        root.fill(&WHITE)?;
+        let (lo, hi) = range(&|s| s.1);
+        let mut chart = ChartBuilder::on(&root)
+            .caption("wrist x, y, z [m] against time [s]", ("sans-serif", 18))
+            .margin(10)
+            .x_label_area_size(30)
+            .y_label_area_size(50)
+            .build_cartesian_2d(0.0..t_max, lo..hi)?;
+        chart.configure_mesh().draw()?;
+        for (k, color) in [(0, RED), (1, GREEN), (2, BLUE)] {
+            chart
+                .draw_series(LineSeries::new(
+                    self.samples.iter().map(|s| (s.0, s.1[k])),
+                    &color,
+                ))?
+                .label(["x", "y", "z"][k])
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color));
+        }
+        chart.configure_series_labels().border_style(BLACK).draw()?;
+        root.present()?;
+        // Force against time.
+        let file = format!("{dir}/force.svg");
+        let root = SVGBackend::new(&file, (900, 400)).into_drawing_area();
+        root.fill(&WHITE)?;
+        let (lo, hi) = range(&|s| s.3);
+        let mut chart = ChartBuilder::on(&root)
+            .caption(
+                "force in the base frame [N] against time [s]",
+                ("sans-serif", 18),
+            )
+            .margin(10)
+            .x_label_area_size(30)
+            .y_label_area_size(50)
+            .build_cartesian_2d(0.0..t_max, lo..hi)?;
+        chart.configure_mesh().draw()?;
+        for (k, color) in [(0, RED), (1, GREEN), (2, BLUE)] {
+            chart
+                .draw_series(LineSeries::new(
+                    self.samples
+                        .iter()
+                        .filter(|s| s.3[k].is_finite())
+                        .map(|s| (s.0, s.3[k])),
+                    &color,
+                ))?
+                .label(["Fx", "Fy", "Fz"][k])
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color));
+        }
+        chart.configure_series_labels().border_style(BLACK).draw()?;
+        root.present()?;
+        Ok(())
+    }
+}
+
+impl Drop for RunLog {
+    fn drop(&mut self) {
+        let _ = self.csv.flush();
+        let summary = self.summary();
+        let _ = std::fs::write(format!("{}/summary.txt", self.config.out_dir), &summary);
+        if self.config.plots
+            && let Err(e) = self.plots()
+        {
+            eprintln!("run_log: could not draw the plots: {e}");
+        }
+        eprintln!(
+            "run_log: wrote {}/log.csv, summary.txt{}\n{summary}",
+            self.config.out_dir,
+            if self.config.plots {
+                ", path.svg, xyz.svg, force.svg"
+            } else {
+                ""
+            }
+        );
+    }
+}
+
+pliant_sdk::export_stage!(RunLog, "run_log");

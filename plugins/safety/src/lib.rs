@@ -1,0 +1,364 @@
+//! `safety`: the safety mode machine of chapter 5.
+//!
+//! Modes (`ModeReport::mode`): 0 `WAITING` (no joints or untared sensor yet), 1 `STANDBY`
+//! (follow the admittance velocity), 2 `MOTION` (straight line to the target at the configured
+//! speed with an acceleration limit), 3 `CONTACT` (a force component exceeded the threshold:
+//! stop and hold), 4 `DETOUR` (move to the detour point, then resume), 5 `GAVE_UP` (too many
+//! detours: hold), 6 `FAULT` (stale/NaN/saturated wrench or stale joints: hold — a category-2
+//! stop, power kept — until the inputs are healthy again, then standby).
+//! Events (`ModeReport::event`): see the `EVENT_*` constants.
+
+use nalgebra::Vector3;
+use pliant_arm::{ArmGeometry, JointLimits};
+use pliant_sdk::{
+    CartesianTarget, DetourProposal, JointState, ModeReport, Stage, StageError, TickInfo, Twist,
+    Wrench, WristReference, inputs, outputs, parse_config,
+};
+
+/// Waiting for joints and a tared sensor.
+pub const WAITING: u32 = 0;
+/// Following the admittance model.
+pub const STANDBY: u32 = 1;
+/// Moving to the target.
+pub const MOTION: u32 = 2;
+/// Stopped on a contact.
+pub const CONTACT: u32 = 3;
+/// Moving to the detour point.
+pub const DETOUR: u32 = 4;
+/// Gave up after too many detours; holding.
+pub const GAVE_UP: u32 = 5;
+/// Holding because an input is unusable.
+pub const FAULT: u32 = 6;
+
+/// A target was accepted.
+pub const EVENT_TARGET_ACCEPTED: u32 = 1;
+/// A target was rejected (unreachable or outside the joint limits); the arm stays.
+pub const EVENT_TARGET_REJECTED: u32 = 2;
+/// A contact was detected.
+pub const EVENT_CONTACT: u32 = 3;
+/// Moving to a detour point.
+pub const EVENT_DETOUR: u32 = 4;
+/// Heading for the target again.
+pub const EVENT_RESUMED: u32 = 5;
+/// The target was reached.
+pub const EVENT_TARGET_REACHED: u32 = 6;
+/// Gave up on the target.
+pub const EVENT_GAVE_UP: u32 = 7;
+/// Entered the fault hold.
+pub const EVENT_FAULT: u32 = 8;
+/// Left the fault hold.
+pub const EVENT_FAULT_CLEARED: u32 = 9;
+
+/// Configuration of `safety`.
+#[derive(serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SafetyConfig {
+    /// Cruise speed of the motion mode [m/s] (the thesis's safe speed: 0.17).
+    pub speed_m_s: f64,
+    /// Acceleration limit [m/s²].
+    pub accel_m_s2: f64,
+    /// Contact threshold per axis [N] (8 thesis units ≈ 0.77 N).
+    pub threshold_n: [f64; 3],
+    /// A new contact is armed only when every component is below `hysteresis × threshold`.
+    pub hysteresis: f64,
+    /// How long to hold after a contact before the detour [s].
+    pub hold_s: f64,
+    /// Detours per target before giving up.
+    pub max_detours: u32,
+    /// Inputs older than this many ticks are faults.
+    pub max_stale_ticks: u32,
+    /// Healthy ticks needed to leave the fault hold.
+    pub recover_ticks: u32,
+    /// Distance kept from the workspace boundary [m].
+    pub workspace_margin_m: f64,
+    /// Arm geometry.
+    pub geometry: ArmGeometry,
+    /// Joint limits, for checking targets.
+    pub limits: JointLimits,
+}
+
+impl Default for SafetyConfig {
+    fn default() -> Self {
+        let t = pliant_arm::units::THESIS_CONTACT_THRESHOLD_N;
+        SafetyConfig {
+            speed_m_s: 0.17,
+            accel_m_s2: 1.0,
+            threshold_n: [t; 3],
+            hysteresis: 0.5,
+            hold_s: 0.2,
+            max_detours: 12,
+            max_stale_ticks: 3,
+            recover_ticks: 200,
+            workspace_margin_m: 0.005,
+            geometry: ArmGeometry::default(),
+            limits: JointLimits::default(),
+        }
+    }
+}
+
+inputs! {
+    /// Base-frame wrench, compliant velocity, detour proposal, target and joints (feedback).
+    pub struct SafetyInputs { wrench: Wrench, twist: Twist, detour: DetourProposal, target: CartesianTarget, joints: JointState }
+}
+outputs! {
+    /// The wrist reference for IK and the mode report.
+    pub struct SafetyOutputs { reference: WristReference, mode: ModeReport }
+}
+
+/// The stage.
+pub struct Safety {
+    c: SafetyConfig,
+    mode: u32,
+    reference: Option<Vector3<f64>>,
+    speed: f64,
+    target: Option<(Vector3<f64>, f64, u32)>,
+    last_target_id: u32,
+    detour_point: Vector3<f64>,
+    hold_until: f64,
+    armed: bool,
+    healthy_ticks: u32,
+    report: ModeReport,
+}
+
+impl Safety {
+    fn event(&mut self, event: u32, seq: u64) {
+        self.report.event = event;
+        self.report.event_seq = seq as u32;
+    }
+
+    /// Why `goal` cannot be a target from joints `q`, if it cannot.
+    pub fn check_target(
+        &self,
+        from: &Vector3<f64>,
+        goal: &Vector3<f64>,
+        q: &[f64; 4],
+    ) -> Result<(), String> {
+        let mut q = *q;
+        for k in 0..=20 {
+            let p = from + (goal - from) * (k as f64 / 20.0);
+            q = self.c.geometry.ik(&p, &q, &self.c.limits).map_err(|e| {
+                if k == 20 {
+                    e.to_string()
+                } else {
+                    format!("the straight path to it leaves the workspace: {e}")
+                }
+            })?;
+        }
+        Ok(())
+    }
+
+    /// Moves the reference toward `goal` with speed and acceleration limits; true on arrival.
+    fn move_toward(&mut self, goal: &Vector3<f64>, cruise: f64, dt: f64) -> (bool, Vector3<f64>) {
+        let r = self.reference.expect("reference set");
+        let to = goal - r;
+        let dist = to.norm();
+        if dist < 1e-6 {
+            self.reference = Some(*goal);
+            self.speed = 0.0;
+            return (true, Vector3::zeros());
+        }
+        let a = self.c.accel_m_s2;
+        self.speed = (self.speed + a * dt)
+            .min(cruise)
+            .min((2.0 * a * dist).sqrt());
+        let step = (self.speed * dt).min(dist);
+        let dir = to / dist;
+        self.reference = Some(r + dir * step);
+        (false, dir * self.speed)
+    }
+}
+
+impl Stage for Safety {
+    type Inputs<'a> = SafetyInputs<'a>;
+    type Outputs<'a> = SafetyOutputs<'a>;
+
+    fn create(config: &str) -> Result<Self, StageError> {
+        let c: SafetyConfig = parse_config(config)?;
+        if !(c.speed_m_s > 0.0 && c.accel_m_s2 > 0.0) || c.threshold_n.iter().any(|t| *t <= 0.0) {
+            return Err("speed_m_s, accel_m_s2 and threshold_n must be positive".into());
+        }
+        Ok(Safety {
+            c,
+            mode: WAITING,
+            reference: None,
+            speed: 0.0,
+            target: None,
+            last_target_id: 0,
+            detour_point: Vector3::zeros(),
+            hold_until: 0.0,
+            armed: true,
+            healthy_ticks: 0,
+            report: ModeReport::default(),
+        })
+    }
+
+    fn step(
+        &mut self,
+        tick: &mut TickInfo,
+        i: SafetyInputs<'_>,
+        mut o: SafetyOutputs<'_>,
+    ) -> Result<(), StageError> {
+        let dt = tick.dt();
+        let stale = |s: Option<u32>| s.is_none_or(|s| s > self.c.max_stale_ticks);
+        let Some(_) = i.joints.staleness() else {
+            return Ok(());
+        };
+        let q = i.joints.get().position;
+        if self.reference.is_none() {
+            self.reference = Some(self.c.geometry.fk(&q));
+        }
+        let w = i.wrench.get();
+        let wrench_ok = !stale(i.wrench.staleness())
+            && w.flags & (Wrench::INVALID | Wrench::SATURATED) == 0
+            && w.force.iter().all(|f| f.is_finite());
+        let joints_ok = !stale(i.joints.staleness());
+        let tared = w.flags & Wrench::UNTARED == 0;
+        let force = Vector3::from(w.force);
+        let mut velocity = Vector3::zeros();
+
+        if !(wrench_ok && joints_ok) {
+            if self.mode != FAULT && self.mode != WAITING
+                || (self.mode == WAITING
+                    && i.wrench.staleness().is_some()
+                    && !stale(i.wrench.staleness())
+                    && !wrench_ok)
+            {
+                self.mode = FAULT;
+                self.target = None;
+                self.speed = 0.0;
+                self.event(EVENT_FAULT, tick.seq);
+            }
+            self.healthy_ticks = 0;
+        } else if self.mode == FAULT {
+            self.healthy_ticks += 1;
+            if self.healthy_ticks >= self.c.recover_ticks {
+                self.mode = STANDBY;
+                self.event(EVENT_FAULT_CLEARED, tick.seq);
+            }
+        } else if self.mode == WAITING {
+            if tared {
+                self.mode = STANDBY;
+            }
+        } else {
+            // New target?
+            if let Some(t) = i.target.fresh()
+                && t.id != 0
+                && t.id != self.last_target_id
+            {
+                self.last_target_id = t.id;
+                let goal = Vector3::from(t.position);
+                let from = self.reference.expect("set");
+                match self.check_target(&from, &goal, &q) {
+                    Ok(()) => {
+                        let speed = if t.speed > 0.0 {
+                            t.speed
+                        } else {
+                            self.c.speed_m_s
+                        };
+                        self.target = Some((goal, speed, t.id));
+                        self.report.collisions = 0;
+                        self.report.detours = 0;
+                        self.report.peak_force = 0.0;
+                        self.report.target = t.position;
+                        self.report.target_id = t.id;
+                        self.mode = MOTION;
+                        self.speed = 0.0;
+                        self.event(EVENT_TARGET_ACCEPTED, tick.seq);
+                    }
+                    Err(why) => {
+                        eprintln!(
+                            "safety: target #{} ({:.3}, {:.3}, {:.3}) m rejected: {why}; the arm stays where it is",
+                            t.id, goal.x, goal.y, goal.z
+                        );
+                        self.event(EVENT_TARGET_REJECTED, tick.seq);
+                    }
+                }
+            }
+            let over = (0..3).any(|k| force[k].abs() > self.c.threshold_n[k]);
+            let under = (0..3).all(|k| force[k].abs() < self.c.threshold_n[k] * self.c.hysteresis);
+            if under {
+                self.armed = true;
+            }
+            if matches!(self.mode, MOTION | CONTACT | DETOUR) {
+                self.report.peak_force = self.report.peak_force.max(w.max_abs_force());
+            }
+            match self.mode {
+                STANDBY => {
+                    if let Some(tw) = i.twist.fresh() {
+                        let v = Vector3::from(tw.linear);
+                        let r = self.reference.expect("set") + v * dt;
+                        let clamped = self
+                            .c
+                            .geometry
+                            .clamp_to_workspace(&r, self.c.workspace_margin_m);
+                        // Yield only where the arm can go (joint limits included).
+                        if self.c.geometry.ik(&clamped, &q, &self.c.limits).is_ok() {
+                            self.reference = Some(clamped);
+                            velocity = v;
+                        }
+                    }
+                }
+                MOTION => {
+                    let (goal, cruise, _) = self.target.expect("motion has a target");
+                    if over && self.armed {
+                        self.armed = false;
+                        self.report.collisions += 1;
+                        self.event(EVENT_CONTACT, tick.seq);
+                        if self.report.detours >= self.c.max_detours {
+                            self.mode = GAVE_UP;
+                            self.event(EVENT_GAVE_UP, tick.seq);
+                        } else {
+                            let p = i
+                                .detour
+                                .fresh()
+                                .filter(|d| d.valid != 0)
+                                .map(|d| Vector3::from(d.point));
+                            let r = self.reference.expect("set");
+                            self.detour_point =
+                                p.unwrap_or_else(|| r - (goal - r).normalize() * 0.02);
+                            self.report.detour_point = self.detour_point.into();
+                            self.mode = CONTACT;
+                            self.hold_until = tick.time() + self.c.hold_s;
+                        }
+                        self.speed = 0.0;
+                    } else {
+                        let (arrived, v) = self.move_toward(&goal, cruise, dt);
+                        velocity = v;
+                        if arrived {
+                            self.mode = STANDBY;
+                            self.target = None;
+                            self.event(EVENT_TARGET_REACHED, tick.seq);
+                        }
+                    }
+                }
+                CONTACT => {
+                    if tick.time() >= self.hold_until {
+                        self.mode = DETOUR;
+                        self.event(EVENT_DETOUR, tick.seq);
+                    }
+                }
+                DETOUR => {
+                    let goal = self.detour_point;
+                    let (arrived, v) = self.move_toward(&goal, self.c.speed_m_s, dt);
+                    velocity = v;
+                    if arrived {
+                        self.report.detours += 1;
+                        self.mode = MOTION;
+                        self.event(EVENT_RESUMED, tick.seq);
+                    }
+                }
+                _ => {}
+            }
+        }
+        self.report.mode = self.mode;
+        o.reference.put(WristReference {
+            position: self.reference.expect("set").into(),
+            velocity: velocity.into(),
+            ..Default::default()
+        });
+        o.mode.put(self.report);
+        Ok(())
+    }
+}
+
+pliant_sdk::export_stage!(Safety, "safety");

@@ -1,0 +1,162 @@
+//! `sim_drive`: four simulated EPOS position drives. Each joint follows its command as a
+//! first-order lag (time constant `time_constant_s`, the drive's PID loop) within the joint
+//! speed limits and ranges of Table 2.1; positions are measured through a quantised encoder
+//! (counts per motor revolution × gear ratio). When commands go stale (more than
+//! `max_stale_ticks`) or ask to hold, the drive holds where it is: a controlled stop with power kept.
+
+use nalgebra::Vector3;
+use pliant_arm::scenario::Scenario;
+use pliant_arm::{ArmGeometry, JointLimits};
+use pliant_sdk::{
+    JointCommand, JointState, Stage, StageError, TickInfo, inputs, outputs, parse_config,
+};
+
+/// Configuration of `sim_drive`.
+#[derive(serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SimDriveConfig {
+    /// Scenario whose `start` gives the initial wrist position (or set `start`).
+    pub scenario: Option<String>,
+    /// Initial wrist position [m] when there is no scenario.
+    pub start: [f64; 3],
+    /// Position-loop time constant [s].
+    pub time_constant_s: f64,
+    /// Encoder counts per motor revolution (quadrature).
+    pub encoder_counts_per_rev: f64,
+    /// Gear ratios of θ1…θ4 (Table 2.1).
+    pub gear_ratios: [f64; 4],
+    /// Commands older than this are ignored and the drive holds.
+    pub max_stale_ticks: u32,
+    /// Joint limits.
+    pub limits: JointLimits,
+    /// Arm geometry.
+    pub geometry: ArmGeometry,
+}
+
+impl Default for SimDriveConfig {
+    fn default() -> Self {
+        SimDriveConfig {
+            scenario: None,
+            start: [0.3, -0.1, -0.1],
+            time_constant_s: 0.02,
+            encoder_counts_per_rev: 2048.0,
+            gear_ratios: [480.0, 480.0, 120.0, 480.0],
+            max_stale_ticks: 3,
+            limits: JointLimits::default(),
+            geometry: ArmGeometry::default(),
+        }
+    }
+}
+
+inputs! {
+    /// Joint commands.
+    pub struct DriveInputs { command: JointCommand }
+}
+outputs! {
+    /// Measured joints (fed back to the other stages).
+    pub struct DriveOutputs { joint_state: JointState }
+}
+
+/// The stage.
+pub struct SimDrive {
+    c: SimDriveConfig,
+    q: [f64; 4],
+    hold: [f64; 4],
+}
+
+impl SimDrive {
+    /// Advances the joints toward `target` by `dt`; returns the velocities.
+    pub fn advance(&mut self, target: &[f64; 4], dt: f64) -> [f64; 4] {
+        let mut v = [0.0; 4];
+        for k in 0..4 {
+            let want = (target[k] - self.q[k]) / self.c.time_constant_s.max(dt);
+            v[k] = want.clamp(-self.c.limits.max_speed[k], self.c.limits.max_speed[k]);
+            self.q[k] = (self.q[k] + v[k] * dt).clamp(self.c.limits.min[k], self.c.limits.max[k]);
+        }
+        v
+    }
+    fn measured(&self) -> [f64; 4] {
+        core::array::from_fn(|k| {
+            let step =
+                core::f64::consts::TAU / (self.c.encoder_counts_per_rev * self.c.gear_ratios[k]);
+            (self.q[k] / step).round() * step
+        })
+    }
+}
+
+impl Stage for SimDrive {
+    type Inputs<'a> = DriveInputs<'a>;
+    type Outputs<'a> = DriveOutputs<'a>;
+
+    fn create(config: &str) -> Result<Self, StageError> {
+        let c: SimDriveConfig = parse_config(config)?;
+        let start = match &c.scenario {
+            Some(path) => Scenario::load(path)?.start,
+            None => c.start,
+        };
+        let q = c
+            .geometry
+            .ik(&Vector3::from(start), &[0.0; 4], &c.limits)
+            .map_err(|e| format!("start {start:?}: {e}"))?;
+        Ok(SimDrive { c, q, hold: q })
+    }
+
+    fn step(
+        &mut self,
+        tick: &mut TickInfo,
+        i: DriveInputs<'_>,
+        mut o: DriveOutputs<'_>,
+    ) -> Result<(), StageError> {
+        let usable = i
+            .command
+            .staleness()
+            .is_some_and(|s| s <= self.c.max_stale_ticks)
+            && i.command.get().hold == 0;
+        let target = if usable {
+            let t = i.command.get().position;
+            if t.iter().all(|v| v.is_finite()) {
+                t
+            } else {
+                self.hold
+            }
+        } else {
+            self.hold
+        };
+        let v = self.advance(&target, tick.dt());
+        if usable {
+            self.hold = self.q;
+        }
+        o.joint_state.put(JointState {
+            position: self.measured(),
+            velocity: v,
+            ..Default::default()
+        });
+        Ok(())
+    }
+}
+
+pliant_sdk::export_stage!(SimDrive, "sim_drive");
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn joints_respect_speed_limits_and_ranges() {
+        let mut d = SimDrive::create("(start: (0.3, -0.1, -0.1))").unwrap();
+        let far = [3.0, 3.0, 3.0, 3.0];
+        for _ in 0..100 {
+            let v = d.advance(&far, 0.001);
+            for k in 0..4 {
+                assert!(v[k].abs() <= d.c.limits.max_speed[k] + 1e-12);
+            }
+        }
+        for _ in 0..100_000 {
+            d.advance(&far, 0.001);
+        }
+        assert!(
+            (d.q[1] - d.c.limits.max[1]).abs() < 1e-12,
+            "θ2 stops at its range"
+        );
+    }
+}

@@ -1,0 +1,191 @@
+//! `sim_ft_sensor`: a simulated wrist force/torque sensor.
+//!
+//! Each tick it takes the fed-back joint state, finds the wrist point by FK, adds up the
+//! scenario's push and the obstacles' contact forces there (base frame), rotates them into the
+//! sensor frame and turns them into raw counts — the inverse of the calibration stage — with
+//! bias, seeded Gaussian noise, 16-bit saturation and scripted faults. It asks the runtime to
+//! stop when the scenario ends.
+
+use nalgebra::{Matrix3, Vector3};
+use pliant_arm::kinematics::mounting_rotation;
+use pliant_arm::scenario::{FaultKind, Scenario};
+use pliant_arm::units::THESIS_FORCE_GAINS_N_PER_COUNT;
+use pliant_arm::{ArmGeometry, JointLimits};
+use pliant_sdk::{
+    JointState, RawCounts, Stage, StageError, TickInfo, inputs, outputs, parse_config,
+};
+
+/// Configuration of `sim_ft_sensor`.
+#[derive(serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SimSensorConfig {
+    /// Scenario file (RON), relative to the working directory.
+    pub scenario: String,
+    /// Newtons (or N·m) per count of each channel; default: the thesis's force gains.
+    pub gains: [f64; 6],
+    /// Sensor mounting on the forearm, roll-pitch-yaw [rad].
+    pub mounting_rpy: [f64; 3],
+    /// Channel range [counts]; beyond it the sensor saturates.
+    pub full_scale_counts: i32,
+    /// Arm geometry (for FK).
+    pub geometry: ArmGeometry,
+}
+
+impl Default for SimSensorConfig {
+    fn default() -> Self {
+        let g = THESIS_FORCE_GAINS_N_PER_COUNT;
+        SimSensorConfig {
+            scenario: String::new(),
+            gains: [g[0], g[1], g[2], g[0] * 0.01, g[1] * 0.01, g[2] * 0.01],
+            mounting_rpy: [0.0; 3],
+            full_scale_counts: 32767,
+            geometry: ArmGeometry::default(),
+        }
+    }
+}
+
+inputs! {
+    /// The measured joints (a feedback edge from the drive).
+    pub struct SimSensorInputs { joints: JointState }
+}
+outputs! {
+    /// Raw sensor counts.
+    pub struct SimSensorOutputs { counts: RawCounts }
+}
+
+/// The stage.
+pub struct SimFtSensor {
+    config: SimSensorConfig,
+    scenario: Scenario,
+    mounting: Matrix3<f64>,
+    start_joints: [f64; 4],
+    last_wrist: Option<Vector3<f64>>,
+    rng: u64,
+    sample: u32,
+    stuck: Option<RawCounts>,
+}
+
+impl SimFtSensor {
+    fn gaussian(&mut self) -> f64 {
+        // xorshift64* and Box–Muller: deterministic for a seed.
+        let mut next = || {
+            self.rng ^= self.rng >> 12;
+            self.rng ^= self.rng << 25;
+            self.rng ^= self.rng >> 27;
+            ((self.rng.wrapping_mul(0x2545_F491_4F6C_DD1D) >> 11) as f64 + 0.5)
+                / (1u64 << 53) as f64
+        };
+        let (u1, u2) = (next(), next());
+        (-2.0 * u1.ln()).sqrt() * (core::f64::consts::TAU * u2).cos()
+    }
+
+    /// Counts for a base-frame force at joint angles `q` (no noise, no faults).
+    pub fn counts_for(&self, force_base: &Vector3<f64>, q: &[f64; 4]) -> [i32; 6] {
+        let r = self.config.geometry.sensor_orientation(q, &self.mounting);
+        let fs = r.transpose() * force_base;
+        let fs = [fs.x, fs.y, fs.z, 0.0, 0.0, 0.0];
+        let fsc = self.config.full_scale_counts as f64;
+        core::array::from_fn(|i| {
+            ((fs[i] / self.config.gains[i]).round() + self.scenario.bias_counts[i] as f64)
+                .clamp(-fsc, fsc) as i32
+        })
+    }
+}
+
+impl Stage for SimFtSensor {
+    type Inputs<'a> = SimSensorInputs<'a>;
+    type Outputs<'a> = SimSensorOutputs<'a>;
+
+    fn create(config: &str) -> Result<Self, StageError> {
+        let config: SimSensorConfig = parse_config(config)?;
+        if config.scenario.is_empty() {
+            return Err(
+                "set `scenario: \"scenarios/compliance_circles.ron\"` (a scenario file)".into(),
+            );
+        }
+        if config.gains.iter().any(|g| !(g.is_finite() && *g > 0.0)) {
+            return Err("every gain must be a positive number of N (or N·m) per count".into());
+        }
+        let scenario = Scenario::load(&config.scenario)?;
+        let start = Vector3::from(scenario.start);
+        let start_joints = config
+            .geometry
+            .ik(&start, &[0.0; 4], &JointLimits::default())
+            .map_err(|e| format!("scenario start {:?}: {e}", scenario.start))?;
+        Ok(SimFtSensor {
+            mounting: mounting_rotation(config.mounting_rpy),
+            rng: scenario.seed.max(1),
+            config,
+            scenario,
+            start_joints,
+            last_wrist: None,
+            sample: 0,
+            stuck: None,
+        })
+    }
+
+    fn step(
+        &mut self,
+        tick: &mut TickInfo,
+        inputs: SimSensorInputs<'_>,
+        mut outputs: SimSensorOutputs<'_>,
+    ) -> Result<(), StageError> {
+        let t = tick.time();
+        if t >= self.scenario.duration_s {
+            tick.request_stop();
+        }
+        let q = match inputs.joints.staleness() {
+            Some(_) => inputs.joints.get().position,
+            None => self.start_joints,
+        };
+        let p = self.config.geometry.fk(&q);
+        let v = self
+            .last_wrist
+            .map_or(Vector3::zeros(), |last| (p - last) / tick.dt());
+        self.last_wrist = Some(p);
+        let mut f = self.scenario.push_force(t) + self.scenario.contact_force(&p, &v);
+        if self.scenario.noise_n > 0.0 {
+            let n = self.scenario.noise_n;
+            f += Vector3::new(
+                self.gaussian() * n,
+                self.gaussian() * n,
+                self.gaussian() * n,
+            );
+        }
+        let fault = self.scenario.fault_at(t);
+        if fault != Some(FaultKind::Stuck) {
+            self.stuck = None;
+        }
+        let fsc = self.config.full_scale_counts;
+        let mut msg = RawCounts {
+            counts: self.counts_for(&f, &q),
+            ..Default::default()
+        };
+        if msg.counts.iter().any(|c| c.abs() >= fsc) {
+            msg.status |= RawCounts::STATUS_SATURATED;
+        }
+        match fault {
+            Some(FaultKind::Dropout) => return Ok(()),
+            Some(FaultKind::NotANumber) => msg.status |= RawCounts::STATUS_INVALID,
+            Some(FaultKind::Saturation) => {
+                msg.counts = [fsc; 6];
+                msg.status |= RawCounts::STATUS_SATURATED;
+            }
+            Some(FaultKind::Stuck) => {
+                let frozen = *self.stuck.get_or_insert(RawCounts {
+                    sample: self.sample,
+                    ..msg
+                });
+                outputs.counts.put(frozen);
+                return Ok(());
+            }
+            None => {}
+        }
+        self.sample = self.sample.wrapping_add(1);
+        msg.sample = self.sample;
+        outputs.counts.put(msg);
+        Ok(())
+    }
+}
+
+pliant_sdk::export_stage!(SimFtSensor, "sim_ft_sensor");
