@@ -1,0 +1,219 @@
+//! The thesis loop end to end in simulation: compliance, detours, faults, bad targets,
+//! swapping a stage by editing the pipeline text only.
+
+use std::cell::RefCell;
+use std::rc::Rc;
+
+use pliant_runtime::frame::FrameLayout;
+use pliant_runtime::plugin::PluginSearch;
+use pliant_runtime::scheduler::{self, RunOptions, TickObserver};
+use pliant_sdk::{JointState, ModeReport, WristReference};
+use pliant_tests::{IpcPrefix, workspace_root};
+
+#[derive(Default)]
+struct Trace {
+    joints: Vec<[f64; 4]>,
+    modes: Vec<ModeReport>,
+    reference: Vec<[f64; 3]>,
+}
+
+struct Obs(Rc<RefCell<Trace>>);
+
+fn read<T: Copy>(layout: &FrameLayout, frame: &[u8], port: &str) -> T {
+    let s = layout
+        .find(port)
+        .unwrap_or_else(|| panic!("no port {port}"));
+    unsafe { core::ptr::read_unaligned(frame[s.offset..].as_ptr() as *const T) }
+}
+
+impl TickObserver for Obs {
+    fn observe(&mut self, layout: &FrameLayout, frame: &[u8]) {
+        let mut t = self.0.borrow_mut();
+        t.joints
+            .push(read::<JointState>(layout, frame, "drive.joint_state").position);
+        t.modes
+            .push(read::<ModeReport>(layout, frame, "safety.mode"));
+        t.reference
+            .push(read::<WristReference>(layout, frame, "safety.reference").position);
+    }
+}
+
+/// Runs the default pipeline (optionally with its text edited) on a scenario.
+fn run(scenario: &str, edit: impl Fn(String) -> String) -> (Trace, String) {
+    let root = workspace_root();
+    let prefix = IpcPrefix::new();
+    let run_name = format!(
+        "test_{}_{}",
+        std::path::Path::new(scenario)
+            .file_stem()
+            .unwrap()
+            .to_string_lossy(),
+        prefix.0
+    );
+    let text = edit(std::fs::read_to_string(root.join("pipeline.ron")).unwrap());
+    let path = root.join(format!("target/{run_name}.ron"));
+    std::fs::write(&path, text).unwrap();
+    let vars = [
+        ("scenario".to_string(), scenario.to_string()),
+        ("run_name".to_string(), run_name.clone()),
+    ];
+    let (plan, stages) =
+        pliant_runtime::check_with(path.to_str().unwrap(), &PluginSearch::from_env(), &vars)
+            .unwrap_or_else(|d| panic!("{d}"));
+    let trace = Rc::new(RefCell::new(Trace::default()));
+    let mut options = RunOptions::new();
+    options.prefix = prefix.0.clone();
+    options.handle_signals = false;
+    options.report_events = false;
+    options.observers.push(Box::new(Obs(trace.clone())));
+    let summary = scheduler::run(&plan, stages, options).unwrap();
+    assert!(
+        summary.events.is_empty(),
+        "stage failures: {:?}",
+        summary.events
+    );
+    let out = root.join("runs").join(&run_name);
+    let text = std::fs::read_to_string(out.join("summary.txt")).unwrap();
+    for f in ["log.csv", "path.svg", "xyz.svg", "force.svg"] {
+        assert!(out.join(f).metadata().unwrap().len() > 100, "{f} missing");
+    }
+    std::fs::remove_dir_all(out).ok();
+    std::fs::remove_file(path).ok();
+    (Rc::try_unwrap(trace).ok().unwrap().into_inner(), text)
+}
+
+/// No jump: between ticks no joint moves faster than its Table 2.1 speed limit, nothing is NaN.
+fn assert_no_jump(t: &Trace) {
+    let limits = pliant_arm::JointLimits::default();
+    for w in t.joints.windows(2) {
+        for k in 0..4 {
+            assert!(w[1][k].is_finite());
+            assert!(
+                (w[1][k] - w[0][k]).abs() <= limits.max_speed[k] * 1e-3 + 1e-4,
+                "joint {} jumped: {} → {}",
+                k + 1,
+                w[0][k],
+                w[1][k]
+            );
+        }
+    }
+}
+
+#[test]
+fn compliance_the_wrist_follows_the_push_and_comes_to_rest() {
+    let (t, summary) = run("scenarios/compliance_circles.ron", |s| s);
+    assert_no_jump(&t);
+    let r = &t.reference;
+    // The push starts at 1.0 s along +x: the wrist moves in +x at about F/B.
+    let dx = r[1300][0] - r[1000][0];
+    assert!(
+        dx > 0.01 && dx < 0.3 * (3.0 - 0.3) / 20.0 * 1.2,
+        "moved {dx} m in 0.3 s"
+    );
+    // Three circles: back near the start after the push, and at rest at the end.
+    let end = r.len() - 1;
+    let still =
+        ((r[end][0] - r[end - 500][0]).powi(2) + (r[end][1] - r[end - 500][1]).powi(2)).sqrt();
+    assert!(still < 1e-4, "still moving at the end: {still}");
+    assert!(
+        t.modes.iter().skip(500).all(|m| m.mode == 1),
+        "stays in standby"
+    );
+    assert!(summary.contains("path_length_m"));
+}
+
+fn reached(summary: &str) -> (u32, u32) {
+    let line = summary
+        .lines()
+        .find(|l| l.starts_with("target 1"))
+        .unwrap_or_else(|| panic!("{summary}"));
+    assert!(line.contains(": reached after"), "{line}");
+    let num = |key: &str| {
+        line.split(key)
+            .nth(1)
+            .unwrap()
+            .trim()
+            .split([',', ' '])
+            .next()
+            .unwrap()
+            .parse::<u32>()
+            .unwrap()
+    };
+    (num("collisions "), num("detours "))
+}
+
+#[test]
+fn detour_scenarios_reach_their_targets_with_a_detour_after_every_contact() {
+    for s in ["detour_1", "detour_2", "detour_3"] {
+        let (t, summary) = run(&format!("scenarios/{s}.ron"), |s| s);
+        assert_no_jump(&t);
+        let (collisions, detours) = reached(&summary);
+        assert!(
+            (1..=12).contains(&collisions),
+            "{s}: {collisions} collisions"
+        );
+        assert_eq!(
+            collisions, detours,
+            "{s}: every contact is followed by a detour"
+        );
+    }
+}
+
+#[test]
+fn swapping_the_detour_rule_is_one_line_of_the_pipeline() {
+    let (t, summary) = run("scenarios/detour_2.ron", |s| {
+        s.replace(
+            "plugin: \"detour_thesis\", config: (gain: 400.0)",
+            "plugin: \"detour_slide\"",
+        )
+    });
+    assert_no_jump(&t);
+    let (collisions, _) = reached(&summary);
+    assert!(collisions >= 1);
+}
+
+#[test]
+fn peak_contact_force_grows_with_speed() {
+    let (t, summary) = run("scenarios/bottle_speed.ron", |s| s);
+    assert_no_jump(&t);
+    let peak = |id: &str| -> f64 {
+        let l = summary.lines().find(|l| l.starts_with(id)).unwrap();
+        l.split("peak contact force ")
+            .nth(1)
+            .unwrap()
+            .split(' ')
+            .next()
+            .unwrap()
+            .parse()
+            .unwrap()
+    };
+    assert!(peak("target 3") > peak("target 1") * 1.2, "{summary}");
+}
+
+#[test]
+fn every_sensor_fault_ends_in_a_hold_with_an_event_never_a_jump() {
+    let (t, summary) = run("scenarios/sensor_faults.ron", |s| s);
+    assert_no_jump(&t);
+    assert_eq!(summary.matches("s  fault\n").count(), 4, "{summary}");
+    // During each fault window the reference holds still.
+    for start in [1000usize, 3700, 6400, 9100] {
+        let m = &t.modes[start + 50];
+        assert_eq!(m.mode, 6, "fault hold at tick {}", start + 50);
+        let (a, b) = (t.reference[start + 20], t.reference[start + 300]);
+        assert_eq!(a, b, "the reference moved during the fault at {start}");
+    }
+}
+
+#[test]
+fn an_unreachable_target_is_rejected_and_the_arm_stays() {
+    let (t, _) = run("tests/scenarios/unreachable.ron", |s| s);
+    let rejected = t.modes.iter().filter(|m| m.event == 2).count();
+    assert!(rejected > 0, "no rejection event");
+    let (a, b) = (t.reference[400], t.reference[1900]);
+    let moved = ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt();
+    assert!(
+        moved < 1e-3,
+        "the arm moved {moved} m after two rejected targets"
+    );
+    assert!(t.modes.iter().all(|m| m.mode != 2), "never entered motion");
+}
