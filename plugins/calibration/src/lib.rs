@@ -176,7 +176,7 @@ mod tests {
 
     #[test]
     fn a_custom_matrix_couples_channels() {
-        let c = Calibration::create("(tare_samples: 0, matrix: Some([[1.0, 0.5, 0.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 0.0, 0.0, 1.0]]))").unwrap();
+        let c = Calibration::create("(tare_samples: 0, matrix: Some(((1.0, 0.5, 0.0, 0.0, 0.0, 0.0), (0.0, 1.0, 0.0, 0.0, 0.0, 0.0), (0.0, 0.0, 1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0, 0.0, 0.0), (0.0, 0.0, 0.0, 0.0, 1.0, 0.0), (0.0, 0.0, 0.0, 0.0, 0.0, 1.0))))").unwrap();
         assert_eq!(
             c.apply(&[2, 4, 0, 0, 0, 0], &[1.0, 0.0, 0.0, 0.0, 0.0, 0.0])[0],
             1.0 + 2.0
@@ -185,7 +185,7 @@ mod tests {
 
     #[test]
     fn bad_configs_are_rejected_with_their_position() {
-        let e = Calibration::create("(tare: 3)").unwrap_err();
+        let e = Calibration::create("(tare: 3)").err().expect("rejected");
         assert_eq!(e.location, Some((1, 2)));
         assert!(e.message.contains("tare_samples"), "{}", e.message);
     }

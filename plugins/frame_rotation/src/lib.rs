@@ -127,8 +127,8 @@ mod tests {
     #[test]
     fn rotation_preserves_the_norm_and_reproduces_table_4_1() {
         // Table 4.1: raw and rotated vectors of the same reading have the same norm (99.34).
-        let raw = Vector3::new(-40.3452, 62.3608, -65.9742);
-        let rotated = Vector3::new(8.1882, -0.2547, -99.0056);
+        let raw: Vector3<f64> = Vector3::new(-40.3452, 62.3608, -65.9742);
+        let rotated: Vector3<f64> = Vector3::new(8.1882, -0.2547, -99.0056);
         assert!((raw.norm() - rotated.norm()).abs() < 0.01);
         let s = FrameRotation::create("()").unwrap();
         let q = s
