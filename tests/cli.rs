@@ -13,6 +13,17 @@ fn write_pipeline(prefix: &IpcPrefix, text: &str) -> std::path::PathBuf {
     path
 }
 
+/// `pliant run FILE` in the background, under the test's iceoryx2 prefix.
+fn spawn_run(prefix: &IpcPrefix, path: &std::path::Path) -> std::process::Child {
+    Command::new(pliant_bin())
+        .args(["run", path.to_str().unwrap()])
+        .env("PLIANT_IPC_PREFIX", &prefix.0)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap()
+}
+
 const REALTIME: &str = r#"Pipeline(
     name: "echo_test",
     rate_hz: 1000.0,
@@ -37,13 +48,7 @@ unsafe extern "C" {
 fn echo_prints_a_port_of_a_pipeline_running_in_another_process() {
     let prefix = IpcPrefix::new();
     let path = write_pipeline(&prefix, REALTIME);
-    let run = Command::new(pliant_bin())
-        .args(["run", path.to_str().unwrap()])
-        .env("PLIANT_IPC_PREFIX", &prefix.0)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+    let run = spawn_run(&prefix, &path);
     let echo = Command::new(pliant_bin())
         .args([
             "echo",
@@ -121,13 +126,7 @@ fn echo_prints_a_port_of_a_pipeline_running_in_another_process() {
 fn sigint_stops_a_run_cleanly() {
     let prefix = IpcPrefix::new();
     let path = write_pipeline(&prefix, REALTIME);
-    let run = Command::new(pliant_bin())
-        .args(["run", path.to_str().unwrap()])
-        .env("PLIANT_IPC_PREFIX", &prefix.0)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+    let run = spawn_run(&prefix, &path);
     let t0 = Instant::now();
     while shm_files(&prefix.0).is_empty() && t0.elapsed() < Duration::from_secs(10) {
         std::thread::sleep(Duration::from_millis(20));

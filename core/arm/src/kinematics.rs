@@ -295,8 +295,6 @@ mod tests {
         let mut rng = Lcg(7);
         let mut solved = 0;
         for _ in 0..20_000 {
-            let q = [0.0; 4].map(|_| 0.0);
-            let _ = q;
             let dir = Vector3::new(
                 rng.next() * 2.0 - 1.0,
                 rng.next() * 2.0 - 1.0,

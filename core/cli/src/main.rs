@@ -413,11 +413,11 @@ fn echo_inner(
             if bytes.len() < layout.bytes() {
                 return Err("received a frame shorter than its layout".into());
             }
-            let header = pliant_runtime::frame::message_seq(bytes, 8);
-            if header != layout.hash {
+            let header = pliant_runtime::frame::FrameHeader::read(bytes);
+            if header.layout_hash != layout.hash {
                 return Err("the pipeline's layout changed; run echo again".into());
             }
-            let tick = pliant_runtime::frame::message_seq(bytes, 16);
+            let tick = header.seq;
             let now = std::time::Instant::now();
             if every_ms > 0 && last_print.is_some_and(|t| now - t < Duration::from_millis(every_ms))
             {

@@ -27,6 +27,20 @@ pub struct FrameHeader {
     pub stamp_ns: u64,
 }
 
+impl FrameHeader {
+    /// Reads the header at the start of a frame's bytes (at least 32 of them).
+    pub fn read(frame: &[u8]) -> FrameHeader {
+        let word =
+            |k: usize| u64::from_ne_bytes(frame[k * 8..k * 8 + 8].try_into().expect("8 bytes"));
+        FrameHeader {
+            magic: word(0),
+            layout_hash: word(1),
+            seq: word(2),
+            stamp_ns: word(3),
+        }
+    }
+}
+
 /// Bytes taken by the [`FrameHeader`].
 pub const FRAME_HEADER_BYTES: usize = core::mem::size_of::<FrameHeader>();
 

@@ -243,7 +243,6 @@ impl Scanner<'_> {
     fn string(&mut self, start: usize) -> Option<Node> {
         self.i += 1; // opening quote
         let mut out = String::new();
-        let from = self.i;
         loop {
             let c = self.peek()?;
             self.i += 1;
@@ -270,7 +269,6 @@ impl Scanner<'_> {
                 }
             }
         }
-        let _ = from;
         Some(Node {
             start,
             end: self.i,

@@ -44,6 +44,14 @@ outputs! {
     pub struct RunLogOutputs {}
 }
 
+/// One plotted point (every 10th tick).
+struct Sample {
+    t: f64,
+    wrist: [f64; 3],
+    reference: [f64; 3],
+    force: [f64; 3],
+}
+
 #[derive(Default, Clone)]
 struct TargetSummary {
     id: u32,
@@ -60,7 +68,7 @@ struct TargetSummary {
 pub struct RunLog {
     config: RunLogConfig,
     csv: std::io::BufWriter<std::fs::File>,
-    samples: Vec<(f64, [f64; 3], [f64; 3], [f64; 3], u32)>,
+    samples: Vec<Sample>,
     targets: Vec<TargetSummary>,
     events: Vec<(f64, u32)>,
     last_event_seq: u32,
@@ -120,10 +128,9 @@ impl Stage for RunLog {
         i: RunLogInputs<'_>,
         _o: RunLogOutputs<'_>,
     ) -> Result<(), StageError> {
-        let (Some(m), Some(_)) = (i.mode.staleness(), i.joints.staleness()) else {
+        let (Some(_), Some(_)) = (i.mode.staleness(), i.joints.staleness()) else {
             return Ok(());
         };
-        let _ = m;
         let (m, q, r, w) = (
             i.mode.get(),
             i.joints.get().position,
@@ -179,7 +186,12 @@ impl Stage for RunLog {
         )
         .map_err(|e| format!("cannot write the log: {e}"))?;
         if self.rows % 10 == 0 {
-            self.samples.push((t, p, r, w.force, m.mode));
+            self.samples.push(Sample {
+                t,
+                wrist: p,
+                reference: r,
+                force: w.force,
+            });
         }
         self.rows += 1;
         Ok(())
@@ -208,36 +220,69 @@ impl RunLog {
         s
     }
 
+    /// Axis range covering the finite values `pick` gives, with a 5 % margin.
+    fn range(&self, pick: fn(&Sample) -> [f64; 3]) -> (f64, f64) {
+        let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+        for v in self.samples.iter().flat_map(pick).filter(|v| v.is_finite()) {
+            lo = lo.min(v);
+            hi = hi.max(v);
+        }
+        if !(lo < hi) {
+            (lo - 0.01, lo + 0.01)
+        } else {
+            (lo - 0.05 * (hi - lo), hi + 0.05 * (hi - lo))
+        }
+    }
+
+    /// Three components of `pick` against time, in `file`.
+    fn time_plot(
+        &self,
+        file: &str,
+        caption: &str,
+        labels: [&str; 3],
+        pick: fn(&Sample) -> [f64; 3],
+    ) -> Result<(), Box<dyn std::error::Error>> {
+        let root = SVGBackend::new(file, (900, 400)).into_drawing_area();
+        root.fill(&WHITE)?;
+        let (lo, hi) = self.range(pick);
+        let mut chart = ChartBuilder::on(&root)
+            .caption(caption, ("sans-serif", 18))
+            .margin(10)
+            .x_label_area_size(30)
+            .y_label_area_size(50)
+            .build_cartesian_2d(0.0..self.t_end.max(1e-3), lo..hi)?;
+        chart.configure_mesh().draw()?;
+        for (k, color) in [(0, RED), (1, GREEN), (2, BLUE)] {
+            let points = self
+                .samples
+                .iter()
+                .map(|s| (s.t, pick(s)[k]))
+                .filter(|p| p.1.is_finite());
+            chart
+                .draw_series(LineSeries::new(points, &color))?
+                .label(labels[k])
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color));
+        }
+        chart.configure_series_labels().border_style(BLACK).draw()?;
+        root.present()?;
+        Ok(())
+    }
+
     fn plots(&self) -> Result<(), Box<dyn std::error::Error>> {
         if self.samples.is_empty() {
             return Ok(());
         }
         let dir = &self.config.out_dir;
-        let range = |f: &dyn Fn(&(f64, [f64; 3], [f64; 3], [f64; 3], u32)) -> [f64; 3]| {
-            let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
-            for s in &self.samples {
-                for v in f(s) {
-                    if v.is_finite() {
-                        lo = lo.min(v);
-                        hi = hi.max(v);
-                    }
-                }
-            }
-            if !(lo < hi) {
-                (lo - 0.01, lo + 0.01)
-            } else {
-                (lo - 0.05 * (hi - lo), hi + 0.05 * (hi - lo))
-            }
-        };
-        let t_max = self.t_end.max(1e-3);
         // Wrist path, two views.
         let file = format!("{dir}/path.svg");
         let root = SVGBackend::new(&file, (1000, 500)).into_drawing_area();
         root.fill(&WHITE)?;
-        let halves = root.split_evenly((1, 2));
-        for (area, (a, b, name)) in halves.iter().zip([(0usize, 1usize, "x–y"), (0, 2, "x–z")])
+        let (lo, hi) = self.range(|s| s.wrist);
+        for (area, (a, b, name)) in root
+            .split_evenly((1, 2))
+            .iter()
+            .zip([(0usize, 1usize, "x–y"), (0, 2, "x–z")])
         {
-            let (lo, hi) = range(&|s| s.1);
             let mut chart = ChartBuilder::on(area)
                 .caption(format!("wrist path, {name} view [m]"), ("sans-serif", 18))
                 .margin(10)
@@ -247,70 +292,32 @@ impl RunLog {
             chart.configure_mesh().draw()?;
             chart
                 .draw_series(LineSeries::new(
-                    self.samples.iter().map(|s| (s.1[a], s.1[b])),
+                    self.samples.iter().map(|s| (s.wrist[a], s.wrist[b])),
                     &BLUE,
                 ))?
                 .label("measured");
             chart
                 .draw_series(LineSeries::new(
-                    self.samples.iter().map(|s| (s.2[a], s.2[b])),
+                    self.samples
+                        .iter()
+                        .map(|s| (s.reference[a], s.reference[b])),
                     &RED.mix(0.5),
                 ))?
                 .label("reference");
         }
         root.present()?;
-        // Position against time.
-        let file = format!("{dir}/xyz.svg");
-        let root = SVGBackend::new(&file, (900, 400)).into_drawing_area();
-        root.fill(&WHITE)?;
-        let (lo, hi) = range(&|s| s.1);
-        let mut chart = ChartBuilder::on(&root)
-            .caption("wrist x, y, z [m] against time [s]", ("sans-serif", 18))
-            .margin(10)
-            .x_label_area_size(30)
-            .y_label_area_size(50)
-            .build_cartesian_2d(0.0..t_max, lo..hi)?;
-        chart.configure_mesh().draw()?;
-        for (k, color) in [(0, RED), (1, GREEN), (2, BLUE)] {
-            chart
-                .draw_series(LineSeries::new(
-                    self.samples.iter().map(|s| (s.0, s.1[k])),
-                    &color,
-                ))?
-                .label(["x", "y", "z"][k])
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color));
-        }
-        chart.configure_series_labels().border_style(BLACK).draw()?;
-        root.present()?;
-        // Force against time.
-        let file = format!("{dir}/force.svg");
-        let root = SVGBackend::new(&file, (900, 400)).into_drawing_area();
-        root.fill(&WHITE)?;
-        let (lo, hi) = range(&|s| s.3);
-        let mut chart = ChartBuilder::on(&root)
-            .caption(
-                "force in the base frame [N] against time [s]",
-                ("sans-serif", 18),
-            )
-            .margin(10)
-            .x_label_area_size(30)
-            .y_label_area_size(50)
-            .build_cartesian_2d(0.0..t_max, lo..hi)?;
-        chart.configure_mesh().draw()?;
-        for (k, color) in [(0, RED), (1, GREEN), (2, BLUE)] {
-            chart
-                .draw_series(LineSeries::new(
-                    self.samples
-                        .iter()
-                        .filter(|s| s.3[k].is_finite())
-                        .map(|s| (s.0, s.3[k])),
-                    &color,
-                ))?
-                .label(["Fx", "Fy", "Fz"][k])
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color));
-        }
-        chart.configure_series_labels().border_style(BLACK).draw()?;
-        root.present()?;
+        self.time_plot(
+            &format!("{dir}/xyz.svg"),
+            "wrist x, y, z [m] against time [s]",
+            ["x", "y", "z"],
+            |s| s.wrist,
+        )?;
+        self.time_plot(
+            &format!("{dir}/force.svg"),
+            "force in the base frame [N] against time [s]",
+            ["Fx", "Fy", "Fz"],
+            |s| s.force,
+        )?;
         Ok(())
     }
 }

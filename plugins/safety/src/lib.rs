@@ -217,12 +217,15 @@ impl Stage for Safety {
         let mut velocity = Vector3::zeros();
 
         if !(wrench_ok && joints_ok) {
-            if self.mode != FAULT && self.mode != WAITING
-                || (self.mode == WAITING
-                    && i.wrench.staleness().is_some()
-                    && !stale(i.wrench.staleness())
-                    && !wrench_ok)
-            {
+            // While starting up, inputs that have not arrived yet are expected; a reading
+            // that arrived but is NaN or saturated is a fault even then.
+            let bad_reading = !stale(i.wrench.staleness()) && !wrench_ok;
+            let enter_fault = match self.mode {
+                FAULT => false,
+                WAITING => bad_reading,
+                _ => true,
+            };
+            if enter_fault {
                 self.mode = FAULT;
                 self.target = None;
                 self.speed = 0.0;
