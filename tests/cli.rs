@@ -227,3 +227,106 @@ fn new_stage_creates_a_plugin_crate_that_builds_and_loads() {
     assert!(String::from_utf8_lossy(&bad.stderr).contains("not a valid plugin name"));
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn send_target_injects_a_target_into_a_running_thesis_pipeline() {
+    let prefix = IpcPrefix::new();
+    let root = workspace_root();
+    let text = std::fs::read_to_string(root.join("pipeline.ron"))
+        .unwrap()
+        .replace("clock: Simulated", "clock: RealTime");
+    let path = write_pipeline(&prefix, &text);
+    let run_name = format!("test_send_{}", prefix.0);
+    let run = Command::new(pliant_bin())
+        .args([
+            "run",
+            path.to_str().unwrap(),
+            "--var",
+            "scenario=tests/scenarios/idle.ron",
+            "--var",
+        ])
+        .arg(format!("run_name={run_name}"))
+        .current_dir(&root)
+        .env("PLIANT_IPC_PREFIX", &prefix.0)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let pliant = |args: &[&str]| {
+        Command::new(pliant_bin())
+            .args(args)
+            .env("PLIANT_IPC_PREFIX", &prefix.0)
+            .output()
+            .unwrap()
+    };
+    let mode = || {
+        String::from_utf8_lossy(
+            &pliant(&["echo", "safety.mode", "-n", "1", "--every-ms", "0"]).stdout,
+        )
+        .into_owned()
+    };
+    // Wait until the arm is in standby (tared, ready).
+    let t0 = Instant::now();
+    while !mode().contains("mode: 1,") {
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "the pipeline never reached standby"
+        );
+    }
+    let sent = pliant(&["send", "target", "0.3", "-0.2", "-0.2"]);
+    let said = String::from_utf8_lossy(&sent.stdout);
+    assert!(
+        sent.status.success()
+            && said.contains("sent to `targets.target` of pipeline `thesis`, taken at tick"),
+        "{said}{}",
+        String::from_utf8_lossy(&sent.stderr)
+    );
+    let id: String = said
+        .split('#')
+        .nth(1)
+        .unwrap()
+        .chars()
+        .take_while(|c| c.is_ascii_digit())
+        .collect();
+    let t0 = Instant::now();
+    loop {
+        let m = mode();
+        if m.contains(&format!("target_id: {id},")) && m.contains("event: 6,") {
+            break; // reached
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "target not reached: {m}"
+        );
+    }
+    // The thesis's safety-test target is out of reach: rejected, the arm stays.
+    let far = pliant(&["send", "target", "0.45", "-0.1", "-0.3"]);
+    assert!(far.status.success());
+    let t0 = Instant::now();
+    while !mode().contains("event: 2,") {
+        assert!(t0.elapsed() < Duration::from_secs(10), "no rejection event");
+    }
+    // Bad input to `send` itself.
+    let nan = pliant(&["send", "target", "nan", "0", "0"]);
+    assert!(!nan.status.success());
+    let wrong = pliant(&[
+        "send",
+        "target",
+        "0.3",
+        "0",
+        "-0.3",
+        "--port",
+        "safety.mode",
+    ]);
+    assert!(
+        String::from_utf8_lossy(&wrong.stderr)
+            .contains("type mismatch: `safety.mode` carries ModeReport, not CartesianTarget")
+    );
+    terminate(&run);
+    let out = run.wait_with_output().unwrap();
+    assert!(out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("rejected: unreachable: the target is 550.0 mm from the shoulder, the arm reaches 18.0…522.0 mm; the arm stays where it is"), "{stderr}");
+    std::fs::remove_dir_all(root.join("runs").join(&run_name)).ok();
+    std::fs::remove_dir_all(path.parent().unwrap()).ok();
+}

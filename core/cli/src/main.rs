@@ -73,6 +73,11 @@ enum Command {
         #[arg(long, default_value_t = 5.0)]
         timeout: f64,
     },
+    /// Send a value into a port of a running pipeline (from another process).
+    Send {
+        #[command(subcommand)]
+        what: SendWhat,
+    },
     /// Create something new from a template.
     New {
         #[command(subcommand)]
@@ -89,6 +94,31 @@ enum NewWhat {
         /// Directory to create it in.
         #[arg(long, default_value = "plugins")]
         dir: PathBuf,
+    },
+}
+
+#[derive(Subcommand)]
+enum SendWhat {
+    /// A Cartesian target for the safety stage: `pliant send target 0.3 -0.1 -0.2`.
+    Target {
+        /// x [m], base frame.
+        #[arg(allow_hyphen_values = true)]
+        x: f64,
+        /// y [m].
+        #[arg(allow_hyphen_values = true)]
+        y: f64,
+        /// z [m].
+        #[arg(allow_hyphen_values = true)]
+        z: f64,
+        /// Cruise speed [m/s]; default: the safety stage's.
+        #[arg(long)]
+        speed: Option<f64>,
+        /// The port to write (default: the pipeline's only CartesianTarget output).
+        #[arg(long)]
+        port: Option<String>,
+        /// How long to wait for a running pipeline [s].
+        #[arg(long, default_value_t = 5.0)]
+        timeout: f64,
     },
 }
 
@@ -118,6 +148,26 @@ fn main() -> ExitCode {
             expect_type,
             timeout,
         } => echo(&port, count, every_ms, expect_type, timeout),
+        Command::Send {
+            what:
+                SendWhat::Target {
+                    x,
+                    y,
+                    z,
+                    speed,
+                    port,
+                    timeout,
+                },
+        } => match send_target([x, y, z], speed, port, timeout) {
+            Ok(msg) => {
+                println!("{msg}");
+                ExitCode::SUCCESS
+            }
+            Err(e) => {
+                eprintln!("error: {e}");
+                ExitCode::FAILURE
+            }
+        },
         Command::New {
             what: NewWhat::Stage { name, dir },
         } => match new_stage::create(&name, &dir) {
@@ -189,6 +239,10 @@ fn run(
     let mut options = scheduler::RunOptions::new();
     options.max_ticks = ticks;
     options.report_events = !quiet;
+    if cfg.clock == pliant_runtime::config::Clock::Simulated {
+        let planned = ticks.or(cfg.duration_s.map(|d| (d * cfg.rate_hz).round() as u64));
+        options.observers.push(Box::new(Progress::new(planned)));
+    }
     match scheduler::run(&plan, instances, options) {
         Ok(summary) => {
             println!("{summary}");
@@ -452,4 +506,136 @@ fn echo_inner(
         }
     }
     Ok(())
+}
+
+/// Sends a target and waits until the pipeline shows it in the port.
+fn send_target(
+    position: [f64; 3],
+    speed: Option<f64>,
+    port: Option<String>,
+    timeout: f64,
+) -> Result<String, String> {
+    use pliant_sdk::{CartesianTarget, Message};
+    if position.iter().any(|v| !v.is_finite()) || speed.is_some_and(|s| !(s.is_finite() && s > 0.0))
+    {
+        return Err(
+            "the position must be three finite numbers [m] and the speed a positive number [m/s]"
+                .into(),
+        );
+    }
+    let ipc = transport::Ipc::new(
+        &transport::prefix_from_env(),
+        &format!("pliant-send-{}", std::process::id()),
+    )?;
+    let timeout = Duration::from_secs_f64(timeout.max(0.1));
+    let layout = match &port {
+        Some(p) => ipc.find_port(p, timeout)?,
+        None => ipc
+            .find_layout(|l| l.slots.iter().filter(|s| s.type_id == CartesianTarget::TYPE_ID).count() == 1, timeout)
+            .map_err(|seen| if seen.is_empty() { ipc.nothing_running() } else { "no running pipeline has exactly one CartesianTarget port; name one with --port stage.port".to_string() })?,
+    };
+    let slot = match &port {
+        Some(p) => layout.find(p).expect("found").clone(),
+        None => layout
+            .slots
+            .iter()
+            .find(|s| s.type_id == CartesianTarget::TYPE_ID)
+            .expect("found")
+            .clone(),
+    };
+    if slot.type_id != CartesianTarget::TYPE_ID {
+        return Err(format!(
+            "type mismatch: `{}` carries {}, not CartesianTarget",
+            slot.qualified(),
+            pliant_sdk::type_label(slot.type_id)
+        ));
+    }
+    // A fresh id, so the safety stage sees a new target.
+    let id = (pliant_runtime::scheduler::monotonic_ns() % 1_000_000_000) as u32 | 0x4000_0000;
+    let target = CartesianTarget {
+        position,
+        speed: speed.unwrap_or(0.0),
+        id,
+        ..Default::default()
+    };
+    let frames = ipc.frame_subscriber(&layout)?;
+    let injector = ipc.injector(&layout)?;
+    for _attempt in 0..3 {
+        injector.send(&slot, pliant_sdk::as_bytes(&target))?;
+        let until = std::time::Instant::now() + Duration::from_millis(500);
+        while std::time::Instant::now() < until {
+            while let Ok(Some(sample)) = frames.receive() {
+                let words = sample.payload();
+                // SAFETY: reinterpreting u64 words as bytes.
+                let bytes = unsafe {
+                    core::slice::from_raw_parts(words.as_ptr() as *const u8, words.len() * 8)
+                };
+                let seen: CartesianTarget = unsafe {
+                    core::ptr::read_unaligned(
+                        bytes[slot.offset..].as_ptr() as *const CartesianTarget
+                    )
+                };
+                if seen.id == id {
+                    return Ok(format!(
+                        "target #{id} ({:.3}, {:.3}, {:.3}) m sent to `{}` of pipeline `{}`, taken at tick {}; `pliant echo safety.mode` shows whether it was accepted",
+                        position[0],
+                        position[1],
+                        position[2],
+                        slot.qualified(),
+                        layout.pipeline,
+                        seen.header.seq
+                    ));
+                }
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    }
+    Err(format!(
+        "pipeline `{}` did not take the target within 1.5 s; is it still running?",
+        layout.pipeline
+    ))
+}
+
+/// A progress bar for simulated runs (drawn only on a terminal).
+struct Progress {
+    bar: indicatif::ProgressBar,
+    ticks: u64,
+}
+
+impl Progress {
+    fn new(planned_ticks: Option<u64>) -> Progress {
+        let bar = match planned_ticks {
+            Some(n) => indicatif::ProgressBar::new(n).with_style(
+                indicatif::ProgressStyle::with_template(
+                    "{bar:40} {pos}/{len} ticks  {msg}  {elapsed}",
+                )
+                .expect("valid template"),
+            ),
+            None => indicatif::ProgressBar::new_spinner().with_style(
+                indicatif::ProgressStyle::with_template("{spinner} {pos} ticks  {msg}  {elapsed}")
+                    .expect("valid template"),
+            ),
+        };
+        Progress { bar, ticks: 0 }
+    }
+}
+
+impl scheduler::TickObserver for Progress {
+    fn observe(&mut self, _layout: &pliant_runtime::frame::FrameLayout, frame: &[u8]) {
+        self.ticks += 1;
+        if self.ticks % 100 == 0 {
+            let header = pliant_runtime::frame::FrameHeader::read(frame);
+            self.bar.set_position(self.ticks);
+            self.bar.set_message(format!(
+                "pipeline time {:.1} s",
+                header.stamp_ns as f64 * 1e-9
+            ));
+        }
+    }
+}
+
+impl Drop for Progress {
+    fn drop(&mut self) {
+        self.bar.finish_and_clear();
+    }
 }

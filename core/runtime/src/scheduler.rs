@@ -150,6 +150,87 @@ struct Running {
     panicked_at: Option<u64>,
 }
 
+/// A value sent into a port by another process (`pliant send`), waiting for its producer.
+struct Injection {
+    owner: usize,
+    offset: usize,
+    words: Vec<u64>,
+}
+
+impl Injection {
+    /// Checks an injection sample against the layout.
+    fn accept(
+        payload: &[u64],
+        layout: &FrameLayout,
+        slot_owner: &[usize],
+    ) -> Result<Injection, String> {
+        if payload.len() < 4 {
+            return Err("too short".into());
+        }
+        let h = crate::transport::InjectHeader {
+            layout_hash: payload[0],
+            type_id: payload[1],
+            offset: payload[2],
+            size: payload[3],
+        };
+        if h.layout_hash != layout.hash {
+            return Err("it was meant for another layout of this pipeline".into());
+        }
+        let (k, slot) = layout
+            .slots
+            .iter()
+            .enumerate()
+            .find(|(_, s)| s.offset as u64 == h.offset)
+            .ok_or("it names no port")?;
+        if slot.type_id != h.type_id
+            || slot.size as u64 != h.size
+            || payload.len() - 4 != slot.size / 8
+        {
+            return Err(format!(
+                "its type or size does not match port `{}`",
+                slot.qualified()
+            ));
+        }
+        Ok(Injection {
+            owner: slot_owner[k],
+            offset: slot.offset,
+            words: payload[4..].to_vec(),
+        })
+    }
+}
+
+/// Writes the pending injections whose producer has stepped (owner < `stepped`) into the frame,
+/// stamped as written this tick.
+///
+/// # Safety
+/// `base` must be the current frame; every injection fits its slot (checked by `accept`).
+unsafe fn apply_injections(
+    pending: &mut Vec<Injection>,
+    stepped: usize,
+    base: *mut u8,
+    seq: u64,
+    stamp_ns: u64,
+) {
+    pending.retain(|inj| {
+        if inj.owner < stepped || stepped == usize::MAX {
+            // SAFETY: per the contract.
+            unsafe {
+                core::ptr::copy_nonoverlapping(
+                    inj.words.as_ptr() as *const u8,
+                    base.add(inj.offset),
+                    inj.words.len() * 8,
+                );
+                let h = base.add(inj.offset) as *mut pliant_sdk::Header;
+                (*h).seq = seq;
+                (*h).stamp_ns = stamp_ns;
+            }
+            false
+        } else {
+            true
+        }
+    });
+}
+
 /// Monotonic clock in nanoseconds (CLOCK_MONOTONIC, comparable across processes).
 pub fn monotonic_ns() -> u64 {
     let mut ts = libc::timespec {
@@ -211,6 +292,15 @@ pub fn run(
     }
     let ipc = Ipc::new(&options.prefix, &format!("pliant-{}", cfg.name))?;
     let mut publisher: FramePublisher = ipc.frame_publisher(layout)?;
+    let injections = ipc.inject_subscriber(layout)?;
+    // Which stage (in execution order) produces each slot: injected values land right after it.
+    let mut slot_owner = vec![usize::MAX; layout.slots.len()];
+    for (k, s) in plan.stages.iter().enumerate() {
+        for &slot in &s.outputs {
+            slot_owner[slot] = k;
+        }
+    }
+    let mut pending: Vec<Injection> = Vec::new();
 
     let mut stages: Vec<Running> = plan
         .stages
@@ -320,8 +410,25 @@ pub fn run(
             (*h).seq = seq;
             (*h).stamp_ns = stamp_ns;
         }
+        while let Ok(Some(sample)) = injections.receive() {
+            match Injection::accept(sample.payload(), layout, &slot_owner) {
+                Ok(inj) => {
+                    pending.retain(|p| p.offset != inj.offset);
+                    pending.push(inj);
+                }
+                Err(e) => {
+                    if options.report_events {
+                        eprintln!("tick {seq}: ignored an injected value: {e}");
+                    }
+                }
+            }
+        }
         let mut stop_requested = false;
-        for st in stages.iter_mut() {
+        for (k, st) in stages.iter_mut().enumerate() {
+            if !pending.is_empty() {
+                // SAFETY: injections were checked against the layout; they fill whole slots.
+                unsafe { apply_injections(&mut pending, k, base, seq, stamp_ns) };
+            }
             if st.panicked_at.is_some() {
                 continue;
             }
@@ -403,6 +510,10 @@ pub fn run(
                 tick.stop_request = 0;
             }
         }
+        if !pending.is_empty() {
+            // SAFETY: as above.
+            unsafe { apply_injections(&mut pending, usize::MAX, base, seq, stamp_ns) };
+        }
         // Keep this tick's frame for the next one, then publish it.
         shadow.copy_from_slice(sample.payload());
         let _ = sample.send();
@@ -457,6 +568,7 @@ pub fn run(
         })
         .collect();
     drop(stages);
+    drop(injections);
     drop(publisher);
     drop(ipc);
     Ok(Summary {

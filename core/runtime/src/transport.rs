@@ -134,8 +134,32 @@ impl Ipc {
         qualified: &str,
         timeout: Duration,
     ) -> Result<FrameLayout, TransportError> {
+        self.find_layout(|l| l.find(qualified).is_some(), timeout)
+            .map_err(|seen| {
+                if seen.is_empty() {
+                    return self.nothing_running();
+                }
+                let ports: Vec<String> = seen
+                    .iter()
+                    .flat_map(|l| l.slots.iter().map(|s| s.qualified()))
+                    .collect();
+                format!(
+                    "no running pipeline has a port `{qualified}`; the ports are: {}",
+                    ports.join(", ")
+                )
+            })
+    }
+
+    /// The first announced layout for which `wanted` holds, waiting up to `timeout`.
+    /// `Err(seen)`: every layout that was announced (empty: no pipeline runs; see
+    /// [`Ipc::nothing_running`]).
+    pub fn find_layout(
+        &self,
+        wanted: impl Fn(&FrameLayout) -> bool,
+        timeout: Duration,
+    ) -> Result<FrameLayout, Vec<FrameLayout>> {
         let deadline = Instant::now() + timeout;
-        let mut seen_pipelines = Vec::new();
+        let mut seen: Vec<FrameLayout> = Vec::new();
         loop {
             let mut layout_services = Vec::new();
             let _ = ipc::Service::list(self.node.config(), |s| {
@@ -166,10 +190,13 @@ impl Ipc {
                         if let Ok(text) = core::str::from_utf8(sample.payload())
                             && let Ok(layout) = ron::from_str::<FrameLayout>(text)
                         {
-                            if layout.find(qualified).is_some() {
+                            if wanted(&layout) {
                                 return Ok(layout);
                             }
-                            seen_pipelines.push(layout);
+                            seen.retain(|l| {
+                                (&l.pipeline, &l.group) != (&layout.pipeline, &layout.group)
+                            });
+                            seen.push(layout);
                         }
                         break;
                     }
@@ -177,25 +204,65 @@ impl Ipc {
                 }
             }
             if Instant::now() >= deadline {
-                break;
+                return Err(seen);
             }
             std::thread::sleep(Duration::from_millis(50));
         }
-        if seen_pipelines.is_empty() {
-            Err(format!(
-                "no running pliant pipeline found (prefix `{}`); start one with `pliant run` first",
-                self.prefix
-            ))
-        } else {
-            let ports: Vec<String> = seen_pipelines
-                .iter()
-                .flat_map(|l| l.slots.iter().map(|s| s.qualified()))
-                .collect();
-            Err(format!(
-                "no running pipeline has a port `{qualified}`; the ports are: {}",
-                ports.join(", ")
-            ))
-        }
+    }
+
+    /// The message for "nothing is running under this prefix".
+    pub fn nothing_running(&self) -> String {
+        format!(
+            "no running pliant pipeline found (prefix `{}`); start one with `pliant run` first",
+            self.prefix
+        )
+    }
+
+    fn inject_service(
+        &self,
+        layout: &FrameLayout,
+    ) -> Result<
+        iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, [u64], ()>,
+        TransportError,
+    > {
+        let name = self.service_name(&layout.pipeline, &layout.group, "inject")?;
+        self.node
+            .service_builder(&name)
+            .publish_subscribe::<[u64]>()
+            .max_publishers(8)
+            .max_subscribers(1)
+            .history_size(0)
+            .subscriber_max_buffer_size(16)
+            .enable_safe_overflow(true)
+            .open_or_create()
+            .map_err(|e| format!("cannot open the injection service `{name}`: {e:?}"))
+    }
+
+    /// The runtime's side of `pliant send`: values written into a port from another process.
+    pub fn inject_subscriber(
+        &self,
+        layout: &FrameLayout,
+    ) -> Result<Subscriber<ipc::Service, [u64], ()>, TransportError> {
+        self.inject_service(layout)?
+            .subscriber_builder()
+            .create()
+            .map_err(|e| format!("cannot subscribe to injections: {e:?}"))
+    }
+
+    /// A sender of values into the ports of `layout` (what `pliant send` uses). Keep it alive
+    /// until the pipeline has taken the value: samples of a dropped publisher may be lost.
+    pub fn injector(&self, layout: &FrameLayout) -> Result<Injector, TransportError> {
+        let max_words = 4 + layout.slots.iter().map(|s| s.size / 8).max().unwrap_or(0);
+        let publisher = self
+            .inject_service(layout)?
+            .publisher_builder()
+            .initial_max_slice_len(max_words)
+            .create()
+            .map_err(|e| format!("cannot create an injection publisher: {e:?}"))?;
+        Ok(Injector {
+            publisher,
+            layout_hash: layout.hash,
+        })
     }
 
     /// Subscribes to the frames of `layout`, refusing a service whose layout hash differs.
@@ -225,6 +292,64 @@ impl Ipc {
             .create()
             .map_err(|e| format!("cannot subscribe to `{name}`: {e:?}"))
     }
+}
+
+/// Sends values into ports of a running pipeline; see [`Ipc::injector`].
+pub struct Injector {
+    publisher: Publisher<ipc::Service, [u64], ()>,
+    layout_hash: u64,
+}
+
+impl Injector {
+    /// Sends `message` (exactly the port's size) into `slot`; the runtime applies it right
+    /// after the port's producer steps, stamped as written that tick.
+    pub fn send(
+        &self,
+        slot: &crate::frame::PortSlot,
+        message: &[u8],
+    ) -> Result<(), TransportError> {
+        if message.len() != slot.size || message.len() % 8 != 0 {
+            return Err(format!(
+                "message of {} bytes does not fit port `{}` ({} bytes)",
+                message.len(),
+                slot.qualified(),
+                slot.size
+            ));
+        }
+        let mut words = vec![
+            self.layout_hash,
+            slot.type_id,
+            slot.offset as u64,
+            slot.size as u64,
+        ];
+        words.extend(
+            message
+                .chunks_exact(8)
+                .map(|c| u64::from_ne_bytes(c.try_into().expect("8 bytes"))),
+        );
+        let sample = self
+            .publisher
+            .loan_slice_uninit(words.len())
+            .map_err(|e| format!("cannot loan: {e:?}"))?;
+        sample
+            .write_from_slice(&words)
+            .send()
+            .map_err(|e| format!("cannot send: {e:?}"))?;
+        Ok(())
+    }
+}
+
+/// The first four words of an injection sample; the message's bytes follow.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct InjectHeader {
+    /// Layout the sender saw; injections into another layout are refused.
+    pub layout_hash: u64,
+    /// Type id of the message.
+    pub type_id: u64,
+    /// Byte offset of the port's slot.
+    pub offset: u64,
+    /// Size of the message in bytes.
+    pub size: u64,
 }
 
 /// The publishing side of one group's frame.

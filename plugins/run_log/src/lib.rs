@@ -3,8 +3,13 @@
 //! summary (per target: reached, collisions, detours, peak contact force; path length,
 //! duration) and SVG plots like the thesis figures: the wrist path (x–y and x–z views),
 //! x/y/z against time, and force against time.
+//!
+//! The CSV is formatted and written by a thread of its own: `step` only hands a fixed-size row
+//! to a bounded queue (no file I/O in the loop). If the writer falls behind, rows are dropped
+//! and counted, never waited for; the summary says how many.
 
 use std::io::Write;
+use std::sync::mpsc::{SyncSender, sync_channel};
 
 use pliant_arm::ArmGeometry;
 use pliant_sdk::{
@@ -44,6 +49,20 @@ outputs! {
     pub struct RunLogOutputs {}
 }
 
+/// One CSV row, handed to the writer thread.
+#[derive(Clone, Copy)]
+struct Row {
+    t: f64,
+    mode: u32,
+    event: u32,
+    wrist: [f64; 3],
+    reference: [f64; 3],
+    joints: [f64; 4],
+    force: [f64; 3],
+    collisions: u32,
+    detours: u32,
+}
+
 /// One plotted point (every 10th tick).
 struct Sample {
     t: f64,
@@ -67,7 +86,9 @@ struct TargetSummary {
 /// The stage.
 pub struct RunLog {
     config: RunLogConfig,
-    csv: std::io::BufWriter<std::fs::File>,
+    rows_out: Option<SyncSender<Row>>,
+    writer: Option<std::thread::JoinHandle<std::io::Result<()>>>,
+    dropped_rows: u64,
     samples: Vec<Sample>,
     targets: Vec<TargetSummary>,
     events: Vec<(f64, u32)>,
@@ -106,11 +127,28 @@ impl Stage for RunLog {
             .map_err(|e| format!("cannot create `{}`: {e}", config.out_dir))?;
         let file = std::fs::File::create(format!("{}/log.csv", config.out_dir))
             .map_err(|e| e.to_string())?;
-        let mut csv = std::io::BufWriter::new(file);
-        writeln!(csv, "t_s,mode,event,x_m,y_m,z_m,ref_x_m,ref_y_m,ref_z_m,q1_rad,q2_rad,q3_rad,q4_rad,fx_n,fy_n,fz_n,collisions,detours").map_err(|e| e.to_string())?;
+        let (rows_out, rows_in) = sync_channel::<Row>(1 << 16);
+        let writer = std::thread::Builder::new()
+            .name("run_log writer".into())
+            .spawn(move || {
+                let mut csv = std::io::BufWriter::new(file);
+                writeln!(csv, "t_s,mode,event,x_m,y_m,z_m,ref_x_m,ref_y_m,ref_z_m,q1_rad,q2_rad,q3_rad,q4_rad,fx_n,fy_n,fz_n,collisions,detours")?;
+                for r in rows_in {
+                    let (p, rf, q, f) = (r.wrist, r.reference, r.joints, r.force);
+                    writeln!(
+                        csv,
+                        "{:.4},{},{},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.4},{:.4},{:.4},{},{}",
+                        r.t, r.mode, r.event, p[0], p[1], p[2], rf[0], rf[1], rf[2], q[0], q[1], q[2], q[3], f[0], f[1], f[2], r.collisions, r.detours
+                    )?;
+                }
+                csv.flush()
+            })
+            .map_err(|e| format!("cannot start the log writer: {e}"))?;
         Ok(RunLog {
             config,
-            csv,
+            rows_out: Some(rows_out),
+            writer: Some(writer),
+            dropped_rows: 0,
             samples: Vec::new(),
             targets: Vec::new(),
             events: Vec::new(),
@@ -154,13 +192,19 @@ impl Stage for RunLog {
             self.last_event_seq = m.event_seq;
             self.events.push((t, event));
             match event {
-                1 => self.targets.push(TargetSummary {
-                    id: m.target_id,
-                    target: m.target,
-                    accepted_s: t,
-                    outcome: "running",
-                    ..Default::default()
-                }),
+                1 => {
+                    if let Some(ts) = self.targets.last_mut().filter(|ts| ts.outcome == "running") {
+                        ts.outcome = "superseded by a new target";
+                        ts.end_s = t;
+                    }
+                    self.targets.push(TargetSummary {
+                        id: m.target_id,
+                        target: m.target,
+                        accepted_s: t,
+                        outcome: "running",
+                        ..Default::default()
+                    })
+                }
                 6 | 7 | 8 => {
                     if let Some(ts) = self.targets.last_mut().filter(|ts| ts.outcome == "running") {
                         ts.outcome = match event {
@@ -179,12 +223,22 @@ impl Stage for RunLog {
             ts.detours = m.detours;
             ts.peak_force_n = m.peak_force;
         }
-        writeln!(
-            self.csv,
-            "{t:.4},{},{event},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.4},{:.4},{:.4},{},{}",
-            m.mode, p[0], p[1], p[2], r[0], r[1], r[2], q[0], q[1], q[2], q[3], w.force[0], w.force[1], w.force[2], m.collisions, m.detours
-        )
-        .map_err(|e| format!("cannot write the log: {e}"))?;
+        let row = Row {
+            t,
+            mode: m.mode,
+            event,
+            wrist: p,
+            reference: r,
+            joints: q,
+            force: w.force,
+            collisions: m.collisions,
+            detours: m.detours,
+        };
+        if let Some(out) = &self.rows_out
+            && out.try_send(row).is_err()
+        {
+            self.dropped_rows += 1;
+        }
         if self.rows % 10 == 0 {
             self.samples.push(Sample {
                 t,
@@ -201,15 +255,16 @@ impl Stage for RunLog {
 impl RunLog {
     fn summary(&self) -> String {
         let mut s = format!(
-            "duration_s: {:.3}\npath_length_m: {:.4}\ntargets: {}\n",
+            "duration_s: {:.3}\npath_length_m: {:.4}\nlog_rows_dropped: {}\ntargets: {}\n",
             self.t_end,
             self.path_length,
+            self.dropped_rows,
             self.targets.len()
         );
         for t in &self.targets {
             s.push_str(&format!(
                 "target {} ({:.3}, {:.3}, {:.3}) m: {} after {:.2} s, collisions {}, detours {}, peak contact force {:.2} N ({:.1} thesis units)\n",
-                t.id, t.target[0], t.target[1], t.target[2], t.outcome, if t.end_s > 0.0 { t.end_s - t.accepted_s } else { self.t_end - t.accepted_s }, t.collisions, t.detours, t.peak_force_n,
+                t.id, t.target[0], t.target[1], t.target[2], if t.outcome == "running" { "not reached when the run ended" } else { t.outcome }, if t.end_s > 0.0 { t.end_s - t.accepted_s } else { self.t_end - t.accepted_s }, t.collisions, t.detours, t.peak_force_n,
                 pliant_arm::units::newtons_to_thesis_units(t.peak_force_n)
             ));
         }
@@ -324,7 +379,15 @@ impl RunLog {
 
 impl Drop for RunLog {
     fn drop(&mut self) {
-        let _ = self.csv.flush();
+        drop(self.rows_out.take()); // ends the writer's loop
+        if let Some(w) = self.writer.take()
+            && let Ok(Err(e)) = w.join()
+        {
+            eprintln!(
+                "run_log: could not write {}/log.csv: {e}",
+                self.config.out_dir
+            );
+        }
         let summary = self.summary();
         let _ = std::fs::write(format!("{}/summary.txt", self.config.out_dir), &summary);
         if self.config.plots

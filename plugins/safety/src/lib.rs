@@ -126,23 +126,27 @@ impl Safety {
         self.report.event_seq = seq as u32;
     }
 
-    /// Why `goal` cannot be a target from joints `q`, if it cannot.
+    /// Why `goal` cannot be a target from `from` at joints `q`, if it cannot: the target, or
+    /// a point of the straight path to it, is out of reach or outside the joint limits.
     pub fn check_target(
         &self,
         from: &Vector3<f64>,
         goal: &Vector3<f64>,
         q: &[f64; 4],
     ) -> Result<(), String> {
+        // The target itself first, so its own problem (reach, joint limit) is what is said.
+        self.c
+            .geometry
+            .ik(goal, q, &self.c.limits)
+            .map_err(|e| e.to_string())?;
         let mut q = *q;
-        for k in 0..=20 {
+        for k in 1..=20 {
             let p = from + (goal - from) * (k as f64 / 20.0);
-            q = self.c.geometry.ik(&p, &q, &self.c.limits).map_err(|e| {
-                if k == 20 {
-                    e.to_string()
-                } else {
-                    format!("the straight path to it leaves the workspace: {e}")
-                }
-            })?;
+            q = self
+                .c
+                .geometry
+                .ik(&p, &q, &self.c.limits)
+                .map_err(|e| format!("the straight path to it leaves the workspace: {e}"))?;
         }
         Ok(())
     }
