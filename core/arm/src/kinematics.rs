@@ -212,10 +212,24 @@ impl ArmGeometry {
         let beta = alpha.cross(&(p / d));
         // Step 5: γ = A·α + B·β; elbow = p_m + k·γ with k = R/|γ| (the printed k·γ misses p_m).
         let gamma = alpha * self.posture_a + beta * self.posture_b;
-        let gamma = if gamma.norm() > 1e-12 {
+        let posture = if gamma.norm() > 1e-12 {
             gamma.normalize()
         } else {
             beta
+        };
+        // Near a vertical target α = ẑ × p turns fast with p (at exactly vertical it is
+        // undefined), which would swing the elbow around the circle for a millimetre of wrist
+        // motion. Within VERTICAL_CONE of vertical, blend the posture with the elbow direction
+        // the arm has now, so the elbow stays put there: continuous in p and in `current`.
+        let p_hat = p / d;
+        let here = self.elbow(current) - pm;
+        let here = here - p_hat * here.dot(&p_hat);
+        let s = smoothstep(zxp.norm() / d / VERTICAL_CONE);
+        let gamma = match (here.try_normalize(1e-9), s < 1.0) {
+            (Some(here), true) => (posture * s + here * (1.0 - s))
+                .try_normalize(1e-9)
+                .unwrap_or(posture),
+            _ => posture,
         };
         let e = pm + gamma * radius;
 
@@ -245,6 +259,15 @@ impl ArmGeometry {
         }
         Ok(out)
     }
+}
+
+/// Sine of the angle from vertical below which the IK keeps the current elbow direction
+/// rather than the posture coefficients' (0.2 ≈ 11.5°).
+const VERTICAL_CONE: f64 = 0.2;
+
+fn smoothstep(x: f64) -> f64 {
+    let x = x.clamp(0.0, 1.0);
+    x * x * (3.0 - 2.0 * x)
 }
 
 /// Wraps an angle to (−π, π].
@@ -403,6 +426,48 @@ mod tests {
                 );
             }
             q = next;
+        }
+    }
+
+    #[test]
+    fn leaving_the_hanging_pose_does_not_swing_the_upper_arm() {
+        // The experiments start hanging almost straight; micrometres of wrist motion there must
+        // not turn θ1 or θ3 by degrees (the posture direction is undefined at vertical).
+        let g = ArmGeometry::default();
+        let lim = JointLimits::default();
+        let (a, b) = (
+            Vector3::new(0.0, 0.0, -0.518),
+            Vector3::new(0.4, -0.1, -0.1),
+        );
+        let mut q = g.ik(&a, &[0.0; 4], &lim).unwrap();
+        for jitter in [
+            Vector3::new(1e-6, 0.0, 0.0),
+            Vector3::new(0.0, -2e-6, 0.0),
+            Vector3::new(-1e-6, 1e-6, 0.0),
+        ] {
+            let n = g.ik(&(a + jitter), &q, &lim).unwrap();
+            for i in 0..4 {
+                assert!(
+                    (n[i] - q[i]).abs() < 1e-3,
+                    "joint {} turned {} rad for a µm",
+                    i + 1,
+                    n[i] - q[i]
+                );
+            }
+        }
+        for k in 1..=2000 {
+            let p = a + (b - a) * (k as f64 / 2000.0);
+            let n = g.ik(&p, &q, &lim).unwrap();
+            for i in 0..4 {
+                assert!(
+                    (n[i] - q[i]).abs() < 0.02,
+                    "joint {} jumps at step {k}: {} → {}",
+                    i + 1,
+                    q[i],
+                    n[i]
+                );
+            }
+            q = n;
         }
     }
 
