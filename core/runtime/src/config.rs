@@ -24,6 +24,9 @@ pub struct PipelineConfig {
     /// What to do when a tick overruns its period.
     #[serde(default)]
     pub overrun: OverrunPolicy,
+    /// How the real-time scheduler waits for the next period.
+    #[serde(default)]
+    pub wait: WaitStrategy,
     /// Pin the scheduler thread to this CPU (optional; warns when not permitted).
     #[serde(default)]
     pub cpu: Option<usize>,
@@ -64,6 +67,18 @@ pub enum OverrunPolicy {
     CatchUp,
     /// Stop the pipeline with an error.
     Stop,
+}
+
+/// How the scheduler waits between ticks (real-time clock).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]
+pub enum WaitStrategy {
+    /// Sleep until the next period: least CPU, wakes tens of µs late on a VM.
+    #[default]
+    Sleep,
+    /// Sleep until this many µs before the period, then spin: on time, burns that much CPU.
+    SleepThenSpin(u64),
+    /// Spin: most precise, burns a core.
+    Spin,
 }
 
 /// One stage of the pipeline.

@@ -7,7 +7,7 @@ use std::time::{Duration, Instant};
 use hdrhistogram::Histogram;
 use pliant_sdk::abi::{InputSlot, NEVER_WRITTEN, OutputSlot, TickInfo};
 
-use crate::config::{Clock, OverrunPolicy};
+use crate::config::{Clock, OverrunPolicy, WaitStrategy};
 use crate::frame::{FRAME_MAGIC, FrameHeader, FrameLayout};
 use crate::graph::Plan;
 use crate::plugin::{CallError, StageInstance};
@@ -275,88 +275,105 @@ fn apply_thread_settings(cpu: Option<usize>, fifo: Option<i32>) -> Vec<String> {
     warnings
 }
 
-/// Runs `plan` with its created `instances` (from [`Plan::instantiate`]) until the duration,
-/// a stop request of a stage, `max_ticks`, or SIGINT/SIGTERM.
-pub fn run(
-    plan: &Plan,
-    instances: Vec<StageInstance>,
-    mut options: RunOptions,
-) -> Result<Summary, String> {
-    let cfg = &plan.file.config;
-    let layout = &plan.layout;
-    if options.handle_signals {
-        for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-            signal_hook::flag::register(sig, options.stop.clone())
-                .map_err(|e| format!("cannot install a signal handler: {e}"))?;
+/// A pipeline in motion: its stages, its frame in shared memory, its clock. [`run`] drives it
+/// until it stops; benchmarks and tests can call [`Runner::tick`] and [`Runner::pace`] themselves.
+pub struct Runner<'p> {
+    plan: &'p Plan,
+    stages: Vec<Running>,
+    injections: iceoryx2::port::subscriber::Subscriber<iceoryx2::service::ipc::Service, [u64], ()>,
+    publisher: FramePublisher,
+    // Declared after the ports: the node outlives every port made from it.
+    _node: Ipc,
+    slot_owner: Vec<usize>,
+    pending: Vec<Injection>,
+    /// The previous tick's frame: feedback inputs read it, failed stages are restored from it.
+    shadow: Vec<u64>,
+    /// Start and end of each stage's last step.
+    spans: Vec<(Instant, Instant)>,
+    observers: Vec<Box<dyn TickObserver>>,
+    report_events: bool,
+    events: Vec<String>,
+    overruns: u64,
+    seq: u64,
+    last_stamp: u64,
+    period_ns: u64,
+    simulated: bool,
+    start_ns: u64,
+    start_wall: Instant,
+    next_start: Instant,
+}
+
+/// What one tick did.
+#[derive(Debug, Clone, Copy)]
+pub struct TickReport {
+    /// Its sequence number.
+    pub seq: u64,
+    /// A stage asked the pipeline to stop.
+    pub stop_requested: bool,
+}
+
+impl<'p> Runner<'p> {
+    /// Creates the shared-memory services and binds the stages (from [`Plan::instantiate`]).
+    /// Applies the file's CPU pinning and SCHED_FIFO settings to the calling thread.
+    pub fn new(
+        plan: &'p Plan,
+        instances: Vec<StageInstance>,
+        options: RunOptions,
+    ) -> Result<Runner<'p>, String> {
+        let cfg = &plan.file.config;
+        let layout = &plan.layout;
+        let ipc = Ipc::new(&options.prefix, &format!("pliant-{}", cfg.name))?;
+        let publisher = ipc.frame_publisher(layout)?;
+        let injections = ipc.inject_subscriber(layout)?;
+        // Which stage (in execution order) produces each slot: injected values land right after it.
+        let mut slot_owner = vec![usize::MAX; layout.slots.len()];
+        for (k, s) in plan.stages.iter().enumerate() {
+            for &slot in &s.outputs {
+                slot_owner[slot] = k;
+            }
         }
-    }
-    let ipc = Ipc::new(&options.prefix, &format!("pliant-{}", cfg.name))?;
-    let mut publisher: FramePublisher = ipc.frame_publisher(layout)?;
-    let injections = ipc.inject_subscriber(layout)?;
-    // Which stage (in execution order) produces each slot: injected values land right after it.
-    let mut slot_owner = vec![usize::MAX; layout.slots.len()];
-    for (k, s) in plan.stages.iter().enumerate() {
-        for &slot in &s.outputs {
-            slot_owner[slot] = k;
+        let stages: Vec<Running> = plan
+            .stages
+            .iter()
+            .zip(instances)
+            .map(|(s, instance)| Running {
+                name: s.name.clone(),
+                inputs: vec![
+                    InputSlot {
+                        data: core::ptr::null(),
+                        staleness: NEVER_WRITTEN,
+                        _pad: 0
+                    };
+                    s.inputs.len()
+                ],
+                outputs: vec![
+                    OutputSlot {
+                        data: core::ptr::null_mut(),
+                        produced: 0,
+                        _pad: 0
+                    };
+                    s.outputs.len()
+                ],
+                input_offsets: s
+                    .inputs
+                    .iter()
+                    .map(|w| (layout.slots[w.slot].offset, w.feedback))
+                    .collect(),
+                output_slots: s
+                    .outputs
+                    .iter()
+                    .map(|&k| (layout.slots[k].offset, layout.slots[k].size))
+                    .collect(),
+                histogram: Histogram::new_with_bounds(1, 10_000_000_000, 3).expect("valid bounds"),
+                instance,
+                errors: 0,
+                panicked_at: None,
+            })
+            .collect();
+        for w in apply_thread_settings(cfg.cpu, cfg.fifo_priority) {
+            eprintln!("{w}");
         }
-    }
-    let mut pending: Vec<Injection> = Vec::new();
-
-    let mut stages: Vec<Running> = plan
-        .stages
-        .iter()
-        .zip(instances)
-        .map(|(s, instance)| Running {
-            name: s.name.clone(),
-            inputs: vec![
-                InputSlot {
-                    data: core::ptr::null(),
-                    staleness: NEVER_WRITTEN,
-                    _pad: 0
-                };
-                s.inputs.len()
-            ],
-            outputs: vec![
-                OutputSlot {
-                    data: core::ptr::null_mut(),
-                    produced: 0,
-                    _pad: 0
-                };
-                s.outputs.len()
-            ],
-            input_offsets: s
-                .inputs
-                .iter()
-                .map(|w| (layout.slots[w.slot].offset, w.feedback))
-                .collect(),
-            output_slots: s
-                .outputs
-                .iter()
-                .map(|&k| (layout.slots[k].offset, layout.slots[k].size))
-                .collect(),
-            histogram: Histogram::new_with_bounds(1, 10_000_000_000, 3).expect("valid bounds"),
-            instance,
-            errors: 0,
-            panicked_at: None,
-        })
-        .collect();
-
-    for w in apply_thread_settings(cfg.cpu, cfg.fifo_priority) {
-        eprintln!("{w}");
-    }
-
-    let period_ns = (1e9 / cfg.rate_hz).round() as u64;
-    let simulated = cfg.clock == Clock::Simulated;
-    let max_ticks = options.max_ticks.or_else(|| {
-        let d = cfg
-            .duration_s
-            .or(if simulated { Some(60.0) } else { None })?;
-        Some((d * cfg.rate_hz).round().max(1.0) as u64)
-    });
-
-    // The previous tick's frame: feedback inputs read it, failed stages are restored from it.
-    let mut shadow: Vec<u64> = vec![0; layout.words];
-    {
+        let mut shadow: Vec<u64> = vec![0; layout.words];
         let header = FrameHeader {
             magic: FRAME_MAGIC,
             layout_hash: layout.hash,
@@ -365,69 +382,88 @@ pub fn run(
         };
         // SAFETY: the frame starts with room for a header, and u64 words are 8-aligned.
         unsafe { (shadow.as_mut_ptr() as *mut FrameHeader).write(header) };
+        let now = Instant::now();
+        Ok(Runner {
+            plan,
+            spans: vec![(now, now); stages.len()],
+            stages,
+            injections,
+            publisher,
+            _node: ipc,
+            slot_owner,
+            pending: Vec::new(),
+            shadow,
+            observers: options.observers,
+            report_events: options.report_events,
+            events: Vec::new(),
+            overruns: 0,
+            seq: 0,
+            last_stamp: 0,
+            period_ns: (1e9 / cfg.rate_hz).round() as u64,
+            simulated: cfg.clock == Clock::Simulated,
+            start_ns: monotonic_ns(),
+            start_wall: now,
+            next_start: now,
+        })
     }
-    let mut events = Vec::new();
-    let mut overruns = 0u64;
-    let start_wall = Instant::now();
-    let start_ns = monotonic_ns();
-    let mut next_start = start_wall;
-    let period = Duration::from_nanos(period_ns);
-    let mut seq = 0u64;
-    let mut last_stamp = 0u64;
-    let stop_reason;
 
-    loop {
-        if options.stop.load(Ordering::Relaxed) {
-            stop_reason = "stop requested (signal)".to_string();
-            break;
-        }
-        if max_ticks.is_some_and(|m| seq >= m) {
-            stop_reason = format!("ran {seq} ticks");
-            break;
-        }
-        seq += 1;
-        let stamp_ns = if simulated {
-            seq * period_ns
+    /// Start and end of stage `k`'s (execution order) step in the last tick.
+    pub fn stage_span(&self, k: usize) -> (Instant, Instant) {
+        self.spans[k]
+    }
+
+    /// Ticks that overran their period so far.
+    pub fn overruns(&self) -> u64 {
+        self.overruns
+    }
+
+    /// Runs one tick: loan the frame, take injected values, step every stage in order, publish.
+    pub fn tick(&mut self) -> Result<TickReport, String> {
+        let layout = &self.plan.layout;
+        self.seq += 1;
+        let seq = self.seq;
+        let stamp_ns = if self.simulated {
+            seq * self.period_ns
         } else {
-            monotonic_ns() - start_ns
+            monotonic_ns() - self.start_ns
         };
-        last_stamp = stamp_ns;
+        self.last_stamp = stamp_ns;
         let mut tick = TickInfo {
             seq,
             stamp_ns,
-            period_ns,
+            period_ns: self.period_ns,
             stop_request: 0,
-            simulated: simulated as u32,
+            simulated: self.simulated as u32,
         };
 
-        let mut sample = publisher.loan(&shadow)?;
+        let mut sample = self.publisher.loan(&self.shadow)?;
         let frame: &mut [u64] = sample.payload_mut();
         let base = frame.as_mut_ptr() as *mut u8;
-        let prev = shadow.as_ptr() as *const u8;
+        let prev = self.shadow.as_ptr() as *const u8;
         // SAFETY: header fits in the frame.
         unsafe {
             let h = base as *mut FrameHeader;
             (*h).seq = seq;
             (*h).stamp_ns = stamp_ns;
         }
-        while let Ok(Some(sample)) = injections.receive() {
-            match Injection::accept(sample.payload(), layout, &slot_owner) {
+        while let Ok(Some(sample)) = self.injections.receive() {
+            match Injection::accept(sample.payload(), layout, &self.slot_owner) {
                 Ok(inj) => {
-                    pending.retain(|p| p.offset != inj.offset);
-                    pending.push(inj);
+                    self.pending.retain(|p| p.offset != inj.offset);
+                    self.pending.push(inj);
                 }
                 Err(e) => {
-                    if options.report_events {
+                    if self.report_events {
                         eprintln!("tick {seq}: ignored an injected value: {e}");
                     }
                 }
             }
         }
         let mut stop_requested = false;
-        for (k, st) in stages.iter_mut().enumerate() {
-            if !pending.is_empty() {
+        for (k, st) in self.stages.iter_mut().enumerate() {
+            if !self.pending.is_empty() {
                 // SAFETY: injections were checked against the layout; they fill whole slots.
-                unsafe { apply_injections(&mut pending, k, base, seq, stamp_ns) };
+                unsafe { apply_injections(&mut self.pending, k, base, seq, stamp_ns) };
             }
             if st.panicked_at.is_some() {
                 continue;
@@ -455,8 +491,9 @@ pub fn run(
             let t0 = Instant::now();
             // SAFETY: slots match the plugin's ports (checked by Plan::build) and point into live frames.
             let result = unsafe { st.instance.step(&mut tick, &st.inputs, &mut st.outputs) };
-            let dt = t0.elapsed().as_nanos() as u64;
-            let _ = st.histogram.record(dt.max(1));
+            let t1 = Instant::now();
+            self.spans[k] = (t0, t1);
+            let _ = st.histogram.record(((t1 - t0).as_nanos() as u64).max(1));
             match result {
                 Ok(()) => {
                     for (slot, &(offset, _)) in st.outputs.iter().zip(&st.output_slots) {
@@ -497,11 +534,11 @@ pub fn run(
                     };
                     let loud =
                         st.errors <= 5 || st.errors.is_power_of_two() || st.panicked_at.is_some();
-                    if options.report_events && loud {
+                    if self.report_events && loud {
                         eprintln!("{event}");
                     }
-                    if events.len() < 1000 {
-                        events.push(event);
+                    if self.events.len() < 1000 {
+                        self.events.push(event);
                     }
                 }
             }
@@ -510,75 +547,143 @@ pub fn run(
                 tick.stop_request = 0;
             }
         }
-        if !pending.is_empty() {
+        if !self.pending.is_empty() {
             // SAFETY: as above.
-            unsafe { apply_injections(&mut pending, usize::MAX, base, seq, stamp_ns) };
+            unsafe { apply_injections(&mut self.pending, usize::MAX, base, seq, stamp_ns) };
         }
         // Keep this tick's frame for the next one, then publish it.
-        shadow.copy_from_slice(sample.payload());
+        self.shadow.copy_from_slice(sample.payload());
         let _ = sample.send();
-        publisher.announce_layout();
-        let frame_bytes =
-            unsafe { core::slice::from_raw_parts(shadow.as_ptr() as *const u8, shadow.len() * 8) };
-        for o in options.observers.iter_mut() {
+        self.publisher.announce_layout();
+        // SAFETY: reinterpreting u64 words as bytes.
+        let frame_bytes = unsafe {
+            core::slice::from_raw_parts(self.shadow.as_ptr() as *const u8, self.shadow.len() * 8)
+        };
+        for o in self.observers.iter_mut() {
             o.observe(layout, frame_bytes);
         }
-        if stop_requested {
-            stop_reason = format!("a stage asked to stop at tick {seq}");
-            break;
-        }
-
-        if !simulated {
-            next_start += period;
-            let now = Instant::now();
-            if now > next_start {
-                overruns += 1;
-                match cfg.overrun {
-                    OverrunPolicy::Skip => {
-                        while next_start < now {
-                            next_start += period;
-                        }
-                    }
-                    OverrunPolicy::CatchUp => {}
-                    OverrunPolicy::Stop => {
-                        stop_reason =
-                            format!("tick {seq} overran its period (overrun policy Stop)");
-                        break;
-                    }
-                }
-            }
-            let now = Instant::now();
-            if next_start > now {
-                std::thread::sleep(next_start - now);
-            }
-        }
+        Ok(TickReport {
+            seq,
+            stop_requested,
+        })
     }
 
-    let stats = stages
-        .iter()
-        .map(|s| StageStats {
-            name: s.name.clone(),
-            plugin: s.instance.plugin.name.clone(),
-            steps: s.histogram.len() - s.errors - s.panicked_at.map_or(0, |_| 1),
-            errors: s.errors,
-            panicked_at: s.panicked_at,
-            mean_ns: s.histogram.mean(),
-            p99_ns: s.histogram.value_at_quantile(0.99),
-            max_ns: s.histogram.max(),
-        })
-        .collect();
-    drop(stages);
-    drop(injections);
-    drop(publisher);
-    drop(ipc);
-    Ok(Summary {
-        pipeline: cfg.name.clone(),
-        ticks: seq,
-        overruns,
-        wall_s: start_wall.elapsed().as_secs_f64(),
-        pipeline_s: last_stamp as f64 * 1e-9,
-        stages: stats,
-        events,
-        stop_reason,
-    })
+    /// Waits for the next period (real-time clock only), counting and handling overruns.
+    /// Returns a stop reason when the overrun policy says to stop.
+    pub fn pace(&mut self) -> Option<String> {
+        if self.simulated {
+            return None;
+        }
+        let cfg = &self.plan.file.config;
+        let period = Duration::from_nanos(self.period_ns);
+        self.next_start += period;
+        let now = Instant::now();
+        if now > self.next_start {
+            self.overruns += 1;
+            match cfg.overrun {
+                OverrunPolicy::Skip => {
+                    while self.next_start < now {
+                        self.next_start += period;
+                    }
+                }
+                OverrunPolicy::CatchUp => {}
+                OverrunPolicy::Stop => {
+                    return Some(format!(
+                        "tick {} overran its period (overrun policy Stop)",
+                        self.seq
+                    ));
+                }
+            }
+        }
+        wait_until(self.next_start, cfg.wait);
+        None
+    }
+
+    /// Ends the run and tells what happened.
+    pub fn finish(self, stop_reason: String) -> Summary {
+        let stats = self
+            .stages
+            .iter()
+            .map(|s| StageStats {
+                name: s.name.clone(),
+                plugin: s.instance.plugin.name.clone(),
+                steps: s.histogram.len() - s.errors - s.panicked_at.map_or(0, |_| 1),
+                errors: s.errors,
+                panicked_at: s.panicked_at,
+                mean_ns: s.histogram.mean(),
+                p99_ns: s.histogram.value_at_quantile(0.99),
+                max_ns: s.histogram.max(),
+            })
+            .collect();
+        Summary {
+            pipeline: self.plan.file.config.name.clone(),
+            ticks: self.seq,
+            overruns: self.overruns,
+            wall_s: self.start_wall.elapsed().as_secs_f64(),
+            pipeline_s: self.last_stamp as f64 * 1e-9,
+            stages: stats,
+            events: self.events,
+            stop_reason,
+        }
+        // Stages are destroyed, then ports, then the node, as the fields drop in order.
+    }
+}
+
+/// Blocks until `deadline` with the configured wait strategy.
+pub fn wait_until(deadline: Instant, wait: WaitStrategy) {
+    let spin_from = match wait {
+        WaitStrategy::Sleep => deadline,
+        WaitStrategy::Spin => Instant::now(),
+        WaitStrategy::SleepThenSpin(us) => deadline
+            .checked_sub(Duration::from_micros(us))
+            .unwrap_or(deadline),
+    };
+    let now = Instant::now();
+    if spin_from > now {
+        std::thread::sleep(spin_from - now);
+    }
+    while Instant::now() < deadline {
+        core::hint::spin_loop();
+    }
+}
+
+/// Runs `plan` with its created `instances` (from [`Plan::instantiate`]) until the duration,
+/// a stop request of a stage, `max_ticks`, or SIGINT/SIGTERM.
+pub fn run(
+    plan: &Plan,
+    instances: Vec<StageInstance>,
+    options: RunOptions,
+) -> Result<Summary, String> {
+    let cfg = &plan.file.config;
+    if options.handle_signals {
+        for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+            signal_hook::flag::register(sig, options.stop.clone())
+                .map_err(|e| format!("cannot install a signal handler: {e}"))?;
+        }
+    }
+    let simulated = cfg.clock == Clock::Simulated;
+    let max_ticks = options.max_ticks.or_else(|| {
+        let d = cfg
+            .duration_s
+            .or(if simulated { Some(60.0) } else { None })?;
+        Some((d * cfg.rate_hz).round().max(1.0) as u64)
+    });
+    let stop = options.stop.clone();
+    let mut runner = Runner::new(plan, instances, options)?;
+    let stop_reason = loop {
+        if stop.load(Ordering::Relaxed) {
+            break "stop requested (signal)".to_string();
+        }
+        if max_ticks.is_some_and(|m| runner.seq >= m) {
+            break format!("ran {} ticks", runner.seq);
+        }
+        let report = runner.tick()?;
+        if report.stop_requested {
+            break format!("a stage asked to stop at tick {}", report.seq);
+        }
+        if let Some(reason) = runner.pace() {
+            break reason;
+        }
+    };
+    Ok(runner.finish(stop_reason))
 }
