@@ -8,6 +8,7 @@ use clap::{Parser, Subcommand, ValueEnum};
 use pliant_runtime::plugin::PluginSearch;
 use pliant_runtime::{scheduler, transport};
 
+mod bench;
 mod new_stage;
 
 /// pliant: a real-time robot force-control runtime built from stage plugins.
@@ -72,6 +73,48 @@ enum Command {
         /// How long to wait for a running pipeline [s].
         #[arg(long, default_value_t = 5.0)]
         timeout: f64,
+    },
+    /// Measure end-to-end latency: run a pipeline in real time and record, per tick, the time
+    /// from the first stage's step (the sensor sample) to the last stage's step (the drive
+    /// write); write report.md, report.json and latency.svg.
+    Bench {
+        /// The pipeline file.
+        #[arg(default_value = "pipeline.ron")]
+        file: String,
+        /// Tick rate [Hz].
+        #[arg(long, default_value_t = 1000.0)]
+        rate: f64,
+        /// Seconds per measurement.
+        #[arg(long, default_value_t = 10.0)]
+        duration: f64,
+        /// Stage where latency starts (default: the first).
+        #[arg(long)]
+        from: Option<String>,
+        /// Stage where latency ends (default: the last).
+        #[arg(long)]
+        to: Option<String>,
+        /// Wait strategies to compare, e.g. `--wait sleep --wait sleep-then-spin:200 --wait spin`
+        /// (default: the file's).
+        #[arg(long = "wait")]
+        waits: Vec<String>,
+        /// Pin the scheduler to this CPU.
+        #[arg(long)]
+        cpu: Option<usize>,
+        /// Also search the highest rate (1 k … 64 kHz) that runs without overruns.
+        #[arg(long)]
+        search: bool,
+        /// Seconds per rate in the search.
+        #[arg(long, default_value_t = 3.0)]
+        search_seconds: f64,
+        /// Report folder.
+        #[arg(long, default_value = "bench/results/latest")]
+        out: String,
+        /// Set a pipeline variable (`NAME=VALUE`).
+        #[arg(long = "var", value_name = "NAME=VALUE")]
+        vars: Vec<String>,
+        /// Shorthand for `--var scenario=scenarios/NAME.ron`.
+        #[arg(long)]
+        scenario: Option<String>,
     },
     /// Send a value into a port of a running pipeline (from another process).
     Send {
@@ -148,6 +191,64 @@ fn main() -> ExitCode {
             expect_type,
             timeout,
         } => echo(&port, count, every_ms, expect_type, timeout),
+        Command::Bench {
+            file,
+            rate,
+            duration,
+            from,
+            to,
+            waits,
+            cpu,
+            search,
+            search_seconds,
+            out,
+            vars,
+            scenario,
+        } => {
+            let result = (|| -> Result<String, String> {
+                let vars = parse_vars(vars, scenario)?;
+                let file_wait = pliant_runtime::config::PipelineFile::load(&file)
+                    .map_err(|d| d.to_string())?
+                    .config
+                    .wait;
+                let waits = if waits.is_empty() {
+                    vec![file_wait]
+                } else {
+                    waits
+                        .iter()
+                        .map(|w| bench::parse_wait(w))
+                        .collect::<Result<_, _>>()?
+                };
+                let options = pliant_runtime::latency::LatencyOptions {
+                    rate_hz: rate,
+                    duration_s: duration,
+                    from,
+                    to,
+                    wait: None,
+                    cpu,
+                    prefix: transport::prefix_from_env(),
+                    vars,
+                };
+                bench::run(&bench::BenchPlan {
+                    file,
+                    options,
+                    waits,
+                    search,
+                    search_seconds,
+                    out,
+                })
+            })();
+            match result {
+                Ok(md) => {
+                    println!("{md}");
+                    ExitCode::SUCCESS
+                }
+                Err(e) => {
+                    eprintln!("error: {e}");
+                    ExitCode::FAILURE
+                }
+            }
+        }
         Command::Send {
             what:
                 SendWhat::Target {
@@ -190,31 +291,13 @@ fn run(
     vars: Vec<String>,
     scenario: Option<String>,
 ) -> ExitCode {
-    let mut pairs = Vec::new();
-    for v in vars {
-        match v.split_once('=') {
-            Some((k, val)) => pairs.push((k.to_string(), val.to_string())),
-            None => {
-                eprintln!(
-                    "error: `--var {v}` needs the form NAME=VALUE, for example --var scenario=scenarios/detour_1.ron"
-                );
-                return ExitCode::FAILURE;
-            }
+    let pairs = match parse_vars(vars, scenario) {
+        Ok(p) => p,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::FAILURE;
         }
-    }
-    if let Some(s) = scenario {
-        let path = if s.ends_with(".ron") {
-            s
-        } else {
-            format!("scenarios/{s}.ron")
-        };
-        let name = std::path::Path::new(&path)
-            .file_stem()
-            .map(|n| n.to_string_lossy().into_owned())
-            .unwrap_or_default();
-        pairs.push(("scenario".into(), path));
-        pairs.push(("run_name".into(), name));
-    }
+    };
     let (plan, instances) =
         match pliant_runtime::check_with(file, &PluginSearch::from_env(), &pairs) {
             Ok(x) => x,
@@ -638,4 +721,32 @@ impl Drop for Progress {
     fn drop(&mut self) {
         self.bar.finish_and_clear();
     }
+}
+
+/// `--var NAME=VALUE` pairs, plus `--scenario NAME` as `scenario` and `run_name`.
+fn parse_vars(
+    vars: Vec<String>,
+    scenario: Option<String>,
+) -> Result<Vec<(String, String)>, String> {
+    let mut pairs = Vec::new();
+    for v in vars {
+        let (k, val) = v
+            .split_once('=')
+            .ok_or_else(|| format!("`--var {v}` needs the form NAME=VALUE, for example --var scenario=scenarios/detour_1.ron"))?;
+        pairs.push((k.to_string(), val.to_string()));
+    }
+    if let Some(s) = scenario {
+        let path = if s.ends_with(".ron") {
+            s
+        } else {
+            format!("scenarios/{s}.ron")
+        };
+        let name = std::path::Path::new(&path)
+            .file_stem()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        pairs.push(("scenario".into(), path));
+        pairs.push(("run_name".into(), name));
+    }
+    Ok(pairs)
 }

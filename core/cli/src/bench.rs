@@ -1,0 +1,265 @@
+//! `pliant bench`: the end-to-end latency harness and its reports.
+
+use std::path::Path;
+
+use pliant_runtime::config::WaitStrategy;
+use pliant_runtime::latency::{self, LatencyOptions, LatencyResult};
+use plotters::prelude::*;
+
+/// Parses `sleep`, `spin` or `sleep-then-spin:US`.
+pub fn parse_wait(s: &str) -> Result<WaitStrategy, String> {
+    match s {
+        "sleep" => Ok(WaitStrategy::Sleep),
+        "spin" => Ok(WaitStrategy::Spin),
+        _ => s
+            .strip_prefix("sleep-then-spin:")
+            .and_then(|us| us.parse().ok())
+            .map(WaitStrategy::SleepThenSpin)
+            .ok_or_else(|| {
+                format!(
+                    "`{s}` is not a wait strategy; write sleep, spin or sleep-then-spin:200 (µs)"
+                )
+            }),
+    }
+}
+
+fn wait_label(w: WaitStrategy) -> String {
+    match w {
+        WaitStrategy::Sleep => "sleep".into(),
+        WaitStrategy::Spin => "spin".into(),
+        WaitStrategy::SleepThenSpin(us) => format!("sleep-then-spin:{us}"),
+    }
+}
+
+/// What to run.
+pub struct BenchPlan {
+    /// Pipeline file.
+    pub file: String,
+    /// Base options (rate, duration, stages, prefix, vars).
+    pub options: LatencyOptions,
+    /// Wait strategies to compare (one run each).
+    pub waits: Vec<WaitStrategy>,
+    /// Search for the highest overrun-free rate.
+    pub search: bool,
+    /// Seconds per search trial.
+    pub search_seconds: f64,
+    /// Report folder.
+    pub out: String,
+}
+
+/// Runs the plan, prints the table and writes report.md, report.json and latency.svg.
+pub fn run(plan: &BenchPlan) -> Result<String, String> {
+    let mut results = Vec::new();
+    for &w in &plan.waits {
+        eprintln!(
+            "measuring {} at {} Hz for {} s, wait {}…",
+            plan.file,
+            plan.options.rate_hz,
+            plan.options.duration_s,
+            wait_label(w)
+        );
+        results.push(latency::measure(
+            &plan.file,
+            &LatencyOptions {
+                wait: Some(w),
+                ..plan.options.clone()
+            },
+        )?);
+    }
+    let mut search = None;
+    if plan.search {
+        let rates = [1000.0, 2000.0, 4000.0, 8000.0, 16000.0, 32000.0, 64000.0];
+        let w = *plan.waits.last().expect("one wait strategy");
+        eprintln!(
+            "searching the highest rate without overruns ({} s per rate, wait {})…",
+            plan.search_seconds,
+            wait_label(w)
+        );
+        search = Some(latency::search_rate(
+            &plan.file,
+            &LatencyOptions {
+                wait: Some(w),
+                ..plan.options.clone()
+            },
+            &rates,
+            plan.search_seconds,
+        )?);
+    }
+    std::fs::create_dir_all(&plan.out).map_err(|e| format!("cannot create {}: {e}", plan.out))?;
+    let md = markdown(plan, &results, search.as_ref());
+    std::fs::write(Path::new(&plan.out).join("report.md"), &md).map_err(|e| e.to_string())?;
+    let json =
+        serde_json::to_string_pretty(&json(plan, &results, search.as_ref())).expect("serialisable");
+    std::fs::write(Path::new(&plan.out).join("report.json"), json).map_err(|e| e.to_string())?;
+    plot(
+        &Path::new(&plan.out).join("latency.svg").to_string_lossy(),
+        &results,
+    )
+    .map_err(|e| format!("cannot draw the plot: {e}"))?;
+    Ok(md)
+}
+
+fn machine() -> String {
+    let cpu = std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|c| {
+            c.lines()
+                .find(|l| l.starts_with("model name"))
+                .map(|l| l.split(':').nth(1).unwrap_or("").trim().to_string())
+        })
+        .unwrap_or_else(|| "unknown CPU".into());
+    let cores = std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(0);
+    format!("{cpu}, {cores} logical CPUs")
+}
+
+fn commit() -> String {
+    std::process::Command::new("git")
+        .args(["rev-parse", "--short", "HEAD"])
+        .output()
+        .ok()
+        .filter(|o| o.status.success())
+        .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
+        .unwrap_or_else(|| "unknown".into())
+}
+
+fn row(r: &LatencyResult) -> String {
+    format!(
+        "| {} | {} | {} | {} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {} | {:.0} % |",
+        r.pipeline,
+        r.rate_hz,
+        wait_label(r.wait),
+        r.ticks,
+        r.e2e_ns.mean() / 1e3,
+        r.e2e_us(0.5),
+        r.e2e_us(0.9),
+        r.e2e_us(0.99),
+        r.e2e_us(0.999),
+        r.e2e_ns.max() as f64 / 1e3,
+        r.tick_ns.value_at_quantile(0.5) as f64 / 1e3,
+        r.overruns,
+        100.0 * r.cpu_s / r.wall_s.max(1e-9)
+    )
+}
+
+fn markdown(
+    plan: &BenchPlan,
+    results: &[LatencyResult],
+    search: Option<&(Option<f64>, Vec<LatencyResult>)>,
+) -> String {
+    let mut s = format!(
+        "# pliant latency report\n\n- pipeline file: `{}`\n- machine: {}\n- commit: {}\n- measured: `{}` step start → `{}` step end, every tick, one process\n- placement: {}\n\n",
+        plan.file,
+        machine(),
+        commit(),
+        results.first().map_or("-", |r| r.from.as_str()),
+        results.first().map_or("-", |r| r.to.as_str()),
+        match plan.options.cpu {
+            Some(c) => format!("scheduler pinned to CPU {c}"),
+            None => "unpinned".into(),
+        },
+    );
+    s.push_str("| pipeline | rate Hz | wait | ticks | e2e mean µs | p50 µs | p90 µs | p99 µs | p99.9 µs | max µs | tick p50 µs | overruns | CPU |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
+    for r in results {
+        s.push_str(&row(r));
+        s.push('\n');
+    }
+    if let Some(r) = results.first() {
+        s.push_str("\nPer-stage step time (first run):\n\n| stage | plugin | mean µs | p99 µs | max µs |\n|---|---|---|---|---|\n");
+        for st in &r.stages {
+            s.push_str(&format!(
+                "| {} | {} | {:.3} | {:.3} | {:.3} |\n",
+                st.name,
+                st.plugin,
+                st.mean_ns / 1e3,
+                st.p99_ns as f64 / 1e3,
+                st.max_ns as f64 / 1e3
+            ));
+        }
+    }
+    if let Some((best, trials)) = search {
+        s.push_str(&format!(
+            "\nHighest rate without overruns ({} s per trial): **{}**\n\n| pipeline | rate Hz | wait | ticks | e2e mean µs | p50 µs | p90 µs | p99 µs | p99.9 µs | max µs | tick p50 µs | overruns | CPU |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
+            plan.search_seconds,
+            best.map_or("none of the rates tried".to_string(), |b| format!("{b} Hz"))
+        ));
+        for r in trials {
+            s.push_str(&row(r));
+            s.push('\n');
+        }
+    }
+    s
+}
+
+fn result_json(r: &LatencyResult) -> serde_json::Value {
+    let q = |x: f64| r.e2e_us(x);
+    serde_json::json!({
+        "pipeline": r.pipeline, "rate_hz": r.rate_hz, "wait": wait_label(r.wait), "cpu": r.cpu,
+        "from": r.from, "to": r.to, "ticks": r.ticks, "overruns": r.overruns,
+        "e2e_us": {"mean": r.e2e_ns.mean() / 1e3, "p50": q(0.5), "p90": q(0.9), "p99": q(0.99), "p999": q(0.999), "max": r.e2e_ns.max() as f64 / 1e3},
+        "tick_us": {"p50": r.tick_ns.value_at_quantile(0.5) as f64 / 1e3, "p99": r.tick_ns.value_at_quantile(0.99) as f64 / 1e3, "max": r.tick_ns.max() as f64 / 1e3},
+        "cpu_s": r.cpu_s, "wall_s": r.wall_s,
+        "stages": r.stages.iter().map(|s| serde_json::json!({"name": s.name, "plugin": s.plugin, "mean_us": s.mean_ns / 1e3, "p99_us": s.p99_ns as f64 / 1e3, "max_us": s.max_ns as f64 / 1e3})).collect::<Vec<_>>(),
+    })
+}
+
+fn json(
+    plan: &BenchPlan,
+    results: &[LatencyResult],
+    search: Option<&(Option<f64>, Vec<LatencyResult>)>,
+) -> serde_json::Value {
+    serde_json::json!({
+        "file": plan.file, "machine": machine(), "commit": commit(),
+        "runs": results.iter().map(result_json).collect::<Vec<_>>(),
+        "rate_search": search.map(|(best, trials)| serde_json::json!({"best_hz": best, "seconds": plan.search_seconds, "trials": trials.iter().map(result_json).collect::<Vec<_>>()})),
+    })
+}
+
+/// Latency against percentile ("nines" on x: 0 = p0, 1 = p90, 2 = p99, 3 = p99.9).
+fn plot(file: &str, results: &[LatencyResult]) -> Result<(), Box<dyn std::error::Error>> {
+    let root = SVGBackend::new(file, (900, 450)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let max_us = results
+        .iter()
+        .map(|r| r.e2e_us(0.9999))
+        .fold(0.1_f64, f64::max)
+        * 1.1;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(
+            "end-to-end latency [µs] by percentile (x: 1 = p90, 2 = p99, 3 = p99.9, 4 = p99.99)",
+            ("sans-serif", 16),
+        )
+        .margin(10)
+        .x_label_area_size(30)
+        .y_label_area_size(50)
+        .build_cartesian_2d(0.0..4.0, 0.0..max_us)?;
+    chart.configure_mesh().draw()?;
+    let colors = [RED, BLUE, GREEN, MAGENTA, CYAN, BLACK];
+    for (k, r) in results.iter().enumerate() {
+        let color = colors[k % colors.len()];
+        let points: Vec<(f64, f64)> = (0..=400)
+            .map(|i| {
+                let nines = i as f64 / 100.0;
+                let q = 1.0 - 10f64.powf(-nines);
+                (nines, r.e2e_us(q.min(1.0)))
+            })
+            .collect();
+        chart
+            .draw_series(LineSeries::new(points, &color))?
+            .label(format!(
+                "{} {} Hz {}",
+                r.pipeline,
+                r.rate_hz,
+                wait_label(r.wait)
+            ))
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color));
+    }
+    chart
+        .configure_series_labels()
+        .border_style(BLACK)
+        .position(SeriesLabelPosition::UpperLeft)
+        .draw()?;
+    root.present()?;
+    Ok(())
+}

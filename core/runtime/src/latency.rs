@@ -1,0 +1,193 @@
+//! The end-to-end latency harness behind `pliant bench`: runs a pipeline in real time at a
+//! given rate and records, per tick, the time from the start of the first measured stage's
+//! step (the sensor sample) to the end of the last measured stage's step (the drive write).
+
+use std::time::Instant;
+
+use hdrhistogram::Histogram;
+
+use crate::config::{Clock, WaitStrategy};
+use crate::graph::Plan;
+use crate::plugin::PluginSearch;
+use crate::scheduler::{RunOptions, Runner, StageStats};
+
+/// What to measure.
+#[derive(Debug, Clone)]
+pub struct LatencyOptions {
+    /// Tick rate [Hz].
+    pub rate_hz: f64,
+    /// How long [s].
+    pub duration_s: f64,
+    /// Stage where latency starts (default: the first in execution order).
+    pub from: Option<String>,
+    /// Stage where latency ends (default: the last in execution order).
+    pub to: Option<String>,
+    /// Wait strategy (default: the file's).
+    pub wait: Option<WaitStrategy>,
+    /// CPU to pin to (default: the file's).
+    pub cpu: Option<usize>,
+    /// iceoryx2 prefix.
+    pub prefix: String,
+    /// Pipeline variables.
+    pub vars: Vec<(String, String)>,
+}
+
+/// What was measured.
+#[derive(Debug, Clone)]
+pub struct LatencyResult {
+    /// Pipeline name.
+    pub pipeline: String,
+    /// Tick rate [Hz].
+    pub rate_hz: f64,
+    /// Wait strategy used.
+    pub wait: WaitStrategy,
+    /// CPU pinned to, if any.
+    pub cpu: Option<usize>,
+    /// First and last measured stage.
+    pub from: String,
+    /// Last measured stage.
+    pub to: String,
+    /// Ticks run.
+    pub ticks: u64,
+    /// Ticks that overran their period.
+    pub overruns: u64,
+    /// End-to-end latency [ns].
+    pub e2e_ns: Histogram<u64>,
+    /// Whole tick (loan, injections, every stage, publish) [ns].
+    pub tick_ns: Histogram<u64>,
+    /// CPU time used by the process (user + system) [s].
+    pub cpu_s: f64,
+    /// Wall time [s].
+    pub wall_s: f64,
+    /// Per-stage step times.
+    pub stages: Vec<StageStats>,
+}
+
+impl LatencyResult {
+    /// Value at quantile `q` of the end-to-end latency [µs].
+    pub fn e2e_us(&self, q: f64) -> f64 {
+        self.e2e_ns.value_at_quantile(q) as f64 / 1e3
+    }
+}
+
+fn cpu_time_s() -> f64 {
+    // SAFETY: plain libc call with a zeroed out struct.
+    let mut u: libc::rusage = unsafe { core::mem::zeroed() };
+    unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut u) };
+    let tv = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
+    tv(u.ru_utime) + tv(u.ru_stime)
+}
+
+/// Runs the pipeline at `path` in real time as `options` say and measures it.
+pub fn measure(path: &str, options: &LatencyOptions) -> Result<LatencyResult, String> {
+    let (mut plan, instances) = crate::check_with(path, &PluginSearch::from_env(), &options.vars)
+        .map_err(|d| d.to_string())?;
+    {
+        let cfg = &mut plan.file.config;
+        cfg.rate_hz = options.rate_hz;
+        cfg.clock = Clock::RealTime;
+        if let Some(w) = options.wait {
+            cfg.wait = w;
+        }
+        if options.cpu.is_some() {
+            cfg.cpu = options.cpu;
+        }
+    }
+    let plan: Plan = plan;
+    let index = |name: &Option<String>, default: usize| -> Result<usize, String> {
+        match name {
+            None => Ok(default),
+            Some(n) => plan
+                .stages
+                .iter()
+                .position(|s| &s.name == n)
+                .ok_or_else(|| {
+                    format!(
+                        "no stage `{n}` in {path}; the stages are: {}",
+                        plan.stages
+                            .iter()
+                            .map(|s| s.name.as_str())
+                            .collect::<Vec<_>>()
+                            .join(", ")
+                    )
+                }),
+        }
+    };
+    let from = index(&options.from, 0)?;
+    let to = index(&options.to, plan.stages.len() - 1)?;
+    if from > to {
+        return Err(format!(
+            "`{}` runs after `{}`; --from must name an earlier stage than --to",
+            plan.stages[from].name, plan.stages[to].name
+        ));
+    }
+    let mut run_options = RunOptions::new();
+    run_options.prefix = options.prefix.clone();
+    run_options.handle_signals = false;
+    run_options.report_events = false;
+    let mut runner = Runner::new(&plan, instances, run_options)?;
+    let mut e2e = Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3).expect("bounds");
+    let mut tick_h = e2e.clone();
+    let ticks = (options.duration_s * options.rate_hz).round().max(1.0) as u64;
+    let (cpu0, wall0) = (cpu_time_s(), Instant::now());
+    for _ in 0..ticks {
+        let t0 = Instant::now();
+        runner.tick()?;
+        let t1 = Instant::now();
+        let _ = tick_h.record(((t1 - t0).as_nanos() as u64).max(1));
+        let (start, _) = runner.stage_span(from);
+        let (_, end) = runner.stage_span(to);
+        let _ = e2e.record(((end - start).as_nanos() as u64).max(1));
+        if runner.pace().is_some() {
+            break;
+        }
+    }
+    let (cpu_s, wall_s) = (cpu_time_s() - cpu0, wall0.elapsed().as_secs_f64());
+    let overruns = runner.overruns();
+    let cfg = plan.file.config.clone();
+    let summary = runner.finish("benchmark done".into());
+    Ok(LatencyResult {
+        pipeline: cfg.name,
+        rate_hz: cfg.rate_hz,
+        wait: cfg.wait,
+        cpu: cfg.cpu,
+        from: plan.stages[from].name.clone(),
+        to: plan.stages[to].name.clone(),
+        ticks: summary.ticks,
+        overruns,
+        e2e_ns: e2e,
+        tick_ns: tick_h,
+        cpu_s,
+        wall_s,
+        stages: summary.stages,
+    })
+}
+
+/// The highest rate in `rates` that runs `seconds` with zero overruns, and every trial.
+pub fn search_rate(
+    path: &str,
+    base: &LatencyOptions,
+    rates: &[f64],
+    seconds: f64,
+) -> Result<(Option<f64>, Vec<LatencyResult>), String> {
+    let mut best = None;
+    let mut trials = Vec::new();
+    for &rate in rates {
+        let r = measure(
+            path,
+            &LatencyOptions {
+                rate_hz: rate,
+                duration_s: seconds,
+                ..base.clone()
+            },
+        )?;
+        let ok = r.overruns == 0;
+        trials.push(r);
+        if ok {
+            best = Some(rate);
+        } else {
+            break;
+        }
+    }
+    Ok((best, trials))
+}
