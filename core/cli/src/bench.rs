@@ -126,7 +126,7 @@ fn commit() -> String {
 
 fn row(r: &LatencyResult) -> String {
     format!(
-        "| {} | {} | {} | {} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {} | {:.0} % |",
+        "| {} | {} | {} | {} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {} | {:.0} / {:.0} | {:.0} % |",
         r.pipeline,
         r.rate_hz,
         wait_label(r.wait),
@@ -139,6 +139,8 @@ fn row(r: &LatencyResult) -> String {
         r.e2e_ns.max() as f64 / 1e3,
         r.tick_ns.value_at_quantile(0.5) as f64 / 1e3,
         r.overruns,
+        r.wake_late_ns.value_at_quantile(0.99) as f64 / 1e3,
+        r.wake_late_ns.max() as f64 / 1e3,
         100.0 * r.cpu_s / r.wall_s.max(1e-9)
     )
 }
@@ -149,7 +151,7 @@ fn markdown(
     search: Option<&(Option<f64>, Vec<LatencyResult>)>,
 ) -> String {
     let mut s = format!(
-        "# pliant latency report\n\n- pipeline file: `{}`\n- machine: {}\n- commit: {}\n- measured: `{}` step start → `{}` step end, every tick, one process\n- placement: {}\n\n",
+        "# pliant latency report\n\n- pipeline file: `{}`\n- machine: {}\n- commit: {}\n- measured: `{}` step start → `{}` step end, every tick, one process\n- placement: {}\n- clock reads in the loop: {}\n\n",
         plan.file,
         machine(),
         commit(),
@@ -159,13 +161,18 @@ fn markdown(
             Some(c) => format!("scheduler pinned to CPU {c}"),
             None => "unpinned".into(),
         },
+        if plan.options.stage_timing {
+            "every stage (`--stage-timing`)"
+        } else {
+            "first and last measured stage only (add `--stage-timing` for per-stage times)"
+        },
     );
-    s.push_str("| pipeline | rate Hz | wait | ticks | e2e mean µs | p50 µs | p90 µs | p99 µs | p99.9 µs | max µs | tick p50 µs | overruns | CPU |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
+    s.push_str("| pipeline | rate Hz | wait | ticks | e2e mean µs | p50 µs | p90 µs | p99 µs | p99.9 µs | max µs | tick p50 µs | overruns | wake-up late p99 / max µs | CPU |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
     for r in results {
         s.push_str(&row(r));
         s.push('\n');
     }
-    if let Some(r) = results.first() {
+    if let Some(r) = results.first().filter(|r| r.stage_timing) {
         s.push_str("\nPer-stage step time (first run):\n\n| stage | plugin | mean µs | p99 µs | max µs |\n|---|---|---|---|---|\n");
         for st in &r.stages {
             s.push_str(&format!(
@@ -180,7 +187,7 @@ fn markdown(
     }
     if let Some((best, trials)) = search {
         s.push_str(&format!(
-            "\nHighest rate without overruns ({} s per trial): **{}**\n\n| pipeline | rate Hz | wait | ticks | e2e mean µs | p50 µs | p90 µs | p99 µs | p99.9 µs | max µs | tick p50 µs | overruns | CPU |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
+            "\nHighest rate without overruns ({} s per trial): **{}**\n\n| pipeline | rate Hz | wait | ticks | e2e mean µs | p50 µs | p90 µs | p99 µs | p99.9 µs | max µs | tick p50 µs | overruns | wake-up late p99 / max µs | CPU |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
             plan.search_seconds,
             best.map_or("none of the rates tried".to_string(), |b| format!("{b} Hz"))
         ));
@@ -199,6 +206,7 @@ fn result_json(r: &LatencyResult) -> serde_json::Value {
         "from": r.from, "to": r.to, "ticks": r.ticks, "overruns": r.overruns,
         "e2e_us": {"mean": r.e2e_ns.mean() / 1e3, "p50": q(0.5), "p90": q(0.9), "p99": q(0.99), "p999": q(0.999), "max": r.e2e_ns.max() as f64 / 1e3},
         "tick_us": {"p50": r.tick_ns.value_at_quantile(0.5) as f64 / 1e3, "p99": r.tick_ns.value_at_quantile(0.99) as f64 / 1e3, "max": r.tick_ns.max() as f64 / 1e3},
+        "wake_late_us": {"p50": r.wake_late_ns.value_at_quantile(0.5) as f64 / 1e3, "p99": r.wake_late_ns.value_at_quantile(0.99) as f64 / 1e3, "max": r.wake_late_ns.max() as f64 / 1e3},
         "cpu_s": r.cpu_s, "wall_s": r.wall_s,
         "stages": r.stages.iter().map(|s| serde_json::json!({"name": s.name, "plugin": s.plugin, "mean_us": s.mean_ns / 1e3, "p99_us": s.p99_ns as f64 / 1e3, "max_us": s.max_ns as f64 / 1e3})).collect::<Vec<_>>(),
     })

@@ -100,6 +100,9 @@ enum Command {
         /// Pin the scheduler to this CPU.
         #[arg(long)]
         cpu: Option<usize>,
+        /// Time every stage too (per-stage table; adds two clock reads per stage to the loop).
+        #[arg(long)]
+        stage_timing: bool,
         /// Also search the highest rate (1 k … 64 kHz) that runs without overruns.
         #[arg(long)]
         search: bool,
@@ -199,6 +202,7 @@ fn main() -> ExitCode {
             to,
             waits,
             cpu,
+            stage_timing,
             search,
             search_seconds,
             out,
@@ -226,6 +230,7 @@ fn main() -> ExitCode {
                     to,
                     wait: None,
                     cpu,
+                    stage_timing,
                     prefix: transport::prefix_from_env(),
                     vars,
                 };

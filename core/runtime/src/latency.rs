@@ -9,7 +9,7 @@ use hdrhistogram::Histogram;
 use crate::config::{Clock, WaitStrategy};
 use crate::graph::Plan;
 use crate::plugin::PluginSearch;
-use crate::scheduler::{RunOptions, Runner, StageStats};
+use crate::scheduler::{RunOptions, Runner, StageStats, StageTiming};
 
 /// What to measure.
 #[derive(Debug, Clone)]
@@ -26,6 +26,9 @@ pub struct LatencyOptions {
     pub wait: Option<WaitStrategy>,
     /// CPU to pin to (default: the file's).
     pub cpu: Option<usize>,
+    /// Time every stage (per-stage step times, at the cost of two clock reads per stage in
+    /// the loop); otherwise only the start of `from` and the end of `to`.
+    pub stage_timing: bool,
     /// iceoryx2 prefix.
     pub prefix: String,
     /// Pipeline variables.
@@ -55,12 +58,16 @@ pub struct LatencyResult {
     pub e2e_ns: Histogram<u64>,
     /// Whole tick (loan, injections, every stage, publish) [ns].
     pub tick_ns: Histogram<u64>,
+    /// How late ticks started against their schedule [ns].
+    pub wake_late_ns: Histogram<u64>,
     /// CPU time used by the process (user + system) [s].
     pub cpu_s: f64,
     /// Wall time [s].
     pub wall_s: f64,
-    /// Per-stage step times.
+    /// Per-stage step times (empty times unless `stage_timing`).
     pub stages: Vec<StageStats>,
+    /// Whether every stage was timed.
+    pub stage_timing: bool,
 }
 
 impl LatencyResult {
@@ -126,6 +133,9 @@ pub fn measure(path: &str, options: &LatencyOptions) -> Result<LatencyResult, St
     run_options.handle_signals = false;
     run_options.report_events = false;
     let mut runner = Runner::new(&plan, instances, run_options)?;
+    if !options.stage_timing {
+        runner.set_timing(StageTiming::Span { from, to });
+    }
     let mut e2e = Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3).expect("bounds");
     let mut tick_h = e2e.clone();
     let ticks = (options.duration_s * options.rate_hz).round().max(1.0) as u64;
@@ -144,6 +154,7 @@ pub fn measure(path: &str, options: &LatencyOptions) -> Result<LatencyResult, St
     }
     let (cpu_s, wall_s) = (cpu_time_s() - cpu0, wall0.elapsed().as_secs_f64());
     let overruns = runner.overruns();
+    let wake_late_ns = runner.wake_lateness().clone();
     let cfg = plan.file.config.clone();
     let summary = runner.finish("benchmark done".into());
     Ok(LatencyResult {
@@ -157,9 +168,11 @@ pub fn measure(path: &str, options: &LatencyOptions) -> Result<LatencyResult, St
         overruns,
         e2e_ns: e2e,
         tick_ns: tick_h,
+        wake_late_ns,
         cpu_s,
         wall_s,
         stages: summary.stages,
+        stage_timing: options.stage_timing,
     })
 }
 

@@ -146,6 +146,7 @@ struct Running {
     /// (offset, size) per output.
     output_slots: Vec<(usize, usize)>,
     histogram: Histogram<u64>,
+    steps: u64,
     errors: u64,
     panicked_at: Option<u64>,
 }
@@ -290,6 +291,9 @@ pub struct Runner<'p> {
     shadow: Vec<u64>,
     /// Start and end of each stage's last step.
     spans: Vec<(Instant, Instant)>,
+    timing: StageTiming,
+    /// How late each tick started against its schedule (real-time clock).
+    wake_late_ns: Histogram<u64>,
     observers: Vec<Box<dyn TickObserver>>,
     report_events: bool,
     events: Vec<String>,
@@ -301,6 +305,21 @@ pub struct Runner<'p> {
     start_ns: u64,
     start_wall: Instant,
     next_start: Instant,
+}
+
+/// Which stage steps the runner times (two clock reads each).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StageTiming {
+    /// Every stage: the summary's per-stage step times.
+    Every,
+    /// Only the start of stage `from` and the end of stage `to` (execution order): the
+    /// end-to-end latency, with the least measurement in the loop.
+    Span {
+        /// First measured stage.
+        from: usize,
+        /// Last measured stage.
+        to: usize,
+    },
 }
 
 /// What one tick did.
@@ -366,6 +385,7 @@ impl<'p> Runner<'p> {
                     .collect(),
                 histogram: Histogram::new_with_bounds(1, 10_000_000_000, 3).expect("valid bounds"),
                 instance,
+                steps: 0,
                 errors: 0,
                 panicked_at: None,
             })
@@ -386,6 +406,8 @@ impl<'p> Runner<'p> {
         Ok(Runner {
             plan,
             spans: vec![(now, now); stages.len()],
+            timing: StageTiming::Every,
+            wake_late_ns: Histogram::new_with_bounds(1, 60_000_000_000, 3).expect("valid bounds"),
             stages,
             injections,
             publisher,
@@ -407,9 +429,21 @@ impl<'p> Runner<'p> {
         })
     }
 
-    /// Start and end of stage `k`'s (execution order) step in the last tick.
+    /// Start and end of stage `k`'s (execution order) step in the last tick (only for stages
+    /// that [`StageTiming`] times).
     pub fn stage_span(&self, k: usize) -> (Instant, Instant) {
         self.spans[k]
+    }
+
+    /// Which stages are timed (default: every stage, for the summary's step times).
+    pub fn set_timing(&mut self, timing: StageTiming) {
+        self.timing = timing;
+    }
+
+    /// How late ticks started against their schedule [ns]: a late wake-up (sleep overshoot,
+    /// or the thread descheduled) rather than slow stages.
+    pub fn wake_lateness(&self) -> &Histogram<u64> {
+        &self.wake_late_ns
     }
 
     /// Ticks that overran their period so far.
@@ -488,14 +522,23 @@ impl<'p> Runner<'p> {
                 slot.data = unsafe { base.add(offset) };
                 slot.produced = 0;
             }
-            let t0 = Instant::now();
+            let timed = match self.timing {
+                StageTiming::Every => true,
+                StageTiming::Span { from, to } => k == from || k == to,
+            };
+            let t0 = if timed { Some(Instant::now()) } else { None };
             // SAFETY: slots match the plugin's ports (checked by Plan::build) and point into live frames.
             let result = unsafe { st.instance.step(&mut tick, &st.inputs, &mut st.outputs) };
-            let t1 = Instant::now();
-            self.spans[k] = (t0, t1);
-            let _ = st.histogram.record(((t1 - t0).as_nanos() as u64).max(1));
+            if let Some(t0) = t0 {
+                let t1 = Instant::now();
+                self.spans[k] = (t0, t1);
+                if self.timing == StageTiming::Every {
+                    let _ = st.histogram.record(((t1 - t0).as_nanos() as u64).max(1));
+                }
+            }
             match result {
                 Ok(()) => {
+                    st.steps += 1;
                     for (slot, &(offset, _)) in st.outputs.iter().zip(&st.output_slots) {
                         if slot.produced != 0 {
                             // SAFETY: every message starts with a Header {seq, stamp_ns}.
@@ -596,6 +639,8 @@ impl<'p> Runner<'p> {
             }
         }
         wait_until(self.next_start, cfg.wait);
+        let late = Instant::now().saturating_duration_since(self.next_start);
+        let _ = self.wake_late_ns.record((late.as_nanos() as u64).max(1));
         None
     }
 
@@ -607,7 +652,7 @@ impl<'p> Runner<'p> {
             .map(|s| StageStats {
                 name: s.name.clone(),
                 plugin: s.instance.plugin.name.clone(),
-                steps: s.histogram.len() - s.errors - s.panicked_at.map_or(0, |_| 1),
+                steps: s.steps,
                 errors: s.errors,
                 panicked_at: s.panicked_at,
                 mean_ns: s.histogram.mean(),

@@ -11,6 +11,19 @@ pub struct ProbeSourceConfig {
     pub amplitude: f64,
     /// Frequency of the waves [Hz].
     pub frequency_hz: f64,
+    /// `Sine` (default) or `Counter`: every value is the tick number (the cheapest source,
+    /// for framework benchmarks).
+    pub signal: Signal,
+}
+
+/// What `probe_source` generates.
+#[derive(serde::Deserialize, Default, Clone, Copy, PartialEq, Eq)]
+pub enum Signal {
+    /// Sine waves.
+    #[default]
+    Sine,
+    /// The tick number.
+    Counter,
 }
 
 impl Default for ProbeSourceConfig {
@@ -18,6 +31,7 @@ impl Default for ProbeSourceConfig {
         ProbeSourceConfig {
             amplitude: 1.0,
             frequency_hz: 1.0,
+            signal: Signal::Sine,
         }
     }
 }
@@ -54,6 +68,13 @@ impl Stage for ProbeSource {
         _inputs: ProbeSourceInputs<'_>,
         mut outputs: ProbeSourceOutputs<'_>,
     ) -> Result<(), StageError> {
+        if self.config.signal == Signal::Counter {
+            outputs.sample.put(Probe {
+                value: [tick.seq as f64; 6],
+                ..Default::default()
+            });
+            return Ok(());
+        }
         let phase = core::f64::consts::TAU * self.config.frequency_hz * tick.time();
         let mut value = [0.0; 6];
         for (k, v) in value.iter_mut().enumerate() {
