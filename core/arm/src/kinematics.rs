@@ -9,7 +9,7 @@
 //! p); quadrant-correct `atan2` everywhere; all four (θ2, θ4) branches are formed and the one
 //! within the joint limits nearest the current joints is returned, so no joint jumps.
 
-use nalgebra::{Matrix3, Rotation3, Vector3};
+use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 
 /// Joint ranges [rad] (Table 2.1; sign convention configurable).
@@ -38,19 +38,22 @@ impl Default for JointLimits {
 }
 
 impl JointLimits {
+    /// Index of the first joint outside its range (no allocation: the IK's hot path).
+    pub fn violated_joint(&self, q: &[f64; 4]) -> Option<usize> {
+        (0..4).find(|&i| q[i] < self.min[i] - 1e-9 || q[i] > self.max[i] + 1e-9)
+    }
+
     /// The first joint outside its range, as a message naming it.
     pub fn violation(&self, q: &[f64; 4]) -> Option<String> {
-        (0..4)
-            .find(|&i| q[i] < self.min[i] - 1e-9 || q[i] > self.max[i] + 1e-9)
-            .map(|i| {
-                format!(
-                    "θ{} = {:.1}° is outside its range {:.0}…{:.0}°",
-                    i + 1,
-                    q[i].to_degrees(),
-                    self.min[i].to_degrees(),
-                    self.max[i].to_degrees()
-                )
-            })
+        self.violated_joint(q).map(|i| {
+            format!(
+                "θ{} = {:.1}° is outside its range {:.0}…{:.0}°",
+                i + 1,
+                q[i].to_degrees(),
+                self.min[i].to_degrees(),
+                self.max[i].to_degrees()
+            )
+        })
     }
 }
 
@@ -119,13 +122,16 @@ impl core::fmt::Display for IkError {
 }
 
 fn rx(a: f64) -> Matrix3<f64> {
-    *Rotation3::from_axis_angle(&Vector3::x_axis(), a).matrix()
+    let (s, c) = a.sin_cos();
+    Matrix3::new(1.0, 0.0, 0.0, 0.0, c, -s, 0.0, s, c)
 }
 fn ry(a: f64) -> Matrix3<f64> {
-    *Rotation3::from_axis_angle(&Vector3::y_axis(), a).matrix()
+    let (s, c) = a.sin_cos();
+    Matrix3::new(c, 0.0, s, 0.0, 1.0, 0.0, -s, 0.0, c)
 }
 fn rz(a: f64) -> Matrix3<f64> {
-    *Rotation3::from_axis_angle(&Vector3::z_axis(), a).matrix()
+    let (s, c) = a.sin_cos();
+    Matrix3::new(c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0)
 }
 
 impl ArmGeometry {
@@ -161,30 +167,29 @@ impl ArmGeometry {
     ) -> Result<[f64; 4], IkError> {
         let candidates = self.ik_candidates(p, current)?;
         let dist = |q: &[f64; 4]| -> f64 { (0..4).map(|i| (q[i] - current[i]).powi(2)).sum() };
-        let mut best: Option<[f64; 4]> = None;
-        let mut first_violation = None;
-        for q in candidates {
-            match limits.violation(&q) {
-                None => {
-                    if best.is_none_or(|b| dist(&q) < dist(&b)) {
-                        best = Some(q);
-                    }
-                }
-                Some(v) => {
-                    first_violation.get_or_insert(v);
-                }
-            }
-        }
-        best.ok_or_else(|| IkError::JointLimit(first_violation.unwrap_or_default()))
+        let best = candidates
+            .iter()
+            .filter(|q| limits.violated_joint(q).is_none())
+            .min_by(|a, b| dist(a).total_cmp(&dist(b)));
+        // The message is formatted only when there is no solution.
+        best.copied().ok_or_else(|| {
+            IkError::JointLimit(
+                candidates
+                    .iter()
+                    .find_map(|q| limits.violation(q))
+                    .unwrap_or_default(),
+            )
+        })
     }
 
-    /// Every exact solution branch for `p` (up to four), angles wrapped to (−π, π].
+    /// The four exact solution branches for `p` (both signs of cos θ2 and of sin θ4; some may
+    /// coincide), angles wrapped to (−π, π].
     /// `current` fills in θ3 where it is undetermined (arm stretched straight).
     pub fn ik_candidates(
         &self,
         p: &Vector3<f64>,
         current: &[f64; 4],
-    ) -> Result<Vec<[f64; 4]>, IkError> {
+    ) -> Result<[[f64; 4]; 4], IkError> {
         let (l1, l2) = (self.upper_arm, self.forearm);
         if !p.iter().all(|v| v.is_finite()) {
             return Err(IkError::NotFinite);
@@ -233,7 +238,8 @@ impl ArmGeometry {
         };
         let e = pm + gamma * radius;
 
-        let mut out = Vec::with_capacity(4);
+        let mut out = [[0.0; 4]; 4];
+        let mut n = 0;
         // Step 6: θ1, θ2 from the elbow, both signs of cos θ2.
         let h = (e.x * e.x + e.z * e.z).sqrt();
         for c2_sign in [1.0, -1.0] {
@@ -254,7 +260,8 @@ impl ArmGeometry {
                 } else {
                     current[2]
                 };
-                out.push([wrap(th1), wrap(th2), wrap(th3), wrap(th4)]);
+                out[n] = [wrap(th1), wrap(th2), wrap(th3), wrap(th4)];
+                n += 1;
             }
         }
         Ok(out)

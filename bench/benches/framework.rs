@@ -1,0 +1,52 @@
+//! The framework's own cost: one tick of a chain of N trivial stages (a counter source and
+//! N−1 relays of a 64-byte Probe) through the real runtime — plugin libraries, the frame in
+//! iceoryx2 shared memory, staleness, publishing. The slope over N is the cost per stage, the
+//! intercept the cost per tick. Needs the release build's plugins: `cargo build --release`.
+
+use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
+use pliant_runtime::scheduler::{RunOptions, Runner, StageTiming};
+
+fn chain(n: usize) -> String {
+    let mut s = String::from("Pipeline(name: \"bench_chain\", clock: Simulated, stages: [\n");
+    s.push_str("Stage(name: \"s0\", plugin: \"probe_source\", config: (signal: Counter)),\n");
+    for i in 1..n {
+        let src = if i == 1 {
+            "s0.sample".to_string()
+        } else {
+            format!("s{}.output", i - 1)
+        };
+        s.push_str(&format!(
+            "Stage(name: \"s{i}\", plugin: \"probe_relay\", inputs: {{\"input\": \"{src}\"}}),\n"
+        ));
+    }
+    s.push_str("])\n");
+    s
+}
+
+fn framework(c: &mut Criterion) {
+    let prefix = format!("pliant_bench_{}_", std::process::id());
+    let dir = std::env::temp_dir().join(&prefix);
+    std::fs::create_dir_all(&dir).unwrap();
+    let mut g = c.benchmark_group("tick_of_chain");
+    for n in [1usize, 2, 4, 8, 16, 32] {
+        let path = dir.join(format!("chain{n}.ron"));
+        std::fs::write(&path, chain(n)).unwrap();
+        let (plan, stages) = pliant_runtime::check(path.to_str().unwrap())
+            .unwrap_or_else(|d| panic!("{d}\n(build the plugins first: cargo build --release)"));
+        let mut options = RunOptions::new();
+        options.prefix = prefix.clone();
+        options.handle_signals = false;
+        let mut runner = Runner::new(&plan, stages, options).unwrap();
+        runner.set_timing(StageTiming::Span { from: 0, to: n - 1 });
+        g.bench_with_input(BenchmarkId::from_parameter(n), &n, |b, _| {
+            b.iter(|| runner.tick().unwrap())
+        });
+        drop(runner);
+    }
+    g.finish();
+    std::fs::remove_dir_all(&dir).ok();
+    pliant_runtime::transport::remove_files_with_prefix(&prefix);
+}
+
+criterion_group!(benches, framework);
+criterion_main!(benches);
