@@ -4,12 +4,12 @@
 //! duration) and SVG plots like the thesis figures: the wrist path (x–y and x–z views),
 //! x/y/z against time, and force against time.
 //!
-//! The CSV is formatted and written by a thread of its own: `step` only hands a fixed-size row
-//! to a bounded queue (no file I/O in the loop). If the writer falls behind, rows are dropped
+//! The CSV is formatted and written by a thread of its own: `step` only pushes a fixed-size
+//! row into a lock-free ring buffer (no file I/O, no lock, no system call in the loop). If the
+//! writer falls behind, rows are dropped
 //! and counted, never waited for; the summary says how many.
 
 use std::io::Write;
-use std::sync::mpsc::{SyncSender, sync_channel};
 
 use pliant_arm::ArmGeometry;
 use pliant_sdk::{
@@ -86,7 +86,7 @@ struct TargetSummary {
 /// The stage.
 pub struct RunLog {
     config: RunLogConfig,
-    rows_out: Option<SyncSender<Row>>,
+    rows_out: Option<rtrb::Producer<Row>>,
     writer: Option<std::thread::JoinHandle<std::io::Result<()>>>,
     dropped_rows: u64,
     samples: Vec<Sample>,
@@ -127,21 +127,28 @@ impl Stage for RunLog {
             .map_err(|e| format!("cannot create `{}`: {e}", config.out_dir))?;
         let file = std::fs::File::create(format!("{}/log.csv", config.out_dir))
             .map_err(|e| e.to_string())?;
-        let (rows_out, rows_in) = sync_channel::<Row>(1 << 16);
+        let (rows_out, mut rows_in) = rtrb::RingBuffer::<Row>::new(1 << 16);
         let writer = std::thread::Builder::new()
             .name("run_log writer".into())
             .spawn(move || {
                 let mut csv = std::io::BufWriter::new(file);
                 writeln!(csv, "t_s,mode,event,x_m,y_m,z_m,ref_x_m,ref_y_m,ref_z_m,q1_rad,q2_rad,q3_rad,q4_rad,fx_n,fy_n,fz_n,collisions,detours")?;
-                for r in rows_in {
-                    let (p, rf, q, f) = (r.wrist, r.reference, r.joints, r.force);
-                    writeln!(
-                        csv,
-                        "{:.4},{},{},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.4},{:.4},{:.4},{},{}",
-                        r.t, r.mode, r.event, p[0], p[1], p[2], rf[0], rf[1], rf[2], q[0], q[1], q[2], q[3], f[0], f[1], f[2], r.collisions, r.detours
-                    )?;
+                // Poll the lock-free ring: the stage never makes a system call to wake us.
+                loop {
+                    let done = rows_in.is_abandoned();
+                    while let Ok(r) = rows_in.pop() {
+                        let (p, rf, q, f) = (r.wrist, r.reference, r.joints, r.force);
+                        writeln!(
+                            csv,
+                            "{:.4},{},{},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.4},{:.4},{:.4},{},{}",
+                            r.t, r.mode, r.event, p[0], p[1], p[2], rf[0], rf[1], rf[2], q[0], q[1], q[2], q[3], f[0], f[1], f[2], r.collisions, r.detours
+                        )?;
+                    }
+                    if done {
+                        return csv.flush();
+                    }
+                    std::thread::sleep(std::time::Duration::from_millis(5));
                 }
-                csv.flush()
             })
             .map_err(|e| format!("cannot start the log writer: {e}"))?;
         Ok(RunLog {
@@ -234,8 +241,8 @@ impl Stage for RunLog {
             collisions: m.collisions,
             detours: m.detours,
         };
-        if let Some(out) = &self.rows_out
-            && out.try_send(row).is_err()
+        if let Some(out) = &mut self.rows_out
+            && out.push(row).is_err()
         {
             self.dropped_rows += 1;
         }
