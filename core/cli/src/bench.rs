@@ -185,6 +185,7 @@ fn markdown(
             ));
         }
     }
+    s.push_str("\nAn overrun is a tick that ended after its period. `wake-up late` is how late ticks *started*: when it is large while `tick p50` is small, the thread was descheduled (VM or kernel), not slowed by the stages.\n");
     if let Some((best, trials)) = search {
         s.push_str(&format!(
             "\nHighest rate without overruns ({} s per trial): **{}**\n\n| pipeline | rate Hz | wait | ticks | e2e mean µs | p50 µs | p90 µs | p99 µs | p99.9 µs | max µs | tick p50 µs | overruns | wake-up late p99 / max µs | CPU |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
