@@ -337,18 +337,45 @@ fn the_latency_harness_runs_and_writes_its_reports() {
     let prefix = IpcPrefix::new();
     let out = std::env::temp_dir().join(format!("pliant-bench-{}", prefix.0));
     let run = Command::new(pliant_bin())
-        .args(["bench", "bench/chain9.ron", "--duration", "0.3", "--wait", "sleep", "--wait", "spin", "--out", out.to_str().unwrap()])
+        .args([
+            "bench",
+            "bench/chain9.ron",
+            "--duration",
+            "0.3",
+            "--wait",
+            "sleep",
+            "--wait",
+            "spin",
+            "--out",
+            out.to_str().unwrap(),
+        ])
         .current_dir(workspace_root())
         .env("PLIANT_IPC_PREFIX", &prefix.0)
         .output()
         .unwrap();
-    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();
-    assert!(md.contains("| chain9 | 1000 | sleep | 300 |") && md.contains("| chain9 | 1000 | spin | 300 |"), "{md}");
+    assert!(
+        md.contains("| chain9 | 1000 | sleep | 300 |")
+            && md.contains("| chain9 | 1000 | spin | 300 |"),
+        "{md}"
+    );
     let json = std::fs::read_to_string(out.join("report.json")).unwrap();
     assert!(json.contains("\"p999\"") && json.contains("\"overruns\""));
     assert!(std::fs::metadata(out.join("latency.svg")).unwrap().len() > 1000);
-    let bad = Command::new(pliant_bin()).args(["bench", "bench/chain9.ron", "--from", "nowhere"]).current_dir(workspace_root()).env("PLIANT_IPC_PREFIX", &prefix.0).output().unwrap();
-    assert!(String::from_utf8_lossy(&bad.stderr).contains("no stage `nowhere` in bench/chain9.ron; the stages are: s0, s1"));
+    let bad = Command::new(pliant_bin())
+        .args(["bench", "bench/chain9.ron", "--from", "nowhere"])
+        .current_dir(workspace_root())
+        .env("PLIANT_IPC_PREFIX", &prefix.0)
+        .output()
+        .unwrap();
+    assert!(
+        String::from_utf8_lossy(&bad.stderr)
+            .contains("no stage `nowhere` in bench/chain9.ron; the stages are: s0, s1")
+    );
     std::fs::remove_dir_all(&out).ok();
 }

@@ -98,3 +98,4 @@ impl Harness {
 pub fn repo_path(rel: &str) -> String {
     format!("{}/../{rel}", env!("CARGO_MANIFEST_DIR"))
 }
+pub mod uds;

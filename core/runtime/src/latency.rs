@@ -178,11 +178,23 @@ pub fn measure(path: &str, options: &LatencyOptions) -> Result<LatencyResult, St
 
 /// Runs every rate in `rates` for `seconds`; returns the highest with zero overruns (if any)
 /// and every trial (look at their wake-up lateness to tell slow work from a stalled thread).
-pub fn search_rate(path: &str, base: &LatencyOptions, rates: &[f64], seconds: f64) -> Result<(Option<f64>, Vec<LatencyResult>), String> {
+pub fn search_rate(
+    path: &str,
+    base: &LatencyOptions,
+    rates: &[f64],
+    seconds: f64,
+) -> Result<(Option<f64>, Vec<LatencyResult>), String> {
     let mut best = None;
     let mut trials = Vec::new();
     for &rate in rates {
-        let r = measure(path, &LatencyOptions { rate_hz: rate, duration_s: seconds, ..base.clone() })?;
+        let r = measure(
+            path,
+            &LatencyOptions {
+                rate_hz: rate,
+                duration_s: seconds,
+                ..base.clone()
+            },
+        )?;
         if r.overruns == 0 {
             best = Some(rate);
         }
