@@ -10,6 +10,7 @@ use pliant_runtime::{scheduler, transport};
 
 mod bench;
 mod new_stage;
+mod supervisor;
 
 /// pliant: a real-time robot force-control runtime built from stage plugins.
 #[derive(Parser)]
@@ -39,6 +40,9 @@ enum Command {
         /// detour_2, detour_3, bottle_speed, sensor_faults).
         #[arg(long)]
         scenario: Option<String>,
+        /// Run only this process group (what the supervisor starts each child with).
+        #[arg(long, hide = true)]
+        group: Option<String>,
     },
     /// Validate a pipeline file without running it; exits non-zero on errors.
     Check {
@@ -183,7 +187,8 @@ fn main() -> ExitCode {
             quiet,
             vars,
             scenario,
-        } => run(&file, ticks, quiet, vars, scenario),
+            group,
+        } => run(&file, ticks, quiet, vars, scenario, group),
         Command::Check { file } => check(&file),
         Command::Graph { file, format } => graph(&file, format),
         Command::Plugins => plugins(),
@@ -295,7 +300,17 @@ fn run(
     quiet: bool,
     vars: Vec<String>,
     scenario: Option<String>,
+    group: Option<String>,
 ) -> ExitCode {
+    let var_args: Vec<String> = vars
+        .iter()
+        .flat_map(|v| ["--var".to_string(), v.clone()])
+        .chain(
+            scenario
+                .iter()
+                .flat_map(|s| ["--scenario".to_string(), s.clone()]),
+        )
+        .collect();
     let pairs = match parse_vars(vars, scenario) {
         Ok(p) => p,
         Err(e) => {
@@ -303,6 +318,10 @@ fn run(
             return ExitCode::FAILURE;
         }
     };
+    // A group's process builds the whole plan but creates only its own stages.
+    if let Some(group) = group {
+        return run_one_group(file, &pairs, &group, ticks, quiet);
+    }
     let (plan, instances) =
         match pliant_runtime::check_with(file, &PluginSearch::from_env(), &pairs) {
             Ok(x) => x,
@@ -312,18 +331,23 @@ fn run(
             }
         };
     let cfg = &plan.file.config;
+    let order = plan
+        .stages
+        .iter()
+        .map(|s| s.name.as_str())
+        .collect::<Vec<_>>()
+        .join(" → ");
     eprintln!(
-        "running `{}`: {} stages at {} Hz, {:?} clock; order: {}",
+        "running `{}`: {} stages at {} Hz, {:?} clock; order: {order}",
         cfg.name,
         plan.stages.len(),
         cfg.rate_hz,
-        cfg.clock,
-        plan.stages
-            .iter()
-            .map(|s| s.name.as_str())
-            .collect::<Vec<_>>()
-            .join(" → ")
+        cfg.clock
     );
+    if plan.is_multi_process() {
+        drop(instances);
+        return supervisor::supervise(file, &plan, &var_args, ticks, quiet);
+    }
     let mut options = scheduler::RunOptions::new();
     options.max_ticks = ticks;
     options.report_events = !quiet;
@@ -343,15 +367,55 @@ fn run(
     }
 }
 
+/// The child side of a multi-process run: one group.
+fn run_one_group(
+    file: &str,
+    vars: &[(String, String)],
+    group: &str,
+    ticks: Option<u64>,
+    quiet: bool,
+) -> ExitCode {
+    let result = (|| -> Result<scheduler::Summary, String> {
+        let mut f = pliant_runtime::config::PipelineFile::load(file).map_err(|d| d.to_string())?;
+        for (k, v) in vars {
+            f.set_var(k, v);
+        }
+        let plan = pliant_runtime::graph::Plan::build(f, &PluginSearch::from_env())
+            .map_err(|d| d.to_string())?;
+        let g = plan
+            .group_index(group)
+            .ok_or_else(|| format!("no group `{group}` in {file}"))?;
+        let instances = plan.instantiate_group(g).map_err(|d| d.to_string())?;
+        let mut options = scheduler::RunOptions::new();
+        options.max_ticks = ticks;
+        options.report_events = !quiet;
+        scheduler::run_group(&plan, g, instances, options)
+    })();
+    match result {
+        Ok(summary) => {
+            println!("{summary}");
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("error: group `{group}`: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
 fn check(file: &str) -> ExitCode {
     match pliant_runtime::check(file) {
         Ok((plan, _instances)) => {
-            let ports = plan.layout.slots.len();
+            let ports = plan
+                .groups
+                .iter()
+                .map(|g| g.layout.slots.len())
+                .sum::<usize>();
             println!(
                 "ok: pipeline `{}` in {file}: {} stages, {ports} ports, frame of {} bytes; order: {}",
                 plan.file.config.name,
                 plan.stages.len(),
-                plan.layout.bytes(),
+                plan.groups.iter().map(|g| g.layout.bytes()).sum::<usize>(),
                 plan.stages
                     .iter()
                     .map(|s| s.name.as_str())

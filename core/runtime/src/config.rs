@@ -41,6 +41,46 @@ pub struct PipelineConfig {
     pub vars: Vec<(String, String)>,
     /// The stages, in any order: the runtime orders them by their wiring.
     pub stages: Vec<StageConfig>,
+    /// Process groups: which stages share a process. Stages no group lists run in the group
+    /// `main`. With one group (the default) everything runs in one process.
+    #[serde(default)]
+    pub groups: Vec<GroupConfig>,
+    /// Deadline of every cross-process link, in periods: a group whose inputs have not arrived
+    /// by then ticks anyway with stale inputs (so the drive holds) and counts a deadline miss.
+    #[serde(default = "default_deadline_periods")]
+    pub deadline_periods: u32,
+}
+
+fn default_deadline_periods() -> u32 {
+    3
+}
+
+/// A process group.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(rename = "Group", deny_unknown_fields)]
+pub struct GroupConfig {
+    /// Group name (letters, digits, `_`); names the process and its shared-memory services.
+    pub name: String,
+    /// The stages it runs.
+    pub stages: Vec<String>,
+    /// What the supervisor does when the process dies.
+    #[serde(default)]
+    pub restart: RestartPolicy,
+}
+
+/// What the supervisor does when a group's process dies or is killed.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Deserialize)]
+pub enum RestartPolicy {
+    /// Leave it dead (the rest keeps running; its consumers see stale inputs and hold).
+    #[default]
+    Never,
+    /// Start it again after `backoff_s` (doubling each time), at most `max_restarts` times.
+    OnFailure {
+        /// Restarts allowed.
+        max_restarts: u32,
+        /// Wait before the first restart [s].
+        backoff_s: f64,
+    },
 }
 
 fn default_rate() -> f64 {

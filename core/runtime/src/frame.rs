@@ -13,7 +13,7 @@ use crate::plugin::PortInfo;
 /// `b"PLFRAME1"`: first word of every frame.
 pub const FRAME_MAGIC: u64 = u64::from_be_bytes(*b"PLFRAME1");
 
-/// The first 32 bytes of a frame.
+/// The first 40 bytes of a frame.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct FrameHeader {
@@ -25,10 +25,15 @@ pub struct FrameHeader {
     pub seq: u64,
     /// The tick's time of validity [ns].
     pub stamp_ns: u64,
+    /// [`FrameHeader::LAST`] when the producing group stops after this tick.
+    pub flags: u64,
 }
 
 impl FrameHeader {
-    /// Reads the header at the start of a frame's bytes (at least 32 of them).
+    /// Flag: the pipeline stops after this tick; consumers stop after it too.
+    pub const LAST: u64 = 1;
+
+    /// Reads the header at the start of a frame's bytes (at least 40 of them).
     pub fn read(frame: &[u8]) -> FrameHeader {
         let word =
             |k: usize| u64::from_ne_bytes(frame[k * 8..k * 8 + 8].try_into().expect("8 bytes"));
@@ -37,6 +42,7 @@ impl FrameHeader {
             layout_hash: word(1),
             seq: word(2),
             stamp_ns: word(3),
+            flags: word(4),
         }
     }
 }
@@ -96,9 +102,9 @@ pub struct FrameLayout {
 
 impl FrameLayout {
     /// Places `slots` one after another, each 8-byte aligned, after the header.
-    pub fn new(pipeline: &str, mut slots: Vec<PortSlot>) -> FrameLayout {
+    pub fn new(pipeline: &str, group: &str, mut slots: Vec<PortSlot>) -> FrameLayout {
         let mut offset = FRAME_HEADER_BYTES;
-        let mut text = String::new();
+        let mut text = format!("{pipeline}/{group};");
         for s in &mut slots {
             s.offset = offset;
             offset += s.size.div_ceil(8) * 8;
@@ -112,7 +118,7 @@ impl FrameLayout {
         }
         FrameLayout {
             pipeline: pipeline.to_string(),
-            group: "main".to_string(),
+            group: group.to_string(),
             hash: pliant_sdk::type_id_of(&text),
             words: offset / 8,
             slots,

@@ -21,7 +21,9 @@ pub struct InputWire {
     pub source_stage: String,
     /// Producing output port.
     pub source_port: String,
-    /// Index of the producer's slot in the frame layout.
+    /// The producer's process group (index into [`Plan::groups`]).
+    pub group: usize,
+    /// Index of the producer's slot in its group's frame layout.
     pub slot: usize,
     /// Reads the previous tick's value.
     pub feedback: bool,
@@ -40,7 +42,9 @@ pub struct PlannedStage {
     pub file_index: usize,
     /// One wire per plugin input, in the plugin's port order.
     pub inputs: Vec<InputWire>,
-    /// Frame-layout slot index of each plugin output, in port order.
+    /// Its process group (index into [`Plan::groups`]).
+    pub group: usize,
+    /// Slot index in its group's frame layout of each plugin output, in port order.
     pub outputs: Vec<usize>,
 }
 
@@ -51,8 +55,43 @@ pub struct Plan {
     pub file: PipelineFile,
     /// Stages in execution order.
     pub stages: Vec<PlannedStage>,
-    /// Where every output lives in the per-tick frame.
+    /// Process groups; `groups[0]` is `main`. Each has its own per-tick frame.
+    pub groups: Vec<GroupPlan>,
+}
+
+/// One process group of a plan.
+#[derive(Debug, Clone)]
+pub struct GroupPlan {
+    /// Group name.
+    pub name: String,
+    /// Restart policy.
+    pub restart: crate::config::RestartPolicy,
+    /// Its stages (indices into [`Plan::stages`], execution order).
+    pub stages: Vec<usize>,
+    /// Where its outputs live in its frame.
     pub layout: FrameLayout,
+    /// Groups whose frame of the same tick it waits for: those whose this-tick outputs it reads
+    /// and, for a group that reads none, the clock group. Empty for the clock group.
+    pub upstream: Vec<usize>,
+    /// Groups whose previous-tick outputs it reads (feedback edges across processes).
+    pub feedback_upstream: Vec<usize>,
+    /// Groups that read its outputs: it wakes them after each tick.
+    pub consumers: Vec<usize>,
+}
+
+impl Plan {
+    /// The layout of the one-process case, or of group 0.
+    pub fn layout(&self) -> &FrameLayout {
+        &self.groups[0].layout
+    }
+    /// Whether the pipeline runs in more than one process.
+    pub fn is_multi_process(&self) -> bool {
+        self.groups.len() > 1
+    }
+    /// Index of group `name`.
+    pub fn group_index(&self, name: &str) -> Option<usize> {
+        self.groups.iter().position(|g| g.name == name)
+    }
 }
 
 impl Plan {
@@ -150,18 +189,67 @@ impl Plan {
             })
             .collect();
 
-        // Frame layout: every output of every loaded stage, in file order.
-        let mut slots = Vec::new();
-        let mut slot_of: HashMap<(String, String), usize> = HashMap::new();
-        for (s, p) in cfg.stages.iter().zip(&plugins) {
-            if let Some(p) = p {
-                for o in &p.outputs {
-                    slot_of.insert((s.name.clone(), o.name.clone()), slots.len());
-                    slots.push(PortSlot::new(&s.name, o));
+        // Process groups: `main` first, then the listed ones; every stage in exactly one.
+        let mut group_names = vec!["main".to_string()];
+        let mut group_of = vec![0usize; cfg.stages.len()];
+        let mut assigned: Vec<Option<String>> = vec![None; cfg.stages.len()];
+        for (gi, g) in cfg.groups.iter().enumerate() {
+            let loc = || file.top_field("groups");
+            let valid = !g.name.is_empty()
+                && g.name
+                    .chars()
+                    .all(|c| c.is_ascii_alphanumeric() || c == '_');
+            if !valid || g.name == "main" || group_names.contains(&g.name) {
+                diags.push(Diagnostic::new(format!("group name `{}` is {}", g.name, if valid { "taken" } else { "not a plain identifier" }))
+                    .at_opt(loc())
+                    .help("give each group its own name of letters, digits and `_` (`main` is the group of unlisted stages)"));
+                continue;
+            }
+            group_names.push(g.name.clone());
+            for st in &g.stages {
+                match by_name.get(st.as_str()) {
+                    None => diags.push(
+                        Diagnostic::new(format!(
+                            "group `{}` lists `{st}`, but there is no such stage",
+                            g.name
+                        ))
+                        .at_opt(loc())
+                        .help(format!(
+                            "the stages are: {}",
+                            cfg.stages
+                                .iter()
+                                .map(|s| s.name.as_str())
+                                .collect::<Vec<_>>()
+                                .join(", ")
+                        )),
+                    ),
+                    Some(&si) => {
+                        if let Some(other) = &assigned[si] {
+                            diags.push(Diagnostic::new(format!("stage `{st}` is in two groups, `{other}` and `{}`", g.name))
+                                .at_opt(loc())
+                                .help("a stage runs in exactly one process; list it in one group only"));
+                        } else {
+                            assigned[si] = Some(g.name.clone());
+                            group_of[si] = gi + 1;
+                        }
+                    }
                 }
             }
         }
-        let layout = FrameLayout::new(&cfg.name, slots);
+        let group_of = group_of;
+
+        // Frame layouts: every output of every loaded stage, per group, in file order.
+        let mut group_slots: Vec<Vec<PortSlot>> = vec![Vec::new(); group_names.len()];
+        let mut slot_of: HashMap<(String, String), (usize, usize)> = HashMap::new();
+        for (i, (s, p)) in cfg.stages.iter().zip(&plugins).enumerate() {
+            if let Some(p) = p {
+                let g = group_of[i];
+                for o in &p.outputs {
+                    slot_of.insert((s.name.clone(), o.name.clone()), (g, group_slots[g].len()));
+                    group_slots[g].push(PortSlot::new(&s.name, o));
+                }
+            }
+        }
 
         // Wiring.
         let mut planned: Vec<Option<PlannedStage>> = Vec::new();
@@ -259,11 +347,13 @@ impl Plan {
                     if !feedback {
                         edges.push((si, i));
                     }
+                    let (group, slot) = slot_of[&(src_stage.to_string(), src_port.to_string())];
                     wires[pi] = Some(InputWire {
                         port: port.clone(),
                         source_stage: src_stage.to_string(),
                         source_port: src_port.to_string(),
-                        slot: slot_of[&(src_stage.to_string(), src_port.to_string())],
+                        group,
+                        slot,
                         feedback,
                     });
                 }
@@ -283,7 +373,7 @@ impl Plan {
             let outputs = p
                 .outputs
                 .iter()
-                .map(|o| slot_of[&(s.name.clone(), o.name.clone())])
+                .map(|o| slot_of[&(s.name.clone(), o.name.clone())].1)
                 .collect();
             planned.push(ok.then(|| {
                 PlannedStage {
@@ -291,6 +381,7 @@ impl Plan {
                     plugin: p.clone(),
                     config_text: file.stage_config_text(i).0,
                     file_index: i,
+                    group: group_of[i],
                     inputs: wires
                         .into_iter()
                         .map(|w| w.expect("checked above"))
@@ -350,23 +441,115 @@ impl Plan {
         }
 
         let mut by_index: Vec<Option<PlannedStage>> = planned;
-        let stages = order
+        let stages: Vec<PlannedStage> = order
             .into_iter()
             .map(|k| by_index[k].take().expect("all planned"))
             .collect();
+
+        // Group plans and the links between groups.
+        let mut groups: Vec<GroupPlan> = group_names
+            .iter()
+            .zip(group_slots)
+            .enumerate()
+            .map(|(g, (name, slots))| GroupPlan {
+                name: name.clone(),
+                restart: if g == 0 {
+                    Default::default()
+                } else {
+                    cfg.groups[g - 1].restart
+                },
+                stages: stages
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, s)| s.group == g)
+                    .map(|(k, _)| k)
+                    .collect(),
+                layout: FrameLayout::new(&cfg.name, name, slots),
+                upstream: Vec::new(),
+                feedback_upstream: Vec::new(),
+                consumers: Vec::new(),
+            })
+            .collect();
+        for s in &stages {
+            for w in s.inputs.iter().filter(|w| w.group != s.group) {
+                let list = if w.feedback {
+                    &mut groups[s.group].feedback_upstream
+                } else {
+                    &mut groups[s.group].upstream
+                };
+                if !list.contains(&w.group) {
+                    list.push(w.group);
+                }
+                if !groups[w.group].consumers.contains(&s.group) {
+                    groups[w.group].consumers.push(s.group);
+                }
+            }
+        }
+        // Within a tick, groups must form a chain without loops, or they would wait on each other.
+        for (g, gp) in groups.iter().enumerate() {
+            for &u in &gp.upstream {
+                if groups[u].upstream.contains(&g) || reaches(&groups, u, g) {
+                    return Err(Diagnostics(vec![Diagnostic::new(format!(
+                        "groups `{}` and `{}` read each other's outputs within one tick: neither process could start its tick first",
+                        gp.name, groups[u].name
+                    ))
+                    .at_opt(file.top_field("groups"))
+                    .help("put the stages of that loop in one group, or make one of the edges a `feedback` edge")]));
+                }
+            }
+        }
+        // A listed group needs stages (`main` may be empty when every stage is listed elsewhere:
+        // then it is not started).
+        if let Some(empty) = groups.iter().skip(1).find(|g| g.stages.is_empty()) {
+            return Err(Diagnostics(vec![Diagnostic::new(format!("group `{}` has no stages", empty.name))
+            .at_opt(file.top_field("groups"))
+            .help("every group needs at least one stage; leave some stages unlisted for `main`, or remove the empty group")]));
+        }
+        // One clock: the source group holding the earliest stage ticks on the clock; every
+        // other group without a this-tick producer waits for its frames (reading nothing from
+        // them), so all processes work on the same tick numbers.
+        if groups.len() > 1 {
+            let clock = groups
+                .iter()
+                .enumerate()
+                .filter(|(_, g)| g.upstream.is_empty() && !g.stages.is_empty())
+                .min_by_key(|(_, g)| g.stages[0])
+                .map(|(i, _)| i)
+                .expect("an acyclic group graph has a source");
+            for g in 0..groups.len() {
+                if g != clock && groups[g].upstream.is_empty() && !groups[g].stages.is_empty() {
+                    groups[g].upstream.push(clock);
+                    if !groups[clock].consumers.contains(&g) {
+                        groups[clock].consumers.push(g);
+                    }
+                }
+            }
+        }
         Ok(Plan {
             file,
             stages,
-            layout,
+            groups,
         })
     }
 
     /// Creates every stage (calling each plugin's `create` with its config); a rejected config
     /// is reported at its place in the file with the plugin's own message.
     pub fn instantiate(&self) -> Result<Vec<StageInstance>, Diagnostics> {
+        self.create_stages(self.stages.iter())
+    }
+
+    /// Creates the stages of process group `group` only, in execution order.
+    pub fn instantiate_group(&self, group: usize) -> Result<Vec<StageInstance>, Diagnostics> {
+        self.create_stages(self.groups[group].stages.iter().map(|&k| &self.stages[k]))
+    }
+
+    fn create_stages<'a>(
+        &'a self,
+        stages: impl Iterator<Item = &'a PlannedStage>,
+    ) -> Result<Vec<StageInstance>, Diagnostics> {
         let mut diags = Vec::new();
         let mut instances = Vec::new();
-        for s in &self.stages {
+        for s in stages {
             match StageInstance::create(s.plugin.clone(), &s.config_text) {
                 Ok(inst) => instances.push(inst),
                 Err(e) => diags.push(self.create_diagnostic(s, &e)),
@@ -402,6 +585,21 @@ impl Plan {
             }
         }
     }
+}
+
+/// Whether group `from` reaches group `to` along this-tick edges (from consumer to producer).
+fn reaches(groups: &[GroupPlan], from: usize, to: usize) -> bool {
+    let mut stack = vec![from];
+    let mut seen = vec![false; groups.len()];
+    while let Some(g) = stack.pop() {
+        if g == to {
+            return true;
+        }
+        if !std::mem::replace(&mut seen[g], true) {
+            stack.extend(groups[g].upstream.iter().copied());
+        }
+    }
+    false
 }
 
 fn port_list(lead: &str, ports: &[plugin::PortInfo]) -> String {

@@ -92,6 +92,8 @@ pub struct Summary {
     pub pipeline_s: f64,
     /// Per stage, in execution order.
     pub stages: Vec<StageStats>,
+    /// Deadline misses per cross-process link (empty for one process).
+    pub links: Vec<LinkStats>,
     /// Stage failures and other events, in order (`tick N: …`).
     pub events: Vec<String>,
     /// Why the run stopped.
@@ -115,6 +117,13 @@ impl core::fmt::Display for Summary {
             "{:<20} {:<18} {:>9} {:>7} {:>10} {:>10} {:>10}",
             "stage", "plugin", "steps", "errors", "mean µs", "p99 µs", "max µs"
         )?;
+        for l in &self.links {
+            writeln!(
+                f,
+                "link {} → {}: {} deadline misses",
+                l.from, l.to, l.deadline_misses
+            )?;
+        }
         for s in &self.stages {
             let note = s
                 .panicked_at
@@ -141,8 +150,8 @@ struct Running {
     name: String,
     inputs: Vec<InputSlot>,
     outputs: Vec<OutputSlot>,
-    /// (offset, feedback) per input.
-    input_offsets: Vec<(usize, bool)>,
+    /// Where each input is read from.
+    input_sources: Vec<InputSource>,
     /// (offset, size) per output.
     output_slots: Vec<(usize, usize)>,
     histogram: Histogram<u64>,
@@ -152,6 +161,50 @@ struct Running {
 }
 
 /// A value sent into a port by another process (`pliant send`), waiting for its producer.
+/// Where an input's message lives this tick.
+#[derive(Clone, Copy)]
+enum InputSource {
+    /// This group's frame of this tick, at an offset.
+    Frame(usize),
+    /// This group's frame of the previous tick (a feedback edge), at an offset.
+    Previous(usize),
+    /// The latest frame received from upstream link `link`, at an offset; `feedback` when
+    /// the edge reads the previous tick.
+    Upstream {
+        link: usize,
+        offset: usize,
+        feedback: bool,
+    },
+}
+
+/// A link from another process group whose frames this group reads.
+struct Upstream {
+    /// The producer group (index into the plan's groups).
+    group: usize,
+    /// This group waits for its frame of the same tick (a this-tick edge, or the clock).
+    this_tick: bool,
+    subscriber: Option<crate::transport::FrameSubscriber>,
+    latest: Option<crate::transport::FrameSample>,
+    /// Tick of `latest` (0: none yet).
+    latest_seq: u64,
+    last_open_attempt: Option<Instant>,
+    /// Ticks run without its frame of that tick (deadline misses).
+    misses: u64,
+    /// Currently missing its deadlines (to report the start and the end of an outage once).
+    missing: bool,
+}
+
+/// Deadline misses of one cross-process link over a run.
+#[derive(Debug, Clone)]
+pub struct LinkStats {
+    /// Producer group.
+    pub from: String,
+    /// Consumer group (this one).
+    pub to: String,
+    /// Ticks run without the producer's frame of that tick.
+    pub deadline_misses: u64,
+}
+
 struct Injection {
     owner: usize,
     offset: usize,
@@ -276,19 +329,27 @@ fn apply_thread_settings(cpu: Option<usize>, fifo: Option<i32>) -> Vec<String> {
     warnings
 }
 
-/// A pipeline in motion: its stages, its frame in shared memory, its clock. [`run`] drives it
-/// until it stops; benchmarks and tests can call [`Runner::tick`] and [`Runner::pace`] themselves.
+/// A pipeline (or one process group of it) in motion: its stages, its frame in shared memory,
+/// its clock or its upstream links. [`run`] drives it until it stops; benchmarks and tests can
+/// call [`Runner::tick`] and [`Runner::pace`] themselves.
 pub struct Runner<'p> {
     plan: &'p Plan,
+    group: usize,
     stages: Vec<Running>,
-    injections: iceoryx2::port::subscriber::Subscriber<iceoryx2::service::ipc::Service, [u64], ()>,
+    injections: crate::transport::FrameSubscriber,
+    upstream: Vec<Upstream>,
+    wake: Option<crate::transport::WakeListener>,
+    consumers: Vec<crate::transport::WakeNotifier>,
     publisher: FramePublisher,
     // Declared after the ports: the node outlives every port made from it.
-    _node: Ipc,
+    node: Ipc,
+    /// Stage (index in `stages`) producing each slot: injected values land right after it.
     slot_owner: Vec<usize>,
     pending: Vec<Injection>,
     /// The previous tick's frame: feedback inputs read it, failed stages are restored from it.
     shadow: Vec<u64>,
+    /// Read by inputs whose upstream frame has not arrived yet: all zeros, "never written".
+    zeros: Vec<u64>,
     /// Start and end of each stage's last step.
     spans: Vec<(Instant, Instant)>,
     timing: StageTiming,
@@ -305,6 +366,11 @@ pub struct Runner<'p> {
     start_ns: u64,
     start_wall: Instant,
     next_start: Instant,
+    last_tick: Instant,
+    /// Stop after this tick (the run's length).
+    stop_after: Option<u64>,
+    /// Set by SIGINT/SIGTERM: waits for other groups give up at once.
+    stop: Arc<AtomicBool>,
 }
 
 /// Which stage steps the runner times (two clock reads each).
@@ -331,31 +397,100 @@ pub struct TickReport {
     pub stop_requested: bool,
 }
 
+/// How long a simulated-clock group waits for a frame before it gives up on the run.
+const LOCKSTEP_TIMEOUT: Duration = Duration::from_secs(10);
+
 impl<'p> Runner<'p> {
-    /// Creates the shared-memory services and binds the stages (from [`Plan::instantiate`]).
-    /// Applies the file's CPU pinning and SCHED_FIFO settings to the calling thread.
+    /// Creates the shared-memory services and binds the stages of the whole pipeline (one
+    /// process) from [`Plan::instantiate`]. Applies the file's CPU pinning and SCHED_FIFO
+    /// settings to the calling thread.
     pub fn new(
         plan: &'p Plan,
         instances: Vec<StageInstance>,
         options: RunOptions,
     ) -> Result<Runner<'p>, String> {
+        assert!(
+            !plan.is_multi_process(),
+            "a pipeline with process groups runs one Runner per group: use Runner::for_group"
+        );
+        Self::for_group(plan, 0, instances, options)
+    }
+
+    /// The runner of process group `group` with its created stages (from
+    /// [`Plan::instantiate_group`]).
+    pub fn for_group(
+        plan: &'p Plan,
+        group: usize,
+        instances: Vec<StageInstance>,
+        options: RunOptions,
+    ) -> Result<Runner<'p>, String> {
         let cfg = &plan.file.config;
-        let layout = &plan.layout;
-        let ipc = Ipc::new(&options.prefix, &format!("pliant-{}", cfg.name))?;
+        let gp = &plan.groups[group];
+        let layout = &gp.layout;
+        let stop = options.stop.clone();
+        let ipc = Ipc::new(&options.prefix, &format!("pliant-{}-{}", cfg.name, gp.name))?;
+        ipc.clean_up_dead_nodes();
         let publisher = ipc.frame_publisher(layout)?;
         let injections = ipc.inject_subscriber(layout)?;
-        // Which stage (in execution order) produces each slot: injected values land right after it.
+        let mut upstream: Vec<Upstream> = Vec::new();
+        let link_of = |upstream: &mut Vec<Upstream>, g: usize, this_tick: bool| -> usize {
+            if let Some(k) = upstream.iter().position(|u| u.group == g) {
+                upstream[k].this_tick |= this_tick;
+                return k;
+            }
+            upstream.push(Upstream {
+                group: g,
+                this_tick,
+                subscriber: None,
+                latest: None,
+                latest_seq: 0,
+                last_open_attempt: None,
+                misses: 0,
+                missing: false,
+            });
+            upstream.len() - 1
+        };
+        for &u in &gp.upstream {
+            link_of(&mut upstream, u, true);
+        }
+        // Lockstep under the simulated clock: a group also waits until each of its consumers
+        // has finished the previous tick, so no process runs ahead of the others.
+        let simulated = cfg.clock == Clock::Simulated;
+        if simulated {
+            for &c in &gp.consumers {
+                link_of(&mut upstream, c, false);
+            }
+        }
+        let stage_ids = &gp.stages;
         let mut slot_owner = vec![usize::MAX; layout.slots.len()];
-        for (k, s) in plan.stages.iter().enumerate() {
+        let mut stages: Vec<Running> = Vec::new();
+        for (k, (&si, instance)) in stage_ids.iter().zip(instances).enumerate() {
+            let s = &plan.stages[si];
             for &slot in &s.outputs {
                 slot_owner[slot] = k;
             }
-        }
-        let stages: Vec<Running> = plan
-            .stages
-            .iter()
-            .zip(instances)
-            .map(|(s, instance)| Running {
+            let input_sources = s
+                .inputs
+                .iter()
+                .map(|w| {
+                    let offset = plan.groups[w.group].layout.slots[w.slot].offset;
+                    if w.group == group {
+                        if w.feedback {
+                            InputSource::Previous(offset)
+                        } else {
+                            InputSource::Frame(offset)
+                        }
+                    } else {
+                        let link = link_of(&mut upstream, w.group, !w.feedback);
+                        InputSource::Upstream {
+                            link,
+                            offset,
+                            feedback: w.feedback,
+                        }
+                    }
+                })
+                .collect();
+            stages.push(Running {
                 name: s.name.clone(),
                 inputs: vec![
                     InputSlot {
@@ -373,11 +508,7 @@ impl<'p> Runner<'p> {
                     };
                     s.outputs.len()
                 ],
-                input_offsets: s
-                    .inputs
-                    .iter()
-                    .map(|w| (layout.slots[w.slot].offset, w.feedback))
-                    .collect(),
+                input_sources,
                 output_slots: s
                     .outputs
                     .iter()
@@ -388,8 +519,28 @@ impl<'p> Runner<'p> {
                 steps: 0,
                 errors: 0,
                 panicked_at: None,
-            })
-            .collect();
+            });
+        }
+        let wake = if upstream.is_empty() {
+            None
+        } else {
+            Some(ipc.wake_listener(&cfg.name, &gp.name)?)
+        };
+        // Wake every group that waits for this one's frames: its consumers, and under the
+        // simulated clock also its producers (they wait for this group to finish a tick).
+        let mut wakes: Vec<usize> = gp.consumers.clone();
+        if simulated {
+            for u in &upstream {
+                if !wakes.contains(&u.group) {
+                    wakes.push(u.group);
+                }
+            }
+        }
+        let consumers = wakes
+            .iter()
+            .map(|&c| ipc.wake_notifier(&cfg.name, &plan.groups[c].name))
+            .collect::<Result<Vec<_>, _>>()?;
+        let subscribers_expected = wakes.len();
         for w in apply_thread_settings(cfg.cpu, cfg.fifo_priority) {
             eprintln!("{w}");
         }
@@ -399,22 +550,36 @@ impl<'p> Runner<'p> {
             layout_hash: layout.hash,
             seq: 0,
             stamp_ns: 0,
+            flags: 0,
         };
         // SAFETY: the frame starts with room for a header, and u64 words are 8-aligned.
         unsafe { (shadow.as_mut_ptr() as *mut FrameHeader).write(header) };
+        let zeros = vec![
+            0u64;
+            upstream
+                .iter()
+                .map(|u| plan.groups[u.group].layout.words)
+                .max()
+                .unwrap_or(0)
+        ];
         let now = Instant::now();
-        Ok(Runner {
+        let mut runner = Runner {
             plan,
+            group,
             spans: vec![(now, now); stages.len()],
             timing: StageTiming::Every,
             wake_late_ns: Histogram::new_with_bounds(1, 60_000_000_000, 3).expect("valid bounds"),
             stages,
             injections,
+            upstream,
+            wake,
+            consumers,
             publisher,
-            _node: ipc,
+            node: ipc,
             slot_owner,
             pending: Vec::new(),
             shadow,
+            zeros,
             observers: options.observers,
             report_events: options.report_events,
             events: Vec::new(),
@@ -422,11 +587,202 @@ impl<'p> Runner<'p> {
             seq: 0,
             last_stamp: 0,
             period_ns: (1e9 / cfg.rate_hz).round() as u64,
-            simulated: cfg.clock == Clock::Simulated,
+            simulated,
             start_ns: monotonic_ns(),
             start_wall: now,
             next_start: now,
+            last_tick: now,
+            stop_after: None,
+            stop,
+        };
+        runner.connect(subscribers_expected)?;
+        Ok(runner)
+    }
+
+    /// Startup handshake of a multi-process pipeline: opens the upstream frame services and
+    /// waits until every consumer group has subscribed to this group's frames, so no frame is
+    /// lost at the start. A restarted group continues the tick numbering it finds upstream.
+    fn connect(&mut self, subscribers_expected: usize) -> Result<(), String> {
+        if self.upstream.is_empty() && subscribers_expected == 0 {
+            return Ok(());
+        }
+        let limit = if self.simulated {
+            LOCKSTEP_TIMEOUT
+        } else {
+            Duration::from_secs(3)
+        };
+        let t0 = Instant::now();
+        loop {
+            self.drain_upstream(true);
+            let connected = self.upstream.iter().all(|u| u.subscriber.is_some());
+            if connected && self.publisher.subscribers() >= subscribers_expected {
+                break;
+            }
+            if t0.elapsed() > limit {
+                if self.simulated {
+                    return Err(format!(
+                        "group `{}`: the other groups did not connect within {} s",
+                        self.plan.groups[self.group].name,
+                        limit.as_secs()
+                    ));
+                }
+                self.event(format!(
+                    "group `{}`: starting before every linked group is up",
+                    self.plan.groups[self.group].name
+                ));
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        // Continue the numbering of a running pipeline (after a restart).
+        if !self.simulated {
+            std::thread::sleep(Duration::from_millis(20));
+            self.drain_upstream(false);
+            self.seq = self
+                .upstream
+                .iter()
+                .map(|u| u.latest_seq)
+                .max()
+                .unwrap_or(0);
+        }
+        Ok(())
+    }
+
+    /// Whether the latest frame of link `k` is its group's last (it stopped after it).
+    fn link_ended(&self, k: usize) -> bool {
+        self.upstream[k].latest.as_ref().is_some_and(|s| {
+            s.payload()
+                .get(4)
+                .is_some_and(|f| f & FrameHeader::LAST != 0)
         })
+    }
+
+    /// Takes the newest frame of every upstream link (opening links not yet open).
+    fn drain_upstream(&mut self, eager_open: bool) {
+        for u in self.upstream.iter_mut() {
+            if u.subscriber.is_none() {
+                let due = eager_open
+                    || u.last_open_attempt
+                        .is_none_or(|t| t.elapsed() > Duration::from_millis(100));
+                if due {
+                    u.last_open_attempt = Some(Instant::now());
+                    u.subscriber = self
+                        .node
+                        .frame_subscriber(&self.plan.groups[u.group].layout)
+                        .ok();
+                }
+            }
+            let Some(sub) = &u.subscriber else { continue };
+            while let Ok(Some(sample)) = sub.receive() {
+                let seq = sample.payload().get(2).copied().unwrap_or(0);
+                u.latest_seq = seq;
+                u.latest = Some(sample);
+            }
+        }
+    }
+
+    fn event(&mut self, event: String) {
+        if self.report_events {
+            eprintln!("{event}");
+        }
+        if self.events.len() < 1000 {
+            self.events.push(event);
+        }
+    }
+
+    /// Waits until every this-tick upstream link has delivered frame `seq` (and, under the
+    /// simulated clock, every feedback link frame `seq − 1`), or the link deadline passes.
+    /// Returns the tick number to run: `seq`, or the upstream's if it jumped (a restart).
+    fn await_inputs(&mut self, seq: u64) -> Result<u64, String> {
+        let cfg = &self.plan.file.config;
+        let deadline = if self.simulated {
+            Instant::now() + LOCKSTEP_TIMEOUT
+        } else {
+            self.last_tick
+                + Duration::from_nanos(self.period_ns * cfg.deadline_periods.max(1) as u64)
+        };
+        let clock_driven = !self.upstream.iter().any(|u| u.this_tick);
+        loop {
+            if let Some(w) = &self.wake {
+                let _ = w.try_wait(|_| {});
+            }
+            self.drain_upstream(false);
+            if self.stop.load(Ordering::Relaxed)
+                || (0..self.upstream.len()).any(|k| self.link_ended(k))
+            {
+                break; // the run is ending: `tick` decides what is left to do
+            }
+            let ready = self.upstream.iter().all(|u| {
+                if u.this_tick {
+                    u.latest_seq >= seq || (u.latest_seq > 0 && u.latest_seq + 1 < self.seq) // restarted upstream
+                } else if self.simulated {
+                    u.latest_seq + 1 >= seq
+                } else {
+                    true
+                }
+            });
+            if ready {
+                break;
+            }
+            let now = Instant::now();
+            if now >= deadline {
+                if self.simulated {
+                    let late: Vec<&str> = self
+                        .upstream
+                        .iter()
+                        .filter(|u| u.latest_seq + 1 < seq)
+                        .map(|u| self.plan.groups[u.group].name.as_str())
+                        .collect();
+                    return Err(format!(
+                        "simulated clock: group `{}` waited {} s for tick {seq} from {}; is that group still running?",
+                        self.plan.groups[self.group].name,
+                        LOCKSTEP_TIMEOUT.as_secs(),
+                        late.join(", ")
+                    ));
+                }
+                break;
+            }
+            match &self.wake {
+                Some(w) => {
+                    let _ = w.timed_wait(|_| {}, (deadline - now).min(Duration::from_millis(50)));
+                }
+                None => std::thread::sleep(Duration::from_micros(50)),
+            }
+        }
+        // Deadline bookkeeping per this-tick link; follow an upstream that jumped ahead or back.
+        let me = self.plan.groups[self.group].name.clone();
+        let mut run_seq = seq;
+        for k in 0..self.upstream.len() {
+            let (g, this_tick, latest) = (
+                self.upstream[k].group,
+                self.upstream[k].this_tick,
+                self.upstream[k].latest_seq,
+            );
+            if !this_tick || clock_driven {
+                continue;
+            }
+            let from = self.plan.groups[g].name.clone();
+            if latest >= seq || (latest > 0 && latest + 1 < self.seq) {
+                if self.upstream[k].missing {
+                    self.upstream[k].missing = false;
+                    let misses = self.upstream[k].misses;
+                    self.event(format!("tick {seq}: group `{me}` receives group `{from}` again ({misses} deadline misses so far)"));
+                }
+                if latest != seq {
+                    run_seq = latest.max(1); // adopt the producer's numbering
+                }
+            } else {
+                self.upstream[k].misses += 1;
+                if !self.upstream[k].missing {
+                    self.upstream[k].missing = true;
+                    self.event(format!(
+                        "tick {seq}: group `{me}`: no frame from group `{from}` within {} periods (deadline missed): its stages are dead or stalled; ticking on with their outputs stale",
+                        cfg.deadline_periods
+                    ));
+                }
+            }
+        }
+        Ok(run_seq)
     }
 
     /// Start and end of stage `k`'s (execution order) step in the last tick (only for stages
@@ -451,17 +807,39 @@ impl<'p> Runner<'p> {
         self.overruns
     }
 
-    /// Runs one tick: loan the frame, take injected values, step every stage in order, publish.
+    /// Runs one tick: wait for upstream frames (other groups), loan the frame, take injected
+    /// values, step every stage in order, publish, wake the consumer groups.
     pub fn tick(&mut self) -> Result<TickReport, String> {
-        let layout = &self.plan.layout;
-        self.seq += 1;
-        let seq = self.seq;
+        let mut seq = self.seq + 1;
+        if !self.upstream.is_empty() {
+            seq = self.await_inputs(seq)?;
+            // A linked group ended before this tick (its last frame is older): end here too.
+            let ended_before = (0..self.upstream.len())
+                .any(|k| self.link_ended(k) && self.upstream[k].latest_seq < seq);
+            if ended_before || self.stop.load(Ordering::Relaxed) {
+                return Ok(TickReport {
+                    seq: self.seq,
+                    stop_requested: true,
+                });
+            }
+        }
+        self.seq = seq;
+        self.last_tick = Instant::now();
+        let clock_driven = !self.upstream.iter().any(|u| u.this_tick);
         let stamp_ns = if self.simulated {
             seq * self.period_ns
-        } else {
+        } else if clock_driven {
             monotonic_ns() - self.start_ns
+        } else {
+            // The time of validity travels with the tick from the clock group.
+            self.upstream
+                .iter()
+                .filter(|u| u.this_tick && u.latest_seq == seq)
+                .find_map(|u| u.latest.as_ref().map(|s| s.payload()[3]))
+                .unwrap_or_else(|| monotonic_ns() - self.start_ns)
         };
         self.last_stamp = stamp_ns;
+        let layout = &self.plan.groups[self.group].layout;
         let mut tick = TickInfo {
             seq,
             stamp_ns,
@@ -493,7 +871,20 @@ impl<'p> Runner<'p> {
                 }
             }
         }
-        let mut stop_requested = false;
+        let upstream_frames: Vec<*const u8> = self
+            .upstream
+            .iter()
+            .map(|u| {
+                u.latest
+                    .as_ref()
+                    .map_or(self.zeros.as_ptr() as *const u8, |s| {
+                        s.payload().as_ptr() as *const u8
+                    })
+            })
+            .collect();
+        // The clock group's last tick ends every group downstream of it.
+        let mut stop_requested = self.stop_after.is_some_and(|n| seq >= n)
+            || (0..self.upstream.len()).any(|k| self.link_ended(k));
         for (k, st) in self.stages.iter_mut().enumerate() {
             if !self.pending.is_empty() {
                 // SAFETY: injections were checked against the layout; they fill whole slots.
@@ -502,16 +893,23 @@ impl<'p> Runner<'p> {
             if st.panicked_at.is_some() {
                 continue;
             }
-            for (slot, &(offset, feedback)) in st.inputs.iter_mut().zip(&st.input_offsets) {
-                let (src, now) = if feedback {
-                    (prev, seq - 1)
-                } else {
-                    (base as *const u8, seq)
+            for (slot, source) in st.inputs.iter_mut().zip(&st.input_sources) {
+                let (src, now) = match *source {
+                    InputSource::Frame(offset) => (unsafe { (base as *const u8).add(offset) }, seq),
+                    InputSource::Previous(offset) => (unsafe { prev.add(offset) }, seq - 1),
+                    InputSource::Upstream {
+                        link,
+                        offset,
+                        feedback,
+                    } => (
+                        unsafe { upstream_frames[link].add(offset) },
+                        if feedback { seq - 1 } else { seq },
+                    ),
                 };
-                // SAFETY: offsets come from the layout and lie inside both frames.
-                let written = unsafe { core::ptr::read(src.add(offset) as *const u64) };
-                slot.data = unsafe { src.add(offset) };
-                slot.staleness = if written == 0 {
+                // SAFETY: offsets come from the layouts and lie inside the frames.
+                let written = unsafe { core::ptr::read(src as *const u64) };
+                slot.data = src;
+                slot.staleness = if written == 0 || written > now {
                     NEVER_WRITTEN
                 } else {
                     (now - written).min(NEVER_WRITTEN as u64 - 1) as u32
@@ -594,9 +992,17 @@ impl<'p> Runner<'p> {
             // SAFETY: as above.
             unsafe { apply_injections(&mut self.pending, usize::MAX, base, seq, stamp_ns) };
         }
-        // Keep this tick's frame for the next one, then publish it.
+        if stop_requested {
+            // SAFETY: header fits in the frame.
+            unsafe { (*(base as *mut FrameHeader)).flags |= FrameHeader::LAST };
+        }
+        // Keep this tick's frame for the next one, then publish it and wake the consumers.
         self.shadow.copy_from_slice(sample.payload());
         let _ = sample.send();
+        for c in &self.consumers {
+            // A late consumer makes notify report a missed deadline after delivering: ignore.
+            let _ = c.notify();
+        }
         self.publisher.announce_layout();
         // SAFETY: reinterpreting u64 words as bytes.
         let frame_bytes = unsafe {
@@ -612,9 +1018,10 @@ impl<'p> Runner<'p> {
     }
 
     /// Waits for the next period (real-time clock only), counting and handling overruns.
+    /// Groups driven by other groups' frames do not pace themselves: they wait in `tick`.
     /// Returns a stop reason when the overrun policy says to stop.
     pub fn pace(&mut self) -> Option<String> {
-        if self.simulated {
+        if self.simulated || self.upstream.iter().any(|u| u.this_tick) {
             return None;
         }
         let cfg = &self.plan.file.config;
@@ -644,8 +1051,28 @@ impl<'p> Runner<'p> {
         None
     }
 
+    /// Ends the run after tick `n` (its frame is marked last, so other groups stop too).
+    pub fn stop_after(&mut self, n: u64) {
+        self.stop_after = Some(n);
+    }
+
+    /// Deadline misses per upstream link so far.
+    pub fn links(&self) -> Vec<LinkStats> {
+        let me = &self.plan.groups[self.group].name;
+        self.upstream
+            .iter()
+            .filter(|u| u.this_tick)
+            .map(|u| LinkStats {
+                from: self.plan.groups[u.group].name.clone(),
+                to: me.clone(),
+                deadline_misses: u.misses,
+            })
+            .collect()
+    }
+
     /// Ends the run and tells what happened.
     pub fn finish(self, stop_reason: String) -> Summary {
+        let links = self.links();
         let stats = self
             .stages
             .iter()
@@ -660,13 +1087,19 @@ impl<'p> Runner<'p> {
                 max_ns: s.histogram.max(),
             })
             .collect();
+        let group = &self.plan.groups[self.group].name;
         Summary {
-            pipeline: self.plan.file.config.name.clone(),
+            pipeline: if self.plan.is_multi_process() {
+                format!("{}/{group}", self.plan.file.config.name)
+            } else {
+                self.plan.file.config.name.clone()
+            },
             ticks: self.seq,
             overruns: self.overruns,
             wall_s: self.start_wall.elapsed().as_secs_f64(),
             pipeline_s: self.last_stamp as f64 * 1e-9,
             stages: stats,
+            links,
             events: self.events,
             stop_reason,
         }
@@ -699,6 +1132,18 @@ pub fn run(
     instances: Vec<StageInstance>,
     options: RunOptions,
 ) -> Result<Summary, String> {
+    run_group(plan, 0, instances, options)
+}
+
+/// Runs process group `group` of `plan` (all of it when there is one group) with its created
+/// stages (from [`Plan::instantiate_group`]) until the duration, a stop request of a stage or
+/// of the clock group, `max_ticks`, or SIGINT/SIGTERM.
+pub fn run_group(
+    plan: &Plan,
+    group: usize,
+    instances: Vec<StageInstance>,
+    options: RunOptions,
+) -> Result<Summary, String> {
     let cfg = &plan.file.config;
     if options.handle_signals {
         for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
@@ -714,17 +1159,21 @@ pub fn run(
         Some((d * cfg.rate_hz).round().max(1.0) as u64)
     });
     let stop = options.stop.clone();
-    let mut runner = Runner::new(plan, instances, options)?;
+    let mut runner = Runner::for_group(plan, group, instances, options)?;
+    if let Some(n) = max_ticks {
+        runner.stop_after(n);
+    }
     let stop_reason = loop {
         if stop.load(Ordering::Relaxed) {
             break "stop requested (signal)".to_string();
         }
-        if max_ticks.is_some_and(|m| runner.seq >= m) {
-            break format!("ran {} ticks", runner.seq);
-        }
         let report = runner.tick()?;
         if report.stop_requested {
-            break format!("a stage asked to stop at tick {}", report.seq);
+            break if max_ticks.is_some_and(|m| report.seq >= m) {
+                format!("ran {} ticks", report.seq)
+            } else {
+                format!("a stage asked to stop at tick {}", report.seq)
+            };
         }
         if let Some(reason) = runner.pace() {
             break reason;

@@ -80,23 +80,31 @@ impl Ipc {
                     .expect("valid value"),
             )
             .map_err(|e| format!("{e:?}"))?;
-        let service = self
-            .node
-            .service_builder(&name)
-            .publish_subscribe::<[u64]>()
-            .max_publishers(1)
-            .max_subscribers(16)
-            .subscriber_max_buffer_size(4)
-            .history_size(0)
-            .enable_safe_overflow(true)
-            .create_with_attributes(&attrs)
-            .map_err(|e| format!("cannot create shared-memory service `{name}` ({e:?}): is another `pliant run` of pipeline `{}` running? Stop it, or rename this pipeline", layout.pipeline))?;
+        // Create the service, or open the one a previous process of this group left (a
+        // restarted group); the layout hash must match either way.
+        let builder = || {
+            self.node
+                .service_builder(&name)
+                .publish_subscribe::<[u64]>()
+                .max_publishers(1)
+                .max_subscribers(16)
+                .subscriber_max_buffer_size(4)
+                .subscriber_max_borrowed_samples(4)
+                .history_size(0)
+                .enable_safe_overflow(true)
+        };
+        let service = match builder().create_with_attributes(&attrs) {
+            Ok(s) => s,
+            Err(_) => builder()
+                .open_with_attributes(&layout_verifier(layout)?)
+                .map_err(|e| format!("cannot create or open shared-memory service `{name}` ({e:?}): a pliant run of another version of pipeline `{}` may be running; stop it, or rename this pipeline", layout.pipeline))?,
+        };
         let publisher = service
             .publisher_builder()
             .initial_max_slice_len(layout.words)
             .max_loaned_samples(2)
             .create()
-            .map_err(|e| format!("cannot create the frame publisher: {e:?}"))?;
+            .map_err(|e| format!("cannot publish on `{name}` ({e:?}): is another `pliant run` of pipeline `{}` running? Stop it, or rename this pipeline", layout.pipeline))?;
 
         let lname = self.service_name(&layout.pipeline, &layout.group, "layout")?;
         let text = ron::ser::to_string(layout)
@@ -111,7 +119,7 @@ impl Ipc {
             .history_size(1)
             .subscriber_max_buffer_size(1)
             .enable_safe_overflow(true)
-            .create()
+            .open_or_create()
             .map_err(|e| format!("cannot create shared-memory service `{lname}`: {e:?}"))?;
         let layout_publisher = lservice
             .publisher_builder()
@@ -119,6 +127,7 @@ impl Ipc {
             .create()
             .map_err(|e| format!("cannot create the layout publisher: {e:?}"))?;
         let p = FramePublisher {
+            service,
             publisher,
             layout_publisher,
             layout_text: text,
@@ -352,8 +361,79 @@ pub struct InjectHeader {
     pub size: u64,
 }
 
+fn layout_verifier(layout: &FrameLayout) -> Result<AttributeVerifier, TransportError> {
+    AttributeVerifier::new()
+        .require(
+            &LAYOUT_ATTRIBUTE.try_into().expect("valid key"),
+            &format!("{:016x}", layout.hash)
+                .as_str()
+                .try_into()
+                .expect("valid value"),
+        )
+        .map_err(|e| format!("{e:?}"))
+}
+
+/// A frame received from another group, held while the tick reads it.
+pub type FrameSample = iceoryx2::sample::Sample<ipc::Service, [u64], ()>;
+/// A frame subscriber.
+pub type FrameSubscriber = Subscriber<ipc::Service, [u64], ()>;
+/// The listener a group blocks on until its inputs have arrived.
+pub type WakeListener = iceoryx2::port::listener::Listener<ipc::Service>;
+/// A notifier that wakes another group.
+pub type WakeNotifier = iceoryx2::port::notifier::Notifier<ipc::Service>;
+
+impl Ipc {
+    fn wake_service(
+        &self,
+        pipeline: &str,
+        group: &str,
+    ) -> Result<iceoryx2::service::port_factory::event::PortFactory<ipc::Service>, TransportError>
+    {
+        let name = self.service_name(pipeline, group, "wake")?;
+        self.node
+            .service_builder(&name)
+            .event()
+            .max_notifiers(16)
+            .max_listeners(2)
+            .open_or_create()
+            .map_err(|e| format!("cannot create the event service `{name}`: {e:?}"))
+    }
+
+    /// The listener group `group` waits on (producers notify it after each frame).
+    pub fn wake_listener(
+        &self,
+        pipeline: &str,
+        group: &str,
+    ) -> Result<WakeListener, TransportError> {
+        self.wake_service(pipeline, group)?
+            .listener_builder()
+            .create()
+            .map_err(|e| format!("cannot listen for group `{group}`: {e:?}"))
+    }
+
+    /// A notifier that wakes group `group`.
+    pub fn wake_notifier(
+        &self,
+        pipeline: &str,
+        group: &str,
+    ) -> Result<WakeNotifier, TransportError> {
+        self.wake_service(pipeline, group)?
+            .notifier_builder()
+            .create()
+            .map_err(|e| format!("cannot notify group `{group}`: {e:?}"))
+    }
+
+    /// Removes the ports of processes that died (a killed group), so a restarted group can
+    /// take their place. Returns how many dead nodes were cleaned up.
+    pub fn clean_up_dead_nodes(&self) -> u64 {
+        self.node.try_cleanup_dead_nodes().cleanups
+    }
+}
+
 /// The publishing side of one group's frame.
 pub struct FramePublisher {
+    service:
+        iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, [u64], ()>,
     publisher: Publisher<ipc::Service, [u64], ()>,
     layout_publisher: Publisher<ipc::Service, [u8], ()>,
     layout_text: Vec<u8>,
@@ -372,6 +452,11 @@ impl FramePublisher {
             .loan_slice_uninit(previous.len())
             .map_err(|e| format!("cannot loan a frame: {e:?}"))?;
         Ok(sample.write_from_slice(previous))
+    }
+
+    /// How many subscribers the frame service has (other groups, `pliant echo`, …).
+    pub fn subscribers(&self) -> usize {
+        self.service.dynamic_config().number_of_subscribers()
     }
 
     /// Re-sends the layout if 100 ms have passed since the last time.

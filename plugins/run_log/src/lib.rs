@@ -123,38 +123,14 @@ impl Stage for RunLog {
 
     fn create(config: &str) -> Result<Self, StageError> {
         let config: RunLogConfig = parse_config(config)?;
-        std::fs::create_dir_all(&config.out_dir)
-            .map_err(|e| format!("cannot create `{}`: {e}", config.out_dir))?;
-        let file = std::fs::File::create(format!("{}/log.csv", config.out_dir))
-            .map_err(|e| e.to_string())?;
-        let (rows_out, mut rows_in) = rtrb::RingBuffer::<Row>::new(1 << 16);
-        let writer = std::thread::Builder::new()
-            .name("run_log writer".into())
-            .spawn(move || {
-                let mut csv = std::io::BufWriter::new(file);
-                writeln!(csv, "t_s,mode,event,x_m,y_m,z_m,ref_x_m,ref_y_m,ref_z_m,q1_rad,q2_rad,q3_rad,q4_rad,fx_n,fy_n,fz_n,collisions,detours")?;
-                // Poll the lock-free ring: the stage never makes a system call to wake us.
-                loop {
-                    let done = rows_in.is_abandoned();
-                    while let Ok(r) = rows_in.pop() {
-                        let (p, rf, q, f) = (r.wrist, r.reference, r.joints, r.force);
-                        writeln!(
-                            csv,
-                            "{:.4},{},{},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.4},{:.4},{:.4},{},{}",
-                            r.t, r.mode, r.event, p[0], p[1], p[2], rf[0], rf[1], rf[2], q[0], q[1], q[2], q[3], f[0], f[1], f[2], r.collisions, r.detours
-                        )?;
-                    }
-                    if done {
-                        return csv.flush();
-                    }
-                    std::thread::sleep(std::time::Duration::from_millis(5));
-                }
-            })
-            .map_err(|e| format!("cannot start the log writer: {e}"))?;
+        if config.out_dir.is_empty() {
+            return Err("out_dir must name a folder, for example \"runs/latest\"".into());
+        }
+        // Files are created when the first row arrives, so `pliant check` writes nothing.
         Ok(RunLog {
             config,
-            rows_out: Some(rows_out),
-            writer: Some(writer),
+            rows_out: None,
+            writer: None,
             dropped_rows: 0,
             samples: Vec::new(),
             targets: Vec::new(),
@@ -182,6 +158,9 @@ impl Stage for RunLog {
             i.reference.get().position,
             i.wrench.get(),
         );
+        if self.writer.is_none() {
+            self.start_writer()?;
+        }
         let t = tick.time();
         let p: [f64; 3] = self.config.geometry.fk(&q).into();
         if let Some(lp) = self.last_pos {
@@ -260,6 +239,41 @@ impl Stage for RunLog {
 }
 
 impl RunLog {
+    /// Creates the output folder and the CSV, and starts the writer thread.
+    fn start_writer(&mut self) -> Result<(), StageError> {
+        std::fs::create_dir_all(&self.config.out_dir)
+            .map_err(|e| format!("cannot create `{}`: {e}", self.config.out_dir))?;
+        let file = std::fs::File::create(format!("{}/log.csv", self.config.out_dir))
+            .map_err(|e| e.to_string())?;
+        let (rows_out, mut rows_in) = rtrb::RingBuffer::<Row>::new(1 << 16);
+        let writer = std::thread::Builder::new()
+            .name("run_log writer".into())
+            .spawn(move || {
+                let mut csv = std::io::BufWriter::new(file);
+                writeln!(csv, "t_s,mode,event,x_m,y_m,z_m,ref_x_m,ref_y_m,ref_z_m,q1_rad,q2_rad,q3_rad,q4_rad,fx_n,fy_n,fz_n,collisions,detours")?;
+                // Poll the lock-free ring: the stage never makes a system call to wake us.
+                loop {
+                    let done = rows_in.is_abandoned();
+                    while let Ok(r) = rows_in.pop() {
+                        let (p, rf, q, f) = (r.wrist, r.reference, r.joints, r.force);
+                        writeln!(
+                            csv,
+                            "{:.4},{},{},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.4},{:.4},{:.4},{},{}",
+                            r.t, r.mode, r.event, p[0], p[1], p[2], rf[0], rf[1], rf[2], q[0], q[1], q[2], q[3], f[0], f[1], f[2], r.collisions, r.detours
+                        )?;
+                    }
+                    if done {
+                        return csv.flush();
+                    }
+                    std::thread::sleep(std::time::Duration::from_millis(5));
+                }
+            })
+            .map_err(|e| format!("cannot start the log writer: {e}"))?;
+        self.rows_out = Some(rows_out);
+        self.writer = Some(writer);
+        Ok(())
+    }
+
     fn summary(&self) -> String {
         let mut s = format!(
             "duration_s: {:.3}\npath_length_m: {:.4}\nlog_rows_dropped: {}\ntargets: {}\n",
@@ -386,6 +400,9 @@ impl RunLog {
 
 impl Drop for RunLog {
     fn drop(&mut self) {
+        if self.writer.is_none() {
+            return; // never ran: nothing to write
+        }
         drop(self.rows_out.take()); // ends the writer's loop
         if let Some(w) = self.writer.take()
             && let Ok(Err(e)) = w.join()
