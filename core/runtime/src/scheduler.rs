@@ -184,14 +184,17 @@ struct Upstream {
     /// This group waits for its frame of the same tick (a this-tick edge, or the clock).
     this_tick: bool,
     subscriber: Option<crate::transport::FrameSubscriber>,
-    latest: Option<crate::transport::FrameSample>,
-    /// Tick of `latest` (0: none yet).
+    /// The last few frames received, oldest first (a tick reads the one of its own number).
+    frames: std::collections::VecDeque<crate::transport::FrameSample>,
+    /// Tick of the newest frame (0: none yet).
     latest_seq: u64,
     last_open_attempt: Option<Instant>,
     /// Ticks run without its frame of that tick (deadline misses).
     misses: u64,
     /// Currently missing its deadlines (to report the start and the end of an outage once).
     missing: bool,
+    /// Its tick numbers went backwards (the producer restarted and counts anew).
+    restarted: bool,
 }
 
 /// Deadline misses of one cross-process link over a run.
@@ -442,11 +445,12 @@ impl<'p> Runner<'p> {
                 group: g,
                 this_tick,
                 subscriber: None,
-                latest: None,
+                frames: std::collections::VecDeque::new(),
                 latest_seq: 0,
                 last_open_attempt: None,
                 misses: 0,
                 missing: false,
+                restarted: false,
             });
             upstream.len() - 1
         };
@@ -648,9 +652,20 @@ impl<'p> Runner<'p> {
         Ok(())
     }
 
+    /// The frame of link `k` for tick `want`: the newest received with a tick ≤ `want` (so a
+    /// tick never reads a later tick's data), else the oldest held.
+    fn frame_for(&self, k: usize, want: u64) -> Option<&crate::transport::FrameSample> {
+        let frames = &self.upstream[k].frames;
+        frames
+            .iter()
+            .rev()
+            .find(|f| f.payload()[2] <= want)
+            .or_else(|| frames.front())
+    }
+
     /// Whether the latest frame of link `k` is its group's last (it stopped after it).
     fn link_ended(&self, k: usize) -> bool {
-        self.upstream[k].latest.as_ref().is_some_and(|s| {
+        self.upstream[k].frames.back().is_some_and(|s| {
             s.payload()
                 .get(4)
                 .is_some_and(|f| f & FrameHeader::LAST != 0)
@@ -675,8 +690,17 @@ impl<'p> Runner<'p> {
             let Some(sub) = &u.subscriber else { continue };
             while let Ok(Some(sample)) = sub.receive() {
                 let seq = sample.payload().get(2).copied().unwrap_or(0);
+                if seq < u.latest_seq {
+                    u.restarted = true;
+                }
+                if seq < u.latest_seq {
+                    u.frames.clear();
+                }
                 u.latest_seq = seq;
-                u.latest = Some(sample);
+                if u.frames.len() >= 3 {
+                    u.frames.pop_front();
+                }
+                u.frames.push_back(sample);
             }
         }
     }
@@ -697,6 +721,8 @@ impl<'p> Runner<'p> {
         let cfg = &self.plan.file.config;
         let deadline = if self.simulated {
             Instant::now() + LOCKSTEP_TIMEOUT
+        } else if self.seq == 0 {
+            Instant::now() + Duration::from_secs(1) // the first frame: the others are starting
         } else {
             self.last_tick
                 + Duration::from_nanos(self.period_ns * cfg.deadline_periods.max(1) as u64)
@@ -707,14 +733,16 @@ impl<'p> Runner<'p> {
                 let _ = w.try_wait(|_| {});
             }
             self.drain_upstream(false);
-            if self.stop.load(Ordering::Relaxed)
-                || (0..self.upstream.len()).any(|k| self.link_ended(k))
-            {
-                break; // the run is ending: `tick` decides what is left to do
+            if self.stop.load(Ordering::Relaxed) {
+                break; // SIGINT/SIGTERM: `tick` ends the run
             }
-            let ready = self.upstream.iter().all(|u| {
-                if u.this_tick {
-                    u.latest_seq >= seq || (u.latest_seq > 0 && u.latest_seq + 1 < self.seq) // restarted upstream
+            // A link whose group has ended sends nothing more: it is as ready as it will be.
+            let ready = (0..self.upstream.len()).all(|k| {
+                let u = &self.upstream[k];
+                if self.link_ended(k) {
+                    true
+                } else if u.this_tick {
+                    u.latest_seq >= seq || u.restarted
                 } else if self.simulated {
                     u.latest_seq + 1 >= seq
                 } else {
@@ -749,34 +777,58 @@ impl<'p> Runner<'p> {
                 None => std::thread::sleep(Duration::from_micros(50)),
             }
         }
-        // Deadline bookkeeping per this-tick link; follow an upstream that jumped ahead or back.
-        let me = self.plan.groups[self.group].name.clone();
+        // The tick to run: `seq`, or later if every this-tick producer is ahead (this group
+        // fell behind), or a restarted producer's new numbering.
         let mut run_seq = seq;
-        for k in 0..self.upstream.len() {
-            let (g, this_tick, latest) = (
-                self.upstream[k].group,
-                self.upstream[k].this_tick,
-                self.upstream[k].latest_seq,
-            );
-            if !this_tick || clock_driven {
-                continue;
+        let this_tick: Vec<usize> = (0..self.upstream.len())
+            .filter(|&k| self.upstream[k].this_tick)
+            .collect();
+        if !clock_driven {
+            if let Some(k) = this_tick
+                .iter()
+                .copied()
+                .find(|&k| self.upstream[k].restarted)
+            {
+                run_seq = self.upstream[k].latest_seq.max(1);
+            } else if let Some(min) = this_tick
+                .iter()
+                .map(|&k| self.upstream[k].latest_seq)
+                .filter(|&l| l >= seq)
+                .min()
+                && min > seq
+            {
+                // Follow the producers that are alive (a dead one's last frame is old).
+                run_seq = min;
             }
+        }
+        // Deadline bookkeeping per this-tick link.
+        let me = self.plan.groups[self.group].name.clone();
+        for k in this_tick {
+            if clock_driven {
+                break;
+            }
+            let g = self.upstream[k].group;
             let from = self.plan.groups[g].name.clone();
-            if latest >= seq || (latest > 0 && latest + 1 < self.seq) {
+            let arrived = self.upstream[k].latest_seq >= run_seq || self.upstream[k].restarted;
+            self.upstream[k].restarted = false;
+            if arrived {
                 if self.upstream[k].missing {
                     self.upstream[k].missing = false;
                     let misses = self.upstream[k].misses;
-                    self.event(format!("tick {seq}: group `{me}` receives group `{from}` again ({misses} deadline misses so far)"));
-                }
-                if latest != seq {
-                    run_seq = latest.max(1); // adopt the producer's numbering
+                    self.event(format!("tick {run_seq}: group `{me}` receives group `{from}` again ({misses} deadline misses so far)"));
                 }
             } else {
                 self.upstream[k].misses += 1;
                 if !self.upstream[k].missing {
                     self.upstream[k].missing = true;
+                    let stages = self.plan.groups[g]
+                        .stages
+                        .iter()
+                        .map(|&i| self.plan.stages[i].name.as_str())
+                        .collect::<Vec<_>>()
+                        .join(", ");
                     self.event(format!(
-                        "tick {seq}: group `{me}`: no frame from group `{from}` within {} periods (deadline missed): its stages are dead or stalled; ticking on with their outputs stale",
+                        "tick {run_seq}: group `{me}`: no frame from group `{from}` ({stages}) within {} periods (deadline missed): it is dead or stalled; ticking on with its outputs stale",
                         cfg.deadline_periods
                     ));
                 }
@@ -832,10 +884,13 @@ impl<'p> Runner<'p> {
             monotonic_ns() - self.start_ns
         } else {
             // The time of validity travels with the tick from the clock group.
-            self.upstream
-                .iter()
-                .filter(|u| u.this_tick && u.latest_seq == seq)
-                .find_map(|u| u.latest.as_ref().map(|s| s.payload()[3]))
+            (0..self.upstream.len())
+                .filter(|&k| self.upstream[k].this_tick)
+                .find_map(|k| {
+                    self.frame_for(k, seq)
+                        .filter(|f| f.payload()[2] == seq)
+                        .map(|f| f.payload()[3])
+                })
                 .unwrap_or_else(|| monotonic_ns() - self.start_ns)
         };
         self.last_stamp = stamp_ns;
@@ -871,15 +926,15 @@ impl<'p> Runner<'p> {
                 }
             }
         }
-        let upstream_frames: Vec<*const u8> = self
-            .upstream
-            .iter()
-            .map(|u| {
-                u.latest
-                    .as_ref()
-                    .map_or(self.zeros.as_ptr() as *const u8, |s| {
-                        s.payload().as_ptr() as *const u8
-                    })
+        // Per link: the frame of this tick, and the frame of the previous tick (feedback edges).
+        let zeros = self.zeros.as_ptr() as *const u8;
+        let upstream_frames: Vec<(*const u8, *const u8)> = (0..self.upstream.len())
+            .map(|k| {
+                let at = |want: u64| {
+                    self.frame_for(k, want)
+                        .map_or(zeros, |f| f.payload().as_ptr() as *const u8)
+                };
+                (at(seq), at(seq - 1))
             })
             .collect();
         // The clock group's last tick ends every group downstream of it.
@@ -901,10 +956,14 @@ impl<'p> Runner<'p> {
                         link,
                         offset,
                         feedback,
-                    } => (
-                        unsafe { upstream_frames[link].add(offset) },
-                        if feedback { seq - 1 } else { seq },
-                    ),
+                    } => {
+                        let (this, previous) = upstream_frames[link];
+                        if feedback {
+                            (unsafe { previous.add(offset) }, seq - 1)
+                        } else {
+                            (unsafe { this.add(offset) }, seq)
+                        }
+                    }
                 };
                 // SAFETY: offsets come from the layouts and lie inside the frames.
                 let written = unsafe { core::ptr::read(src as *const u64) };

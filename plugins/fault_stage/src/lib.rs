@@ -19,6 +19,10 @@ pub enum Fault {
     ErrorFromTick(u64),
     /// `step` writes garbage into its output and then fails at this tick.
     ScribbleThenError(u64),
+    /// `step` dereferences a null pointer at this tick: the process dies of SIGSEGV.
+    SegfaultAtTick(u64),
+    /// `step` never returns from this tick on (an endless loop).
+    HangAtTick(u64),
 }
 
 /// Configuration of `fault_stage`.
@@ -80,6 +84,13 @@ impl Stage for FaultStage {
                 });
                 return Err("scribbled over its output, then failed".into());
             }
+            Fault::SegfaultAtTick(n) if tick.seq >= n => {
+                // SAFETY: none — this is the point: a plugin bug that kills its process.
+                unsafe { core::ptr::write_volatile(core::ptr::null_mut::<u64>(), 0xdead) };
+            }
+            Fault::HangAtTick(n) if tick.seq >= n => loop {
+                std::thread::sleep(std::time::Duration::from_millis(100));
+            },
             _ => {}
         }
         if let Some(input) = inputs.input.fresh() {
