@@ -48,15 +48,46 @@ fn pliant(prefix: &IpcPrefix, args: &[&str]) -> std::process::Output {
         .unwrap()
 }
 
-fn spawn(prefix: &IpcPrefix, args: &[&str]) -> Child {
-    Command::new(pliant_bin())
-        .args(args)
-        .current_dir(workspace_root())
-        .env("PLIANT_IPC_PREFIX", &prefix.0)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap()
+/// A running `pliant run` that is stopped (SIGTERM, then SIGKILL) even when a test fails.
+struct Supervised(Option<Child>);
+
+impl Supervised {
+    /// Stops the run with SIGTERM and returns what it printed.
+    fn finish(mut self) -> std::process::Output {
+        let child = self.0.take().expect("running");
+        kill(child.id() as i32, 15);
+        child.wait_with_output().unwrap()
+    }
+}
+
+impl Drop for Supervised {
+    fn drop(&mut self) {
+        if let Some(mut child) = self.0.take() {
+            kill(child.id() as i32, 15);
+            let t0 = Instant::now();
+            while child.try_wait().ok().flatten().is_none() {
+                if t0.elapsed() > Duration::from_secs(5) {
+                    let _ = child.kill();
+                    let _ = child.wait();
+                    break;
+                }
+                std::thread::sleep(Duration::from_millis(20));
+            }
+        }
+    }
+}
+
+fn spawn(prefix: &IpcPrefix, args: &[&str]) -> Supervised {
+    Supervised(Some(
+        Command::new(pliant_bin())
+            .args(args)
+            .current_dir(workspace_root())
+            .env("PLIANT_IPC_PREFIX", &prefix.0)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap(),
+    ))
 }
 
 fn kill(pid: i32, sig: i32) {
@@ -169,15 +200,14 @@ fn the_multi_process_run_gives_the_same_outputs_as_the_single_process_run() {
 fn a_plugin_that_segfaults_in_its_own_process_is_reported_and_the_rest_keeps_running() {
     let _slot = realtime_slot();
     let prefix = IpcPrefix::new();
-    let mut run = spawn(&prefix, &["run", "tests/pipelines/isolated_fault.ron"]);
+    let run = spawn(&prefix, &["run", "tests/pipelines/isolated_fault.ron"]);
     // `healthy` keeps getting fresh values; `after`, downstream of the crashed stage, goes stale.
     wait_for("the crash", Duration::from_secs(15), || {
         echo(&prefix, "after.output").contains("[stale")
     });
     let healthy = echo(&prefix, "healthy.output");
     assert!(healthy.contains("[fresh]"), "{healthy}");
-    kill(run.id() as i32, 15);
-    let out = run.wait_with_output().unwrap();
+    let out = run.finish();
     let log = String::from_utf8_lossy(&out.stderr);
     assert!(log.contains("group `research` (flaky) crashed (segmentation fault); its consumers hold on stale inputs; restarting in 0.20 s (restart 1 of 2)"), "{log}");
     assert!(log.contains("group `sink`: no frame from group `research` (flaky) within 3 periods (deadline missed)"), "{log}");
@@ -193,7 +223,7 @@ fn a_plugin_that_segfaults_in_its_own_process_is_reported_and_the_rest_keeps_run
 }
 
 /// Starts the grouped thesis pipeline in real time and waits until the arm is in standby.
-fn start_realtime(prefix: &IpcPrefix, restart: &str) -> (Child, std::path::PathBuf, String) {
+fn start_realtime(prefix: &IpcPrefix, restart: &str) -> (Supervised, std::path::PathBuf, String) {
     let file = write(prefix, "rt.ron", &grouped_pipeline(true, restart));
     let run_name = format!("test_rt_{}", prefix.0);
     let child = spawn(
@@ -213,9 +243,8 @@ fn start_realtime(prefix: &IpcPrefix, restart: &str) -> (Child, std::path::PathB
     (child, file, run_name)
 }
 
-fn stop(prefix: IpcPrefix, child: Child, file: &std::path::Path, run_name: &str) -> String {
-    kill(child.id() as i32, 15);
-    let out = child.wait_with_output().unwrap();
+fn stop(prefix: IpcPrefix, child: Supervised, file: &std::path::Path, run_name: &str) -> String {
+    let out = child.finish();
     std::fs::remove_dir_all(workspace_root().join("runs").join(run_name)).ok();
     std::fs::remove_dir_all(file.parent().unwrap()).ok();
     let p = prefix.0.clone();
