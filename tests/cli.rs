@@ -360,8 +360,8 @@ fn the_latency_harness_runs_and_writes_its_reports() {
     );
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();
     assert!(
-        md.contains("| chain9 | 1000 | sleep | 300 |")
-            && md.contains("| chain9 | 1000 | spin | 300 |"),
+        md.contains("| chain9 | 1 | 1000 | sleep | 300 |")
+            && md.contains("| chain9 | 1 | 1000 | spin | 300 |"),
         "{md}"
     );
     let json = std::fs::read_to_string(out.join("report.json")).unwrap();

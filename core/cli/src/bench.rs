@@ -47,8 +47,147 @@ pub struct BenchPlan {
     pub out: String,
 }
 
+pub use pliant_runtime::latency::cpu_time_s;
+
+/// Writes one group's measurements (a benchmark child): `GROUP.json`, `GROUP.wake.hdr` and,
+/// with a latency probe, `GROUP.latency.hdr`.
+pub fn write_group_report(
+    dir: &str,
+    group: &str,
+    summary: &pliant_runtime::scheduler::Summary,
+    cpu_s: f64,
+) -> Result<(), String> {
+    use hdrhistogram::serialization::{Serializer, V2Serializer};
+    std::fs::create_dir_all(dir).map_err(|e| e.to_string())?;
+    let write_hist = |name: &str, h: &hdrhistogram::Histogram<u64>| -> Result<(), String> {
+        let mut bytes = Vec::new();
+        V2Serializer::new()
+            .serialize(h, &mut bytes)
+            .map_err(|e| format!("{e:?}"))?;
+        std::fs::write(Path::new(dir).join(name), bytes).map_err(|e| e.to_string())
+    };
+    if let Some(h) = &summary.latency_ns {
+        write_hist(&format!("{group}.latency.hdr"), h)?;
+    }
+    write_hist(&format!("{group}.wake.hdr"), &summary.wake_late_ns)?;
+    let json = serde_json::json!({
+        "group": group, "ticks": summary.ticks, "overruns": summary.overruns, "wall_s": summary.wall_s, "cpu_s": cpu_s,
+        "deadline_misses": summary.links.iter().map(|l| l.deadline_misses).sum::<u64>(),
+    });
+    std::fs::write(
+        Path::new(dir).join(format!("{group}.json")),
+        json.to_string(),
+    )
+    .map_err(|e| e.to_string())
+}
+
+fn read_hist(path: &Path) -> Option<hdrhistogram::Histogram<u64>> {
+    let bytes = std::fs::read(path).ok()?;
+    hdrhistogram::serialization::Deserializer::new()
+        .deserialize(&mut bytes.as_slice())
+        .ok()
+}
+
+/// Measures a multi-process pipeline: starts its groups as `pliant run` does, each with the
+/// rate, wait strategy and latency probe of this run, and gathers their reports.
+fn measure_multi(
+    file: &str,
+    pplan: &pliant_runtime::graph::Plan,
+    options: &LatencyOptions,
+    wait: WaitStrategy,
+) -> Result<LatencyResult, String> {
+    let to = options
+        .to
+        .clone()
+        .unwrap_or_else(|| pplan.stages.last().expect("stages").name.clone());
+    let to_group = pplan
+        .stages
+        .iter()
+        .find(|s| s.name == to)
+        .map(|s| pplan.groups[s.group].name.clone())
+        .ok_or_else(|| format!("no stage `{to}` in {file}"))?;
+    static RUN: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
+    let dir = std::env::temp_dir().join(format!(
+        "pliant-bench-{}-{}",
+        std::process::id(),
+        RUN.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
+    ));
+    let dir_s = dir.to_string_lossy().into_owned();
+    let extra: Vec<String> = vec![
+        "--latency-to".into(),
+        to.clone(),
+        "--report-dir".into(),
+        dir_s,
+        "--rate-override".into(),
+        options.rate_hz.to_string(),
+        "--wait-override".into(),
+        wait_label(wait),
+    ];
+    let var_args: Vec<String> = options
+        .vars
+        .iter()
+        .flat_map(|(k, v)| ["--var".to_string(), format!("{k}={v}")])
+        .collect();
+    let ticks = (options.duration_s * options.rate_hz).round().max(1.0) as u64;
+    let _ = crate::supervisor::supervise_with(file, pplan, &var_args, &extra, Some(ticks), true);
+    let (mut overruns, mut misses, mut cpu_s, mut wall_s, mut ticks_run) = (0, 0, 0.0, 0.0_f64, 0);
+    let mut wake =
+        hdrhistogram::Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3).expect("bounds");
+    let groups: Vec<&str> = pplan
+        .groups
+        .iter()
+        .filter(|g| !g.stages.is_empty())
+        .map(|g| g.name.as_str())
+        .collect();
+    for g in &groups {
+        let text = std::fs::read_to_string(dir.join(format!("{g}.json")))
+            .map_err(|e| format!("group `{g}` wrote no report ({e}); did it fail?"))?;
+        let v: serde_json::Value = serde_json::from_str(&text).map_err(|e| e.to_string())?;
+        overruns += v["overruns"].as_u64().unwrap_or(0);
+        misses += v["deadline_misses"].as_u64().unwrap_or(0);
+        cpu_s += v["cpu_s"].as_f64().unwrap_or(0.0);
+        wall_s = wall_s.max(v["wall_s"].as_f64().unwrap_or(0.0));
+        if *g == to_group {
+            ticks_run = v["ticks"].as_u64().unwrap_or(0);
+        }
+        if let Some(h) = read_hist(&dir.join(format!("{g}.wake.hdr"))) {
+            let _ = wake.add(&h);
+        }
+    }
+    let e2e = read_hist(&dir.join(format!("{to_group}.latency.hdr")))
+        .ok_or("the measured group wrote no latency")?;
+    std::fs::remove_dir_all(&dir).ok();
+    Ok(LatencyResult {
+        pipeline: pplan.file.config.name.clone(),
+        rate_hz: options.rate_hz,
+        wait,
+        cpu: None,
+        from: "tick origin".into(),
+        to,
+        ticks: ticks_run,
+        overruns,
+        e2e_ns: e2e,
+        tick_ns: hdrhistogram::Histogram::new_with_bounds(1, 60_000_000_000, 3).expect("bounds"),
+        wake_late_ns: wake,
+        cpu_s,
+        wall_s,
+        stages: Vec::new(),
+        stage_timing: false,
+        processes: groups.len(),
+        deadline_misses: misses,
+    })
+}
+
 /// Runs the plan, prints the table and writes report.md, report.json and latency.svg.
 pub fn run(plan: &BenchPlan) -> Result<String, String> {
+    let mut file =
+        pliant_runtime::config::PipelineFile::load(&plan.file).map_err(|d| d.to_string())?;
+    for (k, v) in &plan.options.vars {
+        file.set_var(k, v);
+    }
+    let pplan =
+        pliant_runtime::graph::Plan::build(file, &pliant_runtime::plugin::PluginSearch::from_env())
+            .map_err(|d| d.to_string())?;
     let mut results = Vec::new();
     for &w in &plan.waits {
         eprintln!(
@@ -58,13 +197,17 @@ pub fn run(plan: &BenchPlan) -> Result<String, String> {
             plan.options.duration_s,
             wait_label(w)
         );
-        results.push(latency::measure(
-            &plan.file,
-            &LatencyOptions {
-                wait: Some(w),
-                ..plan.options.clone()
-            },
-        )?);
+        results.push(if pplan.is_multi_process() {
+            measure_multi(&plan.file, &pplan, &plan.options, w)?
+        } else {
+            latency::measure(
+                &plan.file,
+                &LatencyOptions {
+                    wait: Some(w),
+                    ..plan.options.clone()
+                },
+            )?
+        });
     }
     let mut search = None;
     if plan.search {
@@ -126,8 +269,9 @@ fn commit() -> String {
 
 fn row(r: &LatencyResult) -> String {
     format!(
-        "| {} | {} | {} | {} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {} | {:.0} / {:.0} | {:.0} % |",
+        "| {} | {} | {} | {} | {} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {} | {} | {:.0} / {:.0} | {:.0} % |",
         r.pipeline,
+        r.processes,
         r.rate_hz,
         wait_label(r.wait),
         r.ticks,
@@ -139,6 +283,7 @@ fn row(r: &LatencyResult) -> String {
         r.e2e_ns.max() as f64 / 1e3,
         r.tick_ns.value_at_quantile(0.5) as f64 / 1e3,
         r.overruns,
+        r.deadline_misses,
         r.wake_late_ns.value_at_quantile(0.99) as f64 / 1e3,
         r.wake_late_ns.max() as f64 / 1e3,
         100.0 * r.cpu_s / r.wall_s.max(1e-9)
@@ -151,7 +296,7 @@ fn markdown(
     search: Option<&(Option<f64>, Vec<LatencyResult>)>,
 ) -> String {
     let mut s = format!(
-        "# pliant latency report\n\n- pipeline file: `{}`\n- machine: {}\n- commit: {}\n- measured: `{}` step start → `{}` step end, every tick, one process\n- placement: {}\n- clock reads in the loop: {}\n\n",
+        "# pliant latency report\n\n- pipeline file: `{}`\n- machine: {}\n- commit: {}\n- measured: `{}` → `{}` step end, every tick (one process: from the first stage's step start; several: from the tick's origin in the clock group, the sensor sample)\n- placement: {}\n- clock reads in the loop: {}\n\n",
         plan.file,
         machine(),
         commit(),
@@ -167,7 +312,7 @@ fn markdown(
             "first and last measured stage only (add `--stage-timing` for per-stage times)"
         },
     );
-    s.push_str("| pipeline | rate Hz | wait | ticks | e2e mean µs | p50 µs | p90 µs | p99 µs | p99.9 µs | max µs | tick p50 µs | overruns | wake-up late p99 / max µs | CPU |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
+    s.push_str("| pipeline | processes | rate Hz | wait | ticks | e2e mean µs | p50 µs | p90 µs | p99 µs | p99.9 µs | max µs | tick p50 µs | overruns | deadline misses | wake-up late p99 / max µs | CPU |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
     for r in results {
         s.push_str(&row(r));
         s.push('\n');
@@ -188,7 +333,7 @@ fn markdown(
     s.push_str("\nAn overrun is a tick that ended after its period. `wake-up late` is how late ticks *started*: when it is large while `tick p50` is small, the thread was descheduled (VM or kernel), not slowed by the stages.\n");
     if let Some((best, trials)) = search {
         s.push_str(&format!(
-            "\nHighest rate without overruns ({} s per trial): **{}**\n\n| pipeline | rate Hz | wait | ticks | e2e mean µs | p50 µs | p90 µs | p99 µs | p99.9 µs | max µs | tick p50 µs | overruns | wake-up late p99 / max µs | CPU |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
+            "\nHighest rate without overruns ({} s per trial): **{}**\n\n| pipeline | processes | rate Hz | wait | ticks | e2e mean µs | p50 µs | p90 µs | p99 µs | p99.9 µs | max µs | tick p50 µs | overruns | deadline misses | wake-up late p99 / max µs | CPU |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
             plan.search_seconds,
             best.map_or("none of the rates tried".to_string(), |b| format!("{b} Hz"))
         ));
@@ -204,7 +349,7 @@ fn result_json(r: &LatencyResult) -> serde_json::Value {
     let q = |x: f64| r.e2e_us(x);
     serde_json::json!({
         "pipeline": r.pipeline, "rate_hz": r.rate_hz, "wait": wait_label(r.wait), "cpu": r.cpu,
-        "from": r.from, "to": r.to, "ticks": r.ticks, "overruns": r.overruns,
+        "from": r.from, "to": r.to, "ticks": r.ticks, "overruns": r.overruns, "processes": r.processes, "deadline_misses": r.deadline_misses,
         "e2e_us": {"mean": r.e2e_ns.mean() / 1e3, "p50": q(0.5), "p90": q(0.9), "p99": q(0.99), "p999": q(0.999), "max": r.e2e_ns.max() as f64 / 1e3},
         "tick_us": {"p50": r.tick_ns.value_at_quantile(0.5) as f64 / 1e3, "p99": r.tick_ns.value_at_quantile(0.99) as f64 / 1e3, "max": r.tick_ns.max() as f64 / 1e3},
         "wake_late_us": {"p50": r.wake_late_ns.value_at_quantile(0.5) as f64 / 1e3, "p99": r.wake_late_ns.value_at_quantile(0.99) as f64 / 1e3, "max": r.wake_late_ns.max() as f64 / 1e3},

@@ -43,6 +43,9 @@ enum Command {
         /// Run only this process group (what the supervisor starts each child with).
         #[arg(long, hide = true)]
         group: Option<String>,
+        /// Benchmark children: overrides and where to write the group's report.
+        #[command(flatten)]
+        bench_child: BenchChild,
     },
     /// Validate a pipeline file without running it; exits non-zero on errors.
     Check {
@@ -147,6 +150,24 @@ enum NewWhat {
     },
 }
 
+/// Hidden options with which `pliant bench` starts the group processes of a multi-process
+/// pipeline.
+#[derive(clap::Args, Default, Clone)]
+pub struct BenchChild {
+    /// Record latency from the tick origin to the end of this stage.
+    #[arg(long, hide = true)]
+    pub latency_to: Option<String>,
+    /// Write the group's measurements into this folder (`GROUP.json`, `GROUP.latency.hdr`).
+    #[arg(long, hide = true)]
+    pub report_dir: Option<String>,
+    /// Override the tick rate [Hz] and use the real-time clock.
+    #[arg(long, hide = true)]
+    pub rate_override: Option<f64>,
+    /// Override the wait strategy.
+    #[arg(long, hide = true)]
+    pub wait_override: Option<String>,
+}
+
 #[derive(Subcommand)]
 enum SendWhat {
     /// A Cartesian target for the safety stage: `pliant send target 0.3 -0.1 -0.2`.
@@ -188,7 +209,8 @@ fn main() -> ExitCode {
             vars,
             scenario,
             group,
-        } => run(&file, ticks, quiet, vars, scenario, group),
+            bench_child,
+        } => run(&file, ticks, quiet, vars, scenario, group, bench_child),
         Command::Check { file } => check(&file),
         Command::Graph { file, format } => graph(&file, format),
         Command::Plugins => plugins(),
@@ -301,6 +323,7 @@ fn run(
     vars: Vec<String>,
     scenario: Option<String>,
     group: Option<String>,
+    bench_child: BenchChild,
 ) -> ExitCode {
     let var_args: Vec<String> = vars
         .iter()
@@ -320,7 +343,7 @@ fn run(
     };
     // A group's process builds the whole plan but creates only its own stages.
     if let Some(group) = group {
-        return run_one_group(file, &pairs, &group, ticks, quiet);
+        return run_one_group(file, &pairs, &group, ticks, quiet, &bench_child);
     }
     let (plan, instances) =
         match pliant_runtime::check_with(file, &PluginSearch::from_env(), &pairs) {
@@ -374,11 +397,19 @@ fn run_one_group(
     group: &str,
     ticks: Option<u64>,
     quiet: bool,
+    bench_child: &BenchChild,
 ) -> ExitCode {
     let result = (|| -> Result<scheduler::Summary, String> {
         let mut f = pliant_runtime::config::PipelineFile::load(file).map_err(|d| d.to_string())?;
         for (k, v) in vars {
             f.set_var(k, v);
+        }
+        if let Some(rate) = bench_child.rate_override {
+            f.config.rate_hz = rate;
+            f.config.clock = pliant_runtime::config::Clock::RealTime;
+        }
+        if let Some(w) = &bench_child.wait_override {
+            f.config.wait = bench::parse_wait(w)?;
         }
         let plan = pliant_runtime::graph::Plan::build(f, &PluginSearch::from_env())
             .map_err(|d| d.to_string())?;
@@ -389,11 +420,19 @@ fn run_one_group(
         let mut options = scheduler::RunOptions::new();
         options.max_ticks = ticks;
         options.report_events = !quiet;
-        scheduler::run_group(&plan, g, instances, options)
+        options.latency_to = bench_child.latency_to.clone();
+        let cpu0 = bench::cpu_time_s();
+        let summary = scheduler::run_group(&plan, g, instances, options)?;
+        if let Some(dir) = &bench_child.report_dir {
+            bench::write_group_report(dir, group, &summary, bench::cpu_time_s() - cpu0)?;
+        }
+        Ok(summary)
     })();
     match result {
         Ok(summary) => {
-            println!("{summary}");
+            if bench_child.report_dir.is_none() {
+                println!("{summary}");
+            }
             ExitCode::SUCCESS
         }
         Err(e) => {

@@ -51,6 +51,18 @@ pub fn supervise(
     ticks: Option<u64>,
     quiet: bool,
 ) -> ExitCode {
+    supervise_with(file, plan, var_args, &[], ticks, quiet)
+}
+
+/// [`supervise`] with extra arguments for every child (the benchmark's overrides).
+pub fn supervise_with(
+    file: &str,
+    plan: &Plan,
+    var_args: &[String],
+    extra_args: &[String],
+    ticks: Option<u64>,
+    quiet: bool,
+) -> ExitCode {
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         let _ = signal_hook::flag::register(sig, stop.clone());
@@ -64,7 +76,9 @@ pub fn supervise(
     };
     let spawn = |name: &str| -> std::io::Result<Child> {
         let mut c = Command::new(&exe);
-        c.args(["run", file, "--group", name]).args(var_args);
+        c.args(["run", file, "--group", name])
+            .args(var_args)
+            .args(extra_args);
         if let Some(t) = ticks {
             c.args(["--ticks", &t.to_string()]);
         }

@@ -66,6 +66,13 @@ pub struct GroupConfig {
     /// What the supervisor does when the process dies.
     #[serde(default)]
     pub restart: RestartPolicy,
+    /// How this group waits for its inputs (or, for the clock group, its period); default:
+    /// the pipeline's `wait`. `Spin` saves the ~30 µs cross-core wake-up and burns a core.
+    #[serde(default)]
+    pub wait: Option<WaitStrategy>,
+    /// Pin this group's process to a CPU (default: the pipeline's `cpu`).
+    #[serde(default)]
+    pub cpu: Option<usize>,
 }
 
 /// What the supervisor does when a group's process dies or is killed.

@@ -13,7 +13,7 @@ use crate::plugin::PortInfo;
 /// `b"PLFRAME1"`: first word of every frame.
 pub const FRAME_MAGIC: u64 = u64::from_be_bytes(*b"PLFRAME1");
 
-/// The first 40 bytes of a frame.
+/// The first 48 bytes of a frame.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct FrameHeader {
@@ -27,13 +27,16 @@ pub struct FrameHeader {
     pub stamp_ns: u64,
     /// [`FrameHeader::LAST`] when the producing group stops after this tick.
     pub flags: u64,
+    /// When the clock group began this tick [ns, absolute CLOCK_MONOTONIC, comparable across
+    /// processes]: the origin of end-to-end latency.
+    pub origin_ns: u64,
 }
 
 impl FrameHeader {
     /// Flag: the pipeline stops after this tick; consumers stop after it too.
     pub const LAST: u64 = 1;
 
-    /// Reads the header at the start of a frame's bytes (at least 40 of them).
+    /// Reads the header at the start of a frame's bytes (at least 48 of them).
     pub fn read(frame: &[u8]) -> FrameHeader {
         let word =
             |k: usize| u64::from_ne_bytes(frame[k * 8..k * 8 + 8].try_into().expect("8 bytes"));
@@ -43,6 +46,7 @@ impl FrameHeader {
             seq: word(2),
             stamp_ns: word(3),
             flags: word(4),
+            origin_ns: word(5),
         }
     }
 }

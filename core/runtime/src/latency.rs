@@ -68,6 +68,10 @@ pub struct LatencyResult {
     pub stages: Vec<StageStats>,
     /// Whether every stage was timed.
     pub stage_timing: bool,
+    /// Processes the pipeline ran in (1 = one process).
+    pub processes: usize,
+    /// Deadline misses summed over all cross-process links.
+    pub deadline_misses: u64,
 }
 
 impl LatencyResult {
@@ -77,7 +81,8 @@ impl LatencyResult {
     }
 }
 
-fn cpu_time_s() -> f64 {
+/// CPU time this process has used (user + system) [s].
+pub fn cpu_time_s() -> f64 {
     // SAFETY: plain libc call with a zeroed out struct.
     let mut u: libc::rusage = unsafe { core::mem::zeroed() };
     unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut u) };
@@ -101,6 +106,11 @@ pub fn measure(path: &str, options: &LatencyOptions) -> Result<LatencyResult, St
         }
     }
     let plan: Plan = plan;
+    if plan.is_multi_process() {
+        return Err(format!(
+            "{path} runs in several processes; measure it with `pliant bench` (which starts its groups), not latency::measure"
+        ));
+    }
     let index = |name: &Option<String>, default: usize| -> Result<usize, String> {
         match name {
             None => Ok(default),
@@ -173,6 +183,8 @@ pub fn measure(path: &str, options: &LatencyOptions) -> Result<LatencyResult, St
         wall_s,
         stages: summary.stages,
         stage_timing: options.stage_timing,
+        processes: 1,
+        deadline_misses: 0,
     })
 }
 

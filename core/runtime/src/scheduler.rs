@@ -34,6 +34,9 @@ pub struct RunOptions {
     pub report_events: bool,
     /// Observers called after every tick.
     pub observers: Vec<Box<dyn TickObserver>>,
+    /// Record end-to-end latency (tick origin → end of this stage's step), if the stage is
+    /// in the group being run; the summary carries the histogram.
+    pub latency_to: Option<String>,
 }
 
 impl RunOptions {
@@ -46,6 +49,7 @@ impl RunOptions {
             max_ticks: None,
             report_events: true,
             observers: Vec::new(),
+            latency_to: None,
         }
     }
 }
@@ -96,6 +100,10 @@ pub struct Summary {
     pub links: Vec<LinkStats>,
     /// Stage failures and other events, in order (`tick N: …`).
     pub events: Vec<String>,
+    /// End-to-end latency [ns], when a probe was set ([`RunOptions::latency_to`]).
+    pub latency_ns: Option<Histogram<u64>>,
+    /// How late ticks started against their schedule [ns] (clock-driven real-time groups).
+    pub wake_late_ns: Histogram<u64>,
     /// Why the run stopped.
     pub stop_reason: String,
 }
@@ -374,6 +382,12 @@ pub struct Runner<'p> {
     stop_after: Option<u64>,
     /// Set by SIGINT/SIGTERM: waits for other groups give up at once.
     stop: Arc<AtomicBool>,
+    /// Origin of the current tick (see [`FrameHeader::origin_ns`]).
+    origin_ns: u64,
+    /// How this group waits: for the next period (clock group) or for its inputs (others).
+    wait: WaitStrategy,
+    /// End-to-end latency probe: tick origin → end of this stage's step (index in the group).
+    probe: Option<(usize, Histogram<u64>)>,
 }
 
 /// Which stage steps the runner times (two clock reads each).
@@ -540,12 +554,28 @@ impl<'p> Runner<'p> {
                 }
             }
         }
+        // A group that busy-polls (`wait: Spin`) needs no wake-up: skip the system call.
+        let polls = |g: usize| {
+            g > 0 && cfg.groups[g - 1].wait.unwrap_or(cfg.wait) == WaitStrategy::Spin
+                || g == 0 && cfg.wait == WaitStrategy::Spin
+        };
         let consumers = wakes
             .iter()
+            .filter(|&&c| !polls(c))
             .map(|&c| ipc.wake_notifier(&cfg.name, &plan.groups[c].name))
             .collect::<Result<Vec<_>, _>>()?;
         let subscribers_expected = wakes.len();
-        for w in apply_thread_settings(cfg.cpu, cfg.fifo_priority) {
+        let wait = if group == 0 {
+            cfg.wait
+        } else {
+            cfg.groups[group - 1].wait.unwrap_or(cfg.wait)
+        };
+        let cpu = if group == 0 {
+            cfg.cpu
+        } else {
+            cfg.groups[group - 1].cpu.or(cfg.cpu)
+        };
+        for w in apply_thread_settings(cpu, cfg.fifo_priority) {
             eprintln!("{w}");
         }
         let mut shadow: Vec<u64> = vec![0; layout.words];
@@ -555,6 +585,7 @@ impl<'p> Runner<'p> {
             seq: 0,
             stamp_ns: 0,
             flags: 0,
+            origin_ns: 0,
         };
         // SAFETY: the frame starts with room for a header, and u64 words are 8-aligned.
         unsafe { (shadow.as_mut_ptr() as *mut FrameHeader).write(header) };
@@ -598,6 +629,9 @@ impl<'p> Runner<'p> {
             last_tick: now,
             stop_after: None,
             stop,
+            origin_ns: 0,
+            probe: None,
+            wait,
         };
         runner.connect(subscribers_expected)?;
         Ok(runner)
@@ -729,7 +763,9 @@ impl<'p> Runner<'p> {
         };
         let clock_driven = !self.upstream.iter().any(|u| u.this_tick);
         loop {
-            if let Some(w) = &self.wake {
+            if let Some(w) = &self.wake
+                && self.wait != WaitStrategy::Spin
+            {
                 let _ = w.try_wait(|_| {});
             }
             self.drain_upstream(false);
@@ -770,11 +806,30 @@ impl<'p> Runner<'p> {
                 }
                 break;
             }
-            match &self.wake {
-                Some(w) => {
-                    let _ = w.timed_wait(|_| {}, (deadline - now).min(Duration::from_millis(50)));
+            // The group's wait strategy for cross-process hops: block on the wake-up event,
+            // poll for a while first, or poll only (burns a core, saves the wake-up).
+            // SleepThenSpin: block until `us` before the frame is due (one period after the
+            // last tick), then poll.
+            let spin = match self.wait {
+                WaitStrategy::Spin => true,
+                WaitStrategy::SleepThenSpin(us) => {
+                    now + Duration::from_micros(us)
+                        >= self.last_tick + Duration::from_nanos(self.period_ns)
                 }
-                None => std::thread::sleep(Duration::from_micros(50)),
+                WaitStrategy::Sleep => false,
+            };
+            match (&self.wake, spin) {
+                (_, true) => core::hint::spin_loop(),
+                (Some(w), false) => {
+                    let mut until = deadline.min(now + Duration::from_millis(50));
+                    if let WaitStrategy::SleepThenSpin(us) = self.wait {
+                        let due = (self.last_tick + Duration::from_nanos(self.period_ns))
+                            .checked_sub(Duration::from_micros(us));
+                        until = until.min(due.unwrap_or(now).max(now + Duration::from_micros(1)));
+                    }
+                    let _ = w.timed_wait(|_| {}, until - now);
+                }
+                (None, false) => std::thread::sleep(Duration::from_micros(50)),
             }
         }
         // The tick to run: `seq`, or later if every this-tick producer is ahead (this group
@@ -894,6 +949,22 @@ impl<'p> Runner<'p> {
                 .unwrap_or_else(|| monotonic_ns() - self.start_ns)
         };
         self.last_stamp = stamp_ns;
+        // The origin of end-to-end latency: when the clock group began this tick.
+        let origin_ns = if self.simulated {
+            stamp_ns // deterministic: a simulated run's frames must not depend on the wall clock
+        } else if clock_driven {
+            monotonic_ns()
+        } else {
+            (0..self.upstream.len())
+                .filter(|&k| self.upstream[k].this_tick)
+                .find_map(|k| {
+                    self.frame_for(k, seq)
+                        .filter(|f| f.payload()[2] == seq)
+                        .map(|f| f.payload()[5])
+                })
+                .unwrap_or_else(monotonic_ns)
+        };
+        self.origin_ns = origin_ns;
         let layout = &self.plan.groups[self.group].layout;
         let mut tick = TickInfo {
             seq,
@@ -912,6 +983,7 @@ impl<'p> Runner<'p> {
             let h = base as *mut FrameHeader;
             (*h).seq = seq;
             (*h).stamp_ns = stamp_ns;
+            (*h).origin_ns = origin_ns;
         }
         while let Ok(Some(sample)) = self.injections.receive() {
             match Injection::accept(sample.payload(), layout, &self.slot_owner) {
@@ -986,6 +1058,11 @@ impl<'p> Runner<'p> {
             let t0 = if timed { Some(Instant::now()) } else { None };
             // SAFETY: slots match the plugin's ports (checked by Plan::build) and point into live frames.
             let result = unsafe { st.instance.step(&mut tick, &st.inputs, &mut st.outputs) };
+            if let Some((probe, h)) = &mut self.probe
+                && *probe == k
+            {
+                let _ = h.record((monotonic_ns().saturating_sub(origin_ns)).max(1));
+            }
             if let Some(t0) = t0 {
                 let t1 = Instant::now();
                 self.spans[k] = (t0, t1);
@@ -1104,10 +1181,31 @@ impl<'p> Runner<'p> {
                 }
             }
         }
-        wait_until(self.next_start, cfg.wait);
+        wait_until(self.next_start, self.wait);
         let late = Instant::now().saturating_duration_since(self.next_start);
         let _ = self.wake_late_ns.record((late.as_nanos() as u64).max(1));
         None
+    }
+
+    /// Records, every tick, the time from the tick's origin in the clock group (the sensor
+    /// sample, in whatever process) to the end of stage `name`'s step in this group.
+    /// Returns false if `name` is not in this group.
+    pub fn probe_latency_to(&mut self, name: &str) -> bool {
+        match self.stages.iter().position(|s| s.name == name) {
+            Some(k) => {
+                self.probe = Some((
+                    k,
+                    Histogram::new_with_bounds(1, 60_000_000_000, 3).expect("bounds"),
+                ));
+                true
+            }
+            None => false,
+        }
+    }
+
+    /// The latency probe's histogram [ns], if one is set.
+    pub fn probe_histogram(&self) -> Option<&Histogram<u64>> {
+        self.probe.as_ref().map(|(_, h)| h)
     }
 
     /// Ends the run after tick `n` (its frame is marked last, so other groups stop too).
@@ -1132,6 +1230,8 @@ impl<'p> Runner<'p> {
     /// Ends the run and tells what happened.
     pub fn finish(self, stop_reason: String) -> Summary {
         let links = self.links();
+        let latency_ns = self.probe.as_ref().map(|(_, h)| h.clone());
+        let wake_late_ns = self.wake_late_ns.clone();
         let stats = self
             .stages
             .iter()
@@ -1160,6 +1260,8 @@ impl<'p> Runner<'p> {
             stages: stats,
             links,
             events: self.events,
+            latency_ns,
+            wake_late_ns,
             stop_reason,
         }
         // Stages are destroyed, then ports, then the node, as the fields drop in order.
@@ -1218,7 +1320,11 @@ pub fn run_group(
         Some((d * cfg.rate_hz).round().max(1.0) as u64)
     });
     let stop = options.stop.clone();
+    let latency_to = options.latency_to.clone();
     let mut runner = Runner::for_group(plan, group, instances, options)?;
+    if let Some(to) = &latency_to {
+        runner.probe_latency_to(to);
+    }
     if let Some(n) = max_ticks {
         runner.stop_after(n);
     }
