@@ -6,7 +6,7 @@
 //! (options: `--rate 1000 --duration 10 --out bench/results/peers`).
 //!
 //! Peers measured: the chain over Unix domain sockets with serde (postcard), one process per
-//! stage. Not yet: zenoh and copper-rs (their own crates, not built here yet).
+//! stage; zenoh (bench/peers/zenoh_chain, its own workspace) when built. Not yet: copper-rs.
 
 use std::path::PathBuf;
 
@@ -83,6 +83,31 @@ fn main() -> Result<(), String> {
         uds,
         String::new(),
     ));
+    // zenoh lives in its own crate (its own workspace): built by bench/peers/run.sh.
+    let zenoh_bin = PathBuf::from(pliant_bench::repo_path(
+        "bench/peers/zenoh_chain/target/release/zenoh_chain",
+    ));
+    let mut zenoh_row = None;
+    if zenoh_bin.exists() {
+        eprintln!("measuring zenoh, 9 processes, loopback TCP …");
+        let out = std::process::Command::new(&zenoh_bin)
+            .args([
+                "--stages",
+                "9",
+                "--rate",
+                &rate.to_string(),
+                "--duration",
+                &duration.to_string(),
+            ])
+            .output()
+            .map_err(|e| format!("zenoh chain: {e}"))?;
+        let line = String::from_utf8_lossy(&out.stdout)
+            .lines()
+            .last()
+            .unwrap_or("")
+            .to_string();
+        zenoh_row = serde_json::from_str::<serde_json::Value>(&line).ok();
+    }
 
     let base = q(&rows[0].1, 0.5).max(1e-3);
     let mut md = format!(
@@ -99,7 +124,17 @@ fn main() -> Result<(), String> {
             q(h, 0.5) / base
         ));
     }
-    md.push_str("\nNot measured yet: zenoh and copper-rs (see issue 5).\n");
+    match &zenoh_row {
+        Some(z) => {
+            let f = |k: &str| z[k].as_f64().unwrap_or(f64::NAN);
+            md.push_str(&format!(
+                "| zenoh 1.10, 9 processes, peer mode, loopback TCP | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.1}× | serde (postcard) |\n",
+                f("p50_us"), f("p90_us"), f("p99_us"), f("p999_us"), f("max_us"), f("p50_us") / base
+            ));
+        }
+        None => md.push_str("\nzenoh: not built (run `bench/peers/run.sh`, which builds bench/peers/zenoh_chain).\n"),
+    }
+    md.push_str("\nNot measured yet: copper-rs. pliant runs in one process here; its multi-process figures are in bench/results/chain9-per-stage and chain9-two-processes.\n");
     std::fs::create_dir_all(&out).map_err(|e| e.to_string())?;
     std::fs::write(format!("{out}/report.md"), &md).map_err(|e| e.to_string())?;
     let json: Vec<serde_json::Value> = rows
