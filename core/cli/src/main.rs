@@ -291,28 +291,10 @@ fn main() -> ExitCode {
                     port,
                     timeout,
                 },
-        } => match send_target([x, y, z], speed, port, timeout) {
-            Ok(msg) => {
-                println!("{msg}");
-                ExitCode::SUCCESS
-            }
-            Err(e) => {
-                eprintln!("error: {e}");
-                ExitCode::FAILURE
-            }
-        },
+        } => outcome(send_target([x, y, z], speed, port, timeout)),
         Command::New {
             what: NewWhat::Stage { name, dir },
-        } => match new_stage::create(&name, &dir) {
-            Ok(msg) => {
-                println!("{msg}");
-                ExitCode::SUCCESS
-            }
-            Err(e) => {
-                eprintln!("error: {e}");
-                ExitCode::FAILURE
-            }
-        },
+        } => outcome(new_stage::create(&name, &dir)),
     }
 }
 
@@ -857,4 +839,18 @@ fn parse_vars(
         pairs.push(("run_name".into(), name));
     }
     Ok(pairs)
+}
+
+/// Prints a command's result (its message on stdout, or its error on stderr) as an exit code.
+fn outcome(result: Result<String, String>) -> ExitCode {
+    match result {
+        Ok(msg) => {
+            println!("{msg}");
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::FAILURE
+        }
+    }
 }

@@ -36,6 +36,18 @@ impl FrameHeader {
     /// Flag: the pipeline stops after this tick; consumers stop after it too.
     pub const LAST: u64 = 1;
 
+    /// Reads the header at the start of a frame's words (at least 6 of them).
+    pub fn of_words(frame: &[u64]) -> FrameHeader {
+        FrameHeader {
+            magic: frame[0],
+            layout_hash: frame[1],
+            seq: frame[2],
+            stamp_ns: frame[3],
+            flags: frame[4],
+            origin_ns: frame[5],
+        }
+    }
+
     /// Reads the header at the start of a frame's bytes (at least 48 of them).
     pub fn read(frame: &[u8]) -> FrameHeader {
         let word =

@@ -693,17 +693,16 @@ impl<'p> Runner<'p> {
         frames
             .iter()
             .rev()
-            .find(|f| f.payload()[2] <= want)
+            .find(|f| FrameHeader::of_words(f.payload()).seq <= want)
             .or_else(|| frames.front())
     }
 
     /// Whether the latest frame of link `k` is its group's last (it stopped after it).
     fn link_ended(&self, k: usize) -> bool {
-        self.upstream[k].frames.back().is_some_and(|s| {
-            s.payload()
-                .get(4)
-                .is_some_and(|f| f & FrameHeader::LAST != 0)
-        })
+        self.upstream[k]
+            .frames
+            .back()
+            .is_some_and(|s| FrameHeader::of_words(s.payload()).flags & FrameHeader::LAST != 0)
     }
 
     /// Takes the newest frame of every upstream link (opening links not yet open).
@@ -723,7 +722,7 @@ impl<'p> Runner<'p> {
             }
             let Some(sub) = &u.subscriber else { continue };
             while let Ok(Some(sample)) = sub.receive() {
-                let seq = sample.payload().get(2).copied().unwrap_or(0);
+                let seq = FrameHeader::of_words(sample.payload()).seq;
                 if seq < u.latest_seq {
                     u.restarted = true;
                 }
@@ -933,36 +932,30 @@ impl<'p> Runner<'p> {
         self.seq = seq;
         self.last_tick = Instant::now();
         let clock_driven = !self.upstream.iter().any(|u| u.this_tick);
-        let stamp_ns = if self.simulated {
-            seq * self.period_ns
-        } else if clock_driven {
-            monotonic_ns() - self.start_ns
+        // The tick's header as the clock group wrote it (time of validity, latency origin).
+        let clock_header = if clock_driven || self.simulated {
+            None
         } else {
-            // The time of validity travels with the tick from the clock group.
             (0..self.upstream.len())
                 .filter(|&k| self.upstream[k].this_tick)
                 .find_map(|k| {
                     self.frame_for(k, seq)
-                        .filter(|f| f.payload()[2] == seq)
-                        .map(|f| f.payload()[3])
+                        .map(|f| FrameHeader::of_words(f.payload()))
+                        .filter(|h| h.seq == seq)
                 })
-                .unwrap_or_else(|| monotonic_ns() - self.start_ns)
+        };
+        let stamp_ns = match clock_header {
+            _ if self.simulated => seq * self.period_ns,
+            Some(h) => h.stamp_ns,
+            None => monotonic_ns() - self.start_ns,
         };
         self.last_stamp = stamp_ns;
-        // The origin of end-to-end latency: when the clock group began this tick.
-        let origin_ns = if self.simulated {
-            stamp_ns // deterministic: a simulated run's frames must not depend on the wall clock
-        } else if clock_driven {
-            monotonic_ns()
-        } else {
-            (0..self.upstream.len())
-                .filter(|&k| self.upstream[k].this_tick)
-                .find_map(|k| {
-                    self.frame_for(k, seq)
-                        .filter(|f| f.payload()[2] == seq)
-                        .map(|f| f.payload()[5])
-                })
-                .unwrap_or_else(monotonic_ns)
+        // The origin of end-to-end latency: when the clock group began this tick (a simulated
+        // run's frames must not depend on the wall clock).
+        let origin_ns = match clock_header {
+            _ if self.simulated => stamp_ns,
+            Some(h) => h.origin_ns,
+            None => monotonic_ns(),
         };
         self.origin_ns = origin_ns;
         let layout = &self.plan.groups[self.group].layout;
