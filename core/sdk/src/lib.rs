@@ -39,6 +39,7 @@
 pub mod abi;
 pub mod msg;
 mod stage;
+pub mod testing;
 
 pub use abi::TickInfo;
 pub use msg::*;

@@ -302,6 +302,8 @@ macro_rules! export_stage {
 std::thread_local! {
     /// Where the last panic on this thread happened, recorded by the plugin's panic hook.
     static PANIC_LOCATION: core::cell::RefCell<Option<String>> = const { core::cell::RefCell::new(None) };
+    /// True while the runtime's call into the stage runs on this thread.
+    static IN_STAGE_CALL: core::cell::Cell<bool> = const { core::cell::Cell::new(false) };
 }
 
 /// Replaces this plugin's panic hook (each cdylib has its own std, so the host's hook is not
@@ -310,13 +312,28 @@ std::thread_local! {
 fn install_panic_hook() {
     static ONCE: std::sync::Once = std::sync::Once::new();
     ONCE.call_once(|| {
-        std::panic::set_hook(Box::new(|info| {
-            let loc = info
-                .location()
-                .map(|l| format!("{}:{}:{}", l.file(), l.line(), l.column()));
-            PANIC_LOCATION.with(|p| *p.borrow_mut() = loc);
+        let previous = std::panic::take_hook();
+        std::panic::set_hook(Box::new(move |info| {
+            if IN_STAGE_CALL.with(|c| c.get()) {
+                let loc = info
+                    .location()
+                    .map(|l| format!("{}:{}:{}", l.file(), l.line(), l.column()));
+                PANIC_LOCATION.with(|p| *p.borrow_mut() = loc);
+            } else {
+                // Not a stage call (a test's own assertion, a thread of the plugin): as before.
+                previous(info);
+            }
         }));
     });
+}
+
+/// Runs `f` as a stage call: a panic in it is recorded, not printed, and returned as Err.
+fn guarded<R>(f: impl FnOnce() -> R) -> std::thread::Result<R> {
+    install_panic_hook();
+    IN_STAGE_CALL.with(|c| c.set(true));
+    let r = catch_unwind(AssertUnwindSafe(f));
+    IN_STAGE_CALL.with(|c| c.set(false));
+    r
 }
 
 fn panic_message(payload: &(dyn std::any::Any + Send)) -> String {
@@ -345,12 +362,11 @@ pub mod __glue {
         error: *mut ErrorBuf,
         handle: *mut *mut c_void,
     ) -> Status {
-        install_panic_hook();
-        let result = catch_unwind(AssertUnwindSafe(|| {
+        let result = guarded(|| {
             // SAFETY: the host passes a live UTF-8 string.
             let text = unsafe { config.to_string_lossy() };
             S::create(&text)
-        }));
+        });
         // SAFETY: host-owned buffers valid for the call.
         unsafe {
             match result {
@@ -382,7 +398,7 @@ pub mod __glue {
         n_outputs: usize,
         error: *mut ErrorBuf,
     ) -> Status {
-        let result = catch_unwind(AssertUnwindSafe(|| {
+        let result = guarded(|| {
             // SAFETY: the host passes the handle from create and slot arrays of the stated length.
             unsafe {
                 let stage = &mut *handle.cast::<S>();
@@ -394,7 +410,7 @@ pub mod __glue {
                     S::Outputs::bind(outputs),
                 )
             }
-        }));
+        });
         // SAFETY: host-owned buffer valid for the call.
         unsafe {
             match result {
@@ -414,10 +430,10 @@ pub mod __glue {
     /// # Safety
     /// Called by the runtime only, once, with a handle from `create`.
     pub unsafe extern "C" fn destroy<S: Stage>(handle: *mut c_void) -> Status {
-        let result = catch_unwind(AssertUnwindSafe(|| {
+        let result = guarded(|| {
             // SAFETY: handle came from Box::into_raw in create.
             drop(unsafe { Box::from_raw(handle.cast::<S>()) });
-        }));
+        });
         if result.is_ok() {
             STATUS_OK
         } else {

@@ -184,6 +184,53 @@ mod tests {
     }
 
     #[test]
+    fn taring_removes_the_bias_and_bad_samples_are_flagged() {
+        use pliant_sdk::testing::TestStage;
+        let mut t = TestStage::<Calibration>::new("(tare_samples: 3)").unwrap();
+        let mut n = 0;
+        let mut feed = |t: &mut TestStage<Calibration>, counts: [i32; 6], status: u32| {
+            n += 1;
+            t.set_input(
+                0,
+                RawCounts {
+                    counts,
+                    status,
+                    sample: n,
+                    ..Default::default()
+                },
+            );
+            t.step().unwrap();
+            t.output::<Wrench>(0)
+        };
+        for _ in 0..2 {
+            assert!(feed(&mut t, [100, 0, 0, 0, 0, 0], 0).unwrap().flags & Wrench::UNTARED != 0);
+        }
+        feed(&mut t, [100, 0, 0, 0, 0, 0], 0);
+        let w = feed(&mut t, [1100, 0, 0, 0, 0, 0], 0).unwrap();
+        assert_eq!(w.flags, 0);
+        assert!(
+            (w.force[0] - 1000.0 * THESIS_FORCE_GAINS_N_PER_COUNT[0]).abs() < 1e-9,
+            "bias removed: {w:?}"
+        );
+        assert!(feed(&mut t, [32767, 0, 0, 0, 0, 0], 0).unwrap().flags & Wrench::SATURATED != 0);
+        let bad = feed(&mut t, [0; 6], RawCounts::STATUS_INVALID).unwrap();
+        assert!(bad.flags & Wrench::INVALID != 0 && bad.force[0].is_nan());
+        // A stuck sensor (the same sample again and again) goes stale.
+        t.set_input(
+            0,
+            RawCounts {
+                counts: [5; 6],
+                sample: 99,
+                ..Default::default()
+            },
+        );
+        t.step().unwrap();
+        t.step().unwrap();
+        t.step().unwrap();
+        assert!(t.output::<Wrench>(0).is_none());
+    }
+
+    #[test]
     fn bad_configs_are_rejected_with_their_position() {
         let e = Calibration::create("(tare: 3)").err().expect("rejected");
         assert_eq!(e.location, Some((1, 2)));

@@ -74,3 +74,53 @@ impl Stage for Ik {
 }
 
 pliant_sdk::export_stage!(Ik, "ik");
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use pliant_sdk::testing::TestStage;
+
+    #[test]
+    fn the_command_puts_the_wrist_on_the_reference() {
+        let mut t = TestStage::<Ik>::new("()").unwrap();
+        t.set_input(1, JointState::default());
+        for p in [[0.3, -0.1, -0.1], [0.31, -0.1, -0.1], [0.2, 0.1, -0.3]] {
+            t.set_input(
+                0,
+                WristReference {
+                    position: p,
+                    ..Default::default()
+                },
+            );
+            t.step().unwrap();
+            let q = t.output::<JointCommand>(0).unwrap().position;
+            let w = ArmGeometry::default().fk(&q);
+            assert!((w - Vector3::from(p)).norm() < 1e-9);
+        }
+    }
+
+    #[test]
+    fn a_stale_reference_gives_no_command_and_an_unreachable_one_an_error() {
+        let mut t = TestStage::<Ik>::new("()").unwrap();
+        t.set_input(1, JointState::default());
+        t.set_input_aged(
+            0,
+            WristReference {
+                position: [0.3, -0.1, -0.1],
+                ..Default::default()
+            },
+            1,
+        );
+        t.step().unwrap();
+        assert!(t.output::<JointCommand>(0).is_none());
+        t.set_input(
+            0,
+            WristReference {
+                position: [0.6, 0.0, 0.0],
+                ..Default::default()
+            },
+        );
+        let e = t.step().unwrap_err();
+        assert!(e.contains("unreachable"), "{e}");
+    }
+}

@@ -432,3 +432,57 @@ impl Drop for RunLog {
 }
 
 pliant_sdk::export_stage!(RunLog, "run_log");
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use pliant_sdk::testing::TestStage;
+
+    #[test]
+    fn a_run_leaves_its_log_summary_and_plots_and_a_check_leaves_nothing() {
+        let dir = std::env::temp_dir().join(format!("pliant-runlog-{}", std::process::id()));
+        let config = format!("(out_dir: {:?})", dir.to_string_lossy());
+        drop(TestStage::<RunLog>::new(&config).unwrap());
+        assert!(
+            !dir.exists(),
+            "creating the stage (pliant check) must not write files"
+        );
+        let mut t = TestStage::<RunLog>::new(&config).unwrap();
+        t.set_input(2, JointState::default());
+        t.set_input(3, Wrench::default());
+        t.set_input(1, WristReference::default());
+        for k in 1..=30u32 {
+            let event = if k == 5 {
+                1
+            } else if k == 20 {
+                6
+            } else {
+                0
+            };
+            t.set_input(
+                0,
+                ModeReport {
+                    mode: 2,
+                    event,
+                    event_seq: if event != 0 { k } else { 0 },
+                    target_id: 1,
+                    target: [0.1, 0.0, -0.4],
+                    ..Default::default()
+                },
+            );
+            t.step().unwrap();
+        }
+        drop(t);
+        let summary = std::fs::read_to_string(dir.join("summary.txt")).unwrap();
+        assert!(
+            summary.contains("target 1 (0.100, 0.000, -0.400) m: reached after 0.01 s"),
+            "{summary}"
+        );
+        let csv = std::fs::read_to_string(dir.join("log.csv")).unwrap();
+        assert_eq!(csv.lines().count(), 31);
+        for f in ["path.svg", "xyz.svg", "force.svg"] {
+            assert!(dir.join(f).exists(), "{f}");
+        }
+        std::fs::remove_dir_all(dir).ok();
+    }
+}

@@ -369,3 +369,166 @@ impl Stage for Safety {
 }
 
 pliant_sdk::export_stage!(Safety, "safety");
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use pliant_sdk::testing::TestStage;
+
+    fn ready() -> (TestStage<Safety>, JointState) {
+        let g = ArmGeometry::default();
+        let q = g
+            .ik(
+                &Vector3::new(0.3, -0.1, -0.2),
+                &[0.0; 4],
+                &JointLimits::default(),
+            )
+            .unwrap();
+        let joints = JointState {
+            position: q,
+            ..Default::default()
+        };
+        let mut t = TestStage::<Safety>::new("()").unwrap();
+        t.set_input(
+            0,
+            Wrench {
+                frame: 1,
+                ..Default::default()
+            },
+        );
+        t.set_input(1, Twist::default());
+        t.set_input(2, DetourProposal::default());
+        t.clear_input(3);
+        t.set_input(4, joints);
+        t.step().unwrap();
+        t.step().unwrap();
+        assert_eq!(t.output::<ModeReport>(1).unwrap().mode, STANDBY);
+        (t, joints)
+    }
+
+    #[test]
+    fn an_unreachable_target_is_rejected_and_the_arm_stays() {
+        let (mut t, _) = ready();
+        let before = t.output::<WristReference>(0).unwrap().position;
+        t.set_input(
+            3,
+            CartesianTarget {
+                position: [0.45, -0.1, -0.3],
+                id: 7,
+                ..Default::default()
+            },
+        );
+        t.step().unwrap();
+        let m = t.output::<ModeReport>(1).unwrap();
+        assert_eq!((m.mode, m.event), (STANDBY, EVENT_TARGET_REJECTED));
+        assert_eq!(t.output::<WristReference>(0).unwrap().position, before);
+    }
+
+    #[test]
+    fn motion_stops_on_contact_above_the_threshold_then_detours() {
+        let (mut t, _) = ready();
+        t.set_input(
+            3,
+            CartesianTarget {
+                position: [0.3, -0.2, -0.2],
+                id: 1,
+                ..Default::default()
+            },
+        );
+        t.step().unwrap();
+        assert_eq!(t.output::<ModeReport>(1).unwrap().mode, MOTION);
+        t.age_inputs();
+        for _ in 0..50 {
+            t.set_input(
+                0,
+                Wrench {
+                    frame: 1,
+                    ..Default::default()
+                },
+            );
+            t.step().unwrap();
+        }
+        let moving = t.output::<WristReference>(0).unwrap().position;
+        // 0.8 N on x: above 8 thesis units (0.77 N).
+        t.set_input(
+            0,
+            Wrench {
+                frame: 1,
+                force: [0.8, 0.0, 0.0],
+                ..Default::default()
+            },
+        );
+        t.set_input(
+            2,
+            DetourProposal {
+                point: [0.31, -0.12, -0.2],
+                valid: 1,
+                ..Default::default()
+            },
+        );
+        t.step().unwrap();
+        let m = t.output::<ModeReport>(1).unwrap();
+        assert_eq!((m.mode, m.event, m.collisions), (CONTACT, EVENT_CONTACT, 1));
+        assert_eq!(m.detour_point, [0.31, -0.12, -0.2]);
+        let held = t.output::<WristReference>(0).unwrap().position;
+        assert!(
+            (Vector3::from(held) - Vector3::from(moving)).norm() < 1e-3,
+            "the stop holds where it is"
+        );
+        for _ in 0..250 {
+            t.set_input(
+                0,
+                Wrench {
+                    frame: 1,
+                    ..Default::default()
+                },
+            );
+            t.step().unwrap();
+        }
+        assert_eq!(
+            t.output::<ModeReport>(1).unwrap().mode,
+            DETOUR,
+            "after the hold it moves to the detour point"
+        );
+    }
+
+    #[test]
+    fn a_nan_saturated_or_stale_wrench_holds_the_arm() {
+        for bad in [
+            Wrench {
+                frame: 1,
+                force: [f64::NAN, 0.0, 0.0],
+                ..Default::default()
+            },
+            Wrench {
+                frame: 1,
+                flags: Wrench::SATURATED,
+                ..Default::default()
+            },
+        ] {
+            let (mut t, _) = ready();
+            let before = t.output::<WristReference>(0).unwrap().position;
+            t.set_input(0, bad);
+            t.step().unwrap();
+            let m = t.output::<ModeReport>(1).unwrap();
+            assert_eq!((m.mode, m.event), (FAULT, EVENT_FAULT));
+            assert_eq!(t.output::<WristReference>(0).unwrap().position, before);
+        }
+        let (mut t, joints) = ready();
+        t.set_input_aged(
+            0,
+            Wrench {
+                frame: 1,
+                ..Default::default()
+            },
+            4,
+        );
+        t.set_input(4, joints);
+        t.step().unwrap();
+        assert_eq!(
+            t.output::<ModeReport>(1).unwrap().mode,
+            FAULT,
+            "a wrench 4 ticks old is a fault"
+        );
+    }
+}

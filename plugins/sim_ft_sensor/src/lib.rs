@@ -189,3 +189,75 @@ impl Stage for SimFtSensor {
 }
 
 pliant_sdk::export_stage!(SimFtSensor, "sim_ft_sensor");
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use pliant_sdk::testing::TestStage;
+
+    fn scenario(dir: &str, body: &str) -> String {
+        let path =
+            std::env::temp_dir().join(format!("pliant-sensor-{dir}-{}.ron", std::process::id()));
+        std::fs::write(&path, body).unwrap();
+        path.to_string_lossy().into_owned()
+    }
+
+    #[test]
+    fn counts_are_the_inverse_of_the_calibration_gains() {
+        let path = scenario(
+            "push",
+            "Scenario(start: (0.0, 0.0, -0.518), duration_s: 1.0, pushes: [Constant(start_s: 0.0, duration_s: 1.0, force: (1.0, -2.0, 3.0))])",
+        );
+        let mut t = TestStage::<SimFtSensor>::new(&format!("(scenario: {path:?})")).unwrap();
+        t.step().unwrap();
+        let c = t.output::<RawCounts>(0).unwrap();
+        // counts = Rᵀ·F / gain: multiplied back by the gains, the vector is F rotated into the
+        // sensor frame, so it keeps F's length (14 N² → 3.742 N), whatever the wrist orientation.
+        let g = THESIS_FORCE_GAINS_N_PER_COUNT;
+        let back: f64 = (0..3)
+            .map(|k| (c.counts[k] as f64 * g[k]).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        assert!(
+            (back - 14f64.sqrt()).abs() < 0.02,
+            "{back} N for {} N",
+            14f64.sqrt()
+        );
+        std::fs::remove_file(path).ok();
+    }
+
+    #[test]
+    fn obstacles_are_felt_and_faults_are_scripted_and_the_scenario_ends() {
+        let path = scenario(
+            "faults",
+            "Scenario(start: (0.3, -0.1, -0.1), duration_s: 0.005, obstacles: [Sphere(center: (0.3, -0.1, -0.12), radius: 0.03, stiffness: 1000.0, damping: 0.0)], faults: [(kind: Dropout, start_s: 0.002, duration_s: 0.001), (kind: NotANumber, start_s: 0.003, duration_s: 0.001)])",
+        );
+        let mut t = TestStage::<SimFtSensor>::new(&format!("(scenario: {path:?})")).unwrap();
+        t.step().unwrap(); // t = 1 ms: inside the sphere by 1 cm → 10 N
+        let c = t.output::<RawCounts>(0).unwrap();
+        assert!(
+            c.counts.iter().take(3).map(|v| v.abs()).max().unwrap() > 500,
+            "{c:?}"
+        );
+        t.step().unwrap(); // 2 ms: dropout
+        assert!(t.output::<RawCounts>(0).is_none());
+        t.step().unwrap(); // 3 ms: invalid
+        assert!(t.output::<RawCounts>(0).unwrap().status & RawCounts::STATUS_INVALID != 0);
+        for _ in 0..2 {
+            t.step().unwrap();
+        }
+        assert!(
+            t.stop_requested(),
+            "the sensor ends the run when the scenario ends"
+        );
+        std::fs::remove_file(path).ok();
+    }
+
+    #[test]
+    fn a_missing_scenario_is_a_clear_error() {
+        let e = TestStage::<SimFtSensor>::new("(scenario: \"nowhere.ron\")")
+            .err()
+            .unwrap();
+        assert!(e.contains("cannot read scenario `nowhere.ron`"), "{e}");
+    }
+}

@@ -59,3 +59,27 @@ impl Stage for TargetScript {
 }
 
 pliant_sdk::export_stage!(TargetScript, "target_script");
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use pliant_sdk::testing::TestStage;
+
+    #[test]
+    fn each_target_is_sent_once_at_its_time_with_a_new_id() {
+        let path = std::env::temp_dir().join(format!("pliant-targets-{}.ron", std::process::id()));
+        std::fs::write(&path, "Scenario(targets: [(at_s: 0.003, position: (0.3, 0.0, -0.3), speed: Some(0.2)), (at_s: 0.001, position: (0.2, 0.0, -0.3))])").unwrap();
+        let mut t =
+            TestStage::<TargetScript>::new(&format!("(scenario: {:?})", path.to_string_lossy()))
+                .unwrap();
+        let mut sent = Vec::new();
+        for _ in 0..6 {
+            t.step().unwrap();
+            if let Some(target) = t.output::<CartesianTarget>(0) {
+                sent.push((t.tick.seq, target.id, target.position[0], target.speed));
+            }
+        }
+        assert_eq!(sent, vec![(1, 1, 0.2, 0.0), (3, 2, 0.3, 0.2)]);
+        std::fs::remove_file(path).ok();
+    }
+}
