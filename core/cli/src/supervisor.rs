@@ -228,6 +228,7 @@ pub fn supervise_with(
     ) {
         ipc.clean_up_dead_nodes();
     }
+    transport::remove_if_unused(&transport::prefix_from_env());
     let failed: Vec<String> = groups
         .iter()
         .filter_map(|g| match &g.state {

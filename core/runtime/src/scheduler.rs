@@ -1314,6 +1314,7 @@ pub fn run_group(
     });
     let stop = options.stop.clone();
     let latency_to = options.latency_to.clone();
+    let prefix = options.prefix.clone();
     let mut runner = Runner::for_group(plan, group, instances, options)?;
     if let Some(to) = &latency_to {
         runner.probe_latency_to(to);
@@ -1337,5 +1338,7 @@ pub fn run_group(
             break reason;
         }
     };
-    Ok(runner.finish(stop_reason))
+    let summary = runner.finish(stop_reason);
+    crate::transport::remove_if_unused(&prefix);
+    Ok(summary)
 }

@@ -478,6 +478,25 @@ impl FramePublisher {
     }
 }
 
+/// When no process uses `prefix` any more (no live iceoryx2 node), removes what iceoryx2 keeps
+/// under it after the last node ends (its global management segment), so a run leaves nothing
+/// in /dev/shm. Returns whether it removed anything.
+pub fn remove_if_unused(prefix: &str) -> bool {
+    let mut config = Config::default();
+    let Ok(name) = FileName::new(prefix.as_bytes()) else {
+        return false;
+    };
+    config.global.prefix = name;
+    let mut alive = 0;
+    let _ = Node::<ipc::Service>::list(&config, |state| {
+        if let NodeState::Alive(_) = state {
+            alive += 1;
+        }
+        CallbackProgression::Continue
+    });
+    alive == 0 && remove_files_with_prefix(prefix) > 0
+}
+
 /// Removes every file iceoryx2 left under `prefix` in /dev/shm and /tmp/iceoryx2.
 /// Call it only when no process uses the prefix any more (tests, CI, after a run).
 pub fn remove_files_with_prefix(prefix: &str) -> usize {
