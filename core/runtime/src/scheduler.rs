@@ -386,6 +386,8 @@ pub struct Runner<'p> {
     origin_ns: u64,
     /// How this group waits: for the next period (clock group) or for its inputs (others).
     wait: WaitStrategy,
+    /// Per upstream link, this tick's and the previous tick's frame (refilled every tick).
+    upstream_frames: Vec<(*const u8, *const u8)>,
     /// End-to-end latency probe: tick origin → end of this stage's step (index in the group).
     probe: Option<(usize, Histogram<u64>)>,
 }
@@ -632,6 +634,7 @@ impl<'p> Runner<'p> {
             origin_ns: 0,
             probe: None,
             wait,
+            upstream_frames: Vec::new(),
         };
         runner.connect(subscribers_expected)?;
         Ok(runner)
@@ -993,15 +996,16 @@ impl<'p> Runner<'p> {
         }
         // Per link: the frame of this tick, and the frame of the previous tick (feedback edges).
         let zeros = self.zeros.as_ptr() as *const u8;
-        let upstream_frames: Vec<(*const u8, *const u8)> = (0..self.upstream.len())
-            .map(|k| {
-                let at = |want: u64| {
-                    self.frame_for(k, want)
-                        .map_or(zeros, |f| f.payload().as_ptr() as *const u8)
-                };
-                (at(seq), at(seq - 1))
-            })
-            .collect();
+        // Reuses its buffer: no allocation on the tick path.
+        let mut upstream_frames = core::mem::take(&mut self.upstream_frames);
+        upstream_frames.clear();
+        for k in 0..self.upstream.len() {
+            let at = |want: u64| {
+                self.frame_for(k, want)
+                    .map_or(zeros, |f| f.payload().as_ptr() as *const u8)
+            };
+            upstream_frames.push((at(seq), at(seq - 1)));
+        }
         // The clock group's last tick ends every group downstream of it.
         let mut stop_requested = self.stop_after.is_some_and(|n| seq >= n)
             || (0..self.upstream.len()).any(|k| self.link_ended(k));
@@ -1117,6 +1121,7 @@ impl<'p> Runner<'p> {
                 tick.stop_request = 0;
             }
         }
+        self.upstream_frames = upstream_frames;
         if !self.pending.is_empty() {
             // SAFETY: as above.
             unsafe { apply_injections(&mut self.pending, usize::MAX, base, seq, stamp_ns) };
