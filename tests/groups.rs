@@ -1,7 +1,7 @@
 //! Stages in separate processes: lockstep under the simulated clock, and a drive that holds
 //! when another group dies, crashes or stalls.
 
-use std::process::{Child, Command, Stdio};
+use std::process::{Child, Command};
 use std::time::{Duration, Instant};
 
 use pliant_tests::{IpcPrefix, pliant_bin, shm_files, workspace_root};
@@ -49,20 +49,32 @@ fn pliant(prefix: &IpcPrefix, args: &[&str]) -> std::process::Output {
 }
 
 /// A running `pliant run` that is stopped (SIGTERM, then SIGKILL) even when a test fails.
-struct Supervised(Option<Child>);
+struct Supervised {
+    child: Option<Child>,
+    /// Where its stdout and stderr go: files, not pipes — ten processes printing events
+    /// into a pipe nobody reads until the end would block on a full pipe.
+    out: std::path::PathBuf,
+    err: std::path::PathBuf,
+}
 
 impl Supervised {
     /// Stops the run with SIGTERM and returns what it printed.
     fn finish(mut self) -> std::process::Output {
-        let child = self.0.take().expect("running");
+        let mut child = self.child.take().expect("running");
         kill(child.id() as i32, 15);
-        child.wait_with_output().unwrap()
+        let status = child.wait().unwrap();
+        let read = |p: &std::path::Path| std::fs::read(p).unwrap_or_default();
+        std::process::Output {
+            status,
+            stdout: read(&self.out),
+            stderr: read(&self.err),
+        }
     }
 }
 
 impl Drop for Supervised {
     fn drop(&mut self) {
-        if let Some(mut child) = self.0.take() {
+        if let Some(mut child) = self.child.take() {
             kill(child.id() as i32, 15);
             let t0 = Instant::now();
             while child.try_wait().ok().flatten().is_none() {
@@ -74,20 +86,30 @@ impl Drop for Supervised {
                 std::thread::sleep(Duration::from_millis(20));
             }
         }
+        std::fs::remove_file(&self.out).ok();
+        std::fs::remove_file(&self.err).ok();
     }
 }
 
 fn spawn(prefix: &IpcPrefix, args: &[&str]) -> Supervised {
-    Supervised(Some(
-        Command::new(pliant_bin())
-            .args(args)
-            .current_dir(workspace_root())
-            .env("PLIANT_IPC_PREFIX", &prefix.0)
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap(),
-    ))
+    let dir = std::env::temp_dir();
+    let (out, err) = (
+        dir.join(format!("pliant-{}.out", prefix.0)),
+        dir.join(format!("pliant-{}.err", prefix.0)),
+    );
+    let child = Command::new(pliant_bin())
+        .args(args)
+        .current_dir(workspace_root())
+        .env("PLIANT_IPC_PREFIX", &prefix.0)
+        .stdout(std::fs::File::create(&out).unwrap())
+        .stderr(std::fs::File::create(&err).unwrap())
+        .spawn()
+        .unwrap();
+    Supervised {
+        child: Some(child),
+        out,
+        err,
+    }
 }
 
 fn kill(pid: i32, sig: i32) {
@@ -110,14 +132,20 @@ fn group_pid(file: &std::path::Path, group: &str) -> Option<i32> {
 
 /// One value of a port, via `pliant echo`.
 fn echo(prefix: &IpcPrefix, port: &str) -> String {
-    String::from_utf8_lossy(
-        &pliant(
-            prefix,
-            &["echo", port, "-n", "1", "--every-ms", "0", "--timeout", "3"],
-        )
-        .stdout,
-    )
-    .into_owned()
+    let out = pliant(
+        prefix,
+        &["echo", port, "-n", "1", "--every-ms", "0", "--timeout", "3"],
+    );
+    let text = String::from_utf8_lossy(&out.stdout).into_owned();
+    LAST_ECHO.with(|l| {
+        *l.borrow_mut() = format!("{port}: {text}{}", String::from_utf8_lossy(&out.stderr))
+    });
+    text
+}
+
+std::thread_local! {
+    /// What the last `echo` printed, shown when a wait times out.
+    static LAST_ECHO: std::cell::RefCell<String> = const { std::cell::RefCell::new(String::new()) };
 }
 
 fn joints(line: &str) -> Vec<f64> {
@@ -137,7 +165,11 @@ fn joints(line: &str) -> Vec<f64> {
 fn wait_for(what: &str, limit: Duration, mut f: impl FnMut() -> bool) {
     let t0 = Instant::now();
     while !f() {
-        assert!(t0.elapsed() < limit, "timed out waiting for {what}");
+        assert!(
+            t0.elapsed() < limit,
+            "timed out waiting for {what}; last echo: {}",
+            LAST_ECHO.with(|l| l.borrow().clone())
+        );
         std::thread::sleep(Duration::from_millis(20));
     }
 }

@@ -169,53 +169,59 @@ impl Ipc {
     ) -> Result<FrameLayout, Vec<FrameLayout>> {
         let deadline = Instant::now() + timeout;
         let mut seen: Vec<FrameLayout> = Vec::new();
+        // Subscribe to every layout service at once, then listen to all of them together.
+        let mut subscribers: Vec<(String, Subscriber<ipc::Service, [u8], ()>)> = Vec::new();
+        let mut last_list: Option<Instant> = None;
         loop {
-            let mut layout_services = Vec::new();
-            let _ = ipc::Service::list(self.node.config(), |s| {
-                let n = s.static_details.name().to_string();
-                if n.starts_with("pliant/") && n.ends_with("/layout") {
-                    layout_services.push(n);
-                }
-                CallbackProgression::Continue
-            });
-            for n in &layout_services {
-                let Ok(name) = ServiceName::new(n) else {
-                    continue;
-                };
-                let Ok(service) = self
-                    .node
-                    .service_builder(&name)
-                    .publish_subscribe::<[u8]>()
-                    .open()
-                else {
-                    continue;
-                };
-                let Ok(sub) = service.subscriber_builder().create() else {
-                    continue;
-                };
-                let until = Instant::now() + Duration::from_millis(300).min(timeout);
-                while Instant::now() < until {
-                    if let Ok(Some(sample)) = sub.receive() {
-                        if let Ok(text) = core::str::from_utf8(sample.payload())
-                            && let Ok(layout) = ron::from_str::<FrameLayout>(text)
-                        {
-                            if wanted(&layout) {
-                                return Ok(layout);
-                            }
-                            seen.retain(|l| {
-                                (&l.pipeline, &l.group) != (&layout.pipeline, &layout.group)
-                            });
-                            seen.push(layout);
-                        }
-                        break;
+            if last_list.is_none_or(|t| t.elapsed() > Duration::from_millis(200)) {
+                last_list = Some(Instant::now());
+                let mut names = Vec::new();
+                let _ = ipc::Service::list(self.node.config(), |s| {
+                    let n = s.static_details.name().to_string();
+                    if n.starts_with("pliant/") && n.ends_with("/layout") {
+                        names.push(n);
                     }
-                    std::thread::sleep(Duration::from_millis(5));
+                    CallbackProgression::Continue
+                });
+                for n in names {
+                    if subscribers.iter().any(|(m, _)| *m == n) {
+                        continue;
+                    }
+                    let Ok(name) = ServiceName::new(&n) else {
+                        continue;
+                    };
+                    let Ok(service) = self
+                        .node
+                        .service_builder(&name)
+                        .publish_subscribe::<[u8]>()
+                        .open()
+                    else {
+                        continue;
+                    };
+                    if let Ok(sub) = service.subscriber_builder().create() {
+                        subscribers.push((n, sub));
+                    }
+                }
+            }
+            for (_, sub) in &subscribers {
+                while let Ok(Some(sample)) = sub.receive() {
+                    let Ok(text) = core::str::from_utf8(sample.payload()) else {
+                        continue;
+                    };
+                    let Ok(layout) = ron::from_str::<FrameLayout>(text) else {
+                        continue;
+                    };
+                    if wanted(&layout) {
+                        return Ok(layout);
+                    }
+                    seen.retain(|l| (&l.pipeline, &l.group) != (&layout.pipeline, &layout.group));
+                    seen.push(layout);
                 }
             }
             if Instant::now() >= deadline {
                 return Err(seen);
             }
-            std::thread::sleep(Duration::from_millis(50));
+            std::thread::sleep(Duration::from_millis(5));
         }
     }
 
