@@ -79,3 +79,38 @@ fn the_default_pipeline_checks_clean() {
     );
     assert!(String::from_utf8_lossy(&out.stdout).starts_with("ok: pipeline"));
 }
+
+#[test]
+fn every_shipped_pipeline_checks_clean() {
+    // The benchmark and test pipelines must stay valid as the stages change.
+    let root = workspace_root();
+    let mut files: Vec<_> = ["bench", "tests/pipelines"]
+        .iter()
+        .flat_map(|d| {
+            std::fs::read_dir(root.join(d))
+                .unwrap()
+                .flatten()
+                .map(|e| e.path())
+        })
+        .filter(|p| p.extension().is_some_and(|e| e == "ron"))
+        .collect();
+    files.sort();
+    assert!(files.len() >= 6, "{files:?}");
+    for f in files {
+        let rel = f
+            .strip_prefix(&root)
+            .unwrap()
+            .to_string_lossy()
+            .into_owned();
+        let out = Command::new(pliant_bin())
+            .args(["check", &rel])
+            .current_dir(&root)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{rel}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+}
