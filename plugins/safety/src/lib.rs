@@ -291,7 +291,8 @@ impl Stage for Safety {
             }
             match self.mode {
                 STANDBY => {
-                    if let Some(tw) = i.twist.fresh() {
+                    // At rest (no push beyond the admittance dead band) there is nothing to check.
+                    if let Some(tw) = i.twist.fresh().filter(|tw| tw.linear != [0.0; 3]) {
                         let v = Vector3::from(tw.linear);
                         let r = self.reference.expect("set") + v * dt;
                         let clamped = self
