@@ -222,3 +222,60 @@ fn stages_run_in_wiring_order_whatever_the_file_order() {
         "the whole chain is fresh within one tick"
     );
 }
+
+/// Builds the plan of `text` (written to a temporary file).
+fn plan_of(text: &str) -> pliant_runtime::graph::Plan {
+    let dir = std::env::temp_dir().join(format!("pliant-plan-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join(format!("{:x}.ron", text.len()));
+    std::fs::write(&path, text).unwrap();
+    let (plan, _) =
+        pliant_runtime::check(path.to_str().unwrap()).unwrap_or_else(|d| panic!("{d}"));
+    std::fs::remove_file(&path).ok();
+    plan
+}
+
+fn chain_in_processes(placement: &str) -> String {
+    format!(
+        r#"Pipeline(
+    name: "placed",
+    {placement}
+    stages: [
+        Stage(name: "a", plugin: "probe_source"),
+        Stage(name: "b", plugin: "probe_relay", inputs: {{"input": "a.sample"}}),
+        Stage(name: "c", plugin: "probe_relay", inputs: {{"input": "b.output"}}),
+        Stage(name: "d", plugin: "probe_relay", inputs: {{"input": "c.output"}}),
+    ],
+    groups: [
+        Group(name: "pb", stages: ["b"]),
+        Group(name: "pc", stages: ["c"], cpu: Some(0)),
+        Group(name: "pd", stages: ["d"], wait: Some(Spin)),
+    ],
+)"#
+    )
+}
+
+#[test]
+fn blocking_groups_share_one_cpu_unless_told_otherwise() {
+    use pliant_runtime::config::WaitStrategy::{Sleep, Spin};
+    let plan = plan_of(&chain_in_processes(""));
+    let shared = plan.group_cpu(0, Sleep);
+    assert!(shared.is_some(), "the clock group is pinned by default");
+    assert_eq!(plan.group_cpu(1, Sleep), shared, "a chain shares one CPU");
+    assert_eq!(plan.group_cpu(2, Sleep), Some(0), "a group's own cpu wins");
+    assert_eq!(plan.group_cpu(3, Spin), None, "a spinning group is left to the OS");
+
+    let plan = plan_of(&chain_in_processes("placement: Os,"));
+    assert_eq!(plan.group_cpu(0, Sleep), None);
+    assert_eq!(plan.group_cpu(1, Sleep), None);
+    assert_eq!(plan.group_cpu(2, Sleep), Some(0));
+
+    let plan = plan_of(&chain_in_processes("cpu: Some(1),"));
+    assert_eq!(plan.group_cpu(1, Sleep), Some(1), "the pipeline's cpu is the shared one");
+
+    // One process: nothing to place.
+    let plan = plan_of(
+        r#"Pipeline(name: "single", stages: [Stage(name: "a", plugin: "probe_source")])"#,
+    );
+    assert_eq!(plan.group_cpu(0, Sleep), None);
+}

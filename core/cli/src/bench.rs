@@ -161,7 +161,7 @@ fn measure_multi(
         pipeline: pplan.file.config.name.clone(),
         rate_hz: options.rate_hz,
         wait,
-        cpu: None,
+        placement: pplan.placement_summary(Some(wait)),
         from: "tick origin".into(),
         to,
         ticks: ticks_run,
@@ -302,9 +302,15 @@ fn markdown(
         commit(),
         results.first().map_or("-", |r| r.from.as_str()),
         results.first().map_or("-", |r| r.to.as_str()),
-        match plan.options.cpu {
-            Some(c) => format!("scheduler pinned to CPU {c}"),
-            None => "unpinned".into(),
+        {
+            let mut p: Vec<String> = Vec::new();
+            for r in results {
+                let line = format!("{} ({})", r.placement, wait_label(r.wait));
+                if !p.contains(&line) {
+                    p.push(line);
+                }
+            }
+            p.join("; ")
         },
         if plan.options.stage_timing {
             "every stage (`--stage-timing`)"
@@ -348,7 +354,7 @@ fn markdown(
 fn result_json(r: &LatencyResult) -> serde_json::Value {
     let q = |x: f64| r.e2e_us(x);
     serde_json::json!({
-        "pipeline": r.pipeline, "rate_hz": r.rate_hz, "wait": wait_label(r.wait), "cpu": r.cpu,
+        "pipeline": r.pipeline, "rate_hz": r.rate_hz, "wait": wait_label(r.wait), "placement": r.placement,
         "from": r.from, "to": r.to, "ticks": r.ticks, "overruns": r.overruns, "processes": r.processes, "deadline_misses": r.deadline_misses,
         "e2e_us": {"mean": r.e2e_ns.mean() / 1e3, "p50": q(0.5), "p90": q(0.9), "p99": q(0.99), "p999": q(0.999), "max": r.e2e_ns.max() as f64 / 1e3},
         "tick_us": {"p50": r.tick_ns.value_at_quantile(0.5) as f64 / 1e3, "p99": r.tick_ns.value_at_quantile(0.99) as f64 / 1e3, "max": r.tick_ns.max() as f64 / 1e3},

@@ -30,6 +30,9 @@ pub struct PipelineConfig {
     /// Pin the scheduler thread to this CPU (optional; warns when not permitted).
     #[serde(default)]
     pub cpu: Option<usize>,
+    /// Where the processes of a multi-process pipeline run (default `OneCore`).
+    #[serde(default)]
+    pub placement: Placement,
     /// Run the scheduler thread with SCHED_FIFO at this priority (1–99; optional; warns when
     /// not permitted).
     #[serde(default)]
@@ -126,6 +129,21 @@ pub enum WaitStrategy {
     SleepThenSpin(u64),
     /// Spin: most precise, burns a core.
     Spin,
+}
+
+/// Where the processes of a multi-process pipeline run. A group with its own `cpu` is pinned
+/// there whatever this says.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]
+pub enum Placement {
+    /// Every group that blocks for its inputs (`wait: Sleep`) runs on one CPU: the pipeline's
+    /// `cpu`, or else the last CPU the process may use. A hop down a chain is then a context
+    /// switch instead of a cross-core wake-up: on a 2-vCPU VM the thesis pipeline in 10
+    /// processes ran at 125 µs median sensor-to-drive this way against 284 µs spread out, at
+    /// half the CPU. Spinning groups are left to the OS (they would starve the others).
+    #[default]
+    OneCore,
+    /// Let the OS place every group that has no `cpu` of its own.
+    Os,
 }
 
 /// One stage of the pipeline.

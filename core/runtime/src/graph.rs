@@ -88,6 +88,47 @@ impl Plan {
     pub fn is_multi_process(&self) -> bool {
         self.groups.len() > 1
     }
+
+    /// The CPU group `group` (0: `main`) is pinned to when it waits with `wait`: its own
+    /// `cpu`, else the pipeline's, else, in a multi-process pipeline placed
+    /// [`OneCore`](crate::config::Placement::OneCore), the shared CPU for blocking groups.
+    pub fn group_cpu(&self, group: usize, wait: crate::config::WaitStrategy) -> Option<usize> {
+        let cfg = &self.file.config;
+        let own = if group == 0 {
+            None
+        } else {
+            cfg.groups[group - 1].cpu
+        };
+        own.or(cfg.cpu).or_else(|| {
+            (self.is_multi_process()
+                && cfg.placement == crate::config::Placement::OneCore
+                && wait == crate::config::WaitStrategy::Sleep)
+                .then(last_allowed_cpu)
+                .flatten()
+        })
+    }
+
+    /// One line saying where the groups run, for reports.
+    /// `wait` replaces the pipeline's `wait` when given (as `pliant bench --wait` does).
+    pub fn placement_summary(&self, wait: Option<crate::config::WaitStrategy>) -> String {
+        let cfg = &self.file.config;
+        let base = wait.unwrap_or(cfg.wait);
+        let wait_of = |g: usize| {
+            if g == 0 {
+                base
+            } else {
+                cfg.groups[g - 1].wait.unwrap_or(base)
+            }
+        };
+        let parts: Vec<String> = (0..self.groups.len())
+            .filter(|&g| !self.groups[g].stages.is_empty())
+            .map(|g| match self.group_cpu(g, wait_of(g)) {
+                Some(c) => format!("{} on CPU {c}", self.groups[g].name),
+                None => format!("{} unpinned", self.groups[g].name),
+            })
+            .collect();
+        parts.join(", ")
+    }
     /// Index of group `name`.
     pub fn group_index(&self, name: &str) -> Option<usize> {
         self.groups.iter().position(|g| g.name == name)
@@ -690,4 +731,18 @@ fn closest(word: &str, candidates: &[String]) -> Option<String> {
         .filter(|(d, c)| *d <= (c.len() / 3).max(1))
         .min()
         .map(|(_, c)| c.clone())
+}
+
+/// The highest-numbered CPU this process may run on.
+fn last_allowed_cpu() -> Option<usize> {
+    // SAFETY: plain libc calls on a zeroed cpu_set_t.
+    unsafe {
+        let mut set: libc::cpu_set_t = core::mem::zeroed();
+        if libc::sched_getaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &mut set) != 0 {
+            return None;
+        }
+        (0..libc::CPU_SETSIZE as usize)
+            .rev()
+            .find(|&c| libc::CPU_ISSET(c, &set))
+    }
 }

@@ -44,8 +44,8 @@ pub struct LatencyResult {
     pub rate_hz: f64,
     /// Wait strategy used.
     pub wait: WaitStrategy,
-    /// CPU pinned to, if any.
-    pub cpu: Option<usize>,
+    /// Where it ran: the CPU the scheduler was pinned to, or each group's.
+    pub placement: String,
     /// First and last measured stage.
     pub from: String,
     /// Last measured stage.
@@ -171,7 +171,10 @@ pub fn measure(path: &str, options: &LatencyOptions) -> Result<LatencyResult, St
         pipeline: cfg.name,
         rate_hz: cfg.rate_hz,
         wait: cfg.wait,
-        cpu: cfg.cpu,
+        placement: match cfg.cpu {
+            Some(c) => format!("scheduler pinned to CPU {c}"),
+            None => "unpinned".into(),
+        },
         from: plan.stages[from].name.clone(),
         to: plan.stages[to].name.clone(),
         ticks: summary.ticks,

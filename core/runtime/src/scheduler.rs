@@ -572,11 +572,7 @@ impl<'p> Runner<'p> {
         } else {
             cfg.groups[group - 1].wait.unwrap_or(cfg.wait)
         };
-        let cpu = if group == 0 {
-            cfg.cpu
-        } else {
-            cfg.groups[group - 1].cpu.or(cfg.cpu)
-        };
+        let cpu = plan.group_cpu(group, wait);
         for w in apply_thread_settings(cpu, cfg.fifo_priority) {
             eprintln!("{w}");
         }
@@ -764,12 +760,10 @@ impl<'p> Runner<'p> {
                 + Duration::from_nanos(self.period_ns * cfg.deadline_periods.max(1) as u64)
         };
         let clock_driven = !self.upstream.iter().any(|u| u.this_tick);
+        // No separate drain of the wake-up listener before checking: `timed_wait` drains it
+        // after waking, so a notification left over from a tick that needed no wait costs
+        // one spurious wake-up, never a lost one; a drain per check costs 3-4 syscalls.
         loop {
-            if let Some(w) = &self.wake
-                && self.wait != WaitStrategy::Spin
-            {
-                let _ = w.try_wait(|_| {});
-            }
             self.drain_upstream(false);
             if self.stop.load(Ordering::Relaxed) {
                 break; // SIGINT/SIGTERM: `tick` ends the run
