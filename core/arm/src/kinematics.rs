@@ -122,11 +122,17 @@ impl core::fmt::Display for IkError {
 }
 
 fn rx(a: f64) -> Matrix3<f64> {
-    let (s, c) = a.sin_cos();
-    Matrix3::new(1.0, 0.0, 0.0, 0.0, c, -s, 0.0, s, c)
+    rx_sc(a.sin_cos())
 }
 fn ry(a: f64) -> Matrix3<f64> {
-    let (s, c) = a.sin_cos();
+    ry_sc(a.sin_cos())
+}
+/// Rotation about x by the angle of sine `s` and cosine `c`.
+fn rx_sc((s, c): (f64, f64)) -> Matrix3<f64> {
+    Matrix3::new(1.0, 0.0, 0.0, 0.0, c, -s, 0.0, s, c)
+}
+/// Rotation about y by the angle of sine `s` and cosine `c`.
+fn ry_sc((s, c): (f64, f64)) -> Matrix3<f64> {
     Matrix3::new(c, 0.0, s, 0.0, 1.0, 0.0, -s, 0.0, c)
 }
 fn rz(a: f64) -> Matrix3<f64> {
@@ -227,34 +233,44 @@ impl ArmGeometry {
         // motion. Within VERTICAL_CONE of vertical, blend the posture with the elbow direction
         // the arm has now, so the elbow stays put there: continuous in p and in `current`.
         let p_hat = p / d;
-        let here = self.elbow(current) - pm;
-        let here = here - p_hat * here.dot(&p_hat);
         let s = smoothstep(zxp.norm() / d / VERTICAL_CONE);
-        let gamma = match (here.try_normalize(1e-9), s < 1.0) {
-            (Some(here), true) => (posture * s + here * (1.0 - s))
-                .try_normalize(1e-9)
-                .unwrap_or(posture),
-            _ => posture,
+        let gamma = if s < 1.0 {
+            let here = self.elbow(current) - pm;
+            let here = here - p_hat * here.dot(&p_hat);
+            match here.try_normalize(1e-9) {
+                Some(here) => (posture * s + here * (1.0 - s))
+                    .try_normalize(1e-9)
+                    .unwrap_or(posture),
+                None => posture,
+            }
+        } else {
+            posture
         };
         let e = pm + gamma * radius;
 
         let mut out = [[0.0; 4]; 4];
         let mut n = 0;
-        // Step 6: θ1, θ2 from the elbow, both signs of cos θ2.
+        // Step 6: θ1, θ2 from the elbow, both signs of cos θ2. The rotations are built from
+        // the sines and cosines the elbow gives directly (no sin/cos of the angles).
         let h = (e.x * e.x + e.z * e.z).sqrt();
+        let r2 = (e.y * e.y + h * h).sqrt();
         for c2_sign in [1.0, -1.0] {
             let th2 = (e.y).atan2(c2_sign * h);
-            let th1 = if h > 1e-12 {
-                (-c2_sign * e.x).atan2(-c2_sign * e.z)
+            let (th1, sc1) = if h > 1e-12 {
+                let (s1, c1) = (-c2_sign * e.x / h, -c2_sign * e.z / h);
+                (s1.atan2(c1), (s1, c1))
             } else {
-                current[0]
+                (current[0], current[0].sin_cos())
             };
+            let sc2 = (e.y / r2, c2_sign * h / r2);
             // Forearm in the upper-arm frame: w = (Ry(θ1)Rx(θ2))ᵀ (p − e) = Rz(θ3)·(−L2 s4, 0, −L2 c4).
-            let w = (ry(th1) * rx(th2)).transpose() * (p - e);
+            let w = (ry_sc(sc1) * rx_sc(sc2)).transpose() * (p - e);
             let c4 = (-w.z / l2).clamp(-1.0, 1.0);
             let s4_abs = (w.x * w.x + w.y * w.y).sqrt() / l2;
+            // atan2 is odd in its first argument: the second branch's θ4 is −θ4.
+            let th4_pos = s4_abs.atan2(c4);
             for s4_sign in [1.0, -1.0] {
-                let th4 = (s4_sign * s4_abs).atan2(c4);
+                let th4 = s4_sign * th4_pos;
                 let th3 = if s4_abs > 1e-12 {
                     (-s4_sign * w.y).atan2(-s4_sign * w.x)
                 } else {
@@ -279,6 +295,9 @@ fn smoothstep(x: f64) -> f64 {
 
 /// Wraps an angle to (−π, π].
 pub fn wrap(a: f64) -> f64 {
+    if a > -core::f64::consts::PI && a <= core::f64::consts::PI {
+        return a; // the common case, and no fmod
+    }
     let t = core::f64::consts::TAU;
     let mut r = a.rem_euclid(t);
     if r > core::f64::consts::PI {
