@@ -229,8 +229,7 @@ fn plan_of(text: &str) -> pliant_runtime::graph::Plan {
     std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join(format!("{:x}.ron", text.len()));
     std::fs::write(&path, text).unwrap();
-    let (plan, _) =
-        pliant_runtime::check(path.to_str().unwrap()).unwrap_or_else(|d| panic!("{d}"));
+    let (plan, _) = pliant_runtime::check(path.to_str().unwrap()).unwrap_or_else(|d| panic!("{d}"));
     std::fs::remove_file(&path).ok();
     plan
 }
@@ -263,7 +262,11 @@ fn blocking_groups_share_one_cpu_unless_told_otherwise() {
     assert!(shared.is_some(), "the clock group is pinned by default");
     assert_eq!(plan.group_cpu(1, Sleep), shared, "a chain shares one CPU");
     assert_eq!(plan.group_cpu(2, Sleep), Some(0), "a group's own cpu wins");
-    assert_eq!(plan.group_cpu(3, Spin), None, "a spinning group is left to the OS");
+    assert_eq!(
+        plan.group_cpu(3, Spin),
+        None,
+        "a spinning group is left to the OS"
+    );
 
     let plan = plan_of(&chain_in_processes("placement: Os,"));
     assert_eq!(plan.group_cpu(0, Sleep), None);
@@ -271,11 +274,14 @@ fn blocking_groups_share_one_cpu_unless_told_otherwise() {
     assert_eq!(plan.group_cpu(2, Sleep), Some(0));
 
     let plan = plan_of(&chain_in_processes("cpu: Some(1),"));
-    assert_eq!(plan.group_cpu(1, Sleep), Some(1), "the pipeline's cpu is the shared one");
+    assert_eq!(
+        plan.group_cpu(1, Sleep),
+        Some(1),
+        "the pipeline's cpu is the shared one"
+    );
 
     // One process: nothing to place.
-    let plan = plan_of(
-        r#"Pipeline(name: "single", stages: [Stage(name: "a", plugin: "probe_source")])"#,
-    );
+    let plan =
+        plan_of(r#"Pipeline(name: "single", stages: [Stage(name: "a", plugin: "probe_source")])"#);
     assert_eq!(plan.group_cpu(0, Sleep), None);
 }

@@ -81,14 +81,40 @@ fn monotonic_ns() -> u64 {
 
 /// Runs a chain of `stages` (source + `stages − 1` relays, the source also being the sink) at
 /// `rate_hz` for `duration_s`; `exe` is the binary that runs `relay` (`--relay K --dir D`).
+/// With `cpu`, the source and every relay run on that one CPU (as pliant's default placement
+/// puts blocking groups); this thread's affinity is restored afterwards.
 /// Returns the source → sink latency [ns].
 pub fn run_chain(
     exe: &Path,
     stages: usize,
     rate_hz: f64,
     duration_s: f64,
+    cpu: Option<usize>,
 ) -> std::io::Result<Histogram<u64>> {
     assert!(stages >= 2, "a chain needs a source and at least one relay");
+    // SAFETY: plain libc calls on zeroed cpu_set_t values.
+    let saved = cpu.map(|c| unsafe {
+        let mut old: libc::cpu_set_t = core::mem::zeroed();
+        libc::sched_getaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &mut old);
+        let mut one: libc::cpu_set_t = core::mem::zeroed();
+        libc::CPU_SET(c, &mut one);
+        libc::sched_setaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &one);
+        old
+    });
+    let result = run_chain_here(exe, stages, rate_hz, duration_s);
+    if let Some(old) = saved {
+        // SAFETY: as above.
+        unsafe { libc::sched_setaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &old) };
+    }
+    result
+}
+
+fn run_chain_here(
+    exe: &Path,
+    stages: usize,
+    rate_hz: f64,
+    duration_s: f64,
+) -> std::io::Result<Histogram<u64>> {
     let dir = std::env::temp_dir().join(format!("pliant-uds-{}", std::process::id()));
     std::fs::create_dir_all(&dir)?;
     // The sink (stage `stages`) listens first; relays start from the end of the chain.

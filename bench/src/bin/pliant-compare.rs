@@ -6,7 +6,8 @@
 //! (options: `--rate 1000 --duration 10 --out bench/results/peers`).
 //!
 //! Peers measured: the chain over Unix domain sockets with serde (postcard), one process per
-//! stage; zenoh (bench/peers/zenoh_chain, its own workspace) when built. Not yet: copper-rs.
+//! stage; copper-rs (bench/peers/copper_chain) in one process and zenoh
+//! (bench/peers/zenoh_chain) with one process per stage, each its own workspace, when built.
 
 use std::path::PathBuf;
 
@@ -74,39 +75,111 @@ fn main() -> Result<(), String> {
         "pliant_compare_{}_",
         std::process::id()
     ));
-    eprintln!("measuring UDS + serde, 9 processes …");
-    let exe = std::env::current_exe().map_err(|e| e.to_string())?;
-    let uds = pliant_bench::uds::run_chain(&exe, 9, rate, duration)
-        .map_err(|e| format!("UDS chain: {e}"))?;
-    rows.push((
-        "UDS + serde (postcard), 9 processes, blocking".into(),
-        uds,
-        String::new(),
-    ));
-    // zenoh lives in its own crate (its own workspace): built by bench/peers/run.sh.
-    let zenoh_bin = PathBuf::from(pliant_bench::repo_path(
-        "bench/peers/zenoh_chain/target/release/zenoh_chain",
-    ));
-    let mut zenoh_row = None;
-    if zenoh_bin.exists() {
-        eprintln!("measuring zenoh, 9 processes, loopback TCP …");
-        let out = std::process::Command::new(&zenoh_bin)
+    // pliant with one process per stage, as `pliant bench` runs it (default placement).
+    let mut pliant_multi = None;
+    let pliant_bin = PathBuf::from(pliant_bench::repo_path("target/release/pliant"));
+    if pliant_bin.exists() {
+        eprintln!("measuring pliant, 9 processes …");
+        let dir = std::env::temp_dir().join(format!("pliant-compare-{}", std::process::id()));
+        let status = std::process::Command::new(&pliant_bin)
             .args([
-                "--stages",
-                "9",
+                "bench",
+                &pliant_bench::repo_path("bench/chain9_per_stage.ron"),
                 "--rate",
                 &rate.to_string(),
                 "--duration",
                 &duration.to_string(),
+                "--wait",
+                "sleep",
+                "--out",
+                &dir.to_string_lossy(),
             ])
+            .stdout(std::process::Stdio::null())
+            .status()
+            .map_err(|e| format!("pliant bench: {e}"))?;
+        if status.success() {
+            let text =
+                std::fs::read_to_string(dir.join("report.json")).map_err(|e| e.to_string())?;
+            let v: serde_json::Value = serde_json::from_str(&text).map_err(|e| e.to_string())?;
+            let run = &v["runs"][0];
+            let e = &run["e2e_us"];
+            pliant_multi = Some(serde_json::json!({
+                "system": "pliant, 9 processes, blocking (one CPU)",
+                "p50_us": e["p50"], "p90_us": e["p90"], "p99_us": e["p99"], "p999_us": e["p999"], "max_us": e["max"],
+                "note": format!("{} deadline misses", run["deadline_misses"]),
+            }));
+        }
+        std::fs::remove_dir_all(&dir).ok();
+    }
+    let exe = std::env::current_exe().map_err(|e| e.to_string())?;
+    for (label, cpu) in [
+        ("UDS + serde (postcard), 9 processes, blocking", None),
+        (
+            "UDS + serde (postcard), 9 processes, blocking (one CPU)",
+            pliant_runtime::graph::last_allowed_cpu(),
+        ),
+    ] {
+        eprintln!("measuring {label} …");
+        let uds = pliant_bench::uds::run_chain(&exe, 9, rate, duration, cpu)
+            .map_err(|e| format!("UDS chain: {e}"))?;
+        rows.push((label.into(), uds, String::new()));
+    }
+    // copper-rs and zenoh live in their own crates (their own workspaces): built by
+    // bench/peers/run.sh. Each prints one JSON line per configuration it measured.
+    let rate_s = rate.to_string();
+    let duration_s = duration.to_string();
+    let mut peers: Vec<serde_json::Value> = Vec::new();
+    let mut missing: Vec<&str> = Vec::new();
+    peers.extend(pliant_multi);
+    for (name, label, bin, peer_args, note) in [
+        (
+            "copper-rs",
+            "copper-rs 1.3.1, one process",
+            "bench/peers/copper_chain/target/release/copper_chain",
+            vec![
+                "--rate",
+                &rate_s,
+                "--duration",
+                &duration_s,
+                "--wait",
+                "spin",
+            ],
+            "spin pacing",
+        ),
+        (
+            "zenoh",
+            "zenoh 1.10, 9 processes, peer mode, loopback TCP",
+            "bench/peers/zenoh_chain/target/release/zenoh_chain",
+            vec![
+                "--stages",
+                "9",
+                "--rate",
+                &rate_s,
+                "--duration",
+                &duration_s,
+            ],
+            "serde (postcard)",
+        ),
+    ] {
+        let bin = PathBuf::from(pliant_bench::repo_path(bin));
+        if !bin.exists() {
+            missing.push(name);
+            continue;
+        }
+        eprintln!("measuring {label} …");
+        let out = std::process::Command::new(&bin)
+            .args(&peer_args)
             .output()
-            .map_err(|e| format!("zenoh chain: {e}"))?;
-        let line = String::from_utf8_lossy(&out.stdout)
-            .lines()
-            .last()
-            .unwrap_or("")
-            .to_string();
-        zenoh_row = serde_json::from_str::<serde_json::Value>(&line).ok();
+            .map_err(|e| format!("{name} chain: {e}"))?;
+        for line in String::from_utf8_lossy(&out.stdout).lines() {
+            if let Ok(mut v) = serde_json::from_str::<serde_json::Value>(line) {
+                if v.get("system").is_none() {
+                    v["system"] = label.into();
+                }
+                v["note"] = note.into();
+                peers.push(v);
+            }
+        }
     }
 
     let base = q(&rows[0].1, 0.5).max(1e-3);
@@ -124,23 +197,43 @@ fn main() -> Result<(), String> {
             q(h, 0.5) / base
         ));
     }
-    match &zenoh_row {
-        Some(z) => {
-            let f = |k: &str| z[k].as_f64().unwrap_or(f64::NAN);
-            md.push_str(&format!(
-                "| zenoh 1.10, 9 processes, peer mode, loopback TCP | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.1}× | serde (postcard) |\n",
-                f("p50_us"), f("p90_us"), f("p99_us"), f("p999_us"), f("max_us"), f("p50_us") / base
+    for z in &peers {
+        let f = |k: &str| z[k].as_f64().unwrap_or(f64::NAN);
+        let mut note = z["note"].as_str().unwrap_or("").to_string();
+        if let Some(c) = z["cycle_mean_us"].as_f64() {
+            note.push_str(&format!(
+                "; cycle mean {c:.2} µs, max {:.0} µs",
+                f("cycle_max_us")
             ));
         }
-        None => md.push_str("\nzenoh: not built (run `bench/peers/run.sh`, which builds bench/peers/zenoh_chain).\n"),
+        md.push_str(&format!(
+            "| {} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.1}× | {note} |\n",
+            z["system"].as_str().unwrap_or("?"),
+            f("p50_us"),
+            f("p90_us"),
+            f("p99_us"),
+            f("p999_us"),
+            f("max_us"),
+            f("p50_us") / base
+        ));
     }
-    md.push_str("\nNot measured yet: copper-rs. pliant runs in one process here; its multi-process figures are in bench/results/chain9-per-stage and chain9-two-processes.\n");
+    if !missing.is_empty() {
+        md.push_str(&format!(
+            "\nNot built, so not measured: {} (run `bench/peers/run.sh`, which builds bench/peers/*).\n",
+            missing.join(", ")
+        ));
+    }
+    md.push_str("\npliant runs in one process here; its multi-process figures are in bench/results/chain9-per-stage and chain9-two-processes.\n");
     std::fs::create_dir_all(&out).map_err(|e| e.to_string())?;
     std::fs::write(format!("{out}/report.md"), &md).map_err(|e| e.to_string())?;
-    let json: Vec<serde_json::Value> = rows
+    let mut json: Vec<serde_json::Value> = rows
         .iter()
         .map(|(label, h, note)| serde_json::json!({"system": label, "p50_us": q(h, 0.5), "p90_us": q(h, 0.9), "p99_us": q(h, 0.99), "p999_us": q(h, 0.999), "max_us": h.max() as f64 / 1e3, "ratio_p50": q(h, 0.5) / base, "note": note}))
         .collect();
+    for mut p in peers {
+        p["ratio_p50"] = (p["p50_us"].as_f64().unwrap_or(f64::NAN) / base).into();
+        json.push(p);
+    }
     std::fs::write(
         format!("{out}/report.json"),
         serde_json::to_string_pretty(&json).expect("json"),

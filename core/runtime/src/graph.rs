@@ -733,8 +733,9 @@ fn closest(word: &str, candidates: &[String]) -> Option<String> {
         .map(|(_, c)| c.clone())
 }
 
-/// The highest-numbered CPU this process may run on.
-fn last_allowed_cpu() -> Option<usize> {
+/// The highest-numbered CPU this process may run on (the shared CPU of
+/// [`Placement::OneCore`](crate::config::Placement::OneCore)).
+pub fn last_allowed_cpu() -> Option<usize> {
     // SAFETY: plain libc calls on a zeroed cpu_set_t.
     unsafe {
         let mut set: libc::cpu_set_t = core::mem::zeroed();

@@ -1,0 +1,254 @@
+//! The copper-rs peer of `pliant-compare`: bench/chain9.ron (a source, seven relays, a sink,
+//! 64-byte messages) as a cu29 1.3.1 application in one process, driven at a fixed rate with
+//! the same pacing as pliant's harness. Latency: from the start of the source's `process` to
+//! the end of the sink's, every cycle, in an HDR histogram; one JSON line per configuration
+//! on stdout.
+//!
+//! `copper_chain --rate 1000 --duration 10 [--wait spin|sleep]`
+
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::{Duration, Instant};
+
+use bincode::{Decode, Encode};
+use cu29::prelude::*;
+use serde::{Deserialize, Serialize};
+
+/// The chain's message: the layout of pliant's `Probe` (tick, stamp, six numbers; 64 bytes).
+#[derive(Clone, Debug, Default, PartialEq, Encode, Decode, Serialize, Deserialize, Reflect)]
+pub struct ProbeMsg {
+    seq: u64,
+    stamp_ns: u64,
+    value: [f64; 6],
+}
+
+static SOURCE_START_NS: AtomicU64 = AtomicU64::new(0);
+static SINK_END_NS: AtomicU64 = AtomicU64::new(0);
+
+fn monotonic_ns() -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: valid out pointer.
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+/// s0: a counter, like `probe_source` with `signal: Counter`.
+#[derive(Default, Reflect)]
+pub struct Source {
+    seq: u64,
+}
+impl Freezable for Source {}
+impl CuSrcTask for Source {
+    type Resources<'r> = ();
+    type Output<'m> = output_msg!(ProbeMsg);
+    fn new(_: Option<&ComponentConfig>, _: ()) -> CuResult<Self> {
+        Ok(Self::default())
+    }
+    fn process(&mut self, _: &CuContext, output: &mut Self::Output<'_>) -> CuResult<()> {
+        let now = monotonic_ns();
+        SOURCE_START_NS.store(now, Ordering::Relaxed);
+        self.seq += 1;
+        output.set_payload(ProbeMsg {
+            seq: self.seq,
+            stamp_ns: now,
+            value: [self.seq as f64; 6],
+        });
+        Ok(())
+    }
+}
+
+/// s1…s7: copies its input, scaled by a gain of 1, like `probe_relay`.
+#[derive(Default, Reflect)]
+pub struct Relay;
+impl Freezable for Relay {}
+impl CuTask for Relay {
+    type Resources<'r> = ();
+    type Input<'m> = input_msg!(ProbeMsg);
+    type Output<'m> = output_msg!(ProbeMsg);
+    fn new(_: Option<&ComponentConfig>, _: ()) -> CuResult<Self> {
+        Ok(Self)
+    }
+    fn process(
+        &mut self,
+        _: &CuContext,
+        input: &Self::Input<'_>,
+        output: &mut Self::Output<'_>,
+    ) -> CuResult<()> {
+        if let Some(m) = input.payload() {
+            let mut m = m.clone();
+            for v in m.value.iter_mut() {
+                *v *= 1.0;
+            }
+            output.set_payload(m);
+        }
+        Ok(())
+    }
+}
+
+/// s8: takes the last message and stamps the end of the chain.
+#[derive(Default, Reflect)]
+pub struct Sink {
+    last_seq: u64,
+}
+impl Freezable for Sink {}
+impl CuSinkTask for Sink {
+    type Resources<'r> = ();
+    type Input<'m> = input_msg!(ProbeMsg);
+    fn new(_: Option<&ComponentConfig>, _: ()) -> CuResult<Self> {
+        Ok(Self::default())
+    }
+    fn process(&mut self, _: &CuContext, input: &Self::Input<'_>) -> CuResult<()> {
+        if let Some(m) = input.payload() {
+            self.last_seq = m.seq;
+        }
+        SINK_END_NS.store(monotonic_ns(), Ordering::Relaxed);
+        Ok(())
+    }
+}
+
+// Copper's default: every CopperList is logged to the unified log.
+mod logged {
+    use super::*;
+    #[copper_runtime(config = "chain9.ron")]
+    struct ChainLogged {}
+
+    pub fn run(
+        log: &std::path::Path,
+        bytes: Option<usize>,
+        rate: f64,
+        duration: f64,
+        spin: bool,
+    ) -> CuResult<Figures> {
+        let app = ChainLogged::builder().with_log_path(log, bytes)?.build()?;
+        let mut running = app.start()?;
+        let f = drive(rate, duration, spin, || running.run_one_iteration());
+        drop(running.stop()?);
+        Ok(f)
+    }
+}
+
+// Task logging off.
+mod unlogged {
+    use super::*;
+    #[copper_runtime(config = "chain9_nolog.ron")]
+    struct ChainUnlogged {}
+
+    pub fn run(
+        log: &std::path::Path,
+        bytes: Option<usize>,
+        rate: f64,
+        duration: f64,
+        spin: bool,
+    ) -> CuResult<Figures> {
+        let app = ChainUnlogged::builder()
+            .with_log_path(log, bytes)?
+            .build()?;
+        let mut running = app.start()?;
+        let f = drive(rate, duration, spin, || running.run_one_iteration());
+        drop(running.stop()?);
+        Ok(f)
+    }
+}
+
+fn arg<T: std::str::FromStr>(args: &[String], name: &str, default: T) -> T {
+    args.iter()
+        .position(|a| a == name)
+        .and_then(|i| args.get(i + 1))
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(default)
+}
+
+/// Figures of one run.
+pub struct Figures {
+    e2e: hdrhistogram::Histogram<u64>,
+    cycle: hdrhistogram::Histogram<u64>,
+    overruns: u64,
+}
+
+/// Runs `iterate` (one copper cycle) at `rate` for `duration`, pacing like pliant's harness.
+fn drive(
+    rate: f64,
+    duration: f64,
+    spin: bool,
+    mut iterate: impl FnMut() -> CuResult<()>,
+) -> Figures {
+    let mut e2e = hdrhistogram::Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3).unwrap();
+    let mut cycle = e2e.clone();
+    let period = Duration::from_secs_f64(1.0 / rate);
+    let mut overruns = 0;
+    let mut next = Instant::now() + period;
+    for _ in 0..(duration * rate) as u64 {
+        let c0 = monotonic_ns();
+        iterate().expect("copper cycle");
+        let c1 = monotonic_ns();
+        let _ = cycle.record((c1 - c0).max(1));
+        let (s, e) = (
+            SOURCE_START_NS.load(Ordering::Relaxed),
+            SINK_END_NS.load(Ordering::Relaxed),
+        );
+        let _ = e2e.record(e.saturating_sub(s).max(1));
+        let now = Instant::now();
+        if now > next {
+            overruns += 1;
+            while next <= now {
+                next += period; // skip the missed periods, as pliant's `overrun: Skip`
+            }
+        }
+        if spin {
+            while Instant::now() < next {
+                core::hint::spin_loop();
+            }
+        } else {
+            std::thread::sleep(next - Instant::now());
+        }
+        next += period;
+    }
+    Figures {
+        e2e,
+        cycle,
+        overruns,
+    }
+}
+
+fn report(label: &str, f: &Figures) {
+    let q = |h: &hdrhistogram::Histogram<u64>, x: f64| h.value_at_quantile(x) as f64 / 1e3;
+    println!(
+        "{{\"system\": \"{label}\", \"p50_us\": {:.3}, \"p90_us\": {:.3}, \"p99_us\": {:.3}, \"p999_us\": {:.3}, \"max_us\": {:.3}, \"count\": {}, \"cycle_mean_us\": {:.3}, \"cycle_p999_us\": {:.3}, \"cycle_max_us\": {:.3}, \"overruns\": {}}}",
+        q(&f.e2e, 0.5),
+        q(&f.e2e, 0.9),
+        q(&f.e2e, 0.99),
+        q(&f.e2e, 0.999),
+        f.e2e.max() as f64 / 1e3,
+        f.e2e.len(),
+        f.cycle.mean() / 1e3,
+        q(&f.cycle, 0.999),
+        f.cycle.max() as f64 / 1e3,
+        f.overruns
+    );
+}
+
+fn main() -> CuResult<()> {
+    let args: Vec<String> = std::env::args().collect();
+    let rate: f64 = arg(&args, "--rate", 1000.0);
+    let duration: f64 = arg(&args, "--duration", 10.0);
+    let spin = arg(&args, "--wait", "spin".to_string()) == "spin";
+    let dir = std::env::temp_dir().join(format!("copper_chain_{}", std::process::id()));
+    std::fs::create_dir_all(&dir).map_err(|e| CuError::from(e.to_string()))?;
+    // Room for every CopperList of the run (9 × 64-byte messages plus metadata per cycle).
+    let log_bytes = Some(((duration * rate) as usize * 4096).max(64 << 20));
+
+    let f = logged::run(&dir.join("logged.copper"), log_bytes, rate, duration, spin)?;
+    report("copper-rs 1.3.1, task logging on (default)", &f);
+    let f = unlogged::run(
+        &dir.join("unlogged.copper"),
+        log_bytes,
+        rate,
+        duration,
+        spin,
+    )?;
+    report("copper-rs 1.3.1, task logging off", &f);
+    std::fs::remove_dir_all(&dir).ok();
+    Ok(())
+}
