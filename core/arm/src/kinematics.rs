@@ -148,10 +148,19 @@ impl ArmGeometry {
 
     /// Wrist position [m] for joint angles [rad] (eq. 3.28).
     pub fn fk(&self, q: &[f64; 4]) -> Vector3<f64> {
+        self.wrist_pose(q).0
+    }
+
+    /// Wrist position [m] and orientation (as [`ArmGeometry::fk`] and
+    /// [`ArmGeometry::wrist_orientation`] give them, bit for bit) from one set of sines and
+    /// cosines: for a stage that needs both.
+    pub fn wrist_pose(&self, q: &[f64; 4]) -> (Vector3<f64>, Matrix3<f64>) {
         let upper = ry(q[0]) * rx(q[1]) * rz(q[2]);
-        upper
+        let elbow_joint = ry(q[3]);
+        let p = upper
             * (Vector3::new(0.0, 0.0, -self.upper_arm)
-                + ry(q[3]) * Vector3::new(0.0, 0.0, -self.forearm))
+                + elbow_joint * Vector3::new(0.0, 0.0, -self.forearm));
+        (p, upper * elbow_joint)
     }
 
     /// Elbow position [m] (eq. 3.23).
@@ -161,7 +170,7 @@ impl ArmGeometry {
 
     /// Orientation of the forearm (wrist) frame in the base frame: `Ry(θ1)Rx(θ2)Rz(θ3)Ry(θ4)`.
     pub fn wrist_orientation(&self, q: &[f64; 4]) -> Matrix3<f64> {
-        ry(q[0]) * rx(q[1]) * rz(q[2]) * ry(q[3])
+        self.wrist_pose(q).1
     }
 
     /// Joint angles that put the wrist at `p`, within `limits`, nearest to `current`.

@@ -81,7 +81,14 @@ impl SimFtSensor {
 
     /// Counts for a base-frame force at joint angles `q` (no noise, no faults).
     pub fn counts_for(&self, force_base: &Vector3<f64>, q: &[f64; 4]) -> [i32; 6] {
-        let r = self.config.geometry.sensor_orientation(q, &self.mounting);
+        self.counts_at(
+            force_base,
+            &self.config.geometry.sensor_orientation(q, &self.mounting),
+        )
+    }
+
+    /// Counts for a base-frame force with the sensor at orientation `r` (base ← sensor).
+    fn counts_at(&self, force_base: &Vector3<f64>, r: &Matrix3<f64>) -> [i32; 6] {
         let fs = r.transpose() * force_base;
         let fs = [fs.x, fs.y, fs.z, 0.0, 0.0, 0.0];
         let fsc = self.config.full_scale_counts as f64;
@@ -138,7 +145,10 @@ impl Stage for SimFtSensor {
             Some(_) => inputs.joints.get().position,
             None => self.start_joints,
         };
-        let p = self.config.geometry.fk(&q);
+        // Position and sensor orientation from one FK (the orientation as
+        // `ArmGeometry::sensor_orientation` gives it).
+        let (p, wrist) = self.config.geometry.wrist_pose(&q);
+        let sensor = wrist * self.mounting;
         let v = self
             .last_wrist
             .map_or(Vector3::zeros(), |last| (p - last) / tick.dt());
@@ -158,7 +168,7 @@ impl Stage for SimFtSensor {
         }
         let fsc = self.config.full_scale_counts;
         let mut msg = RawCounts {
-            counts: self.counts_for(&f, &q),
+            counts: self.counts_at(&f, &sensor),
             ..Default::default()
         };
         if msg.counts.iter().any(|c| c.abs() >= fsc) {
