@@ -346,6 +346,7 @@ fn the_latency_harness_runs_and_writes_its_reports() {
             "sleep",
             "--wait",
             "spin",
+            "--baseline",
             "--out",
             out.to_str().unwrap(),
         ])
@@ -364,8 +365,17 @@ fn the_latency_harness_runs_and_writes_its_reports() {
             && md.contains("| chain9 | 1 | 1000 | spin | 300 |"),
         "{md}"
     );
+    // The bare loop's row for each wait strategy: the machine's own lateness.
+    assert!(
+        md.contains("Machine baseline")
+            && md.contains("| sleep | 300 |")
+            && md.contains("| spin | 300 |"),
+        "{md}"
+    );
     let json = std::fs::read_to_string(out.join("report.json")).unwrap();
     assert!(json.contains("\"p999\"") && json.contains("\"overruns\""));
+    let v: serde_json::Value = serde_json::from_str(&json).unwrap();
+    assert_eq!(v["baseline"].as_array().map(|b| b.len()), Some(2), "{json}");
     assert!(std::fs::metadata(out.join("latency.svg")).unwrap().len() > 1000);
     let bad = Command::new(pliant_bin())
         .args(["bench", "bench/chain9.ron", "--from", "nowhere"])

@@ -1,6 +1,7 @@
 //! `pliant bench`: the end-to-end latency harness and its reports.
 
 use std::path::Path;
+use std::time::Duration;
 
 use pliant_runtime::config::WaitStrategy;
 use pliant_runtime::latency::{self, LatencyOptions, LatencyResult};
@@ -43,6 +44,8 @@ pub struct BenchPlan {
     pub search: bool,
     /// Seconds per search trial.
     pub search_seconds: f64,
+    /// Also run a bare loop per wait strategy (the machine's own lateness and overruns).
+    pub baseline: bool,
     /// Report folder.
     pub out: String,
 }
@@ -209,6 +212,31 @@ pub fn run(plan: &BenchPlan) -> Result<String, String> {
             )?
         });
     }
+    // The machine alone: a loop with no stages, same rate, wait and pinning.
+    let mut baselines = Vec::new();
+    if plan.baseline {
+        for &w in &plan.waits {
+            eprintln!(
+                "measuring a bare loop (no stages) at {} Hz for {} s, wait {}…",
+                plan.options.rate_hz,
+                plan.options.duration_s,
+                wait_label(w)
+            );
+            let ticks = (plan.options.duration_s * plan.options.rate_hz)
+                .round()
+                .max(1.0) as u64;
+            let (pacer, warnings) = pliant_runtime::scheduler::bare_loop(
+                Duration::from_secs_f64(1.0 / plan.options.rate_hz),
+                ticks,
+                w,
+                plan.options.cpu,
+            );
+            for warning in warnings {
+                eprintln!("{warning}");
+            }
+            baselines.push((w, ticks, pacer));
+        }
+    }
     let mut search = None;
     if plan.search {
         let rates = [1000.0, 2000.0, 4000.0, 8000.0, 16000.0, 32000.0, 64000.0];
@@ -229,10 +257,22 @@ pub fn run(plan: &BenchPlan) -> Result<String, String> {
         )?);
     }
     std::fs::create_dir_all(&plan.out).map_err(|e| format!("cannot create {}: {e}", plan.out))?;
-    let md = markdown(plan, &results, search.as_ref());
+    let mut md = markdown(plan, &results, search.as_ref());
+    if !baselines.is_empty() {
+        md.push_str(&baseline_markdown(&baselines));
+    }
     std::fs::write(Path::new(&plan.out).join("report.md"), &md).map_err(|e| e.to_string())?;
-    let json =
-        serde_json::to_string_pretty(&json(plan, &results, search.as_ref())).expect("serialisable");
+    let mut json = json(plan, &results, search.as_ref());
+    json["baseline"] = baselines
+        .iter()
+        .map(|(w, ticks, p)| {
+            let us = |q: f64| p.wake_late_ns.value_at_quantile(q) as f64 / 1e3;
+            serde_json::json!({"wait": wait_label(*w), "ticks": ticks, "overruns": p.overruns,
+                "wake_late_us": {"p50": us(0.5), "p99": us(0.99), "p999": us(0.999), "max": p.wake_late_ns.max() as f64 / 1e3}})
+        })
+        .collect::<Vec<_>>()
+        .into();
+    let json = serde_json::to_string_pretty(&json).expect("serialisable");
     std::fs::write(Path::new(&plan.out).join("report.json"), json).map_err(|e| e.to_string())?;
     plot(
         &Path::new(&plan.out).join("latency.svg").to_string_lossy(),
@@ -265,6 +305,28 @@ fn commit() -> String {
         .filter(|o| o.status.success())
         .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
         .unwrap_or_else(|| "unknown".into())
+}
+
+/// The bare-loop table: the machine's own overruns and lateness per wait strategy.
+fn baseline_markdown(
+    baselines: &[(WaitStrategy, u64, pliant_runtime::scheduler::Pacer)],
+) -> String {
+    let mut s = String::from(
+        "\nMachine baseline: a bare loop with no stages, same rate, wait and pinning (`--baseline`). Overruns and lateness here are the machine's, not the pipeline's.\n\n| wait | ticks | overruns | wake-up late p50 µs | p99 µs | p99.9 µs | max µs |\n|---|---|---|---|---|---|---|\n",
+    );
+    for (w, ticks, p) in baselines {
+        let us = |q: f64| p.wake_late_ns.value_at_quantile(q) as f64 / 1e3;
+        s.push_str(&format!(
+            "| {} | {ticks} | {} | {:.1} | {:.1} | {:.1} | {:.0} |\n",
+            wait_label(*w),
+            p.overruns,
+            us(0.5),
+            us(0.99),
+            us(0.999),
+            p.wake_late_ns.max() as f64 / 1e3
+        ));
+    }
+    s
 }
 
 fn row(r: &LatencyResult) -> String {

@@ -116,6 +116,10 @@ enum Command {
         /// Seconds per rate in the search.
         #[arg(long, default_value_t = 3.0)]
         search_seconds: f64,
+        /// Also run a bare loop (no stages) with the same rate, wait and pinning: what the
+        /// machine alone does to the schedule, so overruns can be told from the pipeline's own.
+        #[arg(long)]
+        baseline: bool,
         /// Report folder.
         #[arg(long, default_value = "bench/results/latest")]
         out: String,
@@ -232,6 +236,7 @@ fn main() -> ExitCode {
             stage_timing,
             search,
             search_seconds,
+            baseline,
             out,
             vars,
             scenario,
@@ -267,6 +272,7 @@ fn main() -> ExitCode {
                     waits,
                     search,
                     search_seconds,
+                    baseline,
                     out,
                 })
             })();

@@ -364,19 +364,17 @@ pub struct Runner<'p> {
     /// Start and end of each stage's last step.
     spans: Vec<(Instant, Instant)>,
     timing: StageTiming,
-    /// How late each tick started against its schedule (real-time clock).
-    wake_late_ns: Histogram<u64>,
+    /// The real-time schedule: next start, overruns, wake-up lateness.
+    pacer: Pacer,
     observers: Vec<Box<dyn TickObserver>>,
     report_events: bool,
     events: Vec<String>,
-    overruns: u64,
     seq: u64,
     last_stamp: u64,
     period_ns: u64,
     simulated: bool,
     start_ns: u64,
     start_wall: Instant,
-    next_start: Instant,
     last_tick: Instant,
     /// Stop after this tick (the run's length).
     stop_after: Option<u64>,
@@ -601,7 +599,10 @@ impl<'p> Runner<'p> {
             group,
             spans: vec![(now, now); stages.len()],
             timing: StageTiming::Every,
-            wake_late_ns: Histogram::new_with_bounds(1, 60_000_000_000, 3).expect("valid bounds"),
+            pacer: Pacer::new(
+                Duration::from_nanos((1e9 / cfg.rate_hz).round() as u64),
+                now,
+            ),
             stages,
             injections,
             upstream,
@@ -616,14 +617,12 @@ impl<'p> Runner<'p> {
             observers: options.observers,
             report_events: options.report_events,
             events: Vec::new(),
-            overruns: 0,
             seq: 0,
             last_stamp: 0,
             period_ns: (1e9 / cfg.rate_hz).round() as u64,
             simulated,
             start_ns: monotonic_ns(),
             start_wall: now,
-            next_start: now,
             last_tick: now,
             stop_after: None,
             stop,
@@ -902,12 +901,12 @@ impl<'p> Runner<'p> {
     /// How late ticks started against their schedule [ns]: a late wake-up (sleep overshoot,
     /// or the thread descheduled) rather than slow stages.
     pub fn wake_lateness(&self) -> &Histogram<u64> {
-        &self.wake_late_ns
+        &self.pacer.wake_late_ns
     }
 
     /// Ticks that overran their period so far.
     pub fn overruns(&self) -> u64 {
-        self.overruns
+        self.pacer.overruns
     }
 
     /// Runs one tick: wait for upstream frames (other groups), loan the frame, take injected
@@ -1153,29 +1152,12 @@ impl<'p> Runner<'p> {
             return None;
         }
         let cfg = &self.plan.file.config;
-        let period = Duration::from_nanos(self.period_ns);
-        self.next_start += period;
-        let now = Instant::now();
-        if now > self.next_start {
-            self.overruns += 1;
-            match cfg.overrun {
-                OverrunPolicy::Skip => {
-                    while self.next_start < now {
-                        self.next_start += period;
-                    }
-                }
-                OverrunPolicy::CatchUp => {}
-                OverrunPolicy::Stop => {
-                    return Some(format!(
-                        "tick {} overran its period (overrun policy Stop)",
-                        self.seq
-                    ));
-                }
-            }
+        if !self.pacer.pace(cfg.overrun, self.wait) {
+            return Some(format!(
+                "tick {} overran its period (overrun policy Stop)",
+                self.seq
+            ));
         }
-        wait_until(self.next_start, self.wait);
-        let late = Instant::now().saturating_duration_since(self.next_start);
-        let _ = self.wake_late_ns.record((late.as_nanos() as u64).max(1));
         None
     }
 
@@ -1223,7 +1205,7 @@ impl<'p> Runner<'p> {
     pub fn finish(self, stop_reason: String) -> Summary {
         let links = self.links();
         let latency_ns = self.probe.as_ref().map(|(_, h)| h.clone());
-        let wake_late_ns = self.wake_late_ns.clone();
+        let wake_late_ns = self.pacer.wake_late_ns.clone();
         let stats = self
             .stages
             .iter()
@@ -1246,7 +1228,7 @@ impl<'p> Runner<'p> {
                 self.plan.file.config.name.clone()
             },
             ticks: self.seq,
-            overruns: self.overruns,
+            overruns: self.pacer.overruns,
             wall_s: self.start_wall.elapsed().as_secs_f64(),
             pipeline_s: self.last_stamp as f64 * 1e-9,
             stages: stats,
@@ -1258,6 +1240,72 @@ impl<'p> Runner<'p> {
         }
         // Stages are destroyed, then ports, then the node, as the fields drop in order.
     }
+}
+
+/// A real-time schedule of fixed periods: waits for each start with a wait strategy, counts
+/// overruns and records how late each start really was. The runner paces its ticks with it;
+/// [`bare_loop`] paces nothing else, to show what the machine alone does.
+#[derive(Debug, Clone)]
+pub struct Pacer {
+    period: Duration,
+    next_start: Instant,
+    /// Periods that ended after their end.
+    pub overruns: u64,
+    /// How late each start was against the schedule [ns].
+    pub wake_late_ns: Histogram<u64>,
+}
+
+impl Pacer {
+    /// A schedule of `period` starting at `start`.
+    pub fn new(period: Duration, start: Instant) -> Pacer {
+        Pacer {
+            period,
+            next_start: start,
+            overruns: 0,
+            wake_late_ns: Histogram::new_with_bounds(1, 60_000_000_000, 3).expect("valid bounds"),
+        }
+    }
+
+    /// Ends the current period: counts an overrun if it is already over (and with `Skip`
+    /// moves the schedule past the missed periods), waits for the next start and records its
+    /// lateness. Returns false when the policy is `Stop` and the period overran.
+    pub fn pace(&mut self, policy: OverrunPolicy, wait: WaitStrategy) -> bool {
+        self.next_start += self.period;
+        let now = Instant::now();
+        if now > self.next_start {
+            self.overruns += 1;
+            match policy {
+                OverrunPolicy::Skip => {
+                    while self.next_start < now {
+                        self.next_start += self.period;
+                    }
+                }
+                OverrunPolicy::CatchUp => {}
+                OverrunPolicy::Stop => return false,
+            }
+        }
+        wait_until(self.next_start, wait);
+        let late = Instant::now().saturating_duration_since(self.next_start);
+        let _ = self.wake_late_ns.record((late.as_nanos() as u64).max(1));
+        true
+    }
+}
+
+/// A loop that does nothing but keep the schedule: `ticks` periods of `period`, with `wait`,
+/// on `cpu` if given (warnings are returned). What this machine does to a real-time loop
+/// before any stage runs: compare a pipeline's overruns and wake-up lateness with it.
+pub fn bare_loop(
+    period: Duration,
+    ticks: u64,
+    wait: WaitStrategy,
+    cpu: Option<usize>,
+) -> (Pacer, Vec<String>) {
+    let warnings = apply_thread_settings(cpu, None);
+    let mut pacer = Pacer::new(period, Instant::now());
+    for _ in 0..ticks {
+        pacer.pace(OverrunPolicy::Skip, wait);
+    }
+    (pacer, warnings)
 }
 
 /// Blocks until `deadline` with the configured wait strategy.
