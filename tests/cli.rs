@@ -347,6 +347,7 @@ fn the_latency_harness_runs_and_writes_its_reports() {
             "--wait",
             "spin",
             "--baseline",
+            "--observer",
             "--out",
             out.to_str().unwrap(),
         ])
@@ -364,6 +365,14 @@ fn the_latency_harness_runs_and_writes_its_reports() {
         md.contains("| chain9 | 1 | 1000 | sleep | 300 |")
             && md.contains("| chain9 | 1 | 1000 | spin | 300 |"),
         "{md}"
+    );
+    // Each wait strategy again with `pliant echo` reading every frame from another process,
+    // which leaves nothing behind in shared memory.
+    assert!(md.contains("| chain9 + observer | 1 | 1000 | sleep | 300 |"), "{md}");
+    assert!(
+        pliant_tests::shm_files(&prefix.0).is_empty(),
+        "{:?}",
+        pliant_tests::shm_files(&prefix.0)
     );
     // The bare loop's row for each wait strategy: the machine's own lateness.
     assert!(

@@ -46,6 +46,8 @@ pub struct BenchPlan {
     pub search_seconds: f64,
     /// Also run a bare loop per wait strategy (the machine's own lateness and overruns).
     pub baseline: bool,
+    /// Measure each wait strategy again with an observer process reading every frame.
+    pub observer: bool,
     /// Report folder.
     pub out: String,
 }
@@ -200,17 +202,49 @@ pub fn run(plan: &BenchPlan) -> Result<String, String> {
             plan.options.duration_s,
             wait_label(w)
         );
-        results.push(if pplan.is_multi_process() {
-            measure_multi(&plan.file, &pplan, &plan.options, w)?
-        } else {
-            latency::measure(
-                &plan.file,
-                &LatencyOptions {
-                    wait: Some(w),
-                    ..plan.options.clone()
-                },
-            )?
-        });
+        let measure = || {
+            if pplan.is_multi_process() {
+                measure_multi(&plan.file, &pplan, &plan.options, w)
+            } else {
+                latency::measure(
+                    &plan.file,
+                    &LatencyOptions {
+                        wait: Some(w),
+                        ..plan.options.clone()
+                    },
+                )
+            }
+        };
+        results.push(measure()?);
+        if plan.observer {
+            let port = observed_port(&pplan, plan.options.to.as_deref());
+            eprintln!(
+                "… again, with `pliant echo {port}` reading every frame from another process"
+            );
+            let mut echo =
+                std::process::Command::new(std::env::current_exe().map_err(|e| e.to_string())?)
+                    .args(["echo", &port, "--every-ms", "0", "--timeout", "10"])
+                    .env("PLIANT_IPC_PREFIX", &plan.options.prefix)
+                    .stdout(std::process::Stdio::null())
+                    .stderr(std::process::Stdio::null())
+                    .spawn()
+                    .map_err(|e| format!("cannot start the observer: {e}"))?;
+            let r = measure();
+            // Ask it to stop, then make sure; a killed observer's port is cleaned up below.
+            // SAFETY: plain libc call on our own child.
+            unsafe { libc::kill(echo.id() as i32, libc::SIGTERM) };
+            let t0 = std::time::Instant::now();
+            while echo.try_wait().ok().flatten().is_none() && t0.elapsed() < Duration::from_secs(2)
+            {
+                std::thread::sleep(Duration::from_millis(10));
+            }
+            let _ = echo.kill();
+            let _ = echo.wait();
+            pliant_runtime::transport::remove_if_unused(&plan.options.prefix);
+            let mut r = r?;
+            r.pipeline = format!("{} + observer", r.pipeline);
+            results.push(r);
+        }
     }
     // The machine alone: a loop with no stages, same rate, wait and pinning.
     let mut baselines = Vec::new();
@@ -305,6 +339,16 @@ fn commit() -> String {
         .filter(|o| o.status.success())
         .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
         .unwrap_or_else(|| "unknown".into())
+}
+
+/// The port an observer reads: the first output of `to` (default: the last stage).
+fn observed_port(pplan: &pliant_runtime::graph::Plan, to: Option<&str>) -> String {
+    let stage = to
+        .and_then(|n| pplan.stages.iter().find(|s| s.name == n))
+        .or_else(|| pplan.stages.iter().rev().find(|s| !s.outputs.is_empty()))
+        .expect("a stage");
+    let slot = stage.outputs.first().copied().unwrap_or(0);
+    pplan.groups[stage.group].layout.slots[slot].qualified()
 }
 
 /// The bare-loop table: the machine's own overruns and lateness per wait strategy.

@@ -120,6 +120,10 @@ enum Command {
         /// machine alone does to the schedule, so overruns can be told from the pipeline's own.
         #[arg(long)]
         baseline: bool,
+        /// Measure each wait strategy twice: alone, and with another process reading every
+        /// frame (`pliant echo` of the last stage's output), to show what an observer costs.
+        #[arg(long)]
+        observer: bool,
         /// Report folder.
         #[arg(long, default_value = "bench/results/latest")]
         out: String,
@@ -237,6 +241,7 @@ fn main() -> ExitCode {
             search,
             search_seconds,
             baseline,
+            observer,
             out,
             vars,
             scenario,
@@ -273,6 +278,7 @@ fn main() -> ExitCode {
                     search,
                     search_seconds,
                     baseline,
+                    observer,
                     out,
                 })
             })();
