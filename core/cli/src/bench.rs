@@ -486,20 +486,27 @@ fn json(
 fn plot(file: &str, results: &[LatencyResult]) -> Result<(), Box<dyn std::error::Error>> {
     let root = SVGBackend::new(file, (900, 450)).into_drawing_area();
     root.fill(&WHITE)?;
+    // A log scale: medians of 0.2 µs and stalls of 100 ms both stay readable.
     let max_us = results
         .iter()
-        .map(|r| r.e2e_us(0.9999))
+        .map(|r| r.e2e_ns.max() as f64 / 1e3)
         .fold(0.1_f64, f64::max)
-        * 1.1;
+        * 1.5;
+    let min_us = results
+        .iter()
+        .map(|r| r.e2e_us(0.0))
+        .fold(max_us, f64::min)
+        .max(0.001)
+        * 0.8;
     let mut chart = ChartBuilder::on(&root)
         .caption(
-            "end-to-end latency [µs] by percentile (x: 1 = p90, 2 = p99, 3 = p99.9, 4 = p99.99)",
+            "end-to-end latency [µs, log] by percentile (x: 1 = p90, 2 = p99, 3 = p99.9, 4 = p99.99)",
             ("sans-serif", 16),
         )
         .margin(10)
         .x_label_area_size(30)
         .y_label_area_size(50)
-        .build_cartesian_2d(0.0..4.0, 0.0..max_us)?;
+        .build_cartesian_2d(0.0..4.0, (min_us..max_us).log_scale())?;
     chart.configure_mesh().draw()?;
     let colors = [RED, BLUE, GREEN, MAGENTA, CYAN, BLACK];
     for (k, r) in results.iter().enumerate() {
@@ -508,7 +515,7 @@ fn plot(file: &str, results: &[LatencyResult]) -> Result<(), Box<dyn std::error:
             .map(|i| {
                 let nines = i as f64 / 100.0;
                 let q = 1.0 - 10f64.powf(-nines);
-                (nines, r.e2e_us(q.min(1.0)))
+                (nines, r.e2e_us(q.min(1.0)).max(min_us))
             })
             .collect();
         chart
