@@ -368,7 +368,10 @@ fn the_latency_harness_runs_and_writes_its_reports() {
     );
     // Each wait strategy again with `pliant echo` reading every frame from another process,
     // which leaves nothing behind in shared memory.
-    assert!(md.contains("| chain9 + observer | 1 | 1000 | sleep | 300 |"), "{md}");
+    assert!(
+        md.contains("| chain9 + observer | 1 | 1000 | sleep | 300 |"),
+        "{md}"
+    );
     assert!(
         pliant_tests::shm_files(&prefix.0).is_empty(),
         "{:?}",

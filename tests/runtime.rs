@@ -285,3 +285,37 @@ fn blocking_groups_share_one_cpu_unless_told_otherwise() {
         plan_of(r#"Pipeline(name: "single", stages: [Stage(name: "a", plugin: "probe_source")])"#);
     assert_eq!(plan.group_cpu(0, Sleep), None);
 }
+
+#[test]
+fn the_pacer_counts_an_overrun_and_skips_the_missed_periods() {
+    use pliant_runtime::config::{OverrunPolicy, WaitStrategy};
+    use pliant_runtime::scheduler::Pacer;
+    use std::time::{Duration, Instant};
+    let period = Duration::from_millis(2);
+    let start = Instant::now();
+    let mut pacer = Pacer::new(period, start);
+    // A tick that takes 3.5 periods: one overrun, and the schedule moves past the missed
+    // periods instead of running them back to back.
+    std::thread::sleep(period * 7 / 2);
+    assert!(pacer.pace(OverrunPolicy::Skip, WaitStrategy::Sleep));
+    assert_eq!(pacer.overruns, 1);
+    let resumed = Instant::now();
+    assert!(
+        resumed >= start + period * 4,
+        "waited for the next period on the grid"
+    );
+    // With Stop, the same overrun ends the run.
+    let mut pacer = Pacer::new(period, Instant::now());
+    std::thread::sleep(period * 2);
+    assert!(!pacer.pace(OverrunPolicy::Stop, WaitStrategy::Spin));
+    assert_eq!(pacer.overruns, 1);
+    // The bare loop keeps the schedule for as many periods as asked.
+    let (pacer, warnings) = pliant_runtime::scheduler::bare_loop(
+        Duration::from_micros(500),
+        20,
+        WaitStrategy::Sleep,
+        None,
+    );
+    assert!(warnings.is_empty());
+    assert_eq!(pacer.wake_late_ns.len(), 20);
+}
