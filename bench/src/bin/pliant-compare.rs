@@ -184,7 +184,9 @@ fn main() -> Result<(), String> {
 
     let base = q(&rows[0].1, 0.5).max(1e-3);
     let mut md = format!(
-        "# pliant and peers: a chain of 9 trivial stages, 64-byte messages\n\nrate {rate} Hz, {duration} s each, measured one after the other in one run; source → sink latency.\n\n| system | p50 µs | p90 µs | p99 µs | p99.9 µs | max µs | p50 ÷ pliant (spin) | notes |\n|---|---|---|---|---|---|---|---|\n"
+        "# pliant and peers: a chain of 9 trivial stages, 64-byte messages\n\n- machine: {}\n- commit: {}\n- rate {rate} Hz, {duration} s each, measured one after the other in one run; source → sink latency\n\n| system | p50 µs | p90 µs | p99 µs | p99.9 µs | max µs | p50 ÷ pliant (spin) | notes |\n|---|---|---|---|---|---|---|---|\n",
+        latency::machine(),
+        latency::commit()
     );
     for (label, h, note) in &rows {
         md.push_str(&format!(
@@ -234,6 +236,10 @@ fn main() -> Result<(), String> {
         p["ratio_p50"] = (p["p50_us"].as_f64().unwrap_or(f64::NAN) / base).into();
         json.push(p);
     }
+    let json = serde_json::json!({
+        "machine": latency::machine(), "commit": latency::commit(),
+        "rate_hz": rate, "duration_s": duration, "systems": json,
+    });
     std::fs::write(
         format!("{out}/report.json"),
         serde_json::to_string_pretty(&json).expect("json"),

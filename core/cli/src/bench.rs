@@ -316,31 +316,6 @@ pub fn run(plan: &BenchPlan) -> Result<String, String> {
     Ok(md)
 }
 
-fn machine() -> String {
-    let cpu = std::fs::read_to_string("/proc/cpuinfo")
-        .ok()
-        .and_then(|c| {
-            c.lines()
-                .find(|l| l.starts_with("model name"))
-                .map(|l| l.split(':').nth(1).unwrap_or("").trim().to_string())
-        })
-        .unwrap_or_else(|| "unknown CPU".into());
-    let cores = std::thread::available_parallelism()
-        .map(|n| n.get())
-        .unwrap_or(0);
-    format!("{cpu}, {cores} logical CPUs")
-}
-
-fn commit() -> String {
-    std::process::Command::new("git")
-        .args(["rev-parse", "--short", "HEAD"])
-        .output()
-        .ok()
-        .filter(|o| o.status.success())
-        .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
-        .unwrap_or_else(|| "unknown".into())
-}
-
 /// The port an observer reads: the first output of `to` (default: the last stage).
 fn observed_port(pplan: &pliant_runtime::graph::Plan, to: Option<&str>) -> String {
     let stage = to
@@ -404,8 +379,8 @@ fn markdown(
     let mut s = format!(
         "# pliant latency report\n\n- pipeline file: `{}`\n- machine: {}\n- commit: {}\n- measured: `{}` → `{}` step end, every tick (one process: from the first stage's step start; several: from the tick's origin in the clock group, the sensor sample)\n- placement: {}\n- clock reads in the loop: {}\n\n",
         plan.file,
-        machine(),
-        commit(),
+        latency::machine(),
+        latency::commit(),
         results.first().map_or("-", |r| r.from.as_str()),
         results.first().map_or("-", |r| r.to.as_str()),
         {
@@ -476,7 +451,7 @@ fn json(
     search: Option<&(Option<f64>, Vec<LatencyResult>)>,
 ) -> serde_json::Value {
     serde_json::json!({
-        "file": plan.file, "machine": machine(), "commit": commit(),
+        "file": plan.file, "machine": latency::machine(), "commit": latency::commit(),
         "runs": results.iter().map(result_json).collect::<Vec<_>>(),
         "rate_search": search.map(|(best, trials)| serde_json::json!({"best_hz": best, "seconds": plan.search_seconds, "trials": trials.iter().map(result_json).collect::<Vec<_>>()})),
     })
