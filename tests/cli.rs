@@ -401,3 +401,40 @@ fn the_latency_harness_runs_and_writes_its_reports() {
     );
     std::fs::remove_dir_all(&out).ok();
 }
+
+#[test]
+fn the_peer_comparison_runs_pliant_and_the_uds_chain_in_one_run() {
+    // A smoke test of `pliant-compare` (copper-rs and zenoh are skipped unless
+    // bench/peers/run.sh built them). No timing is asserted.
+    let prefix = IpcPrefix::new();
+    let out = std::env::temp_dir().join(format!("pliant-compare-{}", prefix.0));
+    let bin = pliant_tests::target_dir().join("pliant-compare");
+    assert!(
+        bin.exists(),
+        "{} is missing: run `cargo build --workspace`",
+        bin.display()
+    );
+    let run = Command::new(bin)
+        .args(["--duration", "0.2", "--out", out.to_str().unwrap()])
+        .current_dir(workspace_root())
+        .env("PLIANT_IPC_PREFIX", &prefix.0)
+        .output()
+        .unwrap();
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    for row in [
+        "| pliant, one process, spin |",
+        "| UDS + serde (postcard), 9 processes, blocking |",
+        "| UDS + serde (postcard), 9 processes, blocking (one CPU) |",
+    ] {
+        assert!(md.contains(row), "{row} missing:\n{md}");
+    }
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    assert!(v["machine"].is_string() && v["systems"].as_array().unwrap().len() >= 4);
+    std::fs::remove_dir_all(&out).ok();
+}
