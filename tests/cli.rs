@@ -3,7 +3,9 @@
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use pliant_tests::{IpcPrefix, pliant_bin, shm_files, workspace_root};
+use pliant_tests::{
+    IpcPrefix, assert_success, pliant, pliant_bin, run_in_root, shm_files, workspace_root,
+};
 
 fn write_pipeline(prefix: &IpcPrefix, text: &str) -> std::path::PathBuf {
     let dir = std::env::temp_dir().join(format!("pliant-cli-{}", prefix.0));
@@ -64,16 +66,14 @@ fn echo_prints_a_port_of_a_pipeline_running_in_another_process() {
         .output()
         .unwrap();
     // A wrong type is refused, by name.
-    let wrong = Command::new(pliant_bin())
-        .args(["echo", "relay.output", "-n", "1", "--type", "Wrench"])
-        .env("PLIANT_IPC_PREFIX", &prefix.0)
-        .output()
-        .unwrap();
-    let missing = Command::new(pliant_bin())
-        .args(["echo", "relay.nothing", "-n", "1", "--timeout", "0.5"])
-        .env("PLIANT_IPC_PREFIX", &prefix.0)
-        .output()
-        .unwrap();
+    let wrong = pliant(
+        &prefix,
+        &["echo", "relay.output", "-n", "1", "--type", "Wrench"],
+    );
+    let missing = pliant(
+        &prefix,
+        &["echo", "relay.nothing", "-n", "1", "--timeout", "0.5"],
+    );
     terminate(&run);
     let out = run.wait_with_output().unwrap();
     let stdout = String::from_utf8_lossy(&echo.stdout);
@@ -336,8 +336,9 @@ fn the_latency_harness_runs_and_writes_its_reports() {
     // A smoke test of `pliant bench`: it runs and reports. No timing is asserted.
     let prefix = IpcPrefix::new();
     let out = std::env::temp_dir().join(format!("pliant-bench-{}", prefix.0));
-    let run = Command::new(pliant_bin())
-        .args([
+    let run = pliant(
+        &prefix,
+        &[
             "bench",
             "bench/chain9.ron",
             "--duration",
@@ -350,16 +351,9 @@ fn the_latency_harness_runs_and_writes_its_reports() {
             "--observer",
             "--out",
             out.to_str().unwrap(),
-        ])
-        .current_dir(workspace_root())
-        .env("PLIANT_IPC_PREFIX", &prefix.0)
-        .output()
-        .unwrap();
-    assert!(
-        run.status.success(),
-        "{}",
-        String::from_utf8_lossy(&run.stderr)
+        ],
     );
+    assert_success(&run);
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();
     assert!(
         md.contains("| chain9 | 1 | 1000 | sleep | 300 |")
@@ -389,12 +383,7 @@ fn the_latency_harness_runs_and_writes_its_reports() {
     let v: serde_json::Value = serde_json::from_str(&json).unwrap();
     assert_eq!(v["baseline"].as_array().map(|b| b.len()), Some(2), "{json}");
     assert!(std::fs::metadata(out.join("latency.svg")).unwrap().len() > 1000);
-    let bad = Command::new(pliant_bin())
-        .args(["bench", "bench/chain9.ron", "--from", "nowhere"])
-        .current_dir(workspace_root())
-        .env("PLIANT_IPC_PREFIX", &prefix.0)
-        .output()
-        .unwrap();
+    let bad = pliant(&prefix, &["bench", "bench/chain9.ron", "--from", "nowhere"]);
     assert!(
         String::from_utf8_lossy(&bad.stderr)
             .contains("no stage `nowhere` in bench/chain9.ron; the stages are: s0, s1")
@@ -414,17 +403,12 @@ fn the_peer_comparison_runs_pliant_and_the_uds_chain_in_one_run() {
         "{} is missing: run `cargo build --workspace`",
         bin.display()
     );
-    let run = Command::new(bin)
-        .args(["--duration", "0.2", "--out", out.to_str().unwrap()])
-        .current_dir(workspace_root())
-        .env("PLIANT_IPC_PREFIX", &prefix.0)
-        .output()
-        .unwrap();
-    assert!(
-        run.status.success(),
-        "{}",
-        String::from_utf8_lossy(&run.stderr)
+    let run = run_in_root(
+        &bin,
+        &prefix,
+        &["--duration", "0.2", "--out", out.to_str().unwrap()],
     );
+    assert_success(&run);
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();
     for row in [
         "| pliant, one process, spin |",

@@ -4,7 +4,7 @@
 use std::process::{Child, Command};
 use std::time::{Duration, Instant};
 
-use pliant_tests::{IpcPrefix, pliant_bin, shm_files, workspace_root};
+use pliant_tests::{IpcPrefix, pliant, pliant_bin, shm_files, workspace_root};
 
 /// The real-time tests run one at a time: on a 2-CPU machine, several multi-process pipelines
 /// at 1 kHz at once starve each other into deadline misses (which is not what they test).
@@ -37,15 +37,6 @@ fn write(prefix: &IpcPrefix, name: &str, text: &str) -> std::path::PathBuf {
     let p = dir.join(name);
     std::fs::write(&p, text).unwrap();
     p
-}
-
-fn pliant(prefix: &IpcPrefix, args: &[&str]) -> std::process::Output {
-    Command::new(pliant_bin())
-        .args(args)
-        .current_dir(workspace_root())
-        .env("PLIANT_IPC_PREFIX", &prefix.0)
-        .output()
-        .unwrap()
 }
 
 /// A running `pliant run` that is stopped (SIGTERM, then SIGKILL) even when a test fails.

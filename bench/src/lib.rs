@@ -7,14 +7,13 @@ use std::sync::Arc;
 
 use pliant_runtime::plugin::{self, Plugin, PluginSearch, StageInstance};
 use pliant_sdk::Message;
-use pliant_sdk::abi::{InputSlot, OutputSlot, TickInfo};
+use pliant_sdk::abi::TickInfo;
+use pliant_sdk::testing::PortMemory;
 
 /// One loaded stage with its own message memory.
 pub struct Harness {
     instance: StageInstance,
-    inputs: Vec<InputSlot>,
-    outputs: Vec<OutputSlot>,
-    memory: Vec<Box<[u64; 64]>>,
+    ports: PortMemory,
     /// The tick handed to each step (seq and time advance every call).
     pub tick: TickInfo,
 }
@@ -34,27 +33,9 @@ impl Harness {
         let p = plugin(name);
         let (n_in, n_out) = (p.inputs.len(), p.outputs.len());
         let instance = StageInstance::create(p, config).unwrap_or_else(|e| panic!("{name}: {e}"));
-        let mut memory: Vec<Box<[u64; 64]>> =
-            (0..n_in + n_out).map(|_| Box::new([0u64; 64])).collect();
-        let inputs = (0..n_in)
-            .map(|k| InputSlot {
-                data: memory[k].as_ptr() as *const u8,
-                staleness: 0,
-                _pad: 0,
-            })
-            .collect();
-        let outputs = (0..n_out)
-            .map(|k| OutputSlot {
-                data: memory[n_in + k].as_mut_ptr() as *mut u8,
-                produced: 0,
-                _pad: 0,
-            })
-            .collect();
         Harness {
             instance,
-            inputs,
-            outputs,
-            memory,
+            ports: PortMemory::new(n_in, n_out, 0),
             tick: TickInfo {
                 seq: 1,
                 stamp_ns: 1_000_000,
@@ -67,7 +48,6 @@ impl Harness {
 
     /// Puts `value` on input `k` (plugin port order), fresh.
     pub fn set_input<T: Message>(&mut self, k: usize, value: T) {
-        assert!(core::mem::size_of::<T>() <= 64 * 8);
         assert_eq!(
             self.instance.plugin.inputs[k].type_id,
             T::TYPE_ID,
@@ -75,9 +55,7 @@ impl Harness {
             self.instance.plugin.name,
             T::TYPE_NAME
         );
-        // SAFETY: the slot's memory holds 512 bytes, aligned to 8.
-        unsafe { (self.memory[k].as_mut_ptr() as *mut T).write(value) };
-        self.inputs[k].staleness = 0;
+        self.ports.write_input(k, value, 0);
     }
 
     /// One step; panics if the stage fails.
@@ -88,7 +66,7 @@ impl Harness {
         // SAFETY: slots point into our memory with room for every message of the ports.
         unsafe {
             self.instance
-                .step(&mut self.tick, &self.inputs, &mut self.outputs)
+                .step(&mut self.tick, &self.ports.inputs, &mut self.ports.outputs)
         }
         .unwrap_or_else(|e| panic!("{}: {e}", self.instance.plugin.name));
     }

@@ -3,6 +3,7 @@
 //! team writes when it has no middleware. The first process is the source and the sink: it
 //! stamps each message, the relays pass it on, and it records the time until it comes back.
 
+use pliant_runtime::scheduler::monotonic_ns;
 use std::io::{Read, Write};
 use std::os::unix::net::{UnixListener, UnixStream};
 use std::path::{Path, PathBuf};
@@ -69,20 +70,10 @@ fn connect_retry(path: &Path) -> std::io::Result<UnixStream> {
     }
 }
 
-fn monotonic_ns() -> u64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: valid out pointer.
-    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
-    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
-}
-
 /// Runs a chain of `stages` (source + `stages − 1` relays, the source also being the sink) at
 /// `rate_hz` for `duration_s`; `exe` is the binary that runs `relay` (`--relay K --dir D`).
 /// With `cpu`, the source and every relay run on that one CPU (as pliant's default placement
-/// puts blocking groups); this thread's affinity is restored afterwards.
+/// puts blocking groups).
 /// Returns the source → sink latency [ns].
 pub fn run_chain(
     exe: &Path,
@@ -92,21 +83,20 @@ pub fn run_chain(
     cpu: Option<usize>,
 ) -> std::io::Result<Histogram<u64>> {
     assert!(stages >= 2, "a chain needs a source and at least one relay");
-    // SAFETY: plain libc calls on zeroed cpu_set_t values.
-    let saved = cpu.map(|c| unsafe {
-        let mut old: libc::cpu_set_t = core::mem::zeroed();
-        libc::sched_getaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &mut old);
-        let mut one: libc::cpu_set_t = core::mem::zeroed();
-        libc::CPU_SET(c, &mut one);
-        libc::sched_setaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &one);
-        old
-    });
-    let result = run_chain_here(exe, stages, rate_hz, duration_s);
-    if let Some(old) = saved {
-        // SAFETY: as above.
-        unsafe { libc::sched_setaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &old) };
+    match cpu {
+        None => run_chain_here(exe, stages, rate_hz, duration_s),
+        // A thread of its own, pinned: the relays it starts inherit the pinning and the
+        // caller's threads keep theirs.
+        Some(cpu) => {
+            let exe = exe.to_path_buf();
+            std::thread::spawn(move || {
+                pliant_runtime::scheduler::pin_current_thread(cpu)?;
+                run_chain_here(&exe, stages, rate_hz, duration_s)
+            })
+            .join()
+            .map_err(|_| std::io::Error::other("the UDS chain's thread panicked"))?
+        }
     }
-    result
 }
 
 fn run_chain_here(

@@ -1,7 +1,8 @@
 //! Helpers shared by the integration tests: where the build put `pliant` and the plugins,
 //! and per-test iceoryx2 prefixes that clean up after themselves.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
 use std::sync::atomic::{AtomicU32, Ordering};
 
 /// The cargo target directory of this build (`target/debug` or `target/release`).
@@ -68,4 +69,29 @@ pub fn shm_files(prefix: &str) -> Vec<String> {
                 .collect()
         })
         .unwrap_or_default()
+}
+
+/// Runs `bin` with `args` from the workspace root under the test's iceoryx2 prefix and waits
+/// for it; the caller checks the status (see [`assert_success`]).
+pub fn run_in_root(bin: &Path, prefix: &IpcPrefix, args: &[&str]) -> Output {
+    Command::new(bin)
+        .args(args)
+        .current_dir(workspace_root())
+        .env("PLIANT_IPC_PREFIX", &prefix.0)
+        .output()
+        .unwrap_or_else(|e| panic!("cannot run {}: {e}", bin.display()))
+}
+
+/// `pliant ARGS` from the workspace root under the test's prefix ([`run_in_root`]).
+pub fn pliant(prefix: &IpcPrefix, args: &[&str]) -> Output {
+    run_in_root(&pliant_bin(), prefix, args)
+}
+
+/// Panics with the command's stderr unless it exited successfully.
+pub fn assert_success(out: &Output) {
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
 }

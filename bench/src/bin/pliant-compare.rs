@@ -45,6 +45,7 @@ fn main() -> Result<(), String> {
     let out: String = arg(&args, "--out", "bench/results/peers".to_string());
     let chain = pliant_bench::repo_path("bench/chain9.ron");
 
+    let prefix = format!("pliant_compare_{}_", std::process::id());
     let mut rows: Vec<(String, Histogram<u64>, String)> = Vec::new();
     for (label, wait) in [
         ("pliant, one process, spin", WaitStrategy::Spin),
@@ -61,7 +62,7 @@ fn main() -> Result<(), String> {
                 wait: Some(wait),
                 cpu: None,
                 stage_timing: false,
-                prefix: format!("pliant_compare_{}_", std::process::id()),
+                prefix: prefix.clone(),
                 vars: Vec::new(),
             },
         )?;
@@ -71,10 +72,7 @@ fn main() -> Result<(), String> {
             format!("{} overruns", r.overruns),
         ));
     }
-    pliant_runtime::transport::remove_files_with_prefix(&format!(
-        "pliant_compare_{}_",
-        std::process::id()
-    ));
+    pliant_runtime::transport::remove_files_with_prefix(&prefix);
     // pliant with one process per stage, as `pliant bench` runs it (default placement).
     let mut pliant_multi = None;
     let pliant_bin = PathBuf::from(pliant_bench::repo_path("target/release/pliant"));

@@ -133,7 +133,7 @@ fn measure_multi(
         .iter()
         .flat_map(|(k, v)| ["--var".to_string(), format!("{k}={v}")])
         .collect();
-    let ticks = (options.duration_s * options.rate_hz).round().max(1.0) as u64;
+    let ticks = options.ticks();
     let _ = crate::supervisor::supervise_with(file, pplan, &var_args, &extra, Some(ticks), true);
     let (mut overruns, mut misses, mut cpu_s, mut wall_s, mut ticks_run) = (0, 0, 0.0, 0.0_f64, 0);
     let mut wake =
@@ -221,27 +221,7 @@ pub fn run(plan: &BenchPlan) -> Result<String, String> {
             eprintln!(
                 "… again, with `pliant echo {port}` reading every frame from another process"
             );
-            let mut echo =
-                std::process::Command::new(std::env::current_exe().map_err(|e| e.to_string())?)
-                    .args(["echo", &port, "--every-ms", "0", "--timeout", "10"])
-                    .env("PLIANT_IPC_PREFIX", &plan.options.prefix)
-                    .stdout(std::process::Stdio::null())
-                    .stderr(std::process::Stdio::null())
-                    .spawn()
-                    .map_err(|e| format!("cannot start the observer: {e}"))?;
-            let r = measure();
-            // Ask it to stop, then make sure; a killed observer's port is cleaned up below.
-            // SAFETY: plain libc call on our own child.
-            unsafe { libc::kill(echo.id() as i32, libc::SIGTERM) };
-            let t0 = std::time::Instant::now();
-            while echo.try_wait().ok().flatten().is_none() && t0.elapsed() < Duration::from_secs(2)
-            {
-                std::thread::sleep(Duration::from_millis(10));
-            }
-            let _ = echo.kill();
-            let _ = echo.wait();
-            pliant_runtime::transport::remove_if_unused(&plan.options.prefix);
-            let mut r = r?;
+            let mut r = with_observer(&port, &plan.options.prefix, measure)?;
             r.pipeline = format!("{} + observer", r.pipeline);
             results.push(r);
         }
@@ -256,11 +236,9 @@ pub fn run(plan: &BenchPlan) -> Result<String, String> {
                 plan.options.duration_s,
                 wait_label(w)
             );
-            let ticks = (plan.options.duration_s * plan.options.rate_hz)
-                .round()
-                .max(1.0) as u64;
+            let ticks = plan.options.ticks();
             let (pacer, warnings) = pliant_runtime::scheduler::bare_loop(
-                Duration::from_secs_f64(1.0 / plan.options.rate_hz),
+                plan.options.period(),
                 ticks,
                 w,
                 plan.options.cpu,
@@ -314,6 +292,30 @@ pub fn run(plan: &BenchPlan) -> Result<String, String> {
     )
     .map_err(|e| format!("cannot draw the plot: {e}"))?;
     Ok(md)
+}
+
+/// Runs `measure` while another process (`pliant echo PORT`) reads every frame, then stops
+/// that process and reclaims its port.
+fn with_observer<T>(
+    port: &str,
+    prefix: &str,
+    measure: impl FnOnce() -> Result<T, String>,
+) -> Result<T, String> {
+    let mut echo = std::process::Command::new(std::env::current_exe().map_err(|e| e.to_string())?)
+        .args(["echo", port, "--every-ms", "0", "--timeout", "10"])
+        .env("PLIANT_IPC_PREFIX", prefix)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .map_err(|e| format!("cannot start the observer: {e}"))?;
+    let r = measure();
+    crate::supervisor::signal(&echo, libc::SIGTERM);
+    crate::supervisor::wait_or_kill(
+        &mut echo,
+        std::time::Instant::now() + Duration::from_secs(2),
+    );
+    pliant_runtime::transport::remove_if_unused(prefix);
+    r
 }
 
 /// The port an observer reads: the first output of `to` (default: the last stage).

@@ -38,9 +38,22 @@ fn describe(status: std::process::ExitStatus) -> String {
     }
 }
 
-fn signal(child: &Child, sig: i32) {
+/// Sends `sig` to `child`.
+pub fn signal(child: &Child, sig: i32) {
     // SAFETY: sending a signal to our own child.
     unsafe { libc::kill(child.id() as i32, sig) };
+}
+
+/// Waits for `child` to end; SIGKILLs it at `deadline`.
+pub fn wait_or_kill(child: &mut Child, deadline: Instant) {
+    while !matches!(child.try_wait(), Ok(Some(_))) {
+        if Instant::now() > deadline {
+            signal(child, libc::SIGKILL);
+            let _ = child.wait();
+            return;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
 }
 
 /// Starts every group, supervises them until they end or a signal arrives, and reports.
@@ -204,20 +217,10 @@ pub fn supervise_with(
             signal(c, libc::SIGTERM);
         }
     }
-    let t0 = Instant::now();
+    let deadline = Instant::now() + Duration::from_secs(3);
     for g in groups.iter_mut() {
         if let State::Running(c) = &mut g.state {
-            loop {
-                if let Ok(Some(_)) = c.try_wait() {
-                    break;
-                }
-                if t0.elapsed() > Duration::from_secs(3) {
-                    signal(c, libc::SIGKILL);
-                    let _ = c.wait();
-                    break;
-                }
-                std::thread::sleep(Duration::from_millis(10));
-            }
+            wait_or_kill(c, deadline);
             g.state = State::Done;
         }
     }

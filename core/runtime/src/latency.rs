@@ -35,6 +35,18 @@ pub struct LatencyOptions {
     pub vars: Vec<(String, String)>,
 }
 
+impl LatencyOptions {
+    /// Ticks in one measurement: `duration_s` at `rate_hz`, at least one.
+    pub fn ticks(&self) -> u64 {
+        (self.duration_s * self.rate_hz).round().max(1.0) as u64
+    }
+
+    /// The period at `rate_hz`.
+    pub fn period(&self) -> std::time::Duration {
+        std::time::Duration::from_secs_f64(1.0 / self.rate_hz)
+    }
+}
+
 /// What was measured.
 #[derive(Debug, Clone)]
 pub struct LatencyResult {
@@ -148,7 +160,7 @@ pub fn measure(path: &str, options: &LatencyOptions) -> Result<LatencyResult, St
     }
     let mut e2e = Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3).expect("bounds");
     let mut tick_h = e2e.clone();
-    let ticks = (options.duration_s * options.rate_hz).round().max(1.0) as u64;
+    let ticks = options.ticks();
     let (cpu0, wall0) = (cpu_time_s(), Instant::now());
     for _ in 0..ticks {
         let t0 = Instant::now();

@@ -307,22 +307,30 @@ pub fn monotonic_ns() -> u64 {
     ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
 }
 
+/// Pins the calling thread to `cpu` (processes it starts afterwards inherit that).
+pub fn pin_current_thread(cpu: usize) -> std::io::Result<()> {
+    // SAFETY: plain libc calls on a zeroed cpu_set_t.
+    let r = unsafe {
+        let mut set: libc::cpu_set_t = core::mem::zeroed();
+        libc::CPU_SET(cpu, &mut set);
+        libc::sched_setaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &set)
+    };
+    if r == 0 {
+        Ok(())
+    } else {
+        Err(std::io::Error::last_os_error())
+    }
+}
+
 /// Applies the optional CPU pinning and SCHED_FIFO settings; returns warnings.
 fn apply_thread_settings(cpu: Option<usize>, fifo: Option<i32>) -> Vec<String> {
     let mut warnings = Vec::new();
-    if let Some(cpu) = cpu {
-        // SAFETY: plain libc calls on a zeroed cpu_set_t.
-        let r = unsafe {
-            let mut set: libc::cpu_set_t = core::mem::zeroed();
-            libc::CPU_SET(cpu, &mut set);
-            libc::sched_setaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &set)
-        };
-        if r != 0 {
-            warnings.push(format!(
-                "warning: cannot pin the scheduler to CPU {cpu}: {} (running unpinned)",
-                std::io::Error::last_os_error()
-            ));
-        }
+    if let Some(cpu) = cpu
+        && let Err(e) = pin_current_thread(cpu)
+    {
+        warnings.push(format!(
+            "warning: cannot pin the scheduler to CPU {cpu}: {e} (running unpinned)"
+        ));
     }
     if let Some(prio) = fifo {
         let param = libc::sched_param {

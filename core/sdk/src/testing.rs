@@ -27,12 +27,57 @@ use crate::{InputSet, Message, OutputSet, Stage};
 
 const SLOT_WORDS: usize = 64;
 
+/// Port memory for a stage stepped outside the runtime: one 512-byte, 8-aligned slot per
+/// port, and the slot tables the C ABI takes, pointing into it. [`TestStage`] uses it, and so
+/// do the benchmarks that step a loaded plugin.
+pub struct PortMemory {
+    memory: Vec<Box<[u64; SLOT_WORDS]>>,
+    /// Input slots, in port order.
+    pub inputs: Vec<InputSlot>,
+    /// Output slots, in port order.
+    pub outputs: Vec<OutputSlot>,
+}
+
+impl PortMemory {
+    /// Slots for `n_in` inputs (each marked `staleness` ticks old) and `n_out` outputs.
+    pub fn new(n_in: usize, n_out: usize, staleness: u32) -> PortMemory {
+        let mut memory: Vec<Box<[u64; SLOT_WORDS]>> = (0..n_in + n_out)
+            .map(|_| Box::new([0u64; SLOT_WORDS]))
+            .collect();
+        let inputs = (0..n_in)
+            .map(|k| InputSlot {
+                data: memory[k].as_ptr() as *const u8,
+                staleness,
+                _pad: 0,
+            })
+            .collect();
+        let outputs = (0..n_out)
+            .map(|k| OutputSlot {
+                data: memory[n_in + k].as_mut_ptr() as *mut u8,
+                produced: 0,
+                _pad: 0,
+            })
+            .collect();
+        PortMemory {
+            memory,
+            inputs,
+            outputs,
+        }
+    }
+
+    /// Puts `value` on input `k`, `staleness` ticks old (the caller checks the type).
+    pub fn write_input<T: Message>(&mut self, k: usize, value: T, staleness: u32) {
+        assert!(core::mem::size_of::<T>() <= SLOT_WORDS * 8);
+        // SAFETY: the slot holds 512 bytes, aligned to 8.
+        unsafe { (self.memory[k].as_mut_ptr() as *mut T).write(value) };
+        self.inputs[k].staleness = staleness;
+    }
+}
+
 /// A stage under test, with its own port memory.
 pub struct TestStage<S: Stage> {
     handle: *mut c_void,
-    inputs: Vec<InputSlot>,
-    outputs: Vec<OutputSlot>,
-    memory: Vec<Box<[u64; SLOT_WORDS]>>,
+    ports: PortMemory,
     error: Box<[u8; 1024]>,
     /// The tick handed to the next step (`seq` and `stamp_ns` advance by one period per step).
     pub tick: TickInfo,
@@ -59,23 +104,7 @@ impl<S: Stage> TestStage<S> {
         }
         let n_in = <S::Inputs<'static> as InputSet<'static>>::PORTS.len();
         let n_out = <S::Outputs<'static> as OutputSet<'static>>::PORTS.len();
-        let mut memory: Vec<Box<[u64; SLOT_WORDS]>> = (0..n_in + n_out)
-            .map(|_| Box::new([0u64; SLOT_WORDS]))
-            .collect();
-        let inputs = (0..n_in)
-            .map(|k| InputSlot {
-                data: memory[k].as_ptr() as *const u8,
-                staleness: NEVER_WRITTEN,
-                _pad: 0,
-            })
-            .collect();
-        let outputs = (0..n_out)
-            .map(|k| OutputSlot {
-                data: memory[n_in + k].as_mut_ptr() as *mut u8,
-                produced: 0,
-                _pad: 0,
-            })
-            .collect();
+        let ports = PortMemory::new(n_in, n_out, NEVER_WRITTEN);
         let tick = TickInfo {
             seq: 0,
             stamp_ns: 0,
@@ -85,9 +114,7 @@ impl<S: Stage> TestStage<S> {
         };
         Ok(TestStage {
             handle,
-            inputs,
-            outputs,
-            memory,
+            ports,
             error,
             tick,
             _stage: PhantomData,
@@ -101,25 +128,23 @@ impl<S: Stage> TestStage<S> {
 
     /// Puts `value` on input `k` as `staleness` ticks old.
     pub fn set_input_aged<T: Message>(&mut self, k: usize, value: T, staleness: u32) {
-        assert!(core::mem::size_of::<T>() <= SLOT_WORDS * 8);
         assert_eq!(
             <S::Inputs<'static> as InputSet<'static>>::PORTS[k].type_id,
             T::TYPE_ID,
             "input {k} takes another type"
         );
-        // SAFETY: the slot holds 512 bytes, aligned to 8.
-        unsafe { (self.memory[k].as_mut_ptr() as *mut T).write(value) };
-        self.inputs[k].staleness = staleness;
+        self.ports.write_input(k, value, staleness);
     }
 
     /// Marks input `k` as never written.
     pub fn clear_input(&mut self, k: usize) {
-        self.inputs[k].staleness = NEVER_WRITTEN;
+        self.ports.inputs[k].staleness = NEVER_WRITTEN;
     }
 
     /// Ages every input by one tick (what happens when nobody writes them).
     pub fn age_inputs(&mut self) {
         for s in self
+            .ports
             .inputs
             .iter_mut()
             .filter(|s| s.staleness != NEVER_WRITTEN)
@@ -140,7 +165,7 @@ impl<S: Stage> TestStage<S> {
         self.tick.seq += 1;
         self.tick.stamp_ns = self.tick.seq * self.tick.period_ns;
         self.tick.stop_request = 0;
-        for o in self.outputs.iter_mut() {
+        for o in self.ports.outputs.iter_mut() {
             o.produced = 0;
         }
         // SAFETY: handle from create; slots point into our memory with room for each message.
@@ -148,10 +173,10 @@ impl<S: Stage> TestStage<S> {
             crate::__glue::step::<S>(
                 self.handle,
                 &mut self.tick,
-                self.inputs.as_ptr(),
-                self.inputs.len(),
-                self.outputs.as_mut_ptr(),
-                self.outputs.len(),
+                self.ports.inputs.as_ptr(),
+                self.ports.inputs.len(),
+                self.ports.outputs.as_mut_ptr(),
+                self.ports.outputs.len(),
                 &mut buf,
             )
         };
@@ -170,8 +195,8 @@ impl<S: Stage> TestStage<S> {
             "output {k} is another type"
         );
         // SAFETY: the slot holds 512 bytes, aligned to 8.
-        (self.outputs[k].produced != 0)
-            .then(|| unsafe { (self.outputs[k].data as *const T).read() })
+        (self.ports.outputs[k].produced != 0)
+            .then(|| unsafe { (self.ports.outputs[k].data as *const T).read() })
     }
 
     /// Whether the last step asked the runtime to stop.

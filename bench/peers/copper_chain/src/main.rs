@@ -108,49 +108,36 @@ impl CuSinkTask for Sink {
     }
 }
 
+/// One copper application per task graph: `copper_runtime` compiles the RON file into the
+/// struct, so each configuration is its own type; `run` drives it like pliant's harness.
+macro_rules! chain_app {
+    ($module:ident, $app:ident, $config:literal) => {
+        mod $module {
+            use super::*;
+            #[copper_runtime(config = $config)]
+            struct $app {}
+
+            pub fn run(
+                log: &std::path::Path,
+                bytes: Option<usize>,
+                rate: f64,
+                duration: f64,
+                spin: bool,
+            ) -> CuResult<Figures> {
+                let app = $app::builder().with_log_path(log, bytes)?.build()?;
+                let mut running = app.start()?;
+                let f = drive(rate, duration, spin, || running.run_one_iteration());
+                drop(running.stop()?);
+                Ok(f)
+            }
+        }
+    };
+}
+
 // Copper's default: every CopperList is logged to the unified log.
-mod logged {
-    use super::*;
-    #[copper_runtime(config = "chain9.ron")]
-    struct ChainLogged {}
-
-    pub fn run(
-        log: &std::path::Path,
-        bytes: Option<usize>,
-        rate: f64,
-        duration: f64,
-        spin: bool,
-    ) -> CuResult<Figures> {
-        let app = ChainLogged::builder().with_log_path(log, bytes)?.build()?;
-        let mut running = app.start()?;
-        let f = drive(rate, duration, spin, || running.run_one_iteration());
-        drop(running.stop()?);
-        Ok(f)
-    }
-}
-
+chain_app!(logged, ChainLogged, "chain9.ron");
 // Task logging off.
-mod unlogged {
-    use super::*;
-    #[copper_runtime(config = "chain9_nolog.ron")]
-    struct ChainUnlogged {}
-
-    pub fn run(
-        log: &std::path::Path,
-        bytes: Option<usize>,
-        rate: f64,
-        duration: f64,
-        spin: bool,
-    ) -> CuResult<Figures> {
-        let app = ChainUnlogged::builder()
-            .with_log_path(log, bytes)?
-            .build()?;
-        let mut running = app.start()?;
-        let f = drive(rate, duration, spin, || running.run_one_iteration());
-        drop(running.stop()?);
-        Ok(f)
-    }
-}
+chain_app!(unlogged, ChainUnlogged, "chain9_nolog.ron");
 
 fn arg<T: std::str::FromStr>(args: &[String], name: &str, default: T) -> T {
     args.iter()
