@@ -74,7 +74,7 @@ fn main() -> Result<(), String> {
     }
     pliant_runtime::transport::remove_files_with_prefix(&prefix);
     // pliant with one process per stage, as `pliant bench` runs it (default placement).
-    let mut pliant_multi = None;
+    let mut pliant_multi = Err("needs target/release/pliant");
     let pliant_bin = PathBuf::from(pliant_bench::repo_path("target/release/pliant"));
     if pliant_bin.exists() {
         eprintln!("measuring pliant, 9 processes …");
@@ -101,11 +101,13 @@ fn main() -> Result<(), String> {
             let v: serde_json::Value = serde_json::from_str(&text).map_err(|e| e.to_string())?;
             let run = &v["runs"][0];
             let e = &run["e2e_us"];
-            pliant_multi = Some(serde_json::json!({
+            pliant_multi = Ok(serde_json::json!({
                 "system": "pliant, 9 processes, blocking (one CPU)",
                 "p50_us": e["p50"], "p90_us": e["p90"], "p99_us": e["p99"], "p999_us": e["p999"], "max_us": e["max"],
                 "note": format!("{} deadline misses", run["deadline_misses"]),
             }));
+        } else {
+            pliant_multi = Err("`pliant bench bench/chain9_per_stage.ron` failed");
         }
         std::fs::remove_dir_all(&dir).ok();
     }
@@ -127,8 +129,11 @@ fn main() -> Result<(), String> {
     let rate_s = rate.to_string();
     let duration_s = duration.to_string();
     let mut peers: Vec<serde_json::Value> = Vec::new();
-    let mut missing: Vec<&str> = Vec::new();
-    peers.extend(pliant_multi);
+    let mut missing: Vec<String> = Vec::new();
+    match pliant_multi {
+        Ok(row) => peers.push(row),
+        Err(why) => missing.push(format!("pliant in 9 processes ({why})")),
+    }
     for (name, label, bin, peer_args, note) in [
         (
             "copper-rs",
@@ -161,7 +166,7 @@ fn main() -> Result<(), String> {
     ] {
         let bin = PathBuf::from(pliant_bench::repo_path(bin));
         if !bin.exists() {
-            missing.push(name);
+            missing.push(format!("{name} (not built)"));
             continue;
         }
         eprintln!("measuring {label} …");
@@ -219,7 +224,7 @@ fn main() -> Result<(), String> {
     }
     if !missing.is_empty() {
         md.push_str(&format!(
-            "\nNot built, so not measured: {} (run `bench/peers/run.sh`, which builds bench/peers/*).\n",
+            "\nNot measured: {} (`bench/peers/run.sh` builds everything the comparison runs).\n",
             missing.join(", ")
         ));
     }
