@@ -3,8 +3,10 @@
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
+use pliant_sdk::{SafetyEvent, SafetyMode};
 use pliant_tests::{
-    IpcPrefix, assert_success, pliant, pliant_bin, run_in_root, shm_files, workspace_root,
+    IpcPrefix, assert_success, echoed_event, echoed_mode, pliant, pliant_bin, run_in_root,
+    shm_files, workspace_root,
 };
 
 fn write_pipeline(prefix: &IpcPrefix, text: &str) -> std::path::PathBuf {
@@ -169,7 +171,9 @@ fn check_and_graph_and_plugins_work_on_the_default_pipeline() {
     );
     assert!(
         text.contains("wrong_abi")
-            && text.contains("not loadable: built for pliant stage ABI version 999"),
+            && text
+                .contains("not loadable: built against an older pliant SDK (stage ABI version 1)")
+            && text.contains("rebuild the plugin against the current pliant-sdk"),
         "{text}"
     );
     let missing = Command::new(pliant_bin())
@@ -184,44 +188,70 @@ fn check_and_graph_and_plugins_work_on_the_default_pipeline() {
 }
 
 #[test]
-fn new_stage_creates_a_plugin_crate_that_builds_and_loads() {
+fn new_stage_out_of_the_repository_builds_on_its_own_and_loads_from_plugin_dir() {
     let dir = std::env::temp_dir().join(format!("pliant-new-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let out = Command::new(pliant_bin())
-        .args(["new", "stage", "my_gain", "--dir", dir.to_str().unwrap()])
+        .args(["new", "stage", "my_gain", "--out", dir.to_str().unwrap()])
         .output()
         .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert_success(&out);
+    let said = String::from_utf8_lossy(&out.stdout);
     let krate = dir.join("my_gain");
-    assert!(krate.join("src/lib.rs").exists() && krate.join("Cargo.toml").exists());
-    // Build it on its own (outside the workspace, with its own target dir), then load it.
-    let target = dir.join("target");
+    assert!(said.contains("PLIANT_PLUGIN_DIR="), "{said}");
+    let manifest = std::fs::read_to_string(krate.join("Cargo.toml")).unwrap();
+    assert!(
+        manifest.contains("pliant-sdk = { path = ") && manifest.contains("[workspace]"),
+        "{manifest}"
+    );
+    // Exactly what the user does: `cargo build --release` in the crate, nothing else.
     let build = Command::new(env!("CARGO"))
-        .args(["build", "--offline", "--quiet", "--manifest-path"])
-        .arg(krate.join("Cargo.toml"))
-        .env("CARGO_TARGET_DIR", &target)
+        .args(["build", "--release", "--offline", "--quiet"])
+        .current_dir(&krate)
+        .env_remove("CARGO_TARGET_DIR")
         .output()
         .unwrap();
-    assert!(
-        build.status.success(),
-        "{}",
-        String::from_utf8_lossy(&build.stderr)
-    );
-    let lib = target.join("debug/libmy_gain.so");
-    let plugin = pliant_runtime::plugin::load(&lib).unwrap();
-    assert_eq!(plugin.name, "my_gain");
-    assert_eq!(plugin.inputs[0].type_label(), "Wrench");
+    assert_success(&build);
+    let plugin_dir = krate.join("target/release");
+    assert!(plugin_dir.join("libmy_gain.so").exists());
+    // The thesis pipeline with the new stage reading the calibrated wrench, found by name.
+    let pipeline = std::fs::read_to_string(workspace_root().join("pipeline.ron"))
+        .unwrap()
+        .replacen(
+            "stages: [",
+            "stages: [\n        Stage(name: \"gain\", plugin: \"my_gain\", config: (gain: 2.0), inputs: {\"wrench\": \"calibration.wrench\"}),",
+            1,
+        );
+    let file = dir.join("with_gain.ron");
+    std::fs::write(&file, pipeline).unwrap();
+    let prefix = IpcPrefix::new();
+    let run = Command::new(pliant_bin())
+        .args(["run", file.to_str().unwrap(), "--ticks", "300", "--quiet"])
+        .args(["--var", "run_name=new_stage_test"])
+        .current_dir(workspace_root())
+        .env("PLIANT_PLUGIN_DIR", &plugin_dir)
+        .env("PLIANT_IPC_PREFIX", &prefix.0)
+        .output()
+        .unwrap();
+    assert_success(&run);
+    let summary = String::from_utf8_lossy(&run.stdout);
+    let row = summary
+        .lines()
+        .find(|l| l.starts_with("gain "))
+        .unwrap_or_else(|| panic!("{summary}"));
+    assert!(row.contains("my_gain") && row.contains(" 300 "), "{row}");
+    std::fs::remove_dir_all(workspace_root().join("runs/new_stage_test")).ok();
+    // Without the plugin directory it is not found, and the error says where pliant looked.
+    let without = pliant(&prefix, &["check", file.to_str().unwrap()]);
+    assert!(!without.status.success());
+    assert!(String::from_utf8_lossy(&without.stderr).contains("no plugin named `my_gain`"));
     let again = Command::new(pliant_bin())
-        .args(["new", "stage", "my_gain", "--dir", dir.to_str().unwrap()])
+        .args(["new", "stage", "my_gain", "--out", dir.to_str().unwrap()])
         .output()
         .unwrap();
     assert!(!again.status.success());
     let bad = Command::new(pliant_bin())
-        .args(["new", "stage", "My-Gain", "--dir", dir.to_str().unwrap()])
+        .args(["new", "stage", "My-Gain", "--out", dir.to_str().unwrap()])
         .output()
         .unwrap();
     assert!(String::from_utf8_lossy(&bad.stderr).contains("not a valid plugin name"));
@@ -267,7 +297,7 @@ fn send_target_injects_a_target_into_a_running_thesis_pipeline() {
     };
     // Wait until the arm is in standby (tared, ready).
     let t0 = Instant::now();
-    while !mode().contains("mode: 1,") {
+    while echoed_mode(&mode()) != Some(SafetyMode::STANDBY) {
         assert!(
             t0.elapsed() < Duration::from_secs(20),
             "the pipeline never reached standby"
@@ -291,7 +321,9 @@ fn send_target_injects_a_target_into_a_running_thesis_pipeline() {
     let t0 = Instant::now();
     loop {
         let m = mode();
-        if m.contains(&format!("target_id: {id},")) && m.contains("event: 6,") {
+        if m.contains(&format!("target_id: {id},"))
+            && echoed_event(&m) == Some(SafetyEvent::TARGET_REACHED)
+        {
             break; // reached
         }
         assert!(
@@ -303,7 +335,7 @@ fn send_target_injects_a_target_into_a_running_thesis_pipeline() {
     let far = pliant(&["send", "target", "0.45", "-0.1", "-0.3"]);
     assert!(far.status.success());
     let t0 = Instant::now();
-    while !mode().contains("event: 2,") {
+    while echoed_event(&mode()) != Some(SafetyEvent::TARGET_REJECTED) {
         assert!(t0.elapsed() < Duration::from_secs(10), "no rejection event");
     }
     // Bad input to `send` itself.

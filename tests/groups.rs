@@ -4,7 +4,8 @@
 use std::process::{Child, Command};
 use std::time::{Duration, Instant};
 
-use pliant_tests::{IpcPrefix, pliant, pliant_bin, shm_files, workspace_root};
+use pliant_sdk::SafetyMode;
+use pliant_tests::{IpcPrefix, echoed_mode, kill, pliant, pliant_bin, shm_files, workspace_root};
 
 /// The real-time tests run one at a time: on a 2-CPU machine, several multi-process pipelines
 /// at 1 kHz at once starve each other into deadline misses (which is not what they test).
@@ -101,14 +102,6 @@ fn spawn(prefix: &IpcPrefix, args: &[&str]) -> Supervised {
         out,
         err,
     }
-}
-
-fn kill(pid: i32, sig: i32) {
-    unsafe extern "C" {
-        fn kill(pid: i32, sig: i32) -> i32;
-    }
-    // SAFETY: signalling a process this test started.
-    unsafe { kill(pid, sig) };
 }
 
 /// The pid of the child running group `group` of pipeline file `file`.
@@ -261,7 +254,7 @@ fn start_realtime(prefix: &IpcPrefix, restart: &str) -> (Supervised, std::path::
         ],
     );
     wait_for("standby", Duration::from_secs(20), || {
-        echo(prefix, "safety.mode").contains("mode: 1,")
+        echoed_mode(&echo(prefix, "safety.mode")) == Some(SafetyMode::STANDBY)
     });
     (child, file, run_name)
 }
@@ -291,7 +284,7 @@ fn killing_the_sensing_group_holds_the_arm_and_a_restart_resumes_without_a_jump(
     kill(pid, 9);
     // The safety machine holds (fault), the drive stays where it was.
     wait_for("the fault hold", Duration::from_secs(5), || {
-        echo(&prefix, "safety.mode").contains("mode: 6,")
+        echoed_mode(&echo(&prefix, "safety.mode")) == Some(SafetyMode::FAULT)
     });
     let held = joints(&echo(&prefix, "drive.joint_state"));
     for (a, b) in before.iter().zip(&held) {
@@ -302,7 +295,7 @@ fn killing_the_sensing_group_holds_the_arm_and_a_restart_resumes_without_a_jump(
     }
     // Restarted, re-tared, recovered: back in standby, from the held pose.
     wait_for("standby after the restart", Duration::from_secs(20), || {
-        echo(&prefix, "safety.mode").contains("mode: 1,")
+        echoed_mode(&echo(&prefix, "safety.mode")) == Some(SafetyMode::STANDBY)
     });
     let after = joints(&echo(&prefix, "drive.joint_state"));
     for (a, b) in held.iter().zip(&after) {
@@ -408,7 +401,7 @@ fn one_process_per_stage_runs_the_thesis_pipeline_in_real_time() {
     );
     // Every stage's process ticks: the drive's joint state and the mode report are fresh.
     wait_for("standby", Duration::from_secs(20), || {
-        echo(&prefix, "safety.mode").contains("mode: 1,")
+        echoed_mode(&echo(&prefix, "safety.mode")) == Some(SafetyMode::STANDBY)
     });
     assert!(echo(&prefix, "drive.joint_state").contains("[fresh]"));
     // A target sent from another process crosses all ten: accepted by the safety stage. (A
@@ -417,7 +410,7 @@ fn one_process_per_stage_runs_the_thesis_pipeline_in_real_time() {
     let mut accepted = false;
     for _attempt in 0..5 {
         wait_for("standby", Duration::from_secs(20), || {
-            echo(&prefix, "safety.mode").contains("mode: 1,")
+            echoed_mode(&echo(&prefix, "safety.mode")) == Some(SafetyMode::STANDBY)
         });
         let sent = pliant(&prefix, &["send", "target", "0.3", "-0.2", "-0.2"]);
         assert!(

@@ -7,7 +7,7 @@ use std::rc::Rc;
 use pliant_runtime::frame::FrameLayout;
 use pliant_runtime::plugin::PluginSearch;
 use pliant_runtime::scheduler::{self, RunOptions, TickObserver};
-use pliant_sdk::{JointState, ModeReport, WristReference};
+use pliant_sdk::{JointState, ModeReport, SafetyEvent, SafetyMode, WristReference};
 use pliant_tests::{IpcPrefix, workspace_root};
 
 #[derive(Default)]
@@ -116,7 +116,10 @@ fn compliance_the_wrist_follows_the_push_and_comes_to_rest() {
         ((r[end][0] - r[end - 500][0]).powi(2) + (r[end][1] - r[end - 500][1]).powi(2)).sqrt();
     assert!(still < 1e-4, "still moving at the end: {still}");
     assert!(
-        t.modes.iter().skip(500).all(|m| m.mode == 1),
+        t.modes
+            .iter()
+            .skip(500)
+            .all(|m| m.mode == SafetyMode::STANDBY),
         "stays in standby"
     );
     assert!(summary.contains("path_length_m"));
@@ -198,7 +201,12 @@ fn every_sensor_fault_ends_in_a_hold_with_an_event_never_a_jump() {
     // During each fault window the reference holds still.
     for start in [1000usize, 3700, 6400, 9100] {
         let m = &t.modes[start + 50];
-        assert_eq!(m.mode, 6, "fault hold at tick {}", start + 50);
+        assert_eq!(
+            m.mode,
+            SafetyMode::FAULT,
+            "fault hold at tick {}",
+            start + 50
+        );
         let (a, b) = (t.reference[start + 20], t.reference[start + 300]);
         assert_eq!(a, b, "the reference moved during the fault at {start}");
     }
@@ -207,7 +215,11 @@ fn every_sensor_fault_ends_in_a_hold_with_an_event_never_a_jump() {
 #[test]
 fn an_unreachable_target_is_rejected_and_the_arm_stays() {
     let (t, _) = run("tests/scenarios/unreachable.ron", |s| s);
-    let rejected = t.modes.iter().filter(|m| m.event == 2).count();
+    let rejected = t
+        .modes
+        .iter()
+        .filter(|m| m.event == SafetyEvent::TARGET_REJECTED)
+        .count();
     assert!(rejected > 0, "no rejection event");
     let (a, b) = (t.reference[400], t.reference[1900]);
     let moved = ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt();
@@ -215,5 +227,8 @@ fn an_unreachable_target_is_rejected_and_the_arm_stays() {
         moved < 1e-3,
         "the arm moved {moved} m after two rejected targets"
     );
-    assert!(t.modes.iter().all(|m| m.mode != 2), "never entered motion");
+    assert!(
+        t.modes.iter().all(|m| m.mode != SafetyMode::MOTION),
+        "never entered motion"
+    );
 }

@@ -28,21 +28,27 @@ pub fn plugin(name: &str) -> Arc<Plugin> {
 }
 
 impl Harness {
-    /// Loads plugin `name` and creates it with `config` (RON).
+    /// Loads plugin `name`, creates it with `config` (RON) and starts it (it is stopped when
+    /// the harness is dropped).
     pub fn new(name: &str, config: &str) -> Harness {
         let p = plugin(name);
         let (n_in, n_out) = (p.inputs.len(), p.outputs.len());
-        let instance = StageInstance::create(p, config).unwrap_or_else(|e| panic!("{name}: {e}"));
+        let mut instance =
+            StageInstance::create(p, config).unwrap_or_else(|e| panic!("{name}: {e}"));
+        let tick = TickInfo {
+            seq: 0,
+            stamp_ns: 0,
+            period_ns: 1_000_000,
+            stop_request: 0,
+            simulated: 1,
+        };
+        instance
+            .start(&tick)
+            .unwrap_or_else(|e| panic!("{name}: start: {e}"));
         Harness {
             instance,
             ports: PortMemory::new(n_in, n_out, 0),
-            tick: TickInfo {
-                seq: 1,
-                stamp_ns: 1_000_000,
-                period_ns: 1_000_000,
-                stop_request: 0,
-                simulated: 1,
-            },
+            tick,
         }
     }
 

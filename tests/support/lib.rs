@@ -95,3 +95,34 @@ pub fn assert_success(out: &Output) {
         String::from_utf8_lossy(&out.stderr)
     );
 }
+
+/// The word after `FIELD: ` in the last value that `pliant echo` printed.
+fn echoed_word<'a>(echo_output: &'a str, field: &str) -> Option<&'a str> {
+    let key = format!(" {field}: ");
+    let at = echo_output.rfind(&key)? + key.len();
+    let rest = &echo_output[at..];
+    let end = rest
+        .find(|c: char| !(c.is_ascii_alphanumeric() || c == '_'))
+        .unwrap_or(rest.len());
+    Some(&rest[..end])
+}
+
+/// The safety mode in `pliant echo safety.mode` output (the last value printed), read by the
+/// mode's name as the message catalog prints it.
+pub fn echoed_mode(echo_output: &str) -> Option<pliant_sdk::SafetyMode> {
+    pliant_sdk::SafetyMode::by_name(echoed_word(echo_output, "mode")?)
+}
+
+/// The last safety event in `pliant echo safety.mode` output, by name.
+pub fn echoed_event(echo_output: &str) -> Option<pliant_sdk::SafetyEvent> {
+    pliant_sdk::SafetyEvent::by_name(echoed_word(echo_output, "event")?)
+}
+
+/// Sends signal `sig` to process `pid` (a process the test started).
+pub fn kill(pid: i32, sig: i32) {
+    unsafe extern "C" {
+        fn kill(pid: i32, sig: i32) -> i32;
+    }
+    // SAFETY: signalling a process; no memory is involved.
+    unsafe { kill(pid, sig) };
+}

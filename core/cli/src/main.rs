@@ -152,9 +152,15 @@ enum NewWhat {
     Stage {
         /// Plugin name (letters, digits, `_`), e.g. `my_detour_rule`.
         name: String,
-        /// Directory to create it in.
-        #[arg(long, default_value = "plugins")]
-        dir: PathBuf,
+        /// Directory to create it in (the crate is DIR/NAME). Inside the pliant workspace it
+        /// becomes a member; anywhere else, a crate of its own that builds with
+        /// `cargo build --release` and loads via PLIANT_PLUGIN_DIR.
+        #[arg(long, visible_alias = "dir", default_value = "plugins")]
+        out: PathBuf,
+        /// The pliant-sdk crate a crate outside the workspace depends on (default: the one
+        /// this pliant was built from).
+        #[arg(long)]
+        sdk: Option<PathBuf>,
     },
 }
 
@@ -305,8 +311,8 @@ fn main() -> ExitCode {
                 },
         } => outcome(send_target([x, y, z], speed, port, timeout)),
         Command::New {
-            what: NewWhat::Stage { name, dir },
-        } => outcome(new_stage::create(&name, &dir)),
+            what: NewWhat::Stage { name, out, sdk },
+        } => outcome(new_stage::create(&name, &out, sdk.as_deref())),
     }
 }
 

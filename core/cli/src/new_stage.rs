@@ -1,9 +1,13 @@
-//! `pliant new stage NAME`: a plugin crate from a template.
+//! `pliant new stage NAME`: a plugin crate from a template — inside the pliant workspace (a
+//! member under `plugins/`) or anywhere else (`--out DIR`: a crate of its own that depends on
+//! pliant-sdk by path and builds with a plain `cargo build --release`).
 
 use std::path::{Path, PathBuf};
 
 /// Creates `dir/name` with a Cargo.toml and a working stage; returns what to do next.
-pub fn create(name: &str, dir: &Path) -> Result<String, String> {
+/// `sdk`: the pliant-sdk crate a crate outside the workspace depends on (default: the SDK
+/// this `pliant` was built from).
+pub fn create(name: &str, dir: &Path, sdk: Option<&Path>) -> Result<String, String> {
     let valid = !name.is_empty()
         && name
             .chars()
@@ -29,14 +33,30 @@ pub fn create(name: &str, dir: &Path) -> Result<String, String> {
             "pliant-sdk.workspace = true".to_string(),
             "serde.workspace = true".to_string(),
         ),
-        None => (
-            "version = \"0.1.0\"\nedition = \"2024\"".to_string(),
-            format!("pliant-sdk = {{ path = \"{}\" }}", sdk_path().display()),
-            "serde = { version = \"1\", features = [\"derive\"] }".to_string(),
-        ),
+        None => {
+            let sdk = match sdk {
+                Some(p) => p.canonicalize().map_err(|e| {
+                    format!("--sdk {}: {e}; give the folder of the pliant-sdk crate (core/sdk in the pliant repository)", p.display())
+                })?,
+                None => sdk_path().ok_or_else(|| {
+                    "the pliant-sdk sources this pliant was built from are gone; pass `--sdk PATH` (the folder core/sdk of a pliant checkout)".to_string()
+                })?,
+            };
+            (
+                "version = \"0.1.0\"\nedition = \"2024\"".to_string(),
+                format!("pliant-sdk = {{ path = {:?} }}", sdk.display().to_string()),
+                "serde = { version = \"1\", features = [\"derive\"] }".to_string(),
+            )
+        }
+    };
+    // A crate outside the workspace is a workspace of its own, so it builds wherever it lies.
+    let own_workspace = if workspace.is_none() {
+        "\n# A workspace of its own: builds with `cargo build --release` wherever it lies.\n[workspace]\n"
+    } else {
+        ""
     };
     let cargo = format!(
-        "[package]\nname = \"{name}\"\ndescription = \"A pliant stage plugin\"\n{package_fields}\npublish = false\n\n[lib]\ncrate-type = [\"cdylib\", \"rlib\"]\n\n[dependencies]\n{sdk_dep}\n{serde_dep}\n"
+        "[package]\nname = \"{name}\"\ndescription = \"A pliant stage plugin\"\n{package_fields}\npublish = false\n\n[lib]\ncrate-type = [\"cdylib\", \"rlib\"]\n\n[dependencies]\n{sdk_dep}\n{serde_dep}\n{own_workspace}"
     );
     let type_name: String = name
         .split('_')
@@ -49,21 +69,27 @@ pub fn create(name: &str, dir: &Path) -> Result<String, String> {
         })
         .collect();
     let lib = TEMPLATE
-        .replace("{{name}}", name)
-        .replace("{{Type}}", &type_name);
+        .replace(TEMPLATE_NAME, name)
+        .replace(TEMPLATE_TYPE, &type_name);
     std::fs::create_dir_all(root.join("src"))
         .map_err(|e| format!("cannot create {}: {e}", root.display()))?;
     std::fs::write(root.join("Cargo.toml"), cargo).map_err(|e| e.to_string())?;
     std::fs::write(root.join("src/lib.rs"), lib).map_err(|e| e.to_string())?;
-    let build = match &workspace {
-        Some(_) => format!("cargo build --release -p {name}"),
-        None => format!(
-            "cargo build --release --manifest-path {}/Cargo.toml",
-            root.display()
+    let (build, find) = match &workspace {
+        Some(_) => (
+            format!("cargo build --release -p {name}"),
+            "it lands next to `pliant` and is found by name".to_string(),
+        ),
+        None => (
+            format!("cd {} && cargo build --release", root.display()),
+            format!(
+                "let pliant find it: export PLIANT_PLUGIN_DIR={}/target/release",
+                root.display()
+            ),
         ),
     };
     Ok(format!(
-        "created {root}\n\nnext:\n  1. edit {root}/src/lib.rs (ports, config, step)\n  2. {build}\n  3. add it to pipeline.ron:\n       Stage(name: \"{name}\", plugin: \"{name}\", config: (gain: 1.0), inputs: {{\"wrench\": \"calibration.wrench\"}}),\n  4. pliant check pipeline.ron",
+        "created {root}\n\nnext:\n  1. edit {root}/src/lib.rs (ports, config, start, step, stop)\n  2. {build}\n  3. {find}\n  4. add it to pipeline.ron:\n       Stage(name: \"{name}\", plugin: \"{name}\", config: (gain: 1.0), inputs: {{\"wrench\": \"calibration.wrench\"}}),\n  5. pliant check pipeline.ron",
         root = root.display()
     ))
 }
@@ -89,88 +115,18 @@ fn find_workspace(dir: &Path) -> Option<PathBuf> {
     None
 }
 
-fn sdk_path() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../sdk")
-        .canonicalize()
-        .unwrap_or_else(|_| PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../sdk")))
+/// The SDK crate this `pliant` was built from, if its sources are still there.
+fn sdk_path() -> Option<PathBuf> {
+    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../sdk");
+    p.join("Cargo.toml")
+        .exists()
+        .then(|| p.canonicalize().ok())
+        .flatten()
 }
 
-const TEMPLATE: &str = r#"//! `{{name}}`: a pliant stage plugin.
-//!
-//! It reads a wrench and publishes it scaled by `gain`. Replace the ports, the config and
-//! `step` with your own; the SDK's documentation (`cargo doc -p pliant-sdk --open`) lists the
-//! message types and docs/writing-a-stage.md is the one page to read.
-
-use pliant_sdk::{Stage, StageError, TickInfo, Wrench, inputs, outputs, parse_config};
-
-/// Configuration, from the stage's `config: (…)` in pipeline.ron.
-#[derive(serde::Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct Config {
-    /// Factor applied to force and torque.
-    pub gain: f64,
-}
-
-impl Default for Config {
-    fn default() -> Self {
-        Config { gain: 1.0 }
-    }
-}
-
-inputs! {
-    /// What the stage reads each tick.
-    pub struct {{Type}}Inputs { wrench: Wrench }
-}
-outputs! {
-    /// What the stage writes each tick.
-    pub struct {{Type}}Outputs { wrench: Wrench }
-}
-
-/// The stage's state.
-pub struct {{Type}} {
-    config: Config,
-}
-
-impl Stage for {{Type}} {
-    type Inputs<'a> = {{Type}}Inputs<'a>;
-    type Outputs<'a> = {{Type}}Outputs<'a>;
-
-    fn create(config: &str) -> Result<Self, StageError> {
-        let config: Config = parse_config(config)?;
-        if !config.gain.is_finite() {
-            return Err("gain must be a finite number, for example 1.0".into());
-        }
-        Ok({{Type}} { config })
-    }
-
-    fn step(
-        &mut self,
-        _tick: &mut TickInfo,
-        inputs: {{Type}}Inputs<'_>,
-        mut outputs: {{Type}}Outputs<'_>,
-    ) -> Result<(), StageError> {
-        // A stale input gives a stale output: write nothing, downstream stages see the age.
-        let Some(w) = inputs.wrench.fresh() else { return Ok(()) };
-        let mut out = *w;
-        for v in out.force.iter_mut().chain(out.torque.iter_mut()) {
-            *v *= self.config.gain;
-        }
-        outputs.wrench.put(out);
-        Ok(())
-    }
-}
-
-pliant_sdk::export_stage!({{Type}}, "{{name}}");
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn rejects_a_non_finite_gain() {
-        assert!({{Type}}::create("(gain: inf)").is_err());
-        assert!({{Type}}::create("(gain: 2.0)").is_ok());
-    }
-}
-"#;
+/// The template: the `wrench_gain` plugin of this workspace, compiled and tested with it, so
+/// a new stage always starts from code that builds against the current SDK.
+const TEMPLATE: &str = include_str!("../../../plugins/wrench_gain/src/lib.rs");
+/// The template's plugin name and type name, replaced by the new stage's.
+const TEMPLATE_NAME: &str = "wrench_gain";
+const TEMPLATE_TYPE: &str = "WrenchGain";

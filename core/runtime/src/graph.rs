@@ -607,7 +607,7 @@ impl Plan {
         let file = &self.file;
         let (_, cfg_offset) = file.stage_config_text(s.file_index);
         match e {
-            CallError::Panicked(m) => Diagnostic::new(format!("stage `{}` (plugin {}) panicked while starting: {m}", s.name, s.plugin.name))
+            CallError::Panicked(m) => Diagnostic::new(format!("stage `{}` (plugin {}) panicked in create: {m}", s.name, s.plugin.name))
                 .at_opt(file.stage_field(s.file_index, "plugin"))
                 .help("this is a bug in the plugin; its author should return an error instead of panicking"),
             CallError::Failed { message, location } => {

@@ -12,7 +12,7 @@ use std::sync::{Arc, Mutex, OnceLock};
 
 use pliant_sdk::abi::{
     ABI_VERSION, ENTRY_SYMBOL, EntryFn, ErrorBuf, InputSlot, MAGIC, OutputSlot, PluginHeader,
-    PortDesc, STATUS_OK, STATUS_PANIC, StrRef, TickInfo,
+    PortDesc, STATUS_OK, STATUS_PANIC, Status, StrRef, TickInfo,
 };
 
 /// A port as the runtime sees it.
@@ -108,6 +108,10 @@ impl core::fmt::Display for LoadError {
                 f,
                 "not a pliant plugin: `{ENTRY_SYMBOL}` returned a header without pliant's magic number"
             ),
+            LoadError::WrongAbi { found } if *found < ABI_VERSION => write!(
+                f,
+                "built against an older pliant SDK (stage ABI version {found}); this runtime speaks version {ABI_VERSION}: rebuild the plugin against the current pliant-sdk"
+            ),
             LoadError::WrongAbi { found } => write!(
                 f,
                 "built for pliant stage ABI version {found}, but this runtime speaks version {ABI_VERSION}"
@@ -137,7 +141,7 @@ impl LoadError {
             }
             LoadError::Open(_) => "check the path; a plugin is a cdylib built from a crate that depends on pliant-sdk".into(),
             LoadError::NoEntry | LoadError::BadMagic => "a plugin crate must end with `pliant_sdk::export_stage!(MyStage, \"my_stage\");` and set crate-type = [\"cdylib\"]".into(),
-            LoadError::WrongAbi { .. } => format!("rebuild the plugin against pliant-sdk {} (ABI {ABI_VERSION})", pliant_sdk::abi::SDK_VERSION),
+            LoadError::WrongAbi { .. } => format!("rebuild the plugin against the current SDK: pliant-sdk {} (ABI {ABI_VERSION}), then `cargo build --release` in its crate", pliant_sdk::abi::SDK_VERSION),
             LoadError::PanicAbort => "remove `panic = \"abort\"` from the plugin's Cargo profile and rebuild".into(),
             LoadError::BadDescriptor(_) => "rebuild the plugin with pliant-sdk's export_stage! macro".into(),
         }
@@ -390,37 +394,82 @@ pub struct StageInstance {
     pub plugin: Arc<Plugin>,
     handle: *mut c_void,
     error: Box<[u8; ERROR_CAPACITY]>,
+    started: bool,
+}
+
+// SAFETY: a stage handle is plain heap data of its plugin, used by one thread at a time: the
+// runtime creates and starts a replacement on a helper thread and hands it to the tick thread
+// (live swap), and hands the old one back to be stopped and destroyed.
+unsafe impl Send for StageInstance {}
+
+/// Decodes a table call's status and error buffer.
+fn outcome(status: Status, buf: &ErrorBuf) -> Result<(), CallError> {
+    if status == STATUS_OK {
+        return Ok(());
+    }
+    // SAFETY: the buffer's storage is alive for the caller.
+    let message = unsafe { buf.message() };
+    Err(if status == STATUS_PANIC {
+        CallError::Panicked(message)
+    } else {
+        CallError::Failed {
+            message,
+            location: buf.location(),
+        }
+    })
 }
 
 impl StageInstance {
     /// Calls the plugin's `create` with the stage's RON config text.
     pub fn create(plugin: Arc<Plugin>, config: &str) -> Result<StageInstance, CallError> {
         let mut error = Box::new([0u8; ERROR_CAPACITY]);
-        let mut buf = ErrorBuf {
-            ptr: error.as_mut_ptr(),
-            cap: ERROR_CAPACITY,
-            len: 0,
-            line: 0,
-            column: 0,
-        };
+        let mut buf = ErrorBuf::over(&mut error[..]);
         let mut handle: *mut c_void = core::ptr::null_mut();
         // SAFETY: ABI contract: valid string, host-owned buffer, out pointer.
         let status =
             unsafe { (plugin.header.create)(StrRef::borrow(config), &mut buf, &mut handle) };
-        if status == STATUS_OK && !handle.is_null() {
-            return Ok(StageInstance {
-                plugin,
-                handle,
-                error,
+        outcome(status, &buf)?;
+        if handle.is_null() {
+            return Err(CallError::Failed {
+                message: "create returned no stage".into(),
+                location: None,
             });
         }
-        let message = String::from_utf8_lossy(&error[..buf.len.min(ERROR_CAPACITY)]).into_owned();
-        Err(if status == STATUS_PANIC {
-            CallError::Panicked(message)
-        } else {
-            let location = (buf.line > 0).then_some((buf.line, buf.column.max(1)));
-            CallError::Failed { message, location }
+        Ok(StageInstance {
+            plugin,
+            handle,
+            error,
+            started: false,
         })
+    }
+
+    /// Calls the plugin's `start` (once; `tick` describes the first tick to come).
+    pub fn start(&mut self, tick: &TickInfo) -> Result<(), CallError> {
+        assert!(!self.started, "stage started twice");
+        let mut buf = ErrorBuf::over(&mut self.error[..]);
+        // SAFETY: handle from create, live tick and buffer.
+        let status = unsafe { (self.plugin.header.start)(self.handle, tick, &mut buf) };
+        outcome(status, &buf)?;
+        self.started = true;
+        Ok(())
+    }
+
+    /// Whether `start` succeeded and `stop` has not run yet.
+    pub fn is_started(&self) -> bool {
+        self.started
+    }
+
+    /// Calls the plugin's `stop` if it was started (`tick`: the last tick that ran). Stops at
+    /// most once; a stage that was never started is not stopped.
+    pub fn stop(&mut self, tick: &TickInfo) -> Result<(), CallError> {
+        if !self.started {
+            return Ok(());
+        }
+        self.started = false;
+        let mut buf = ErrorBuf::over(&mut self.error[..]);
+        // SAFETY: handle from create, live tick and buffer.
+        let status = unsafe { (self.plugin.header.stop)(self.handle, tick, &mut buf) };
+        outcome(status, &buf)
     }
 
     /// Calls the plugin's `step`.
@@ -434,13 +483,7 @@ impl StageInstance {
         inputs: &[InputSlot],
         outputs: &mut [OutputSlot],
     ) -> Result<(), CallError> {
-        let mut buf = ErrorBuf {
-            ptr: self.error.as_mut_ptr(),
-            cap: ERROR_CAPACITY,
-            len: 0,
-            line: 0,
-            column: 0,
-        };
+        let mut buf = ErrorBuf::over(&mut self.error[..]);
         // SAFETY: per the caller's contract.
         let status = unsafe {
             (self.plugin.header.step)(
@@ -456,21 +499,15 @@ impl StageInstance {
         if status == STATUS_OK {
             return Ok(());
         }
-        let message =
-            String::from_utf8_lossy(&self.error[..buf.len.min(ERROR_CAPACITY)]).into_owned();
-        Err(if status == STATUS_PANIC {
-            CallError::Panicked(message)
-        } else {
-            CallError::Failed {
-                message,
-                location: None,
-            }
-        })
+        outcome(status, &buf)
     }
 }
 
 impl Drop for StageInstance {
+    /// Destroys the stage. A started stage should have been stopped by the runner; if not
+    /// (an error path), it is stopped here with an empty tick so `stop` still runs once.
     fn drop(&mut self) {
+        let _ = self.stop(&TickInfo::default());
         // SAFETY: handle from create, destroyed once.
         unsafe { (self.plugin.header.destroy)(self.handle) };
     }

@@ -640,7 +640,72 @@ impl<'p> Runner<'p> {
             upstream_frames: Vec::new(),
         };
         runner.connect(subscribers_expected)?;
+        runner.start_stages()?;
         Ok(runner)
+    }
+
+    /// The tick record handed to `start` (the first tick to come) and `stop` (the last).
+    fn lifecycle_tick(&self) -> TickInfo {
+        TickInfo {
+            seq: self.seq,
+            stamp_ns: self.last_stamp,
+            period_ns: self.period_ns,
+            stop_request: 0,
+            simulated: self.simulated as u32,
+        }
+    }
+
+    /// Starts every stage in wiring order. When one fails, the stages already started are
+    /// stopped (in reverse order) and the error names the stage and says why.
+    fn start_stages(&mut self) -> Result<(), String> {
+        let tick = self.lifecycle_tick();
+        for k in 0..self.stages.len() {
+            let st = &mut self.stages[k];
+            if let Err(e) = st.instance.start(&tick) {
+                let what = match &e {
+                    CallError::Panicked(m) => format!("{m} in start"),
+                    CallError::Failed { message, .. } => format!("failed to start: {message}"),
+                };
+                let error = format!(
+                    "stage `{}` (plugin {}) {what}",
+                    st.name, st.instance.plugin.name
+                );
+                let stopped = self.stop_stages();
+                return Err(if stopped.is_empty() {
+                    error
+                } else {
+                    format!("{error}; stopped again: {}", stopped.join(", "))
+                });
+            }
+        }
+        Ok(())
+    }
+
+    /// Stops every started stage in reverse wiring order (each at most once; a failure or a
+    /// panic is an event and does not keep the others from stopping). Returns the names of
+    /// the stages stopped.
+    fn stop_stages(&mut self) -> Vec<String> {
+        let tick = self.lifecycle_tick();
+        let mut stopped = Vec::new();
+        for k in (0..self.stages.len()).rev() {
+            let st = &mut self.stages[k];
+            if !st.instance.is_started() {
+                continue;
+            }
+            stopped.push(st.name.clone());
+            if let Err(e) = st.instance.stop(&tick) {
+                let what = match &e {
+                    CallError::Panicked(m) => format!("{m} in stop"),
+                    CallError::Failed { message, .. } => format!("failed to stop: {message}"),
+                };
+                let event = format!(
+                    "tick {}: stage `{}` (plugin {}) {what}",
+                    tick.seq, st.name, st.instance.plugin.name
+                );
+                self.event(event);
+            }
+        }
+        stopped
     }
 
     /// Startup handshake of a multi-process pipeline: opens the upstream frame services and
@@ -1209,8 +1274,9 @@ impl<'p> Runner<'p> {
             .collect()
     }
 
-    /// Ends the run and tells what happened.
-    pub fn finish(self, stop_reason: String) -> Summary {
+    /// Ends the run: stops every stage (reverse wiring order) and tells what happened.
+    pub fn finish(mut self, stop_reason: String) -> Summary {
+        self.stop_stages();
         let links = self.links();
         let latency_ns = self.probe.as_ref().map(|(_, h)| h.clone());
         let wake_late_ns = self.pacer.wake_late_ns.clone();
@@ -1241,12 +1307,20 @@ impl<'p> Runner<'p> {
             pipeline_s: self.last_stamp as f64 * 1e-9,
             stages: stats,
             links,
-            events: self.events,
+            events: core::mem::take(&mut self.events),
             latency_ns,
             wake_late_ns,
             stop_reason,
         }
         // Stages are destroyed, then ports, then the node, as the fields drop in order.
+    }
+}
+
+impl Drop for Runner<'_> {
+    /// A runner that ends without [`Runner::finish`] (an error in a tick, a panic in the
+    /// host) still stops its started stages, in reverse order.
+    fn drop(&mut self) {
+        self.stop_stages();
     }
 }
 

@@ -17,7 +17,9 @@ use core::ffi::c_void;
 /// `b"PLIANT\0\x01"` as a big-endian number: the first field of every [`PluginHeader`].
 pub const MAGIC: u64 = u64::from_be_bytes(*b"PLIANT\0\x01");
 /// The ABI version this SDK speaks. The runtime loads only plugins with the same number.
-pub const ABI_VERSION: u32 = 1;
+///
+/// History: 1 — `create`, `step`, `destroy`; 2 — adds the lifecycle calls `start` and `stop`.
+pub const ABI_VERSION: u32 = 2;
 /// Name of the one symbol a plugin exports (without the trailing NUL).
 pub const ENTRY_SYMBOL: &str = "pliant_stage_entry";
 /// Version of the SDK crate a plugin was built with.
@@ -146,6 +148,32 @@ pub struct ErrorBuf {
 }
 
 impl ErrorBuf {
+    /// An empty buffer over host-owned `storage` (the host keeps `storage` alive for the call).
+    pub fn over(storage: &mut [u8]) -> ErrorBuf {
+        ErrorBuf {
+            ptr: storage.as_mut_ptr(),
+            cap: storage.len(),
+            len: 0,
+            line: 0,
+            column: 0,
+        }
+    }
+
+    /// The message the plugin wrote (lossy UTF-8: a plugin's bytes are never trusted).
+    ///
+    /// # Safety
+    /// The buffer's storage must still be alive.
+    pub unsafe fn message(&self) -> String {
+        // SAFETY: ptr is valid for cap bytes and len ≤ cap is enforced by `write`.
+        let bytes = unsafe { core::slice::from_raw_parts(self.ptr, self.len.min(self.cap)) };
+        String::from_utf8_lossy(bytes).into_owned()
+    }
+
+    /// The 1-based (line, column) in the configuration text, if the plugin gave one.
+    pub fn location(&self) -> Option<(u32, u32)> {
+        (self.line > 0).then_some((self.line, self.column.max(1)))
+    }
+
     /// Writes `message` (truncated at a character boundary to fit) and a location.
     ///
     /// # Safety
@@ -240,6 +268,20 @@ pub type StepFn = unsafe extern "C" fn(
 ) -> Status;
 /// `destroy(handle)`: frees the stage.
 pub type DestroyFn = unsafe extern "C" fn(handle: *mut c_void) -> Status;
+/// `start(handle, tick, error)`: acquires what the stage needs to run (files, sockets, an
+/// enabled drive), once, before its first `step`. `tick` describes the first tick to come.
+pub type StartFn = unsafe extern "C" fn(
+    handle: *mut c_void,
+    tick: *const TickInfo,
+    error: *mut ErrorBuf,
+) -> Status;
+/// `stop(handle, tick, error)`: releases it again, once, after the stage's last `step` (also
+/// after a failed start of a later stage, or a signal). `tick` is the last tick that ran.
+pub type StopFn = unsafe extern "C" fn(
+    handle: *mut c_void,
+    tick: *const TickInfo,
+    error: *mut ErrorBuf,
+) -> Status;
 
 /// The static header a plugin's entry function returns.
 #[repr(C)]
@@ -263,4 +305,8 @@ pub struct PluginHeader {
     pub step: StepFn,
     /// See [`DestroyFn`].
     pub destroy: DestroyFn,
+    /// See [`StartFn`] (ABI 2).
+    pub start: StartFn,
+    /// See [`StopFn`] (ABI 2).
+    pub stop: StopFn,
 }

@@ -4,35 +4,12 @@
 //! tick. It is built as a `cdylib`, loaded by the pliant runtime from `pipeline.ron`, and talks
 //! to other stages only through its ports, which point straight into shared memory.
 //!
-//! ```
-//! use pliant_sdk::{Stage, StageError, TickInfo, Wrench, inputs, outputs, parse_config};
+//! The lifecycle of a stage ([`Stage`]): `create` (parse the config; `pliant check` does only
+//! this), `start` before the first tick, `step` once per tick, `stop` after the last. Test a
+//! stage without the runtime with [`testing::TestStage`].
 //!
-//! #[derive(serde::Deserialize, Default)]
-//! #[serde(default, deny_unknown_fields)]
-//! struct Config { gain: f64 }
-//!
-//! inputs! { pub struct In { wrench: Wrench } }
-//! outputs! { pub struct Out { scaled: Wrench } }
-//!
-//! pub struct Scale { gain: f64 }
-//!
-//! impl Stage for Scale {
-//!     type Inputs<'a> = In<'a>;
-//!     type Outputs<'a> = Out<'a>;
-//!     fn create(config: &str) -> Result<Self, StageError> {
-//!         let c: Config = parse_config(config)?;
-//!         Ok(Scale { gain: c.gain })
-//!     }
-//!     fn step(&mut self, _tick: &mut TickInfo, i: In<'_>, mut o: Out<'_>) -> Result<(), StageError> {
-//!         let Some(w) = i.wrench.fresh() else { return Ok(()) }; // stale in, stale out
-//!         let mut w = *w;
-//!         w.force.iter_mut().for_each(|f| *f *= self.gain);
-//!         o.scaled.put(w);
-//!         Ok(())
-//!     }
-//! }
-//! pliant_sdk::export_stage!(Scale, "scale");
-//! ```
+//! The complete, compiled example is the workspace's template plugin
+//! `plugins/wrench_gain/src/lib.rs`, which `pliant new stage NAME` copies.
 //!
 //! See `docs/writing-a-stage.md` in the repository for the whole page on plugins.
 
@@ -41,6 +18,7 @@ pub mod msg;
 mod stage;
 pub mod testing;
 
-pub use abi::TickInfo;
 pub use msg::*;
-pub use stage::{__glue, Input, InputSet, Output, OutputSet, Stage, StageError, parse_config};
+pub use stage::{
+    __glue, Input, InputSet, Output, OutputSet, Stage, StageError, Tick, parse_config,
+};

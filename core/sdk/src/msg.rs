@@ -195,16 +195,107 @@ pub struct DetourProposal {
     pub _pad: u32,
 }
 
+macro_rules! named_codes {
+    ($(#[$meta:meta])* $name:ident { $($(#[$cmeta:meta])* $code:ident = $value:literal),* $(,)? }) => {
+        $(#[$meta])*
+        #[repr(transparent)]
+        #[derive(Clone, Copy, Default, PartialEq, Eq, Hash)]
+        pub struct $name(pub u32);
+
+        impl $name {
+            $($(#[$cmeta])* pub const $code: $name = $name($value);)*
+            /// Every named code, in numeric order.
+            pub const ALL: &'static [$name] = &[$($name::$code),*];
+            /// The code's name (`"STANDBY"`), or `None` for a number without one.
+            pub fn name(self) -> Option<&'static str> {
+                match self.0 {
+                    $($value => Some(stringify!($code)),)*
+                    _ => None,
+                }
+            }
+            /// The code by its name (`"STANDBY"`, case-insensitive).
+            pub fn by_name(name: &str) -> Option<$name> {
+                $name::ALL.iter().copied().find(|c| c.name().is_some_and(|n| n.eq_ignore_ascii_case(name)))
+            }
+        }
+
+        impl core::fmt::Debug for $name {
+            fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+                match self.name() {
+                    Some(n) => f.write_str(n),
+                    None => write!(f, "{}({})", stringify!($name), self.0),
+                }
+            }
+        }
+
+        /// In words for people: `TARGET_REACHED` prints as `target reached`.
+        impl core::fmt::Display for $name {
+            fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+                match self.name() {
+                    Some(n) => f.write_str(&n.to_ascii_lowercase().replace('_', " ")),
+                    None => write!(f, "unknown ({})", self.0),
+                }
+            }
+        }
+    };
+}
+
+named_codes! {
+    /// What the safety mode machine is doing ([`ModeReport::mode`]).
+    SafetyMode {
+        /// Waiting for joints and a tared sensor.
+        WAITING = 0,
+        /// Following the admittance model (yielding to the force).
+        STANDBY = 1,
+        /// Moving to the target.
+        MOTION = 2,
+        /// Stopped on a contact (a category-2 stop: power kept).
+        CONTACT = 3,
+        /// Moving to the detour point.
+        DETOUR = 4,
+        /// Gave up after too many detours; holding.
+        GAVE_UP = 5,
+        /// Holding because an input is unusable (stale, NaN, saturated).
+        FAULT = 6,
+    }
+}
+
+named_codes! {
+    /// What last happened in the safety mode machine ([`ModeReport::event`]).
+    SafetyEvent {
+        /// Nothing has happened yet.
+        NONE = 0,
+        /// A target was accepted.
+        TARGET_ACCEPTED = 1,
+        /// A target was rejected (unreachable or outside the joint limits); the arm stays.
+        TARGET_REJECTED = 2,
+        /// A contact was detected.
+        CONTACT = 3,
+        /// Moving to a detour point.
+        DETOUR = 4,
+        /// Heading for the target again.
+        RESUMED = 5,
+        /// The target was reached.
+        TARGET_REACHED = 6,
+        /// Gave up on the target.
+        GAVE_UP = 7,
+        /// Entered the fault hold.
+        FAULT = 8,
+        /// Left the fault hold.
+        FAULT_CLEARED = 9,
+    }
+}
+
 /// What the safety mode machine is doing, published every tick.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct ModeReport {
     /// Tick and time of validity.
     pub header: Header,
-    /// Current mode (the safety stage documents its numbering).
-    pub mode: u32,
-    /// Last event code (0 = none); see the safety stage.
-    pub event: u32,
+    /// Current mode.
+    pub mode: SafetyMode,
+    /// Last event ([`SafetyEvent::NONE`] until something happens).
+    pub event: SafetyEvent,
     /// Contacts detected since the current target was accepted.
     pub collisions: u32,
     /// Detours driven since the current target was accepted.
@@ -367,5 +458,27 @@ mod tests {
         };
         let text = (MessageInfo::by_name("Wrench").unwrap().format)(as_bytes(&w));
         assert!(text.contains("force: [1.0, -2.0, 3.5]"), "{text}");
+    }
+
+    #[test]
+    fn safety_codes_print_by_name_and_parse_back() {
+        let m = ModeReport {
+            mode: SafetyMode::FAULT,
+            event: SafetyEvent::TARGET_REJECTED,
+            ..Default::default()
+        };
+        let text = (MessageInfo::by_name("ModeReport").unwrap().format)(as_bytes(&m));
+        assert!(
+            text.contains("mode: FAULT, event: TARGET_REJECTED,"),
+            "{text}"
+        );
+        for &c in SafetyMode::ALL {
+            assert_eq!(SafetyMode::by_name(c.name().unwrap()), Some(c));
+        }
+        for &c in SafetyEvent::ALL {
+            assert_eq!(SafetyEvent::by_name(c.name().unwrap()), Some(c));
+        }
+        assert_eq!(format!("{:?}", SafetyMode(42)), "SafetyMode(42)");
+        assert_eq!(SafetyEvent::TARGET_REACHED.to_string(), "target reached");
     }
 }

@@ -8,6 +8,91 @@ use crate::abi::{
     ErrorBuf, InputSlot, NEVER_WRITTEN, OutputSlot, PortDesc, STATUS_ERROR, STATUS_OK,
     STATUS_PANIC, Staleness, Status, StrRef, TickInfo,
 };
+
+/// The tick a stage is called for: its number, its time of validity and the period.
+///
+/// A view of the ABI's [`TickInfo`] (same memory, no copy) with the operations an author
+/// needs; times are in seconds unless the name says otherwise.
+#[repr(transparent)]
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Tick(TickInfo);
+
+impl Tick {
+    /// A tick for tests and tools: number `seq` (from 1), period `period_s`, time of validity
+    /// `seq · period`, on the simulated clock.
+    pub fn simulated(seq: u64, period_s: f64) -> Tick {
+        let period_ns = (period_s * 1e9).round() as u64;
+        Tick(TickInfo {
+            seq,
+            stamp_ns: seq * period_ns,
+            period_ns,
+            stop_request: 0,
+            simulated: 1,
+        })
+    }
+    /// The next tick of a simulated clock: one period later, no stop asked.
+    pub fn next(&self) -> Tick {
+        let seq = self.0.seq + 1;
+        Tick(TickInfo {
+            seq,
+            stamp_ns: seq * self.0.period_ns,
+            stop_request: 0,
+            ..self.0
+        })
+    }
+    /// Views the ABI's tick record.
+    pub fn from_info(info: &TickInfo) -> &Tick {
+        // SAFETY: repr(transparent) over TickInfo.
+        unsafe { &*(info as *const TickInfo).cast::<Tick>() }
+    }
+    /// Views the ABI's tick record, mutably (a stage may ask to stop).
+    pub fn from_info_mut(info: &mut TickInfo) -> &mut Tick {
+        // SAFETY: repr(transparent) over TickInfo.
+        unsafe { &mut *(info as *mut TickInfo).cast::<Tick>() }
+    }
+    /// The ABI record behind this view.
+    pub fn info(&self) -> &TickInfo {
+        &self.0
+    }
+    /// Sequence number of this tick, from 1 (0 in `start`: no tick has run yet).
+    pub fn seq(&self) -> u64 {
+        self.0.seq
+    }
+    /// Time of validity [s] on the pipeline clock.
+    pub fn time(&self) -> f64 {
+        self.0.time()
+    }
+    /// Time of validity [ns] on the pipeline clock.
+    pub fn stamp_ns(&self) -> u64 {
+        self.0.stamp_ns
+    }
+    /// Nominal period [s].
+    pub fn dt(&self) -> f64 {
+        self.0.dt()
+    }
+    /// Nominal period [ns].
+    pub fn period_ns(&self) -> u64 {
+        self.0.period_ns
+    }
+    /// Nominal rate [Hz].
+    pub fn rate_hz(&self) -> f64 {
+        1e9 / self.0.period_ns.max(1) as f64
+    }
+    /// True when the clock is simulated (deterministic, as fast as possible): a stage must
+    /// not read the wall clock then.
+    pub fn is_simulated(&self) -> bool {
+        self.0.simulated != 0
+    }
+    /// Asks the runtime to stop the pipeline after this tick (for example when a simulated
+    /// scenario has ended).
+    pub fn request_stop(&mut self) {
+        self.0.request_stop();
+    }
+    /// Whether a stage asked to stop during this tick.
+    pub fn stop_requested(&self) -> bool {
+        self.0.stop_request != 0
+    }
+}
 use crate::msg::Message;
 
 /// Why a stage could not be created or could not step.
@@ -63,8 +148,19 @@ pub fn parse_config<T: serde::de::DeserializeOwned>(text: &str) -> Result<T, Sta
 /// A pipeline stage: typed input and output ports, its own state, and one update.
 ///
 /// Declare the port structs with [`crate::inputs!`] and [`crate::outputs!`] and export the
-/// stage with [`crate::export_stage!`]. The runtime calls [`Stage::create`] once with the
-/// stage's `config` from `pipeline.ron` and [`Stage::step`] once per tick, in wiring order.
+/// stage with [`crate::export_stage!`]. The lifecycle, driven by the runtime:
+///
+/// 1. [`Stage::create`] once, with the stage's `config` from `pipeline.ron` — parse and
+///    validate only: `pliant check` creates stages too, so create must not touch the world;
+/// 2. [`Stage::start`] once before the first tick, in wiring order (open files and sockets,
+///    enable a drive); an error stops the stages already started and ends the run, naming
+///    this stage;
+/// 3. [`Stage::step`] once per tick, in wiring order;
+/// 4. [`Stage::stop`] once after the last tick, in reverse wiring order — also after Ctrl-C,
+///    SIGTERM, a failed start of a later stage, or when the stage is swapped out while the
+///    pipeline runs. Only a started stage is stopped.
+///
+/// A panic in any of them is caught inside the plugin and reported with the stage's name.
 pub trait Stage: Sized + 'static {
     /// The input ports, declared with [`crate::inputs!`].
     type Inputs<'a>: InputSet<'a>;
@@ -72,14 +168,27 @@ pub trait Stage: Sized + 'static {
     type Outputs<'a>: OutputSet<'a>;
     /// Builds the stage from its RON configuration text (`()` when the file gives none).
     fn create(config: &str) -> Result<Self, StageError>;
+    /// Acquires what the stage needs to run. `tick` describes the first tick to come
+    /// (`seq() == 0`; period and clock as they will be). Default: nothing to do.
+    fn start(&mut self, tick: &Tick) -> Result<(), StageError> {
+        let _ = tick;
+        Ok(())
+    }
     /// One update. Outputs not written keep last tick's value and are marked stale; an error
     /// marks every output of this tick stale and is reported with the stage's name.
     fn step(
         &mut self,
-        tick: &mut TickInfo,
+        tick: &mut Tick,
         inputs: Self::Inputs<'_>,
         outputs: Self::Outputs<'_>,
     ) -> Result<(), StageError>;
+    /// Releases what [`Stage::start`] acquired (flush and close files, disable a drive).
+    /// `tick` is the last tick that ran. An error is reported with the stage's name; the
+    /// other stages are stopped regardless. Default: nothing to do.
+    fn stop(&mut self, tick: &Tick) -> Result<(), StageError> {
+        let _ = tick;
+        Ok(())
+    }
 }
 
 /// A typed, read-only input port for one step.
@@ -108,6 +217,10 @@ impl<'a, T: Message> Input<'a, T> {
     /// The value if it was written this tick (or, for a feedback edge, on the previous tick).
     pub fn fresh(&self) -> Option<&'a T> {
         (self.staleness == 0).then_some(self.value)
+    }
+    /// The latest value if it was ever written, whatever its age (see [`Input::staleness`]).
+    pub fn latest(&self) -> Option<&'a T> {
+        (self.staleness != NEVER_WRITTEN).then_some(self.value)
     }
     /// Ticks since the value was written: 0 = fresh; `None` = never written.
     pub fn staleness(&self) -> Option<u32> {
@@ -289,6 +402,8 @@ macro_rules! export_stage {
                 create: $crate::__glue::create::<$stage>,
                 step: $crate::__glue::step::<$stage>,
                 destroy: $crate::__glue::destroy::<$stage>,
+                start: $crate::__glue::start::<$stage>,
+                stop: $crate::__glue::stop::<$stage>,
             };
             /// The pliant plugin entry point.
             #[unsafe(no_mangle)]
@@ -405,13 +520,26 @@ pub mod __glue {
                 let inputs = core::slice::from_raw_parts(inputs, n_inputs);
                 let outputs = core::slice::from_raw_parts_mut(outputs, n_outputs);
                 stage.step(
-                    &mut *tick,
+                    Tick::from_info_mut(&mut *tick),
                     S::Inputs::bind(inputs),
                     S::Outputs::bind(outputs),
                 )
             }
         });
         // SAFETY: host-owned buffer valid for the call.
+        unsafe { status_of(result, error) }
+    }
+
+    /// Writes the outcome of a call that returns `Result<(), StageError>` into the status
+    /// and error buffer.
+    ///
+    /// # Safety
+    /// `error` must be a live host-owned buffer.
+    unsafe fn status_of(
+        result: std::thread::Result<Result<(), StageError>>,
+        error: *mut ErrorBuf,
+    ) -> Status {
+        // SAFETY: per the contract.
         unsafe {
             match result {
                 Ok(Ok(())) => STATUS_OK,
@@ -425,6 +553,32 @@ pub mod __glue {
                 }
             }
         }
+    }
+
+    /// # Safety
+    /// Called by the runtime only, once, with a handle from `create` and a valid tick.
+    pub unsafe extern "C" fn start<S: Stage>(
+        handle: *mut c_void,
+        tick: *const TickInfo,
+        error: *mut ErrorBuf,
+    ) -> Status {
+        // SAFETY: the host passes the handle from create and a live tick.
+        let result = guarded(|| unsafe { (*handle.cast::<S>()).start(Tick::from_info(&*tick)) });
+        // SAFETY: host-owned buffer valid for the call.
+        unsafe { status_of(result, error) }
+    }
+
+    /// # Safety
+    /// Called by the runtime only, once after a successful `start`, with a valid tick.
+    pub unsafe extern "C" fn stop<S: Stage>(
+        handle: *mut c_void,
+        tick: *const TickInfo,
+        error: *mut ErrorBuf,
+    ) -> Status {
+        // SAFETY: the host passes the handle from create and a live tick.
+        let result = guarded(|| unsafe { (*handle.cast::<S>()).stop(Tick::from_info(&*tick)) });
+        // SAFETY: host-owned buffer valid for the call.
+        unsafe { status_of(result, error) }
     }
 
     /// # Safety

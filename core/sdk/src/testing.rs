@@ -1,31 +1,35 @@
-//! Unit-testing a stage without the runtime: [`TestStage`] creates a stage through the same
-//! C ABI glue the runtime calls, owns its message memory, and steps it with inputs you set.
+//! Unit-testing a stage without the runtime: [`TestStage`] creates and starts a stage through
+//! the same C ABI glue the runtime calls, owns its message memory, and steps it with inputs
+//! you set by port name. Dropping it stops the stage (if started) and destroys it.
 //!
 //! ```
-//! # use pliant_sdk::{testing::TestStage, Probe};
+//! # use pliant_sdk::{testing::TestStage, Probe, Tick};
 //! # pliant_sdk::inputs! { pub struct In { input: Probe } }
 //! # pliant_sdk::outputs! { pub struct Out { output: Probe } }
 //! # struct Double;
 //! # impl pliant_sdk::Stage for Double {
 //! #     type Inputs<'a> = In<'a>; type Outputs<'a> = Out<'a>;
 //! #     fn create(_: &str) -> Result<Self, pliant_sdk::StageError> { Ok(Double) }
-//! #     fn step(&mut self, _: &mut pliant_sdk::TickInfo, i: In<'_>, mut o: Out<'_>) -> Result<(), pliant_sdk::StageError> {
+//! #     fn step(&mut self, _: &mut Tick, i: In<'_>, mut o: Out<'_>) -> Result<(), pliant_sdk::StageError> {
 //! #         let mut p = *i.input.get(); p.value[0] *= 2.0; o.output.put(p); Ok(())
 //! #     }
 //! # }
 //! let mut t = TestStage::<Double>::new("()").unwrap();
-//! t.set_input(0, Probe { value: [1.5, 0.0, 0.0, 0.0, 0.0, 0.0], ..Default::default() });
+//! t.set_input("input", Probe { value: [1.5, 0.0, 0.0, 0.0, 0.0, 0.0], ..Default::default() });
 //! t.step().unwrap();
-//! assert_eq!(t.output::<Probe>(0).unwrap().value[0], 3.0);
+//! assert_eq!(t.output::<Probe>("output").unwrap().value[0], 3.0);
 //! ```
 
 use core::ffi::c_void;
 use core::marker::PhantomData;
 
-use crate::abi::{ErrorBuf, InputSlot, NEVER_WRITTEN, OutputSlot, STATUS_OK, StrRef, TickInfo};
-use crate::{InputSet, Message, OutputSet, Stage};
+use crate::abi::{
+    ErrorBuf, InputSlot, NEVER_WRITTEN, OutputSlot, PortDesc, STATUS_OK, Status, StrRef, TickInfo,
+};
+use crate::{InputSet, Message, OutputSet, Stage, Tick};
 
 const SLOT_WORDS: usize = 64;
+const ERROR_CAPACITY: usize = 1024;
 
 /// Port memory for a stage stepped outside the runtime: one 512-byte, 8-aligned slot per
 /// port, and the slot tables the C ABI takes, pointing into it. [`TestStage`] uses it, and so
@@ -74,70 +78,130 @@ impl PortMemory {
     }
 }
 
+/// The index of port `name` of type `T` among `ports`; panics with the port list otherwise
+/// (a test that names a port the stage does not have is a broken test).
+fn port_index<T: Message>(ports: &[PortDesc], name: &str, side: &str) -> usize {
+    // SAFETY: port descriptors hold static strings.
+    let names: Vec<String> = ports
+        .iter()
+        .map(|p| unsafe { p.name.to_string_lossy() })
+        .collect();
+    let k = names
+        .iter()
+        .position(|n| n == name)
+        .unwrap_or_else(|| panic!("the stage has no {side} `{name}`; its {side}s: {names:?}"));
+    assert_eq!(
+        ports[k].type_id,
+        T::TYPE_ID,
+        "{side} `{name}` carries {}, not {}",
+        crate::type_label(ports[k].type_id),
+        crate::type_label(T::TYPE_ID)
+    );
+    k
+}
+
 /// A stage under test, with its own port memory.
 pub struct TestStage<S: Stage> {
     handle: *mut c_void,
     ports: PortMemory,
-    error: Box<[u8; 1024]>,
-    /// The tick handed to the next step (`seq` and `stamp_ns` advance by one period per step).
-    pub tick: TickInfo,
+    error: Box<[u8; ERROR_CAPACITY]>,
+    started: bool,
+    /// The tick handed to the next call (`seq` and the time advance by one period per step;
+    /// 1 kHz on the simulated clock unless changed).
+    pub tick: Tick,
     _stage: PhantomData<S>,
 }
 
 impl<S: Stage> TestStage<S> {
-    /// Creates the stage from `config` (RON), as the runtime would; the error text on failure.
+    /// Creates the stage from `config` (RON) and starts it, as the runtime would; the error
+    /// text on failure.
     pub fn new(config: &str) -> Result<TestStage<S>, String> {
-        let mut error = Box::new([0u8; 1024]);
-        let mut buf = ErrorBuf {
-            ptr: error.as_mut_ptr(),
-            cap: 1024,
-            len: 0,
-            line: 0,
-            column: 0,
-        };
+        let mut t = Self::create(config)?;
+        t.start()?;
+        Ok(t)
+    }
+
+    /// Only creates the stage (what `pliant check` does); call [`TestStage::start`] next.
+    pub fn create(config: &str) -> Result<TestStage<S>, String> {
+        let mut error = Box::new([0u8; ERROR_CAPACITY]);
+        let mut buf = ErrorBuf::over(&mut error[..]);
         let mut handle = core::ptr::null_mut();
         // SAFETY: valid config string, error buffer and out pointer.
         let status =
             unsafe { crate::__glue::create::<S>(StrRef::borrow(config), &mut buf, &mut handle) };
         if status != STATUS_OK {
-            return Err(String::from_utf8_lossy(&error[..buf.len]).into_owned());
+            // SAFETY: the storage is alive.
+            return Err(unsafe { buf.message() });
         }
         let n_in = <S::Inputs<'static> as InputSet<'static>>::PORTS.len();
         let n_out = <S::Outputs<'static> as OutputSet<'static>>::PORTS.len();
-        let ports = PortMemory::new(n_in, n_out, NEVER_WRITTEN);
-        let tick = TickInfo {
-            seq: 0,
-            stamp_ns: 0,
-            period_ns: 1_000_000,
-            stop_request: 0,
-            simulated: 1,
-        };
         Ok(TestStage {
             handle,
-            ports,
+            ports: PortMemory::new(n_in, n_out, NEVER_WRITTEN),
             error,
-            tick,
+            started: false,
+            tick: Tick::simulated(0, 1e-3),
             _stage: PhantomData,
         })
     }
 
-    /// Puts `value` on input `k` (port order) as fresh.
-    pub fn set_input<T: Message>(&mut self, k: usize, value: T) {
-        self.set_input_aged(k, value, 0);
+    fn outcome(
+        &mut self,
+        call: impl FnOnce(*mut c_void, *mut ErrorBuf) -> Status,
+    ) -> Result<(), String> {
+        let mut buf = ErrorBuf::over(&mut self.error[..]);
+        if call(self.handle, &mut buf) == STATUS_OK {
+            Ok(())
+        } else {
+            // SAFETY: the storage is alive.
+            Err(unsafe { buf.message() })
+        }
     }
 
-    /// Puts `value` on input `k` as `staleness` ticks old.
-    pub fn set_input_aged<T: Message>(&mut self, k: usize, value: T, staleness: u32) {
-        assert_eq!(
-            <S::Inputs<'static> as InputSet<'static>>::PORTS[k].type_id,
-            T::TYPE_ID,
-            "input {k} takes another type"
+    /// Starts the stage (done by [`TestStage::new`]).
+    pub fn start(&mut self) -> Result<(), String> {
+        assert!(!self.started, "the stage is already started");
+        let tick: TickInfo = *self.tick.info();
+        // SAFETY: handle from create, live tick.
+        self.outcome(|h, e| unsafe { crate::__glue::start::<S>(h, &tick, e) })?;
+        self.started = true;
+        Ok(())
+    }
+
+    /// Stops the stage (dropping a started `TestStage` does it too, ignoring the error).
+    pub fn stop(&mut self) -> Result<(), String> {
+        if !self.started {
+            return Ok(());
+        }
+        self.started = false;
+        let tick: TickInfo = *self.tick.info();
+        // SAFETY: handle from create, started, live tick.
+        self.outcome(|h, e| unsafe { crate::__glue::stop::<S>(h, &tick, e) })
+    }
+
+    /// Puts `value` on input `name` as fresh.
+    pub fn set_input<T: Message>(&mut self, name: &str, value: T) {
+        self.set_input_aged(name, value, 0);
+    }
+
+    /// Puts `value` on input `name` as `staleness` ticks old.
+    pub fn set_input_aged<T: Message>(&mut self, name: &str, value: T, staleness: u32) {
+        let k = port_index::<T>(
+            <S::Inputs<'static> as InputSet<'static>>::PORTS,
+            name,
+            "input",
         );
         self.ports.write_input(k, value, staleness);
     }
 
-    /// Marks input `k` as never written.
-    pub fn clear_input(&mut self, k: usize) {
+    /// Marks input `name` as never written.
+    pub fn clear_input(&mut self, name: &str) {
+        let ports = <S::Inputs<'static> as InputSet<'static>>::PORTS;
+        // SAFETY: static strings.
+        let k = ports
+            .iter()
+            .position(|p| unsafe { p.name.to_string_lossy() } == name)
+            .unwrap_or_else(|| panic!("the stage has no input `{name}`"));
         self.ports.inputs[k].staleness = NEVER_WRITTEN;
     }
 
@@ -155,44 +219,41 @@ impl<S: Stage> TestStage<S> {
 
     /// One step (advancing the tick first); the stage's error text on failure.
     pub fn step(&mut self) -> Result<(), String> {
-        let mut buf = ErrorBuf {
-            ptr: self.error.as_mut_ptr(),
-            cap: 1024,
-            len: 0,
-            line: 0,
-            column: 0,
-        };
-        self.tick.seq += 1;
-        self.tick.stamp_ns = self.tick.seq * self.tick.period_ns;
-        self.tick.stop_request = 0;
+        assert!(self.started, "start the stage before stepping it");
+        self.tick = self.tick.next();
         for o in self.ports.outputs.iter_mut() {
             o.produced = 0;
         }
+        let mut tick: TickInfo = *self.tick.info();
+        let (inputs, outputs) = (&self.ports.inputs, &mut self.ports.outputs);
+        let mut buf = ErrorBuf::over(&mut self.error[..]);
         // SAFETY: handle from create; slots point into our memory with room for each message.
         let status = unsafe {
             crate::__glue::step::<S>(
                 self.handle,
-                &mut self.tick,
-                self.ports.inputs.as_ptr(),
-                self.ports.inputs.len(),
-                self.ports.outputs.as_mut_ptr(),
-                self.ports.outputs.len(),
+                &mut tick,
+                inputs.as_ptr(),
+                inputs.len(),
+                outputs.as_mut_ptr(),
+                outputs.len(),
                 &mut buf,
             )
         };
+        self.tick = *Tick::from_info(&tick);
         if status == STATUS_OK {
             Ok(())
         } else {
-            Err(String::from_utf8_lossy(&self.error[..buf.len]).into_owned())
+            // SAFETY: the storage is alive.
+            Err(unsafe { buf.message() })
         }
     }
 
-    /// Output `k` if the last step produced it.
-    pub fn output<T: Message>(&self, k: usize) -> Option<T> {
-        assert_eq!(
-            <S::Outputs<'static> as OutputSet<'static>>::PORTS[k].type_id,
-            T::TYPE_ID,
-            "output {k} is another type"
+    /// Output `name` if the last step produced it.
+    pub fn output<T: Message>(&self, name: &str) -> Option<T> {
+        let k = port_index::<T>(
+            <S::Outputs<'static> as OutputSet<'static>>::PORTS,
+            name,
+            "output",
         );
         // SAFETY: the slot holds 512 bytes, aligned to 8.
         (self.ports.outputs[k].produced != 0)
@@ -201,12 +262,13 @@ impl<S: Stage> TestStage<S> {
 
     /// Whether the last step asked the runtime to stop.
     pub fn stop_requested(&self) -> bool {
-        self.tick.stop_request != 0
+        self.tick.stop_requested()
     }
 }
 
 impl<S: Stage> Drop for TestStage<S> {
     fn drop(&mut self) {
+        let _ = self.stop();
         // SAFETY: handle from create, destroyed once.
         unsafe { crate::__glue::destroy::<S>(self.handle) };
     }

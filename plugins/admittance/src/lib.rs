@@ -4,9 +4,7 @@
 //! An unusable wrench (stale, NaN, saturated) resets the model to rest and publishes nothing.
 
 use pliant_arm::admittance::free_mass_velocity;
-use pliant_sdk::{
-    FrameId, Stage, StageError, TickInfo, Twist, Wrench, inputs, outputs, parse_config,
-};
+use pliant_sdk::{FrameId, Stage, StageError, Tick, Twist, Wrench, inputs, outputs, parse_config};
 
 /// Configuration of `admittance`.
 #[derive(serde::Deserialize)]
@@ -93,7 +91,7 @@ impl Stage for Admittance {
 
     fn step(
         &mut self,
-        tick: &mut TickInfo,
+        tick: &mut Tick,
         inputs: AdmittanceInputs<'_>,
         mut outputs: AdmittanceOutputs<'_>,
     ) -> Result<(), StageError> {

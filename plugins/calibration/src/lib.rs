@@ -9,7 +9,7 @@
 
 use pliant_arm::units::THESIS_FORCE_GAINS_N_PER_COUNT;
 use pliant_sdk::{
-    FrameId, RawCounts, Stage, StageError, TickInfo, Wrench, inputs, outputs, parse_config,
+    FrameId, RawCounts, Stage, StageError, Tick, Wrench, inputs, outputs, parse_config,
 };
 
 /// Configuration of `calibration`.
@@ -99,7 +99,7 @@ impl Stage for Calibration {
 
     fn step(
         &mut self,
-        _tick: &mut TickInfo,
+        _tick: &mut Tick,
         inputs: CalibrationInputs<'_>,
         mut outputs: CalibrationOutputs<'_>,
     ) -> Result<(), StageError> {
@@ -191,7 +191,7 @@ mod tests {
         let mut feed = |t: &mut TestStage<Calibration>, counts: [i32; 6], status: u32| {
             n += 1;
             t.set_input(
-                0,
+                "counts",
                 RawCounts {
                     counts,
                     status,
@@ -200,7 +200,7 @@ mod tests {
                 },
             );
             t.step().unwrap();
-            t.output::<Wrench>(0)
+            t.output::<Wrench>("wrench")
         };
         for _ in 0..2 {
             assert!(feed(&mut t, [100, 0, 0, 0, 0, 0], 0).unwrap().flags & Wrench::UNTARED != 0);
@@ -217,7 +217,7 @@ mod tests {
         assert!(bad.flags & Wrench::INVALID != 0 && bad.force[0].is_nan());
         // A stuck sensor (the same sample again and again) goes stale.
         t.set_input(
-            0,
+            "counts",
             RawCounts {
                 counts: [5; 6],
                 sample: 99,
@@ -227,7 +227,7 @@ mod tests {
         t.step().unwrap();
         t.step().unwrap();
         t.step().unwrap();
-        assert!(t.output::<Wrench>(0).is_none());
+        assert!(t.output::<Wrench>("wrench").is_none());
     }
 
     #[test]

@@ -6,7 +6,7 @@
 use nalgebra::Vector3;
 use pliant_arm::ArmGeometry;
 use pliant_sdk::{
-    DetourProposal, JointState, ModeReport, Stage, StageError, TickInfo, Wrench, inputs, outputs,
+    DetourProposal, JointState, ModeReport, Stage, StageError, Tick, Wrench, inputs, outputs,
     parse_config,
 };
 
@@ -87,11 +87,11 @@ impl Stage for DetourSlide {
 
     fn step(
         &mut self,
-        _tick: &mut TickInfo,
+        _tick: &mut Tick,
         inputs: SlideInputs<'_>,
         mut outputs: SlideOutputs<'_>,
     ) -> Result<(), StageError> {
-        let (Some(w), Some(_)) = (inputs.wrench.fresh(), inputs.joints.staleness()) else {
+        let (Some(w), Some(_)) = (inputs.wrench.fresh(), inputs.joints.latest()) else {
             return Ok(());
         };
         let x = self.config.geometry.fk(&inputs.joints.get().position);

@@ -8,7 +8,7 @@ use nalgebra::Vector3;
 use pliant_arm::ArmGeometry;
 use pliant_arm::admittance::detour_displacement;
 use pliant_sdk::{
-    DetourProposal, JointState, ModeReport, Stage, StageError, TickInfo, Wrench, inputs, outputs,
+    DetourProposal, JointState, ModeReport, Stage, StageError, Tick, Wrench, inputs, outputs,
     parse_config,
 };
 
@@ -86,11 +86,11 @@ impl Stage for DetourThesis {
 
     fn step(
         &mut self,
-        _tick: &mut TickInfo,
+        _tick: &mut Tick,
         inputs: DetourInputs<'_>,
         mut outputs: DetourOutputs<'_>,
     ) -> Result<(), StageError> {
-        let (Some(w), Some(_)) = (inputs.wrench.fresh(), inputs.joints.staleness()) else {
+        let (Some(w), Some(_)) = (inputs.wrench.fresh(), inputs.joints.latest()) else {
             return Ok(());
         };
         let f = Vector3::from(w.force);

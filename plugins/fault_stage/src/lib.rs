@@ -1,7 +1,7 @@
 //! `fault_stage`: a stage that misbehaves on purpose, to test how the runtime copes.
 //! Otherwise it relays its [`Probe`] input like `probe_relay`.
 
-use pliant_sdk::{Probe, Stage, StageError, TickInfo, inputs, outputs, parse_config};
+use pliant_sdk::{Probe, Stage, StageError, Tick, inputs, outputs, parse_config};
 
 /// What goes wrong.
 #[derive(serde::Deserialize, Default, Clone, Copy, Debug)]
@@ -23,6 +23,14 @@ pub enum Fault {
     SegfaultAtTick(u64),
     /// `step` never returns from this tick on (an endless loop).
     HangAtTick(u64),
+    /// `start` returns an error.
+    FailStart,
+    /// `start` panics.
+    PanicInStart,
+    /// `stop` returns an error.
+    FailStop,
+    /// `stop` panics.
+    PanicInStop,
 }
 
 /// Configuration of `fault_stage`.
@@ -31,6 +39,11 @@ pub enum Fault {
 pub struct FaultConfig {
     /// The fault to inject.
     pub fault: Fault,
+    /// A file to append the lifecycle calls to (`start NAME seq`, `stop NAME seq`), so a
+    /// test can see which stages were started and stopped, and in which order.
+    pub journal: Option<String>,
+    /// The name written in the journal.
+    pub name: String,
 }
 
 inputs! {
@@ -45,6 +58,24 @@ outputs! {
 /// The stage.
 pub struct FaultStage {
     fault: Fault,
+    journal: Option<String>,
+    name: String,
+}
+
+impl FaultStage {
+    fn note(&self, what: &str, tick: &Tick) {
+        if let Some(path) = &self.journal {
+            use std::io::Write;
+            let line = format!("{what} {} {}\n", self.name, tick.seq());
+            let file = std::fs::OpenOptions::new()
+                .create(true)
+                .append(true)
+                .open(path);
+            if let Ok(mut f) = file {
+                let _ = f.write_all(line.as_bytes());
+            }
+        }
+    }
 }
 
 impl Stage for FaultStage {
@@ -58,37 +89,59 @@ impl Stage for FaultStage {
         }
         Ok(FaultStage {
             fault: config.fault,
+            journal: config.journal,
+            name: config.name,
         })
+    }
+
+    fn start(&mut self, tick: &Tick) -> Result<(), StageError> {
+        match self.fault {
+            Fault::FailStart => Err("told to fail in start (a device that does not answer)".into()),
+            Fault::PanicInStart => panic!("fault_stage was told to panic in start"),
+            _ => {
+                self.note("start", tick);
+                Ok(())
+            }
+        }
+    }
+
+    fn stop(&mut self, tick: &Tick) -> Result<(), StageError> {
+        self.note("stop", tick);
+        match self.fault {
+            Fault::FailStop => Err("told to fail in stop".into()),
+            Fault::PanicInStop => panic!("fault_stage was told to panic in stop"),
+            _ => Ok(()),
+        }
     }
 
     fn step(
         &mut self,
-        tick: &mut TickInfo,
+        tick: &mut Tick,
         inputs: FaultInputs<'_>,
         mut outputs: FaultOutputs<'_>,
     ) -> Result<(), StageError> {
         match self.fault {
-            Fault::PanicAtTick(n) if tick.seq >= n => {
+            Fault::PanicAtTick(n) if tick.seq() >= n => {
                 panic!("fault_stage was told to panic at tick {n}")
             }
-            Fault::ErrorAtTick(n) if tick.seq == n => {
+            Fault::ErrorAtTick(n) if tick.seq() == n => {
                 return Err(format!("told to fail at tick {n}").into());
             }
-            Fault::ErrorFromTick(n) if tick.seq >= n => {
+            Fault::ErrorFromTick(n) if tick.seq() >= n => {
                 return Err(format!("told to fail from tick {n} on").into());
             }
-            Fault::ScribbleThenError(n) if tick.seq == n => {
+            Fault::ScribbleThenError(n) if tick.seq() == n => {
                 outputs.output.put(Probe {
                     value: [f64::NAN; 6],
                     ..Default::default()
                 });
                 return Err("scribbled over its output, then failed".into());
             }
-            Fault::SegfaultAtTick(n) if tick.seq >= n => {
+            Fault::SegfaultAtTick(n) if tick.seq() >= n => {
                 // SAFETY: none — this is the point: a plugin bug that kills its process.
                 unsafe { core::ptr::write_volatile(core::ptr::null_mut::<u64>(), 0xdead) };
             }
-            Fault::HangAtTick(n) if tick.seq >= n => loop {
+            Fault::HangAtTick(n) if tick.seq() >= n => loop {
                 std::thread::sleep(std::time::Duration::from_millis(100));
             },
             _ => {}

@@ -9,7 +9,7 @@ use nalgebra::{Matrix3, Vector3};
 use pliant_arm::ArmGeometry;
 use pliant_arm::kinematics::{mounting_rotation, thesis_euler_rotation};
 use pliant_sdk::{
-    FrameId, JointState, Stage, StageError, TickInfo, Wrench, inputs, outputs, parse_config,
+    FrameId, JointState, Stage, StageError, Tick, Wrench, inputs, outputs, parse_config,
 };
 
 /// Which rotation to use.
@@ -85,14 +85,14 @@ impl Stage for FrameRotation {
 
     fn step(
         &mut self,
-        _tick: &mut TickInfo,
+        _tick: &mut Tick,
         inputs: FrameRotationInputs<'_>,
         mut outputs: FrameRotationOutputs<'_>,
     ) -> Result<(), StageError> {
         let Some(w) = inputs.wrench.fresh() else {
             return Ok(());
         };
-        if inputs.joints.staleness().is_none() {
+        if inputs.joints.latest().is_none() {
             return Ok(()); // no orientation yet
         }
         let r = self.rotation(&inputs.joints.get().position);

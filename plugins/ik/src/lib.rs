@@ -5,7 +5,7 @@
 use nalgebra::Vector3;
 use pliant_arm::{ArmGeometry, JointLimits};
 use pliant_sdk::{
-    JointCommand, JointState, Stage, StageError, TickInfo, WristReference, inputs, outputs,
+    JointCommand, JointState, Stage, StageError, Tick, WristReference, inputs, outputs,
     parse_config,
 };
 
@@ -47,16 +47,16 @@ impl Stage for Ik {
 
     fn step(
         &mut self,
-        _tick: &mut TickInfo,
+        _tick: &mut Tick,
         i: IkInputs<'_>,
         mut o: IkOutputs<'_>,
     ) -> Result<(), StageError> {
         let Some(r) = i.reference.fresh() else {
             return Ok(());
         };
-        let near = match (self.last, i.joints.staleness()) {
+        let near = match (self.last, i.joints.latest()) {
             (Some(q), _) => q,
-            (None, Some(_)) => i.joints.get().position,
+            (None, Some(joints)) => joints.position,
             (None, None) => return Ok(()),
         };
         let q = self
@@ -83,17 +83,17 @@ mod tests {
     #[test]
     fn the_command_puts_the_wrist_on_the_reference() {
         let mut t = TestStage::<Ik>::new("()").unwrap();
-        t.set_input(1, JointState::default());
+        t.set_input("joints", JointState::default());
         for p in [[0.3, -0.1, -0.1], [0.31, -0.1, -0.1], [0.2, 0.1, -0.3]] {
             t.set_input(
-                0,
+                "reference",
                 WristReference {
                     position: p,
                     ..Default::default()
                 },
             );
             t.step().unwrap();
-            let q = t.output::<JointCommand>(0).unwrap().position;
+            let q = t.output::<JointCommand>("command").unwrap().position;
             let w = ArmGeometry::default().fk(&q);
             assert!((w - Vector3::from(p)).norm() < 1e-9);
         }
@@ -102,9 +102,9 @@ mod tests {
     #[test]
     fn a_stale_reference_gives_no_command_and_an_unreachable_one_an_error() {
         let mut t = TestStage::<Ik>::new("()").unwrap();
-        t.set_input(1, JointState::default());
+        t.set_input("joints", JointState::default());
         t.set_input_aged(
-            0,
+            "reference",
             WristReference {
                 position: [0.3, -0.1, -0.1],
                 ..Default::default()
@@ -112,9 +112,9 @@ mod tests {
             1,
         );
         t.step().unwrap();
-        assert!(t.output::<JointCommand>(0).is_none());
+        assert!(t.output::<JointCommand>("command").is_none());
         t.set_input(
-            0,
+            "reference",
             WristReference {
                 position: [0.6, 0.0, 0.0],
                 ..Default::default()

@@ -2,7 +2,7 @@
 //! A stale input gives a stale output: the relay writes nothing that tick.
 //! Chains of relays are what the framework benchmarks measure.
 
-use pliant_sdk::{Probe, Stage, StageError, TickInfo, inputs, outputs, parse_config};
+use pliant_sdk::{Probe, Stage, StageError, Tick, inputs, outputs, parse_config};
 
 /// Configuration of `probe_relay`.
 #[derive(serde::Deserialize)]
@@ -43,7 +43,7 @@ impl Stage for ProbeRelay {
 
     fn step(
         &mut self,
-        _tick: &mut TickInfo,
+        _tick: &mut Tick,
         inputs: ProbeRelayInputs<'_>,
         mut outputs: ProbeRelayOutputs<'_>,
     ) -> Result<(), StageError> {

@@ -1,7 +1,7 @@
 //! `probe_source`: an example source stage. Each tick it publishes a [`Probe`] whose six
 //! values are sine waves of the tick time, `amplitude · sin(2π · frequency_hz · t + k)`.
 
-use pliant_sdk::{Probe, Stage, StageError, TickInfo, inputs, outputs, parse_config};
+use pliant_sdk::{Probe, Stage, StageError, Tick, inputs, outputs, parse_config};
 
 /// Configuration of `probe_source`.
 #[derive(serde::Deserialize)]
@@ -64,13 +64,13 @@ impl Stage for ProbeSource {
 
     fn step(
         &mut self,
-        tick: &mut TickInfo,
+        tick: &mut Tick,
         _inputs: ProbeSourceInputs<'_>,
         mut outputs: ProbeSourceOutputs<'_>,
     ) -> Result<(), StageError> {
         if self.config.signal == Signal::Counter {
             outputs.sample.put(Probe {
-                value: [tick.seq as f64; 6],
+                value: [tick.seq() as f64; 6],
                 ..Default::default()
             });
             return Ok(());

@@ -13,8 +13,8 @@ use std::io::Write;
 
 use pliant_arm::ArmGeometry;
 use pliant_sdk::{
-    JointState, ModeReport, Stage, StageError, TickInfo, Wrench, WristReference, inputs, outputs,
-    parse_config,
+    JointState, ModeReport, SafetyEvent, SafetyMode, Stage, StageError, Tick, Wrench,
+    WristReference, inputs, outputs, parse_config,
 };
 use plotters::prelude::*;
 
@@ -53,8 +53,8 @@ outputs! {
 #[derive(Clone, Copy)]
 struct Row {
     t: f64,
-    mode: u32,
-    event: u32,
+    mode: SafetyMode,
+    event: SafetyEvent,
     wrist: [f64; 3],
     reference: [f64; 3],
     joints: [f64; 4],
@@ -91,30 +91,12 @@ pub struct RunLog {
     dropped_rows: u64,
     samples: Vec<Sample>,
     targets: Vec<TargetSummary>,
-    events: Vec<(f64, u32)>,
+    events: Vec<(f64, SafetyEvent)>,
     last_event_seq: u32,
     path_length: f64,
     last_pos: Option<[f64; 3]>,
     t_end: f64,
     rows: u64,
-}
-
-fn event_name(e: u32) -> &'static str {
-    [
-        "none",
-        "target accepted",
-        "target rejected",
-        "contact",
-        "detour",
-        "resumed",
-        "target reached",
-        "gave up",
-        "fault",
-        "fault cleared",
-    ]
-    .get(e as usize)
-    .copied()
-    .unwrap_or("unknown")
 }
 
 impl Stage for RunLog {
@@ -126,7 +108,7 @@ impl Stage for RunLog {
         if config.out_dir.is_empty() {
             return Err("out_dir must name a folder, for example \"runs/latest\"".into());
         }
-        // Files are created when the first row arrives, so `pliant check` writes nothing.
+        // Files are created in `start`, so `pliant check` (which only creates) writes nothing.
         Ok(RunLog {
             config,
             rows_out: None,
@@ -143,13 +125,24 @@ impl Stage for RunLog {
         })
     }
 
+    /// Creates the output folder and the CSV and starts the writer thread; a path that cannot
+    /// be created fails the start with the path and the OS error.
+    fn start(&mut self, _tick: &Tick) -> Result<(), StageError> {
+        self.start_writer()
+    }
+
+    /// Flushes the CSV, then writes the summary and the plots.
+    fn stop(&mut self, _tick: &Tick) -> Result<(), StageError> {
+        self.finish()
+    }
+
     fn step(
         &mut self,
-        tick: &mut TickInfo,
+        tick: &mut Tick,
         i: RunLogInputs<'_>,
         _o: RunLogOutputs<'_>,
     ) -> Result<(), StageError> {
-        let (Some(_), Some(_)) = (i.mode.staleness(), i.joints.staleness()) else {
+        let (Some(_), Some(_)) = (i.mode.latest(), i.joints.latest()) else {
             return Ok(());
         };
         let (m, q, r, w) = (
@@ -158,9 +151,6 @@ impl Stage for RunLog {
             i.reference.get().position,
             i.wrench.get(),
         );
-        if self.writer.is_none() {
-            self.start_writer()?;
-        }
         let t = tick.time();
         let p: [f64; 3] = self.config.geometry.fk(&q).into();
         if let Some(lp) = self.last_pos {
@@ -169,16 +159,16 @@ impl Stage for RunLog {
         }
         self.last_pos = Some(p);
         self.t_end = t;
-        let event = if m.event_seq != self.last_event_seq && m.event != 0 {
+        let event = if m.event_seq != self.last_event_seq {
             m.event
         } else {
-            0
+            SafetyEvent::NONE
         };
-        if event != 0 {
+        if event != SafetyEvent::NONE {
             self.last_event_seq = m.event_seq;
             self.events.push((t, event));
             match event {
-                1 => {
+                SafetyEvent::TARGET_ACCEPTED => {
                     if let Some(ts) = self.targets.last_mut().filter(|ts| ts.outcome == "running") {
                         ts.outcome = "superseded by a new target";
                         ts.end_s = t;
@@ -191,11 +181,11 @@ impl Stage for RunLog {
                         ..Default::default()
                     })
                 }
-                6 | 7 | 8 => {
+                SafetyEvent::TARGET_REACHED | SafetyEvent::GAVE_UP | SafetyEvent::FAULT => {
                     if let Some(ts) = self.targets.last_mut().filter(|ts| ts.outcome == "running") {
                         ts.outcome = match event {
-                            6 => "reached",
-                            7 => "gave up",
+                            SafetyEvent::TARGET_REACHED => "reached",
+                            SafetyEvent::GAVE_UP => "gave up",
                             _ => "fault",
                         };
                         ts.end_s = t;
@@ -241,10 +231,16 @@ impl Stage for RunLog {
 impl RunLog {
     /// Creates the output folder and the CSV, and starts the writer thread.
     fn start_writer(&mut self) -> Result<(), StageError> {
-        std::fs::create_dir_all(&self.config.out_dir)
-            .map_err(|e| format!("cannot create `{}`: {e}", self.config.out_dir))?;
-        let file = std::fs::File::create(format!("{}/log.csv", self.config.out_dir))
-            .map_err(|e| e.to_string())?;
+        std::fs::create_dir_all(&self.config.out_dir).map_err(|e| {
+            format!(
+                "cannot create the folder `{}`: {e}; set `out_dir` to a folder you may write",
+                self.config.out_dir
+            )
+        })?;
+        let path = format!("{}/log.csv", self.config.out_dir);
+        let file = std::fs::File::create(&path).map_err(|e| {
+            format!("cannot create `{path}`: {e}; set `out_dir` to a folder you may write")
+        })?;
         let (rows_out, mut rows_in) = rtrb::RingBuffer::<Row>::new(1 << 16);
         let writer = std::thread::Builder::new()
             .name("run_log writer".into())
@@ -259,7 +255,7 @@ impl RunLog {
                         writeln!(
                             csv,
                             "{:.4},{},{},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.4},{:.4},{:.4},{},{}",
-                            r.t, r.mode, r.event, p[0], p[1], p[2], rf[0], rf[1], rf[2], q[0], q[1], q[2], q[3], f[0], f[1], f[2], r.collisions, r.detours
+                            r.t, r.mode.0, r.event.0, p[0], p[1], p[2], rf[0], rf[1], rf[2], q[0], q[1], q[2], q[3], f[0], f[1], f[2], r.collisions, r.detours
                         )?;
                     }
                     if done {
@@ -272,6 +268,49 @@ impl RunLog {
         self.rows_out = Some(rows_out);
         self.writer = Some(writer);
         Ok(())
+    }
+
+    /// Ends the writer thread (after the rows queued so far), then writes the summary and
+    /// draws the plots; every failure names the file.
+    fn finish(&mut self) -> Result<(), StageError> {
+        drop(self.rows_out.take()); // ends the writer's loop
+        let mut failures = Vec::new();
+        if let Some(w) = self.writer.take() {
+            match w.join() {
+                Ok(Ok(())) => {}
+                Ok(Err(e)) => {
+                    failures.push(format!("cannot write {}/log.csv: {e}", self.config.out_dir))
+                }
+                Err(_) => failures.push("the log writer thread panicked".to_string()),
+            }
+        }
+        let summary = self.summary();
+        let path = format!("{}/summary.txt", self.config.out_dir);
+        if let Err(e) = std::fs::write(&path, &summary) {
+            failures.push(format!("cannot write {path}: {e}"));
+        }
+        if self.config.plots
+            && let Err(e) = self.plots()
+        {
+            failures.push(format!(
+                "cannot draw the plots in {}: {e}",
+                self.config.out_dir
+            ));
+        }
+        eprintln!(
+            "run_log: wrote {}/log.csv, summary.txt{}\n{summary}",
+            self.config.out_dir,
+            if self.config.plots {
+                ", path.svg, xyz.svg, force.svg"
+            } else {
+                ""
+            }
+        );
+        if failures.is_empty() {
+            Ok(())
+        } else {
+            Err(failures.join("; ").into())
+        }
     }
 
     fn summary(&self) -> String {
@@ -291,7 +330,7 @@ impl RunLog {
         }
         s.push_str("events:\n");
         for (t, e) in &self.events {
-            s.push_str(&format!("  {t:.3} s  {}\n", event_name(*e)));
+            s.push_str(&format!("  {t:.3} s  {e}\n"));
         }
         s
     }
@@ -398,39 +437,6 @@ impl RunLog {
     }
 }
 
-impl Drop for RunLog {
-    fn drop(&mut self) {
-        if self.writer.is_none() {
-            return; // never ran: nothing to write
-        }
-        drop(self.rows_out.take()); // ends the writer's loop
-        if let Some(w) = self.writer.take()
-            && let Ok(Err(e)) = w.join()
-        {
-            eprintln!(
-                "run_log: could not write {}/log.csv: {e}",
-                self.config.out_dir
-            );
-        }
-        let summary = self.summary();
-        let _ = std::fs::write(format!("{}/summary.txt", self.config.out_dir), &summary);
-        if self.config.plots
-            && let Err(e) = self.plots()
-        {
-            eprintln!("run_log: could not draw the plots: {e}");
-        }
-        eprintln!(
-            "run_log: wrote {}/log.csv, summary.txt{}\n{summary}",
-            self.config.out_dir,
-            if self.config.plots {
-                ", path.svg, xyz.svg, force.svg"
-            } else {
-                ""
-            }
-        );
-    }
-}
-
 pliant_sdk::export_stage!(RunLog, "run_log");
 
 #[cfg(test)]
@@ -442,29 +448,29 @@ mod tests {
     fn a_run_leaves_its_log_summary_and_plots_and_a_check_leaves_nothing() {
         let dir = std::env::temp_dir().join(format!("pliant-runlog-{}", std::process::id()));
         let config = format!("(out_dir: {:?})", dir.to_string_lossy());
-        drop(TestStage::<RunLog>::new(&config).unwrap());
+        drop(TestStage::<RunLog>::create(&config).unwrap());
         assert!(
             !dir.exists(),
             "creating the stage (pliant check) must not write files"
         );
         let mut t = TestStage::<RunLog>::new(&config).unwrap();
-        t.set_input(2, JointState::default());
-        t.set_input(3, Wrench::default());
-        t.set_input(1, WristReference::default());
+        t.set_input("joints", JointState::default());
+        t.set_input("wrench", Wrench::default());
+        t.set_input("reference", WristReference::default());
         for k in 1..=30u32 {
             let event = if k == 5 {
-                1
+                SafetyEvent::TARGET_ACCEPTED
             } else if k == 20 {
-                6
+                SafetyEvent::TARGET_REACHED
             } else {
-                0
+                SafetyEvent::NONE
             };
             t.set_input(
-                0,
+                "mode",
                 ModeReport {
-                    mode: 2,
+                    mode: SafetyMode::MOTION,
                     event,
-                    event_seq: if event != 0 { k } else { 0 },
+                    event_seq: if event != SafetyEvent::NONE { k } else { 0 },
                     target_id: 1,
                     target: [0.1, 0.0, -0.4],
                     ..Default::default()

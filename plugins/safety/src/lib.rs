@@ -1,53 +1,20 @@
 //! `safety`: the safety mode machine of chapter 5.
 //!
-//! Modes (`ModeReport::mode`): 0 `WAITING` (no joints or untared sensor yet), 1 `STANDBY`
-//! (follow the admittance velocity), 2 `MOTION` (straight line to the target at the configured
-//! speed with an acceleration limit), 3 `CONTACT` (a force component exceeded the threshold:
-//! stop and hold), 4 `DETOUR` (move to the detour point, then resume), 5 `GAVE_UP` (too many
-//! detours: hold), 6 `FAULT` (stale/NaN/saturated wrench or stale joints: hold — a category-2
-//! stop, power kept — until the inputs are healthy again, then standby).
-//! Events (`ModeReport::event`): see the `EVENT_*` constants.
+//! Modes ([`SafetyMode`], in `ModeReport::mode`): `WAITING` (no joints or untared sensor
+//! yet), `STANDBY` (follow the admittance velocity), `MOTION` (straight line to the target at
+//! the configured speed with an acceleration limit), `CONTACT` (a force component exceeded the
+//! threshold: stop and hold), `DETOUR` (move to the detour point, then resume), `GAVE_UP` (too
+//! many detours: hold), `FAULT` (stale/NaN/saturated wrench or stale joints: hold — a
+//! category-2 stop, power kept — until the inputs are healthy again, then standby).
+//! Events: [`SafetyEvent`], in `ModeReport::event`. Both are named constants of the message
+//! catalog (pliant-sdk), so every tool and test speaks of them by name.
 
 use nalgebra::Vector3;
 use pliant_arm::{ArmGeometry, JointLimits};
 use pliant_sdk::{
-    CartesianTarget, DetourProposal, JointState, ModeReport, Stage, StageError, TickInfo, Twist,
-    Wrench, WristReference, inputs, outputs, parse_config,
+    CartesianTarget, DetourProposal, JointState, ModeReport, SafetyEvent, SafetyMode, Stage,
+    StageError, Tick, Twist, Wrench, WristReference, inputs, outputs, parse_config,
 };
-
-/// Waiting for joints and a tared sensor.
-pub const WAITING: u32 = 0;
-/// Following the admittance model.
-pub const STANDBY: u32 = 1;
-/// Moving to the target.
-pub const MOTION: u32 = 2;
-/// Stopped on a contact.
-pub const CONTACT: u32 = 3;
-/// Moving to the detour point.
-pub const DETOUR: u32 = 4;
-/// Gave up after too many detours; holding.
-pub const GAVE_UP: u32 = 5;
-/// Holding because an input is unusable.
-pub const FAULT: u32 = 6;
-
-/// A target was accepted.
-pub const EVENT_TARGET_ACCEPTED: u32 = 1;
-/// A target was rejected (unreachable or outside the joint limits); the arm stays.
-pub const EVENT_TARGET_REJECTED: u32 = 2;
-/// A contact was detected.
-pub const EVENT_CONTACT: u32 = 3;
-/// Moving to a detour point.
-pub const EVENT_DETOUR: u32 = 4;
-/// Heading for the target again.
-pub const EVENT_RESUMED: u32 = 5;
-/// The target was reached.
-pub const EVENT_TARGET_REACHED: u32 = 6;
-/// Gave up on the target.
-pub const EVENT_GAVE_UP: u32 = 7;
-/// Entered the fault hold.
-pub const EVENT_FAULT: u32 = 8;
-/// Left the fault hold.
-pub const EVENT_FAULT_CLEARED: u32 = 9;
 
 /// Configuration of `safety`.
 #[derive(serde::Deserialize)]
@@ -108,7 +75,7 @@ outputs! {
 /// The stage.
 pub struct Safety {
     c: SafetyConfig,
-    mode: u32,
+    mode: SafetyMode,
     reference: Option<Vector3<f64>>,
     speed: f64,
     target: Option<(Vector3<f64>, f64, u32)>,
@@ -121,7 +88,7 @@ pub struct Safety {
 }
 
 impl Safety {
-    fn event(&mut self, event: u32, seq: u64) {
+    fn event(&mut self, event: SafetyEvent, seq: u64) {
         self.report.event = event;
         self.report.event_seq = seq as u32;
     }
@@ -183,7 +150,7 @@ impl Stage for Safety {
         }
         Ok(Safety {
             c,
-            mode: WAITING,
+            mode: SafetyMode::WAITING,
             reference: None,
             speed: 0.0,
             target: None,
@@ -198,16 +165,16 @@ impl Stage for Safety {
 
     fn step(
         &mut self,
-        tick: &mut TickInfo,
+        tick: &mut Tick,
         i: SafetyInputs<'_>,
         mut o: SafetyOutputs<'_>,
     ) -> Result<(), StageError> {
         let dt = tick.dt();
         let stale = |s: Option<u32>| s.is_none_or(|s| s > self.c.max_stale_ticks);
-        let Some(_) = i.joints.staleness() else {
+        let Some(joints) = i.joints.latest() else {
             return Ok(());
         };
-        let q = i.joints.get().position;
+        let q = joints.position;
         if self.reference.is_none() {
             self.reference = Some(self.c.geometry.fk(&q));
         }
@@ -225,26 +192,26 @@ impl Stage for Safety {
             // that arrived but is NaN or saturated is a fault even then.
             let bad_reading = !stale(i.wrench.staleness()) && !wrench_ok;
             let enter_fault = match self.mode {
-                FAULT => false,
-                WAITING => bad_reading,
+                SafetyMode::FAULT => false,
+                SafetyMode::WAITING => bad_reading,
                 _ => true,
             };
             if enter_fault {
-                self.mode = FAULT;
+                self.mode = SafetyMode::FAULT;
                 self.target = None;
                 self.speed = 0.0;
-                self.event(EVENT_FAULT, tick.seq);
+                self.event(SafetyEvent::FAULT, tick.seq());
             }
             self.healthy_ticks = 0;
-        } else if self.mode == FAULT {
+        } else if self.mode == SafetyMode::FAULT {
             self.healthy_ticks += 1;
             if self.healthy_ticks >= self.c.recover_ticks {
-                self.mode = STANDBY;
-                self.event(EVENT_FAULT_CLEARED, tick.seq);
+                self.mode = SafetyMode::STANDBY;
+                self.event(SafetyEvent::FAULT_CLEARED, tick.seq());
             }
-        } else if self.mode == WAITING {
+        } else if self.mode == SafetyMode::WAITING {
             if tared {
-                self.mode = STANDBY;
+                self.mode = SafetyMode::STANDBY;
             }
         } else {
             // New target?
@@ -268,16 +235,16 @@ impl Stage for Safety {
                         self.report.peak_force = 0.0;
                         self.report.target = t.position;
                         self.report.target_id = t.id;
-                        self.mode = MOTION;
+                        self.mode = SafetyMode::MOTION;
                         self.speed = 0.0;
-                        self.event(EVENT_TARGET_ACCEPTED, tick.seq);
+                        self.event(SafetyEvent::TARGET_ACCEPTED, tick.seq());
                     }
                     Err(why) => {
                         eprintln!(
                             "safety: target #{} ({:.3}, {:.3}, {:.3}) m rejected: {why}; the arm stays where it is",
                             t.id, goal.x, goal.y, goal.z
                         );
-                        self.event(EVENT_TARGET_REJECTED, tick.seq);
+                        self.event(SafetyEvent::TARGET_REJECTED, tick.seq());
                     }
                 }
             }
@@ -286,11 +253,14 @@ impl Stage for Safety {
             if under {
                 self.armed = true;
             }
-            if matches!(self.mode, MOTION | CONTACT | DETOUR) {
+            if matches!(
+                self.mode,
+                SafetyMode::MOTION | SafetyMode::CONTACT | SafetyMode::DETOUR
+            ) {
                 self.report.peak_force = self.report.peak_force.max(w.max_abs_force());
             }
             match self.mode {
-                STANDBY => {
+                SafetyMode::STANDBY => {
                     // At rest (no push beyond the admittance dead band) there is nothing to check.
                     if let Some(tw) = i.twist.fresh().filter(|tw| tw.linear != [0.0; 3]) {
                         let v = Vector3::from(tw.linear);
@@ -306,15 +276,15 @@ impl Stage for Safety {
                         }
                     }
                 }
-                MOTION => {
+                SafetyMode::MOTION => {
                     let (goal, cruise, _) = self.target.expect("motion has a target");
                     if over && self.armed {
                         self.armed = false;
                         self.report.collisions += 1;
-                        self.event(EVENT_CONTACT, tick.seq);
+                        self.event(SafetyEvent::CONTACT, tick.seq());
                         if self.report.detours >= self.c.max_detours {
-                            self.mode = GAVE_UP;
-                            self.event(EVENT_GAVE_UP, tick.seq);
+                            self.mode = SafetyMode::GAVE_UP;
+                            self.event(SafetyEvent::GAVE_UP, tick.seq());
                         } else {
                             let p = i
                                 .detour
@@ -325,7 +295,7 @@ impl Stage for Safety {
                             self.detour_point =
                                 p.unwrap_or_else(|| r - (goal - r).normalize() * 0.02);
                             self.report.detour_point = self.detour_point.into();
-                            self.mode = CONTACT;
+                            self.mode = SafetyMode::CONTACT;
                             self.hold_until = tick.time() + self.c.hold_s;
                         }
                         self.speed = 0.0;
@@ -333,26 +303,26 @@ impl Stage for Safety {
                         let (arrived, v) = self.move_toward(&goal, cruise, dt);
                         velocity = v;
                         if arrived {
-                            self.mode = STANDBY;
+                            self.mode = SafetyMode::STANDBY;
                             self.target = None;
-                            self.event(EVENT_TARGET_REACHED, tick.seq);
+                            self.event(SafetyEvent::TARGET_REACHED, tick.seq());
                         }
                     }
                 }
-                CONTACT => {
+                SafetyMode::CONTACT => {
                     if tick.time() >= self.hold_until {
-                        self.mode = DETOUR;
-                        self.event(EVENT_DETOUR, tick.seq);
+                        self.mode = SafetyMode::DETOUR;
+                        self.event(SafetyEvent::DETOUR, tick.seq());
                     }
                 }
-                DETOUR => {
+                SafetyMode::DETOUR => {
                     let goal = self.detour_point;
                     let (arrived, v) = self.move_toward(&goal, self.c.speed_m_s, dt);
                     velocity = v;
                     if arrived {
                         self.report.detours += 1;
-                        self.mode = MOTION;
-                        self.event(EVENT_RESUMED, tick.seq);
+                        self.mode = SafetyMode::MOTION;
+                        self.event(SafetyEvent::RESUMED, tick.seq());
                     }
                 }
                 _ => {}
@@ -391,28 +361,31 @@ mod tests {
         };
         let mut t = TestStage::<Safety>::new("()").unwrap();
         t.set_input(
-            0,
+            "wrench",
             Wrench {
                 frame: 1,
                 ..Default::default()
             },
         );
-        t.set_input(1, Twist::default());
-        t.set_input(2, DetourProposal::default());
-        t.clear_input(3);
-        t.set_input(4, joints);
+        t.set_input("twist", Twist::default());
+        t.set_input("detour", DetourProposal::default());
+        t.clear_input("target");
+        t.set_input("joints", joints);
         t.step().unwrap();
         t.step().unwrap();
-        assert_eq!(t.output::<ModeReport>(1).unwrap().mode, STANDBY);
+        assert_eq!(
+            t.output::<ModeReport>("mode").unwrap().mode,
+            SafetyMode::STANDBY
+        );
         (t, joints)
     }
 
     #[test]
     fn an_unreachable_target_is_rejected_and_the_arm_stays() {
         let (mut t, _) = ready();
-        let before = t.output::<WristReference>(0).unwrap().position;
+        let before = t.output::<WristReference>("reference").unwrap().position;
         t.set_input(
-            3,
+            "target",
             CartesianTarget {
                 position: [0.45, -0.1, -0.3],
                 id: 7,
@@ -420,16 +393,22 @@ mod tests {
             },
         );
         t.step().unwrap();
-        let m = t.output::<ModeReport>(1).unwrap();
-        assert_eq!((m.mode, m.event), (STANDBY, EVENT_TARGET_REJECTED));
-        assert_eq!(t.output::<WristReference>(0).unwrap().position, before);
+        let m = t.output::<ModeReport>("mode").unwrap();
+        assert_eq!(
+            (m.mode, m.event),
+            (SafetyMode::STANDBY, SafetyEvent::TARGET_REJECTED)
+        );
+        assert_eq!(
+            t.output::<WristReference>("reference").unwrap().position,
+            before
+        );
     }
 
     #[test]
     fn motion_stops_on_contact_above_the_threshold_then_detours() {
         let (mut t, _) = ready();
         t.set_input(
-            3,
+            "target",
             CartesianTarget {
                 position: [0.3, -0.2, -0.2],
                 id: 1,
@@ -437,11 +416,14 @@ mod tests {
             },
         );
         t.step().unwrap();
-        assert_eq!(t.output::<ModeReport>(1).unwrap().mode, MOTION);
+        assert_eq!(
+            t.output::<ModeReport>("mode").unwrap().mode,
+            SafetyMode::MOTION
+        );
         t.age_inputs();
         for _ in 0..50 {
             t.set_input(
-                0,
+                "wrench",
                 Wrench {
                     frame: 1,
                     ..Default::default()
@@ -449,10 +431,10 @@ mod tests {
             );
             t.step().unwrap();
         }
-        let moving = t.output::<WristReference>(0).unwrap().position;
+        let moving = t.output::<WristReference>("reference").unwrap().position;
         // 0.8 N on x: above 8 thesis units (0.77 N).
         t.set_input(
-            0,
+            "wrench",
             Wrench {
                 frame: 1,
                 force: [0.8, 0.0, 0.0],
@@ -460,7 +442,7 @@ mod tests {
             },
         );
         t.set_input(
-            2,
+            "detour",
             DetourProposal {
                 point: [0.31, -0.12, -0.2],
                 valid: 1,
@@ -468,17 +450,20 @@ mod tests {
             },
         );
         t.step().unwrap();
-        let m = t.output::<ModeReport>(1).unwrap();
-        assert_eq!((m.mode, m.event, m.collisions), (CONTACT, EVENT_CONTACT, 1));
+        let m = t.output::<ModeReport>("mode").unwrap();
+        assert_eq!(
+            (m.mode, m.event, m.collisions),
+            (SafetyMode::CONTACT, SafetyEvent::CONTACT, 1)
+        );
         assert_eq!(m.detour_point, [0.31, -0.12, -0.2]);
-        let held = t.output::<WristReference>(0).unwrap().position;
+        let held = t.output::<WristReference>("reference").unwrap().position;
         assert!(
             (Vector3::from(held) - Vector3::from(moving)).norm() < 1e-3,
             "the stop holds where it is"
         );
         for _ in 0..250 {
             t.set_input(
-                0,
+                "wrench",
                 Wrench {
                     frame: 1,
                     ..Default::default()
@@ -487,8 +472,8 @@ mod tests {
             t.step().unwrap();
         }
         assert_eq!(
-            t.output::<ModeReport>(1).unwrap().mode,
-            DETOUR,
+            t.output::<ModeReport>("mode").unwrap().mode,
+            SafetyMode::DETOUR,
             "after the hold it moves to the detour point"
         );
     }
@@ -508,27 +493,30 @@ mod tests {
             },
         ] {
             let (mut t, _) = ready();
-            let before = t.output::<WristReference>(0).unwrap().position;
-            t.set_input(0, bad);
+            let before = t.output::<WristReference>("reference").unwrap().position;
+            t.set_input("wrench", bad);
             t.step().unwrap();
-            let m = t.output::<ModeReport>(1).unwrap();
-            assert_eq!((m.mode, m.event), (FAULT, EVENT_FAULT));
-            assert_eq!(t.output::<WristReference>(0).unwrap().position, before);
+            let m = t.output::<ModeReport>("mode").unwrap();
+            assert_eq!((m.mode, m.event), (SafetyMode::FAULT, SafetyEvent::FAULT));
+            assert_eq!(
+                t.output::<WristReference>("reference").unwrap().position,
+                before
+            );
         }
         let (mut t, joints) = ready();
         t.set_input_aged(
-            0,
+            "wrench",
             Wrench {
                 frame: 1,
                 ..Default::default()
             },
             4,
         );
-        t.set_input(4, joints);
+        t.set_input("joints", joints);
         t.step().unwrap();
         assert_eq!(
-            t.output::<ModeReport>(1).unwrap().mode,
-            FAULT,
+            t.output::<ModeReport>("mode").unwrap().mode,
+            SafetyMode::FAULT,
             "a wrench 4 ticks old is a fault"
         );
     }

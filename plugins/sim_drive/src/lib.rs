@@ -8,7 +8,7 @@ use nalgebra::Vector3;
 use pliant_arm::scenario::Scenario;
 use pliant_arm::{ArmGeometry, JointLimits};
 use pliant_sdk::{
-    JointCommand, JointState, Stage, StageError, TickInfo, inputs, outputs, parse_config,
+    JointCommand, JointState, Stage, StageError, Tick, inputs, outputs, parse_config,
 };
 
 /// Configuration of `sim_drive`.
@@ -103,7 +103,7 @@ impl Stage for SimDrive {
 
     fn step(
         &mut self,
-        tick: &mut TickInfo,
+        tick: &mut Tick,
         i: DriveInputs<'_>,
         mut o: DriveOutputs<'_>,
     ) -> Result<(), StageError> {

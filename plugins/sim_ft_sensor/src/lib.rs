@@ -11,9 +11,7 @@ use pliant_arm::kinematics::mounting_rotation;
 use pliant_arm::scenario::{FaultKind, Scenario};
 use pliant_arm::units::THESIS_FORCE_GAINS_N_PER_COUNT;
 use pliant_arm::{ArmGeometry, JointLimits};
-use pliant_sdk::{
-    JointState, RawCounts, Stage, StageError, TickInfo, inputs, outputs, parse_config,
-};
+use pliant_sdk::{JointState, RawCounts, Stage, StageError, Tick, inputs, outputs, parse_config};
 
 /// Configuration of `sim_ft_sensor`.
 #[derive(serde::Deserialize)]
@@ -133,7 +131,7 @@ impl Stage for SimFtSensor {
 
     fn step(
         &mut self,
-        tick: &mut TickInfo,
+        tick: &mut Tick,
         inputs: SimSensorInputs<'_>,
         mut outputs: SimSensorOutputs<'_>,
     ) -> Result<(), StageError> {
@@ -141,10 +139,10 @@ impl Stage for SimFtSensor {
         if t >= self.scenario.duration_s {
             tick.request_stop();
         }
-        let q = match inputs.joints.staleness() {
-            Some(_) => inputs.joints.get().position,
-            None => self.start_joints,
-        };
+        let q = inputs
+            .joints
+            .latest()
+            .map_or(self.start_joints, |joints| joints.position);
         // Position and sensor orientation from one FK (the orientation as
         // `ArmGeometry::sensor_orientation` gives it).
         let (p, wrist) = self.config.geometry.wrist_pose(&q);
@@ -220,7 +218,7 @@ mod tests {
         );
         let mut t = TestStage::<SimFtSensor>::new(&format!("(scenario: {path:?})")).unwrap();
         t.step().unwrap();
-        let c = t.output::<RawCounts>(0).unwrap();
+        let c = t.output::<RawCounts>("counts").unwrap();
         // counts = Rᵀ·F / gain: multiplied back by the gains, the vector is F rotated into the
         // sensor frame, so it keeps F's length (14 N² → 3.742 N), whatever the wrist orientation.
         let g = THESIS_FORCE_GAINS_N_PER_COUNT;
@@ -244,15 +242,15 @@ mod tests {
         );
         let mut t = TestStage::<SimFtSensor>::new(&format!("(scenario: {path:?})")).unwrap();
         t.step().unwrap(); // t = 1 ms: inside the sphere by 1 cm → 10 N
-        let c = t.output::<RawCounts>(0).unwrap();
+        let c = t.output::<RawCounts>("counts").unwrap();
         assert!(
             c.counts.iter().take(3).map(|v| v.abs()).max().unwrap() > 500,
             "{c:?}"
         );
         t.step().unwrap(); // 2 ms: dropout
-        assert!(t.output::<RawCounts>(0).is_none());
+        assert!(t.output::<RawCounts>("counts").is_none());
         t.step().unwrap(); // 3 ms: invalid
-        assert!(t.output::<RawCounts>(0).unwrap().status & RawCounts::STATUS_INVALID != 0);
+        assert!(t.output::<RawCounts>("counts").unwrap().status & RawCounts::STATUS_INVALID != 0);
         for _ in 0..2 {
             t.step().unwrap();
         }

@@ -1,7 +1,7 @@
 //! `target_script`: publishes the targets of a scenario, each once, at its time.
 
 use pliant_arm::scenario::Scenario;
-use pliant_sdk::{CartesianTarget, Stage, StageError, TickInfo, inputs, outputs, parse_config};
+use pliant_sdk::{CartesianTarget, Stage, StageError, Tick, inputs, outputs, parse_config};
 
 /// Configuration of `target_script`.
 #[derive(serde::Deserialize, Default)]
@@ -39,7 +39,7 @@ impl Stage for TargetScript {
 
     fn step(
         &mut self,
-        tick: &mut TickInfo,
+        tick: &mut Tick,
         _i: TargetScriptInputs<'_>,
         mut o: TargetScriptOutputs<'_>,
     ) -> Result<(), StageError> {
@@ -75,8 +75,8 @@ mod tests {
         let mut sent = Vec::new();
         for _ in 0..6 {
             t.step().unwrap();
-            if let Some(target) = t.output::<CartesianTarget>(0) {
-                sent.push((t.tick.seq, target.id, target.position[0], target.speed));
+            if let Some(target) = t.output::<CartesianTarget>("target") {
+                sent.push((t.tick.seq(), target.id, target.position[0], target.speed));
             }
         }
         assert_eq!(sent, vec![(1, 1, 0.2, 0.0), (3, 2, 0.3, 0.2)]);

@@ -1,39 +1,68 @@
-//! A plugin built against an ABI version the runtime does not speak (999). Its header is
-//! written by hand; the runtime must refuse it by name before calling anything in it.
+//! A plugin as the SDK of ABI version 1 built it (before the lifecycle calls `start` and
+//! `stop` existed). Its header is written by hand in the version-1 layout; the runtime must
+//! refuse it by name, telling the user to rebuild it against the current SDK, before calling
+//! anything in it.
 
-use pliant_sdk::abi::{MAGIC, PluginHeader, SDK_VERSION, StrRef, TARGET};
+use core::ffi::c_void;
 
-mod inner {
-    use pliant_sdk::{Probe, Stage, StageError, TickInfo, inputs, outputs};
-    inputs! { pub struct In {} }
-    outputs! { pub struct Out { sample: Probe } }
-    pub struct Never;
-    impl Stage for Never {
-        type Inputs<'a> = In<'a>;
-        type Outputs<'a> = Out<'a>;
-        fn create(_: &str) -> Result<Self, StageError> {
-            Ok(Never)
-        }
-        fn step(&mut self, _: &mut TickInfo, _: In<'_>, _: Out<'_>) -> Result<(), StageError> {
-            unreachable!("a runtime must not step a plugin of another ABI")
-        }
-    }
+use pliant_sdk::abi::{
+    CreateFn, DestroyFn, MAGIC, SDK_VERSION, STATUS_ERROR, StageDesc, Status, StepFn, StrRef,
+    TARGET,
+};
+
+/// The header of ABI version 1, field for field.
+#[repr(C)]
+pub struct PluginHeaderV1 {
+    magic: u64,
+    abi_version: u32,
+    panic_unwind: u32,
+    sdk_version: StrRef,
+    target: StrRef,
+    desc: *const StageDesc,
+    create: CreateFn,
+    step: StepFn,
+    destroy: DestroyFn,
 }
 
-static HEADER: PluginHeader = PluginHeader {
+// SAFETY: static, immutable data.
+unsafe impl Sync for PluginHeaderV1 {}
+
+unsafe extern "C" fn create(
+    _: StrRef,
+    _: *mut pliant_sdk::abi::ErrorBuf,
+    _: *mut *mut c_void,
+) -> Status {
+    unreachable!("a runtime must not call into a plugin of another ABI")
+}
+unsafe extern "C" fn step(
+    _: *mut c_void,
+    _: *mut pliant_sdk::abi::TickInfo,
+    _: *const pliant_sdk::abi::InputSlot,
+    _: usize,
+    _: *mut pliant_sdk::abi::OutputSlot,
+    _: usize,
+    _: *mut pliant_sdk::abi::ErrorBuf,
+) -> Status {
+    STATUS_ERROR
+}
+unsafe extern "C" fn destroy(_: *mut c_void) -> Status {
+    STATUS_ERROR
+}
+
+static HEADER: PluginHeaderV1 = PluginHeaderV1 {
     magic: MAGIC,
-    abi_version: 999,
+    abi_version: 1,
     panic_unwind: 1,
     sdk_version: StrRef::new(SDK_VERSION),
     target: StrRef::new(TARGET),
     desc: core::ptr::null(),
-    create: pliant_sdk::__glue::create::<inner::Never>,
-    step: pliant_sdk::__glue::step::<inner::Never>,
-    destroy: pliant_sdk::__glue::destroy::<inner::Never>,
+    create,
+    step,
+    destroy,
 };
 
-/// Entry point with a header of ABI version 999.
+/// Entry point with a header of ABI version 1.
 #[unsafe(no_mangle)]
-pub extern "C" fn pliant_stage_entry() -> *const PluginHeader {
+pub extern "C" fn pliant_stage_entry() -> *const PluginHeaderV1 {
     &HEADER
 }
