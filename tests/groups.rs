@@ -5,7 +5,9 @@ use std::process::{Child, Command};
 use std::time::{Duration, Instant};
 
 use pliant_sdk::SafetyMode;
-use pliant_tests::{IpcPrefix, echoed_mode, kill, pliant, pliant_bin, shm_files, workspace_root};
+use pliant_tests::{
+    IpcPrefix, echoed_mode, echoed_numbers, kill, pliant, pliant_bin, shm_files, workspace_root,
+};
 
 /// The real-time tests run one at a time: on a 2-CPU machine, several multi-process pipelines
 /// at 1 kHz at once starve each other into deadline misses (which is not what they test).
@@ -133,17 +135,7 @@ std::thread_local! {
 }
 
 fn joints(line: &str) -> Vec<f64> {
-    let inner = line
-        .split("position: [")
-        .nth(1)
-        .unwrap_or_else(|| panic!("no joint state in {line:?}"))
-        .split(']')
-        .next()
-        .unwrap();
-    inner
-        .split(',')
-        .map(|v| v.trim().parse().unwrap())
-        .collect()
+    echoed_numbers(line, "position")
 }
 
 fn wait_for(what: &str, limit: Duration, mut f: impl FnMut() -> bool) {

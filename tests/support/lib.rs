@@ -126,3 +126,31 @@ pub fn kill(pid: i32, sig: i32) {
     // SAFETY: signalling a process; no memory is involved.
     unsafe { kill(pid, sig) };
 }
+
+/// The numbers of array field `field` (`position: [0.1, 0.2]`) in the last value that
+/// `pliant echo` printed.
+pub fn echoed_numbers(echo_output: &str, field: &str) -> Vec<f64> {
+    let key = format!("{field}: [");
+    let at = echo_output
+        .rfind(&key)
+        .unwrap_or_else(|| panic!("no `{field}` in {echo_output:?}"))
+        + key.len();
+    echo_output[at..]
+        .split(']')
+        .next()
+        .unwrap_or_default()
+        .split(',')
+        .map(|v| v.trim().parse().unwrap())
+        .collect()
+}
+
+/// The header's tick (`seq`) of the last value that `pliant echo` printed.
+pub fn echoed_seq(echo_output: &str) -> u64 {
+    let at = echo_output.rfind("seq: ").expect("a header") + "seq: ".len();
+    echo_output[at..]
+        .split(|c: char| !c.is_ascii_digit())
+        .next()
+        .unwrap()
+        .parse()
+        .unwrap()
+}

@@ -43,6 +43,11 @@ enum Command {
         /// Run only this process group (what the supervisor starts each child with).
         #[arg(long, hide = true)]
         group: Option<String>,
+        /// Follow edits of the pipeline file: a changed `plugin:` or `config:` of a stage
+        /// marked `swappable: true` is swapped in live (re-checked first; a broken edit is
+        /// reported, located, and ignored; other changes need a restart and are reported).
+        #[arg(long)]
+        watch: bool,
         /// Benchmark children: overrides and where to write the group's report.
         #[command(flatten)]
         bench_child: BenchChild,
@@ -134,6 +139,25 @@ enum Command {
         #[arg(long)]
         scenario: Option<String>,
     },
+    /// Replace a stage of a running pipeline, at a tick boundary, without stopping it: the
+    /// new plugin must have the same ports, and the stage must be marked `swappable: true`.
+    Swap {
+        /// The stage to replace, e.g. `detour`.
+        stage: String,
+        /// The plugin to put in its place: a name (PLIANT_PLUGIN_DIR, next to `pliant`) or a
+        /// path to a plugin file.
+        plugin: String,
+        /// Its config (RON), e.g. `--config '(gain: 300.0)'`; default: the stage's own if the
+        /// plugin stays the same, else `()`.
+        #[arg(long)]
+        config: Option<String>,
+        /// The pipeline, when more than one runs.
+        #[arg(long)]
+        pipeline: Option<String>,
+        /// How long to wait for the pipeline's answer [s].
+        #[arg(long, default_value_t = 10.0)]
+        timeout: f64,
+    },
     /// Send a value into a port of a running pipeline (from another process).
     Send {
         #[command(subcommand)]
@@ -223,8 +247,25 @@ fn main() -> ExitCode {
             vars,
             scenario,
             group,
+            watch,
             bench_child,
-        } => run(&file, ticks, quiet, vars, scenario, group, bench_child),
+        } => run(
+            &file,
+            ticks,
+            quiet,
+            vars,
+            scenario,
+            group,
+            watch,
+            bench_child,
+        ),
+        Command::Swap {
+            stage,
+            plugin,
+            config,
+            pipeline,
+            timeout,
+        } => outcome(swap(&stage, &plugin, config, pipeline, timeout)),
         Command::Check { file } => check(&file),
         Command::Graph { file, format } => graph(&file, format),
         Command::Plugins => plugins(),
@@ -316,6 +357,7 @@ fn main() -> ExitCode {
     }
 }
 
+#[allow(clippy::too_many_arguments)]
 fn run(
     file: &str,
     ticks: Option<u64>,
@@ -323,6 +365,7 @@ fn run(
     vars: Vec<String>,
     scenario: Option<String>,
     group: Option<String>,
+    watch: bool,
     bench_child: BenchChild,
 ) -> ExitCode {
     let var_args: Vec<String> = vars
@@ -333,6 +376,7 @@ fn run(
                 .iter()
                 .flat_map(|s| ["--scenario".to_string(), s.clone()]),
         )
+        .chain(watch.then(|| "--watch".to_string()))
         .collect();
     let pairs = match parse_vars(vars, scenario) {
         Ok(p) => p,
@@ -343,7 +387,7 @@ fn run(
     };
     // A group's process builds the whole plan but creates only its own stages.
     if let Some(group) = group {
-        return run_one_group(file, &pairs, &group, ticks, quiet, &bench_child);
+        return run_one_group(file, &pairs, &group, ticks, quiet, watch, &bench_child);
     }
     let (plan, instances) =
         match pliant_runtime::check_with(file, &PluginSearch::from_env(), &pairs) {
@@ -374,6 +418,7 @@ fn run(
     let mut options = scheduler::RunOptions::new();
     options.max_ticks = ticks;
     options.report_events = !quiet;
+    options.watch = watch.then(|| pairs.clone());
     if cfg.clock == pliant_runtime::config::Clock::Simulated {
         let planned = ticks.or(cfg.duration_s.map(|d| (d * cfg.rate_hz).round() as u64));
         options.observers.push(Box::new(Progress::new(planned)));
@@ -397,6 +442,7 @@ fn run_one_group(
     group: &str,
     ticks: Option<u64>,
     quiet: bool,
+    watch: bool,
     bench_child: &BenchChild,
 ) -> ExitCode {
     let result = (|| -> Result<scheduler::Summary, String> {
@@ -421,6 +467,9 @@ fn run_one_group(
         options.max_ticks = ticks;
         options.report_events = !quiet;
         options.latency_to = bench_child.latency_to.clone();
+        options.watch = watch.then(|| vars.to_vec());
+        // A benchmark child measures the loop alone.
+        options.live_swap = bench_child.report_dir.is_none();
         let cpu0 = bench::cpu_time_s();
         let summary = scheduler::run_group(&plan, g, instances, options)?;
         if let Some(dir) = &bench_child.report_dir {
@@ -651,10 +700,7 @@ fn echo_inner(
             got = true;
             last_frame = std::time::Instant::now();
             let words = sample.payload();
-            // SAFETY: reinterpreting u64 words as bytes.
-            let bytes = unsafe {
-                core::slice::from_raw_parts(words.as_ptr() as *const u8, words.len() * 8)
-            };
+            let bytes = pliant_runtime::frame::words_as_bytes(words);
             if bytes.len() < layout.bytes() {
                 return Err("received a frame shorter than its layout".into());
             }
@@ -700,6 +746,108 @@ fn echo_inner(
 }
 
 /// Sends a target and waits until the pipeline shows it in the port.
+/// `pliant swap`: asks the running pipeline to replace a stage and waits for its answer.
+fn swap(
+    stage: &str,
+    plugin: &str,
+    config: Option<String>,
+    pipeline: Option<String>,
+    timeout: f64,
+) -> Result<String, String> {
+    use pliant_runtime::swap::{SwapReply, SwapRequest};
+    if let Some(c) = &config
+        && c.len() > transport::MAX_CONTROL_MESSAGE / 2
+    {
+        return Err(format!(
+            "the config is {} bytes; at most {} fit in a swap request",
+            c.len(),
+            transport::MAX_CONTROL_MESSAGE / 2
+        ));
+    }
+    // A path is resolved here, where the user typed it; a name where the pipeline runs.
+    let looks_like_path = plugin.contains('/') || plugin.ends_with(std::env::consts::DLL_SUFFIX);
+    let plugin = if looks_like_path {
+        std::fs::canonicalize(plugin)
+            .map_err(|e| format!("plugin file `{plugin}`: {e}"))?
+            .display()
+            .to_string()
+    } else {
+        plugin.to_string()
+    };
+    let ipc = transport::Ipc::new(
+        &transport::prefix_from_env(),
+        &format!("pliant-swap-{}", std::process::id()),
+    )?;
+    let running = ipc.pipelines_taking_swaps();
+    let pipeline = match (pipeline, running.as_slice()) {
+        (Some(p), _) if running.contains(&p) => p,
+        (Some(p), _) => {
+            return Err(format!(
+                "pipeline `{p}` is not running (running: {})",
+                if running.is_empty() {
+                    "none".to_string()
+                } else {
+                    running.join(", ")
+                }
+            ));
+        }
+        (None, []) => return Err(ipc.nothing_running()),
+        (None, [one]) => one.clone(),
+        (None, many) => {
+            return Err(format!(
+                "{} pipelines are running ({}); name one with --pipeline",
+                many.len(),
+                many.join(", ")
+            ));
+        }
+    };
+    let (requests, replies) = ipc.swap_client(&pipeline)?;
+    let id = (std::process::id() as u64) << 32
+        | std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.subsec_nanos() as u64);
+    let request = SwapRequest {
+        id,
+        stage: stage.to_string(),
+        plugin: plugin.clone(),
+        config,
+    };
+    let text = request.encode();
+    let t0 = std::time::Instant::now();
+    let mut last_send: Option<std::time::Instant> = None;
+    loop {
+        // Resent until answered: a sample sent before the pipeline's subscriber saw this new
+        // publisher can be lost; the pipeline answers a repeated id once.
+        if last_send.is_none_or(|t| t.elapsed() > Duration::from_millis(300)) {
+            requests.send(&text)?;
+            last_send = Some(std::time::Instant::now());
+        }
+        while let Some(answer) = replies.receive() {
+            let Some(reply) = SwapReply::decode(&answer) else {
+                continue;
+            };
+            if reply.id != id {
+                continue;
+            }
+            return match reply.result {
+                Ok(r) => Ok(format!(
+                    "swapped stage `{}` of pipeline `{pipeline}`: {} → {} at tick {}",
+                    r.stage, r.old_plugin, r.new_plugin, r.tick
+                )),
+                Err(e) => Err(format!(
+                    "stage `{stage}` not swapped (it keeps running as it was): {e}"
+                )),
+            };
+        }
+        if t0.elapsed() > Duration::from_secs_f64(timeout.max(0.1)) {
+            return Err(format!(
+                "pipeline `{pipeline}` did not answer within {timeout} s; is the group running stage `{stage}` alive?"
+            ));
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
 fn send_target(
     position: [f64; 3],
     speed: Option<f64>,
@@ -757,10 +905,7 @@ fn send_target(
         while std::time::Instant::now() < until {
             while let Ok(Some(sample)) = frames.receive() {
                 let words = sample.payload();
-                // SAFETY: reinterpreting u64 words as bytes.
-                let bytes = unsafe {
-                    core::slice::from_raw_parts(words.as_ptr() as *const u8, words.len() * 8)
-                };
+                let bytes = pliant_runtime::frame::words_as_bytes(words);
                 let seen: CartesianTarget = unsafe {
                     core::ptr::read_unaligned(
                         bytes[slot.offset..].as_ptr() as *const CartesianTarget

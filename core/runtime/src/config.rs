@@ -163,6 +163,11 @@ pub struct StageConfig {
     /// Feedback wiring, read from the previous tick: `{"input_port": "stage.output_port"}`.
     #[serde(default, deserialize_with = "wiring")]
     pub feedback: Vec<(String, String)>,
+    /// Whether this stage may be replaced while the pipeline runs (`pliant swap`, or an edit
+    /// of its `plugin:`/`config:` under `pliant run --watch`). Off unless declared: a swap
+    /// loads code into the running loop, so it opens only where the file says so.
+    #[serde(default)]
+    pub swappable: bool,
 }
 
 /// Reads a map keeping duplicate keys, so "two producers for one input" can be reported.

@@ -155,3 +155,9 @@ impl FrameLayout {
 pub fn message_seq(frame: &[u8], offset: usize) -> u64 {
     u64::from_ne_bytes(frame[offset..offset + 8].try_into().expect("8 bytes"))
 }
+
+/// A frame's words as bytes (frames travel as `[u64]` so every port is 8-aligned).
+pub fn words_as_bytes(words: &[u64]) -> &[u8] {
+    // SAFETY: u8 has no alignment or validity requirements; the length covers the same memory.
+    unsafe { core::slice::from_raw_parts(words.as_ptr() as *const u8, words.len() * 8) }
+}

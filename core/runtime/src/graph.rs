@@ -584,6 +584,12 @@ impl Plan {
         self.create_stages(self.groups[group].stages.iter().map(|&k| &self.stages[k]))
     }
 
+    /// Creates one planned stage; a rejected config is located in the file.
+    pub fn create_stage(&self, stage: &PlannedStage) -> Result<StageInstance, Diagnostics> {
+        StageInstance::create(stage.plugin.clone(), &stage.config_text)
+            .map_err(|e| Diagnostics(vec![self.create_diagnostic(stage, &e)]))
+    }
+
     fn create_stages<'a>(
         &'a self,
         stages: impl Iterator<Item = &'a PlannedStage>,

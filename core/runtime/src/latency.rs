@@ -154,6 +154,7 @@ pub fn measure(path: &str, options: &LatencyOptions) -> Result<LatencyResult, St
     run_options.prefix = options.prefix.clone();
     run_options.handle_signals = false;
     run_options.report_events = false;
+    run_options.live_swap = false; // the loop alone: no server thread beside it
     let mut runner = Runner::new(&plan, instances, run_options)?;
     if !options.stage_timing {
         runner.set_timing(StageTiming::Span { from, to });

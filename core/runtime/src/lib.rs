@@ -21,6 +21,7 @@ pub mod latency;
 pub mod plugin;
 pub mod scheduler;
 pub mod spans;
+pub mod swap;
 pub mod transport;
 
 use diag::Diagnostics;

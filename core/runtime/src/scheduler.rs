@@ -37,7 +37,17 @@ pub struct RunOptions {
     /// Record end-to-end latency (tick origin → end of this stage's step), if the stage is
     /// in the group being run; the summary carries the histogram.
     pub latency_to: Option<String>,
+    /// Serve live swaps (`pliant swap`) from a thread beside the tick thread (default on;
+    /// the benchmarks turn it off to measure the loop alone).
+    pub live_swap: bool,
+    /// `Some(vars)`: follow edits of the pipeline file (`pliant run --watch`), re-applying
+    /// these `--var` overrides; a changed `plugin:` or `config:` of a swappable stage is
+    /// swapped in live.
+    pub watch: Option<Vec<(String, String)>>,
 }
+
+/// The most events a run keeps (the rest are counted in the printed log only).
+pub(crate) const MAX_EVENTS: usize = 1000;
 
 impl RunOptions {
     /// Defaults: prefix from the environment, signals handled, events printed.
@@ -50,6 +60,8 @@ impl RunOptions {
             report_events: true,
             observers: Vec::new(),
             latency_to: None,
+            live_swap: true,
+            watch: None,
         }
     }
 }
@@ -100,6 +112,8 @@ pub struct Summary {
     pub links: Vec<LinkStats>,
     /// Stage failures and other events, in order (`tick N: …`).
     pub events: Vec<String>,
+    /// Stages swapped while the pipeline ran (`pliant swap`, `--watch`).
+    pub swaps: Vec<crate::swap::SwapRecord>,
     /// End-to-end latency [ns], when a probe was set ([`RunOptions::latency_to`]).
     pub latency_ns: Option<Histogram<u64>>,
     /// How late ticks started against their schedule [ns] (clock-driven real-time groups).
@@ -131,6 +145,9 @@ impl core::fmt::Display for Summary {
                 "link {} → {}: {} deadline misses",
                 l.from, l.to, l.deadline_misses
             )?;
+        }
+        for w in &self.swaps {
+            writeln!(f, "swap at {w}")?;
         }
         for s in &self.stages {
             let note = s
@@ -168,10 +185,9 @@ struct Running {
     panicked_at: Option<u64>,
 }
 
-/// A value sent into a port by another process (`pliant send`), waiting for its producer.
 /// Where an input's message lives this tick.
-#[derive(Clone, Copy)]
-enum InputSource {
+#[derive(Clone, Copy, Debug)]
+pub(crate) enum InputSource {
     /// This group's frame of this tick, at an offset.
     Frame(usize),
     /// This group's frame of the previous tick (a feedback edge), at an offset.
@@ -216,10 +232,18 @@ pub struct LinkStats {
     pub deadline_misses: u64,
 }
 
+/// Largest message an injection carries [8-byte words] (512 bytes; the catalog's largest
+/// message is 96): the value lives inline, so taking an injection allocates nothing.
+const INJECT_WORDS: usize = 64;
+/// Injections held at once (one per port; more in one tick are refused).
+const MAX_PENDING_INJECTIONS: usize = 16;
+
+/// A value sent into a port by another process (`pliant send`), waiting for its producer.
 struct Injection {
     owner: usize,
     offset: usize,
-    words: Vec<u64>,
+    len: usize,
+    words: [u64; INJECT_WORDS],
 }
 
 impl Injection {
@@ -256,10 +280,22 @@ impl Injection {
                 slot.qualified()
             ));
         }
+        let len = slot.size / 8;
+        if len > INJECT_WORDS {
+            return Err(format!(
+                "port `{}` carries {} bytes; at most {} can be sent into a port",
+                slot.qualified(),
+                slot.size,
+                INJECT_WORDS * 8
+            ));
+        }
+        let mut words = [0u64; INJECT_WORDS];
+        words[..len].copy_from_slice(&payload[4..4 + len]);
         Ok(Injection {
             owner: slot_owner[k],
             offset: slot.offset,
-            words: payload[4..].to_vec(),
+            len,
+            words,
         })
     }
 }
@@ -283,7 +319,7 @@ unsafe fn apply_injections(
                 core::ptr::copy_nonoverlapping(
                     inj.words.as_ptr() as *const u8,
                     base.add(inj.offset),
-                    inj.words.len() * 8,
+                    inj.len * 8,
                 );
                 let h = base.add(inj.offset) as *mut pliant_sdk::Header;
                 (*h).seq = seq;
@@ -396,6 +432,9 @@ pub struct Runner<'p> {
     upstream_frames: Vec<(*const u8, *const u8)>,
     /// End-to-end latency probe: tick origin → end of this stage's step (index in the group).
     probe: Option<(usize, Histogram<u64>)>,
+    /// The live-swap server's thread and the tick thread's end of it.
+    swap_server: Option<crate::swap::SwapServer>,
+    swap_side: Option<crate::swap::TickSide>,
 }
 
 /// Which stage steps the runner times (two clock reads each).
@@ -578,6 +617,32 @@ impl<'p> Runner<'p> {
         } else {
             cfg.groups[group - 1].wait.unwrap_or(cfg.wait)
         };
+        // The swap server starts before this thread is pinned and raised to SCHED_FIFO, so it
+        // never competes with the tick for its CPU.
+        let serve = options.live_swap
+            && (group == 0
+                || options.watch.is_some()
+                || stage_ids
+                    .iter()
+                    .any(|&k| cfg.stages[plan.stages[k].file_index].swappable));
+        let (swap_server, swap_side) = if serve {
+            let (server, side) = crate::swap::SwapServer::spawn(crate::swap::ServerSetup {
+                plan: plan.clone(),
+                group,
+                prefix: options.prefix.clone(),
+                period_ns: (1e9 / cfg.rate_hz).round() as u64,
+                simulated,
+                report_events: options.report_events,
+                watch: options.watch.clone(),
+                bindings: stages
+                    .iter()
+                    .map(|s| (s.input_sources.clone(), s.output_slots.clone()))
+                    .collect(),
+            });
+            (Some(server), Some(side))
+        } else {
+            (None, None)
+        };
         let cpu = plan.group_cpu(group, wait);
         for w in apply_thread_settings(cpu, cfg.fifo_priority) {
             eprintln!("{w}");
@@ -619,7 +684,7 @@ impl<'p> Runner<'p> {
             publisher,
             node: ipc,
             slot_owner,
-            pending: Vec::new(),
+            pending: Vec::with_capacity(MAX_PENDING_INJECTIONS),
             shadow,
             zeros,
             observers: options.observers,
@@ -638,6 +703,8 @@ impl<'p> Runner<'p> {
             probe: None,
             wait,
             upstream_frames: Vec::new(),
+            swap_server,
+            swap_side,
         };
         runner.connect(subscribers_expected)?;
         runner.start_stages()?;
@@ -813,7 +880,7 @@ impl<'p> Runner<'p> {
         if self.report_events {
             eprintln!("{event}");
         }
-        if self.events.len() < 1000 {
+        if self.events.len() < MAX_EVENTS {
             self.events.push(event);
         }
     }
@@ -960,6 +1027,33 @@ impl<'p> Runner<'p> {
         Ok(run_seq)
     }
 
+    /// At a tick boundary: puts in a stage the swap server has created and started, and hands
+    /// the old one back to it (no allocation, no system call: two channel slots).
+    fn take_swap(&mut self, seq: u64) {
+        let Some(side) = &self.swap_side else { return };
+        side.seq.store(seq, Ordering::Relaxed);
+        let Ok(mut new) = side.incoming.try_recv() else {
+            return;
+        };
+        let st = &mut self.stages[new.index];
+        core::mem::swap(&mut st.instance, &mut new.instance);
+        core::mem::swap(&mut st.inputs, &mut new.inputs);
+        core::mem::swap(&mut st.outputs, &mut new.outputs);
+        core::mem::swap(&mut st.input_sources, &mut new.input_sources);
+        core::mem::swap(&mut st.output_slots, &mut new.output_slots);
+        st.panicked_at = None;
+        // The server waits for exactly this one: the slot is free.
+        let _ = side.retired.try_send(crate::swap::Retired {
+            tick: seq,
+            stage: new,
+        });
+    }
+
+    /// The frame the last tick published (header, then every port of this group).
+    pub fn last_frame(&self) -> &[u8] {
+        crate::frame::words_as_bytes(&self.shadow)
+    }
+
     /// Start and end of stage `k`'s (execution order) step in the last tick (only for stages
     /// that [`StageTiming`] times).
     pub fn stage_span(&self, k: usize) -> (Instant, Instant) {
@@ -1000,6 +1094,7 @@ impl<'p> Runner<'p> {
         }
         self.seq = seq;
         self.last_tick = Instant::now();
+        self.take_swap(seq);
         let clock_driven = !self.upstream.iter().any(|u| u.this_tick);
         // The tick's header as the clock group wrote it (time of validity, latency origin).
         let clock_header = if clock_driven || self.simulated {
@@ -1051,7 +1146,13 @@ impl<'p> Runner<'p> {
             match Injection::accept(sample.payload(), layout, &self.slot_owner) {
                 Ok(inj) => {
                     self.pending.retain(|p| p.offset != inj.offset);
-                    self.pending.push(inj);
+                    if self.pending.len() < MAX_PENDING_INJECTIONS {
+                        self.pending.push(inj);
+                    } else if self.report_events {
+                        eprintln!(
+                            "tick {seq}: ignored an injected value: {MAX_PENDING_INJECTIONS} are already waiting"
+                        );
+                    }
                 }
                 Err(e) => {
                     if self.report_events {
@@ -1177,7 +1278,7 @@ impl<'p> Runner<'p> {
                     if self.report_events && loud {
                         eprintln!("{event}");
                     }
-                    if self.events.len() < 1000 {
+                    if self.events.len() < MAX_EVENTS {
                         self.events.push(event);
                     }
                 }
@@ -1204,10 +1305,7 @@ impl<'p> Runner<'p> {
             let _ = c.notify();
         }
         self.publisher.announce_layout();
-        // SAFETY: reinterpreting u64 words as bytes.
-        let frame_bytes = unsafe {
-            core::slice::from_raw_parts(self.shadow.as_ptr() as *const u8, self.shadow.len() * 8)
-        };
+        let frame_bytes = crate::frame::words_as_bytes(&self.shadow);
         for o in self.observers.iter_mut() {
             o.observe(layout, frame_bytes);
         }
@@ -1276,7 +1374,15 @@ impl<'p> Runner<'p> {
 
     /// Ends the run: stops every stage (reverse wiring order) and tells what happened.
     pub fn finish(mut self, stop_reason: String) -> Summary {
+        let swap_log = self
+            .swap_server
+            .take()
+            .map(crate::swap::SwapServer::finish)
+            .unwrap_or_default();
         self.stop_stages();
+        self.events.extend(swap_log.events);
+        // In tick order (the server's events interleave with the loop's); stable.
+        self.events.sort_by_key(|e| event_tick(e));
         let links = self.links();
         let latency_ns = self.probe.as_ref().map(|(_, h)| h.clone());
         let wake_late_ns = self.pacer.wake_late_ns.clone();
@@ -1308,12 +1414,22 @@ impl<'p> Runner<'p> {
             stages: stats,
             links,
             events: core::mem::take(&mut self.events),
+            swaps: swap_log.records,
             latency_ns,
             wake_late_ns,
             stop_reason,
         }
         // Stages are destroyed, then ports, then the node, as the fields drop in order.
     }
+}
+
+/// The tick an event names (`tick N: …`), 0 for other events.
+fn event_tick(event: &str) -> u64 {
+    event
+        .strip_prefix("tick ")
+        .and_then(|r| r.split(':').next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or(0)
 }
 
 impl Drop for Runner<'_> {

@@ -533,3 +533,158 @@ pub fn remove_files_with_prefix(prefix: &str) -> usize {
     walk(std::path::Path::new("/tmp/iceoryx2"), prefix, &mut removed);
     removed
 }
+
+/// Largest control message (a swap request with its config text, a reply) [bytes].
+pub const MAX_CONTROL_MESSAGE: usize = 64 * 1024;
+
+/// Sends RON text messages on a control service (swap requests and replies).
+pub struct TextPublisher {
+    publisher: Publisher<ipc::Service, [u8], ()>,
+}
+
+impl TextPublisher {
+    /// Sends `text` (at most [`MAX_CONTROL_MESSAGE`] bytes).
+    pub fn send(&self, text: &str) -> Result<(), TransportError> {
+        if text.len() > MAX_CONTROL_MESSAGE {
+            return Err(format!(
+                "a control message of {} bytes is over the limit of {MAX_CONTROL_MESSAGE}",
+                text.len()
+            ));
+        }
+        let sample = self
+            .publisher
+            .loan_slice_uninit(text.len())
+            .map_err(|e| format!("cannot loan: {e:?}"))?;
+        sample
+            .write_from_slice(text.as_bytes())
+            .send()
+            .map_err(|e| format!("cannot send: {e:?}"))?;
+        Ok(())
+    }
+}
+
+/// Receives RON text messages of a control service.
+pub struct TextSubscriber {
+    subscriber: Subscriber<ipc::Service, [u8], ()>,
+}
+
+impl TextSubscriber {
+    /// The next message, if one is waiting (messages that are not UTF-8 are skipped).
+    pub fn receive(&self) -> Option<String> {
+        while let Ok(Some(sample)) = self.subscriber.receive() {
+            if let Ok(text) = core::str::from_utf8(sample.payload()) {
+                return Some(text.to_string());
+            }
+        }
+        None
+    }
+}
+
+/// Which end of a control service a port is on.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum ControlEnd {
+    /// The running pipeline: creates the service if it is not there yet.
+    Pipeline,
+    /// A tool (`pliant swap`): opens only, so no tool ever creates a pipeline's services.
+    Tool,
+}
+
+impl Ipc {
+    fn control_service(
+        &self,
+        pipeline: &str,
+        what: &str,
+        end: ControlEnd,
+    ) -> Result<
+        iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, [u8], ()>,
+        TransportError,
+    > {
+        let name = self.service_name(pipeline, "control", what)?;
+        let builder = self
+            .node
+            .service_builder(&name)
+            .publish_subscribe::<[u8]>()
+            .max_publishers(16)
+            .max_subscribers(16)
+            .history_size(0)
+            .subscriber_max_buffer_size(8)
+            .enable_safe_overflow(true);
+        match end {
+            ControlEnd::Pipeline => builder
+                .open_or_create()
+                .map_err(|e| format!("cannot create the control service `{name}`: {e:?}")),
+            ControlEnd::Tool => builder.open().map_err(|_| {
+                format!("pipeline `{pipeline}` is not running (no control service `{name}`)")
+            }),
+        }
+    }
+
+    fn control_publisher(
+        &self,
+        pipeline: &str,
+        what: &str,
+        end: ControlEnd,
+    ) -> Result<TextPublisher, TransportError> {
+        let publisher = self
+            .control_service(pipeline, what, end)?
+            .publisher_builder()
+            .initial_max_slice_len(MAX_CONTROL_MESSAGE)
+            .create()
+            .map_err(|e| format!("cannot publish on the control service: {e:?}"))?;
+        Ok(TextPublisher { publisher })
+    }
+
+    fn control_subscriber(
+        &self,
+        pipeline: &str,
+        what: &str,
+        end: ControlEnd,
+    ) -> Result<TextSubscriber, TransportError> {
+        let subscriber = self
+            .control_service(pipeline, what, end)?
+            .subscriber_builder()
+            .create()
+            .map_err(|e| format!("cannot subscribe to the control service: {e:?}"))?;
+        Ok(TextSubscriber { subscriber })
+    }
+
+    /// The pipeline's side of live swaps: requests in, replies out.
+    pub fn swap_server(
+        &self,
+        pipeline: &str,
+    ) -> Result<(TextSubscriber, TextPublisher), TransportError> {
+        Ok((
+            self.control_subscriber(pipeline, "swap_request", ControlEnd::Pipeline)?,
+            self.control_publisher(pipeline, "swap_reply", ControlEnd::Pipeline)?,
+        ))
+    }
+
+    /// The tool's side of live swaps (`pliant swap`): requests out, replies in. Subscribes
+    /// before it returns, so no reply to a request sent afterwards is missed.
+    pub fn swap_client(
+        &self,
+        pipeline: &str,
+    ) -> Result<(TextPublisher, TextSubscriber), TransportError> {
+        let replies = self.control_subscriber(pipeline, "swap_reply", ControlEnd::Tool)?;
+        let requests = self.control_publisher(pipeline, "swap_request", ControlEnd::Tool)?;
+        Ok((requests, replies))
+    }
+
+    /// Names of the running pipelines that take swap requests.
+    pub fn pipelines_taking_swaps(&self) -> Vec<String> {
+        let mut names = Vec::new();
+        let _ = ipc::Service::list(self.node.config(), |s| {
+            let n = s.static_details.name().to_string();
+            if let Some(p) = n
+                .strip_prefix("pliant/")
+                .and_then(|r| r.strip_suffix("/control/swap_request"))
+                && !names.iter().any(|m: &String| m == p)
+            {
+                names.push(p.to_string());
+            }
+            CallbackProgression::Continue
+        });
+        names.sort();
+        names
+    }
+}

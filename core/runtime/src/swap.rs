@@ -1,0 +1,769 @@
+//! Live stage swap: replacing a stage of a running pipeline at a tick boundary.
+//!
+//! Each group process runs one *swap server* thread beside its tick thread (never on it):
+//! it takes requests from `pliant swap` over the pipeline's control services (and, under
+//! `pliant run --watch`, from edits of the pipeline file), loads and checks the new plugin,
+//! creates and starts it, and hands it to the tick thread through a one-slot channel. The
+//! tick thread swaps it in before the next tick's first step — a pointer exchange, no
+//! allocation, no system call — and hands the old stage back; the server stops and destroys
+//! it and answers the request. The new stage's outputs start as the old stage's last ones
+//! (the frame is pre-filled with the previous tick), so nothing downstream jumps.
+//!
+//! What may be swapped is declared in the pipeline file (`swappable: true` on the stage), and
+//! the new plugin must have the same ports with the same types (the difference is spelled
+//! out otherwise). A plugin that fails to load, create or start leaves the old stage running.
+
+use std::collections::VecDeque;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::mpsc::{Receiver, SyncSender, TryRecvError, sync_channel};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant, SystemTime};
+
+use pliant_sdk::abi::{InputSlot, NEVER_WRITTEN, OutputSlot, TickInfo};
+use serde::{Deserialize, Serialize};
+
+use crate::config::PipelineFile;
+use crate::graph::Plan;
+use crate::plugin::{self, CallError, Plugin, PluginSearch, StageInstance};
+use crate::scheduler::InputSource;
+use crate::transport::{Ipc, TextPublisher};
+
+/// What `pliant swap` sends: replace `stage` by `plugin` (a name or an absolute path),
+/// created with `config` (RON; default: the stage's config if the plugin stays the same,
+/// else `()`).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct SwapRequest {
+    /// Chosen by the sender; the reply carries it back.
+    pub id: u64,
+    /// The stage to replace.
+    pub stage: String,
+    /// The plugin to put in its place.
+    pub plugin: String,
+    /// Its config text.
+    pub config: Option<String>,
+}
+
+impl SwapRequest {
+    /// The request as sent on the control service (RON text).
+    pub fn encode(&self) -> String {
+        ron::ser::to_string(self).expect("a request serializes")
+    }
+    /// A request from its text; `None` for anything else.
+    pub fn decode(text: &str) -> Option<SwapRequest> {
+        ron::from_str(text).ok()
+    }
+}
+
+impl SwapReply {
+    /// The reply as sent on the control service (RON text).
+    pub fn encode(&self) -> String {
+        ron::ser::to_string(self).expect("a reply serializes")
+    }
+    /// A reply from its text; `None` for anything else.
+    pub fn decode(text: &str) -> Option<SwapReply> {
+        ron::from_str(text).ok()
+    }
+}
+
+/// The answer to a [`SwapRequest`].
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct SwapReply {
+    /// The request's id.
+    pub id: u64,
+    /// What happened, or why nothing did (the old stage keeps running then).
+    pub result: Result<SwapRecord, String>,
+}
+
+/// One swap that happened.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SwapRecord {
+    /// The first tick the new stage stepped.
+    pub tick: u64,
+    /// The stage.
+    pub stage: String,
+    /// Plugin before.
+    pub old_plugin: String,
+    /// Plugin after.
+    pub new_plugin: String,
+    /// Who asked: `pliant swap` or `--watch`.
+    pub by: String,
+}
+
+impl core::fmt::Display for SwapRecord {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        write!(
+            f,
+            "tick {}: stage `{}` swapped: plugin {} → {} ({})",
+            self.tick, self.stage, self.old_plugin, self.new_plugin, self.by
+        )
+    }
+}
+
+/// How the ports of a new plugin map onto the stage's: for each new input (output), the
+/// index of the old port of the same name.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct PortMapping {
+    /// New input `k` is old input `inputs[k]`.
+    pub inputs: Vec<usize>,
+    /// New output `k` is old output `outputs[k]`.
+    pub outputs: Vec<usize>,
+}
+
+/// Checks that `new` has the same ports with the same types as `old` (in any order); the
+/// error lists every difference.
+pub fn port_mapping(old: &Plugin, new: &Plugin) -> Result<PortMapping, String> {
+    fn side(
+        what: &str,
+        old: &[plugin::PortInfo],
+        new: &[plugin::PortInfo],
+        diffs: &mut Vec<String>,
+    ) -> Vec<usize> {
+        let mut map = Vec::new();
+        for p in new {
+            match old.iter().position(|o| o.name == p.name) {
+                Some(k) if old[k].type_id == p.type_id => map.push(k),
+                Some(k) => diffs.push(format!(
+                    "{what} `{}` carries {} but the stage's carries {}",
+                    p.name,
+                    p.type_label(),
+                    old[k].type_label()
+                )),
+                None => diffs.push(format!(
+                    "{what} `{}` ({}) is not a port of the stage",
+                    p.name,
+                    p.type_label()
+                )),
+            }
+        }
+        for o in old {
+            if !new.iter().any(|p| p.name == o.name) {
+                diffs.push(format!(
+                    "{what} `{}` ({}) is missing",
+                    o.name,
+                    o.type_label()
+                ));
+            }
+        }
+        map
+    }
+    let mut diffs = Vec::new();
+    let inputs = side("input", &old.inputs, &new.inputs, &mut diffs);
+    let outputs = side("output", &old.outputs, &new.outputs, &mut diffs);
+    if diffs.is_empty() {
+        Ok(PortMapping { inputs, outputs })
+    } else {
+        Err(format!(
+            "plugin {} does not have the ports of {}: {}",
+            new.name,
+            old.name,
+            diffs.join("; ")
+        ))
+    }
+}
+
+/// A created and started stage, ready to take the place of stage `index` of the group.
+pub(crate) struct Prepared {
+    pub index: usize,
+    pub instance: StageInstance,
+    pub inputs: Vec<InputSlot>,
+    pub outputs: Vec<OutputSlot>,
+    pub input_sources: Vec<InputSource>,
+    pub output_slots: Vec<(usize, usize)>,
+}
+
+// SAFETY: the slot pointers are placeholders (null) until the tick thread points them into
+// its frame; the instance is Send.
+unsafe impl Send for Prepared {}
+
+/// The stage that was swapped out, handed back to the server to be stopped and destroyed.
+pub(crate) struct Retired {
+    pub tick: u64,
+    pub stage: Prepared,
+}
+
+/// The tick thread's end of the server: a one-slot channel each way and the tick counter.
+pub(crate) struct TickSide {
+    pub incoming: Receiver<Prepared>,
+    pub retired: SyncSender<Retired>,
+    pub seq: Arc<AtomicU64>,
+}
+
+/// What the server recorded, merged into the run's summary.
+#[derive(Default)]
+pub(crate) struct SwapLog {
+    pub records: Vec<SwapRecord>,
+    pub events: Vec<String>,
+}
+
+/// One stage of the group as the server knows it.
+struct StageView {
+    name: String,
+    plugin: Arc<Plugin>,
+    config_text: String,
+    swappable: bool,
+    input_sources: Vec<InputSource>,
+    output_slots: Vec<(usize, usize)>,
+}
+
+/// What the server needs from the runner.
+pub(crate) struct ServerSetup {
+    pub plan: Plan,
+    pub group: usize,
+    pub prefix: String,
+    pub period_ns: u64,
+    pub simulated: bool,
+    pub report_events: bool,
+    /// `Some(vars)`: follow edits of the pipeline file (`--var` overrides to re-apply).
+    pub watch: Option<Vec<(String, String)>>,
+    /// Per stage of the group (execution order): where its inputs and outputs are.
+    pub bindings: Vec<(Vec<InputSource>, Vec<(usize, usize)>)>,
+}
+
+/// The running server: a thread and the flag that ends it.
+pub(crate) struct SwapServer {
+    shutdown: Arc<AtomicBool>,
+    thread: Option<std::thread::JoinHandle<SwapLog>>,
+    log: Arc<Mutex<SwapLog>>,
+}
+
+impl SwapServer {
+    /// Starts the server thread.
+    pub fn spawn(setup: ServerSetup) -> (SwapServer, TickSide) {
+        let (prepared_tx, prepared_rx) = sync_channel::<Prepared>(1);
+        let (retired_tx, retired_rx) = sync_channel::<Retired>(1);
+        let seq = Arc::new(AtomicU64::new(0));
+        let shutdown = Arc::new(AtomicBool::new(false));
+        let log = Arc::new(Mutex::new(SwapLog::default()));
+        let state = Server::new(setup, prepared_tx, retired_rx, seq.clone(), log.clone());
+        let flag = shutdown.clone();
+        let thread = std::thread::Builder::new()
+            .name("pliant swap".into())
+            .spawn(move || state.run(&flag))
+            .ok();
+        (
+            SwapServer {
+                shutdown,
+                thread,
+                log,
+            },
+            TickSide {
+                incoming: prepared_rx,
+                retired: retired_tx,
+                seq,
+            },
+        )
+    }
+
+    /// Ends the server (after the swap it is finishing, if any) and returns its log.
+    pub fn finish(mut self) -> SwapLog {
+        self.shutdown.store(true, Ordering::Relaxed);
+        match self.thread.take().map(|t| t.join()) {
+            Some(Ok(log)) => log,
+            _ => core::mem::take(&mut *self.log.lock().unwrap_or_else(|p| p.into_inner())),
+        }
+    }
+}
+
+impl Drop for SwapServer {
+    fn drop(&mut self) {
+        self.shutdown.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+/// A swap handed to the tick thread and not yet answered.
+struct InFlight {
+    id: Option<u64>,
+    by: String,
+    index: usize,
+    plugin: Arc<Plugin>,
+    config_text: String,
+    input_sources: Vec<InputSource>,
+    output_slots: Vec<(usize, usize)>,
+}
+
+/// An edit of the pipeline file, created and waiting to be started and swapped in.
+struct Edit {
+    index: usize,
+    map: PortMapping,
+    instance: StageInstance,
+    config_text: String,
+}
+
+/// The pipeline file under `--watch`.
+struct Watch {
+    path: PathBuf,
+    vars: Vec<(String, String)>,
+    modified: Option<SystemTime>,
+    text: String,
+    structure: String,
+    last_check: Instant,
+}
+
+struct Server {
+    plan: Plan,
+    group: usize,
+    prefix: String,
+    period_ns: u64,
+    simulated: bool,
+    report_events: bool,
+    stages: Vec<StageView>,
+    prepared: SyncSender<Prepared>,
+    retired: Receiver<Retired>,
+    seq: Arc<AtomicU64>,
+    in_flight: Option<InFlight>,
+    answered: VecDeque<(u64, String)>,
+    watch: Option<Watch>,
+    /// Edits of the pipeline file waiting to be swapped in.
+    edits: VecDeque<Edit>,
+    log: Arc<Mutex<SwapLog>>,
+}
+
+impl Server {
+    fn new(
+        setup: ServerSetup,
+        prepared: SyncSender<Prepared>,
+        retired: Receiver<Retired>,
+        seq: Arc<AtomicU64>,
+        log: Arc<Mutex<SwapLog>>,
+    ) -> Server {
+        let plan = setup.plan;
+        let stages = plan.groups[setup.group]
+            .stages
+            .iter()
+            .zip(setup.bindings)
+            .map(|(&k, (input_sources, output_slots))| {
+                let s = &plan.stages[k];
+                StageView {
+                    name: s.name.clone(),
+                    plugin: s.plugin.clone(),
+                    config_text: s.config_text.clone(),
+                    swappable: plan.file.config.stages[s.file_index].swappable,
+                    input_sources,
+                    output_slots,
+                }
+            })
+            .collect();
+        let watch = setup.watch.map(|vars| {
+            let path = PathBuf::from(&plan.file.path);
+            Watch {
+                modified: std::fs::metadata(&path).and_then(|m| m.modified()).ok(),
+                structure: structure(&plan.file),
+                text: plan.file.text.clone(),
+                path,
+                vars,
+                last_check: Instant::now(),
+            }
+        });
+        Server {
+            group: setup.group,
+            prefix: setup.prefix,
+            period_ns: setup.period_ns,
+            simulated: setup.simulated,
+            report_events: setup.report_events,
+            plan,
+            stages,
+            prepared,
+            retired,
+            seq,
+            in_flight: None,
+            answered: VecDeque::new(),
+            watch,
+            edits: VecDeque::new(),
+            log,
+        }
+    }
+
+    fn event(&self, text: String) {
+        if self.report_events {
+            eprintln!("{text}");
+        }
+        let mut log = self.log.lock().unwrap_or_else(|p| p.into_inner());
+        if log.events.len() < crate::scheduler::MAX_EVENTS {
+            log.events.push(text);
+        }
+    }
+
+    fn tick_info(&self) -> TickInfo {
+        let seq = self.seq.load(Ordering::Relaxed);
+        TickInfo {
+            seq,
+            stamp_ns: if self.simulated {
+                seq * self.period_ns
+            } else {
+                0
+            },
+            period_ns: self.period_ns,
+            stop_request: 0,
+            simulated: self.simulated as u32,
+        }
+    }
+
+    fn run(mut self, shutdown: &AtomicBool) -> SwapLog {
+        let pipeline = self.plan.file.config.name.clone();
+        let group_name = self.plan.groups[self.group].name.clone();
+        let ports = Ipc::new(
+            &self.prefix,
+            &format!("pliant-{pipeline}-{group_name}-swap"),
+        )
+        .and_then(|ipc| ipc.swap_server(&pipeline).map(|p| (ipc, p)));
+        let (_ipc, (requests, replies)) = match ports {
+            Ok(x) => x,
+            Err(e) => {
+                self.event(format!("group `{group_name}`: live swap unavailable: {e}"));
+                return core::mem::take(&mut *self.log.lock().unwrap_or_else(|p| p.into_inner()));
+            }
+        };
+        while !shutdown.load(Ordering::Relaxed) {
+            self.collect_retired(&replies);
+            if self.in_flight.is_none() {
+                if !self.edits.is_empty() {
+                    self.apply_next_edit();
+                    continue;
+                }
+                if let Some(text) = requests.receive() {
+                    self.handle_request(&text, &replies);
+                    continue;
+                }
+                self.poll_watch();
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        // The runner ends: finish a swap it already took; one it did not take is dropped
+        // with the channel (its stage is stopped and destroyed then).
+        self.collect_retired(&replies);
+        let _ = requests;
+        core::mem::take(&mut *self.log.lock().unwrap_or_else(|p| p.into_inner()))
+    }
+
+    fn reply(&mut self, replies: &TextPublisher, reply: SwapReply) {
+        let text = reply.encode();
+        let _ = replies.send(&text);
+        if self.answered.len() >= 32 {
+            self.answered.pop_front();
+        }
+        self.answered.push_back((reply.id, text));
+    }
+
+    fn handle_request(&mut self, text: &str, replies: &TextPublisher) {
+        let Some(req) = SwapRequest::decode(text) else {
+            return; // not a request of this version: nobody to answer
+        };
+        if let Some((_, earlier)) = self.answered.iter().find(|(id, _)| *id == req.id) {
+            let _ = replies.send(&earlier.clone()); // a resent request: same answer
+            return;
+        }
+        let Some(index) = self.stages.iter().position(|s| s.name == req.stage) else {
+            // Another group's stage, or none: the first group answers for the pipeline.
+            if self.group == 0 && !self.plan.stages.iter().any(|s| s.name == req.stage) {
+                let names: Vec<&str> = self.plan.stages.iter().map(|s| s.name.as_str()).collect();
+                let result = Err(format!(
+                    "pipeline `{}` has no stage `{}`; its stages: {}",
+                    self.plan.file.config.name,
+                    req.stage,
+                    names.join(", ")
+                ));
+                self.reply(replies, SwapReply { id: req.id, result });
+            }
+            return;
+        };
+        let base_dir = Path::new(&self.plan.file.path)
+            .parent()
+            .map(Path::to_path_buf)
+            .unwrap_or_default();
+        let loaded = PluginSearch::from_env()
+            .resolve(&req.plugin, &base_dir)
+            .and_then(|path| plugin::load(&path))
+            .map_err(|e| format!("plugin `{}`: {e}; {}", req.plugin, e.help()));
+        let result = loaded.and_then(|plugin| {
+            let config = req.config.clone().unwrap_or_else(|| {
+                if plugin.path == self.stages[index].plugin.path {
+                    self.stages[index].config_text.clone()
+                } else {
+                    "()".to_string()
+                }
+            });
+            let map = self.admit(index, &plugin)?;
+            let instance = StageInstance::create(plugin.clone(), &config).map_err(|e| match e {
+                CallError::Failed { message, location } => match location {
+                    Some((l, c)) => format!(
+                        "plugin {} rejected the config at line {l}, column {c}: {message}",
+                        plugin.name
+                    ),
+                    None => format!("plugin {} rejected the config: {message}", plugin.name),
+                },
+                CallError::Panicked(m) => format!("plugin {} {m} in create", plugin.name),
+            })?;
+            self.launch(index, map, instance, config, Some(req.id), "pliant swap")
+        });
+        if let Err(e) = result {
+            let stage = &self.stages[index].name;
+            self.event(format!(
+                "swap of stage `{stage}` refused, the old stage keeps running: {e}"
+            ));
+            self.reply(
+                replies,
+                SwapReply {
+                    id: req.id,
+                    result: Err(e),
+                },
+            );
+        }
+    }
+
+    /// Whether `plugin` may replace stage `index`: the stage is swappable and the ports fit.
+    fn admit(&self, index: usize, plugin: &Plugin) -> Result<PortMapping, String> {
+        let view = &self.stages[index];
+        if !view.swappable {
+            return Err(format!(
+                "stage `{}` is not swappable: add `swappable: true` to it in {} and restart the pipeline to allow live swaps",
+                view.name, self.plan.file.path
+            ));
+        }
+        port_mapping(&view.plugin, plugin)
+    }
+
+    /// Starts a created replacement (admitted with `map`) and hands it to the tick thread.
+    fn launch(
+        &mut self,
+        index: usize,
+        map: PortMapping,
+        mut instance: StageInstance,
+        config_text: String,
+        id: Option<u64>,
+        by: &str,
+    ) -> Result<(), String> {
+        let plugin = instance.plugin.clone();
+        let view = &self.stages[index];
+        instance.start(&self.tick_info()).map_err(|e| match e {
+            CallError::Failed { message, .. } => {
+                format!("plugin {} failed to start: {message}", plugin.name)
+            }
+            CallError::Panicked(m) => format!("plugin {} {m} in start", plugin.name),
+        })?;
+        let input_sources: Vec<InputSource> =
+            map.inputs.iter().map(|&k| view.input_sources[k]).collect();
+        let output_slots: Vec<(usize, usize)> =
+            map.outputs.iter().map(|&k| view.output_slots[k]).collect();
+        let prepared = Prepared {
+            index,
+            instance,
+            inputs: vec![
+                InputSlot {
+                    data: core::ptr::null(),
+                    staleness: NEVER_WRITTEN,
+                    _pad: 0
+                };
+                input_sources.len()
+            ],
+            outputs: vec![
+                OutputSlot {
+                    data: core::ptr::null_mut(),
+                    produced: 0,
+                    _pad: 0
+                };
+                output_slots.len()
+            ],
+            input_sources: input_sources.clone(),
+            output_slots: output_slots.clone(),
+        };
+        self.prepared
+            .send(prepared)
+            .map_err(|_| "the pipeline is ending".to_string())?;
+        self.in_flight = Some(InFlight {
+            id,
+            by: by.to_string(),
+            index,
+            plugin,
+            config_text,
+            input_sources,
+            output_slots,
+        });
+        Ok(())
+    }
+
+    /// Stops and destroys a stage the tick thread swapped out, and answers its request.
+    fn collect_retired(&mut self, replies: &TextPublisher) {
+        let retired = match self.retired.try_recv() {
+            Ok(r) => r,
+            Err(TryRecvError::Empty | TryRecvError::Disconnected) => return,
+        };
+        let Some(flight) = self.in_flight.take() else {
+            return;
+        };
+        let Retired { tick, stage } = retired;
+        let mut old = stage.instance;
+        let view = &mut self.stages[flight.index];
+        let record = SwapRecord {
+            tick,
+            stage: view.name.clone(),
+            old_plugin: old.plugin.name.clone(),
+            new_plugin: flight.plugin.name.clone(),
+            by: flight.by.clone(),
+        };
+        view.plugin = flight.plugin;
+        view.config_text = flight.config_text;
+        view.input_sources = flight.input_sources;
+        view.output_slots = flight.output_slots;
+        let stopped = old.stop(&self.tick_info());
+        drop(old);
+        self.event(record.to_string());
+        if let Err(e) = stopped {
+            self.event(format!(
+                "tick {tick}: stage `{}`: the swapped-out plugin {} failed to stop: {e}",
+                record.stage, record.old_plugin
+            ));
+        }
+        self.log
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .records
+            .push(record.clone());
+        if let Some(id) = flight.id {
+            self.reply(
+                replies,
+                SwapReply {
+                    id,
+                    result: Ok(record),
+                },
+            );
+        }
+    }
+
+    /// Under `--watch`: applies edits of a stage's `plugin:` or `config:`; reports an invalid
+    /// edit (located) or one that needs a restart, and otherwise ignores it.
+    fn poll_watch(&mut self) {
+        let Some(w) = &mut self.watch else { return };
+        if w.last_check.elapsed() < Duration::from_millis(200) {
+            return;
+        }
+        w.last_check = Instant::now();
+        let modified = std::fs::metadata(&w.path).and_then(|m| m.modified()).ok();
+        if modified == w.modified {
+            return;
+        }
+        let Ok(text) = std::fs::read_to_string(&w.path) else {
+            return; // being rewritten: look again next time
+        };
+        w.modified = modified;
+        if text == w.text {
+            return;
+        }
+        w.text = text.clone();
+        let path = self.plan.file.path.clone();
+        let vars = w.vars.clone();
+        let old_structure = w.structure.clone();
+        let seq = self.seq.load(Ordering::Relaxed);
+        let first_group = self.group == 0;
+        let parsed = PipelineFile::parse(&path, text).and_then(|mut file| {
+            for (k, v) in &vars {
+                file.set_var(k, v);
+            }
+            Plan::build(file, &PluginSearch::from_env())
+        });
+        let new_plan = match parsed {
+            Ok(p) => p,
+            Err(d) => {
+                if first_group {
+                    self.event(format!(
+                        "tick {seq}: {path} changed but does not check; the edit is ignored, the pipeline runs on unchanged:\n{d}"
+                    ));
+                }
+                return;
+            }
+        };
+        let new_structure = structure(&new_plan.file);
+        if new_structure != old_structure {
+            if first_group {
+                self.event(format!(
+                    "tick {seq}: {path} changed its wiring, groups or timing: restart `pliant run` to apply that (live, only a stage's `plugin:` and `config:` change)"
+                ));
+            }
+            return;
+        }
+        for index in 0..self.stages.len() {
+            let view = &self.stages[index];
+            let Some(new) = new_plan.stages.iter().find(|s| s.name == view.name) else {
+                continue;
+            };
+            if new.plugin.path == view.plugin.path && new.config_text == view.config_text {
+                continue;
+            }
+            // Admitted and created here, so a rejected config is located in the file.
+            let admitted = self.admit(index, &new.plugin).and_then(|map| {
+                new_plan
+                    .create_stage(new)
+                    .map(|instance| (map, instance))
+                    .map_err(|d| {
+                        format!("{path} changed but does not check; the edit is ignored, the pipeline runs on unchanged:\n{d}")
+                    })
+            });
+            match admitted {
+                Ok((map, instance)) => self.edits.push_back(Edit {
+                    index,
+                    map,
+                    instance,
+                    config_text: new.config_text.clone(),
+                }),
+                Err(e) => self.event(format!(
+                    "tick {seq}: the edit of stage `{}` is not applied, the old stage keeps running: {e}",
+                    self.stages[index].name
+                )),
+            }
+        }
+    }
+
+    /// Launches the next queued edit of the pipeline file (one swap at a time).
+    fn apply_next_edit(&mut self) {
+        let Some(edit) = self.edits.pop_front() else {
+            return;
+        };
+        let index = edit.index;
+        let launched = self.launch(
+            index,
+            edit.map,
+            edit.instance,
+            edit.config_text,
+            None,
+            "--watch",
+        );
+        if let Err(e) = launched {
+            let seq = self.seq.load(Ordering::Relaxed);
+            self.event(format!(
+                "tick {seq}: {}: the edit of stage `{}` is not applied, the old stage keeps running: {e}",
+                self.plan.file.path, self.stages[index].name
+            ));
+        }
+    }
+}
+
+/// Everything of a pipeline file that a live swap cannot change: timing, groups, stage
+/// names, wiring and what is swappable (not plugins and configs).
+fn structure(file: &PipelineFile) -> String {
+    let c = &file.config;
+    let stages: Vec<_> = c
+        .stages
+        .iter()
+        .map(|s| (&s.name, &s.inputs, &s.feedback, s.swappable))
+        .collect();
+    format!(
+        "{:?}",
+        (
+            &c.name,
+            c.rate_hz,
+            c.clock,
+            c.duration_s,
+            c.overrun,
+            c.wait,
+            c.cpu,
+            c.placement,
+            c.fifo_priority,
+            &c.groups,
+            c.deadline_periods,
+            stages
+        )
+    )
+}

@@ -1,0 +1,178 @@
+//! Architecture invariant: no allocation on the tick path — not in a plain tick, not in a
+//! tick that takes an injected value (`pliant send`), not in a tick that swaps a stage in
+//! (`pliant swap`). A counting global allocator counts what the tick thread allocates inside
+//! `Runner::tick`; other threads (the swap server) are free to allocate.
+//!
+//! The one allocation a tick makes is iceoryx2's, not pliant's: iceoryx2 0.10 allocates a
+//! small shared-state block for every loaned sample (`Publisher::loan_slice_uninit` →
+//! `SampleMutUninit::new` → `ChunkMutSharedState::new`), and a tick loans one frame. The test
+//! pins exactly that: one allocation per tick, whatever the tick does.
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+use std::time::{Duration, Instant};
+
+use pliant_runtime::scheduler::{RunOptions, Runner};
+use pliant_runtime::swap::{SwapReply, SwapRequest};
+use pliant_runtime::transport::Ipc;
+use pliant_sdk::{Message, Probe};
+use pliant_tests::IpcPrefix;
+
+struct Counting;
+
+std::thread_local! {
+    static COUNTING: Cell<bool> = const { Cell::new(false) };
+    static ALLOCATIONS: Cell<u64> = const { Cell::new(0) };
+}
+
+fn note() {
+    let _ = COUNTING.try_with(|c| {
+        if c.get() {
+            let _ = ALLOCATIONS.try_with(|a| a.set(a.get() + 1));
+        }
+    });
+}
+
+// SAFETY: forwards to the system allocator; only counts.
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        note();
+        // SAFETY: same contract.
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        // SAFETY: same contract.
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        note();
+        // SAFETY: same contract.
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static ALLOCATOR: Counting = Counting;
+
+/// Runs `f` counting this thread's allocations.
+fn counted<R>(f: impl FnOnce() -> R) -> (R, u64) {
+    ALLOCATIONS.with(|a| a.set(0));
+    COUNTING.with(|c| c.set(true));
+    let r = f();
+    COUNTING.with(|c| c.set(false));
+    (r, ALLOCATIONS.with(|a| a.get()))
+}
+
+#[test]
+fn a_tick_allocates_nothing_also_when_it_takes_an_injection_or_swaps_a_stage() {
+    let prefix = IpcPrefix::new();
+    let dir = std::env::temp_dir().join(format!("pliant-alloc-{}", prefix.0));
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = dir.join("pipeline.ron");
+    let pipeline = format!("alloc_{}", std::process::id());
+    std::fs::write(
+        &file,
+        format!(
+            r#"Pipeline(
+    name: "{pipeline}",
+    clock: Simulated,
+    stages: [
+        Stage(name: "source", plugin: "probe_source", config: (signal: Counter)),
+        Stage(name: "scale", plugin: "probe_relay", config: (gain: 2.0), swappable: true,
+              inputs: {{"input": "source.sample"}}),
+        Stage(name: "sink", plugin: "probe_relay", inputs: {{"input": "scale.output"}}),
+    ],
+)"#
+        ),
+    )
+    .unwrap();
+    let (plan, instances) =
+        pliant_runtime::check(file.to_str().unwrap()).unwrap_or_else(|d| panic!("{d}"));
+    let mut options = RunOptions::new();
+    options.prefix = prefix.0.clone();
+    options.handle_signals = false;
+    options.report_events = false;
+    let mut runner = Runner::new(&plan, instances, options).unwrap();
+    for _ in 0..50 {
+        runner.tick().unwrap(); // warm-up: first loans, lazily built state
+    }
+    let (_, plain) = counted(|| {
+        for _ in 0..500 {
+            runner.tick().unwrap();
+        }
+    });
+    assert_eq!(
+        plain, 500,
+        "500 plain ticks allocated {plain} times (one per tick is iceoryx2's frame loan)"
+    );
+
+    // An injected value into `source.sample`, taken by the next tick.
+    let ipc = Ipc::new(&prefix.0, "alloc-test-tools").unwrap();
+    let layout = plan.layout().clone();
+    let slot = layout.find("source.sample").unwrap().clone();
+    let injector = ipc.injector(&layout).unwrap();
+    let value = Probe {
+        value: [1000.0; 6],
+        ..Default::default()
+    };
+    injector.send(&slot, pliant_sdk::as_bytes(&value)).unwrap();
+    std::thread::sleep(Duration::from_millis(20));
+    // The first value from a new sender maps its memory once (iceoryx2 connects the ports).
+    runner.tick().unwrap();
+    let value = Probe {
+        value: [2000.0; 6],
+        ..Default::default()
+    };
+    injector.send(&slot, pliant_sdk::as_bytes(&value)).unwrap();
+    std::thread::sleep(Duration::from_millis(20));
+    let (_, injected) = counted(|| runner.tick().unwrap());
+    assert_eq!(
+        injected, 1,
+        "the tick that took an injection allocated beyond its frame loan"
+    );
+    // It was taken: the relay doubled the injected value.
+    let frame = runner.last_frame();
+    let scaled = layout.find("scale.output").unwrap();
+    let out: Probe =
+        unsafe { core::ptr::read_unaligned(frame[scaled.offset..].as_ptr() as *const Probe) };
+    assert_eq!(out.value[0], 4000.0);
+    let _ = Probe::TYPE_ID;
+
+    // A swap: the server prepares the stage on its own thread; the tick only exchanges it.
+    let (requests, replies) = ipc.swap_client(&pipeline).unwrap();
+    let request = SwapRequest {
+        id: 7,
+        stage: "scale".into(),
+        plugin: "probe_relay".into(),
+        config: Some("(gain: 3.0)".into()),
+    };
+    let t0 = Instant::now();
+    let mut allocations = 0;
+    let mut ticks = 0;
+    let mut last_send = None::<Instant>;
+    let record = loop {
+        if last_send.is_none_or(|t| t.elapsed() > Duration::from_millis(200)) {
+            requests.send(&request.encode()).unwrap();
+            last_send = Some(Instant::now());
+        }
+        let (_, n) = counted(|| runner.tick().unwrap());
+        allocations += n;
+        ticks += 1;
+        if let Some(reply) = replies.receive().and_then(|t| SwapReply::decode(&t))
+            && reply.id == 7
+        {
+            break reply.result.unwrap();
+        }
+        assert!(t0.elapsed() < Duration::from_secs(10), "no swap reply");
+        std::thread::sleep(Duration::from_millis(1));
+    };
+    assert_eq!(record.stage, "scale");
+    assert_eq!(
+        allocations, ticks,
+        "the {ticks} ticks around and at the swap (tick {}) allocated beyond their frame loans",
+        record.tick
+    );
+    let summary = runner.finish("test".into());
+    assert_eq!(summary.swaps, vec![record]);
+    std::fs::remove_dir_all(&dir).ok();
+}
