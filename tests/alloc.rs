@@ -5,8 +5,9 @@
 //!
 //! The one allocation a tick makes is iceoryx2's, not pliant's: iceoryx2 0.10 allocates a
 //! small shared-state block for every loaned sample (`Publisher::loan_slice_uninit` →
-//! `SampleMutUninit::new` → `ChunkMutSharedState::new`), and a tick loans one frame. The test
-//! pins exactly that: one allocation per tick, whatever the tick does.
+//! `SampleMutUninit::new` → `ChunkMutSharedState::new`): a tick loans its frame, and every
+//! 100 ms one more sample announces the layout. The test pins exactly that: allocations equal
+//! the samples loaned, whatever the tick does.
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
@@ -14,7 +15,7 @@ use std::time::{Duration, Instant};
 
 use pliant_runtime::scheduler::{RunOptions, Runner};
 use pliant_runtime::swap::{SwapReply, SwapRequest};
-use pliant_runtime::transport::Ipc;
+use pliant_runtime::transport::IpcNode;
 use pliant_sdk::{Message, Probe};
 use pliant_tests::IpcPrefix;
 
@@ -96,18 +97,21 @@ fn a_tick_allocates_nothing_also_when_it_takes_an_injection_or_swaps_a_stage() {
     for _ in 0..50 {
         runner.tick().unwrap(); // warm-up: first loans, lazily built state
     }
+    let loans = runner.samples_loaned();
     let (_, plain) = counted(|| {
         for _ in 0..500 {
             runner.tick().unwrap();
         }
     });
+    let loaned = runner.samples_loaned() - loans;
+    assert!(loaned >= 500);
     assert_eq!(
-        plain, 500,
-        "500 plain ticks allocated {plain} times (one per tick is iceoryx2's frame loan)"
+        plain, loaned,
+        "500 plain ticks allocated {plain} times for {loaned} loaned samples"
     );
 
     // An injected value into `source.sample`, taken by the next tick.
-    let ipc = Ipc::new(&prefix.0, "alloc-test-tools").unwrap();
+    let ipc = IpcNode::new(&prefix.0, "alloc-test-tools").unwrap();
     let layout = plan.layout().clone();
     let slot = layout.find("source.sample").unwrap().clone();
     let injector = ipc.injector(&layout).unwrap();
@@ -148,7 +152,7 @@ fn a_tick_allocates_nothing_also_when_it_takes_an_injection_or_swaps_a_stage() {
     };
     let t0 = Instant::now();
     let mut allocations = 0;
-    let mut ticks = 0;
+    let loans = runner.samples_loaned();
     let mut last_send = None::<Instant>;
     let record = loop {
         if last_send.is_none_or(|t| t.elapsed() > Duration::from_millis(200)) {
@@ -157,7 +161,6 @@ fn a_tick_allocates_nothing_also_when_it_takes_an_injection_or_swaps_a_stage() {
         }
         let (_, n) = counted(|| runner.tick().unwrap());
         allocations += n;
-        ticks += 1;
         if let Some(reply) = replies.receive().and_then(|t| SwapReply::decode(&t))
             && reply.id == 7
         {
@@ -167,9 +170,10 @@ fn a_tick_allocates_nothing_also_when_it_takes_an_injection_or_swaps_a_stage() {
         std::thread::sleep(Duration::from_millis(1));
     };
     assert_eq!(record.stage, "scale");
+    let loaned = runner.samples_loaned() - loans;
     assert_eq!(
-        allocations, ticks,
-        "the {ticks} ticks around and at the swap (tick {}) allocated beyond their frame loans",
+        allocations, loaned,
+        "the ticks around and at the swap (tick {}) allocated beyond their {loaned} loans",
         record.tick
     );
     let summary = runner.finish("test".into());

@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use pliant_runtime::scheduler::{self, RunOptions};
+use pliant_runtime::scheduler::{self, RunError, RunOptions};
 use pliant_tests::{IpcPrefix, kill, pliant_bin, workspace_root};
 
 /// A scratch folder with a pipeline of three journaling `fault_stage`s in a chain; `faults`
@@ -58,7 +58,7 @@ impl Chain {
             .collect()
     }
 
-    fn run(&self, prefix: &IpcPrefix, ticks: u64) -> Result<scheduler::Summary, String> {
+    fn run(&self, prefix: &IpcPrefix, ticks: u64) -> Result<scheduler::Summary, RunError> {
         let (plan, stages) =
             pliant_runtime::check(self.file.to_str().unwrap()).unwrap_or_else(|d| panic!("{d}"));
         let mut options = RunOptions::new();
@@ -119,11 +119,19 @@ fn a_failed_start_stops_the_stages_already_started_and_names_the_stage() {
     let prefix = IpcPrefix::new();
     let chain = Chain::new(&prefix, "Simulated", ["None", "FailStart", "None"]);
     let err = chain.run(&prefix, 10).unwrap_err();
+    match &err {
+        RunError::StartFailed { stage, stopped, .. } => {
+            assert_eq!(stage, "second");
+            assert_eq!(stopped, &["first", "source"], "in reverse order");
+        }
+        other => panic!("expected StartFailed, got {other:?}"),
+    }
+    let err = err.to_string();
     assert!(
         err.contains("stage `second` (plugin fault_stage) failed to start: told to fail in start"),
         "{err}"
     );
-    assert!(err.contains("stopped again: first"), "{err}");
+    assert!(err.contains("stopped again: first, source"), "{err}");
     assert_eq!(
         names(&chain.journal()),
         ["start first", "stop first"],
@@ -135,7 +143,7 @@ fn a_failed_start_stops_the_stages_already_started_and_names_the_stage() {
 fn a_panic_in_start_or_stop_is_caught_and_reported_by_name() {
     let prefix = IpcPrefix::new();
     let chain = Chain::new(&prefix, "Simulated", ["None", "PanicInStart", "None"]);
-    let err = chain.run(&prefix, 10).unwrap_err();
+    let err = chain.run(&prefix, 10).unwrap_err().to_string();
     assert!(
         err.contains("stage `second` (plugin fault_stage) panicked at")
             && err.contains("told to panic in start")

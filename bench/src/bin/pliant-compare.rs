@@ -15,12 +15,24 @@ use hdrhistogram::Histogram;
 use pliant_runtime::config::WaitStrategy;
 use pliant_runtime::latency::{self, LatencyOptions};
 
-fn arg<T: std::str::FromStr>(args: &[String], name: &str, default: T) -> T {
-    args.iter()
-        .position(|a| a == name)
-        .and_then(|i| args.get(i + 1))
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(default)
+/// pliant and its peers on one chain of 9 trivial stages, in one run.
+#[derive(clap::Parser)]
+struct Args {
+    /// Tick rate [Hz].
+    #[arg(long, default_value_t = 1000.0)]
+    rate: f64,
+    /// Seconds per measurement.
+    #[arg(long, default_value_t = 10.0)]
+    duration: f64,
+    /// Report folder.
+    #[arg(long, default_value = "bench/results/peers")]
+    out: String,
+    /// Internal: run relay K of the UDS chain (the chain starts this binary with it).
+    #[arg(long, hide = true)]
+    relay: Option<usize>,
+    /// Internal: the UDS chain's socket folder.
+    #[arg(long, hide = true)]
+    dir: Option<PathBuf>,
 }
 
 fn q(h: &Histogram<u64>, x: f64) -> f64 {
@@ -28,21 +40,12 @@ fn q(h: &Histogram<u64>, x: f64) -> f64 {
 }
 
 fn main() -> Result<(), String> {
-    let args: Vec<String> = std::env::args().collect();
-    if let Some(i) = args.iter().position(|a| a == "--relay") {
-        let k: usize = args[i + 1].parse().map_err(|_| "--relay takes a number")?;
-        let dir = PathBuf::from(
-            &args[args
-                .iter()
-                .position(|a| a == "--dir")
-                .ok_or("--dir missing")?
-                + 1],
-        );
+    let args = <Args as clap::Parser>::parse();
+    if let Some(k) = args.relay {
+        let dir = args.dir.ok_or("--relay needs --dir")?;
         return pliant_bench::uds::relay(&dir, k).map_err(|e| e.to_string());
     }
-    let rate: f64 = arg(&args, "--rate", 1000.0);
-    let duration: f64 = arg(&args, "--duration", 10.0);
-    let out: String = arg(&args, "--out", "bench/results/peers".to_string());
+    let (rate, duration, out) = (args.rate, args.duration, args.out);
     let chain = pliant_bench::repo_path("bench/chain9.ron");
 
     let prefix = format!("pliant_compare_{}_", std::process::id());
@@ -116,7 +119,7 @@ fn main() -> Result<(), String> {
         ("UDS + serde (postcard), 9 processes, blocking", None),
         (
             "UDS + serde (postcard), 9 processes, blocking (one CPU)",
-            pliant_runtime::graph::last_allowed_cpu(),
+            pliant_runtime::os::last_allowed_cpu(),
         ),
     ] {
         eprintln!("measuring {label} …");

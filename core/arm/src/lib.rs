@@ -5,6 +5,8 @@
 //! ([`units`]), and the simulated world of the experiments — pushes, obstacles, targets and
 //! sensor faults ([`scenario`]). SI units throughout; no iceoryx2, no runtime.
 
+#![warn(missing_docs)]
+
 pub mod admittance;
 pub mod kinematics;
 pub mod scenario;

@@ -329,16 +329,7 @@ fn main() -> ExitCode {
                     out,
                 })
             })();
-            match result {
-                Ok(md) => {
-                    println!("{md}");
-                    ExitCode::SUCCESS
-                }
-                Err(e) => {
-                    eprintln!("error: {e}");
-                    ExitCode::FAILURE
-                }
-            }
+            outcome(result)
         }
         Command::Send {
             what:
@@ -420,7 +411,7 @@ fn run(
     options.report_events = !quiet;
     options.watch = watch.then(|| pairs.clone());
     if cfg.clock == pliant_runtime::config::Clock::Simulated {
-        let planned = ticks.or(cfg.duration_s.map(|d| (d * cfg.rate_hz).round() as u64));
+        let planned = plan.planned_ticks(ticks);
         options.observers.push(Box::new(Progress::new(planned)));
     }
     match scheduler::run(&plan, instances, options) {
@@ -450,12 +441,13 @@ fn run_one_group(
         for (k, v) in vars {
             f.set_var(k, v);
         }
+        let wait = bench_child
+            .wait_override
+            .as_deref()
+            .map(bench::parse_wait)
+            .transpose()?;
         if let Some(rate) = bench_child.rate_override {
-            f.config.rate_hz = rate;
-            f.config.clock = pliant_runtime::config::Clock::RealTime;
-        }
-        if let Some(w) = &bench_child.wait_override {
-            f.config.wait = bench::parse_wait(w)?;
+            f.config.for_benchmark(rate, wait, None);
         }
         let plan = pliant_runtime::graph::Plan::build(f, &PluginSearch::from_env())
             .map_err(|d| d.to_string())?;
@@ -471,7 +463,8 @@ fn run_one_group(
         // A benchmark child measures the loop alone.
         options.live_swap = bench_child.report_dir.is_none();
         let cpu0 = bench::cpu_time_s();
-        let summary = scheduler::run_group(&plan, g, instances, options)?;
+        let summary =
+            scheduler::run_group(&plan, g, instances, options).map_err(|e| e.to_string())?;
         if let Some(dir) = &bench_child.report_dir {
             bench::write_group_report(dir, group, &summary, bench::cpu_time_s() - cpu0)?;
         }
@@ -632,13 +625,7 @@ fn echo(
     expect_type: Option<String>,
     timeout: f64,
 ) -> ExitCode {
-    match echo_inner(port, count, every_ms, expect_type, timeout) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("error: {e}");
-            ExitCode::FAILURE
-        }
-    }
+    outcome(echo_inner(port, count, every_ms, expect_type, timeout).map(|()| String::new()))
 }
 
 fn echo_inner(
@@ -657,7 +644,7 @@ fn echo_inner(
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         let _ = signal_hook::flag::register(sig, stop.clone());
     }
-    let ipc = transport::Ipc::new(
+    let ipc = transport::IpcNode::new(
         &transport::prefix_from_env(),
         &format!("pliant-echo-{}", std::process::id()),
     )?;
@@ -716,13 +703,13 @@ fn echo_inner(
             }
             last_print = Some(now);
             let msg = &bytes[slot.offset..slot.offset + slot.size];
-            let written = pliant_runtime::frame::message_seq(msg, 0);
-            let age = if written == 0 {
-                "never written".to_string()
-            } else if written == tick {
-                "fresh".to_string()
-            } else {
-                format!("stale {} ticks", tick - written)
+            let age = match pliant_runtime::frame::staleness(
+                pliant_runtime::frame::message_seq(msg, 0),
+                tick,
+            ) {
+                None => "never written".to_string(),
+                Some(0) => "fresh".to_string(),
+                Some(n) => format!("stale {n} ticks"),
             };
             let text = info.map_or_else(|| format!("{msg:02x?}"), |m| (m.format)(msg));
             println!("tick {tick} [{age}] {text}");
@@ -774,7 +761,7 @@ fn swap(
     } else {
         plugin.to_string()
     };
-    let ipc = transport::Ipc::new(
+    let ipc = transport::IpcNode::new(
         &transport::prefix_from_env(),
         &format!("pliant-swap-{}", std::process::id()),
     )?;
@@ -791,7 +778,7 @@ fn swap(
                 }
             ));
         }
-        (None, []) => return Err(ipc.nothing_running()),
+        (None, []) => return Err(ipc.nothing_running().into()),
         (None, [one]) => one.clone(),
         (None, many) => {
             return Err(format!(
@@ -862,7 +849,7 @@ fn send_target(
                 .into(),
         );
     }
-    let ipc = transport::Ipc::new(
+    let ipc = transport::IpcNode::new(
         &transport::prefix_from_env(),
         &format!("pliant-send-{}", std::process::id()),
     )?;
@@ -871,7 +858,7 @@ fn send_target(
         Some(p) => ipc.find_port(p, timeout)?,
         None => ipc
             .find_layout(|l| l.slots.iter().filter(|s| s.type_id == CartesianTarget::TYPE_ID).count() == 1, timeout)
-            .map_err(|seen| if seen.is_empty() { ipc.nothing_running() } else { "no running pipeline has exactly one CartesianTarget port; name one with --port stage.port".to_string() })?,
+            .map_err(|seen| if seen.is_empty() { ipc.nothing_running().to_string() } else { "no running pipeline has exactly one CartesianTarget port; name one with --port stage.port".to_string() })?,
     };
     let slot = match &port {
         Some(p) => layout.find(p).expect("found").clone(),
@@ -1005,10 +992,14 @@ fn parse_vars(
 }
 
 /// Prints a command's result (its message on stdout, or its error on stderr) as an exit code.
+/// The one way a command ends: its message on stdout and success, or `error: …` on stderr
+/// and failure.
 fn outcome(result: Result<String, String>) -> ExitCode {
     match result {
         Ok(msg) => {
-            println!("{msg}");
+            if !msg.is_empty() {
+                println!("{msg}");
+            }
             ExitCode::SUCCESS
         }
         Err(e) => {

@@ -225,7 +225,7 @@ pub fn supervise_with(
         }
     }
     // Reclaim the shared memory of any group that was killed.
-    if let Ok(ipc) = transport::Ipc::new(
+    if let Ok(ipc) = transport::IpcNode::new(
         &transport::prefix_from_env(),
         &format!("pliant-supervisor-{}", std::process::id()),
     ) {

@@ -54,6 +54,21 @@ pub struct PipelineConfig {
     pub deadline_periods: u32,
 }
 
+impl PipelineConfig {
+    /// What a benchmark changes: the real-time clock at `rate_hz`, and the wait strategy and
+    /// CPU when given (`pliant bench` and its group processes, `latency::measure`).
+    pub fn for_benchmark(&mut self, rate_hz: f64, wait: Option<WaitStrategy>, cpu: Option<usize>) {
+        self.rate_hz = rate_hz;
+        self.clock = Clock::RealTime;
+        if let Some(w) = wait {
+            self.wait = w;
+        }
+        if cpu.is_some() {
+            self.cpu = cpu;
+        }
+    }
+}
+
 fn default_deadline_periods() -> u32 {
     3
 }

@@ -161,3 +161,11 @@ pub fn words_as_bytes(words: &[u64]) -> &[u8] {
     // SAFETY: u8 has no alignment or validity requirements; the length covers the same memory.
     unsafe { core::slice::from_raw_parts(words.as_ptr() as *const u8, words.len() * 8) }
 }
+
+/// How old a message is at tick `now`, from the tick that wrote it (`written`, its header's
+/// `seq`): `Some(0)` fresh, `Some(n)` n ticks old, `None` never written (0) or written by a
+/// later tick (another run's numbering). The one staleness rule of the runtime and the tools.
+#[inline]
+pub fn staleness(written: u64, now: u64) -> Option<u32> {
+    (written != 0 && written <= now).then(|| (now - written).min(u32::MAX as u64 - 1) as u32)
+}

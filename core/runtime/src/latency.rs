@@ -6,7 +6,7 @@ use std::time::Instant;
 
 use hdrhistogram::Histogram;
 
-use crate::config::{Clock, WaitStrategy};
+use crate::config::WaitStrategy;
 use crate::graph::Plan;
 use crate::plugin::PluginSearch;
 use crate::scheduler::{RunOptions, Runner, StageStats, StageTiming};
@@ -106,17 +106,9 @@ pub fn cpu_time_s() -> f64 {
 pub fn measure(path: &str, options: &LatencyOptions) -> Result<LatencyResult, String> {
     let (mut plan, instances) = crate::check_with(path, &PluginSearch::from_env(), &options.vars)
         .map_err(|d| d.to_string())?;
-    {
-        let cfg = &mut plan.file.config;
-        cfg.rate_hz = options.rate_hz;
-        cfg.clock = Clock::RealTime;
-        if let Some(w) = options.wait {
-            cfg.wait = w;
-        }
-        if options.cpu.is_some() {
-            cfg.cpu = options.cpu;
-        }
-    }
+    plan.file
+        .config
+        .for_benchmark(options.rate_hz, options.wait, options.cpu);
     let plan: Plan = plan;
     if plan.is_multi_process() {
         return Err(format!(
@@ -155,7 +147,7 @@ pub fn measure(path: &str, options: &LatencyOptions) -> Result<LatencyResult, St
     run_options.handle_signals = false;
     run_options.report_events = false;
     run_options.live_swap = false; // the loop alone: no server thread beside it
-    let mut runner = Runner::new(&plan, instances, run_options)?;
+    let mut runner = Runner::new(&plan, instances, run_options).map_err(|e| e.to_string())?;
     if !options.stage_timing {
         runner.set_timing(StageTiming::Span { from, to });
     }
@@ -165,7 +157,7 @@ pub fn measure(path: &str, options: &LatencyOptions) -> Result<LatencyResult, St
     let (cpu0, wall0) = (cpu_time_s(), Instant::now());
     for _ in 0..ticks {
         let t0 = Instant::now();
-        runner.tick()?;
+        runner.tick().map_err(|e| e.to_string())?;
         let t1 = Instant::now();
         let _ = tick_h.record(((t1 - t0).as_nanos() as u64).max(1));
         let (start, _) = runner.stage_span(from);

@@ -7,21 +7,26 @@
 //!
 //! ```no_run
 //! use pliant_runtime::{check, scheduler};
-//! let (plan, stages) = check("pipeline.ron").map_err(|d| d.to_string())?;
-//! let summary = scheduler::run(&plan, stages, scheduler::RunOptions::new())?;
+//! let (plan, stages) = check("pipeline.ron")?; // located diagnostics
+//! let summary = scheduler::run(&plan, stages, scheduler::RunOptions::new())?; // a RunError
 //! println!("{summary}");
-//! # Ok::<(), String>(())
+//! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
+
+#![warn(missing_docs)]
 
 pub mod config;
 pub mod diag;
 pub mod frame;
 pub mod graph;
 pub mod latency;
+pub mod os;
 pub mod plugin;
 pub mod scheduler;
 pub mod spans;
 pub mod swap;
+#[cfg(test)]
+mod testing;
 pub mod transport;
 
 use diag::Diagnostics;

@@ -149,10 +149,13 @@ impl LoadError {
 }
 
 /// Where plugins named by name are looked for.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Default)]
 pub struct PluginSearch {
     /// Directories in search order.
     pub dirs: Vec<PathBuf>,
+    /// Stages linked into this binary ([`Plugin::from_static`]), found by name before any
+    /// directory (the runtime's own tests use them; they need no prior build).
+    pub statics: Vec<Arc<Plugin>>,
 }
 
 impl PluginSearch {
@@ -173,7 +176,19 @@ impl PluginSearch {
                 dirs.push(up.to_path_buf());
             }
         }
-        PluginSearch { dirs }
+        PluginSearch {
+            dirs,
+            statics: Vec::new(),
+        }
+    }
+
+    /// Finds and loads the plugin `spec` names (see [`PluginSearch::resolve`]); linked-in
+    /// stages first.
+    pub fn load(&self, spec: &str, base_dir: &Path) -> Result<Arc<Plugin>, LoadError> {
+        if let Some(p) = self.statics.iter().find(|p| p.name == spec) {
+            return Ok(p.clone());
+        }
+        self.resolve(spec, base_dir).and_then(|path| load(&path))
     }
 
     /// The file a plugin name maps to in `dir`.
@@ -239,12 +254,14 @@ impl PluginSearch {
         out
     }
 
-    /// The names of libraries in the search directories that load as pliant plugins.
+    /// The names of libraries in the search directories that load as pliant plugins (and
+    /// of the linked-in stages).
     pub fn available(&self) -> Vec<(String, Arc<Plugin>)> {
         let mut v: Vec<_> = self
             .candidates()
             .into_iter()
             .filter_map(|(n, p)| load(&p).ok().map(|pl| (n, pl)))
+            .chain(self.statics.iter().map(|p| (p.name.clone(), p.clone())))
             .collect();
         v.sort_by(|a, b| a.0.cmp(&b.0));
         v
@@ -281,6 +298,28 @@ fn load_uncached(path: &Path) -> Result<Plugin, LoadError> {
     core::mem::forget(lib);
     // SAFETY: the entry function only returns a pointer to static data.
     let header_ptr = unsafe { entry() };
+    // SAFETY: the library stays loaded for the life of the process.
+    unsafe { check_header(header_ptr, path) }
+}
+
+impl Plugin {
+    /// A stage linked into this binary, from its header
+    /// (`pliant_sdk::__glue::static_header::<S>(name, version)`), checked exactly as a loaded
+    /// library's is.
+    pub fn from_static(header: &'static PluginHeader) -> Result<Plugin, LoadError> {
+        // SAFETY: a 'static header; its descriptor is static data of this binary.
+        let name = unsafe { (*header.desc).name.to_string_lossy() };
+        // SAFETY: as above.
+        unsafe { check_header(header, Path::new(&format!("<linked stage {name}>"))) }
+    }
+}
+
+/// Checks a plugin header field by field (magic, ABI version, panic strategy, descriptor).
+///
+/// # Safety
+/// `header_ptr` must be null or point to a header and descriptor that live for the rest of
+/// the process.
+unsafe fn check_header(header_ptr: *const PluginHeader, path: &Path) -> Result<Plugin, LoadError> {
     if header_ptr.is_null() {
         return Err(LoadError::BadMagic);
     }

@@ -25,9 +25,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::config::PipelineFile;
 use crate::graph::Plan;
-use crate::plugin::{self, CallError, Plugin, PluginSearch, StageInstance};
-use crate::scheduler::InputSource;
-use crate::transport::{Ipc, TextPublisher};
+use crate::graph::groups::InputSource;
+use crate::plugin::{self, CallError, Plugin, StageInstance};
+use crate::transport::{IpcNode, TextPublisher};
 
 /// What `pliant swap` sends: replace `stage` by `plugin` (a name or an absolute path),
 /// created with `config` (RON; default: the stage's config if the plugin stays the same,
@@ -405,7 +405,7 @@ impl Server {
     fn run(mut self, shutdown: &AtomicBool) -> SwapLog {
         let pipeline = self.plan.file.config.name.clone();
         let group_name = self.plan.groups[self.group].name.clone();
-        let ports = Ipc::new(
+        let ports = IpcNode::new(
             &self.prefix,
             &format!("pliant-{pipeline}-{group_name}-swap"),
         )
@@ -474,9 +474,10 @@ impl Server {
             .parent()
             .map(Path::to_path_buf)
             .unwrap_or_default();
-        let loaded = PluginSearch::from_env()
-            .resolve(&req.plugin, &base_dir)
-            .and_then(|path| plugin::load(&path))
+        let loaded = self
+            .plan
+            .search
+            .load(&req.plugin, &base_dir)
             .map_err(|e| format!("plugin `{}`: {e}; {}", req.plugin, e.help()));
         let result = loaded.and_then(|plugin| {
             let config = req.config.clone().unwrap_or_else(|| {
@@ -662,7 +663,7 @@ impl Server {
             for (k, v) in &vars {
                 file.set_var(k, v);
             }
-            Plan::build(file, &PluginSearch::from_env())
+            Plan::build(file, &self.plan.search)
         });
         let new_plan = match parsed {
             Ok(p) => p,

@@ -27,32 +27,227 @@ pub fn prefix_from_env() -> String {
     std::env::var("PLIANT_IPC_PREFIX").unwrap_or_else(|_| DEFAULT_PREFIX.to_string())
 }
 
-/// Errors from the transport, already phrased for the user.
-pub type TransportError = String;
+/// Why shared memory could not be had; every variant says what to do in its message.
+#[derive(Debug)]
+pub enum TransportError {
+    /// The file prefix is not usable (`PLIANT_IPC_PREFIX`).
+    InvalidPrefix {
+        /// The prefix.
+        prefix: String,
+        /// iceoryx2's reason.
+        detail: String,
+    },
+    /// A node or service name is not usable (a pipeline or group name iceoryx2 refuses).
+    InvalidName {
+        /// The name.
+        name: String,
+        /// iceoryx2's reason.
+        detail: String,
+    },
+    /// The iceoryx2 node could not be created.
+    Node(iceoryx2::node::NodeCreationFailure),
+    /// A service could not be created.
+    CreateService {
+        /// The service.
+        service: String,
+        /// iceoryx2's error.
+        error: iceoryx2::service::builder::publish_subscribe::PublishSubscribeCreateError,
+    },
+    /// A service could not be opened.
+    OpenService {
+        /// The service.
+        service: String,
+        /// iceoryx2's error.
+        error: iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError,
+    },
+    /// A service could be neither opened nor created.
+    OpenOrCreateService {
+        /// The service.
+        service: String,
+        /// iceoryx2's error.
+        error: iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenOrCreateError,
+    },
+    /// An event (wake-up) service could be neither opened nor created.
+    EventService {
+        /// The service.
+        service: String,
+        /// iceoryx2's error.
+        error: iceoryx2::service::builder::event::EventOpenOrCreateError,
+    },
+    /// The pipeline's frame service exists with another layout: another version of the
+    /// pipeline runs (or ran and left its service behind).
+    OtherLayout {
+        /// The service.
+        service: String,
+        /// The pipeline.
+        pipeline: String,
+    },
+    /// The group's frame already has a publisher: the same pipeline runs in another process.
+    AlreadyRunning {
+        /// The service.
+        service: String,
+        /// The pipeline.
+        pipeline: String,
+    },
+    /// A port (publisher, subscriber, listener, notifier) could not be created.
+    Port {
+        /// The service.
+        service: String,
+        /// Which kind of port.
+        role: &'static str,
+        /// iceoryx2's error.
+        detail: String,
+    },
+    /// A sample could not be loaned or sent.
+    Sample {
+        /// What was being done: `loan a frame`, `send`, …
+        action: &'static str,
+        /// iceoryx2's error.
+        detail: String,
+    },
+    /// No pipeline runs under this prefix.
+    NotRunning {
+        /// The prefix.
+        prefix: String,
+    },
+    /// No running pipeline has the port asked for.
+    NoSuchPort {
+        /// The port (`stage.port`).
+        port: String,
+        /// The ports there are.
+        ports: Vec<String>,
+    },
+    /// A message does not fit where it was to go.
+    DoesNotFit {
+        /// What.
+        what: String,
+        /// Its size [bytes].
+        size: usize,
+        /// The room [bytes].
+        room: usize,
+    },
+}
+
+impl core::fmt::Display for TransportError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        use TransportError as E;
+        match self {
+            E::InvalidPrefix { prefix, detail } => write!(
+                f,
+                "`{prefix}` is not a valid shared-memory prefix ({detail}); use letters, digits and `_`"
+            ),
+            E::InvalidName { name, detail } => write!(
+                f,
+                "`{name}` is not a valid shared-memory name ({detail}); use letters, digits and `_` in pipeline and group names"
+            ),
+            E::Node(e) => write!(f, "cannot create the iceoryx2 node: {e:?}"),
+            E::CreateService { service, error } => write!(
+                f,
+                "cannot create shared-memory service `{service}`: {error:?}"
+            ),
+            E::OpenService { service, error } => write!(
+                f,
+                "cannot open shared-memory service `{service}` ({error:?}); the pipeline may have restarted, try again"
+            ),
+            E::OpenOrCreateService { service, error } => write!(
+                f,
+                "cannot open or create shared-memory service `{service}`: {error:?}"
+            ),
+            E::EventService { service, error } => write!(
+                f,
+                "cannot open or create the event service `{service}`: {error:?}"
+            ),
+            E::OtherLayout { service, pipeline } => write!(
+                f,
+                "shared-memory service `{service}` exists with another layout: a pliant run of another version of pipeline `{pipeline}` runs; stop it, or rename this pipeline"
+            ),
+            E::AlreadyRunning { service, pipeline } => write!(
+                f,
+                "cannot publish on `{service}`: another `pliant run` of pipeline `{pipeline}` is running; stop it, or rename this pipeline"
+            ),
+            E::Port {
+                service,
+                role,
+                detail,
+            } => write!(f, "cannot create a {role} on `{service}`: {detail}"),
+            E::Sample { action, detail } => write!(f, "cannot {action}: {detail}"),
+            E::NotRunning { prefix } => write!(
+                f,
+                "no running pliant pipeline found (prefix `{prefix}`); start one with `pliant run` first"
+            ),
+            E::NoSuchPort { port, ports } => write!(
+                f,
+                "no running pipeline has a port `{port}`; the ports are: {}",
+                ports.join(", ")
+            ),
+            E::DoesNotFit { what, size, room } => {
+                write!(f, "{what} of {size} bytes does not fit ({room} bytes)")
+            }
+        }
+    }
+}
+
+impl std::error::Error for TransportError {}
+
+impl From<TransportError> for String {
+    fn from(e: TransportError) -> String {
+        e.to_string()
+    }
+}
+
+/// The layout hash as the frame service's attribute (key, value).
+fn layout_attribute(
+    layout: &FrameLayout,
+) -> (
+    iceoryx2::service::attribute::AttributeKey,
+    iceoryx2::service::attribute::AttributeValue,
+) {
+    (
+        LAYOUT_ATTRIBUTE.try_into().expect("valid key"),
+        format!("{:016x}", layout.hash)
+            .as_str()
+            .try_into()
+            .expect("valid value"),
+    )
+}
+
+fn port_error(service: &ServiceName, role: &'static str) -> impl FnOnce(String) -> TransportError {
+    let service = service.to_string();
+    move |detail| TransportError::Port {
+        service,
+        role,
+        detail,
+    }
+}
 
 /// One iceoryx2 node of this process.
-pub struct Ipc {
+pub struct IpcNode {
     node: Node<ipc::Service>,
     /// The prefix its files carry.
     pub prefix: String,
 }
 
-impl Ipc {
+impl IpcNode {
     /// A node under `prefix` (letters, digits, `_`, `-`, `.`), with signal handling disabled.
-    pub fn new(prefix: &str, node_name: &str) -> Result<Ipc, TransportError> {
+    pub fn new(prefix: &str, node_name: &str) -> Result<IpcNode, TransportError> {
         iceoryx2::prelude::set_log_level(LogLevel::Error);
         let mut config = Config::default();
-        config.global.prefix = FileName::new(prefix.as_bytes())
-            .map_err(|e| format!("`{prefix}` is not a valid shared-memory prefix ({e:?}); use letters, digits and `_`"))?;
-        let name = NodeName::new(node_name)
-            .map_err(|e| format!("invalid node name `{node_name}`: {e:?}"))?;
+        config.global.prefix =
+            FileName::new(prefix.as_bytes()).map_err(|e| TransportError::InvalidPrefix {
+                prefix: prefix.to_string(),
+                detail: format!("{e:?}"),
+            })?;
+        let name = NodeName::new(node_name).map_err(|e| TransportError::InvalidName {
+            name: node_name.to_string(),
+            detail: format!("{e:?}"),
+        })?;
         let node = NodeBuilder::new()
             .name(&name)
             .config(&config)
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<ipc::Service>()
-            .map_err(|e| format!("cannot create the iceoryx2 node: {e:?}"))?;
-        Ok(Ipc {
+            .map_err(TransportError::Node)?;
+        Ok(IpcNode {
             node,
             prefix: prefix.to_string(),
         })
@@ -65,21 +260,19 @@ impl Ipc {
         what: &str,
     ) -> Result<ServiceName, TransportError> {
         let s = format!("pliant/{layout_pipeline}/{group}/{what}");
-        ServiceName::new(&s).map_err(|e| format!("invalid service name `{s}`: {e:?}"))
+        ServiceName::new(&s).map_err(|e| TransportError::InvalidName {
+            detail: format!("{e:?}"),
+            name: s,
+        })
     }
 
     /// Creates the frame and layout services of `layout` and their publishers.
     pub fn frame_publisher(&self, layout: &FrameLayout) -> Result<FramePublisher, TransportError> {
         let name = self.service_name(&layout.pipeline, &layout.group, "frame")?;
+        let (key, value) = layout_attribute(layout);
         let attrs = AttributeSpecifier::new()
-            .define(
-                &LAYOUT_ATTRIBUTE.try_into().expect("valid key"),
-                &format!("{:016x}", layout.hash)
-                    .as_str()
-                    .try_into()
-                    .expect("valid value"),
-            )
-            .map_err(|e| format!("{e:?}"))?;
+            .define(&key, &value)
+            .expect("one attribute fits");
         // Create the service, or open the one a previous process of this group left (a
         // restarted group); the layout hash must match either way.
         let builder = || {
@@ -93,22 +286,45 @@ impl Ipc {
                 .history_size(0)
                 .enable_safe_overflow(true)
         };
+        use iceoryx2::service::builder::publish_subscribe::{
+            PublishSubscribeCreateError, PublishSubscribeOpenError,
+        };
         let service = match builder().create_with_attributes(&attrs) {
             Ok(s) => s,
-            Err(_) => builder()
-                .open_with_attributes(&layout_verifier(layout)?)
-                .map_err(|e| format!("cannot create or open shared-memory service `{name}` ({e:?}): a pliant run of another version of pipeline `{}` may be running; stop it, or rename this pipeline", layout.pipeline))?,
+            // Opened only when it exists already; any other failure is reported as it is.
+            Err(PublishSubscribeCreateError::AlreadyExists) => builder()
+                .open_with_attributes(&layout_verifier(layout))
+                .map_err(|error| match error {
+                    PublishSubscribeOpenError::IncompatibleAttributes
+                    | PublishSubscribeOpenError::IncompatibleTypes => TransportError::OtherLayout {
+                        service: name.to_string(),
+                        pipeline: layout.pipeline.clone(),
+                    },
+                    error => TransportError::OpenService {
+                        service: name.to_string(),
+                        error,
+                    },
+                })?,
+            Err(error) => {
+                return Err(TransportError::CreateService {
+                    service: name.to_string(),
+                    error,
+                });
+            }
         };
         let publisher = service
             .publisher_builder()
             .initial_max_slice_len(layout.words)
             .max_loaned_samples(2)
             .create()
-            .map_err(|e| format!("cannot publish on `{name}` ({e:?}): is another `pliant run` of pipeline `{}` running? Stop it, or rename this pipeline", layout.pipeline))?;
+            .map_err(|_| TransportError::AlreadyRunning {
+                service: name.to_string(),
+                pipeline: layout.pipeline.clone(),
+            })?;
 
         let lname = self.service_name(&layout.pipeline, &layout.group, "layout")?;
         let text = ron::ser::to_string(layout)
-            .map_err(|e| e.to_string())?
+            .expect("a layout serializes")
             .into_bytes();
         let lservice = self
             .node
@@ -120,18 +336,22 @@ impl Ipc {
             .subscriber_max_buffer_size(1)
             .enable_safe_overflow(true)
             .open_or_create()
-            .map_err(|e| format!("cannot create shared-memory service `{lname}`: {e:?}"))?;
+            .map_err(|error| TransportError::OpenOrCreateService {
+                service: lname.to_string(),
+                error,
+            })?;
         let layout_publisher = lservice
             .publisher_builder()
             .initial_max_slice_len(text.len())
             .create()
-            .map_err(|e| format!("cannot create the layout publisher: {e:?}"))?;
+            .map_err(|e| port_error(&lname, "publisher")(format!("{e:?}")))?;
         let p = FramePublisher {
             service,
             publisher,
             layout_publisher,
             layout_text: text,
             last_layout: None,
+            loans: 0,
         };
         Ok(p)
     }
@@ -148,20 +368,19 @@ impl Ipc {
                 if seen.is_empty() {
                     return self.nothing_running();
                 }
-                let ports: Vec<String> = seen
-                    .iter()
-                    .flat_map(|l| l.slots.iter().map(|s| s.qualified()))
-                    .collect();
-                format!(
-                    "no running pipeline has a port `{qualified}`; the ports are: {}",
-                    ports.join(", ")
-                )
+                TransportError::NoSuchPort {
+                    port: qualified.to_string(),
+                    ports: seen
+                        .iter()
+                        .flat_map(|l| l.slots.iter().map(|s| s.qualified()))
+                        .collect(),
+                }
             })
     }
 
     /// The first announced layout for which `wanted` holds, waiting up to `timeout`.
     /// `Err(seen)`: every layout that was announced (empty: no pipeline runs; see
-    /// [`Ipc::nothing_running`]).
+    /// [`IpcNode::nothing_running`]).
     pub fn find_layout(
         &self,
         wanted: impl Fn(&FrameLayout) -> bool,
@@ -225,12 +444,11 @@ impl Ipc {
         }
     }
 
-    /// The message for "nothing is running under this prefix".
-    pub fn nothing_running(&self) -> String {
-        format!(
-            "no running pliant pipeline found (prefix `{}`); start one with `pliant run` first",
-            self.prefix
-        )
+    /// "Nothing is running under this prefix".
+    pub fn nothing_running(&self) -> TransportError {
+        TransportError::NotRunning {
+            prefix: self.prefix.clone(),
+        }
     }
 
     fn inject_service(
@@ -250,7 +468,10 @@ impl Ipc {
             .subscriber_max_buffer_size(16)
             .enable_safe_overflow(true)
             .open_or_create()
-            .map_err(|e| format!("cannot open the injection service `{name}`: {e:?}"))
+            .map_err(|error| TransportError::OpenOrCreateService {
+                service: name.to_string(),
+                error,
+            })
     }
 
     /// The runtime's side of `pliant send`: values written into a port from another process.
@@ -258,22 +479,23 @@ impl Ipc {
         &self,
         layout: &FrameLayout,
     ) -> Result<Subscriber<ipc::Service, [u64], ()>, TransportError> {
-        self.inject_service(layout)?
+        let service = self.inject_service(layout)?;
+        service
             .subscriber_builder()
             .create()
-            .map_err(|e| format!("cannot subscribe to injections: {e:?}"))
+            .map_err(|e| port_error(service.name(), "subscriber")(format!("{e:?}")))
     }
 
     /// A sender of values into the ports of `layout` (what `pliant send` uses). Keep it alive
     /// until the pipeline has taken the value: samples of a dropped publisher may be lost.
     pub fn injector(&self, layout: &FrameLayout) -> Result<Injector, TransportError> {
         let max_words = 4 + layout.slots.iter().map(|s| s.size / 8).max().unwrap_or(0);
-        let publisher = self
-            .inject_service(layout)?
+        let service = self.inject_service(layout)?;
+        let publisher = service
             .publisher_builder()
             .initial_max_slice_len(max_words)
             .create()
-            .map_err(|e| format!("cannot create an injection publisher: {e:?}"))?;
+            .map_err(|e| port_error(service.name(), "publisher")(format!("{e:?}")))?;
         Ok(Injector {
             publisher,
             layout_hash: layout.hash,
@@ -286,30 +508,24 @@ impl Ipc {
         layout: &FrameLayout,
     ) -> Result<Subscriber<ipc::Service, [u64], ()>, TransportError> {
         let name = self.service_name(&layout.pipeline, &layout.group, "frame")?;
-        let verifier = AttributeVerifier::new()
-            .require(
-                &LAYOUT_ATTRIBUTE.try_into().expect("valid key"),
-                &format!("{:016x}", layout.hash)
-                    .as_str()
-                    .try_into()
-                    .expect("valid value"),
-            )
-            .map_err(|e| format!("{e:?}"))?;
         let service = self
             .node
             .service_builder(&name)
             .publish_subscribe::<[u64]>()
-            .open_with_attributes(&verifier)
-            .map_err(|e| format!("cannot open `{name}` with the announced layout ({e:?}); the pipeline may have restarted, try again"))?;
+            .open_with_attributes(&layout_verifier(layout))
+            .map_err(|error| TransportError::OpenService {
+                service: name.to_string(),
+                error,
+            })?;
         service
             .subscriber_builder()
             .buffer_size(4)
             .create()
-            .map_err(|e| format!("cannot subscribe to `{name}`: {e:?}"))
+            .map_err(|e| port_error(&name, "subscriber")(format!("{e:?}")))
     }
 }
 
-/// Sends values into ports of a running pipeline; see [`Ipc::injector`].
+/// Sends values into ports of a running pipeline; see [`IpcNode::injector`].
 pub struct Injector {
     publisher: Publisher<ipc::Service, [u64], ()>,
     layout_hash: u64,
@@ -324,12 +540,11 @@ impl Injector {
         message: &[u8],
     ) -> Result<(), TransportError> {
         if message.len() != slot.size || message.len() % 8 != 0 {
-            return Err(format!(
-                "message of {} bytes does not fit port `{}` ({} bytes)",
-                message.len(),
-                slot.qualified(),
-                slot.size
-            ));
+            return Err(TransportError::DoesNotFit {
+                what: format!("a message for port `{}`", slot.qualified()),
+                size: message.len(),
+                room: slot.size,
+            });
         }
         let mut words = vec![
             self.layout_hash,
@@ -345,11 +560,11 @@ impl Injector {
         let sample = self
             .publisher
             .loan_slice_uninit(words.len())
-            .map_err(|e| format!("cannot loan: {e:?}"))?;
+            .map_err(|e| sample_error("loan", e))?;
         sample
             .write_from_slice(&words)
             .send()
-            .map_err(|e| format!("cannot send: {e:?}"))?;
+            .map_err(|e| sample_error("send", e))?;
         Ok(())
     }
 }
@@ -367,20 +582,25 @@ pub struct InjectHeader {
     pub size: u64,
 }
 
-fn layout_verifier(layout: &FrameLayout) -> Result<AttributeVerifier, TransportError> {
+/// What an opener of a frame service requires: the layout hash it expects.
+fn layout_verifier(layout: &FrameLayout) -> AttributeVerifier {
+    let (key, value) = layout_attribute(layout);
     AttributeVerifier::new()
-        .require(
-            &LAYOUT_ATTRIBUTE.try_into().expect("valid key"),
-            &format!("{:016x}", layout.hash)
-                .as_str()
-                .try_into()
-                .expect("valid value"),
-        )
-        .map_err(|e| format!("{e:?}"))
+        .require(&key, &value)
+        .expect("one attribute fits")
+}
+
+fn sample_error(action: &'static str, e: impl core::fmt::Debug) -> TransportError {
+    TransportError::Sample {
+        action,
+        detail: format!("{e:?}"),
+    }
 }
 
 /// A frame received from another group, held while the tick reads it.
 pub type FrameSample = iceoryx2::sample::Sample<ipc::Service, [u64], ()>;
+/// A frame loaned for this tick, to be filled and sent.
+pub type FrameSampleMut = SampleMut<ipc::Service, [u64], ()>;
 /// A frame subscriber.
 pub type FrameSubscriber = Subscriber<ipc::Service, [u64], ()>;
 /// The listener a group blocks on until its inputs have arrived.
@@ -388,7 +608,7 @@ pub type WakeListener = iceoryx2::port::listener::Listener<ipc::Service>;
 /// A notifier that wakes another group.
 pub type WakeNotifier = iceoryx2::port::notifier::Notifier<ipc::Service>;
 
-impl Ipc {
+impl IpcNode {
     fn wake_service(
         &self,
         pipeline: &str,
@@ -402,7 +622,10 @@ impl Ipc {
             .max_notifiers(16)
             .max_listeners(2)
             .open_or_create()
-            .map_err(|e| format!("cannot create the event service `{name}`: {e:?}"))
+            .map_err(|error| TransportError::EventService {
+                service: name.to_string(),
+                error,
+            })
     }
 
     /// The listener group `group` waits on (producers notify it after each frame).
@@ -411,10 +634,11 @@ impl Ipc {
         pipeline: &str,
         group: &str,
     ) -> Result<WakeListener, TransportError> {
-        self.wake_service(pipeline, group)?
+        let service = self.wake_service(pipeline, group)?;
+        service
             .listener_builder()
             .create()
-            .map_err(|e| format!("cannot listen for group `{group}`: {e:?}"))
+            .map_err(|e| port_error(service.name(), "listener")(format!("{e:?}")))
     }
 
     /// A notifier that wakes group `group`.
@@ -423,10 +647,11 @@ impl Ipc {
         pipeline: &str,
         group: &str,
     ) -> Result<WakeNotifier, TransportError> {
-        self.wake_service(pipeline, group)?
+        let service = self.wake_service(pipeline, group)?;
+        service
             .notifier_builder()
             .create()
-            .map_err(|e| format!("cannot notify group `{group}`: {e:?}"))
+            .map_err(|e| port_error(service.name(), "notifier")(format!("{e:?}")))
     }
 
     /// Removes the ports of processes that died (a killed group), so a restarted group can
@@ -444,20 +669,28 @@ pub struct FramePublisher {
     layout_publisher: Publisher<ipc::Service, [u8], ()>,
     layout_text: Vec<u8>,
     last_layout: Option<Instant>,
+    loans: u64,
 }
 
 impl FramePublisher {
     /// Loans this tick's frame, filled with `previous` (so untouched ports keep their values).
     #[inline]
     pub fn loan(
-        &self,
+        &mut self,
         previous: &[u64],
     ) -> Result<SampleMut<ipc::Service, [u64], ()>, TransportError> {
         let sample = self
             .publisher
             .loan_slice_uninit(previous.len())
-            .map_err(|e| format!("cannot loan a frame: {e:?}"))?;
+            .map_err(|e| sample_error("loan a frame", e))?;
+        self.loans += 1;
         Ok(sample.write_from_slice(previous))
+    }
+
+    /// Samples loaned so far (frames and layout announcements): iceoryx2 0.10 allocates a
+    /// small shared-state block per loan, the one allocation a tick makes.
+    pub fn loans(&self) -> u64 {
+        self.loans
     }
 
     /// How many subscribers the frame service has (other groups, `pliant echo`, …).
@@ -475,6 +708,7 @@ impl FramePublisher {
             return;
         }
         self.last_layout = Some(now);
+        self.loans += 1;
         if let Ok(s) = self
             .layout_publisher
             .loan_slice_uninit(self.layout_text.len())
@@ -546,19 +780,20 @@ impl TextPublisher {
     /// Sends `text` (at most [`MAX_CONTROL_MESSAGE`] bytes).
     pub fn send(&self, text: &str) -> Result<(), TransportError> {
         if text.len() > MAX_CONTROL_MESSAGE {
-            return Err(format!(
-                "a control message of {} bytes is over the limit of {MAX_CONTROL_MESSAGE}",
-                text.len()
-            ));
+            return Err(TransportError::DoesNotFit {
+                what: "a control message".into(),
+                size: text.len(),
+                room: MAX_CONTROL_MESSAGE,
+            });
         }
         let sample = self
             .publisher
             .loan_slice_uninit(text.len())
-            .map_err(|e| format!("cannot loan: {e:?}"))?;
+            .map_err(|e| sample_error("loan", e))?;
         sample
             .write_from_slice(text.as_bytes())
             .send()
-            .map_err(|e| format!("cannot send: {e:?}"))?;
+            .map_err(|e| sample_error("send", e))?;
         Ok(())
     }
 }
@@ -589,7 +824,7 @@ enum ControlEnd {
     Tool,
 }
 
-impl Ipc {
+impl IpcNode {
     fn control_service(
         &self,
         pipeline: &str,
@@ -610,11 +845,17 @@ impl Ipc {
             .subscriber_max_buffer_size(8)
             .enable_safe_overflow(true);
         match end {
-            ControlEnd::Pipeline => builder
-                .open_or_create()
-                .map_err(|e| format!("cannot create the control service `{name}`: {e:?}")),
-            ControlEnd::Tool => builder.open().map_err(|_| {
-                format!("pipeline `{pipeline}` is not running (no control service `{name}`)")
+            ControlEnd::Pipeline => {
+                builder
+                    .open_or_create()
+                    .map_err(|error| TransportError::OpenOrCreateService {
+                        service: name.to_string(),
+                        error,
+                    })
+            }
+            ControlEnd::Tool => builder.open().map_err(|error| TransportError::OpenService {
+                service: name.to_string(),
+                error,
             }),
         }
     }
@@ -625,12 +866,12 @@ impl Ipc {
         what: &str,
         end: ControlEnd,
     ) -> Result<TextPublisher, TransportError> {
-        let publisher = self
-            .control_service(pipeline, what, end)?
+        let service = self.control_service(pipeline, what, end)?;
+        let publisher = service
             .publisher_builder()
             .initial_max_slice_len(MAX_CONTROL_MESSAGE)
             .create()
-            .map_err(|e| format!("cannot publish on the control service: {e:?}"))?;
+            .map_err(|e| port_error(service.name(), "publisher")(format!("{e:?}")))?;
         Ok(TextPublisher { publisher })
     }
 
@@ -640,11 +881,11 @@ impl Ipc {
         what: &str,
         end: ControlEnd,
     ) -> Result<TextSubscriber, TransportError> {
-        let subscriber = self
-            .control_service(pipeline, what, end)?
+        let service = self.control_service(pipeline, what, end)?;
+        let subscriber = service
             .subscriber_builder()
             .create()
-            .map_err(|e| format!("cannot subscribe to the control service: {e:?}"))?;
+            .map_err(|e| port_error(service.name(), "subscriber")(format!("{e:?}")))?;
         Ok(TextSubscriber { subscriber })
     }
 

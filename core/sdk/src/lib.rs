@@ -13,6 +13,8 @@
 //!
 //! See `docs/writing-a-stage.md` in the repository for the whole page on plugins.
 
+#![warn(missing_docs)]
+
 pub mod abi;
 pub mod msg;
 mod stage;

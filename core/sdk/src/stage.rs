@@ -470,6 +470,39 @@ fn panic_message(payload: &(dyn std::any::Any + Send)) -> String {
 pub mod __glue {
     use super::*;
 
+    /// The plugin header of stage `S` for a host that links the stage into its own binary
+    /// instead of loading a library (the runtime's unit tests): the same table
+    /// [`export_stage!`] exports, built at run time and leaked (it lives as long as the
+    /// process, like a loaded plugin).
+    pub fn static_header<S: Stage>(
+        name: &'static str,
+        version: &'static str,
+    ) -> &'static crate::abi::PluginHeader {
+        let inputs = <S::Inputs<'static> as InputSet<'static>>::PORTS;
+        let outputs = <S::Outputs<'static> as OutputSet<'static>>::PORTS;
+        let desc: &'static crate::abi::StageDesc = Box::leak(Box::new(crate::abi::StageDesc {
+            name: StrRef::new(name),
+            version: StrRef::new(version),
+            inputs: inputs.as_ptr(),
+            n_inputs: inputs.len(),
+            outputs: outputs.as_ptr(),
+            n_outputs: outputs.len(),
+        }));
+        Box::leak(Box::new(crate::abi::PluginHeader {
+            magic: crate::abi::MAGIC,
+            abi_version: crate::abi::ABI_VERSION,
+            panic_unwind: cfg!(panic = "unwind") as u32,
+            sdk_version: StrRef::new(crate::abi::SDK_VERSION),
+            target: StrRef::new(crate::abi::TARGET),
+            desc,
+            create: create::<S>,
+            step: step::<S>,
+            destroy: destroy::<S>,
+            start: start::<S>,
+            stop: stop::<S>,
+        }))
+    }
+
     /// # Safety
     /// Called by the runtime only, with a valid config string, error buffer and out pointer.
     pub unsafe extern "C" fn create<S: Stage>(

@@ -1,0 +1,193 @@
+//! From a parsed pipeline file to a checked plan: plugins loaded, every port wired to a
+//! producer of the same type, stages in an order where every input is written before it is
+//! read (feedback edges excepted), and a frame layout giving each output its place in shared
+//! memory. Every problem becomes a located [`Diagnostic`].
+
+use std::sync::Arc;
+
+pub mod groups;
+mod passes;
+
+use crate::config::PipelineFile;
+use crate::diag::{Diagnostic, Diagnostics};
+use crate::frame::FrameLayout;
+use crate::plugin::{CallError, Plugin, PluginSearch, StageInstance};
+
+/// One input of a planned stage.
+#[derive(Debug, Clone)]
+pub struct InputWire {
+    /// The input port.
+    pub port: String,
+    /// Producing stage.
+    pub source_stage: String,
+    /// Producing output port.
+    pub source_port: String,
+    /// The producer's process group (index into [`Plan::groups`]).
+    pub group: usize,
+    /// Index of the producer's slot in its group's frame layout.
+    pub slot: usize,
+    /// Reads the previous tick's value.
+    pub feedback: bool,
+}
+
+/// A stage, checked and placed.
+#[derive(Debug, Clone)]
+pub struct PlannedStage {
+    /// Instance name.
+    pub name: String,
+    /// Its plugin.
+    pub plugin: Arc<Plugin>,
+    /// Its `config` text.
+    pub config_text: String,
+    /// Position of the stage in the file's `stages` list.
+    pub file_index: usize,
+    /// One wire per plugin input, in the plugin's port order.
+    pub inputs: Vec<InputWire>,
+    /// Its process group (index into [`Plan::groups`]).
+    pub group: usize,
+    /// Slot index in its group's frame layout of each plugin output, in port order.
+    pub outputs: Vec<usize>,
+}
+
+/// A validated pipeline, ready to instantiate.
+#[derive(Debug, Clone)]
+pub struct Plan {
+    /// The file it came from.
+    pub file: PipelineFile,
+    /// Where its plugins were found (a live swap or a re-read of the file looks there too).
+    pub search: PluginSearch,
+    /// Stages in execution order.
+    pub stages: Vec<PlannedStage>,
+    /// Process groups; `groups[0]` is `main`. Each has its own per-tick frame.
+    pub groups: Vec<GroupPlan>,
+}
+
+/// One process group of a plan.
+#[derive(Debug, Clone)]
+pub struct GroupPlan {
+    /// Group name.
+    pub name: String,
+    /// Restart policy.
+    pub restart: crate::config::RestartPolicy,
+    /// Its stages (indices into [`Plan::stages`], execution order).
+    pub stages: Vec<usize>,
+    /// Where its outputs live in its frame.
+    pub layout: FrameLayout,
+    /// Groups whose frame of the same tick it waits for: those whose this-tick outputs it reads
+    /// and, for a group that reads none, the clock group. Empty for the clock group.
+    pub upstream: Vec<usize>,
+    /// Groups whose previous-tick outputs it reads (feedback edges across processes).
+    pub feedback_upstream: Vec<usize>,
+    /// Groups that read its outputs: it wakes them after each tick.
+    pub consumers: Vec<usize>,
+}
+
+impl Plan {
+    /// The layout of the one-process case, or of group 0.
+    pub fn layout(&self) -> &FrameLayout {
+        &self.groups[0].layout
+    }
+    /// Whether the pipeline runs in more than one process.
+    pub fn is_multi_process(&self) -> bool {
+        self.groups.len() > 1
+    }
+
+    /// The CPU group `group` (0: `main`) is pinned to when it waits with `wait`: its own
+    /// `cpu`, else the pipeline's, else, in a multi-process pipeline placed
+    /// [`OneCore`](crate::config::Placement::OneCore), the shared CPU for blocking groups.
+    pub fn group_cpu(&self, group: usize, wait: crate::config::WaitStrategy) -> Option<usize> {
+        let cfg = &self.file.config;
+        let own = if group == 0 {
+            None
+        } else {
+            cfg.groups[group - 1].cpu
+        };
+        own.or(cfg.cpu).or_else(|| {
+            (self.is_multi_process()
+                && cfg.placement == crate::config::Placement::OneCore
+                && wait == crate::config::WaitStrategy::Sleep)
+                .then(crate::os::last_allowed_cpu)
+                .flatten()
+        })
+    }
+
+    /// One line saying where the groups run, for reports.
+    /// `wait` replaces the pipeline's `wait` when given (as `pliant bench --wait` does).
+    pub fn placement_summary(&self, wait: Option<crate::config::WaitStrategy>) -> String {
+        let wait_of = |g: usize| self.group_wait(g, wait);
+        let parts: Vec<String> = (0..self.groups.len())
+            .filter(|&g| !self.groups[g].stages.is_empty())
+            .map(|g| match self.group_cpu(g, wait_of(g)) {
+                Some(c) => format!("{} on CPU {c}", self.groups[g].name),
+                None => format!("{} unpinned", self.groups[g].name),
+            })
+            .collect();
+        parts.join(", ")
+    }
+    /// Index of group `name`.
+    pub fn group_index(&self, name: &str) -> Option<usize> {
+        self.groups.iter().position(|g| g.name == name)
+    }
+}
+
+impl Plan {
+    /// Creates every stage (calling each plugin's `create` with its config); a rejected config
+    /// is reported at its place in the file with the plugin's own message.
+    pub fn instantiate(&self) -> Result<Vec<StageInstance>, Diagnostics> {
+        self.create_stages(self.stages.iter())
+    }
+
+    /// Creates the stages of process group `group` only, in execution order.
+    pub fn instantiate_group(&self, group: usize) -> Result<Vec<StageInstance>, Diagnostics> {
+        self.create_stages(self.groups[group].stages.iter().map(|&k| &self.stages[k]))
+    }
+
+    /// Creates one planned stage; a rejected config is located in the file.
+    pub fn create_stage(&self, stage: &PlannedStage) -> Result<StageInstance, Diagnostics> {
+        StageInstance::create(stage.plugin.clone(), &stage.config_text)
+            .map_err(|e| Diagnostics(vec![self.create_diagnostic(stage, &e)]))
+    }
+
+    fn create_stages<'a>(
+        &'a self,
+        stages: impl Iterator<Item = &'a PlannedStage>,
+    ) -> Result<Vec<StageInstance>, Diagnostics> {
+        let mut diags = Vec::new();
+        let mut instances = Vec::new();
+        for s in stages {
+            match StageInstance::create(s.plugin.clone(), &s.config_text) {
+                Ok(inst) => instances.push(inst),
+                Err(e) => diags.push(self.create_diagnostic(s, &e)),
+            }
+        }
+        if diags.is_empty() {
+            Ok(instances)
+        } else {
+            Err(Diagnostics(diags))
+        }
+    }
+
+    fn create_diagnostic(&self, s: &PlannedStage, e: &CallError) -> Diagnostic {
+        let file = &self.file;
+        let (_, cfg_offset) = file.stage_config_text(s.file_index);
+        match e {
+            CallError::Panicked(m) => Diagnostic::new(format!("stage `{}` (plugin {}) panicked in create: {m}", s.name, s.plugin.name))
+                .at_opt(file.stage_field(s.file_index, "plugin"))
+                .help("this is a bug in the plugin; its author should return an error instead of panicking"),
+            CallError::Failed { message, location } => {
+                let loc = match (location, cfg_offset) {
+                    (Some((line, col)), Some(base)) => {
+                        let (bl, bc) = crate::spans::line_col(&file.text, base);
+                        let (l, c) = if *line == 1 { (bl, bc + *col as usize - 1) } else { (bl + *line as usize - 1, *col as usize) };
+                        let at = crate::spans::offset_of(&file.text, l, c);
+                        Some(file.locate(at, at + 1))
+                    }
+                    _ => file.stage_field(s.file_index, "config").or_else(|| file.stage_start(s.file_index)),
+                };
+                Diagnostic::new(format!("stage `{}` (plugin {}) rejected its config: {message}", s.name, s.plugin.name))
+                    .at_opt(loc)
+                    .help(format!("fix the stage's `config: (…)`; `pliant plugins` lists what {} reads", s.plugin.name))
+            }
+        }
+    }
+}

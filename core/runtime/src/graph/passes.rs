@@ -1,0 +1,809 @@
+//! [`Plan::build`] as a series of named passes, each a check of its own (after Drake's
+//! `DiagramBuilder`): globals, names, plugins, groups, frame layouts, wiring per stage,
+//! execution order, group links, the clock. A pass reports what it finds as located
+//! diagnostics and hands its result to the next; the build stops after the wiring when
+//! anything was found, so later passes see a consistent pipeline.
+
+use std::collections::HashMap;
+use std::path::Path;
+use std::sync::Arc;
+
+use crate::config::{PipelineConfig, PipelineFile};
+use crate::diag::{Diagnostic, Diagnostics};
+use crate::frame::{FrameLayout, PortSlot};
+use crate::plugin::{self, Plugin, PluginSearch};
+
+use super::{GroupPlan, InputWire, Plan, PlannedStage};
+
+/// Per stage of the file, its plugin if it loaded.
+type Plugins = Vec<Option<Arc<Plugin>>>;
+/// (stage, output port) → (group, slot index in the group's layout).
+type SlotIndex = HashMap<(String, String), (usize, usize)>;
+
+impl Plan {
+    /// Validates `file`, loading the plugins it names from `search`.
+    pub fn build(file: PipelineFile, search: &PluginSearch) -> Result<Plan, Diagnostics> {
+        let mut diags = Vec::new();
+        let cfg = &file.config;
+        check_globals(&file, &mut diags);
+        let by_name = index_names(&file, &mut diags);
+        let plugins = load_plugins(&file, search, &mut diags);
+        let (group_names, group_of) = assign_groups(&file, &by_name, &mut diags);
+        let (group_slots, slot_of) = lay_out_frames(cfg, &plugins, &group_of, group_names.len());
+        let wiring = Wiring {
+            file: &file,
+            by_name: &by_name,
+            plugins: &plugins,
+            slot_of: &slot_of,
+            group_of: &group_of,
+        };
+        let mut planned = Vec::new();
+        let mut edges = Vec::new();
+        for i in 0..cfg.stages.len() {
+            planned.push(wiring.wire_stage(i, &mut edges, &mut diags));
+        }
+        if !diags.is_empty() {
+            return Err(Diagnostics(diags));
+        }
+        let order = order_stages(cfg.stages.len(), &edges)
+            .map_err(|cycle| Diagnostics(vec![cycle_diagnostic(&file, &cycle)]))?;
+        let stages: Vec<PlannedStage> = order
+            .into_iter()
+            .map(|k| planned[k].take().expect("every stage is planned"))
+            .collect();
+        let mut groups = link_groups(cfg, &stages, &group_names, group_slots);
+        check_group_links(&file, &groups).map_err(|d| Diagnostics(vec![d]))?;
+        choose_clock(&mut groups);
+        Ok(Plan {
+            file,
+            search: search.clone(),
+            stages,
+            groups,
+        })
+    }
+}
+
+/// Rate, duration, and that there is something to run.
+fn check_globals(file: &PipelineFile, diags: &mut Vec<Diagnostic>) {
+    let cfg = &file.config;
+    if !(cfg.rate_hz.is_finite() && cfg.rate_hz > 0.0 && cfg.rate_hz <= 1_000_000.0) {
+        diags.push(
+            Diagnostic::new(format!(
+                "rate_hz must be between 0 and 1000000 Hz, not {}",
+                cfg.rate_hz
+            ))
+            .at_opt(file.top_field("rate_hz"))
+            .help("write for example `rate_hz: 1000.0` (1 kHz)"),
+        );
+    }
+    if let Some(d) = cfg.duration_s
+        && !(d.is_finite() && d > 0.0)
+    {
+        diags.push(
+            Diagnostic::new(format!(
+                "duration_s must be a positive number of seconds, not {d}"
+            ))
+            .at_opt(file.top_field("duration_s"))
+            .help("write for example `duration_s: Some(10.0)`, or `None` to run until stopped"),
+        );
+    }
+    if cfg.stages.is_empty() {
+        diags.push(
+            Diagnostic::new("the pipeline has no stages")
+                .at_opt(file.top_field("stages"))
+                .help("add at least one `Stage(name: \"…\", plugin: \"…\")`; see pipeline.ron for an example"),
+        );
+    }
+}
+
+/// Whether `name` is a plain identifier (letters, digits, `_`).
+fn plain_identifier(name: &str) -> bool {
+    !name.is_empty() && name.chars().all(|c| c.is_ascii_alphanumeric() || c == '_')
+}
+
+/// Stage names: plain identifiers, each once. Returns name → index in the file.
+fn index_names<'f>(file: &'f PipelineFile, diags: &mut Vec<Diagnostic>) -> HashMap<&'f str, usize> {
+    let mut by_name: HashMap<&str, usize> = HashMap::new();
+    for (i, s) in file.config.stages.iter().enumerate() {
+        if !plain_identifier(&s.name) {
+            diags.push(
+                Diagnostic::new(format!("stage name `{}` is not a plain identifier", s.name))
+                    .at_opt(file.stage_field(i, "name"))
+                    .help("use letters, digits and `_` only, for example \"force_sensor\" (ports are named `stage.port`)"),
+            );
+        }
+        if let Some(&first) = by_name.get(s.name.as_str()) {
+            diags.push(
+                Diagnostic::new(format!("two stages are named `{}`", s.name))
+                    .at_opt(file.stage_field(i, "name"))
+                    .help(format!(
+                        "rename one of them; the first is stage number {} in the list",
+                        first + 1
+                    )),
+            );
+        } else {
+            by_name.insert(&s.name, i);
+        }
+    }
+    by_name
+}
+
+/// Loads every stage's plugin (names relative to the file's folder); a plugin that does not
+/// load is reported at its `plugin:` with what to write instead.
+fn load_plugins(
+    file: &PipelineFile,
+    search: &PluginSearch,
+    diags: &mut Vec<Diagnostic>,
+) -> Plugins {
+    let base_dir = Path::new(&file.path)
+        .parent()
+        .map(Path::to_path_buf)
+        .unwrap_or_default();
+    file.config
+        .stages
+        .iter()
+        .enumerate()
+        .map(|(i, s)| match search.load(&s.plugin, &base_dir) {
+            Ok(p) => Some(p),
+            Err(e) => {
+                let mut help = e.help();
+                if let plugin::LoadError::NotFound { available, .. } = &e
+                    && let Some(best) = closest(&s.plugin, available)
+                {
+                    help = format!("did you mean \"{best}\"?\n{help}");
+                }
+                diags.push(
+                    Diagnostic::new(format!("stage `{}`: plugin \"{}\": {e}", s.name, s.plugin))
+                        .at_opt(file.stage_field(i, "plugin"))
+                        .help(help),
+                );
+                None
+            }
+        })
+        .collect()
+}
+
+/// Process groups: `main` first, then the listed ones; every stage in exactly one. Returns
+/// the group names and each stage's group.
+fn assign_groups(
+    file: &PipelineFile,
+    by_name: &HashMap<&str, usize>,
+    diags: &mut Vec<Diagnostic>,
+) -> (Vec<String>, Vec<usize>) {
+    let cfg = &file.config;
+    let mut group_names = vec!["main".to_string()];
+    let mut group_of = vec![0usize; cfg.stages.len()];
+    let mut assigned: Vec<Option<&str>> = vec![None; cfg.stages.len()];
+    let loc = || file.top_field("groups");
+    for g in &cfg.groups {
+        let valid = plain_identifier(&g.name);
+        if !valid || g.name == "main" || group_names.contains(&g.name) {
+            diags.push(
+                Diagnostic::new(format!(
+                    "group name `{}` is {}",
+                    g.name,
+                    if valid { "taken" } else { "not a plain identifier" }
+                ))
+                .at_opt(loc())
+                .help("give each group its own name of letters, digits and `_` (`main` is the group of unlisted stages)"),
+            );
+            continue;
+        }
+        group_names.push(g.name.clone());
+        let index = group_names.len() - 1;
+        for st in &g.stages {
+            match by_name.get(st.as_str()) {
+                None => diags.push(
+                    Diagnostic::new(format!(
+                        "group `{}` lists `{st}`, but there is no such stage",
+                        g.name
+                    ))
+                    .at_opt(loc())
+                    .help(format!("the stages are: {}", stage_names(cfg).join(", "))),
+                ),
+                Some(&si) => match assigned[si] {
+                    Some(other) => diags.push(
+                        Diagnostic::new(format!(
+                            "stage `{st}` is in two groups, `{other}` and `{}`",
+                            g.name
+                        ))
+                        .at_opt(loc())
+                        .help("a stage runs in exactly one process; list it in one group only"),
+                    ),
+                    None => {
+                        assigned[si] = Some(&g.name);
+                        group_of[si] = index;
+                    }
+                },
+            }
+        }
+    }
+    (group_names, group_of)
+}
+
+fn stage_names(cfg: &PipelineConfig) -> Vec<String> {
+    cfg.stages.iter().map(|s| s.name.clone()).collect()
+}
+
+/// Frame layouts: every output of every loaded stage, per group, in file order.
+fn lay_out_frames(
+    cfg: &PipelineConfig,
+    plugins: &Plugins,
+    group_of: &[usize],
+    n_groups: usize,
+) -> (Vec<Vec<PortSlot>>, SlotIndex) {
+    let mut group_slots: Vec<Vec<PortSlot>> = vec![Vec::new(); n_groups];
+    let mut slot_of = SlotIndex::new();
+    for (i, (s, p)) in cfg.stages.iter().zip(plugins).enumerate() {
+        if let Some(p) = p {
+            let g = group_of[i];
+            for o in &p.outputs {
+                slot_of.insert((s.name.clone(), o.name.clone()), (g, group_slots[g].len()));
+                group_slots[g].push(PortSlot::new(&s.name, o));
+            }
+        }
+    }
+    (group_slots, slot_of)
+}
+
+/// What wiring a stage needs to look up.
+struct Wiring<'a> {
+    file: &'a PipelineFile,
+    by_name: &'a HashMap<&'a str, usize>,
+    plugins: &'a Plugins,
+    slot_of: &'a SlotIndex,
+    group_of: &'a [usize],
+}
+
+impl Wiring<'_> {
+    /// Wires every input of stage `i` (file order) to a producer of its type; this-tick edges
+    /// go to `edges` as (producer, consumer). `None` when the stage cannot be planned.
+    fn wire_stage(
+        &self,
+        i: usize,
+        edges: &mut Vec<(usize, usize)>,
+        diags: &mut Vec<Diagnostic>,
+    ) -> Option<PlannedStage> {
+        let s = &self.file.config.stages[i];
+        let p = self.plugins[i].as_ref()?;
+        let mut wires: Vec<Option<InputWire>> = vec![None; p.inputs.len()];
+        let mut wired_in: Vec<Option<&str>> = vec![None; p.inputs.len()];
+        let mut ok = true;
+        for (map, feedback) in [("inputs", false), ("feedback", true)] {
+            let entries = if feedback { &s.feedback } else { &s.inputs };
+            for (e, (port, source)) in entries.iter().enumerate() {
+                match self.wire_entry(i, map, e, port, source, feedback, &mut wired_in) {
+                    Ok((pi, wire, producer)) => {
+                        if !feedback {
+                            edges.push((producer, i));
+                        }
+                        wires[pi] = Some(wire);
+                    }
+                    Err(Some(d)) => {
+                        diags.push(d);
+                        ok = false;
+                    }
+                    Err(None) => ok = false, // reported where the producer's plugin failed
+                }
+            }
+        }
+        for (pi, w) in wired_in.iter().enumerate() {
+            if w.is_none() {
+                diags.push(self.unwired(i, &p.inputs[pi]));
+                ok = false;
+            }
+        }
+        let outputs = p
+            .outputs
+            .iter()
+            .map(|o| self.slot_of[&(s.name.clone(), o.name.clone())].1)
+            .collect();
+        ok.then(|| PlannedStage {
+            name: s.name.clone(),
+            plugin: p.clone(),
+            config_text: self.file.stage_config_text(i).0,
+            file_index: i,
+            group: self.group_of[i],
+            inputs: wires
+                .into_iter()
+                .map(|w| w.expect("checked above"))
+                .collect(),
+            outputs,
+        })
+    }
+
+    /// Entry `e` of map `map` of stage `i`: `port` reads `source`. Returns the input's index,
+    /// its wire and the producer's index; `Err(None)` when the producer's plugin did not load
+    /// (already reported).
+    #[allow(clippy::too_many_arguments)]
+    fn wire_entry(
+        &self,
+        i: usize,
+        map: &'static str,
+        e: usize,
+        port: &str,
+        source: &str,
+        feedback: bool,
+        wired_in: &mut [Option<&'static str>],
+    ) -> Result<(usize, InputWire, usize), Option<Diagnostic>> {
+        let (file, cfg) = (self.file, &self.file.config);
+        let s = &cfg.stages[i];
+        let p = self.plugins[i].as_ref().expect("wired only when loaded");
+        let key_loc = file.wiring_entry(i, map, e, true);
+        let val_loc = file.wiring_entry(i, map, e, false);
+        let Some(pi) = p.inputs.iter().position(|x| x.name == port) else {
+            return Err(Some(
+                Diagnostic::new(format!(
+                    "stage `{}` (plugin {}) has no input port `{port}`",
+                    s.name, p.name
+                ))
+                .at_opt(key_loc)
+                .help(port_list("its inputs are", &p.inputs)),
+            ));
+        };
+        if let Some(other_map) = wired_in[pi] {
+            return Err(Some(
+                Diagnostic::new(format!("input `{}.{port}` has two producers", s.name))
+                    .at_opt(key_loc)
+                    .help(format!("an input reads exactly one output; keep one of the two entries (the other is in `{other_map}`)")),
+            ));
+        }
+        wired_in[pi] = Some(map);
+        let Some((src_stage, src_port)) = source.split_once('.') else {
+            return Err(Some(
+                Diagnostic::new(format!("`{source}` does not name an output port"))
+                    .at_opt(val_loc)
+                    .help("write \"stage.port\", for example \"calibration.wrench\""),
+            ));
+        };
+        let Some(&si) = self.by_name.get(src_stage) else {
+            let names = stage_names(cfg);
+            let mut help = format!("the stages are: {}", names.join(", "));
+            if let Some(best) = closest(src_stage, &names) {
+                help = format!("did you mean \"{best}.{src_port}\"?\n{help}");
+            }
+            return Err(Some(
+                Diagnostic::new(format!(
+                    "input `{}.{port}` reads from `{source}`, but there is no stage `{src_stage}`",
+                    s.name
+                ))
+                .at_opt(val_loc)
+                .help(help),
+            ));
+        };
+        let src_plugin = self.plugins[si].as_ref().ok_or(None)?;
+        let Some(out) = src_plugin.outputs.iter().find(|o| o.name == src_port) else {
+            return Err(Some(
+                Diagnostic::new(format!(
+                    "stage `{src_stage}` (plugin {}) has no output port `{src_port}`",
+                    src_plugin.name
+                ))
+                .at_opt(val_loc)
+                .help(port_list("its outputs are", &src_plugin.outputs)),
+            ));
+        };
+        let inp = &p.inputs[pi];
+        if out.type_id != inp.type_id {
+            return Err(Some(
+                Diagnostic::new(format!(
+                    "type mismatch: `{}.{port}` takes {}, but `{source}` gives {}",
+                    s.name,
+                    inp.type_label(),
+                    out.type_label()
+                ))
+                .at_opt(val_loc)
+                .help(format!(
+                    "wire an output that gives {}{}",
+                    inp.type_label(),
+                    producers_of(inp.type_id, &s.name, cfg, self.plugins)
+                )),
+            ));
+        }
+        let (group, slot) = self.slot_of[&(src_stage.to_string(), src_port.to_string())];
+        let wire = InputWire {
+            port: port.to_string(),
+            source_stage: src_stage.to_string(),
+            source_port: src_port.to_string(),
+            group,
+            slot,
+            feedback,
+        };
+        Ok((pi, wire, si))
+    }
+
+    /// An input of stage `i` that no entry wires.
+    fn unwired(&self, i: usize, inp: &plugin::PortInfo) -> Diagnostic {
+        let (file, cfg) = (self.file, &self.file.config);
+        let s = &cfg.stages[i];
+        let loc = file
+            .stage_field(i, "inputs")
+            .or_else(|| file.stage_start(i));
+        Diagnostic::new(format!(
+            "input `{}.{}` ({}) is not wired",
+            s.name,
+            inp.name,
+            inp.type_label()
+        ))
+        .at_opt(loc)
+        .help(format!(
+            "add `\"{}\": \"stage.port\"` to the stage's `inputs` (or `feedback`, to read the previous tick){}",
+            inp.name,
+            producers_of(inp.type_id, &s.name, cfg, self.plugins)
+        ))
+    }
+}
+
+/// Execution order: Kahn's algorithm over this-tick edges (producer, consumer), ties broken
+/// by file order. `Err(cycle)`: stages of a cycle, in producer order, starting at the one
+/// earliest in the file.
+fn order_stages(n: usize, edges: &[(usize, usize)]) -> Result<Vec<usize>, Vec<usize>> {
+    let mut indegree = vec![0usize; n];
+    for &(_, c) in edges {
+        indegree[c] += 1;
+    }
+    let mut order = Vec::with_capacity(n);
+    let mut done = vec![false; n];
+    while order.len() < n {
+        let Some(next) = (0..n).find(|&k| !done[k] && indegree[k] == 0) else {
+            return Err(find_cycle(n, edges, &done));
+        };
+        done[next] = true;
+        order.push(next);
+        for &(p, c) in edges {
+            if p == next {
+                indegree[c] -= 1;
+            }
+        }
+    }
+    Ok(order)
+}
+
+/// The diagnostic for a cycle without a feedback edge, at the edge that closes it.
+fn cycle_diagnostic(file: &PipelineFile, cycle: &[usize]) -> Diagnostic {
+    let cfg = &file.config;
+    let names: Vec<&str> = cycle.iter().map(|&k| cfg.stages[k].name.as_str()).collect();
+    let first = cycle[0];
+    let last = *cycle.last().expect("a cycle has stages");
+    let entry = cfg.stages[first]
+        .inputs
+        .iter()
+        .position(|(_, src)| src.split('.').next() == Some(cfg.stages[last].name.as_str()));
+    let loc = entry.and_then(|e| file.wiring_entry(first, "inputs", e, true));
+    let (port, src) = entry
+        .map(|e| cfg.stages[first].inputs[e].clone())
+        .unwrap_or_default();
+    Diagnostic::new(format!(
+        "the wiring has a cycle without a feedback edge: {} -> {}",
+        names.join(" -> "),
+        names[0]
+    ))
+    .at_opt(loc)
+    .help(format!(
+        "a loop must read one value from the previous tick: move `\"{port}\": \"{src}\"` from `inputs` to `feedback` in stage `{}`",
+        cfg.stages[first].name
+    ))
+}
+
+/// The group plans and the links between groups (who reads whom, this tick or as feedback).
+fn link_groups(
+    cfg: &PipelineConfig,
+    stages: &[PlannedStage],
+    group_names: &[String],
+    group_slots: Vec<Vec<PortSlot>>,
+) -> Vec<GroupPlan> {
+    let mut groups: Vec<GroupPlan> = group_names
+        .iter()
+        .zip(group_slots)
+        .enumerate()
+        .map(|(g, (name, slots))| GroupPlan {
+            name: name.clone(),
+            restart: if g == 0 {
+                Default::default()
+            } else {
+                cfg.groups[g - 1].restart
+            },
+            stages: stages
+                .iter()
+                .enumerate()
+                .filter(|(_, s)| s.group == g)
+                .map(|(k, _)| k)
+                .collect(),
+            layout: FrameLayout::new(&cfg.name, name, slots),
+            upstream: Vec::new(),
+            feedback_upstream: Vec::new(),
+            consumers: Vec::new(),
+        })
+        .collect();
+    for s in stages {
+        for w in s.inputs.iter().filter(|w| w.group != s.group) {
+            let list = if w.feedback {
+                &mut groups[s.group].feedback_upstream
+            } else {
+                &mut groups[s.group].upstream
+            };
+            if !list.contains(&w.group) {
+                list.push(w.group);
+            }
+            if !groups[w.group].consumers.contains(&s.group) {
+                groups[w.group].consumers.push(s.group);
+            }
+        }
+    }
+    groups
+}
+
+/// Within a tick, groups must form a chain without loops (or they would wait on each
+/// other), and every listed group needs stages (`main` may be empty when every stage is
+/// listed elsewhere: then it is not started).
+fn check_group_links(file: &PipelineFile, groups: &[GroupPlan]) -> Result<(), Diagnostic> {
+    for (g, gp) in groups.iter().enumerate() {
+        for &u in &gp.upstream {
+            if groups[u].upstream.contains(&g) || reaches(groups, u, g) {
+                return Err(Diagnostic::new(format!(
+                    "groups `{}` and `{}` read each other's outputs within one tick: neither process could start its tick first",
+                    gp.name, groups[u].name
+                ))
+                .at_opt(file.top_field("groups"))
+                .help("put the stages of that loop in one group, or make one of the edges a `feedback` edge"));
+            }
+        }
+    }
+    if let Some(empty) = groups.iter().skip(1).find(|g| g.stages.is_empty()) {
+        return Err(Diagnostic::new(format!("group `{}` has no stages", empty.name))
+            .at_opt(file.top_field("groups"))
+            .help("every group needs at least one stage; leave some stages unlisted for `main`, or remove the empty group"));
+    }
+    Ok(())
+}
+
+/// One clock: the source group holding the earliest stage ticks on the clock; every other
+/// group without a this-tick producer waits for its frames (reading nothing from them), so
+/// all processes work on the same tick numbers.
+fn choose_clock(groups: &mut [GroupPlan]) {
+    if groups.len() < 2 {
+        return;
+    }
+    let clock = groups
+        .iter()
+        .enumerate()
+        .filter(|(_, g)| g.upstream.is_empty() && !g.stages.is_empty())
+        .min_by_key(|(_, g)| g.stages[0])
+        .map(|(i, _)| i)
+        .expect("an acyclic group graph has a source");
+    for g in 0..groups.len() {
+        if g != clock && groups[g].upstream.is_empty() && !groups[g].stages.is_empty() {
+            groups[g].upstream.push(clock);
+            if !groups[clock].consumers.contains(&g) {
+                groups[clock].consumers.push(g);
+            }
+        }
+    }
+}
+
+/// Whether group `from` reaches group `to` along this-tick edges (from consumer to producer).
+fn reaches(groups: &[GroupPlan], from: usize, to: usize) -> bool {
+    let mut stack = vec![from];
+    let mut seen = vec![false; groups.len()];
+    while let Some(g) = stack.pop() {
+        if g == to {
+            return true;
+        }
+        if !std::mem::replace(&mut seen[g], true) {
+            stack.extend(groups[g].upstream.iter().copied());
+        }
+    }
+    false
+}
+
+fn port_list(lead: &str, ports: &[plugin::PortInfo]) -> String {
+    if ports.is_empty() {
+        return format!("{lead}: none");
+    }
+    let items: Vec<String> = ports
+        .iter()
+        .map(|p| format!("{} ({})", p.name, p.type_label()))
+        .collect();
+    format!("{lead}: {}", items.join(", "))
+}
+
+/// `; in this pipeline: "a.b", …` — the outputs of type `type_id` another stage could read.
+fn producers_of(type_id: u64, consumer: &str, cfg: &PipelineConfig, plugins: &Plugins) -> String {
+    let mut v = Vec::new();
+    for (s, p) in cfg
+        .stages
+        .iter()
+        .zip(plugins)
+        .filter(|(s, _)| s.name != consumer)
+    {
+        if let Some(p) = p {
+            for o in p.outputs.iter().filter(|o| o.type_id == type_id) {
+                v.push(format!("\"{}.{}\"", s.name, o.name));
+            }
+        }
+    }
+    if v.is_empty() {
+        String::new()
+    } else {
+        format!("; in this pipeline: {}", v.join(", "))
+    }
+}
+
+fn find_cycle(n: usize, edges: &[(usize, usize)], done: &[bool]) -> Vec<usize> {
+    // Walk backwards along producers among the remaining stages until a stage repeats.
+    let start = (0..n).find(|&k| !done[k]).expect("a remaining stage");
+    let mut path = vec![start];
+    let mut cur = start;
+    loop {
+        let prev = edges
+            .iter()
+            .find(|&&(p, c)| c == cur && !done[p])
+            .map(|&(p, _)| p)
+            .expect("in a cycle");
+        if let Some(pos) = path.iter().position(|&k| k == prev) {
+            let mut cycle: Vec<usize> = path[pos..].to_vec();
+            cycle.reverse(); // producer order
+            // Start the cycle at the stage earliest in the file, for a stable message.
+            let min_pos = cycle
+                .iter()
+                .enumerate()
+                .min_by_key(|(_, k)| **k)
+                .map(|(i, _)| i)
+                .unwrap_or(0);
+            cycle.rotate_left(min_pos);
+            return cycle;
+        }
+        path.push(prev);
+        cur = prev;
+    }
+}
+
+/// The candidate nearest to `word` by edit distance, if it is near enough to be a typo.
+fn closest(word: &str, candidates: &[String]) -> Option<String> {
+    fn dist(a: &str, b: &str) -> usize {
+        let b: Vec<char> = b.chars().collect();
+        let mut row: Vec<usize> = (0..=b.len()).collect();
+        for (i, ca) in a.chars().enumerate() {
+            let mut prev = row[0];
+            row[0] = i + 1;
+            for j in 0..b.len() {
+                let cur = row[j + 1];
+                row[j + 1] = (prev + (ca != b[j]) as usize).min(row[j] + 1).min(cur + 1);
+                prev = cur;
+            }
+        }
+        row[b.len()]
+    }
+    candidates
+        .iter()
+        .map(|c| (dist(word, c), c))
+        .filter(|(d, c)| *d <= (c.len() / 3).max(1))
+        .min()
+        .map(|(_, c)| c.clone())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::testing::{search, stage};
+
+    fn file(text: &str) -> PipelineFile {
+        PipelineFile::parse("test.ron", text.to_string()).unwrap_or_else(|d| panic!("{d}"))
+    }
+
+    fn build_err(text: &str) -> String {
+        Plan::build(file(text), &search()).unwrap_err().to_string()
+    }
+
+    #[test]
+    fn globals_refuse_a_rate_of_zero_and_an_empty_pipeline() {
+        let mut diags = Vec::new();
+        check_globals(
+            &file(r#"Pipeline(name: "g", rate_hz: 0.0, stages: [])"#),
+            &mut diags,
+        );
+        let text: Vec<String> = diags.iter().map(|d| d.message.clone()).collect();
+        assert_eq!(
+            text,
+            [
+                "rate_hz must be between 0 and 1000000 Hz, not 0",
+                "the pipeline has no stages"
+            ]
+        );
+    }
+
+    #[test]
+    fn names_must_be_plain_and_unique() {
+        let f = file(&format!(
+            r#"Pipeline(name: "n", stages: [{}, {}, {}])"#,
+            stage("a", "source", &[], &[]),
+            stage("a", "source", &[], &[]),
+            stage("b-c", "source", &[], &[])
+        ));
+        let mut diags = Vec::new();
+        let by_name = index_names(&f, &mut diags);
+        assert_eq!(by_name.len(), 2);
+        assert!(diags[0].message.contains("two stages are named `a`"));
+        assert!(diags[1].message.contains("`b-c` is not a plain identifier"));
+    }
+
+    #[test]
+    fn a_misnamed_group_does_not_shift_the_next_groups_stages() {
+        // `bad-name` is refused; `g` still gets its stage, and no index runs off the end.
+        let f = file(&format!(
+            r#"Pipeline(name: "n", stages: [{}, {}], groups: [Group(name: "bad-name", stages: ["a"]), Group(name: "g", stages: ["b"])])"#,
+            stage("a", "source", &[], &[]),
+            stage("b", "source", &[], &[])
+        ));
+        let mut diags = Vec::new();
+        let by_name = index_names(&f, &mut diags);
+        let (names, group_of) = assign_groups(&f, &by_name, &mut diags);
+        assert_eq!(names, ["main", "g"]);
+        assert_eq!(group_of, [0, 1]);
+        assert_eq!(diags.len(), 1);
+    }
+
+    #[test]
+    fn the_order_follows_this_tick_edges_and_a_cycle_is_named_from_its_first_stage() {
+        assert_eq!(order_stages(3, &[(2, 0), (0, 1)]), Ok(vec![2, 0, 1]));
+        assert_eq!(
+            order_stages(3, &[]),
+            Ok(vec![0, 1, 2]),
+            "file order breaks ties"
+        );
+        assert_eq!(order_stages(3, &[(1, 2), (2, 1), (0, 1)]), Err(vec![1, 2]));
+    }
+
+    #[test]
+    fn wiring_errors_are_located_and_say_what_to_write() {
+        let e = build_err(&format!(
+            r#"Pipeline(name: "w", stages: [{}, {}])"#,
+            stage("s", "source", &[], &[]),
+            stage("r", "relay", &[("input", "s.smaple")], &[])
+        ));
+        assert!(
+            e.contains("stage `s` (plugin source) has no output port `smaple`"),
+            "{e}"
+        );
+        assert!(e.contains("its outputs are: sample (Probe)"), "{e}");
+        let e = build_err(&format!(
+            r#"Pipeline(name: "w", stages: [{}])"#,
+            stage("r", "relay", &[], &[])
+        ));
+        assert!(e.contains("input `r.input` (Probe) is not wired"), "{e}");
+        let e = build_err(&format!(
+            r#"Pipeline(name: "w", stages: [{}, {}])"#,
+            stage("a", "relay", &[("input", "b.output")], &[]),
+            stage("b", "relay", &[("input", "a.output")], &[])
+        ));
+        assert!(
+            e.contains("cycle without a feedback edge: a -> b -> a"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn groups_that_read_each_other_within_a_tick_are_refused_and_one_clock_is_chosen() {
+        let e = build_err(&format!(
+            r#"Pipeline(name: "g", stages: [{}, {}, {}], groups: [Group(name: "x", stages: ["a"]), Group(name: "y", stages: ["b"])])"#,
+            stage("s", "source", &[], &[]),
+            stage("a", "pair", &[("a", "s.sample"), ("b", "b.output")], &[]),
+            stage("b", "relay", &[("input", "a.output")], &[])
+        ));
+        assert!(
+            e.contains("cycle without a feedback edge") || e.contains("read each other's outputs"),
+            "{e}"
+        );
+        let plan = Plan::build(
+            file(&format!(
+                r#"Pipeline(name: "g", stages: [{}, {}], groups: [Group(name: "x", stages: ["b"])])"#,
+                stage("a", "source", &[], &[]),
+                stage("b", "source", &[], &[])
+            )),
+            &search(),
+        )
+        .unwrap();
+        // Two sources: the group of the earlier one is the clock; the other waits for it.
+        assert_eq!(plan.groups[1].upstream, vec![0]);
+        assert_eq!(plan.groups[0].consumers, vec![1]);
+    }
+}

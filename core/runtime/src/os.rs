@@ -1,0 +1,69 @@
+//! Every call into the operating system the loop makes, in one place: the clock, CPU pinning
+//! and the real-time scheduling class.
+
+/// Monotonic clock in nanoseconds (CLOCK_MONOTONIC, comparable across processes).
+pub fn monotonic_ns() -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: valid out pointer.
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+/// Pins the calling thread to `cpu` (processes it starts afterwards inherit that).
+pub fn pin_current_thread(cpu: usize) -> std::io::Result<()> {
+    // SAFETY: plain libc calls on a zeroed cpu_set_t.
+    let r = unsafe {
+        let mut set: libc::cpu_set_t = core::mem::zeroed();
+        libc::CPU_SET(cpu, &mut set);
+        libc::sched_setaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &set)
+    };
+    if r == 0 {
+        Ok(())
+    } else {
+        Err(std::io::Error::last_os_error())
+    }
+}
+
+/// Applies the optional CPU pinning and SCHED_FIFO settings; returns warnings.
+pub fn apply_thread_settings(cpu: Option<usize>, fifo: Option<i32>) -> Vec<String> {
+    let mut warnings = Vec::new();
+    if let Some(cpu) = cpu
+        && let Err(e) = pin_current_thread(cpu)
+    {
+        warnings.push(format!(
+            "warning: cannot pin the scheduler to CPU {cpu}: {e} (running unpinned)"
+        ));
+    }
+    if let Some(prio) = fifo {
+        let param = libc::sched_param {
+            sched_priority: prio,
+        };
+        // SAFETY: plain libc call.
+        let r = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) };
+        if r != 0 {
+            warnings.push(format!(
+                "warning: cannot switch to SCHED_FIFO priority {prio}: {} (running with the normal scheduler; grant CAP_SYS_NICE or an rtprio limit to allow it)",
+                std::io::Error::last_os_error()
+            ));
+        }
+    }
+    warnings
+}
+
+/// The highest-numbered CPU this process may run on (the shared CPU of
+/// [`Placement::OneCore`](crate::config::Placement::OneCore)).
+pub fn last_allowed_cpu() -> Option<usize> {
+    // SAFETY: plain libc calls on a zeroed cpu_set_t.
+    unsafe {
+        let mut set: libc::cpu_set_t = core::mem::zeroed();
+        if libc::sched_getaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &mut set) != 0 {
+            return None;
+        }
+        (0..libc::CPU_SETSIZE as usize)
+            .rev()
+            .find(|&c| libc::CPU_ISSET(c, &set))
+    }
+}

@@ -1,0 +1,103 @@
+//! Values other processes write into ports of a running pipeline (`pliant send`).
+
+use crate::frame::FrameLayout;
+
+/// Largest message an injection carries [8-byte words] (512 bytes; the catalog's largest
+/// message is 96): the value lives inline, so taking an injection allocates nothing.
+pub(crate) const INJECT_WORDS: usize = 64;
+/// Injections held at once (one per port; more in one tick are refused).
+pub(crate) const MAX_PENDING_INJECTIONS: usize = 16;
+
+/// A value sent into a port by another process (`pliant send`), waiting for its producer.
+pub(crate) struct Injection {
+    owner: usize,
+    pub(crate) offset: usize,
+    len: usize,
+    words: [u64; INJECT_WORDS],
+}
+
+impl Injection {
+    /// Checks an injection sample against the layout.
+    pub(crate) fn accept(
+        payload: &[u64],
+        layout: &FrameLayout,
+        slot_owner: &[usize],
+    ) -> Result<Injection, String> {
+        if payload.len() < 4 {
+            return Err("too short".into());
+        }
+        let h = crate::transport::InjectHeader {
+            layout_hash: payload[0],
+            type_id: payload[1],
+            offset: payload[2],
+            size: payload[3],
+        };
+        if h.layout_hash != layout.hash {
+            return Err("it was meant for another layout of this pipeline".into());
+        }
+        let (k, slot) = layout
+            .slots
+            .iter()
+            .enumerate()
+            .find(|(_, s)| s.offset as u64 == h.offset)
+            .ok_or("it names no port")?;
+        if slot.type_id != h.type_id
+            || slot.size as u64 != h.size
+            || payload.len() - 4 != slot.size / 8
+        {
+            return Err(format!(
+                "its type or size does not match port `{}`",
+                slot.qualified()
+            ));
+        }
+        let len = slot.size / 8;
+        if len > INJECT_WORDS {
+            return Err(format!(
+                "port `{}` carries {} bytes; at most {} can be sent into a port",
+                slot.qualified(),
+                slot.size,
+                INJECT_WORDS * 8
+            ));
+        }
+        let mut words = [0u64; INJECT_WORDS];
+        words[..len].copy_from_slice(&payload[4..4 + len]);
+        Ok(Injection {
+            owner: slot_owner[k],
+            offset: slot.offset,
+            len,
+            words,
+        })
+    }
+}
+
+/// Writes the pending injections whose producer has stepped (owner < `stepped`) into the frame,
+/// stamped as written this tick.
+///
+/// # Safety
+/// `base` must be the current frame; every injection fits its slot (checked by `accept`).
+pub(crate) unsafe fn apply_injections(
+    pending: &mut Vec<Injection>,
+    stepped: usize,
+    base: *mut u8,
+    seq: u64,
+    stamp_ns: u64,
+) {
+    pending.retain(|inj| {
+        if inj.owner < stepped || stepped == usize::MAX {
+            // SAFETY: per the contract.
+            unsafe {
+                core::ptr::copy_nonoverlapping(
+                    inj.words.as_ptr() as *const u8,
+                    base.add(inj.offset),
+                    inj.len * 8,
+                );
+                let h = base.add(inj.offset) as *mut pliant_sdk::Header;
+                (*h).seq = seq;
+                (*h).stamp_ns = stamp_ns;
+            }
+            false
+        } else {
+            true
+        }
+    });
+}

@@ -1,0 +1,773 @@
+//! One process group in motion: its stages, its frame in shared memory, its clock or its
+//! links. What the group does is decided by the plan ([`Plan::group_run`]); the runner opens
+//! the ports, binds the stages, and runs ticks as named steps.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use hdrhistogram::Histogram;
+use pliant_sdk::abi::{InputSlot, NEVER_WRITTEN, OutputSlot, TickInfo};
+
+use crate::config::WaitStrategy;
+use crate::frame::{FRAME_MAGIC, FrameHeader};
+use crate::graph::Plan;
+use crate::graph::groups::{GroupRun, InputSource};
+use crate::os::{apply_thread_settings, monotonic_ns};
+use crate::plugin::{CallError, StageInstance};
+use crate::transport::{FramePublisher, FrameSubscriber, IpcNode};
+
+use super::RunError;
+use super::inject::{Injection, MAX_PENDING_INJECTIONS, apply_injections};
+use super::links::{Links, WaitContext};
+use super::options::{RunOptions, StageTiming, TickObserver};
+use super::pacer::Pacer;
+use super::summary::{EventLog, LinkStats, StageStats, Summary, TickReport};
+
+/// A created stage bound to its ports in this group's frames.
+pub(crate) struct BoundStage {
+    pub instance: StageInstance,
+    pub name: String,
+    pub inputs: Vec<InputSlot>,
+    pub outputs: Vec<OutputSlot>,
+    /// Where each input is read from.
+    pub input_sources: Vec<InputSource>,
+    /// (offset, size) per output.
+    pub output_slots: Vec<(usize, usize)>,
+    histogram: Histogram<u64>,
+    steps: u64,
+    errors: u64,
+    pub panicked_at: Option<u64>,
+}
+
+/// Empty slot tables of `n` inputs and `m` outputs (pointed into the frames every tick).
+pub(crate) fn empty_slots(n: usize, m: usize) -> (Vec<InputSlot>, Vec<OutputSlot>) {
+    (
+        vec![
+            InputSlot {
+                data: core::ptr::null(),
+                staleness: NEVER_WRITTEN,
+                _pad: 0
+            };
+            n
+        ],
+        vec![
+            OutputSlot {
+                data: core::ptr::null_mut(),
+                produced: 0,
+                _pad: 0
+            };
+            m
+        ],
+    )
+}
+
+/// The ABI's staleness of a message at tick `now` ([`crate::frame::staleness`]).
+#[inline]
+fn staleness(written: u64, now: u64) -> u32 {
+    crate::frame::staleness(written, now).unwrap_or(NEVER_WRITTEN)
+}
+
+/// A pipeline (or one process group of it) in motion. [`super::run`] drives it until it
+/// stops; benchmarks and tests can call [`Runner::tick`] and [`Runner::pace`] themselves.
+pub struct Runner<'p> {
+    plan: &'p Plan,
+    group: usize,
+    run: GroupRun,
+    stages: Vec<BoundStage>,
+    injections: FrameSubscriber,
+    links: Links,
+    publisher: FramePublisher,
+    // Declared after the ports: the node outlives every port made from it.
+    node: IpcNode,
+    pending: Vec<Injection>,
+    /// The previous tick's frame: feedback inputs read it, failed stages are restored from it.
+    shadow: Vec<u64>,
+    /// Start and end of each stage's last step.
+    spans: Vec<(Instant, Instant)>,
+    timing: StageTiming,
+    /// The real-time schedule: next start, overruns, wake-up lateness.
+    pacer: Pacer,
+    observers: Vec<Box<dyn TickObserver>>,
+    events: EventLog,
+    seq: u64,
+    last_stamp: u64,
+    start_ns: u64,
+    start_wall: Instant,
+    last_tick: Instant,
+    /// Stop after this tick (the run's length).
+    stop_after: Option<u64>,
+    /// Set by SIGINT/SIGTERM: waits for other groups give up at once.
+    stop: Arc<AtomicBool>,
+    /// End-to-end latency probe: tick origin → end of this stage's step (index in the group).
+    probe: Option<(usize, Histogram<u64>)>,
+    /// The live-swap server's thread and the tick thread's end of it.
+    swap_server: Option<crate::swap::SwapServer>,
+    swap_side: Option<crate::swap::TickSide>,
+}
+
+/// The tick being run: its record for the stages and where its frames are.
+struct TickFrames {
+    info: TickInfo,
+    origin_ns: u64,
+    base: *mut u8,
+    prev: *const u8,
+}
+
+impl<'p> Runner<'p> {
+    /// Creates the shared-memory services and binds the stages of the whole pipeline (one
+    /// process) from [`Plan::instantiate`]. Applies the file's CPU pinning and SCHED_FIFO
+    /// settings to the calling thread.
+    pub fn new(
+        plan: &'p Plan,
+        instances: Vec<StageInstance>,
+        options: RunOptions,
+    ) -> Result<Runner<'p>, RunError> {
+        assert!(
+            !plan.is_multi_process(),
+            "a pipeline with process groups runs one Runner per group: use Runner::for_group"
+        );
+        Self::for_group(plan, 0, instances, options)
+    }
+
+    /// The runner of process group `group` with its created stages (from
+    /// [`Plan::instantiate_group`]): opens what [`Plan::group_run`] says, binds the stages,
+    /// connects to the other groups and starts every stage.
+    pub fn for_group(
+        plan: &'p Plan,
+        group: usize,
+        instances: Vec<StageInstance>,
+        options: RunOptions,
+    ) -> Result<Runner<'p>, RunError> {
+        let cfg = &plan.file.config;
+        let run = plan.group_run(group);
+        let layout = &plan.groups[group].layout;
+        let ipc = IpcNode::new(
+            &options.prefix,
+            &format!("pliant-{}-{}", cfg.name, plan.groups[group].name),
+        )?;
+        ipc.clean_up_dead_nodes();
+        let publisher = ipc.frame_publisher(layout)?;
+        let injections = ipc.inject_subscriber(layout)?;
+        let links = Links::open(&ipc, plan, group, &run)?;
+        let stages: Vec<BoundStage> = plan.groups[group]
+            .stages
+            .iter()
+            .zip(instances)
+            .zip(&run.stages)
+            .map(|((&si, instance), binding)| {
+                let (inputs, outputs) = empty_slots(binding.inputs.len(), binding.outputs.len());
+                BoundStage {
+                    name: plan.stages[si].name.clone(),
+                    inputs,
+                    outputs,
+                    input_sources: binding.inputs.clone(),
+                    output_slots: binding.outputs.clone(),
+                    histogram: Histogram::new_with_bounds(1, 10_000_000_000, 3)
+                        .expect("valid bounds"),
+                    instance,
+                    steps: 0,
+                    errors: 0,
+                    panicked_at: None,
+                }
+            })
+            .collect();
+        // The swap server starts before this thread is pinned and raised to SCHED_FIFO, so it
+        // never competes with the tick for its CPU.
+        let (swap_server, swap_side) = Self::serve_swaps(plan, group, &run, &stages, &options);
+        for w in apply_thread_settings(run.cpu, cfg.fifo_priority) {
+            eprintln!("{w}");
+        }
+        let mut shadow: Vec<u64> = vec![0; layout.words];
+        let header = FrameHeader {
+            magic: FRAME_MAGIC,
+            layout_hash: layout.hash,
+            seq: 0,
+            stamp_ns: 0,
+            flags: 0,
+            origin_ns: 0,
+        };
+        // SAFETY: the frame starts with room for a header, and u64 words are 8-aligned.
+        unsafe { (shadow.as_mut_ptr() as *mut FrameHeader).write(header) };
+        let now = Instant::now();
+        let mut runner = Runner {
+            plan,
+            group,
+            spans: vec![(now, now); stages.len()],
+            timing: StageTiming::Every,
+            pacer: Pacer::new(Duration::from_nanos(run.period_ns), now),
+            stages,
+            injections,
+            links,
+            publisher,
+            node: ipc,
+            pending: Vec::with_capacity(MAX_PENDING_INJECTIONS),
+            shadow,
+            observers: options.observers,
+            events: EventLog::new(options.report_events),
+            seq: 0,
+            last_stamp: 0,
+            start_ns: monotonic_ns(),
+            start_wall: now,
+            last_tick: now,
+            stop_after: None,
+            stop: options.stop,
+            probe: None,
+            swap_server,
+            swap_side,
+            run,
+        };
+        let ctx = wait_context(plan, group, &runner.run, 0, now, &runner.stop);
+        runner.seq = runner.links.connect(
+            &runner.node,
+            &ctx,
+            &runner.publisher,
+            runner.run.subscribers_expected,
+            &mut runner.events,
+        )?;
+        runner.start_stages()?;
+        Ok(runner)
+    }
+
+    /// Starts the live-swap server when this group can be asked for one.
+    fn serve_swaps(
+        plan: &Plan,
+        group: usize,
+        run: &GroupRun,
+        stages: &[BoundStage],
+        options: &RunOptions,
+    ) -> (
+        Option<crate::swap::SwapServer>,
+        Option<crate::swap::TickSide>,
+    ) {
+        let cfg = &plan.file.config;
+        let swappable = plan.groups[group]
+            .stages
+            .iter()
+            .any(|&k| cfg.stages[plan.stages[k].file_index].swappable);
+        if !(options.live_swap && (group == 0 || options.watch.is_some() || swappable)) {
+            return (None, None);
+        }
+        let (server, side) = crate::swap::SwapServer::spawn(crate::swap::ServerSetup {
+            plan: plan.clone(),
+            group,
+            prefix: options.prefix.clone(),
+            period_ns: run.period_ns,
+            simulated: run.simulated,
+            report_events: options.report_events,
+            watch: options.watch.clone(),
+            bindings: stages
+                .iter()
+                .map(|s| (s.input_sources.clone(), s.output_slots.clone()))
+                .collect(),
+        });
+        (Some(server), Some(side))
+    }
+
+    /// The tick record handed to `start` (the first tick to come) and `stop` (the last).
+    fn lifecycle_tick(&self) -> TickInfo {
+        TickInfo {
+            seq: self.seq,
+            stamp_ns: self.last_stamp,
+            period_ns: self.run.period_ns,
+            stop_request: 0,
+            simulated: self.run.simulated as u32,
+        }
+    }
+
+    /// Starts every stage in wiring order. When one fails, the stages already started are
+    /// stopped (in reverse order) and the error names the stage and says why.
+    fn start_stages(&mut self) -> Result<(), RunError> {
+        let tick = self.lifecycle_tick();
+        for k in 0..self.stages.len() {
+            let st = &mut self.stages[k];
+            if let Err(e) = st.instance.start(&tick) {
+                let (stage, plugin) = (st.name.clone(), st.instance.plugin.name.clone());
+                let stopped = self.stop_stages();
+                return Err(RunError::StartFailed {
+                    stage,
+                    plugin,
+                    error: e,
+                    stopped,
+                });
+            }
+        }
+        Ok(())
+    }
+
+    /// Stops every started stage in reverse wiring order (each at most once; a failure or a
+    /// panic is an event and does not keep the others from stopping). Returns the names of
+    /// the stages stopped.
+    fn stop_stages(&mut self) -> Vec<String> {
+        let tick = self.lifecycle_tick();
+        let mut stopped = Vec::new();
+        for k in (0..self.stages.len()).rev() {
+            let st = &mut self.stages[k];
+            if !st.instance.is_started() {
+                continue;
+            }
+            stopped.push(st.name.clone());
+            if let Err(e) = st.instance.stop(&tick) {
+                let event = format!(
+                    "tick {}: stage `{}` (plugin {}) {}",
+                    tick.seq,
+                    st.name,
+                    st.instance.plugin.name,
+                    lifecycle_failure(&e, "stop")
+                );
+                self.events.push(event);
+            }
+        }
+        stopped
+    }
+
+    /// The frame the last tick published (header, then every port of this group).
+    pub fn last_frame(&self) -> &[u8] {
+        crate::frame::words_as_bytes(&self.shadow)
+    }
+
+    /// Start and end of stage `k`'s (execution order) step in the last tick (only for stages
+    /// that [`StageTiming`] times).
+    pub fn stage_span(&self, k: usize) -> (Instant, Instant) {
+        self.spans[k]
+    }
+
+    /// Which stages are timed (default: every stage, for the summary's step times).
+    pub fn set_timing(&mut self, timing: StageTiming) {
+        self.timing = timing;
+    }
+
+    /// How late ticks started against their schedule [ns]: a late wake-up (sleep overshoot,
+    /// or the thread descheduled) rather than slow stages.
+    pub fn wake_lateness(&self) -> &Histogram<u64> {
+        &self.pacer.wake_late_ns
+    }
+
+    /// Shared-memory samples this runner loaned so far (see [`FramePublisher::loans`]).
+    pub fn samples_loaned(&self) -> u64 {
+        self.publisher.loans()
+    }
+
+    /// Ticks that overran their period so far.
+    pub fn overruns(&self) -> u64 {
+        self.pacer.overruns
+    }
+
+    /// Runs one tick, in named steps: wait for the other groups' frames, begin (loan the
+    /// frame, stamp the header), take injected values, take a swapped-in stage, step every
+    /// stage (binding its ports, then committing or withdrawing its outputs), publish.
+    pub fn tick(&mut self) -> Result<TickReport, RunError> {
+        let Some(seq) = self.await_links()? else {
+            return Ok(TickReport {
+                seq: self.seq,
+                stop_requested: true,
+            });
+        };
+        self.seq = seq;
+        self.last_tick = Instant::now();
+        self.take_swap(seq);
+        let mut sample = self.publisher.loan(&self.shadow)?;
+        let frame = sample.payload_mut();
+        let mut t = self.begin(seq, frame.as_mut_ptr() as *mut u8);
+        self.take_injections(seq);
+        self.links.bind_frames(seq);
+        // The clock group's last tick ends every group downstream of it.
+        let mut stop_requested =
+            self.stop_after.is_some_and(|n| seq >= n) || self.links.any_ended();
+        for k in 0..self.stages.len() {
+            if !self.pending.is_empty() {
+                // SAFETY: injections were checked against the layout; they fill whole slots.
+                unsafe { apply_injections(&mut self.pending, k, t.base, seq, t.info.stamp_ns) };
+            }
+            stop_requested |= self.step_stage(k, &mut t);
+        }
+        if !self.pending.is_empty() {
+            // SAFETY: as above.
+            unsafe {
+                apply_injections(&mut self.pending, usize::MAX, t.base, seq, t.info.stamp_ns)
+            };
+        }
+        if stop_requested {
+            // SAFETY: header fits in the frame.
+            unsafe { (*(t.base as *mut FrameHeader)).flags |= FrameHeader::LAST };
+        }
+        self.publish(sample);
+        Ok(TickReport {
+            seq,
+            stop_requested,
+        })
+    }
+
+    /// Waits for the frames this tick needs from other groups. `None`: the run ends here (a
+    /// linked group ended before this tick, or a signal).
+    fn await_links(&mut self) -> Result<Option<u64>, RunError> {
+        let seq = self.seq + 1;
+        if self.links.is_empty() {
+            return Ok(Some(seq));
+        }
+        let ctx = wait_context(
+            self.plan,
+            self.group,
+            &self.run,
+            self.seq,
+            self.last_tick,
+            &self.stop,
+        );
+        let seq = self
+            .links
+            .await_inputs(&self.node, &ctx, seq, &mut self.events)?;
+        let ended = self.links.ended_before(seq) || self.stop.load(Ordering::Relaxed);
+        Ok((!ended).then_some(seq))
+    }
+
+    /// Begins tick `seq` in the loaned frame at `base`: its time of validity and latency
+    /// origin (the clock group's, when another group is the clock) stamped in the header.
+    fn begin(&mut self, seq: u64, base: *mut u8) -> TickFrames {
+        let simulated = self.run.simulated;
+        // The tick's header as the clock group wrote it (time of validity, latency origin).
+        let clock_header = if self.links.clock_driven() || simulated {
+            None
+        } else {
+            self.links.clock_header(seq)
+        };
+        let stamp_ns = match clock_header {
+            _ if simulated => seq * self.run.period_ns,
+            Some(h) => h.stamp_ns,
+            None => monotonic_ns() - self.start_ns,
+        };
+        // The origin of end-to-end latency: when the clock group began this tick (a simulated
+        // run's frames must not depend on the wall clock).
+        let origin_ns = match clock_header {
+            _ if simulated => stamp_ns,
+            Some(h) => h.origin_ns,
+            None => monotonic_ns(),
+        };
+        self.last_stamp = stamp_ns;
+        // SAFETY: the header fits in the frame.
+        unsafe {
+            let h = base as *mut FrameHeader;
+            (*h).seq = seq;
+            (*h).stamp_ns = stamp_ns;
+            (*h).origin_ns = origin_ns;
+        }
+        TickFrames {
+            info: TickInfo {
+                seq,
+                stamp_ns,
+                period_ns: self.run.period_ns,
+                stop_request: 0,
+                simulated: simulated as u32,
+            },
+            origin_ns,
+            base,
+            prev: self.shadow.as_ptr() as *const u8,
+        }
+    }
+
+    /// Takes the values other processes sent into ports; each waits for its producer.
+    fn take_injections(&mut self, seq: u64) {
+        let layout = &self.plan.groups[self.group].layout;
+        while let Ok(Some(sample)) = self.injections.receive() {
+            match Injection::accept(sample.payload(), layout, &self.run.slot_owner) {
+                Ok(inj) => {
+                    self.pending.retain(|p| p.offset != inj.offset);
+                    if self.pending.len() < MAX_PENDING_INJECTIONS {
+                        self.pending.push(inj);
+                    } else if self.events.report {
+                        eprintln!(
+                            "tick {seq}: ignored an injected value: {MAX_PENDING_INJECTIONS} are already waiting"
+                        );
+                    }
+                }
+                Err(e) => {
+                    if self.events.report {
+                        eprintln!("tick {seq}: ignored an injected value: {e}");
+                    }
+                }
+            }
+        }
+    }
+
+    /// At a tick boundary: puts in a stage the swap server has created and started, and hands
+    /// the old one back to it (no allocation, no system call: two channel slots).
+    fn take_swap(&mut self, seq: u64) {
+        let Some(side) = &self.swap_side else { return };
+        side.seq.store(seq, Ordering::Relaxed);
+        let Ok(mut new) = side.incoming.try_recv() else {
+            return;
+        };
+        let st = &mut self.stages[new.index];
+        core::mem::swap(&mut st.instance, &mut new.instance);
+        core::mem::swap(&mut st.inputs, &mut new.inputs);
+        core::mem::swap(&mut st.outputs, &mut new.outputs);
+        core::mem::swap(&mut st.input_sources, &mut new.input_sources);
+        core::mem::swap(&mut st.output_slots, &mut new.output_slots);
+        st.panicked_at = None;
+        // The server waits for exactly this one: the slot is free.
+        let _ = side.retired.try_send(crate::swap::Retired {
+            tick: seq,
+            stage: new,
+        });
+    }
+
+    /// Binds stage `k`'s ports into this tick's frames, steps it, and commits its outputs
+    /// (stamped) or withdraws them (restored from the previous frame). Returns whether it
+    /// asked the pipeline to stop.
+    fn step_stage(&mut self, k: usize, t: &mut TickFrames) -> bool {
+        let seq = t.info.seq;
+        let st = &mut self.stages[k];
+        if st.panicked_at.is_some() {
+            return false;
+        }
+        for (slot, source) in st.inputs.iter_mut().zip(&st.input_sources) {
+            // SAFETY: offsets come from the layouts and lie inside the frames.
+            let (src, now) = unsafe {
+                match *source {
+                    InputSource::Frame(offset) => ((t.base as *const u8).add(offset), seq),
+                    InputSource::Previous(offset) => (t.prev.add(offset), seq - 1),
+                    InputSource::Link {
+                        link,
+                        offset,
+                        feedback,
+                    } => {
+                        let (this, previous) = self.links.frames(link);
+                        if feedback {
+                            (previous.add(offset), seq - 1)
+                        } else {
+                            (this.add(offset), seq)
+                        }
+                    }
+                }
+            };
+            // SAFETY: every message starts with its header's seq.
+            let written = unsafe { core::ptr::read(src as *const u64) };
+            slot.data = src;
+            slot.staleness = staleness(written, now);
+        }
+        for (slot, &(offset, _)) in st.outputs.iter_mut().zip(&st.output_slots) {
+            // SAFETY: offset inside the frame.
+            slot.data = unsafe { t.base.add(offset) };
+            slot.produced = 0;
+        }
+        let timed = match self.timing {
+            StageTiming::Every => true,
+            StageTiming::Span { from, to } => k == from || k == to,
+        };
+        let t0 = timed.then(Instant::now);
+        // SAFETY: slots match the plugin's ports (checked by Plan::build) and point into live frames.
+        let result = unsafe { st.instance.step(&mut t.info, &st.inputs, &mut st.outputs) };
+        if let Some((probe, h)) = &mut self.probe
+            && *probe == k
+        {
+            let _ = h.record((monotonic_ns().saturating_sub(t.origin_ns)).max(1));
+        }
+        if let Some(t0) = t0 {
+            let t1 = Instant::now();
+            self.spans[k] = (t0, t1);
+            if self.timing == StageTiming::Every {
+                let _ = st.histogram.record(((t1 - t0).as_nanos() as u64).max(1));
+            }
+        }
+        match result {
+            Ok(()) => {
+                st.steps += 1;
+                for (slot, &(offset, _)) in st.outputs.iter().zip(&st.output_slots) {
+                    if slot.produced != 0 {
+                        // SAFETY: every message starts with a Header {seq, stamp_ns}.
+                        unsafe {
+                            let h = t.base.add(offset) as *mut pliant_sdk::Header;
+                            (*h).seq = seq;
+                            (*h).stamp_ns = t.info.stamp_ns;
+                        }
+                    }
+                }
+            }
+            Err(e) => {
+                // Whatever the stage wrote is withdrawn: its outputs keep last tick's values, stale.
+                for &(offset, size) in &st.output_slots {
+                    // SAFETY: same offset and size in both frames.
+                    unsafe {
+                        core::ptr::copy_nonoverlapping(t.prev.add(offset), t.base.add(offset), size)
+                    };
+                }
+                let plugin = &st.instance.plugin.name;
+                let event = match &e {
+                    CallError::Panicked(m) => {
+                        st.panicked_at = Some(seq);
+                        format!(
+                            "tick {seq}: stage `{}` (plugin {plugin}) {m}; it is not stepped again and its outputs stay stale",
+                            st.name
+                        )
+                    }
+                    CallError::Failed { message, .. } => {
+                        st.errors += 1;
+                        format!(
+                            "tick {seq}: stage `{}` (plugin {plugin}) failed: {message}; its outputs are stale this tick",
+                            st.name
+                        )
+                    }
+                };
+                let loud =
+                    st.errors <= 5 || st.errors.is_power_of_two() || st.panicked_at.is_some();
+                self.events.push_quietly(event, loud);
+            }
+        }
+        let stop = t.info.stop_request != 0;
+        t.info.stop_request = 0;
+        stop
+    }
+
+    /// Keeps this tick's frame for the next one, publishes it, wakes the groups that wait for
+    /// it and shows it to the observers.
+    fn publish(&mut self, sample: crate::transport::FrameSampleMut) {
+        self.shadow.copy_from_slice(sample.payload());
+        let _ = sample.send();
+        self.links.notify();
+        self.publisher.announce_layout();
+        let layout = &self.plan.groups[self.group].layout;
+        let frame_bytes = crate::frame::words_as_bytes(&self.shadow);
+        for o in self.observers.iter_mut() {
+            o.observe(layout, frame_bytes);
+        }
+    }
+
+    /// Waits for the next period (real-time clock only), counting and handling overruns.
+    /// Groups driven by other groups' frames do not pace themselves: they wait in `tick`.
+    /// Returns a stop reason when the overrun policy says to stop.
+    pub fn pace(&mut self) -> Option<String> {
+        if self.run.simulated || !self.links.clock_driven() {
+            return None;
+        }
+        let cfg = &self.plan.file.config;
+        if !self.pacer.pace(cfg.overrun, self.run.wait) {
+            return Some(format!(
+                "tick {} overran its period (overrun policy Stop)",
+                self.seq
+            ));
+        }
+        None
+    }
+
+    /// Records, every tick, the time from the tick's origin in the clock group (the sensor
+    /// sample, in whatever process) to the end of stage `name`'s step in this group.
+    /// Returns false if `name` is not in this group.
+    pub fn probe_latency_to(&mut self, name: &str) -> bool {
+        match self.stages.iter().position(|s| s.name == name) {
+            Some(k) => {
+                self.probe = Some((
+                    k,
+                    Histogram::new_with_bounds(1, 60_000_000_000, 3).expect("bounds"),
+                ));
+                true
+            }
+            None => false,
+        }
+    }
+
+    /// The latency probe's histogram [ns], if one is set.
+    pub fn probe_histogram(&self) -> Option<&Histogram<u64>> {
+        self.probe.as_ref().map(|(_, h)| h)
+    }
+
+    /// Ends the run after tick `n` (its frame is marked last, so other groups stop too).
+    pub fn stop_after(&mut self, n: u64) {
+        self.stop_after = Some(n);
+    }
+
+    /// Deadline misses per this-tick link so far.
+    pub fn links(&self) -> Vec<LinkStats> {
+        self.links.stats(self.plan, self.group)
+    }
+
+    /// The wait strategy this group runs with.
+    pub fn wait(&self) -> WaitStrategy {
+        self.run.wait
+    }
+
+    /// Ends the run: stops every stage (reverse wiring order) and tells what happened.
+    pub fn finish(mut self, stop_reason: String) -> Summary {
+        let swap_log = self
+            .swap_server
+            .take()
+            .map(crate::swap::SwapServer::finish)
+            .unwrap_or_default();
+        self.stop_stages();
+        let mut events = core::mem::take(&mut self.events.events);
+        events.extend(swap_log.events);
+        // In tick order (the server's events interleave with the loop's); stable.
+        events.sort_by_key(|e| super::summary::event_tick(e));
+        let stats = self
+            .stages
+            .iter()
+            .map(|s| StageStats {
+                name: s.name.clone(),
+                plugin: s.instance.plugin.name.clone(),
+                steps: s.steps,
+                errors: s.errors,
+                panicked_at: s.panicked_at,
+                mean_ns: s.histogram.mean(),
+                p99_ns: s.histogram.value_at_quantile(0.99),
+                max_ns: s.histogram.max(),
+            })
+            .collect();
+        let group = &self.plan.groups[self.group].name;
+        Summary {
+            pipeline: if self.plan.is_multi_process() {
+                format!("{}/{group}", self.plan.file.config.name)
+            } else {
+                self.plan.file.config.name.clone()
+            },
+            ticks: self.seq,
+            overruns: self.pacer.overruns,
+            wall_s: self.start_wall.elapsed().as_secs_f64(),
+            pipeline_s: self.last_stamp as f64 * 1e-9,
+            stages: stats,
+            links: self.links(),
+            events,
+            swaps: swap_log.records,
+            latency_ns: self.probe.as_ref().map(|(_, h)| h.clone()),
+            wake_late_ns: self.pacer.wake_late_ns.clone(),
+            stop_reason,
+        }
+        // Stages are destroyed, then ports, then the node, as the fields drop in order.
+    }
+}
+
+/// What the waiting for other groups needs to know (borrowed field by field, so the links
+/// can be waited on while the rest of the runner is borrowed).
+fn wait_context<'a>(
+    plan: &'a Plan,
+    group: usize,
+    run: &GroupRun,
+    last_seq: u64,
+    last_tick: Instant,
+    stop: &'a AtomicBool,
+) -> WaitContext<'a> {
+    WaitContext {
+        plan,
+        group,
+        wait: run.wait,
+        simulated: run.simulated,
+        period_ns: run.period_ns,
+        last_seq,
+        last_tick,
+        stop,
+    }
+}
+
+/// What went wrong in a lifecycle call, for an event or an error: `failed to stop: …` or
+/// `panicked at …: … in stop`.
+pub(crate) fn lifecycle_failure(e: &CallError, call: &str) -> String {
+    match e {
+        CallError::Panicked(m) => format!("{m} in {call}"),
+        CallError::Failed { message, .. } => format!("failed to {call}: {message}"),
+    }
+}
+
+impl Drop for Runner<'_> {
+    /// A runner that ends without [`Runner::finish`] (an error in a tick, a panic in the
+    /// host) still stops its started stages, in reverse order.
+    fn drop(&mut self) {
+        self.stop_stages();
+    }
+}

@@ -1,0 +1,166 @@
+//! What a run reports: per stage, per link, per swap, and its events.
+
+use hdrhistogram::Histogram;
+
+/// The most events a run keeps (later ones are printed, not kept).
+pub(crate) const MAX_EVENTS: usize = 1000;
+
+/// Timing and health of one stage over a run.
+#[derive(Debug, Clone)]
+pub struct StageStats {
+    /// Instance name.
+    pub name: String,
+    /// Plugin name.
+    pub plugin: String,
+    /// Successful steps.
+    pub steps: u64,
+    /// Steps that returned an error.
+    pub errors: u64,
+    /// Tick at which it panicked (it was not stepped again).
+    pub panicked_at: Option<u64>,
+    /// Step time [ns]: mean, p99, max.
+    pub mean_ns: f64,
+    /// 99th percentile step time [ns].
+    pub p99_ns: u64,
+    /// Longest step [ns].
+    pub max_ns: u64,
+}
+
+/// What happened during a run.
+#[derive(Debug, Clone)]
+pub struct Summary {
+    /// Pipeline name.
+    pub pipeline: String,
+    /// Ticks run.
+    pub ticks: u64,
+    /// Ticks that overran their period.
+    pub overruns: u64,
+    /// Wall time [s].
+    pub wall_s: f64,
+    /// Pipeline time at the last tick [s].
+    pub pipeline_s: f64,
+    /// Per stage, in execution order.
+    pub stages: Vec<StageStats>,
+    /// Deadline misses per cross-process link (empty for one process).
+    pub links: Vec<LinkStats>,
+    /// Stage failures and other events, in order (`tick N: …`).
+    pub events: Vec<String>,
+    /// Stages swapped while the pipeline ran (`pliant swap`, `--watch`).
+    pub swaps: Vec<crate::swap::SwapRecord>,
+    /// End-to-end latency [ns], when a probe was set ([`RunOptions::latency_to`]).
+    pub latency_ns: Option<Histogram<u64>>,
+    /// How late ticks started against their schedule [ns] (clock-driven real-time groups).
+    pub wake_late_ns: Histogram<u64>,
+    /// Why the run stopped.
+    pub stop_reason: String,
+}
+
+impl core::fmt::Display for Summary {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        writeln!(
+            f,
+            "pipeline `{}`: {} ticks, {:.3} s pipeline time in {:.3} s wall time, {} overruns; stopped: {}",
+            self.pipeline,
+            self.ticks,
+            self.pipeline_s,
+            self.wall_s,
+            self.overruns,
+            self.stop_reason
+        )?;
+        writeln!(
+            f,
+            "{:<20} {:<18} {:>9} {:>7} {:>10} {:>10} {:>10}",
+            "stage", "plugin", "steps", "errors", "mean µs", "p99 µs", "max µs"
+        )?;
+        for l in &self.links {
+            writeln!(
+                f,
+                "link {} → {}: {} deadline misses",
+                l.from, l.to, l.deadline_misses
+            )?;
+        }
+        for w in &self.swaps {
+            writeln!(f, "swap at {w}")?;
+        }
+        for s in &self.stages {
+            let note = s
+                .panicked_at
+                .map(|t| format!("  panicked at tick {t}"))
+                .unwrap_or_default();
+            writeln!(
+                f,
+                "{:<20} {:<18} {:>9} {:>7} {:>10.3} {:>10.3} {:>10.3}{note}",
+                s.name,
+                s.plugin,
+                s.steps,
+                s.errors,
+                s.mean_ns / 1e3,
+                s.p99_ns as f64 / 1e3,
+                s.max_ns as f64 / 1e3
+            )?;
+        }
+        Ok(())
+    }
+}
+
+/// Deadline misses of one cross-process link over a run.
+#[derive(Debug, Clone)]
+pub struct LinkStats {
+    /// Producer group.
+    pub from: String,
+    /// Consumer group (this one).
+    pub to: String,
+    /// Ticks run without the producer's frame of that tick.
+    pub deadline_misses: u64,
+}
+
+/// What one tick did.
+#[derive(Debug, Clone, Copy)]
+pub struct TickReport {
+    /// Its sequence number.
+    pub seq: u64,
+    /// A stage asked the pipeline to stop.
+    pub stop_requested: bool,
+}
+
+/// The tick an event names (`tick N: …`), 0 for other events.
+pub(crate) fn event_tick(event: &str) -> u64 {
+    event
+        .strip_prefix("tick ")
+        .and_then(|r| r.split(':').next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or(0)
+}
+
+/// The events of a run (`tick N: …`): printed as they happen when asked to, kept up to
+/// [`MAX_EVENTS`].
+#[derive(Debug, Default)]
+pub(crate) struct EventLog {
+    /// Print each event to stderr as it happens.
+    pub report: bool,
+    /// The events kept, in order.
+    pub events: Vec<String>,
+}
+
+impl EventLog {
+    /// An empty log.
+    pub fn new(report: bool) -> EventLog {
+        EventLog {
+            report,
+            events: Vec::new(),
+        }
+    }
+    /// Records (and maybe prints) an event.
+    pub fn push(&mut self, event: String) {
+        self.push_quietly(event, self.report);
+    }
+    /// Records an event, printing it only when `loud` (and the log prints).
+    pub fn push_quietly(&mut self, event: String, loud: bool) {
+        if self.report && loud {
+            eprintln!("{event}");
+        }
+        if self.events.len() < MAX_EVENTS {
+            self.events.push(event);
+        }
+    }
+}
