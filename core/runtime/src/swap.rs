@@ -20,12 +20,12 @@ use std::sync::mpsc::{Receiver, SyncSender, TryRecvError, sync_channel};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant, SystemTime};
 
-use pliant_sdk::abi::{InputSlot, NEVER_WRITTEN, OutputSlot, TickInfo};
+use pliant_sdk::abi::{InputSlot, OutputSlot, TickInfo};
 use serde::{Deserialize, Serialize};
 
 use crate::config::PipelineFile;
 use crate::graph::Plan;
-use crate::graph::groups::InputSource;
+use crate::graph::groups::StageBinding;
 use crate::plugin::{self, CallError, Plugin, StageInstance};
 use crate::transport::{IpcNode, TextPublisher};
 
@@ -168,8 +168,7 @@ pub(crate) struct Prepared {
     pub instance: StageInstance,
     pub inputs: Vec<InputSlot>,
     pub outputs: Vec<OutputSlot>,
-    pub input_sources: Vec<InputSource>,
-    pub output_slots: Vec<(usize, usize)>,
+    pub binding: StageBinding,
 }
 
 // SAFETY: the slot pointers are placeholders (null) until the tick thread points them into
@@ -202,8 +201,7 @@ struct StageView {
     plugin: Arc<Plugin>,
     config_text: String,
     swappable: bool,
-    input_sources: Vec<InputSource>,
-    output_slots: Vec<(usize, usize)>,
+    binding: StageBinding,
 }
 
 /// What the server needs from the runner.
@@ -217,7 +215,7 @@ pub(crate) struct ServerSetup {
     /// `Some(vars)`: follow edits of the pipeline file (`--var` overrides to re-apply).
     pub watch: Option<Vec<(String, String)>>,
     /// Per stage of the group (execution order): where its inputs and outputs are.
-    pub bindings: Vec<(Vec<InputSource>, Vec<(usize, usize)>)>,
+    pub bindings: Vec<StageBinding>,
 }
 
 /// The running server: a thread and the flag that ends it.
@@ -281,8 +279,7 @@ struct InFlight {
     index: usize,
     plugin: Arc<Plugin>,
     config_text: String,
-    input_sources: Vec<InputSource>,
-    output_slots: Vec<(usize, usize)>,
+    binding: StageBinding,
 }
 
 /// An edit of the pipeline file, created and waiting to be started and swapped in.
@@ -335,15 +332,14 @@ impl Server {
             .stages
             .iter()
             .zip(setup.bindings)
-            .map(|(&k, (input_sources, output_slots))| {
+            .map(|(&k, binding)| {
                 let s = &plan.stages[k];
                 StageView {
                     name: s.name.clone(),
                     plugin: s.plugin.clone(),
                     config_text: s.config_text.clone(),
                     swappable: plan.file.config.stages[s.file_index].swappable,
-                    input_sources,
-                    output_slots,
+                    binding,
                 }
             })
             .collect();
@@ -539,37 +535,29 @@ impl Server {
     ) -> Result<(), String> {
         let plugin = instance.plugin.clone();
         let view = &self.stages[index];
-        instance.start(&self.tick_info()).map_err(|e| match e {
-            CallError::Failed { message, .. } => {
-                format!("plugin {} failed to start: {message}", plugin.name)
-            }
-            CallError::Panicked(m) => format!("plugin {} {m} in start", plugin.name),
+        instance.start(&self.tick_info()).map_err(|e| {
+            format!(
+                "plugin {} {}",
+                plugin.name,
+                crate::scheduler::runner::lifecycle_failure(&e, "start")
+            )
         })?;
-        let input_sources: Vec<InputSource> =
-            map.inputs.iter().map(|&k| view.input_sources[k]).collect();
-        let output_slots: Vec<(usize, usize)> =
-            map.outputs.iter().map(|&k| view.output_slots[k]).collect();
+        let binding = StageBinding {
+            inputs: map.inputs.iter().map(|&k| view.binding.inputs[k]).collect(),
+            outputs: map
+                .outputs
+                .iter()
+                .map(|&k| view.binding.outputs[k])
+                .collect(),
+        };
+        let (inputs, outputs) =
+            crate::scheduler::runner::empty_slots(binding.inputs.len(), binding.outputs.len());
         let prepared = Prepared {
             index,
             instance,
-            inputs: vec![
-                InputSlot {
-                    data: core::ptr::null(),
-                    staleness: NEVER_WRITTEN,
-                    _pad: 0
-                };
-                input_sources.len()
-            ],
-            outputs: vec![
-                OutputSlot {
-                    data: core::ptr::null_mut(),
-                    produced: 0,
-                    _pad: 0
-                };
-                output_slots.len()
-            ],
-            input_sources: input_sources.clone(),
-            output_slots: output_slots.clone(),
+            inputs,
+            outputs,
+            binding: binding.clone(),
         };
         self.prepared
             .send(prepared)
@@ -580,8 +568,7 @@ impl Server {
             index,
             plugin,
             config_text,
-            input_sources,
-            output_slots,
+            binding,
         });
         Ok(())
     }
@@ -607,8 +594,7 @@ impl Server {
         };
         view.plugin = flight.plugin;
         view.config_text = flight.config_text;
-        view.input_sources = flight.input_sources;
-        view.output_slots = flight.output_slots;
+        view.binding = flight.binding;
         let stopped = old.stop(&self.tick_info());
         drop(old);
         self.event(record.to_string());

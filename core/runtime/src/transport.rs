@@ -220,16 +220,17 @@ fn port_error(service: &ServiceName, role: &'static str) -> impl FnOnce(String) 
     }
 }
 
-/// One iceoryx2 node of this process.
-pub struct IpcNode {
-    node: Node<ipc::Service>,
+/// One iceoryx2 node of this process, of service variant `S` ([`IpcNode`]: shared memory
+/// between processes; `local::Service` in tests: within one process).
+pub struct ServiceNode<S: Service> {
+    node: Node<S>,
     /// The prefix its files carry.
     pub prefix: String,
 }
 
-impl IpcNode {
+impl<S: Service> ServiceNode<S> {
     /// A node under `prefix` (letters, digits, `_`, `-`, `.`), with signal handling disabled.
-    pub fn new(prefix: &str, node_name: &str) -> Result<IpcNode, TransportError> {
+    pub fn new(prefix: &str, node_name: &str) -> Result<ServiceNode<S>, TransportError> {
         iceoryx2::prelude::set_log_level(LogLevel::Error);
         let mut config = Config::default();
         config.global.prefix =
@@ -245,9 +246,9 @@ impl IpcNode {
             .name(&name)
             .config(&config)
             .signal_handling_mode(SignalHandlingMode::Disabled)
-            .create::<ipc::Service>()
+            .create::<S>()
             .map_err(TransportError::Node)?;
-        Ok(IpcNode {
+        Ok(ServiceNode {
             node,
             prefix: prefix.to_string(),
         })
@@ -267,7 +268,10 @@ impl IpcNode {
     }
 
     /// Creates the frame and layout services of `layout` and their publishers.
-    pub fn frame_publisher(&self, layout: &FrameLayout) -> Result<FramePublisher, TransportError> {
+    pub fn frame_publisher(
+        &self,
+        layout: &FrameLayout,
+    ) -> Result<FramePublisher<S>, TransportError> {
         let name = self.service_name(&layout.pipeline, &layout.group, "frame")?;
         let (key, value) = layout_attribute(layout);
         let attrs = AttributeSpecifier::new()
@@ -389,13 +393,13 @@ impl IpcNode {
         let deadline = Instant::now() + timeout;
         let mut seen: Vec<FrameLayout> = Vec::new();
         // Subscribe to every layout service at once, then listen to all of them together.
-        let mut subscribers: Vec<(String, Subscriber<ipc::Service, [u8], ()>)> = Vec::new();
+        let mut subscribers: Vec<(String, Subscriber<S, [u8], ()>)> = Vec::new();
         let mut last_list: Option<Instant> = None;
         loop {
             if last_list.is_none_or(|t| t.elapsed() > Duration::from_millis(200)) {
                 last_list = Some(Instant::now());
                 let mut names = Vec::new();
-                let _ = ipc::Service::list(self.node.config(), |s| {
+                let _ = S::list(self.node.config(), |s| {
                     let n = s.static_details.name().to_string();
                     if n.starts_with("pliant/") && n.ends_with("/layout") {
                         names.push(n);
@@ -455,7 +459,7 @@ impl IpcNode {
         &self,
         layout: &FrameLayout,
     ) -> Result<
-        iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, [u64], ()>,
+        iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, [u64], ()>,
         TransportError,
     > {
         let name = self.service_name(&layout.pipeline, &layout.group, "inject")?;
@@ -478,7 +482,7 @@ impl IpcNode {
     pub fn inject_subscriber(
         &self,
         layout: &FrameLayout,
-    ) -> Result<Subscriber<ipc::Service, [u64], ()>, TransportError> {
+    ) -> Result<Subscriber<S, [u64], ()>, TransportError> {
         let service = self.inject_service(layout)?;
         service
             .subscriber_builder()
@@ -488,7 +492,7 @@ impl IpcNode {
 
     /// A sender of values into the ports of `layout` (what `pliant send` uses). Keep it alive
     /// until the pipeline has taken the value: samples of a dropped publisher may be lost.
-    pub fn injector(&self, layout: &FrameLayout) -> Result<Injector, TransportError> {
+    pub fn injector(&self, layout: &FrameLayout) -> Result<Injector<S>, TransportError> {
         let max_words = 4 + layout.slots.iter().map(|s| s.size / 8).max().unwrap_or(0);
         let service = self.inject_service(layout)?;
         let publisher = service
@@ -506,7 +510,7 @@ impl IpcNode {
     pub fn frame_subscriber(
         &self,
         layout: &FrameLayout,
-    ) -> Result<Subscriber<ipc::Service, [u64], ()>, TransportError> {
+    ) -> Result<Subscriber<S, [u64], ()>, TransportError> {
         let name = self.service_name(&layout.pipeline, &layout.group, "frame")?;
         let service = self
             .node
@@ -526,12 +530,12 @@ impl IpcNode {
 }
 
 /// Sends values into ports of a running pipeline; see [`IpcNode::injector`].
-pub struct Injector {
-    publisher: Publisher<ipc::Service, [u64], ()>,
+pub struct Injector<S: Service = ipc::Service> {
+    publisher: Publisher<S, [u64], ()>,
     layout_hash: u64,
 }
 
-impl Injector {
+impl<S: Service> Injector<S> {
     /// Sends `message` (exactly the port's size) into `slot`; the runtime applies it right
     /// after the port's producer steps, stamped as written that tick.
     pub fn send(
@@ -598,23 +602,22 @@ fn sample_error(action: &'static str, e: impl core::fmt::Debug) -> TransportErro
 }
 
 /// A frame received from another group, held while the tick reads it.
-pub type FrameSample = iceoryx2::sample::Sample<ipc::Service, [u64], ()>;
+pub type FrameSample<S = ipc::Service> = iceoryx2::sample::Sample<S, [u64], ()>;
 /// A frame loaned for this tick, to be filled and sent.
-pub type FrameSampleMut = SampleMut<ipc::Service, [u64], ()>;
+pub type FrameSampleMut<S = ipc::Service> = SampleMut<S, [u64], ()>;
 /// A frame subscriber.
-pub type FrameSubscriber = Subscriber<ipc::Service, [u64], ()>;
+pub type FrameSubscriber<S = ipc::Service> = Subscriber<S, [u64], ()>;
 /// The listener a group blocks on until its inputs have arrived.
-pub type WakeListener = iceoryx2::port::listener::Listener<ipc::Service>;
+pub type WakeListener<S = ipc::Service> = iceoryx2::port::listener::Listener<S>;
 /// A notifier that wakes another group.
-pub type WakeNotifier = iceoryx2::port::notifier::Notifier<ipc::Service>;
+pub type WakeNotifier<S = ipc::Service> = iceoryx2::port::notifier::Notifier<S>;
 
-impl IpcNode {
+impl<S: Service> ServiceNode<S> {
     fn wake_service(
         &self,
         pipeline: &str,
         group: &str,
-    ) -> Result<iceoryx2::service::port_factory::event::PortFactory<ipc::Service>, TransportError>
-    {
+    ) -> Result<iceoryx2::service::port_factory::event::PortFactory<S>, TransportError> {
         let name = self.service_name(pipeline, group, "wake")?;
         self.node
             .service_builder(&name)
@@ -633,7 +636,7 @@ impl IpcNode {
         &self,
         pipeline: &str,
         group: &str,
-    ) -> Result<WakeListener, TransportError> {
+    ) -> Result<WakeListener<S>, TransportError> {
         let service = self.wake_service(pipeline, group)?;
         service
             .listener_builder()
@@ -646,7 +649,7 @@ impl IpcNode {
         &self,
         pipeline: &str,
         group: &str,
-    ) -> Result<WakeNotifier, TransportError> {
+    ) -> Result<WakeNotifier<S>, TransportError> {
         let service = self.wake_service(pipeline, group)?;
         service
             .notifier_builder()
@@ -662,23 +665,19 @@ impl IpcNode {
 }
 
 /// The publishing side of one group's frame.
-pub struct FramePublisher {
-    service:
-        iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, [u64], ()>,
-    publisher: Publisher<ipc::Service, [u64], ()>,
-    layout_publisher: Publisher<ipc::Service, [u8], ()>,
+pub struct FramePublisher<S: Service = ipc::Service> {
+    service: iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, [u64], ()>,
+    publisher: Publisher<S, [u64], ()>,
+    layout_publisher: Publisher<S, [u8], ()>,
     layout_text: Vec<u8>,
     last_layout: Option<Instant>,
     loans: u64,
 }
 
-impl FramePublisher {
+impl<S: Service> FramePublisher<S> {
     /// Loans this tick's frame, filled with `previous` (so untouched ports keep their values).
     #[inline]
-    pub fn loan(
-        &mut self,
-        previous: &[u64],
-    ) -> Result<SampleMut<ipc::Service, [u64], ()>, TransportError> {
+    pub fn loan(&mut self, previous: &[u64]) -> Result<SampleMut<S, [u64], ()>, TransportError> {
         let sample = self
             .publisher
             .loan_slice_uninit(previous.len())
@@ -768,15 +767,18 @@ pub fn remove_files_with_prefix(prefix: &str) -> usize {
     removed
 }
 
+/// The node of a pipeline process: iceoryx2's `ipc` service, shared memory between processes.
+pub type IpcNode = ServiceNode<ipc::Service>;
+
 /// Largest control message (a swap request with its config text, a reply) [bytes].
 pub const MAX_CONTROL_MESSAGE: usize = 64 * 1024;
 
 /// Sends RON text messages on a control service (swap requests and replies).
-pub struct TextPublisher {
-    publisher: Publisher<ipc::Service, [u8], ()>,
+pub struct TextPublisher<S: Service = ipc::Service> {
+    publisher: Publisher<S, [u8], ()>,
 }
 
-impl TextPublisher {
+impl<S: Service> TextPublisher<S> {
     /// Sends `text` (at most [`MAX_CONTROL_MESSAGE`] bytes).
     pub fn send(&self, text: &str) -> Result<(), TransportError> {
         if text.len() > MAX_CONTROL_MESSAGE {
@@ -799,11 +801,11 @@ impl TextPublisher {
 }
 
 /// Receives RON text messages of a control service.
-pub struct TextSubscriber {
-    subscriber: Subscriber<ipc::Service, [u8], ()>,
+pub struct TextSubscriber<S: Service = ipc::Service> {
+    subscriber: Subscriber<S, [u8], ()>,
 }
 
-impl TextSubscriber {
+impl<S: Service> TextSubscriber<S> {
     /// The next message, if one is waiting (messages that are not UTF-8 are skipped).
     pub fn receive(&self) -> Option<String> {
         while let Ok(Some(sample)) = self.subscriber.receive() {
@@ -824,14 +826,14 @@ enum ControlEnd {
     Tool,
 }
 
-impl IpcNode {
+impl<S: Service> ServiceNode<S> {
     fn control_service(
         &self,
         pipeline: &str,
         what: &str,
         end: ControlEnd,
     ) -> Result<
-        iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, [u8], ()>,
+        iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, [u8], ()>,
         TransportError,
     > {
         let name = self.service_name(pipeline, "control", what)?;
@@ -865,7 +867,7 @@ impl IpcNode {
         pipeline: &str,
         what: &str,
         end: ControlEnd,
-    ) -> Result<TextPublisher, TransportError> {
+    ) -> Result<TextPublisher<S>, TransportError> {
         let service = self.control_service(pipeline, what, end)?;
         let publisher = service
             .publisher_builder()
@@ -880,7 +882,7 @@ impl IpcNode {
         pipeline: &str,
         what: &str,
         end: ControlEnd,
-    ) -> Result<TextSubscriber, TransportError> {
+    ) -> Result<TextSubscriber<S>, TransportError> {
         let service = self.control_service(pipeline, what, end)?;
         let subscriber = service
             .subscriber_builder()
@@ -893,7 +895,7 @@ impl IpcNode {
     pub fn swap_server(
         &self,
         pipeline: &str,
-    ) -> Result<(TextSubscriber, TextPublisher), TransportError> {
+    ) -> Result<(TextSubscriber<S>, TextPublisher<S>), TransportError> {
         Ok((
             self.control_subscriber(pipeline, "swap_request", ControlEnd::Pipeline)?,
             self.control_publisher(pipeline, "swap_reply", ControlEnd::Pipeline)?,
@@ -905,7 +907,7 @@ impl IpcNode {
     pub fn swap_client(
         &self,
         pipeline: &str,
-    ) -> Result<(TextPublisher, TextSubscriber), TransportError> {
+    ) -> Result<(TextPublisher<S>, TextSubscriber<S>), TransportError> {
         let replies = self.control_subscriber(pipeline, "swap_reply", ControlEnd::Tool)?;
         let requests = self.control_publisher(pipeline, "swap_request", ControlEnd::Tool)?;
         Ok((requests, replies))
@@ -914,7 +916,7 @@ impl IpcNode {
     /// Names of the running pipelines that take swap requests.
     pub fn pipelines_taking_swaps(&self) -> Vec<String> {
         let mut names = Vec::new();
-        let _ = ipc::Service::list(self.node.config(), |s| {
+        let _ = S::list(self.node.config(), |s| {
             let n = s.static_details.name().to_string();
             if let Some(p) = n
                 .strip_prefix("pliant/")

@@ -595,10 +595,8 @@ pub mod __glue {
         tick: *const TickInfo,
         error: *mut ErrorBuf,
     ) -> Status {
-        // SAFETY: the host passes the handle from create and a live tick.
-        let result = guarded(|| unsafe { (*handle.cast::<S>()).start(Tick::from_info(&*tick)) });
-        // SAFETY: host-owned buffer valid for the call.
-        unsafe { status_of(result, error) }
+        // SAFETY: per the contract.
+        unsafe { lifecycle(handle, tick, error, S::start) }
     }
 
     /// # Safety
@@ -608,8 +606,22 @@ pub mod __glue {
         tick: *const TickInfo,
         error: *mut ErrorBuf,
     ) -> Status {
+        // SAFETY: per the contract.
+        unsafe { lifecycle(handle, tick, error, S::stop) }
+    }
+
+    /// One lifecycle call (`start` or `stop`) of stage `S`, guarded.
+    ///
+    /// # Safety
+    /// `handle` comes from `create`; `tick` and `error` are live host memory.
+    unsafe fn lifecycle<S: Stage>(
+        handle: *mut c_void,
+        tick: *const TickInfo,
+        error: *mut ErrorBuf,
+        call: fn(&mut S, &Tick) -> Result<(), StageError>,
+    ) -> Status {
         // SAFETY: the host passes the handle from create and a live tick.
-        let result = guarded(|| unsafe { (*handle.cast::<S>()).stop(Tick::from_info(&*tick)) });
+        let result = guarded(|| unsafe { call(&mut *handle.cast::<S>(), Tick::from_info(&*tick)) });
         // SAFETY: host-owned buffer valid for the call.
         unsafe { status_of(result, error) }
     }

@@ -10,8 +10,10 @@ use crate::frame::FrameHeader;
 use crate::graph::Plan;
 use crate::graph::groups::{GroupRun, LinkKind, LinkPlan};
 use crate::scheduler::summary::{EventLog, LinkStats};
+use iceoryx2::service::Service;
+
 use crate::transport::{
-    FramePublisher, FrameSample, FrameSubscriber, IpcNode, WakeListener, WakeNotifier,
+    FramePublisher, FrameSample, FrameSubscriber, ServiceNode, WakeListener, WakeNotifier,
 };
 
 use super::RunError;
@@ -20,11 +22,11 @@ use super::RunError;
 pub(crate) const LOCKSTEP_TIMEOUT: Duration = Duration::from_secs(10);
 
 /// One link to another group, at run time.
-struct Link {
+struct Link<S: Service> {
     plan: LinkPlan,
-    subscriber: Option<FrameSubscriber>,
+    subscriber: Option<FrameSubscriber<S>>,
     /// The last few frames received, oldest first (a tick reads the one of its own number).
-    frames: VecDeque<FrameSample>,
+    frames: VecDeque<FrameSample<S>>,
     /// Tick of the newest frame (0: none yet).
     latest_seq: u64,
     last_open_attempt: Option<Instant>,
@@ -36,7 +38,7 @@ struct Link {
     restarted: bool,
 }
 
-impl Link {
+impl<S: Service> Link<S> {
     fn this_tick(&self) -> bool {
         self.plan.kind == LinkKind::ThisTick
     }
@@ -56,26 +58,26 @@ pub(crate) struct WaitContext<'a> {
 }
 
 /// A group's links to the other groups: frames in, wake-ups out.
-pub(crate) struct Links {
-    links: Vec<Link>,
+pub(crate) struct Links<S: Service> {
+    links: Vec<Link<S>>,
     /// Woken by the producers (none for a group without links).
-    wake: Option<WakeListener>,
+    wake: Option<WakeListener<S>>,
     /// Wakes the groups that wait for this one's frames.
-    notifiers: Vec<WakeNotifier>,
+    notifiers: Vec<WakeNotifier<S>>,
     /// Per link, this tick's and the previous tick's frame (refilled every tick).
     frames: Vec<(*const u8, *const u8)>,
     /// Read by inputs whose upstream frame has not arrived yet: all zeros, "never written".
     zeros: Vec<u64>,
 }
 
-impl Links {
+impl<S: Service> Links<S> {
     /// Opens the wake-up ports `run` asks for (subscribers open on the first drain).
     pub fn open(
-        ipc: &IpcNode,
+        ipc: &ServiceNode<S>,
         plan: &Plan,
         group: usize,
         run: &GroupRun,
-    ) -> Result<Links, RunError> {
+    ) -> Result<Links<S>, RunError> {
         let pipeline = &plan.file.config.name;
         let wake = if run.links.is_empty() {
             None
@@ -124,7 +126,7 @@ impl Links {
 
     /// Whether it runs on its own clock (no this-tick link).
     pub fn clock_driven(&self) -> bool {
-        !self.links.iter().any(Link::this_tick)
+        !self.links.iter().any(|l| l.this_tick())
     }
 
     /// Startup handshake: opens every link and waits until `subscribers_expected` groups
@@ -132,9 +134,9 @@ impl Links {
     /// continue from (a restarted group continues the numbering it finds upstream).
     pub fn connect(
         &mut self,
-        ipc: &IpcNode,
+        ipc: &ServiceNode<S>,
         ctx: &WaitContext,
-        publisher: &FramePublisher,
+        publisher: &FramePublisher<S>,
         subscribers_expected: usize,
         events: &mut EventLog,
     ) -> Result<u64, RunError> {
@@ -178,7 +180,7 @@ impl Links {
 
     /// The frame of link `k` for tick `want`: the newest received with a tick ≤ `want` (so a
     /// tick never reads a later tick's data), else the oldest held.
-    fn frame_for(&self, k: usize, want: u64) -> Option<&FrameSample> {
+    fn frame_for(&self, k: usize, want: u64) -> Option<&FrameSample<S>> {
         let frames = &self.links[k].frames;
         frames
             .iter()
@@ -207,7 +209,7 @@ impl Links {
 
     /// Takes the newest frames of every link (opening links not yet open: at once when
     /// `eager_open`, else every 100 ms).
-    fn drain(&mut self, ipc: &IpcNode, plan: &Plan, eager_open: bool) {
+    fn drain(&mut self, ipc: &ServiceNode<S>, plan: &Plan, eager_open: bool) {
         for u in self.links.iter_mut() {
             if u.subscriber.is_none() {
                 let due = eager_open
@@ -256,7 +258,7 @@ impl Links {
     /// to run: `seq`, or the producers' if they jumped (a restart, or this group fell behind).
     pub fn await_inputs(
         &mut self,
-        ipc: &IpcNode,
+        ipc: &ServiceNode<S>,
         ctx: &WaitContext,
         seq: u64,
         events: &mut EventLog,

@@ -12,10 +12,13 @@ use pliant_sdk::abi::{InputSlot, NEVER_WRITTEN, OutputSlot, TickInfo};
 use crate::config::WaitStrategy;
 use crate::frame::{FRAME_MAGIC, FrameHeader};
 use crate::graph::Plan;
-use crate::graph::groups::{GroupRun, InputSource};
+use crate::graph::groups::{GroupRun, InputSource, StageBinding};
 use crate::os::{apply_thread_settings, monotonic_ns};
 use crate::plugin::{CallError, StageInstance};
-use crate::transport::{FramePublisher, FrameSubscriber, IpcNode};
+use iceoryx2::prelude::ipc;
+use iceoryx2::service::Service;
+
+use crate::transport::{FramePublisher, FrameSubscriber, ServiceNode};
 
 use super::RunError;
 use super::inject::{Injection, MAX_PENDING_INJECTIONS, apply_injections};
@@ -30,10 +33,8 @@ pub(crate) struct BoundStage {
     pub name: String,
     pub inputs: Vec<InputSlot>,
     pub outputs: Vec<OutputSlot>,
-    /// Where each input is read from.
-    pub input_sources: Vec<InputSource>,
-    /// (offset, size) per output.
-    pub output_slots: Vec<(usize, usize)>,
+    /// Where each input is read from and each output written.
+    pub binding: StageBinding,
     histogram: Histogram<u64>,
     steps: u64,
     errors: u64,
@@ -70,16 +71,19 @@ fn staleness(written: u64, now: u64) -> u32 {
 
 /// A pipeline (or one process group of it) in motion. [`super::run`] drives it until it
 /// stops; benchmarks and tests can call [`Runner::tick`] and [`Runner::pace`] themselves.
-pub struct Runner<'p> {
+///
+/// `S` is iceoryx2's service variant: `ipc` (shared memory between processes) for pipelines;
+/// `local::Service` lets the runtime's own tests run groups as threads of one process.
+pub struct Runner<'p, S: Service = ipc::Service> {
     plan: &'p Plan,
     group: usize,
     run: GroupRun,
     stages: Vec<BoundStage>,
-    injections: FrameSubscriber,
-    links: Links,
-    publisher: FramePublisher,
+    injections: FrameSubscriber<S>,
+    links: Links<S>,
+    publisher: FramePublisher<S>,
     // Declared after the ports: the node outlives every port made from it.
-    node: IpcNode,
+    node: ServiceNode<S>,
     pending: Vec<Injection>,
     /// The previous tick's frame: feedback inputs read it, failed stages are restored from it.
     shadow: Vec<u64>,
@@ -114,7 +118,7 @@ struct TickFrames {
     prev: *const u8,
 }
 
-impl<'p> Runner<'p> {
+impl<'p> Runner<'p, ipc::Service> {
     /// Creates the shared-memory services and binds the stages of the whole pipeline (one
     /// process) from [`Plan::instantiate`]. Applies the file's CPU pinning and SCHED_FIFO
     /// settings to the calling thread.
@@ -131,18 +135,31 @@ impl<'p> Runner<'p> {
     }
 
     /// The runner of process group `group` with its created stages (from
-    /// [`Plan::instantiate_group`]): opens what [`Plan::group_run`] says, binds the stages,
-    /// connects to the other groups and starts every stage.
+    /// [`Plan::instantiate_group`]), over shared memory: see [`Runner::open`].
     pub fn for_group(
         plan: &'p Plan,
         group: usize,
         instances: Vec<StageInstance>,
         options: RunOptions,
     ) -> Result<Runner<'p>, RunError> {
+        Self::open(plan, group, instances, options)
+    }
+}
+
+impl<'p, S: Service> Runner<'p, S> {
+    /// The runner of process group `group` with its created stages: opens what
+    /// [`Plan::group_run`] says on service variant `S`, binds the stages, connects to the other
+    /// groups and starts every stage.
+    pub fn open(
+        plan: &'p Plan,
+        group: usize,
+        instances: Vec<StageInstance>,
+        options: RunOptions,
+    ) -> Result<Runner<'p, S>, RunError> {
         let cfg = &plan.file.config;
         let run = plan.group_run(group);
         let layout = &plan.groups[group].layout;
-        let ipc = IpcNode::new(
+        let ipc = ServiceNode::<S>::new(
             &options.prefix,
             &format!("pliant-{}-{}", cfg.name, plan.groups[group].name),
         )?;
@@ -161,8 +178,7 @@ impl<'p> Runner<'p> {
                     name: plan.stages[si].name.clone(),
                     inputs,
                     outputs,
-                    input_sources: binding.inputs.clone(),
-                    output_slots: binding.outputs.clone(),
+                    binding: binding.clone(),
                     histogram: Histogram::new_with_bounds(1, 10_000_000_000, 3)
                         .expect("valid bounds"),
                     instance,
@@ -256,10 +272,7 @@ impl<'p> Runner<'p> {
             simulated: run.simulated,
             report_events: options.report_events,
             watch: options.watch.clone(),
-            bindings: stages
-                .iter()
-                .map(|s| (s.input_sources.clone(), s.output_slots.clone()))
-                .collect(),
+            bindings: stages.iter().map(|s| s.binding.clone()).collect(),
         });
         (Some(server), Some(side))
     }
@@ -500,8 +513,7 @@ impl<'p> Runner<'p> {
         core::mem::swap(&mut st.instance, &mut new.instance);
         core::mem::swap(&mut st.inputs, &mut new.inputs);
         core::mem::swap(&mut st.outputs, &mut new.outputs);
-        core::mem::swap(&mut st.input_sources, &mut new.input_sources);
-        core::mem::swap(&mut st.output_slots, &mut new.output_slots);
+        core::mem::swap(&mut st.binding, &mut new.binding);
         st.panicked_at = None;
         // The server waits for exactly this one: the slot is free.
         let _ = side.retired.try_send(crate::swap::Retired {
@@ -519,7 +531,7 @@ impl<'p> Runner<'p> {
         if st.panicked_at.is_some() {
             return false;
         }
-        for (slot, source) in st.inputs.iter_mut().zip(&st.input_sources) {
+        for (slot, source) in st.inputs.iter_mut().zip(&st.binding.inputs) {
             // SAFETY: offsets come from the layouts and lie inside the frames.
             let (src, now) = unsafe {
                 match *source {
@@ -544,7 +556,7 @@ impl<'p> Runner<'p> {
             slot.data = src;
             slot.staleness = staleness(written, now);
         }
-        for (slot, &(offset, _)) in st.outputs.iter_mut().zip(&st.output_slots) {
+        for (slot, &(offset, _)) in st.outputs.iter_mut().zip(&st.binding.outputs) {
             // SAFETY: offset inside the frame.
             slot.data = unsafe { t.base.add(offset) };
             slot.produced = 0;
@@ -571,7 +583,7 @@ impl<'p> Runner<'p> {
         match result {
             Ok(()) => {
                 st.steps += 1;
-                for (slot, &(offset, _)) in st.outputs.iter().zip(&st.output_slots) {
+                for (slot, &(offset, _)) in st.outputs.iter().zip(&st.binding.outputs) {
                     if slot.produced != 0 {
                         // SAFETY: every message starts with a Header {seq, stamp_ns}.
                         unsafe {
@@ -584,7 +596,7 @@ impl<'p> Runner<'p> {
             }
             Err(e) => {
                 // Whatever the stage wrote is withdrawn: its outputs keep last tick's values, stale.
-                for &(offset, size) in &st.output_slots {
+                for &(offset, size) in &st.binding.outputs {
                     // SAFETY: same offset and size in both frames.
                     unsafe {
                         core::ptr::copy_nonoverlapping(t.prev.add(offset), t.base.add(offset), size)
@@ -619,7 +631,7 @@ impl<'p> Runner<'p> {
 
     /// Keeps this tick's frame for the next one, publishes it, wakes the groups that wait for
     /// it and shows it to the observers.
-    fn publish(&mut self, sample: crate::transport::FrameSampleMut) {
+    fn publish(&mut self, sample: crate::transport::FrameSampleMut<S>) {
         self.shadow.copy_from_slice(sample.payload());
         let _ = sample.send();
         self.links.notify();
@@ -764,10 +776,106 @@ pub(crate) fn lifecycle_failure(e: &CallError, call: &str) -> String {
     }
 }
 
-impl Drop for Runner<'_> {
+impl<S: Service> Drop for Runner<'_, S> {
     /// A runner that ends without [`Runner::finish`] (an error in a tick, a panic in the
     /// host) still stops its started stages, in reverse order.
     fn drop(&mut self) {
         self.stop_stages();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use iceoryx2::prelude::local;
+
+    use super::*;
+    use crate::testing::{plan_of, stage};
+
+    fn options(prefix: &str) -> RunOptions {
+        let mut o = RunOptions::new();
+        o.prefix = prefix.to_string();
+        o.handle_signals = false;
+        o.report_events = false;
+        o.live_swap = false;
+        o
+    }
+
+    fn probe(frame: &[u8], plan: &Plan, group: usize, port: &str) -> pliant_sdk::Probe {
+        let slot = plan.groups[group].layout.find(port).expect("a port");
+        // SAFETY: the slot holds a Probe inside the frame.
+        unsafe { core::ptr::read_unaligned(frame[slot.offset..].as_ptr().cast()) }
+    }
+
+    #[test]
+    fn a_tick_steps_the_stages_in_order_and_stamps_what_they_wrote() {
+        let plan = plan_of(&format!(
+            r#"Pipeline(name: "one", clock: Simulated, stages: [{}, {}])"#,
+            stage("relay", "relay", &[("input", "source.sample")], &[]),
+            stage("source", "source", &[], &[]),
+        ));
+        let instances = plan.instantiate().unwrap();
+        let mut r =
+            Runner::<local::Service>::open(&plan, 0, instances, options("rt_one_")).unwrap();
+        for _ in 0..5 {
+            r.tick().unwrap();
+        }
+        let out = probe(r.last_frame(), &plan, 0, "relay.output");
+        assert_eq!(
+            (out.header.seq, out.value[0]),
+            (5, 5.0),
+            "the relay read this tick's sample"
+        );
+        assert_eq!(
+            out.header.stamp_ns,
+            5 * 1_000_000,
+            "simulated time of validity"
+        );
+        let s = r.finish("test".into());
+        assert_eq!(s.stages.iter().map(|s| s.steps).collect::<Vec<_>>(), [5, 5]);
+    }
+
+    #[test]
+    fn two_groups_as_threads_tick_in_lockstep_over_their_link() {
+        let plan = plan_of(&format!(
+            r#"Pipeline(name: "two", clock: Simulated, duration_s: Some(0.05), stages: [{}, {}],
+               groups: [Group(name: "sensing", stages: ["source"])])"#,
+            stage("source", "source", &[], &[]),
+            stage("relay", "relay", &[("input", "source.sample")], &[]),
+        ));
+        let run_group = |group: usize| {
+            let plan = plan.clone();
+            std::thread::spawn(move || {
+                let instances = plan.instantiate_group(group).unwrap();
+                let mut r =
+                    Runner::<local::Service>::open(&plan, group, instances, options("rt_two_"))
+                        .unwrap();
+                r.stop_after(50);
+                let mut outputs = Vec::new();
+                loop {
+                    let report = r.tick().unwrap();
+                    if group == 0 {
+                        outputs.push(probe(r.last_frame(), &plan, 0, "relay.output"));
+                    }
+                    if report.stop_requested {
+                        break;
+                    }
+                }
+                (r.finish("test".into()), outputs)
+            })
+        };
+        let sensing = run_group(plan.group_index("sensing").unwrap());
+        let main = run_group(0);
+        let (main, outputs) = main.join().unwrap();
+        let (sensing, _) = sensing.join().unwrap();
+        assert_eq!((main.ticks, sensing.ticks), (50, 50));
+        for (k, out) in outputs.iter().enumerate() {
+            let tick = k as u64 + 1;
+            assert_eq!(
+                (out.header.seq, out.value[0]),
+                (tick, tick as f64),
+                "tick {tick}"
+            );
+        }
+        assert_eq!(main.links[0].deadline_misses, 0);
     }
 }
