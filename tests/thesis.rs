@@ -84,12 +84,17 @@ fn run(scenario: &str, edit: impl Fn(String) -> String) -> (Trace, String) {
 
 /// No jump: between ticks no joint moves faster than its Table 2.1 speed limit, nothing is NaN.
 fn assert_no_jump(t: &Trace) {
+    assert_no_jump_at(t, 1e-3);
+}
+
+/// [`assert_no_jump`] for a loop of period `dt` [s].
+fn assert_no_jump_at(t: &Trace, dt: f64) {
     let limits = pliant_arm::JointLimits::default();
     for w in t.joints.windows(2) {
         for k in 0..4 {
             assert!(w[1][k].is_finite());
             assert!(
-                (w[1][k] - w[0][k]).abs() <= limits.max_speed[k] * 1e-3 + 1e-4,
+                (w[1][k] - w[0][k]).abs() <= limits.max_speed[k] * dt + 1e-4,
                 "joint {} jumped: {} → {}",
                 k + 1,
                 w[0][k],
@@ -160,6 +165,54 @@ fn detour_scenarios_reach_their_targets_with_a_detour_after_every_contact() {
             "{s}: every contact is followed by a detour"
         );
     }
+}
+
+#[test]
+fn the_same_behaviour_at_every_rate_100_hz_to_4_khz() {
+    // Every setting that means a duration is in seconds, so the loop rate changes the
+    // discretization only: every detour target is reached and the compliance path stays
+    // within 5 % of the 1 kHz run.
+    let rates = [100.0, 250.0, 1000.0, 4000.0];
+    let threads: Vec<_> = rates
+        .iter()
+        .map(|&rate| {
+            std::thread::spawn(move || {
+                let at_rate =
+                    move |s: String| s.replace("rate_hz: 1000.0", &format!("rate_hz: {rate:?}"));
+                let mut reached_all = Vec::new();
+                for s in ["detour_1", "detour_2", "detour_3"] {
+                    let (t, summary) = run(&format!("scenarios/{s}.ron"), at_rate);
+                    assert_no_jump_at(&t, 1.0 / rate);
+                    let (collisions, detours) = reached(&summary);
+                    assert_eq!(collisions, detours, "{s} at {rate} Hz");
+                    reached_all.push((s, collisions));
+                }
+                let (_, summary) = run("scenarios/compliance_circles.ron", at_rate);
+                (rate, path_length(&summary), reached_all)
+            })
+        })
+        .collect();
+    let results: Vec<_> = threads.into_iter().map(|t| t.join().unwrap()).collect();
+    let at_1k = results.iter().find(|r| r.0 == 1000.0).unwrap().1;
+    for (rate, path, reached) in &results {
+        assert!(
+            (path - at_1k).abs() <= 0.05 * at_1k,
+            "compliance path at {rate} Hz: {path} m against {at_1k} m at 1 kHz"
+        );
+        eprintln!(
+            "{rate} Hz: compliance path {path:.4} m; contacts before the target: {reached:?}"
+        );
+    }
+}
+
+fn path_length(summary: &str) -> f64 {
+    summary
+        .lines()
+        .find_map(|l| l.strip_prefix("path_length_m: "))
+        .unwrap_or_else(|| panic!("{summary}"))
+        .trim()
+        .parse()
+        .unwrap()
 }
 
 #[test]

@@ -50,7 +50,7 @@ fn stages(c: &mut Criterion) {
     h.set_input(0, ready_joints());
     g.bench_function("sim_ft_sensor", |b| b.iter(|| h.step()));
 
-    let mut h = Harness::new("calibration", "(tare_samples: 0)");
+    let mut h = Harness::new("calibration", "(tare_s: 0.0)");
     h.set_input(
         0,
         RawCounts {

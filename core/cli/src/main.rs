@@ -36,8 +36,9 @@ enum Command {
         /// Set a text variable of the pipeline: `--var scenario=scenarios/detour_1.ron`.
         #[arg(long = "var", value_name = "NAME=VALUE")]
         vars: Vec<String>,
-        /// Shorthand for `--var scenario=scenarios/NAME.ron` (compliance_circles, detour_1,
-        /// detour_2, detour_3, bottle_speed, sensor_faults).
+        /// Shorthand for `--var scenario=scenarios/NAME.ron --var run_name=NAME`
+        /// (compliance_circles, detour_1, detour_2, detour_3, bottle_speed, sensor_faults); it
+        /// wins over `--var scenario`, and an explicit `--var run_name` wins over it.
         #[arg(long)]
         scenario: Option<String>,
         /// Run only this process group (what the supervisor starts each child with).
@@ -985,13 +986,16 @@ fn parse_vars(
             .file_stem()
             .map(|n| n.to_string_lossy().into_owned())
             .unwrap_or_default();
+        pairs.retain(|(k, _)| k != "scenario");
         pairs.push(("scenario".into(), path));
-        pairs.push(("run_name".into(), name));
+        // An explicit `--var run_name=…` wins over the scenario's name.
+        if !pairs.iter().any(|(k, _)| k == "run_name") {
+            pairs.push(("run_name".into(), name));
+        }
     }
     Ok(pairs)
 }
 
-/// Prints a command's result (its message on stdout, or its error on stderr) as an exit code.
 /// The one way a command ends: its message on stdout and success, or `error: …` on stderr
 /// and failure.
 fn outcome(result: Result<String, String>) -> ExitCode {

@@ -283,6 +283,8 @@ named_codes! {
         FAULT = 8,
         /// Left the fault hold.
         FAULT_CLEARED = 9,
+        /// A target arrived while the sensor was taring: it is taken when the arm is ready.
+        TARGET_QUEUED = 10,
     }
 }
 

@@ -18,21 +18,24 @@ use pliant_sdk::{
 pub struct CalibrationConfig {
     /// Row-major 6×6 matrix, counts → (Fx, Fy, Fz [N], Tx, Ty, Tz [N·m]). `None`: the thesis's gains.
     pub matrix: Option<[[f64; 6]; 6]>,
-    /// Samples averaged to find the bias; 0 disables taring.
-    pub tare_samples: u32,
+    /// How long the bias is averaged [s], from the first good sample; 0 disables taring.
+    /// In seconds so it means the same at every loop rate (0.2 s: 200 samples at 1 kHz,
+    /// 20 at 100 Hz).
+    pub tare_s: f64,
     /// |counts| at or above this is saturation.
     pub saturation_counts: i32,
-    /// Ticks a repeated sample counter may last before the sensor counts as stuck.
-    pub stuck_ticks: u32,
+    /// How long the sensor's sample counter may repeat before the sensor counts as stuck [s]
+    /// (its wrench then goes stale). At least one repeat is needed, whatever the rate.
+    pub stuck_after_s: f64,
 }
 
 impl Default for CalibrationConfig {
     fn default() -> Self {
         CalibrationConfig {
             matrix: None,
-            tare_samples: 100,
+            tare_s: 0.1,
             saturation_counts: 32767,
-            stuck_ticks: 2,
+            stuck_after_s: 0.002,
         }
     }
 }
@@ -59,9 +62,12 @@ pub struct Calibration {
     config: CalibrationConfig,
     sum: [f64; 6],
     seen: u32,
+    /// Time of validity of the first good sample of the tare [s].
+    tare_from_s: Option<f64>,
     bias: Option<[f64; 6]>,
     last_sample: Option<u32>,
-    repeats: u32,
+    /// How long the sample counter has repeated [s].
+    repeated_s: f64,
 }
 
 impl Calibration {
@@ -85,21 +91,32 @@ impl Stage for Calibration {
         if matrix.iter().flatten().any(|v| !v.is_finite()) {
             return Err("the calibration matrix must hold finite numbers".into());
         }
-        let bias = (config.tare_samples == 0).then_some([0.0; 6]);
+        for (name, v, max) in [
+            ("tare_s", config.tare_s, 60.0),
+            ("stuck_after_s", config.stuck_after_s, 10.0),
+        ] {
+            if !(v.is_finite() && (0.0..=max).contains(&v)) {
+                return Err(
+                    format!("{name} must be a number of seconds from 0 to {max}, not {v}").into(),
+                );
+            }
+        }
+        let bias = (config.tare_s == 0.0).then_some([0.0; 6]);
         Ok(Calibration {
             matrix,
             config,
             sum: [0.0; 6],
             seen: 0,
+            tare_from_s: None,
             bias,
             last_sample: None,
-            repeats: 0,
+            repeated_s: 0.0,
         })
     }
 
     fn step(
         &mut self,
-        _tick: &mut Tick,
+        tick: &mut Tick,
         inputs: CalibrationInputs<'_>,
         mut outputs: CalibrationOutputs<'_>,
     ) -> Result<(), StageError> {
@@ -107,12 +124,13 @@ impl Stage for Calibration {
             return Ok(());
         };
         if self.last_sample == Some(raw.sample) {
-            self.repeats += 1;
-            if self.repeats >= self.config.stuck_ticks {
+            self.repeated_s += tick.dt();
+            // (a tolerance of a thousandth of a period against rounding)
+            if self.repeated_s >= self.config.stuck_after_s - 1e-3 * tick.dt() {
                 return Ok(()); // stuck: let the wrench go stale
             }
         } else {
-            self.repeats = 0;
+            self.repeated_s = 0.0;
         }
         self.last_sample = Some(raw.sample);
         let mut w = Wrench {
@@ -139,7 +157,9 @@ impl Stage for Calibration {
                 *s += c as f64;
             }
             self.seen += 1;
-            if self.seen >= self.config.tare_samples {
+            let from = *self.tare_from_s.get_or_insert(tick.time());
+            // A sample stands for one period: the tare is done when its samples cover tare_s.
+            if tick.time() - from + tick.dt() >= self.config.tare_s - 1e-3 * tick.dt() {
                 self.bias = Some(self.sum.map(|s| s / self.seen as f64));
             }
         }
@@ -166,7 +186,7 @@ mod tests {
 
     #[test]
     fn thesis_gains_turn_counts_into_newtons() {
-        let c = Calibration::create("(tare_samples: 0)").unwrap();
+        let c = Calibration::create("(tare_s: 0.0)").unwrap();
         let f = c.apply(&[1000, 1000, 1000, 0, 0, 0], &[0.0; 6]);
         // eq. (4.1): Fx = 0.566153592·Dx/9.8 thesis units; one unit ≈ 0.0961 N.
         assert!((f[0] - 5.552).abs() < 1e-3, "{f:?}");
@@ -176,7 +196,7 @@ mod tests {
 
     #[test]
     fn a_custom_matrix_couples_channels() {
-        let c = Calibration::create("(tare_samples: 0, matrix: Some(((1.0, 0.5, 0.0, 0.0, 0.0, 0.0), (0.0, 1.0, 0.0, 0.0, 0.0, 0.0), (0.0, 0.0, 1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0, 0.0, 0.0), (0.0, 0.0, 0.0, 0.0, 1.0, 0.0), (0.0, 0.0, 0.0, 0.0, 0.0, 1.0))))").unwrap();
+        let c = Calibration::create("(tare_s: 0.0, matrix: Some(((1.0, 0.5, 0.0, 0.0, 0.0, 0.0), (0.0, 1.0, 0.0, 0.0, 0.0, 0.0), (0.0, 0.0, 1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0, 0.0, 0.0), (0.0, 0.0, 0.0, 0.0, 1.0, 0.0), (0.0, 0.0, 0.0, 0.0, 0.0, 1.0))))").unwrap();
         assert_eq!(
             c.apply(&[2, 4, 0, 0, 0, 0], &[1.0, 0.0, 0.0, 0.0, 0.0, 0.0])[0],
             1.0 + 2.0
@@ -186,7 +206,7 @@ mod tests {
     #[test]
     fn taring_removes_the_bias_and_bad_samples_are_flagged() {
         use pliant_sdk::testing::TestStage;
-        let mut t = TestStage::<Calibration>::new("(tare_samples: 3)").unwrap();
+        let mut t = TestStage::<Calibration>::new("(tare_s: 0.003)").unwrap();
         let mut n = 0;
         let mut feed = |t: &mut TestStage<Calibration>, counts: [i32; 6], status: u32| {
             n += 1;
@@ -234,6 +254,45 @@ mod tests {
     fn bad_configs_are_rejected_with_their_position() {
         let e = Calibration::create("(tare: 3)").err().expect("rejected");
         assert_eq!(e.location, Some((1, 2)));
-        assert!(e.message.contains("tare_samples"), "{}", e.message);
+        assert!(e.message.contains("tare_s"), "{}", e.message);
+        let e = Calibration::create("(tare_s: -1.0)")
+            .err()
+            .expect("rejected");
+        assert!(
+            e.message.contains("tare_s must be a number of seconds"),
+            "{}",
+            e.message
+        );
+        assert!(Calibration::create("(stuck_after_s: inf)").is_err());
+    }
+
+    #[test]
+    fn the_tare_lasts_the_same_time_at_every_rate() {
+        use pliant_sdk::testing::TestStage;
+        for (rate, samples) in [(100.0, 20u32), (1000.0, 200), (4000.0, 800)] {
+            let mut t = TestStage::<Calibration>::create("(tare_s: 0.2)").unwrap();
+            t.tick = Tick::simulated(0, 1.0 / rate);
+            t.start().unwrap();
+            let mut untared = 0;
+            for n in 1..=samples + 5 {
+                t.set_input(
+                    "counts",
+                    RawCounts {
+                        counts: [7; 6],
+                        sample: n,
+                        ..Default::default()
+                    },
+                );
+                t.step().unwrap();
+                if t.output::<Wrench>("wrench").unwrap().flags & Wrench::UNTARED != 0 {
+                    untared += 1;
+                }
+            }
+            assert_eq!(
+                untared,
+                samples - 1,
+                "at {rate} Hz the bias is ready with sample {samples}"
+            );
+        }
     }
 }

@@ -349,6 +349,35 @@ impl RunLog {
         }
     }
 
+    /// The range of wrist coordinate `axis` in a path view: centred on the data (measured and
+    /// reference), as wide as the widest coordinate needs, so both axes of a view have the
+    /// same scale and the path fills it.
+    fn view_range(&self, axis: usize) -> core::ops::Range<f64> {
+        let bounds = |k: usize| {
+            let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+            for v in self
+                .samples
+                .iter()
+                .flat_map(|s| [s.wrist[k], s.reference[k]])
+                .filter(|v| v.is_finite())
+            {
+                lo = lo.min(v);
+                hi = hi.max(v);
+            }
+            if lo <= hi { (lo, hi) } else { (0.0, 0.0) }
+        };
+        let span = (0..3)
+            .map(|k| {
+                let (lo, hi) = bounds(k);
+                hi - lo
+            })
+            .fold(0.02_f64, f64::max)
+            * 1.1;
+        let (lo, hi) = bounds(axis);
+        let mid = 0.5 * (lo + hi);
+        mid - 0.5 * span..mid + 0.5 * span
+    }
+
     /// Three components of `pick` against time, in `file`.
     fn time_plot(
         &self,
@@ -392,7 +421,6 @@ impl RunLog {
         let file = format!("{dir}/path.svg");
         let root = SVGBackend::new(&file, (1000, 500)).into_drawing_area();
         root.fill(&WHITE)?;
-        let (lo, hi) = self.range(|s| s.wrist);
         for (area, (a, b, name)) in root
             .split_evenly((1, 2))
             .iter()
@@ -403,7 +431,7 @@ impl RunLog {
                 .margin(10)
                 .x_label_area_size(30)
                 .y_label_area_size(50)
-                .build_cartesian_2d(lo..hi, lo..hi)?;
+                .build_cartesian_2d(self.view_range(a), self.view_range(b))?;
             chart.configure_mesh().draw()?;
             chart
                 .draw_series(LineSeries::new(

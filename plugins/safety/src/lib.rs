@@ -32,10 +32,11 @@ pub struct SafetyConfig {
     pub hold_s: f64,
     /// Detours per target before giving up.
     pub max_detours: u32,
-    /// Inputs older than this many ticks are faults.
+    /// Inputs older than this many periods (ticks) are faults: a count of periods because a
+    /// period is what it means (that many samples missed in a row).
     pub max_stale_ticks: u32,
-    /// Healthy ticks needed to leave the fault hold.
-    pub recover_ticks: u32,
+    /// How long the inputs must be healthy before the fault hold ends [s].
+    pub recover_s: f64,
     /// Distance kept from the workspace boundary [m].
     pub workspace_margin_m: f64,
     /// Arm geometry.
@@ -55,7 +56,7 @@ impl Default for SafetyConfig {
             hold_s: 0.2,
             max_detours: 12,
             max_stale_ticks: 3,
-            recover_ticks: 200,
+            recover_s: 0.2,
             workspace_margin_m: 0.005,
             geometry: ArmGeometry::default(),
             limits: JointLimits::default(),
@@ -83,7 +84,10 @@ pub struct Safety {
     detour_point: Vector3<f64>,
     hold_until: f64,
     armed: bool,
-    healthy_ticks: u32,
+    /// How long the inputs have been healthy in the fault hold [s].
+    healthy_s: f64,
+    /// A target that arrived and waits to be checked (or, while taring, to be taken).
+    next_target: Option<CartesianTarget>,
     report: ModeReport,
 }
 
@@ -118,6 +122,17 @@ impl Safety {
         Ok(())
     }
 
+    /// A target that arrives during the fault hold is refused, with the reason.
+    fn refuse_in_fault(&mut self, seq: u64) {
+        if let Some(t) = self.next_target.take() {
+            eprintln!(
+                "safety: target #{} rejected: the arm holds in a fault (stale, NaN or saturated inputs); send it again when the fault has cleared",
+                t.id
+            );
+            self.event(SafetyEvent::TARGET_REJECTED, seq);
+        }
+    }
+
     /// Moves the reference toward `goal` with speed and acceleration limits; true on arrival.
     fn move_toward(&mut self, goal: &Vector3<f64>, cruise: f64, dt: f64) -> (bool, Vector3<f64>) {
         let r = self.reference.expect("reference set");
@@ -148,6 +163,13 @@ impl Stage for Safety {
         if !(c.speed_m_s > 0.0 && c.accel_m_s2 > 0.0) || c.threshold_n.iter().any(|t| *t <= 0.0) {
             return Err("speed_m_s, accel_m_s2 and threshold_n must be positive".into());
         }
+        if !(c.recover_s.is_finite() && (0.0..=60.0).contains(&c.recover_s)) {
+            return Err(format!(
+                "recover_s must be a number of seconds from 0 to 60, not {}",
+                c.recover_s
+            )
+            .into());
+        }
         Ok(Safety {
             c,
             mode: SafetyMode::WAITING,
@@ -158,7 +180,8 @@ impl Stage for Safety {
             detour_point: Vector3::zeros(),
             hold_until: 0.0,
             armed: true,
-            healthy_ticks: 0,
+            healthy_s: 0.0,
+            next_target: None,
             report: ModeReport::default(),
         })
     }
@@ -186,6 +209,15 @@ impl Stage for Safety {
         let tared = w.flags & Wrench::UNTARED == 0;
         let force = Vector3::from(w.force);
         let mut velocity = Vector3::zeros();
+        // A new target is never dropped: taken when the machine can, queued while the sensor
+        // tares, refused with a reason in the fault hold.
+        if let Some(t) = i.target.fresh()
+            && t.id != 0
+            && t.id != self.last_target_id
+        {
+            self.last_target_id = t.id;
+            self.next_target = Some(*t);
+        }
 
         if !(wrench_ok && joints_ok) {
             // While starting up, inputs that have not arrived yet are expected; a reading
@@ -202,24 +234,32 @@ impl Stage for Safety {
                 self.speed = 0.0;
                 self.event(SafetyEvent::FAULT, tick.seq());
             }
-            self.healthy_ticks = 0;
+            self.healthy_s = 0.0;
+            self.refuse_in_fault(tick.seq());
         } else if self.mode == SafetyMode::FAULT {
-            self.healthy_ticks += 1;
-            if self.healthy_ticks >= self.c.recover_ticks {
+            self.healthy_s += dt;
+            if self.healthy_s >= self.c.recover_s - 1e-3 * dt {
                 self.mode = SafetyMode::STANDBY;
                 self.event(SafetyEvent::FAULT_CLEARED, tick.seq());
+            } else {
+                self.refuse_in_fault(tick.seq());
             }
         } else if self.mode == SafetyMode::WAITING {
+            if let Some(t) = &self.next_target
+                && self.report.event != SafetyEvent::TARGET_QUEUED
+            {
+                eprintln!(
+                    "safety: target #{} queued: the sensor is still taring (or the joints have not arrived); it is taken when the arm is ready",
+                    t.id
+                );
+                self.event(SafetyEvent::TARGET_QUEUED, tick.seq());
+            }
             if tared {
                 self.mode = SafetyMode::STANDBY;
             }
         } else {
             // New target?
-            if let Some(t) = i.target.fresh()
-                && t.id != 0
-                && t.id != self.last_target_id
-            {
-                self.last_target_id = t.id;
+            if let Some(t) = self.next_target.take() {
                 let goal = Vector3::from(t.position);
                 let from = self.reference.expect("set");
                 match self.check_target(&from, &goal, &q) {
@@ -378,6 +418,128 @@ mod tests {
             SafetyMode::STANDBY
         );
         (t, joints)
+    }
+
+    #[test]
+    fn a_target_sent_while_taring_is_queued_and_one_sent_in_a_fault_is_refused() {
+        let (mut t, joints) = ready();
+        // Back to an untared sensor: a fresh stage that sees UNTARED wrenches.
+        let mut w = TestStage::<Safety>::new("()").unwrap();
+        let untared = Wrench {
+            frame: 1,
+            flags: Wrench::UNTARED,
+            ..Default::default()
+        };
+        w.set_input("wrench", untared);
+        w.set_input("twist", Twist::default());
+        w.set_input("detour", DetourProposal::default());
+        w.set_input("joints", joints);
+        w.set_input(
+            "target",
+            CartesianTarget {
+                position: [0.3, -0.2, -0.2],
+                id: 3,
+                ..Default::default()
+            },
+        );
+        w.step().unwrap();
+        let m = w.output::<ModeReport>("mode").unwrap();
+        assert_eq!(
+            (m.mode, m.event),
+            (SafetyMode::WAITING, SafetyEvent::TARGET_QUEUED)
+        );
+        w.set_input_aged(
+            "target",
+            CartesianTarget {
+                position: [0.3, -0.2, -0.2],
+                id: 3,
+                ..Default::default()
+            },
+            5,
+        );
+        w.set_input(
+            "wrench",
+            Wrench {
+                frame: 1,
+                ..Default::default()
+            },
+        ); // tared now
+        w.step().unwrap();
+        w.step().unwrap();
+        let m = w.output::<ModeReport>("mode").unwrap();
+        assert_eq!(
+            (m.mode, m.event, m.target_id),
+            (SafetyMode::MOTION, SafetyEvent::TARGET_ACCEPTED, 3),
+            "the queued target is taken once the sensor is tared"
+        );
+        // In the fault hold a target is refused, not kept for later.
+        t.set_input(
+            "wrench",
+            Wrench {
+                frame: 1,
+                force: [f64::NAN, 0.0, 0.0],
+                ..Default::default()
+            },
+        );
+        t.step().unwrap();
+        t.set_input(
+            "target",
+            CartesianTarget {
+                position: [0.3, -0.2, -0.2],
+                id: 9,
+                ..Default::default()
+            },
+        );
+        t.step().unwrap();
+        let m = t.output::<ModeReport>("mode").unwrap();
+        assert_eq!(
+            (m.mode, m.event),
+            (SafetyMode::FAULT, SafetyEvent::TARGET_REJECTED)
+        );
+    }
+
+    #[test]
+    fn the_fault_hold_lasts_recover_s_at_every_rate() {
+        for rate in [100.0, 1000.0, 4000.0] {
+            let (_, joints) = ready();
+            let mut t = TestStage::<Safety>::create("(recover_s: 0.1)").unwrap();
+            t.tick = pliant_sdk::Tick::simulated(0, 1.0 / rate);
+            t.start().unwrap();
+            t.set_input("twist", Twist::default());
+            t.set_input("detour", DetourProposal::default());
+            t.clear_input("target");
+            t.set_input("joints", joints);
+            t.set_input(
+                "wrench",
+                Wrench {
+                    frame: 1,
+                    ..Default::default()
+                },
+            );
+            t.step().unwrap();
+            t.set_input(
+                "wrench",
+                Wrench {
+                    frame: 1,
+                    force: [f64::NAN, 0.0, 0.0],
+                    ..Default::default()
+                },
+            );
+            t.step().unwrap();
+            t.set_input(
+                "wrench",
+                Wrench {
+                    frame: 1,
+                    ..Default::default()
+                },
+            );
+            let mut held = 0;
+            while t.output::<ModeReport>("mode").unwrap().mode == SafetyMode::FAULT {
+                t.step().unwrap();
+                held += 1;
+            }
+            assert_eq!(held, (0.1 * rate) as u32, "{rate} Hz");
+        }
     }
 
     #[test]
