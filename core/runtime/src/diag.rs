@@ -31,10 +31,20 @@ pub struct Location {
 impl Location {
     /// Locates byte range `start..end` of `text` (a file named `file`).
     pub fn of(file: &str, text: &str, start: usize, end: usize) -> Location {
+        // Byte offsets from a parser may fall inside a multi-byte character: snap them back
+        // to the character they are in.
+        let floor = |mut i: usize| {
+            i = i.min(text.len());
+            while !text.is_char_boundary(i) {
+                i -= 1;
+            }
+            i
+        };
+        let (start, end) = (floor(start), floor(end.max(start + 1)).max(floor(start)));
         let (line, column) = crate::spans::line_col(text, start);
         let source_line = text.lines().nth(line - 1).unwrap_or("").to_string();
         let rest = source_line.chars().count().saturating_sub(column - 1);
-        let width = text[start.min(text.len())..end.min(text.len())]
+        let width = text[start..end]
             .split('\n')
             .next()
             .map_or(1, |s| s.chars().count())
