@@ -170,8 +170,10 @@ pub struct StageConfig {
     /// Plugin: a name found in the plugin directory, or a path to a `.so` file.
     pub plugin: String,
     /// The stage's own configuration, handed to the plugin as RON text.
-    #[serde(default)]
-    pub config: serde::de::IgnoredAny,
+    /// (`Some` when the file gives one: its text is taken from the file, see
+    /// [`PipelineFile::stage_config_text`].)
+    #[serde(default, deserialize_with = "present")]
+    pub config: Option<serde::de::IgnoredAny>,
     /// Input wiring of this tick: `{"input_port": "stage.output_port"}`.
     #[serde(default, deserialize_with = "wiring")]
     pub inputs: Vec<(String, String)>,
@@ -183,6 +185,13 @@ pub struct StageConfig {
     /// loads code into the running loop, so it opens only where the file says so.
     #[serde(default)]
     pub swappable: bool,
+}
+
+/// Any value, recorded as present (its text is read from the file, not from serde).
+fn present<'de, D: serde::Deserializer<'de>>(
+    d: D,
+) -> Result<Option<serde::de::IgnoredAny>, D::Error> {
+    serde::de::IgnoredAny::deserialize(d).map(Some)
 }
 
 /// Reads a map keeping duplicate keys, so "two producers for one input" can be reported.
@@ -217,16 +226,32 @@ pub struct PipelineFile {
     /// What it says.
     pub config: PipelineConfig,
     root: Option<Node>,
+    /// Where the location scanner stopped, when it could not read the whole file.
+    scan_stopped_at: Option<usize>,
 }
 
 impl PipelineFile {
     /// Reads and parses a file; errors are located diagnostics.
     pub fn load(path: &str) -> Result<PipelineFile, Diagnostics> {
-        let text = std::fs::read_to_string(path).map_err(|e| {
+        let bytes = std::fs::read(path).map_err(|e| {
             Diagnostics(vec![
                 Diagnostic::new(format!("cannot read pipeline file `{path}`: {e}")).help(
                     "give the path of a pipeline file, for example `pliant check pipeline.ron`",
                 ),
+            ])
+        })?;
+        let text = String::from_utf8(bytes).map_err(|e| {
+            // Located at the first bad byte, on the text read up to there.
+            let at = e.utf8_error().valid_up_to();
+            let good = String::from_utf8_lossy(&e.as_bytes()[..at]).into_owned();
+            let shown = format!("{good}{}", String::from_utf8_lossy(&e.as_bytes()[at..]));
+            Diagnostics(vec![
+                Diagnostic::new(format!(
+                    "pipeline file `{path}` is not UTF-8 text: byte {at} (0x{:02x}) starts no character",
+                    e.as_bytes()[at]
+                ))
+                .at(Location::of(path, &shown, at, at + 1))
+                .help("save the file as UTF-8 (any text editor can); pipeline files are plain text"),
             ])
         })?;
         Self::parse(path, text)
@@ -236,12 +261,16 @@ impl PipelineFile {
     pub fn parse(path: &str, text: String) -> Result<PipelineFile, Diagnostics> {
         match ron::Options::default().from_str::<PipelineConfig>(&text) {
             Ok(config) => {
-                let root = spans::scan(&text);
+                let (root, scan_stopped_at) = match spans::scan_or_where(&text) {
+                    Ok(root) => (Some(root), None),
+                    Err(at) => (None, Some(at)),
+                };
                 Ok(PipelineFile {
                     path: path.to_string(),
                     text,
                     config,
                     root,
+                    scan_stopped_at,
                 })
             }
             Err(e) => Err(Diagnostics(vec![syntax_diagnostic(path, &text, &e)])),
@@ -260,6 +289,12 @@ impl PipelineFile {
             .value
             .items()
             .get(stage)
+    }
+
+    /// Where the location scanner stopped, if it could not read the whole file (serde read
+    /// it: the scanner met something it does not know, such as a non-ASCII name).
+    pub fn scan_stopped_at(&self) -> Option<Location> {
+        self.scan_stopped_at.map(|at| self.locate(at, at + 1))
     }
 
     /// Location of field `key` of the top-level struct.
@@ -347,7 +382,20 @@ fn syntax_diagnostic(path: &str, text: &str, e: &ron::error::SpannedError) -> Di
             "see pipeline.ron at the top of the repository for a complete, valid example".into(),
         ),
     };
-    let mut d = Diagnostic::new(format!("invalid pipeline file: {}", e.code))
+    let what = match &e.code {
+        // ron's own text tells the reader to raise a parser option they cannot reach.
+        ron::Error::ExceededRecursionLimit => {
+            "values are nested too deeply here (more than 128 levels of brackets)".to_string()
+        }
+        code => code.to_string(),
+    };
+    let help = match &e.code {
+        ron::Error::ExceededRecursionLimit => Some(
+            "a pipeline needs a few levels of brackets; look for brackets opened here and never closed".to_string(),
+        ),
+        _ => help,
+    };
+    let mut d = Diagnostic::new(format!("invalid pipeline file: {what}"))
         .at(Location::of(path, text, start, end));
     d.help = help;
     d

@@ -78,6 +78,11 @@ impl Node {
 
 /// Scans `text`; `None` if it is not well-formed enough to scan (serde reports why).
 pub fn scan(text: &str) -> Option<Node> {
+    scan_or_where(text).ok()
+}
+
+/// Scans `text`; `Err(offset)`: the byte where the scanner could not go on.
+pub fn scan_or_where(text: &str) -> Result<Node, usize> {
     let mut s = Scanner {
         b: text.as_bytes(),
         i: 0,
@@ -93,7 +98,7 @@ pub fn scan(text: &str) -> Option<Node> {
         }
         s.skip_ws();
     }
-    s.value()
+    s.value().ok_or(s.i.min(text.len()))
 }
 
 struct Scanner<'a> {
@@ -109,7 +114,8 @@ impl Scanner<'_> {
     fn skip_ws(&mut self) {
         loop {
             match self.peek() {
-                Some(c) if c.is_ascii_whitespace() => self.i += 1,
+                // RON's whitespace: ASCII's and the vertical tab.
+                Some(c) if c.is_ascii_whitespace() || c == 0x0b => self.i += 1,
                 Some(b'/') if self.b.get(self.i + 1) == Some(&b'/') => {
                     while let Some(c) = self.peek() {
                         if c == b'\n' {

@@ -26,6 +26,7 @@ impl Plan {
         let mut diags = Vec::new();
         let cfg = &file.config;
         check_globals(&file, &mut diags);
+        check_locatable(&file, &mut diags);
         let by_name = index_names(&file, &mut diags);
         let plugins = load_plugins(&file, search, &mut diags);
         let (group_names, group_of) = assign_groups(&file, &by_name, &mut diags);
@@ -92,6 +93,32 @@ fn check_globals(file: &PipelineFile, diags: &mut Vec<Diagnostic>) {
             Diagnostic::new("the pipeline has no stages")
                 .at_opt(file.top_field("stages"))
                 .help("add at least one `Stage(name: \"…\", plugin: \"…\")`; see pipeline.ron for an example"),
+        );
+    }
+}
+
+/// Every stage config must be found in the text to be handed on: when the location scanner
+/// cannot read the file, the configs are refused (once, naming the stages), never replaced by
+/// the plugins' defaults.
+fn check_locatable(file: &PipelineFile, diags: &mut Vec<Diagnostic>) {
+    let lost: Vec<&str> = file
+        .config
+        .stages
+        .iter()
+        .enumerate()
+        .filter(|(i, s)| s.config.is_some() && file.stage_field(*i, "config").is_none())
+        .map(|(_, s)| s.name.as_str())
+        .collect();
+    if !lost.is_empty() {
+        diags.push(
+            Diagnostic::new(format!(
+                "pliant cannot find the config text of stage{} {} in the file, so {} refused rather than dropped",
+                if lost.len() > 1 { "s" } else { "" },
+                lost.iter().map(|n| format!("`{n}`")).collect::<Vec<_>>().join(", "),
+                if lost.len() > 1 { "they are" } else { "it is" }
+            ))
+            .at_opt(file.scan_stopped_at())
+            .help("pliant reads the file's layout up to the marked place only; write plain ASCII names and no control characters there, then check it again"),
         );
     }
 }
@@ -265,6 +292,9 @@ impl Wiring<'_> {
         diags: &mut Vec<Diagnostic>,
     ) -> Option<PlannedStage> {
         let s = &self.file.config.stages[i];
+        if s.config.is_some() && self.file.stage_field(i, "config").is_none() {
+            return None; // refused by `check_locatable`
+        }
         let p = self.plugins[i].as_ref()?;
         let mut wires: Vec<Option<InputWire>> = vec![None; p.inputs.len()];
         let mut wired_in: Vec<Option<&str>> = vec![None; p.inputs.len()];
