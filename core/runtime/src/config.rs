@@ -391,7 +391,7 @@ fn syntax_diagnostic(path: &str, text: &str, e: &ron::error::SpannedError) -> Di
     };
     let help = match &e.code {
         ron::Error::ExceededRecursionLimit => Some(
-            "a pipeline needs a few levels of brackets; look for brackets opened here and never closed".to_string(),
+            "a pipeline needs only a few levels of brackets; flatten the value that starts nesting here".to_string(),
         ),
         _ => help,
     };
