@@ -341,20 +341,70 @@ impl PipelineFile {
     }
 
     /// The stage's `config` text (`()` if absent), with `${var}`s replaced, and the byte
-    /// offset where it starts in the file.
-    pub fn stage_config_text(&self, stage: usize) -> (String, Option<usize>) {
+    /// offset where it starts in the file. Variables may refer to later variables; an
+    /// expansion that grows past [`MAX_EXPANDED_CONFIG`] is refused with the chain of
+    /// variables that makes it grow.
+    pub fn stage_config_text(&self, stage: usize) -> Result<(String, Option<usize>), String> {
         match self.stage_node(stage).and_then(|n| n.field("config")) {
             Some(f) => {
                 let mut text = self.text[f.value.start..f.value.end].to_string();
                 for (k, v) in &self.config.vars {
-                    text = text.replace(&format!("${{{k}}}"), v);
+                    let key = format!("${{{k}}}");
+                    let uses = text.matches(&key).count();
+                    let grown = text.len() + uses * v.len().saturating_sub(key.len());
+                    if grown > MAX_EXPANDED_CONFIG {
+                        let original = &self.text[f.value.start..f.value.end];
+                        let first = self
+                            .config
+                            .vars
+                            .iter()
+                            .find(|(k, _)| original.contains(&format!("${{{k}}}")))
+                            .map_or(k.as_str(), |(k, _)| k.as_str());
+                        return Err(format!(
+                            "its config would grow to {grown} bytes or more as its variables are replaced (the limit is {MAX_EXPANDED_CONFIG}): {}",
+                            self.var_chain(first)
+                        ));
+                    }
+                    text = text.replace(&key, v);
                 }
-                (text, Some(f.value.start))
+                Ok((text, Some(f.value.start)))
             }
-            None => ("()".to_string(), None),
+            None => Ok(("()".to_string(), None)),
         }
     }
+
+    /// The longest chain of variables that `start` refers to through each other
+    /// (`` `a` → `b` (10 times) → … ``), for messages.
+    fn var_chain(&self, start: &str) -> String {
+        let vars = &self.config.vars;
+        let mut chain = vec![start.to_string()];
+        let mut current = start.to_string();
+        while chain.len() <= vars.len() {
+            let pos = vars.iter().position(|(k, _)| *k == current);
+            let Some((value, later)) = pos.map(|p| (&vars[p].1, &vars[p + 1..])) else {
+                break;
+            };
+            let Some((next, n)) = later
+                .iter()
+                .map(|(k, _)| (k, value.matches(&format!("${{{k}}}")).count()))
+                .filter(|(_, n)| *n > 0)
+                .max_by_key(|(_, n)| *n)
+            else {
+                break;
+            };
+            chain.push(format!("`{next}` ({n} times)"));
+            current = next.clone();
+        }
+        let mut text = format!("`{}`", chain[0]);
+        for c in &chain[1..] {
+            text.push_str(&format!(" refers to {c}"));
+        }
+        text
+    }
 }
+
+/// The largest a stage's config text may grow when its variables are replaced [bytes].
+pub const MAX_EXPANDED_CONFIG: usize = 1 << 20;
 
 fn syntax_diagnostic(path: &str, text: &str, e: &ron::error::SpannedError) -> Diagnostic {
     let start = spans::offset_of(text, e.span.start.line, e.span.start.col);

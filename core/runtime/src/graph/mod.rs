@@ -169,7 +169,10 @@ impl Plan {
 
     fn create_diagnostic(&self, s: &PlannedStage, e: &CallError) -> Diagnostic {
         let file = &self.file;
-        let (_, cfg_offset) = file.stage_config_text(s.file_index);
+        let cfg_offset = file
+            .stage_config_text(s.file_index)
+            .ok()
+            .and_then(|(_, at)| at);
         match e {
             CallError::Panicked(m) => Diagnostic::new(format!("stage `{}` (plugin {}) panicked in create: {m}", s.name, s.plugin.name))
                 .at_opt(file.stage_field(s.file_index, "plugin"))

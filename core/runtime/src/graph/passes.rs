@@ -295,6 +295,17 @@ impl Wiring<'_> {
         if s.config.is_some() && self.file.stage_field(i, "config").is_none() {
             return None; // refused by `check_locatable`
         }
+        let config_text = match self.file.stage_config_text(i) {
+            Ok((text, _)) => text,
+            Err(why) => {
+                diags.push(
+                    Diagnostic::new(format!("stage `{}`: {why}", s.name))
+                        .at_opt(self.file.stage_field(i, "config"))
+                        .help("a variable may refer to later ones, but not so that the text multiplies; give the values directly"),
+                );
+                return None;
+            }
+        };
         let p = self.plugins[i].as_ref()?;
         let mut wires: Vec<Option<InputWire>> = vec![None; p.inputs.len()];
         let mut wired_in: Vec<Option<&str>> = vec![None; p.inputs.len()];
@@ -331,7 +342,7 @@ impl Wiring<'_> {
         ok.then(|| PlannedStage {
             name: s.name.clone(),
             plugin: p.clone(),
-            config_text: self.file.stage_config_text(i).0,
+            config_text,
             file_index: i,
             group: self.group_of[i],
             inputs: wires
