@@ -78,7 +78,7 @@ fn a_tick_allocates_nothing_also_when_it_takes_an_injection_or_swaps_a_stage() {
     name: "{pipeline}",
     clock: Simulated,
     stages: [
-        Stage(name: "source", plugin: "probe_source", config: (signal: Counter)),
+        Stage(name: "source", plugin: "probe_source", config: (signal: Counter), injectable: ["sample"]),
         Stage(name: "scale", plugin: "probe_relay", config: (gain: 2.0), swappable: true,
               inputs: {{"input": "source.sample"}}),
         Stage(name: "sink", plugin: "probe_relay", inputs: {{"input": "scale.output"}}),

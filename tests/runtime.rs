@@ -319,3 +319,79 @@ fn the_pacer_counts_an_overrun_and_skips_the_missed_periods() {
     assert!(warnings.is_empty());
     assert_eq!(pacer.wake_late_ns.len(), 20);
 }
+
+#[test]
+fn only_ports_declared_injectable_take_values_from_other_processes_and_each_is_an_event() {
+    let prefix = IpcPrefix::new();
+    let dir = std::env::temp_dir().join(format!("pliant-inject-{}", prefix.0));
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = dir.join("pipeline.ron");
+    std::fs::write(
+        &file,
+        r#"Pipeline(
+    name: "inject_rules",
+    clock: Simulated,
+    stages: [
+        Stage(name: "source", plugin: "probe_source", config: (signal: Counter), injectable: ["sample"]),
+        Stage(name: "relay", plugin: "probe_relay", inputs: {"input": "source.sample"}),
+        Stage(name: "sink", plugin: "probe_relay", inputs: {"input": "relay.output"}),
+    ],
+)"#,
+    )
+    .unwrap();
+    let (plan, instances) =
+        pliant_runtime::check(file.to_str().unwrap()).unwrap_or_else(|d| panic!("{d}"));
+    let mut options = RunOptions::new();
+    options.prefix = prefix.0.clone();
+    options.handle_signals = false;
+    options.report_events = false;
+    options.live_swap = false;
+    let mut runner = pliant_runtime::scheduler::Runner::new(&plan, instances, options).unwrap();
+    runner.tick().unwrap();
+    let ipc = pliant_runtime::transport::IpcNode::new(&prefix.0, "inject-test").unwrap();
+    let layout = plan.layout().clone();
+    let injector = ipc.injector(&layout).unwrap();
+    let value = |v: f64| Probe {
+        value: [v; 6],
+        ..Default::default()
+    };
+    let read = |runner: &pliant_runtime::scheduler::Runner, port: &str| -> Probe {
+        let slot = layout.find(port).unwrap();
+        unsafe {
+            core::ptr::read_unaligned(runner.last_frame()[slot.offset..].as_ptr() as *const Probe)
+        }
+    };
+    // Into a port downstream of the declared one: refused, the relay's own value stands.
+    let relay = layout.find("relay.output").unwrap().clone();
+    assert!(!relay.injectable);
+    injector
+        .send(&relay, pliant_sdk::as_bytes(&value(-99.0)))
+        .unwrap();
+    std::thread::sleep(std::time::Duration::from_millis(20));
+    runner.tick().unwrap();
+    assert_eq!(
+        read(&runner, "relay.output").value[0],
+        2.0,
+        "tick 2 of the counter, not -99"
+    );
+    // Into the declared port: taken, and the relay passes it on.
+    let source = layout.find("source.sample").unwrap().clone();
+    injector
+        .send(&source, pliant_sdk::as_bytes(&value(500.0)))
+        .unwrap();
+    std::thread::sleep(std::time::Duration::from_millis(20));
+    runner.tick().unwrap();
+    assert_eq!(read(&runner, "relay.output").value[0], 500.0);
+    let summary = runner.finish("test".into());
+    let injected: Vec<&String> = summary
+        .events
+        .iter()
+        .filter(|e| e.contains("sent from another process"))
+        .collect();
+    assert_eq!(injected.len(), 1, "{:?}", summary.events);
+    assert!(
+        injected[0].contains("written into `source.sample`"),
+        "{injected:?}"
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -226,10 +226,10 @@ fn run_watch_swaps_an_edited_stage_and_ignores_broken_or_structural_edits() {
     wait_until("the edit to be swapped in", Duration::from_secs(10), || {
         gain_now(&prefix) == 5.0
     });
-    assert!(
+    wait_until("the swap to be reported", Duration::from_secs(5), || {
         run.stderr()
             .contains("stage `scale` swapped: plugin probe_relay → probe_relay (--watch)")
-    );
+    });
 
     // A broken edit: located, reported, ignored.
     edit(&chain(7.0, "scale.output").replace("gain: 7.0", "gain: 7.0,,"));

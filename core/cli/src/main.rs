@@ -877,6 +877,14 @@ fn send_target(
             pliant_sdk::type_label(slot.type_id)
         ));
     }
+    if !slot.injectable {
+        return Err(format!(
+            "port `{}` does not take values from other processes; the pipeline file must list it, e.g. `injectable: [\"{}\"]` on stage `{}`",
+            slot.qualified(),
+            slot.port,
+            slot.stage
+        ));
+    }
     // A fresh id, so the safety stage sees a new target.
     let id = (pliant_runtime::scheduler::monotonic_ns() % 1_000_000_000) as u32 | 0x4000_0000;
     let target = CartesianTarget {

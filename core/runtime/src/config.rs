@@ -185,6 +185,12 @@ pub struct StageConfig {
     /// loads code into the running loop, so it opens only where the file says so.
     #[serde(default)]
     pub swappable: bool,
+    /// Output ports that other processes may write (`pliant send`), e.g. `["target"]` on the
+    /// stage that produces the Cartesian targets. None unless declared: an injected value is
+    /// a command to the arm, so it enters only where the file says, and never past the safety
+    /// stage (joint commands, wrist references and joint states cannot be declared).
+    #[serde(default)]
+    pub injectable: Vec<String>,
 }
 
 /// Any value, recorded as present (its text is read from the file, not from serde).

@@ -81,6 +81,9 @@ pub struct PortSlot {
     pub offset: usize,
     /// Size in bytes.
     pub size: usize,
+    /// Other processes may write it (`pliant send`): the stage lists it in `injectable`.
+    #[serde(default)]
+    pub injectable: bool,
 }
 
 impl PortSlot {
@@ -93,6 +96,7 @@ impl PortSlot {
             type_name: port.type_name.clone(),
             offset: 0,
             size: port.size,
+            injectable: false,
         }
     }
     /// `stage.port`.

@@ -29,6 +29,7 @@ impl Plan {
         check_locatable(&file, &mut diags);
         let by_name = index_names(&file, &mut diags);
         let plugins = load_plugins(&file, search, &mut diags);
+        check_injectable(&file, &plugins, &mut diags);
         let (group_names, group_of) = assign_groups(&file, &by_name, &mut diags);
         let (group_slots, slot_of) = lay_out_frames(cfg, &plugins, &group_of, group_names.len());
         let wiring = Wiring {
@@ -120,6 +121,44 @@ fn check_locatable(file: &PipelineFile, diags: &mut Vec<Diagnostic>) {
             .at_opt(file.scan_stopped_at())
             .help("pliant reads the file's layout up to the marked place only; write plain ASCII names and no control characters there, then check it again"),
         );
+    }
+}
+
+/// Message types that command the arm past the safety stage: never writable from outside.
+const NEVER_INJECTABLE: [u64; 3] = [
+    <pliant_sdk::JointCommand as pliant_sdk::Message>::TYPE_ID,
+    <pliant_sdk::WristReference as pliant_sdk::Message>::TYPE_ID,
+    <pliant_sdk::JointState as pliant_sdk::Message>::TYPE_ID,
+];
+
+/// A stage's `injectable` names its own output ports, and none that would bypass the safety
+/// stage.
+fn check_injectable(file: &PipelineFile, plugins: &Plugins, diags: &mut Vec<Diagnostic>) {
+    for (i, (s, p)) in file.config.stages.iter().zip(plugins).enumerate() {
+        let Some(p) = p else { continue };
+        for name in &s.injectable {
+            let loc = file.stage_field(i, "injectable");
+            match p.outputs.iter().find(|o| &o.name == name) {
+                None => diags.push(
+                    Diagnostic::new(format!(
+                        "stage `{}` (plugin {}) has no output port `{name}` to make injectable",
+                        s.name, p.name
+                    ))
+                    .at_opt(loc)
+                    .help(port_list("its outputs are", &p.outputs)),
+                ),
+                Some(o) if NEVER_INJECTABLE.contains(&o.type_id) => diags.push(
+                    Diagnostic::new(format!(
+                        "`{}.{name}` carries {}: writing it from outside would move the arm past the safety stage",
+                        s.name,
+                        o.type_label()
+                    ))
+                    .at_opt(loc)
+                    .help("make a command port injectable instead, such as the targets stage's `target`"),
+                ),
+                Some(_) => {}
+            }
+        }
     }
 }
 
@@ -266,7 +305,9 @@ fn lay_out_frames(
             let g = group_of[i];
             for o in &p.outputs {
                 slot_of.insert((s.name.clone(), o.name.clone()), (g, group_slots[g].len()));
-                group_slots[g].push(PortSlot::new(&s.name, o));
+                let mut slot = PortSlot::new(&s.name, o);
+                slot.injectable = s.injectable.contains(&o.name);
+                group_slots[g].push(slot);
             }
         }
     }

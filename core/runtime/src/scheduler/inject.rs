@@ -50,6 +50,12 @@ impl Injection {
                 slot.qualified()
             ));
         }
+        if !slot.injectable {
+            return Err(format!(
+                "port `{}` is not injectable (its stage does not list it in `injectable`)",
+                slot.qualified()
+            ));
+        }
         let len = slot.size / 8;
         if len > INJECT_WORDS {
             return Err(format!(

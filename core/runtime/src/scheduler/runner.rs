@@ -85,6 +85,9 @@ pub struct Runner<'p, S: Service = ipc::Service> {
     // Declared after the ports: the node outlives every port made from it.
     node: ServiceNode<S>,
     pending: Vec<Injection>,
+    /// Every value taken from another process: (tick, slot offset), preallocated; they become
+    /// events when the run ends (formatting them in the loop would allocate).
+    injected: Vec<(u64, usize)>,
     /// The previous tick's frame: feedback inputs read it, failed stages are restored from it.
     shadow: Vec<u64>,
     /// Start and end of each stage's last step.
@@ -218,6 +221,7 @@ impl<'p, S: Service> Runner<'p, S> {
             publisher,
             node: ipc,
             pending: Vec::with_capacity(MAX_PENDING_INJECTIONS),
+            injected: Vec::with_capacity(super::summary::MAX_EVENTS),
             shadow,
             observers: options.observers,
             events: EventLog::new(options.report_events),
@@ -483,6 +487,17 @@ impl<'p, S: Service> Runner<'p, S> {
         while let Ok(Some(sample)) = self.injections.receive() {
             match Injection::accept(sample.payload(), layout, &self.run.slot_owner) {
                 Ok(inj) => {
+                    if self.injected.len() < self.injected.capacity() {
+                        self.injected.push((seq, inj.offset));
+                    }
+                    if self.events.report
+                        && let Some(slot) = layout.slots.iter().find(|s| s.offset == inj.offset)
+                    {
+                        eprintln!(
+                            "tick {seq}: a value sent from another process goes into `{}.{}`",
+                            slot.stage, slot.port
+                        );
+                    }
                     self.pending.retain(|p| p.offset != inj.offset);
                     if self.pending.len() < MAX_PENDING_INJECTIONS {
                         self.pending.push(inj);
@@ -706,6 +721,18 @@ impl<'p, S: Service> Runner<'p, S> {
         self.stop_stages();
         let mut events = core::mem::take(&mut self.events.events);
         events.extend(swap_log.events);
+        let layout = &self.plan.groups[self.group].layout;
+        events.extend(self.injected.iter().map(|&(tick, offset)| {
+            let port = layout
+                .slots
+                .iter()
+                .find(|s| s.offset == offset)
+                .map_or_else(
+                    || format!("byte {offset}"),
+                    |s| format!("`{}`", s.qualified()),
+                );
+            format!("tick {tick}: a value sent from another process was written into {port}")
+        }));
         // In tick order (the server's events interleave with the loop's); stable.
         events.sort_by_key(|e| super::summary::event_tick(e));
         let stats = self
