@@ -454,3 +454,23 @@ fn the_peer_comparison_runs_pliant_and_the_uds_chain_in_one_run() {
     assert!(v["machine"].is_string() && v["systems"].as_array().unwrap().len() >= 4);
     std::fs::remove_dir_all(&out).ok();
 }
+
+#[test]
+fn out_of_range_numbers_on_the_command_line_are_refused_not_panicked_on() {
+    let prefix = IpcPrefix::new();
+    for args in [
+        vec!["run", "--ticks", "0"],
+        vec!["echo", "safety.mode", "--timeout", "1e300"],
+        vec!["send", "target", "0.3", "0", "-0.2", "--timeout", "NaN"],
+        vec!["swap", "detour", "detour_slide", "--timeout=-1"],
+    ] {
+        let out = pliant(&prefix, &args);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(
+            out.status.code(),
+            Some(if args[0] == "run" { 2 } else { 1 }),
+            "{args:?}: {err}"
+        );
+        assert!(!err.contains("panicked"), "{args:?}: {err}");
+    }
+}

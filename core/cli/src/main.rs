@@ -27,8 +27,8 @@ enum Command {
         /// The pipeline file.
         #[arg(default_value = "pipeline.ron")]
         file: String,
-        /// Stop after this many ticks (overrides the file's duration_s).
-        #[arg(long)]
+        /// Stop after this many ticks (overrides the file's duration_s); at least 1.
+        #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
         ticks: Option<u64>,
         /// Do not print stage failures as they happen (the summary still lists them).
         #[arg(long)]
@@ -649,7 +649,7 @@ fn echo_inner(
         &transport::prefix_from_env(),
         &format!("pliant-echo-{}", std::process::id()),
     )?;
-    let timeout = Duration::from_secs_f64(timeout.max(0.1));
+    let timeout = wait_limit(timeout)?;
     let layout = ipc.find_port(port, timeout)?;
     let slot = layout.find(port).expect("find_port checked").clone();
     let info = pliant_sdk::MessageInfo::by_id(slot.type_id);
@@ -743,6 +743,7 @@ fn swap(
     timeout: f64,
 ) -> Result<String, String> {
     use pliant_runtime::swap::{SwapReply, SwapRequest};
+    let limit = wait_limit(timeout)?;
     if let Some(c) = &config
         && c.len() > transport::MAX_CONTROL_MESSAGE / 2
     {
@@ -827,7 +828,7 @@ fn swap(
                 )),
             };
         }
-        if t0.elapsed() > Duration::from_secs_f64(timeout.max(0.1)) {
+        if t0.elapsed() > limit {
             return Err(format!(
                 "pipeline `{pipeline}` did not answer within {timeout} s; is the group running stage `{stage}` alive?"
             ));
@@ -854,7 +855,7 @@ fn send_target(
         &transport::prefix_from_env(),
         &format!("pliant-send-{}", std::process::id()),
     )?;
-    let timeout = Duration::from_secs_f64(timeout.max(0.1));
+    let timeout = wait_limit(timeout)?;
     let layout = match &port {
         Some(p) => ipc.find_port(p, timeout)?,
         None => ipc
@@ -1002,6 +1003,17 @@ fn parse_vars(
         }
     }
     Ok(pairs)
+}
+
+/// A tool's `--timeout` [s] as a duration: from 0.1 s to a day (NaN or larger values are
+/// refused rather than overflowing).
+fn wait_limit(timeout_s: f64) -> Result<Duration, String> {
+    if !(timeout_s.is_finite() && (0.0..=86_400.0).contains(&timeout_s)) {
+        return Err(format!(
+            "--timeout must be a number of seconds from 0 to 86400, not {timeout_s:?}"
+        ));
+    }
+    Ok(Duration::from_secs_f64(timeout_s.max(0.1)))
 }
 
 /// The one way a command ends: its message on stdout and success, or `error: …` on stderr

@@ -148,8 +148,10 @@ pub fn supervise_with(
                             max_restarts,
                             backoff_s,
                         } if g.restarts < max_restarts => {
+                            // Checked finite and bounded by `Plan::build`; doubled up to an hour.
                             let wait = Duration::from_secs_f64(
-                                backoff_s.max(0.0) * 2f64.powi(g.restarts as i32),
+                                (backoff_s.max(0.0) * 2f64.powi(g.restarts.min(30) as i32))
+                                    .min(3600.0),
                             );
                             eprintln!(
                                 "group `{}` ({}) {how}; its consumers hold on stale inputs; restarting in {:.2} s (restart {} of {max_restarts})",

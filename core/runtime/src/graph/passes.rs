@@ -89,6 +89,25 @@ fn check_globals(file: &PipelineFile, diags: &mut Vec<Diagnostic>) {
             .help("write for example `duration_s: Some(10.0)`, or `None` to run until stopped"),
         );
     }
+    for g in &cfg.groups {
+        if let crate::config::RestartPolicy::OnFailure {
+            max_restarts,
+            backoff_s,
+        } = g.restart
+            && !(backoff_s.is_finite()
+                && (0.0..=3600.0).contains(&backoff_s)
+                && max_restarts <= 1000)
+        {
+            diags.push(
+                Diagnostic::new(format!(
+                    "group `{}`: restart back-off must be 0 to 3600 s and at most 1000 restarts, not {backoff_s:?} s and {max_restarts}",
+                    g.name
+                ))
+                .at_opt(file.top_field("groups"))
+                .help("write for example `restart: OnFailure(max_restarts: 3, backoff_s: 0.5)`"),
+            );
+        }
+    }
     if cfg.stages.is_empty() {
         diags.push(
             Diagnostic::new("the pipeline has no stages")
