@@ -354,6 +354,34 @@ fn send_target_injects_a_target_into_a_running_thesis_pipeline() {
         String::from_utf8_lossy(&wrong.stderr)
             .contains("type mismatch: `safety.mode` carries ModeReport, not CartesianTarget")
     );
+    // Many senders at once: each is taken, or told the pipeline is busy — never a raw
+    // iceoryx2 error.
+    let senders: Vec<_> = (0..16)
+        .map(|k| {
+            Command::new(pliant_bin())
+                .args([
+                    "send",
+                    "target",
+                    "0.3",
+                    &format!("{:.3}", -0.2 + 0.001 * k as f64),
+                    "-0.2",
+                ])
+                .env("PLIANT_IPC_PREFIX", &prefix.0)
+                .stdout(Stdio::null())
+                .stderr(Stdio::piped())
+                .spawn()
+                .unwrap()
+        })
+        .collect();
+    for s in senders {
+        let out = s.wait_with_output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            out.status.success() || err.contains("the pipeline is busy"),
+            "{err}"
+        );
+        assert!(!err.contains("Exceeds"), "{err}");
+    }
     terminate(&run);
     let out = run.wait_with_output().unwrap();
     assert!(out.status.success());

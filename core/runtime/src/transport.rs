@@ -89,6 +89,11 @@ pub enum TransportError {
         /// The pipeline.
         pipeline: String,
     },
+    /// As many tools as a service allows are writing to it at this moment.
+    Busy {
+        /// The service.
+        service: String,
+    },
     /// A port (publisher, subscriber, listener, notifier) could not be created.
     Port {
         /// The service.
@@ -165,6 +170,10 @@ impl core::fmt::Display for TransportError {
                 f,
                 "cannot publish on `{service}`: another `pliant run` of pipeline `{pipeline}` is running; stop it, or rename this pipeline"
             ),
+            E::Busy { service } => write!(
+                f,
+                "the pipeline is busy: as many other processes as `{service}` takes are sending to it right now; try again in a moment"
+            ),
             E::Port {
                 service,
                 role,
@@ -209,6 +218,21 @@ fn layout_attribute(
             .try_into()
             .expect("valid value"),
     )
+}
+
+/// A tool's publisher could not be created: "busy" when the service has as many as it takes.
+fn publisher_error(
+    service: &ServiceName,
+    e: iceoryx2::port::publisher::PublisherCreateError,
+) -> TransportError {
+    match e {
+        iceoryx2::port::publisher::PublisherCreateError::ExceedsMaxSupportedPublishers => {
+            TransportError::Busy {
+                service: service.to_string(),
+            }
+        }
+        e => port_error(service, "publisher")(format!("{e:?}")),
+    }
 }
 
 fn port_error(service: &ServiceName, role: &'static str) -> impl FnOnce(String) -> TransportError {
@@ -499,7 +523,7 @@ impl<S: Service> ServiceNode<S> {
             .publisher_builder()
             .initial_max_slice_len(max_words)
             .create()
-            .map_err(|e| port_error(service.name(), "publisher")(format!("{e:?}")))?;
+            .map_err(|e| publisher_error(service.name(), e))?;
         Ok(Injector {
             publisher,
             layout_hash: layout.hash,
@@ -873,7 +897,7 @@ impl<S: Service> ServiceNode<S> {
             .publisher_builder()
             .initial_max_slice_len(MAX_CONTROL_MESSAGE)
             .create()
-            .map_err(|e| port_error(service.name(), "publisher")(format!("{e:?}")))?;
+            .map_err(|e| publisher_error(service.name(), e))?;
         Ok(TextPublisher { publisher })
     }
 
