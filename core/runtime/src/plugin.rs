@@ -225,7 +225,13 @@ impl PluginSearch {
         Err(LoadError::NotFound {
             name: spec.to_string(),
             searched: self.dirs.clone(),
-            available: self.available().into_iter().map(|(n, _)| n).collect(),
+            // Names from the file names only: a typo must not load (and run) every library.
+            available: self
+                .candidates()
+                .into_iter()
+                .map(|(n, _)| n)
+                .chain(self.statics.iter().map(|p| p.name.clone()))
+                .collect(),
         })
     }
 
