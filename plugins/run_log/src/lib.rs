@@ -97,7 +97,15 @@ pub struct RunLog {
     last_pos: Option<[f64; 3]>,
     t_end: f64,
     rows: u64,
+    /// Every how many rows a plot sample is kept (doubles when the samples fill up).
+    sample_every: u64,
 }
+
+/// Plot samples kept at most: a run of any length draws from bounded memory (the stride
+/// doubles and every other sample is dropped when they fill up).
+const MAX_PLOT_SAMPLES: usize = 20_000;
+/// Events listed in the summary at most (later ones are counted).
+const MAX_LOGGED_EVENTS: usize = 10_000;
 
 impl Stage for RunLog {
     type Inputs<'a> = RunLogInputs<'a>;
@@ -122,12 +130,14 @@ impl Stage for RunLog {
             last_pos: None,
             t_end: 0.0,
             rows: 0,
+            sample_every: 10,
         })
     }
 
     /// Creates the output folder and the CSV and starts the writer thread; a path that cannot
     /// be created fails the start with the path and the OS error.
     fn start(&mut self, _tick: &Tick) -> Result<(), StageError> {
+        self.samples.reserve(MAX_PLOT_SAMPLES + 1);
         self.start_writer()
     }
 
@@ -166,7 +176,9 @@ impl Stage for RunLog {
         };
         if event != SafetyEvent::NONE {
             self.last_event_seq = m.event_seq;
-            self.events.push((t, event));
+            if self.events.len() < MAX_LOGGED_EVENTS {
+                self.events.push((t, event));
+            }
             match event {
                 SafetyEvent::TARGET_ACCEPTED => {
                     if let Some(ts) = self.targets.last_mut().filter(|ts| ts.outcome == "running") {
@@ -215,20 +227,34 @@ impl Stage for RunLog {
         {
             self.dropped_rows += 1;
         }
-        if self.rows % 10 == 0 {
-            self.samples.push(Sample {
-                t,
-                wrist: p,
-                reference: r,
-                force: w.force,
-            });
-        }
-        self.rows += 1;
+        self.keep_sample(Sample {
+            t,
+            wrist: p,
+            reference: r,
+            force: w.force,
+        });
         Ok(())
     }
 }
 
 impl RunLog {
+    /// Keeps every `sample_every`-th row for the plots; when they fill up, every other one is
+    /// dropped and the stride doubles, so memory stays bounded however long the run.
+    fn keep_sample(&mut self, sample: Sample) {
+        if self.rows.is_multiple_of(self.sample_every) {
+            if self.samples.len() >= MAX_PLOT_SAMPLES {
+                let mut k = 0;
+                self.samples.retain(|_| {
+                    k += 1;
+                    k % 2 == 1
+                });
+                self.sample_every *= 2;
+            }
+            self.samples.push(sample);
+        }
+        self.rows += 1;
+    }
+
     /// Creates the output folder and the CSV, and starts the writer thread.
     fn start_writer(&mut self) -> Result<(), StageError> {
         std::fs::create_dir_all(&self.config.out_dir).map_err(|e| {
@@ -471,6 +497,32 @@ pliant_sdk::export_stage!(RunLog, "run_log");
 mod tests {
     use super::*;
     use pliant_sdk::testing::TestStage;
+
+    #[test]
+    fn a_long_run_keeps_its_plot_samples_bounded_and_spread_over_the_run() {
+        let mut log = RunLog::create("(plots: false)").unwrap();
+        let rows = 2_000_000u64; // 33 min at 1 kHz
+        for k in 0..rows {
+            log.keep_sample(Sample {
+                t: k as f64 * 1e-3,
+                wrist: [0.0; 3],
+                reference: [0.0; 3],
+                force: [0.0; 3],
+            });
+        }
+        assert!(
+            log.samples.len() <= MAX_PLOT_SAMPLES,
+            "{}",
+            log.samples.len()
+        );
+        assert!(log.samples.len() > MAX_PLOT_SAMPLES / 4);
+        let last = log.samples.last().unwrap().t;
+        assert!(
+            last > (rows - log.sample_every * 2) as f64 * 1e-3,
+            "the end of the run is kept"
+        );
+        assert_eq!(log.samples[0].t, 0.0, "and its start");
+    }
 
     #[test]
     fn a_run_leaves_its_log_summary_and_plots_and_a_check_leaves_nothing() {
