@@ -67,7 +67,9 @@ pub fn supervise(
     supervise_with(file, plan, var_args, &[], ticks, quiet)
 }
 
-/// [`supervise`] with extra arguments for every child (the benchmark's overrides).
+/// [`supervise`] with extra arguments for every child (the benchmark's overrides): start
+/// every group, watch them (restarting by policy) until the run ends or a signal arrives,
+/// stop what still runs, reclaim shared memory, report.
 pub fn supervise_with(
     file: &str,
     plan: &Plan,
@@ -80,28 +82,76 @@ pub fn supervise_with(
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         let _ = signal_hook::flag::register(sig, stop.clone());
     }
-    let exe = match std::env::current_exe() {
-        Ok(e) => e,
+    let launcher = match Launcher::new(file, var_args, extra_args, ticks, quiet) {
+        Ok(l) => l,
         Err(e) => {
             eprintln!("error: cannot find the pliant binary to start the groups: {e}");
             return ExitCode::FAILURE;
         }
     };
-    let spawn = |name: &str| -> std::io::Result<Child> {
-        let mut c = Command::new(&exe);
-        c.args(["run", file, "--group", name])
-            .args(var_args)
-            .args(extra_args);
-        if let Some(t) = ticks {
+    let mut groups = group_processes(plan);
+    for g in groups.iter_mut() {
+        g.state = match launcher.spawn(&g.name) {
+            Ok(c) => {
+                eprintln!("group `{}` ({}): running, pid {}", g.name, g.stages, c.id());
+                State::Running(c)
+            }
+            Err(e) => State::Failed(format!("could not start: {e}")),
+        };
+    }
+    watch(&mut groups, &launcher, &stop);
+    stop_all(&mut groups);
+    reclaim_shared_memory();
+    report(&groups)
+}
+
+/// How a group's child process is started: the same binary, `run FILE --group NAME`, with the
+/// run's variables and options.
+struct Launcher<'a> {
+    exe: std::path::PathBuf,
+    file: &'a str,
+    var_args: &'a [String],
+    extra_args: &'a [String],
+    ticks: Option<u64>,
+    quiet: bool,
+}
+
+impl<'a> Launcher<'a> {
+    fn new(
+        file: &'a str,
+        var_args: &'a [String],
+        extra_args: &'a [String],
+        ticks: Option<u64>,
+        quiet: bool,
+    ) -> std::io::Result<Launcher<'a>> {
+        Ok(Launcher {
+            exe: std::env::current_exe()?,
+            file,
+            var_args,
+            extra_args,
+            ticks,
+            quiet,
+        })
+    }
+
+    fn spawn(&self, group: &str) -> std::io::Result<Child> {
+        let mut c = Command::new(&self.exe);
+        c.args(["run", self.file, "--group", group])
+            .args(self.var_args)
+            .args(self.extra_args);
+        if let Some(t) = self.ticks {
             c.args(["--ticks", &t.to_string()]);
         }
-        if quiet {
+        if self.quiet {
             c.arg("--quiet");
         }
         c.spawn()
-    };
-    let mut groups: Vec<GroupProcess> = plan
-        .groups
+    }
+}
+
+/// One entry per group that has stages, not started yet.
+fn group_processes(plan: &Plan) -> Vec<GroupProcess> {
+    plan.groups
         .iter()
         .filter(|g| !g.stages.is_empty())
         .map(|g| GroupProcess {
@@ -116,104 +166,107 @@ pub fn supervise_with(
             restarts: 0,
             state: State::Done,
         })
-        .collect();
-    for g in groups.iter_mut() {
-        g.state = match spawn(&g.name) {
-            Ok(c) => {
-                eprintln!("group `{}` ({}): running, pid {}", g.name, g.stages, c.id());
-                State::Running(c)
-            }
-            Err(e) => State::Failed(format!("could not start: {e}")),
-        };
-    }
+        .collect()
+}
+
+/// Polls the groups until none runs, one ended normally more than 3 s ago (the run's end:
+/// the others follow within a moment), or a signal arrives.
+fn watch(groups: &mut [GroupProcess], launcher: &Launcher, stop: &AtomicBool) {
     let mut first_done: Option<Instant> = None;
-    loop {
-        if stop.load(Ordering::Relaxed) {
-            break;
-        }
+    while !stop.load(Ordering::Relaxed) {
         for g in groups.iter_mut() {
-            match &mut g.state {
-                State::Running(child) => {
-                    let Ok(Some(status)) = child.try_wait() else {
-                        continue;
-                    };
-                    if status.success() {
-                        g.state = State::Done;
-                        first_done.get_or_insert_with(Instant::now);
-                        continue;
-                    }
-                    let how = describe(status);
-                    let next = match g.policy {
-                        RestartPolicy::OnFailure {
-                            max_restarts,
-                            backoff_s,
-                        } if g.restarts < max_restarts => {
-                            // Checked finite and bounded by `Plan::build`; doubled up to an hour.
-                            let wait = Duration::from_secs_f64(
-                                (backoff_s.max(0.0) * 2f64.powi(g.restarts.min(30) as i32))
-                                    .min(3600.0),
-                            );
-                            eprintln!(
-                                "group `{}` ({}) {how}; its consumers hold on stale inputs; restarting in {:.2} s (restart {} of {max_restarts})",
-                                g.name,
-                                g.stages,
-                                wait.as_secs_f64(),
-                                g.restarts + 1
-                            );
-                            State::Restarting {
-                                at: Instant::now() + wait,
-                            }
-                        }
-                        RestartPolicy::OnFailure { max_restarts, .. } => {
-                            eprintln!(
-                                "group `{}` ({}) {how}; failed: no restarts left ({max_restarts} used)",
-                                g.name, g.stages
-                            );
-                            State::Failed(how)
-                        }
-                        RestartPolicy::Never => {
-                            eprintln!(
-                                "group `{}` ({}) {how}; failed: restart policy Never, its consumers hold on stale inputs",
-                                g.name, g.stages
-                            );
-                            State::Failed(how)
-                        }
-                    };
-                    g.state = next;
-                }
-                State::Restarting { at } if Instant::now() >= *at => {
-                    g.restarts += 1;
-                    g.state = match spawn(&g.name) {
-                        Ok(c) => {
-                            eprintln!(
-                                "group `{}` ({}): running again, pid {}",
-                                g.name,
-                                g.stages,
-                                c.id()
-                            );
-                            State::Running(c)
-                        }
-                        Err(e) => State::Failed(format!("could not restart: {e}")),
-                    };
-                }
-                _ => {}
+            if g.poll(launcher) {
+                first_done.get_or_insert_with(Instant::now);
             }
         }
         let running = groups
             .iter()
             .filter(|g| matches!(g.state, State::Running(_) | State::Restarting { .. }))
             .count();
-        if running == 0 {
-            break;
-        }
-        // When one group ended normally (the run's end), the others follow within a moment;
-        // stop any that do not.
-        if first_done.is_some_and(|t| t.elapsed() > Duration::from_secs(3)) {
+        if running == 0 || first_done.is_some_and(|t| t.elapsed() > Duration::from_secs(3)) {
             break;
         }
         std::thread::sleep(Duration::from_millis(10));
     }
-    // Stop what still runs: SIGTERM, then SIGKILL after 3 s.
+}
+
+impl GroupProcess {
+    /// Looks at the group once: a child that ended is done, or restarted by policy (after its
+    /// back-off), or failed. Returns true when it ended normally just now.
+    fn poll(&mut self, launcher: &Launcher) -> bool {
+        match &mut self.state {
+            State::Running(child) => {
+                let Ok(Some(status)) = child.try_wait() else {
+                    return false;
+                };
+                if status.success() {
+                    self.state = State::Done;
+                    return true;
+                }
+                self.state = self.after_failure(&describe(status));
+            }
+            State::Restarting { at } if Instant::now() >= *at => {
+                self.restarts += 1;
+                self.state = match launcher.spawn(&self.name) {
+                    Ok(c) => {
+                        eprintln!(
+                            "group `{}` ({}): running again, pid {}",
+                            self.name,
+                            self.stages,
+                            c.id()
+                        );
+                        State::Running(c)
+                    }
+                    Err(e) => State::Failed(format!("could not restart: {e}")),
+                };
+            }
+            _ => {}
+        }
+        false
+    }
+
+    /// What the policy says after the child ended `how`: restart after a back-off, or fail.
+    fn after_failure(&self, how: &str) -> State {
+        match self.policy {
+            RestartPolicy::OnFailure {
+                max_restarts,
+                backoff_s,
+            } if self.restarts < max_restarts => {
+                // Checked finite and bounded by `Plan::build`; doubled up to an hour.
+                let wait = Duration::from_secs_f64(
+                    (backoff_s.max(0.0) * 2f64.powi(self.restarts.min(30) as i32)).min(3600.0),
+                );
+                eprintln!(
+                    "group `{}` ({}) {how}; its consumers hold on stale inputs; restarting in {:.2} s (restart {} of {max_restarts})",
+                    self.name,
+                    self.stages,
+                    wait.as_secs_f64(),
+                    self.restarts + 1
+                );
+                State::Restarting {
+                    at: Instant::now() + wait,
+                }
+            }
+            RestartPolicy::OnFailure { max_restarts, .. } => {
+                eprintln!(
+                    "group `{}` ({}) {how}; failed: no restarts left ({max_restarts} used)",
+                    self.name, self.stages
+                );
+                State::Failed(how.to_string())
+            }
+            RestartPolicy::Never => {
+                eprintln!(
+                    "group `{}` ({}) {how}; failed: restart policy Never, its consumers hold on stale inputs",
+                    self.name, self.stages
+                );
+                State::Failed(how.to_string())
+            }
+        }
+    }
+}
+
+/// Stops what still runs: SIGTERM, then SIGKILL after 3 s.
+fn stop_all(groups: &mut [GroupProcess]) {
     for g in groups.iter_mut() {
         if let State::Running(c) = &g.state {
             signal(c, libc::SIGTERM);
@@ -226,7 +279,11 @@ pub fn supervise_with(
             g.state = State::Done;
         }
     }
-    // Reclaim the shared memory of any group that was killed.
+}
+
+/// Reclaims the shared memory of any group that was killed, and iceoryx2's own files when
+/// nothing uses the prefix any more.
+fn reclaim_shared_memory() {
     if let Ok(ipc) = transport::IpcNode::new(
         &transport::prefix_from_env(),
         &format!("pliant-supervisor-{}", std::process::id()),
@@ -234,6 +291,10 @@ pub fn supervise_with(
         ipc.clean_up_dead_nodes();
     }
     transport::remove_if_unused(&transport::prefix_from_env());
+}
+
+/// The run's outcome: success unless a group failed (each named with why).
+fn report(groups: &[GroupProcess]) -> ExitCode {
     let failed: Vec<String> = groups
         .iter()
         .filter_map(|g| match &g.state {

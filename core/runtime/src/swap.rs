@@ -27,6 +27,7 @@ use crate::config::PipelineFile;
 use crate::graph::Plan;
 use crate::graph::groups::StageBinding;
 use crate::plugin::{self, CallError, Plugin, StageInstance};
+use crate::scheduler::summary::EventLog;
 use crate::transport::{IpcNode, TextPublisher};
 
 /// What `pliant swap` sends: replace `stage` by `plugin` (a name or an absolute path),
@@ -192,7 +193,7 @@ pub(crate) struct TickSide {
 #[derive(Default)]
 pub(crate) struct SwapLog {
     pub records: Vec<SwapRecord>,
-    pub events: Vec<String>,
+    pub events: EventLog,
 }
 
 /// One stage of the group as the server knows it.
@@ -232,7 +233,10 @@ impl SwapServer {
         let (retired_tx, retired_rx) = sync_channel::<Retired>(1);
         let seq = Arc::new(AtomicU64::new(0));
         let shutdown = Arc::new(AtomicBool::new(false));
-        let log = Arc::new(Mutex::new(SwapLog::default()));
+        let log = Arc::new(Mutex::new(SwapLog {
+            records: Vec::new(),
+            events: EventLog::new(setup.report_events),
+        }));
         let state = Server::new(setup, prepared_tx, retired_rx, seq.clone(), log.clone());
         let flag = shutdown.clone();
         let thread = std::thread::Builder::new()
@@ -306,7 +310,6 @@ struct Server {
     prefix: String,
     period_ns: u64,
     simulated: bool,
-    report_events: bool,
     stages: Vec<StageView>,
     prepared: SyncSender<Prepared>,
     retired: Receiver<Retired>,
@@ -359,7 +362,6 @@ impl Server {
             prefix: setup.prefix,
             period_ns: setup.period_ns,
             simulated: setup.simulated,
-            report_events: setup.report_events,
             plan,
             stages,
             prepared,
@@ -374,13 +376,11 @@ impl Server {
     }
 
     fn event(&self, text: String) {
-        if self.report_events {
-            eprintln!("{text}");
-        }
-        let mut log = self.log.lock().unwrap_or_else(|p| p.into_inner());
-        if log.events.len() < crate::scheduler::MAX_EVENTS {
-            log.events.push(text);
-        }
+        self.log
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .events
+            .push(text);
     }
 
     fn tick_info(&self) -> TickInfo {

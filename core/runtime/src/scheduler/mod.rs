@@ -20,7 +20,6 @@ pub use crate::os::{monotonic_ns, pin_current_thread};
 pub use options::{RunOptions, StageTiming, TickObserver};
 pub use pacer::{Pacer, bare_loop, wait_until};
 pub use runner::Runner;
-pub(crate) use summary::MAX_EVENTS;
 pub use summary::{LinkStats, StageStats, Summary, TickReport};
 
 use crate::graph::Plan;

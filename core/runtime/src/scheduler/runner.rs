@@ -720,7 +720,7 @@ impl<'p, S: Service> Runner<'p, S> {
             .unwrap_or_default();
         self.stop_stages();
         let mut events = core::mem::take(&mut self.events.events);
-        events.extend(swap_log.events);
+        events.extend(swap_log.events.events);
         let layout = &self.plan.groups[self.group].layout;
         events.extend(self.injected.iter().map(|&(tick, offset)| {
             let port = layout
