@@ -307,7 +307,8 @@ fn send_target_injects_a_target_into_a_running_thesis_pipeline() {
     let said = String::from_utf8_lossy(&sent.stdout);
     assert!(
         sent.status.success()
-            && said.contains("sent to `targets.target` of pipeline `thesis`, taken at tick"),
+            && said.contains("sent to `targets.target` of pipeline `thesis`, taken at tick")
+            && said.contains("accepted by `safety`"),
         "{said}{}",
         String::from_utf8_lossy(&sent.stderr)
     );
@@ -331,13 +332,16 @@ fn send_target_injects_a_target_into_a_running_thesis_pipeline() {
             "target not reached: {m}"
         );
     }
-    // The thesis's safety-test target is out of reach: rejected, the arm stays.
+    // The thesis's safety-test target is out of reach: rejected, the arm stays, and `send`
+    // says so and fails.
     let far = pliant(&["send", "target", "0.45", "-0.1", "-0.3"]);
-    assert!(far.status.success());
-    let t0 = Instant::now();
-    while echoed_event(&mode()) != Some(SafetyEvent::TARGET_REJECTED) {
-        assert!(t0.elapsed() < Duration::from_secs(10), "no rejection event");
-    }
+    let err = String::from_utf8_lossy(&far.stderr);
+    assert!(!far.status.success() && err.contains("rejected by `safety`: out of reach"), "{err}");
+    assert_eq!(echoed_event(&mode()), Some(SafetyEvent::TARGET_REJECTED));
+    // A speed above the pipeline's ceiling (0.25 m/s) is refused, however it is asked for.
+    let fast = pliant(&["send", "target", "0.3", "-0.15", "-0.2", "--speed", "1e9"]);
+    let err = String::from_utf8_lossy(&fast.stderr);
+    assert!(!fast.status.success() && err.contains("speed above ceiling"), "{err}");
     // Bad input to `send` itself.
     let nan = pliant(&["send", "target", "nan", "0", "0"]);
     assert!(!nan.status.success());
@@ -387,6 +391,7 @@ fn send_target_injects_a_target_into_a_running_thesis_pipeline() {
     assert!(out.status.success());
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(stderr.contains("rejected: unreachable: the target is 550.0 mm from the shoulder, the arm reaches 18.0…522.0 mm; the arm stays where it is"), "{stderr}");
+    assert!(stderr.contains("rejected: its speed 1000000000 m/s is above the pipeline's ceiling 0.25 m/s (limits: cartesian_speed_m_s)"), "{stderr}");
     std::fs::remove_dir_all(root.join("runs").join(&run_name)).ok();
     std::fs::remove_dir_all(path.parent().unwrap()).ok();
 }

@@ -12,9 +12,9 @@
 use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 
-/// Joint ranges [rad] (Table 2.1; sign convention configurable).
+/// Joint ranges [rad] and speeds [rad/s] (Table 2.1); in the robot description's `joints`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
+#[serde(deny_unknown_fields)]
 pub struct JointLimits {
     /// Lower limits [rad] of θ1…θ4.
     pub min: [f64; 4],
@@ -24,16 +24,10 @@ pub struct JointLimits {
     pub max_speed: [f64; 4],
 }
 
-const RPM: f64 = core::f64::consts::TAU / 60.0;
-
 impl Default for JointLimits {
+    /// The thesis arm's (`robots/thesis_arm.ron`).
     fn default() -> Self {
-        let d = f64::to_radians;
-        JointLimits {
-            min: [d(-180.0), d(-30.0), d(-180.0), d(-105.0)],
-            max: [d(180.0), d(115.0), d(180.0), d(105.0)],
-            max_speed: [14.4 * RPM, 14.4 * RPM, 57.6 * RPM, 16.0 * RPM],
-        }
+        crate::Robot::thesis().joints
     }
 }
 
@@ -57,9 +51,9 @@ impl JointLimits {
     }
 }
 
-/// Link lengths and posture of the arm.
+/// Link lengths and posture of the arm; in the robot description's `geometry`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
+#[serde(deny_unknown_fields)]
 pub struct ArmGeometry {
     /// Upper arm L1 [m]. The thesis prints only L1 + L2 = 0.522 m (the start pose); the
     /// default split 0.270 / 0.252 m is ours.
@@ -76,14 +70,9 @@ pub struct ArmGeometry {
 }
 
 impl Default for ArmGeometry {
+    /// The thesis arm's (`robots/thesis_arm.ron`).
     fn default() -> Self {
-        ArmGeometry {
-            upper_arm: 0.270,
-            forearm: 0.252,
-            posture_a: 0.3,
-            posture_b: -1.0,
-            side: -1.0,
-        }
+        crate::Robot::thesis().geometry
     }
 }
 

@@ -403,6 +403,13 @@ fn run(
         cfg.rate_hz,
         cfg.clock
     );
+    // A raised ceiling is a decision someone made for this cell: say it every time.
+    for (ceiling, default) in cfg.limits.raised() {
+        eprintln!(
+            "limits: {} raised to {} {} (default {default} {}) by the pipeline's `limits:` block",
+            ceiling.field, ceiling.value, ceiling.unit, ceiling.unit
+        );
+    }
     if plan.is_multi_process() {
         drop(instances);
         return supervisor::supervise(file, &plan, &var_args, ticks, quiet);
@@ -909,15 +916,20 @@ fn send_target(
                     )
                 };
                 if seen.id == id {
-                    return Ok(format!(
-                        "target #{id} ({:.3}, {:.3}, {:.3}) m sent to `{}` of pipeline `{}`, taken at tick {}; `pliant echo safety.mode` shows whether it was accepted",
+                    let taken = format!(
+                        "target #{id} ({:.3}, {:.3}, {:.3}) m sent to `{}` of pipeline `{}`, taken at tick {}",
                         position[0],
                         position[1],
                         position[2],
                         slot.qualified(),
                         layout.pipeline,
                         seen.header.seq
-                    ));
+                    );
+                    let first = bytes.to_vec();
+                    drop(sample);
+                    return await_decision(&ipc, &layout, &frames, &first, id, timeout)
+                        .map(|verdict| format!("{taken}; {verdict}"))
+                        .map_err(|why| format!("{taken}, and {why}"));
                 }
             }
             std::thread::sleep(Duration::from_millis(1));
@@ -927,6 +939,71 @@ fn send_target(
         "pipeline `{}` did not take the target within 1.5 s; is it still running?",
         layout.pipeline
     ))
+}
+
+/// What the pipeline's safety stage (the one `ModeReport` port) decided about target `id`:
+/// Ok with "accepted" or "queued", Err with the reason it was rejected. Without a mode report
+/// in the pipeline there is nobody to decide, and the target counts as taken.
+fn await_decision(
+    ipc: &transport::IpcNode,
+    target_layout: &pliant_runtime::frame::FrameLayout,
+    target_frames: &transport::FrameSubscriber,
+    taken_frame: &[u8],
+    id: u32,
+    timeout: Duration,
+) -> Result<String, String> {
+    use pliant_sdk::{Message, ModeReport, SafetyEvent};
+    let has_report = |l: &pliant_runtime::frame::FrameLayout| {
+        l.slots.iter().filter(|s| s.type_id == ModeReport::TYPE_ID).count() == 1
+    };
+    let other;
+    let (layout, frames, first) = if has_report(target_layout) {
+        (target_layout, target_frames, Some(taken_frame))
+    } else {
+        let pipeline = target_layout.pipeline.clone();
+        match ipc.find_layout(|l| l.pipeline == pipeline && has_report(l), Duration::from_secs(1)) {
+            Ok(l) => {
+                other = (ipc.frame_subscriber(&l).map_err(|e| e.to_string())?, l);
+                (&other.1, &other.0, None)
+            }
+            Err(_) => return Ok("the pipeline has no safety stage (no ModeReport port) to accept or refuse it".into()),
+        }
+    };
+    let slot = layout.slots.iter().find(|s| s.type_id == ModeReport::TYPE_ID).expect("found");
+    let by = slot.stage.as_str();
+    let verdict = |bytes: &[u8]| -> Option<Result<String, String>> {
+        // SAFETY: the slot holds a ModeReport (its type id says so) within the frame.
+        let report: ModeReport = unsafe {
+            core::ptr::read_unaligned(bytes[slot.offset..].as_ptr() as *const ModeReport)
+        };
+        if report.decided_id != id {
+            return None;
+        }
+        Some(match report.event {
+            SafetyEvent::TARGET_QUEUED => Ok(format!(
+                "queued by `{by}` (the sensor is taring): it is taken when the arm is ready"
+            )),
+            SafetyEvent::TARGET_REJECTED => Err(format!(
+                "rejected by `{by}`: {} (the pipeline's output gives the numbers)",
+                report.refusal
+            )),
+            // Accepted — or accepted and already further along (contact, detour, reached).
+            _ => Ok(format!("accepted by `{by}`")),
+        })
+    };
+    if let Some(v) = first.and_then(verdict) {
+        return v;
+    }
+    let deadline = std::time::Instant::now() + timeout.max(Duration::from_secs(1));
+    while std::time::Instant::now() < deadline {
+        while let Ok(Some(sample)) = frames.receive() {
+            if let Some(v) = verdict(pliant_runtime::frame::words_as_bytes(sample.payload())) {
+                return v;
+            }
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    Err(format!("`{}` said nothing about it within {:.1} s", slot.stage, timeout.max(Duration::from_secs(1)).as_secs_f64()))
 }
 
 /// A progress bar for simulated runs (drawn only on a terminal).

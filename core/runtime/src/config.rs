@@ -52,6 +52,15 @@ pub struct PipelineConfig {
     /// by then ticks anyway with stale inputs (so the drive holds) and counts a deadline miss.
     #[serde(default = "default_deadline_periods")]
     pub deadline_periods: u32,
+    /// The robot description every stage that reads the arm uses: a RON file, relative to
+    /// the working directory, e.g. `Some("robots/thesis_arm.ron")`.
+    #[serde(default)]
+    pub robot: Option<String>,
+    /// Motion ceilings (speed, acceleration, contact threshold, joint speed). Omitted: the
+    /// defaults of collaborative practice ([`pliant_sdk::MotionLimits::DEFAULT`]); a field
+    /// given raises (or lowers) that ceiling, and `pliant run` prints the raised ones.
+    #[serde(default)]
+    pub limits: pliant_sdk::MotionLimits,
 }
 
 impl PipelineConfig {
@@ -309,6 +318,23 @@ impl PipelineFile {
         Some(self.locate(f.value.start, f.value.end))
     }
 
+    /// Location of the value of field `key` of the top-level struct field `top`.
+    pub fn top_field_of(&self, top: &str, key: &str) -> Option<Location> {
+        let f = self.root.as_ref()?.field(top)?.value.field(key)?;
+        Some(self.locate(f.value.start, f.value.end))
+    }
+
+    /// The top-level fields of stage `stage`'s `config: (…)`: each key and its byte offset.
+    pub fn stage_config_fields(&self, stage: usize) -> Vec<(String, usize)> {
+        let Some(config) = self.stage_node(stage).and_then(|n| n.field("config")) else {
+            return Vec::new();
+        };
+        match &config.value.kind {
+            spans::Kind::Struct(fields) => fields.iter().map(|f| (f.key.clone(), f.key_start)).collect(),
+            _ => Vec::new(),
+        }
+    }
+
     /// Location of the value of field `key` of stage number `stage`.
     pub fn stage_field(&self, stage: usize, key: &str) -> Option<Location> {
         let f = self.stage_node(stage)?.field(key)?;
@@ -412,7 +438,7 @@ impl PipelineFile {
 /// The largest a stage's config text may grow when its variables are replaced [bytes].
 pub const MAX_EXPANDED_CONFIG: usize = 1 << 20;
 
-fn syntax_diagnostic(path: &str, text: &str, e: &ron::error::SpannedError) -> Diagnostic {
+pub(crate) fn syntax_diagnostic(path: &str, text: &str, e: &ron::error::SpannedError) -> Diagnostic {
     let start = spans::offset_of(text, e.span.start.line, e.span.start.col);
     let end = spans::offset_of(text, e.span.end.line, e.span.end.col).max(start + 1);
     let help = match &e.code {

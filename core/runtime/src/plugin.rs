@@ -10,8 +10,9 @@ use std::ffi::c_void;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex, OnceLock};
 
+use pliant_sdk::MotionLimits;
 use pliant_sdk::abi::{
-    ABI_VERSION, ENTRY_SYMBOL, EntryFn, ErrorBuf, InputSlot, MAGIC, OutputSlot, PluginHeader,
+    ABI_VERSION, CreateContext, ENTRY_SYMBOL, EntryFn, ErrorBuf, InputSlot, MAGIC, OutputSlot, PluginHeader,
     PortDesc, STATUS_OK, STATUS_PANIC, Status, StrRef, TickInfo,
 };
 
@@ -54,6 +55,8 @@ pub struct Plugin {
     pub inputs: Vec<PortInfo>,
     /// Output ports in declaration order.
     pub outputs: Vec<PortInfo>,
+    /// It reads the pipeline's robot description (`Stage::USES_ROBOT`).
+    pub uses_robot: bool,
     header: &'static PluginHeader,
 }
 
@@ -404,6 +407,7 @@ unsafe fn check_header(header_ptr: *const PluginHeader, path: &Path) -> Result<P
         path: path.to_path_buf(),
         inputs: ports(desc.inputs, desc.n_inputs)?,
         outputs: ports(desc.outputs, desc.n_outputs)?,
+        uses_robot: desc.uses & pliant_sdk::abi::USES_ROBOT != 0,
         header,
     })
 }
@@ -415,8 +419,10 @@ pub enum CallError {
     Failed {
         /// The plugin's message.
         message: String,
-        /// Where in its config text, if it said.
+        /// Where in its config text (or the robot description's, `in_robot`), if it said.
         location: Option<(u32, u32)>,
+        /// The location is in the robot description, not the stage's config.
+        in_robot: bool,
     },
     /// The plugin panicked (caught inside the plugin).
     Panicked(String),
@@ -460,24 +466,35 @@ fn outcome(status: Status, buf: &ErrorBuf) -> Result<(), CallError> {
         CallError::Failed {
             message,
             location: buf.location(),
+            in_robot: buf.origin == pliant_sdk::abi::ORIGIN_ROBOT,
         }
     })
 }
 
 impl StageInstance {
-    /// Calls the plugin's `create` with the stage's RON config text.
-    pub fn create(plugin: Arc<Plugin>, config: &str) -> Result<StageInstance, CallError> {
+    /// Calls the plugin's `create` with the stage's RON config text, the robot description
+    /// (handed on only if the plugin declares that it reads it) and the ceilings in force.
+    pub fn create(
+        plugin: Arc<Plugin>,
+        config: &str,
+        robot: Option<&str>,
+        limits: &MotionLimits,
+    ) -> Result<StageInstance, CallError> {
         let mut error = Box::new([0u8; ERROR_CAPACITY]);
         let mut buf = ErrorBuf::over(&mut error[..]);
         let mut handle: *mut c_void = core::ptr::null_mut();
-        // SAFETY: ABI contract: valid string, host-owned buffer, out pointer.
-        let status =
-            unsafe { (plugin.header.create)(StrRef::borrow(config), &mut buf, &mut handle) };
+        let robot = if plugin.uses_robot { robot.unwrap_or("") } else { "" };
+        let context = CreateContext { robot: StrRef::borrow(robot), limits: *limits };
+        // SAFETY: ABI contract: valid strings and context, host-owned buffer, out pointer.
+        let status = unsafe {
+            (plugin.header.create)(StrRef::borrow(config), &context, &mut buf, &mut handle)
+        };
         outcome(status, &buf)?;
         if handle.is_null() {
             return Err(CallError::Failed {
                 message: "create returned no stage".into(),
                 location: None,
+                in_robot: false,
             });
         }
         Ok(StageInstance {

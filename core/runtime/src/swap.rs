@@ -484,11 +484,12 @@ impl Server {
                 }
             });
             let map = self.admit(index, &plugin)?;
-            let instance = StageInstance::create(plugin.clone(), &config).map_err(|e| match e {
-                CallError::Failed { message, location } => match location {
+            let instance = self.plan.create_instance(plugin.clone(), &config).map_err(|e| match e {
+                CallError::Failed { message, location, in_robot } => match location {
                     Some((l, c)) => format!(
-                        "plugin {} rejected the config at line {l}, column {c}: {message}",
-                        plugin.name
+                        "plugin {} rejected the {} at line {l}, column {c}: {message}",
+                        plugin.name,
+                        if in_robot { "robot description" } else { "config" }
                     ),
                     None => format!("plugin {} rejected the config: {message}", plugin.name),
                 },

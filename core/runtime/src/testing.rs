@@ -20,7 +20,7 @@ pub struct Source;
 impl Stage for Source {
     type Inputs<'a> = NoInputs<'a>;
     type Outputs<'a> = SampleOut<'a>;
-    fn create(_: &str) -> Result<Self, StageError> {
+    fn create(_: &str, _: &pliant_sdk::Context<'_>) -> Result<Self, StageError> {
         Ok(Source)
     }
     fn step(
@@ -42,7 +42,7 @@ pub struct Relay;
 impl Stage for Relay {
     type Inputs<'a> = OneInput<'a>;
     type Outputs<'a> = OneOutput<'a>;
-    fn create(_: &str) -> Result<Self, StageError> {
+    fn create(_: &str, _: &pliant_sdk::Context<'_>) -> Result<Self, StageError> {
         Ok(Relay)
     }
     fn step(
@@ -63,7 +63,7 @@ pub struct Pair;
 impl Stage for Pair {
     type Inputs<'a> = TwoInputs<'a>;
     type Outputs<'a> = OneOutput<'a>;
-    fn create(_: &str) -> Result<Self, StageError> {
+    fn create(_: &str, _: &pliant_sdk::Context<'_>) -> Result<Self, StageError> {
         Ok(Pair)
     }
     fn step(

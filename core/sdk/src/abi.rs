@@ -19,7 +19,7 @@ pub const MAGIC: u64 = u64::from_be_bytes(*b"PLIANT\0\x01");
 /// The ABI version this SDK speaks. The runtime loads only plugins with the same number.
 ///
 /// History: 1 — `create`, `step`, `destroy`; 2 — adds the lifecycle calls `start` and `stop`.
-pub const ABI_VERSION: u32 = 2;
+pub const ABI_VERSION: u32 = 3;
 /// Name of the one symbol a plugin exports (without the trailing NUL).
 pub const ENTRY_SYMBOL: &str = "pliant_stage_entry";
 /// Version of the SDK crate a plugin was built with.
@@ -114,6 +114,24 @@ pub struct StageDesc {
     pub outputs: *const PortDesc,
     /// Number of output ports.
     pub n_outputs: usize,
+    /// What the stage reads besides its own config (ABI 3): [`USES_ROBOT`] or 0.
+    pub uses: u32,
+    #[doc(hidden)]
+    pub _pad: u32,
+}
+
+/// [`StageDesc::uses`]: the stage reads the pipeline's robot description.
+pub const USES_ROBOT: u32 = 1;
+
+/// What the runtime hands `create` besides the stage's own config (ABI 3).
+#[repr(C)]
+#[derive(Clone, Copy, Debug)]
+pub struct CreateContext {
+    /// The text of the pipeline's robot description (RON) for a stage that declares
+    /// [`USES_ROBOT`]; empty otherwise.
+    pub robot: StrRef,
+    /// The motion ceilings in force.
+    pub limits: crate::limits::MotionLimits,
 }
 
 // SAFETY: all pointers in these descriptors point to immutable static data.
@@ -145,7 +163,16 @@ pub struct ErrorBuf {
     pub line: u32,
     /// 1-based column in the configuration text, or 0.
     pub column: u32,
+    /// Which text `line` and `column` refer to: [`ORIGIN_CONFIG`] or [`ORIGIN_ROBOT`] (ABI 3).
+    pub origin: u32,
+    #[doc(hidden)]
+    pub _pad: u32,
 }
+
+/// [`ErrorBuf::origin`]: the location is in the stage's configuration text.
+pub const ORIGIN_CONFIG: u32 = 0;
+/// [`ErrorBuf::origin`]: the location is in the robot description.
+pub const ORIGIN_ROBOT: u32 = 1;
 
 impl ErrorBuf {
     /// An empty buffer over host-owned `storage` (the host keeps `storage` alive for the call).
@@ -156,6 +183,8 @@ impl ErrorBuf {
             len: 0,
             line: 0,
             column: 0,
+            origin: ORIGIN_CONFIG,
+            _pad: 0,
         }
     }
 
@@ -253,9 +282,14 @@ pub struct OutputSlot {
     pub _pad: u32,
 }
 
-/// `create(config, error, handle_out)`: builds a stage from its RON configuration text.
-pub type CreateFn =
-    unsafe extern "C" fn(config: StrRef, error: *mut ErrorBuf, handle: *mut *mut c_void) -> Status;
+/// `create(config, context, error, handle_out)`: builds a stage from its RON configuration
+/// text and what the runtime gives every stage (robot description, motion ceilings).
+pub type CreateFn = unsafe extern "C" fn(
+    config: StrRef,
+    context: *const CreateContext,
+    error: *mut ErrorBuf,
+    handle: *mut *mut c_void,
+) -> Status;
 /// `step(handle, tick, inputs, n_inputs, outputs, n_outputs, error)`: one update.
 pub type StepFn = unsafe extern "C" fn(
     handle: *mut c_void,

@@ -16,11 +16,15 @@
 #![warn(missing_docs)]
 
 pub mod abi;
+pub mod limits;
 pub mod msg;
+mod settings;
 mod stage;
 pub mod testing;
 
 pub use msg::*;
+pub use limits::{Ceiling, MotionLimits};
+pub use settings::Fields;
 pub use stage::{
-    __glue, Input, InputSet, Output, OutputSet, Stage, StageError, Tick, parse_config,
+    __glue, Context, Input, InputSet, Origin, Output, OutputSet, Stage, StageError, Tick, parse_config,
 };

@@ -288,6 +288,27 @@ named_codes! {
     }
 }
 
+named_codes! {
+    /// Why the last target was refused ([`ModeReport::refusal`], with
+    /// [`SafetyEvent::TARGET_REJECTED`]).
+    TargetRefusal {
+        /// No refusal.
+        NONE = 0,
+        /// The target is farther than the arm reaches (or closer than it folds).
+        OUT_OF_REACH = 1,
+        /// Every joint solution puts a joint outside its range.
+        JOINT_LIMIT = 2,
+        /// The straight path to the target leaves the workspace.
+        PATH_LEAVES_WORKSPACE = 3,
+        /// The arm holds in a fault (stale, NaN or saturated inputs).
+        IN_FAULT = 4,
+        /// The speed asked for is above the pipeline's Cartesian speed ceiling.
+        SPEED_ABOVE_CEILING = 5,
+        /// The target is not a finite position, or its speed not a finite number.
+        NOT_FINITE = 6,
+    }
+}
+
 /// What the safety mode machine is doing, published every tick.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -312,6 +333,10 @@ pub struct ModeReport {
     pub target: [f64; 3],
     /// Largest contact force component seen since the target was accepted [N].
     pub peak_force: f64,
+    /// Id of the target the last target event (accepted, queued, rejected) is about.
+    pub decided_id: u32,
+    /// Why it was refused, with [`SafetyEvent::TARGET_REJECTED`].
+    pub refusal: TargetRefusal,
 }
 
 /// A generic 64-byte payload for examples and framework benchmarks.
@@ -357,7 +382,7 @@ catalog! {
     WristReference => "pliant.WristReference/1",
     Twist => "pliant.Twist/1",
     DetourProposal => "pliant.DetourProposal/1",
-    ModeReport => "pliant.ModeReport/1",
+    ModeReport => "pliant.ModeReport/2",
     Probe => "pliant.Probe/1",
 }
 
@@ -448,7 +473,7 @@ mod tests {
         assert_eq!(core::mem::size_of::<WristReference>(), 16 + 48);
         assert_eq!(core::mem::size_of::<Twist>(), 16 + 48);
         assert_eq!(core::mem::size_of::<DetourProposal>(), 16 + 24 + 8);
-        assert_eq!(core::mem::size_of::<ModeReport>(), 16 + 24 + 24 + 24 + 8);
+        assert_eq!(core::mem::size_of::<ModeReport>(), 16 + 24 + 24 + 24 + 8 + 8);
         assert_eq!(core::mem::size_of::<Probe>(), 64);
     }
 

@@ -93,6 +93,7 @@ impl Tick {
         self.0.stop_request != 0
     }
 }
+use crate::limits::MotionLimits;
 use crate::msg::Message;
 
 /// Why a stage could not be created or could not step.
@@ -100,8 +101,20 @@ use crate::msg::Message;
 pub struct StageError {
     /// What went wrong and, where possible, what to do about it.
     pub message: String,
-    /// 1-based line and column in the stage's configuration text, when the error is about it.
+    /// 1-based line and column in the text `origin` names, when the error is about it.
     pub location: Option<(u32, u32)>,
+    /// Which text `location` is in: the stage's config or the robot description.
+    pub origin: Origin,
+}
+
+/// Which text a [`StageError`]'s location refers to.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Origin {
+    /// The stage's `config: (…)` in the pipeline file.
+    #[default]
+    Config,
+    /// The pipeline's robot description (the file its `robot:` names).
+    Robot,
 }
 
 impl StageError {
@@ -110,7 +123,42 @@ impl StageError {
         StageError {
             message: message.into(),
             location: None,
+            origin: Origin::Config,
         }
+    }
+}
+
+/// What the runtime gives a stage's [`Stage::create`] besides its own config: the motion
+/// ceilings in force and, for a stage that declares [`Stage::USES_ROBOT`], the pipeline's robot
+/// description.
+#[derive(Clone, Copy, Debug)]
+pub struct Context<'a> {
+    pub(crate) robot: Option<&'a str>,
+    pub(crate) limits: MotionLimits,
+}
+
+impl<'a> Context<'a> {
+    /// A context with the given robot description text and ceilings (what the runtime builds;
+    /// tests use it through [`crate::testing::TestStage::create_in`]).
+    pub fn new(robot: Option<&'a str>, limits: MotionLimits) -> Self {
+        Context { robot, limits }
+    }
+
+    /// The motion ceilings in force (the defaults, or the pipeline's `limits:` block).
+    pub fn limits(&self) -> &MotionLimits {
+        &self.limits
+    }
+
+    /// The robot description's text, for a stage that declares [`Stage::USES_ROBOT`].
+    pub fn robot_text(&self) -> Result<&'a str, StageError> {
+        self.robot.ok_or_else(|| StageError::new(
+            "this stage reads the robot description, and the pipeline names none; add `robot: \"robots/thesis_arm.ron\"` to the pipeline",
+        ))
+    }
+
+    /// The robot description, parsed as `T`; an error is located in the robot file.
+    pub fn robot<T: serde::de::DeserializeOwned>(&self) -> Result<T, StageError> {
+        parse_config::<T>(self.robot_text()?).map_err(|e| StageError { origin: Origin::Robot, ..e })
     }
 }
 
@@ -142,6 +190,7 @@ pub fn parse_config<T: serde::de::DeserializeOwned>(text: &str) -> Result<T, Sta
         .map_err(|e: ron::error::SpannedError| StageError {
             message: e.code.to_string(),
             location: Some((e.span.start.line as u32, e.span.start.col as u32)),
+            origin: Origin::Config,
         })
 }
 
@@ -166,8 +215,13 @@ pub trait Stage: Sized + 'static {
     type Inputs<'a>: InputSet<'a>;
     /// The output ports, declared with [`crate::outputs!`].
     type Outputs<'a>: OutputSet<'a>;
-    /// Builds the stage from its RON configuration text (`()` when the file gives none).
-    fn create(config: &str) -> Result<Self, StageError>;
+    /// True for a stage that reads the pipeline's robot description
+    /// ([`Context::robot`]); the runtime hands it only to such stages, and refuses a pipeline
+    /// that has none. Default: false.
+    const USES_ROBOT: bool = false;
+    /// Builds the stage from its RON configuration text (`()` when the file gives none) and
+    /// the [`Context`]: parse and check every setting (see [`crate::Fields`]), touch nothing.
+    fn create(config: &str, context: &Context<'_>) -> Result<Self, StageError>;
     /// Acquires what the stage needs to run. `tick` describes the first tick to come
     /// (`seq() == 0`; period and clock as they will be). Default: nothing to do.
     fn start(&mut self, tick: &Tick) -> Result<(), StageError> {
@@ -391,6 +445,8 @@ macro_rules! export_stage {
                     'static,
                 >>::PORTS
                     .len(),
+                uses: if <$stage as $crate::Stage>::USES_ROBOT { $crate::abi::USES_ROBOT } else { 0 },
+                _pad: 0,
             };
             static HEADER: $crate::abi::PluginHeader = $crate::abi::PluginHeader {
                 magic: $crate::abi::MAGIC,
@@ -487,6 +543,8 @@ pub mod __glue {
             n_inputs: inputs.len(),
             outputs: outputs.as_ptr(),
             n_outputs: outputs.len(),
+            uses: if S::USES_ROBOT { crate::abi::USES_ROBOT } else { 0 },
+            _pad: 0,
         }));
         Box::leak(Box::new(crate::abi::PluginHeader {
             magic: crate::abi::MAGIC,
@@ -507,13 +565,18 @@ pub mod __glue {
     /// Called by the runtime only, with a valid config string, error buffer and out pointer.
     pub unsafe extern "C" fn create<S: Stage>(
         config: StrRef,
+        context: *const crate::abi::CreateContext,
         error: *mut ErrorBuf,
         handle: *mut *mut c_void,
     ) -> Status {
         let result = guarded(|| {
-            // SAFETY: the host passes a live UTF-8 string.
-            let text = unsafe { config.to_string_lossy() };
-            S::create(&text)
+            // SAFETY: the host passes live UTF-8 strings and a live context.
+            let (text, robot, limits) = unsafe {
+                let c = &*context;
+                (config.to_string_lossy(), c.robot.to_string_lossy(), c.limits)
+            };
+            let robot = (S::USES_ROBOT && !robot.is_empty()).then_some(robot.as_str());
+            S::create(&text, &Context::new(robot, limits))
         });
         // SAFETY: host-owned buffers valid for the call.
         unsafe {
@@ -525,6 +588,10 @@ pub mod __glue {
                 Ok(Err(e)) => {
                     let (line, col) = e.location.unwrap_or((0, 0));
                     (*error).write(&e.message, line, col);
+                    (*error).origin = match e.origin {
+                        Origin::Config => crate::abi::ORIGIN_CONFIG,
+                        Origin::Robot => crate::abi::ORIGIN_ROBOT,
+                    };
                     STATUS_ERROR
                 }
                 Err(payload) => {

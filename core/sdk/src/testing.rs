@@ -9,7 +9,7 @@
 //! # struct Double;
 //! # impl pliant_sdk::Stage for Double {
 //! #     type Inputs<'a> = In<'a>; type Outputs<'a> = Out<'a>;
-//! #     fn create(_: &str) -> Result<Self, pliant_sdk::StageError> { Ok(Double) }
+//! #     fn create(_: &str, _: &pliant_sdk::Context) -> Result<Self, pliant_sdk::StageError> { Ok(Double) }
 //! #     fn step(&mut self, _: &mut Tick, i: In<'_>, mut o: Out<'_>) -> Result<(), pliant_sdk::StageError> {
 //! #         let mut p = *i.input.get(); p.value[0] *= 2.0; o.output.put(p); Ok(())
 //! #     }
@@ -26,7 +26,7 @@ use core::marker::PhantomData;
 use crate::abi::{
     ErrorBuf, InputSlot, NEVER_WRITTEN, OutputSlot, PortDesc, STATUS_OK, Status, StrRef, TickInfo,
 };
-use crate::{InputSet, Message, OutputSet, Stage, Tick};
+use crate::{Context, InputSet, Message, MotionLimits, OutputSet, Stage, Tick};
 
 const SLOT_WORDS: usize = 64;
 const ERROR_CAPACITY: usize = 1024;
@@ -116,19 +116,36 @@ impl<S: Stage> TestStage<S> {
     /// Creates the stage from `config` (RON) and starts it, as the runtime would; the error
     /// text on failure.
     pub fn new(config: &str) -> Result<TestStage<S>, String> {
-        let mut t = Self::create(config)?;
+        Self::new_in(config, Context::new(None, MotionLimits::DEFAULT))
+    }
+
+    /// [`TestStage::new`] with a robot description and ceilings of the test's choosing.
+    pub fn new_in(config: &str, context: Context<'_>) -> Result<TestStage<S>, String> {
+        let mut t = Self::create_in(config, context)?;
         t.start()?;
         Ok(t)
     }
 
     /// Only creates the stage (what `pliant check` does); call [`TestStage::start`] next.
+    /// No robot description and the default ceilings.
     pub fn create(config: &str) -> Result<TestStage<S>, String> {
+        Self::create_in(config, Context::new(None, MotionLimits::DEFAULT))
+    }
+
+    /// Only creates the stage, with `context` (robot description, ceilings) as the runtime
+    /// would hand it.
+    pub fn create_in(config: &str, context: Context<'_>) -> Result<TestStage<S>, String> {
         let mut error = Box::new([0u8; ERROR_CAPACITY]);
         let mut buf = ErrorBuf::over(&mut error[..]);
         let mut handle = core::ptr::null_mut();
-        // SAFETY: valid config string, error buffer and out pointer.
-        let status =
-            unsafe { crate::__glue::create::<S>(StrRef::borrow(config), &mut buf, &mut handle) };
+        let create = crate::abi::CreateContext {
+            robot: StrRef::borrow(context.robot.unwrap_or("")),
+            limits: context.limits,
+        };
+        // SAFETY: valid config string, context, error buffer and out pointer.
+        let status = unsafe {
+            crate::__glue::create::<S>(StrRef::borrow(config), &create, &mut buf, &mut handle)
+        };
         if status != STATUS_OK {
             // SAFETY: the storage is alive.
             return Err(unsafe { buf.message() });

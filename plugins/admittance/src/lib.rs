@@ -4,7 +4,9 @@
 //! An unusable wrench (stale, NaN, saturated) resets the model to rest and publishes nothing.
 
 use pliant_arm::admittance::free_mass_velocity;
-use pliant_sdk::{FrameId, Stage, StageError, Tick, Twist, Wrench, inputs, outputs, parse_config};
+use pliant_sdk::{
+    Context, Fields, FrameId, Stage, StageError, Tick, Twist, Wrench, inputs, outputs, parse_config,
+};
 
 /// Configuration of `admittance`.
 #[derive(serde::Deserialize)]
@@ -14,9 +16,11 @@ pub struct AdmittanceConfig {
     pub mass_kg: [f64; 3],
     /// Virtual damping per axis [N·s/m].
     pub damping_n_s_per_m: [f64; 3],
-    /// Largest wrist speed [m/s].
+    /// Largest wrist speed [m/s]; above 0, at most the Cartesian speed ceiling (0.25 m/s
+    /// unless the pipeline's `limits:` raises it).
     pub max_speed_m_s: f64,
-    /// Forces below this per axis are ignored [N] (the excess passes, so there is no jump).
+    /// Forces below this per axis are ignored [N] (the excess passes, so there is no jump);
+    /// 0 up to the contact threshold ceiling.
     pub dead_band_n: f64,
 }
 
@@ -73,16 +77,13 @@ impl Stage for Admittance {
     type Inputs<'a> = AdmittanceInputs<'a>;
     type Outputs<'a> = AdmittanceOutputs<'a>;
 
-    fn create(config: &str) -> Result<Self, StageError> {
-        let config: AdmittanceConfig = parse_config(config)?;
-        if config
-            .mass_kg
-            .iter()
-            .chain(&config.damping_n_s_per_m)
-            .any(|v| !(v.is_finite() && *v > 0.0))
-        {
-            return Err("mass_kg and damping_n_s_per_m must be positive on every axis".into());
-        }
+    fn create(text: &str, context: &Context<'_>) -> Result<Self, StageError> {
+        let config: AdmittanceConfig = parse_config(text)?;
+        let f = Fields::of(text);
+        f.each_positive("mass_kg", &config.mass_kg, 1e3, "kg")?;
+        f.each_positive("damping_n_s_per_m", &config.damping_n_s_per_m, 1e5, "N·s/m")?;
+        f.at_most("max_speed_m_s", config.max_speed_m_s, context.limits().cartesian_speed())?;
+        f.within("dead_band_n", config.dead_band_n, 0.0, context.limits().contact_threshold_n, "N")?;
         Ok(Admittance {
             config,
             velocity: [0.0; 3],
@@ -119,8 +120,23 @@ pliant_sdk::export_stage!(Admittance, "admittance");
 mod tests {
     use super::*;
 
+    use pliant_sdk::MotionLimits;
+
+    /// Under pliant's outer ceilings (1 m/s), so the speed limit stays out of the way.
     fn model(m: f64, b: f64) -> Admittance {
-        Admittance::create(&format!("(mass_kg: ({m}, {m}, {m}), damping_n_s_per_m: ({b}, {b}, {b}), dead_band_n: 0.0, max_speed_m_s: 100.0)")).unwrap()
+        let raised = Context::new(None, MotionLimits::OUTER);
+        Admittance::create(&format!("(mass_kg: ({m}, {m}, {m}), damping_n_s_per_m: ({b}, {b}, {b}), dead_band_n: 0.0, max_speed_m_s: 1.0)"), &raised).unwrap()
+    }
+
+    #[test]
+    fn a_speed_limit_above_the_ceiling_and_a_nan_dead_band_are_refused_where_written() {
+        let default = Context::new(None, MotionLimits::DEFAULT);
+        let e = Admittance::create("(max_speed_m_s: 17.0)", &default).err().expect("refused");
+        assert_eq!(e.location, Some((1, 2)));
+        assert!(e.message.contains("above its ceiling 0.25 m/s"), "{}", e.message);
+        let e = Admittance::create("(dead_band_n: NaN)", &default).err().expect("refused");
+        assert!(e.message.contains("`dead_band_n` = NaN"), "{}", e.message);
+        assert!(Admittance::create("(mass_kg: (2.0, inf, 2.0))", &default).is_err());
     }
 
     fn rise(m: f64, b: f64, f: f64, steps: usize) -> f64 {
@@ -180,7 +196,7 @@ mod tests {
 
     #[test]
     fn the_dead_band_and_speed_limit_hold() {
-        let mut a = Admittance::create("(dead_band_n: 1.0, max_speed_m_s: 0.1)").unwrap();
+        let mut a = Admittance::create("(dead_band_n: 1.0, max_speed_m_s: 0.1)", &Context::new(None, MotionLimits::DEFAULT)).unwrap();
         assert_eq!(a.update([0.9, -0.9, 0.5], 0.001), [0.0; 3]);
         for _ in 0..10_000 {
             a.update([50.0, 0.0, 0.0], 0.001);

@@ -9,7 +9,7 @@
 
 use pliant_arm::units::THESIS_FORCE_GAINS_N_PER_COUNT;
 use pliant_sdk::{
-    FrameId, RawCounts, Stage, StageError, Tick, Wrench, inputs, outputs, parse_config,
+    Context, Fields, FrameId, RawCounts, Stage, StageError, Tick, Wrench, inputs, outputs, parse_config,
 };
 
 /// Configuration of `calibration`.
@@ -85,22 +85,16 @@ impl Stage for Calibration {
     type Inputs<'a> = CalibrationInputs<'a>;
     type Outputs<'a> = CalibrationOutputs<'a>;
 
-    fn create(config: &str) -> Result<Self, StageError> {
-        let config: CalibrationConfig = parse_config(config)?;
+    fn create(text: &str, _context: &Context<'_>) -> Result<Self, StageError> {
+        let config: CalibrationConfig = parse_config(text)?;
         let matrix = config.matrix.unwrap_or_else(thesis_matrix);
-        if matrix.iter().flatten().any(|v| !v.is_finite()) {
-            return Err("the calibration matrix must hold finite numbers".into());
+        let f = Fields::of(text);
+        for (k, row) in matrix.iter().enumerate() {
+            f.each_within(&format!("matrix[{k}]"), row, -1e6, 1e6, "")?;
         }
-        for (name, v, max) in [
-            ("tare_s", config.tare_s, 60.0),
-            ("stuck_after_s", config.stuck_after_s, 10.0),
-        ] {
-            if !(v.is_finite() && (0.0..=max).contains(&v)) {
-                return Err(
-                    format!("{name} must be a number of seconds from 0 to {max}, not {v}").into(),
-                );
-            }
-        }
+        f.within("tare_s", config.tare_s, 0.0, 60.0, "s")?;
+        f.within("stuck_after_s", config.stuck_after_s, 0.0, 10.0, "s")?;
+        f.within("saturation_counts", config.saturation_counts as f64, 1.0, i32::MAX as f64, "counts")?;
         let bias = (config.tare_s == 0.0).then_some([0.0; 6]);
         Ok(Calibration {
             matrix,
@@ -184,9 +178,13 @@ pliant_sdk::export_stage!(Calibration, "calibration");
 mod tests {
     use super::*;
 
+    fn ctx() -> Context<'static> {
+        Context::new(None, pliant_sdk::MotionLimits::DEFAULT)
+    }
+
     #[test]
     fn thesis_gains_turn_counts_into_newtons() {
-        let c = Calibration::create("(tare_s: 0.0)").unwrap();
+        let c = Calibration::create("(tare_s: 0.0)", &ctx()).unwrap();
         let f = c.apply(&[1000, 1000, 1000, 0, 0, 0], &[0.0; 6]);
         // eq. (4.1): Fx = 0.566153592·Dx/9.8 thesis units; one unit ≈ 0.0961 N.
         assert!((f[0] - 5.552).abs() < 1e-3, "{f:?}");
@@ -196,7 +194,7 @@ mod tests {
 
     #[test]
     fn a_custom_matrix_couples_channels() {
-        let c = Calibration::create("(tare_s: 0.0, matrix: Some(((1.0, 0.5, 0.0, 0.0, 0.0, 0.0), (0.0, 1.0, 0.0, 0.0, 0.0, 0.0), (0.0, 0.0, 1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0, 0.0, 0.0), (0.0, 0.0, 0.0, 0.0, 1.0, 0.0), (0.0, 0.0, 0.0, 0.0, 0.0, 1.0))))").unwrap();
+        let c = Calibration::create("(tare_s: 0.0, matrix: Some(((1.0, 0.5, 0.0, 0.0, 0.0, 0.0), (0.0, 1.0, 0.0, 0.0, 0.0, 0.0), (0.0, 0.0, 1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0, 0.0, 0.0), (0.0, 0.0, 0.0, 0.0, 1.0, 0.0), (0.0, 0.0, 0.0, 0.0, 0.0, 1.0))))", &ctx()).unwrap();
         assert_eq!(
             c.apply(&[2, 4, 0, 0, 0, 0], &[1.0, 0.0, 0.0, 0.0, 0.0, 0.0])[0],
             1.0 + 2.0
@@ -252,18 +250,14 @@ mod tests {
 
     #[test]
     fn bad_configs_are_rejected_with_their_position() {
-        let e = Calibration::create("(tare: 3)").err().expect("rejected");
+        let e = Calibration::create("(tare: 3)", &ctx()).err().expect("rejected");
         assert_eq!(e.location, Some((1, 2)));
         assert!(e.message.contains("tare_s"), "{}", e.message);
-        let e = Calibration::create("(tare_s: -1.0)")
+        let e = Calibration::create("(tare_s: -1.0)", &ctx())
             .err()
             .expect("rejected");
-        assert!(
-            e.message.contains("tare_s must be a number of seconds"),
-            "{}",
-            e.message
-        );
-        assert!(Calibration::create("(stuck_after_s: inf)").is_err());
+        assert!(e.message.contains("`tare_s` = -1 s"), "{}", e.message);
+        assert!(Calibration::create("(stuck_after_s: inf)", &ctx()).is_err());
     }
 
     #[test]

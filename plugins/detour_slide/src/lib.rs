@@ -4,9 +4,9 @@
 //! Same ports as `detour_thesis`: swapping the two is one line of `pipeline.ron`.
 
 use nalgebra::Vector3;
-use pliant_arm::ArmGeometry;
+use pliant_arm::{ArmGeometry, Robot};
 use pliant_sdk::{
-    DetourProposal, JointState, ModeReport, Stage, StageError, Tick, Wrench, inputs, outputs,
+    Context, DetourProposal, Fields, JointState, ModeReport, Stage, StageError, Tick, Wrench, inputs, outputs,
     parse_config,
 };
 
@@ -14,14 +14,12 @@ use pliant_sdk::{
 #[derive(serde::Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct DetourSlideConfig {
-    /// Retreat along the contact normal [m].
+    /// Retreat along the contact normal [m] (0…0.5).
     pub retreat_m: f64,
-    /// Slide in the contact plane toward the target [m].
+    /// Slide in the contact plane toward the target [m] (0…0.5).
     pub slide_m: f64,
-    /// Distance kept from the workspace boundary [m].
+    /// Distance kept from the workspace boundary [m] (0…0.5; the arm of the robot description).
     pub workspace_margin_m: f64,
-    /// Arm geometry.
-    pub geometry: ArmGeometry,
 }
 
 impl Default for DetourSlideConfig {
@@ -30,7 +28,6 @@ impl Default for DetourSlideConfig {
             retreat_m: 0.02,
             slide_m: 0.05,
             workspace_margin_m: 0.01,
-            geometry: ArmGeometry::default(),
         }
     }
 }
@@ -47,6 +44,7 @@ outputs! {
 /// The stage.
 pub struct DetourSlide {
     config: DetourSlideConfig,
+    geometry: ArmGeometry,
 }
 
 impl DetourSlide {
@@ -68,8 +66,7 @@ impl DetourSlide {
             });
         let p = x + n * self.config.retreat_m + tangent * self.config.slide_m;
         Some(
-            self.config
-                .geometry
+            self.geometry
                 .clamp_to_workspace(&p, self.config.workspace_margin_m),
         )
     }
@@ -79,10 +76,16 @@ impl Stage for DetourSlide {
     type Inputs<'a> = SlideInputs<'a>;
     type Outputs<'a> = SlideOutputs<'a>;
 
-    fn create(config: &str) -> Result<Self, StageError> {
-        Ok(DetourSlide {
-            config: parse_config(config)?,
-        })
+    const USES_ROBOT: bool = true;
+
+    fn create(text: &str, context: &Context<'_>) -> Result<Self, StageError> {
+        let c: DetourSlideConfig = parse_config(text)?;
+        let f = Fields::of(text);
+        f.within("retreat_m", c.retreat_m, 0.0, 0.5, "m")?;
+        f.within("slide_m", c.slide_m, 0.0, 0.5, "m")?;
+        f.within("workspace_margin_m", c.workspace_margin_m, 0.0, 0.5, "m")?;
+        let robot = Robot::from_context(context)?;
+        Ok(DetourSlide { config: c, geometry: robot.geometry })
     }
 
     fn step(
@@ -94,7 +97,7 @@ impl Stage for DetourSlide {
         let (Some(w), Some(_)) = (inputs.wrench.fresh(), inputs.joints.latest()) else {
             return Ok(());
         };
-        let x = self.config.geometry.fk(&inputs.joints.get().position);
+        let x = self.geometry.fk(&inputs.joints.get().position);
         let goal = Vector3::from(inputs.mode.get().target);
         if let Some(p) = self.detour_point(&x, &Vector3::from(w.force), &goal) {
             outputs.proposal.put(DetourProposal {
@@ -115,7 +118,7 @@ mod tests {
 
     #[test]
     fn retreats_along_the_normal_and_slides_toward_the_goal() {
-        let s = DetourSlide::create("()").unwrap();
+        let s = DetourSlide::create("()", &pliant_arm::thesis_context()).unwrap();
         let x = Vector3::new(0.3, 0.0, -0.3);
         let p = s
             .detour_point(

@@ -5,10 +5,10 @@
 //! useful distance, capped at `max_retreat_m` and clamped into the reachable workspace.
 
 use nalgebra::Vector3;
-use pliant_arm::ArmGeometry;
 use pliant_arm::admittance::detour_displacement;
+use pliant_arm::{ArmGeometry, Robot};
 use pliant_sdk::{
-    DetourProposal, JointState, ModeReport, Stage, StageError, Tick, Wrench, inputs, outputs,
+    Context, DetourProposal, Fields, JointState, ModeReport, Stage, StageError, Tick, Wrench, inputs, outputs,
     parse_config,
 };
 
@@ -16,20 +16,19 @@ use pliant_sdk::{
 #[derive(serde::Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct DetourThesisConfig {
-    /// M of the detour model [kg].
+    /// M of the detour model [kg] (above 0, at most 1000).
     pub mass_kg: f64,
-    /// B of the detour model [N·s/m].
+    /// B of the detour model [N·s/m] (0…10⁵).
     pub damping_n_s_per_m: f64,
-    /// Δt of the detour model [s] (the thesis's sample time).
+    /// Δt of the detour model [s] (the thesis's sample time; above 0, at most 1).
     pub dt_s: f64,
-    /// Gain on the displacement.
+    /// Gain on the displacement (0…10⁶).
     pub gain: f64,
-    /// Longest retreat [m].
+    /// Longest retreat [m] (above 0, at most 0.5).
     pub max_retreat_m: f64,
-    /// Distance kept from the workspace boundary [m].
+    /// Distance kept from the workspace boundary [m] (0…0.5). The workspace is the arm's of
+    /// the pipeline's robot description.
     pub workspace_margin_m: f64,
-    /// Arm geometry.
-    pub geometry: ArmGeometry,
 }
 
 impl Default for DetourThesisConfig {
@@ -41,7 +40,6 @@ impl Default for DetourThesisConfig {
             gain: 400.0,
             max_retreat_m: 0.08,
             workspace_margin_m: 0.01,
-            geometry: ArmGeometry::default(),
         }
     }
 }
@@ -58,6 +56,7 @@ outputs! {
 /// The stage.
 pub struct DetourThesis {
     config: DetourThesisConfig,
+    geometry: ArmGeometry,
 }
 
 impl DetourThesis {
@@ -69,7 +68,7 @@ impl DetourThesis {
         if d.norm() > c.max_retreat_m {
             d *= c.max_retreat_m / d.norm();
         }
-        c.geometry
+        self.geometry
             .clamp_to_workspace(&(x_o + d), c.workspace_margin_m)
     }
 }
@@ -78,10 +77,19 @@ impl Stage for DetourThesis {
     type Inputs<'a> = DetourInputs<'a>;
     type Outputs<'a> = DetourOutputs<'a>;
 
-    fn create(config: &str) -> Result<Self, StageError> {
-        Ok(DetourThesis {
-            config: parse_config(config)?,
-        })
+    const USES_ROBOT: bool = true;
+
+    fn create(text: &str, context: &Context<'_>) -> Result<Self, StageError> {
+        let c: DetourThesisConfig = parse_config(text)?;
+        let f = Fields::of(text);
+        f.positive("mass_kg", c.mass_kg, 1e3, "kg")?;
+        f.within("damping_n_s_per_m", c.damping_n_s_per_m, 0.0, 1e5, "N·s/m")?;
+        f.positive("dt_s", c.dt_s, 1.0, "s")?;
+        f.within("gain", c.gain, 0.0, 1e6, "")?;
+        f.positive("max_retreat_m", c.max_retreat_m, 0.5, "m")?;
+        f.within("workspace_margin_m", c.workspace_margin_m, 0.0, 0.5, "m")?;
+        let robot = Robot::from_context(context)?;
+        Ok(DetourThesis { config: c, geometry: robot.geometry })
     }
 
     fn step(
@@ -97,7 +105,7 @@ impl Stage for DetourThesis {
         if !f.iter().all(|v| v.is_finite()) {
             return Ok(());
         }
-        let x_o = self.config.geometry.fk(&inputs.joints.get().position);
+        let x_o = self.geometry.fk(&inputs.joints.get().position);
         outputs.proposal.put(DetourProposal {
             point: self.detour_point(&x_o, &f).into(),
             valid: 1,
@@ -115,7 +123,7 @@ mod tests {
 
     #[test]
     fn the_detour_point_lies_on_the_free_side_of_the_contact() {
-        let s = DetourThesis::create("(gain: 1.0, max_retreat_m: 1.0)").unwrap();
+        let s = DetourThesis::create("(gain: 1.0, max_retreat_m: 0.5)", &pliant_arm::thesis_context()).unwrap();
         let x = Vector3::new(0.3, -0.1, -0.2);
         let f = Vector3::new(-3.0, 1.0, 0.0);
         let d = s.detour_point(&x, &f) - x;
@@ -125,8 +133,17 @@ mod tests {
     }
 
     #[test]
+    fn a_nan_gain_is_refused_where_it_is_written() {
+        let e = DetourThesis::create("(\n  gain: NaN)", &pliant_arm::thesis_context())
+            .err()
+            .expect("refused");
+        assert_eq!(e.location, Some((2, 3)), "{e:?}");
+        assert!(e.message.contains("`gain` = NaN"), "{e:?}");
+    }
+
+    #[test]
     fn the_retreat_is_capped_and_stays_in_the_workspace() {
-        let s = DetourThesis::create("(gain: 1e6)").unwrap();
+        let s = DetourThesis::create("(gain: 1e6)", &pliant_arm::thesis_context()).unwrap();
         let x = Vector3::new(0.0, 0.0, -0.5);
         let p = s.detour_point(&x, &Vector3::new(0.0, 0.0, -50.0));
         assert!(p.norm() <= 0.522 - 0.01 + 1e-12);

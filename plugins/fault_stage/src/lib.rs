@@ -82,7 +82,7 @@ impl Stage for FaultStage {
     type Inputs<'a> = FaultInputs<'a>;
     type Outputs<'a> = FaultOutputs<'a>;
 
-    fn create(config: &str) -> Result<Self, StageError> {
+    fn create(config: &str, _context: &pliant_sdk::Context<'_>) -> Result<Self, StageError> {
         let config: FaultConfig = parse_config(config)?;
         if let Fault::PanicInCreate = config.fault {
             panic!("fault_stage was told to panic in create");

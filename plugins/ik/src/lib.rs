@@ -1,23 +1,20 @@
 //! `ik`: the wrist reference → joint commands, by the repaired redundancy-circle IK of
 //! `pliant-arm` (nearest branch within the joint limits). A stale reference gives no command
 //! (the drive then holds); an unreachable reference is an error (the drive holds too).
+//! The arm (geometry, joint ranges) comes from the pipeline's robot description; `ik` has no
+//! settings of its own.
 
 use nalgebra::Vector3;
-use pliant_arm::{ArmGeometry, JointLimits};
+use pliant_arm::{ArmGeometry, JointLimits, Robot};
 use pliant_sdk::{
-    JointCommand, JointState, Stage, StageError, Tick, WristReference, inputs, outputs,
+    Context, JointCommand, JointState, Stage, StageError, Tick, WristReference, inputs, outputs,
     parse_config,
 };
 
-/// Configuration of `ik`.
+/// Configuration of `ik`: none (write `()` or leave `config` out).
 #[derive(serde::Deserialize, Default)]
-#[serde(default, deny_unknown_fields)]
-pub struct IkConfig {
-    /// Arm geometry and posture.
-    pub geometry: ArmGeometry,
-    /// Joint limits.
-    pub limits: JointLimits,
-}
+#[serde(deny_unknown_fields)]
+pub struct IkConfig {}
 
 inputs! {
     /// The wrist reference and the measured joints (feedback edge).
@@ -30,7 +27,8 @@ outputs! {
 
 /// The stage.
 pub struct Ik {
-    config: IkConfig,
+    geometry: ArmGeometry,
+    joints: JointLimits,
     last: Option<[f64; 4]>,
 }
 
@@ -38,9 +36,14 @@ impl Stage for Ik {
     type Inputs<'a> = IkInputs<'a>;
     type Outputs<'a> = IkOutputs<'a>;
 
-    fn create(config: &str) -> Result<Self, StageError> {
+    const USES_ROBOT: bool = true;
+
+    fn create(config: &str, context: &Context<'_>) -> Result<Self, StageError> {
+        let IkConfig {} = parse_config(config)?;
+        let robot = Robot::from_context(context)?;
         Ok(Ik {
-            config: parse_config(config)?,
+            geometry: robot.geometry,
+            joints: robot.joints,
             last: None,
         })
     }
@@ -60,9 +63,8 @@ impl Stage for Ik {
             (None, None) => return Ok(()),
         };
         let q = self
-            .config
             .geometry
-            .ik(&Vector3::from(r.position), &near, &self.config.limits)
+            .ik(&Vector3::from(r.position), &near, &self.joints)
             .map_err(|e| format!("no joint command for wrist {:?}: {e}", r.position))?;
         self.last = Some(q);
         o.command.put(JointCommand {
@@ -82,7 +84,7 @@ mod tests {
 
     #[test]
     fn the_command_puts_the_wrist_on_the_reference() {
-        let mut t = TestStage::<Ik>::new("()").unwrap();
+        let mut t = TestStage::<Ik>::new_in("()", pliant_arm::thesis_context()).unwrap();
         t.set_input("joints", JointState::default());
         for p in [[0.3, -0.1, -0.1], [0.31, -0.1, -0.1], [0.2, 0.1, -0.3]] {
             t.set_input(
@@ -101,7 +103,7 @@ mod tests {
 
     #[test]
     fn a_stale_reference_gives_no_command_and_an_unreachable_one_an_error() {
-        let mut t = TestStage::<Ik>::new("()").unwrap();
+        let mut t = TestStage::<Ik>::new_in("()", pliant_arm::thesis_context()).unwrap();
         t.set_input("joints", JointState::default());
         t.set_input_aged(
             "reference",

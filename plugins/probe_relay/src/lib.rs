@@ -36,7 +36,7 @@ impl Stage for ProbeRelay {
     type Inputs<'a> = ProbeRelayInputs<'a>;
     type Outputs<'a> = ProbeRelayOutputs<'a>;
 
-    fn create(config: &str) -> Result<Self, StageError> {
+    fn create(config: &str, _context: &pliant_sdk::Context<'_>) -> Result<Self, StageError> {
         let config: ProbeRelayConfig = parse_config(config)?;
         Ok(ProbeRelay { gain: config.gain })
     }

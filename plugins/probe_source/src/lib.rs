@@ -54,7 +54,7 @@ impl Stage for ProbeSource {
     type Inputs<'a> = ProbeSourceInputs<'a>;
     type Outputs<'a> = ProbeSourceOutputs<'a>;
 
-    fn create(config: &str) -> Result<Self, StageError> {
+    fn create(config: &str, _context: &pliant_sdk::Context<'_>) -> Result<Self, StageError> {
         let config: ProbeSourceConfig = parse_config(config)?;
         if !(config.frequency_hz.is_finite() && config.frequency_hz >= 0.0) {
             return Err("frequency_hz must be a finite number ≥ 0, for example 1.0".into());

@@ -11,9 +11,9 @@
 
 use std::io::Write;
 
-use pliant_arm::ArmGeometry;
+use pliant_arm::{ArmGeometry, Robot};
 use pliant_sdk::{
-    JointState, ModeReport, SafetyEvent, SafetyMode, Stage, StageError, Tick, Wrench,
+    Context, JointState, ModeReport, SafetyEvent, SafetyMode, Stage, StageError, Tick, Wrench,
     WristReference, inputs, outputs, parse_config,
 };
 use plotters::prelude::*;
@@ -26,8 +26,6 @@ pub struct RunLogConfig {
     pub out_dir: String,
     /// Draw the plots at the end.
     pub plots: bool,
-    /// Arm geometry (FK of the measured joints).
-    pub geometry: ArmGeometry,
 }
 
 impl Default for RunLogConfig {
@@ -35,7 +33,6 @@ impl Default for RunLogConfig {
         RunLogConfig {
             out_dir: "runs/latest".into(),
             plots: true,
-            geometry: ArmGeometry::default(),
         }
     }
 }
@@ -86,6 +83,7 @@ struct TargetSummary {
 /// The stage.
 pub struct RunLog {
     config: RunLogConfig,
+    geometry: ArmGeometry,
     rows_out: Option<rtrb::Producer<Row>>,
     writer: Option<std::thread::JoinHandle<std::io::Result<()>>>,
     dropped_rows: u64,
@@ -111,14 +109,19 @@ impl Stage for RunLog {
     type Inputs<'a> = RunLogInputs<'a>;
     type Outputs<'a> = RunLogOutputs<'a>;
 
-    fn create(config: &str) -> Result<Self, StageError> {
+    const USES_ROBOT: bool = true;
+
+    fn create(config: &str, context: &Context<'_>) -> Result<Self, StageError> {
         let config: RunLogConfig = parse_config(config)?;
+        // The arm's FK turns the measured joints into the wrist path of the plots.
+        let geometry = Robot::from_context(context)?.geometry;
         if config.out_dir.is_empty() {
             return Err("out_dir must name a folder, for example \"runs/latest\"".into());
         }
         // Files are created in `start`, so `pliant check` (which only creates) writes nothing.
         Ok(RunLog {
             config,
+            geometry,
             rows_out: None,
             writer: None,
             dropped_rows: 0,
@@ -162,7 +165,7 @@ impl Stage for RunLog {
             i.wrench.get(),
         );
         let t = tick.time();
-        let p: [f64; 3] = self.config.geometry.fk(&q).into();
+        let p: [f64; 3] = self.geometry.fk(&q).into();
         if let Some(lp) = self.last_pos {
             self.path_length +=
                 ((p[0] - lp[0]).powi(2) + (p[1] - lp[1]).powi(2) + (p[2] - lp[2]).powi(2)).sqrt();
@@ -500,7 +503,7 @@ mod tests {
 
     #[test]
     fn a_long_run_keeps_its_plot_samples_bounded_and_spread_over_the_run() {
-        let mut log = RunLog::create("(plots: false)").unwrap();
+        let mut log = RunLog::create("(plots: false)", &pliant_arm::thesis_context()).unwrap();
         let rows = 2_000_000u64; // 33 min at 1 kHz
         for k in 0..rows {
             log.keep_sample(Sample {
@@ -528,12 +531,12 @@ mod tests {
     fn a_run_leaves_its_log_summary_and_plots_and_a_check_leaves_nothing() {
         let dir = std::env::temp_dir().join(format!("pliant-runlog-{}", std::process::id()));
         let config = format!("(out_dir: {:?})", dir.to_string_lossy());
-        drop(TestStage::<RunLog>::create(&config).unwrap());
+        drop(TestStage::<RunLog>::create_in(&config, pliant_arm::thesis_context()).unwrap());
         assert!(
             !dir.exists(),
             "creating the stage (pliant check) must not write files"
         );
-        let mut t = TestStage::<RunLog>::new(&config).unwrap();
+        let mut t = TestStage::<RunLog>::new_in(&config, pliant_arm::thesis_context()).unwrap();
         t.set_input("joints", JointState::default());
         t.set_input("wrench", Wrench::default());
         t.set_input("reference", WristReference::default());

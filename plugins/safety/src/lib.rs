@@ -10,39 +10,40 @@
 //! catalog (pliant-sdk), so every tool and test speaks of them by name.
 
 use nalgebra::Vector3;
-use pliant_arm::{ArmGeometry, JointLimits};
+use pliant_arm::{ArmGeometry, JointLimits, Robot};
 use pliant_sdk::{
-    CartesianTarget, DetourProposal, JointState, ModeReport, SafetyEvent, SafetyMode, Stage,
-    StageError, Tick, Twist, Wrench, WristReference, inputs, outputs, parse_config,
+    CartesianTarget, Context, DetourProposal, Fields, JointState, ModeReport, MotionLimits,
+    SafetyEvent, SafetyMode, Stage, StageError, TargetRefusal, Tick, Twist, Wrench,
+    WristReference, inputs, outputs, parse_config,
 };
 
-/// Configuration of `safety`.
+/// Configuration of `safety`. The arm (geometry, joint ranges) comes from the pipeline's robot
+/// description; speed, acceleration and threshold are bounded by its motion ceilings.
 #[derive(serde::Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct SafetyConfig {
-    /// Cruise speed of the motion mode [m/s] (the thesis's safe speed: 0.17).
+    /// Cruise speed of the motion mode [m/s] (the thesis's safe speed: 0.17); above 0, at
+    /// most the Cartesian speed ceiling (0.25 m/s unless `limits:` raises it).
     pub speed_m_s: f64,
-    /// Acceleration limit [m/s²].
+    /// Acceleration limit [m/s²]; above 0, at most the acceleration ceiling (2.5 m/s²).
     pub accel_m_s2: f64,
-    /// Contact threshold per axis [N] (8 thesis units ≈ 0.77 N).
+    /// Contact threshold per axis [N] (8 thesis units ≈ 0.77 N); above 0, at most the contact
+    /// threshold ceiling (65 N).
     pub threshold_n: [f64; 3],
-    /// A new contact is armed only when every component is below `hysteresis × threshold`.
+    /// A new contact is armed only when every component is below `hysteresis × threshold`
+    /// (0…1).
     pub hysteresis: f64,
-    /// How long to hold after a contact before the detour [s].
+    /// How long to hold after a contact before the detour [s] (0…60).
     pub hold_s: f64,
-    /// Detours per target before giving up.
+    /// Detours per target before giving up (0…1000).
     pub max_detours: u32,
     /// Inputs older than this many periods (ticks) are faults: a count of periods because a
-    /// period is what it means (that many samples missed in a row).
+    /// period is what it means (that many samples missed in a row); 0…1000.
     pub max_stale_ticks: u32,
-    /// How long the inputs must be healthy before the fault hold ends [s].
+    /// How long the inputs must be healthy before the fault hold ends [s] (0…60).
     pub recover_s: f64,
-    /// Distance kept from the workspace boundary [m].
+    /// Distance kept from the workspace boundary [m] (0…0.5).
     pub workspace_margin_m: f64,
-    /// Arm geometry.
-    pub geometry: ArmGeometry,
-    /// Joint limits, for checking targets.
-    pub limits: JointLimits,
 }
 
 impl Default for SafetyConfig {
@@ -58,8 +59,6 @@ impl Default for SafetyConfig {
             max_stale_ticks: 3,
             recover_s: 0.2,
             workspace_margin_m: 0.005,
-            geometry: ArmGeometry::default(),
-            limits: JointLimits::default(),
         }
     }
 }
@@ -76,6 +75,12 @@ outputs! {
 /// The stage.
 pub struct Safety {
     c: SafetyConfig,
+    /// The arm, from the robot description.
+    geometry: ArmGeometry,
+    /// Its joint ranges, for checking targets.
+    joints: JointLimits,
+    /// The ceilings in force (a target's speed is checked against them).
+    limits: MotionLimits,
     mode: SafetyMode,
     reference: Option<Vector3<f64>>,
     speed: f64,
@@ -97,6 +102,28 @@ impl Safety {
         self.report.event_seq = seq as u32;
     }
 
+    /// A target event: accepted, queued or (with a reason) rejected, naming the target, so a
+    /// sender (`pliant send`) learns what became of its target.
+    fn decide(&mut self, event: SafetyEvent, id: u32, refusal: TargetRefusal, seq: u64) {
+        self.event(event, seq);
+        self.report.decided_id = id;
+        self.report.refusal = refusal;
+    }
+
+    /// Why a target's own numbers (not its place) refuse it: a speed above the ceiling.
+    fn refuse_speed(&self, t: &CartesianTarget) -> Option<(TargetRefusal, String)> {
+        let ceiling = self.limits.cartesian_speed();
+        if !t.speed.is_finite() || t.speed < 0.0 {
+            Some((TargetRefusal::NOT_FINITE, format!("its speed {} is not a number of m/s ≥ 0", t.speed)))
+        } else if t.speed > ceiling.value {
+            Some((TargetRefusal::SPEED_ABOVE_CEILING, format!(
+                "its speed {} m/s is above the pipeline's ceiling {} m/s (limits: {})",
+                t.speed, ceiling.value, ceiling.field)))
+        } else {
+            None
+        }
+    }
+
     /// Why `goal` cannot be a target from `from` at joints `q`, if it cannot: the target, or
     /// a point of the straight path to it, is out of reach or outside the joint limits.
     pub fn check_target(
@@ -104,20 +131,28 @@ impl Safety {
         from: &Vector3<f64>,
         goal: &Vector3<f64>,
         q: &[f64; 4],
-    ) -> Result<(), String> {
+    ) -> Result<(), (TargetRefusal, String)> {
         // The target itself first, so its own problem (reach, joint limit) is what is said.
-        self.c
-            .geometry
-            .ik(goal, q, &self.c.limits)
-            .map_err(|e| e.to_string())?;
+        self.geometry.ik(goal, q, &self.joints).map_err(|e| {
+            let why = match e {
+                pliant_arm::IkError::OutOfReach { .. } => TargetRefusal::OUT_OF_REACH,
+                pliant_arm::IkError::NotFinite => TargetRefusal::NOT_FINITE,
+                pliant_arm::IkError::JointLimit(_) => TargetRefusal::JOINT_LIMIT,
+            };
+            (why, e.to_string())
+        })?;
         let mut q = *q;
         for k in 1..=20 {
             let p = from + (goal - from) * (k as f64 / 20.0);
             q = self
-                .c
                 .geometry
-                .ik(&p, &q, &self.c.limits)
-                .map_err(|e| format!("the straight path to it leaves the workspace: {e}"))?;
+                .ik(&p, &q, &self.joints)
+                .map_err(|e| {
+                    (
+                        TargetRefusal::PATH_LEAVES_WORKSPACE,
+                        format!("the straight path to it leaves the workspace: {e}"),
+                    )
+                })?;
         }
         Ok(())
     }
@@ -129,7 +164,7 @@ impl Safety {
                 "safety: target #{} rejected: the arm holds in a fault (stale, NaN or saturated inputs); send it again when the fault has cleared",
                 t.id
             );
-            self.event(SafetyEvent::TARGET_REJECTED, seq);
+            self.decide(SafetyEvent::TARGET_REJECTED, t.id, TargetRefusal::IN_FAULT, seq);
         }
     }
 
@@ -158,20 +193,27 @@ impl Stage for Safety {
     type Inputs<'a> = SafetyInputs<'a>;
     type Outputs<'a> = SafetyOutputs<'a>;
 
-    fn create(config: &str) -> Result<Self, StageError> {
+    const USES_ROBOT: bool = true;
+
+    fn create(config: &str, context: &Context<'_>) -> Result<Self, StageError> {
         let c: SafetyConfig = parse_config(config)?;
-        if !(c.speed_m_s > 0.0 && c.accel_m_s2 > 0.0) || c.threshold_n.iter().any(|t| *t <= 0.0) {
-            return Err("speed_m_s, accel_m_s2 and threshold_n must be positive".into());
-        }
-        if !(c.recover_s.is_finite() && (0.0..=60.0).contains(&c.recover_s)) {
-            return Err(format!(
-                "recover_s must be a number of seconds from 0 to 60, not {}",
-                c.recover_s
-            )
-            .into());
-        }
+        let limits = *context.limits();
+        let f = Fields::of(config);
+        f.at_most("speed_m_s", c.speed_m_s, limits.cartesian_speed())?;
+        f.at_most("accel_m_s2", c.accel_m_s2, limits.cartesian_accel())?;
+        f.each_at_most("threshold_n", &c.threshold_n, limits.contact_threshold())?;
+        f.within("hysteresis", c.hysteresis, 0.0, 1.0, "")?;
+        f.within("hold_s", c.hold_s, 0.0, 60.0, "s")?;
+        f.within("max_detours", c.max_detours as f64, 0.0, 1000.0, "")?;
+        f.within("max_stale_ticks", c.max_stale_ticks as f64, 0.0, 1000.0, "periods")?;
+        f.within("recover_s", c.recover_s, 0.0, 60.0, "s")?;
+        f.within("workspace_margin_m", c.workspace_margin_m, 0.0, 0.5, "m")?;
+        let robot = Robot::from_context(context)?;
         Ok(Safety {
             c,
+            geometry: robot.geometry,
+            joints: robot.joints,
+            limits,
             mode: SafetyMode::WAITING,
             reference: None,
             speed: 0.0,
@@ -199,7 +241,7 @@ impl Stage for Safety {
         };
         let q = joints.position;
         if self.reference.is_none() {
-            self.reference = Some(self.c.geometry.fk(&q));
+            self.reference = Some(self.geometry.fk(&q));
         }
         let w = i.wrench.get();
         let wrench_ok = !stale(i.wrench.staleness())
@@ -252,7 +294,8 @@ impl Stage for Safety {
                     "safety: target #{} queued: the sensor is still taring (or the joints have not arrived); it is taken when the arm is ready",
                     t.id
                 );
-                self.event(SafetyEvent::TARGET_QUEUED, tick.seq());
+                let id = t.id;
+                self.decide(SafetyEvent::TARGET_QUEUED, id, TargetRefusal::NONE, tick.seq());
             }
             if tared {
                 self.mode = SafetyMode::STANDBY;
@@ -262,7 +305,11 @@ impl Stage for Safety {
             if let Some(t) = self.next_target.take() {
                 let goal = Vector3::from(t.position);
                 let from = self.reference.expect("set");
-                match self.check_target(&from, &goal, &q) {
+                let verdict = match self.refuse_speed(&t) {
+                    Some(refusal) => Err(refusal),
+                    None => self.check_target(&from, &goal, &q),
+                };
+                match verdict {
                     Ok(()) => {
                         let speed = if t.speed > 0.0 {
                             t.speed
@@ -277,14 +324,14 @@ impl Stage for Safety {
                         self.report.target_id = t.id;
                         self.mode = SafetyMode::MOTION;
                         self.speed = 0.0;
-                        self.event(SafetyEvent::TARGET_ACCEPTED, tick.seq());
+                        self.decide(SafetyEvent::TARGET_ACCEPTED, t.id, TargetRefusal::NONE, tick.seq());
                     }
-                    Err(why) => {
+                    Err((refusal, why)) => {
                         eprintln!(
                             "safety: target #{} ({:.3}, {:.3}, {:.3}) m rejected: {why}; the arm stays where it is",
                             t.id, goal.x, goal.y, goal.z
                         );
-                        self.event(SafetyEvent::TARGET_REJECTED, tick.seq());
+                        self.decide(SafetyEvent::TARGET_REJECTED, t.id, refusal, tick.seq());
                     }
                 }
             }
@@ -306,11 +353,10 @@ impl Stage for Safety {
                         let v = Vector3::from(tw.linear);
                         let r = self.reference.expect("set") + v * dt;
                         let clamped = self
-                            .c
                             .geometry
                             .clamp_to_workspace(&r, self.c.workspace_margin_m);
                         // Yield only where the arm can go (joint limits included).
-                        if self.c.geometry.ik(&clamped, &q, &self.c.limits).is_ok() {
+                        if self.geometry.ik(&clamped, &q, &self.joints).is_ok() {
                             self.reference = Some(clamped);
                             velocity = v;
                         }
@@ -399,7 +445,7 @@ mod tests {
             position: q,
             ..Default::default()
         };
-        let mut t = TestStage::<Safety>::new("()").unwrap();
+        let mut t = TestStage::<Safety>::new_in("()", pliant_arm::thesis_context()).unwrap();
         t.set_input(
             "wrench",
             Wrench {
@@ -424,7 +470,7 @@ mod tests {
     fn a_target_sent_while_taring_is_queued_and_one_sent_in_a_fault_is_refused() {
         let (mut t, joints) = ready();
         // Back to an untared sensor: a fresh stage that sees UNTARED wrenches.
-        let mut w = TestStage::<Safety>::new("()").unwrap();
+        let mut w = TestStage::<Safety>::new_in("()", pliant_arm::thesis_context()).unwrap();
         let untared = Wrench {
             frame: 1,
             flags: Wrench::UNTARED,
@@ -502,7 +548,7 @@ mod tests {
     fn the_fault_hold_lasts_recover_s_at_every_rate() {
         for rate in [100.0, 1000.0, 4000.0] {
             let (_, joints) = ready();
-            let mut t = TestStage::<Safety>::create("(recover_s: 0.1)").unwrap();
+            let mut t = TestStage::<Safety>::create_in("(recover_s: 0.1)", pliant_arm::thesis_context()).unwrap();
             t.tick = pliant_sdk::Tick::simulated(0, 1.0 / rate);
             t.start().unwrap();
             t.set_input("twist", Twist::default());
@@ -540,6 +586,44 @@ mod tests {
             }
             assert_eq!(held, (0.1 * rate) as u32, "{rate} Hz");
         }
+    }
+
+    #[test]
+    fn settings_beyond_the_ceilings_or_not_finite_are_refused_where_written() {
+        let ctx = pliant_arm::thesis_context;
+        let e = TestStage::<Safety>::create_in("(speed_m_s: 17.0)", ctx()).err().unwrap();
+        assert!(e.contains("above its ceiling 0.25 m/s"), "{e}");
+        let e = TestStage::<Safety>::create_in("(threshold_n: (NaN, 1.0, 1.0))", ctx()).err().unwrap();
+        assert!(e.contains("`threshold_n[0]` = NaN"), "{e}");
+        let e = TestStage::<Safety>::create_in("(speed_m_s: inf)", ctx()).err().unwrap();
+        assert!(e.contains("`speed_m_s` = inf"), "{e}");
+        assert!(TestStage::<Safety>::create_in("(hysteresis: NaN)", ctx()).is_err());
+        // A raised ceiling admits the faster speed.
+        let raised = MotionLimits { cartesian_speed_m_s: 0.5, ..MotionLimits::DEFAULT };
+        let robot = Context::new(Some(pliant_arm::THESIS_ARM_RON), raised);
+        assert!(TestStage::<Safety>::create_in("(speed_m_s: 0.4)", robot).is_ok());
+    }
+
+    #[test]
+    fn a_target_faster_than_the_ceiling_is_refused_with_its_reason() {
+        let (mut t, _) = ready();
+        t.set_input(
+            "target",
+            CartesianTarget { position: [0.3, -0.15, -0.2], speed: 1e9, id: 11, ..Default::default() },
+        );
+        t.step().unwrap();
+        let m = t.output::<ModeReport>("mode").unwrap();
+        assert_eq!(
+            (m.mode, m.event, m.decided_id, m.refusal),
+            (SafetyMode::STANDBY, SafetyEvent::TARGET_REJECTED, 11, TargetRefusal::SPEED_ABOVE_CEILING)
+        );
+        t.set_input(
+            "target",
+            CartesianTarget { position: [0.3, -0.15, -0.2], speed: 0.2, id: 12, ..Default::default() },
+        );
+        t.step().unwrap();
+        let m = t.output::<ModeReport>("mode").unwrap();
+        assert_eq!((m.mode, m.decided_id, m.refusal), (SafetyMode::MOTION, 12, TargetRefusal::NONE));
     }
 
     #[test]

@@ -3,12 +3,14 @@
 //! speed limits and ranges of Table 2.1; positions are measured through a quantised encoder
 //! (counts per motor revolution × gear ratio). When commands go stale (more than
 //! `max_stale_ticks`) or ask to hold, the drive holds where it is: a controlled stop with power kept.
+//! Joint ranges, speeds, gears and encoders come from the pipeline's robot description.
 
 use nalgebra::Vector3;
 use pliant_arm::scenario::Scenario;
-use pliant_arm::{ArmGeometry, JointLimits};
+use pliant_arm::{Drives, JointLimits, Robot};
 use pliant_sdk::{
-    JointCommand, JointState, Stage, StageError, Tick, inputs, outputs, parse_config,
+    Context, Fields, JointCommand, JointState, Stage, StageError, Tick, inputs, outputs,
+    parse_config,
 };
 
 /// Configuration of `sim_drive`.
@@ -19,18 +21,10 @@ pub struct SimDriveConfig {
     pub scenario: Option<String>,
     /// Initial wrist position [m] when there is no scenario.
     pub start: [f64; 3],
-    /// Position-loop time constant [s].
+    /// Position-loop time constant [s] (0…10).
     pub time_constant_s: f64,
-    /// Encoder counts per motor revolution (quadrature).
-    pub encoder_counts_per_rev: f64,
-    /// Gear ratios of θ1…θ4 (Table 2.1).
-    pub gear_ratios: [f64; 4],
-    /// Commands older than this are ignored and the drive holds.
+    /// Commands older than this many periods are ignored and the drive holds (0…1000).
     pub max_stale_ticks: u32,
-    /// Joint limits.
-    pub limits: JointLimits,
-    /// Arm geometry.
-    pub geometry: ArmGeometry,
 }
 
 impl Default for SimDriveConfig {
@@ -39,11 +33,7 @@ impl Default for SimDriveConfig {
             scenario: None,
             start: [0.3, -0.1, -0.1],
             time_constant_s: 0.02,
-            encoder_counts_per_rev: 2048.0,
-            gear_ratios: [480.0, 480.0, 120.0, 480.0],
             max_stale_ticks: 3,
-            limits: JointLimits::default(),
-            geometry: ArmGeometry::default(),
         }
     }
 }
@@ -60,6 +50,8 @@ outputs! {
 /// The stage.
 pub struct SimDrive {
     c: SimDriveConfig,
+    limits: JointLimits,
+    drives: Drives,
     q: [f64; 4],
     hold: [f64; 4],
 }
@@ -70,15 +62,15 @@ impl SimDrive {
         let mut v = [0.0; 4];
         for k in 0..4 {
             let want = (target[k] - self.q[k]) / self.c.time_constant_s.max(dt);
-            v[k] = want.clamp(-self.c.limits.max_speed[k], self.c.limits.max_speed[k]);
-            self.q[k] = (self.q[k] + v[k] * dt).clamp(self.c.limits.min[k], self.c.limits.max[k]);
+            v[k] = want.clamp(-self.limits.max_speed[k], self.limits.max_speed[k]);
+            self.q[k] = (self.q[k] + v[k] * dt).clamp(self.limits.min[k], self.limits.max[k]);
         }
         v
     }
     fn measured(&self) -> [f64; 4] {
         core::array::from_fn(|k| {
             let step =
-                core::f64::consts::TAU / (self.c.encoder_counts_per_rev * self.c.gear_ratios[k]);
+                core::f64::consts::TAU / (self.drives.encoder_counts_per_rev * self.drives.gear_ratios[k]);
             (self.q[k] / step).round() * step
         })
     }
@@ -88,17 +80,24 @@ impl Stage for SimDrive {
     type Inputs<'a> = DriveInputs<'a>;
     type Outputs<'a> = DriveOutputs<'a>;
 
-    fn create(config: &str) -> Result<Self, StageError> {
+    const USES_ROBOT: bool = true;
+
+    fn create(config: &str, context: &Context<'_>) -> Result<Self, StageError> {
         let c: SimDriveConfig = parse_config(config)?;
+        let f = Fields::of(config);
+        f.each_within("start", &c.start, -10.0, 10.0, "m")?;
+        f.within("time_constant_s", c.time_constant_s, 0.0, 10.0, "s")?;
+        f.within("max_stale_ticks", c.max_stale_ticks as f64, 0.0, 1000.0, "periods")?;
+        let robot = Robot::from_context(context)?;
         let start = match &c.scenario {
             Some(path) => Scenario::load(path)?.start,
             None => c.start,
         };
-        let q = c
+        let q = robot
             .geometry
-            .ik(&Vector3::from(start), &[0.0; 4], &c.limits)
+            .ik(&Vector3::from(start), &[0.0; 4], &robot.joints)
             .map_err(|e| format!("start {start:?}: {e}"))?;
-        Ok(SimDrive { c, q, hold: q })
+        Ok(SimDrive { c, limits: robot.joints, drives: robot.drives, q, hold: q })
     }
 
     fn step(
@@ -143,19 +142,20 @@ mod tests {
 
     #[test]
     fn joints_respect_speed_limits_and_ranges() {
-        let mut d = SimDrive::create("(start: (0.3, -0.1, -0.1))").unwrap();
+        let mut d =
+            SimDrive::create("(start: (0.3, -0.1, -0.1))", &pliant_arm::thesis_context()).unwrap();
         let far = [3.0, 3.0, 3.0, 3.0];
         for _ in 0..100 {
             let v = d.advance(&far, 0.001);
             for k in 0..4 {
-                assert!(v[k].abs() <= d.c.limits.max_speed[k] + 1e-12);
+                assert!(v[k].abs() <= d.limits.max_speed[k] + 1e-12);
             }
         }
         for _ in 0..100_000 {
             d.advance(&far, 0.001);
         }
         assert!(
-            (d.q[1] - d.c.limits.max[1]).abs() < 1e-12,
+            (d.q[1] - d.limits.max[1]).abs() < 1e-12,
             "θ2 stops at its range"
         );
     }

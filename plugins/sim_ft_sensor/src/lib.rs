@@ -4,14 +4,17 @@
 //! scenario's push and the obstacles' contact forces there (base frame), rotates them into the
 //! sensor frame and turns them into raw counts — the inverse of the calibration stage — with
 //! bias, seeded Gaussian noise, 16-bit saturation and scripted faults. It asks the runtime to
-//! stop when the scenario ends.
+//! stop when the scenario ends. The arm and the sensor's mounting come from the pipeline's
+//! robot description: the simulated world is the arm the other stages drive.
 
 use nalgebra::{Matrix3, Vector3};
 use pliant_arm::kinematics::mounting_rotation;
 use pliant_arm::scenario::{FaultKind, Scenario};
 use pliant_arm::units::THESIS_FORCE_GAINS_N_PER_COUNT;
-use pliant_arm::{ArmGeometry, JointLimits};
-use pliant_sdk::{JointState, RawCounts, Stage, StageError, Tick, inputs, outputs, parse_config};
+use pliant_arm::{ArmGeometry, Robot};
+use pliant_sdk::{
+    Context, Fields, JointState, RawCounts, Stage, StageError, Tick, inputs, outputs, parse_config,
+};
 
 /// Configuration of `sim_ft_sensor`.
 #[derive(serde::Deserialize)]
@@ -19,14 +22,11 @@ use pliant_sdk::{JointState, RawCounts, Stage, StageError, Tick, inputs, outputs
 pub struct SimSensorConfig {
     /// Scenario file (RON), relative to the working directory.
     pub scenario: String,
-    /// Newtons (or N·m) per count of each channel; default: the thesis's force gains.
+    /// Newtons (or N·m) per count of each channel (above 0, at most 1000); default: the
+    /// thesis's force gains.
     pub gains: [f64; 6],
-    /// Sensor mounting on the forearm, roll-pitch-yaw [rad].
-    pub mounting_rpy: [f64; 3],
-    /// Channel range [counts]; beyond it the sensor saturates.
+    /// Channel range [counts] (1…2³¹−1); beyond it the sensor saturates.
     pub full_scale_counts: i32,
-    /// Arm geometry (for FK).
-    pub geometry: ArmGeometry,
 }
 
 impl Default for SimSensorConfig {
@@ -35,9 +35,7 @@ impl Default for SimSensorConfig {
         SimSensorConfig {
             scenario: String::new(),
             gains: [g[0], g[1], g[2], g[0] * 0.01, g[1] * 0.01, g[2] * 0.01],
-            mounting_rpy: [0.0; 3],
             full_scale_counts: 32767,
-            geometry: ArmGeometry::default(),
         }
     }
 }
@@ -54,6 +52,7 @@ outputs! {
 /// The stage.
 pub struct SimFtSensor {
     config: SimSensorConfig,
+    geometry: ArmGeometry,
     scenario: Scenario,
     mounting: Matrix3<f64>,
     start_joints: [f64; 4],
@@ -81,7 +80,7 @@ impl SimFtSensor {
     pub fn counts_for(&self, force_base: &Vector3<f64>, q: &[f64; 4]) -> [i32; 6] {
         self.counts_at(
             force_base,
-            &self.config.geometry.sensor_orientation(q, &self.mounting),
+            &self.geometry.sensor_orientation(q, &self.mounting),
         )
     }
 
@@ -101,24 +100,28 @@ impl Stage for SimFtSensor {
     type Inputs<'a> = SimSensorInputs<'a>;
     type Outputs<'a> = SimSensorOutputs<'a>;
 
-    fn create(config: &str) -> Result<Self, StageError> {
-        let config: SimSensorConfig = parse_config(config)?;
+    const USES_ROBOT: bool = true;
+
+    fn create(text: &str, context: &Context<'_>) -> Result<Self, StageError> {
+        let config: SimSensorConfig = parse_config(text)?;
         if config.scenario.is_empty() {
             return Err(
                 "set `scenario: \"scenarios/compliance_circles.ron\"` (a scenario file)".into(),
             );
         }
-        if config.gains.iter().any(|g| !(g.is_finite() && *g > 0.0)) {
-            return Err("every gain must be a positive number of N (or N·m) per count".into());
-        }
+        let f = Fields::of(text);
+        f.each_positive("gains", &config.gains, 1e3, "N per count")?;
+        f.within("full_scale_counts", config.full_scale_counts as f64, 1.0, i32::MAX as f64, "counts")?;
+        let robot = Robot::from_context(context)?;
         let scenario = Scenario::load(&config.scenario)?;
         let start = Vector3::from(scenario.start);
-        let start_joints = config
+        let start_joints = robot
             .geometry
-            .ik(&start, &[0.0; 4], &JointLimits::default())
+            .ik(&start, &[0.0; 4], &robot.joints)
             .map_err(|e| format!("scenario start {:?}: {e}", scenario.start))?;
         Ok(SimFtSensor {
-            mounting: mounting_rotation(config.mounting_rpy),
+            mounting: mounting_rotation(robot.sensor.mounting_rpy),
+            geometry: robot.geometry,
             rng: scenario.seed.max(1),
             config,
             scenario,
@@ -145,7 +148,7 @@ impl Stage for SimFtSensor {
             .map_or(self.start_joints, |joints| joints.position);
         // Position and sensor orientation from one FK (the orientation as
         // `ArmGeometry::sensor_orientation` gives it).
-        let (p, wrist) = self.config.geometry.wrist_pose(&q);
+        let (p, wrist) = self.geometry.wrist_pose(&q);
         let sensor = wrist * self.mounting;
         let v = self
             .last_wrist
@@ -216,7 +219,7 @@ mod tests {
             "push",
             "Scenario(start: (0.0, 0.0, -0.518), duration_s: 1.0, pushes: [Constant(start_s: 0.0, duration_s: 1.0, force: (1.0, -2.0, 3.0))])",
         );
-        let mut t = TestStage::<SimFtSensor>::new(&format!("(scenario: {path:?})")).unwrap();
+        let mut t = TestStage::<SimFtSensor>::new_in(&format!("(scenario: {path:?})"), pliant_arm::thesis_context()).unwrap();
         t.step().unwrap();
         let c = t.output::<RawCounts>("counts").unwrap();
         // counts = Rᵀ·F / gain: multiplied back by the gains, the vector is F rotated into the
@@ -240,7 +243,7 @@ mod tests {
             "faults",
             "Scenario(start: (0.3, -0.1, -0.1), duration_s: 0.005, obstacles: [Sphere(center: (0.3, -0.1, -0.12), radius: 0.03, stiffness: 1000.0, damping: 0.0)], faults: [(kind: Dropout, start_s: 0.002, duration_s: 0.001), (kind: NotANumber, start_s: 0.003, duration_s: 0.001)])",
         );
-        let mut t = TestStage::<SimFtSensor>::new(&format!("(scenario: {path:?})")).unwrap();
+        let mut t = TestStage::<SimFtSensor>::new_in(&format!("(scenario: {path:?})"), pliant_arm::thesis_context()).unwrap();
         t.step().unwrap(); // t = 1 ms: inside the sphere by 1 cm → 10 N
         let c = t.output::<RawCounts>("counts").unwrap();
         assert!(
@@ -263,7 +266,7 @@ mod tests {
 
     #[test]
     fn a_missing_scenario_is_a_clear_error() {
-        let e = TestStage::<SimFtSensor>::new("(scenario: \"nowhere.ron\")")
+        let e = TestStage::<SimFtSensor>::new_in("(scenario: \"nowhere.ron\")", pliant_arm::thesis_context())
             .err()
             .unwrap();
         assert!(e.contains("cannot read scenario `nowhere.ron`"), "{e}");

@@ -30,7 +30,7 @@ impl Stage for TargetScript {
     type Inputs<'a> = TargetScriptInputs<'a>;
     type Outputs<'a> = TargetScriptOutputs<'a>;
 
-    fn create(config: &str) -> Result<Self, StageError> {
+    fn create(config: &str, _context: &pliant_sdk::Context<'_>) -> Result<Self, StageError> {
         let c: TargetScriptConfig = parse_config(config)?;
         let mut scenario = Scenario::load(&c.scenario)?;
         scenario.targets.sort_by(|a, b| a.at_s.total_cmp(&b.at_s));

@@ -4,13 +4,13 @@
 //! `step` with your own; docs/writing-a-stage.md is the one page to read, and the SDK's
 //! documentation (`cargo doc -p pliant-sdk --open`) lists the message types.
 
-use pliant_sdk::{Stage, StageError, Tick, Wrench, inputs, outputs, parse_config};
+use pliant_sdk::{Context, Fields, Stage, StageError, Tick, Wrench, inputs, outputs, parse_config};
 
 /// Configuration, from the stage's `config: (…)` in pipeline.ron.
 #[derive(serde::Deserialize)]
 #[serde(default, deny_unknown_fields)] // an unknown key becomes a located error
 pub struct Config {
-    /// Factor applied to force and torque.
+    /// Factor applied to force and torque (−100…100).
     pub gain: f64,
 }
 
@@ -40,12 +40,13 @@ impl Stage for WrenchGain {
     type Inputs<'a> = WrenchGainInputs<'a>;
     type Outputs<'a> = WrenchGainOutputs<'a>;
 
-    /// Parse and check the config only: `pliant check` creates stages too.
-    fn create(config: &str) -> Result<Self, StageError> {
-        let config: Config = parse_config(config)?; // keeps the line and column of errors
-        if !config.gain.is_finite() {
-            return Err("gain must be a finite number, for example 1.0".into());
-        }
+    /// Parse and check the config only: `pliant check` creates stages too. `context` holds
+    /// the pipeline's motion ceilings (and, for a stage with `USES_ROBOT = true`, the robot
+    /// description).
+    fn create(text: &str, _context: &Context<'_>) -> Result<Self, StageError> {
+        let config: Config = parse_config(text)?; // keeps the line and column of errors
+        // Every number in a documented range (RON accepts NaN and inf), located at its field.
+        Fields::of(text).within("gain", config.gain, -100.0, 100.0, "")?;
         Ok(WrenchGain { config, ticks: 0 })
     }
 

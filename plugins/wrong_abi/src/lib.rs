@@ -6,7 +6,7 @@
 use core::ffi::c_void;
 
 use pliant_sdk::abi::{
-    CreateFn, DestroyFn, MAGIC, SDK_VERSION, STATUS_ERROR, StageDesc, Status, StepFn, StrRef,
+    DestroyFn, MAGIC, SDK_VERSION, STATUS_ERROR, StageDesc, Status, StepFn, StrRef,
     TARGET,
 };
 
@@ -19,10 +19,14 @@ pub struct PluginHeaderV1 {
     sdk_version: StrRef,
     target: StrRef,
     desc: *const StageDesc,
-    create: CreateFn,
+    create: CreateFnV1,
     step: StepFn,
     destroy: DestroyFn,
 }
+
+/// ABI 1's `create`: no context argument.
+type CreateFnV1 =
+    unsafe extern "C" fn(StrRef, *mut pliant_sdk::abi::ErrorBuf, *mut *mut c_void) -> Status;
 
 // SAFETY: static, immutable data.
 unsafe impl Sync for PluginHeaderV1 {}

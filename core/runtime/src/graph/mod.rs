@@ -7,6 +7,9 @@ use std::sync::Arc;
 
 pub mod groups;
 mod passes;
+mod robot;
+
+pub use robot::RobotDescription;
 
 use crate::config::PipelineFile;
 use crate::diag::{Diagnostic, Diagnostics};
@@ -60,6 +63,8 @@ pub struct Plan {
     pub stages: Vec<PlannedStage>,
     /// Process groups; `groups[0]` is `main`. Each has its own per-tick frame.
     pub groups: Vec<GroupPlan>,
+    /// The robot description the pipeline names, read once.
+    pub robot: Option<RobotDescription>,
 }
 
 /// One process group of a plan.
@@ -144,8 +149,14 @@ impl Plan {
 
     /// Creates one planned stage; a rejected config is located in the file.
     pub fn create_stage(&self, stage: &PlannedStage) -> Result<StageInstance, Diagnostics> {
-        StageInstance::create(stage.plugin.clone(), &stage.config_text)
+        self.create_instance(stage.plugin.clone(), &stage.config_text)
             .map_err(|e| Diagnostics(vec![self.create_diagnostic(stage, &e)]))
+    }
+
+    /// Calls `plugin`'s create with `config`, this pipeline's robot description and ceilings.
+    pub fn create_instance(&self, plugin: Arc<Plugin>, config: &str) -> Result<StageInstance, CallError> {
+        let robot = self.robot.as_ref().map(|r| r.text.as_str());
+        StageInstance::create(plugin, config, robot, &self.file.config.limits)
     }
 
     fn create_stages<'a>(
@@ -155,9 +166,16 @@ impl Plan {
         let mut diags = Vec::new();
         let mut instances = Vec::new();
         for s in stages {
-            match StageInstance::create(s.plugin.clone(), &s.config_text) {
+            match self.create_instance(s.plugin.clone(), &s.config_text) {
                 Ok(inst) => instances.push(inst),
-                Err(e) => diags.push(self.create_diagnostic(s, &e)),
+                Err(e) => {
+                    let d = self.create_diagnostic(s, &e);
+                    // Every stage that reads the robot rejects a bad description alike: once.
+                    let robot_error = matches!(e, CallError::Failed { in_robot: true, .. });
+                    if !(robot_error && diags.iter().any(|o: &Diagnostic| o.location == d.location)) {
+                        diags.push(d);
+                    }
+                }
             }
         }
         if diags.is_empty() {
@@ -177,7 +195,18 @@ impl Plan {
             CallError::Panicked(m) => Diagnostic::new(format!("stage `{}` (plugin {}) panicked in create: {m}", s.name, s.plugin.name))
                 .at_opt(file.stage_field(s.file_index, "plugin"))
                 .help("this is a bug in the plugin; its author should return an error instead of panicking"),
-            CallError::Failed { message, location } => {
+            CallError::Failed { message, location, in_robot: true } => {
+                let robot = self.robot.as_ref();
+                let loc = match (location, robot) {
+                    (Some((line, col)), Some(r)) => Some(r.locate_line_col(*line, *col)),
+                    _ => file.top_field("robot"),
+                };
+                Diagnostic::new(format!("the robot description {} is rejected by stage `{}` (plugin {}): {message}",
+                    robot.map_or("", |r| r.path.as_str()), s.name, s.plugin.name))
+                    .at_opt(loc)
+                    .help("fix the robot description; robots/thesis_arm.ron is a complete example")
+            }
+            CallError::Failed { message, location, in_robot: false } => {
                 let loc = match (location, cfg_offset) {
                     (Some((line, col)), Some(base)) => {
                         let (bl, bc) = crate::spans::line_col(&file.text, base);

@@ -27,9 +27,12 @@ impl Plan {
         let cfg = &file.config;
         check_globals(&file, &mut diags);
         check_locatable(&file, &mut diags);
+        super::robot::check_limits(&file, &mut diags);
+        let robot = super::robot::load_robot(&file, &mut diags);
         let by_name = index_names(&file, &mut diags);
         let plugins = load_plugins(&file, search, &mut diags);
         check_injectable(&file, &plugins, &mut diags);
+        super::robot::check_robot_users(&file, &plugins, robot.as_ref(), &mut diags);
         let (group_names, group_of) = assign_groups(&file, &by_name, &mut diags);
         let (group_slots, slot_of) = lay_out_frames(cfg, &plugins, &group_of, group_names.len());
         let wiring = Wiring {
@@ -61,6 +64,7 @@ impl Plan {
             search: search.clone(),
             stages,
             groups,
+            robot,
         })
     }
 }

@@ -76,20 +76,50 @@ impl Injection {
     }
 }
 
+/// The ports written from outside in the current tick (cleared at its start): one value per
+/// port and tick.
+#[derive(Default)]
+pub(crate) struct WrittenThisTick {
+    offsets: [usize; MAX_PENDING_INJECTIONS],
+    n: usize,
+}
+
+impl WrittenThisTick {
+    /// A new tick: nothing written yet.
+    pub(crate) fn clear(&mut self) {
+        self.n = 0;
+    }
+
+    /// Marks the port at `offset` written; false if it was already this tick (or the table is
+    /// full), so the value waits for the next tick.
+    fn take(&mut self, offset: usize) -> bool {
+        if self.offsets[..self.n].contains(&offset) || self.n == self.offsets.len() {
+            return false;
+        }
+        self.offsets[self.n] = offset;
+        self.n += 1;
+        true
+    }
+}
+
 /// Writes the pending injections whose producer has stepped (owner < `stepped`) into the frame,
-/// stamped as written this tick.
+/// stamped as written this tick — at most one per port and tick, in arrival order, so two
+/// senders' values into one port are both seen (one tick apart), never one overwriting the
+/// other unseen.
 ///
 /// # Safety
 /// `base` must be the current frame; every injection fits its slot (checked by `accept`).
 pub(crate) unsafe fn apply_injections(
     pending: &mut Vec<Injection>,
+    written: &mut WrittenThisTick,
     stepped: usize,
     base: *mut u8,
     seq: u64,
     stamp_ns: u64,
 ) {
     pending.retain(|inj| {
-        if inj.owner < stepped || stepped == usize::MAX {
+        let due = inj.owner < stepped || stepped == usize::MAX;
+        if due && written.take(inj.offset) {
             // SAFETY: per the contract.
             unsafe {
                 core::ptr::copy_nonoverlapping(

@@ -21,7 +21,7 @@ use iceoryx2::service::Service;
 use crate::transport::{FramePublisher, FrameSubscriber, ServiceNode};
 
 use super::RunError;
-use super::inject::{Injection, MAX_PENDING_INJECTIONS, apply_injections};
+use super::inject::{Injection, MAX_PENDING_INJECTIONS, WrittenThisTick, apply_injections};
 use super::links::{Links, WaitContext};
 use super::options::{RunOptions, StageTiming, TickObserver};
 use super::pacer::Pacer;
@@ -85,6 +85,8 @@ pub struct Runner<'p, S: Service = ipc::Service> {
     // Declared after the ports: the node outlives every port made from it.
     node: ServiceNode<S>,
     pending: Vec<Injection>,
+    /// The ports written from outside this tick (one value per port and tick).
+    written_this_tick: WrittenThisTick,
     /// Every value taken from another process: (tick, slot offset), preallocated; they become
     /// events when the run ends (formatting them in the loop would allocate).
     injected: Vec<(u64, usize)>,
@@ -221,6 +223,7 @@ impl<'p, S: Service> Runner<'p, S> {
             publisher,
             node: ipc,
             pending: Vec::with_capacity(MAX_PENDING_INJECTIONS),
+            written_this_tick: WrittenThisTick::default(),
             injected: Vec::with_capacity(super::summary::MAX_EVENTS),
             shadow,
             observers: options.observers,
@@ -386,6 +389,7 @@ impl<'p, S: Service> Runner<'p, S> {
         let mut sample = self.publisher.loan(&self.shadow)?;
         let frame = sample.payload_mut();
         let mut t = self.begin(seq, frame.as_mut_ptr() as *mut u8);
+        self.written_this_tick.clear();
         self.take_injections(seq);
         self.links.bind_frames(seq);
         // The clock group's last tick ends every group downstream of it.
@@ -394,14 +398,16 @@ impl<'p, S: Service> Runner<'p, S> {
         for k in 0..self.stages.len() {
             if !self.pending.is_empty() {
                 // SAFETY: injections were checked against the layout; they fill whole slots.
-                unsafe { apply_injections(&mut self.pending, k, t.base, seq, t.info.stamp_ns) };
+                unsafe {
+                    apply_injections(&mut self.pending, &mut self.written_this_tick, k, t.base, seq, t.info.stamp_ns)
+                };
             }
             stop_requested |= self.step_stage(k, &mut t);
         }
         if !self.pending.is_empty() {
             // SAFETY: as above.
             unsafe {
-                apply_injections(&mut self.pending, usize::MAX, t.base, seq, t.info.stamp_ns)
+                apply_injections(&mut self.pending, &mut self.written_this_tick, usize::MAX, t.base, seq, t.info.stamp_ns)
             };
         }
         if stop_requested {

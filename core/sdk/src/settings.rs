@@ -1,0 +1,174 @@
+//! Range checks of a parsed configuration, each error located at its field.
+//!
+//! RON accepts `NaN` and `inf` for any number, and serde checks types, not ranges; so every
+//! numeric setting a stage reads is checked in `create` with [`Fields`], which points the
+//! error at the field in `pipeline.ron` (`pliant check` reports it with line and column):
+//!
+//! ```
+//! # use pliant_sdk::{Fields, MotionLimits, StageError};
+//! fn check(text: &str, speed_m_s: f64, gains: &[f64; 3]) -> Result<(), StageError> {
+//!     let fields = Fields::of(text);
+//!     fields.at_most("speed_m_s", speed_m_s, MotionLimits::DEFAULT.cartesian_speed())?;
+//!     fields.each_within("gains", gains, 0.0, 1e3, "")?;
+//!     Ok(())
+//! }
+//! assert!(check("(speed_m_s: 0.1)", 0.1, &[1.0; 3]).is_ok());
+//! let e = check("(\n  speed_m_s: NaN)", f64::NAN, &[1.0; 3]).unwrap_err();
+//! assert_eq!(e.location, Some((2, 3)));
+//! ```
+
+use crate::limits::Ceiling;
+use crate::stage::{Origin, StageError};
+
+/// A configuration text, to locate the fields whose values are checked.
+#[derive(Clone, Copy, Debug)]
+pub struct Fields<'t> {
+    text: &'t str,
+    origin: Origin,
+}
+
+impl<'t> Fields<'t> {
+    /// The fields of a stage's configuration text.
+    pub fn of(text: &'t str) -> Self {
+        Fields { text, origin: Origin::Config }
+    }
+
+    /// The fields of the robot description's text (errors point into the robot file).
+    pub fn of_robot(text: &'t str) -> Self {
+        Fields { text, origin: Origin::Robot }
+    }
+
+    /// 1-based (line, column) of `path` (`a.b.c`: field `c` after `b` after `a`), if written.
+    pub fn locate(&self, path: &str) -> Option<(u32, u32)> {
+        let mut from = 0;
+        let mut at = None;
+        for name in path.split('.') {
+            let found = find_field(&self.text[from..], name)? + from;
+            at = Some(found);
+            from = found + name.len();
+        }
+        at.map(|offset| line_col(self.text, offset))
+    }
+
+    /// An error about `path`, located where the text sets it.
+    pub fn error(&self, path: &str, message: impl Into<String>) -> StageError {
+        StageError {
+            message: message.into(),
+            location: self.locate(path.split('[').next().unwrap_or(path)),
+            origin: self.origin,
+        }
+    }
+
+    /// `value` must be finite and in `min..=max` (`unit` for the message).
+    pub fn within(&self, path: &str, value: f64, min: f64, max: f64, unit: &str) -> Result<(), StageError> {
+        if value.is_finite() && (min..=max).contains(&value) {
+            Ok(())
+        } else {
+            Err(self.error(path, format!("`{path}` = {}: write a number in {min}…{max}{}", show(value, unit), space(unit))))
+        }
+    }
+
+    /// `value` must be finite, above 0 and at most `max`.
+    pub fn positive(&self, path: &str, value: f64, max: f64, unit: &str) -> Result<(), StageError> {
+        if value.is_finite() && value > 0.0 && value <= max {
+            Ok(())
+        } else {
+            Err(self.error(path, format!("`{path}` = {}: write a number above 0 and at most {max}{}", show(value, unit), space(unit))))
+        }
+    }
+
+    /// `value` must be finite, above 0 and at most the `ceiling` in force.
+    pub fn at_most(&self, path: &str, value: f64, ceiling: Ceiling) -> Result<(), StageError> {
+        if value.is_finite() && value > 0.0 && value <= ceiling.value {
+            Ok(())
+        } else if value.is_finite() && value > ceiling.value {
+            Err(self.error(path, format!(
+                "`{path}` = {value} {unit} is above its ceiling {c} {unit}; write at most {c}, or raise the ceiling in the pipeline's `limits:` block, e.g. `limits: ({field}: {value})`",
+                unit = ceiling.unit, c = ceiling.value, field = ceiling.field)))
+        } else {
+            Err(self.error(path, format!("`{path}` = {}: write a number above 0 and at most {} {}", show(value, ceiling.unit), ceiling.value, ceiling.unit)))
+        }
+    }
+
+    /// [`Fields::within`] for every element, named `path[k]` in the message.
+    pub fn each_within(&self, path: &str, values: &[f64], min: f64, max: f64, unit: &str) -> Result<(), StageError> {
+        values.iter().enumerate().try_for_each(|(k, v)| self.within(&format!("{path}[{k}]"), *v, min, max, unit))
+    }
+
+    /// [`Fields::positive`] for every element, named `path[k]` in the message.
+    pub fn each_positive(&self, path: &str, values: &[f64], max: f64, unit: &str) -> Result<(), StageError> {
+        values.iter().enumerate().try_for_each(|(k, v)| self.positive(&format!("{path}[{k}]"), *v, max, unit))
+    }
+
+    /// [`Fields::at_most`] for every element, named `path[k]` in the message.
+    pub fn each_at_most(&self, path: &str, values: &[f64], ceiling: Ceiling) -> Result<(), StageError> {
+        values.iter().enumerate().try_for_each(|(k, v)| self.at_most(&format!("{path}[{k}]"), *v, ceiling))
+    }
+}
+
+/// A value with its unit, for messages (`NaN`, `17 m/s`).
+fn show(v: f64, unit: &str) -> String {
+    if v.is_nan() {
+        "NaN".into()
+    } else if v.is_infinite() {
+        v.to_string()
+    } else {
+        format!("{v}{}", space(unit))
+    }
+}
+
+fn space(unit: &str) -> String {
+    if unit.is_empty() { String::new() } else { format!(" {unit}") }
+}
+
+/// Byte offset of the field `name` (an identifier followed by `:`) in `text`.
+fn find_field(text: &str, name: &str) -> Option<usize> {
+    let is_ident = |c: char| c.is_alphanumeric() || c == '_';
+    let mut from = 0;
+    while let Some(k) = text[from..].find(name) {
+        let at = from + k;
+        let end = at + name.len();
+        let before_ok = !text[..at].chars().next_back().is_some_and(is_ident);
+        let after = text[end..].trim_start();
+        if before_ok && after.starts_with(':') && !text[end..].starts_with(is_ident) {
+            return Some(at);
+        }
+        from = end;
+    }
+    None
+}
+
+fn line_col(text: &str, offset: usize) -> (u32, u32) {
+    let before = &text[..offset];
+    let line = before.matches('\n').count() + 1;
+    let col = before.rsplit('\n').next().map_or(0, |l| l.chars().count()) + 1;
+    (line as u32, col as u32)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::limits::MotionLimits;
+
+    #[test]
+    fn fields_are_found_by_name_not_inside_other_names() {
+        let f = Fields::of("(max_speed_m_s: 1.0,\n speed_m_s: 2.0, limits: (max: [1.0]))");
+        assert_eq!(f.locate("speed_m_s"), Some((2, 2)));
+        assert_eq!(f.locate("limits.max"), Some((2, 27)));
+        assert_eq!(f.locate("absent"), None);
+    }
+
+    #[test]
+    fn nan_infinity_and_out_of_range_values_are_refused_with_the_field_named() {
+        let f = Fields::of("(gain: NaN)");
+        let e = f.within("gain", f64::NAN, 0.0, 10.0, "").unwrap_err();
+        assert_eq!(e.location, Some((1, 2)));
+        assert!(e.message.contains("`gain` = NaN"), "{}", e.message);
+        assert!(f.positive("gain", f64::INFINITY, 5.0, "m").is_err());
+        assert!(f.positive("gain", 0.0, 5.0, "m").is_err());
+        assert!(f.each_within("gain", &[1.0, 11.0], 0.0, 10.0, "").unwrap_err().message.contains("gain[1]"));
+        let e = f.at_most("gain", 17.0, MotionLimits::DEFAULT.cartesian_speed()).unwrap_err();
+        assert!(e.message.contains("above its ceiling 0.25 m/s"), "{}", e.message);
+        assert!(e.message.contains("limits:"), "{}", e.message);
+    }
+}
