@@ -6,7 +6,7 @@ use std::time::{Duration, Instant};
 use pliant_sdk::{SafetyEvent, SafetyMode};
 use pliant_tests::{
     IpcPrefix, assert_success, echoed_event, echoed_mode, pliant, pliant_bin, run_in_root,
-    shm_files, workspace_root,
+    shm_files, target_dir, workspace_root,
 };
 
 fn write_pipeline(prefix: &IpcPrefix, text: &str) -> std::path::PathBuf {
@@ -505,5 +505,67 @@ fn out_of_range_numbers_on_the_command_line_are_refused_not_panicked_on() {
             "{args:?}: {err}"
         );
         assert!(!err.contains("panicked"), "{args:?}: {err}");
+    }
+}
+
+#[test]
+fn a_plugin_other_users_could_replace_is_refused_before_it_is_loaded() {
+    use std::os::unix::fs::PermissionsExt;
+    let prefix = IpcPrefix::new();
+    let dir = std::env::temp_dir().join(format!("pliant-plugin-perm-{}", prefix.0));
+    std::fs::create_dir_all(&dir).unwrap();
+    let lib = dir.join("libprobe_source.so");
+    std::fs::copy(target_dir().join("libprobe_source.so"), &lib).unwrap();
+    let text = format!(
+        "Pipeline(name: \"perm\", stages: [Stage(name: \"s\", plugin: {:?})])",
+        lib.display().to_string()
+    );
+    let file = dir.join("p.ron");
+    std::fs::write(&file, text).unwrap();
+    let check = || pliant(&prefix, &["check", file.to_str().unwrap()]);
+    let set = |p: &std::path::Path, mode: u32| {
+        std::fs::set_permissions(p, std::fs::Permissions::from_mode(mode)).unwrap()
+    };
+    set(&dir, 0o755);
+    set(&lib, 0o755);
+    assert_success(&check());
+    set(&lib, 0o777);
+    let err = String::from_utf8_lossy(&check().stderr).into_owned();
+    assert!(err.contains("refused to load: the library") && err.contains("can be written by other users (mode 777)") && err.contains("chmod go-w"), "{err}");
+    set(&lib, 0o755);
+    set(&dir, 0o777);
+    let err = String::from_utf8_lossy(&check().stderr).into_owned();
+    assert!(err.contains("refused to load: its folder"), "{err}");
+    set(&dir, 0o755);
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn shared_memory_is_owner_only_and_another_users_file_under_the_prefix_is_refused() {
+    use std::os::unix::fs::{MetadataExt, PermissionsExt};
+    let prefix = IpcPrefix::new();
+    // Any tool makes a node: iceoryx2 creates its node counter, world-writable; pliant makes
+    // it owner-only.
+    let out = pliant(&prefix, &["echo", "a.b", "-n", "1", "--timeout", "0.2"]);
+    assert!(!out.status.success());
+    let files = shm_files(&prefix.0);
+    let mgmt: Vec<_> = files.iter().filter(|f| f.ends_with(".global_mgmt")).collect();
+    assert!(!mgmt.is_empty(), "{files:?}");
+    for f in &files {
+        let mode = std::fs::metadata(format!("/dev/shm/{f}")).unwrap().mode() & 0o777;
+        assert_eq!(mode & 0o077, 0, "{f}: {mode:o}");
+    }
+    // A file of another user under the prefix: refused, said so. (Needs root to chown.)
+    let planted = format!("/dev/shm/{}planted.global_mgmt", prefix.0);
+    std::fs::write(&planted, [0u8; 16]).unwrap();
+    std::fs::set_permissions(&planted, std::fs::Permissions::from_mode(0o666)).unwrap();
+    if std::os::unix::fs::chown(&planted, Some(65534), Some(65534)).is_ok() {
+        let out = pliant(&prefix, &["send", "target", "0.3", "0", "-0.2", "--timeout", "0.2"]);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success() && err.contains("belongs to another user (uid 65534)"), "{err}");
+    }
+    std::fs::remove_file(&planted).ok();
+    for f in shm_files(&prefix.0) {
+        std::fs::remove_file(format!("/dev/shm/{f}")).ok();
     }
 }

@@ -79,8 +79,10 @@ pub fn supervise_with(
     quiet: bool,
 ) -> ExitCode {
     let stop = Arc::new(AtomicBool::new(false));
-    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        let _ = signal_hook::flag::register(sig, stop.clone());
+    // A second Ctrl-C ends the supervisor at once; its groups then get SIGTERM from the
+    // kernel (die_with_supervisor) and stop on their own.
+    if let Err(e) = pliant_runtime::os::stop_on_signals(&stop, 2 * pliant_runtime::os::stop_grace()) {
+        eprintln!("warning: cannot handle SIGINT/SIGTERM: {e}");
     }
     let launcher = match Launcher::new(file, var_args, extra_args, ticks, quiet) {
         Ok(l) => l,
@@ -145,7 +147,30 @@ impl<'a> Launcher<'a> {
         if self.quiet {
             c.arg("--quiet");
         }
+        die_with_supervisor(&mut c);
         c.spawn()
+    }
+}
+
+/// Makes a group process notice the supervisor's death — also a SIGKILL, which the supervisor
+/// cannot forward: the kernel sends the child SIGTERM (PR_SET_PDEATHSIG, set between fork and
+/// exec), so it stops its stages (the drive holds) and exits as on Ctrl-C. A supervisor that
+/// died before the call is caught by comparing the parent's pid. The signal goes when the
+/// thread that spawned the child ends; the supervisor spawns every group from its main thread.
+fn die_with_supervisor(command: &mut Command) {
+    use std::os::unix::process::CommandExt;
+    let supervisor = std::process::id() as libc::pid_t;
+    // SAFETY: between fork and exec only async-signal-safe calls: prctl, getppid, _exit.
+    unsafe {
+        command.pre_exec(move || {
+            if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            if libc::getppid() != supervisor {
+                libc::_exit(1);
+            }
+            Ok(())
+        });
     }
 }
 

@@ -67,3 +67,52 @@ pub fn last_allowed_cpu() -> Option<usize> {
             .find(|&c| libc::CPU_ISSET(c, &set))
     }
 }
+
+/// How long a process may take to end after a stop signal before it is ended at once: 15 s,
+/// or `PLIANT_STOP_GRACE_S` (0.1…600 s).
+pub fn stop_grace() -> std::time::Duration {
+    std::env::var("PLIANT_STOP_GRACE_S")
+        .ok()
+        .and_then(|v| v.parse::<f64>().ok())
+        .filter(|s| (0.1..=600.0).contains(s))
+        .map_or(std::time::Duration::from_secs(15), std::time::Duration::from_secs_f64)
+}
+
+/// Stops on SIGINT/SIGTERM, always within a bounded time: the first signal sets `stop` (the
+/// loop ends after its tick and stops the stages, the drive holding); a second signal ends
+/// the process at once (exit 130), and so does `grace` passing after the first without the
+/// process having ended — whatever a stage is doing (a plot that never finishes, a device that
+/// does not answer). What a forced exit leaves in shared memory the next `pliant run` reclaims.
+pub fn stop_on_signals(
+    stop: &std::sync::Arc<std::sync::atomic::AtomicBool>,
+    grace: std::time::Duration,
+) -> std::io::Result<()> {
+    use signal_hook::consts::{SIGINT, SIGTERM};
+    for sig in [SIGINT, SIGTERM] {
+        // Registered first, so it sees the flag as the previous signal left it.
+        signal_hook::flag::register_conditional_shutdown(sig, 130, stop.clone())?;
+        signal_hook::flag::register(sig, stop.clone())?;
+    }
+    static WATCHDOG: std::sync::Once = std::sync::Once::new();
+    let flag = stop.clone();
+    WATCHDOG.call_once(move || {
+        let spawned = std::thread::Builder::new()
+            .name("pliant-stop-watchdog".into())
+            .spawn(move || {
+                while !flag.load(std::sync::atomic::Ordering::Relaxed) {
+                    std::thread::sleep(std::time::Duration::from_millis(200));
+                }
+                std::thread::sleep(grace);
+                eprintln!(
+                    "pliant: still running {:.0} s after the stop signal (a stage does not return); ending the process now",
+                    grace.as_secs_f64()
+                );
+                // SAFETY: ends the process without running destructors that may hang too.
+                unsafe { libc::_exit(130) };
+            });
+        if let Err(e) = spawned {
+            eprintln!("warning: no stop watchdog ({e}); a second Ctrl-C still ends the process");
+        }
+    });
+    Ok(())
+}

@@ -96,6 +96,8 @@ pub enum LoadError {
     PanicAbort,
     /// The stage descriptor is malformed.
     BadDescriptor(String),
+    /// The library (or its folder) can be replaced by another user: it is not loaded.
+    Unsafe(String),
 }
 
 impl core::fmt::Display for LoadError {
@@ -103,6 +105,7 @@ impl core::fmt::Display for LoadError {
         match self {
             LoadError::NotFound { name, .. } => write!(f, "no plugin named `{name}`"),
             LoadError::Open(e) => write!(f, "cannot open the library: {e}"),
+            LoadError::Unsafe(why) => write!(f, "refused to load: {why}"),
             LoadError::NoEntry => write!(
                 f,
                 "not a pliant plugin: it exports no `{ENTRY_SYMBOL}` symbol"
@@ -147,6 +150,7 @@ impl LoadError {
             LoadError::WrongAbi { .. } => format!("rebuild the plugin against the current SDK: pliant-sdk {} (ABI {ABI_VERSION}), then `cargo build --release` in its crate", pliant_sdk::abi::SDK_VERSION),
             LoadError::PanicAbort => "remove `panic = \"abort\"` from the plugin's Cargo profile and rebuild".into(),
             LoadError::BadDescriptor(_) => "rebuild the plugin with pliant-sdk's export_stage! macro".into(),
+            LoadError::Unsafe(_) => "keep plugins in folders only you (or root) can write, e.g. your cargo target folder; `ls -ld` shows owner and mode".into(),
         }
     }
 }
@@ -294,8 +298,46 @@ pub fn load(path: &Path) -> Result<Arc<Plugin>, LoadError> {
     result
 }
 
+/// A library runs its code in the loop's process: only one that no other user can replace is
+/// loaded — the file and its folder owned by this user (or root) and writable by nobody else
+/// (a folder with the sticky bit, like /tmp, may be writable by all: nobody can replace a file
+/// of someone else there).
+fn check_ownership(path: &Path) -> Result<(), LoadError> {
+    use std::os::unix::fs::MetadataExt;
+    // SAFETY: geteuid has no preconditions.
+    let me = unsafe { libc::geteuid() };
+    let check = |p: &Path, what: &str, sticky_ok: bool| -> Result<(), LoadError> {
+        let m = std::fs::metadata(p)
+            .map_err(|e| LoadError::Open(format!("{}: {e}", p.display())))?;
+        if m.uid() != me && m.uid() != 0 {
+            return Err(LoadError::Unsafe(format!(
+                "{what} {} belongs to another user (uid {}); pliant loads only libraries of its own user or root",
+                p.display(),
+                m.uid()
+            )));
+        }
+        let others_write = m.mode() & 0o022 != 0;
+        let sticky = m.mode() & 0o1000 != 0;
+        if others_write && !(sticky_ok && sticky) {
+            return Err(LoadError::Unsafe(format!(
+                "{what} {} can be written by other users (mode {:o}), so anyone could put their code into the loop; `chmod go-w {}`",
+                p.display(),
+                m.mode() & 0o7777,
+                p.display()
+            )));
+        }
+        Ok(())
+    };
+    check(path, "the library", false)?;
+    match path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        Some(dir) => check(dir, "its folder", true),
+        None => check(Path::new("."), "its folder", true),
+    }
+}
+
 fn load_uncached(path: &Path) -> Result<Plugin, LoadError> {
     use libloading::os::unix::{Library, RTLD_LOCAL, RTLD_NOW};
+    check_ownership(path)?;
     // SAFETY: loading a library runs its initialisers; pliant plugins have none beyond Rust's.
     let lib = unsafe { Library::open(Some(path), RTLD_NOW | RTLD_LOCAL | libc::RTLD_NODELETE) }
         .map_err(|e| LoadError::Open(e.to_string()))?;

@@ -46,6 +46,13 @@ pub enum TransportError {
     },
     /// The iceoryx2 node could not be created.
     Node(iceoryx2::node::NodeCreationFailure),
+    /// A shared-memory file under this prefix belongs to another user.
+    ForeignFile {
+        /// The file.
+        path: String,
+        /// Its owner.
+        uid: u32,
+    },
     /// A service could not be created.
     CreateService {
         /// The service.
@@ -146,6 +153,10 @@ impl core::fmt::Display for TransportError {
                 "`{name}` is not a valid shared-memory name ({detail}); use letters, digits and `_` in pipeline and group names"
             ),
             E::Node(e) => write!(f, "cannot create the iceoryx2 node: {e:?}"),
+            E::ForeignFile { path, uid } => write!(
+                f,
+                "the shared-memory file {path} belongs to another user (uid {uid}), who could stop or disturb this pipeline through it; pliant uses only its own user's files: choose another prefix (PLIANT_IPC_PREFIX=…) or have that user remove the file"
+            ),
             E::CreateService { service, error } => write!(
                 f,
                 "cannot create shared-memory service `{service}`: {error:?}"
@@ -252,6 +263,50 @@ pub struct ServiceNode<S: Service> {
     pub prefix: String,
 }
 
+/// Where iceoryx2 keeps its shared-memory files (POSIX shared memory on Linux).
+const SHM_DIR: &str = "/dev/shm";
+
+/// Refuses to share a prefix with another user: a file of theirs under it (say, a pre-created
+/// or overwritten node-counter segment) could stop every pliant process of the prefix.
+fn refuse_foreign_files(prefix: &str) -> Result<(), TransportError> {
+    use std::os::unix::fs::MetadataExt;
+    let Ok(entries) = std::fs::read_dir(SHM_DIR) else { return Ok(()) };
+    // SAFETY: geteuid has no preconditions.
+    let me = unsafe { libc::geteuid() };
+    for e in entries.flatten() {
+        if !e.file_name().to_string_lossy().starts_with(prefix) {
+            continue;
+        }
+        if let Ok(m) = e.metadata()
+            && m.uid() != me
+        {
+            return Err(TransportError::ForeignFile { path: e.path().display().to_string(), uid: m.uid() });
+        }
+    }
+    Ok(())
+}
+
+/// iceoryx2 0.10 creates its node-counter segment (`….global_mgmt`) writable by everyone
+/// (and has no setting for it); every other file it makes is owner-only already. Make that one
+/// owner-only too, so no other user can write it.
+fn restrict_to_owner(prefix: &str) {
+    use std::os::unix::fs::{MetadataExt, PermissionsExt};
+    let Ok(entries) = std::fs::read_dir(SHM_DIR) else { return };
+    // SAFETY: geteuid has no preconditions.
+    let me = unsafe { libc::geteuid() };
+    for e in entries.flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        if name.starts_with(prefix)
+            && name.ends_with(".global_mgmt")
+            && let Ok(m) = e.metadata()
+            && m.uid() == me
+            && m.mode() & 0o077 != 0
+        {
+            let _ = std::fs::set_permissions(e.path(), std::fs::Permissions::from_mode(0o600));
+        }
+    }
+}
+
 impl<S: Service> ServiceNode<S> {
     /// A node under `prefix` (letters, digits, `_`, `-`, `.`), with signal handling disabled.
     pub fn new(prefix: &str, node_name: &str) -> Result<ServiceNode<S>, TransportError> {
@@ -266,12 +321,14 @@ impl<S: Service> ServiceNode<S> {
             name: node_name.to_string(),
             detail: format!("{e:?}"),
         })?;
+        refuse_foreign_files(prefix)?;
         let node = NodeBuilder::new()
             .name(&name)
             .config(&config)
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<S>()
             .map_err(TransportError::Node)?;
+        restrict_to_owner(prefix);
         Ok(ServiceNode {
             node,
             prefix: prefix.to_string(),

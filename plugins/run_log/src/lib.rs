@@ -26,6 +26,10 @@ pub struct RunLogConfig {
     pub out_dir: String,
     /// Draw the plots at the end.
     pub plots: bool,
+    /// Largest size of log.csv [MB] (0.001…10⁵; default 256 MB, about 40 min at 1 kHz):
+    /// further rows are counted in the summary, not written, so a run of a day fills no disk.
+    /// Everything of a long run: `pliant run --record` (MCAP).
+    pub max_csv_mb: f64,
 }
 
 impl Default for RunLogConfig {
@@ -33,6 +37,7 @@ impl Default for RunLogConfig {
         RunLogConfig {
             out_dir: "runs/latest".into(),
             plots: true,
+            max_csv_mb: 256.0,
         }
     }
 }
@@ -85,7 +90,10 @@ pub struct RunLog {
     config: RunLogConfig,
     geometry: ArmGeometry,
     rows_out: Option<rtrb::Producer<Row>>,
-    writer: Option<std::thread::JoinHandle<std::io::Result<()>>>,
+    /// The writer thread; it returns how many rows it left out at the size cap.
+    writer: Option<std::thread::JoinHandle<std::io::Result<u64>>>,
+    /// Rows not written to log.csv because it reached `max_csv_mb`.
+    rows_over_cap: u64,
     dropped_rows: u64,
     samples: Vec<Sample>,
     targets: Vec<TargetSummary>,
@@ -112,7 +120,9 @@ impl Stage for RunLog {
     const USES_ROBOT: bool = true;
 
     fn create(config: &str, context: &Context<'_>) -> Result<Self, StageError> {
-        let config: RunLogConfig = parse_config(config)?;
+        let text = config;
+        let config: RunLogConfig = parse_config(text)?;
+        pliant_sdk::Fields::of(text).within("max_csv_mb", config.max_csv_mb, 0.001, 1e5, "MB")?;
         // The arm's FK turns the measured joints into the wrist path of the plots.
         let geometry = Robot::from_context(context)?.geometry;
         if config.out_dir.is_empty() {
@@ -125,6 +135,7 @@ impl Stage for RunLog {
             rows_out: None,
             writer: None,
             dropped_rows: 0,
+            rows_over_cap: 0,
             samples: Vec::new(),
             targets: Vec::new(),
             events: Vec::new(),
@@ -271,24 +282,36 @@ impl RunLog {
             format!("cannot create `{path}`: {e}; set `out_dir` to a folder you may write")
         })?;
         let (rows_out, mut rows_in) = rtrb::RingBuffer::<Row>::new(1 << 16);
+        let cap_bytes = (self.config.max_csv_mb * 1e6) as usize;
         let writer = std::thread::Builder::new()
             .name("run_log writer".into())
             .spawn(move || {
                 let mut csv = std::io::BufWriter::new(file);
-                writeln!(csv, "t_s,mode,event,x_m,y_m,z_m,ref_x_m,ref_y_m,ref_z_m,q1_rad,q2_rad,q3_rad,q4_rad,fx_n,fy_n,fz_n,collisions,detours")?;
+                let mut line = String::with_capacity(256);
+                let header = "t_s,mode,event,x_m,y_m,z_m,ref_x_m,ref_y_m,ref_z_m,q1_rad,q2_rad,q3_rad,q4_rad,fx_n,fy_n,fz_n,collisions,detours\n";
+                let (mut written, mut over_cap) = (header.len(), 0u64);
+                csv.write_all(header.as_bytes())?;
                 // Poll the lock-free ring: the stage never makes a system call to wake us.
                 loop {
                     let done = rows_in.is_abandoned();
                     while let Ok(r) = rows_in.pop() {
+                        use std::fmt::Write as _;
                         let (p, rf, q, f) = (r.wrist, r.reference, r.joints, r.force);
-                        writeln!(
-                            csv,
+                        line.clear();
+                        let _ = writeln!(
+                            line,
                             "{:.4},{},{},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.4},{:.4},{:.4},{},{}",
                             r.t, r.mode.0, r.event.0, p[0], p[1], p[2], rf[0], rf[1], rf[2], q[0], q[1], q[2], q[3], f[0], f[1], f[2], r.collisions, r.detours
-                        )?;
+                        );
+                        if written + line.len() > cap_bytes {
+                            over_cap += 1;
+                            continue;
+                        }
+                        written += line.len();
+                        csv.write_all(line.as_bytes())?;
                     }
                     if done {
-                        return csv.flush();
+                        return csv.flush().map(|()| over_cap);
                     }
                     std::thread::sleep(std::time::Duration::from_millis(5));
                 }
@@ -306,7 +329,7 @@ impl RunLog {
         let mut failures = Vec::new();
         if let Some(w) = self.writer.take() {
             match w.join() {
-                Ok(Ok(())) => {}
+                Ok(Ok(over_cap)) => self.rows_over_cap = over_cap,
                 Ok(Err(e)) => {
                     failures.push(format!("cannot write {}/log.csv: {e}", self.config.out_dir))
                 }
@@ -350,6 +373,12 @@ impl RunLog {
             self.dropped_rows,
             self.targets.len()
         );
+        if self.rows_over_cap > 0 {
+            s.push_str(&format!(
+                "log_rows_over_cap: {} (log.csv stopped at max_csv_mb = {} MB; raise it, or record the run with --record)\n",
+                self.rows_over_cap, self.config.max_csv_mb
+            ));
+        }
         for t in &self.targets {
             s.push_str(&format!(
                 "target {} ({:.3}, {:.3}, {:.3}) m: {} after {:.2} s, collisions {}, detours {}, peak contact force {:.2} N ({:.1} thesis units)\n",
@@ -371,7 +400,9 @@ impl RunLog {
             lo = lo.min(v);
             hi = hi.max(v);
         }
-        if !(lo < hi) {
+        if lo > hi {
+            (-1.0, 1.0) // nothing finite to show: an axis of its own, never an infinite one
+        } else if lo == hi {
             (lo - 0.01, lo + 0.01)
         } else {
             (lo - 0.05 * (hi - lo), hi + 0.05 * (hi - lo))
@@ -464,7 +495,10 @@ impl RunLog {
             chart.configure_mesh().draw()?;
             chart
                 .draw_series(LineSeries::new(
-                    self.samples.iter().map(|s| (s.wrist[a], s.wrist[b])),
+                    self.samples
+                        .iter()
+                        .map(|s| (s.wrist[a], s.wrist[b]))
+                        .filter(|p| p.0.is_finite() && p.1.is_finite()),
                     &BLUE,
                 ))?
                 .label("measured");
@@ -472,7 +506,8 @@ impl RunLog {
                 .draw_series(LineSeries::new(
                     self.samples
                         .iter()
-                        .map(|s| (s.reference[a], s.reference[b])),
+                        .map(|s| (s.reference[a], s.reference[b]))
+                        .filter(|p| p.0.is_finite() && p.1.is_finite()),
                     &RED.mix(0.5),
                 ))?
                 .label("reference");
@@ -528,6 +563,53 @@ mod tests {
     }
 
     #[test]
+    fn the_csv_stops_at_its_size_cap_and_the_summary_says_how_many_rows_it_left_out() {
+        let dir = std::env::temp_dir().join(format!("pliant-runlog-cap-{}", std::process::id()));
+        // 2 kB: the header and about 15 rows of 130 bytes.
+        let config = format!("(out_dir: {:?}, plots: false, max_csv_mb: 0.002)", dir.to_string_lossy());
+        let mut t = TestStage::<RunLog>::new_in(&config, pliant_arm::thesis_context()).unwrap();
+        t.set_input("joints", JointState { position: [f64::NAN; 4], ..Default::default() });
+        t.set_input("wrench", Wrench { force: [f64::NAN, f64::INFINITY, 1.0], ..Default::default() });
+        t.set_input("reference", WristReference::default());
+        t.set_input("mode", ModeReport::default());
+        for _ in 0..1000 {
+            t.step().unwrap();
+        }
+        drop(t); // stop: NaN joints and an infinite force must not hang the summary either
+        let size = std::fs::metadata(dir.join("log.csv")).unwrap().len();
+        assert!(size <= 2000, "{size} bytes");
+        let summary = std::fs::read_to_string(dir.join("summary.txt")).unwrap();
+        let over: u64 = summary
+            .lines()
+            .find_map(|l| l.strip_prefix("log_rows_over_cap: "))
+            .and_then(|l| l.split(' ').next())
+            .and_then(|n| n.parse().ok())
+            .unwrap_or_else(|| panic!("{summary}"));
+        let written = std::fs::read_to_string(dir.join("log.csv")).unwrap().lines().count() as u64 - 1;
+        assert_eq!(written + over, 1000);
+        std::fs::remove_dir_all(dir).ok();
+    }
+
+    #[test]
+    fn nan_joints_and_forces_do_not_hang_the_plots() {
+        let dir = std::env::temp_dir().join(format!("pliant-runlog-nan-{}", std::process::id()));
+        let config = format!("(out_dir: {:?})", dir.to_string_lossy());
+        let mut t = TestStage::<RunLog>::new_in(&config, pliant_arm::thesis_context()).unwrap();
+        t.set_input("joints", JointState { position: [f64::NAN; 4], ..Default::default() });
+        t.set_input("wrench", Wrench { force: [f64::NAN; 3], ..Default::default() });
+        t.set_input("reference", WristReference { position: [f64::INFINITY; 3], ..Default::default() });
+        t.set_input("mode", ModeReport::default());
+        for _ in 0..100 {
+            t.step().unwrap();
+        }
+        t.stop().unwrap();
+        for f in ["path.svg", "xyz.svg", "force.svg"] {
+            assert!(dir.join(f).exists(), "{f}");
+        }
+        std::fs::remove_dir_all(dir).ok();
+    }
+
+    #[test]
     fn a_run_leaves_its_log_summary_and_plots_and_a_check_leaves_nothing() {
         let dir = std::env::temp_dir().join(format!("pliant-runlog-{}", std::process::id()));
         let config = format!("(out_dir: {:?})", dir.to_string_lossy());
@@ -569,6 +651,7 @@ mod tests {
         );
         let csv = std::fs::read_to_string(dir.join("log.csv")).unwrap();
         assert_eq!(csv.lines().count(), 31);
+        assert!(!summary.contains("log_rows_over_cap"), "{summary}");
         for f in ["path.svg", "xyz.svg", "force.svg"] {
             assert!(dir.join(f).exists(), "{f}");
         }

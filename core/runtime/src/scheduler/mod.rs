@@ -130,9 +130,8 @@ pub fn run_group(
     options: RunOptions,
 ) -> Result<Summary, RunError> {
     if options.handle_signals {
-        for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-            signal_hook::flag::register(sig, options.stop.clone()).map_err(RunError::Signals)?;
-        }
+        crate::os::stop_on_signals(&options.stop, crate::os::stop_grace())
+            .map_err(RunError::Signals)?;
     }
     let max_ticks = plan.planned_ticks(options.max_ticks);
     let stop = options.stop.clone();
