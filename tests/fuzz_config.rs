@@ -19,14 +19,7 @@ use pliant_tests::workspace_root;
 fn seeds() -> Vec<String> {
     let root = workspace_root();
     let mut out = vec![std::fs::read_to_string(root.join("pipeline.ron")).unwrap()];
-    let mut golden: Vec<_> = std::fs::read_dir(root.join("tests/golden/config"))
-        .unwrap()
-        .flatten()
-        .map(|e| e.path())
-        .filter(|p| p.extension().is_some_and(|x| x == "ron"))
-        .collect();
-    golden.sort();
-    for p in golden {
+    for p in pliant_tests::golden_config_files() {
         if let Ok(t) = std::fs::read_to_string(p) {
             out.push(t);
         }

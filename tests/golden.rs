@@ -9,15 +9,8 @@ use pliant_tests::{pliant_bin, target_dir, workspace_root};
 #[test]
 fn broken_configs_give_located_actionable_errors() {
     let root = workspace_root();
-    let dir = root.join("tests/golden/config");
     let bless = std::env::var_os("PLIANT_BLESS").is_some();
-    let mut cases: Vec<_> = std::fs::read_dir(&dir)
-        .unwrap()
-        .flatten()
-        .map(|e| e.path())
-        .filter(|p| p.extension().is_some_and(|e| e == "ron"))
-        .collect();
-    cases.sort();
+    let cases = pliant_tests::golden_config_files();
     assert!(
         cases.len() >= 15,
         "expected the whole set of broken configs, found {}",

@@ -154,3 +154,16 @@ pub fn echoed_seq(echo_output: &str) -> u64 {
         .parse()
         .unwrap()
 }
+
+/// The golden pipeline files (`tests/golden/config/*.ron`), sorted: the broken configs whose
+/// errors are pinned, also the seeds of the config fuzzer.
+pub fn golden_config_files() -> Vec<PathBuf> {
+    let mut files: Vec<PathBuf> = std::fs::read_dir(workspace_root().join("tests/golden/config"))
+        .expect("tests/golden/config")
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| p.extension().is_some_and(|e| e == "ron"))
+        .collect();
+    files.sort();
+    files
+}

@@ -26,7 +26,10 @@ impl Plan {
         let mut diags = Vec::new();
         let cfg = &file.config;
         check_globals(&file, &mut diags);
-        check_locatable(&file, &mut diags);
+        if !check_locatable(&file, &mut diags) {
+            // Nothing found later could be located: fix the layout first.
+            return Err(Diagnostics(diags));
+        }
         super::robot::check_limits(&file, &mut diags);
         let robot = super::robot::load_robot(&file, &mut diags);
         let by_name = index_names(&file, &mut diags);
@@ -123,8 +126,9 @@ fn check_globals(file: &PipelineFile, diags: &mut Vec<Diagnostic>) {
 
 /// Every stage config must be found in the text to be handed on: when the location scanner
 /// cannot read the file, the configs are refused (once, naming the stages), never replaced by
-/// the plugins' defaults.
-fn check_locatable(file: &PipelineFile, diags: &mut Vec<Diagnostic>) {
+/// the plugins' defaults; and since no later error could say where it is, the file is refused
+/// at the place the scanner stopped. False when it stopped.
+fn check_locatable(file: &PipelineFile, diags: &mut Vec<Diagnostic>) -> bool {
     let lost: Vec<&str> = file
         .config
         .stages
@@ -144,7 +148,14 @@ fn check_locatable(file: &PipelineFile, diags: &mut Vec<Diagnostic>) {
             .at_opt(file.scan_stopped_at())
             .help("pliant reads the file's layout up to the marked place only; write plain ASCII names and no control characters there, then check it again"),
         );
+    } else if let Some(at) = file.scan_stopped_at() {
+        diags.push(
+            Diagnostic::new("pliant cannot read the layout of the file past here, so it could not say where any other error is")
+                .at(at)
+                .help("write plain ASCII names and no control characters there, then check it again"),
+        );
     }
+    file.scan_stopped_at().is_none()
 }
 
 /// Message types that command the arm past the safety stage: never writable from outside.
