@@ -13,7 +13,7 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 use std::time::{Duration, Instant};
 
-use pliant_runtime::scheduler::{RunOptions, Runner};
+use pliant_runtime::scheduler::Runner;
 use pliant_runtime::swap::{SwapReply, SwapRequest};
 use pliant_runtime::transport::IpcNode;
 use pliant_sdk::{Message, Probe};
@@ -89,10 +89,7 @@ fn a_tick_allocates_nothing_also_when_it_takes_an_injection_or_swaps_a_stage() {
     .unwrap();
     let (plan, instances) =
         pliant_runtime::check(file.to_str().unwrap()).unwrap_or_else(|d| panic!("{d}"));
-    let mut options = RunOptions::new();
-    options.prefix = prefix.0.clone();
-    options.handle_signals = false;
-    options.report_events = false;
+    let options = prefix.run_options();
     let mut runner = Runner::new(&plan, instances, options).unwrap();
     for _ in 0..50 {
         runner.tick().unwrap(); // warm-up: first loans, lazily built state
@@ -137,8 +134,7 @@ fn a_tick_allocates_nothing_also_when_it_takes_an_injection_or_swaps_a_stage() {
     // It was taken: the relay doubled the injected value.
     let frame = runner.last_frame();
     let scaled = layout.find("scale.output").unwrap();
-    let out: Probe =
-        unsafe { core::ptr::read_unaligned(frame[scaled.offset..].as_ptr() as *const Probe) };
+    let out: Probe = scaled.read(frame).expect("a Probe port");
     assert_eq!(out.value[0], 4000.0);
     let _ = Probe::TYPE_ID;
 

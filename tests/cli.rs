@@ -336,12 +336,18 @@ fn send_target_injects_a_target_into_a_running_thesis_pipeline() {
     // says so and fails.
     let far = pliant(&["send", "target", "0.45", "-0.1", "-0.3"]);
     let err = String::from_utf8_lossy(&far.stderr);
-    assert!(!far.status.success() && err.contains("rejected by `safety`: out of reach"), "{err}");
+    assert!(
+        !far.status.success() && err.contains("rejected by `safety`: out of reach"),
+        "{err}"
+    );
     assert_eq!(echoed_event(&mode()), Some(SafetyEvent::TARGET_REJECTED));
     // A speed above the pipeline's ceiling (0.25 m/s) is refused, however it is asked for.
     let fast = pliant(&["send", "target", "0.3", "-0.15", "-0.2", "--speed", "1e9"]);
     let err = String::from_utf8_lossy(&fast.stderr);
-    assert!(!fast.status.success() && err.contains("speed above ceiling"), "{err}");
+    assert!(
+        !fast.status.success() && err.contains("speed above ceiling"),
+        "{err}"
+    );
     // Bad input to `send` itself.
     let nan = pliant(&["send", "target", "nan", "0", "0"]);
     assert!(!nan.status.success());
@@ -531,7 +537,12 @@ fn a_plugin_other_users_could_replace_is_refused_before_it_is_loaded() {
     assert_success(&check());
     set(&lib, 0o777);
     let err = String::from_utf8_lossy(&check().stderr).into_owned();
-    assert!(err.contains("refused to load: the library") && err.contains("can be written by other users (mode 777)") && err.contains("chmod go-w"), "{err}");
+    assert!(
+        err.contains("refused to load: the library")
+            && err.contains("can be written by other users (mode 777)")
+            && err.contains("chmod go-w"),
+        "{err}"
+    );
     set(&lib, 0o755);
     set(&dir, 0o777);
     let err = String::from_utf8_lossy(&check().stderr).into_owned();
@@ -549,7 +560,10 @@ fn shared_memory_is_owner_only_and_another_users_file_under_the_prefix_is_refuse
     let out = pliant(&prefix, &["echo", "a.b", "-n", "1", "--timeout", "0.2"]);
     assert!(!out.status.success());
     let files = shm_files(&prefix.0);
-    let mgmt: Vec<_> = files.iter().filter(|f| f.ends_with(".global_mgmt")).collect();
+    let mgmt: Vec<_> = files
+        .iter()
+        .filter(|f| f.ends_with(".global_mgmt"))
+        .collect();
     assert!(!mgmt.is_empty(), "{files:?}");
     for f in &files {
         let mode = std::fs::metadata(format!("/dev/shm/{f}")).unwrap().mode() & 0o777;
@@ -560,9 +574,15 @@ fn shared_memory_is_owner_only_and_another_users_file_under_the_prefix_is_refuse
     std::fs::write(&planted, [0u8; 16]).unwrap();
     std::fs::set_permissions(&planted, std::fs::Permissions::from_mode(0o666)).unwrap();
     if std::os::unix::fs::chown(&planted, Some(65534), Some(65534)).is_ok() {
-        let out = pliant(&prefix, &["send", "target", "0.3", "0", "-0.2", "--timeout", "0.2"]);
+        let out = pliant(
+            &prefix,
+            &["send", "target", "0.3", "0", "-0.2", "--timeout", "0.2"],
+        );
         let err = String::from_utf8_lossy(&out.stderr);
-        assert!(!out.status.success() && err.contains("belongs to another user (uid 65534)"), "{err}");
+        assert!(
+            !out.status.success() && err.contains("belongs to another user (uid 65534)"),
+            "{err}"
+        );
     }
     std::fs::remove_file(&planted).ok();
     for f in shm_files(&prefix.0) {

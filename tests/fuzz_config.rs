@@ -30,11 +30,54 @@ fn seeds() -> Vec<String> {
 /// Pieces a mutation inserts: the tokens RON's grammar turns on, and the values that broke
 /// earlier versions (NaN, infinities, huge numbers, multi-byte and control characters).
 const PIECES: &[&str] = &[
-    "(", ")", "[", "]", "{", "}", ",", ":", "\"", "'", "//", "/*", "*/", "Some(", "None",
-    "NaN", "inf", "-inf", "1e308", "-1e308", "1e-320", "0", "-0.0", "18446744073709551616",
-    "é", "\u{b}", "\u{0}", "\u{feff}", "${", "${scenario}", "}", "Stage(", "Group(", "r#\"",
-    "\\", "\n", " ", "true", "false", "plugin:", "inputs:", "feedback:", "injectable:",
-    "limits:", "robot:", "Some(\"robots/thesis_arm.ron\")", "config:", "rate_hz:",
+    "(",
+    ")",
+    "[",
+    "]",
+    "{",
+    "}",
+    ",",
+    ":",
+    "\"",
+    "'",
+    "//",
+    "/*",
+    "*/",
+    "Some(",
+    "None",
+    "NaN",
+    "inf",
+    "-inf",
+    "1e308",
+    "-1e308",
+    "1e-320",
+    "0",
+    "-0.0",
+    "18446744073709551616",
+    "é",
+    "\u{b}",
+    "\u{0}",
+    "\u{feff}",
+    "${",
+    "${scenario}",
+    "}",
+    "Stage(",
+    "Group(",
+    "r#\"",
+    "\\",
+    "\n",
+    " ",
+    "true",
+    "false",
+    "plugin:",
+    "inputs:",
+    "feedback:",
+    "injectable:",
+    "limits:",
+    "robot:",
+    "Some(\"robots/thesis_arm.ron\")",
+    "config:",
+    "rate_hz:",
 ];
 
 #[derive(Debug, Clone)]
@@ -57,7 +100,11 @@ fn mutation() -> impl Strategy<Value = Mutation> {
 
 /// The char boundary at or before `at` (mod the length).
 fn boundary(text: &str, at: usize) -> usize {
-    let mut k = if text.is_empty() { 0 } else { at % (text.len() + 1) };
+    let mut k = if text.is_empty() {
+        0
+    } else {
+        at % (text.len() + 1)
+    };
     while !text.is_char_boundary(k) {
         k -= 1;
     }
@@ -100,7 +147,10 @@ fn check_text(text: String, search: &PluginSearch) -> Result<bool, String> {
     match result {
         Ok(()) => Ok(true),
         Err(d) => match d.0.iter().find(|x| x.location.is_none()) {
-            Some(unlocated) => Err(format!("an error without a location: {}", unlocated.message)),
+            Some(unlocated) => Err(format!(
+                "an error without a location: {}",
+                unlocated.message
+            )),
             None => Ok(false),
         },
     }
@@ -112,13 +162,24 @@ fn mutated_pipeline_files_never_panic_and_every_error_is_located() {
     std::env::set_current_dir(workspace_root()).unwrap();
     let seeds = seeds();
     let search = PluginSearch::from_env();
-    let cases = std::env::var("PROPTEST_CASES").ok().and_then(|v| v.parse().ok()).unwrap_or(256);
-    let mut runner = TestRunner::new(Config { cases, failure_persistence: None, ..Config::default() });
+    let cases = std::env::var("PROPTEST_CASES")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(256);
+    let mut runner = TestRunner::new(Config {
+        cases,
+        failure_persistence: None,
+        ..Config::default()
+    });
     let strategy = (0..seeds.len(), proptest::collection::vec(mutation(), 1..4));
     let (accepted, refused) = (std::cell::Cell::new(0u64), std::cell::Cell::new(0u64));
     let result = runner.run(&strategy, |(seed, mutations)| {
-        let text = mutations.iter().fold(seeds[seed].clone(), |t, m| apply(&t, m));
-        let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| check_text(text.clone(), &search)));
+        let text = mutations
+            .iter()
+            .fold(seeds[seed].clone(), |t, m| apply(&t, m));
+        let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            check_text(text.clone(), &search)
+        }));
         match outcome {
             Err(_) => Err(TestCaseError::fail(format!("panicked on:\n{text}"))),
             Ok(Err(why)) => Err(TestCaseError::fail(format!("{why}\non:\n{text}"))),

@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use pliant_runtime::scheduler::{self, RunError, RunOptions};
+use pliant_runtime::scheduler::{self, RunError};
 use pliant_tests::{IpcPrefix, kill, pliant_bin, workspace_root};
 
 /// A scratch folder with a pipeline of three journaling `fault_stage`s in a chain; `faults`
@@ -61,10 +61,7 @@ impl Chain {
     fn run(&self, prefix: &IpcPrefix, ticks: u64) -> Result<scheduler::Summary, RunError> {
         let (plan, stages) =
             pliant_runtime::check(self.file.to_str().unwrap()).unwrap_or_else(|d| panic!("{d}"));
-        let mut options = RunOptions::new();
-        options.prefix = prefix.0.clone();
-        options.handle_signals = false;
-        options.report_events = false;
+        let mut options = prefix.run_options();
         options.max_ticks = Some(ticks);
         scheduler::run(&plan, stages, options)
     }

@@ -4,7 +4,7 @@ use std::cell::RefCell;
 use std::rc::Rc;
 
 use pliant_runtime::frame::FrameLayout;
-use pliant_runtime::scheduler::{self, RunOptions, Summary, TickObserver};
+use pliant_runtime::scheduler::{self, Summary, TickObserver};
 use pliant_sdk::Probe;
 use pliant_tests::IpcPrefix;
 
@@ -29,9 +29,7 @@ impl TickObserver for Shared {
             .slots
             .iter()
             .map(|s| {
-                let p: Probe = unsafe {
-                    core::ptr::read_unaligned(frame[s.offset..].as_ptr() as *const Probe)
-                };
+                let p: Probe = s.read(frame).expect("a Probe port");
                 (p.header.seq, p.value[0])
             })
             .collect();
@@ -62,10 +60,7 @@ fn run_text(text: &str, ticks: u64) -> (Summary, Rc<RefCell<Recorder>>) {
     let (plan, stages) =
         pliant_runtime::check(path.to_str().unwrap()).unwrap_or_else(|d| panic!("{d}"));
     let rec = Rc::new(RefCell::new(Recorder::default()));
-    let mut options = RunOptions::new();
-    options.prefix = prefix.0.clone();
-    options.handle_signals = false;
-    options.report_events = false;
+    let mut options = prefix.run_options();
     options.max_ticks = Some(ticks);
     options.observers.push(Box::new(Shared(rec.clone())));
     let summary = scheduler::run(&plan, stages, options).unwrap();
@@ -341,10 +336,7 @@ fn only_ports_declared_injectable_take_values_from_other_processes_and_each_is_a
     .unwrap();
     let (plan, instances) =
         pliant_runtime::check(file.to_str().unwrap()).unwrap_or_else(|d| panic!("{d}"));
-    let mut options = RunOptions::new();
-    options.prefix = prefix.0.clone();
-    options.handle_signals = false;
-    options.report_events = false;
+    let mut options = prefix.run_options();
     options.live_swap = false;
     let mut runner = pliant_runtime::scheduler::Runner::new(&plan, instances, options).unwrap();
     runner.tick().unwrap();
@@ -357,9 +349,7 @@ fn only_ports_declared_injectable_take_values_from_other_processes_and_each_is_a
     };
     let read = |runner: &pliant_runtime::scheduler::Runner, port: &str| -> Probe {
         let slot = layout.find(port).unwrap();
-        unsafe {
-            core::ptr::read_unaligned(runner.last_frame()[slot.offset..].as_ptr() as *const Probe)
-        }
+        slot.read(runner.last_frame()).expect("a Probe port")
     };
     // Into a port downstream of the declared one: refused, the relay's own value stands.
     let relay = layout.find("relay.output").unwrap().clone();

@@ -58,7 +58,13 @@ fn ended_within(child: &mut Child, limit: Duration) -> Option<std::process::Exit
 fn is_alive(pid: i32) -> bool {
     // A zombie has ended: only its entry in the process table is left.
     std::fs::read_to_string(format!("/proc/{pid}/stat"))
-        .map(|s| !s.rsplit(')').next().unwrap_or("").trim_start().starts_with('Z'))
+        .map(|s| {
+            !s.rsplit(')')
+                .next()
+                .unwrap_or("")
+                .trim_start()
+                .starts_with('Z')
+        })
         .unwrap_or(false)
 }
 
@@ -66,10 +72,19 @@ fn is_alive(pid: i32) -> bool {
 fn children_of(parent: i32) -> Vec<i32> {
     let mut out = Vec::new();
     for entry in std::fs::read_dir("/proc").unwrap().flatten() {
-        let Ok(pid) = entry.file_name().to_string_lossy().parse::<i32>() else { continue };
-        let Ok(stat) = std::fs::read_to_string(format!("/proc/{pid}/stat")) else { continue };
+        let Ok(pid) = entry.file_name().to_string_lossy().parse::<i32>() else {
+            continue;
+        };
+        let Ok(stat) = std::fs::read_to_string(format!("/proc/{pid}/stat")) else {
+            continue;
+        };
         // Fields after the command's closing parenthesis: state, ppid, …
-        let rest: Vec<&str> = stat.rsplit(')').next().unwrap_or("").split_whitespace().collect();
+        let rest: Vec<&str> = stat
+            .rsplit(')')
+            .next()
+            .unwrap_or("")
+            .split_whitespace()
+            .collect();
         if rest.get(1).and_then(|p| p.parse::<i32>().ok()) == Some(parent) {
             out.push(pid);
         }
@@ -80,13 +95,22 @@ fn children_of(parent: i32) -> Vec<i32> {
 #[test]
 fn a_stage_that_never_returns_is_ended_by_a_second_signal() {
     let prefix = IpcPrefix::new();
-    let file = pipeline(&prefix, "hang2", r#""fault_stage", config: (fault: HangAtTick(20))"#, "");
+    let file = pipeline(
+        &prefix,
+        "hang2",
+        r#""fault_stage", config: (fault: HangAtTick(20))"#,
+        "",
+    );
     let mut run = start(&prefix, &file, None);
     std::thread::sleep(Duration::from_millis(1500)); // tick 20 came at 0.1 s: the step hangs
     kill(run.id() as i32, libc_sigint());
-    assert!(ended_within(&mut run, Duration::from_millis(500)).is_none(), "the stage still hangs");
+    assert!(
+        ended_within(&mut run, Duration::from_millis(500)).is_none(),
+        "the stage still hangs"
+    );
     kill(run.id() as i32, libc_sigint());
-    let status = ended_within(&mut run, Duration::from_secs(5)).expect("a second Ctrl-C ends the run");
+    let status =
+        ended_within(&mut run, Duration::from_secs(5)).expect("a second Ctrl-C ends the run");
     assert_eq!(status.code(), Some(130));
     std::fs::remove_dir_all(file.parent().unwrap()).ok();
 }
@@ -94,17 +118,29 @@ fn a_stage_that_never_returns_is_ended_by_a_second_signal() {
 #[test]
 fn a_stage_that_never_returns_is_ended_by_the_grace_period_after_one_signal() {
     let prefix = IpcPrefix::new();
-    let file = pipeline(&prefix, "hang1", r#""fault_stage", config: (fault: HangAtTick(20))"#, "");
+    let file = pipeline(
+        &prefix,
+        "hang1",
+        r#""fault_stage", config: (fault: HangAtTick(20))"#,
+        "",
+    );
     let mut run = start(&prefix, &file, Some("1.0"));
     std::thread::sleep(Duration::from_millis(1500));
     let t0 = Instant::now();
     kill(run.id() as i32, libc_sigterm());
-    let status = ended_within(&mut run, Duration::from_secs(10)).expect("the grace period ends the run");
-    assert!(t0.elapsed() >= Duration::from_millis(900), "not before the grace period");
+    let status =
+        ended_within(&mut run, Duration::from_secs(10)).expect("the grace period ends the run");
+    assert!(
+        t0.elapsed() >= Duration::from_millis(900),
+        "not before the grace period"
+    );
     assert_eq!(status.code(), Some(130));
     let mut err = String::new();
     std::io::Read::read_to_string(run.stderr.as_mut().unwrap(), &mut err).unwrap();
-    assert!(err.contains("still running 1 s after the stop signal"), "{err}");
+    assert!(
+        err.contains("still running 1 s after the stop signal"),
+        "{err}"
+    );
     std::fs::remove_dir_all(file.parent().unwrap()).ok();
 }
 
@@ -120,7 +156,10 @@ fn group_processes_stop_when_their_supervisor_is_killed() {
         if c.len() == 2 {
             break c;
         }
-        assert!(t0.elapsed() < Duration::from_secs(20), "the groups never started: {c:?}");
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "the groups never started: {c:?}"
+        );
         std::thread::sleep(Duration::from_millis(50));
     };
     std::thread::sleep(Duration::from_millis(500));
@@ -141,8 +180,16 @@ fn group_processes_stop_when_their_supervisor_is_killed() {
         .env("PLIANT_IPC_PREFIX", &prefix.0)
         .output()
         .unwrap();
-    assert!(next.status.success(), "{}", String::from_utf8_lossy(&next.stderr));
-    assert!(shm_files(&prefix.0).is_empty(), "{:?}", shm_files(&prefix.0));
+    assert!(
+        next.status.success(),
+        "{}",
+        String::from_utf8_lossy(&next.stderr)
+    );
+    assert!(
+        shm_files(&prefix.0).is_empty(),
+        "{:?}",
+        shm_files(&prefix.0)
+    );
     std::fs::remove_dir_all(file.parent().unwrap()).ok();
 }
 

@@ -6,7 +6,7 @@ use std::rc::Rc;
 
 use pliant_runtime::frame::FrameLayout;
 use pliant_runtime::plugin::PluginSearch;
-use pliant_runtime::scheduler::{self, RunOptions, TickObserver};
+use pliant_runtime::scheduler::{self, TickObserver};
 use pliant_sdk::{JointState, ModeReport, SafetyEvent, SafetyMode, WristReference};
 use pliant_tests::{IpcPrefix, workspace_root};
 
@@ -19,11 +19,12 @@ struct Trace {
 
 struct Obs(Rc<RefCell<Trace>>);
 
-fn read<T: Copy>(layout: &FrameLayout, frame: &[u8], port: &str) -> T {
+fn read<T: pliant_sdk::Message>(layout: &FrameLayout, frame: &[u8], port: &str) -> T {
     let s = layout
         .find(port)
         .unwrap_or_else(|| panic!("no port {port}"));
-    unsafe { core::ptr::read_unaligned(frame[s.offset..].as_ptr() as *const T) }
+    s.read(frame)
+        .unwrap_or_else(|| panic!("{port} carries no {}", T::TYPE_NAME))
 }
 
 impl TickObserver for Obs {
@@ -61,10 +62,7 @@ fn run(scenario: &str, edit: impl Fn(String) -> String) -> (Trace, String) {
         pliant_runtime::check_with(path.to_str().unwrap(), &PluginSearch::from_env(), &vars)
             .unwrap_or_else(|d| panic!("{d}"));
     let trace = Rc::new(RefCell::new(Trace::default()));
-    let mut options = RunOptions::new();
-    options.prefix = prefix.0.clone();
-    options.handle_signals = false;
-    options.report_events = false;
+    let mut options = prefix.run_options();
     options.observers.push(Box::new(Obs(trace.clone())));
     let summary = scheduler::run(&plan, stages, options).unwrap();
     assert!(

@@ -33,8 +33,13 @@ impl Harness {
     pub fn new(name: &str, config: &str) -> Harness {
         let p = plugin(name);
         let (n_in, n_out) = (p.inputs.len(), p.outputs.len());
-        let mut instance =
-            StageInstance::create(p, config, Some(pliant_arm::THESIS_ARM_RON), &pliant_sdk::MotionLimits::DEFAULT).unwrap_or_else(|e| panic!("{name}: {e}"));
+        let mut instance = StageInstance::create(
+            p,
+            config,
+            Some(pliant_arm::THESIS_ARM_RON),
+            &pliant_sdk::MotionLimits::DEFAULT,
+        )
+        .unwrap_or_else(|e| panic!("{name}: {e}"));
         let tick = TickInfo {
             seq: 0,
             stamp_ns: 0,

@@ -36,6 +36,16 @@ pub fn workspace_root() -> PathBuf {
 pub struct IpcPrefix(pub String);
 
 impl IpcPrefix {
+    /// Options for an in-process run under this prefix: no signal handlers (the test harness
+    /// owns the process) and no event lines.
+    pub fn run_options(&self) -> pliant_runtime::scheduler::RunOptions {
+        let mut options = pliant_runtime::scheduler::RunOptions::new();
+        options.prefix = self.0.clone();
+        options.handle_signals = false;
+        options.report_events = false;
+        options
+    }
+
     /// A fresh prefix, unique per process and call.
     pub fn new() -> IpcPrefix {
         static N: AtomicU32 = AtomicU32::new(0);

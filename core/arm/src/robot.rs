@@ -71,7 +71,8 @@ pub fn thesis_context() -> Context<'static> {
 impl Robot {
     /// The thesis arm (`robots/thesis_arm.ron`).
     pub fn thesis() -> Robot {
-        Robot::parse(THESIS_ARM_RON, &MotionLimits::DEFAULT).expect("robots/thesis_arm.ron is valid")
+        Robot::parse(THESIS_ARM_RON, &MotionLimits::DEFAULT)
+            .expect("robots/thesis_arm.ron is valid")
     }
 
     /// The pipeline's robot description, for a stage that declares `USES_ROBOT`.
@@ -81,7 +82,7 @@ impl Robot {
 
     /// Parses and checks a description's text under the ceilings `limits`.
     pub fn parse(text: &str, limits: &MotionLimits) -> Result<Robot, StageError> {
-        let robot: Robot = Context::new(Some(text), *limits).robot()?;
+        let robot: Robot = pliant_sdk::parse_robot(text)?;
         robot.check(&Fields::of_robot(text), limits)?;
         Ok(robot)
     }
@@ -93,20 +94,45 @@ impl Robot {
         f.within("geometry.posture_a", g.posture_a, -100.0, 100.0, "")?;
         f.within("geometry.posture_b", g.posture_b, -100.0, 100.0, "")?;
         if g.side != 1.0 && g.side != -1.0 {
-            return Err(f.error("geometry.side", format!("`geometry.side` = {}: write -1.0 (a right arm) or 1.0 (a left arm)", g.side)));
+            return Err(f.error(
+                "geometry.side",
+                format!(
+                    "`geometry.side` = {}: write -1.0 (a right arm) or 1.0 (a left arm)",
+                    g.side
+                ),
+            ));
         }
         let tau = core::f64::consts::TAU;
         let j = &self.joints;
         f.each_within("joints.min", &j.min, -tau, tau, "rad")?;
         f.each_within("joints.max", &j.max, -tau, tau, "rad")?;
         if let Some(k) = (0..4).find(|&k| j.min[k] >= j.max[k]) {
-            return Err(f.error("joints.max", format!(
-                "θ{} has min {} ≥ max {} rad: each joint's range must have min < max", k + 1, j.min[k], j.max[k])));
+            return Err(f.error(
+                "joints.max",
+                format!(
+                    "θ{} has min {} ≥ max {} rad: each joint's range must have min < max",
+                    k + 1,
+                    j.min[k],
+                    j.max[k]
+                ),
+            ));
         }
         f.each_at_most("joints.max_speed", &j.max_speed, limits.joint_speed())?;
         f.each_positive("drives.gear_ratios", &self.drives.gear_ratios, 1e5, "")?;
-        f.within("drives.encoder_counts_per_rev", self.drives.encoder_counts_per_rev, 1.0, 1e9, "")?;
-        f.each_within("sensor.mounting_rpy", &self.sensor.mounting_rpy, -tau, tau, "rad")?;
+        f.within(
+            "drives.encoder_counts_per_rev",
+            self.drives.encoder_counts_per_rev,
+            1.0,
+            1e9,
+            "",
+        )?;
+        f.each_within(
+            "sensor.mounting_rpy",
+            &self.sensor.mounting_rpy,
+            -tau,
+            tau,
+            "rad",
+        )?;
         if let Some(t) = &self.tool {
             f.within("tool.mass_kg", t.mass_kg, 0.0, 50.0, "kg")?;
             f.each_within("tool.cog", &t.cog, -1.0, 1.0, "m")?;
@@ -130,16 +156,36 @@ mod tests {
 
     #[test]
     fn a_bad_value_is_located_in_the_robot_file() {
-        let text = THESIS_ARM_RON.replace("encoder_counts_per_rev: 2048.0", "encoder_counts_per_rev: 0.0");
+        let text = THESIS_ARM_RON.replace(
+            "encoder_counts_per_rev: 2048.0",
+            "encoder_counts_per_rev: 0.0",
+        );
         let e = Robot::parse(&text, &MotionLimits::DEFAULT).unwrap_err();
         assert_eq!(e.origin, Origin::Robot);
         let (line, _) = e.location.expect("located");
-        assert!(text.lines().nth(line as usize - 1).unwrap().contains("encoder_counts_per_rev"), "{e:?}");
+        assert!(
+            text.lines()
+                .nth(line as usize - 1)
+                .unwrap()
+                .contains("encoder_counts_per_rev"),
+            "{e:?}"
+        );
         let text = THESIS_ARM_RON.replace("upper_arm: 0.270", "upper_arm: NaN");
-        assert!(Robot::parse(&text, &MotionLimits::DEFAULT).unwrap_err().message.contains("upper_arm"));
+        assert!(
+            Robot::parse(&text, &MotionLimits::DEFAULT)
+                .unwrap_err()
+                .message
+                .contains("upper_arm")
+        );
         // A joint faster than the ceiling in force is refused unless the ceiling is raised.
-        let slow = MotionLimits { joint_speed_rad_s: 2.0, ..MotionLimits::DEFAULT };
+        let slow = MotionLimits {
+            joint_speed_rad_s: 2.0,
+            ..MotionLimits::DEFAULT
+        };
         let e = Robot::parse(THESIS_ARM_RON, &slow).unwrap_err();
-        assert!(e.message.contains("joints.max_speed[2]") && e.message.contains("ceiling"), "{e:?}");
+        assert!(
+            e.message.contains("joints.max_speed[2]") && e.message.contains("ceiling"),
+            "{e:?}"
+        );
     }
 }

@@ -910,10 +910,8 @@ fn send_target(
             while let Ok(Some(sample)) = frames.receive() {
                 let words = sample.payload();
                 let bytes = pliant_runtime::frame::words_as_bytes(words);
-                let seen: CartesianTarget = unsafe {
-                    core::ptr::read_unaligned(
-                        bytes[slot.offset..].as_ptr() as *const CartesianTarget
-                    )
+                let Some(seen) = slot.read::<CartesianTarget>(bytes) else {
+                    continue;
                 };
                 if seen.id == id {
                     let taken = format!(
@@ -954,28 +952,40 @@ fn await_decision(
 ) -> Result<String, String> {
     use pliant_sdk::{Message, ModeReport, SafetyEvent};
     let has_report = |l: &pliant_runtime::frame::FrameLayout| {
-        l.slots.iter().filter(|s| s.type_id == ModeReport::TYPE_ID).count() == 1
+        l.slots
+            .iter()
+            .filter(|s| s.type_id == ModeReport::TYPE_ID)
+            .count()
+            == 1
     };
     let other;
-    let (layout, frames, first) = if has_report(target_layout) {
-        (target_layout, target_frames, Some(taken_frame))
-    } else {
-        let pipeline = target_layout.pipeline.clone();
-        match ipc.find_layout(|l| l.pipeline == pipeline && has_report(l), Duration::from_secs(1)) {
-            Ok(l) => {
-                other = (ipc.frame_subscriber(&l).map_err(|e| e.to_string())?, l);
-                (&other.1, &other.0, None)
+    let (layout, frames, first) =
+        if has_report(target_layout) {
+            (target_layout, target_frames, Some(taken_frame))
+        } else {
+            let pipeline = target_layout.pipeline.clone();
+            match ipc.find_layout(
+                |l| l.pipeline == pipeline && has_report(l),
+                Duration::from_secs(1),
+            ) {
+                Ok(l) => {
+                    other = (ipc.frame_subscriber(&l).map_err(|e| e.to_string())?, l);
+                    (&other.1, &other.0, None)
+                }
+                Err(_) => return Ok(
+                    "the pipeline has no safety stage (no ModeReport port) to accept or refuse it"
+                        .into(),
+                ),
             }
-            Err(_) => return Ok("the pipeline has no safety stage (no ModeReport port) to accept or refuse it".into()),
-        }
-    };
-    let slot = layout.slots.iter().find(|s| s.type_id == ModeReport::TYPE_ID).expect("found");
+        };
+    let slot = layout
+        .slots
+        .iter()
+        .find(|s| s.type_id == ModeReport::TYPE_ID)
+        .expect("found");
     let by = slot.stage.as_str();
     let verdict = |bytes: &[u8]| -> Option<Result<String, String>> {
-        // SAFETY: the slot holds a ModeReport (its type id says so) within the frame.
-        let report: ModeReport = unsafe {
-            core::ptr::read_unaligned(bytes[slot.offset..].as_ptr() as *const ModeReport)
-        };
+        let report = slot.read::<ModeReport>(bytes)?;
         if report.decided_id != id {
             return None;
         }
@@ -1003,7 +1013,11 @@ fn await_decision(
         }
         std::thread::sleep(Duration::from_millis(1));
     }
-    Err(format!("`{}` said nothing about it within {:.1} s", slot.stage, timeout.max(Duration::from_secs(1)).as_secs_f64()))
+    Err(format!(
+        "`{}` said nothing about it within {:.1} s",
+        slot.stage,
+        timeout.max(Duration::from_secs(1)).as_secs_f64()
+    ))
 }
 
 /// A progress bar for simulated runs (drawn only on a terminal).

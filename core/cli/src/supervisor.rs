@@ -81,7 +81,8 @@ pub fn supervise_with(
     let stop = Arc::new(AtomicBool::new(false));
     // A second Ctrl-C ends the supervisor at once; its groups then get SIGTERM from the
     // kernel (die_with_supervisor) and stop on their own.
-    if let Err(e) = pliant_runtime::os::stop_on_signals(&stop, 2 * pliant_runtime::os::stop_grace()) {
+    if let Err(e) = pliant_runtime::os::stop_on_signals(&stop, 2 * pliant_runtime::os::stop_grace())
+    {
         eprintln!("warning: cannot handle SIGINT/SIGTERM: {e}");
     }
     let launcher = match Launcher::new(file, var_args, extra_args, ticks, quiet) {

@@ -330,7 +330,10 @@ impl PipelineFile {
             return Vec::new();
         };
         match &config.value.kind {
-            spans::Kind::Struct(fields) => fields.iter().map(|f| (f.key.clone(), f.key_start)).collect(),
+            spans::Kind::Struct(fields) => fields
+                .iter()
+                .map(|f| (f.key.clone(), f.key_start))
+                .collect(),
             _ => Vec::new(),
         }
     }
@@ -438,7 +441,11 @@ impl PipelineFile {
 /// The largest a stage's config text may grow when its variables are replaced [bytes].
 pub const MAX_EXPANDED_CONFIG: usize = 1 << 20;
 
-pub(crate) fn syntax_diagnostic(path: &str, text: &str, e: &ron::error::SpannedError) -> Diagnostic {
+pub(crate) fn syntax_diagnostic(
+    path: &str,
+    text: &str,
+    e: &ron::error::SpannedError,
+) -> Diagnostic {
     let start = spans::offset_of(text, e.span.start.line, e.span.start.col);
     let end = spans::offset_of(text, e.span.end.line, e.span.end.col).max(start + 1);
     let help = match &e.code {

@@ -87,6 +87,15 @@ pub struct PortSlot {
 }
 
 impl PortSlot {
+    /// The message this slot holds in `frame` (a whole frame's bytes), if the slot carries
+    /// a `T` and lies within the frame.
+    pub fn read<T: pliant_sdk::Message>(&self, frame: &[u8]) -> Option<T> {
+        if self.type_id != T::TYPE_ID {
+            return None;
+        }
+        pliant_sdk::from_bytes(frame.get(self.offset..)?)
+    }
+
     /// A slot (offset assigned by [`FrameLayout::new`]).
     pub fn new(stage: &str, port: &PortInfo) -> PortSlot {
         PortSlot {

@@ -75,7 +75,10 @@ pub fn stop_grace() -> std::time::Duration {
         .ok()
         .and_then(|v| v.parse::<f64>().ok())
         .filter(|s| (0.1..=600.0).contains(s))
-        .map_or(std::time::Duration::from_secs(15), std::time::Duration::from_secs_f64)
+        .map_or(
+            std::time::Duration::from_secs(15),
+            std::time::Duration::from_secs_f64,
+        )
 }
 
 /// Stops on SIGINT/SIGTERM, always within a bounded time: the first signal sets `stop` (the

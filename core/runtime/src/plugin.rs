@@ -12,8 +12,8 @@ use std::sync::{Arc, Mutex, OnceLock};
 
 use pliant_sdk::MotionLimits;
 use pliant_sdk::abi::{
-    ABI_VERSION, CreateContext, ENTRY_SYMBOL, EntryFn, ErrorBuf, InputSlot, MAGIC, OutputSlot, PluginHeader,
-    PortDesc, STATUS_OK, STATUS_PANIC, Status, StrRef, TickInfo,
+    ABI_VERSION, CreateContext, ENTRY_SYMBOL, EntryFn, ErrorBuf, InputSlot, MAGIC, OutputSlot,
+    PluginHeader, PortDesc, STATUS_OK, STATUS_PANIC, Status, StrRef, TickInfo,
 };
 
 /// A port as the runtime sees it.
@@ -307,8 +307,8 @@ fn check_ownership(path: &Path) -> Result<(), LoadError> {
     // SAFETY: geteuid has no preconditions.
     let me = unsafe { libc::geteuid() };
     let check = |p: &Path, what: &str, sticky_ok: bool| -> Result<(), LoadError> {
-        let m = std::fs::metadata(p)
-            .map_err(|e| LoadError::Open(format!("{}: {e}", p.display())))?;
+        let m =
+            std::fs::metadata(p).map_err(|e| LoadError::Open(format!("{}: {e}", p.display())))?;
         if m.uid() != me && m.uid() != 0 {
             return Err(LoadError::Unsafe(format!(
                 "{what} {} belongs to another user (uid {}); pliant loads only libraries of its own user or root",
@@ -525,8 +525,15 @@ impl StageInstance {
         let mut error = Box::new([0u8; ERROR_CAPACITY]);
         let mut buf = ErrorBuf::over(&mut error[..]);
         let mut handle: *mut c_void = core::ptr::null_mut();
-        let robot = if plugin.uses_robot { robot.unwrap_or("") } else { "" };
-        let context = CreateContext { robot: StrRef::borrow(robot), limits: *limits };
+        let robot = if plugin.uses_robot {
+            robot.unwrap_or("")
+        } else {
+            ""
+        };
+        let context = CreateContext {
+            robot: StrRef::borrow(robot),
+            limits: *limits,
+        };
         // SAFETY: ABI contract: valid strings and context, host-owned buffer, out pointer.
         let status = unsafe {
             (plugin.header.create)(StrRef::borrow(config), &context, &mut buf, &mut handle)

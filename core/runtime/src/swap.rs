@@ -484,17 +484,30 @@ impl Server {
                 }
             });
             let map = self.admit(index, &plugin)?;
-            let instance = self.plan.create_instance(plugin.clone(), &config).map_err(|e| match e {
-                CallError::Failed { message, location, in_robot } => match location {
-                    Some((l, c)) => format!(
-                        "plugin {} rejected the {} at line {l}, column {c}: {message}",
-                        plugin.name,
-                        if in_robot { "robot description" } else { "config" }
-                    ),
-                    None => format!("plugin {} rejected the config: {message}", plugin.name),
-                },
-                CallError::Panicked(m) => format!("plugin {} {m} in create", plugin.name),
-            })?;
+            let instance =
+                self.plan
+                    .create_instance(plugin.clone(), &config)
+                    .map_err(|e| match e {
+                        CallError::Failed {
+                            message,
+                            location,
+                            in_robot,
+                        } => match location {
+                            Some((l, c)) => format!(
+                                "plugin {} rejected the {} at line {l}, column {c}: {message}",
+                                plugin.name,
+                                if in_robot {
+                                    "robot description"
+                                } else {
+                                    "config"
+                                }
+                            ),
+                            None => {
+                                format!("plugin {} rejected the config: {message}", plugin.name)
+                            }
+                        },
+                        CallError::Panicked(m) => format!("plugin {} {m} in create", plugin.name),
+                    })?;
             self.launch(index, map, instance, config, Some(req.id), "pliant swap")
         });
         if let Err(e) = result {

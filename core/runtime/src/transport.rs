@@ -266,24 +266,32 @@ pub struct ServiceNode<S: Service> {
 /// Where iceoryx2 keeps its shared-memory files (POSIX shared memory on Linux).
 const SHM_DIR: &str = "/dev/shm";
 
+/// The shared-memory files under `prefix` with their metadata, and this process's user id.
+fn files_under(prefix: &str) -> (Vec<(std::path::PathBuf, std::fs::Metadata)>, u32) {
+    // SAFETY: geteuid has no preconditions.
+    let me = unsafe { libc::geteuid() };
+    let files = std::fs::read_dir(SHM_DIR)
+        .into_iter()
+        .flatten()
+        .flatten()
+        .filter(|e| e.file_name().to_string_lossy().starts_with(prefix))
+        .filter_map(|e| Some((e.path(), e.metadata().ok()?)))
+        .collect();
+    (files, me)
+}
+
 /// Refuses to share a prefix with another user: a file of theirs under it (say, a pre-created
 /// or overwritten node-counter segment) could stop every pliant process of the prefix.
 fn refuse_foreign_files(prefix: &str) -> Result<(), TransportError> {
     use std::os::unix::fs::MetadataExt;
-    let Ok(entries) = std::fs::read_dir(SHM_DIR) else { return Ok(()) };
-    // SAFETY: geteuid has no preconditions.
-    let me = unsafe { libc::geteuid() };
-    for e in entries.flatten() {
-        if !e.file_name().to_string_lossy().starts_with(prefix) {
-            continue;
-        }
-        if let Ok(m) = e.metadata()
-            && m.uid() != me
-        {
-            return Err(TransportError::ForeignFile { path: e.path().display().to_string(), uid: m.uid() });
-        }
+    let (files, me) = files_under(prefix);
+    match files.into_iter().find(|(_, m)| m.uid() != me) {
+        Some((path, m)) => Err(TransportError::ForeignFile {
+            path: path.display().to_string(),
+            uid: m.uid(),
+        }),
+        None => Ok(()),
     }
-    Ok(())
 }
 
 /// iceoryx2 0.10 creates its node-counter segment (`….global_mgmt`) writable by everyone
@@ -291,18 +299,11 @@ fn refuse_foreign_files(prefix: &str) -> Result<(), TransportError> {
 /// owner-only too, so no other user can write it.
 fn restrict_to_owner(prefix: &str) {
     use std::os::unix::fs::{MetadataExt, PermissionsExt};
-    let Ok(entries) = std::fs::read_dir(SHM_DIR) else { return };
-    // SAFETY: geteuid has no preconditions.
-    let me = unsafe { libc::geteuid() };
-    for e in entries.flatten() {
-        let name = e.file_name().to_string_lossy().into_owned();
-        if name.starts_with(prefix)
-            && name.ends_with(".global_mgmt")
-            && let Ok(m) = e.metadata()
-            && m.uid() == me
-            && m.mode() & 0o077 != 0
-        {
-            let _ = std::fs::set_permissions(e.path(), std::fs::Permissions::from_mode(0o600));
+    let (files, me) = files_under(prefix);
+    for (path, m) in files {
+        let mgmt = path.to_string_lossy().ends_with(".global_mgmt");
+        if mgmt && m.uid() == me && m.mode() & 0o077 != 0 {
+            let _ = std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o600));
         }
     }
 }

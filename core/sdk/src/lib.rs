@@ -22,9 +22,10 @@ mod settings;
 mod stage;
 pub mod testing;
 
-pub use msg::*;
 pub use limits::{Ceiling, MotionLimits};
+pub use msg::*;
 pub use settings::Fields;
 pub use stage::{
-    __glue, Context, Input, InputSet, Origin, Output, OutputSet, Stage, StageError, Tick, parse_config,
+    __glue, Context, Input, InputSet, Origin, Output, OutputSet, Stage, StageError, Tick,
+    parse_config, parse_robot,
 };

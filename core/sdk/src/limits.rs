@@ -59,31 +59,59 @@ impl MotionLimits {
 
     /// The Cartesian speed ceiling.
     pub fn cartesian_speed(&self) -> Ceiling {
-        Ceiling { value: self.cartesian_speed_m_s, field: "cartesian_speed_m_s", unit: "m/s" }
+        Ceiling {
+            value: self.cartesian_speed_m_s,
+            field: "cartesian_speed_m_s",
+            unit: "m/s",
+        }
     }
 
     /// The Cartesian acceleration ceiling.
     pub fn cartesian_accel(&self) -> Ceiling {
-        Ceiling { value: self.cartesian_accel_m_s2, field: "cartesian_accel_m_s2", unit: "m/s²" }
+        Ceiling {
+            value: self.cartesian_accel_m_s2,
+            field: "cartesian_accel_m_s2",
+            unit: "m/s²",
+        }
     }
 
     /// The contact threshold ceiling.
     pub fn contact_threshold(&self) -> Ceiling {
-        Ceiling { value: self.contact_threshold_n, field: "contact_threshold_n", unit: "N" }
+        Ceiling {
+            value: self.contact_threshold_n,
+            field: "contact_threshold_n",
+            unit: "N",
+        }
     }
 
     /// The joint speed ceiling.
     pub fn joint_speed(&self) -> Ceiling {
-        Ceiling { value: self.joint_speed_rad_s, field: "joint_speed_rad_s", unit: "rad/s" }
+        Ceiling {
+            value: self.joint_speed_rad_s,
+            field: "joint_speed_rad_s",
+            unit: "rad/s",
+        }
     }
 
     /// Every ceiling with its default and its outer bound, in declaration order.
     pub fn each(&self) -> [(Ceiling, f64, f64); 4] {
         let (d, o) = (Self::DEFAULT, Self::OUTER);
         [
-            (self.cartesian_speed(), d.cartesian_speed_m_s, o.cartesian_speed_m_s),
-            (self.cartesian_accel(), d.cartesian_accel_m_s2, o.cartesian_accel_m_s2),
-            (self.contact_threshold(), d.contact_threshold_n, o.contact_threshold_n),
+            (
+                self.cartesian_speed(),
+                d.cartesian_speed_m_s,
+                o.cartesian_speed_m_s,
+            ),
+            (
+                self.cartesian_accel(),
+                d.cartesian_accel_m_s2,
+                o.cartesian_accel_m_s2,
+            ),
+            (
+                self.contact_threshold(),
+                d.contact_threshold_n,
+                o.contact_threshold_n,
+            ),
             (self.joint_speed(), d.joint_speed_rad_s, o.joint_speed_rad_s),
         ]
     }
@@ -133,13 +161,26 @@ mod tests {
 
     #[test]
     fn a_raised_ceiling_is_listed_and_one_beyond_the_outer_bound_is_refused() {
-        let l = MotionLimits { cartesian_speed_m_s: 0.5, ..MotionLimits::DEFAULT };
+        let l = MotionLimits {
+            cartesian_speed_m_s: 0.5,
+            ..MotionLimits::DEFAULT
+        };
         let raised = l.raised();
         assert_eq!(raised.len(), 1);
-        assert_eq!((raised[0].0.field, raised[0].1), ("cartesian_speed_m_s", 0.25));
+        assert_eq!(
+            (raised[0].0.field, raised[0].1),
+            ("cartesian_speed_m_s", 0.25)
+        );
         for bad in [f64::NAN, f64::INFINITY, 0.0, -1.0, 1.5] {
-            let l = MotionLimits { cartesian_speed_m_s: bad, ..MotionLimits::DEFAULT };
-            assert_eq!(l.problem().map(|p| p.0), Some("cartesian_speed_m_s"), "{bad}");
+            let l = MotionLimits {
+                cartesian_speed_m_s: bad,
+                ..MotionLimits::DEFAULT
+            };
+            assert_eq!(
+                l.problem().map(|p| p.0),
+                Some("cartesian_speed_m_s"),
+                "{bad}"
+            );
         }
     }
 }

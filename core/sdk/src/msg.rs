@@ -426,9 +426,19 @@ pub fn type_label(type_id: u64) -> String {
 
 fn format_bytes<T: Message>(bytes: &[u8]) -> String {
     assert_eq!(bytes.len(), core::mem::size_of::<T>());
-    // SAFETY: T is plain numbers (Message contract); read_unaligned copes with any alignment.
-    let value: T = unsafe { core::ptr::read_unaligned(bytes.as_ptr().cast::<T>()) };
-    format!("{value:?}")
+    format!(
+        "{:?}",
+        from_bytes::<T>(bytes).expect("the length was checked")
+    )
+}
+
+/// Reads a message from the start of `bytes`, at any alignment (a frame seen by a tool, a
+/// sample from a file); `None` if `bytes` is shorter than the message.
+pub fn from_bytes<T: Message>(bytes: &[u8]) -> Option<T> {
+    (bytes.len() >= core::mem::size_of::<T>())
+        // SAFETY: T is plain numbers (Message contract), so any bytes are a valid T; the
+        // length was checked; read_unaligned copes with any alignment.
+        .then(|| unsafe { core::ptr::read_unaligned(bytes.as_ptr().cast::<T>()) })
 }
 
 /// Views a message as its bytes.
@@ -473,7 +483,10 @@ mod tests {
         assert_eq!(core::mem::size_of::<WristReference>(), 16 + 48);
         assert_eq!(core::mem::size_of::<Twist>(), 16 + 48);
         assert_eq!(core::mem::size_of::<DetourProposal>(), 16 + 24 + 8);
-        assert_eq!(core::mem::size_of::<ModeReport>(), 16 + 24 + 24 + 24 + 8 + 8);
+        assert_eq!(
+            core::mem::size_of::<ModeReport>(),
+            16 + 24 + 24 + 24 + 8 + 8
+        );
         assert_eq!(core::mem::size_of::<Probe>(), 64);
     }
 

@@ -30,12 +30,18 @@ pub struct Fields<'t> {
 impl<'t> Fields<'t> {
     /// The fields of a stage's configuration text.
     pub fn of(text: &'t str) -> Self {
-        Fields { text, origin: Origin::Config }
+        Fields {
+            text,
+            origin: Origin::Config,
+        }
     }
 
     /// The fields of the robot description's text (errors point into the robot file).
     pub fn of_robot(text: &'t str) -> Self {
-        Fields { text, origin: Origin::Robot }
+        Fields {
+            text,
+            origin: Origin::Robot,
+        }
     }
 
     /// 1-based (line, column) of `path` (`a.b.c`: field `c` after `b` after `a`), if written.
@@ -60,11 +66,25 @@ impl<'t> Fields<'t> {
     }
 
     /// `value` must be finite and in `min..=max` (`unit` for the message).
-    pub fn within(&self, path: &str, value: f64, min: f64, max: f64, unit: &str) -> Result<(), StageError> {
+    pub fn within(
+        &self,
+        path: &str,
+        value: f64,
+        min: f64,
+        max: f64,
+        unit: &str,
+    ) -> Result<(), StageError> {
         if value.is_finite() && (min..=max).contains(&value) {
             Ok(())
         } else {
-            Err(self.error(path, format!("`{path}` = {}: write a number in {min}…{max}{}", show(value, unit), space(unit))))
+            Err(self.error(
+                path,
+                format!(
+                    "`{path}` = {}: write a number in {min}…{max}{}",
+                    show(value, unit),
+                    space(unit)
+                ),
+            ))
         }
     }
 
@@ -73,7 +93,14 @@ impl<'t> Fields<'t> {
         if value.is_finite() && value > 0.0 && value <= max {
             Ok(())
         } else {
-            Err(self.error(path, format!("`{path}` = {}: write a number above 0 and at most {max}{}", show(value, unit), space(unit))))
+            Err(self.error(
+                path,
+                format!(
+                    "`{path}` = {}: write a number above 0 and at most {max}{}",
+                    show(value, unit),
+                    space(unit)
+                ),
+            ))
         }
     }
 
@@ -86,24 +113,67 @@ impl<'t> Fields<'t> {
                 "`{path}` = {value} {unit} is above its ceiling {c} {unit}; write at most {c}, or raise the ceiling in the pipeline's `limits:` block, e.g. `limits: ({field}: {value})`",
                 unit = ceiling.unit, c = ceiling.value, field = ceiling.field)))
         } else {
-            Err(self.error(path, format!("`{path}` = {}: write a number above 0 and at most {} {}", show(value, ceiling.unit), ceiling.value, ceiling.unit)))
+            Err(self.error(
+                path,
+                format!(
+                    "`{path}` = {}: write a number above 0 and at most {} {}",
+                    show(value, ceiling.unit),
+                    ceiling.value,
+                    ceiling.unit
+                ),
+            ))
         }
     }
 
+    /// A count (`max_detours`, `max_stale_ticks`): at most `max` (`unit` for the message).
+    pub fn count(&self, path: &str, value: u32, max: u32, unit: &str) -> Result<(), StageError> {
+        self.within(path, value as f64, 0.0, max as f64, unit)
+    }
+
     /// [`Fields::within`] for every element, named `path[k]` in the message.
-    pub fn each_within(&self, path: &str, values: &[f64], min: f64, max: f64, unit: &str) -> Result<(), StageError> {
-        values.iter().enumerate().try_for_each(|(k, v)| self.within(&format!("{path}[{k}]"), *v, min, max, unit))
+    pub fn each_within(
+        &self,
+        path: &str,
+        values: &[f64],
+        min: f64,
+        max: f64,
+        unit: &str,
+    ) -> Result<(), StageError> {
+        each(path, values, |p, v| self.within(p, v, min, max, unit))
     }
 
     /// [`Fields::positive`] for every element, named `path[k]` in the message.
-    pub fn each_positive(&self, path: &str, values: &[f64], max: f64, unit: &str) -> Result<(), StageError> {
-        values.iter().enumerate().try_for_each(|(k, v)| self.positive(&format!("{path}[{k}]"), *v, max, unit))
+    pub fn each_positive(
+        &self,
+        path: &str,
+        values: &[f64],
+        max: f64,
+        unit: &str,
+    ) -> Result<(), StageError> {
+        each(path, values, |p, v| self.positive(p, v, max, unit))
     }
 
     /// [`Fields::at_most`] for every element, named `path[k]` in the message.
-    pub fn each_at_most(&self, path: &str, values: &[f64], ceiling: Ceiling) -> Result<(), StageError> {
-        values.iter().enumerate().try_for_each(|(k, v)| self.at_most(&format!("{path}[{k}]"), *v, ceiling))
+    pub fn each_at_most(
+        &self,
+        path: &str,
+        values: &[f64],
+        ceiling: Ceiling,
+    ) -> Result<(), StageError> {
+        each(path, values, |p, v| self.at_most(p, v, ceiling))
     }
+}
+
+/// `check` on every element of `values`, each named `path[k]`.
+fn each(
+    path: &str,
+    values: &[f64],
+    check: impl Fn(&str, f64) -> Result<(), StageError>,
+) -> Result<(), StageError> {
+    values
+        .iter()
+        .enumerate()
+        .try_for_each(|(k, v)| check(&format!("{path}[{k}]"), *v))
 }
 
 /// A value with its unit, for messages (`NaN`, `17 m/s`).
@@ -118,7 +188,11 @@ fn show(v: f64, unit: &str) -> String {
 }
 
 fn space(unit: &str) -> String {
-    if unit.is_empty() { String::new() } else { format!(" {unit}") }
+    if unit.is_empty() {
+        String::new()
+    } else {
+        format!(" {unit}")
+    }
 }
 
 /// Byte offset of the field `name` (an identifier followed by `:`) in `text`.
@@ -166,9 +240,20 @@ mod tests {
         assert!(e.message.contains("`gain` = NaN"), "{}", e.message);
         assert!(f.positive("gain", f64::INFINITY, 5.0, "m").is_err());
         assert!(f.positive("gain", 0.0, 5.0, "m").is_err());
-        assert!(f.each_within("gain", &[1.0, 11.0], 0.0, 10.0, "").unwrap_err().message.contains("gain[1]"));
-        let e = f.at_most("gain", 17.0, MotionLimits::DEFAULT.cartesian_speed()).unwrap_err();
-        assert!(e.message.contains("above its ceiling 0.25 m/s"), "{}", e.message);
+        assert!(
+            f.each_within("gain", &[1.0, 11.0], 0.0, 10.0, "")
+                .unwrap_err()
+                .message
+                .contains("gain[1]")
+        );
+        let e = f
+            .at_most("gain", 17.0, MotionLimits::DEFAULT.cartesian_speed())
+            .unwrap_err();
+        assert!(
+            e.message.contains("above its ceiling 0.25 m/s"),
+            "{}",
+            e.message
+        );
         assert!(e.message.contains("limits:"), "{}", e.message);
     }
 }

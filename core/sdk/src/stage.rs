@@ -158,7 +158,7 @@ impl<'a> Context<'a> {
 
     /// The robot description, parsed as `T`; an error is located in the robot file.
     pub fn robot<T: serde::de::DeserializeOwned>(&self) -> Result<T, StageError> {
-        parse_config::<T>(self.robot_text()?).map_err(|e| StageError { origin: Origin::Robot, ..e })
+        parse_robot(self.robot_text()?)
     }
 }
 
@@ -192,6 +192,15 @@ pub fn parse_config<T: serde::de::DeserializeOwned>(text: &str) -> Result<T, Sta
             location: Some((e.span.start.line as u32, e.span.start.col as u32)),
             origin: Origin::Config,
         })
+}
+
+/// Parses a robot description's text as `T`, like [`parse_config`], with the error located in
+/// the robot file ([`Origin::Robot`]).
+pub fn parse_robot<T: serde::de::DeserializeOwned>(text: &str) -> Result<T, StageError> {
+    parse_config::<T>(text).map_err(|e| StageError {
+        origin: Origin::Robot,
+        ..e
+    })
 }
 
 /// A pipeline stage: typed input and output ports, its own state, and one update.
@@ -445,7 +454,11 @@ macro_rules! export_stage {
                     'static,
                 >>::PORTS
                     .len(),
-                uses: if <$stage as $crate::Stage>::USES_ROBOT { $crate::abi::USES_ROBOT } else { 0 },
+                uses: if <$stage as $crate::Stage>::USES_ROBOT {
+                    $crate::abi::USES_ROBOT
+                } else {
+                    0
+                },
                 _pad: 0,
             };
             static HEADER: $crate::abi::PluginHeader = $crate::abi::PluginHeader {
@@ -543,7 +556,11 @@ pub mod __glue {
             n_inputs: inputs.len(),
             outputs: outputs.as_ptr(),
             n_outputs: outputs.len(),
-            uses: if S::USES_ROBOT { crate::abi::USES_ROBOT } else { 0 },
+            uses: if S::USES_ROBOT {
+                crate::abi::USES_ROBOT
+            } else {
+                0
+            },
             _pad: 0,
         }));
         Box::leak(Box::new(crate::abi::PluginHeader {
@@ -573,7 +590,11 @@ pub mod __glue {
             // SAFETY: the host passes live UTF-8 strings and a live context.
             let (text, robot, limits) = unsafe {
                 let c = &*context;
-                (config.to_string_lossy(), c.robot.to_string_lossy(), c.limits)
+                (
+                    config.to_string_lossy(),
+                    c.robot.to_string_lossy(),
+                    c.limits,
+                )
             };
             let robot = (S::USES_ROBOT && !robot.is_empty()).then_some(robot.as_str());
             S::create(&text, &Context::new(robot, limits))

@@ -82,8 +82,18 @@ impl Stage for Admittance {
         let f = Fields::of(text);
         f.each_positive("mass_kg", &config.mass_kg, 1e3, "kg")?;
         f.each_positive("damping_n_s_per_m", &config.damping_n_s_per_m, 1e5, "N·s/m")?;
-        f.at_most("max_speed_m_s", config.max_speed_m_s, context.limits().cartesian_speed())?;
-        f.within("dead_band_n", config.dead_band_n, 0.0, context.limits().contact_threshold_n, "N")?;
+        f.at_most(
+            "max_speed_m_s",
+            config.max_speed_m_s,
+            context.limits().cartesian_speed(),
+        )?;
+        f.within(
+            "dead_band_n",
+            config.dead_band_n,
+            0.0,
+            context.limits().contact_threshold_n,
+            "N",
+        )?;
         Ok(Admittance {
             config,
             velocity: [0.0; 3],
@@ -131,10 +141,18 @@ mod tests {
     #[test]
     fn a_speed_limit_above_the_ceiling_and_a_nan_dead_band_are_refused_where_written() {
         let default = Context::new(None, MotionLimits::DEFAULT);
-        let e = Admittance::create("(max_speed_m_s: 17.0)", &default).err().expect("refused");
+        let e = Admittance::create("(max_speed_m_s: 17.0)", &default)
+            .err()
+            .expect("refused");
         assert_eq!(e.location, Some((1, 2)));
-        assert!(e.message.contains("above its ceiling 0.25 m/s"), "{}", e.message);
-        let e = Admittance::create("(dead_band_n: NaN)", &default).err().expect("refused");
+        assert!(
+            e.message.contains("above its ceiling 0.25 m/s"),
+            "{}",
+            e.message
+        );
+        let e = Admittance::create("(dead_band_n: NaN)", &default)
+            .err()
+            .expect("refused");
         assert!(e.message.contains("`dead_band_n` = NaN"), "{}", e.message);
         assert!(Admittance::create("(mass_kg: (2.0, inf, 2.0))", &default).is_err());
     }
@@ -196,7 +214,11 @@ mod tests {
 
     #[test]
     fn the_dead_band_and_speed_limit_hold() {
-        let mut a = Admittance::create("(dead_band_n: 1.0, max_speed_m_s: 0.1)", &Context::new(None, MotionLimits::DEFAULT)).unwrap();
+        let mut a = Admittance::create(
+            "(dead_band_n: 1.0, max_speed_m_s: 0.1)",
+            &Context::new(None, MotionLimits::DEFAULT),
+        )
+        .unwrap();
         assert_eq!(a.update([0.9, -0.9, 0.5], 0.001), [0.0; 3]);
         for _ in 0..10_000 {
             a.update([50.0, 0.0, 0.0], 0.001);

@@ -9,7 +9,8 @@
 
 use pliant_arm::units::THESIS_FORCE_GAINS_N_PER_COUNT;
 use pliant_sdk::{
-    Context, Fields, FrameId, RawCounts, Stage, StageError, Tick, Wrench, inputs, outputs, parse_config,
+    Context, Fields, FrameId, RawCounts, Stage, StageError, Tick, Wrench, inputs, outputs,
+    parse_config,
 };
 
 /// Configuration of `calibration`.
@@ -94,7 +95,13 @@ impl Stage for Calibration {
         }
         f.within("tare_s", config.tare_s, 0.0, 60.0, "s")?;
         f.within("stuck_after_s", config.stuck_after_s, 0.0, 10.0, "s")?;
-        f.within("saturation_counts", config.saturation_counts as f64, 1.0, i32::MAX as f64, "counts")?;
+        f.within(
+            "saturation_counts",
+            config.saturation_counts as f64,
+            1.0,
+            i32::MAX as f64,
+            "counts",
+        )?;
         let bias = (config.tare_s == 0.0).then_some([0.0; 6]);
         Ok(Calibration {
             matrix,
@@ -250,7 +257,9 @@ mod tests {
 
     #[test]
     fn bad_configs_are_rejected_with_their_position() {
-        let e = Calibration::create("(tare: 3)", &ctx()).err().expect("rejected");
+        let e = Calibration::create("(tare: 3)", &ctx())
+            .err()
+            .expect("rejected");
         assert_eq!(e.location, Some((1, 2)));
         assert!(e.message.contains("tare_s"), "{}", e.message);
         let e = Calibration::create("(tare_s: -1.0)", &ctx())

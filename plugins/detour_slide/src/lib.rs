@@ -6,8 +6,8 @@
 use nalgebra::Vector3;
 use pliant_arm::{ArmGeometry, Robot};
 use pliant_sdk::{
-    Context, DetourProposal, Fields, JointState, ModeReport, Stage, StageError, Tick, Wrench, inputs, outputs,
-    parse_config,
+    Context, DetourProposal, Fields, JointState, ModeReport, Stage, StageError, Tick, Wrench,
+    inputs, outputs, parse_config,
 };
 
 /// Configuration of `detour_slide`.
@@ -85,7 +85,10 @@ impl Stage for DetourSlide {
         f.within("slide_m", c.slide_m, 0.0, 0.5, "m")?;
         f.within("workspace_margin_m", c.workspace_margin_m, 0.0, 0.5, "m")?;
         let robot = Robot::from_context(context)?;
-        Ok(DetourSlide { config: c, geometry: robot.geometry })
+        Ok(DetourSlide {
+            config: c,
+            geometry: robot.geometry,
+        })
     }
 
     fn step(

@@ -8,8 +8,8 @@ use nalgebra::Vector3;
 use pliant_arm::admittance::detour_displacement;
 use pliant_arm::{ArmGeometry, Robot};
 use pliant_sdk::{
-    Context, DetourProposal, Fields, JointState, ModeReport, Stage, StageError, Tick, Wrench, inputs, outputs,
-    parse_config,
+    Context, DetourProposal, Fields, JointState, ModeReport, Stage, StageError, Tick, Wrench,
+    inputs, outputs, parse_config,
 };
 
 /// Configuration of `detour_thesis`.
@@ -89,7 +89,10 @@ impl Stage for DetourThesis {
         f.positive("max_retreat_m", c.max_retreat_m, 0.5, "m")?;
         f.within("workspace_margin_m", c.workspace_margin_m, 0.0, 0.5, "m")?;
         let robot = Robot::from_context(context)?;
-        Ok(DetourThesis { config: c, geometry: robot.geometry })
+        Ok(DetourThesis {
+            config: c,
+            geometry: robot.geometry,
+        })
     }
 
     fn step(
@@ -123,7 +126,11 @@ mod tests {
 
     #[test]
     fn the_detour_point_lies_on_the_free_side_of_the_contact() {
-        let s = DetourThesis::create("(gain: 1.0, max_retreat_m: 0.5)", &pliant_arm::thesis_context()).unwrap();
+        let s = DetourThesis::create(
+            "(gain: 1.0, max_retreat_m: 0.5)",
+            &pliant_arm::thesis_context(),
+        )
+        .unwrap();
         let x = Vector3::new(0.3, -0.1, -0.2);
         let f = Vector3::new(-3.0, 1.0, 0.0);
         let d = s.detour_point(&x, &f) - x;

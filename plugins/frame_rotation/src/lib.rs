@@ -6,8 +6,8 @@
 //! a tool (mass, centre of gravity in the sensor frame) from force and torque.
 
 use nalgebra::{Matrix3, Vector3};
-use pliant_arm::{ArmGeometry, Robot, Tool};
 use pliant_arm::kinematics::{mounting_rotation, thesis_euler_rotation};
+use pliant_arm::{ArmGeometry, Robot, Tool};
 use pliant_sdk::{
     Context, FrameId, JointState, Stage, StageError, Tick, Wrench, inputs, outputs, parse_config,
 };
@@ -140,15 +140,22 @@ mod tests {
             )
             .unwrap();
         for rule in ["Exact", "ThesisEuler"] {
-            let s = FrameRotation::create(&format!("(rule: {rule})"), &pliant_arm::thesis_context())
-                .unwrap();
+            let s =
+                FrameRotation::create(&format!("(rule: {rule})"), &pliant_arm::thesis_context())
+                    .unwrap();
             assert!(((s.rotation(&q) * raw).norm() - raw.norm()).abs() < 1e-9);
         }
     }
 
     #[test]
     fn the_exact_rule_inverts_what_the_sensor_saw() {
-        let s = on_arm("()", ("mounting_rpy: (0.0, 0.0, 0.0)", "mounting_rpy: (0.1, -0.2, 0.3)"));
+        let s = on_arm(
+            "()",
+            (
+                "mounting_rpy: (0.0, 0.0, 0.0)",
+                "mounting_rpy: (0.1, -0.2, 0.3)",
+            ),
+        );
         let q = [0.4, 0.3, -0.5, 0.8];
         let base = Vector3::new(1.0, -2.0, 0.5);
         let seen = s.rotation(&q).transpose() * base;
@@ -157,7 +164,13 @@ mod tests {
 
     #[test]
     fn tool_weight_is_removed() {
-        let s = on_arm("()", ("tool: None", "tool: Some((mass_kg: 1.0, cog: (0.0, 0.0, -0.05)))"));
+        let s = on_arm(
+            "()",
+            (
+                "tool: None",
+                "tool: Some((mass_kg: 1.0, cog: (0.0, 0.0, -0.05)))",
+            ),
+        );
         assert_eq!(s.tool.map(|t| t.mass_kg), Some(1.0));
         let q = [0.0; 4];
         // Hanging straight: the sensor frame is the base frame; the tool's weight reads −9.8 N in z.

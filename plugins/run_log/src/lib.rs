@@ -566,10 +566,25 @@ mod tests {
     fn the_csv_stops_at_its_size_cap_and_the_summary_says_how_many_rows_it_left_out() {
         let dir = std::env::temp_dir().join(format!("pliant-runlog-cap-{}", std::process::id()));
         // 2 kB: the header and about 15 rows of 130 bytes.
-        let config = format!("(out_dir: {:?}, plots: false, max_csv_mb: 0.002)", dir.to_string_lossy());
+        let config = format!(
+            "(out_dir: {:?}, plots: false, max_csv_mb: 0.002)",
+            dir.to_string_lossy()
+        );
         let mut t = TestStage::<RunLog>::new_in(&config, pliant_arm::thesis_context()).unwrap();
-        t.set_input("joints", JointState { position: [f64::NAN; 4], ..Default::default() });
-        t.set_input("wrench", Wrench { force: [f64::NAN, f64::INFINITY, 1.0], ..Default::default() });
+        t.set_input(
+            "joints",
+            JointState {
+                position: [f64::NAN; 4],
+                ..Default::default()
+            },
+        );
+        t.set_input(
+            "wrench",
+            Wrench {
+                force: [f64::NAN, f64::INFINITY, 1.0],
+                ..Default::default()
+            },
+        );
         t.set_input("reference", WristReference::default());
         t.set_input("mode", ModeReport::default());
         for _ in 0..1000 {
@@ -585,7 +600,11 @@ mod tests {
             .and_then(|l| l.split(' ').next())
             .and_then(|n| n.parse().ok())
             .unwrap_or_else(|| panic!("{summary}"));
-        let written = std::fs::read_to_string(dir.join("log.csv")).unwrap().lines().count() as u64 - 1;
+        let written = std::fs::read_to_string(dir.join("log.csv"))
+            .unwrap()
+            .lines()
+            .count() as u64
+            - 1;
         assert_eq!(written + over, 1000);
         std::fs::remove_dir_all(dir).ok();
     }
@@ -595,9 +614,27 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("pliant-runlog-nan-{}", std::process::id()));
         let config = format!("(out_dir: {:?})", dir.to_string_lossy());
         let mut t = TestStage::<RunLog>::new_in(&config, pliant_arm::thesis_context()).unwrap();
-        t.set_input("joints", JointState { position: [f64::NAN; 4], ..Default::default() });
-        t.set_input("wrench", Wrench { force: [f64::NAN; 3], ..Default::default() });
-        t.set_input("reference", WristReference { position: [f64::INFINITY; 3], ..Default::default() });
+        t.set_input(
+            "joints",
+            JointState {
+                position: [f64::NAN; 4],
+                ..Default::default()
+            },
+        );
+        t.set_input(
+            "wrench",
+            Wrench {
+                force: [f64::NAN; 3],
+                ..Default::default()
+            },
+        );
+        t.set_input(
+            "reference",
+            WristReference {
+                position: [f64::INFINITY; 3],
+                ..Default::default()
+            },
+        );
         t.set_input("mode", ModeReport::default());
         for _ in 0..100 {
             t.step().unwrap();

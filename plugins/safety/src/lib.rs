@@ -13,8 +13,8 @@ use nalgebra::Vector3;
 use pliant_arm::{ArmGeometry, JointLimits, Robot};
 use pliant_sdk::{
     CartesianTarget, Context, DetourProposal, Fields, JointState, ModeReport, MotionLimits,
-    SafetyEvent, SafetyMode, Stage, StageError, TargetRefusal, Tick, Twist, Wrench,
-    WristReference, inputs, outputs, parse_config,
+    SafetyEvent, SafetyMode, Stage, StageError, TargetRefusal, Tick, Twist, Wrench, WristReference,
+    inputs, outputs, parse_config,
 };
 
 /// Configuration of `safety`. The arm (geometry, joint ranges) comes from the pipeline's robot
@@ -114,11 +114,18 @@ impl Safety {
     fn refuse_speed(&self, t: &CartesianTarget) -> Option<(TargetRefusal, String)> {
         let ceiling = self.limits.cartesian_speed();
         if !t.speed.is_finite() || t.speed < 0.0 {
-            Some((TargetRefusal::NOT_FINITE, format!("its speed {} is not a number of m/s ≥ 0", t.speed)))
+            Some((
+                TargetRefusal::NOT_FINITE,
+                format!("its speed {} is not a number of m/s ≥ 0", t.speed),
+            ))
         } else if t.speed > ceiling.value {
-            Some((TargetRefusal::SPEED_ABOVE_CEILING, format!(
-                "its speed {} m/s is above the pipeline's ceiling {} m/s (limits: {})",
-                t.speed, ceiling.value, ceiling.field)))
+            Some((
+                TargetRefusal::SPEED_ABOVE_CEILING,
+                format!(
+                    "its speed {} m/s is above the pipeline's ceiling {} m/s (limits: {})",
+                    t.speed, ceiling.value, ceiling.field
+                ),
+            ))
         } else {
             None
         }
@@ -144,15 +151,12 @@ impl Safety {
         let mut q = *q;
         for k in 1..=20 {
             let p = from + (goal - from) * (k as f64 / 20.0);
-            q = self
-                .geometry
-                .ik(&p, &q, &self.joints)
-                .map_err(|e| {
-                    (
-                        TargetRefusal::PATH_LEAVES_WORKSPACE,
-                        format!("the straight path to it leaves the workspace: {e}"),
-                    )
-                })?;
+            q = self.geometry.ik(&p, &q, &self.joints).map_err(|e| {
+                (
+                    TargetRefusal::PATH_LEAVES_WORKSPACE,
+                    format!("the straight path to it leaves the workspace: {e}"),
+                )
+            })?;
         }
         Ok(())
     }
@@ -164,7 +168,12 @@ impl Safety {
                 "safety: target #{} rejected: the arm holds in a fault (stale, NaN or saturated inputs); send it again when the fault has cleared",
                 t.id
             );
-            self.decide(SafetyEvent::TARGET_REJECTED, t.id, TargetRefusal::IN_FAULT, seq);
+            self.decide(
+                SafetyEvent::TARGET_REJECTED,
+                t.id,
+                TargetRefusal::IN_FAULT,
+                seq,
+            );
         }
     }
 
@@ -204,8 +213,8 @@ impl Stage for Safety {
         f.each_at_most("threshold_n", &c.threshold_n, limits.contact_threshold())?;
         f.within("hysteresis", c.hysteresis, 0.0, 1.0, "")?;
         f.within("hold_s", c.hold_s, 0.0, 60.0, "s")?;
-        f.within("max_detours", c.max_detours as f64, 0.0, 1000.0, "")?;
-        f.within("max_stale_ticks", c.max_stale_ticks as f64, 0.0, 1000.0, "periods")?;
+        f.count("max_detours", c.max_detours, 1000, "")?;
+        f.count("max_stale_ticks", c.max_stale_ticks, 1000, "periods")?;
         f.within("recover_s", c.recover_s, 0.0, 60.0, "s")?;
         f.within("workspace_margin_m", c.workspace_margin_m, 0.0, 0.5, "m")?;
         let robot = Robot::from_context(context)?;
@@ -295,7 +304,12 @@ impl Stage for Safety {
                     t.id
                 );
                 let id = t.id;
-                self.decide(SafetyEvent::TARGET_QUEUED, id, TargetRefusal::NONE, tick.seq());
+                self.decide(
+                    SafetyEvent::TARGET_QUEUED,
+                    id,
+                    TargetRefusal::NONE,
+                    tick.seq(),
+                );
             }
             if tared {
                 self.mode = SafetyMode::STANDBY;
@@ -324,7 +338,12 @@ impl Stage for Safety {
                         self.report.target_id = t.id;
                         self.mode = SafetyMode::MOTION;
                         self.speed = 0.0;
-                        self.decide(SafetyEvent::TARGET_ACCEPTED, t.id, TargetRefusal::NONE, tick.seq());
+                        self.decide(
+                            SafetyEvent::TARGET_ACCEPTED,
+                            t.id,
+                            TargetRefusal::NONE,
+                            tick.seq(),
+                        );
                     }
                     Err((refusal, why)) => {
                         eprintln!(
@@ -432,6 +451,24 @@ mod tests {
     use super::*;
     use pliant_sdk::testing::TestStage;
 
+    /// A base-frame wrench of `force` [N], tared and valid.
+    fn base_wrench(force: [f64; 3]) -> Wrench {
+        Wrench {
+            frame: 1,
+            force,
+            ..Default::default()
+        }
+    }
+
+    /// Target `id` at `position` [m], at the configured speed.
+    fn target(id: u32, position: [f64; 3]) -> CartesianTarget {
+        CartesianTarget {
+            position,
+            id,
+            ..Default::default()
+        }
+    }
+
     fn ready() -> (TestStage<Safety>, JointState) {
         let g = ArmGeometry::default();
         let q = g
@@ -446,13 +483,7 @@ mod tests {
             ..Default::default()
         };
         let mut t = TestStage::<Safety>::new_in("()", pliant_arm::thesis_context()).unwrap();
-        t.set_input(
-            "wrench",
-            Wrench {
-                frame: 1,
-                ..Default::default()
-            },
-        );
+        t.set_input("wrench", base_wrench([0.0; 3]));
         t.set_input("twist", Twist::default());
         t.set_input("detour", DetourProposal::default());
         t.clear_input("target");
@@ -480,36 +511,15 @@ mod tests {
         w.set_input("twist", Twist::default());
         w.set_input("detour", DetourProposal::default());
         w.set_input("joints", joints);
-        w.set_input(
-            "target",
-            CartesianTarget {
-                position: [0.3, -0.2, -0.2],
-                id: 3,
-                ..Default::default()
-            },
-        );
+        w.set_input("target", target(3, [0.3, -0.2, -0.2]));
         w.step().unwrap();
         let m = w.output::<ModeReport>("mode").unwrap();
         assert_eq!(
             (m.mode, m.event),
             (SafetyMode::WAITING, SafetyEvent::TARGET_QUEUED)
         );
-        w.set_input_aged(
-            "target",
-            CartesianTarget {
-                position: [0.3, -0.2, -0.2],
-                id: 3,
-                ..Default::default()
-            },
-            5,
-        );
-        w.set_input(
-            "wrench",
-            Wrench {
-                frame: 1,
-                ..Default::default()
-            },
-        ); // tared now
+        w.set_input_aged("target", target(3, [0.3, -0.2, -0.2]), 5);
+        w.set_input("wrench", base_wrench([0.0; 3])); // tared now
         w.step().unwrap();
         w.step().unwrap();
         let m = w.output::<ModeReport>("mode").unwrap();
@@ -519,23 +529,9 @@ mod tests {
             "the queued target is taken once the sensor is tared"
         );
         // In the fault hold a target is refused, not kept for later.
-        t.set_input(
-            "wrench",
-            Wrench {
-                frame: 1,
-                force: [f64::NAN, 0.0, 0.0],
-                ..Default::default()
-            },
-        );
+        t.set_input("wrench", base_wrench([f64::NAN, 0.0, 0.0]));
         t.step().unwrap();
-        t.set_input(
-            "target",
-            CartesianTarget {
-                position: [0.3, -0.2, -0.2],
-                id: 9,
-                ..Default::default()
-            },
-        );
+        t.set_input("target", target(9, [0.3, -0.2, -0.2]));
         t.step().unwrap();
         let m = t.output::<ModeReport>("mode").unwrap();
         assert_eq!(
@@ -548,37 +544,20 @@ mod tests {
     fn the_fault_hold_lasts_recover_s_at_every_rate() {
         for rate in [100.0, 1000.0, 4000.0] {
             let (_, joints) = ready();
-            let mut t = TestStage::<Safety>::create_in("(recover_s: 0.1)", pliant_arm::thesis_context()).unwrap();
+            let mut t =
+                TestStage::<Safety>::create_in("(recover_s: 0.1)", pliant_arm::thesis_context())
+                    .unwrap();
             t.tick = pliant_sdk::Tick::simulated(0, 1.0 / rate);
             t.start().unwrap();
             t.set_input("twist", Twist::default());
             t.set_input("detour", DetourProposal::default());
             t.clear_input("target");
             t.set_input("joints", joints);
-            t.set_input(
-                "wrench",
-                Wrench {
-                    frame: 1,
-                    ..Default::default()
-                },
-            );
+            t.set_input("wrench", base_wrench([0.0; 3]));
             t.step().unwrap();
-            t.set_input(
-                "wrench",
-                Wrench {
-                    frame: 1,
-                    force: [f64::NAN, 0.0, 0.0],
-                    ..Default::default()
-                },
-            );
+            t.set_input("wrench", base_wrench([f64::NAN, 0.0, 0.0]));
             t.step().unwrap();
-            t.set_input(
-                "wrench",
-                Wrench {
-                    frame: 1,
-                    ..Default::default()
-                },
-            );
+            t.set_input("wrench", base_wrench([0.0; 3]));
             let mut held = 0;
             while t.output::<ModeReport>("mode").unwrap().mode == SafetyMode::FAULT {
                 t.step().unwrap();
@@ -591,15 +570,24 @@ mod tests {
     #[test]
     fn settings_beyond_the_ceilings_or_not_finite_are_refused_where_written() {
         let ctx = pliant_arm::thesis_context;
-        let e = TestStage::<Safety>::create_in("(speed_m_s: 17.0)", ctx()).err().unwrap();
+        let e = TestStage::<Safety>::create_in("(speed_m_s: 17.0)", ctx())
+            .err()
+            .unwrap();
         assert!(e.contains("above its ceiling 0.25 m/s"), "{e}");
-        let e = TestStage::<Safety>::create_in("(threshold_n: (NaN, 1.0, 1.0))", ctx()).err().unwrap();
+        let e = TestStage::<Safety>::create_in("(threshold_n: (NaN, 1.0, 1.0))", ctx())
+            .err()
+            .unwrap();
         assert!(e.contains("`threshold_n[0]` = NaN"), "{e}");
-        let e = TestStage::<Safety>::create_in("(speed_m_s: inf)", ctx()).err().unwrap();
+        let e = TestStage::<Safety>::create_in("(speed_m_s: inf)", ctx())
+            .err()
+            .unwrap();
         assert!(e.contains("`speed_m_s` = inf"), "{e}");
         assert!(TestStage::<Safety>::create_in("(hysteresis: NaN)", ctx()).is_err());
         // A raised ceiling admits the faster speed.
-        let raised = MotionLimits { cartesian_speed_m_s: 0.5, ..MotionLimits::DEFAULT };
+        let raised = MotionLimits {
+            cartesian_speed_m_s: 0.5,
+            ..MotionLimits::DEFAULT
+        };
         let robot = Context::new(Some(pliant_arm::THESIS_ARM_RON), raised);
         assert!(TestStage::<Safety>::create_in("(speed_m_s: 0.4)", robot).is_ok());
     }
@@ -609,35 +597,46 @@ mod tests {
         let (mut t, _) = ready();
         t.set_input(
             "target",
-            CartesianTarget { position: [0.3, -0.15, -0.2], speed: 1e9, id: 11, ..Default::default() },
+            CartesianTarget {
+                position: [0.3, -0.15, -0.2],
+                speed: 1e9,
+                id: 11,
+                ..Default::default()
+            },
         );
         t.step().unwrap();
         let m = t.output::<ModeReport>("mode").unwrap();
         assert_eq!(
             (m.mode, m.event, m.decided_id, m.refusal),
-            (SafetyMode::STANDBY, SafetyEvent::TARGET_REJECTED, 11, TargetRefusal::SPEED_ABOVE_CEILING)
+            (
+                SafetyMode::STANDBY,
+                SafetyEvent::TARGET_REJECTED,
+                11,
+                TargetRefusal::SPEED_ABOVE_CEILING
+            )
         );
         t.set_input(
             "target",
-            CartesianTarget { position: [0.3, -0.15, -0.2], speed: 0.2, id: 12, ..Default::default() },
+            CartesianTarget {
+                position: [0.3, -0.15, -0.2],
+                speed: 0.2,
+                id: 12,
+                ..Default::default()
+            },
         );
         t.step().unwrap();
         let m = t.output::<ModeReport>("mode").unwrap();
-        assert_eq!((m.mode, m.decided_id, m.refusal), (SafetyMode::MOTION, 12, TargetRefusal::NONE));
+        assert_eq!(
+            (m.mode, m.decided_id, m.refusal),
+            (SafetyMode::MOTION, 12, TargetRefusal::NONE)
+        );
     }
 
     #[test]
     fn an_unreachable_target_is_rejected_and_the_arm_stays() {
         let (mut t, _) = ready();
         let before = t.output::<WristReference>("reference").unwrap().position;
-        t.set_input(
-            "target",
-            CartesianTarget {
-                position: [0.45, -0.1, -0.3],
-                id: 7,
-                ..Default::default()
-            },
-        );
+        t.set_input("target", target(7, [0.45, -0.1, -0.3]));
         t.step().unwrap();
         let m = t.output::<ModeReport>("mode").unwrap();
         assert_eq!(
@@ -653,14 +652,7 @@ mod tests {
     #[test]
     fn motion_stops_on_contact_above_the_threshold_then_detours() {
         let (mut t, _) = ready();
-        t.set_input(
-            "target",
-            CartesianTarget {
-                position: [0.3, -0.2, -0.2],
-                id: 1,
-                ..Default::default()
-            },
-        );
+        t.set_input("target", target(1, [0.3, -0.2, -0.2]));
         t.step().unwrap();
         assert_eq!(
             t.output::<ModeReport>("mode").unwrap().mode,
@@ -668,25 +660,12 @@ mod tests {
         );
         t.age_inputs();
         for _ in 0..50 {
-            t.set_input(
-                "wrench",
-                Wrench {
-                    frame: 1,
-                    ..Default::default()
-                },
-            );
+            t.set_input("wrench", base_wrench([0.0; 3]));
             t.step().unwrap();
         }
         let moving = t.output::<WristReference>("reference").unwrap().position;
         // 0.8 N on x: above 8 thesis units (0.77 N).
-        t.set_input(
-            "wrench",
-            Wrench {
-                frame: 1,
-                force: [0.8, 0.0, 0.0],
-                ..Default::default()
-            },
-        );
+        t.set_input("wrench", base_wrench([0.8, 0.0, 0.0]));
         t.set_input(
             "detour",
             DetourProposal {
@@ -708,13 +687,7 @@ mod tests {
             "the stop holds where it is"
         );
         for _ in 0..250 {
-            t.set_input(
-                "wrench",
-                Wrench {
-                    frame: 1,
-                    ..Default::default()
-                },
-            );
+            t.set_input("wrench", base_wrench([0.0; 3]));
             t.step().unwrap();
         }
         assert_eq!(
@@ -727,11 +700,7 @@ mod tests {
     #[test]
     fn a_nan_saturated_or_stale_wrench_holds_the_arm() {
         for bad in [
-            Wrench {
-                frame: 1,
-                force: [f64::NAN, 0.0, 0.0],
-                ..Default::default()
-            },
+            base_wrench([f64::NAN, 0.0, 0.0]),
             Wrench {
                 frame: 1,
                 flags: Wrench::SATURATED,
@@ -750,14 +719,7 @@ mod tests {
             );
         }
         let (mut t, joints) = ready();
-        t.set_input_aged(
-            "wrench",
-            Wrench {
-                frame: 1,
-                ..Default::default()
-            },
-            4,
-        );
+        t.set_input_aged("wrench", base_wrench([0.0; 3]), 4);
         t.set_input("joints", joints);
         t.step().unwrap();
         assert_eq!(

@@ -69,8 +69,8 @@ impl SimDrive {
     }
     fn measured(&self) -> [f64; 4] {
         core::array::from_fn(|k| {
-            let step =
-                core::f64::consts::TAU / (self.drives.encoder_counts_per_rev * self.drives.gear_ratios[k]);
+            let step = core::f64::consts::TAU
+                / (self.drives.encoder_counts_per_rev * self.drives.gear_ratios[k]);
             (self.q[k] / step).round() * step
         })
     }
@@ -87,7 +87,7 @@ impl Stage for SimDrive {
         let f = Fields::of(config);
         f.each_within("start", &c.start, -10.0, 10.0, "m")?;
         f.within("time_constant_s", c.time_constant_s, 0.0, 10.0, "s")?;
-        f.within("max_stale_ticks", c.max_stale_ticks as f64, 0.0, 1000.0, "periods")?;
+        f.count("max_stale_ticks", c.max_stale_ticks, 1000, "periods")?;
         let robot = Robot::from_context(context)?;
         let start = match &c.scenario {
             Some(path) => Scenario::load(path)?.start,
@@ -97,7 +97,13 @@ impl Stage for SimDrive {
             .geometry
             .ik(&Vector3::from(start), &[0.0; 4], &robot.joints)
             .map_err(|e| format!("start {start:?}: {e}"))?;
-        Ok(SimDrive { c, limits: robot.joints, drives: robot.drives, q, hold: q })
+        Ok(SimDrive {
+            c,
+            limits: robot.joints,
+            drives: robot.drives,
+            q,
+            hold: q,
+        })
     }
 
     fn step(

@@ -111,7 +111,13 @@ impl Stage for SimFtSensor {
         }
         let f = Fields::of(text);
         f.each_positive("gains", &config.gains, 1e3, "N per count")?;
-        f.within("full_scale_counts", config.full_scale_counts as f64, 1.0, i32::MAX as f64, "counts")?;
+        f.within(
+            "full_scale_counts",
+            config.full_scale_counts as f64,
+            1.0,
+            i32::MAX as f64,
+            "counts",
+        )?;
         let robot = Robot::from_context(context)?;
         let scenario = Scenario::load(&config.scenario)?;
         let start = Vector3::from(scenario.start);
@@ -219,7 +225,11 @@ mod tests {
             "push",
             "Scenario(start: (0.0, 0.0, -0.518), duration_s: 1.0, pushes: [Constant(start_s: 0.0, duration_s: 1.0, force: (1.0, -2.0, 3.0))])",
         );
-        let mut t = TestStage::<SimFtSensor>::new_in(&format!("(scenario: {path:?})"), pliant_arm::thesis_context()).unwrap();
+        let mut t = TestStage::<SimFtSensor>::new_in(
+            &format!("(scenario: {path:?})"),
+            pliant_arm::thesis_context(),
+        )
+        .unwrap();
         t.step().unwrap();
         let c = t.output::<RawCounts>("counts").unwrap();
         // counts = Rᵀ·F / gain: multiplied back by the gains, the vector is F rotated into the
@@ -243,7 +253,11 @@ mod tests {
             "faults",
             "Scenario(start: (0.3, -0.1, -0.1), duration_s: 0.005, obstacles: [Sphere(center: (0.3, -0.1, -0.12), radius: 0.03, stiffness: 1000.0, damping: 0.0)], faults: [(kind: Dropout, start_s: 0.002, duration_s: 0.001), (kind: NotANumber, start_s: 0.003, duration_s: 0.001)])",
         );
-        let mut t = TestStage::<SimFtSensor>::new_in(&format!("(scenario: {path:?})"), pliant_arm::thesis_context()).unwrap();
+        let mut t = TestStage::<SimFtSensor>::new_in(
+            &format!("(scenario: {path:?})"),
+            pliant_arm::thesis_context(),
+        )
+        .unwrap();
         t.step().unwrap(); // t = 1 ms: inside the sphere by 1 cm → 10 N
         let c = t.output::<RawCounts>("counts").unwrap();
         assert!(
@@ -266,9 +280,12 @@ mod tests {
 
     #[test]
     fn a_missing_scenario_is_a_clear_error() {
-        let e = TestStage::<SimFtSensor>::new_in("(scenario: \"nowhere.ron\")", pliant_arm::thesis_context())
-            .err()
-            .unwrap();
+        let e = TestStage::<SimFtSensor>::new_in(
+            "(scenario: \"nowhere.ron\")",
+            pliant_arm::thesis_context(),
+        )
+        .err()
+        .unwrap();
         assert!(e.contains("cannot read scenario `nowhere.ron`"), "{e}");
     }
 }

@@ -6,8 +6,7 @@
 use core::ffi::c_void;
 
 use pliant_sdk::abi::{
-    DestroyFn, MAGIC, SDK_VERSION, STATUS_ERROR, StageDesc, Status, StepFn, StrRef,
-    TARGET,
+    DestroyFn, MAGIC, SDK_VERSION, STATUS_ERROR, StageDesc, Status, StepFn, StrRef, TARGET,
 };
 
 /// The header of ABI version 1, field for field.

@@ -154,7 +154,11 @@ impl Plan {
     }
 
     /// Calls `plugin`'s create with `config`, this pipeline's robot description and ceilings.
-    pub fn create_instance(&self, plugin: Arc<Plugin>, config: &str) -> Result<StageInstance, CallError> {
+    pub fn create_instance(
+        &self,
+        plugin: Arc<Plugin>,
+        config: &str,
+    ) -> Result<StageInstance, CallError> {
         let robot = self.robot.as_ref().map(|r| r.text.as_str());
         StageInstance::create(plugin, config, robot, &self.file.config.limits)
     }
@@ -172,7 +176,8 @@ impl Plan {
                     let d = self.create_diagnostic(s, &e);
                     // Every stage that reads the robot rejects a bad description alike: once.
                     let robot_error = matches!(e, CallError::Failed { in_robot: true, .. });
-                    if !(robot_error && diags.iter().any(|o: &Diagnostic| o.location == d.location)) {
+                    if !(robot_error && diags.iter().any(|o: &Diagnostic| o.location == d.location))
+                    {
                         diags.push(d);
                     }
                 }

@@ -40,7 +40,10 @@ impl RobotDescription {
 }
 
 /// Reads and syntax-checks the file the pipeline's `robot:` names, if it names one.
-pub(super) fn load_robot(file: &PipelineFile, diags: &mut Vec<Diagnostic>) -> Option<RobotDescription> {
+pub(super) fn load_robot(
+    file: &PipelineFile,
+    diags: &mut Vec<Diagnostic>,
+) -> Option<RobotDescription> {
     let path = file.config.robot.as_ref()?;
     let text = match std::fs::read(path) {
         Ok(bytes) => match String::from_utf8(bytes) {
@@ -64,7 +67,9 @@ pub(super) fn load_robot(file: &PipelineFile, diags: &mut Vec<Diagnostic>) -> Op
         return None;
     }
     let fields = match spans::scan(&text).map(|n| n.kind) {
-        Some(spans::Kind::Struct(fields)) => fields.into_iter().map(|f| (f.key, f.key_start)).collect(),
+        Some(spans::Kind::Struct(fields)) => {
+            fields.into_iter().map(|f| (f.key, f.key_start)).collect()
+        }
         _ => {
             diags.push(Diagnostic::new(format!("the robot description `{path}` is not a struct such as `Robot(geometry: (…), …)`"))
                 .at_opt(file.top_field("robot"))
@@ -72,7 +77,11 @@ pub(super) fn load_robot(file: &PipelineFile, diags: &mut Vec<Diagnostic>) -> Op
             return None;
         }
     };
-    Some(RobotDescription { path: path.clone(), text, fields })
+    Some(RobotDescription {
+        path: path.clone(),
+        text,
+        fields,
+    })
 }
 
 /// A stage that reads the robot gets one, and carries no arm of its own beside it.
@@ -87,7 +96,10 @@ pub(super) fn check_robot_users(
         .collect();
     let Some(robot) = robot else {
         if let Some(&first) = users.first() {
-            let names: Vec<String> = users.iter().map(|&i| format!("`{}`", file.config.stages[i].name)).collect();
+            let names: Vec<String> = users
+                .iter()
+                .map(|&i| format!("`{}`", file.config.stages[i].name))
+                .collect();
             diags.push(Diagnostic::new(format!(
                 "stage{} {} read{} the robot description, and the pipeline names none",
                 if names.len() > 1 { "s" } else { "" }, names.join(", "), if names.len() > 1 { "" } else { "s" }))

@@ -399,7 +399,14 @@ impl<'p, S: Service> Runner<'p, S> {
             if !self.pending.is_empty() {
                 // SAFETY: injections were checked against the layout; they fill whole slots.
                 unsafe {
-                    apply_injections(&mut self.pending, &mut self.written_this_tick, k, t.base, seq, t.info.stamp_ns)
+                    apply_injections(
+                        &mut self.pending,
+                        &mut self.written_this_tick,
+                        k,
+                        t.base,
+                        seq,
+                        t.info.stamp_ns,
+                    )
                 };
             }
             stop_requested |= self.step_stage(k, &mut t);
@@ -407,7 +414,14 @@ impl<'p, S: Service> Runner<'p, S> {
         if !self.pending.is_empty() {
             // SAFETY: as above.
             unsafe {
-                apply_injections(&mut self.pending, &mut self.written_this_tick, usize::MAX, t.base, seq, t.info.stamp_ns)
+                apply_injections(
+                    &mut self.pending,
+                    &mut self.written_this_tick,
+                    usize::MAX,
+                    t.base,
+                    seq,
+                    t.info.stamp_ns,
+                )
             };
         }
         if stop_requested {
@@ -835,8 +849,7 @@ mod tests {
 
     fn probe(frame: &[u8], plan: &Plan, group: usize, port: &str) -> pliant_sdk::Probe {
         let slot = plan.groups[group].layout.find(port).expect("a port");
-        // SAFETY: the slot holds a Probe inside the frame.
-        unsafe { core::ptr::read_unaligned(frame[slot.offset..].as_ptr().cast()) }
+        slot.read(frame).expect("a Probe port inside the frame")
     }
 
     #[test]
