@@ -137,3 +137,34 @@ pub(crate) unsafe fn apply_injections(
         }
     });
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn value(offset: usize, v: u64) -> Injection {
+        let mut words = [0u64; INJECT_WORDS];
+        words[2] = v; // after the 16-byte header
+        Injection {
+            owner: 0,
+            offset,
+            len: 3,
+            words,
+        }
+    }
+
+    #[test]
+    fn two_values_for_one_port_enter_one_tick_apart_in_arrival_order() {
+        let mut frame = [0u64; 8];
+        let mut pending = vec![value(8, 1), value(8, 2), value(32, 7)];
+        let mut written = WrittenThisTick::default();
+        let base = frame.as_mut_ptr().cast::<u8>();
+        for (seq, expect) in [(1, [1, 7]), (2, [2, 7])] {
+            written.clear();
+            // SAFETY: every injection fits the 64-byte frame.
+            unsafe { apply_injections(&mut pending, &mut written, usize::MAX, base, seq, 0) };
+            assert_eq!([frame[3], frame[6]], expect, "tick {seq}");
+        }
+        assert!(pending.is_empty());
+    }
+}

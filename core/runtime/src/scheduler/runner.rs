@@ -518,7 +518,8 @@ impl<'p, S: Service> Runner<'p, S> {
                             slot.stage, slot.port
                         );
                     }
-                    self.pending.retain(|p| p.offset != inj.offset);
+                    // Kept in arrival order: `apply_injections` writes one per port and tick,
+                    // so a second sender's value follows the first, never replaces it unseen.
                     if self.pending.len() < MAX_PENDING_INJECTIONS {
                         self.pending.push(inj);
                     } else if self.events.report {
