@@ -6,6 +6,7 @@ use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
+use pliant_tests::processes::is_alive;
 use pliant_tests::{IpcPrefix, kill, pliant_bin, shm_files, workspace_root};
 
 /// A real-time pipeline file in a scratch folder: a probe source and, after it, `second`.
@@ -53,19 +54,6 @@ fn ended_within(child: &mut Child, limit: Duration) -> Option<std::process::Exit
         std::thread::sleep(Duration::from_millis(20));
     }
     None
-}
-
-fn is_alive(pid: i32) -> bool {
-    // A zombie has ended: only its entry in the process table is left.
-    std::fs::read_to_string(format!("/proc/{pid}/stat"))
-        .map(|s| {
-            !s.rsplit(')')
-                .next()
-                .unwrap_or("")
-                .trim_start()
-                .starts_with('Z')
-        })
-        .unwrap_or(false)
 }
 
 /// The pids whose parent is `parent`.

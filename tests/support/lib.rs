@@ -1,6 +1,9 @@
 //! Helpers shared by the integration tests: where the build put `pliant` and the plugins,
 //! and per-test iceoryx2 prefixes that clean up after themselves.
 
+pub mod processes;
+pub mod thesis;
+
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 use std::sync::atomic::{AtomicU32, Ordering};

@@ -25,11 +25,11 @@ impl Plan {
     pub fn build(file: PipelineFile, search: &PluginSearch) -> Result<Plan, Diagnostics> {
         let mut diags = Vec::new();
         let cfg = &file.config;
-        check_globals(&file, &mut diags);
         if !check_locatable(&file, &mut diags) {
             // Nothing found later could be located: fix the layout first.
             return Err(Diagnostics(diags));
         }
+        check_globals(&file, &mut diags);
         super::robot::check_limits(&file, &mut diags);
         let robot = super::robot::load_robot(&file, &mut diags);
         let by_name = index_names(&file, &mut diags);

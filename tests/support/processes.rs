@@ -1,0 +1,208 @@
+//! Running pipelines in processes of their own: a supervised `pliant run`, its group
+//! processes, and reading their ports with `pliant echo` (tests/groups.rs,
+//! tests/fault_matrix.rs).
+
+use std::process::{Child, Command};
+use std::time::{Duration, Instant};
+
+use crate::{
+    IpcPrefix, echoed_mode, echoed_numbers, kill, pliant, pliant_bin, shm_files, workspace_root,
+};
+use pliant_sdk::SafetyMode;
+
+/// The default pipeline with process groups (and optionally another clock and restart policy).
+pub fn grouped_pipeline(realtime: bool, sensing_restart: &str) -> String {
+    let text = std::fs::read_to_string(workspace_root().join("pipeline.ron")).unwrap();
+    let text = if realtime {
+        text.replace("clock: Simulated", "clock: RealTime")
+    } else {
+        text
+    };
+    text.replacen(
+        "    stages: [",
+        &format!(
+            "    groups: [\n        Group(name: \"sensing\", stages: [\"sensor\", \"calibration\", \"frame\", \"admittance\", \"detour\"], restart: {sensing_restart}),\n        Group(name: \"control\", stages: [\"safety\", \"ik\"]),\n        Group(name: \"actuation\", stages: [\"drive\", \"log\"]),\n    ],\n    stages: ["
+        ),
+        1,
+    )
+}
+
+pub fn write(prefix: &IpcPrefix, name: &str, text: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("pliant-groups-{}", prefix.0));
+    std::fs::create_dir_all(&dir).unwrap();
+    let p = dir.join(name);
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+/// A running `pliant run` that is stopped (SIGTERM, then SIGKILL) even when a test fails.
+pub struct Supervised {
+    child: Option<Child>,
+    /// Where its stdout and stderr go: files, not pipes — ten processes printing events
+    /// into a pipe nobody reads until the end would block on a full pipe.
+    out: std::path::PathBuf,
+    err: std::path::PathBuf,
+}
+
+impl Supervised {
+    /// Stops the run with SIGTERM and returns what it printed.
+    pub fn finish(mut self) -> std::process::Output {
+        let mut child = self.child.take().expect("running");
+        kill(child.id() as i32, 15);
+        let status = child.wait().unwrap();
+        let read = |p: &std::path::Path| std::fs::read(p).unwrap_or_default();
+        std::process::Output {
+            status,
+            stdout: read(&self.out),
+            stderr: read(&self.err),
+        }
+    }
+}
+
+impl Supervised {
+    /// SIGKILLs the supervisor itself (its groups are left to notice) and reaps it.
+    pub fn kill_supervisor(&mut self) {
+        if let Some(mut child) = self.child.take() {
+            kill(child.id() as i32, 9);
+            let _ = child.wait();
+        }
+    }
+}
+
+impl Drop for Supervised {
+    fn drop(&mut self) {
+        if let Some(mut child) = self.child.take() {
+            kill(child.id() as i32, 15);
+            let t0 = Instant::now();
+            while child.try_wait().ok().flatten().is_none() {
+                if t0.elapsed() > Duration::from_secs(5) {
+                    let _ = child.kill();
+                    let _ = child.wait();
+                    break;
+                }
+                std::thread::sleep(Duration::from_millis(20));
+            }
+        }
+        std::fs::remove_file(&self.out).ok();
+        std::fs::remove_file(&self.err).ok();
+    }
+}
+
+pub fn spawn(prefix: &IpcPrefix, args: &[&str]) -> Supervised {
+    let dir = std::env::temp_dir();
+    let (out, err) = (
+        dir.join(format!("pliant-{}.out", prefix.0)),
+        dir.join(format!("pliant-{}.err", prefix.0)),
+    );
+    let child = Command::new(pliant_bin())
+        .args(args)
+        .current_dir(workspace_root())
+        .env("PLIANT_IPC_PREFIX", &prefix.0)
+        .stdout(std::fs::File::create(&out).unwrap())
+        .stderr(std::fs::File::create(&err).unwrap())
+        .spawn()
+        .unwrap();
+    Supervised {
+        child: Some(child),
+        out,
+        err,
+    }
+}
+
+/// The pid of the child running group `group` of pipeline file `file`.
+pub fn group_pid(file: &std::path::Path, group: &str) -> Option<i32> {
+    let want = format!("{}\0--group\0{group}\0", file.display());
+    std::fs::read_dir("/proc").ok()?.flatten().find_map(|e| {
+        let pid: i32 = e.file_name().to_str()?.parse().ok()?;
+        let cmd = std::fs::read(e.path().join("cmdline")).ok()?;
+        String::from_utf8_lossy(&cmd).contains(&want).then_some(pid)
+    })
+}
+
+/// One value of a port, via `pliant echo`.
+pub fn echo(prefix: &IpcPrefix, port: &str) -> String {
+    let out = pliant(
+        prefix,
+        &["echo", port, "-n", "1", "--every-ms", "0", "--timeout", "3"],
+    );
+    let text = String::from_utf8_lossy(&out.stdout).into_owned();
+    LAST_ECHO.with(|l| {
+        *l.borrow_mut() = format!("{port}: {text}{}", String::from_utf8_lossy(&out.stderr))
+    });
+    text
+}
+
+std::thread_local! {
+    /// What the last `echo` printed, shown when a wait times out.
+    static LAST_ECHO: std::cell::RefCell<String> = const { std::cell::RefCell::new(String::new()) };
+}
+
+pub fn joints(line: &str) -> Vec<f64> {
+    echoed_numbers(line, "position")
+}
+
+pub fn wait_for(what: &str, limit: Duration, mut f: impl FnMut() -> bool) {
+    let t0 = Instant::now();
+    while !f() {
+        assert!(
+            t0.elapsed() < limit,
+            "timed out waiting for {what}; last echo: {}",
+            LAST_ECHO.with(|l| l.borrow().clone())
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// Starts the grouped thesis pipeline in real time and waits until the arm is in standby.
+pub fn start_realtime(
+    prefix: &IpcPrefix,
+    restart: &str,
+) -> (Supervised, std::path::PathBuf, String) {
+    let file = write(prefix, "rt.ron", &grouped_pipeline(true, restart));
+    let run_name = format!("test_rt_{}", prefix.0);
+    let child = spawn(
+        prefix,
+        &[
+            "run",
+            file.to_str().unwrap(),
+            "--var",
+            "scenario=tests/scenarios/idle.ron",
+            "--var",
+            &format!("run_name={run_name}"),
+        ],
+    );
+    wait_for("standby", Duration::from_secs(20), || {
+        echoed_mode(&echo(prefix, "safety.mode")) == Some(SafetyMode::STANDBY)
+    });
+    (child, file, run_name)
+}
+
+pub fn stop(
+    prefix: IpcPrefix,
+    child: Supervised,
+    file: &std::path::Path,
+    run_name: &str,
+) -> String {
+    let out = child.finish();
+    std::fs::remove_dir_all(workspace_root().join("runs").join(run_name)).ok();
+    std::fs::remove_dir_all(file.parent().unwrap()).ok();
+    let p = prefix.0.clone();
+    drop(prefix);
+    assert!(
+        shm_files(&p).is_empty(),
+        "left in /dev/shm: {:?}",
+        shm_files(&p)
+    );
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
+/// Whether process `pid` runs (a zombie has ended: only its entry in the process table is left).
+pub fn is_alive(pid: i32) -> bool {
+    std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|s| {
+        !s.rsplit(')')
+            .next()
+            .unwrap_or("")
+            .trim_start()
+            .starts_with('Z')
+    })
+}
