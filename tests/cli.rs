@@ -589,3 +589,60 @@ fn shared_memory_is_owner_only_and_another_users_file_under_the_prefix_is_refuse
         std::fs::remove_file(format!("/dev/shm/{f}")).ok();
     }
 }
+
+#[test]
+fn sweep_runs_a_grid_of_sixteen_and_writes_the_table_and_the_plot() {
+    let prefix = IpcPrefix::new();
+    let name = format!("test_sweep_{}", prefix.0);
+    let out = pliant(
+        &prefix,
+        &[
+            "sweep",
+            "--scenario",
+            "tests/scenarios/unreachable.ron",
+            "--var",
+            "rate_hz=100,250,1000,4000",
+            "--var",
+            "speed=0.10,0.17,0.24,0.25",
+            "--name",
+            &name,
+        ],
+    );
+    assert_success(&out);
+    let dir = workspace_root().join("runs").join(&name);
+    let csv = std::fs::read_to_string(dir.join("sweep.csv")).unwrap();
+    let mut lines = csv.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    assert_eq!(&header[..3], ["rate_hz", "speed", "status"]);
+    assert!(
+        header.contains(&"peak_force_n") && header.contains(&"targets_reached"),
+        "{header:?}"
+    );
+    let rows: Vec<&str> = lines.collect();
+    assert_eq!(rows.len(), 16);
+    assert!(rows.iter().all(|r| r.contains(",ok,")), "{csv}");
+    assert!(rows[15].starts_with("4000,0.25,ok"), "{csv}");
+    assert!(
+        std::fs::read_to_string(dir.join("sweep.md"))
+            .unwrap()
+            .contains("| 250 | 0.17 | ok |")
+    );
+    assert!(std::fs::metadata(dir.join("sweep.svg")).unwrap().len() > 1000);
+    // A speed above the ceiling fails its runs, each named with the reason; the sweep says so.
+    let bad = pliant(
+        &prefix,
+        &[
+            "sweep",
+            "--scenario",
+            "tests/scenarios/unreachable.ron",
+            "--var",
+            "speed=0.3",
+            "--name",
+            &name,
+        ],
+    );
+    assert!(!bad.status.success());
+    let csv = std::fs::read_to_string(dir.join("sweep.csv")).unwrap();
+    assert!(csv.contains("above its ceiling"), "{csv}");
+    std::fs::remove_dir_all(dir).ok();
+}

@@ -164,7 +164,11 @@ fn mutated_pipeline_files_never_panic_and_every_error_is_located() {
     let search = PluginSearch::from_env();
     // The unmutated default pipeline checks clean: the plugins of this build are there, so the
     // mutations reach the plan and the stages' create, not only the parser.
-    assert_eq!(check_text(seeds[0].clone(), &search), Ok(true), "build the workspace first");
+    assert_eq!(
+        check_text(seeds[0].clone(), &search),
+        Ok(true),
+        "build the workspace first"
+    );
     let cases = std::env::var("PROPTEST_CASES")
         .ok()
         .and_then(|v| v.parse().ok())

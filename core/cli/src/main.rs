@@ -11,6 +11,7 @@ use pliant_runtime::{scheduler, transport};
 mod bench;
 mod new_stage;
 mod supervisor;
+mod sweep;
 
 /// pliant: a real-time robot force-control runtime built from stage plugins.
 #[derive(Parser)]
@@ -139,6 +140,31 @@ enum Command {
         /// Shorthand for `--var scenario=scenarios/NAME.ron`.
         #[arg(long)]
         scenario: Option<String>,
+    },
+    /// Run a pipeline over a grid of variables on the simulated clock, in parallel over the
+    /// CPUs, and tabulate every run's summary: runs/NAME/sweep.md, sweep.csv, sweep.svg. For
+    /// example `pliant sweep --scenario bottle_speed --var rate_hz=100,250,1000,4000
+    /// --var speed=0.10,0.17,0.24`. `rate_hz` is the loop rate; other names are the pipeline's
+    /// variables (`speed`: every target's approach speed in the default pipeline).
+    Sweep {
+        /// The pipeline file.
+        #[arg(default_value = "pipeline.ron")]
+        file: String,
+        /// A grid axis: `NAME=V1,V2,…` (repeat for more axes; the first is the plot's x axis).
+        #[arg(long = "var", value_name = "NAME=V1,V2,…", required = true)]
+        vars: Vec<String>,
+        /// Shorthand for `--var scenario=scenarios/NAME.ron` on every run.
+        #[arg(long)]
+        scenario: Option<String>,
+        /// Runs at once (default: the CPUs this process may use).
+        #[arg(long)]
+        jobs: Option<usize>,
+        /// The folder under runs/ (default: sweep_SCENARIO).
+        #[arg(long)]
+        name: Option<String>,
+        /// The summary field plotted against the first axis.
+        #[arg(long, default_value = "peak_force_n")]
+        plot: String,
     },
     /// Replace a stage of a running pipeline, at a tick boundary, without stopping it: the
     /// new plugin must have the same ports, and the stage must be marked `swappable: true`.
@@ -277,6 +303,39 @@ fn main() -> ExitCode {
             expect_type,
             timeout,
         } => echo(&port, count, every_ms, expect_type, timeout),
+        Command::Sweep {
+            file,
+            vars,
+            scenario,
+            jobs,
+            name,
+            plot,
+        } => {
+            let axes = match sweep::axes(&vars) {
+                Ok(a) => a,
+                Err(e) => {
+                    eprintln!("error: {e}");
+                    return ExitCode::FAILURE;
+                }
+            };
+            let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
+            let name = name
+                .unwrap_or_else(|| format!("sweep_{}", scenario.as_deref().unwrap_or("pipeline")));
+            if name.is_empty() || name.contains(['/', '\\']) || name.starts_with('.') {
+                eprintln!(
+                    "error: `--name {name}` must be a plain folder name under runs/, for example --name bottle"
+                );
+                return ExitCode::FAILURE;
+            }
+            sweep::sweep(&sweep::Sweep {
+                file,
+                scenario,
+                axes,
+                jobs: jobs.unwrap_or(cpus).clamp(1, 64),
+                name,
+                plot,
+            })
+        }
         Command::Bench {
             file,
             rate,
@@ -1074,6 +1133,16 @@ fn parse_vars(
         let (k, val) = v
             .split_once('=')
             .ok_or_else(|| format!("`--var {v}` needs the form NAME=VALUE, for example --var scenario=scenarios/detour_1.ron"))?;
+        if k == pliant_runtime::config::RATE_VAR
+            && !val
+                .trim()
+                .parse::<f64>()
+                .is_ok_and(|r| r > 0.0 && r <= 1_000_000.0)
+        {
+            return Err(format!(
+                "`--var rate_hz={val}`: the loop rate must be a number of Hz above 0 and at most 1000000, for example --var rate_hz=100"
+            ));
+        }
         pairs.push((k.to_string(), val.to_string()));
     }
     if let Some(s) = scenario {

@@ -231,6 +231,9 @@ fn wiring<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Vec<(String, String)
     d.deserialize_map(V)
 }
 
+/// The variable that is also the pipeline's loop rate (`--var rate_hz=100`).
+pub const RATE_VAR: &str = "rate_hz";
+
 /// A pipeline file: its text, what it says, and where it says it.
 #[derive(Debug, Clone)]
 pub struct PipelineFile {
@@ -369,8 +372,14 @@ impl PipelineFile {
         Some(self.locate(n.start, n.end))
     }
 
-    /// Sets (or overrides) text variable `name`.
+    /// Sets (or overrides) text variable `name`. [`RATE_VAR`] (`rate_hz`) also sets the
+    /// pipeline's loop rate, so `--var rate_hz=100` (or a sweep over rates) needs no edited file.
     pub fn set_var(&mut self, name: &str, value: &str) {
+        if name == RATE_VAR
+            && let Ok(rate) = value.trim().parse::<f64>()
+        {
+            self.config.rate_hz = rate;
+        }
         self.config.vars.retain(|(k, _)| k != name);
         self.config.vars.push((name.to_string(), value.to_string()));
     }

@@ -176,6 +176,26 @@ fn each(
         .try_for_each(|(k, v)| check(&format!("{path}[{k}]"), *v))
 }
 
+/// `#[serde(deserialize_with = "pliant_sdk::number_or_text")]`: a number written as a number
+/// or as text. Pipeline variables are text (`${speed}` stands inside quotes, so the file stays
+/// valid RON), so a setting a variable may give is written `speed_m_s: "${speed}"`.
+pub fn number_or_text<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    #[derive(serde::Deserialize)]
+    #[serde(untagged)]
+    enum Either {
+        Number(f64),
+        Text(String),
+    }
+    match <Either as serde::Deserialize>::deserialize(d)? {
+        Either::Number(v) => Ok(v),
+        Either::Text(t) => t.trim().parse().map_err(|_| {
+            serde::de::Error::custom(format!(
+                "`{t}` is not a number; write one, for example 0.24"
+            ))
+        }),
+    }
+}
+
 /// A value with its unit, for messages (`NaN`, `17 m/s`).
 fn show(v: f64, unit: &str) -> String {
     if v.is_nan() {

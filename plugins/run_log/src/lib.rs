@@ -341,6 +341,10 @@ impl RunLog {
         if let Err(e) = std::fs::write(&path, &summary) {
             failures.push(format!("cannot write {path}: {e}"));
         }
+        let path = format!("{}/log.summary.ron", self.config.out_dir);
+        if let Err(e) = std::fs::write(&path, self.summary_fields()) {
+            failures.push(format!("cannot write {path}: {e}"));
+        }
         if self.config.plots
             && let Err(e) = self.plots()
         {
@@ -363,6 +367,68 @@ impl RunLog {
         } else {
             Err(failures.join("; ").into())
         }
+    }
+
+    /// The summary as a RON map of field → number or text (`log.summary.ron`), the form
+    /// `pliant sweep` tabulates: the run's totals, then each target's fields.
+    fn summary_fields(&self) -> String {
+        let mut f: Vec<(String, String)> = vec![
+            ("duration_s".into(), format!("{:.3}", self.t_end)),
+            ("path_length_m".into(), format!("{:.4}", self.path_length)),
+            ("targets".into(), self.targets.len().to_string()),
+            (
+                "targets_reached".into(),
+                self.targets
+                    .iter()
+                    .filter(|t| t.outcome == "reached")
+                    .count()
+                    .to_string(),
+            ),
+            (
+                "collisions".into(),
+                self.targets
+                    .iter()
+                    .map(|t| t.collisions)
+                    .sum::<u32>()
+                    .to_string(),
+            ),
+            (
+                "detours".into(),
+                self.targets
+                    .iter()
+                    .map(|t| t.detours)
+                    .sum::<u32>()
+                    .to_string(),
+            ),
+            (
+                "peak_force_n".into(),
+                format!(
+                    "{:.3}",
+                    self.targets
+                        .iter()
+                        .map(|t| t.peak_force_n)
+                        .fold(0.0, f64::max)
+                ),
+            ),
+        ];
+        for t in &self.targets {
+            let outcome = if t.outcome == "running" {
+                "not reached"
+            } else {
+                t.outcome
+            };
+            f.push((format!("target_{}_outcome", t.id), format!("{outcome:?}")));
+            f.push((
+                format!("target_{}_peak_force_n", t.id),
+                format!("{:.3}", t.peak_force_n),
+            ));
+            f.push((
+                format!("target_{}_collisions", t.id),
+                t.collisions.to_string(),
+            ));
+        }
+        let body: Vec<String> = f.iter().map(|(k, v)| format!("    {k:?}: {v},")).collect();
+        format!("{{\n{}\n}}\n", body.join("\n"))
     }
 
     fn summary(&self) -> String {

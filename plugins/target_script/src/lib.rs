@@ -1,7 +1,9 @@
 //! `target_script`: publishes the targets of a scenario, each once, at its time.
 
 use pliant_arm::scenario::Scenario;
-use pliant_sdk::{CartesianTarget, Stage, StageError, Tick, inputs, outputs, parse_config};
+use pliant_sdk::{
+    CartesianTarget, Context, Fields, Stage, StageError, Tick, inputs, outputs, parse_config,
+};
 
 /// Configuration of `target_script`.
 #[derive(serde::Deserialize, Default)]
@@ -9,6 +11,11 @@ use pliant_sdk::{CartesianTarget, Stage, StageError, Tick, inputs, outputs, pars
 pub struct TargetScriptConfig {
     /// Scenario file.
     pub scenario: String,
+    /// Approach speed of every target [m/s], in place of the scenario's (0, the default: each
+    /// target's own, or the safety stage's cruise speed); at most the speed ceiling. The default
+    /// pipeline sets it from the variable `speed`: `pliant run --var speed=0.24`.
+    #[serde(deserialize_with = "pliant_sdk::number_or_text")]
+    pub speed_m_s: f64,
 }
 
 inputs! {
@@ -23,6 +30,7 @@ outputs! {
 /// The stage.
 pub struct TargetScript {
     scenario: Scenario,
+    speed_m_s: f64,
     next: usize,
 }
 
@@ -30,11 +38,19 @@ impl Stage for TargetScript {
     type Inputs<'a> = TargetScriptInputs<'a>;
     type Outputs<'a> = TargetScriptOutputs<'a>;
 
-    fn create(config: &str, _context: &pliant_sdk::Context<'_>) -> Result<Self, StageError> {
+    fn create(config: &str, context: &Context<'_>) -> Result<Self, StageError> {
         let c: TargetScriptConfig = parse_config(config)?;
+        let ceiling = context.limits().cartesian_speed();
+        if c.speed_m_s != 0.0 {
+            Fields::of(config).at_most("speed_m_s", c.speed_m_s, ceiling)?;
+        }
         let mut scenario = Scenario::load(&c.scenario)?;
         scenario.targets.sort_by(|a, b| a.at_s.total_cmp(&b.at_s));
-        Ok(TargetScript { scenario, next: 0 })
+        Ok(TargetScript {
+            scenario,
+            speed_m_s: c.speed_m_s,
+            next: 0,
+        })
     }
 
     fn step(
@@ -49,7 +65,11 @@ impl Stage for TargetScript {
             self.next += 1;
             o.target.put(CartesianTarget {
                 position: t.position,
-                speed: t.speed.unwrap_or(0.0),
+                speed: if self.speed_m_s > 0.0 {
+                    self.speed_m_s
+                } else {
+                    t.speed.unwrap_or(0.0)
+                },
                 id: self.next as u32,
                 ..Default::default()
             });
