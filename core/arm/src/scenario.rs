@@ -101,6 +101,26 @@ pub enum Obstacle {
         /// Contact damping [N·s/m].
         damping: f64,
     },
+    /// A free upright cylinder standing on a table — a bottle. The wrist pushes it; pushed
+    /// hard enough it slides (the push beats friction, μ·m·g) or rocks about the far edge of
+    /// its base (the push's moment beats its weight's, P·h > m·g·r) and, once its centre of
+    /// mass passes that edge, tips over and is no longer in the way. See [`World`].
+    Bottle {
+        /// Centre of its base on the table [m].
+        base: [f64; 3],
+        /// Radius [m].
+        radius: f64,
+        /// Height [m].
+        height: f64,
+        /// Mass [kg].
+        mass_kg: f64,
+        /// Friction coefficient with the table.
+        friction: f64,
+        /// Contact stiffness [N/m].
+        stiffness: f64,
+        /// Contact damping [N·s/m].
+        damping: f64,
+    },
     /// An axis-aligned box.
     Box {
         /// Lower corner [m].
@@ -201,11 +221,13 @@ impl Scenario {
         f
     }
 
-    /// The force obstacles exert on a wrist at `p` moving with `v` [N], base frame.
+    /// The force the fixed obstacles exert on a wrist at `p` moving with `v` [N], base frame
+    /// (bottles are free bodies: [`World::contact_force`] adds them).
     pub fn contact_force(&self, p: &Vector3<f64>, v: &Vector3<f64>) -> Vector3<f64> {
         let mut f = Vector3::zeros();
         for o in &self.obstacles {
             let (pen, n, k, c) = match *o {
+                Obstacle::Bottle { .. } => continue,
                 Obstacle::Sphere {
                     center,
                     radius,
@@ -263,8 +285,186 @@ impl Scenario {
     }
 }
 
+/// The spring–damper force of a contact: `pen` deep along outward normal `n` [N].
+fn spring_damper(pen: f64, n: &Vector3<f64>, v: &Vector3<f64>, k: f64, c: f64) -> Vector3<f64> {
+    n * (k * pen - c * v.dot(n)).max(0.0)
+}
+
+/// Standard gravity [m/s²].
+const G: f64 = crate::units::STANDARD_GRAVITY;
+
+/// What happened to one bottle of the scenario.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct BottleState {
+    /// How far its base slid on the table [m].
+    pub offset: [f64; 2],
+    /// Tilt about the far edge of its base [rad] (0: upright).
+    pub tilt: f64,
+    /// Tilt rate [rad/s].
+    tilt_rate: f64,
+    /// Which way it leans (a horizontal unit vector; set when it starts to tilt).
+    lean: [f64; 2],
+    /// The largest tilt of the run [rad].
+    pub max_tilt: f64,
+    /// Time it tipped over [s], if it did.
+    pub tipped_at_s: Option<f64>,
+    /// The largest push the wrist gave it [N].
+    pub peak_push_n: f64,
+    /// Total distance slid [m].
+    pub slid_m: f64,
+}
+
+/// The free bodies of a scenario and their state: the bottles, stepped with the wrist.
+#[derive(Debug, Clone, Default)]
+pub struct World {
+    /// One state per `Obstacle::Bottle` of the scenario, in order.
+    pub bottles: Vec<BottleState>,
+}
+
+impl World {
+    /// The bottles of `scenario`, upright and in place.
+    pub fn new(scenario: &Scenario) -> World {
+        let n = scenario
+            .obstacles
+            .iter()
+            .filter(|o| matches!(o, Obstacle::Bottle { .. }))
+            .count();
+        World {
+            bottles: vec![BottleState::default(); n],
+        }
+    }
+
+    /// The force every obstacle exerts on a wrist at `p` moving with `v` at time `t`, and one
+    /// step `dt` of the bottles under the push they get back.
+    pub fn contact_force(
+        &mut self,
+        scenario: &Scenario,
+        p: &Vector3<f64>,
+        v: &Vector3<f64>,
+        t: f64,
+        dt: f64,
+    ) -> Vector3<f64> {
+        let mut f = scenario.contact_force(p, v);
+        let bottles = scenario.obstacles.iter().filter_map(|o| match *o {
+            Obstacle::Bottle {
+                base,
+                radius,
+                height,
+                mass_kg,
+                friction,
+                stiffness,
+                damping,
+            } => Some((base, radius, height, mass_kg, friction, stiffness, damping)),
+            _ => None,
+        });
+        for ((base, r, height, m, mu, k, c), s) in bottles.zip(&mut self.bottles) {
+            if s.tipped_at_s.is_some() {
+                continue; // lying on the table, out of the wrist's way
+            }
+            let axis = Vector3::new(base[0] + s.offset[0], base[1] + s.offset[1], base[2]);
+            let h = p.z - axis.z;
+            // Leaning, its side at the wrist's height has moved away by h·sin θ.
+            let lean = h.max(0.0) * s.tilt.sin();
+            let radial = Vector3::new(
+                p.x - axis.x - s.lean[0] * lean,
+                p.y - axis.y - s.lean[1] * lean,
+                0.0,
+            );
+            let d = radial.norm();
+            let push = if (0.0..=height).contains(&h) && d < r && d > 1e-9 {
+                let n = radial / d;
+                let on_wrist = spring_damper(r - d, &n, v, k, c);
+                f += on_wrist;
+                // The bottle gets the opposite push, horizontal, at height h.
+                let p_n = on_wrist.norm();
+                if s.tilt == 0.0 {
+                    s.lean = [-n.x, -n.y]; // it would tip away from the wrist
+                }
+                s.peak_push_n = s.peak_push_n.max(p_n);
+                // Sliding: friction holds up to μ·m·g; beyond it the base gives way, as far as
+                // leaves the contact at what friction holds (quasi-static).
+                let hold = mu * m * G;
+                if p_n > hold && k > 0.0 {
+                    let slide = (p_n - hold) / k;
+                    s.offset[0] -= n.x * slide;
+                    s.offset[1] -= n.y * slide;
+                    s.slid_m += slide;
+                }
+                p_n
+            } else {
+                0.0
+            };
+            // Rocking about the far edge: I·θ'' = P·h·cos θ − m·g·(r·cos θ − (H/2)·sin θ), θ ≥ 0.
+            let h_cm = height / 2.0;
+            let inertia = m * (3.0 * r * r + height * height) / 12.0 + m * (r * r + h_cm * h_cm);
+            let th = s.tilt;
+            let torque = push * h.max(0.0) * th.cos() - m * G * (r * th.cos() - h_cm * th.sin());
+            if th > 0.0 || torque > 0.0 {
+                s.tilt_rate += torque / inertia * dt;
+                s.tilt = (s.tilt + s.tilt_rate * dt).max(0.0);
+                if s.tilt == 0.0 {
+                    s.tilt_rate = 0.0; // back on its base
+                }
+            }
+            s.max_tilt = s.max_tilt.max(s.tilt);
+            // Its centre of mass past the edge: it falls.
+            if s.tilt >= (r / h_cm).atan() {
+                s.tipped_at_s = Some(t);
+            }
+        }
+        f
+    }
+}
+
 #[cfg(test)]
 mod tests {
+    fn bottle_world() -> (Scenario, World) {
+        let s: Scenario = ron::from_str("Scenario(obstacles: [Bottle(base: (0.0, 0.0, 0.0), radius: 0.05, height: 0.3, mass_kg: 2.0, friction: 0.6, stiffness: 1500.0, damping: 10.0)])").unwrap();
+        let w = World::new(&s);
+        (s, w)
+    }
+
+    /// The wrist moves along +x at `h` with `speed` from x = −0.1 m until the push reaches
+    /// `stop_at_n` (or for `seconds`); the bottle's state after.
+    fn push(h: f64, speed: f64, stop_at_n: f64, seconds: f64) -> BottleState {
+        let (s, mut w) = bottle_world();
+        let dt = 1e-3;
+        let mut x = -0.1;
+        for k in 0..(seconds / dt) as usize {
+            let p = Vector3::new(x, 0.0, h);
+            let f = w.contact_force(&s, &p, &Vector3::new(speed, 0.0, 0.0), k as f64 * dt, dt);
+            if f.norm() < stop_at_n {
+                x += speed * dt;
+            }
+        }
+        w.bottles[0]
+    }
+
+    #[test]
+    fn a_gentle_push_leaves_the_bottle_standing_where_it_was() {
+        let b = push(0.1, 0.05, 5.0, 3.0);
+        assert!(b.peak_push_n > 4.9 && b.peak_push_n < 6.0, "{b:?}");
+        assert_eq!((b.tilt, b.tipped_at_s, b.slid_m), (0.0, None, 0.0), "{b:?}");
+    }
+
+    #[test]
+    fn a_push_high_enough_and_hard_enough_tips_it_over_before_it_slides() {
+        // At h = 0.1 m it rocks from m·g·r/h = 9.8 N, below the 11.8 N friction holds.
+        let b = push(0.1, 0.05, f64::INFINITY, 3.0);
+        assert!(b.tipped_at_s.is_some(), "{b:?}");
+        // Rocking lags the advancing wrist a little: the push overshoots friction briefly and
+        // the base creeps a few millimetres, no more.
+        assert!(b.peak_push_n < 12.5 && b.slid_m < 0.005, "{b:?}");
+    }
+
+    #[test]
+    fn a_push_near_its_base_slides_it_instead() {
+        let b = push(0.01, 0.05, f64::INFINITY, 3.0);
+        assert_eq!(b.tipped_at_s, None, "{b:?}");
+        assert!(b.slid_m > 0.05, "{b:?}");
+        assert!(b.peak_push_n < 12.5, "friction holds it at μ·m·g: {b:?}");
+    }
+
     use super::*;
 
     #[test]

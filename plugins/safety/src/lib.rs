@@ -44,6 +44,21 @@ pub struct SafetyConfig {
     pub recover_s: f64,
     /// Distance kept from the workspace boundary [m] (0…0.5).
     pub workspace_margin_m: f64,
+    /// Where the arm stops on a contact.
+    pub contact_stop: ContactStop,
+}
+
+/// Where the arm stops on a contact (docs/results/contact-vs-rate.md measures both).
+#[derive(serde::Deserialize, Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum ContactStop {
+    /// The reference stops where it is (the thesis's rule). The wrist lags the reference by
+    /// the drive's delay, so it runs on into the contact by about speed × drive time constant.
+    #[default]
+    HoldReference,
+    /// The reference is set to the measured wrist position (FK of the measured joints): the
+    /// drive is told to stay where the arm is, so it stops within the loop's detection delay.
+    /// The joints do not jump: the command is where they are.
+    AtMeasured,
 }
 
 impl Default for SafetyConfig {
@@ -59,6 +74,7 @@ impl Default for SafetyConfig {
             max_stale_ticks: 3,
             recover_s: 0.2,
             workspace_margin_m: 0.005,
+            contact_stop: ContactStop::HoldReference,
         }
     }
 }
@@ -402,6 +418,9 @@ impl Stage for Safety {
                             self.report.detour_point = self.detour_point.into();
                             self.mode = SafetyMode::CONTACT;
                             self.hold_until = tick.time() + self.c.hold_s;
+                            if self.c.contact_stop == ContactStop::AtMeasured {
+                                self.reference = Some(self.geometry.fk(&q));
+                            }
                         }
                         self.speed = 0.0;
                     } else {
@@ -646,6 +665,43 @@ mod tests {
         assert_eq!(
             t.output::<WristReference>("reference").unwrap().position,
             before
+        );
+    }
+
+    #[test]
+    fn with_contact_stop_at_measured_the_reference_goes_to_where_the_arm_is() {
+        let (_, joints) = ready();
+        let mut t =
+            TestStage::<Safety>::new_in("(contact_stop: AtMeasured)", pliant_arm::thesis_context())
+                .unwrap();
+        t.set_input("wrench", base_wrench([0.0; 3]));
+        t.set_input("twist", Twist::default());
+        t.set_input("detour", DetourProposal::default());
+        t.clear_input("target");
+        t.set_input("joints", joints);
+        t.step().unwrap();
+        t.step().unwrap();
+        t.set_input("target", target(1, [0.3, -0.2, -0.2]));
+        t.step().unwrap();
+        t.age_inputs();
+        for _ in 0..50 {
+            t.set_input("wrench", base_wrench([0.0; 3]));
+            t.step().unwrap();
+        }
+        let moving = t.output::<WristReference>("reference").unwrap().position;
+        // The measured joints lag the reference (they stayed at the start in this test).
+        t.set_input("wrench", base_wrench([0.8, 0.0, 0.0]));
+        t.step().unwrap();
+        assert_eq!(
+            t.output::<ModeReport>("mode").unwrap().mode,
+            SafetyMode::CONTACT
+        );
+        let held = Vector3::from(t.output::<WristReference>("reference").unwrap().position);
+        let measured = ArmGeometry::default().fk(&joints.position);
+        assert!((held - measured).norm() < 1e-9, "{held:?} vs {measured:?}");
+        assert!(
+            (held - Vector3::from(moving)).norm() > 1e-3,
+            "not where the reference was"
         );
     }
 

@@ -9,7 +9,7 @@
 
 use nalgebra::{Matrix3, Vector3};
 use pliant_arm::kinematics::mounting_rotation;
-use pliant_arm::scenario::{FaultKind, Scenario};
+use pliant_arm::scenario::{FaultKind, Scenario, World};
 use pliant_arm::units::THESIS_FORCE_GAINS_N_PER_COUNT;
 use pliant_arm::{ArmGeometry, Robot};
 use pliant_sdk::{
@@ -27,6 +27,9 @@ pub struct SimSensorConfig {
     pub gains: [f64; 6],
     /// Channel range [counts] (1…2³¹−1); beyond it the sensor saturates.
     pub full_scale_counts: i32,
+    /// A folder to write what became of the scenario's free bodies into, at the end
+    /// (`world.summary.ron`: whether each bottle rocked, slid or tipped over); `None`: nowhere.
+    pub report_dir: Option<String>,
 }
 
 impl Default for SimSensorConfig {
@@ -36,6 +39,7 @@ impl Default for SimSensorConfig {
             scenario: String::new(),
             gains: [g[0], g[1], g[2], g[0] * 0.01, g[1] * 0.01, g[2] * 0.01],
             full_scale_counts: 32767,
+            report_dir: None,
         }
     }
 }
@@ -54,6 +58,8 @@ pub struct SimFtSensor {
     config: SimSensorConfig,
     geometry: ArmGeometry,
     scenario: Scenario,
+    /// The free bodies (bottles) and their state.
+    world: World,
     mounting: Matrix3<f64>,
     start_joints: [f64; 4],
     last_wrist: Option<Vector3<f64>>,
@@ -125,7 +131,9 @@ impl Stage for SimFtSensor {
             .geometry
             .ik(&start, &[0.0; 4], &robot.joints)
             .map_err(|e| format!("scenario start {:?}: {e}", scenario.start))?;
+        let world = World::new(&scenario);
         Ok(SimFtSensor {
+            world,
             mounting: mounting_rotation(robot.sensor.mounting_rpy),
             geometry: robot.geometry,
             rng: scenario.seed.max(1),
@@ -136,6 +144,55 @@ impl Stage for SimFtSensor {
             sample: 0,
             stuck: None,
         })
+    }
+
+    /// Says what became of the bottles, and writes it to `report_dir` if set.
+    fn stop(&mut self, _tick: &Tick) -> Result<(), StageError> {
+        if self.world.bottles.is_empty() {
+            return Ok(());
+        }
+        let mut fields = Vec::new();
+        for (k, b) in self.world.bottles.iter().enumerate() {
+            let n = k + 1;
+            let what = match b.tipped_at_s {
+                Some(t) => format!("tipped over at {t:.2} s"),
+                None if b.max_tilt > 1e-3 => {
+                    format!("rocked (up to {:.1}°) and stood", b.max_tilt.to_degrees())
+                }
+                None => "stood still".into(),
+            };
+            eprintln!(
+                "sim_ft_sensor: bottle {n} {what}; largest push {:.2} N, slid {:.1} mm",
+                b.peak_push_n,
+                b.slid_m * 1e3
+            );
+            fields.push(format!(
+                "    \"bottle_{n}_tipped\": {},",
+                b.tipped_at_s.is_some()
+            ));
+            fields.push(format!("    \"bottle_{n}_rocked\": {},", b.max_tilt > 1e-3));
+            fields.push(format!(
+                "    \"bottle_{n}_max_tilt_deg\": {:.2},",
+                b.max_tilt.to_degrees()
+            ));
+            fields.push(format!(
+                "    \"bottle_{n}_peak_push_n\": {:.3},",
+                b.peak_push_n
+            ));
+            fields.push(format!(
+                "    \"bottle_{n}_slid_mm\": {:.2},",
+                b.slid_m * 1e3
+            ));
+        }
+        if let Some(dir) = &self.config.report_dir {
+            let path = format!("{dir}/world.summary.ron");
+            std::fs::create_dir_all(dir)
+                .and_then(|()| std::fs::write(&path, format!("{{\n{}\n}}\n", fields.join("\n"))))
+                .map_err(|e| {
+                    format!("cannot write {path}: {e}; set `report_dir` to a folder you may write")
+                })?;
+        }
+        Ok(())
     }
 
     fn step(
@@ -160,7 +217,10 @@ impl Stage for SimFtSensor {
             .last_wrist
             .map_or(Vector3::zeros(), |last| (p - last) / tick.dt());
         self.last_wrist = Some(p);
-        let mut f = self.scenario.push_force(t) + self.scenario.contact_force(&p, &v);
+        let mut f = self.scenario.push_force(t)
+            + self
+                .world
+                .contact_force(&self.scenario, &p, &v, t, tick.dt());
         if self.scenario.noise_n > 0.0 {
             let n = self.scenario.noise_n;
             f += Vector3::new(
