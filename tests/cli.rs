@@ -646,3 +646,23 @@ fn sweep_runs_a_grid_of_sixteen_and_writes_the_table_and_the_plot() {
     assert!(csv.contains("above its ceiling"), "{csv}");
     std::fs::remove_dir_all(dir).ok();
 }
+
+#[test]
+fn help_names_every_command_in_its_first_line() {
+    let prefix = IpcPrefix::new();
+    let out = pliant(&prefix, &["--help"]);
+    let help = String::from_utf8_lossy(&out.stdout).into_owned();
+    let first = help.lines().next().unwrap();
+    let commands: Vec<&str> = help
+        .lines()
+        .skip_while(|l| !l.starts_with("Commands:"))
+        .skip(1)
+        .take_while(|l| l.starts_with("  "))
+        .filter_map(|l| l.split_whitespace().next())
+        .filter(|c| *c != "help")
+        .collect();
+    assert!(commands.len() >= 10, "{help}");
+    for c in commands {
+        assert!(first.contains(c), "`{c}` is missing from: {first}");
+    }
+}

@@ -34,7 +34,7 @@ enum Command {
         /// Do not print stage failures as they happen (the summary still lists them).
         #[arg(long)]
         quiet: bool,
-        /// Set a text variable of the pipeline: `--var scenario=scenarios/detour_1.ron`.
+        /// Set a text variable of the pipeline: `--var scenario=scenarios/detour_1.ron`; `--var rate_hz=100` sets the loop rate.
         #[arg(long = "var", value_name = "NAME=VALUE")]
         vars: Vec<String>,
         /// Shorthand for `--var scenario=scenarios/NAME.ron --var run_name=NAME`
