@@ -645,6 +645,21 @@ fn sweep_runs_a_grid_of_sixteen_and_writes_the_table_and_the_plot() {
     let csv = std::fs::read_to_string(dir.join("sweep.csv")).unwrap();
     assert!(csv.contains("above its ceiling"), "{csv}");
     std::fs::remove_dir_all(dir).ok();
+    // Bad grids and rates are refused before anything runs.
+    for args in [
+        vec!["sweep", "--var", "rate_hz"],
+        vec!["sweep", "--var", "speed="],
+        vec!["sweep", "--var", "speed=0.1", "--name", "../elsewhere"],
+        vec!["run", "--var", "rate_hz=fast"],
+        vec!["run", "--var", "rate_hz=0"],
+    ] {
+        let out = pliant(&prefix, &args);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            !out.status.success() && err.starts_with("error:"),
+            "{args:?}: {err}"
+        );
+    }
 }
 
 #[test]

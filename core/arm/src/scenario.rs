@@ -180,12 +180,76 @@ impl Scenario {
                 "cannot read scenario `{path}`: {e} (paths are relative to the working directory)"
             )
         })?;
-        ron::Options::default().from_str(&text).map_err(|e| {
+        let scenario: Scenario = ron::Options::default().from_str(&text).map_err(|e| {
             format!(
                 "scenario `{path}`:{}:{}: {}",
                 e.span.start.line, e.span.start.col, e.code
             )
-        })
+        })?;
+        scenario
+            .check()
+            .map_err(|why| format!("scenario `{path}`: {why}"))?;
+        Ok(scenario)
+    }
+
+    /// Every obstacle is a body the simulation can step: finite numbers, positive sizes and
+    /// mass, non-negative stiffness, damping and friction.
+    pub fn check(&self) -> Result<(), String> {
+        let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
+        for (k, o) in self.obstacles.iter().enumerate() {
+            let ok = match *o {
+                Obstacle::Sphere {
+                    center,
+                    radius,
+                    stiffness,
+                    damping,
+                } => {
+                    finite(&center)
+                        && radius > 0.0
+                        && finite(&[radius, stiffness, damping])
+                        && stiffness >= 0.0
+                        && damping >= 0.0
+                }
+                Obstacle::Box {
+                    min,
+                    max,
+                    stiffness,
+                    damping,
+                } => {
+                    finite(&min)
+                        && finite(&max)
+                        && (0..3).all(|i| min[i] < max[i])
+                        && finite(&[stiffness, damping])
+                        && stiffness >= 0.0
+                        && damping >= 0.0
+                }
+                Obstacle::Bottle {
+                    base,
+                    radius,
+                    height,
+                    mass_kg,
+                    friction,
+                    stiffness,
+                    damping,
+                } => {
+                    finite(&base)
+                        && finite(&[radius, height, mass_kg, friction, stiffness, damping])
+                        && radius > 0.0
+                        && height > 0.0
+                        && mass_kg > 0.0
+                        && friction >= 0.0
+                        && stiffness >= 0.0
+                        && damping >= 0.0
+                }
+            };
+            if !ok {
+                return Err(format!(
+                    "obstacle {} needs finite numbers, positive sizes and mass, and stiffness, damping and friction of 0 or more: {o:?}",
+                    k + 1
+                ));
+            }
+        }
+        Ok(())
     }
 
     /// The person's push at time `t` [s], base frame [N].
@@ -438,6 +502,21 @@ mod tests {
             }
         }
         w.bottles[0]
+    }
+
+    #[test]
+    fn a_bottle_without_mass_or_with_nan_is_refused() {
+        for bad in ["mass_kg: 0.0", "radius: NaN", "friction: -0.1"] {
+            let s: Scenario = ron::from_str(&format!(
+                "Scenario(obstacles: [Bottle(base: (0.0, 0.0, 0.0), radius: {}, height: 0.3, mass_kg: {}, friction: {}, stiffness: 1500.0, damping: 10.0)])",
+                if bad.starts_with("radius") { "NaN" } else { "0.05" },
+                if bad.starts_with("mass") { "0.0" } else { "2.0" },
+                if bad.starts_with("friction") { "-0.1" } else { "0.6" },
+            ))
+            .unwrap();
+            assert!(s.check().unwrap_err().contains("obstacle 1"), "{bad}");
+        }
+        assert_eq!(bottle_world().0.check(), Ok(()));
     }
 
     #[test]

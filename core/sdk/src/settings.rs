@@ -245,6 +245,24 @@ mod tests {
     use crate::limits::MotionLimits;
 
     #[test]
+    fn a_number_given_as_text_by_a_variable_is_read_and_bad_text_is_located() {
+        #[derive(serde::Deserialize)]
+        struct C {
+            #[serde(deserialize_with = "number_or_text")]
+            speed: f64,
+        }
+        let c: C = crate::parse_config("(speed: \"0.24\")").unwrap();
+        assert_eq!(c.speed, 0.24);
+        let c: C = crate::parse_config("(speed: 0.5)").unwrap();
+        assert_eq!(c.speed, 0.5);
+        let e = crate::parse_config::<C>("(\n speed: \"fast\")")
+            .err()
+            .unwrap();
+        assert!(e.message.contains("`fast` is not a number"), "{e:?}");
+        assert_eq!(e.location.map(|l| l.0), Some(2));
+    }
+
+    #[test]
     fn fields_are_found_by_name_not_inside_other_names() {
         let f = Fields::of("(max_speed_m_s: 1.0,\n speed_m_s: 2.0, limits: (max: [1.0]))");
         assert_eq!(f.locate("speed_m_s"), Some((2, 2)));
