@@ -12,8 +12,8 @@ use pliant_runtime::frame::FrameLayout;
 use pliant_runtime::scheduler::{self, TickObserver};
 use pliant_sdk::{Probe, SafetyEvent, SafetyMode, TargetRefusal};
 use pliant_tests::processes::{
-    echo, group_pid, grouped_pipeline, is_alive, joints, spawn, start_realtime, stop, wait_for,
-    write,
+    echo, group_pid, grouped_pipeline, is_alive, joints, start_in_standby, start_realtime, stop,
+    wait_for, write,
 };
 use pliant_tests::thesis::{Trace, assert_no_jump, run};
 use pliant_tests::{IpcPrefix, echoed_mode, kill, pliant, workspace_root};
@@ -258,22 +258,7 @@ fn bad_injections(rows: &mut Vec<Row>) {
     let text = std::fs::read_to_string(workspace_root().join("pipeline.ron"))
         .unwrap()
         .replace("clock: Simulated", "clock: RealTime");
-    let file = write(&prefix, "inject.ron", &text);
-    let run_name = format!("test_matrix_inject_{}", prefix.0);
-    let child = spawn(
-        &prefix,
-        &[
-            "run",
-            file.to_str().unwrap(),
-            "--var",
-            "scenario=tests/scenarios/idle.ron",
-            "--var",
-            &format!("run_name={run_name}"),
-        ],
-    );
-    wait_for("standby", Duration::from_secs(20), || {
-        echoed_mode(&echo(&prefix, "safety.mode")) == Some(SafetyMode::STANDBY)
-    });
+    let (child, file, run_name) = start_in_standby(&prefix, "matrix_inject", &text);
     let before = joints(&echo(&prefix, "drive.joint_state"));
     let fast = pliant(
         &prefix,
@@ -365,22 +350,7 @@ fn process_faults(rows: &mut Vec<Row>) {
     let text = grouped_pipeline(true, "Never")
         .replacen("    stages: [", "    stages: [\n        Stage(name: \"probe\", plugin: \"probe_source\"),\n        Stage(name: \"crash\", plugin: \"fault_stage\", config: (fault: SegfaultAtTick(3000)), inputs: {\"input\": \"probe.sample\"}),", 1)
         .replace("stages: [\"sensor\", \"calibration\"", "stages: [\"probe\", \"crash\", \"sensor\", \"calibration\"");
-    let file = write(&prefix, "segv.ron", &text);
-    let run_name = format!("test_matrix_segv_{}", prefix.0);
-    let child = spawn(
-        &prefix,
-        &[
-            "run",
-            file.to_str().unwrap(),
-            "--var",
-            "scenario=tests/scenarios/idle.ron",
-            "--var",
-            &format!("run_name={run_name}"),
-        ],
-    );
-    wait_for("standby", Duration::from_secs(20), || {
-        echoed_mode(&echo(&prefix, "safety.mode")) == Some(SafetyMode::STANDBY)
-    });
+    let (child, file, run_name) = start_in_standby(&prefix, "matrix_segv", &text);
     let before = joints(&echo(&prefix, "drive.joint_state"));
     let sensing = group_pid(&file, "sensing").unwrap();
     wait_for("the segfault", Duration::from_secs(10), || {

@@ -5,7 +5,8 @@ use std::time::Duration;
 
 use pliant_sdk::SafetyMode;
 use pliant_tests::processes::{
-    echo, group_pid, grouped_pipeline, joints, spawn, start_realtime, stop, wait_for, write,
+    echo, group_pid, grouped_pipeline, joints, spawn, start_in_standby, start_realtime, stop,
+    wait_for, write,
 };
 use pliant_tests::{IpcPrefix, echoed_mode, kill, pliant, shm_files, workspace_root};
 
@@ -210,23 +211,8 @@ fn one_process_per_stage_runs_the_thesis_pipeline_in_real_time() {
         &format!("    groups: [{}],\n    stages: [", groups.join(", ")),
         1,
     );
-    let file = write(&prefix, "per_stage.ron", &text);
-    let run_name = format!("test_per_stage_{}", prefix.0);
-    let run = spawn(
-        &prefix,
-        &[
-            "run",
-            file.to_str().unwrap(),
-            "--var",
-            "scenario=tests/scenarios/idle.ron",
-            "--var",
-            &format!("run_name={run_name}"),
-        ],
-    );
     // Every stage's process ticks: the drive's joint state and the mode report are fresh.
-    wait_for("standby", Duration::from_secs(20), || {
-        echoed_mode(&echo(&prefix, "safety.mode")) == Some(SafetyMode::STANDBY)
-    });
+    let (run, file, run_name) = start_in_standby(&prefix, "per_stage", &text);
     assert!(echo(&prefix, "drive.joint_state").contains("[fresh]"));
     // A target sent from another process crosses all ten: accepted by the safety stage. (A
     // stall of this shared VM can fault the loop — a stale wrench holds the arm, by design —

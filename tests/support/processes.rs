@@ -158,8 +158,18 @@ pub fn start_realtime(
     prefix: &IpcPrefix,
     restart: &str,
 ) -> (Supervised, std::path::PathBuf, String) {
-    let file = write(prefix, "rt.ron", &grouped_pipeline(true, restart));
-    let run_name = format!("test_rt_{}", prefix.0);
+    start_in_standby(prefix, "rt", &grouped_pipeline(true, restart))
+}
+
+/// Writes pipeline `text` as `NAME.ron`, runs it on the idle scenario (run name
+/// `test_NAME_PREFIX`) and waits until the arm is in standby.
+pub fn start_in_standby(
+    prefix: &IpcPrefix,
+    name: &str,
+    text: &str,
+) -> (Supervised, std::path::PathBuf, String) {
+    let file = write(prefix, &format!("{name}.ron"), text);
+    let run_name = format!("test_{name}_{}", prefix.0);
     let child = spawn(
         prefix,
         &[

@@ -333,9 +333,7 @@ impl Scenario {
                     (best.0, best.1, stiffness, damping)
                 }
             };
-            let normal_speed = v.dot(&n);
-            let magnitude = (k * pen - c * normal_speed).max(0.0);
-            f += n * magnitude;
+            f += spring_damper(pen, &n, v, k, c);
         }
         f
     }
