@@ -1,0 +1,496 @@
+//! `netft_sensor`: an ATI Net F/T (or Axia) wrist force/torque sensor over RDT/UDP ([`rdt`]).
+//!
+//! `start` opens a UDP socket (a small receive buffer, so records cannot queue up for seconds),
+//! sends "start real-time streaming" and waits for the first record, sending the command again
+//! with a doubling back-off when it is lost (reported; after `start_attempts` the start fails
+//! with what to check). Every tick drains the socket and keeps the newest record: lost records
+//! (gaps in the RDT sequence) and records out of order (dropped) are counted; datagrams that are
+//! not records, or that come from another address, are counted and ignored. A record with a
+//! non-zero status word is published with `Wrench::INVALID`, so the safety stage holds; no new
+//! record this tick publishes nothing, so the wrench goes stale and the safety stage holds
+//! within its staleness limit. `stop` sends "stop streaming" and reports the counts.
+//!
+//! Output: the wrench in the sensor frame [N, N·m] (force = counts / `counts_per_force`), for
+//! `frame_rotation` — the sensor replaces `sim_ft_sensor` and `calibration` of the simulated
+//! pipeline. The sensor is never biased without being told.
+
+pub mod rdt;
+
+use std::net::{SocketAddr, UdpSocket};
+use std::time::{Duration, Instant};
+
+use pliant_sdk::{
+    Context, Fields, FrameId, Stage, StageError, Tick, Wrench, inputs, outputs, parse_config,
+};
+use rdt::{Command, Record, Request};
+
+/// Configuration of `netft_sensor`.
+#[derive(serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct NetFtConfig {
+    /// The sensor's address, e.g. "192.168.1.1:49152"; records from any other address are
+    /// ignored.
+    pub address: String,
+    /// The local address to bind, e.g. "0.0.0.0:0" (any interface, a free port).
+    pub bind: String,
+    /// Counts per newton of this sensor's calibration (1…10⁹; often 1 000 000).
+    pub counts_per_force: f64,
+    /// Counts per newton-metre (1…10⁹; often 1 000 000).
+    pub counts_per_torque: f64,
+    /// Start commands sent before `start` gives up (1…20).
+    pub start_attempts: u32,
+    /// Wait for the first record after the first start command [s] (0.001…10); doubles after
+    /// each attempt.
+    pub first_wait_s: f64,
+    /// Socket receive buffer [bytes] (1 024…1 048 576): a few records, so a slow reader sees
+    /// the newest one, not a queue.
+    pub receive_buffer_bytes: u32,
+}
+
+impl Default for NetFtConfig {
+    fn default() -> Self {
+        NetFtConfig {
+            address: format!("192.168.1.1:{}", rdt::PORT),
+            bind: "0.0.0.0:0".into(),
+            counts_per_force: 1e6,
+            counts_per_torque: 1e6,
+            start_attempts: 5,
+            first_wait_s: 0.05,
+            receive_buffer_bytes: 4096,
+        }
+    }
+}
+
+inputs! {
+    /// No inputs.
+    pub struct NetFtInputs {}
+}
+outputs! {
+    /// The wrench in the sensor frame.
+    pub struct NetFtOutputs { wrench: Wrench }
+}
+
+/// What the stage counted.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Counts {
+    /// Records received and used (the newest of each tick) or superseded within a tick.
+    pub records: u64,
+    /// Records the sequence numbers say never arrived.
+    pub lost: u64,
+    /// Records older than one already seen: dropped.
+    pub out_of_order: u64,
+    /// Datagrams that were not a 36-byte record.
+    pub malformed: u64,
+    /// Datagrams from another address.
+    pub foreign: u64,
+    /// Records with a non-zero status word.
+    pub status_errors: u64,
+    /// Start commands sent.
+    pub start_commands: u32,
+}
+
+/// The stage.
+pub struct NetFt {
+    config: NetFtConfig,
+    sensor: SocketAddr,
+    socket: Option<UdpSocket>,
+    last_sequence: Option<u32>,
+    counts: Counts,
+    /// The status word last reported (so each change is said once).
+    status: u32,
+    /// Records in the current one-second window, and when it began [s of pipeline time].
+    window: (u64, f64),
+    rate_said: bool,
+}
+
+impl NetFt {
+    /// What it counted so far.
+    pub fn counts(&self) -> Counts {
+        self.counts
+    }
+
+    fn send(&self, command: Command) -> std::io::Result<()> {
+        let socket = self.socket.as_ref().expect("started");
+        socket
+            .send_to(
+                &Request {
+                    command,
+                    sample_count: 0,
+                }
+                .encode(),
+                self.sensor,
+            )
+            .map(drop)
+    }
+
+    /// Every datagram waiting in the socket; the newest record, if any came.
+    fn drain(&mut self) -> Option<Record> {
+        let socket = self.socket.as_ref()?;
+        let mut buf = [0u8; 64];
+        let mut newest = None;
+        loop {
+            let (n, from) = match socket.recv_from(&mut buf) {
+                Ok(x) => x,
+                Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => break,
+                Err(_) => break,
+            };
+            if from != self.sensor {
+                self.counts.foreign += 1;
+                continue;
+            }
+            // A datagram longer than the buffer arrives cut to it: not 36 bytes, malformed.
+            let Some(r) = Record::decode(&buf[..n]) else {
+                self.counts.malformed += 1;
+                continue;
+            };
+            match self.last_sequence {
+                Some(last) if r.rdt_sequence <= last => {
+                    self.counts.out_of_order += 1;
+                    continue;
+                }
+                Some(last) => self.counts.lost += u64::from(r.rdt_sequence - last - 1),
+                None => {}
+            }
+            self.last_sequence = Some(r.rdt_sequence);
+            self.counts.records += 1;
+            newest = Some(r);
+        }
+        newest
+    }
+
+    fn wrench_of(&self, r: &Record) -> Wrench {
+        let f = |k: usize| r.counts[k] as f64 / self.config.counts_per_force;
+        let t = |k: usize| r.counts[k] as f64 / self.config.counts_per_torque;
+        Wrench {
+            force: [f(0), f(1), f(2)],
+            torque: [t(3), t(4), t(5)],
+            frame: FrameId::Sensor as u32,
+            flags: if r.status != 0 { Wrench::INVALID } else { 0 },
+            ..Default::default()
+        }
+    }
+}
+
+impl Stage for NetFt {
+    type Inputs<'a> = NetFtInputs<'a>;
+    type Outputs<'a> = NetFtOutputs<'a>;
+
+    fn create(text: &str, _context: &Context<'_>) -> Result<Self, StageError> {
+        let config: NetFtConfig = parse_config(text)?;
+        let f = Fields::of(text);
+        let sensor: SocketAddr = config.address.parse().map_err(|_| {
+            f.error("address", format!("`address` = {:?} is not an address: write IP:PORT, for example \"192.168.1.1:49152\"", config.address))
+        })?;
+        config.bind.parse::<SocketAddr>().map_err(|_| {
+            f.error(
+                "bind",
+                format!(
+                    "`bind` = {:?} is not an address: write IP:PORT, for example \"0.0.0.0:0\"",
+                    config.bind
+                ),
+            )
+        })?;
+        f.within(
+            "counts_per_force",
+            config.counts_per_force,
+            1.0,
+            1e9,
+            "counts/N",
+        )?;
+        f.within(
+            "counts_per_torque",
+            config.counts_per_torque,
+            1.0,
+            1e9,
+            "counts/(N·m)",
+        )?;
+        f.within(
+            "start_attempts",
+            config.start_attempts as f64,
+            1.0,
+            20.0,
+            "",
+        )?;
+        f.within("first_wait_s", config.first_wait_s, 0.001, 10.0, "s")?;
+        f.within(
+            "receive_buffer_bytes",
+            config.receive_buffer_bytes as f64,
+            1024.0,
+            1048576.0,
+            "bytes",
+        )?;
+        Ok(NetFt {
+            config,
+            sensor,
+            socket: None,
+            last_sequence: None,
+            counts: Counts::default(),
+            status: 0,
+            window: (0, 0.0),
+            rate_said: false,
+        })
+    }
+
+    /// Opens the socket, starts the stream and waits for its first record.
+    fn start(&mut self, _tick: &Tick) -> Result<(), StageError> {
+        let socket = UdpSocket::bind(&self.config.bind).map_err(|e| {
+            format!(
+                "cannot bind UDP {}: {e}; set `bind` to an address of this machine",
+                self.config.bind
+            )
+        })?;
+        set_receive_buffer(&socket, self.config.receive_buffer_bytes);
+        socket
+            .set_nonblocking(true)
+            .map_err(|e| format!("cannot make the socket non-blocking: {e}"))?;
+        self.socket = Some(socket);
+        let mut wait = Duration::from_secs_f64(self.config.first_wait_s);
+        for attempt in 1..=self.config.start_attempts {
+            self.send(Command::StartRealTime)
+                .map_err(|e| format!("cannot send to the Net F/T at {}: {e}", self.sensor))?;
+            self.counts.start_commands = attempt;
+            let until = Instant::now() + wait;
+            while Instant::now() < until {
+                if self.drain().is_some() {
+                    if attempt > 1 {
+                        eprintln!(
+                            "netft_sensor: the Net F/T at {} answered start command {attempt} (the earlier ones were lost)",
+                            self.sensor
+                        );
+                    }
+                    return Ok(());
+                }
+                std::thread::sleep(Duration::from_millis(1));
+            }
+            wait *= 2;
+        }
+        Err(format!(
+            "no record from the Net F/T at {} after {} start commands ({:.2} s): is it powered, at that address, with RDT output enabled, and does no firewall drop UDP port {}?",
+            self.sensor,
+            self.config.start_attempts,
+            self.config.first_wait_s * ((1u64 << self.config.start_attempts) - 1) as f64,
+            self.sensor.port()
+        )
+        .into())
+    }
+
+    fn step(
+        &mut self,
+        tick: &mut Tick,
+        _inputs: NetFtInputs<'_>,
+        mut outputs: NetFtOutputs<'_>,
+    ) -> Result<(), StageError> {
+        let before = self.counts.records;
+        let Some(r) = self.drain() else {
+            return Ok(()); // nothing new: the wrench goes stale, the safety stage holds
+        };
+        if r.status != self.status {
+            if r.status != 0 {
+                self.counts.status_errors += 1;
+                eprintln!(
+                    "netft_sensor: the Net F/T reports status {:#010x}: its wrench is marked invalid (the safety stage holds) until the status clears",
+                    r.status
+                );
+            } else {
+                eprintln!("netft_sensor: the Net F/T status is clear again");
+            }
+            self.status = r.status;
+        }
+        // Stream rate against loop rate, once, after the first second.
+        let (n, since) = self.window;
+        self.window.0 = n + (self.counts.records - before) + self.counts.lost;
+        if !self.rate_said && tick.time() - since >= 1.0 {
+            let rate = self.window.0 as f64 / (tick.time() - since);
+            if (rate - tick.rate_hz()).abs() > 0.1 * tick.rate_hz() {
+                eprintln!(
+                    "netft_sensor: the sensor streams at {rate:.0} Hz and the loop runs at {:.0} Hz; set the sensor's RDT output rate to the loop rate (only the newest record of each tick is used)",
+                    tick.rate_hz()
+                );
+            }
+            self.rate_said = true;
+        }
+        outputs.wrench.put(self.wrench_of(&r));
+        Ok(())
+    }
+
+    /// Stops the stream and says what was counted.
+    fn stop(&mut self, _tick: &Tick) -> Result<(), StageError> {
+        if self.socket.is_some() {
+            let _ = self.send(Command::Stop);
+            let c = self.counts;
+            eprintln!(
+                "netft_sensor: {} records, {} lost, {} out of order (dropped), {} malformed, {} from other addresses, {} with a status error",
+                c.records, c.lost, c.out_of_order, c.malformed, c.foreign, c.status_errors
+            );
+        }
+        self.socket = None;
+        Ok(())
+    }
+}
+
+/// A small receive buffer: the kernel keeps a few records, not seconds of them.
+fn set_receive_buffer(socket: &UdpSocket, bytes: u32) {
+    use std::os::fd::AsRawFd;
+    let value = bytes as libc::c_int;
+    // SAFETY: a valid socket and a c_int option value of the stated size.
+    unsafe {
+        libc::setsockopt(
+            socket.as_raw_fd(),
+            libc::SOL_SOCKET,
+            libc::SO_RCVBUF,
+            (&value as *const libc::c_int).cast(),
+            core::mem::size_of::<libc::c_int>() as libc::socklen_t,
+        );
+    }
+}
+
+pliant_sdk::export_stage!(NetFt, "netft_sensor");
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use pliant_sdk::testing::TestStage;
+
+    /// A fake sensor on loopback: answers a start command with `records`.
+    fn sensor() -> UdpSocket {
+        UdpSocket::bind("127.0.0.1:0").unwrap()
+    }
+
+    fn config(sensor: &UdpSocket) -> String {
+        format!(
+            "(address: \"{}\", bind: \"127.0.0.1:0\", first_wait_s: 0.02, start_attempts: 3)",
+            sensor.local_addr().unwrap()
+        )
+    }
+
+    fn record(seq: u32, fx: i32, status: u32) -> [u8; rdt::RECORD_LEN] {
+        Record {
+            rdt_sequence: seq,
+            ft_sequence: seq,
+            status,
+            counts: [fx, 0, 0, 0, 0, 0],
+        }
+        .encode()
+    }
+
+    #[test]
+    fn bad_settings_are_refused_where_written() {
+        assert!(
+            TestStage::<NetFt>::create("(address: \"somewhere\")")
+                .err()
+                .unwrap()
+                .contains("not an address")
+        );
+        assert!(
+            TestStage::<NetFt>::create("(counts_per_force: 0.0)")
+                .err()
+                .unwrap()
+                .contains("counts_per_force")
+        );
+        assert!(TestStage::<NetFt>::create("(first_wait_s: NaN)").is_err());
+    }
+
+    #[test]
+    fn no_answer_fails_the_start_with_what_to_check() {
+        let s = sensor();
+        let e = TestStage::<NetFt>::new(&config(&s))
+            .err()
+            .expect("no records");
+        assert!(
+            e.contains("after 3 start commands") && e.contains("RDT output enabled"),
+            "{e}"
+        );
+        // All three start commands reached the sensor, each the manual's 8 bytes.
+        let mut buf = [0u8; 16];
+        s.set_nonblocking(true).unwrap();
+        let mut starts = 0;
+        while let Ok((n, _)) = s.recv_from(&mut buf) {
+            assert_eq!(
+                &buf[..n],
+                &Request {
+                    command: Command::StartRealTime,
+                    sample_count: 0
+                }
+                .encode()
+            );
+            starts += 1;
+        }
+        assert_eq!(starts, 3);
+    }
+
+    #[test]
+    fn the_newest_record_is_used_losses_counted_and_garbage_ignored() {
+        let s = sensor();
+        let cfg = config(&s);
+        // Answer the first start command from another thread, as a sensor would.
+        let answer = std::thread::spawn(move || {
+            let mut buf = [0u8; 16];
+            let (_, stage) = s.recv_from(&mut buf).unwrap();
+            s.send_to(&record(1, 1_000_000, 0), stage).unwrap();
+            (s, stage)
+        });
+        let mut t = TestStage::<NetFt>::new(&cfg).unwrap();
+        let (s, stage) = answer.join().unwrap();
+        // Records 2, 4 and 5 (3 lost), one replayed old one, a truncated datagram, an oversized one.
+        for d in [
+            &record(2, 2_000_000, 0)[..],
+            &record(4, 4_000_000, 0)[..],
+            &record(3, 3_000_000, 0)[..],
+            &record(5, 5_000_000, 0)[..],
+            &[1, 2, 3][..],
+            &[0u8; 40][..],
+        ] {
+            s.send_to(d, stage).unwrap();
+        }
+        std::thread::sleep(Duration::from_millis(50));
+        t.step().unwrap();
+        let w = t.output::<Wrench>("wrench").expect("a wrench");
+        assert_eq!(
+            (w.force[0], w.flags, w.frame),
+            (5.0, 0, FrameId::Sensor as u32)
+        );
+        // Nothing new: nothing published, the wrench goes stale.
+        t.step().unwrap();
+        assert!(t.output::<Wrench>("wrench").is_none());
+        // A status error marks the wrench invalid.
+        s.send_to(&record(6, 0, 0x8000_0000), stage).unwrap();
+        std::thread::sleep(Duration::from_millis(20));
+        t.step().unwrap();
+        assert_eq!(t.output::<Wrench>("wrench").unwrap().flags, Wrench::INVALID);
+        drop(t); // stop: sends "stop streaming"
+        let mut buf = [0u8; 16];
+        s.set_read_timeout(Some(Duration::from_secs(1))).unwrap();
+        let (n, _) = s.recv_from(&mut buf).unwrap();
+        assert_eq!(
+            Request::decode(&buf[..n]).map(|r| r.command),
+            Some(Command::Stop)
+        );
+    }
+
+    #[test]
+    fn records_from_another_address_or_older_than_the_newest_are_not_used() {
+        let s = sensor();
+        let cfg = config(&s);
+        let answer = std::thread::spawn(move || {
+            let mut buf = [0u8; 16];
+            let (_, stage) = s.recv_from(&mut buf).unwrap();
+            s.send_to(&record(10, 0, 0), stage).unwrap();
+            (s, stage)
+        });
+        let mut t = TestStage::<NetFt>::new(&cfg).unwrap();
+        let (s, stage) = answer.join().unwrap();
+        let stranger = UdpSocket::bind("127.0.0.1:0").unwrap();
+        stranger.send_to(&record(99, 9_000_000, 0), stage).unwrap();
+        // 13 first, then the older 12: the newest by sequence (13, 1 N) is used.
+        for d in [
+            &record(13, 1_000_000, 0)[..],
+            &record(12, 2_000_000, 0)[..],
+            &[0u8; 35][..],
+        ] {
+            s.send_to(d, stage).unwrap();
+        }
+        std::thread::sleep(Duration::from_millis(50));
+        t.step().unwrap();
+        assert_eq!(t.output::<Wrench>("wrench").unwrap().force[0], 1.0);
+    }
+}
