@@ -1,4 +1,5 @@
-//! `netft_sensor`: an ATI Net F/T (or Axia) wrist force/torque sensor over RDT/UDP ([`rdt`]).
+//! `netft_sensor`: an ATI Net F/T (or Axia) wrist force/torque sensor over RDT/UDP (the codec:
+//! `pliant-rdt`).
 //!
 //! `start` opens a UDP socket (a small receive buffer, so records cannot queue up for seconds),
 //! sends "start real-time streaming" and waits for the first record, sending the command again
@@ -14,11 +15,10 @@
 //! `frame_rotation` — the sensor replaces `sim_ft_sensor` and `calibration` of the simulated
 //! pipeline. The sensor is never biased without being told.
 
-pub mod rdt;
-
 use std::net::{SocketAddr, UdpSocket};
 use std::time::{Duration, Instant};
 
+use pliant_rdt as rdt;
 use pliant_sdk::{
     Context, Fields, FrameId, Stage, StageError, Tick, Wrench, inputs, outputs, parse_config,
 };
@@ -45,6 +45,9 @@ pub struct NetFtConfig {
     /// Socket receive buffer [bytes] (1 024…1 048 576): a few records, so a slow reader sees
     /// the newest one, not a queue.
     pub receive_buffer_bytes: u32,
+    /// While no record arrives, the start command is sent again this often [s] (0.05…60), so a
+    /// sensor that restarts streams again.
+    pub restart_every_s: f64,
 }
 
 impl Default for NetFtConfig {
@@ -57,6 +60,7 @@ impl Default for NetFtConfig {
             start_attempts: 5,
             first_wait_s: 0.05,
             receive_buffer_bytes: 4096,
+            restart_every_s: 0.5,
         }
     }
 }
@@ -101,6 +105,11 @@ pub struct NetFt {
     /// Records in the current one-second window, and when it began [s of pipeline time].
     window: (u64, f64),
     rate_said: bool,
+    /// Pipeline time of the last record, and of the last start command sent for lack of one.
+    last_record_s: f64,
+    last_restart_s: f64,
+    /// The stream is missing (said once per outage).
+    silent: bool,
 }
 
 impl NetFt {
@@ -212,6 +221,7 @@ impl Stage for NetFt {
             "",
         )?;
         f.within("first_wait_s", config.first_wait_s, 0.001, 10.0, "s")?;
+        f.within("restart_every_s", config.restart_every_s, 0.05, 60.0, "s")?;
         f.within(
             "receive_buffer_bytes",
             config.receive_buffer_bytes as f64,
@@ -228,6 +238,9 @@ impl Stage for NetFt {
             status: 0,
             window: (0, 0.0),
             rate_said: false,
+            last_record_s: 0.0,
+            last_restart_s: 0.0,
+            silent: false,
         })
     }
 
@@ -281,9 +294,32 @@ impl Stage for NetFt {
         mut outputs: NetFtOutputs<'_>,
     ) -> Result<(), StageError> {
         let before = self.counts.records;
+        let now = tick.time();
         let Some(r) = self.drain() else {
-            return Ok(()); // nothing new: the wrench goes stale, the safety stage holds
+            // Nothing new: the wrench goes stale and the safety stage holds. A sensor silent
+            // for a while is asked again, so one that restarted streams again.
+            let every = self.config.restart_every_s;
+            if now - self.last_record_s >= every && now - self.last_restart_s >= every {
+                if !self.silent {
+                    eprintln!(
+                        "netft_sensor: no record from the Net F/T at {} for {every} s; asking it to stream again every {every} s",
+                        self.sensor
+                    );
+                    self.silent = true;
+                }
+                self.last_restart_s = now;
+                self.counts.start_commands += 1;
+                // A sensor that restarted numbers its records from 1 again.
+                self.last_sequence = None;
+                let _ = self.send(Command::StartRealTime);
+            }
+            return Ok(());
         };
+        self.last_record_s = now;
+        if self.silent {
+            eprintln!("netft_sensor: the Net F/T at {} streams again", self.sensor);
+            self.silent = false;
+        }
         if r.status != self.status {
             if r.status != 0 {
                 self.counts.status_errors += 1;

@@ -1,3 +1,5 @@
+//! # pliant-rdt
+//!
 //! The Raw Data Transfer (RDT) protocol of ATI's Net F/T and Axia sensors over UDP (ATI Net F/T
 //! manual, "RDT"; default port 49152). Every number is big-endian.
 //!
@@ -5,6 +7,10 @@
 //! 36 bytes: `u32 rdt_sequence, u32 ft_sequence, u32 status, i32 Fx, Fy, Fz, Tx, Ty, Tz`, in
 //! counts; force = counts / counts-per-force, torque = counts / counts-per-torque (the sensor's
 //! calibration gives both; 1 000 000 is common but not universal).
+//!
+//! Shared by the `netft_sensor` stage and `pliant-netft-sim`, the device simulator.
+
+#![warn(missing_docs)]
 
 /// The UDP port a Net F/T listens on for RDT requests.
 pub const PORT: u16 = 49152;

@@ -1,0 +1,273 @@
+//! `pliant-netft-sim`: a simulated ATI Net F/T sensor. It listens for RDT requests on a UDP port
+//! and streams 36-byte records to whoever asked, at its own rate, until told to stop — the same
+//! protocol the `netft_sensor` stage speaks to a real sensor, so the same stage code runs here
+//! and on the robot.
+//!
+//! The force is the scenario's (the same files as `sim_ft_sensor`: pushes, obstacles, bottles)
+//! at the wrist of the running pipeline's arm: the simulator reads the joints from the pipeline
+//! (`--joints drive.joint_state`, over shared memory, like `pliant echo`) and turns the base-frame
+//! force into the sensor frame with the robot description. For tests of the transport it can
+//! lose (`--loss`), reorder (`--reorder`) and delay (`--delay-ms`) records, report a status error
+//! (`--status-error-at`, `--status-error-for`) and stop streaming (`--stop-after`).
+
+use std::net::{SocketAddr, UdpSocket};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use clap::Parser;
+use nalgebra::Vector3;
+use pliant_arm::scenario::{Scenario, World};
+use pliant_arm::{Robot, kinematics::mounting_rotation};
+use pliant_rdt::{Command, Record, Request};
+use pliant_runtime::transport::{self, FrameSubscriber, IpcNode};
+use pliant_sdk::{JointState, MotionLimits};
+
+/// Options.
+#[derive(Parser)]
+#[command(
+    version,
+    about = "A simulated ATI Net F/T sensor speaking RDT over UDP"
+)]
+struct Options {
+    /// Where to listen for RDT requests.
+    #[arg(long, default_value = "127.0.0.1:49152")]
+    listen: SocketAddr,
+    /// The scenario whose pushes and obstacles the sensor feels.
+    #[arg(long, default_value = "scenarios/compliance_circles.ron")]
+    scenario: String,
+    /// The robot description (geometry and sensor mounting).
+    #[arg(long, default_value = "robots/thesis_arm.ron")]
+    robot: String,
+    /// The port of the running pipeline that carries the measured joints.
+    #[arg(long, default_value = "drive.joint_state")]
+    joints: String,
+    /// Records per second.
+    #[arg(long, default_value_t = 1000.0)]
+    rate: f64,
+    /// Counts per newton (and per newton-metre).
+    #[arg(long, default_value_t = 1e6)]
+    counts_per_force: f64,
+    /// Fraction of records not sent (0…1).
+    #[arg(long, default_value_t = 0.0)]
+    loss: f64,
+    /// Fraction of records sent after the next one (0…1).
+    #[arg(long, default_value_t = 0.0)]
+    reorder: f64,
+    /// Extra delay of every record [ms] (0…1000).
+    #[arg(long, default_value_t = 0.0)]
+    delay_ms: f64,
+    /// Report a non-zero status word from this many seconds of streaming on.
+    #[arg(long)]
+    status_error_at: Option<f64>,
+    /// …for this long [s].
+    #[arg(long, default_value_t = 0.5)]
+    status_error_for: f64,
+    /// Stop streaming (silently, as a failing sensor would) after this many seconds.
+    #[arg(long)]
+    stop_after: Option<f64>,
+    /// Seed of the loss and reordering draws.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+}
+
+/// The status word of a simulated fault (the manual's top bit: "a fault is present").
+const STATUS_ERROR: u32 = 0x8000_0000;
+
+/// Where the pipeline's joints come from, once it runs.
+struct Joints {
+    ipc: Option<IpcNode>,
+    port: String,
+    source: Option<(FrameSubscriber, pliant_runtime::frame::PortSlot)>,
+    last: Option<[f64; 4]>,
+    next_look: Instant,
+}
+
+impl Joints {
+    fn latest(&mut self) -> Option<[f64; 4]> {
+        if self.source.is_none() && Instant::now() >= self.next_look {
+            self.next_look = Instant::now() + Duration::from_secs(1);
+            if let Some(ipc) = &self.ipc
+                && let Ok(layout) = ipc.find_port(&self.port, Duration::from_millis(20))
+                && let Ok(sub) = ipc.frame_subscriber(&layout)
+            {
+                eprintln!(
+                    "pliant-netft-sim: reading the joints from `{}` of pipeline `{}`",
+                    self.port, layout.pipeline
+                );
+                self.source = Some((sub, layout.find(&self.port).expect("found").clone()));
+            }
+        }
+        if let Some((sub, slot)) = &self.source {
+            while let Ok(Some(sample)) = sub.receive() {
+                let bytes = pliant_runtime::frame::words_as_bytes(sample.payload());
+                if let Some(j) = slot.read::<JointState>(bytes) {
+                    self.last = Some(j.position);
+                }
+            }
+        }
+        self.last
+    }
+}
+
+/// xorshift64*: a deterministic draw in [0, 1).
+fn draw(state: &mut u64) -> f64 {
+    *state ^= *state >> 12;
+    *state ^= *state << 25;
+    *state ^= *state >> 27;
+    (state.wrapping_mul(0x2545_F491_4F6C_DD1D) >> 11) as f64 / (1u64 << 53) as f64
+}
+
+fn main() -> std::process::ExitCode {
+    let o = Options::parse();
+    match run(&o) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(o: &Options) -> Result<(), String> {
+    for (name, v, lo, hi) in [
+        ("--loss", o.loss, 0.0, 1.0),
+        ("--reorder", o.reorder, 0.0, 1.0),
+        ("--delay-ms", o.delay_ms, 0.0, 1000.0),
+        ("--rate", o.rate, 1.0, 100_000.0),
+        ("--counts-per-force", o.counts_per_force, 1.0, 1e9),
+    ] {
+        if !(v.is_finite() && (lo..=hi).contains(&v)) {
+            return Err(format!("{name} {v}: give a number in {lo}…{hi}"));
+        }
+    }
+    let scenario = Scenario::load(&o.scenario)?;
+    let robot_text = std::fs::read_to_string(&o.robot)
+        .map_err(|e| format!("cannot read the robot description {}: {e}", o.robot))?;
+    let robot = Robot::parse(&robot_text, &MotionLimits::OUTER)
+        .map_err(|e| format!("{}: {}", o.robot, e.message))?;
+    let mounting = mounting_rotation(robot.sensor.mounting_rpy);
+    let start_q = robot
+        .geometry
+        .ik(&Vector3::from(scenario.start), &[0.0; 4], &robot.joints)
+        .map_err(|e| format!("scenario start: {e}"))?;
+    let socket =
+        UdpSocket::bind(o.listen).map_err(|e| format!("cannot listen on UDP {}: {e}", o.listen))?;
+    socket.set_nonblocking(true).map_err(|e| e.to_string())?;
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        let _ = signal_hook::flag::register(sig, stop.clone());
+    }
+    eprintln!(
+        "pliant-netft-sim: RDT on {} ({} Hz, scenario {})",
+        o.listen, o.rate, o.scenario
+    );
+    let mut joints = Joints {
+        ipc: IpcNode::new(
+            &transport::prefix_from_env(),
+            &format!("pliant-netft-sim-{}", std::process::id()),
+        )
+        .ok(),
+        port: o.joints.clone(),
+        source: None,
+        last: None,
+        next_look: Instant::now(),
+    };
+    let mut world = World::new(&scenario);
+    let period = Duration::from_secs_f64(1.0 / o.rate);
+    let dt = period.as_secs_f64();
+    let mut client: Option<SocketAddr> = None;
+    let (mut rdt_seq, mut t, mut rng) = (0u32, 0.0f64, o.seed.max(1));
+    let (mut bias, mut last_raw) = ([0i32; 6], [0i32; 6]);
+    let mut last_p: Option<Vector3<f64>> = None;
+    let mut held_back: Option<Record> = None;
+    let mut delayed: std::collections::VecDeque<(Instant, Record)> = Default::default();
+    let (mut sent, mut lost) = (0u64, 0u64);
+    let mut next = Instant::now();
+    let mut buf = [0u8; 64];
+    while !stop.load(Ordering::Relaxed) {
+        // Requests: start, stop, bias.
+        while let Ok((n, from)) = socket.recv_from(&mut buf) {
+            match Request::decode(&buf[..n]).map(|r| r.command) {
+                Some(Command::StartRealTime) | Some(Command::StartBuffered) => {
+                    if client != Some(from) {
+                        eprintln!("pliant-netft-sim: streaming to {from}");
+                    }
+                    client = Some(from);
+                }
+                Some(Command::Stop) => {
+                    eprintln!(
+                        "pliant-netft-sim: stopped by {from} ({sent} records sent, {lost} dropped on purpose)"
+                    );
+                    client = None;
+                }
+                Some(Command::SetBias) => {
+                    bias = last_raw; // the present reading becomes zero
+                    eprintln!("pliant-netft-sim: bias set by {from}: {bias:?} counts");
+                }
+                None => eprintln!(
+                    "pliant-netft-sim: ignored a datagram of {n} bytes from {from}: not an RDT request"
+                ),
+            }
+        }
+        let now = Instant::now();
+        if now < next {
+            std::thread::sleep((next - now).min(Duration::from_millis(1)));
+            continue;
+        }
+        next += period;
+        let Some(to) = client else {
+            continue;
+        };
+        t += dt;
+        let q = joints.latest().unwrap_or(start_q);
+        let (p, wrist) = robot.geometry.wrist_pose(&q);
+        let v = last_p.map_or(Vector3::zeros(), |l| (p - l) / dt);
+        last_p = Some(p);
+        let f_base = scenario.push_force(t) + world.contact_force(&scenario, &p, &v, t, dt);
+        let f_sensor = (wrist * mounting).transpose() * f_base;
+        let raw: [i32; 6] = core::array::from_fn(|k| {
+            if k < 3 {
+                (f_sensor[k] * o.counts_per_force).round() as i32
+            } else {
+                0
+            }
+        });
+        last_raw = raw;
+        rdt_seq = rdt_seq.wrapping_add(1);
+        let status = match o.status_error_at {
+            Some(at) if t >= at && t < at + o.status_error_for => STATUS_ERROR,
+            _ => 0,
+        };
+        let record = Record {
+            rdt_sequence: rdt_seq,
+            ft_sequence: rdt_seq,
+            status,
+            counts: core::array::from_fn(|k| raw[k] - bias[k]),
+        };
+        if o.stop_after.is_some_and(|s| t >= s) {
+            continue; // a sensor that stopped sending
+        }
+        if draw(&mut rng) < o.loss {
+            lost += 1;
+            continue;
+        }
+        let mut out = vec![record];
+        if let Some(prev) = held_back.take() {
+            out.push(prev); // sent after the one that followed it
+        } else if draw(&mut rng) < o.reorder {
+            held_back = out.pop();
+        }
+        for r in out {
+            delayed.push_back((now + Duration::from_secs_f64(o.delay_ms / 1e3), r));
+        }
+        while delayed.front().is_some_and(|(due, _)| *due <= now) {
+            let (_, r) = delayed.pop_front().expect("front");
+            if socket.send_to(&r.encode(), to).is_ok() {
+                sent += 1;
+            }
+        }
+    }
+    eprintln!("pliant-netft-sim: {sent} records sent, {lost} dropped on purpose");
+    Ok(())
+}

@@ -1,0 +1,123 @@
+//! The thesis loop on a Net F/T sensor over RDT/UDP: `netft_sensor` in place of the simulated
+//! sensor and calibration, against `pliant-netft-sim` on loopback, in real time.
+
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use pliant_sdk::SafetyMode;
+use pliant_tests::processes::{echo, joints, start_in_standby, stop, wait_for};
+use pliant_tests::{IpcPrefix, echoed_mode, kill, target_dir, workspace_root};
+
+/// A free UDP port on loopback (bound and released; the simulator takes it next).
+fn free_port() -> u16 {
+    std::net::UdpSocket::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+fn simulator(prefix: &IpcPrefix, port: u16, extra: &[&str]) -> Child {
+    Command::new(target_dir().join("pliant-netft-sim"))
+        .args([
+            "--listen",
+            &format!("127.0.0.1:{port}"),
+            "--scenario",
+            "scenarios/compliance_circles.ron",
+        ])
+        .args(extra)
+        .current_dir(workspace_root())
+        .env("PLIANT_IPC_PREFIX", &prefix.0)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("pliant-netft-sim is built with the workspace")
+}
+
+/// The default pipeline in real time with the Net F/T at `port` in place of the simulated
+/// sensor and its calibration (the sensor is biased in hardware, not tared).
+fn netft_pipeline(port: u16) -> String {
+    let text = std::fs::read_to_string(workspace_root().join("pipeline.ron")).unwrap();
+    let sensor = "        Stage(name: \"sensor\", plugin: \"sim_ft_sensor\", config: (scenario: \"${scenario}\", report_dir: Some(\"runs/${run_name}\")),\n              feedback: {\"joints\": \"drive.joint_state\"}),\n        Stage(name: \"calibration\", plugin: \"calibration\", config: (tare_s: 0.2),\n              inputs: {\"counts\": \"sensor.counts\"}),\n";
+    assert!(
+        text.contains(sensor),
+        "pipeline.ron changed: update this test"
+    );
+    text.replace(sensor, &format!("        Stage(name: \"netft\", plugin: \"netft_sensor\", config: (address: \"127.0.0.1:{port}\", bind: \"127.0.0.1:0\")),\n"))
+        .replace("inputs: {\"wrench\": \"calibration.wrench\"}", "inputs: {\"wrench\": \"netft.wrench\"}")
+        .replace("clock: Simulated", "clock: RealTime")
+}
+
+#[test]
+fn the_loop_runs_on_the_net_ft_simulator_holds_when_it_dies_and_resumes_when_it_returns() {
+    let prefix = IpcPrefix::new();
+    let port = free_port();
+    let mut sim = simulator(&prefix, port, &["--loss", "0.1", "--reorder", "0.1"]);
+    let text = netft_pipeline(port);
+    assert!(
+        text.contains("netft_sensor")
+            && !text.contains("sim_ft_sensor")
+            && !text.contains("\"calibration\""),
+        "{text}"
+    );
+    let (run, file, run_name) = start_in_standby(&prefix, "netft", &text);
+    // The simulator's push (circles from its first second on) moves the arm in standby.
+    let before = joints(&echo(&prefix, "drive.joint_state"));
+    std::thread::sleep(Duration::from_millis(2500));
+    let after = joints(&echo(&prefix, "drive.joint_state"));
+    let moved: f64 = before.iter().zip(&after).map(|(a, b)| (a - b).abs()).sum();
+    assert!(
+        moved > 0.01,
+        "the push did not move the arm: {before:?} → {after:?}"
+    );
+    // The sensor dies: the wrench goes stale, the arm holds.
+    kill(sim.id() as i32, 9);
+    sim.wait().unwrap();
+    wait_for("the fault hold", Duration::from_secs(5), || {
+        echoed_mode(&echo(&prefix, "safety.mode")) == Some(SafetyMode::FAULT)
+    });
+    let held = joints(&echo(&prefix, "drive.joint_state"));
+    std::thread::sleep(Duration::from_millis(300));
+    let still = joints(&echo(&prefix, "drive.joint_state"));
+    assert!(
+        held.iter().zip(&still).all(|(a, b)| (a - b).abs() < 1e-3),
+        "the arm moved without its sensor"
+    );
+    // It comes back: the stage asks it to stream again, the loop resumes in standby, no jump.
+    let t0 = Instant::now();
+    let mut sim = simulator(&prefix, port, &[]);
+    wait_for("standby again", Duration::from_secs(10), || {
+        echoed_mode(&echo(&prefix, "safety.mode")) == Some(SafetyMode::STANDBY)
+    });
+    let resumed = joints(&echo(&prefix, "drive.joint_state"));
+    assert!(
+        still
+            .iter()
+            .zip(&resumed)
+            .all(|(a, b)| (a - b).abs() < 0.05),
+        "a jump on resuming: {still:?} → {resumed:?}"
+    );
+    eprintln!(
+        "standby {} ms after the sensor came back",
+        t0.elapsed().as_millis()
+    );
+    let log = stop(prefix, run, &file, &run_name);
+    kill(sim.id() as i32, 15);
+    sim.wait().unwrap();
+    assert!(
+        log.contains("netft_sensor: no record from the Net F/T"),
+        "{log}"
+    );
+    assert!(log.contains("streams again"), "{log}");
+    let counts = log
+        .lines()
+        .find(|l| l.starts_with("netft_sensor: ") && l.contains(" lost, "))
+        .unwrap_or_else(|| panic!("{log}"));
+    let lost: u64 = counts
+        .split(" records, ")
+        .nth(1)
+        .and_then(|r| r.split(' ').next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("{counts}"));
+    assert!(lost > 0, "10 % loss was not counted: {counts}");
+}
