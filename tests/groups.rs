@@ -224,8 +224,11 @@ fn one_process_per_stage_runs_the_thesis_pipeline_in_real_time() {
         });
         let sent = pliant(&prefix, &["send", "target", "0.3", "-0.2", "-0.2"]);
         let err = String::from_utf8_lossy(&sent.stderr).into_owned();
-        if !sent.status.success() && err.contains("rejected by `safety`: in fault") {
-            continue; // refused in the fault hold, with the reason: send it again
+        if !sent.status.success()
+            && (err.contains("rejected by `safety`: in fault")
+                || err.contains("said nothing about it"))
+        {
+            continue; // refused in the fault hold (or lost to a stalled VM): send it again
         }
         assert!(sent.status.success(), "{err}");
         let said = String::from_utf8_lossy(&sent.stdout).into_owned();

@@ -277,8 +277,9 @@ impl Stage for Safety {
         let force = Vector3::from(w.force);
         let mut velocity = Vector3::zeros();
         // A new target is never dropped: taken when the machine can, queued while the sensor
-        // tares, refused with a reason in the fault hold.
-        if let Some(t) = i.target.fresh()
+        // tares, refused with a reason in the fault hold. New by its id, whatever its age: a
+        // target from another process whose frame came late is still the target sent.
+        if let Some(t) = i.target.latest()
             && t.id != 0
             && t.id != self.last_target_id
         {
