@@ -38,6 +38,7 @@ impl Harness {
             config,
             Some(pliant_arm::THESIS_ARM_RON),
             &pliant_sdk::MotionLimits::DEFAULT,
+            1000.0,
         )
         .unwrap_or_else(|e| panic!("{name}: {e}"));
         let tick = TickInfo {

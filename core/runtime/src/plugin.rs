@@ -521,6 +521,7 @@ impl StageInstance {
         config: &str,
         robot: Option<&str>,
         limits: &MotionLimits,
+        rate_hz: f64,
     ) -> Result<StageInstance, CallError> {
         let mut error = Box::new([0u8; ERROR_CAPACITY]);
         let mut buf = ErrorBuf::over(&mut error[..]);
@@ -533,6 +534,7 @@ impl StageInstance {
         let context = CreateContext {
             robot: StrRef::borrow(robot),
             limits: *limits,
+            rate_hz,
         };
         // SAFETY: ABI contract: valid strings and context, host-owned buffer, out pointer.
         let status = unsafe {

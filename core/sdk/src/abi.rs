@@ -132,6 +132,8 @@ pub struct CreateContext {
     pub robot: StrRef,
     /// The motion ceilings in force.
     pub limits: crate::limits::MotionLimits,
+    /// The pipeline's loop rate [Hz] (what a stage sizes a bus or a buffer by).
+    pub rate_hz: f64,
 }
 
 // SAFETY: all pointers in these descriptors point to immutable static data.

@@ -135,13 +135,28 @@ impl StageError {
 pub struct Context<'a> {
     pub(crate) robot: Option<&'a str>,
     pub(crate) limits: MotionLimits,
+    pub(crate) rate_hz: f64,
 }
 
 impl<'a> Context<'a> {
     /// A context with the given robot description text and ceilings (what the runtime builds;
     /// tests use it through [`crate::testing::TestStage::create_in`]).
     pub fn new(robot: Option<&'a str>, limits: MotionLimits) -> Self {
-        Context { robot, limits }
+        Context {
+            robot,
+            limits,
+            rate_hz: 1000.0,
+        }
+    }
+
+    /// The same context for a pipeline running at `rate_hz` (default 1 kHz).
+    pub fn at_rate(self, rate_hz: f64) -> Self {
+        Context { rate_hz, ..self }
+    }
+
+    /// The pipeline's loop rate [Hz]: what a stage checks a bus budget or sizes a buffer by.
+    pub fn rate_hz(&self) -> f64 {
+        self.rate_hz
     }
 
     /// The motion ceilings in force (the defaults, or the pipeline's `limits:` block).
@@ -597,7 +612,9 @@ pub mod __glue {
                 )
             };
             let robot = (S::USES_ROBOT && !robot.is_empty()).then_some(robot.as_str());
-            S::create(&text, &Context::new(robot, limits))
+            // SAFETY: as above.
+            let rate_hz = unsafe { (*context).rate_hz };
+            S::create(&text, &Context::new(robot, limits).at_rate(rate_hz))
         });
         // SAFETY: host-owned buffers valid for the call.
         unsafe {

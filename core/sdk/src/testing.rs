@@ -141,6 +141,7 @@ impl<S: Stage> TestStage<S> {
         let create = crate::abi::CreateContext {
             robot: StrRef::borrow(context.robot.unwrap_or("")),
             limits: context.limits,
+            rate_hz: context.rate_hz,
         };
         // SAFETY: valid config string, context, error buffer and out pointer.
         let status = unsafe {

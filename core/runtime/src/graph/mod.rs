@@ -160,7 +160,13 @@ impl Plan {
         config: &str,
     ) -> Result<StageInstance, CallError> {
         let robot = self.robot.as_ref().map(|r| r.text.as_str());
-        StageInstance::create(plugin, config, robot, &self.file.config.limits)
+        StageInstance::create(
+            plugin,
+            config,
+            robot,
+            &self.file.config.limits,
+            self.file.config.rate_hz,
+        )
     }
 
     fn create_stages<'a>(
