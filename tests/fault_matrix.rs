@@ -348,7 +348,8 @@ fn process_faults(rows: &mut Vec<Row>) {
     // A segfault inside the sensing group's process.
     let prefix = IpcPrefix::new();
     let text = grouped_pipeline(true, "Never")
-        .replacen("    stages: [", "    stages: [\n        Stage(name: \"probe\", plugin: \"probe_source\"),\n        Stage(name: \"crash\", plugin: \"fault_stage\", config: (fault: SegfaultAtTick(3000)), inputs: {\"input\": \"probe.sample\"}),", 1)
+        // After `targets`, so the group of `targets` stays the clock.
+        .replacen("injectable: [\"target\"]),", "injectable: [\"target\"]),\n        Stage(name: \"probe\", plugin: \"probe_source\"),\n        Stage(name: \"crash\", plugin: \"fault_stage\", config: (fault: SegfaultAtTick(3000)), inputs: {\"input\": \"probe.sample\"}),", 1)
         .replace("stages: [\"sensor\", \"calibration\"", "stages: [\"probe\", \"crash\", \"sensor\", \"calibration\"");
     let (child, file, run_name) = start_in_standby(&prefix, "matrix_segv", &text);
     let before = joints(&echo(&prefix, "drive.joint_state"));

@@ -185,3 +185,23 @@ fn an_unreachable_target_is_rejected_and_the_arm_stays() {
         "never entered motion"
     );
 }
+
+#[test]
+fn the_thesis_loop_reaches_its_targets_on_cia402_drives_over_canopen() {
+    // The simulated drive replaced by four CiA 402 drives on a (simulated) CANopen bus: one line
+    // of the pipeline; 500 Hz, since 4 joints at 1 kHz do not fit a 1 Mbit/s bus.
+    let (t, summary) = run("scenarios/detour_1.ron", |s| {
+        s.replace(
+            r#"Stage(name: "drive", plugin: "sim_drive", config: (scenario: Some("${scenario}")),"#,
+            r#"Stage(name: "drive", plugin: "canopen_drive", config: (bus: Simulated(scenario: Some("${scenario}"))),"#,
+        )
+        .replace("rate_hz: 1000.0", "rate_hz: 500.0")
+    });
+    assert_no_jump_at(&t, 1.0 / 500.0);
+    let (collisions, detours) = reached(&summary);
+    assert!(
+        (1..=12).contains(&collisions),
+        "{collisions} collisions\n{summary}"
+    );
+    assert_eq!(collisions, detours);
+}

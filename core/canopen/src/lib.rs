@@ -8,6 +8,8 @@
 
 #![warn(missing_docs)]
 
+pub mod sim;
+
 /// A classic CAN frame: an 11-bit identifier and up to 8 data bytes.
 #[derive(Clone, Copy, PartialEq, Eq, Debug, Default)]
 pub struct Frame {

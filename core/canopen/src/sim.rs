@@ -1,0 +1,280 @@
+//! A simulated CiA 402 position drive on a virtual bus: the NMT and SDO server, the power
+//! state machine, RPDO1 (target position) applied at SYNC, TPDO1 (statusword, position actual)
+//! sent at SYNC, heartbeats, a position loop with a speed limit, following error and faults on
+//! command. What it answers is what a real drive answers, so the stage's code is the same.
+
+use std::collections::VecDeque;
+
+use crate::{
+    DriveState, Frame, Nmt, NmtState, STATUS_FOLLOWING_ERROR, Sdo, cob, control, heartbeat, object,
+};
+
+/// A bus the stage talks through: a virtual one here, SocketCAN on a robot.
+pub trait Bus {
+    /// Sends a frame.
+    fn send(&mut self, frame: &Frame) -> std::io::Result<()>;
+    /// The next frame received, if any (never blocks).
+    fn recv(&mut self) -> Option<Frame>;
+}
+
+/// Settings of a simulated drive.
+#[derive(Clone, Copy, Debug)]
+pub struct DriveSpec {
+    /// Node id (1…127).
+    pub node: u8,
+    /// Period of SYNC [s] (the loop's).
+    pub sync_period_s: f64,
+    /// Position-loop time constant [s].
+    pub time_constant_s: f64,
+    /// Largest speed [increments/s].
+    pub max_speed: f64,
+    /// Following error window [increments]: further behind the target is a fault.
+    pub following_window: f64,
+    /// Starting position [increments].
+    pub start: f64,
+}
+
+/// One simulated drive.
+#[derive(Debug)]
+pub struct Cia402Drive {
+    spec: DriveSpec,
+    nmt: NmtState,
+    state: DriveState,
+    mode: i8,
+    controlword: u16,
+    heartbeat_ms: u16,
+    since_heartbeat_s: f64,
+    target: f64,
+    position: f64,
+    following_error: bool,
+    /// A fault arrives at this SYNC count (0: never).
+    fault_at_sync: u64,
+    syncs: u64,
+}
+
+impl Cia402Drive {
+    /// A drive at `spec.start`, pre-operational, switch on disabled.
+    pub fn new(spec: DriveSpec) -> Cia402Drive {
+        Cia402Drive {
+            spec,
+            nmt: NmtState::PreOperational,
+            state: DriveState::SwitchOnDisabled,
+            mode: 0,
+            controlword: 0,
+            heartbeat_ms: 0,
+            since_heartbeat_s: 0.0,
+            target: spec.start,
+            position: spec.start,
+            following_error: false,
+            fault_at_sync: 0,
+            syncs: 0,
+        }
+    }
+
+    /// Makes the drive fault (as on an over-current) after `syncs` more SYNCs.
+    pub fn fault_after(&mut self, syncs: u64) {
+        self.fault_at_sync = self.syncs + syncs.max(1);
+    }
+
+    fn statusword(&self) -> u16 {
+        self.state.statusword()
+            | if self.following_error {
+                STATUS_FOLLOWING_ERROR
+            } else {
+                0
+            }
+    }
+
+    fn write(&mut self, index: u16, sub: u8, value: u32) -> Result<(), u32> {
+        match (index, sub) {
+            (object::CONTROLWORD, 0) => {
+                let cw = value as u16;
+                let rising_reset =
+                    cw & control::FAULT_RESET != 0 && self.controlword & control::FAULT_RESET == 0;
+                self.controlword = cw;
+                self.state = match (self.state, cw & 0x008F) {
+                    (DriveState::Fault, _) if rising_reset => {
+                        self.following_error = false;
+                        DriveState::SwitchOnDisabled
+                    }
+                    (DriveState::Fault, _) => DriveState::Fault,
+                    (_, control::DISABLE_VOLTAGE) => DriveState::SwitchOnDisabled,
+                    (DriveState::OperationEnabled, control::QUICK_STOP) => {
+                        DriveState::QuickStopActive
+                    }
+                    (_, control::QUICK_STOP) => DriveState::SwitchOnDisabled,
+                    (_, control::SHUTDOWN) => DriveState::ReadyToSwitchOn,
+                    (
+                        DriveState::ReadyToSwitchOn | DriveState::OperationEnabled,
+                        control::SWITCH_ON,
+                    ) => DriveState::SwitchedOn,
+                    (
+                        DriveState::SwitchedOn
+                        | DriveState::OperationEnabled
+                        | DriveState::QuickStopActive,
+                        control::ENABLE_OPERATION,
+                    ) => {
+                        self.target = self.position; // enabled where it stands: no jump
+                        DriveState::OperationEnabled
+                    }
+                    (s, _) => s,
+                };
+                Ok(())
+            }
+            (object::MODES_OF_OPERATION, 0) => {
+                self.mode = value as u8 as i8;
+                Ok(())
+            }
+            (object::HEARTBEAT_TIME, 0) => {
+                self.heartbeat_ms = value as u16;
+                Ok(())
+            }
+            (object::RPDO1_MAPPING | object::TPDO1_MAPPING, 0..=8) => Ok(()),
+            _ => Err(0x0602_0000), // object does not exist
+        }
+    }
+
+    fn read(&self, index: u16, sub: u8) -> Result<(u32, u8), u32> {
+        match (index, sub) {
+            (object::STATUSWORD, 0) => Ok((u32::from(self.statusword()), 2)),
+            (object::POSITION_ACTUAL, 0) => Ok((self.position.round() as i32 as u32, 4)),
+            (object::MODES_OF_OPERATION, 0) => Ok((self.mode as u8 as u32, 1)),
+            _ => Err(0x0602_0000),
+        }
+    }
+
+    /// Handles a frame from the bus; what the drive sends back goes into `out`.
+    pub fn handle(&mut self, f: &Frame, out: &mut VecDeque<Frame>) {
+        let node = self.spec.node;
+        let (function, to) = cob::split(f.id);
+        match f.id {
+            cob::NMT if f.len == 2 && (f.data[1] == 0 || f.data[1] == node) => {
+                self.nmt = match f.data[0] {
+                    x if x == Nmt::Start as u8 => NmtState::Operational,
+                    x if x == Nmt::Stop as u8 => NmtState::Stopped,
+                    x if x == Nmt::PreOperational as u8 => NmtState::PreOperational,
+                    _ => {
+                        out.push_back(heartbeat(node, NmtState::BootUp));
+                        NmtState::PreOperational
+                    }
+                };
+            }
+            cob::SYNC if self.nmt == NmtState::Operational => self.on_sync(out),
+            _ if function == cob::SDO_RX && to == node => {
+                let reply = match Sdo::decode(f.bytes()) {
+                    Some(Sdo::Download {
+                        index, sub, value, ..
+                    }) => match self.write(index, sub, value) {
+                        Ok(()) => Sdo::DownloadOk { index, sub },
+                        Err(code) => Sdo::Abort { index, sub, code },
+                    },
+                    Some(Sdo::Upload { index, sub }) => match self.read(index, sub) {
+                        Ok((value, size)) => Sdo::UploadOk {
+                            index,
+                            sub,
+                            value,
+                            size,
+                        },
+                        Err(code) => Sdo::Abort { index, sub, code },
+                    },
+                    _ => Sdo::Abort {
+                        index: 0,
+                        sub: 0,
+                        code: 0x0504_0001,
+                    }, // command specifier not valid
+                };
+                out.push_back(
+                    Frame::new(cob::SDO_TX + node as u16, &reply.encode()).expect("8 bytes"),
+                );
+            }
+            _ if function == cob::RPDO1
+                && to == node
+                && self.nmt == NmtState::Operational
+                && f.len == 4 =>
+            {
+                if self.state == DriveState::OperationEnabled {
+                    self.target = f64::from(i32::from_le_bytes([
+                        f.data[0], f.data[1], f.data[2], f.data[3],
+                    ]));
+                }
+            }
+            _ => {}
+        }
+    }
+
+    fn on_sync(&mut self, out: &mut VecDeque<Frame>) {
+        let dt = self.spec.sync_period_s;
+        self.syncs += 1;
+        if self.fault_at_sync != 0 && self.syncs >= self.fault_at_sync {
+            self.fault_at_sync = 0;
+            self.state = DriveState::Fault;
+            // EMCY: error code 0x2310 (continuous over-current), error register 0x01.
+            out.push_back(
+                Frame::new(
+                    cob::EMCY + self.spec.node as u16,
+                    &[0x10, 0x23, 0x01, 0, 0, 0, 0, 0],
+                )
+                .expect("8 bytes"),
+            );
+        }
+        if self.state == DriveState::OperationEnabled {
+            let want = (self.target - self.position) / self.spec.time_constant_s.max(dt);
+            let v = want.clamp(-self.spec.max_speed, self.spec.max_speed);
+            self.position += v * dt;
+            if (self.target - self.position).abs() > self.spec.following_window {
+                self.following_error = true;
+                self.state = DriveState::Fault;
+                out.push_back(
+                    Frame::new(
+                        cob::EMCY + self.spec.node as u16,
+                        &[0x11, 0x86, 0x01, 0, 0, 0, 0, 0],
+                    )
+                    .expect("8 bytes"),
+                ); // 0x8611: following error
+            }
+        }
+        let mut tpdo = [0u8; 6];
+        tpdo[0..2].copy_from_slice(&self.statusword().to_le_bytes());
+        tpdo[2..6].copy_from_slice(&(self.position.round() as i32).to_le_bytes());
+        out.push_back(Frame::new(cob::TPDO1 + self.spec.node as u16, &tpdo).expect("6 bytes"));
+        if self.heartbeat_ms > 0 {
+            self.since_heartbeat_s += dt;
+            if self.since_heartbeat_s * 1e3 >= f64::from(self.heartbeat_ms) {
+                self.since_heartbeat_s = 0.0;
+                out.push_back(heartbeat(self.spec.node, self.nmt));
+            }
+        }
+    }
+}
+
+/// A bus with simulated drives on it: what is sent reaches every drive at once; what they
+/// answer is received in order.
+#[derive(Debug, Default)]
+pub struct VirtualBus {
+    /// The drives on the bus.
+    pub drives: Vec<Cia402Drive>,
+    received: VecDeque<Frame>,
+}
+
+impl VirtualBus {
+    /// A bus with these drives.
+    pub fn new(drives: Vec<Cia402Drive>) -> VirtualBus {
+        VirtualBus {
+            drives,
+            received: VecDeque::new(),
+        }
+    }
+}
+
+impl Bus for VirtualBus {
+    fn send(&mut self, frame: &Frame) -> std::io::Result<()> {
+        for d in &mut self.drives {
+            d.handle(frame, &mut self.received);
+        }
+        Ok(())
+    }
+
+    fn recv(&mut self) -> Option<Frame> {
+        self.received.pop_front()
+    }
+}
