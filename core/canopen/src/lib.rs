@@ -10,6 +10,15 @@
 
 pub mod sim;
 
+/// A bus a stage talks through: the virtual one of [`sim`] in tests and simulation, SocketCAN
+/// on a robot.
+pub trait Bus {
+    /// Sends a frame.
+    fn send(&mut self, frame: &Frame) -> std::io::Result<()>;
+    /// The next frame received, if any (never blocks).
+    fn recv(&mut self) -> Option<Frame>;
+}
+
 /// A classic CAN frame: an 11-bit identifier and up to 8 data bytes.
 #[derive(Clone, Copy, PartialEq, Eq, Debug, Default)]
 pub struct Frame {

@@ -6,16 +6,9 @@
 use std::collections::VecDeque;
 
 use crate::{
-    DriveState, Frame, Nmt, NmtState, STATUS_FOLLOWING_ERROR, Sdo, cob, control, heartbeat, object,
+    Bus, DriveState, Frame, Nmt, NmtState, STATUS_FOLLOWING_ERROR, Sdo, cob, control, heartbeat,
+    object,
 };
-
-/// A bus the stage talks through: a virtual one here, SocketCAN on a robot.
-pub trait Bus {
-    /// Sends a frame.
-    fn send(&mut self, frame: &Frame) -> std::io::Result<()>;
-    /// The next frame received, if any (never blocks).
-    fn recv(&mut self) -> Option<Frame>;
-}
 
 /// Settings of a simulated drive.
 #[derive(Clone, Copy, Debug)]

@@ -25,7 +25,8 @@ use std::time::{Duration, Instant};
 use nalgebra::Vector3;
 use pliant_arm::scenario::Scenario;
 use pliant_arm::{JointLimits, Robot};
-use pliant_canopen::sim::{Bus, Cia402Drive, DriveSpec, VirtualBus};
+use pliant_canopen::Bus;
+use pliant_canopen::sim::{Cia402Drive, DriveSpec, VirtualBus};
 use pliant_canopen::{DriveState, Frame, Nmt, STATUS_FOLLOWING_ERROR, Sdo, cob, control, object};
 use pliant_sdk::{
     Context, Fields, JointCommand, JointState, Stage, StageError, Tick, inputs, outputs,
@@ -57,6 +58,42 @@ pub enum BusKind {
         #[serde(default)]
         fault: Option<(u8, f64)>,
     },
+    /// A SocketCAN interface (`can0`; `vcan0` for a virtual one), brought up outside pliant
+    /// (`ip link set can0 up type can bitrate 1000000`).
+    SocketCan {
+        /// The interface.
+        interface: String,
+    },
+}
+
+/// A SocketCAN interface as a [`Bus`] (through the `socketcan` crate).
+struct SocketCanBus(socketcan::CanSocket);
+
+impl Bus for SocketCanBus {
+    fn send(&mut self, f: &Frame) -> std::io::Result<()> {
+        use embedded_can::Frame as _;
+        use socketcan::Socket as _;
+        let id = embedded_can::StandardId::new(f.id)
+            .ok_or_else(|| std::io::Error::other("not an 11-bit id"))?;
+        let frame = socketcan::CanFrame::new(id, f.bytes())
+            .ok_or_else(|| std::io::Error::other("more than 8 bytes"))?;
+        self.0.write_frame(&frame)
+    }
+
+    fn recv(&mut self) -> Option<Frame> {
+        use embedded_can::Frame as _;
+        use socketcan::Socket as _;
+        loop {
+            let frame = self.0.read_frame().ok()?;
+            // Extended ids and remote frames are not CANopen's: skipped.
+            if let embedded_can::Id::Standard(id) = frame.id()
+                && !frame.is_remote_frame()
+                && let Some(f) = Frame::new(id.as_raw(), frame.data())
+            {
+                return Some(f);
+            }
+        }
+    }
 }
 
 /// Configuration of `canopen_drive`.
@@ -411,10 +448,12 @@ impl Stage for CanopenDrive {
             robot.drives.encoder_counts_per_rev * robot.drives.gear_ratios[k]
                 / core::f64::consts::TAU
         });
-        let BusKind::Simulated { scenario, .. } = &c.bus;
-        let start = match scenario {
-            Some(path) => Scenario::load(path)?.start,
-            None => [0.3, -0.1, -0.1],
+        let start = match &c.bus {
+            BusKind::Simulated {
+                scenario: Some(path),
+                ..
+            } => Scenario::load(path)?.start,
+            _ => [0.3, -0.1, -0.1],
         };
         let start_q = robot
             .geometry
@@ -440,26 +479,43 @@ impl Stage for CanopenDrive {
                 .map_err(|e| format!("cannot create the CAN log `{path}`: {e}"))?;
             self.log = Some(std::io::BufWriter::new(file));
         }
-        let BusKind::Simulated { fault, .. } = self.c.bus.clone();
-        let drives = (0..4)
-            .map(|k| {
-                let mut d = Cia402Drive::new(DriveSpec {
-                    node: self.c.nodes[k],
-                    sync_period_s: tick.dt(),
-                    time_constant_s: 0.02,
-                    max_speed: self.joints.max_speed[k] * self.per_rad[k],
-                    following_window: 0.2 * self.per_rad[k],
-                    start: self.start_q[k] * self.per_rad[k],
-                });
-                if let Some((node, at_s)) = fault
-                    && node == self.c.nodes[k]
-                {
-                    d.fault_after((at_s / tick.dt()).round() as u64);
-                }
-                d
-            })
-            .collect();
-        self.bus = Some(Box::new(VirtualBus::new(drives)));
+        let fault = match self.c.bus.clone() {
+            BusKind::SocketCan { interface } => {
+                use socketcan::Socket as _;
+                let socket = socketcan::CanSocket::open(&interface).map_err(|e| format!(
+                    "cannot open the CAN interface `{interface}`: {e}; is it there and up (`ip link set {interface} up type can bitrate {}`, or a virtual one: `ip link add dev {interface} type vcan && ip link set up {interface}`)?",
+                    self.c.bitrate
+                ))?;
+                socket
+                    .set_nonblocking(true)
+                    .map_err(|e| format!("cannot make `{interface}` non-blocking: {e}"))?;
+                self.bus = Some(Box::new(SocketCanBus(socket)));
+                None
+            }
+            BusKind::Simulated { fault, .. } => Some(fault),
+        };
+        // Simulated CiA 402 drives on a virtual bus in this process.
+        if let Some(fault) = fault {
+            let drives = (0..4)
+                .map(|k| {
+                    let mut d = Cia402Drive::new(DriveSpec {
+                        node: self.c.nodes[k],
+                        sync_period_s: tick.dt(),
+                        time_constant_s: 0.02,
+                        max_speed: self.joints.max_speed[k] * self.per_rad[k],
+                        following_window: 0.2 * self.per_rad[k],
+                        start: self.start_q[k] * self.per_rad[k],
+                    });
+                    if let Some((node, at_s)) = fault
+                        && node == self.c.nodes[k]
+                    {
+                        d.fault_after((at_s / tick.dt()).round() as u64);
+                    }
+                    d
+                })
+                .collect();
+            self.bus = Some(Box::new(VirtualBus::new(drives)));
+        }
         self.send(0.0, pliant_canopen::nmt(Nmt::PreOperational, 0))?;
         for k in 0..4 {
             self.bring_up(k)?;
@@ -473,7 +529,7 @@ impl Stage for CanopenDrive {
         self.send(0.0, pliant_canopen::sync())?;
         self.drain(0, 0.0);
         eprintln!(
-            "canopen_drive: 4 drives (nodes {:?}) enabled in {:?} on the simulated bus",
+            "canopen_drive: 4 drives (nodes {:?}) enabled in {:?}",
             self.c.nodes, self.c.mode
         );
         Ok(())
@@ -591,6 +647,39 @@ mod tests {
 
     fn ctx(rate: f64) -> Context<'static> {
         pliant_arm::thesis_context().at_rate(rate)
+    }
+
+    #[test]
+    fn a_can_interface_that_is_not_there_fails_the_start_with_how_to_bring_it_up() {
+        let e = TestStage::<CanopenDrive>::new_in(
+            "(bus: SocketCan(interface: \"pliantcan9\"))",
+            ctx(500.0),
+        )
+        .err()
+        .expect("no such interface");
+        assert!(
+            e.contains("cannot open the CAN interface `pliantcan9`") && e.contains("ip link"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn on_vcan_the_bring_up_goes_out_as_frames() {
+        // Needs the vcan module and `ip link add dev vcan0 type vcan && ip link set up vcan0`.
+        if !std::path::Path::new("/sys/class/net/vcan0").exists() {
+            eprintln!(
+                "skipped: this machine has no vcan0 (no vcan module); the SocketCAN path is checked against a missing interface only"
+            );
+            return;
+        }
+        // No drive answers on a bare vcan0: the first SDO times out, naming the joint.
+        let e = TestStage::<CanopenDrive>::new_in(
+            "(bus: SocketCan(interface: \"vcan0\"), sdo_timeout_s: 0.05)",
+            ctx(500.0),
+        )
+        .err()
+        .expect("nobody answers");
+        assert!(e.contains("θ1 (node 1) did not answer an SDO"), "{e}");
     }
 
     #[test]
