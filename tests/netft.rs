@@ -8,6 +8,10 @@ use pliant_sdk::SafetyMode;
 use pliant_tests::processes::{echo, joints, start_in_standby, stop, wait_for};
 use pliant_tests::{IpcPrefix, echoed_mode, kill, target_dir, workspace_root};
 
+/// The real-time tests of this file run one at a time (two loops and two simulators on a
+/// 2-CPU machine starve each other into faults, which is not what they test).
+static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 /// A free UDP port on loopback (bound and released; the simulator takes it next).
 fn free_port() -> u16 {
     std::net::UdpSocket::bind("127.0.0.1:0")
@@ -50,6 +54,7 @@ fn netft_pipeline(port: u16) -> String {
 
 #[test]
 fn the_loop_runs_on_the_net_ft_simulator_holds_when_it_dies_and_resumes_when_it_returns() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
     let prefix = IpcPrefix::new();
     let port = free_port();
     let mut sim = simulator(&prefix, port, &["--loss", "0.1", "--reorder", "0.1"]);
@@ -63,13 +68,15 @@ fn the_loop_runs_on_the_net_ft_simulator_holds_when_it_dies_and_resumes_when_it_
     let (run, file, run_name) = start_in_standby(&prefix, "netft", &text);
     // The simulator's push (circles from its first second on) moves the arm in standby.
     let before = joints(&echo(&prefix, "drive.joint_state"));
-    std::thread::sleep(Duration::from_millis(2500));
-    let after = joints(&echo(&prefix, "drive.joint_state"));
-    let moved: f64 = before.iter().zip(&after).map(|(a, b)| (a - b).abs()).sum();
-    assert!(
-        moved > 0.01,
-        "the push did not move the arm: {before:?} → {after:?}"
-    );
+    wait_for("the push to move the arm", Duration::from_secs(10), || {
+        let now = joints(&echo(&prefix, "drive.joint_state"));
+        before
+            .iter()
+            .zip(&now)
+            .map(|(a, b)| (a - b).abs())
+            .sum::<f64>()
+            > 0.01
+    });
     // The sensor dies: the wrench goes stale, the arm holds.
     kill(sim.id() as i32, 9);
     sim.wait().unwrap();
@@ -120,4 +127,31 @@ fn the_loop_runs_on_the_net_ft_simulator_holds_when_it_dies_and_resumes_when_it_
         .and_then(|n| n.parse().ok())
         .unwrap_or_else(|| panic!("{counts}"));
     assert!(lost > 0, "10 % loss was not counted: {counts}");
+}
+
+#[test]
+fn devices_ron_reaches_a_sent_target_through_the_net_ft_and_cia402_simulators() {
+    // `pliant run devices.ron` starts the Net F/T simulator itself (and stops it after).
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
+    let prefix = IpcPrefix::new();
+    let text = std::fs::read_to_string(workspace_root().join("devices.ron")).unwrap();
+    let (run, file, run_name) = start_in_standby(&prefix, "devices", &text);
+    let sent = pliant_tests::pliant(&prefix, &["send", "target", "0.3", "-0.2", "-0.2"]);
+    let said = String::from_utf8_lossy(&sent.stdout).into_owned();
+    assert!(
+        sent.status.success() && said.contains("accepted by `safety`"),
+        "{said}{}",
+        String::from_utf8_lossy(&sent.stderr)
+    );
+    wait_for("the target", Duration::from_secs(20), || {
+        pliant_tests::echoed_event(&echo(&prefix, "safety.mode"))
+            == Some(pliant_sdk::SafetyEvent::TARGET_REACHED)
+    });
+    let log = stop(prefix, run, &file, &run_name);
+    assert!(
+        log.contains("started simulator pliant-netft-sim")
+            && log.contains("stopped simulator pliant-netft-sim"),
+        "{log}"
+    );
+    assert!(log.contains("canopen_drive: every drive disabled"), "{log}");
 }

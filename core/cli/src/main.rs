@@ -440,6 +440,14 @@ fn run(
     if let Some(group) = group {
         return run_one_group(file, &pairs, &group, ticks, quiet, watch, &bench_child);
     }
+    // The pipeline's device simulators run for as long as the run (stopped when this ends).
+    let _simulators = match Simulators::start(file, &pairs) {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
     let (plan, instances) =
         match pliant_runtime::check_with(file, &PluginSearch::from_env(), &pairs) {
             Ok(x) => x,
@@ -1077,6 +1085,70 @@ fn await_decision(
         slot.stage,
         timeout.max(Duration::from_secs(1)).as_secs_f64()
     ))
+}
+
+/// The device simulators a pipeline asks for (`simulators:`), as child processes: started
+/// before the stages, stopped (SIGTERM, then SIGKILL) when dropped.
+struct Simulators(Vec<(String, std::process::Child)>);
+
+impl Simulators {
+    fn start(file: &str, vars: &[(String, String)]) -> Result<Simulators, String> {
+        // A file that does not load is reported by the check that follows.
+        let Ok(mut f) = pliant_runtime::config::PipelineFile::load(file) else {
+            return Ok(Simulators(Vec::new()));
+        };
+        for (k, v) in vars {
+            f.set_var(k, v);
+        }
+        let exe_dir = std::env::current_exe()
+            .ok()
+            .and_then(|e| e.parent().map(|p| p.to_path_buf()))
+            .unwrap_or_default();
+        let mut started = Simulators(Vec::new());
+        for sim in &f.config.simulators {
+            let (program, args) = sim.command(&f.config.vars);
+            let path = exe_dir.join(program);
+            let child = std::process::Command::new(&path)
+                .args(&args)
+                .spawn()
+                .map_err(|e| format!("cannot start the simulator {}: {e}; build the workspace (`cargo build --release`)", path.display()))?;
+            eprintln!(
+                "started simulator {program} {} (pid {})",
+                args.join(" "),
+                child.id()
+            );
+            started.0.push((program.to_string(), child));
+        }
+        if !started.0.is_empty() {
+            std::thread::sleep(Duration::from_millis(200));
+            for (name, c) in &mut started.0 {
+                if let Ok(Some(status)) = c.try_wait() {
+                    return Err(format!(
+                        "the simulator {name} ended at once ({status}); its message is above"
+                    ));
+                }
+            }
+        }
+        Ok(started)
+    }
+}
+
+impl Drop for Simulators {
+    fn drop(&mut self) {
+        for (name, c) in &mut self.0 {
+            supervisor::signal(c, libc::SIGTERM);
+            let t0 = std::time::Instant::now();
+            while c.try_wait().ok().flatten().is_none() {
+                if t0.elapsed() > Duration::from_secs(3) {
+                    let _ = c.kill();
+                    let _ = c.wait();
+                    break;
+                }
+                std::thread::sleep(Duration::from_millis(10));
+            }
+            eprintln!("stopped simulator {name}");
+        }
+    }
 }
 
 /// A progress bar for simulated runs (drawn only on a terminal).

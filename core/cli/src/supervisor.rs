@@ -2,6 +2,16 @@
 //! binary with `--group NAME`), restarted by its policy when it dies, all stopped cleanly on
 //! SIGINT/SIGTERM.
 
+/// `eprintln!` as one write: every group process and the supervisor share one stderr, and a
+/// line written in pieces would interleave with theirs.
+macro_rules! say {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        let line = format!("{}\n", format_args!($($arg)*));
+        let _ = std::io::stderr().write_all(line.as_bytes());
+    }};
+}
+
 use std::process::{Child, Command, ExitCode};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -83,12 +93,12 @@ pub fn supervise_with(
     // kernel (die_with_supervisor) and stop on their own.
     if let Err(e) = pliant_runtime::os::stop_on_signals(&stop, 2 * pliant_runtime::os::stop_grace())
     {
-        eprintln!("warning: cannot handle SIGINT/SIGTERM: {e}");
+        say!("warning: cannot handle SIGINT/SIGTERM: {e}");
     }
     let launcher = match Launcher::new(file, var_args, extra_args, ticks, quiet) {
         Ok(l) => l,
         Err(e) => {
-            eprintln!("error: cannot find the pliant binary to start the groups: {e}");
+            say!("error: cannot find the pliant binary to start the groups: {e}");
             return ExitCode::FAILURE;
         }
     };
@@ -96,7 +106,7 @@ pub fn supervise_with(
     for g in groups.iter_mut() {
         g.state = match launcher.spawn(&g.name) {
             Ok(c) => {
-                eprintln!("group `{}` ({}): running, pid {}", g.name, g.stages, c.id());
+                say!("group `{}` ({}): running, pid {}", g.name, g.stages, c.id());
                 State::Running(c)
             }
             Err(e) => State::Failed(format!("could not start: {e}")),
@@ -235,7 +245,7 @@ impl GroupProcess {
                 self.restarts += 1;
                 self.state = match launcher.spawn(&self.name) {
                     Ok(c) => {
-                        eprintln!(
+                        say!(
                             "group `{}` ({}): running again, pid {}",
                             self.name,
                             self.stages,
@@ -262,7 +272,7 @@ impl GroupProcess {
                 let wait = Duration::from_secs_f64(
                     (backoff_s.max(0.0) * 2f64.powi(self.restarts.min(30) as i32)).min(3600.0),
                 );
-                eprintln!(
+                say!(
                     "group `{}` ({}) {how}; its consumers hold on stale inputs; restarting in {:.2} s (restart {} of {max_restarts})",
                     self.name,
                     self.stages,
@@ -274,16 +284,18 @@ impl GroupProcess {
                 }
             }
             RestartPolicy::OnFailure { max_restarts, .. } => {
-                eprintln!(
+                say!(
                     "group `{}` ({}) {how}; failed: no restarts left ({max_restarts} used)",
-                    self.name, self.stages
+                    self.name,
+                    self.stages
                 );
                 State::Failed(how.to_string())
             }
             RestartPolicy::Never => {
-                eprintln!(
+                say!(
                     "group `{}` ({}) {how}; failed: restart policy Never, its consumers hold on stale inputs",
-                    self.name, self.stages
+                    self.name,
+                    self.stages
                 );
                 State::Failed(how.to_string())
             }
@@ -329,10 +341,10 @@ fn report(groups: &[GroupProcess]) -> ExitCode {
         })
         .collect();
     if failed.is_empty() {
-        eprintln!("all {} groups stopped", groups.len());
+        say!("all {} groups stopped", groups.len());
         ExitCode::SUCCESS
     } else {
-        eprintln!("stopped; failed groups: {}", failed.join(", "));
+        say!("stopped; failed groups: {}", failed.join(", "));
         ExitCode::FAILURE
     }
 }

@@ -11,8 +11,8 @@
 //! (`--status-error-at`, `--status-error-for`) and stop streaming (`--stop-after`).
 
 use std::net::{SocketAddr, UdpSocket};
-use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use clap::Parser;
@@ -20,7 +20,7 @@ use nalgebra::Vector3;
 use pliant_arm::scenario::{Scenario, World};
 use pliant_arm::{Robot, kinematics::mounting_rotation};
 use pliant_rdt::{Command, Record, Request};
-use pliant_runtime::transport::{self, FrameSubscriber, IpcNode};
+use pliant_runtime::transport::{self, IpcNode};
 use pliant_sdk::{JointState, MotionLimits};
 
 /// Options.
@@ -74,40 +74,49 @@ struct Options {
 /// The status word of a simulated fault (the manual's top bit: "a fault is present").
 const STATUS_ERROR: u32 = 0x8000_0000;
 
-/// Where the pipeline's joints come from, once it runs.
-struct Joints {
-    ipc: Option<IpcNode>,
-    port: String,
-    source: Option<(FrameSubscriber, pliant_runtime::frame::PortSlot)>,
-    last: Option<[f64; 4]>,
-    next_look: Instant,
-}
-
-impl Joints {
-    fn latest(&mut self) -> Option<[f64; 4]> {
-        if self.source.is_none() && Instant::now() >= self.next_look {
-            self.next_look = Instant::now() + Duration::from_secs(1);
-            if let Some(ipc) = &self.ipc
-                && let Ok(layout) = ipc.find_port(&self.port, Duration::from_millis(20))
-                && let Ok(sub) = ipc.frame_subscriber(&layout)
-            {
-                eprintln!(
-                    "pliant-netft-sim: reading the joints from `{}` of pipeline `{}`",
-                    self.port, layout.pipeline
-                );
-                self.source = Some((sub, layout.find(&self.port).expect("found").clone()));
-            }
-        }
-        if let Some((sub, slot)) = &self.source {
-            while let Ok(Some(sample)) = sub.receive() {
-                let bytes = pliant_runtime::frame::words_as_bytes(sample.payload());
-                if let Some(j) = slot.read::<JointState>(bytes) {
-                    self.last = Some(j.position);
+/// The pipeline's measured joints, read on a thread of their own (finding the port and
+/// receiving frames never stalls the stream), newest first.
+fn follow_joints(port: String) -> Arc<Mutex<Option<[f64; 4]>>> {
+    let latest = Arc::new(Mutex::new(None));
+    let out = latest.clone();
+    std::thread::spawn(move || {
+        let Ok(ipc) = IpcNode::new(
+            &transport::prefix_from_env(),
+            &format!("pliant-netft-sim-{}", std::process::id()),
+        ) else {
+            eprintln!(
+                "pliant-netft-sim: no shared memory: the wrist stays at the scenario's start"
+            );
+            return;
+        };
+        loop {
+            let Ok(layout) = ipc.find_port(&port, Duration::from_secs(1)) else {
+                continue;
+            };
+            let Ok(sub) = ipc.frame_subscriber(&layout) else {
+                continue;
+            };
+            let slot = layout.find(&port).expect("found").clone();
+            eprintln!(
+                "pliant-netft-sim: reading the joints from `{port}` of pipeline `{}`",
+                layout.pipeline
+            );
+            let mut quiet = Instant::now();
+            while quiet.elapsed() < Duration::from_secs(2) {
+                while let Ok(Some(sample)) = sub.receive() {
+                    if let Some(j) = slot
+                        .read::<JointState>(pliant_runtime::frame::words_as_bytes(sample.payload()))
+                    {
+                        *out.lock().unwrap_or_else(|p| p.into_inner()) = Some(j.position);
+                        quiet = Instant::now();
+                    }
                 }
+                std::thread::sleep(Duration::from_micros(500));
             }
+            // The pipeline went away: look for it again.
         }
-        self.last
-    }
+    });
+    latest
 }
 
 /// xorshift64*: a deterministic draw in [0, 1).
@@ -162,17 +171,7 @@ fn run(o: &Options) -> Result<(), String> {
         "pliant-netft-sim: RDT on {} ({} Hz, scenario {})",
         o.listen, o.rate, o.scenario
     );
-    let mut joints = Joints {
-        ipc: IpcNode::new(
-            &transport::prefix_from_env(),
-            &format!("pliant-netft-sim-{}", std::process::id()),
-        )
-        .ok(),
-        port: o.joints.clone(),
-        source: None,
-        last: None,
-        next_look: Instant::now(),
-    };
+    let joints = follow_joints(o.joints.clone());
     let mut world = World::new(&scenario);
     let period = Duration::from_secs_f64(1.0 / o.rate);
     let dt = period.as_secs_f64();
@@ -220,7 +219,10 @@ fn run(o: &Options) -> Result<(), String> {
             continue;
         };
         t += dt;
-        let q = joints.latest().unwrap_or(start_q);
+        let q = joints
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .unwrap_or(start_q);
         let (p, wrist) = robot.geometry.wrist_pose(&q);
         let v = last_p.map_or(Vector3::zeros(), |l| (p - l) / dt);
         last_p = Some(p);

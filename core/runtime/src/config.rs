@@ -61,6 +61,53 @@ pub struct PipelineConfig {
     /// given raises (or lowers) that ceiling, and `pliant run` prints the raised ones.
     #[serde(default)]
     pub limits: pliant_sdk::MotionLimits,
+    /// Device simulators `pliant run` starts before the stages and stops after the last tick
+    /// (the pipeline's devices then talk to them as to the hardware). Only pliant's own
+    /// simulators, on loopback.
+    #[serde(default)]
+    pub simulators: Vec<SimulatorConfig>,
+}
+
+/// A device simulator a pipeline asks `pliant run` to start.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+pub enum SimulatorConfig {
+    /// `pliant-netft-sim`: a Net F/T speaking RDT on `listen` (a loopback address).
+    NetFt {
+        /// Where it listens, e.g. "127.0.0.1:49152".
+        listen: String,
+        /// The scenario it feels (`${var}`s of the pipeline are replaced).
+        scenario: String,
+        /// More options of `pliant-netft-sim`, e.g. `["--loss", "0.1"]`.
+        #[serde(default)]
+        options: Vec<String>,
+    },
+}
+
+impl SimulatorConfig {
+    /// The program and its arguments, with the pipeline's variables `vars` replaced.
+    pub fn command(&self, vars: &[(String, String)]) -> (&'static str, Vec<String>) {
+        let expand = |s: &str| {
+            vars.iter().fold(s.to_string(), |t, (k, v)| {
+                t.replace(&format!("${{{k}}}"), v)
+            })
+        };
+        match self {
+            SimulatorConfig::NetFt {
+                listen,
+                scenario,
+                options,
+            } => {
+                let mut args = vec![
+                    "--listen".to_string(),
+                    listen.clone(),
+                    "--scenario".into(),
+                    expand(scenario),
+                ];
+                args.extend(options.iter().map(|o| expand(o)));
+                ("pliant-netft-sim", args)
+            }
+        }
+    }
 }
 
 impl PipelineConfig {

@@ -475,6 +475,14 @@ impl Stage for CanopenDrive {
 
     fn start(&mut self, tick: &Tick) -> Result<(), StageError> {
         if let Some(path) = &self.c.can_log {
+            if let Some(dir) = std::path::Path::new(path)
+                .parent()
+                .filter(|d| !d.as_os_str().is_empty())
+            {
+                std::fs::create_dir_all(dir).map_err(|e| {
+                    format!("cannot create the folder of the CAN log `{path}`: {e}")
+                })?;
+            }
             let file = std::fs::File::create(path)
                 .map_err(|e| format!("cannot create the CAN log `{path}`: {e}"))?;
             self.log = Some(std::io::BufWriter::new(file));

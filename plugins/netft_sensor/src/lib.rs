@@ -102,8 +102,9 @@ pub struct NetFt {
     counts: Counts,
     /// The status word last reported (so each change is said once).
     status: u32,
-    /// Records in the current one-second window, and when it began [s of pipeline time].
-    window: (u64, f64),
+    /// The first record's sequence number and pipeline time: the stream's rate is measured
+    /// from the sequence numbers, so lost records count too.
+    window: Option<(u32, f64)>,
     rate_said: bool,
     /// Pipeline time of the last record, and of the last start command sent for lack of one.
     last_record_s: f64,
@@ -236,7 +237,7 @@ impl Stage for NetFt {
             last_sequence: None,
             counts: Counts::default(),
             status: 0,
-            window: (0, 0.0),
+            window: None,
             rate_said: false,
             last_record_s: 0.0,
             last_restart_s: 0.0,
@@ -293,7 +294,6 @@ impl Stage for NetFt {
         _inputs: NetFtInputs<'_>,
         mut outputs: NetFtOutputs<'_>,
     ) -> Result<(), StageError> {
-        let before = self.counts.records;
         let now = tick.time();
         let Some(r) = self.drain() else {
             // Nothing new: the wrench goes stale and the safety stage holds. A sensor silent
@@ -333,10 +333,9 @@ impl Stage for NetFt {
             self.status = r.status;
         }
         // Stream rate against loop rate, once, after the first second.
-        let (n, since) = self.window;
-        self.window.0 = n + (self.counts.records - before) + self.counts.lost;
-        if !self.rate_said && tick.time() - since >= 1.0 {
-            let rate = self.window.0 as f64 / (tick.time() - since);
+        let (first, since) = *self.window.get_or_insert((r.rdt_sequence, now));
+        if !self.rate_said && now - since >= 1.0 {
+            let rate = f64::from(r.rdt_sequence.wrapping_sub(first)) / (now - since);
             if (rate - tick.rate_hz()).abs() > 0.1 * tick.rate_hz() {
                 eprintln!(
                     "netft_sensor: the sensor streams at {rate:.0} Hz and the loop runs at {:.0} Hz; set the sensor's RDT output rate to the loop rate (only the newest record of each tick is used)",

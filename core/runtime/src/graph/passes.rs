@@ -75,6 +75,19 @@ impl Plan {
 /// Rate, duration, and that there is something to run.
 fn check_globals(file: &PipelineFile, diags: &mut Vec<Diagnostic>) {
     let cfg = &file.config;
+    for (k, sim) in cfg.simulators.iter().enumerate() {
+        let crate::config::SimulatorConfig::NetFt { listen, .. } = sim;
+        let ok = listen
+            .parse::<std::net::SocketAddr>()
+            .is_ok_and(|a| a.ip().is_loopback());
+        if !ok {
+            diags.push(
+                Diagnostic::new(format!("simulator {} listens on {listen:?}: a simulator listens on a loopback address only", k + 1))
+                    .at_opt(file.top_field("simulators"))
+                    .help("write for example `listen: \"127.0.0.1:49152\"`; a simulated sensor on a network could feed a real pipeline"),
+            );
+        }
+    }
     if !(cfg.rate_hz.is_finite() && cfg.rate_hz > 0.0 && cfg.rate_hz <= 1_000_000.0) {
         diags.push(
             Diagnostic::new(format!(

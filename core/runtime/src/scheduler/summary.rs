@@ -157,7 +157,10 @@ impl EventLog {
     /// Records an event, printing it only when `loud` (and the log prints).
     pub fn push_quietly(&mut self, event: String, loud: bool) {
         if self.report && loud {
-            eprintln!("{event}");
+            // One write: group processes share the supervisor's stderr, and a line written in
+            // pieces (text, then newline) would interleave with theirs.
+            use std::io::Write as _;
+            let _ = std::io::stderr().write_all(format!("{event}\n").as_bytes());
         }
         if self.events.len() < MAX_EVENTS {
             self.events.push(event);
