@@ -169,6 +169,8 @@ pub struct CanopenDrive {
     last_position: Option<[f64; 4]>,
     start_q: [f64; 4],
     frames: u64,
+    /// Frames of a joint's node that were not what their COB-ID promises (wrong length).
+    malformed: u64,
 }
 
 /// The frames a period needs: SYNC, and per joint an RPDO (4 bytes) and a TPDO (6 bytes).
@@ -211,6 +213,7 @@ impl CanopenDrive {
             }
             cob::EMCY if f.len >= 2 => j.emcy = Some(u16::from_le_bytes([f.data[0], f.data[1]])),
             cob::HEARTBEAT if f.len == 1 => j.heartbeat_s = time,
+            cob::TPDO1 | cob::EMCY | cob::HEARTBEAT => self.malformed += 1, // counted, ignored
             _ => {}
         }
     }
@@ -470,6 +473,7 @@ impl Stage for CanopenDrive {
             last_position: None,
             start_q,
             frames: 0,
+            malformed: 0,
         })
     }
 
@@ -634,8 +638,8 @@ impl Stage for CanopenDrive {
             let _ = w.flush();
         }
         eprintln!(
-            "canopen_drive: every drive disabled (quick stop, then disable voltage); {} frames received",
-            self.frames
+            "canopen_drive: every drive disabled (quick stop, then disable voltage); {} frames received, {} malformed (ignored)",
+            self.frames, self.malformed
         );
         self.bus = None;
         if failures.is_empty() {
@@ -688,6 +692,30 @@ mod tests {
         .err()
         .expect("nobody answers");
         assert!(e.contains("θ1 (node 1) did not answer an SDO"), "{e}");
+    }
+
+    #[test]
+    fn malformed_frames_of_a_joint_are_counted_and_ignored() {
+        let mut d = CanopenDrive::create("()", &ctx(500.0)).unwrap();
+        let good = Frame::new(0x181, &[0x27, 0x02, 0x10, 0, 0, 0]).unwrap();
+        d.take(5, 0.01, &good);
+        assert_eq!((d.state[0].position, d.state[0].tpdo_seq), (16, 5));
+        for bad in [
+            Frame::new(0x181, &[1, 2, 3]).unwrap(),
+            Frame::new(0x701, &[]).unwrap(),
+            Frame::new(0x081, &[7]).unwrap(),
+        ] {
+            d.take(6, 0.02, &bad);
+        }
+        assert_eq!(d.malformed, 3);
+        assert_eq!(
+            (d.state[0].position, d.state[0].tpdo_seq, d.state[0].emcy),
+            (16, 5, None),
+            "nothing taken from them"
+        );
+        // Frames of other nodes are not this stage's.
+        d.take(7, 0.03, &Frame::new(0x189, &[0; 6]).unwrap());
+        assert_eq!(d.malformed, 3);
     }
 
     #[test]
