@@ -87,6 +87,14 @@ impl Robot {
         Ok(robot)
     }
 
+    /// The joints that put the wrist at `wrist` [m] from the zero pose (the start of a
+    /// simulation: the scenario's `start`), or why there are none.
+    pub fn joints_at(&self, wrist: [f64; 3]) -> Result<[f64; 4], String> {
+        self.geometry
+            .ik(&nalgebra::Vector3::from(wrist), &[0.0; 4], &self.joints)
+            .map_err(|e| format!("the start {wrist:?} m: {e}"))
+    }
+
     fn check(&self, f: &Fields<'_>, limits: &MotionLimits) -> Result<(), StageError> {
         let g = &self.geometry;
         f.positive("geometry.upper_arm", g.upper_arm, 5.0, "m")?;

@@ -156,10 +156,7 @@ fn run(o: &Options) -> Result<(), String> {
     let robot = Robot::parse(&robot_text, &MotionLimits::OUTER)
         .map_err(|e| format!("{}: {}", o.robot, e.message))?;
     let mounting = mounting_rotation(robot.sensor.mounting_rpy);
-    let start_q = robot
-        .geometry
-        .ik(&Vector3::from(scenario.start), &[0.0; 4], &robot.joints)
-        .map_err(|e| format!("scenario start: {e}"))?;
+    let start_q = robot.joints_at(scenario.start)?;
     let socket =
         UdpSocket::bind(o.listen).map_err(|e| format!("cannot listen on UDP {}: {e}", o.listen))?;
     socket.set_nonblocking(true).map_err(|e| e.to_string())?;

@@ -22,7 +22,6 @@
 use std::io::Write;
 use std::time::{Duration, Instant};
 
-use nalgebra::Vector3;
 use pliant_arm::scenario::Scenario;
 use pliant_arm::{JointLimits, Robot};
 use pliant_canopen::Bus;
@@ -458,10 +457,7 @@ impl Stage for CanopenDrive {
             } => Scenario::load(path)?.start,
             _ => [0.3, -0.1, -0.1],
         };
-        let start_q = robot
-            .geometry
-            .ik(&Vector3::from(start), &[0.0; 4], &robot.joints)
-            .map_err(|e| format!("start {start:?}: {e}"))?;
+        let start_q = robot.joints_at(start)?;
         Ok(CanopenDrive {
             c,
             joints: robot.joints,

@@ -5,7 +5,6 @@
 //! `max_stale_ticks`) or ask to hold, the drive holds where it is: a controlled stop with power kept.
 //! Joint ranges, speeds, gears and encoders come from the pipeline's robot description.
 
-use nalgebra::Vector3;
 use pliant_arm::scenario::Scenario;
 use pliant_arm::{Drives, JointLimits, Robot};
 use pliant_sdk::{
@@ -93,10 +92,7 @@ impl Stage for SimDrive {
             Some(path) => Scenario::load(path)?.start,
             None => c.start,
         };
-        let q = robot
-            .geometry
-            .ik(&Vector3::from(start), &[0.0; 4], &robot.joints)
-            .map_err(|e| format!("start {start:?}: {e}"))?;
+        let q = robot.joints_at(start)?;
         Ok(SimDrive {
             c,
             limits: robot.joints,

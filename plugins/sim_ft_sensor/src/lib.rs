@@ -126,11 +126,7 @@ impl Stage for SimFtSensor {
         )?;
         let robot = Robot::from_context(context)?;
         let scenario = Scenario::load(&config.scenario)?;
-        let start = Vector3::from(scenario.start);
-        let start_joints = robot
-            .geometry
-            .ik(&start, &[0.0; 4], &robot.joints)
-            .map_err(|e| format!("scenario start {:?}: {e}", scenario.start))?;
+        let start_joints = robot.joints_at(scenario.start)?;
         let world = World::new(&scenario);
         Ok(SimFtSensor {
             world,
