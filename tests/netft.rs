@@ -6,7 +6,7 @@ use std::time::{Duration, Instant};
 
 use pliant_sdk::SafetyMode;
 use pliant_tests::processes::{echo, joints, start_in_standby, stop, wait_for};
-use pliant_tests::{IpcPrefix, echoed_mode, kill, target_dir, workspace_root};
+use pliant_tests::{IpcPrefix, echoed_mode, echoed_numbers, kill, target_dir, workspace_root};
 
 /// The real-time tests of this file run one at a time (two loops and two simulators on a
 /// 2-CPU machine starve each other into faults, which is not what they test).
@@ -21,14 +21,16 @@ fn free_port() -> u16 {
         .port()
 }
 
+/// The simulator on `port`, on the compliance scenario unless `extra` names another.
 fn simulator(prefix: &IpcPrefix, port: u16, extra: &[&str]) -> Child {
+    let scenario: &[&str] = if extra.contains(&"--scenario") {
+        &[]
+    } else {
+        &["--scenario", "scenarios/compliance_circles.ron"]
+    };
     Command::new(target_dir().join("pliant-netft-sim"))
-        .args([
-            "--listen",
-            &format!("127.0.0.1:{port}"),
-            "--scenario",
-            "scenarios/compliance_circles.ron",
-        ])
+        .args(["--listen", &format!("127.0.0.1:{port}")])
+        .args(scenario)
         .args(extra)
         .current_dir(workspace_root())
         .env("PLIANT_IPC_PREFIX", &prefix.0)
@@ -47,7 +49,7 @@ fn netft_pipeline(port: u16) -> String {
         text.contains(sensor),
         "pipeline.ron changed: update this test"
     );
-    text.replace(sensor, &format!("        Stage(name: \"netft\", plugin: \"netft_sensor\", config: (address: \"127.0.0.1:{port}\", bind: \"127.0.0.1:0\")),\n"))
+    text.replace(sensor, &format!("        Stage(name: \"netft\", plugin: \"netft_sensor\", config: (address: \"127.0.0.1:{port}\", bind: \"127.0.0.1:0\"), injectable: [\"command\"]),\n"))
         .replace("inputs: {\"wrench\": \"calibration.wrench\"}", "inputs: {\"wrench\": \"netft.wrench\"}")
         .replace("clock: Simulated", "clock: RealTime")
 }
@@ -154,4 +156,56 @@ fn devices_ron_reaches_a_sent_target_through_the_net_ft_and_cia402_simulators() 
         "{log}"
     );
     assert!(log.contains("canopen_drive: every drive disabled"), "{log}");
+}
+
+#[test]
+fn pliant_send_bias_zeroes_the_sensors_offset_and_the_arm_stops_drifting() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
+    let prefix = IpcPrefix::new();
+    let port = free_port();
+    // Nothing touches the tool, but the unbiased sensor reads 1 N along its z axis.
+    let mut sim = simulator(
+        &prefix,
+        port,
+        &["--scenario", "tests/scenarios/idle.ron", "--offset", "0,0,1"],
+    );
+    let (run, file, run_name) = start_in_standby(&prefix, "netft_bias", &netft_pipeline(port));
+    let force = || echoed_numbers(&echo(&prefix, "netft.wrench"), "force");
+    let norm = |f: &[f64]| f.iter().map(|v| v * v).sum::<f64>().sqrt();
+    let before = force();
+    assert!((norm(&before) - 1.0).abs() < 0.05, "not biased at start: {before:?}");
+    // In standby the arm yields to that phantom newton: it drifts.
+    let j0 = joints(&echo(&prefix, "drive.joint_state"));
+    wait_for("the drift", Duration::from_secs(5), || {
+        let j = joints(&echo(&prefix, "drive.joint_state"));
+        j0.iter().zip(&j).map(|(a, b)| (a - b).abs()).sum::<f64>() > 0.005
+    });
+    let sent = pliant_tests::pliant(&prefix, &["send", "bias"]);
+    let said = String::from_utf8_lossy(&sent.stdout).into_owned();
+    assert!(
+        sent.status.success() && said.contains("sensor biased by `netft`"),
+        "{said}{}",
+        String::from_utf8_lossy(&sent.stderr)
+    );
+    wait_for("a zero reading", Duration::from_secs(3), || norm(&force()) < 0.02);
+    // No phantom force: the arm comes to rest (the admittance's speed decays) and stays.
+    std::thread::sleep(Duration::from_millis(500));
+    let rest = joints(&echo(&prefix, "drive.joint_state"));
+    std::thread::sleep(Duration::from_millis(500));
+    let later = joints(&echo(&prefix, "drive.joint_state"));
+    assert!(
+        rest.iter().zip(&later).all(|(a, b)| (a - b).abs() < 1e-3),
+        "still drifting after the bias: {rest:?} → {later:?}"
+    );
+    let log = stop(prefix, run, &file, &run_name);
+    kill(sim.id() as i32, 15);
+    let sim_log = {
+        use std::io::Read;
+        sim.wait().unwrap();
+        let mut text = String::new();
+        sim.stderr.take().unwrap().read_to_string(&mut text).unwrap();
+        text
+    };
+    assert!(log.contains("netft_sensor: biased the Net F/T"), "{log}");
+    assert!(sim_log.contains("bias set by"), "{sim_log}");
 }

@@ -256,6 +256,17 @@ enum SendWhat {
         #[arg(long, default_value_t = 5.0)]
         timeout: f64,
     },
+    /// Bias (zero) the force/torque sensor: its present reading becomes zero. Only with the
+    /// arm still and nothing touching the tool. Needs a sensor stage with a `DeviceCommand`
+    /// port listed in its `injectable` (netft_sensor's `command`).
+    Bias {
+        /// The port to write (default: the pipeline's only DeviceCommand port).
+        #[arg(long)]
+        port: Option<String>,
+        /// How long to wait for a running pipeline and for the sensor's answer [s].
+        #[arg(long, default_value_t = 5.0)]
+        timeout: f64,
+    },
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -402,6 +413,9 @@ fn main() -> ExitCode {
                     timeout,
                 },
         } => outcome(send_target([x, y, z], speed, port, timeout)),
+        Command::Send {
+            what: SendWhat::Bias { port, timeout },
+        } => outcome(send_bias(port, timeout)),
         Command::New {
             what: NewWhat::Stage { name, out, sdk },
         } => outcome(new_stage::create(&name, &out, sdk.as_deref())),
@@ -917,7 +931,7 @@ fn send_target(
     port: Option<String>,
     timeout: f64,
 ) -> Result<String, String> {
-    use pliant_sdk::{CartesianTarget, Message};
+    use pliant_sdk::CartesianTarget;
     if position.iter().any(|v| !v.is_finite()) || speed.is_some_and(|s| !(s.is_finite() && s > 0.0))
     {
         return Err(
@@ -930,36 +944,7 @@ fn send_target(
         &format!("pliant-send-{}", std::process::id()),
     )?;
     let timeout = wait_limit(timeout)?;
-    let layout = match &port {
-        Some(p) => ipc.find_port(p, timeout)?,
-        None => ipc
-            .find_layout(|l| l.slots.iter().filter(|s| s.type_id == CartesianTarget::TYPE_ID).count() == 1, timeout)
-            .map_err(|seen| if seen.is_empty() { ipc.nothing_running().to_string() } else { "no running pipeline has exactly one CartesianTarget port; name one with --port stage.port".to_string() })?,
-    };
-    let slot = match &port {
-        Some(p) => layout.find(p).expect("found").clone(),
-        None => layout
-            .slots
-            .iter()
-            .find(|s| s.type_id == CartesianTarget::TYPE_ID)
-            .expect("found")
-            .clone(),
-    };
-    if slot.type_id != CartesianTarget::TYPE_ID {
-        return Err(format!(
-            "type mismatch: `{}` carries {}, not CartesianTarget",
-            slot.qualified(),
-            pliant_sdk::type_label(slot.type_id)
-        ));
-    }
-    if !slot.injectable {
-        return Err(format!(
-            "port `{}` does not take values from other processes; the pipeline file must list it, e.g. `injectable: [\"{}\"]` on stage `{}`",
-            slot.qualified(),
-            slot.port,
-            slot.stage
-        ));
-    }
+    let (layout, slot) = injectable_port::<CartesianTarget>(&ipc, port.as_deref(), timeout)?;
     // A fresh id, so the safety stage sees a new target.
     let id = (pliant_runtime::scheduler::monotonic_ns() % 1_000_000_000) as u32 | 0x4000_0000;
     let target = CartesianTarget {
@@ -1004,6 +989,125 @@ fn send_target(
         "pipeline `{}` did not take the target within 1.5 s; is it still running?",
         layout.pipeline
     ))
+}
+
+/// The port `port` names (`stage.port`), or the running pipeline's only port of type `T`,
+/// checked to carry `T` and to take values from other processes.
+fn injectable_port<T: pliant_sdk::Message>(
+    ipc: &transport::IpcNode,
+    port: Option<&str>,
+    timeout: Duration,
+) -> Result<(pliant_runtime::frame::FrameLayout, pliant_runtime::frame::PortSlot), String> {
+    let name = pliant_sdk::type_label(T::TYPE_ID);
+    let of_type = |l: &pliant_runtime::frame::FrameLayout| {
+        l.slots.iter().filter(|s| s.type_id == T::TYPE_ID).count() == 1
+    };
+    let layout = match port {
+        Some(p) => ipc.find_port(p, timeout)?,
+        None => ipc.find_layout(of_type, timeout).map_err(|seen| {
+            if seen.is_empty() {
+                ipc.nothing_running().to_string()
+            } else {
+                format!(
+                    "no running pipeline has exactly one {name} port; name one with --port stage.port"
+                )
+            }
+        })?,
+    };
+    let slot = match port {
+        Some(p) => layout.find(p),
+        None => layout.slots.iter().find(|s| s.type_id == T::TYPE_ID),
+    }
+    .expect("found")
+    .clone();
+    if slot.type_id != T::TYPE_ID {
+        return Err(format!(
+            "type mismatch: `{}` carries {}, not {name}",
+            slot.qualified(),
+            pliant_sdk::type_label(slot.type_id)
+        ));
+    }
+    if !slot.injectable {
+        return Err(format!(
+            "port `{}` does not take values from other processes; the pipeline file must list it, e.g. `injectable: [\"{}\"]` on stage `{}`",
+            slot.qualified(),
+            slot.port,
+            slot.stage
+        ));
+    }
+    Ok((layout, slot))
+}
+
+/// `pliant send bias`: asks the sensor stage to bias its sensor and waits for its answer.
+fn send_bias(port: Option<String>, timeout: f64) -> Result<String, String> {
+    use pliant_sdk::{DeviceCommand, DeviceCommandCode, DeviceCommandResult};
+    let ipc = transport::IpcNode::new(
+        &transport::prefix_from_env(),
+        &format!("pliant-send-{}", std::process::id()),
+    )?;
+    let limit = wait_limit(timeout)?;
+    let (layout, slot) = injectable_port::<DeviceCommand>(&ipc, port.as_deref(), limit)?;
+    let frames = ipc.frame_subscriber(&layout)?;
+    let injector = ipc.injector(&layout)?;
+    // The port's present value: its `done` and `result` are kept, so only a new id is news.
+    let t0 = std::time::Instant::now();
+    let present = loop {
+        if let Ok(Some(sample)) = frames.receive() {
+            let bytes = pliant_runtime::frame::words_as_bytes(sample.payload());
+            if let Some(v) = slot.read::<DeviceCommand>(bytes) {
+                break v;
+            }
+        }
+        if t0.elapsed() > limit {
+            return Err(format!(
+                "pipeline `{}` sent no frame within {timeout} s; is it still running?",
+                layout.pipeline
+            ));
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    };
+    let id = (pliant_runtime::scheduler::monotonic_ns() % 1_000_000_000) as u32 | 0x4000_0000;
+    let request = present.asking(id, DeviceCommandCode::BIAS);
+    let mut last_send: Option<std::time::Instant> = None;
+    loop {
+        // Sent again until answered: a sample sent before the pipeline's subscriber saw this
+        // new publisher can be lost; the stage answers an id once.
+        if last_send.is_none_or(|t| t.elapsed() > Duration::from_millis(300)) {
+            injector.send(&slot, pliant_sdk::as_bytes(&request))?;
+            last_send = Some(std::time::Instant::now());
+        }
+        while let Ok(Some(sample)) = frames.receive() {
+            let bytes = pliant_runtime::frame::words_as_bytes(sample.payload());
+            let Some(seen) = slot.read::<DeviceCommand>(bytes) else {
+                continue;
+            };
+            if seen.done != id {
+                continue;
+            }
+            let at = format!(
+                "`{}` of pipeline `{}` at tick {}",
+                slot.stage, layout.pipeline, seen.header.seq
+            );
+            return match seen.result {
+                DeviceCommandResult::DONE => Ok(format!(
+                    "sensor biased by {at}: its present reading is now zero"
+                )),
+                DeviceCommandResult::UNKNOWN_COMMAND => Err(format!(
+                    "{at} does not know the bias command (is it a force/torque sensor stage?)"
+                )),
+                other => Err(format!(
+                    "the bias failed in {at} ({other}); the pipeline's log says why"
+                )),
+            };
+        }
+        if t0.elapsed() > limit {
+            return Err(format!(
+                "stage `{}` of pipeline `{}` did not answer the bias request within {timeout} s; is it running?",
+                slot.stage, layout.pipeline
+            ));
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
 }
 
 /// What the pipeline's safety stage (the one `ModeReport` port) decided about target `id`:

@@ -66,6 +66,10 @@ struct Options {
     /// Stop streaming (silently, as a failing sensor would) after this many seconds.
     #[arg(long)]
     stop_after: Option<f64>,
+    /// What the unbiased sensor reads with nothing touching it, Fx,Fy,Fz [N] in the sensor
+    /// frame (a real sensor's offset; a bias request zeroes it).
+    #[arg(long, value_delimiter = ',', allow_hyphen_values = true, default_value = "0,0,0")]
+    offset: Vec<f64>,
     /// Seed of the loss and reordering draws.
     #[arg(long, default_value_t = 1)]
     seed: u64,
@@ -139,12 +143,18 @@ fn main() -> std::process::ExitCode {
 }
 
 fn run(o: &Options) -> Result<(), String> {
+    if o.offset.len() != 3 {
+        return Err("--offset takes three forces [N], e.g. --offset 0,0,2.5".into());
+    }
     for (name, v, lo, hi) in [
         ("--loss", o.loss, 0.0, 1.0),
         ("--reorder", o.reorder, 0.0, 1.0),
         ("--delay-ms", o.delay_ms, 0.0, 1000.0),
         ("--rate", o.rate, 1.0, 100_000.0),
         ("--counts-per-force", o.counts_per_force, 1.0, 1e9),
+        ("--offset", o.offset[0], -1e3, 1e3),
+        ("--offset", o.offset[1], -1e3, 1e3),
+        ("--offset", o.offset[2], -1e3, 1e3),
     ] {
         if !(v.is_finite() && (lo..=hi).contains(&v)) {
             return Err(format!("{name} {v}: give a number in {lo}…{hi}"));
@@ -227,7 +237,7 @@ fn run(o: &Options) -> Result<(), String> {
         let f_sensor = (wrist * mounting).transpose() * f_base;
         let raw: [i32; 6] = core::array::from_fn(|k| {
             if k < 3 {
-                (f_sensor[k] * o.counts_per_force).round() as i32
+                ((f_sensor[k] + o.offset[k]) * o.counts_per_force).round() as i32
             } else {
                 0
             }

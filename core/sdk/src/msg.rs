@@ -309,6 +309,70 @@ named_codes! {
     }
 }
 
+named_codes! {
+    /// What an operator asks of a device stage ([`DeviceCommand::code`]).
+    DeviceCommandCode {
+        /// Nothing asked.
+        NONE = 0,
+        /// Bias (zero) the force/torque sensor: its present reading becomes zero. Only with the
+        /// arm still and nothing touching the tool.
+        BIAS = 1,
+    }
+}
+
+named_codes! {
+    /// How a device stage answered the last command ([`DeviceCommand::result`]).
+    DeviceCommandResult {
+        /// Not answered yet (or nothing asked).
+        PENDING = 0,
+        /// Carried out.
+        DONE = 1,
+        /// This stage does not know the command.
+        UNKNOWN_COMMAND = 2,
+        /// The device could not be reached (the stage printed why).
+        FAILED = 3,
+    }
+}
+
+/// A command to a device stage from outside (`pliant send bias`), kept in the stage's own
+/// output port: the sender writes [`DeviceCommand::id`] and [`DeviceCommand::code`] into it
+/// (the port must be listed in the stage's `injectable`), and the stage, on the next tick,
+/// carries the command out and answers with [`DeviceCommand::done`] = that id and a
+/// [`DeviceCommand::result`]. A command is carried out once: a new one needs a new id.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct DeviceCommand {
+    /// Tick and time of validity.
+    pub header: Header,
+    /// The sender's id of the latest command (0 = none).
+    pub id: u32,
+    /// What it asks.
+    pub code: DeviceCommandCode,
+    /// Id of the latest command the stage answered.
+    pub done: u32,
+    /// Its answer.
+    pub result: DeviceCommandResult,
+}
+
+impl DeviceCommand {
+    /// A command that waits for its stage: `id` and `code` set, `done` and `result` kept.
+    pub fn asking(&self, id: u32, code: DeviceCommandCode) -> DeviceCommand {
+        DeviceCommand { id, code, ..*self }
+    }
+    /// The command this value asks for and the stage has not answered yet.
+    pub fn pending(&self) -> Option<DeviceCommandCode> {
+        (self.id != 0 && self.id != self.done).then_some(self.code)
+    }
+    /// This value with the pending command answered.
+    pub fn answered(&self, result: DeviceCommandResult) -> DeviceCommand {
+        DeviceCommand {
+            done: self.id,
+            result,
+            ..*self
+        }
+    }
+}
+
 /// What the safety mode machine is doing, published every tick.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -383,6 +447,7 @@ catalog! {
     Twist => "pliant.Twist/1",
     DetourProposal => "pliant.DetourProposal/1",
     ModeReport => "pliant.ModeReport/2",
+    DeviceCommand => "pliant.DeviceCommand/1",
     Probe => "pliant.Probe/1",
 }
 
@@ -488,6 +553,7 @@ mod tests {
             16 + 24 + 24 + 24 + 8 + 8
         );
         assert_eq!(core::mem::size_of::<Probe>(), 64);
+        assert_eq!(core::mem::size_of::<DeviceCommand>(), 16 + 16);
     }
 
     #[test]

@@ -278,6 +278,20 @@ impl<S: Stage> TestStage<S> {
             .then(|| unsafe { (self.ports.outputs[k].data as *const T).read() })
     }
 
+    /// Writes `value` into output `name` as another process would (`pliant send` into a port
+    /// the stage lists in `injectable`): the stage sees it as the port's
+    /// [`crate::Output::current`] value on its next step.
+    pub fn inject<T: Message>(&mut self, name: &str, value: T) {
+        let k = port_index::<T>(
+            <S::Outputs<'static> as OutputSet<'static>>::PORTS,
+            name,
+            "output",
+        );
+        assert!(core::mem::size_of::<T>() <= SLOT_WORDS * 8);
+        // SAFETY: the slot holds 512 bytes, aligned to 8.
+        unsafe { (self.ports.outputs[k].data as *mut T).write(value) };
+    }
+
     /// Whether the last step asked the runtime to stop.
     pub fn stop_requested(&self) -> bool {
         self.tick.stop_requested()

@@ -13,14 +13,20 @@
 //!
 //! Output: the wrench in the sensor frame [N, N·m] (force = counts / `counts_per_force`), for
 //! `frame_rotation` — the sensor replaces `sim_ft_sensor` and `calibration` of the simulated
-//! pipeline. The sensor is never biased without being told.
+//! pipeline.
+//!
+//! The sensor is never biased without being told: `pliant send bias` writes a
+//! [`DeviceCommand`] into the stage's `command` port (list it in the stage's `injectable`), and
+//! the stage sends RDT's "set software bias" (0x0042) on the next tick and answers in the same
+//! port; `bias_at_start: true` biases once at start, and says so.
 
 use std::net::{SocketAddr, UdpSocket};
 use std::time::{Duration, Instant};
 
 use pliant_rdt as rdt;
 use pliant_sdk::{
-    Context, Fields, FrameId, Stage, StageError, Tick, Wrench, inputs, outputs, parse_config,
+    Context, DeviceCommand, DeviceCommandCode, DeviceCommandResult, Fields, FrameId, Stage,
+    StageError, Tick, Wrench, inputs, outputs, parse_config,
 };
 use rdt::{Command, Record, Request};
 
@@ -48,6 +54,9 @@ pub struct NetFtConfig {
     /// While no record arrives, the start command is sent again this often [s] (0.05…60), so a
     /// sensor that restarts streams again.
     pub restart_every_s: f64,
+    /// Bias the sensor once its stream has started (said on stderr). Only with the arm still
+    /// and nothing touching the tool; off by default (bias with `pliant send bias`).
+    pub bias_at_start: bool,
 }
 
 impl Default for NetFtConfig {
@@ -61,6 +70,7 @@ impl Default for NetFtConfig {
             first_wait_s: 0.05,
             receive_buffer_bytes: 4096,
             restart_every_s: 0.5,
+            bias_at_start: false,
         }
     }
 }
@@ -70,8 +80,9 @@ inputs! {
     pub struct NetFtInputs {}
 }
 outputs! {
-    /// The wrench in the sensor frame.
-    pub struct NetFtOutputs { wrench: Wrench }
+    /// The wrench in the sensor frame, and the answer to the last command sent from outside
+    /// (`pliant send bias`).
+    pub struct NetFtOutputs { wrench: Wrench, command: DeviceCommand }
 }
 
 /// What the stage counted.
@@ -91,6 +102,8 @@ pub struct Counts {
     pub status_errors: u64,
     /// Start commands sent.
     pub start_commands: u32,
+    /// Bias commands sent.
+    pub bias_commands: u32,
 }
 
 /// The stage.
@@ -166,6 +179,17 @@ impl NetFt {
             newest = Some(r);
         }
         newest
+    }
+
+    /// Sends "set software bias": the sensor's present reading becomes zero.
+    fn bias(&mut self, why: &str) -> std::io::Result<()> {
+        self.send(Command::SetBias)?;
+        self.counts.bias_commands += 1;
+        eprintln!(
+            "netft_sensor: biased the Net F/T at {} {why}: its present reading is now zero",
+            self.sensor
+        );
+        Ok(())
     }
 
     fn wrench_of(&self, r: &Record) -> Wrench {
@@ -272,6 +296,11 @@ impl Stage for NetFt {
                             self.sensor
                         );
                     }
+                    if self.config.bias_at_start {
+                        self.bias("at start (`bias_at_start: true`)").map_err(|e| {
+                            format!("cannot send the bias command to the Net F/T at {}: {e}", self.sensor)
+                        })?;
+                    }
                     return Ok(());
                 }
                 std::thread::sleep(Duration::from_millis(1));
@@ -295,6 +324,23 @@ impl Stage for NetFt {
         mut outputs: NetFtOutputs<'_>,
     ) -> Result<(), StageError> {
         let now = tick.time();
+        let asked = *outputs.command.current();
+        if let Some(code) = asked.pending() {
+            let result = match code {
+                DeviceCommandCode::BIAS => match self.bias(&format!("by request #{}", asked.id)) {
+                    Ok(()) => DeviceCommandResult::DONE,
+                    Err(e) => {
+                        eprintln!(
+                            "netft_sensor: cannot send the bias command to the Net F/T at {}: {e}",
+                            self.sensor
+                        );
+                        DeviceCommandResult::FAILED
+                    }
+                },
+                _ => DeviceCommandResult::UNKNOWN_COMMAND,
+            };
+            outputs.command.put(asked.answered(result));
+        }
         let Some(r) = self.drain() else {
             // Nothing new: the wrench goes stale and the safety stage holds. A sensor silent
             // for a while is asked again, so one that restarted streams again.
@@ -499,6 +545,53 @@ mod tests {
         assert_eq!(
             Request::decode(&buf[..n]).map(|r| r.command),
             Some(Command::Stop)
+        );
+    }
+
+    #[test]
+    fn a_bias_request_is_sent_once_and_answered_in_the_command_port() {
+        let s = sensor();
+        let cfg = config(&s);
+        let answer = std::thread::spawn(move || {
+            let mut buf = [0u8; 16];
+            let (_, stage) = s.recv_from(&mut buf).unwrap();
+            s.send_to(&record(1, 0, 0), stage).unwrap();
+            (s, stage)
+        });
+        let mut t = TestStage::<NetFt>::new(&cfg).unwrap();
+        let (s, _stage) = answer.join().unwrap();
+        // Never biased on its own.
+        t.step().unwrap();
+        assert!(t.output::<DeviceCommand>("command").is_none());
+        t.inject(
+            "command",
+            DeviceCommand::default().asking(7, DeviceCommandCode::BIAS),
+        );
+        t.step().unwrap();
+        let answered = t.output::<DeviceCommand>("command").expect("an answer");
+        assert_eq!(
+            (answered.done, answered.result),
+            (7, DeviceCommandResult::DONE)
+        );
+        // Answered once: the next steps send nothing more.
+        t.step().unwrap();
+        assert!(t.output::<DeviceCommand>("command").is_none());
+        // An unknown command is answered as such.
+        t.inject(
+            "command",
+            answered.asking(8, DeviceCommandCode(99)),
+        );
+        t.step().unwrap();
+        assert_eq!(
+            t.output::<DeviceCommand>("command").unwrap().result,
+            DeviceCommandResult::UNKNOWN_COMMAND
+        );
+        s.set_read_timeout(Some(Duration::from_secs(1))).unwrap();
+        let mut buf = [0u8; 16];
+        let (n, _) = s.recv_from(&mut buf).unwrap();
+        assert_eq!(
+            Request::decode(&buf[..n]).map(|r| r.command),
+            Some(Command::SetBias)
         );
     }
 
