@@ -41,6 +41,14 @@ pub struct Drives {
     pub encoder_counts_per_rev: f64,
 }
 
+impl Drives {
+    /// Encoder increments per radian of joint `k` (θ1…θ4 = 0…3): counts per motor turn times
+    /// the gear ratio, per 2π.
+    pub fn counts_per_rad(&self, k: usize) -> f64 {
+        self.encoder_counts_per_rev * self.gear_ratios[k] / core::f64::consts::TAU
+    }
+}
+
 /// The sensor's mounting on the forearm.
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]

@@ -9,6 +9,8 @@
 #![warn(missing_docs)]
 
 pub mod sim;
+#[cfg(feature = "socketcan")]
+pub mod socketcan_bus;
 
 /// A bus a stage talks through: the virtual one of [`sim`] in tests and simulation, SocketCAN
 /// on a robot.

@@ -27,6 +27,28 @@ pub struct DriveSpec {
     pub start: f64,
 }
 
+impl DriveSpec {
+    /// A joint's drive: `counts_per_rad` increments per joint radian (encoder × gear / 2π),
+    /// its speed limit [rad/s] and starting angle [rad]; a 20 ms position loop and a following
+    /// window of 0.2 rad of the joint.
+    pub fn for_joint(
+        node: u8,
+        sync_period_s: f64,
+        counts_per_rad: f64,
+        max_speed_rad_s: f64,
+        start_rad: f64,
+    ) -> DriveSpec {
+        DriveSpec {
+            node,
+            sync_period_s,
+            time_constant_s: 0.02,
+            max_speed: max_speed_rad_s * counts_per_rad,
+            following_window: 0.2 * counts_per_rad,
+            start: start_rad * counts_per_rad,
+        }
+    }
+}
+
 /// One simulated drive.
 #[derive(Debug)]
 pub struct Cia402Drive {

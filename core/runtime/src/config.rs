@@ -81,6 +81,17 @@ pub enum SimulatorConfig {
         #[serde(default)]
         options: Vec<String>,
     },
+    /// `pliant-canopen-sim`: four CiA 402 drives answering on `interface`, a virtual CAN
+    /// interface (`vcan0`); the stage reaches them with `bus: SocketCan(interface: "vcan0")`.
+    CanOpen {
+        /// The vcan interface, brought up outside pliant.
+        interface: String,
+        /// The scenario whose start pose the drives stand at (`${var}`s replaced).
+        scenario: String,
+        /// More options of `pliant-canopen-sim`, e.g. `["--rate", "500"]`.
+        #[serde(default)]
+        options: Vec<String>,
+    },
 }
 
 impl SimulatorConfig {
@@ -105,6 +116,20 @@ impl SimulatorConfig {
                 ];
                 args.extend(options.iter().map(|o| expand(o)));
                 ("pliant-netft-sim", args)
+            }
+            SimulatorConfig::CanOpen {
+                interface,
+                scenario,
+                options,
+            } => {
+                let mut args = vec![
+                    "--interface".to_string(),
+                    interface.clone(),
+                    "--scenario".into(),
+                    expand(scenario),
+                ];
+                args.extend(options.iter().map(|o| expand(o)));
+                ("pliant-canopen-sim", args)
             }
         }
     }
@@ -372,6 +397,16 @@ impl PipelineFile {
     pub fn top_field_of(&self, top: &str, key: &str) -> Option<Location> {
         let f = self.root.as_ref()?.field(top)?.value.field(key)?;
         Some(self.locate(f.value.start, f.value.end))
+    }
+
+    /// Location of the value of field `key` of item `k` of the top-level list `top` (for
+    /// example the `listen` of the second of `simulators`); the item itself without `key`.
+    pub fn top_item_field(&self, top: &str, k: usize, key: &str) -> Option<Location> {
+        let item = self.root.as_ref()?.field(top)?.value.items().get(k)?;
+        match item.field(key) {
+            Some(f) => Some(self.locate(f.value.start, f.value.end)),
+            None => Some(self.locate(item.start, item.end)),
+        }
     }
 
     /// The top-level fields of stage `stage`'s `config: (…)`: each key and its byte offset.

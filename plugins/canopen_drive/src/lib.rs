@@ -26,6 +26,7 @@ use pliant_arm::scenario::Scenario;
 use pliant_arm::{JointLimits, Robot};
 use pliant_canopen::Bus;
 use pliant_canopen::sim::{Cia402Drive, DriveSpec, VirtualBus};
+use pliant_canopen::socketcan_bus::SocketCanBus;
 use pliant_canopen::{DriveState, Frame, Nmt, STATUS_FOLLOWING_ERROR, Sdo, cob, control, object};
 use pliant_sdk::{
     Context, Fields, JointCommand, JointState, Stage, StageError, Tick, inputs, outputs,
@@ -63,36 +64,6 @@ pub enum BusKind {
         /// The interface.
         interface: String,
     },
-}
-
-/// A SocketCAN interface as a [`Bus`] (through the `socketcan` crate).
-struct SocketCanBus(socketcan::CanSocket);
-
-impl Bus for SocketCanBus {
-    fn send(&mut self, f: &Frame) -> std::io::Result<()> {
-        use embedded_can::Frame as _;
-        use socketcan::Socket as _;
-        let id = embedded_can::StandardId::new(f.id)
-            .ok_or_else(|| std::io::Error::other("not an 11-bit id"))?;
-        let frame = socketcan::CanFrame::new(id, f.bytes())
-            .ok_or_else(|| std::io::Error::other("more than 8 bytes"))?;
-        self.0.write_frame(&frame)
-    }
-
-    fn recv(&mut self) -> Option<Frame> {
-        use embedded_can::Frame as _;
-        use socketcan::Socket as _;
-        loop {
-            let frame = self.0.read_frame().ok()?;
-            // Extended ids and remote frames are not CANopen's: skipped.
-            if let embedded_can::Id::Standard(id) = frame.id()
-                && !frame.is_remote_frame()
-                && let Some(f) = Frame::new(id.as_raw(), frame.data())
-            {
-                return Some(f);
-            }
-        }
-    }
 }
 
 /// Configuration of `canopen_drive`.
@@ -446,10 +417,7 @@ impl Stage for CanopenDrive {
             )));
         }
         let robot = Robot::from_context(context)?;
-        let per_rad = core::array::from_fn(|k| {
-            robot.drives.encoder_counts_per_rev * robot.drives.gear_ratios[k]
-                / core::f64::consts::TAU
-        });
+        let per_rad = core::array::from_fn(|k| robot.drives.counts_per_rad(k));
         let start = match &c.bus {
             BusKind::Simulated {
                 scenario: Some(path),
@@ -489,15 +457,8 @@ impl Stage for CanopenDrive {
         }
         let fault = match self.c.bus.clone() {
             BusKind::SocketCan { interface } => {
-                use socketcan::Socket as _;
-                let socket = socketcan::CanSocket::open(&interface).map_err(|e| format!(
-                    "cannot open the CAN interface `{interface}`: {e}; is it there and up (`ip link set {interface} up type can bitrate {}`, or a virtual one: `ip link add dev {interface} type vcan && ip link set up {interface}`)?",
-                    self.c.bitrate
-                ))?;
-                socket
-                    .set_nonblocking(true)
-                    .map_err(|e| format!("cannot make `{interface}` non-blocking: {e}"))?;
-                self.bus = Some(Box::new(SocketCanBus(socket)));
+                let socket = SocketCanBus::open(&interface, self.c.bitrate)?;
+                self.bus = Some(Box::new(socket));
                 None
             }
             BusKind::Simulated { fault, .. } => Some(fault),
@@ -506,14 +467,13 @@ impl Stage for CanopenDrive {
         if let Some(fault) = fault {
             let drives = (0..4)
                 .map(|k| {
-                    let mut d = Cia402Drive::new(DriveSpec {
-                        node: self.c.nodes[k],
-                        sync_period_s: tick.dt(),
-                        time_constant_s: 0.02,
-                        max_speed: self.joints.max_speed[k] * self.per_rad[k],
-                        following_window: 0.2 * self.per_rad[k],
-                        start: self.start_q[k] * self.per_rad[k],
-                    });
+                    let mut d = Cia402Drive::new(DriveSpec::for_joint(
+                        self.c.nodes[k],
+                        tick.dt(),
+                        self.per_rad[k],
+                        self.joints.max_speed[k],
+                        self.start_q[k],
+                    ));
                     if let Some((node, at_s)) = fault
                         && node == self.c.nodes[k]
                     {

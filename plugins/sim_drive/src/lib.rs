@@ -68,9 +68,8 @@ impl SimDrive {
     }
     fn measured(&self) -> [f64; 4] {
         core::array::from_fn(|k| {
-            let step = core::f64::consts::TAU
-                / (self.drives.encoder_counts_per_rev * self.drives.gear_ratios[k]);
-            (self.q[k] / step).round() * step
+            let per_rad = self.drives.counts_per_rad(k);
+            (self.q[k] * per_rad).round() / per_rad
         })
     }
 }

@@ -76,16 +76,29 @@ impl Plan {
 fn check_globals(file: &PipelineFile, diags: &mut Vec<Diagnostic>) {
     let cfg = &file.config;
     for (k, sim) in cfg.simulators.iter().enumerate() {
-        let crate::config::SimulatorConfig::NetFt { listen, .. } = sim;
-        let ok = listen
-            .parse::<std::net::SocketAddr>()
-            .is_ok_and(|a| a.ip().is_loopback());
-        if !ok {
-            diags.push(
-                Diagnostic::new(format!("simulator {} listens on {listen:?}: a simulator listens on a loopback address only", k + 1))
-                    .at_opt(file.top_field("simulators"))
-                    .help("write for example `listen: \"127.0.0.1:49152\"`; a simulated sensor on a network could feed a real pipeline"),
-            );
+        use crate::config::SimulatorConfig;
+        match sim {
+            SimulatorConfig::NetFt { listen, .. } => {
+                let ok = listen
+                    .parse::<std::net::SocketAddr>()
+                    .is_ok_and(|a| a.ip().is_loopback());
+                if !ok {
+                    diags.push(
+                        Diagnostic::new(format!("simulator {} listens on {listen:?}: a simulator listens on a loopback address only", k + 1))
+                            .at_opt(file.top_item_field("simulators", k, "listen"))
+                            .help("write for example `listen: \"127.0.0.1:49152\"`; a simulated sensor on a network could feed a real pipeline"),
+                    );
+                }
+            }
+            SimulatorConfig::CanOpen { interface, .. } => {
+                if !interface.starts_with("vcan") {
+                    diags.push(
+                        Diagnostic::new(format!("simulator {} answers on CAN interface {interface:?}: simulated drives answer on a virtual interface (vcan…) only", k + 1))
+                            .at_opt(file.top_item_field("simulators", k, "interface"))
+                            .help("write for example `interface: \"vcan0\"`; simulated drives on a real bus would answer for the real ones"),
+                    );
+                }
+            }
         }
     }
     if !(cfg.rate_hz.is_finite() && cfg.rate_hz > 0.0 && cfg.rate_hz <= 1_000_000.0) {
