@@ -50,7 +50,10 @@ fn devices_ron_on_vcan0_reaches_a_target_through_the_drive_simulator() {
     let prefix = IpcPrefix::new();
     let text = std::fs::read_to_string(workspace_root().join("devices.ron")).unwrap();
     let simulated = "bus: Simulated(scenario: Some(\"${scenario}\"))";
-    assert!(text.contains(simulated), "devices.ron changed: update this test");
+    assert!(
+        text.contains(simulated),
+        "devices.ron changed: update this test"
+    );
     let sims = "simulators: [NetFt(";
     assert!(text.contains(sims), "devices.ron changed: update this test");
     let text = text.replace(simulated, "bus: SocketCan(interface: \"vcan0\")").replace(
@@ -69,6 +72,9 @@ fn devices_ron_on_vcan0_reaches_a_target_through_the_drive_simulator() {
             == Some(pliant_sdk::SafetyEvent::TARGET_REACHED)
     });
     let log = stop(prefix, run, &file, &run_name);
-    assert!(log.contains("stopped simulator pliant-canopen-sim"), "{log}");
+    assert!(
+        log.contains("stopped simulator pliant-canopen-sim"),
+        "{log}"
+    );
     assert!(log.contains("canopen_drive: every drive disabled"), "{log}");
 }

@@ -167,13 +167,21 @@ fn pliant_send_bias_zeroes_the_sensors_offset_and_the_arm_stops_drifting() {
     let mut sim = simulator(
         &prefix,
         port,
-        &["--scenario", "tests/scenarios/idle.ron", "--offset", "0,0,1"],
+        &[
+            "--scenario",
+            "tests/scenarios/idle.ron",
+            "--offset",
+            "0,0,1",
+        ],
     );
     let (run, file, run_name) = start_in_standby(&prefix, "netft_bias", &netft_pipeline(port));
     let force = || echoed_numbers(&echo(&prefix, "netft.wrench"), "force");
     let norm = |f: &[f64]| f.iter().map(|v| v * v).sum::<f64>().sqrt();
     let before = force();
-    assert!((norm(&before) - 1.0).abs() < 0.05, "not biased at start: {before:?}");
+    assert!(
+        (norm(&before) - 1.0).abs() < 0.05,
+        "not biased at start: {before:?}"
+    );
     // In standby the arm yields to that phantom newton: it drifts.
     let j0 = joints(&echo(&prefix, "drive.joint_state"));
     wait_for("the drift", Duration::from_secs(5), || {
@@ -187,7 +195,9 @@ fn pliant_send_bias_zeroes_the_sensors_offset_and_the_arm_stops_drifting() {
         "{said}{}",
         String::from_utf8_lossy(&sent.stderr)
     );
-    wait_for("a zero reading", Duration::from_secs(3), || norm(&force()) < 0.02);
+    wait_for("a zero reading", Duration::from_secs(3), || {
+        norm(&force()) < 0.02
+    });
     // No phantom force: the arm comes to rest (the admittance's speed decays) and stays.
     std::thread::sleep(Duration::from_millis(500));
     let rest = joints(&echo(&prefix, "drive.joint_state"));
@@ -203,7 +213,11 @@ fn pliant_send_bias_zeroes_the_sensors_offset_and_the_arm_stops_drifting() {
         use std::io::Read;
         sim.wait().unwrap();
         let mut text = String::new();
-        sim.stderr.take().unwrap().read_to_string(&mut text).unwrap();
+        sim.stderr
+            .take()
+            .unwrap()
+            .read_to_string(&mut text)
+            .unwrap();
         text
     };
     assert!(log.contains("netft_sensor: biased the Net F/T"), "{log}");

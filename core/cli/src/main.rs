@@ -9,7 +9,11 @@ use pliant_runtime::plugin::PluginSearch;
 use pliant_runtime::{scheduler, transport};
 
 mod bench;
+mod diff;
+mod encoding;
 mod new_stage;
+mod record;
+mod recording;
 mod supervisor;
 mod sweep;
 
@@ -50,9 +54,46 @@ enum Command {
         /// reported, located, and ignored; other changes need a restart and are reported).
         #[arg(long)]
         watch: bool,
+        /// Record every port to an MCAP file.
+        #[command(flatten)]
+        recording: RecordRun,
         /// Benchmark children: overrides and where to write the group's report.
         #[command(flatten)]
         bench_child: BenchChild,
+    },
+    /// Record every port of a running pipeline (every group) to an MCAP file, from another
+    /// process: a JSON channel per port (Foxglove, Lichtblick), the exact frames, the metadata.
+    Record {
+        /// The MCAP file to write.
+        #[arg(long, short = 'o', default_value = "recording.mcap")]
+        out: String,
+        /// The pipeline, when more than one runs.
+        #[arg(long)]
+        pipeline: Option<String>,
+        /// The pipeline file: its text and plugins go into the metadata, and every group it
+        /// has is waited for.
+        #[arg(long)]
+        file: Option<String>,
+        /// The pipeline file's variables, as given to `pliant run`.
+        #[arg(long = "var", value_name = "NAME=VALUE")]
+        vars: Vec<String>,
+        /// Stop after this many seconds (default: when the pipeline ends, or Ctrl-C).
+        #[arg(long)]
+        duration: Option<f64>,
+        /// How long to wait for a running pipeline [s].
+        #[arg(long, default_value_t = 10.0)]
+        timeout: f64,
+        /// Started by `pliant run --record`: keep the run's last frames after a Ctrl-C.
+        #[arg(long, hide = true)]
+        follow_run: bool,
+    },
+    /// Compare two recordings port by port: the first tick where they differ, how many ticks
+    /// differ, the largest difference per field; exits 0 when they are the same.
+    Diff {
+        /// A recording (`pliant record`, `pliant run --record`, `pliant replay`).
+        a: String,
+        /// The other.
+        b: String,
     },
     /// Validate a pipeline file without running it; exits non-zero on errors.
     Check {
@@ -215,6 +256,18 @@ enum NewWhat {
     },
 }
 
+/// `pliant run --record`.
+#[derive(clap::Args, Default, Clone)]
+pub struct RecordRun {
+    /// Record every port to this MCAP file (`pliant record` in a process of its own, started
+    /// before the first tick and stopped after the last).
+    #[arg(long, value_name = "OUT.mcap")]
+    pub record: Option<String>,
+    /// A group process of a recorded run: wait for the recorder (set by the supervisor).
+    #[arg(long, hide = true)]
+    pub with_recorder: bool,
+}
+
 /// Hidden options with which `pliant bench` starts the group processes of a multi-process
 /// pipeline.
 #[derive(clap::Args, Default, Clone)]
@@ -286,6 +339,7 @@ fn main() -> ExitCode {
             scenario,
             group,
             watch,
+            recording,
             bench_child,
         } => run(
             &file,
@@ -295,8 +349,56 @@ fn main() -> ExitCode {
             scenario,
             group,
             watch,
+            recording,
             bench_child,
         ),
+        Command::Diff { a, b } => match diff::diff(&a, &b) {
+            Ok((text, same)) => {
+                print!("{text}");
+                if !text.ends_with('\n') {
+                    println!();
+                }
+                if same {
+                    ExitCode::SUCCESS
+                } else {
+                    ExitCode::FAILURE
+                }
+            }
+            Err(e) => {
+                eprintln!("error: {e}");
+                ExitCode::from(2)
+            }
+        },
+        Command::Record {
+            out,
+            pipeline,
+            file,
+            vars,
+            duration,
+            timeout,
+            follow_run,
+        } => {
+            let result = parse_vars(vars, None).and_then(|pairs| {
+                record::record(&record::RecordPlan {
+                    out,
+                    pipeline,
+                    file: file.map(|f| (f, pairs)),
+                    duration_s: duration,
+                    timeout_s: timeout,
+                    follow_run,
+                })
+            });
+            match result {
+                Ok(said) => {
+                    eprintln!("{said}");
+                    ExitCode::SUCCESS
+                }
+                Err(e) => {
+                    eprintln!("error: {e}");
+                    ExitCode::FAILURE
+                }
+            }
+        }
         Command::Swap {
             stage,
             plugin,
@@ -431,6 +533,7 @@ fn run(
     scenario: Option<String>,
     group: Option<String>,
     watch: bool,
+    recording: RecordRun,
     bench_child: BenchChild,
 ) -> ExitCode {
     let var_args: Vec<String> = vars
@@ -442,6 +545,12 @@ fn run(
                 .flat_map(|s| ["--scenario".to_string(), s.clone()]),
         )
         .chain(watch.then(|| "--watch".to_string()))
+        .chain(
+            recording
+                .record
+                .is_some()
+                .then(|| "--with-recorder".to_string()),
+        )
         .collect();
     let pairs = match parse_vars(vars, scenario) {
         Ok(p) => p,
@@ -452,7 +561,16 @@ fn run(
     };
     // A group's process builds the whole plan but creates only its own stages.
     if let Some(group) = group {
-        return run_one_group(file, &pairs, &group, ticks, quiet, watch, &bench_child);
+        return run_one_group(
+            file,
+            &pairs,
+            &group,
+            ticks,
+            quiet,
+            watch,
+            recording.with_recorder,
+            &bench_child,
+        );
     }
     // The pipeline's device simulators run for as long as the run (stopped when this ends).
     let _simulators = match Simulators::start(file, &pairs) {
@@ -491,11 +609,24 @@ fn run(
             ceiling.field, ceiling.value, ceiling.unit, ceiling.unit
         );
     }
+    // The recorder, in a process of its own, listening before the first tick.
+    let recorder = match &recording.record {
+        Some(out) => match Recorder::start(out, file, &pairs) {
+            Ok(r) => Some(r),
+            Err(e) => {
+                eprintln!("error: {e}");
+                return ExitCode::FAILURE;
+            }
+        },
+        None => None,
+    };
     if plan.is_multi_process() {
         drop(instances);
-        return supervisor::supervise(file, &plan, &var_args, ticks, quiet);
+        let code = supervisor::supervise(file, &plan, &var_args, ticks, quiet);
+        return recorder.map_or(code, |r| r.finish(code));
     }
     let mut options = scheduler::RunOptions::new();
+    options.recorder = recorder.is_some();
     options.max_ticks = ticks;
     options.report_events = !quiet;
     options.watch = watch.then(|| pairs.clone());
@@ -503,7 +634,7 @@ fn run(
         let planned = plan.planned_ticks(ticks);
         options.observers.push(Box::new(Progress::new(planned)));
     }
-    match scheduler::run(&plan, instances, options) {
+    let code = match scheduler::run(&plan, instances, options) {
         Ok(summary) => {
             println!("{summary}");
             ExitCode::SUCCESS
@@ -511,6 +642,67 @@ fn run(
         Err(e) => {
             eprintln!("error: {e}");
             ExitCode::FAILURE
+        }
+    };
+    recorder.map_or(code, |r| r.finish(code))
+}
+
+/// The `pliant record` process of `pliant run --record`.
+struct Recorder {
+    child: std::process::Child,
+    out: String,
+}
+
+impl Recorder {
+    /// Starts `pliant record` for pipeline file `file`; the loop waits until it listens.
+    fn start(out: &str, file: &str, vars: &[(String, String)]) -> Result<Recorder, String> {
+        // Said now, not after the loop waited for a recorder that could not start.
+        std::fs::OpenOptions::new()
+            .create(true)
+            .truncate(true)
+            .write(true)
+            .open(out)
+            .map_err(|e| format!("cannot create the recording {out}: {e}; choose a path in a folder you may write"))?;
+        let exe = std::env::current_exe().map_err(|e| e.to_string())?;
+        let mut cmd = std::process::Command::new(exe);
+        cmd.args(["record", "--out", out, "--file", file, "--follow-run"]);
+        for (k, v) in vars {
+            cmd.args(["--var", &format!("{k}={v}")]);
+        }
+        let child = cmd
+            .spawn()
+            .map_err(|e| format!("cannot start the recorder: {e}"))?;
+        Ok(Recorder {
+            child,
+            out: out.to_string(),
+        })
+    }
+
+    /// After the last tick: tells the recorder (it writes what it still holds and closes the
+    /// file); the run's exit code, or a failure if the recording failed.
+    fn finish(mut self, code: ExitCode) -> ExitCode {
+        supervisor::signal(&self.child, libc::SIGTERM);
+        let t0 = std::time::Instant::now();
+        let status = loop {
+            match self.child.try_wait() {
+                Ok(Some(s)) => break Some(s),
+                Ok(None) if t0.elapsed() > Duration::from_secs(10) => {
+                    supervisor::signal(&self.child, libc::SIGTERM);
+                    break self.child.wait().ok();
+                }
+                Ok(None) => std::thread::sleep(Duration::from_millis(10)),
+                Err(_) => break None,
+            }
+        };
+        match status {
+            Some(s) if s.success() => code,
+            _ => {
+                eprintln!(
+                    "error: the recorder did not finish {} (its message is above)",
+                    self.out
+                );
+                ExitCode::FAILURE
+            }
         }
     }
 }
@@ -523,6 +715,7 @@ fn run_one_group(
     ticks: Option<u64>,
     quiet: bool,
     watch: bool,
+    recorder: bool,
     bench_child: &BenchChild,
 ) -> ExitCode {
     let result = (|| -> Result<scheduler::Summary, String> {
@@ -549,6 +742,7 @@ fn run_one_group(
         options.report_events = !quiet;
         options.latency_to = bench_child.latency_to.clone();
         options.watch = watch.then(|| vars.to_vec());
+        options.recorder = recorder;
         // A benchmark child measures the loop alone.
         options.live_swap = bench_child.report_dir.is_none();
         let cpu0 = bench::cpu_time_s();
@@ -997,7 +1191,13 @@ fn injectable_port<T: pliant_sdk::Message>(
     ipc: &transport::IpcNode,
     port: Option<&str>,
     timeout: Duration,
-) -> Result<(pliant_runtime::frame::FrameLayout, pliant_runtime::frame::PortSlot), String> {
+) -> Result<
+    (
+        pliant_runtime::frame::FrameLayout,
+        pliant_runtime::frame::PortSlot,
+    ),
+    String,
+> {
     let name = pliant_sdk::type_label(T::TYPE_ID);
     let of_type = |l: &pliant_runtime::frame::FrameLayout| {
         l.slots.iter().filter(|s| s.type_id == T::TYPE_ID).count() == 1

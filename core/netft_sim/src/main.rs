@@ -68,7 +68,12 @@ struct Options {
     stop_after: Option<f64>,
     /// What the unbiased sensor reads with nothing touching it, Fx,Fy,Fz [N] in the sensor
     /// frame (a real sensor's offset; a bias request zeroes it).
-    #[arg(long, value_delimiter = ',', allow_hyphen_values = true, default_value = "0,0,0")]
+    #[arg(
+        long,
+        value_delimiter = ',',
+        allow_hyphen_values = true,
+        default_value = "0,0,0"
+    )]
     offset: Vec<f64>,
     /// Seed of the loss and reordering draws.
     #[arg(long, default_value_t = 1)]

@@ -367,7 +367,7 @@ impl<S: Service> ServiceNode<S> {
                 .publish_subscribe::<[u64]>()
                 .max_publishers(1)
                 .max_subscribers(16)
-                .subscriber_max_buffer_size(4)
+                .subscriber_max_buffer_size(RECORDER_BUFFER_FRAMES)
                 .subscriber_max_borrowed_samples(4)
                 .history_size(0)
                 .enable_safe_overflow(true)
@@ -593,6 +593,16 @@ impl<S: Service> ServiceNode<S> {
         &self,
         layout: &FrameLayout,
     ) -> Result<Subscriber<S, [u64], ()>, TransportError> {
+        self.frame_subscriber_buffered(layout, 4)
+    }
+
+    /// [`ServiceNode::frame_subscriber`] holding up to `frames` unread frames (at most
+    /// [`RECORDER_BUFFER_FRAMES`]): the recorder's, so a busy moment loses nothing.
+    pub fn frame_subscriber_buffered(
+        &self,
+        layout: &FrameLayout,
+        frames: usize,
+    ) -> Result<Subscriber<S, [u64], ()>, TransportError> {
         let name = self.service_name(&layout.pipeline, &layout.group, "frame")?;
         let service = self
             .node
@@ -605,11 +615,66 @@ impl<S: Service> ServiceNode<S> {
             })?;
         service
             .subscriber_builder()
-            .buffer_size(4)
+            .buffer_size(frames.clamp(1, RECORDER_BUFFER_FRAMES))
             .create()
             .map_err(|e| port_error(&name, "subscriber")(format!("{e:?}")))
     }
+
+    fn recorded_service(
+        &self,
+        pipeline: &str,
+        group: &str,
+    ) -> Result<
+        iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, u64, ()>,
+        TransportError,
+    > {
+        let name = self.service_name(pipeline, group, "recorded")?;
+        self.node
+            .service_builder(&name)
+            .publish_subscribe::<u64>()
+            .max_publishers(1)
+            .max_subscribers(4)
+            .history_size(1)
+            .subscriber_max_buffer_size(1)
+            .enable_safe_overflow(true)
+            .open_or_create()
+            .map_err(|error| TransportError::OpenOrCreateService {
+                service: name.to_string(),
+                error,
+            })
+    }
+
+    /// The recorder's side of its acknowledgements: the last tick of group `group` it wrote
+    /// (0 once it listens, before the first tick).
+    pub fn recorded_publisher(
+        &self,
+        pipeline: &str,
+        group: &str,
+    ) -> Result<RecordedPublisher<S>, TransportError> {
+        let service = self.recorded_service(pipeline, group)?;
+        service
+            .publisher_builder()
+            .create()
+            .map_err(|e| publisher_error(service.name(), e))
+    }
+
+    /// The runner's side: what the recorder acknowledged (see
+    /// [`ServiceNode::recorded_publisher`]).
+    pub fn recorded_subscriber(
+        &self,
+        pipeline: &str,
+        group: &str,
+    ) -> Result<Subscriber<S, u64, ()>, TransportError> {
+        let service = self.recorded_service(pipeline, group)?;
+        service
+            .subscriber_builder()
+            .create()
+            .map_err(|e| port_error(service.name(), "subscriber")(format!("{e:?}")))
+    }
 }
+
+/// Frames a subscriber may hold unread at most (the recorder's buffer: 128 ms at 8 kHz).
+pub const RECORDER_BUFFER_FRAMES: usize = 1024;
 
 /// Sends values into ports of a running pipeline; see [`IpcNode::injector`].
 pub struct Injector<S: Service = ipc::Service> {
@@ -689,6 +754,8 @@ pub type FrameSample<S = ipc::Service> = iceoryx2::sample::Sample<S, [u64], ()>;
 pub type FrameSampleMut<S = ipc::Service> = SampleMut<S, [u64], ()>;
 /// A frame subscriber.
 pub type FrameSubscriber<S = ipc::Service> = Subscriber<S, [u64], ()>;
+/// The recorder's acknowledgements (the last tick it wrote).
+pub type RecordedPublisher<S = ipc::Service> = Publisher<S, u64, ()>;
 /// The listener a group blocks on until its inputs have arrived.
 pub type WakeListener<S = ipc::Service> = iceoryx2::port::listener::Listener<S>;
 /// A notifier that wakes another group.

@@ -13,7 +13,7 @@ use core::fmt::Debug;
 
 /// First field of every message: which tick produced it and when its data was valid.
 #[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
 pub struct Header {
     /// Sequence number of the tick that wrote this value (ticks count from 1; 0 = never written).
     pub seq: u64,
@@ -63,7 +63,7 @@ pub enum FrameId {
 
 /// Raw six-axis force/torque sensor readings, in sensor counts.
 #[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
 pub struct RawCounts {
     /// Tick and time of validity.
     pub header: Header,
@@ -84,7 +84,7 @@ impl RawCounts {
 
 /// A force and torque, in newtons and newton-metres.
 #[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
 pub struct Wrench {
     /// Tick and time of validity.
     pub header: Header,
@@ -117,7 +117,7 @@ pub const JOINTS: usize = 4;
 /// Measured joint positions and velocities (θ1 shoulder rotation, θ2 shoulder flexion,
 /// θ3 upper-arm rotation, θ4 elbow flexion).
 #[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
 pub struct JointState {
     /// Tick and time of validity.
     pub header: Header,
@@ -129,7 +129,7 @@ pub struct JointState {
 
 /// Joint position command for the drives.
 #[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
 pub struct JointCommand {
     /// Tick and time of validity.
     pub header: Header,
@@ -138,12 +138,13 @@ pub struct JointCommand {
     /// Non-zero: hold the current position (controlled stop, power kept).
     pub hold: u32,
     #[doc(hidden)]
+    #[serde(skip)]
     pub _pad: u32,
 }
 
 /// A Cartesian goal for the wrist point, in the base frame.
 #[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
 pub struct CartesianTarget {
     /// Tick and time of validity.
     pub header: Header,
@@ -154,12 +155,13 @@ pub struct CartesianTarget {
     /// Caller-chosen id, echoed in [`ModeReport::target_id`]; 0 means "no target".
     pub id: u32,
     #[doc(hidden)]
+    #[serde(skip)]
     pub _pad: u32,
 }
 
 /// Where the wrist point should be this tick, in the base frame.
 #[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
 pub struct WristReference {
     /// Tick and time of validity.
     pub header: Header,
@@ -171,7 +173,7 @@ pub struct WristReference {
 
 /// A compliant wrist velocity from the admittance model, in the base frame.
 #[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
 pub struct Twist {
     /// Tick and time of validity.
     pub header: Header,
@@ -183,7 +185,7 @@ pub struct Twist {
 
 /// A point the arm may retreat to after a contact, proposed by a detour rule.
 #[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
 pub struct DetourProposal {
     /// Tick and time of validity.
     pub header: Header,
@@ -192,6 +194,7 @@ pub struct DetourProposal {
     /// Non-zero when [`DetourProposal::point`] is usable.
     pub valid: u32,
     #[doc(hidden)]
+    #[serde(skip)]
     pub _pad: u32,
 }
 
@@ -199,7 +202,7 @@ macro_rules! named_codes {
     ($(#[$meta:meta])* $name:ident { $($(#[$cmeta:meta])* $code:ident = $value:literal),* $(,)? }) => {
         $(#[$meta])*
         #[repr(transparent)]
-        #[derive(Clone, Copy, Default, PartialEq, Eq, Hash)]
+        #[derive(Clone, Copy, Default, PartialEq, Eq, Hash, serde::Serialize)]
         pub struct $name(pub u32);
 
         impl $name {
@@ -340,7 +343,7 @@ named_codes! {
 /// carries the command out and answers with [`DeviceCommand::done`] = that id and a
 /// [`DeviceCommand::result`]. A command is carried out once: a new one needs a new id.
 #[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
 pub struct DeviceCommand {
     /// Tick and time of validity.
     pub header: Header,
@@ -375,7 +378,7 @@ impl DeviceCommand {
 
 /// What the safety mode machine is doing, published every tick.
 #[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
 pub struct ModeReport {
     /// Tick and time of validity.
     pub header: Header,
@@ -405,7 +408,7 @@ pub struct ModeReport {
 
 /// A generic 64-byte payload for examples and framework benchmarks.
 #[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
 pub struct Probe {
     /// Tick and time of validity.
     pub header: Header,
@@ -437,19 +440,29 @@ macro_rules! catalog {
     };
 }
 
-catalog! {
-    RawCounts => "pliant.RawCounts/1",
-    Wrench => "pliant.Wrench/1",
-    JointState => "pliant.JointState/1",
-    JointCommand => "pliant.JointCommand/1",
-    CartesianTarget => "pliant.CartesianTarget/1",
-    WristReference => "pliant.WristReference/1",
-    Twist => "pliant.Twist/1",
-    DetourProposal => "pliant.DetourProposal/1",
-    ModeReport => "pliant.ModeReport/2",
-    DeviceCommand => "pliant.DeviceCommand/1",
-    Probe => "pliant.Probe/1",
+/// Calls `$callback! { Type => "type name", … }` with every message type of the catalog, so a
+/// tool that needs each type (the recorder's JSON, `pliant diff`) follows the catalog without a
+/// second list. The types come as bare names: the callback writes `pliant_sdk::$ty`.
+#[macro_export]
+macro_rules! for_each_message {
+    ($callback:ident) => {
+        $callback! {
+            RawCounts => "pliant.RawCounts/1",
+            Wrench => "pliant.Wrench/1",
+            JointState => "pliant.JointState/1",
+            JointCommand => "pliant.JointCommand/1",
+            CartesianTarget => "pliant.CartesianTarget/1",
+            WristReference => "pliant.WristReference/1",
+            Twist => "pliant.Twist/1",
+            DetourProposal => "pliant.DetourProposal/1",
+            ModeReport => "pliant.ModeReport/2",
+            DeviceCommand => "pliant.DeviceCommand/1",
+            Probe => "pliant.Probe/1",
+        }
+    };
 }
+
+for_each_message!(catalog);
 
 /// Describes one message type of the [`CATALOG`].
 #[derive(Clone, Copy)]

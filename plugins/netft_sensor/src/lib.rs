@@ -298,7 +298,10 @@ impl Stage for NetFt {
                     }
                     if self.config.bias_at_start {
                         self.bias("at start (`bias_at_start: true`)").map_err(|e| {
-                            format!("cannot send the bias command to the Net F/T at {}: {e}", self.sensor)
+                            format!(
+                                "cannot send the bias command to the Net F/T at {}: {e}",
+                                self.sensor
+                            )
                         })?;
                     }
                     return Ok(());
@@ -577,10 +580,7 @@ mod tests {
         t.step().unwrap();
         assert!(t.output::<DeviceCommand>("command").is_none());
         // An unknown command is answered as such.
-        t.inject(
-            "command",
-            answered.asking(8, DeviceCommandCode(99)),
-        );
+        t.inject("command", answered.asking(8, DeviceCommandCode(99)));
         t.step().unwrap();
         assert_eq!(
             t.output::<DeviceCommand>("command").unwrap().result,

@@ -13,6 +13,7 @@ pub(crate) mod inject;
 pub(crate) mod links;
 pub mod options;
 pub mod pacer;
+pub mod recorder;
 pub mod runner;
 pub mod summary;
 
@@ -60,6 +61,13 @@ pub enum RunError {
         /// The groups it waited for.
         late: String,
     },
+    /// The recorder `pliant run --record` started did not listen in time.
+    RecorderDidNotAttach {
+        /// This group.
+        group: String,
+        /// How long it waited [s].
+        waited_s: u64,
+    },
     /// The signal handlers could not be installed.
     Signals(std::io::Error),
 }
@@ -96,6 +104,10 @@ impl core::fmt::Display for RunError {
             } => write!(
                 f,
                 "simulated clock: group `{group}` waited {waited_s} s for tick {seq} from {late}; is that group still running?"
+            ),
+            RunError::RecorderDidNotAttach { group, waited_s } => write!(
+                f,
+                "group `{group}`: the recorder did not attach within {waited_s} s (its message is above)"
             ),
             RunError::Signals(e) => write!(f, "cannot install a signal handler: {e}"),
         }

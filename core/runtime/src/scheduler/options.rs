@@ -36,6 +36,10 @@ pub struct RunOptions {
     /// these `--var` overrides; a changed `plugin:` or `config:` of a swappable stage is
     /// swapped in live.
     pub watch: Option<Vec<(String, String)>>,
+    /// A recorder (`pliant record`, started by `pliant run --record`) is attaching: the first
+    /// tick waits until it listens; on the simulated clock every tick keeps within
+    /// [`super::recorder::WINDOW`] ticks of what it has written (real time never waits).
+    pub recorder: bool,
 }
 
 impl RunOptions {
@@ -51,6 +55,7 @@ impl RunOptions {
             latency_to: None,
             live_swap: true,
             watch: None,
+            recorder: false,
         }
     }
 }

@@ -113,6 +113,8 @@ pub struct Runner<'p, S: Service = ipc::Service> {
     /// The live-swap server's thread and the tick thread's end of it.
     swap_server: Option<crate::swap::SwapServer>,
     swap_side: Option<crate::swap::TickSide>,
+    /// The recorder `pliant run --record` started, if any.
+    recorder: Option<super::recorder::RecorderLink<S>>,
 }
 
 /// The tick being run: its record for the stages and where its frames are.
@@ -238,6 +240,7 @@ impl<'p, S: Service> Runner<'p, S> {
             probe: None,
             swap_server,
             swap_side,
+            recorder: None,
             run,
         };
         let ctx = wait_context(plan, group, &runner.run, 0, now, &runner.stop);
@@ -248,6 +251,15 @@ impl<'p, S: Service> Runner<'p, S> {
             runner.run.subscribers_expected,
             &mut runner.events,
         )?;
+        if options.recorder {
+            runner.recorder = Some(super::recorder::RecorderLink::attach(
+                &runner.node,
+                &mut runner.publisher,
+                &cfg.name,
+                &plan.groups[group].name,
+                runner.run.simulated,
+            )?);
+        }
         runner.start_stages()?;
         Ok(runner)
     }
@@ -377,6 +389,9 @@ impl<'p, S: Service> Runner<'p, S> {
     /// frame, stamp the header), take injected values, take a swapped-in stage, step every
     /// stage (binding its ports, then committing or withdrawing its outputs), publish.
     pub fn tick(&mut self) -> Result<TickReport, RunError> {
+        if let Some(r) = &mut self.recorder {
+            r.keep_pace(self.seq + 1, &mut self.events);
+        }
         let Some(seq) = self.await_links()? else {
             return Ok(TickReport {
                 seq: self.seq,

@@ -1,0 +1,526 @@
+//! `pliant record`: a process beside the loop that writes every port of a running pipeline
+//! (every group) to an MCAP file. Per port a channel `/<stage>/<port>` in `json` with a
+//! `jsonschema` generated from the message catalog (Foxglove and Lichtblick plot every field);
+//! per group the exact frame bytes on `/pliant/frame/<group>` with the layout as the schema, for
+//! bit-exact replay; metadata `pliant` with the pipeline's text, layouts, plugins and rate.
+//! Log time is the tick's time of validity, sequence the tick. Chunks (lz4) close every
+//! second, so a recorder killed outright loses at most the last second. Encoding happens here,
+//! never in the loop; the loop waits for a recorder only on the simulated clock
+//! (`pliant_runtime::scheduler::recorder`).
+
+use std::collections::BTreeMap;
+use std::io::{BufWriter, Seek, Write};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use pliant_runtime::frame::{FrameHeader, FrameLayout, words_as_bytes};
+use pliant_runtime::transport::{self, FrameSubscriber, IpcNode, RECORDER_BUFFER_FRAMES};
+
+use crate::encoding;
+
+/// The metadata record's name.
+pub const METADATA: &str = "pliant";
+/// Message encoding of the raw frame channels.
+pub const FRAME_ENCODING: &str = "pliant.frame";
+/// Schema name of the raw frame channels (its data: the layout in RON).
+pub const LAYOUT_SCHEMA: &str = "pliant.FrameLayout";
+
+/// The raw frame channel of `group`.
+pub fn frame_topic(group: &str) -> String {
+    format!("/pliant/frame/{group}")
+}
+
+/// What to record.
+pub struct RecordPlan {
+    /// The MCAP file to write.
+    pub out: String,
+    /// The pipeline (default: the only one running).
+    pub pipeline: Option<String>,
+    /// The pipeline file and its `--var`s: its text and plugins go into the metadata, and
+    /// its groups are waited for.
+    pub file: Option<(String, Vec<(String, String)>)>,
+    /// Stop after this long [s].
+    pub duration_s: Option<f64>,
+    /// How long to wait for the pipeline [s].
+    pub timeout_s: f64,
+    /// Started by `pliant run --record`: a Ctrl-C (which reaches the whole terminal) lets the
+    /// run's last frames in before the file is closed.
+    pub follow_run: bool,
+}
+
+/// One group being recorded.
+struct Group {
+    layout: FrameLayout,
+    frames: FrameSubscriber,
+    acks: transport::RecordedPublisher,
+    frame_channel: u16,
+    /// Channel of each slot (same order as `layout.slots`); `None` for a type outside the
+    /// catalog (its bytes are in the frame channel only).
+    port_channels: Vec<Option<u16>>,
+    last_seq: Option<u64>,
+    first_seq: Option<u64>,
+    frames_written: u64,
+    missed: u64,
+    ended: bool,
+}
+
+/// What was written.
+#[derive(Debug, Default)]
+pub struct RecordSummary {
+    /// Frames written, all groups.
+    pub frames: u64,
+    /// Port messages written.
+    pub messages: u64,
+    /// Frames the recorder did not get (gaps in the tick numbers).
+    pub missed: u64,
+    /// Channels.
+    pub channels: usize,
+}
+
+/// Runs the recorder until the pipeline ends, a signal, or the duration.
+pub fn record(plan: &RecordPlan) -> Result<String, String> {
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, stop.clone()).map_err(|e| e.to_string())?;
+    }
+    let ipc = IpcNode::new(
+        &transport::prefix_from_env(),
+        &format!("pliant-record-{}", std::process::id()),
+    )
+    .map_err(|e| e.to_string())?;
+    let (meta, want_groups) = match &plan.file {
+        Some((path, vars)) => {
+            let (meta, groups, name) = file_metadata(path, vars)?;
+            if plan.pipeline.as_ref().is_some_and(|p| *p != name) {
+                return Err(format!(
+                    "{path} is pipeline `{name}`, not `{}`",
+                    plan.pipeline.as_deref().unwrap_or_default()
+                ));
+            }
+            (meta, Some((name, groups)))
+        }
+        None => (BTreeMap::new(), None),
+    };
+    let layouts = find_layouts(&ipc, plan, want_groups.as_ref())?;
+    // The file first: an unwritable path is said before anything waits for the recorder.
+    let file = std::fs::File::create(&plan.out)
+        .map_err(|e| format!("cannot create the recording {}: {e}", plan.out))?;
+    let mut writer = mcap::WriteOptions::new()
+        .compression(Some(mcap::Compression::Lz4))
+        .chunk_size(None)
+        .library(format!("pliant {}", env!("CARGO_PKG_VERSION")))
+        .profile("")
+        .create(CommitWriter::new(file))
+        .map_err(|e| format!("cannot start the recording {}: {e}", plan.out))?;
+    let mut groups = Vec::new();
+    let mut meta = meta;
+    let written = |e: mcap::McapError| {
+        // The OS's reason (a full disk) is the error's source.
+        let mut why = e.to_string();
+        let mut source = std::error::Error::source(&e);
+        while let Some(inner) = source {
+            why = format!("{inner}");
+            source = inner.source();
+        }
+        format!("cannot write the recording {}: {why}", plan.out)
+    };
+    for layout in layouts {
+        let text = ron::ser::to_string_pretty(&layout, ron::ser::PrettyConfig::default())
+            .expect("a layout serializes");
+        meta.insert(format!("layout/{}", layout.group), text.clone());
+        let schema = writer
+            .add_schema(LAYOUT_SCHEMA, "ron", text.as_bytes())
+            .map_err(written)?;
+        let frame_channel = writer
+            .add_channel(
+                schema,
+                &frame_topic(&layout.group),
+                FRAME_ENCODING,
+                &BTreeMap::from([("group".to_string(), layout.group.clone())]),
+            )
+            .map_err(written)?;
+        let mut port_channels = Vec::new();
+        for slot in &layout.slots {
+            port_channels.push(match encoding::schema_of(slot.type_id) {
+                Some(s) => {
+                    let schema = writer
+                        .add_schema(&slot.type_name, "jsonschema", s.to_string().as_bytes())
+                        .map_err(written)?;
+                    Some(
+                        writer
+                            .add_channel(
+                                schema,
+                                &format!("/{}/{}", slot.stage, slot.port),
+                                "json",
+                                &BTreeMap::from([
+                                    ("group".to_string(), layout.group.clone()),
+                                    ("type".to_string(), slot.type_name.clone()),
+                                ]),
+                            )
+                            .map_err(written)?,
+                    )
+                }
+                None => None,
+            });
+        }
+        let frames = ipc
+            .frame_subscriber_buffered(&layout, RECORDER_BUFFER_FRAMES)
+            .map_err(|e| e.to_string())?;
+        let acks = ipc
+            .recorded_publisher(&layout.pipeline, &layout.group)
+            .map_err(|e| e.to_string())?;
+        groups.push(Group {
+            layout,
+            frames,
+            acks,
+            frame_channel,
+            port_channels,
+            last_seq: None,
+            first_seq: None,
+            frames_written: 0,
+            missed: 0,
+            ended: false,
+        });
+    }
+    meta.insert("pipeline".into(), groups[0].layout.pipeline.clone());
+    writer
+        .write_metadata(&mcap::records::Metadata {
+            name: METADATA.into(),
+            metadata: meta,
+        })
+        .map_err(written)?;
+    // Listening: the loop may start.
+    for g in &groups {
+        let _ = g.acks.send_copy(0);
+    }
+    eprintln!(
+        "pliant record: recording pipeline `{}` ({} group{}: {}) to {}",
+        groups[0].layout.pipeline,
+        groups.len(),
+        if groups.len() == 1 { "" } else { "s" },
+        groups
+            .iter()
+            .map(|g| g.layout.group.as_str())
+            .collect::<Vec<_>>()
+            .join(", "),
+        plan.out
+    );
+    let mut summary = RecordSummary {
+        channels: groups
+            .iter()
+            .map(|g| 1 + g.port_channels.iter().flatten().count())
+            .sum(),
+        ..Default::default()
+    };
+    let t0 = Instant::now();
+    let (mut last_flush, mut last_frame) = (Instant::now(), Instant::now());
+    let mut stopping: Option<Instant> = None;
+    let why = loop {
+        let mut got = 0;
+        for g in &mut groups {
+            got += take_frames(g, &mut writer, &mut summary).map_err(written)?;
+        }
+        let now = Instant::now();
+        if got > 0 {
+            last_frame = now;
+        }
+        if now - last_flush >= Duration::from_secs(1) {
+            // Closes the chunk: what a SIGKILL can lose is what came after.
+            writer.flush().map_err(written)?;
+            last_flush = now;
+        }
+        if groups.iter().all(|g| g.ended) {
+            break "the pipeline ended".to_string();
+        }
+        if stop.load(Ordering::Relaxed) && stopping.is_none() {
+            if !plan.follow_run {
+                break "stopped by a signal".to_string();
+            }
+            stopping = Some(now);
+        }
+        if let Some(at) = stopping
+            && (now - at > Duration::from_secs(5)
+                || (got == 0 && now - last_frame > Duration::from_millis(300)))
+        {
+            break "stopped by a signal".to_string();
+        }
+        if plan
+            .duration_s
+            .is_some_and(|d| t0.elapsed().as_secs_f64() >= d)
+        {
+            break format!("recorded for {} s", plan.duration_s.unwrap_or_default());
+        }
+        if now - last_frame > Duration::from_secs(5) {
+            break "no frame for 5 s: the pipeline stopped sending".to_string();
+        }
+        if got == 0 {
+            std::thread::sleep(Duration::from_micros(200));
+        }
+    };
+    writer.finish().map_err(written)?;
+    let mut inner = writer.into_inner();
+    inner
+        .flush()
+        .map_err(|e| format!("cannot write the recording {}: {e}", plan.out))?;
+    let size = inner.stream_position().unwrap_or(0);
+    summary.missed = groups.iter().map(|g| g.missed).sum();
+    let ticks = groups
+        .iter()
+        .map(|g| match (g.first_seq, g.last_seq) {
+            (Some(a), Some(b)) => format!("{}: ticks {a}…{b}", g.layout.group),
+            _ => format!("{}: no ticks", g.layout.group),
+        })
+        .collect::<Vec<_>>()
+        .join(", ");
+    Ok(format!(
+        "pliant record: {why}; wrote {} frames ({ticks}), {} port messages on {} channels to {} ({:.2} MB); frames missed: {}",
+        summary.frames,
+        summary.messages,
+        summary.channels,
+        plan.out,
+        size as f64 / 1e6,
+        summary.missed
+    ))
+}
+
+/// The file under the MCAP writer: bytes reach the file only at a flush, which the recorder
+/// does right after closing a chunk, so the file always ends after a whole record — a
+/// recorder killed outright leaves the chunks it closed, not the start of an unfinished one
+/// (the writer puts a chunk's header first and patches its length at the end).
+struct CommitWriter {
+    file: BufWriter<std::fs::File>,
+    /// Bytes in the file.
+    committed: u64,
+    /// Bytes after them, not yet written.
+    pending: Vec<u8>,
+    /// The writer's position.
+    pos: u64,
+}
+
+impl CommitWriter {
+    fn new(file: std::fs::File) -> CommitWriter {
+        CommitWriter {
+            file: BufWriter::new(file),
+            committed: 0,
+            pending: Vec::new(),
+            pos: 0,
+        }
+    }
+}
+
+impl Write for CommitWriter {
+    fn write(&mut self, data: &[u8]) -> std::io::Result<usize> {
+        let at = self
+            .pos
+            .checked_sub(self.committed)
+            .ok_or_else(|| std::io::Error::other("a write before the last flush"))?
+            as usize;
+        let end = at + data.len();
+        if self.pending.len() < end {
+            self.pending.resize(end, 0);
+        }
+        self.pending[at..end].copy_from_slice(data);
+        self.pos += data.len() as u64;
+        Ok(data.len())
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.file.write_all(&self.pending)?;
+        self.file.flush()?;
+        self.committed += self.pending.len() as u64;
+        self.pending.clear();
+        self.pos = self.pos.max(self.committed);
+        Ok(())
+    }
+}
+
+impl Seek for CommitWriter {
+    fn seek(&mut self, to: std::io::SeekFrom) -> std::io::Result<u64> {
+        let end = self.committed + self.pending.len() as u64;
+        let pos = match to {
+            std::io::SeekFrom::Start(p) => p as i128,
+            std::io::SeekFrom::End(d) => end as i128 + d as i128,
+            std::io::SeekFrom::Current(d) => self.pos as i128 + d as i128,
+        };
+        if pos < self.committed as i128 || pos > end as i128 {
+            return Err(std::io::Error::other("a seek outside the unwritten part"));
+        }
+        self.pos = pos as u64;
+        Ok(self.pos)
+    }
+}
+
+/// Writes the frames waiting for group `g`; how many.
+fn take_frames<W: Write + Seek>(
+    g: &mut Group,
+    writer: &mut mcap::Writer<W>,
+    summary: &mut RecordSummary,
+) -> Result<u64, mcap::McapError> {
+    let mut n = 0;
+    while let Ok(Some(sample)) = g.frames.receive() {
+        let words = sample.payload();
+        if words.len() < 6 {
+            continue;
+        }
+        let h = FrameHeader::of_words(words);
+        if h.layout_hash != g.layout.hash {
+            continue;
+        }
+        match g.last_seq {
+            Some(last) if h.seq > last + 1 => g.missed += h.seq - last - 1,
+            Some(last) if h.seq <= last => {} // a restarted group counts from its own start
+            _ => {}
+        }
+        g.first_seq.get_or_insert(h.seq);
+        g.last_seq = Some(h.seq);
+        let bytes = words_as_bytes(words);
+        let header = |channel_id| mcap::records::MessageHeader {
+            channel_id,
+            sequence: h.seq as u32,
+            log_time: h.stamp_ns,
+            publish_time: h.stamp_ns,
+        };
+        writer.write_to_known_channel(&header(g.frame_channel), bytes)?;
+        for (slot, channel) in g.layout.slots.iter().zip(&g.port_channels) {
+            let Some(channel) = channel else { continue };
+            let Some(at) = bytes.get(slot.offset..slot.offset + slot.size) else {
+                continue;
+            };
+            // Only what was produced this tick (a port's header carries its tick).
+            let seq = u64::from_ne_bytes(at[..8].try_into().expect("8 bytes"));
+            if seq != h.seq {
+                continue;
+            }
+            if let Some(v) = encoding::json_of(slot.type_id, at) {
+                writer.write_to_known_channel(&header(*channel), v.to_string().as_bytes())?;
+                summary.messages += 1;
+            }
+        }
+        g.frames_written += 1;
+        summary.frames += 1;
+        n += 1;
+        if h.flags & FrameHeader::LAST != 0 {
+            g.ended = true;
+        }
+        if n % 64 == 0 {
+            let _ = g.acks.send_copy(h.seq);
+        }
+    }
+    if n > 0
+        && let Some(seq) = g.last_seq
+    {
+        let _ = g.acks.send_copy(seq);
+    }
+    Ok(n)
+}
+
+/// The pipeline file's metadata, its groups and its name.
+fn file_metadata(
+    path: &str,
+    vars: &[(String, String)],
+) -> Result<(BTreeMap<String, String>, Vec<String>, String), String> {
+    let mut f = pliant_runtime::config::PipelineFile::load(path).map_err(|d| d.to_string())?;
+    for (k, v) in vars {
+        f.set_var(k, v);
+    }
+    let text = f.text.clone();
+    let plan =
+        pliant_runtime::graph::Plan::build(f, &pliant_runtime::plugin::PluginSearch::from_env())
+            .map_err(|d| d.to_string())?;
+    let cfg = &plan.file.config;
+    let mut meta = BTreeMap::new();
+    meta.insert("pipeline_file".into(), path.to_string());
+    meta.insert("pipeline_text".into(), text);
+    meta.insert(
+        "vars".into(),
+        vars.iter()
+            .map(|(k, v)| format!("{k}={v}"))
+            .collect::<Vec<_>>()
+            .join("\n"),
+    );
+    meta.insert("rate_hz".into(), cfg.rate_hz.to_string());
+    meta.insert("clock".into(), format!("{:?}", cfg.clock));
+    meta.insert(
+        "plugins".into(),
+        plan.stages
+            .iter()
+            .map(|s| {
+                format!(
+                    "{} = {} {} ({})",
+                    s.name,
+                    s.plugin.name,
+                    s.plugin.version,
+                    s.plugin.path.display()
+                )
+            })
+            .collect::<Vec<_>>()
+            .join("\n"),
+    );
+    meta.insert("pliant_version".into(), env!("CARGO_PKG_VERSION").into());
+    let groups = plan.groups.iter().map(|g| g.name.clone()).collect();
+    Ok((meta, groups, cfg.name.clone()))
+}
+
+/// The layouts of every group of the pipeline: those the file names, or every group that
+/// announces itself within half a second of the first.
+fn find_layouts(
+    ipc: &IpcNode,
+    plan: &RecordPlan,
+    want: Option<&(String, Vec<String>)>,
+) -> Result<Vec<FrameLayout>, String> {
+    let timeout = Duration::from_secs_f64(plan.timeout_s.clamp(0.0, 3600.0));
+    let pipeline = match (want, &plan.pipeline) {
+        (Some((name, _)), _) => name.clone(),
+        (None, Some(p)) => p.clone(),
+        (None, None) => {
+            let first = ipc
+                .find_layout(|_| true, timeout)
+                .map_err(|_| ipc.nothing_running().to_string())?;
+            first.pipeline
+        }
+    };
+    // One search, so the subscribers it opens stay and see each layout announced (every
+    // 100 ms per group).
+    let found: std::cell::RefCell<Vec<FrameLayout>> = Default::default();
+    let first_at: std::cell::Cell<Option<Instant>> = Default::default();
+    let outcome = ipc.find_layout(
+        |l| {
+            if l.pipeline != pipeline {
+                return false;
+            }
+            let mut found = found.borrow_mut();
+            if !found.iter().any(|f| f.group == l.group) {
+                first_at.set(first_at.get().or(Some(Instant::now())));
+                found.push(l.clone());
+            }
+            match want {
+                Some((_, groups)) => groups.iter().all(|g| found.iter().any(|f| f.group == *g)),
+                None => first_at
+                    .get()
+                    .is_some_and(|t| t.elapsed() > Duration::from_millis(500)),
+            }
+        },
+        timeout,
+    );
+    let found = found.into_inner();
+    if outcome.is_ok() {
+        return Ok(found);
+    }
+    Err(if found.is_empty() {
+        format!(
+            "pipeline `{pipeline}` is not running (waited {:.0} s); start it with `pliant run`",
+            timeout.as_secs_f64()
+        )
+    } else {
+        format!(
+            "only groups {} of pipeline `{pipeline}` came up within {:.0} s",
+            found
+                .iter()
+                .map(|f| f.group.as_str())
+                .collect::<Vec<_>>()
+                .join(", "),
+            timeout.as_secs_f64()
+        )
+    })
+}
