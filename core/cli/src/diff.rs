@@ -83,8 +83,9 @@ pub fn diff(a: &str, b: &str) -> Result<(String, bool), String> {
     if diffs.is_empty() {
         return Ok((
             format!(
-                "identical: {ports} ports over {} ticks carry the same values in {a} and {b}",
-                ticks(&ra)
+                "identical: {ports} ports over {} ticks carry the same values in {a} and {b}\n{}",
+                ticks(&ra),
+                frames(&ra, &rb)
             ),
             true,
         ));
@@ -130,9 +131,38 @@ pub fn diff(a: &str, b: &str) -> Result<(String, bool), String> {
 fn amount(v: f64) -> String {
     if v.is_infinite() {
         "a number against NaN".into()
+    } else if v.fract() == 0.0 && v < 1e15 {
+        format!("{v:.0}")
     } else if (1e-3..1e4).contains(&v) {
         format!("{v:.4}")
     } else {
         format!("{v:.3e}")
     }
+}
+
+/// Whether each group's frames are the same bytes (headers and all) in both recordings.
+fn frames(a: &Recording, b: &Recording) -> String {
+    a.groups
+        .iter()
+        .map(|(group, (la, fa))| match b.groups.get(group) {
+            Some((lb, fb)) if la.hash == lb.hash => {
+                match fa.iter().zip(fb.iter()).find(|((_, x), (_, y))| x != y) {
+                    None if fa.len() == fb.len() => {
+                        format!("frames of group `{group}`: byte-identical ({} frames)", fa.len())
+                    }
+                    None => format!(
+                        "frames of group `{group}`: the same bytes, {} against {} frames",
+                        fa.len(),
+                        fb.len()
+                    ),
+                    Some(((t, _), _)) => {
+                        format!("frames of group `{group}`: bytes differ from tick {t} (headers or unused bytes)")
+                    }
+                }
+            }
+            Some(_) => format!("frames of group `{group}`: other layouts"),
+            None => format!("frames of group `{group}`: in {} only", "the first recording"),
+        })
+        .collect::<Vec<_>>()
+        .join("\n")
 }

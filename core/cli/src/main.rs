@@ -14,6 +14,7 @@ mod encoding;
 mod new_stage;
 mod record;
 mod recording;
+mod replay;
 mod supervisor;
 mod sweep;
 
@@ -86,6 +87,9 @@ enum Command {
         /// Started by `pliant run --record`: keep the run's last frames after a Ctrl-C.
         #[arg(long, hide = true)]
         follow_run: bool,
+        /// The file's stages run in one process (`pliant replay`), whatever its groups.
+        #[arg(long, hide = true)]
+        one_process: bool,
     },
     /// Compare two recordings port by port: the first tick where they differ, how many ticks
     /// differ, the largest difference per field; exits 0 when they are the same.
@@ -94,6 +98,32 @@ enum Command {
         a: String,
         /// The other.
         b: String,
+    },
+    /// Re-run a pipeline on a recording: the source stages' recorded outputs (by default the
+    /// stages without wired inputs: sensor and targets) take their place, every other stage
+    /// runs again; `--out` records the replay, `pliant diff` compares.
+    Replay {
+        /// The recording.
+        input: String,
+        /// The pipeline to run (default: the file the recording was made from), for example
+        /// one with another detour rule.
+        file: Option<String>,
+        /// Record the replay to this MCAP file.
+        #[arg(long, short = 'o')]
+        out: Option<String>,
+        /// 0: as fast as possible; 1: in real time.
+        #[arg(long, default_value_t = 0.0)]
+        speed: f64,
+        /// The stages fed from the recording, e.g. `sensor,targets,drive` for an open-loop
+        /// replay (default: the stages without wired inputs).
+        #[arg(long, value_delimiter = ',')]
+        replay: Option<Vec<String>>,
+        /// Set a pipeline variable over the recorded ones.
+        #[arg(long = "var", value_name = "NAME=VALUE")]
+        vars: Vec<String>,
+        /// Do not print stage failures as they happen.
+        #[arg(long)]
+        quiet: bool,
     },
     /// Validate a pipeline file without running it; exits non-zero on errors.
     Check {
@@ -352,6 +382,25 @@ fn main() -> ExitCode {
             recording,
             bench_child,
         ),
+        Command::Replay {
+            input,
+            file,
+            out,
+            speed,
+            replay,
+            vars,
+            quiet,
+        } => outcome(parse_vars(vars, None).and_then(|vars| {
+            replay::replay(&replay::ReplayPlan {
+                input,
+                file,
+                out,
+                speed,
+                stages: replay,
+                vars,
+                quiet,
+            })
+        })),
         Command::Diff { a, b } => match diff::diff(&a, &b) {
             Ok((text, same)) => {
                 print!("{text}");
@@ -377,6 +426,7 @@ fn main() -> ExitCode {
             duration,
             timeout,
             follow_run,
+            one_process,
         } => {
             let result = parse_vars(vars, None).and_then(|pairs| {
                 record::record(&record::RecordPlan {
@@ -386,6 +436,7 @@ fn main() -> ExitCode {
                     duration_s: duration,
                     timeout_s: timeout,
                     follow_run,
+                    one_process,
                 })
             });
             match result {
@@ -611,7 +662,7 @@ fn run(
     }
     // The recorder, in a process of its own, listening before the first tick.
     let recorder = match &recording.record {
-        Some(out) => match Recorder::start(out, file, &pairs) {
+        Some(out) => match record::Recorder::start(out, file, &pairs, false) {
             Ok(r) => Some(r),
             Err(e) => {
                 eprintln!("error: {e}");
@@ -623,7 +674,7 @@ fn run(
     if plan.is_multi_process() {
         drop(instances);
         let code = supervisor::supervise(file, &plan, &var_args, ticks, quiet);
-        return recorder.map_or(code, |r| r.finish(code));
+        return record::finish_run(recorder, code);
     }
     let mut options = scheduler::RunOptions::new();
     options.recorder = recorder.is_some();
@@ -644,67 +695,7 @@ fn run(
             ExitCode::FAILURE
         }
     };
-    recorder.map_or(code, |r| r.finish(code))
-}
-
-/// The `pliant record` process of `pliant run --record`.
-struct Recorder {
-    child: std::process::Child,
-    out: String,
-}
-
-impl Recorder {
-    /// Starts `pliant record` for pipeline file `file`; the loop waits until it listens.
-    fn start(out: &str, file: &str, vars: &[(String, String)]) -> Result<Recorder, String> {
-        // Said now, not after the loop waited for a recorder that could not start.
-        std::fs::OpenOptions::new()
-            .create(true)
-            .truncate(true)
-            .write(true)
-            .open(out)
-            .map_err(|e| format!("cannot create the recording {out}: {e}; choose a path in a folder you may write"))?;
-        let exe = std::env::current_exe().map_err(|e| e.to_string())?;
-        let mut cmd = std::process::Command::new(exe);
-        cmd.args(["record", "--out", out, "--file", file, "--follow-run"]);
-        for (k, v) in vars {
-            cmd.args(["--var", &format!("{k}={v}")]);
-        }
-        let child = cmd
-            .spawn()
-            .map_err(|e| format!("cannot start the recorder: {e}"))?;
-        Ok(Recorder {
-            child,
-            out: out.to_string(),
-        })
-    }
-
-    /// After the last tick: tells the recorder (it writes what it still holds and closes the
-    /// file); the run's exit code, or a failure if the recording failed.
-    fn finish(mut self, code: ExitCode) -> ExitCode {
-        supervisor::signal(&self.child, libc::SIGTERM);
-        let t0 = std::time::Instant::now();
-        let status = loop {
-            match self.child.try_wait() {
-                Ok(Some(s)) => break Some(s),
-                Ok(None) if t0.elapsed() > Duration::from_secs(10) => {
-                    supervisor::signal(&self.child, libc::SIGTERM);
-                    break self.child.wait().ok();
-                }
-                Ok(None) => std::thread::sleep(Duration::from_millis(10)),
-                Err(_) => break None,
-            }
-        };
-        match status {
-            Some(s) if s.success() => code,
-            _ => {
-                eprintln!(
-                    "error: the recorder did not finish {} (its message is above)",
-                    self.out
-                );
-                ExitCode::FAILURE
-            }
-        }
-    }
+    record::finish_run(recorder, code)
 }
 
 /// The child side of a multi-process run: one group.
@@ -1561,6 +1552,11 @@ fn outcome(result: Result<String, String>) -> ExitCode {
                 println!("{msg}");
             }
             ExitCode::SUCCESS
+        }
+        // Located diagnostics (a pipeline that does not check) say `error:` themselves.
+        Err(e) if e.starts_with("error") => {
+            eprintln!("{e}");
+            ExitCode::FAILURE
         }
         Err(e) => {
             eprintln!("error: {e}");

@@ -47,6 +47,8 @@ pub struct RecordPlan {
     /// Started by `pliant run --record`: a Ctrl-C (which reaches the whole terminal) lets the
     /// run's last frames in before the file is closed.
     pub follow_run: bool,
+    /// The file's stages run in one process (`pliant replay`): one group, `main`.
+    pub one_process: bool,
 }
 
 /// One group being recorded.
@@ -91,7 +93,10 @@ pub fn record(plan: &RecordPlan) -> Result<String, String> {
     .map_err(|e| e.to_string())?;
     let (meta, want_groups) = match &plan.file {
         Some((path, vars)) => {
-            let (meta, groups, name) = file_metadata(path, vars)?;
+            let (meta, mut groups, name) = file_metadata(path, vars)?;
+            if plan.one_process {
+                groups = vec!["main".to_string()];
+            }
             if plan.pipeline.as_ref().is_some_and(|p| *p != name) {
                 return Err(format!(
                     "{path} is pipeline `{name}`, not `{}`",
@@ -523,4 +528,88 @@ fn find_layouts(
             timeout.as_secs_f64()
         )
     })
+}
+
+/// The `pliant record` process of `pliant run --record` and `pliant replay --out`.
+pub struct Recorder {
+    child: std::process::Child,
+    out: String,
+}
+
+impl Recorder {
+    /// Starts `pliant record` for pipeline file `file` with `vars` (`one_process`: its stages
+    /// run in one process); the loop then waits until it listens. An unwritable `out` is
+    /// said here, before anything waits for a recorder that cannot start.
+    pub fn start(
+        out: &str,
+        file: &str,
+        vars: &[(String, String)],
+        one_process: bool,
+    ) -> Result<Recorder, String> {
+        std::fs::OpenOptions::new()
+            .create(true)
+            .truncate(true)
+            .write(true)
+            .open(out)
+            .map_err(|e| format!("cannot create the recording {out}: {e}; choose a path in a folder you may write"))?;
+        let exe = std::env::current_exe().map_err(|e| e.to_string())?;
+        let mut cmd = std::process::Command::new(exe);
+        cmd.args(["record", "--out", out, "--file", file, "--follow-run"]);
+        if one_process {
+            cmd.arg("--one-process");
+        }
+        for (k, v) in vars {
+            cmd.args(["--var", &format!("{k}={v}")]);
+        }
+        let child = cmd
+            .spawn()
+            .map_err(|e| format!("cannot start the recorder: {e}"))?;
+        Ok(Recorder {
+            child,
+            out: out.to_string(),
+        })
+    }
+
+    /// After the last tick: tells the recorder (it writes what it still holds and closes the
+    /// file) and waits for it; an error if the recording failed.
+    pub fn finish_result(mut self) -> Result<(), String> {
+        let term = |c: &std::process::Child| {
+            // SAFETY: signalling our own child.
+            unsafe { libc::kill(c.id() as i32, libc::SIGTERM) };
+        };
+        term(&self.child);
+        let t0 = Instant::now();
+        let status = loop {
+            match self.child.try_wait() {
+                Ok(Some(s)) => break Some(s),
+                Ok(None) if t0.elapsed() > Duration::from_secs(10) => {
+                    let _ = self.child.kill();
+                    break self.child.wait().ok();
+                }
+                Ok(None) => std::thread::sleep(Duration::from_millis(10)),
+                Err(_) => break None,
+            }
+        };
+        match status {
+            Some(s) if s.success() => Ok(()),
+            _ => Err(format!(
+                "the recorder did not finish {} (its message is above)",
+                self.out
+            )),
+        }
+    }
+}
+
+/// The exit code of a run with `recorder`: the run's, or a failure if the recording failed.
+pub fn finish_run(
+    recorder: Option<Recorder>,
+    code: std::process::ExitCode,
+) -> std::process::ExitCode {
+    match recorder.map(Recorder::finish_result) {
+        Some(Err(e)) => {
+            eprintln!("error: {e}");
+            std::process::ExitCode::FAILURE
+        }
+        _ => code,
+    }
 }

@@ -10,8 +10,6 @@ use crate::record::{FRAME_ENCODING, METADATA};
 
 /// A recording, read whole.
 pub struct Recording {
-    /// Where it was read from.
-    pub path: String,
     /// The `pliant` metadata record (pipeline text, layouts, plugins, rate).
     pub metadata: BTreeMap<String, String>,
     /// Per group: its layout and its frames by tick.
@@ -82,7 +80,6 @@ impl Recording {
             ));
         }
         Ok(Recording {
-            path: path.to_string(),
             metadata,
             groups,
             ports,

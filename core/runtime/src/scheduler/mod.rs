@@ -14,6 +14,7 @@ pub(crate) mod links;
 pub mod options;
 pub mod pacer;
 pub mod recorder;
+pub mod replay;
 pub mod runner;
 pub mod summary;
 
@@ -68,6 +69,8 @@ pub enum RunError {
         /// How long it waited [s].
         waited_s: u64,
     },
+    /// A replayed stage cannot be fed from the recording.
+    Replay(String),
     /// The signal handlers could not be installed.
     Signals(std::io::Error),
 }
@@ -109,6 +112,7 @@ impl core::fmt::Display for RunError {
                 f,
                 "group `{group}`: the recorder did not attach within {waited_s} s (its message is above)"
             ),
+            RunError::Replay(e) => write!(f, "replay: {e}"),
             RunError::Signals(e) => write!(f, "cannot install a signal handler: {e}"),
         }
     }

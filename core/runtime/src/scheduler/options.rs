@@ -40,6 +40,9 @@ pub struct RunOptions {
     /// tick waits until it listens; on the simulated clock every tick keeps within
     /// [`super::recorder::WINDOW`] ticks of what it has written (real time never waits).
     pub recorder: bool,
+    /// Stages whose outputs come from a recording (`pliant replay`); they are never started
+    /// or stepped.
+    pub replay: Option<super::replay::Replay>,
 }
 
 impl RunOptions {
@@ -56,6 +59,7 @@ impl RunOptions {
             live_swap: true,
             watch: None,
             recorder: false,
+            replay: None,
         }
     }
 }

@@ -39,6 +39,8 @@ pub(crate) struct BoundStage {
     steps: u64,
     errors: u64,
     pub panicked_at: Option<u64>,
+    /// Replayed from a recording: where each output comes from (never started or stepped).
+    replayed: Option<Vec<super::replay::ReplayedPort>>,
 }
 
 /// Empty slot tables of `n` inputs and `m` outputs (pointed into the frames every tick).
@@ -115,6 +117,8 @@ pub struct Runner<'p, S: Service = ipc::Service> {
     swap_side: Option<crate::swap::TickSide>,
     /// The recorder `pliant run --record` started, if any.
     recorder: Option<super::recorder::RecorderLink<S>>,
+    /// The recording replayed stages read from.
+    replay: Option<super::replay::Replay>,
 }
 
 /// The tick being run: its record for the stages and where its frames are.
@@ -192,9 +196,28 @@ impl<'p, S: Service> Runner<'p, S> {
                     steps: 0,
                     errors: 0,
                     panicked_at: None,
+                    replayed: None,
                 }
             })
             .collect();
+        let mut stages = stages;
+        if let Some(r) = &options.replay {
+            for st in &mut stages {
+                let outputs: Vec<(String, usize, usize, u64)> = st
+                    .binding
+                    .outputs
+                    .iter()
+                    .filter_map(|&(offset, size)| {
+                        layout
+                            .slots
+                            .iter()
+                            .find(|s| s.offset == offset)
+                            .map(|s| (s.qualified(), offset, size, s.type_id))
+                    })
+                    .collect();
+                st.replayed = r.ports_of(&st.name, &outputs).map_err(RunError::Replay)?;
+            }
+        }
         // The swap server starts before this thread is pinned and raised to SCHED_FIFO, so it
         // never competes with the tick for its CPU.
         let (swap_server, swap_side) = Self::serve_swaps(plan, group, &run, &stages, &options);
@@ -241,6 +264,7 @@ impl<'p, S: Service> Runner<'p, S> {
             swap_server,
             swap_side,
             recorder: None,
+            replay: options.replay,
             run,
         };
         let ctx = wait_context(plan, group, &runner.run, 0, now, &runner.stop);
@@ -313,6 +337,9 @@ impl<'p, S: Service> Runner<'p, S> {
         let tick = self.lifecycle_tick();
         for k in 0..self.stages.len() {
             let st = &mut self.stages[k];
+            if st.replayed.is_some() {
+                continue;
+            }
             if let Err(e) = st.instance.start(&tick) {
                 let (stage, plugin) = (st.name.clone(), st.instance.plugin.name.clone());
                 let stopped = self.stop_stages();
@@ -581,6 +608,11 @@ impl<'p, S: Service> Runner<'p, S> {
         let st = &mut self.stages[k];
         if st.panicked_at.is_some() {
             return false;
+        }
+        if let (Some(ports), Some(replay)) = (&st.replayed, &self.replay) {
+            st.steps += 1;
+            // SAFETY: the offsets come from this group's layout.
+            return !unsafe { replay.write(ports, seq, t.base) };
         }
         for (slot, source) in st.inputs.iter_mut().zip(&st.binding.inputs) {
             // SAFETY: offsets come from the layouts and lie inside the frames.
