@@ -17,6 +17,7 @@ mod recording;
 mod replay;
 mod supervisor;
 mod sweep;
+mod top;
 
 /// pliant: a real-time robot force-control runtime built from stage plugins.
 #[derive(Parser)]
@@ -124,6 +125,22 @@ enum Command {
         /// Do not print stage failures as they happen.
         #[arg(long)]
         quiet: bool,
+    },
+    /// Watch a running pipeline, every group: per stage step times and errors, overruns,
+    /// deadline misses per link, each group's state, the safety mode, target and collisions.
+    Top {
+        /// The pipeline, when more than one runs.
+        #[arg(long)]
+        pipeline: Option<String>,
+        /// Print one snapshot and exit (for scripts; with `--json`, as JSON).
+        #[arg(long)]
+        once: bool,
+        /// With `--once`: JSON.
+        #[arg(long, requires = "once")]
+        json: bool,
+        /// How long to wait for a running pipeline [s].
+        #[arg(long, default_value_t = 5.0)]
+        timeout: f64,
     },
     /// Validate a pipeline file without running it; exits non-zero on errors.
     Check {
@@ -401,6 +418,12 @@ fn main() -> ExitCode {
                 quiet,
             })
         })),
+        Command::Top {
+            pipeline,
+            once,
+            json,
+            timeout,
+        } => outcome(top::top(pipeline.as_deref(), once, json, timeout)),
         Command::Diff { a, b } => match diff::diff(&a, &b) {
             Ok((text, same)) => {
                 print!("{text}");

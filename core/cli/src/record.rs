@@ -273,13 +273,16 @@ pub fn record(plan: &RecordPlan) -> Result<String, String> {
     let ticks = groups
         .iter()
         .map(|g| match (g.first_seq, g.last_seq) {
+            (Some(a), Some(b)) if g.missed > 0 => {
+                format!("{}: ticks {a}…{b}, {} absent", g.layout.group, g.missed)
+            }
             (Some(a), Some(b)) => format!("{}: ticks {a}…{b}", g.layout.group),
             _ => format!("{}: no ticks", g.layout.group),
         })
         .collect::<Vec<_>>()
         .join(", ");
     Ok(format!(
-        "pliant record: {why}; wrote {} frames ({ticks}), {} port messages on {} channels to {} ({:.2} MB); frames missed: {}",
+        "pliant record: {why}; wrote {} frames ({ticks}), {} port messages on {} channels to {} ({:.2} MB); frames missed: {} (ticks absent between the first and the last: lost by the recorder, or skipped by a group that runs behind its producer)",
         summary.frames,
         summary.messages,
         summary.channels,

@@ -112,7 +112,17 @@ pub fn supervise_with(
             Err(e) => State::Failed(format!("could not start: {e}")),
         };
     }
-    watch(&mut groups, &launcher, &stop);
+    // How the groups are, for `pliant top` (a supervisor without shared memory still runs).
+    let ipc = transport::IpcNode::new(
+        &transport::prefix_from_env(),
+        &format!("pliant-supervisor-{}", std::process::id()),
+    )
+    .ok();
+    let status = ipc.as_ref().and_then(|n| {
+        n.status_publisher(&plan.file.config.name, transport::SUPERVISOR_STATUS)
+            .ok()
+    });
+    watch(&mut groups, &launcher, &stop, status.as_ref());
     stop_all(&mut groups);
     reclaim_shared_memory();
     report(&groups)
@@ -207,9 +217,21 @@ fn group_processes(plan: &Plan) -> Vec<GroupProcess> {
 
 /// Polls the groups until none runs, one ended normally more than 3 s ago (the run's end:
 /// the others follow within a moment), or a signal arrives.
-fn watch(groups: &mut [GroupProcess], launcher: &Launcher, stop: &AtomicBool) {
+fn watch(
+    groups: &mut [GroupProcess],
+    launcher: &Launcher,
+    stop: &AtomicBool,
+    status: Option<&transport::StatusPublisher>,
+) {
     let mut first_done: Option<Instant> = None;
+    let mut said: Option<Instant> = None;
     while !stop.load(Ordering::Relaxed) {
+        if let Some(p) = status
+            && said.is_none_or(|t| t.elapsed() > Duration::from_millis(250))
+        {
+            said = Some(Instant::now());
+            p.send(&group_states(groups));
+        }
         for g in groups.iter_mut() {
             if g.poll(launcher) {
                 first_done.get_or_insert_with(Instant::now);
@@ -224,6 +246,24 @@ fn watch(groups: &mut [GroupProcess], launcher: &Launcher, stop: &AtomicBool) {
         }
         std::thread::sleep(Duration::from_millis(10));
     }
+}
+
+/// Each group's state for `pliant top`: RON `[(name, state, restarts)]`, the state one of
+/// `running`, `restarting`, `failed: …`, `done`.
+fn group_states(groups: &[GroupProcess]) -> String {
+    let states: Vec<(String, String, u32)> = groups
+        .iter()
+        .map(|g| {
+            let state = match &g.state {
+                State::Running(_) => "running".to_string(),
+                State::Restarting { .. } => "restarting".to_string(),
+                State::Failed(why) => format!("failed: {why}"),
+                State::Done => "done".to_string(),
+            };
+            (g.name.clone(), state, g.restarts)
+        })
+        .collect();
+    ron::ser::to_string(&states).expect("plain data serializes")
 }
 
 impl GroupProcess {

@@ -673,6 +673,94 @@ impl<S: Service> ServiceNode<S> {
     }
 }
 
+impl<S: Service> ServiceNode<S> {
+    fn status_service(
+        &self,
+        pipeline: &str,
+        group: &str,
+    ) -> Result<
+        iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, [u8], ()>,
+        TransportError,
+    > {
+        let name = self.service_name(pipeline, group, "status")?;
+        self.node
+            .service_builder(&name)
+            .publish_subscribe::<[u8]>()
+            .max_publishers(1)
+            .max_subscribers(8)
+            .history_size(1)
+            .subscriber_max_buffer_size(1)
+            .enable_safe_overflow(true)
+            .open_or_create()
+            .map_err(|error| TransportError::OpenOrCreateService {
+                service: name.to_string(),
+                error,
+            })
+    }
+
+    /// Where group `group` (or the supervisor, [`SUPERVISOR_STATUS`]) says how it is
+    /// (`pliant top`): text, a few times a second, the latest kept for new readers.
+    pub fn status_publisher(
+        &self,
+        pipeline: &str,
+        group: &str,
+    ) -> Result<StatusPublisher<S>, TransportError> {
+        let service = self.status_service(pipeline, group)?;
+        let publisher = service
+            .publisher_builder()
+            .initial_max_slice_len(4096)
+            .allocation_strategy(AllocationStrategy::PowerOfTwo)
+            .create()
+            .map_err(|e| publisher_error(service.name(), e))?;
+        Ok(StatusPublisher(publisher))
+    }
+
+    /// A reader of what group `group` says about itself.
+    pub fn status_subscriber(
+        &self,
+        pipeline: &str,
+        group: &str,
+    ) -> Result<StatusSubscriber<S>, TransportError> {
+        let service = self.status_service(pipeline, group)?;
+        service
+            .subscriber_builder()
+            .create()
+            .map_err(|e| port_error(service.name(), "subscriber")(format!("{e:?}")))
+    }
+
+    /// Every (pipeline, group) that has a status service under this prefix.
+    pub fn status_services(&self) -> Vec<(String, String)> {
+        let mut found = Vec::new();
+        let _ = S::list(self.node.config(), |s| {
+            let n = s.static_details.name().to_string();
+            let parts: Vec<&str> = n.split('/').collect();
+            if let ["pliant", pipeline, group, "status"] = parts.as_slice() {
+                found.push((pipeline.to_string(), group.to_string()));
+            }
+            CallbackProgression::Continue
+        });
+        found.sort();
+        found.dedup();
+        found
+    }
+}
+
+/// The "group" name under which the supervisor of a multi-process run says how its groups are
+/// (not a plain identifier, so no group of a pipeline can have it).
+pub const SUPERVISOR_STATUS: &str = "supervisor-groups";
+
+/// Sends status text ([`ServiceNode::status_publisher`]).
+pub struct StatusPublisher<S: Service = ipc::Service>(Publisher<S, [u8], ()>);
+
+impl<S: Service> StatusPublisher<S> {
+    /// Sends `text` (failures are ignored: a status is advice, never the loop's business).
+    pub fn send(&self, text: &str) {
+        if let Ok(s) = self.0.loan_slice_uninit(text.len()) {
+            let _ = s.write_from_slice(text.as_bytes()).send();
+        }
+    }
+}
+
 /// Frames a subscriber may hold unread at most (the recorder's buffer: 128 ms at 8 kHz).
 pub const RECORDER_BUFFER_FRAMES: usize = 1024;
 
@@ -754,6 +842,8 @@ pub type FrameSample<S = ipc::Service> = iceoryx2::sample::Sample<S, [u64], ()>;
 pub type FrameSampleMut<S = ipc::Service> = SampleMut<S, [u64], ()>;
 /// A frame subscriber.
 pub type FrameSubscriber<S = ipc::Service> = Subscriber<S, [u64], ()>;
+/// A reader of status text ([`ServiceNode::status_subscriber`]).
+pub type StatusSubscriber<S = ipc::Service> = Subscriber<S, [u8], ()>;
 /// The recorder's acknowledgements (the last tick it wrote).
 pub type RecordedPublisher<S = ipc::Service> = Publisher<S, u64, ()>;
 /// The listener a group blocks on until its inputs have arrived.

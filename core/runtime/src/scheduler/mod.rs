@@ -16,6 +16,7 @@ pub mod pacer;
 pub mod recorder;
 pub mod replay;
 pub mod runner;
+pub mod status;
 pub mod summary;
 
 pub use crate::os::{monotonic_ns, pin_current_thread};

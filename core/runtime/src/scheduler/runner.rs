@@ -119,6 +119,8 @@ pub struct Runner<'p, S: Service = ipc::Service> {
     recorder: Option<super::recorder::RecorderLink<S>>,
     /// The recording replayed stages read from.
     replay: Option<super::replay::Replay>,
+    /// Where `pliant top` reads this group's statistics, and every how many ticks.
+    status: Option<(crate::transport::StatusPublisher<S>, u64)>,
 }
 
 /// The tick being run: its record for the stages and where its frames are.
@@ -235,6 +237,10 @@ impl<'p, S: Service> Runner<'p, S> {
         };
         // SAFETY: the frame starts with room for a header, and u64 words are 8-aligned.
         unsafe { (shadow.as_mut_ptr() as *mut FrameHeader).write(header) };
+        let status = ipc
+            .status_publisher(&cfg.name, &plan.groups[group].name)
+            .ok()
+            .map(|p| (p, super::status::every_ticks(cfg.rate_hz)));
         let now = Instant::now();
         let mut runner = Runner {
             plan,
@@ -265,6 +271,7 @@ impl<'p, S: Service> Runner<'p, S> {
             swap_side,
             recorder: None,
             replay: options.replay,
+            status,
             run,
         };
         let ctx = wait_context(plan, group, &runner.run, 0, now, &runner.stop);
@@ -719,11 +726,58 @@ impl<'p, S: Service> Runner<'p, S> {
         let _ = sample.send();
         self.links.notify();
         self.publisher.announce_layout();
+        if self
+            .status
+            .as_ref()
+            .is_some_and(|(_, every)| self.seq % every == 0)
+        {
+            self.send_status();
+        }
         let layout = &self.plan.groups[self.group].layout;
         let frame_bytes = crate::frame::words_as_bytes(&self.shadow);
         for o in self.observers.iter_mut() {
             o.observe(layout, frame_bytes);
         }
+    }
+
+    /// This group's statistics for `pliant top` (a few times a second, after the frame is
+    /// out).
+    fn send_status(&self) {
+        let Some((publisher, _)) = &self.status else {
+            return;
+        };
+        let status = super::status::GroupStatus {
+            pipeline: self.plan.file.config.name.clone(),
+            group: self.plan.groups[self.group].name.clone(),
+            pid: std::process::id(),
+            sent_at_ms: super::status::unix_ms(),
+            tick: self.seq,
+            pipeline_s: self.last_stamp as f64 * 1e-9,
+            wall_s: self.start_wall.elapsed().as_secs_f64(),
+            overruns: self.pacer.overruns,
+            stages: self
+                .stages
+                .iter()
+                .map(|s| super::status::StageStatus {
+                    name: s.name.clone(),
+                    plugin: s.instance.plugin.name.clone(),
+                    steps: s.steps,
+                    errors: s.errors,
+                    panicked_at: s.panicked_at,
+                    mean_us: s.histogram.mean() / 1e3,
+                    p99_us: s.histogram.value_at_quantile(0.99) as f64 / 1e3,
+                    max_us: s.histogram.max() as f64 / 1e3,
+                })
+                .collect(),
+            links: self
+                .links()
+                .into_iter()
+                .map(|l| (l.from, l.deadline_misses))
+                .collect(),
+            events: self.events.events.len() as u64,
+            last_event: self.events.events.last().cloned(),
+        };
+        publisher.send(&status.encode());
     }
 
     /// Waits for the next period (real-time clock only), counting and handling overruns.

@@ -1,0 +1,412 @@
+//! `pliant top`: every group of a running pipeline in a terminal (ratatui) — per stage the
+//! step time mean / p99 / max and errors, per group its state, ticks, overruns and deadline
+//! misses per link, and the safety stage's mode, target and collisions. It reads the snapshots
+//! the groups publish four times a second (`pliant_runtime::scheduler::status`), the
+//! supervisor's states of the groups, and the mode report from the frames; `--once --json`
+//! prints one snapshot for scripts.
+
+use std::time::{Duration, Instant};
+
+use pliant_runtime::scheduler::status::{GroupStatus, unix_ms};
+use pliant_runtime::transport::{self, IpcNode, SUPERVISOR_STATUS};
+use serde::Serialize;
+
+/// One group in a snapshot.
+#[derive(Serialize)]
+pub struct GroupView {
+    /// Group name.
+    pub group: String,
+    /// `running`, `restarting`, `failed: …`, `done`, or `not responding` (no snapshot for
+    /// over a second and no supervisor to say why).
+    pub state: String,
+    /// Restarts so far (from the supervisor).
+    pub restarts: u32,
+    /// Its last snapshot, if any came.
+    pub status: Option<GroupStatus>,
+    /// Age of that snapshot [s].
+    pub age_s: Option<f64>,
+}
+
+/// The safety stage as the mode report says.
+#[derive(Serialize)]
+pub struct SafetyView {
+    /// Its port.
+    pub port: String,
+    /// The tick of the report.
+    pub tick: u64,
+    /// Mode (`STANDBY`, `MOTION`, …).
+    pub mode: String,
+    /// Last event.
+    pub event: String,
+    /// Current target id (0: none) and position [m].
+    pub target_id: u32,
+    /// Target [m].
+    pub target: [f64; 3],
+    /// Contacts since the target was accepted.
+    pub collisions: u32,
+    /// Detours since the target was accepted.
+    pub detours: u32,
+    /// Largest contact force since then [N].
+    pub peak_force_n: f64,
+}
+
+/// One look at a pipeline.
+#[derive(Serialize)]
+pub struct Snapshot {
+    /// Pipeline name.
+    pub pipeline: String,
+    /// Every group.
+    pub groups: Vec<GroupView>,
+    /// The safety stage, when the pipeline has one mode report.
+    pub safety: Option<SafetyView>,
+}
+
+/// Readers of one pipeline's snapshots.
+struct Watcher {
+    pipeline: String,
+    groups: Vec<(String, transport::StatusSubscriber)>,
+    supervisor: Option<transport::StatusSubscriber>,
+    latest: Vec<Option<GroupStatus>>,
+    states: Vec<(String, String, u32)>,
+    safety: Option<(pliant_runtime::frame::PortSlot, transport::FrameSubscriber)>,
+    last_safety: Option<SafetyView>,
+}
+
+impl Watcher {
+    fn new(ipc: &IpcNode, pipeline: Option<&str>, timeout: Duration) -> Result<Watcher, String> {
+        let t0 = Instant::now();
+        let services = loop {
+            let all = ipc.status_services();
+            let names: std::collections::BTreeSet<&str> =
+                all.iter().map(|(p, _)| p.as_str()).collect();
+            let chosen = match pipeline {
+                Some(p) if names.contains(p) => Some(p.to_string()),
+                Some(_) => None,
+                None if names.len() == 1 => names.first().map(|s| s.to_string()),
+                None if names.len() > 1 => {
+                    return Err(format!(
+                        "{} pipelines are running ({}); name one with --pipeline",
+                        names.len(),
+                        names.into_iter().collect::<Vec<_>>().join(", ")
+                    ));
+                }
+                None => None,
+            };
+            if let Some(p) = chosen {
+                break all.into_iter().filter(|(q, _)| *q == p).collect::<Vec<_>>();
+            }
+            if t0.elapsed() > timeout {
+                return Err(match pipeline {
+                    Some(p) => format!("pipeline `{p}` is not running (no group says how it is)"),
+                    None => ipc.nothing_running().to_string(),
+                });
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        };
+        let pipeline_name = services[0].0.clone();
+        let mut groups = Vec::new();
+        let mut supervisor = None;
+        for (p, g) in &services {
+            let sub = ipc.status_subscriber(p, g).map_err(|e| e.to_string())?;
+            if g == SUPERVISOR_STATUS {
+                supervisor = Some(sub);
+            } else {
+                groups.push((g.clone(), sub));
+            }
+        }
+        let safety = ipc
+            .find_layout(
+                |l| {
+                    l.pipeline == pipeline_name
+                        && l.slots.iter().any(|s| s.type_id == mode_report_id())
+                },
+                Duration::from_millis(500),
+            )
+            .ok()
+            .and_then(|l| {
+                let slot = l
+                    .slots
+                    .iter()
+                    .find(|s| s.type_id == mode_report_id())?
+                    .clone();
+                Some((slot, ipc.frame_subscriber(&l).ok()?))
+            });
+        let n = groups.len();
+        Ok(Watcher {
+            pipeline: pipeline_name,
+            groups,
+            supervisor,
+            latest: vec![None; n],
+            states: Vec::new(),
+            safety,
+            last_safety: None,
+        })
+    }
+
+    /// Takes whatever arrived.
+    fn poll(&mut self) {
+        for (k, (_, sub)) in self.groups.iter().enumerate() {
+            while let Ok(Some(s)) = sub.receive() {
+                if let Some(st) = std::str::from_utf8(s.payload())
+                    .ok()
+                    .and_then(GroupStatus::decode)
+                {
+                    self.latest[k] = Some(st);
+                }
+            }
+        }
+        if let Some(sub) = &self.supervisor {
+            while let Ok(Some(s)) = sub.receive() {
+                if let Some(states) = std::str::from_utf8(s.payload())
+                    .ok()
+                    .and_then(|t| ron::from_str(t).ok())
+                {
+                    self.states = states;
+                }
+            }
+        }
+        if let Some((slot, frames)) = &self.safety {
+            while let Ok(Some(s)) = frames.receive() {
+                let bytes = pliant_runtime::frame::words_as_bytes(s.payload());
+                if let Some(r) = slot.read::<pliant_sdk::ModeReport>(bytes) {
+                    self.last_safety = Some(SafetyView {
+                        port: slot.qualified(),
+                        tick: r.header.seq,
+                        mode: format!("{:?}", r.mode),
+                        event: format!("{:?}", r.event),
+                        target_id: r.target_id,
+                        target: r.target,
+                        collisions: r.collisions,
+                        detours: r.detours,
+                        peak_force_n: r.peak_force,
+                    });
+                }
+            }
+        }
+    }
+
+    fn snapshot(&mut self) -> Snapshot {
+        let now = unix_ms();
+        let groups = self
+            .groups
+            .iter()
+            .zip(&self.latest)
+            .map(|((name, _), st)| {
+                let age_s = st
+                    .as_ref()
+                    .map(|s| now.saturating_sub(s.sent_at_ms) as f64 / 1e3);
+                let (supervised, restarts) = self
+                    .states
+                    .iter()
+                    .find(|(g, _, _)| g == name)
+                    .map(|(_, s, r)| (Some(s.clone()), *r))
+                    .unwrap_or((None, 0));
+                let state = match (supervised, age_s) {
+                    (Some(s), _) => s,
+                    (None, Some(a)) if a < 1.5 => "running".into(),
+                    (None, Some(a)) => format!("not responding ({a:.1} s)"),
+                    (None, None) => "not responding".into(),
+                };
+                GroupView {
+                    group: name.clone(),
+                    state,
+                    restarts,
+                    status: st.clone(),
+                    age_s,
+                }
+            })
+            .collect();
+        Snapshot {
+            pipeline: self.pipeline.clone(),
+            groups,
+            safety: self.last_safety.take().or_else(|| None),
+        }
+    }
+}
+
+fn mode_report_id() -> u64 {
+    use pliant_sdk::Message as _;
+    pliant_sdk::ModeReport::TYPE_ID
+}
+
+/// `pliant top`.
+pub fn top(pipeline: Option<&str>, once: bool, json: bool, timeout: f64) -> Result<String, String> {
+    let ipc = IpcNode::new(
+        &transport::prefix_from_env(),
+        &format!("pliant-top-{}", std::process::id()),
+    )
+    .map_err(|e| e.to_string())?;
+    let timeout = Duration::from_secs_f64(timeout.clamp(0.0, 3600.0));
+    let mut w = Watcher::new(&ipc, pipeline, timeout)?;
+    if once {
+        // Every group's next snapshot (they come four times a second of pipeline time).
+        let t0 = Instant::now();
+        while t0.elapsed() < Duration::from_millis(1200) {
+            w.poll();
+            if w.latest.iter().all(Option::is_some)
+                && (w.safety.is_none() || w.last_safety.is_some())
+                && (w.supervisor.is_none() || !w.states.is_empty())
+            {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        let snap = w.snapshot();
+        return Ok(if json {
+            serde_json::to_string_pretty(&snap).expect("a snapshot serializes")
+        } else {
+            text(&snap)
+        });
+    }
+    interactive(&mut w)?;
+    Ok(String::new())
+}
+
+/// A snapshot as plain text (`--once`).
+fn text(s: &Snapshot) -> String {
+    let mut out = format!("pipeline `{}`\n", s.pipeline);
+    if let Some(v) = &s.safety {
+        out.push_str(&format!(
+            "safety ({}) at tick {}: {} (last event {}), target #{} ({:.3}, {:.3}, {:.3}) m, {} collisions, {} detours, peak {:.2} N\n",
+            v.port, v.tick, v.mode, v.event, v.target_id, v.target[0], v.target[1], v.target[2], v.collisions, v.detours, v.peak_force_n
+        ));
+    }
+    for g in &s.groups {
+        match &g.status {
+            Some(st) => {
+                out.push_str(&format!(
+                    "group `{}`: {} (pid {}, {} restarts), tick {}, {:.1} s, {} overruns{}\n",
+                    g.group,
+                    g.state,
+                    st.pid,
+                    g.restarts,
+                    st.tick,
+                    st.pipeline_s,
+                    st.overruns,
+                    st.links
+                        .iter()
+                        .map(|(from, m)| format!(", {m} deadline misses from `{from}`"))
+                        .collect::<String>()
+                ));
+                out.push_str(&format!(
+                    "  {:<16} {:<16} {:>9} {:>6} {:>9} {:>9} {:>9}\n",
+                    "stage", "plugin", "steps", "errors", "mean µs", "p99 µs", "max µs"
+                ));
+                for t in &st.stages {
+                    out.push_str(&format!(
+                        "  {:<16} {:<16} {:>9} {:>6} {:>9.2} {:>9.2} {:>9.2}\n",
+                        t.name, t.plugin, t.steps, t.errors, t.mean_us, t.p99_us, t.max_us
+                    ));
+                }
+                if let Some(e) = &st.last_event {
+                    out.push_str(&format!("  last event: {e}\n"));
+                }
+            }
+            None => out.push_str(&format!("group `{}`: {}\n", g.group, g.state)),
+        }
+    }
+    out
+}
+
+/// The live view, until `q`, Esc or Ctrl-C.
+fn interactive(w: &mut Watcher) -> Result<(), String> {
+    use ratatui::crossterm::event::{self, Event, KeyCode, KeyModifiers};
+    use ratatui::layout::{Constraint, Layout};
+    use ratatui::style::{Modifier, Style};
+    use ratatui::widgets::{Block, Borders, Paragraph, Row, Table};
+    let mut terminal = ratatui::try_init().map_err(|e| format!("cannot use the terminal: {e}"))?;
+    let result = (|| -> std::io::Result<()> {
+        let mut last = Instant::now() - Duration::from_secs(1);
+        let mut snap = w.snapshot();
+        loop {
+            if last.elapsed() >= Duration::from_millis(250) {
+                w.poll();
+                snap = w.snapshot();
+                last = Instant::now();
+            }
+            terminal.draw(|f| {
+                let head = match &snap.safety {
+                    Some(v) => format!(
+                        "{}  tick {}  mode {} ({})  target #{} ({:.3}, {:.3}, {:.3}) m  collisions {}  detours {}  peak {:.2} N",
+                        snap.pipeline, v.tick, v.mode, v.event, v.target_id, v.target[0], v.target[1], v.target[2], v.collisions, v.detours, v.peak_force_n
+                    ),
+                    None => snap.pipeline.clone(),
+                };
+                let mut rows = Vec::new();
+                for g in &snap.groups {
+                    let (tick, overruns, links) = g.status.as_ref().map_or(
+                        (String::new(), String::new(), String::new()),
+                        |s| {
+                            (
+                                s.tick.to_string(),
+                                s.overruns.to_string(),
+                                s.links
+                                    .iter()
+                                    .map(|(f, m)| format!("{f}: {m} missed"))
+                                    .collect::<Vec<_>>()
+                                    .join(", "),
+                            )
+                        },
+                    );
+                    rows.push(
+                        Row::new(vec![
+                            format!("group {}", g.group),
+                            g.state.clone(),
+                            format!("tick {tick}"),
+                            format!("overruns {overruns}"),
+                            format!("restarts {}", g.restarts),
+                            String::new(),
+                            links,
+                        ])
+                        .style(Style::default().add_modifier(Modifier::BOLD)),
+                    );
+                    for t in g.status.iter().flat_map(|s| &s.stages) {
+                        rows.push(Row::new(vec![
+                            format!("  {}", t.name),
+                            t.plugin.clone(),
+                            format!("{:.2}", t.mean_us),
+                            format!("{:.2}", t.p99_us),
+                            format!("{:.2}", t.max_us),
+                            t.errors.to_string(),
+                            t.panicked_at.map_or(String::new(), |p| format!("panicked at {p}")),
+                        ]));
+                    }
+                }
+                let [top, body] =
+                    Layout::vertical([Constraint::Length(3), Constraint::Min(0)]).areas(f.area());
+                f.render_widget(
+                    Paragraph::new(head).block(Block::default().borders(Borders::ALL).title("pliant top (q to quit)")),
+                    top,
+                );
+                let table = Table::new(
+                    rows,
+                    [
+                        Constraint::Length(22),
+                        Constraint::Length(18),
+                        Constraint::Length(12),
+                        Constraint::Length(12),
+                        Constraint::Length(12),
+                        Constraint::Length(8),
+                        Constraint::Min(10),
+                    ],
+                )
+                .header(
+                    Row::new(vec!["stage", "plugin", "mean µs", "p99 µs", "max µs", "errors", ""])
+                        .style(Style::default().add_modifier(Modifier::UNDERLINED)),
+                )
+                .block(Block::default().borders(Borders::ALL));
+                f.render_widget(table, body);
+            })?;
+            if event::poll(Duration::from_millis(100))?
+                && let Event::Key(k) = event::read()?
+                && (matches!(k.code, KeyCode::Char('q') | KeyCode::Esc)
+                    || (k.code == KeyCode::Char('c')
+                        && k.modifiers.contains(KeyModifiers::CONTROL)))
+            {
+                return Ok(());
+            }
+        }
+    })();
+    ratatui::restore();
+    result.map_err(|e| format!("terminal: {e}"))
+}
