@@ -420,12 +420,21 @@ fn the_latency_harness_runs_and_writes_its_reports() {
             "spin",
             "--baseline",
             "--observer",
+            "--recorder",
             "--out",
             out.to_str().unwrap(),
         ],
     );
     assert_success(&run);
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    // And with a recorder attached: both rows in one report, and what it wrote.
+    assert!(
+        md.contains("| chain9 + recorder | 1 | 1000 | spin | 300 |")
+            && md.contains("## The recorder")
+            && md.contains("pliant record: the pipeline ended; wrote "),
+        "{md}"
+    );
+    assert!(out.join("recorder-spin.mcap").is_file());
     assert!(
         md.contains("| chain9 | 1 | 1000 | sleep | 300 |")
             && md.contains("| chain9 | 1 | 1000 | spin | 300 |"),

@@ -88,3 +88,72 @@ fn top_once_json_lists_every_group_and_stage_of_a_multi_process_pipeline_and_rec
     }
     stop(prefix, run, &file, &run_name);
 }
+
+/// Runs `pliant top` in a 140×40 pseudo-terminal for `secs`, then presses `q`; what it drew
+/// (escape sequences and all) and its exit status.
+const IN_A_TERMINAL: &str = r#"
+import os, pty, sys, time, struct, fcntl, termios, select
+pid, fd = pty.fork()
+if pid == 0:
+    os.execv(sys.argv[1], [sys.argv[1], 'top'])
+fcntl.ioctl(fd, termios.TIOCSWINSZ, struct.pack('HHHH', 40, 140, 0, 0))
+out = b''
+end = time.time() + float(sys.argv[2])
+while time.time() < end:
+    r, _, _ = select.select([fd], [], [], 0.05)
+    if r:
+        try:
+            out += os.read(fd, 65536)
+        except OSError:
+            break
+os.write(fd, b'q')
+t = time.time() + 5
+status = None
+while time.time() < t:
+    try:
+        r, _, _ = select.select([fd], [], [], 0.05)
+        if r:
+            out += os.read(fd, 65536)
+    except OSError:
+        pass
+    p, s = os.waitpid(pid, os.WNOHANG)
+    if p:
+        status = s
+        break
+sys.stdout.buffer.write(out)
+print('\nEXIT', status)
+"#;
+
+#[test]
+fn the_live_view_draws_the_stages_and_quits_on_q() {
+    let prefix = IpcPrefix::new();
+    let text = std::fs::read_to_string(pliant_tests::workspace_root().join("pipeline.ron"))
+        .unwrap()
+        .replace("clock: Simulated", "clock: RealTime");
+    let (run, file, run_name) = start_in_standby(&prefix, "top_live", &text);
+    let out = std::process::Command::new("python3")
+        .args(["-c", IN_A_TERMINAL])
+        .arg(pliant_tests::pliant_bin())
+        .arg("2.0")
+        .current_dir(pliant_tests::workspace_root())
+        .env("PLIANT_IPC_PREFIX", &prefix.0)
+        .output()
+        .expect("python3");
+    let screen = String::from_utf8_lossy(&out.stdout).into_owned();
+    assert!(screen.contains("EXIT 0"), "`q` did not end it: {screen}");
+    // (The terminal moves its cursor between words: single words are looked for.)
+    for word in [
+        "pliant",
+        "quit",
+        "thesis",
+        "main",
+        "sim_ft_sensor",
+        "detour_thesis",
+        "p99",
+        "STANDBY",
+        "running",
+    ] {
+        assert!(screen.contains(word), "`{word}` not drawn: {screen}");
+    }
+    stop(prefix, run, &file, &run_name);
+}

@@ -67,6 +67,7 @@ fn main() -> Result<(), String> {
                 stage_timing: false,
                 prefix: prefix.clone(),
                 vars: Vec::new(),
+                recorder: false,
             },
         )?;
         rows.push((

@@ -48,6 +48,8 @@ pub struct BenchPlan {
     pub baseline: bool,
     /// Measure each wait strategy again with an observer process reading every frame.
     pub observer: bool,
+    /// Measure each wait strategy again with `pliant record` attached.
+    pub recorder: bool,
     /// Report folder.
     pub out: String,
 }
@@ -194,6 +196,8 @@ pub fn run(plan: &BenchPlan) -> Result<String, String> {
         pliant_runtime::graph::Plan::build(file, &pliant_runtime::plugin::PluginSearch::from_env())
             .map_err(|d| d.to_string())?;
     let mut results = Vec::new();
+    // What the recorder wrote and missed, per measurement with one.
+    let mut recordings: Vec<(String, String)> = Vec::new();
     for &w in &plan.waits {
         eprintln!(
             "measuring {} at {} Hz for {} s, wait {}…",
@@ -202,7 +206,8 @@ pub fn run(plan: &BenchPlan) -> Result<String, String> {
             plan.options.duration_s,
             wait_label(w)
         );
-        let measure = || {
+        // `recorder`: the loop waits for a recorder before its first tick (one process).
+        let measure_with = |recorder: bool| {
             if pplan.is_multi_process() {
                 measure_multi(&plan.file, &pplan, &plan.options, w)
             } else {
@@ -210,11 +215,13 @@ pub fn run(plan: &BenchPlan) -> Result<String, String> {
                     &plan.file,
                     &LatencyOptions {
                         wait: Some(w),
+                        recorder,
                         ..plan.options.clone()
                     },
                 )
             }
         };
+        let measure = || measure_with(false);
         results.push(measure()?);
         if plan.observer {
             let port = observed_port(&pplan, plan.options.to.as_deref());
@@ -223,6 +230,23 @@ pub fn run(plan: &BenchPlan) -> Result<String, String> {
             );
             let mut r = with_observer(&port, &plan.options.prefix, measure)?;
             r.pipeline = format!("{} + observer", r.pipeline);
+            results.push(r);
+        }
+        if plan.recorder {
+            std::fs::create_dir_all(&plan.out)
+                .map_err(|e| format!("cannot create {}: {e}", plan.out))?;
+            let out = Path::new(&plan.out)
+                .join(format!("recorder-{}.mcap", wait_label(w)))
+                .display()
+                .to_string();
+            eprintln!("… again, with `pliant record` writing every port to {out}");
+            let (r, said) =
+                with_recorder(&out, &pplan.file.config.name, &plan.options.prefix, || {
+                    measure_with(true)
+                })?;
+            let mut r = r?;
+            r.pipeline = format!("{} + recorder", r.pipeline);
+            recordings.push((format!("{} (wait {})", r.pipeline, wait_label(w)), said));
             results.push(r);
         }
     }
@@ -270,6 +294,12 @@ pub fn run(plan: &BenchPlan) -> Result<String, String> {
     }
     std::fs::create_dir_all(&plan.out).map_err(|e| format!("cannot create {}: {e}", plan.out))?;
     let mut md = markdown(plan, &results, search.as_ref());
+    if !recordings.is_empty() {
+        md.push_str("\n## The recorder\n\n");
+        for (run, said) in &recordings {
+            md.push_str(&format!("- {run}: {said}\n"));
+        }
+    }
     if !baselines.is_empty() {
         md.push_str(&baseline_markdown(&baselines));
     }
@@ -282,6 +312,11 @@ pub fn run(plan: &BenchPlan) -> Result<String, String> {
             serde_json::json!({"wait": wait_label(*w), "ticks": ticks, "overruns": p.overruns,
                 "wake_late_us": {"p50": us(0.5), "p99": us(0.99), "p999": us(0.999), "max": p.wake_late_ns.max() as f64 / 1e3}})
         })
+        .collect::<Vec<_>>()
+        .into();
+    json["recorder"] = recordings
+        .iter()
+        .map(|(run, said)| serde_json::json!({"run": run, "recorder": said}))
         .collect::<Vec<_>>()
         .into();
     let json = serde_json::to_string_pretty(&json).expect("serialisable");
@@ -316,6 +351,48 @@ fn with_observer<T>(
     );
     pliant_runtime::transport::remove_if_unused(prefix);
     r
+}
+
+/// Runs `measure` while `pliant record` writes every port of pipeline `pipeline` to `out`;
+/// the measurement and the recorder's last line (frames written and missed).
+fn with_recorder<T>(
+    out: &str,
+    pipeline: &str,
+    prefix: &str,
+    measure: impl FnOnce() -> Result<T, String>,
+) -> Result<(Result<T, String>, String), String> {
+    let log = format!("{out}.log");
+    let mut rec = std::process::Command::new(std::env::current_exe().map_err(|e| e.to_string())?)
+        .args([
+            "record",
+            "--out",
+            out,
+            "--pipeline",
+            pipeline,
+            "--timeout",
+            "30",
+        ])
+        .env("PLIANT_IPC_PREFIX", prefix)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::fs::File::create(&log).map_err(|e| format!("cannot create {log}: {e}"))?)
+        .spawn()
+        .map_err(|e| format!("cannot start the recorder: {e}"))?;
+    let r = measure();
+    // It stops on the run's last frame; one still waiting (a run that failed) is told to.
+    let t0 = std::time::Instant::now();
+    while matches!(rec.try_wait(), Ok(None)) && t0.elapsed() < Duration::from_secs(5) {
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    crate::supervisor::signal(&rec, libc::SIGTERM);
+    crate::supervisor::wait_or_kill(&mut rec, std::time::Instant::now() + Duration::from_secs(3));
+    let said = std::fs::read_to_string(&log)
+        .unwrap_or_default()
+        .lines()
+        .rfind(|l| l.starts_with("pliant record:") || l.starts_with("error:"))
+        .unwrap_or("the recorder said nothing")
+        .to_string();
+    pliant_runtime::transport::remove_if_unused(prefix);
+    Ok((r, said))
 }
 
 /// The port an observer reads: the first output of `to` (default: the last stage).

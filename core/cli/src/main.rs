@@ -219,6 +219,11 @@ enum Command {
         /// frame (`pliant echo` of the last stage's output), to show what an observer costs.
         #[arg(long)]
         observer: bool,
+        /// Measure each wait strategy twice: alone, and with `pliant record` attached (every
+        /// port to MCAP from another process); the report gives both and what the recorder
+        /// wrote and missed.
+        #[arg(long)]
+        recorder: bool,
         /// Report folder.
         #[arg(long, default_value = "bench/results/latest")]
         out: String,
@@ -536,6 +541,7 @@ fn main() -> ExitCode {
             search_seconds,
             baseline,
             observer,
+            recorder,
             out,
             vars,
             scenario,
@@ -564,6 +570,7 @@ fn main() -> ExitCode {
                     stage_timing,
                     prefix: transport::prefix_from_env(),
                     vars,
+                    recorder: false,
                 };
                 bench::run(&bench::BenchPlan {
                     file,
@@ -573,6 +580,7 @@ fn main() -> ExitCode {
                     search_seconds,
                     baseline,
                     observer,
+                    recorder,
                     out,
                 })
             })();

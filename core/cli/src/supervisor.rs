@@ -123,6 +123,9 @@ pub fn supervise_with(
             .ok()
     });
     watch(&mut groups, &launcher, &stop, status.as_ref());
+    // Its own ports go before the shared memory is reclaimed.
+    drop(status);
+    drop(ipc);
     stop_all(&mut groups);
     reclaim_shared_memory();
     report(&groups)

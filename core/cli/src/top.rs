@@ -243,8 +243,12 @@ pub fn top(pipeline: Option<&str>, once: bool, json: bool, timeout: f64) -> Resu
         let t0 = Instant::now();
         while t0.elapsed() < Duration::from_millis(1200) {
             w.poll();
-            if w.latest.iter().all(Option::is_some)
-                && (w.safety.is_none() || w.last_safety.is_some())
+            // A snapshot kept from an earlier watch is old: wait for this one's.
+            let now = unix_ms();
+            if w.latest.iter().all(|s| {
+                s.as_ref()
+                    .is_some_and(|s| now.saturating_sub(s.sent_at_ms) < 1000)
+            }) && (w.safety.is_none() || w.last_safety.is_some())
                 && (w.supervisor.is_none() || !w.states.is_empty())
             {
                 break;

@@ -33,6 +33,8 @@ pub struct LatencyOptions {
     pub prefix: String,
     /// Pipeline variables.
     pub vars: Vec<(String, String)>,
+    /// A recorder attaches (`pliant bench --recorder`): the first tick waits until it listens.
+    pub recorder: bool,
 }
 
 impl LatencyOptions {
@@ -147,6 +149,7 @@ pub fn measure(path: &str, options: &LatencyOptions) -> Result<LatencyResult, St
     run_options.handle_signals = false;
     run_options.report_events = false;
     run_options.live_swap = false; // the loop alone: no server thread beside it
+    run_options.recorder = options.recorder;
     let mut runner = Runner::new(&plan, instances, run_options).map_err(|e| e.to_string())?;
     if !options.stage_timing {
         runner.set_timing(StageTiming::Span { from, to });
@@ -154,6 +157,8 @@ pub fn measure(path: &str, options: &LatencyOptions) -> Result<LatencyResult, St
     let mut e2e = Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3).expect("bounds");
     let mut tick_h = e2e.clone();
     let ticks = options.ticks();
+    // The last tick says so in its frame: a recorder or observer stops with it.
+    runner.stop_after(ticks);
     let (cpu0, wall0) = (cpu_time_s(), Instant::now());
     for _ in 0..ticks {
         let t0 = Instant::now();

@@ -712,7 +712,7 @@ impl<S: Service> ServiceNode<S> {
             .allocation_strategy(AllocationStrategy::PowerOfTwo)
             .create()
             .map_err(|e| publisher_error(service.name(), e))?;
-        Ok(StatusPublisher(publisher))
+        Ok(StatusPublisher(publisher, service))
     }
 
     /// A reader of what group `group` says about itself.
@@ -750,7 +750,10 @@ impl<S: Service> ServiceNode<S> {
 pub const SUPERVISOR_STATUS: &str = "supervisor-groups";
 
 /// Sends status text ([`ServiceNode::status_publisher`]).
-pub struct StatusPublisher<S: Service = ipc::Service>(Publisher<S, [u8], ()>);
+pub struct StatusPublisher<S: Service = ipc::Service>(
+    Publisher<S, [u8], ()>,
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, [u8], ()>,
+);
 
 impl<S: Service> StatusPublisher<S> {
     /// Sends `text` (failures are ignored: a status is advice, never the loop's business).
@@ -758,6 +761,11 @@ impl<S: Service> StatusPublisher<S> {
         if let Ok(s) = self.0.loan_slice_uninit(text.len()) {
             let _ = s.write_from_slice(text.as_bytes()).send();
         }
+    }
+
+    /// How many read it.
+    pub fn subscribers(&self) -> usize {
+        self.1.dynamic_config().number_of_subscribers()
     }
 }
 

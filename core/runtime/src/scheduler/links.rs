@@ -435,6 +435,15 @@ impl<S: Service> Links<S> {
     }
 
     /// Deadline misses per this-tick link so far.
+    /// Deadline misses of the `k`-th this-tick link (the order of [`Links::stats`]).
+    pub(crate) fn misses(&self, k: usize) -> u64 {
+        self.links
+            .iter()
+            .filter(|u| u.this_tick())
+            .nth(k)
+            .map_or(0, |u| u.misses)
+    }
+
     pub fn stats(&self, plan: &Plan, group: usize) -> Vec<LinkStats> {
         let me = &plan.groups[group].name;
         self.links

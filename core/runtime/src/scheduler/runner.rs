@@ -76,7 +76,7 @@ fn staleness(written: u64, now: u64) -> u32 {
 ///
 /// `S` is iceoryx2's service variant: `ipc` (shared memory between processes) for pipelines;
 /// `local::Service` lets the runtime's own tests run groups as threads of one process.
-pub struct Runner<'p, S: Service = ipc::Service> {
+pub struct Runner<'p, S: Service + 'static = ipc::Service> {
     plan: &'p Plan,
     group: usize,
     run: GroupRun,
@@ -119,8 +119,10 @@ pub struct Runner<'p, S: Service = ipc::Service> {
     recorder: Option<super::recorder::RecorderLink<S>>,
     /// The recording replayed stages read from.
     replay: Option<super::replay::Replay>,
-    /// Where `pliant top` reads this group's statistics, and every how many ticks.
-    status: Option<(crate::transport::StatusPublisher<S>, u64)>,
+    /// What `pliant top` is shown (filled while someone watches), and the thread that
+    /// publishes it.
+    board: Arc<super::status::Board>,
+    _status_thread: super::status::StatusThread,
 }
 
 /// The tick being run: its record for the stages and where its frames are.
@@ -159,7 +161,7 @@ impl<'p> Runner<'p, ipc::Service> {
     }
 }
 
-impl<'p, S: Service> Runner<'p, S> {
+impl<'p, S: Service + 'static> Runner<'p, S> {
     /// The runner of process group `group` with its created stages: opens what
     /// [`Plan::group_run`] says on service variant `S`, binds the stages, connects to the other
     /// groups and starts every stage.
@@ -237,10 +239,23 @@ impl<'p, S: Service> Runner<'p, S> {
         };
         // SAFETY: the frame starts with room for a header, and u64 words are 8-aligned.
         unsafe { (shadow.as_mut_ptr() as *mut FrameHeader).write(header) };
-        let status = ipc
-            .status_publisher(&cfg.name, &plan.groups[group].name)
-            .ok()
-            .map(|p| (p, super::status::every_ticks(cfg.rate_hz)));
+        let board = Arc::new(super::status::Board::new(
+            &stages
+                .iter()
+                .map(|s| (s.name.clone(), s.instance.plugin.name.clone()))
+                .collect::<Vec<_>>(),
+            links
+                .stats(plan, group)
+                .into_iter()
+                .map(|l| l.from)
+                .collect(),
+        ));
+        let status_thread = super::status::StatusThread::spawn::<S>(
+            board.clone(),
+            options.prefix.clone(),
+            cfg.name.clone(),
+            plan.groups[group].name.clone(),
+        );
         let now = Instant::now();
         let mut runner = Runner {
             plan,
@@ -271,7 +286,8 @@ impl<'p, S: Service> Runner<'p, S> {
             swap_side,
             recorder: None,
             replay: options.replay,
-            status,
+            board,
+            _status_thread: status_thread,
             run,
         };
         let ctx = wait_context(plan, group, &runner.run, 0, now, &runner.stop);
@@ -292,6 +308,8 @@ impl<'p, S: Service> Runner<'p, S> {
             )?);
         }
         runner.start_stages()?;
+        // The schedule starts now: waiting for a recorder or a slow `start` is not an overrun.
+        runner.pacer = Pacer::new(Duration::from_nanos(runner.run.period_ns), Instant::now());
         Ok(runner)
     }
 
@@ -600,6 +618,7 @@ impl<'p, S: Service> Runner<'p, S> {
         core::mem::swap(&mut st.outputs, &mut new.outputs);
         core::mem::swap(&mut st.binding, &mut new.binding);
         st.panicked_at = None;
+        self.board.set_plugin(new.index, &st.instance.plugin.name);
         // The server waits for exactly this one: the slot is free.
         let _ = side.retired.try_send(crate::swap::Retired {
             tick: seq,
@@ -726,12 +745,8 @@ impl<'p, S: Service> Runner<'p, S> {
         let _ = sample.send();
         self.links.notify();
         self.publisher.announce_layout();
-        if self
-            .status
-            .as_ref()
-            .is_some_and(|(_, every)| self.seq % every == 0)
-        {
-            self.send_status();
+        if self.board.wanted.load(Ordering::Relaxed) {
+            self.fill_board();
         }
         let layout = &self.plan.groups[self.group].layout;
         let frame_bytes = crate::frame::words_as_bytes(&self.shadow);
@@ -740,44 +755,24 @@ impl<'p, S: Service> Runner<'p, S> {
         }
     }
 
-    /// This group's statistics for `pliant top` (a few times a second, after the frame is
-    /// out).
-    fn send_status(&self) {
-        let Some((publisher, _)) = &self.status else {
-            return;
-        };
-        let status = super::status::GroupStatus {
-            pipeline: self.plan.file.config.name.clone(),
-            group: self.plan.groups[self.group].name.clone(),
-            pid: std::process::id(),
-            sent_at_ms: super::status::unix_ms(),
-            tick: self.seq,
-            pipeline_s: self.last_stamp as f64 * 1e-9,
-            wall_s: self.start_wall.elapsed().as_secs_f64(),
-            overruns: self.pacer.overruns,
-            stages: self
-                .stages
-                .iter()
-                .map(|s| super::status::StageStatus {
-                    name: s.name.clone(),
-                    plugin: s.instance.plugin.name.clone(),
-                    steps: s.steps,
-                    errors: s.errors,
-                    panicked_at: s.panicked_at,
-                    mean_us: s.histogram.mean() / 1e3,
-                    p99_us: s.histogram.value_at_quantile(0.99) as f64 / 1e3,
-                    max_us: s.histogram.max() as f64 / 1e3,
-                })
-                .collect(),
-            links: self
-                .links()
-                .into_iter()
-                .map(|l| (l.from, l.deadline_misses))
-                .collect(),
-            events: self.events.events.len() as u64,
-            last_event: self.events.events.last().cloned(),
-        };
-        publisher.send(&status.encode());
+    /// This tick's numbers for `pliant top`, while someone watches: plain stores, after the
+    /// frame is out.
+    fn fill_board(&self) {
+        let b = &self.board;
+        b.set_tick(self.seq, self.last_stamp, self.pacer.overruns);
+        let timed = self.timing == StageTiming::Every;
+        for (k, st) in self.stages.iter().enumerate() {
+            let (t0, t1) = self.spans[k];
+            let step_ns = (timed && t1 > t0).then(|| (t1 - t0).as_nanos() as u64);
+            b.set_stage(k, st.steps, st.errors, st.panicked_at, step_ns);
+        }
+        b.set_events(
+            self.events.events.len() as u64,
+            self.events.events.last().map(String::as_str),
+        );
+        for k in 0..b.links() {
+            b.set_link(k, self.links.misses(k));
+        }
     }
 
     /// Waits for the next period (real-time clock only), counting and handling overruns.
@@ -925,7 +920,7 @@ pub(crate) fn lifecycle_failure(e: &CallError, call: &str) -> String {
     }
 }
 
-impl<S: Service> Drop for Runner<'_, S> {
+impl<S: Service + 'static> Drop for Runner<'_, S> {
     /// A runner that ends without [`Runner::finish`] (an error in a tick, a panic in the
     /// host) still stops its started stages, in reverse order.
     fn drop(&mut self) {
