@@ -147,6 +147,21 @@ fn stages(c: &mut Criterion) {
         })
     });
 
+    // The reference as the safety stage publishes it: solved, so the IK stage only checks the
+    // joints against its ranges (one solve per tick in the pipeline, in the safety stage).
+    let mut h = Harness::new("ik", "()");
+    h.set_input(
+        0,
+        WristReference {
+            position: [0.3, -0.1, -0.1],
+            joints: ready_joints().position,
+            solved: 1,
+            ..Default::default()
+        },
+    );
+    h.set_input(1, ready_joints());
+    g.bench_function("ik_reference_solved", |b| b.iter(|| h.step()));
+
     let mut h = Harness::new("sim_drive", "()");
     h.set_input(
         0,

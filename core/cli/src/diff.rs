@@ -37,12 +37,14 @@ pub fn compare(a: &Recording, b: &Recording) -> BTreeMap<String, PortDiff> {
                     let (mut na, mut nb) = (Vec::new(), Vec::new());
                     numbers(va, "", &mut na);
                     numbers(vb, "", &mut nb);
+                    let nb: BTreeMap<String, f64> = nb.into_iter().collect();
                     let mut any = false;
-                    for ((field, x), (_, y)) in na
-                        .iter()
-                        .zip(&nb)
-                        .filter(|((f, _), _)| !f.starts_with("header."))
-                    {
+                    let mut common = 0;
+                    for (field, x) in na.iter().filter(|(f, _)| !f.starts_with("header.")) {
+                        // A field one message type has and the other not (another version
+                        // of the message) is not a difference of values.
+                        let Some(y) = nb.get(field) else { continue };
+                        common += 1;
                         let delta = if x.is_nan() && y.is_nan() {
                             0.0
                         } else if x.is_nan() || y.is_nan() {
@@ -58,7 +60,7 @@ pub fn compare(a: &Recording, b: &Recording) -> BTreeMap<String, PortDiff> {
                             }
                         }
                     }
-                    any || na.len() != nb.len()
+                    any || common == 0
                 }
                 _ => true,
             };

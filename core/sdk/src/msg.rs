@@ -159,7 +159,8 @@ pub struct CartesianTarget {
     pub _pad: u32,
 }
 
-/// Where the wrist point should be this tick, in the base frame.
+/// Where the wrist point should be this tick, in the base frame, with the joints that put it
+/// there when the producer solved them (so the IK stage need not solve the same point again).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
 pub struct WristReference {
@@ -169,6 +170,15 @@ pub struct WristReference {
     pub position: [f64; 3],
     /// Velocity [m/s].
     pub velocity: [f64; 3],
+    /// Joint angles θ1…θ4 [rad] that put the wrist at [`WristReference::position`], valid when
+    /// [`WristReference::solved`] is non-zero: the nearest solution within the joint limits to
+    /// the joints solved on the tick before (the IK stage's own rule).
+    pub joints: [f64; 4],
+    /// Non-zero when [`WristReference::joints`] holds the solution of this position.
+    pub solved: u32,
+    #[doc(hidden)]
+    #[serde(skip)]
+    pub _pad: u32,
 }
 
 /// A compliant wrist velocity from the admittance model, in the base frame.
@@ -452,7 +462,7 @@ macro_rules! for_each_message {
             JointState => "pliant.JointState/1",
             JointCommand => "pliant.JointCommand/1",
             CartesianTarget => "pliant.CartesianTarget/1",
-            WristReference => "pliant.WristReference/1",
+            WristReference => "pliant.WristReference/2",
             Twist => "pliant.Twist/1",
             DetourProposal => "pliant.DetourProposal/1",
             ModeReport => "pliant.ModeReport/2",
@@ -558,7 +568,7 @@ mod tests {
         assert_eq!(core::mem::size_of::<JointState>(), 16 + 64);
         assert_eq!(core::mem::size_of::<JointCommand>(), 16 + 32 + 8);
         assert_eq!(core::mem::size_of::<CartesianTarget>(), 16 + 24 + 8 + 8);
-        assert_eq!(core::mem::size_of::<WristReference>(), 16 + 48);
+        assert_eq!(core::mem::size_of::<WristReference>(), 16 + 48 + 32 + 8);
         assert_eq!(core::mem::size_of::<Twist>(), 16 + 48);
         assert_eq!(core::mem::size_of::<DetourProposal>(), 16 + 24 + 8);
         assert_eq!(

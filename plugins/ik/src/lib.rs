@@ -62,10 +62,15 @@ impl Stage for Ik {
             (None, Some(joints)) => joints.position,
             (None, None) => return Ok(()),
         };
-        let q = self
-            .geometry
-            .ik(&Vector3::from(r.position), &near, &self.joints)
-            .map_err(|e| format!("no joint command for wrist {:?}: {e}", r.position))?;
+        // The safety stage solved this reference already (seeded as this stage would be):
+        // its joints, within this stage's joint ranges, are the command.
+        let q = if r.solved != 0 && self.joints.violated_joint(&r.joints).is_none() {
+            r.joints
+        } else {
+            self.geometry
+                .ik(&Vector3::from(r.position), &near, &self.joints)
+                .map_err(|e| format!("no joint command for wrist {:?}: {e}", r.position))?
+        };
         self.last = Some(q);
         o.command.put(JointCommand {
             position: q,
@@ -99,6 +104,45 @@ mod tests {
             let w = ArmGeometry::default().fk(&q);
             assert!((w - Vector3::from(p)).norm() < 1e-9);
         }
+    }
+
+    #[test]
+    fn joints_solved_with_the_reference_are_the_command_unless_beyond_a_range() {
+        let mut t = TestStage::<Ik>::new_in("()", pliant_arm::thesis_context()).unwrap();
+        t.set_input("joints", JointState::default());
+        let p = [0.3, -0.1, -0.1];
+        let solved = ArmGeometry::default()
+            .ik(&Vector3::from(p), &[0.0; 4], &JointLimits::default())
+            .unwrap();
+        // Taken as they are: the marker value shows no solve happened.
+        let marker = [solved[0], solved[1], solved[2], solved[3] + 1e-7];
+        t.set_input(
+            "reference",
+            WristReference {
+                position: p,
+                joints: marker,
+                solved: 1,
+                ..Default::default()
+            },
+        );
+        t.step().unwrap();
+        assert_eq!(
+            t.output::<JointCommand>("command").unwrap().position,
+            marker
+        );
+        // Beyond θ1's range: never sent; the stage solves the position itself.
+        t.set_input(
+            "reference",
+            WristReference {
+                position: p,
+                joints: [10.0, 0.0, 0.0, 0.0],
+                solved: 1,
+                ..Default::default()
+            },
+        );
+        t.step().unwrap();
+        let q = t.output::<JointCommand>("command").unwrap().position;
+        assert!((ArmGeometry::default().fk(&q) - Vector3::from(p)).norm() < 1e-9);
     }
 
     #[test]

@@ -99,6 +99,9 @@ pub struct Safety {
     limits: MotionLimits,
     mode: SafetyMode,
     reference: Option<Vector3<f64>>,
+    /// The joints of the last reference published with a solution: the seed of the next
+    /// solve, as the IK stage seeds with its last command (so its command does not change).
+    solution: Option<[f64; 4]>,
     speed: f64,
     target: Option<(Vector3<f64>, f64, u32)>,
     last_target_id: u32,
@@ -241,6 +244,7 @@ impl Stage for Safety {
             limits,
             mode: SafetyMode::WAITING,
             reference: None,
+            solution: None,
             speed: 0.0,
             target: None,
             last_target_id: 0,
@@ -276,6 +280,10 @@ impl Stage for Safety {
         let tared = w.flags & Wrench::UNTARED == 0;
         let force = Vector3::from(w.force);
         let mut velocity = Vector3::zeros();
+        // A point solved this tick and its joints: published with them when it is the
+        // reference (one solve per tick for checking and for the IK stage).
+        let mut solved: Option<(Vector3<f64>, [f64; 4])> = None;
+        let seed = self.solution.unwrap_or(q);
         // A new target is never dropped: taken when the machine can, queued while the sensor
         // tares, refused with a reason in the fault hold. New by its id, whatever its age: a
         // target from another process whose frame came late is still the target sent.
@@ -392,9 +400,10 @@ impl Stage for Safety {
                             .geometry
                             .clamp_to_workspace(&r, self.c.workspace_margin_m);
                         // Yield only where the arm can go (joint limits included).
-                        if self.geometry.ik(&clamped, &q, &self.joints).is_ok() {
+                        if let Ok(joints) = self.geometry.ik(&clamped, &seed, &self.joints) {
                             self.reference = Some(clamped);
                             velocity = v;
+                            solved = Some((clamped, joints));
                         }
                     }
                 }
@@ -454,9 +463,19 @@ impl Stage for Safety {
             }
         }
         self.report.mode = self.mode;
+        let r = self.reference.expect("set");
+        let joints = match solved {
+            Some((p, joints)) if p == r => Some(joints),
+            _ => self.geometry.ik(&r, &seed, &self.joints).ok(),
+        };
+        if joints.is_some() {
+            self.solution = joints;
+        }
         o.reference.put(WristReference {
-            position: self.reference.expect("set").into(),
+            position: r.into(),
             velocity: velocity.into(),
+            joints: joints.unwrap_or_default(),
+            solved: joints.is_some() as u32,
             ..Default::default()
         });
         o.mode.put(self.report);
@@ -515,6 +534,27 @@ mod tests {
             SafetyMode::STANDBY
         );
         (t, joints)
+    }
+
+    #[test]
+    fn the_reference_carries_the_joints_that_put_the_wrist_there() {
+        let (mut t, joints) = ready();
+        // At rest and while yielding to a push: one solve, published with the reference.
+        for push in [[0.0; 3], [0.05, 0.0, 0.0]] {
+            t.set_input(
+                "twist",
+                Twist {
+                    linear: push,
+                    ..Default::default()
+                },
+            );
+            t.set_input("joints", joints);
+            t.step().unwrap();
+            let r = t.output::<WristReference>("reference").unwrap();
+            assert_eq!(r.solved, 1);
+            let at = ArmGeometry::default().fk(&r.joints);
+            assert!((at - Vector3::from(r.position)).norm() < 1e-9, "{r:?}");
+        }
     }
 
     #[test]
