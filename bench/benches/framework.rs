@@ -44,6 +44,49 @@ fn framework(c: &mut Criterion) {
         drop(runner);
     }
     g.finish();
+    // A/B of the tick's bookkeeping, in one run: the next frame loaned right after sending
+    // (off the path from the tick's start to the first stage) and the injection service asked
+    // only while a sender exists. `start_to_first_stage` is what the first stage (the sensor)
+    // waits for; `tick` is the whole tick.
+    let path = dir.join("chain4.ron");
+    std::fs::write(&path, chain(4)).unwrap();
+    let mut g = c.benchmark_group("tick_bookkeeping");
+    for (preloan, gate) in [(false, false), (true, false), (false, true), (true, true)] {
+        let (plan, stages) = pliant_runtime::check(path.to_str().unwrap()).unwrap();
+        let mut options = RunOptions::new();
+        options.prefix = prefix.clone();
+        options.handle_signals = false;
+        options.live_swap = false;
+        options.preloan = preloan;
+        options.gate_injections = gate;
+        let mut runner = Runner::new(&plan, stages, options).unwrap();
+        runner.set_timing(StageTiming::Span { from: 0, to: 3 });
+        let name = format!(
+            "{}+{}",
+            if preloan { "preloan" } else { "loan_at_start" },
+            if gate {
+                "gated_injections"
+            } else {
+                "polled_injections"
+            }
+        );
+        g.bench_function(BenchmarkId::new("tick", &name), |b| {
+            b.iter(|| runner.tick().unwrap())
+        });
+        g.bench_function(BenchmarkId::new("start_to_first_stage", &name), |b| {
+            b.iter_custom(|iters| {
+                let mut total = std::time::Duration::ZERO;
+                for _ in 0..iters {
+                    let t0 = std::time::Instant::now();
+                    runner.tick().unwrap();
+                    total += runner.stage_span(0).0 - t0;
+                }
+                total
+            })
+        });
+        drop(runner);
+    }
+    g.finish();
     std::fs::remove_dir_all(&dir).ok();
     pliant_runtime::transport::remove_files_with_prefix(&prefix);
 }

@@ -564,12 +564,16 @@ impl<S: Service> ServiceNode<S> {
     pub fn inject_subscriber(
         &self,
         layout: &FrameLayout,
-    ) -> Result<Subscriber<S, [u64], ()>, TransportError> {
+    ) -> Result<InjectSubscriber<S>, TransportError> {
         let service = self.inject_service(layout)?;
-        service
+        let subscriber = service
             .subscriber_builder()
             .create()
-            .map_err(|e| port_error(service.name(), "subscriber")(format!("{e:?}")))
+            .map_err(|e| port_error(service.name(), "subscriber")(format!("{e:?}")))?;
+        Ok(InjectSubscriber {
+            subscriber,
+            service,
+        })
     }
 
     /// A sender of values into the ports of `layout` (what `pliant send` uses). Keep it alive
@@ -748,6 +752,22 @@ impl<S: Service> ServiceNode<S> {
 /// The "group" name under which the supervisor of a multi-process run says how its groups are
 /// (not a plain identifier, so no group of a pipeline can have it).
 pub const SUPERVISOR_STATUS: &str = "supervisor-groups";
+
+/// The values sent into a group's ports ([`ServiceNode::inject_subscriber`]).
+pub struct InjectSubscriber<S: Service = ipc::Service> {
+    /// The subscriber.
+    pub subscriber: Subscriber<S, [u64], ()>,
+    service: iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, [u64], ()>,
+}
+
+impl<S: Service> InjectSubscriber<S> {
+    /// Whether any process holds a sender (`pliant send`): without one there is nothing to
+    /// receive, and the loop need not ask (a counter in shared memory, cheaper than a receive).
+    #[inline]
+    pub fn has_senders(&self) -> bool {
+        self.service.dynamic_config().number_of_publishers() > 0
+    }
+}
 
 /// Sends status text ([`ServiceNode::status_publisher`]).
 pub struct StatusPublisher<S: Service = ipc::Service>(

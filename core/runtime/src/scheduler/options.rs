@@ -43,6 +43,12 @@ pub struct RunOptions {
     /// Stages whose outputs come from a recording (`pliant replay`); they are never started
     /// or stepped.
     pub replay: Option<super::replay::Replay>,
+    /// Loan the next tick's frame right after sending this one, off the path from wake-up to
+    /// the first stage (default on; a benchmark knob).
+    pub preloan: bool,
+    /// Ask the injection service for values only while a sender exists (default on; a
+    /// benchmark knob).
+    pub gate_injections: bool,
 }
 
 impl RunOptions {
@@ -60,6 +66,8 @@ impl RunOptions {
             watch: None,
             recorder: false,
             replay: None,
+            preloan: true,
+            gate_injections: true,
         }
     }
 }

@@ -18,7 +18,7 @@ use crate::plugin::{CallError, StageInstance};
 use iceoryx2::prelude::ipc;
 use iceoryx2::service::Service;
 
-use crate::transport::{FramePublisher, FrameSubscriber, ServiceNode};
+use crate::transport::{FramePublisher, ServiceNode};
 
 use super::RunError;
 use super::inject::{Injection, MAX_PENDING_INJECTIONS, WrittenThisTick, apply_injections};
@@ -81,7 +81,13 @@ pub struct Runner<'p, S: Service + 'static = ipc::Service> {
     group: usize,
     run: GroupRun,
     stages: Vec<BoundStage>,
-    injections: FrameSubscriber<S>,
+    injections: crate::transport::InjectSubscriber<S>,
+    /// The next tick's frame, loaned right after this one was sent (off the tick's path).
+    next_frame: Option<crate::transport::FrameSampleMut<S>>,
+    /// Loan the next frame after sending ([`RunOptions::preloan`]).
+    preloan: bool,
+    /// Ask for injected values only while a sender exists ([`RunOptions::gate_injections`]).
+    gate_injections: bool,
     links: Links<S>,
     publisher: FramePublisher<S>,
     // Declared after the ports: the node outlives every port made from it.
@@ -265,6 +271,9 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
             pacer: Pacer::new(Duration::from_nanos(run.period_ns), now),
             stages,
             injections,
+            next_frame: None,
+            preloan: options.preloan,
+            gate_injections: options.gate_injections,
             links,
             publisher,
             node: ipc,
@@ -453,7 +462,10 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
         self.seq = seq;
         self.last_tick = Instant::now();
         self.take_swap(seq);
-        let mut sample = self.publisher.loan(&self.shadow)?;
+        let mut sample = match self.next_frame.take() {
+            Some(s) => s,
+            None => self.publisher.loan(&self.shadow)?,
+        };
         let frame = sample.payload_mut();
         let mut t = self.begin(seq, frame.as_mut_ptr() as *mut u8);
         self.written_this_tick.clear();
@@ -570,8 +582,11 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
 
     /// Takes the values other processes sent into ports; each waits for its producer.
     fn take_injections(&mut self, seq: u64) {
+        if self.gate_injections && !self.injections.has_senders() {
+            return;
+        }
         let layout = &self.plan.groups[self.group].layout;
-        while let Ok(Some(sample)) = self.injections.receive() {
+        while let Ok(Some(sample)) = self.injections.subscriber.receive() {
             match Injection::accept(sample.payload(), layout, &self.run.slot_owner) {
                 Ok(inj) => {
                     if self.injected.len() < self.injected.capacity() {
@@ -744,6 +759,10 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
         self.shadow.copy_from_slice(sample.payload());
         let _ = sample.send();
         self.links.notify();
+        if self.preloan {
+            // Filled with this frame, as a loan at the next tick's start would be.
+            self.next_frame = self.publisher.loan(&self.shadow).ok();
+        }
         self.publisher.announce_layout();
         if self.board.wanted.load(Ordering::Relaxed) {
             self.fill_board();
