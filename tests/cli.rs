@@ -486,7 +486,14 @@ fn the_peer_comparison_runs_pliant_and_the_uds_chain_in_one_run() {
     let run = run_in_root(
         &bin,
         &prefix,
-        &["--duration", "0.2", "--out", out.to_str().unwrap()],
+        &[
+            "--duration",
+            "0.2",
+            "--rounds",
+            "2",
+            "--out",
+            out.to_str().unwrap(),
+        ],
     );
     assert_success(&run);
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();
@@ -500,6 +507,11 @@ fn the_peer_comparison_runs_pliant_and_the_uds_chain_in_one_run() {
     let v: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
     assert!(v["machine"].is_string() && v["systems"].as_array().unwrap().len() >= 4);
+    // Every system measured in each of the two alternating rounds, a median with its spread.
+    for sys in v["systems"].as_array().unwrap() {
+        assert_eq!(sys["rounds"], 2, "{sys}");
+        assert_eq!(sys["p50_spread_us"].as_array().unwrap().len(), 2, "{sys}");
+    }
     std::fs::remove_dir_all(&out).ok();
 }
 

@@ -1,9 +1,11 @@
 //! `pliant-compare`: pliant and its peers on the same chain of 9 trivial stages passing a
 //! 64-byte message, at the same rate, in one run; a markdown and JSON report with each peer as
-//! a ratio to pliant.
+//! a ratio to pliant. The systems alternate in short rounds (A B C A B C …) and each figure is
+//! the median over the rounds with its spread, so a ratio compares systems measured moments
+//! apart on a shared machine, not its moods minutes apart.
 //!
 //! `cargo build --release && cargo run --release -p pliant-bench --bin pliant-compare`
-//! (options: `--rate 1000 --duration 10 --out bench/results/peers`).
+//! (options: `--rate 1000 --duration 2 --rounds 5 --out bench/results/peers`).
 //!
 //! Peers measured: the chain over Unix domain sockets with serde (postcard), one process per
 //! stage; copper-rs (bench/peers/copper_chain) in one process and zenoh
@@ -21,9 +23,13 @@ struct Args {
     /// Tick rate [Hz].
     #[arg(long, default_value_t = 1000.0)]
     rate: f64,
-    /// Seconds per measurement.
-    #[arg(long, default_value_t = 10.0)]
+    /// Seconds per measurement (one system, one round).
+    #[arg(long, default_value_t = 2.0)]
     duration: f64,
+    /// Rounds: every system once per round, alternating (A B C A B C …); figures are medians
+    /// over the rounds.
+    #[arg(long, default_value_t = 5)]
+    rounds: usize,
     /// Report folder.
     #[arg(long, default_value = "bench/results/peers")]
     out: String,
@@ -39,83 +45,153 @@ fn q(h: &Histogram<u64>, x: f64) -> f64 {
     h.value_at_quantile(x) as f64 / 1e3
 }
 
+/// One system's figures in one round [µs].
+#[derive(Clone, Debug)]
+struct Figures {
+    p50: f64,
+    p90: f64,
+    p99: f64,
+    p999: f64,
+    max: f64,
+    note: String,
+}
+
+impl Figures {
+    fn of(h: &Histogram<u64>, note: String) -> Figures {
+        Figures {
+            p50: q(h, 0.5),
+            p90: q(h, 0.9),
+            p99: q(h, 0.99),
+            p999: q(h, 0.999),
+            max: h.max() as f64 / 1e3,
+            note,
+        }
+    }
+    fn of_json(v: &serde_json::Value) -> Figures {
+        let f = |k: &str| v[k].as_f64().unwrap_or(f64::NAN);
+        let mut note = v["note"].as_str().unwrap_or("").to_string();
+        if let Some(c) = v["cycle_mean_us"].as_f64() {
+            note.push_str(&format!(
+                "; cycle mean {c:.2} µs, max {:.0} µs",
+                f("cycle_max_us")
+            ));
+        }
+        Figures {
+            p50: f("p50_us"),
+            p90: f("p90_us"),
+            p99: f("p99_us"),
+            p999: f("p999_us"),
+            max: f("max_us"),
+            note,
+        }
+    }
+}
+
+/// The median of `xs` (NaN for none).
+fn median(xs: &mut [f64]) -> f64 {
+    xs.sort_by(f64::total_cmp);
+    match xs.len() {
+        0 => f64::NAN,
+        n if n % 2 == 1 => xs[n / 2],
+        n => (xs[n / 2 - 1] + xs[n / 2]) / 2.0,
+    }
+}
+
+/// A system measured in every round.
+type Measure<'a> = Box<dyn FnMut() -> Result<Vec<(String, Figures)>, String> + 'a>;
+
 fn main() -> Result<(), String> {
     let args = <Args as clap::Parser>::parse();
     if let Some(k) = args.relay {
         let dir = args.dir.ok_or("--relay needs --dir")?;
         return pliant_bench::uds::relay(&dir, k).map_err(|e| e.to_string());
     }
-    let (rate, duration, out) = (args.rate, args.duration, args.out);
+    let (rate, duration, out, rounds) = (args.rate, args.duration, args.out, args.rounds.max(1));
     let chain = pliant_bench::repo_path("bench/chain9.ron");
-
     let prefix = format!("pliant_compare_{}_", std::process::id());
-    let mut rows: Vec<(String, Histogram<u64>, String)> = Vec::new();
+    let rate_s = rate.to_string();
+    let duration_s = duration.to_string();
+    let exe = std::env::current_exe().map_err(|e| e.to_string())?;
+    let mut systems: Vec<(String, Measure)> = Vec::new();
     for (label, wait) in [
         ("pliant, one process, spin", WaitStrategy::Spin),
         ("pliant, one process, sleep", WaitStrategy::Sleep),
     ] {
-        eprintln!("measuring {label} …");
-        let r = latency::measure(
-            &chain,
-            &LatencyOptions {
-                rate_hz: rate,
-                duration_s: duration,
-                from: None,
-                to: None,
-                wait: Some(wait),
-                cpu: None,
-                stage_timing: false,
-                prefix: prefix.clone(),
-                vars: Vec::new(),
-                recorder: false,
-            },
-        )?;
-        rows.push((
+        let (chain, prefix) = (chain.clone(), prefix.clone());
+        systems.push((
             label.to_string(),
-            r.e2e_ns,
-            format!("{} overruns", r.overruns),
+            Box::new(move || {
+                let r = latency::measure(
+                    &chain,
+                    &LatencyOptions {
+                        rate_hz: rate,
+                        duration_s: duration,
+                        from: None,
+                        to: None,
+                        wait: Some(wait),
+                        cpu: None,
+                        stage_timing: false,
+                        prefix: prefix.clone(),
+                        vars: Vec::new(),
+                        recorder: false,
+                    },
+                )?;
+                pliant_runtime::transport::remove_files_with_prefix(&prefix);
+                Ok(vec![(
+                    label.to_string(),
+                    Figures::of(&r.e2e_ns, format!("{} overruns", r.overruns)),
+                )])
+            }),
         ));
     }
-    pliant_runtime::transport::remove_files_with_prefix(&prefix);
+    let mut missing: Vec<String> = Vec::new();
     // pliant with one process per stage, as `pliant bench` runs it (default placement).
-    let mut pliant_multi = Err("needs target/release/pliant");
     let pliant_bin = PathBuf::from(pliant_bench::repo_path("target/release/pliant"));
     if pliant_bin.exists() {
-        eprintln!("measuring pliant, 9 processes …");
-        let dir = std::env::temp_dir().join(format!("pliant-compare-{}", std::process::id()));
-        let status = std::process::Command::new(&pliant_bin)
-            .args([
-                "bench",
-                &pliant_bench::repo_path("bench/chain9_per_stage.ron"),
-                "--rate",
-                &rate.to_string(),
-                "--duration",
-                &duration.to_string(),
-                "--wait",
-                "sleep",
-                "--out",
-                &dir.to_string_lossy(),
-            ])
-            .stdout(std::process::Stdio::null())
-            .status()
-            .map_err(|e| format!("pliant bench: {e}"))?;
-        if status.success() {
-            let text =
-                std::fs::read_to_string(dir.join("report.json")).map_err(|e| e.to_string())?;
-            let v: serde_json::Value = serde_json::from_str(&text).map_err(|e| e.to_string())?;
-            let run = &v["runs"][0];
-            let e = &run["e2e_us"];
-            pliant_multi = Ok(serde_json::json!({
-                "system": "pliant, 9 processes, blocking (one CPU)",
-                "p50_us": e["p50"], "p90_us": e["p90"], "p99_us": e["p99"], "p999_us": e["p999"], "max_us": e["max"],
-                "note": format!("{} deadline misses", run["deadline_misses"]),
-            }));
-        } else {
-            pliant_multi = Err("`pliant bench bench/chain9_per_stage.ron` failed");
-        }
-        std::fs::remove_dir_all(&dir).ok();
+        let label = "pliant, 9 processes, blocking (one CPU)";
+        let (rate_s, duration_s) = (rate_s.clone(), duration_s.clone());
+        systems.push((
+            label.to_string(),
+            Box::new(move || {
+                let dir =
+                    std::env::temp_dir().join(format!("pliant-compare-{}", std::process::id()));
+                let status = std::process::Command::new(&pliant_bin)
+                    .args([
+                        "bench",
+                        &pliant_bench::repo_path("bench/chain9_per_stage.ron"),
+                        "--rate",
+                        &rate_s,
+                        "--duration",
+                        &duration_s,
+                        "--wait",
+                        "sleep",
+                        "--out",
+                        &dir.to_string_lossy(),
+                    ])
+                    .stdout(std::process::Stdio::null())
+                    .status()
+                    .map_err(|e| format!("pliant bench: {e}"))?;
+                if !status.success() {
+                    return Err("`pliant bench bench/chain9_per_stage.ron` failed".into());
+                }
+                let text =
+                    std::fs::read_to_string(dir.join("report.json")).map_err(|e| e.to_string())?;
+                std::fs::remove_dir_all(&dir).ok();
+                let v: serde_json::Value = serde_json::from_str(&text).map_err(|e| e.to_string())?;
+                let run = &v["runs"][0];
+                let e = &run["e2e_us"];
+                Ok(vec![(
+                    label.to_string(),
+                    Figures::of_json(&serde_json::json!({
+                        "p50_us": e["p50"], "p90_us": e["p90"], "p99_us": e["p99"], "p999_us": e["p999"], "max_us": e["max"],
+                        "note": format!("{} deadline misses", run["deadline_misses"]),
+                    })),
+                )])
+            }),
+        ));
+    } else {
+        missing.push("pliant in 9 processes (needs target/release/pliant)".into());
     }
-    let exe = std::env::current_exe().map_err(|e| e.to_string())?;
     for (label, cpu) in [
         ("UDS + serde (postcard), 9 processes, blocking", None),
         (
@@ -123,21 +199,18 @@ fn main() -> Result<(), String> {
             pliant_runtime::os::last_allowed_cpu(),
         ),
     ] {
-        eprintln!("measuring {label} …");
-        let uds = pliant_bench::uds::run_chain(&exe, 9, rate, duration, cpu)
-            .map_err(|e| format!("UDS chain: {e}"))?;
-        rows.push((label.into(), uds, String::new()));
+        let exe = exe.clone();
+        systems.push((
+            label.to_string(),
+            Box::new(move || {
+                let uds = pliant_bench::uds::run_chain(&exe, 9, rate, duration, cpu)
+                    .map_err(|e| format!("UDS chain: {e}"))?;
+                Ok(vec![(label.to_string(), Figures::of(&uds, String::new()))])
+            }),
+        ));
     }
     // copper-rs and zenoh live in their own crates (their own workspaces): built by
     // bench/peers/run.sh. Each prints one JSON line per configuration it measured.
-    let rate_s = rate.to_string();
-    let duration_s = duration.to_string();
-    let mut peers: Vec<serde_json::Value> = Vec::new();
-    let mut missing: Vec<String> = Vec::new();
-    match pliant_multi {
-        Ok(row) => peers.push(row),
-        Err(why) => missing.push(format!("pliant in 9 processes ({why})")),
-    }
     for (name, label, bin, peer_args, note) in [
         (
             "copper-rs",
@@ -173,58 +246,79 @@ fn main() -> Result<(), String> {
             missing.push(format!("{name} (not built)"));
             continue;
         }
-        eprintln!("measuring {label} …");
-        let out = std::process::Command::new(&bin)
-            .args(&peer_args)
-            .output()
-            .map_err(|e| format!("{name} chain: {e}"))?;
-        for line in String::from_utf8_lossy(&out.stdout).lines() {
-            if let Ok(mut v) = serde_json::from_str::<serde_json::Value>(line) {
-                if v.get("system").is_none() {
-                    v["system"] = label.into();
+        let peer_args: Vec<String> = peer_args.iter().map(|a| a.to_string()).collect();
+        systems.push((
+            label.to_string(),
+            Box::new(move || {
+                let out = std::process::Command::new(&bin)
+                    .args(&peer_args)
+                    .output()
+                    .map_err(|e| format!("{name} chain: {e}"))?;
+                Ok(String::from_utf8_lossy(&out.stdout)
+                    .lines()
+                    .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+                    .map(|mut v| {
+                        let system = v["system"].as_str().unwrap_or(label).to_string();
+                        v["note"] = note.into();
+                        (system, Figures::of_json(&v))
+                    })
+                    .collect())
+            }),
+        ));
+    }
+
+    // Rounds: every system once per round, in the same order (A B C A B C …), so each
+    // figure is compared against the others measured moments apart, not minutes.
+    let mut results: Vec<(String, Vec<Figures>)> = Vec::new();
+    for round in 1..=rounds {
+        for (label, measure) in systems.iter_mut() {
+            eprintln!("round {round}/{rounds}: {label} …");
+            for (system, f) in measure()? {
+                match results.iter_mut().find(|(s, _)| *s == system) {
+                    Some((_, v)) => v.push(f),
+                    None => results.push((system, vec![f])),
                 }
-                v["note"] = note.into();
-                peers.push(v);
             }
         }
     }
-
-    let base = q(&rows[0].1, 0.5).max(1e-3);
+    let med = |v: &[Figures], get: fn(&Figures) -> f64| {
+        median(&mut v.iter().map(get).collect::<Vec<_>>())
+    };
+    let spread = |v: &[Figures], get: fn(&Figures) -> f64| {
+        let xs: Vec<f64> = v.iter().map(get).collect();
+        (
+            xs.iter().copied().fold(f64::INFINITY, f64::min),
+            xs.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+        )
+    };
+    let base = med(&results[0].1, |f| f.p50).max(1e-3);
     let mut md = format!(
-        "# pliant and peers: a chain of 9 trivial stages, 64-byte messages\n\n- machine: {}\n- commit: {}\n- rate {rate} Hz, {duration} s each, measured one after the other in one run; source → sink latency\n\n| system | p50 µs | p90 µs | p99 µs | p99.9 µs | max µs | p50 ÷ pliant (spin) | notes |\n|---|---|---|---|---|---|---|---|\n",
+        "# pliant and peers: a chain of 9 trivial stages, 64-byte messages\n\n- machine: {}\n- commit: {}\n- rate {rate} Hz; {rounds} rounds of {duration} s per system, the systems alternating within each round; each figure is the median over the rounds, with the spread (lowest–highest round) for p50 and p99.9; source → sink latency\n\n| system | p50 µs | p50 spread | p90 µs | p99 µs | p99.9 µs | p99.9 spread | max µs | p50 ÷ pliant (spin) | notes |\n|---|---|---|---|---|---|---|---|---|---|\n",
         latency::machine(),
         latency::commit()
     );
-    for (label, h, note) in &rows {
+    let mut json: Vec<serde_json::Value> = Vec::new();
+    for (system, v) in &results {
+        let (p50_lo, p50_hi) = spread(v, |f| f.p50);
+        let (p999_lo, p999_hi) = spread(v, |f| f.p999);
+        let p50 = med(v, |f| f.p50);
+        let note = v.last().map(|f| f.note.clone()).unwrap_or_default();
         md.push_str(&format!(
-            "| {label} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.1}× | {note} |\n",
-            q(h, 0.5),
-            q(h, 0.9),
-            q(h, 0.99),
-            q(h, 0.999),
-            h.max() as f64 / 1e3,
-            q(h, 0.5) / base
+            "| {system} | {p50:.2} | {p50_lo:.2}–{p50_hi:.2} | {:.2} | {:.2} | {:.2} | {p999_lo:.2}–{p999_hi:.2} | {:.2} | {:.1}× | {note} |\n",
+            med(v, |f| f.p90),
+            med(v, |f| f.p99),
+            med(v, |f| f.p999),
+            med(v, |f| f.max),
+            p50 / base
         ));
-    }
-    for z in &peers {
-        let f = |k: &str| z[k].as_f64().unwrap_or(f64::NAN);
-        let mut note = z["note"].as_str().unwrap_or("").to_string();
-        if let Some(c) = z["cycle_mean_us"].as_f64() {
-            note.push_str(&format!(
-                "; cycle mean {c:.2} µs, max {:.0} µs",
-                f("cycle_max_us")
-            ));
-        }
-        md.push_str(&format!(
-            "| {} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.1}× | {note} |\n",
-            z["system"].as_str().unwrap_or("?"),
-            f("p50_us"),
-            f("p90_us"),
-            f("p99_us"),
-            f("p999_us"),
-            f("max_us"),
-            f("p50_us") / base
-        ));
+        json.push(serde_json::json!({
+            "system": system, "rounds": v.len(),
+            "p50_us": p50, "p90_us": med(v, |f| f.p90), "p99_us": med(v, |f| f.p99),
+            "p999_us": med(v, |f| f.p999), "max_us": med(v, |f| f.max),
+            "p50_spread_us": [p50_lo, p50_hi], "p999_spread_us": [p999_lo, p999_hi],
+            "ratio_p50": p50 / base, "note": note,
+            "per_round": v.iter().map(|f| serde_json::json!({"p50_us": f.p50, "p99_us": f.p99, "p999_us": f.p999})).collect::<Vec<_>>(),
+        }));
     }
     if !missing.is_empty() {
         md.push_str(&format!(
@@ -232,20 +326,11 @@ fn main() -> Result<(), String> {
             missing.join(", ")
         ));
     }
-    md.push_str("\npliant runs in one process here; its multi-process figures are in bench/results/chain9-per-stage and chain9-two-processes.\n");
     std::fs::create_dir_all(&out).map_err(|e| e.to_string())?;
     std::fs::write(format!("{out}/report.md"), &md).map_err(|e| e.to_string())?;
-    let mut json: Vec<serde_json::Value> = rows
-        .iter()
-        .map(|(label, h, note)| serde_json::json!({"system": label, "p50_us": q(h, 0.5), "p90_us": q(h, 0.9), "p99_us": q(h, 0.99), "p999_us": q(h, 0.999), "max_us": h.max() as f64 / 1e3, "ratio_p50": q(h, 0.5) / base, "note": note}))
-        .collect();
-    for mut p in peers {
-        p["ratio_p50"] = (p["p50_us"].as_f64().unwrap_or(f64::NAN) / base).into();
-        json.push(p);
-    }
     let json = serde_json::json!({
         "machine": latency::machine(), "commit": latency::commit(),
-        "rate_hz": rate, "duration_s": duration, "systems": json,
+        "rate_hz": rate, "duration_s": duration, "rounds": rounds, "systems": json,
     });
     std::fs::write(
         format!("{out}/report.json"),
