@@ -80,6 +80,7 @@ pub fn write_group_report(
     let json = serde_json::json!({
         "group": group, "ticks": summary.ticks, "overruns": summary.overruns, "wall_s": summary.wall_s, "cpu_s": cpu_s,
         "deadline_misses": summary.links.iter().map(|l| l.deadline_misses).sum::<u64>(),
+        "resident_kib": pliant_runtime::os::resident_kib(),
     });
     std::fs::write(
         Path::new(dir).join(format!("{group}.json")),
@@ -138,6 +139,7 @@ fn measure_multi(
     let ticks = options.ticks();
     let _ = crate::supervisor::supervise_with(file, pplan, &var_args, &extra, Some(ticks), true);
     let (mut overruns, mut misses, mut cpu_s, mut wall_s, mut ticks_run) = (0, 0, 0.0, 0.0_f64, 0);
+    let mut resident_kib = Vec::new();
     let mut wake =
         hdrhistogram::Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3).expect("bounds");
     let groups: Vec<&str> = pplan
@@ -153,6 +155,7 @@ fn measure_multi(
         overruns += v["overruns"].as_u64().unwrap_or(0);
         misses += v["deadline_misses"].as_u64().unwrap_or(0);
         cpu_s += v["cpu_s"].as_f64().unwrap_or(0.0);
+        resident_kib.push(v["resident_kib"].as_u64().unwrap_or(0));
         wall_s = wall_s.max(v["wall_s"].as_f64().unwrap_or(0.0));
         if *g == to_group {
             ticks_run = v["ticks"].as_u64().unwrap_or(0);
@@ -182,6 +185,7 @@ fn measure_multi(
         stage_timing: false,
         processes: groups.len(),
         deadline_misses: misses,
+        resident_kib,
     })
 }
 
@@ -429,7 +433,7 @@ fn baseline_markdown(
 
 fn row(r: &LatencyResult) -> String {
     format!(
-        "| {} | {} | {} | {} | {} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {} | {} | {:.0} / {:.0} | {:.0} % |",
+        "| {} | {} | {} | {} | {} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {} | {} | {:.0} / {:.0} | {:.0} % | {:.1} |",
         r.pipeline,
         r.processes,
         r.rate_hz,
@@ -446,7 +450,8 @@ fn row(r: &LatencyResult) -> String {
         r.deadline_misses,
         r.wake_late_ns.value_at_quantile(0.99) as f64 / 1e3,
         r.wake_late_ns.max() as f64 / 1e3,
-        100.0 * r.cpu_s / r.wall_s.max(1e-9)
+        100.0 * r.cpu_s / r.wall_s.max(1e-9),
+        r.resident_kib.iter().sum::<u64>() as f64 / 1024.0
     )
 }
 
@@ -478,7 +483,7 @@ fn markdown(
             "first and last measured stage only (add `--stage-timing` for per-stage times)"
         },
     );
-    s.push_str("| pipeline | processes | rate Hz | wait | ticks | e2e mean µs | p50 µs | p90 µs | p99 µs | p99.9 µs | max µs | tick p50 µs | overruns | deadline misses | wake-up late p99 / max µs | CPU |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
+    s.push_str("| pipeline | processes | rate Hz | wait | ticks | e2e mean µs | p50 µs | p90 µs | p99 µs | p99.9 µs | max µs | tick p50 µs | overruns | deadline misses | wake-up late p99 / max µs | CPU | RSS MiB |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
     for r in results {
         s.push_str(&row(r));
         s.push('\n');
@@ -499,7 +504,7 @@ fn markdown(
     s.push_str("\nAn overrun is a tick that ended after its period. `wake-up late` is how late ticks *started*: when it is large while `tick p50` is small, the thread was descheduled (VM or kernel), not slowed by the stages.\n");
     if let Some((best, trials)) = search {
         s.push_str(&format!(
-            "\nHighest rate without overruns ({} s per trial): **{}**\n\n| pipeline | processes | rate Hz | wait | ticks | e2e mean µs | p50 µs | p90 µs | p99 µs | p99.9 µs | max µs | tick p50 µs | overruns | deadline misses | wake-up late p99 / max µs | CPU |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
+            "\nHighest rate without overruns ({} s per trial): **{}**\n\n| pipeline | processes | rate Hz | wait | ticks | e2e mean µs | p50 µs | p90 µs | p99 µs | p99.9 µs | max µs | tick p50 µs | overruns | deadline misses | wake-up late p99 / max µs | CPU | RSS MiB |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
             plan.search_seconds,
             best.map_or("none of the rates tried".to_string(), |b| format!("{b} Hz"))
         ));
@@ -519,7 +524,7 @@ fn result_json(r: &LatencyResult) -> serde_json::Value {
         "e2e_us": {"mean": r.e2e_ns.mean() / 1e3, "p50": q(0.5), "p90": q(0.9), "p99": q(0.99), "p999": q(0.999), "max": r.e2e_ns.max() as f64 / 1e3},
         "tick_us": {"p50": r.tick_ns.value_at_quantile(0.5) as f64 / 1e3, "p99": r.tick_ns.value_at_quantile(0.99) as f64 / 1e3, "max": r.tick_ns.max() as f64 / 1e3},
         "wake_late_us": {"p50": r.wake_late_ns.value_at_quantile(0.5) as f64 / 1e3, "p99": r.wake_late_ns.value_at_quantile(0.99) as f64 / 1e3, "max": r.wake_late_ns.max() as f64 / 1e3},
-        "cpu_s": r.cpu_s, "wall_s": r.wall_s,
+        "cpu_s": r.cpu_s, "wall_s": r.wall_s, "resident_kib": r.resident_kib,
         "stages": r.stages.iter().map(|s| serde_json::json!({"name": s.name, "plugin": s.plugin, "mean_us": s.mean_ns / 1e3, "p99_us": s.p99_ns as f64 / 1e3, "max_us": s.max_ns as f64 / 1e3})).collect::<Vec<_>>(),
     })
 }

@@ -86,6 +86,8 @@ pub struct LatencyResult {
     pub processes: usize,
     /// Deadline misses summed over all cross-process links.
     pub deadline_misses: u64,
+    /// Resident memory of each of its processes at the end of the run [KiB].
+    pub resident_kib: Vec<u64>,
 }
 
 impl LatencyResult {
@@ -198,6 +200,7 @@ pub fn measure(path: &str, options: &LatencyOptions) -> Result<LatencyResult, St
         stage_timing: options.stage_timing,
         processes: 1,
         deadline_misses: 0,
+        resident_kib: vec![crate::os::resident_kib()],
     })
 }
 

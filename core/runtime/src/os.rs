@@ -119,3 +119,15 @@ pub fn stop_on_signals(
     });
     Ok(())
 }
+
+/// This process's resident memory [KiB] (`VmRSS` of /proc/self/status; 0 where unknown).
+pub fn resident_kib() -> u64 {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find_map(|l| l.strip_prefix("VmRSS:"))
+                .and_then(|v| v.split_whitespace().next()?.parse().ok())
+        })
+        .unwrap_or(0)
+}
