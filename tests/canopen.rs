@@ -5,7 +5,7 @@
 use std::process::Command;
 use std::time::Duration;
 
-use pliant_tests::processes::{echo, start_in_standby, stop, wait_for};
+use pliant_tests::processes::{reach_target, start_in_standby, stop};
 use pliant_tests::{IpcPrefix, target_dir, workspace_root};
 
 fn canopen_sim(args: &[&str]) -> std::process::Output {
@@ -61,16 +61,7 @@ fn devices_ron_on_vcan0_reaches_a_target_through_the_drive_simulator() {
         "simulators: [CanOpen(interface: \"vcan0\", scenario: \"${scenario}\", options: [\"--rate\", \"500\"]), NetFt(",
     );
     let (run, file, run_name) = start_in_standby(&prefix, "vcan", &text);
-    let sent = pliant_tests::pliant(&prefix, &["send", "target", "0.3", "-0.2", "-0.2"]);
-    assert!(
-        sent.status.success(),
-        "{}",
-        String::from_utf8_lossy(&sent.stderr)
-    );
-    wait_for("the target", Duration::from_secs(20), || {
-        pliant_tests::echoed_event(&echo(&prefix, "safety.mode"))
-            == Some(pliant_sdk::SafetyEvent::TARGET_REACHED)
-    });
+    reach_target(&prefix, ["0.3", "-0.2", "-0.2"], Duration::from_secs(20));
     let log = stop(prefix, run, &file, &run_name);
     assert!(
         log.contains("stopped simulator pliant-canopen-sim"),

@@ -5,7 +5,7 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use pliant_sdk::SafetyMode;
-use pliant_tests::processes::{echo, joints, start_in_standby, stop, wait_for};
+use pliant_tests::processes::{echo, joints, reach_target, start_in_standby, stop, wait_for};
 use pliant_tests::{IpcPrefix, echoed_mode, echoed_numbers, kill, target_dir, workspace_root};
 
 /// The real-time tests of this file run one at a time (two loops and two simulators on a
@@ -138,17 +138,7 @@ fn devices_ron_reaches_a_sent_target_through_the_net_ft_and_cia402_simulators() 
     let prefix = IpcPrefix::new();
     let text = std::fs::read_to_string(workspace_root().join("devices.ron")).unwrap();
     let (run, file, run_name) = start_in_standby(&prefix, "devices", &text);
-    let sent = pliant_tests::pliant(&prefix, &["send", "target", "0.3", "-0.2", "-0.2"]);
-    let said = String::from_utf8_lossy(&sent.stdout).into_owned();
-    assert!(
-        sent.status.success() && said.contains("accepted by `safety`"),
-        "{said}{}",
-        String::from_utf8_lossy(&sent.stderr)
-    );
-    wait_for("the target", Duration::from_secs(20), || {
-        pliant_tests::echoed_event(&echo(&prefix, "safety.mode"))
-            == Some(pliant_sdk::SafetyEvent::TARGET_REACHED)
-    });
+    reach_target(&prefix, ["0.3", "-0.2", "-0.2"], Duration::from_secs(20));
     let log = stop(prefix, run, &file, &run_name);
     assert!(
         log.contains("started simulator pliant-netft-sim")

@@ -216,3 +216,19 @@ pub fn is_alive(pid: i32) -> bool {
             .starts_with('Z')
     })
 }
+
+/// `pliant send target X Y Z` into the running pipeline: asserts the safety stage accepted it,
+/// then waits until it reports the target reached.
+pub fn reach_target(prefix: &IpcPrefix, target: [&str; 3], limit: Duration) {
+    let sent = crate::pliant(prefix, &["send", "target", target[0], target[1], target[2]]);
+    let said = String::from_utf8_lossy(&sent.stdout).into_owned();
+    assert!(
+        sent.status.success() && said.contains("accepted by `safety`"),
+        "{said}{}",
+        String::from_utf8_lossy(&sent.stderr)
+    );
+    wait_for("the target", limit, || {
+        crate::echoed_event(&echo(prefix, "safety.mode"))
+            == Some(pliant_sdk::SafetyEvent::TARGET_REACHED)
+    });
+}

@@ -102,36 +102,32 @@ impl SimulatorConfig {
                 t.replace(&format!("${{{k}}}"), v)
             })
         };
-        match self {
+        let (program, flag, at, scenario, options) = match self {
             SimulatorConfig::NetFt {
                 listen,
                 scenario,
                 options,
-            } => {
-                let mut args = vec![
-                    "--listen".to_string(),
-                    listen.clone(),
-                    "--scenario".into(),
-                    expand(scenario),
-                ];
-                args.extend(options.iter().map(|o| expand(o)));
-                ("pliant-netft-sim", args)
-            }
+            } => ("pliant-netft-sim", "--listen", listen, scenario, options),
             SimulatorConfig::CanOpen {
                 interface,
                 scenario,
                 options,
-            } => {
-                let mut args = vec![
-                    "--interface".to_string(),
-                    interface.clone(),
-                    "--scenario".into(),
-                    expand(scenario),
-                ];
-                args.extend(options.iter().map(|o| expand(o)));
-                ("pliant-canopen-sim", args)
-            }
-        }
+            } => (
+                "pliant-canopen-sim",
+                "--interface",
+                interface,
+                scenario,
+                options,
+            ),
+        };
+        let mut args = vec![
+            flag.to_string(),
+            at.clone(),
+            "--scenario".into(),
+            expand(scenario),
+        ];
+        args.extend(options.iter().map(|o| expand(o)));
+        (program, args)
     }
 }
 
