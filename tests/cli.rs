@@ -421,6 +421,7 @@ fn the_latency_harness_runs_and_writes_its_reports() {
             "--baseline",
             "--observer",
             "--recorder",
+            "--floor",
             "--out",
             out.to_str().unwrap(),
         ],
@@ -435,6 +436,11 @@ fn the_latency_harness_runs_and_writes_its_reports() {
         "{md}"
     );
     assert!(out.join("recorder-spin.mcap").is_file());
+    // The machine's floor for a hop, in the same report.
+    assert!(
+        md.contains("## Machine floor") && md.contains("futex ping-pong between two processes"),
+        "{md}"
+    );
     assert!(
         md.contains("| chain9 | 1 | 1000 | sleep | 300 |")
             && md.contains("| chain9 | 1 | 1000 | spin | 300 |"),

@@ -50,6 +50,8 @@ pub struct BenchPlan {
     pub observer: bool,
     /// Measure each wait strategy again with `pliant record` attached.
     pub recorder: bool,
+    /// Measure the machine's floor for a hop (a futex ping-pong between two processes).
+    pub floor: bool,
     /// Report folder.
     pub out: String,
 }
@@ -296,8 +298,30 @@ pub fn run(plan: &BenchPlan) -> Result<String, String> {
             plan.search_seconds,
         )?);
     }
+    let floor = if plan.floor {
+        let cpu = pliant_runtime::os::last_allowed_cpu();
+        eprintln!(
+            "measuring the machine's floor: a futex ping-pong between two processes on one CPU…"
+        );
+        Some((cpu, futex_ping_pong(20_000, cpu)?))
+    } else {
+        None
+    };
     std::fs::create_dir_all(&plan.out).map_err(|e| format!("cannot create {}: {e}", plan.out))?;
     let mut md = markdown(plan, &results, search.as_ref());
+    if let Some((cpu, h)) = &floor {
+        let us = |q: f64| h.value_at_quantile(q) as f64 / 1e3;
+        md.push_str(&format!(
+            "\n## Machine floor\n\nA bare futex ping-pong between two processes pinned to CPU {}: one hop (half a round trip), {} round trips (`--floor`). A pliant hop between processes can be no cheaper.\n\n| hop p50 µs | p90 µs | p99 µs | p99.9 µs | max µs |\n|---|---|---|---|---|\n| {:.2} | {:.2} | {:.2} | {:.2} | {:.1} |\n",
+            cpu.map_or("(any)".to_string(), |c| c.to_string()),
+            h.len(),
+            us(0.5),
+            us(0.9),
+            us(0.99),
+            us(0.999),
+            h.max() as f64 / 1e3
+        ));
+    }
     if !recordings.is_empty() {
         md.push_str("\n## The recorder\n\n");
         for (run, said) in &recordings {
@@ -318,6 +342,14 @@ pub fn run(plan: &BenchPlan) -> Result<String, String> {
         })
         .collect::<Vec<_>>()
         .into();
+    json["floor"] = floor
+        .as_ref()
+        .map(|(cpu, h)| {
+            let us = |q: f64| h.value_at_quantile(q) as f64 / 1e3;
+            serde_json::json!({"what": "futex ping-pong between two processes, one hop", "cpu": cpu,
+                "round_trips": h.len(), "hop_us": {"p50": us(0.5), "p90": us(0.9), "p99": us(0.99), "p999": us(0.999), "max": h.max() as f64 / 1e3}})
+        })
+        .unwrap_or(serde_json::Value::Null);
     json["recorder"] = recordings
         .iter()
         .map(|(run, said)| serde_json::json!({"run": run, "recorder": said}))
@@ -355,6 +387,110 @@ fn with_observer<T>(
     );
     pliant_runtime::transport::remove_if_unused(prefix);
     r
+}
+
+/// The machine's floor for a hop between processes: `n` round trips of a futex ping-pong
+/// between this process and a forked child, both pinned to `cpu`; the histogram of one hop
+/// (half a round trip) [ns]. The child only spins on raw syscalls and leaves with `_exit`.
+fn futex_ping_pong(n: usize, cpu: Option<usize>) -> Result<hdrhistogram::Histogram<u64>, String> {
+    use std::sync::atomic::{AtomicU32, Ordering};
+    // SAFETY: an anonymous shared page, unmapped below; both processes see the same words.
+    let page = unsafe {
+        libc::mmap(
+            core::ptr::null_mut(),
+            4096,
+            libc::PROT_READ | libc::PROT_WRITE,
+            libc::MAP_SHARED | libc::MAP_ANONYMOUS,
+            -1,
+            0,
+        )
+    };
+    if page == libc::MAP_FAILED {
+        return Err(format!("mmap: {}", std::io::Error::last_os_error()));
+    }
+    // Word 0: whose turn (0 parent, 1 child); word 1: stop.
+    // SAFETY: the page is mapped, aligned and zeroed; AtomicU32 has u32's layout.
+    let (turn, stop) = unsafe {
+        (
+            &*(page as *const AtomicU32),
+            &*((page as *const AtomicU32).add(1)),
+        )
+    };
+    let wait = |w: &AtomicU32, while_is: u32| {
+        while w.load(Ordering::Acquire) == while_is {
+            // SAFETY: a futex wait on a mapped word.
+            unsafe {
+                libc::syscall(
+                    libc::SYS_futex,
+                    w.as_ptr(),
+                    libc::FUTEX_WAIT,
+                    while_is,
+                    core::ptr::null::<libc::timespec>(),
+                )
+            };
+        }
+    };
+    let wake = |w: &AtomicU32| {
+        // SAFETY: a futex wake on a mapped word.
+        unsafe { libc::syscall(libc::SYS_futex, w.as_ptr(), libc::FUTEX_WAKE, 1) };
+    };
+    let pin = || {
+        if let Some(c) = cpu {
+            // SAFETY: a CPU set on the stack, for this thread.
+            unsafe {
+                let mut set: libc::cpu_set_t = core::mem::zeroed();
+                libc::CPU_SET(c, &mut set);
+                libc::sched_setaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &set);
+            }
+        }
+    };
+    // SAFETY: the child runs only the loop below (atomics and raw syscalls) and `_exit`s.
+    let child = unsafe { libc::fork() };
+    if child < 0 {
+        return Err(format!("fork: {}", std::io::Error::last_os_error()));
+    }
+    if child == 0 {
+        pin();
+        loop {
+            wait(turn, 0);
+            if stop.load(Ordering::Acquire) != 0 {
+                // SAFETY: leaving the child without running the parent's destructors.
+                unsafe { libc::_exit(0) };
+            }
+            turn.store(0, Ordering::Release);
+            wake(turn);
+        }
+    }
+    pin();
+    let mut h =
+        hdrhistogram::Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3).expect("bounds");
+    for _ in 0..n {
+        let t0 = std::time::Instant::now();
+        turn.store(1, Ordering::Release);
+        wake(turn);
+        wait(turn, 1);
+        let _ = h.record(((t0.elapsed().as_nanos() as u64) / 2).max(1));
+    }
+    stop.store(1, Ordering::Release);
+    turn.store(1, Ordering::Release);
+    wake(turn);
+    // SAFETY: reaping our child, then unmapping the page nobody uses any more.
+    unsafe {
+        libc::waitpid(child, core::ptr::null_mut(), 0);
+        libc::munmap(page, 4096);
+    }
+    // The parent ran pinned: let it run anywhere again.
+    if cpu.is_some() {
+        // SAFETY: a full CPU set for this thread.
+        unsafe {
+            let mut set: libc::cpu_set_t = core::mem::zeroed();
+            for c in 0..libc::CPU_SETSIZE as usize {
+                libc::CPU_SET(c, &mut set);
+            }
+            libc::sched_setaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &set);
+        }
+    }
+    Ok(h)
 }
 
 /// Runs `measure` while `pliant record` writes every port of pipeline `pipeline` to `out`;

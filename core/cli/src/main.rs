@@ -215,6 +215,10 @@ enum Command {
         /// machine alone does to the schedule, so overruns can be told from the pipeline's own.
         #[arg(long)]
         baseline: bool,
+        /// Also measure the machine's floor for a hop between processes: a bare futex
+        /// ping-pong between two processes pinned to one CPU, reported beside the figures.
+        #[arg(long)]
+        floor: bool,
         /// Measure each wait strategy twice: alone, and with another process reading every
         /// frame (`pliant echo` of the last stage's output), to show what an observer costs.
         #[arg(long)]
@@ -540,6 +544,7 @@ fn main() -> ExitCode {
             search,
             search_seconds,
             baseline,
+            floor,
             observer,
             recorder,
             out,
@@ -579,6 +584,7 @@ fn main() -> ExitCode {
                     search,
                     search_seconds,
                     baseline,
+                    floor,
                     observer,
                     recorder,
                     out,
