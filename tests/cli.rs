@@ -529,6 +529,10 @@ fn out_of_range_numbers_on_the_command_line_are_refused_not_panicked_on() {
         vec!["echo", "safety.mode", "--timeout", "1e300"],
         vec!["send", "target", "0.3", "0", "-0.2", "--timeout", "NaN"],
         vec!["swap", "detour", "detour_slide", "--timeout=-1"],
+        vec!["record", "--timeout", "NaN"],
+        vec!["record", "--duration", "inf"],
+        vec!["top", "--once", "--timeout", "1e300"],
+        vec!["replay", "x.mcap", "--speed", "NaN"],
     ] {
         let out = pliant(&prefix, &args);
         let err = String::from_utf8_lossy(&out.stderr);

@@ -432,7 +432,9 @@ fn main() -> ExitCode {
             once,
             json,
             timeout,
-        } => outcome(top::top(pipeline.as_deref(), once, json, timeout)),
+        } => {
+            outcome(wait_limit(timeout).and_then(|t| top::top(pipeline.as_deref(), once, json, t)))
+        }
         Command::Diff { a, b } => match diff::diff(&a, &b) {
             Ok((text, same)) => {
                 print!("{text}");
@@ -461,12 +463,19 @@ fn main() -> ExitCode {
             one_process,
         } => {
             let result = parse_vars(vars, None).and_then(|pairs| {
+                if let Some(d) = duration
+                    && !(d.is_finite() && d > 0.0)
+                {
+                    return Err(format!(
+                        "--duration must be a positive number of seconds, not {d:?}"
+                    ));
+                }
                 record::record(&record::RecordPlan {
                     out,
                     pipeline,
                     file: file.map(|f| (f, pairs)),
                     duration_s: duration,
-                    timeout_s: timeout,
+                    timeout: wait_limit(timeout)?,
                     follow_run,
                     one_process,
                 })

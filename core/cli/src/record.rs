@@ -42,8 +42,8 @@ pub struct RecordPlan {
     pub file: Option<(String, Vec<(String, String)>)>,
     /// Stop after this long [s].
     pub duration_s: Option<f64>,
-    /// How long to wait for the pipeline [s].
-    pub timeout_s: f64,
+    /// How long to wait for the pipeline.
+    pub timeout: Duration,
     /// Started by `pliant run --record`: a Ctrl-C (which reaches the whole terminal) lets the
     /// run's last frames in before the file is closed.
     pub follow_run: bool,
@@ -62,7 +62,6 @@ struct Group {
     port_channels: Vec<Option<u16>>,
     last_seq: Option<u64>,
     first_seq: Option<u64>,
-    frames_written: u64,
     missed: u64,
     ended: bool,
 }
@@ -131,62 +130,7 @@ pub fn record(plan: &RecordPlan) -> Result<String, String> {
         format!("cannot write the recording {}: {why}", plan.out)
     };
     for layout in layouts {
-        let text = ron::ser::to_string_pretty(&layout, ron::ser::PrettyConfig::default())
-            .expect("a layout serializes");
-        meta.insert(format!("layout/{}", layout.group), text.clone());
-        let schema = writer
-            .add_schema(LAYOUT_SCHEMA, "ron", text.as_bytes())
-            .map_err(written)?;
-        let frame_channel = writer
-            .add_channel(
-                schema,
-                &frame_topic(&layout.group),
-                FRAME_ENCODING,
-                &BTreeMap::from([("group".to_string(), layout.group.clone())]),
-            )
-            .map_err(written)?;
-        let mut port_channels = Vec::new();
-        for slot in &layout.slots {
-            port_channels.push(match encoding::schema_of(slot.type_id) {
-                Some(s) => {
-                    let schema = writer
-                        .add_schema(&slot.type_name, "jsonschema", s.to_string().as_bytes())
-                        .map_err(written)?;
-                    Some(
-                        writer
-                            .add_channel(
-                                schema,
-                                &format!("/{}/{}", slot.stage, slot.port),
-                                "json",
-                                &BTreeMap::from([
-                                    ("group".to_string(), layout.group.clone()),
-                                    ("type".to_string(), slot.type_name.clone()),
-                                ]),
-                            )
-                            .map_err(written)?,
-                    )
-                }
-                None => None,
-            });
-        }
-        let frames = ipc
-            .frame_subscriber_buffered(&layout, RECORDER_BUFFER_FRAMES)
-            .map_err(|e| e.to_string())?;
-        let acks = ipc
-            .recorded_publisher(&layout.pipeline, &layout.group)
-            .map_err(|e| e.to_string())?;
-        groups.push(Group {
-            layout,
-            frames,
-            acks,
-            frame_channel,
-            port_channels,
-            last_seq: None,
-            first_seq: None,
-            frames_written: 0,
-            missed: 0,
-            ended: false,
-        });
+        groups.push(open_group(&mut writer, &ipc, layout, &mut meta, &written)?);
     }
     meta.insert("pipeline".into(), groups[0].layout.pipeline.clone());
     writer
@@ -290,6 +234,72 @@ pub fn record(plan: &RecordPlan) -> Result<String, String> {
         size as f64 / 1e6,
         summary.missed
     ))
+}
+
+/// Group `layout`'s channels in the file (its frames, each of its ports), its layout in the
+/// metadata, and its subscriber and acknowledgements.
+fn open_group<W: Write + Seek>(
+    writer: &mut mcap::Writer<W>,
+    ipc: &IpcNode,
+    layout: FrameLayout,
+    meta: &mut BTreeMap<String, String>,
+    written: &dyn Fn(mcap::McapError) -> String,
+) -> Result<Group, String> {
+    let text = ron::ser::to_string_pretty(&layout, ron::ser::PrettyConfig::default())
+        .expect("a layout serializes");
+    meta.insert(format!("layout/{}", layout.group), text.clone());
+    let schema = writer
+        .add_schema(LAYOUT_SCHEMA, "ron", text.as_bytes())
+        .map_err(written)?;
+    let frame_channel = writer
+        .add_channel(
+            schema,
+            &frame_topic(&layout.group),
+            FRAME_ENCODING,
+            &BTreeMap::from([("group".to_string(), layout.group.clone())]),
+        )
+        .map_err(written)?;
+    let mut port_channels = Vec::new();
+    for slot in &layout.slots {
+        port_channels.push(match encoding::schema_of(slot.type_id) {
+            Some(s) => {
+                let schema = writer
+                    .add_schema(&slot.type_name, "jsonschema", s.to_string().as_bytes())
+                    .map_err(written)?;
+                Some(
+                    writer
+                        .add_channel(
+                            schema,
+                            &format!("/{}/{}", slot.stage, slot.port),
+                            "json",
+                            &BTreeMap::from([
+                                ("group".to_string(), layout.group.clone()),
+                                ("type".to_string(), slot.type_name.clone()),
+                            ]),
+                        )
+                        .map_err(written)?,
+                )
+            }
+            None => None,
+        });
+    }
+    let frames = ipc
+        .frame_subscriber_buffered(&layout, RECORDER_BUFFER_FRAMES)
+        .map_err(|e| e.to_string())?;
+    let acks = ipc
+        .recorded_publisher(&layout.pipeline, &layout.group)
+        .map_err(|e| e.to_string())?;
+    Ok(Group {
+        layout,
+        frames,
+        acks,
+        frame_channel,
+        port_channels,
+        last_seq: None,
+        first_seq: None,
+        missed: 0,
+        ended: false,
+    })
 }
 
 /// The file under the MCAP writer: bytes reach the file only at a flush, which the recorder
@@ -405,7 +415,6 @@ fn take_frames<W: Write + Seek>(
                 summary.messages += 1;
             }
         }
-        g.frames_written += 1;
         summary.frames += 1;
         n += 1;
         if h.flags & FrameHeader::LAST != 0 {
@@ -477,7 +486,7 @@ fn find_layouts(
     plan: &RecordPlan,
     want: Option<&(String, Vec<String>)>,
 ) -> Result<Vec<FrameLayout>, String> {
-    let timeout = Duration::from_secs_f64(plan.timeout_s.clamp(0.0, 3600.0));
+    let timeout = plan.timeout;
     let pipeline = match (want, &plan.pipeline) {
         (Some((name, _)), _) => name.clone(),
         (None, Some(p)) => p.clone(),

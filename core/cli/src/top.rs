@@ -230,13 +230,17 @@ fn mode_report_id() -> u64 {
 }
 
 /// `pliant top`.
-pub fn top(pipeline: Option<&str>, once: bool, json: bool, timeout: f64) -> Result<String, String> {
+pub fn top(
+    pipeline: Option<&str>,
+    once: bool,
+    json: bool,
+    timeout: Duration,
+) -> Result<String, String> {
     let ipc = IpcNode::new(
         &transport::prefix_from_env(),
         &format!("pliant-top-{}", std::process::id()),
     )
     .map_err(|e| e.to_string())?;
-    let timeout = Duration::from_secs_f64(timeout.clamp(0.0, 3600.0));
     let mut w = Watcher::new(&ipc, pipeline, timeout)?;
     if once {
         // Every group's next snapshot (they come four times a second of pipeline time).
