@@ -5,7 +5,7 @@
 use std::process::Command;
 use std::time::Duration;
 
-use pliant_tests::processes::{echo, spawn, start_in_standby, stop, write};
+use pliant_tests::processes::{echo, spawn, start_in_standby, stop, wait_for, write};
 use pliant_tests::{IpcPrefix, workspace_root};
 
 /// The folder holding Python's `mcap` package when the machine's Python lacks it: installed
@@ -204,6 +204,10 @@ fn a_recorder_killed_outright_leaves_a_file_that_reads_to_its_last_second_and_th
             .and_then(|t| t.parse().ok())
             .unwrap_or_else(|| panic!("{line}"))
     };
+    // From the moment it records (attaching takes what a loaded machine gives it).
+    wait_for("the recorder to attach", Duration::from_secs(30), || {
+        recorder.said().contains("pliant record: recording")
+    });
     std::thread::sleep(Duration::from_millis(2500));
     let at_kill = tick(&prefix);
     let mut recorder = recorder;

@@ -75,8 +75,8 @@ fn top_once_json_lists_every_group_and_stage_of_a_multi_process_pipeline_and_rec
         &prefix,
         &["record", "--out", rec.to_str().unwrap(), "--duration", "1"],
     );
-    std::thread::sleep(Duration::from_millis(2500));
-    let said = String::from_utf8_lossy(&recorder.finish().stderr).into_owned();
+    let said = String::from_utf8_lossy(&recorder.finish_within(Duration::from_secs(30)).stderr)
+        .into_owned();
     // (A group that runs behind its producer skips ticks, on a loaded machine: absent ticks
     // are said per group, not asserted away.)
     assert!(

@@ -46,8 +46,24 @@ pub struct Supervised {
 
 impl Supervised {
     /// Stops the run with SIGTERM and returns what it printed.
-    pub fn finish(mut self) -> std::process::Output {
+    pub fn finish(self) -> std::process::Output {
+        self.finish_within(Duration::ZERO)
+    }
+
+    /// What it has printed to stderr so far.
+    pub fn said(&self) -> String {
+        String::from_utf8_lossy(&std::fs::read(&self.err).unwrap_or_default()).into_owned()
+    }
+
+    /// Lets the process end on its own within `limit` (a command with a `--duration`, whose
+    /// start-up on a loaded machine takes what it takes); SIGTERMs it after that, and returns
+    /// what it printed.
+    pub fn finish_within(mut self, limit: Duration) -> std::process::Output {
         let mut child = self.child.take().expect("running");
+        let end = Instant::now() + limit;
+        while Instant::now() < end && child.try_wait().unwrap().is_none() {
+            std::thread::sleep(Duration::from_millis(20));
+        }
         kill(child.id() as i32, 15);
         let status = child.wait().unwrap();
         let read = |p: &std::path::Path| std::fs::read(p).unwrap_or_default();

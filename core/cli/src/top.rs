@@ -7,6 +7,7 @@
 
 use std::time::{Duration, Instant};
 
+use pliant_runtime::frame::FrameLayout;
 use pliant_runtime::scheduler::status::{GroupStatus, unix_ms};
 use pliant_runtime::transport::{self, IpcNode, SUPERVISOR_STATUS};
 use serde::Serialize;
@@ -114,15 +115,26 @@ impl Watcher {
                 groups.push((g.clone(), sub));
             }
         }
+        // The group with the mode report: listened for until found, or until every group of the
+        // pipeline has announced its layout without one (a loaded machine announces slowly).
+        let has_mode = |l: &FrameLayout| l.slots.iter().any(|s| s.type_id == mode_report_id());
+        let announced = std::cell::RefCell::new(std::collections::BTreeSet::new());
         let safety = ipc
             .find_layout(
                 |l| {
-                    l.pipeline == pipeline_name
-                        && l.slots.iter().any(|s| s.type_id == mode_report_id())
+                    if l.pipeline != pipeline_name {
+                        return false;
+                    }
+                    let mut seen = announced.borrow_mut();
+                    seen.insert(l.group.clone());
+                    has_mode(l) || seen.len() >= groups.len()
                 },
-                Duration::from_millis(500),
+                timeout
+                    .saturating_sub(t0.elapsed())
+                    .max(Duration::from_millis(500)),
             )
             .ok()
+            .filter(|l| has_mode(l))
             .and_then(|l| {
                 let slot = l
                     .slots
