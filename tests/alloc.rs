@@ -113,29 +113,42 @@ fn a_tick_allocates_nothing_also_when_it_takes_an_injection_or_swaps_a_stage() {
     let slot = layout.find("source.sample").unwrap().clone();
     let injector = ipc.injector(&layout).unwrap();
     let value = Probe {
-        value: [1000.0; 6],
+        value: [1000.5; 6], // (doubled: odd, which the counter's doubled values never are)
         ..Default::default()
     };
+    let scaled = layout.find("scale.output").unwrap().clone();
+    // Ticks until the relay shows `want` (the injected value, doubled); the allocations of
+    // those ticks beyond their frame loans.
+    let until_taken = |runner: &mut Runner, want: f64| -> i64 {
+        let (t0, loans) = (Instant::now(), runner.samples_loaned());
+        let mut allocations = 0;
+        loop {
+            let (_, n) = counted(|| runner.tick().unwrap());
+            allocations += n as i64;
+            let out: Probe = scaled.read(runner.last_frame()).expect("a Probe port");
+            if out.value[0] == want {
+                return allocations - (runner.samples_loaned() - loans) as i64;
+            }
+            assert!(
+                t0.elapsed() < Duration::from_secs(10),
+                "the value never arrived"
+            );
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    };
     injector.send(&slot, pliant_sdk::as_bytes(&value)).unwrap();
-    std::thread::sleep(Duration::from_millis(20));
     // The first value from a new sender maps its memory once (iceoryx2 connects the ports).
-    runner.tick().unwrap();
+    until_taken(&mut runner, 2001.0);
     let value = Probe {
-        value: [2000.0; 6],
+        value: [2000.5; 6],
         ..Default::default()
     };
     injector.send(&slot, pliant_sdk::as_bytes(&value)).unwrap();
-    std::thread::sleep(Duration::from_millis(20));
-    let (_, injected) = counted(|| runner.tick().unwrap());
     assert_eq!(
-        injected, 1,
-        "the tick that took an injection allocated beyond its frame loan"
+        until_taken(&mut runner, 4001.0),
+        0,
+        "the ticks up to the one that took an injection allocated beyond their frame loans"
     );
-    // It was taken: the relay doubled the injected value.
-    let frame = runner.last_frame();
-    let scaled = layout.find("scale.output").unwrap();
-    let out: Probe = scaled.read(frame).expect("a Probe port");
-    assert_eq!(out.value[0], 4000.0);
     let _ = Probe::TYPE_ID;
 
     // A swap: the server prepares the stage on its own thread; the tick only exchanges it.

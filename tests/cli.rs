@@ -438,7 +438,10 @@ fn the_latency_harness_runs_and_writes_its_reports() {
     assert!(out.join("recorder-spin.mcap").is_file());
     // The machine's floor for a hop, in the same report.
     assert!(
-        md.contains("## Machine floor") && md.contains("futex ping-pong between two processes"),
+        md.contains("## Machine floor")
+            && md.contains("| futex ping-pong, two processes on CPU")
+            && (std::thread::available_parallelism().map_or(1, |n| n.get()) < 2
+                || md.contains("| cache line handed between two threads spinning on CPUs")),
         "{md}"
     );
     assert!(

@@ -236,15 +236,30 @@ pub fn is_alive(pid: i32) -> bool {
 /// `pliant send target X Y Z` into the running pipeline: asserts the safety stage accepted it,
 /// then waits until it reports the target reached.
 pub fn reach_target(prefix: &IpcPrefix, target: [&str; 3], limit: Duration) {
-    let sent = crate::pliant(prefix, &["send", "target", target[0], target[1], target[2]]);
-    let said = String::from_utf8_lossy(&sent.stdout).into_owned();
-    assert!(
-        sent.status.success() && said.contains("accepted by `safety`"),
-        "{said}{}",
-        String::from_utf8_lossy(&sent.stderr)
-    );
+    let send = || {
+        let sent = crate::pliant(prefix, &["send", "target", target[0], target[1], target[2]]);
+        let said = String::from_utf8_lossy(&sent.stdout).into_owned();
+        assert!(
+            sent.status.success() && said.contains("accepted by `safety`"),
+            "{said}{}",
+            String::from_utf8_lossy(&sent.stderr)
+        );
+    };
+    send();
+    // A fault on the way (a stale reading on a loaded machine) holds the arm and, once it
+    // clears, leaves it in standby with the target dropped, as the safety rules say: a user
+    // sends the target again, and so does this.
+    let mut sends = 1;
     wait_for("the target", limit, || {
-        crate::echoed_event(&echo(prefix, "safety.mode"))
-            == Some(pliant_sdk::SafetyEvent::TARGET_REACHED)
+        let line = echo(prefix, "safety.mode");
+        let event = crate::echoed_event(&line);
+        if event == Some(pliant_sdk::SafetyEvent::FAULT_CLEARED)
+            && crate::echoed_mode(&line) == Some(SafetyMode::STANDBY)
+            && sends < 5
+        {
+            sends += 1;
+            send();
+        }
+        event == Some(pliant_sdk::SafetyEvent::TARGET_REACHED)
     });
 }

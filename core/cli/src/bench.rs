@@ -301,26 +301,46 @@ pub fn run(plan: &BenchPlan) -> Result<String, String> {
     let floor = if plan.floor {
         let cpu = pliant_runtime::os::last_allowed_cpu();
         eprintln!(
-            "measuring the machine's floor: a futex ping-pong between two processes on one CPU…"
+            "measuring the machine's floor: a futex ping-pong between two processes on one CPU, a cache line handed between two CPUs…"
         );
-        Some((cpu, futex_ping_pong(20_000, cpu)?))
+        let cpus = pliant_runtime::os::allowed_cpus();
+        let handoff = match cpus.as_slice() {
+            [a, .., b] => Some(((*a, *b), cache_line_handoff(200_000, (*a, *b)))),
+            _ => None,
+        };
+        Some((cpu, futex_ping_pong(20_000, cpu)?, handoff))
     } else {
         None
     };
     std::fs::create_dir_all(&plan.out).map_err(|e| format!("cannot create {}: {e}", plan.out))?;
     let mut md = markdown(plan, &results, search.as_ref());
-    if let Some((cpu, h)) = &floor {
-        let us = |q: f64| h.value_at_quantile(q) as f64 / 1e3;
-        md.push_str(&format!(
-            "\n## Machine floor\n\nA bare futex ping-pong between two processes pinned to CPU {}: one hop (half a round trip), {} round trips (`--floor`). A pliant hop between processes can be no cheaper.\n\n| hop p50 µs | p90 µs | p99 µs | p99.9 µs | max µs |\n|---|---|---|---|---|\n| {:.2} | {:.2} | {:.2} | {:.2} | {:.1} |\n",
-            cpu.map_or("(any)".to_string(), |c| c.to_string()),
-            h.len(),
-            us(0.5),
-            us(0.9),
-            us(0.99),
-            us(0.999),
-            h.max() as f64 / 1e3
+    if let Some((cpu, futex, handoff)) = &floor {
+        let row = |what: String, h: &hdrhistogram::Histogram<u64>| {
+            let us = |q: f64| h.value_at_quantile(q) as f64 / 1e3;
+            format!(
+                "| {what} | {} | {:.3} | {:.3} | {:.3} | {:.3} | {:.1} |\n",
+                h.len(),
+                us(0.5),
+                us(0.9),
+                us(0.99),
+                us(0.999),
+                h.max() as f64 / 1e3
+            )
+        };
+        md.push_str("\n## Machine floor\n\nThe machine's own limits, in the same run (`--floor`): one hop is half a round trip. A pliant hop between processes on one CPU can be no cheaper than the futex ping-pong; a hop between cores, no cheaper than the cache-line handoff.\n\n| what | round trips | hop p50 µs | p90 µs | p99 µs | p99.9 µs | max µs |\n|---|---|---|---|---|---|---|\n");
+        md.push_str(&row(
+            format!(
+                "futex ping-pong, two processes on CPU {}",
+                cpu.map_or("(any)".to_string(), |c| c.to_string())
+            ),
+            futex,
         ));
+        if let Some(((a, b), h)) = handoff {
+            md.push_str(&row(
+                format!("cache line handed between two threads spinning on CPUs {a} and {b}"),
+                h,
+            ));
+        }
     }
     if !recordings.is_empty() {
         md.push_str("\n## The recorder\n\n");
@@ -342,12 +362,18 @@ pub fn run(plan: &BenchPlan) -> Result<String, String> {
         })
         .collect::<Vec<_>>()
         .into();
+    let hop_us = |h: &hdrhistogram::Histogram<u64>| {
+        let us = |q: f64| h.value_at_quantile(q) as f64 / 1e3;
+        serde_json::json!({"p50": us(0.5), "p90": us(0.9), "p99": us(0.99), "p999": us(0.999), "max": h.max() as f64 / 1e3})
+    };
     json["floor"] = floor
         .as_ref()
-        .map(|(cpu, h)| {
-            let us = |q: f64| h.value_at_quantile(q) as f64 / 1e3;
+        .map(|(cpu, h, handoff)| {
             serde_json::json!({"what": "futex ping-pong between two processes, one hop", "cpu": cpu,
-                "round_trips": h.len(), "hop_us": {"p50": us(0.5), "p90": us(0.9), "p99": us(0.99), "p999": us(0.999), "max": h.max() as f64 / 1e3}})
+                "round_trips": h.len(), "hop_us": hop_us(h),
+                "cache_line_handoff": handoff.as_ref().map(|((a, b), h)| serde_json::json!({
+                    "what": "a cache line handed between two spinning threads, one hop",
+                    "cpus": [a, b], "round_trips": h.len(), "hop_us": hop_us(h)}))})
         })
         .unwrap_or(serde_json::Value::Null);
     json["recorder"] = recordings
@@ -481,16 +507,55 @@ fn futex_ping_pong(n: usize, cpu: Option<usize>) -> Result<hdrhistogram::Histogr
     }
     // The parent ran pinned: let it run anywhere again.
     if cpu.is_some() {
-        // SAFETY: a full CPU set for this thread.
-        unsafe {
-            let mut set: libc::cpu_set_t = core::mem::zeroed();
-            for c in 0..libc::CPU_SETSIZE as usize {
-                libc::CPU_SET(c, &mut set);
-            }
-            libc::sched_setaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &set);
-        }
+        pliant_runtime::os::unpin_current_thread();
     }
     Ok(h)
+}
+
+/// The machine's floor for a hop between cores: `n` round trips of one cache line handed
+/// between two threads pinned to CPUs `a` and `b`, each spinning until the line says it is its
+/// turn; the histogram of one hop (half a round trip) [ns].
+fn cache_line_handoff(n: usize, (a, b): (usize, usize)) -> hdrhistogram::Histogram<u64> {
+    use std::sync::atomic::{AtomicU64, Ordering};
+    /// The line, alone in its 128 bytes (two lines: adjacent-line prefetch).
+    #[repr(align(128))]
+    struct Line(AtomicU64);
+    let line = Line(AtomicU64::new(0));
+    let mut h =
+        hdrhistogram::Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3).expect("bounds");
+    std::thread::scope(|s| {
+        s.spawn(|| {
+            let _ = pliant_runtime::os::pin_current_thread(b);
+            // Odd values are the other thread's turn to answer; u64::MAX stops.
+            let mut seen = 0;
+            loop {
+                let v = line.0.load(Ordering::Acquire);
+                if v == u64::MAX {
+                    return;
+                }
+                if v != seen && v % 2 == 1 {
+                    seen = v + 1;
+                    line.0.store(seen, Ordering::Release);
+                }
+                core::hint::spin_loop();
+            }
+        });
+        let _ = pliant_runtime::os::pin_current_thread(a);
+        let mut v = 0;
+        for _ in 0..n {
+            let t0 = std::time::Instant::now();
+            line.0.store(v + 1, Ordering::Release);
+            while line.0.load(Ordering::Acquire) != v + 2 {
+                core::hint::spin_loop();
+            }
+            v += 2;
+            let _ = h.record(((t0.elapsed().as_nanos() as u64) / 2).max(1));
+        }
+        line.0.store(u64::MAX, Ordering::Release);
+    });
+    // The caller ran pinned: let it run anywhere again.
+    pliant_runtime::os::unpin_current_thread();
+    h
 }
 
 /// Runs `measure` while `pliant record` writes every port of pipeline `pipeline` to `out`;

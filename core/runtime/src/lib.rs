@@ -28,6 +28,7 @@ pub mod swap;
 #[cfg(test)]
 mod testing;
 pub mod transport;
+pub mod wake;
 
 use diag::Diagnostics;
 use graph::Plan;

@@ -53,19 +53,36 @@ pub fn apply_thread_settings(cpu: Option<usize>, fifo: Option<i32>) -> Vec<Strin
     warnings
 }
 
-/// The highest-numbered CPU this process may run on (the shared CPU of
-/// [`Placement::OneCore`](crate::config::Placement::OneCore)).
-pub fn last_allowed_cpu() -> Option<usize> {
+/// Lets the calling thread run on any CPU again (after [`pin_current_thread`]).
+pub fn unpin_current_thread() {
+    // SAFETY: a full CPU set for this thread; the kernel keeps it within the cgroup's CPUs.
+    unsafe {
+        let mut set: libc::cpu_set_t = core::mem::zeroed();
+        for c in 0..libc::CPU_SETSIZE as usize {
+            libc::CPU_SET(c, &mut set);
+        }
+        libc::sched_setaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &set);
+    }
+}
+
+/// The CPUs this process may run on, lowest first (empty when the kernel does not say).
+pub fn allowed_cpus() -> Vec<usize> {
     // SAFETY: plain libc calls on a zeroed cpu_set_t.
     unsafe {
         let mut set: libc::cpu_set_t = core::mem::zeroed();
         if libc::sched_getaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &mut set) != 0 {
-            return None;
+            return Vec::new();
         }
         (0..libc::CPU_SETSIZE as usize)
-            .rev()
-            .find(|&c| libc::CPU_ISSET(c, &set))
+            .filter(|&c| libc::CPU_ISSET(c, &set))
+            .collect()
     }
+}
+
+/// The highest-numbered CPU this process may run on (the shared CPU of
+/// [`Placement::OneCore`](crate::config::Placement::OneCore)).
+pub fn last_allowed_cpu() -> Option<usize> {
+    allowed_cpus().last().copied()
 }
 
 /// How long a process may take to end after a stop signal before it is ended at once: 15 s,

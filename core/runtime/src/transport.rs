@@ -74,12 +74,12 @@ pub enum TransportError {
         /// iceoryx2's error.
         error: iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenOrCreateError,
     },
-    /// An event (wake-up) service could be neither opened nor created.
-    EventService {
-        /// The service.
-        service: String,
-        /// iceoryx2's error.
-        error: iceoryx2::service::builder::event::EventOpenOrCreateError,
+    /// A group's wake-up word ([`crate::wake`]) could be neither opened nor created.
+    Wake {
+        /// Its file.
+        path: String,
+        /// The operating system's reason.
+        error: std::io::Error,
     },
     /// The pipeline's frame service exists with another layout: another version of the
     /// pipeline runs (or ran and left its service behind).
@@ -169,10 +169,9 @@ impl core::fmt::Display for TransportError {
                 f,
                 "cannot open or create shared-memory service `{service}`: {error:?}"
             ),
-            E::EventService { service, error } => write!(
-                f,
-                "cannot open or create the event service `{service}`: {error:?}"
-            ),
+            E::Wake { path, error } => {
+                write!(f, "cannot open or create the wake-up word {path}: {error}")
+            }
             E::OtherLayout { service, pipeline } => write!(
                 f,
                 "shared-memory service `{service}` exists with another layout: a pliant run of another version of pipeline `{pipeline}` runs; stop it, or rename this pipeline"
@@ -874,41 +873,21 @@ pub type FrameSubscriber<S = ipc::Service> = Subscriber<S, [u64], ()>;
 pub type StatusSubscriber<S = ipc::Service> = Subscriber<S, [u8], ()>;
 /// The recorder's acknowledgements (the last tick it wrote).
 pub type RecordedPublisher<S = ipc::Service> = Publisher<S, u64, ()>;
-/// The listener a group blocks on until its inputs have arrived.
-pub type WakeListener<S = ipc::Service> = iceoryx2::port::listener::Listener<S>;
-/// A notifier that wakes another group.
-pub type WakeNotifier<S = ipc::Service> = iceoryx2::port::notifier::Notifier<S>;
+pub use crate::wake::{WakeListener, WakeNotifier};
 
 impl<S: Service> ServiceNode<S> {
-    fn wake_service(
-        &self,
-        pipeline: &str,
-        group: &str,
-    ) -> Result<iceoryx2::service::port_factory::event::PortFactory<S>, TransportError> {
-        let name = self.service_name(pipeline, group, "wake")?;
-        self.node
-            .service_builder(&name)
-            .event()
-            .max_notifiers(16)
-            .max_listeners(2)
-            .open_or_create()
-            .map_err(|error| TransportError::EventService {
-                service: name.to_string(),
-                error,
-            })
-    }
-
     /// The listener group `group` waits on (producers notify it after each frame).
     pub fn wake_listener(
         &self,
         pipeline: &str,
         group: &str,
-    ) -> Result<WakeListener<S>, TransportError> {
-        let service = self.wake_service(pipeline, group)?;
-        service
-            .listener_builder()
-            .create()
-            .map_err(|e| port_error(service.name(), "listener")(format!("{e:?}")))
+    ) -> Result<WakeListener, TransportError> {
+        WakeListener::open(&self.prefix, pipeline, group).map_err(|error| TransportError::Wake {
+            path: crate::wake::path(&self.prefix, pipeline, group)
+                .display()
+                .to_string(),
+            error,
+        })
     }
 
     /// A notifier that wakes group `group`.
@@ -916,12 +895,13 @@ impl<S: Service> ServiceNode<S> {
         &self,
         pipeline: &str,
         group: &str,
-    ) -> Result<WakeNotifier<S>, TransportError> {
-        let service = self.wake_service(pipeline, group)?;
-        service
-            .notifier_builder()
-            .create()
-            .map_err(|e| port_error(service.name(), "notifier")(format!("{e:?}")))
+    ) -> Result<WakeNotifier, TransportError> {
+        WakeNotifier::open(&self.prefix, pipeline, group).map_err(|error| TransportError::Wake {
+            path: crate::wake::path(&self.prefix, pipeline, group)
+                .display()
+                .to_string(),
+            error,
+        })
     }
 
     /// Removes the ports of processes that died (a killed group), so a restarted group can

@@ -588,11 +588,15 @@ mod tests {
         );
         s.set_read_timeout(Some(Duration::from_secs(1))).unwrap();
         let mut buf = [0u8; 16];
-        let (n, _) = s.recv_from(&mut buf).unwrap();
-        assert_eq!(
-            Request::decode(&buf[..n]).map(|r| r.command),
-            Some(Command::SetBias)
-        );
+        // (A loaded machine may have let the stage repeat its start before our answer came.)
+        let next = loop {
+            let (n, _) = s.recv_from(&mut buf).unwrap();
+            let command = Request::decode(&buf[..n]).map(|r| r.command);
+            if command != Some(Command::StartRealTime) {
+                break command;
+            }
+        };
+        assert_eq!(next, Some(Command::SetBias));
     }
 
     #[test]

@@ -61,9 +61,9 @@ pub(crate) struct WaitContext<'a> {
 pub(crate) struct Links<S: Service> {
     links: Vec<Link<S>>,
     /// Woken by the producers (none for a group without links).
-    wake: Option<WakeListener<S>>,
+    wake: Option<WakeListener>,
     /// Wakes the groups that wait for this one's frames.
-    notifiers: Vec<WakeNotifier<S>>,
+    notifiers: Vec<WakeNotifier>,
     /// Per link, this tick's and the previous tick's frame (refilled every tick).
     frames: Vec<(*const u8, *const u8)>,
     /// Read by inputs whose upstream frame has not arrived yet: all zeros, "never written".
@@ -272,9 +272,8 @@ impl<S: Service> Links<S> {
         } else {
             ctx.last_tick + period * cfg.deadline_periods.max(1)
         };
-        // No separate drain of the wake-up listener before checking: `timed_wait` drains it
-        // after waking, so a notification left over from a tick that needed no wait costs
-        // one spurious wake-up, never a lost one; a drain per check costs 3-4 syscalls.
+        // A notification left over from a tick that needed no wait ends the next wait at once:
+        // one spurious look, never a lost wake-up (crate::wake).
         loop {
             self.drain(ipc, ctx.plan, false);
             if ctx.stop.load(Ordering::Relaxed) || self.ready(seq, ctx.simulated) {
@@ -323,7 +322,7 @@ impl<S: Service> Links<S> {
                     let spin_from = due.checked_sub(Duration::from_micros(us));
                     until = until.min(spin_from.unwrap_or(now).max(now + Duration::from_micros(1)));
                 }
-                let _ = w.timed_wait(|_| {}, until - now);
+                let _ = w.timed_wait(until - now);
             }
             (None, false) => std::thread::sleep(Duration::from_micros(50)),
         }
@@ -429,8 +428,7 @@ impl<S: Service> Links<S> {
     /// Wakes every group that waits for this group's frames.
     pub fn notify(&self) {
         for n in &self.notifiers {
-            // A late consumer makes notify report a missed deadline after delivering: ignore.
-            let _ = n.notify();
+            n.notify();
         }
     }
 
