@@ -35,18 +35,6 @@ impl Pacer {
     /// moves the schedule past the missed periods), waits for the next start and records its
     /// lateness. Returns false when the policy is `Stop` and the period overran.
     pub fn pace(&mut self, policy: OverrunPolicy, wait: WaitStrategy) -> bool {
-        self.pace_warming(policy, wait, Duration::ZERO, || {})
-    }
-
-    /// [`Pacer::pace`], calling `warm` once `ahead` before the start when the wait spins
-    /// there (`Spin`, or the spinning end of `SleepThenSpin`); with `ahead` zero, never.
-    pub fn pace_warming(
-        &mut self,
-        policy: OverrunPolicy,
-        wait: WaitStrategy,
-        ahead: Duration,
-        warm: impl FnOnce(),
-    ) -> bool {
         self.next_start += self.period;
         let now = Instant::now();
         if now > self.next_start {
@@ -61,7 +49,7 @@ impl Pacer {
                 OverrunPolicy::Stop => return false,
             }
         }
-        wait_until_warming(self.next_start, wait, ahead, warm);
+        wait_until(self.next_start, wait);
         let late = Instant::now().saturating_duration_since(self.next_start);
         let _ = self.wake_late_ns.record((late.as_nanos() as u64).max(1));
         true
@@ -87,11 +75,6 @@ pub fn bare_loop(
 
 /// Blocks until `deadline` with the configured wait strategy.
 pub fn wait_until(deadline: Instant, wait: WaitStrategy) {
-    wait_until_warming(deadline, wait, Duration::ZERO, || {})
-}
-
-/// [`wait_until`], calling `warm` once while spinning, `ahead` before `deadline`.
-fn wait_until_warming(deadline: Instant, wait: WaitStrategy, ahead: Duration, warm: impl FnOnce()) {
     let spin_from = match wait {
         WaitStrategy::Sleep => deadline,
         WaitStrategy::Spin => Instant::now(),
@@ -102,15 +85,6 @@ fn wait_until_warming(deadline: Instant, wait: WaitStrategy, ahead: Duration, wa
     let now = Instant::now();
     if spin_from > now {
         std::thread::sleep(spin_from - now);
-    }
-    if !ahead.is_zero() && spin_from < deadline {
-        let warm_at = deadline.checked_sub(ahead).unwrap_or(deadline);
-        while Instant::now() < warm_at {
-            core::hint::spin_loop();
-        }
-        if Instant::now() < deadline {
-            warm();
-        }
     }
     while Instant::now() < deadline {
         core::hint::spin_loop();

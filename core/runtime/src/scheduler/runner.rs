@@ -86,8 +86,6 @@ pub struct Runner<'p, S: Service + 'static = ipc::Service> {
     next_frame: Option<crate::transport::FrameSampleMut<S>>,
     /// Loan the next frame after sending ([`RunOptions::preloan`]).
     preloan: bool,
-    /// Touch the tick's memory this long before a spinning wait ends [µs] (0: never).
-    prewarm_us: u64,
     /// Ask for injected values only while a sender exists ([`RunOptions::gate_injections`]).
     gate_injections: bool,
     links: Links<S>,
@@ -275,10 +273,6 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
             injections,
             next_frame: None,
             preloan: options.preloan,
-            prewarm_us: std::env::var("PLIANT_PREWARM_US")
-                .ok()
-                .and_then(|v| v.parse().ok())
-                .unwrap_or(0),
             gate_injections: options.gate_injections,
             links,
             publisher,
@@ -808,28 +802,7 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
             return None;
         }
         let cfg = &self.plan.file.config;
-        let ahead = Duration::from_micros(self.prewarm_us);
-        let Runner {
-            pacer,
-            next_frame,
-            shadow,
-            stages,
-            spans,
-            ..
-        } = self;
-        let warm = || {
-            if let Some(f) = next_frame {
-                touch(f.payload());
-            }
-            touch(shadow);
-            touch(spans);
-            touch(stages);
-            for s in stages.iter() {
-                touch(&s.inputs);
-                touch(&s.outputs);
-            }
-        };
-        if !pacer.pace_warming(cfg.overrun, self.run.wait, ahead, warm) {
+        if !self.pacer.pace(cfg.overrun, self.run.wait) {
             return Some(format!(
                 "tick {} overran its period (overrun policy Stop)",
                 self.seq
@@ -1069,14 +1042,3 @@ mod tests {
     }
 }
 
-/// Reads one byte of every cache line of `s` (brings it into this core's caches).
-fn touch<T>(s: &[T]) {
-    let bytes = core::mem::size_of_val(s);
-    let p = s.as_ptr() as *const u8;
-    let mut i = 0;
-    while i < bytes {
-        // SAFETY: within the slice's bytes.
-        unsafe { core::ptr::read_volatile(p.add(i)) };
-        i += 64;
-    }
-}
