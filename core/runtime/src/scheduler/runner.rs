@@ -1041,4 +1041,3 @@ mod tests {
         assert_eq!(main.links[0].deadline_misses, 0);
     }
 }
-
