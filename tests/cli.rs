@@ -510,12 +510,15 @@ fn the_peer_comparison_runs_pliant_and_the_uds_chain_in_one_run() {
         "| pliant, one process, spin |",
         "| UDS + serde (postcard), 9 processes, blocking |",
         "| UDS + serde (postcard), 9 processes, blocking (one CPU) |",
+        "## Machine floor",
+        "| futex ping-pong, two processes on CPU",
     ] {
         assert!(md.contains(row), "{row} missing:\n{md}");
     }
     let v: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
     assert!(v["machine"].is_string() && v["systems"].as_array().unwrap().len() >= 4);
+    assert!(v["floor"][0]["p50_us"].as_f64().unwrap() > 0.0, "{v}");
     // Every system measured in each of the two alternating rounds, a median with its spread.
     for sys in v["systems"].as_array().unwrap() {
         assert_eq!(sys["rounds"], 2, "{sys}");

@@ -227,6 +227,20 @@ fn main() -> Result<(), String> {
             "spin pacing",
         ),
         (
+            "copper-rs",
+            "copper-rs 1.3.1, one process, sleep",
+            "bench/peers/copper_chain/target/release/copper_chain",
+            vec![
+                "--rate",
+                &rate_s,
+                "--duration",
+                &duration_s,
+                "--wait",
+                "sleep",
+            ],
+            "sleep pacing",
+        ),
+        (
             "zenoh",
             "zenoh 1.10, 9 processes, peer mode, loopback TCP",
             "bench/peers/zenoh_chain/target/release/zenoh_chain",
@@ -259,6 +273,11 @@ fn main() -> Result<(), String> {
                     .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
                     .map(|mut v| {
                         let system = v["system"].as_str().unwrap_or(label).to_string();
+                        // The same peer paced another way is another system of the report.
+                        let system = match note {
+                            "sleep pacing" => format!("{system}, sleep"),
+                            _ => system,
+                        };
                         v["note"] = note.into();
                         (system, Figures::of_json(&v))
                     })
@@ -281,6 +300,9 @@ fn main() -> Result<(), String> {
             }
         }
     }
+    // The machine's own limits, right after the rounds, so each ratio has its floor beside it.
+    eprintln!("the machine's floor: a futex ping-pong on one CPU, a cache line between two …");
+    let floor = pliant_runtime::floor::measure()?;
     let med = |v: &[Figures], get: fn(&Figures) -> f64| {
         median(&mut v.iter().map(get).collect::<Vec<_>>())
     };
@@ -326,11 +348,13 @@ fn main() -> Result<(), String> {
             missing.join(", ")
         ));
     }
+    md.push_str(&pliant_runtime::floor::markdown(&floor));
     std::fs::create_dir_all(&out).map_err(|e| e.to_string())?;
     std::fs::write(format!("{out}/report.md"), &md).map_err(|e| e.to_string())?;
     let json = serde_json::json!({
         "machine": latency::machine(), "commit": latency::commit(),
         "rate_hz": rate, "duration_s": duration, "rounds": rounds, "systems": json,
+        "floor": floor.iter().map(|h| h.summary()).collect::<Vec<_>>(),
     });
     std::fs::write(
         format!("{out}/report.json"),

@@ -299,48 +299,17 @@ pub fn run(plan: &BenchPlan) -> Result<String, String> {
         )?);
     }
     let floor = if plan.floor {
-        let cpu = pliant_runtime::os::last_allowed_cpu();
         eprintln!(
             "measuring the machine's floor: a futex ping-pong between two processes on one CPU, a cache line handed between two CPUs…"
         );
-        let cpus = pliant_runtime::os::allowed_cpus();
-        let handoff = match cpus.as_slice() {
-            [a, .., b] => Some(((*a, *b), cache_line_handoff(200_000, (*a, *b)))),
-            _ => None,
-        };
-        Some((cpu, futex_ping_pong(20_000, cpu)?, handoff))
+        Some(pliant_runtime::floor::measure()?)
     } else {
         None
     };
     std::fs::create_dir_all(&plan.out).map_err(|e| format!("cannot create {}: {e}", plan.out))?;
     let mut md = markdown(plan, &results, search.as_ref());
-    if let Some((cpu, futex, handoff)) = &floor {
-        let row = |what: String, h: &hdrhistogram::Histogram<u64>| {
-            let us = |q: f64| h.value_at_quantile(q) as f64 / 1e3;
-            format!(
-                "| {what} | {} | {:.3} | {:.3} | {:.3} | {:.3} | {:.1} |\n",
-                h.len(),
-                us(0.5),
-                us(0.9),
-                us(0.99),
-                us(0.999),
-                h.max() as f64 / 1e3
-            )
-        };
-        md.push_str("\n## Machine floor\n\nThe machine's own limits, in the same run (`--floor`): one hop is half a round trip. A pliant hop between processes on one CPU can be no cheaper than the futex ping-pong; a hop between cores, no cheaper than the cache-line handoff.\n\n| what | round trips | hop p50 µs | p90 µs | p99 µs | p99.9 µs | max µs |\n|---|---|---|---|---|---|---|\n");
-        md.push_str(&row(
-            format!(
-                "futex ping-pong, two processes on CPU {}",
-                cpu.map_or("(any)".to_string(), |c| c.to_string())
-            ),
-            futex,
-        ));
-        if let Some(((a, b), h)) = handoff {
-            md.push_str(&row(
-                format!("cache line handed between two threads spinning on CPUs {a} and {b}"),
-                h,
-            ));
-        }
+    if let Some(hops) = &floor {
+        md.push_str(&pliant_runtime::floor::markdown(hops));
     }
     if !recordings.is_empty() {
         md.push_str("\n## The recorder\n\n");
@@ -362,18 +331,11 @@ pub fn run(plan: &BenchPlan) -> Result<String, String> {
         })
         .collect::<Vec<_>>()
         .into();
-    let hop_us = |h: &hdrhistogram::Histogram<u64>| {
-        let us = |q: f64| h.value_at_quantile(q) as f64 / 1e3;
-        serde_json::json!({"p50": us(0.5), "p90": us(0.9), "p99": us(0.99), "p999": us(0.999), "max": h.max() as f64 / 1e3})
-    };
     json["floor"] = floor
         .as_ref()
-        .map(|(cpu, h, handoff)| {
-            serde_json::json!({"what": "futex ping-pong between two processes, one hop", "cpu": cpu,
-                "round_trips": h.len(), "hop_us": hop_us(h),
-                "cache_line_handoff": handoff.as_ref().map(|((a, b), h)| serde_json::json!({
-                    "what": "a cache line handed between two spinning threads, one hop",
-                    "cpus": [a, b], "round_trips": h.len(), "hop_us": hop_us(h)}))})
+        .map(|hops| {
+            serde_json::to_value(hops.iter().map(|h| h.summary()).collect::<Vec<_>>())
+                .expect("serialisable")
         })
         .unwrap_or(serde_json::Value::Null);
     json["recorder"] = recordings
@@ -413,149 +375,6 @@ fn with_observer<T>(
     );
     pliant_runtime::transport::remove_if_unused(prefix);
     r
-}
-
-/// The machine's floor for a hop between processes: `n` round trips of a futex ping-pong
-/// between this process and a forked child, both pinned to `cpu`; the histogram of one hop
-/// (half a round trip) [ns]. The child only spins on raw syscalls and leaves with `_exit`.
-fn futex_ping_pong(n: usize, cpu: Option<usize>) -> Result<hdrhistogram::Histogram<u64>, String> {
-    use std::sync::atomic::{AtomicU32, Ordering};
-    // SAFETY: an anonymous shared page, unmapped below; both processes see the same words.
-    let page = unsafe {
-        libc::mmap(
-            core::ptr::null_mut(),
-            4096,
-            libc::PROT_READ | libc::PROT_WRITE,
-            libc::MAP_SHARED | libc::MAP_ANONYMOUS,
-            -1,
-            0,
-        )
-    };
-    if page == libc::MAP_FAILED {
-        return Err(format!("mmap: {}", std::io::Error::last_os_error()));
-    }
-    // Word 0: whose turn (0 parent, 1 child); word 1: stop.
-    // SAFETY: the page is mapped, aligned and zeroed; AtomicU32 has u32's layout.
-    let (turn, stop) = unsafe {
-        (
-            &*(page as *const AtomicU32),
-            &*((page as *const AtomicU32).add(1)),
-        )
-    };
-    let wait = |w: &AtomicU32, while_is: u32| {
-        while w.load(Ordering::Acquire) == while_is {
-            // SAFETY: a futex wait on a mapped word.
-            unsafe {
-                libc::syscall(
-                    libc::SYS_futex,
-                    w.as_ptr(),
-                    libc::FUTEX_WAIT,
-                    while_is,
-                    core::ptr::null::<libc::timespec>(),
-                )
-            };
-        }
-    };
-    let wake = |w: &AtomicU32| {
-        // SAFETY: a futex wake on a mapped word.
-        unsafe { libc::syscall(libc::SYS_futex, w.as_ptr(), libc::FUTEX_WAKE, 1) };
-    };
-    let pin = || {
-        if let Some(c) = cpu {
-            // SAFETY: a CPU set on the stack, for this thread.
-            unsafe {
-                let mut set: libc::cpu_set_t = core::mem::zeroed();
-                libc::CPU_SET(c, &mut set);
-                libc::sched_setaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &set);
-            }
-        }
-    };
-    // SAFETY: the child runs only the loop below (atomics and raw syscalls) and `_exit`s.
-    let child = unsafe { libc::fork() };
-    if child < 0 {
-        return Err(format!("fork: {}", std::io::Error::last_os_error()));
-    }
-    if child == 0 {
-        pin();
-        loop {
-            wait(turn, 0);
-            if stop.load(Ordering::Acquire) != 0 {
-                // SAFETY: leaving the child without running the parent's destructors.
-                unsafe { libc::_exit(0) };
-            }
-            turn.store(0, Ordering::Release);
-            wake(turn);
-        }
-    }
-    pin();
-    let mut h =
-        hdrhistogram::Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3).expect("bounds");
-    for _ in 0..n {
-        let t0 = std::time::Instant::now();
-        turn.store(1, Ordering::Release);
-        wake(turn);
-        wait(turn, 1);
-        let _ = h.record(((t0.elapsed().as_nanos() as u64) / 2).max(1));
-    }
-    stop.store(1, Ordering::Release);
-    turn.store(1, Ordering::Release);
-    wake(turn);
-    // SAFETY: reaping our child, then unmapping the page nobody uses any more.
-    unsafe {
-        libc::waitpid(child, core::ptr::null_mut(), 0);
-        libc::munmap(page, 4096);
-    }
-    // The parent ran pinned: let it run anywhere again.
-    if cpu.is_some() {
-        pliant_runtime::os::unpin_current_thread();
-    }
-    Ok(h)
-}
-
-/// The machine's floor for a hop between cores: `n` round trips of one cache line handed
-/// between two threads pinned to CPUs `a` and `b`, each spinning until the line says it is its
-/// turn; the histogram of one hop (half a round trip) [ns].
-fn cache_line_handoff(n: usize, (a, b): (usize, usize)) -> hdrhistogram::Histogram<u64> {
-    use std::sync::atomic::{AtomicU64, Ordering};
-    /// The line, alone in its 128 bytes (two lines: adjacent-line prefetch).
-    #[repr(align(128))]
-    struct Line(AtomicU64);
-    let line = Line(AtomicU64::new(0));
-    let mut h =
-        hdrhistogram::Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3).expect("bounds");
-    std::thread::scope(|s| {
-        s.spawn(|| {
-            let _ = pliant_runtime::os::pin_current_thread(b);
-            // Odd values are the other thread's turn to answer; u64::MAX stops.
-            let mut seen = 0;
-            loop {
-                let v = line.0.load(Ordering::Acquire);
-                if v == u64::MAX {
-                    return;
-                }
-                if v != seen && v % 2 == 1 {
-                    seen = v + 1;
-                    line.0.store(seen, Ordering::Release);
-                }
-                core::hint::spin_loop();
-            }
-        });
-        let _ = pliant_runtime::os::pin_current_thread(a);
-        let mut v = 0;
-        for _ in 0..n {
-            let t0 = std::time::Instant::now();
-            line.0.store(v + 1, Ordering::Release);
-            while line.0.load(Ordering::Acquire) != v + 2 {
-                core::hint::spin_loop();
-            }
-            v += 2;
-            let _ = h.record(((t0.elapsed().as_nanos() as u64) / 2).max(1));
-        }
-        line.0.store(u64::MAX, Ordering::Release);
-    });
-    // The caller ran pinned: let it run anywhere again.
-    pliant_runtime::os::unpin_current_thread();
-    h
 }
 
 /// Runs `measure` while `pliant record` writes every port of pipeline `pipeline` to `out`;

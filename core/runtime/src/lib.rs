@@ -17,6 +17,7 @@
 
 pub mod config;
 pub mod diag;
+pub mod floor;
 pub mod frame;
 pub mod graph;
 pub mod latency;
