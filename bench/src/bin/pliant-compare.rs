@@ -211,35 +211,23 @@ fn main() -> Result<(), String> {
     }
     // copper-rs and zenoh live in their own crates (their own workspaces): built by
     // bench/peers/run.sh. Each prints one JSON line per configuration it measured.
+    let copper = |wait: &'static str| {
+        let spin = wait == "spin";
+        (
+            "copper-rs",
+            if spin {
+                "copper-rs 1.3.1, one process"
+            } else {
+                "copper-rs 1.3.1, one process, sleep"
+            },
+            "bench/peers/copper_chain/target/release/copper_chain",
+            vec!["--rate", &rate_s, "--duration", &duration_s, "--wait", wait],
+            if spin { "spin pacing" } else { "sleep pacing" },
+        )
+    };
     for (name, label, bin, peer_args, note) in [
-        (
-            "copper-rs",
-            "copper-rs 1.3.1, one process",
-            "bench/peers/copper_chain/target/release/copper_chain",
-            vec![
-                "--rate",
-                &rate_s,
-                "--duration",
-                &duration_s,
-                "--wait",
-                "spin",
-            ],
-            "spin pacing",
-        ),
-        (
-            "copper-rs",
-            "copper-rs 1.3.1, one process, sleep",
-            "bench/peers/copper_chain/target/release/copper_chain",
-            vec![
-                "--rate",
-                &rate_s,
-                "--duration",
-                &duration_s,
-                "--wait",
-                "sleep",
-            ],
-            "sleep pacing",
-        ),
+        copper("spin"),
+        copper("sleep"),
         (
             "zenoh",
             "zenoh 1.10, 9 processes, peer mode, loopback TCP",

@@ -882,12 +882,8 @@ impl<S: Service> ServiceNode<S> {
         pipeline: &str,
         group: &str,
     ) -> Result<WakeListener, TransportError> {
-        WakeListener::open(&self.prefix, pipeline, group).map_err(|error| TransportError::Wake {
-            path: crate::wake::path(&self.prefix, pipeline, group)
-                .display()
-                .to_string(),
-            error,
-        })
+        WakeListener::open(&self.prefix, pipeline, group)
+            .map_err(|error| self.wake_error(pipeline, group, error))
     }
 
     /// A notifier that wakes group `group`.
@@ -896,12 +892,17 @@ impl<S: Service> ServiceNode<S> {
         pipeline: &str,
         group: &str,
     ) -> Result<WakeNotifier, TransportError> {
-        WakeNotifier::open(&self.prefix, pipeline, group).map_err(|error| TransportError::Wake {
+        WakeNotifier::open(&self.prefix, pipeline, group)
+            .map_err(|error| self.wake_error(pipeline, group, error))
+    }
+
+    fn wake_error(&self, pipeline: &str, group: &str, error: std::io::Error) -> TransportError {
+        TransportError::Wake {
             path: crate::wake::path(&self.prefix, pipeline, group)
                 .display()
                 .to_string(),
             error,
-        })
+        }
     }
 
     /// Removes the ports of processes that died (a killed group), so a restarted group can
