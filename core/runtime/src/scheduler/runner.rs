@@ -1004,12 +1004,15 @@ mod tests {
             stage("source", "source", &[], &[]),
             stage("relay", "relay", &[("input", "source.sample")], &[]),
         ));
+        // The groups' wake-up words are files under the prefix (crate::wake): one of this test
+        // process's own, removed at the end.
+        let prefix = format!("pliant_test_rt_two_{}_", std::process::id());
         let run_group = |group: usize| {
-            let plan = plan.clone();
+            let (plan, prefix) = (plan.clone(), prefix.clone());
             std::thread::spawn(move || {
                 let instances = plan.instantiate_group(group).unwrap();
                 let mut r =
-                    Runner::<local::Service>::open(&plan, group, instances, options("rt_two_"))
+                    Runner::<local::Service>::open(&plan, group, instances, options(&prefix))
                         .unwrap();
                 r.stop_after(50);
                 let mut outputs = Vec::new();
@@ -1039,5 +1042,6 @@ mod tests {
             );
         }
         assert_eq!(main.links[0].deadline_misses, 0);
+        crate::transport::remove_files_with_prefix(&prefix);
     }
 }
