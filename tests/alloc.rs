@@ -152,7 +152,18 @@ fn a_tick_allocates_nothing_also_when_it_takes_an_injection_or_swaps_a_stage() {
     let _ = Probe::TYPE_ID;
 
     // A swap: the server prepares the stage on its own thread; the tick only exchanges it.
-    let (requests, replies) = ipc.swap_client(&pipeline).unwrap();
+    // (The server's thread creates its services when it starts: wait for them.)
+    let t0 = Instant::now();
+    let (requests, replies) = loop {
+        match ipc.swap_client(&pipeline) {
+            Ok(client) => break client,
+            Err(e) => assert!(
+                t0.elapsed() < Duration::from_secs(10),
+                "no swap server: {e}"
+            ),
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    };
     let request = SwapRequest {
         id: 7,
         stage: "scale".into(),
