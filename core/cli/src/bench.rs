@@ -201,8 +201,44 @@ pub fn run(plan: &BenchPlan) -> Result<String, String> {
     let pplan =
         pliant_runtime::graph::Plan::build(file, &pliant_runtime::plugin::PluginSearch::from_env())
             .map_err(|d| d.to_string())?;
+    let (results, recordings) = measure_each_wait(plan, &pplan)?;
+    let measured = Measured {
+        results,
+        recordings,
+        baselines: measure_baselines(plan),
+        search: search_rates(plan)?,
+        floor: if plan.floor {
+            eprintln!(
+                "measuring the machine's floor: a futex ping-pong between two processes on one CPU, a cache line handed between two CPUs…"
+            );
+            Some(pliant_runtime::floor::measure()?)
+        } else {
+            None
+        },
+    };
+    write_reports(plan, &measured)
+}
+
+/// `--search`: the highest rate without overruns, and each rate's measurement.
+type RateSearch = (Option<f64>, Vec<LatencyResult>);
+
+/// Everything one `pliant bench` measured, for its reports.
+struct Measured {
+    results: Vec<LatencyResult>,
+    /// What the recorder wrote and missed, per measurement with one.
+    recordings: Vec<(String, String)>,
+    /// The bare loop per wait strategy: (wait, ticks, its schedule).
+    baselines: Vec<(WaitStrategy, u64, pliant_runtime::scheduler::Pacer)>,
+    search: Option<RateSearch>,
+    floor: Option<Vec<pliant_runtime::floor::Hop>>,
+}
+
+/// The pipeline once per wait strategy, and again with an observer or a recorder if asked.
+fn measure_each_wait(
+    plan: &BenchPlan,
+    pplan: &pliant_runtime::graph::Plan,
+) -> Result<(Vec<LatencyResult>, Vec<(String, String)>), String> {
     let mut results = Vec::new();
-    // What the recorder wrote and missed, per measurement with one.
     let mut recordings: Vec<(String, String)> = Vec::new();
     for &w in &plan.waits {
         eprintln!(
@@ -215,7 +251,7 @@ pub fn run(plan: &BenchPlan) -> Result<String, String> {
         // `recorder`: the loop waits for a recorder before its first tick (one process).
         let measure_with = |recorder: bool| {
             if pplan.is_multi_process() {
-                measure_multi(&plan.file, &pplan, &plan.options, w)
+                measure_multi(&plan.file, pplan, &plan.options, w)
             } else {
                 latency::measure(
                     &plan.file,
@@ -230,7 +266,7 @@ pub fn run(plan: &BenchPlan) -> Result<String, String> {
         let measure = || measure_with(false);
         results.push(measure()?);
         if plan.observer {
-            let port = observed_port(&pplan, plan.options.to.as_deref());
+            let port = observed_port(pplan, plan.options.to.as_deref());
             eprintln!(
                 "… again, with `pliant echo {port}` reading every frame from another process"
             );
@@ -256,7 +292,13 @@ pub fn run(plan: &BenchPlan) -> Result<String, String> {
             results.push(r);
         }
     }
-    // The machine alone: a loop with no stages, same rate, wait and pinning.
+    Ok((results, recordings))
+}
+
+/// The machine alone (`--baseline`): a loop with no stages, same rate, wait and pinning.
+fn measure_baselines(
+    plan: &BenchPlan,
+) -> Vec<(WaitStrategy, u64, pliant_runtime::scheduler::Pacer)> {
     let mut baselines = Vec::new();
     if plan.baseline {
         for &w in &plan.waits {
@@ -279,6 +321,11 @@ pub fn run(plan: &BenchPlan) -> Result<String, String> {
             baselines.push((w, ticks, pacer));
         }
     }
+    baselines
+}
+
+/// The highest rate without overruns (`--search`), with the last wait strategy.
+fn search_rates(plan: &BenchPlan) -> Result<Option<RateSearch>, String> {
     let mut search = None;
     if plan.search {
         let rates = [1000.0, 2000.0, 4000.0, 8000.0, 16000.0, 32000.0, 64000.0];
@@ -298,31 +345,28 @@ pub fn run(plan: &BenchPlan) -> Result<String, String> {
             plan.search_seconds,
         )?);
     }
-    let floor = if plan.floor {
-        eprintln!(
-            "measuring the machine's floor: a futex ping-pong between two processes on one CPU, a cache line handed between two CPUs…"
-        );
-        Some(pliant_runtime::floor::measure()?)
-    } else {
-        None
-    };
+    Ok(search)
+}
+
+/// report.md, report.json and latency.svg in the plan's folder; the Markdown.
+fn write_reports(plan: &BenchPlan, m: &Measured) -> Result<String, String> {
     std::fs::create_dir_all(&plan.out).map_err(|e| format!("cannot create {}: {e}", plan.out))?;
-    let mut md = markdown(plan, &results, search.as_ref());
-    if let Some(hops) = &floor {
+    let mut md = markdown(plan, &m.results, m.search.as_ref());
+    if let Some(hops) = &m.floor {
         md.push_str(&pliant_runtime::floor::markdown(hops));
     }
-    if !recordings.is_empty() {
+    if !m.recordings.is_empty() {
         md.push_str("\n## The recorder\n\n");
-        for (run, said) in &recordings {
+        for (run, said) in &m.recordings {
             md.push_str(&format!("- {run}: {said}\n"));
         }
     }
-    if !baselines.is_empty() {
-        md.push_str(&baseline_markdown(&baselines));
+    if !m.baselines.is_empty() {
+        md.push_str(&baseline_markdown(&m.baselines));
     }
     std::fs::write(Path::new(&plan.out).join("report.md"), &md).map_err(|e| e.to_string())?;
-    let mut json = json(plan, &results, search.as_ref());
-    json["baseline"] = baselines
+    let mut json = json(plan, &m.results, m.search.as_ref());
+    json["baseline"] = m.baselines
         .iter()
         .map(|(w, ticks, p)| {
             let us = |q: f64| p.wake_late_ns.value_at_quantile(q) as f64 / 1e3;
@@ -331,14 +375,16 @@ pub fn run(plan: &BenchPlan) -> Result<String, String> {
         })
         .collect::<Vec<_>>()
         .into();
-    json["floor"] = floor
+    json["floor"] = m
+        .floor
         .as_ref()
         .map(|hops| {
             serde_json::to_value(hops.iter().map(|h| h.summary()).collect::<Vec<_>>())
                 .expect("serialisable")
         })
         .unwrap_or(serde_json::Value::Null);
-    json["recorder"] = recordings
+    json["recorder"] = m
+        .recordings
         .iter()
         .map(|(run, said)| serde_json::json!({"run": run, "recorder": said}))
         .collect::<Vec<_>>()
@@ -347,7 +393,7 @@ pub fn run(plan: &BenchPlan) -> Result<String, String> {
     std::fs::write(Path::new(&plan.out).join("report.json"), json).map_err(|e| e.to_string())?;
     plot(
         &Path::new(&plan.out).join("latency.svg").to_string_lossy(),
-        &results,
+        &m.results,
     )
     .map_err(|e| format!("cannot draw the plot: {e}"))?;
     Ok(md)

@@ -231,7 +231,7 @@ impl Watcher {
         Snapshot {
             pipeline: self.pipeline.clone(),
             groups,
-            safety: self.last_safety.take().or_else(|| None),
+            safety: self.last_safety.take(),
         }
     }
 }

@@ -87,10 +87,7 @@ pub fn markdown(hops: &[Hop]) -> String {
 /// The machine's floor for a hop between processes: `n` round trips of a futex ping-pong
 /// between this process and a forked child, both pinned to `cpu`; the histogram of one hop
 /// (half a round trip) [ns]. The child only spins on raw syscalls and leaves with `_exit`.
-pub fn futex_ping_pong(
-    n: usize,
-    cpu: Option<usize>,
-) -> Result<hdrhistogram::Histogram<u64>, String> {
+fn futex_ping_pong(n: usize, cpu: Option<usize>) -> Result<hdrhistogram::Histogram<u64>, String> {
     use std::sync::atomic::{AtomicU32, Ordering};
     // SAFETY: an anonymous shared page, unmapped below; both processes see the same words.
     let page = unsafe {
@@ -187,7 +184,7 @@ pub fn futex_ping_pong(
 /// The machine's floor for a hop between cores: `n` round trips of one cache line handed
 /// between two threads pinned to CPUs `a` and `b`, each spinning until the line says it is its
 /// turn; the histogram of one hop (half a round trip) [ns].
-pub fn cache_line_handoff(n: usize, (a, b): (usize, usize)) -> hdrhistogram::Histogram<u64> {
+fn cache_line_handoff(n: usize, (a, b): (usize, usize)) -> hdrhistogram::Histogram<u64> {
     use std::sync::atomic::{AtomicU64, Ordering};
     /// The line, alone in its 128 bytes (two lines: adjacent-line prefetch).
     #[repr(align(128))]

@@ -257,6 +257,37 @@ mod tests {
 }
 
 #[cfg(test)]
+mod refusals {
+    use super::*;
+    use std::os::unix::ffi::OsStrExt;
+
+    /// Another user's file, or a link, where a group's wake-up word belongs is refused with a
+    /// reason, never opened (a wake-up carries no data, but a foreign word could keep a group
+    /// from ever sleeping).
+    #[test]
+    fn another_users_file_or_a_link_in_the_words_place_is_refused() {
+        let p = format!("pliant_test_wake_{}_refusals_", std::process::id());
+        let link = path(&p, "pipe", "linked");
+        std::os::unix::fs::symlink("/dev/null", &link).unwrap();
+        assert!(WakeListener::open(&p, "pipe", "linked").is_err());
+        let _ = std::fs::remove_file(&link);
+        let foreign = path(&p, "pipe", "foreign");
+        drop(WakeNotifier::open(&p, "pipe", "foreign").unwrap());
+        let c = std::ffi::CString::new(foreign.as_os_str().as_bytes()).unwrap();
+        // SAFETY: chown of a file this test made; fails without the privilege.
+        if unsafe { libc::chown(c.as_ptr(), 54321, 54321) } != 0 {
+            eprintln!("skipped: giving a file to another user needs root");
+        } else {
+            let e = WakeNotifier::open(&p, "pipe", "foreign")
+                .err()
+                .expect("refused");
+            assert!(e.to_string().contains("belongs to user 54321"), "{e}");
+        }
+        let _ = std::fs::remove_file(&foreign);
+    }
+}
+
+#[cfg(test)]
 mod ping_pong {
     use super::*;
 
