@@ -9,6 +9,7 @@ use pliant_runtime::plugin::PluginSearch;
 use pliant_runtime::{scheduler, transport};
 
 mod bench;
+mod bridge;
 mod diff;
 mod encoding;
 mod new_stage;
@@ -66,6 +67,9 @@ enum Command {
     /// Record every port of a running pipeline (every group) to an MCAP file, from another
     /// process: a JSON channel per port (Foxglove, Lichtblick), the exact frames, the metadata.
     Record {
+        /// Reach a pipeline on another machine (`--remote ENDPOINT`).
+        #[command(flatten)]
+        remote: bridge::RemoteArgs,
         /// The MCAP file to write.
         #[arg(long, short = 'o', default_value = "recording.mcap")]
         out: String,
@@ -129,6 +133,9 @@ enum Command {
     /// Watch a running pipeline, every group: per stage step times and errors, overruns,
     /// deadline misses per link, each group's state, the safety mode, target and collisions.
     Top {
+        /// Reach a pipeline on another machine (`--remote ENDPOINT`).
+        #[command(flatten)]
+        remote: bridge::RemoteArgs,
         /// The pipeline, when more than one runs.
         #[arg(long)]
         pipeline: Option<String>,
@@ -161,6 +168,9 @@ enum Command {
     Plugins,
     /// Print the values of a port of a running pipeline, live, from another process.
     Echo {
+        /// Reach a pipeline on another machine (`--remote ENDPOINT`).
+        #[command(flatten)]
+        remote: bridge::RemoteArgs,
         /// The port, as `stage.port`.
         port: String,
         /// Stop after printing this many values.
@@ -286,6 +296,9 @@ enum Command {
     Send {
         #[command(subcommand)]
         what: SendWhat,
+        /// Reach a pipeline on another machine (`--remote ENDPOINT`).
+        #[command(flatten)]
+        remote: bridge::RemoteArgs,
     },
     /// Create something new from a template.
     New {
@@ -384,8 +397,30 @@ enum GraphFormat {
     Mermaid,
 }
 
+impl Command {
+    /// A tool's `--remote`, if it has one.
+    fn remote(&self) -> Option<&bridge::RemoteArgs> {
+        match self {
+            Command::Record { remote, .. }
+            | Command::Top { remote, .. }
+            | Command::Echo { remote, .. }
+            | Command::Send { remote, .. } => Some(remote),
+            _ => None,
+        }
+    }
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    // With `--remote`, the tool works on a mirror of the remote pipeline under a prefix of
+    // its own, kept while it runs.
+    let _mirror = match cli.command.remote().map(bridge::Bridge::mirror).transpose() {
+        Ok(m) => m.flatten(),
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
     match cli.command {
         Command::Run {
             file,
@@ -432,6 +467,7 @@ fn main() -> ExitCode {
             once,
             json,
             timeout,
+            ..
         } => {
             outcome(wait_limit(timeout).and_then(|t| top::top(pipeline.as_deref(), once, json, t)))
         }
@@ -461,6 +497,7 @@ fn main() -> ExitCode {
             timeout,
             follow_run,
             one_process,
+            ..
         } => {
             let result = parse_vars(vars, None).and_then(|pairs| {
                 if let Some(d) = duration
@@ -507,6 +544,7 @@ fn main() -> ExitCode {
             every_ms,
             expect_type,
             timeout,
+            ..
         } => echo(&port, count, every_ms, expect_type, timeout),
         Command::Sweep {
             file,
@@ -611,9 +649,11 @@ fn main() -> ExitCode {
                     port,
                     timeout,
                 },
+            ..
         } => outcome(send_target([x, y, z], speed, port, timeout)),
         Command::Send {
             what: SendWhat::Bias { port, timeout },
+            ..
         } => outcome(send_bias(port, timeout)),
         Command::New {
             what: NewWhat::Stage { name, out, sdk },
@@ -706,6 +746,14 @@ fn run(
             ceiling.field, ceiling.value, ceiling.unit, ceiling.unit
         );
     }
+    // The pipeline's door to other machines, a process of its own, up before the first tick.
+    let _bridge = match bridge::Bridge::for_run(file, &plan) {
+        Ok(b) => b,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
     // The recorder, in a process of its own, listening before the first tick.
     let recorder = match &recording.record {
         Some(out) => match record::Recorder::start(out, file, &pairs, false) {
@@ -773,6 +821,12 @@ fn run_one_group(
         let g = plan
             .group_index(group)
             .ok_or_else(|| format!("no group `{group}` in {file}"))?;
+        // A remote group runs here with its bridge beside it, connected to the robot and
+        // agreed on the pipeline before any stage is created.
+        let _bridge = plan
+            .is_remote(g)
+            .then(|| bridge::Bridge::for_remote_group(file, group))
+            .transpose()?;
         let instances = plan.instantiate_group(g).map_err(|d| d.to_string())?;
         let mut options = scheduler::RunOptions::new();
         options.max_ticks = ticks;

@@ -181,7 +181,7 @@ impl<'a> Launcher<'a> {
 /// exec), so it stops its stages (the drive holds) and exits as on Ctrl-C. A supervisor that
 /// died before the call is caught by comparing the parent's pid. The signal goes when the
 /// thread that spawned the child ends; the supervisor spawns every group from its main thread.
-fn die_with_supervisor(command: &mut Command) {
+pub fn die_with_supervisor(command: &mut Command) {
     use std::os::unix::process::CommandExt;
     let supervisor = std::process::id() as libc::pid_t;
     // SAFETY: between fork and exec only async-signal-safe calls: prctl, getppid, _exit.
@@ -198,11 +198,12 @@ fn die_with_supervisor(command: &mut Command) {
     }
 }
 
-/// One entry per group that has stages, not started yet.
+/// One entry per group of this machine that has stages, not started yet (a remote group runs
+/// elsewhere: `pliant run FILE --group NAME` there).
 fn group_processes(plan: &Plan) -> Vec<GroupProcess> {
     plan.groups
         .iter()
-        .filter(|g| !g.stages.is_empty())
+        .filter(|g| !g.stages.is_empty() && g.remote.is_none())
         .map(|g| GroupProcess {
             name: g.name.clone(),
             stages: g

@@ -66,6 +66,61 @@ pub struct PipelineConfig {
     /// simulators, on loopback.
     #[serde(default)]
     pub simulators: Vec<SimulatorConfig>,
+    /// The pipeline's door to other machines: where its zenoh bridge listens (and every
+    /// remote group and `--remote` tool connects). `None`: no bridge, nothing leaves this
+    /// machine. `pliant run` starts the bridge as a process of its own, never in the loop.
+    #[serde(default)]
+    pub bridge: Option<BridgeConfig>,
+}
+
+/// Where a pipeline's zenoh bridge listens, and how peers prove who they are.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(rename = "Bridge", deny_unknown_fields)]
+pub struct BridgeConfig {
+    /// A zenoh endpoint on this machine: `tcp/127.0.0.1:7447` (loopback, the default
+    /// kind), or `tls/ADDRESS:PORT` with `tls` set to reach beyond this machine.
+    pub endpoint: String,
+    /// Certificates for zenoh's TLS with mutual authentication: only peers holding a
+    /// certificate signed by `root_ca` connect. Required for an endpoint beyond loopback.
+    #[serde(default)]
+    pub tls: Option<TlsConfig>,
+}
+
+/// zenoh TLS with mutual authentication (paths relative to the working directory; each
+/// machine keeps its own certificate and key at these paths, both signed by `root_ca`).
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(rename = "Tls", deny_unknown_fields)]
+pub struct TlsConfig {
+    /// The certificate authority (PEM) that signs every machine's certificate.
+    pub root_ca: String,
+    /// This machine's certificate (PEM).
+    pub certificate: String,
+    /// This machine's private key (PEM; keep it `chmod 600`).
+    pub private_key: String,
+}
+
+impl BridgeConfig {
+    /// Whether the endpoint's address is this machine's loopback (`127.0.0.0/8`, `::1`,
+    /// `localhost`).
+    pub fn is_loopback(&self) -> bool {
+        endpoint_is_loopback(&self.endpoint)
+    }
+}
+
+/// Whether a zenoh endpoint (`PROTO/ADDRESS:PORT`, maybe `#config`) names a loopback address.
+pub fn endpoint_is_loopback(endpoint: &str) -> bool {
+    let Some((_, locator)) = endpoint.split_once('/') else {
+        return false;
+    };
+    let address = locator.split(['#', '?']).next().unwrap_or("");
+    let Some((host, _port)) = address.rsplit_once(':') else {
+        return false;
+    };
+    let host = host.trim_start_matches('[').trim_end_matches(']');
+    host == "localhost"
+        || host
+            .parse::<std::net::IpAddr>()
+            .is_ok_and(|ip| ip.is_loopback())
 }
 
 /// A device simulator a pipeline asks `pliant run` to start.
@@ -168,6 +223,47 @@ pub struct GroupConfig {
     /// Pin this group's process to a CPU (default: the pipeline's `cpu`).
     #[serde(default)]
     pub cpu: Option<usize>,
+    /// The group runs on another machine (`pliant run FILE --group NAME` there), its frames
+    /// carried by the pipeline's zenoh `bridge`. `None`: on this machine.
+    #[serde(default)]
+    pub remote: Option<RemoteConfig>,
+}
+
+/// How a group on another machine is linked.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+pub enum RemoteConfig {
+    /// Over the pipeline's zenoh bridge.
+    Zenoh {
+        /// How old its newest frame may be before its consumers count it missing, and how
+        /// long it waits for the robot's frames [s] (default 0.3). The loop never waits for
+        /// a remote group: its outputs simply age (stale), as a dead local group's do.
+        #[serde(default = "default_remote_deadline")]
+        deadline_s: f64,
+        /// Allows stages of the force loop (between the sensor and the drive) in this group.
+        /// Off: `pliant check` refuses them, since a network link is not real-time.
+        #[serde(default)]
+        force_loop: bool,
+    },
+}
+
+impl RemoteConfig {
+    /// The link's deadline [s].
+    pub fn deadline_s(&self) -> f64 {
+        match self {
+            RemoteConfig::Zenoh { deadline_s, .. } => *deadline_s,
+        }
+    }
+
+    /// Whether force-loop stages are allowed behind it.
+    pub fn allows_force_loop(&self) -> bool {
+        match self {
+            RemoteConfig::Zenoh { force_loop, .. } => *force_loop,
+        }
+    }
+}
+
+fn default_remote_deadline() -> f64 {
+    0.3
 }
 
 /// What the supervisor does when a group's process dies or is killed.

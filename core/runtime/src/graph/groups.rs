@@ -38,6 +38,10 @@ pub enum LinkKind {
     /// Under the simulated clock only: the other group consumes this one's frames, and this
     /// group waits until it has finished the previous tick, so no process runs ahead.
     Lockstep,
+    /// The producer runs on another machine (its frames come over the bridge): never waited
+    /// for; a tick reads its newest frame, which ages (stale outputs) when the link is slow or
+    /// down. A frame older than the group's `deadline_s` counts as a deadline miss.
+    Remote,
 }
 
 /// One link of a group to another group.
@@ -67,6 +71,9 @@ pub struct GroupRun {
     pub cpu: Option<usize>,
     /// Nominal period [ns].
     pub period_ns: u64,
+    /// How long it waits for a this-tick frame before ticking on with stale inputs [ns]: the
+    /// pipeline's `deadline_periods`, or a remote group's own `deadline_s`.
+    pub link_deadline_ns: u64,
     /// Whether the clock is simulated (lockstep, deterministic).
     pub simulated: bool,
     /// The groups whose frames it reads, each once.
@@ -84,7 +91,7 @@ pub struct GroupRun {
 }
 
 impl GroupRun {
-    /// Whether it runs on its own clock (reads no group's frame of the same tick).
+    /// Whether it runs on its own clock (waits for no group's frame of the same tick).
     pub fn clock_driven(&self) -> bool {
         !self.links.iter().any(|l| l.kind == LinkKind::ThisTick)
     }
@@ -128,9 +135,17 @@ impl Plan {
         let gp = &self.groups[group];
         let simulated = self.simulated();
         let mut links: Vec<LinkPlan> = Vec::new();
-        // One link per other group; the strongest reason wins (this tick > feedback > lockstep).
+        let local = gp.remote.is_none();
+        // One link per other group; the strongest reason wins (this tick > feedback > lockstep);
+        // a group on this machine never waits for a remote one.
         let mut link_of = |g: usize, kind: LinkKind| -> usize {
+            let kind = if local && self.groups[g].remote.is_some() {
+                LinkKind::Remote
+            } else {
+                kind
+            };
             let rank = |k: LinkKind| match k {
+                LinkKind::Remote => 3,
                 LinkKind::ThisTick => 2,
                 LinkKind::Feedback => 1,
                 LinkKind::Lockstep => 0,
@@ -204,15 +219,26 @@ impl Plan {
             .copied()
             .filter(|&g| self.group_wait(g, None) != WaitStrategy::Spin)
             .collect();
+        // Every consumer across the bridge is one subscriber: the bridge process on this
+        // side (for a remote group, all its consumers are across).
+        let across = |g: &usize| !local || self.groups[*g].remote.is_some();
+        let subscribers_expected =
+            waiting.iter().filter(|g| !across(g)).count() + waiting.iter().any(across) as usize;
         let wait = self.group_wait(group, None);
+        let cfg = &self.file.config;
+        let link_deadline_ns = match gp.remote {
+            Some(r) => (r.deadline_s() * 1e9) as u64,
+            None => self.period_ns() * u64::from(cfg.deadline_periods.max(1)),
+        };
         GroupRun {
             wait,
             cpu: self.group_cpu(group, wait),
             period_ns: self.period_ns(),
+            link_deadline_ns,
             simulated,
             links,
             wakes,
-            subscribers_expected: waiting.len(),
+            subscribers_expected,
             stages,
             slot_owner,
         }

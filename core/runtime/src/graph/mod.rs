@@ -7,6 +7,7 @@ use std::sync::Arc;
 
 pub mod groups;
 mod passes;
+mod remote;
 mod robot;
 
 pub use robot::RobotDescription;
@@ -85,6 +86,8 @@ pub struct GroupPlan {
     pub feedback_upstream: Vec<usize>,
     /// Groups that read its outputs: it wakes them after each tick.
     pub consumers: Vec<usize>,
+    /// Set when it runs on another machine, behind the pipeline's zenoh bridge.
+    pub remote: Option<crate::config::RemoteConfig>,
 }
 
 impl Plan {
@@ -129,6 +132,11 @@ impl Plan {
             .collect();
         parts.join(", ")
     }
+    /// Whether group `group` runs on another machine.
+    pub fn is_remote(&self, group: usize) -> bool {
+        self.groups[group].remote.is_some()
+    }
+
     /// Index of group `name`.
     pub fn group_index(&self, name: &str) -> Option<usize> {
         self.groups.iter().position(|g| g.name == name)

@@ -61,7 +61,8 @@ impl Plan {
             .collect();
         let mut groups = link_groups(cfg, &stages, &group_names, group_slots);
         check_group_links(&file, &groups).map_err(|d| Diagnostics(vec![d]))?;
-        choose_clock(&mut groups);
+        super::remote::check_remote_groups(&file, &stages, &groups)?;
+        choose_clock(&file, &mut groups).map_err(|d| Diagnostics(vec![d]))?;
         Ok(Plan {
             file,
             search: search.clone(),
@@ -654,6 +655,11 @@ fn link_groups(
             upstream: Vec::new(),
             feedback_upstream: Vec::new(),
             consumers: Vec::new(),
+            remote: if g == 0 {
+                None
+            } else {
+                cfg.groups[g - 1].remote
+            },
         })
         .collect();
     for s in stages {
@@ -679,8 +685,8 @@ fn link_groups(
 /// listed elsewhere: then it is not started).
 fn check_group_links(file: &PipelineFile, groups: &[GroupPlan]) -> Result<(), Diagnostic> {
     for (g, gp) in groups.iter().enumerate() {
-        for &u in &gp.upstream {
-            if groups[u].upstream.contains(&g) || reaches(groups, u, g) {
+        for &u in gp.upstream.iter().filter(|&&u| waits_for(groups, g, u)) {
+            if reaches(groups, u, g) {
                 return Err(Diagnostic::new(format!(
                     "groups `{}` and `{}` read each other's outputs within one tick: neither process could start its tick first",
                     gp.name, groups[u].name
@@ -700,29 +706,49 @@ fn check_group_links(file: &PipelineFile, groups: &[GroupPlan]) -> Result<(), Di
 
 /// One clock: the source group holding the earliest stage ticks on the clock; every other
 /// group without a this-tick producer waits for its frames (reading nothing from them), so
-/// all processes work on the same tick numbers.
-fn choose_clock(groups: &mut [GroupPlan]) {
+/// all processes work on the same tick numbers. A remote group is never the clock (a network
+/// link is not real-time): a remote source waits for the clock's frames like the others.
+fn choose_clock(file: &PipelineFile, groups: &mut [GroupPlan]) -> Result<(), Diagnostic> {
     if groups.len() < 2 {
-        return;
+        return Ok(());
     }
+    // Whether group g waits for a this-tick producer.
+    let paced = |groups: &[GroupPlan], g: usize| {
+        groups[g].upstream.iter().any(|&u| waits_for(groups, g, u))
+    };
     let clock = groups
         .iter()
         .enumerate()
-        .filter(|(_, g)| g.upstream.is_empty() && !g.stages.is_empty())
+        .filter(|&(k, g)| !paced(groups, k) && !g.stages.is_empty() && g.remote.is_none())
         .min_by_key(|(_, g)| g.stages[0])
         .map(|(i, _)| i)
-        .expect("an acyclic group graph has a source");
+        .ok_or_else(|| {
+            Diagnostic::new("every group that could be the clock runs on another machine: a remote group can never be the clock")
+                .at_opt(file.top_field("groups"))
+                .help("keep the stage that starts each tick (the sensor) in a group on this machine, without `remote`")
+        })?;
     for g in 0..groups.len() {
-        if g != clock && groups[g].upstream.is_empty() && !groups[g].stages.is_empty() {
+        // A group on this machine that reads this tick only from remote groups never waits
+        // for them: the clock's frames pace it.
+        if g != clock && !paced(groups, g) && !groups[g].stages.is_empty() {
             groups[g].upstream.push(clock);
             if !groups[clock].consumers.contains(&g) {
                 groups[clock].consumers.push(g);
             }
         }
     }
+    Ok(())
 }
 
-/// Whether group `from` reaches group `to` along this-tick edges (from consumer to producer).
+/// Whether group `g` waits for producer `u`'s frame of a tick: a group on this machine never
+/// waits for a remote one (it reads the remote group's newest frame, see
+/// [`crate::graph::groups::LinkKind::Remote`]).
+fn waits_for(groups: &[GroupPlan], g: usize, u: usize) -> bool {
+    groups[u].remote.is_none() || groups[g].remote.is_some()
+}
+
+/// Whether group `from` reaches group `to` along this-tick edges it waits on (from consumer
+/// to producer).
 fn reaches(groups: &[GroupPlan], from: usize, to: usize) -> bool {
     let mut stack = vec![from];
     let mut seen = vec![false; groups.len()];
@@ -731,7 +757,13 @@ fn reaches(groups: &[GroupPlan], from: usize, to: usize) -> bool {
             return true;
         }
         if !std::mem::replace(&mut seen[g], true) {
-            stack.extend(groups[g].upstream.iter().copied());
+            stack.extend(
+                groups[g]
+                    .upstream
+                    .iter()
+                    .copied()
+                    .filter(|&u| waits_for(groups, g, u)),
+            );
         }
     }
     false

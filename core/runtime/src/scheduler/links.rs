@@ -42,6 +42,11 @@ impl<S: Service> Link<S> {
     fn this_tick(&self) -> bool {
         self.plan.kind == LinkKind::ThisTick
     }
+
+    /// Whether its lateness is counted (a this-tick link, or a remote group's).
+    fn has_deadline(&self) -> bool {
+        matches!(self.plan.kind, LinkKind::ThisTick | LinkKind::Remote)
+    }
 }
 
 /// What the waiting needs from its runner.
@@ -51,6 +56,8 @@ pub(crate) struct WaitContext<'a> {
     pub wait: WaitStrategy,
     pub simulated: bool,
     pub period_ns: u64,
+    /// How long a this-tick frame may be late ([`GroupRun::link_deadline_ns`]).
+    pub link_deadline: Duration,
     /// The tick before the one being waited for (0: none yet).
     pub last_seq: u64,
     pub last_tick: Instant,
@@ -189,12 +196,14 @@ impl<S: Service> Links<S> {
             .or_else(|| frames.front())
     }
 
-    /// Whether the latest frame of link `k` is its group's last (it stopped after it).
+    /// Whether the latest frame of link `k` is its group's last (it stopped after it). A
+    /// remote group's end ends nothing here: its outputs just age.
     fn ended(&self, k: usize) -> bool {
-        self.links[k]
-            .frames
-            .back()
-            .is_some_and(|s| FrameHeader::of_words(s.payload()).flags & FrameHeader::LAST != 0)
+        self.links[k].plan.kind != LinkKind::Remote
+            && self.links[k]
+                .frames
+                .back()
+                .is_some_and(|s| FrameHeader::of_words(s.payload()).flags & FrameHeader::LAST != 0)
     }
 
     /// Whether any linked group has ended.
@@ -263,14 +272,13 @@ impl<S: Service> Links<S> {
         seq: u64,
         events: &mut EventLog,
     ) -> Result<u64, RunError> {
-        let cfg = &ctx.plan.file.config;
-        let period = Duration::from_nanos(ctx.period_ns);
         let deadline = if ctx.simulated {
             Instant::now() + LOCKSTEP_TIMEOUT
         } else if ctx.last_seq == 0 {
-            Instant::now() + Duration::from_secs(1) // the first frame: the others are starting
+            // The first frame: the others are starting.
+            Instant::now() + ctx.link_deadline.max(Duration::from_secs(1))
         } else {
-            ctx.last_tick + period * cfg.deadline_periods.max(1)
+            ctx.last_tick + ctx.link_deadline
         };
         // A notification left over from a tick that needed no wait ends the next wait at once:
         // one spurious look, never a lost wake-up (crate::wake).
@@ -351,18 +359,25 @@ impl<S: Service> Links<S> {
 
     /// Deadline bookkeeping per this-tick link: a miss when its frame of `run_seq` is not
     /// there; the start and the end of an outage are events.
-    fn count_deadlines(&mut self, ctx: &WaitContext, run_seq: u64, events: &mut EventLog) {
-        if self.clock_driven() {
-            return;
-        }
+    pub(crate) fn count_deadlines(
+        &mut self,
+        ctx: &WaitContext,
+        run_seq: u64,
+        events: &mut EventLog,
+    ) {
         let me = &ctx.plan.groups[ctx.group].name;
-        for u in self
-            .links
-            .iter_mut()
-            .filter(|u| u.plan.kind == LinkKind::ThisTick)
-        {
+        let clock_driven = self.clock_driven();
+        for u in self.links.iter_mut().filter(|u| u.has_deadline()) {
             let from = &ctx.plan.groups[u.plan.group];
-            let arrived = u.latest_seq >= run_seq || u.restarted;
+            let arrived = match from.remote {
+                // A remote group's newest frame is at most its deadline old.
+                Some(r) if u.plan.kind == LinkKind::Remote => {
+                    let age_ns = run_seq.saturating_sub(u.latest_seq) * ctx.period_ns;
+                    u.latest_seq > 0 && age_ns as f64 <= r.deadline_s() * 1e9
+                }
+                _ if clock_driven => continue,
+                _ => u.latest_seq >= run_seq || u.restarted,
+            };
             u.restarted = false;
             if arrived {
                 if u.missing {
@@ -382,10 +397,13 @@ impl<S: Service> Links<S> {
                         .map(|&i| ctx.plan.stages[i].name.as_str())
                         .collect::<Vec<_>>()
                         .join(", ");
+                    let within = match from.remote {
+                        Some(r) => format!("{} s (remote link)", r.deadline_s()),
+                        None => format!("{} periods", ctx.plan.file.config.deadline_periods),
+                    };
                     events.push(format!(
-                        "tick {run_seq}: group `{me}`: no frame from group `{}` ({stages}) within {} periods (deadline missed): it is dead or stalled; ticking on with its outputs stale",
+                        "tick {run_seq}: group `{me}`: no frame from group `{}` ({stages}) within {within} (deadline missed): it is dead or stalled; ticking on with its outputs stale",
                         from.name,
-                        ctx.plan.file.config.deadline_periods
                     ));
                 }
             }
@@ -437,7 +455,7 @@ impl<S: Service> Links<S> {
     pub(crate) fn misses(&self, k: usize) -> u64 {
         self.links
             .iter()
-            .filter(|u| u.this_tick())
+            .filter(|u| u.has_deadline())
             .nth(k)
             .map_or(0, |u| u.misses)
     }
@@ -446,7 +464,7 @@ impl<S: Service> Links<S> {
         let me = &plan.groups[group].name;
         self.links
             .iter()
-            .filter(|u| u.this_tick())
+            .filter(|u| u.has_deadline())
             .map(|u| LinkStats {
                 from: plan.groups[u.plan.group].name.clone(),
                 to: me.clone(),

@@ -924,6 +924,7 @@ fn wait_context<'a>(
         wait: run.wait,
         simulated: run.simulated,
         period_ns: run.period_ns,
+        link_deadline: Duration::from_nanos(run.link_deadline_ns),
         last_seq,
         last_tick,
         stop,

@@ -1,0 +1,301 @@
+//! The two directions of a bridge, each a thread of its own with its own iceoryx2 node:
+//!
+//! * **in** (zenoh → shared memory): frames of groups that run elsewhere are checked (size,
+//!   magic, layout hash) and published under this machine's prefix as if the group ran here,
+//!   then the groups that wait for them are woken; values sent into ports from elsewhere are
+//!   handed to the group's injection service (the runner then checks them as for `pliant
+//!   send`: declared `injectable`, the layout's hash, the port's type).
+//! * **out** (shared memory → zenoh): frames of groups that run here are read as a consumer
+//!   group would (woken by their producers, or every millisecond) and put on their key.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{Receiver, RecvTimeoutError, Sender};
+use std::time::{Duration, Instant};
+
+use pliant_runtime::frame::{FRAME_MAGIC, FrameHeader, FrameLayout};
+use pliant_runtime::transport::{
+    FramePublisher, FrameSubscriber, InjectSubscriber, Injector, IpcNode, WakeListener,
+    WakeNotifier,
+};
+use zenoh::Wait;
+
+/// What arrived from the network, by what it is for.
+pub enum Arrival {
+    /// A frame of inbound group `k`.
+    Frame(usize, Vec<u8>),
+    /// An injection for inbound-injection group `k`.
+    Inject(usize, Vec<u8>),
+}
+
+/// Subscribes `key` on `session`, sending what arrives to `tx` as `make(bytes)`.
+pub fn subscribe(
+    session: &zenoh::Session,
+    key: String,
+    tx: Sender<Arrival>,
+    make: impl Fn(Vec<u8>) -> Arrival + Send + Sync + 'static,
+) -> Result<(), String> {
+    session
+        .declare_subscriber(&key)
+        .callback(move |sample| {
+            let _ = tx.send(make(sample.payload().to_bytes().into_owned()));
+        })
+        .background()
+        .wait()
+        .map_err(|e| format!("cannot subscribe to {key}: {e}"))
+}
+
+/// The inbound side's setup.
+pub struct Inbound {
+    /// Groups whose frames arrive, each published here under its layout.
+    pub frames: Vec<FrameLayout>,
+    /// Groups here that take values sent from elsewhere.
+    pub injections: Vec<FrameLayout>,
+    /// Groups (of this pipeline) to wake after a frame arrives.
+    pub wake: Vec<String>,
+    /// Who sends the frames, for messages ("the robot", "remote group `planner`").
+    pub from: String,
+}
+
+/// Runs the inbound direction until `stop`.
+pub fn inbound(
+    prefix: &str,
+    setup: Inbound,
+    rx: Receiver<Arrival>,
+    stop: Arc<AtomicBool>,
+) -> Result<(), String> {
+    let node = IpcNode::new(prefix, &format!("pliant-bridge-in-{}", std::process::id()))
+        .map_err(|e| e.to_string())?;
+    // The ports of a bridge that was killed (its group's process died) are taken over.
+    node.clean_up_dead_nodes();
+    let mut publishers: Vec<FramePublisher> = setup
+        .frames
+        .iter()
+        .map(|l| node.frame_publisher(l))
+        .collect::<Result<_, _>>()
+        .map_err(|e| e.to_string())?;
+    let injectors: Vec<Injector> = setup
+        .injections
+        .iter()
+        .map(|l| node.injector(l))
+        .collect::<Result<_, _>>()
+        .map_err(|e| e.to_string())?;
+    let pipeline = setup
+        .frames
+        .first()
+        .or(setup.injections.first())
+        .map(|l| l.pipeline.clone())
+        .unwrap_or_default();
+    let wakes: Vec<WakeNotifier> = setup
+        .wake
+        .iter()
+        .map(|g| node.wake_notifier(&pipeline, g))
+        .collect::<Result<_, _>>()
+        .map_err(|e| e.to_string())?;
+    let mut last_seq = vec![0u64; setup.frames.len()];
+    let mut refused = vec![None::<u64>; setup.frames.len()];
+    let mut words: Vec<u64> = Vec::new();
+    while !stop.load(Ordering::Relaxed) {
+        for p in publishers.iter_mut() {
+            p.announce_layout();
+        }
+        let arrival = match rx.recv_timeout(Duration::from_millis(50)) {
+            Ok(a) => a,
+            Err(RecvTimeoutError::Timeout) => continue,
+            Err(RecvTimeoutError::Disconnected) => break,
+        };
+        match arrival {
+            Arrival::Frame(k, bytes) => {
+                let layout = &setup.frames[k];
+                if let Err(why) = check_frame(layout, &bytes, &mut words) {
+                    if refused[k] != Some(why.0) {
+                        refused[k] = Some(why.0);
+                        eprintln!(
+                            "bridge: refused a frame of group `{}` from {}: {}",
+                            layout.group, setup.from, why.1
+                        );
+                    }
+                    continue;
+                }
+                let seq = FrameHeader::of_words(&words).seq;
+                // The same frame twice (two routes) is passed on once; a lower tick is a
+                // restarted producer and passes.
+                if seq == last_seq[k] {
+                    continue;
+                }
+                last_seq[k] = seq;
+                if let Ok(sample) = publishers[k].loan(&words) {
+                    let _ = sample.send();
+                }
+                for w in &wakes {
+                    w.notify();
+                }
+            }
+            Arrival::Inject(k, bytes) => {
+                let layout = &setup.injections[k];
+                if let Err(e) = inject(layout, &injectors[k], &bytes) {
+                    eprintln!(
+                        "bridge: refused a value for group `{}` from {}: {e}",
+                        layout.group, setup.from
+                    );
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Checks a frame's size, magic and layout hash, leaving its words in `words`. Err: a key
+/// for saying it once, and why.
+fn check_frame(
+    layout: &FrameLayout,
+    bytes: &[u8],
+    words: &mut Vec<u64>,
+) -> Result<(), (u64, String)> {
+    if bytes.len() != layout.words * 8 {
+        return Err((
+            u64::MAX,
+            format!(
+                "{} bytes where its layout has {}",
+                bytes.len(),
+                layout.words * 8
+            ),
+        ));
+    }
+    words.clear();
+    words.extend(
+        bytes
+            .chunks_exact(8)
+            .map(|c| u64::from_le_bytes(c.try_into().expect("8 bytes"))),
+    );
+    let h = FrameHeader::of_words(words);
+    if h.magic != FRAME_MAGIC {
+        return Err((u64::MAX - 1, "not a pliant frame".into()));
+    }
+    if h.layout_hash != layout.hash {
+        return Err((
+            h.layout_hash,
+            format!(
+                "its layout hash is {:016x}, this pipeline's group `{}` has layout {:016x} [{}] (another build or file on the other end)",
+                h.layout_hash,
+                layout.group,
+                layout.hash,
+                crate::hello::describe(layout)
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// Hands an injection (words: the [`pliant_runtime::transport::InjectHeader`], then the
+/// message) to the group's injection service, if it names a port of the layout.
+fn inject(layout: &FrameLayout, injector: &Injector, bytes: &[u8]) -> Result<(), String> {
+    if bytes.len() < 32 || bytes.len() % 8 != 0 {
+        return Err(format!("{} bytes is no injection", bytes.len()));
+    }
+    let word = |k: usize| u64::from_le_bytes(bytes[k * 8..k * 8 + 8].try_into().expect("8"));
+    let (hash, type_id, offset) = (word(0), word(1), word(2) as usize);
+    if hash != layout.hash {
+        return Err(format!(
+            "it was made for layout {hash:016x}, the group's is {:016x}",
+            layout.hash
+        ));
+    }
+    let slot = layout
+        .slots
+        .iter()
+        .find(|s| s.offset == offset && s.type_id == type_id)
+        .ok_or_else(|| format!("no port at offset {offset} with that type"))?;
+    injector.send(slot, &bytes[32..]).map_err(|e| e.to_string())
+}
+
+/// The outbound side's setup.
+pub struct Outbound {
+    /// Groups here whose frames go out.
+    pub frames: Vec<FrameLayout>,
+    /// Groups elsewhere whose injection services here are read and sent on (a tool's mirror).
+    pub injections: Vec<FrameLayout>,
+    /// The group whose wake-up word announces new frames (one of their consumers), if any.
+    pub woken_as: Option<String>,
+}
+
+/// Runs the outbound direction until `stop`.
+pub fn outbound(
+    prefix: &str,
+    setup: Outbound,
+    session: zenoh::Session,
+    stop: Arc<AtomicBool>,
+) -> Result<(), String> {
+    let node = IpcNode::new(prefix, &format!("pliant-bridge-out-{}", std::process::id()))
+        .map_err(|e| e.to_string())?;
+    let publisher = |key: String| {
+        session
+            .declare_publisher(key.clone())
+            .express(true)
+            .wait()
+            .map_err(|e| format!("cannot publish {key}: {e}"))
+    };
+    let frame_out = setup
+        .frames
+        .iter()
+        .map(|l| publisher(crate::hello::frame_key(&l.pipeline, &l.group)))
+        .collect::<Result<Vec<_>, _>>()?;
+    let inject_out = setup
+        .injections
+        .iter()
+        .map(|l| publisher(crate::hello::inject_key(&l.pipeline, &l.group)))
+        .collect::<Result<Vec<_>, _>>()?;
+    let mut subscribers: Vec<Option<FrameSubscriber>> = setup.frames.iter().map(|_| None).collect();
+    let injections: Vec<InjectSubscriber> = setup
+        .injections
+        .iter()
+        .map(|l| node.inject_subscriber(l))
+        .collect::<Result<_, _>>()
+        .map_err(|e| e.to_string())?;
+    let wake: Option<WakeListener> = match (&setup.woken_as, setup.frames.first()) {
+        (Some(g), Some(l)) => Some(
+            node.wake_listener(&l.pipeline, g)
+                .map_err(|e| e.to_string())?,
+        ),
+        _ => None,
+    };
+    let mut last_open = Instant::now() - Duration::from_secs(1);
+    let mut bytes: Vec<u8> = Vec::new();
+    while !stop.load(Ordering::Relaxed) {
+        match &wake {
+            Some(w) => {
+                w.timed_wait(Duration::from_millis(1));
+            }
+            None => std::thread::sleep(Duration::from_millis(1)),
+        }
+        // A group that is not up yet (or restarts) is looked for every 100 ms.
+        if last_open.elapsed() > Duration::from_millis(100) {
+            last_open = Instant::now();
+            for (k, l) in setup.frames.iter().enumerate() {
+                if subscribers[k].is_none() {
+                    subscribers[k] = node.frame_subscriber_buffered(l, 64).ok();
+                }
+            }
+        }
+        for (k, sub) in subscribers.iter().enumerate() {
+            let Some(sub) = sub else { continue };
+            while let Ok(Some(sample)) = sub.receive() {
+                bytes.clear();
+                for w in sample.payload() {
+                    bytes.extend_from_slice(&w.to_le_bytes());
+                }
+                let _ = frame_out[k].put(bytes.clone()).wait();
+            }
+        }
+        for (k, inj) in injections.iter().enumerate() {
+            while let Ok(Some(sample)) = inj.subscriber.receive() {
+                bytes.clear();
+                for w in sample.payload() {
+                    bytes.extend_from_slice(&w.to_le_bytes());
+                }
+                let _ = inject_out[k].put(bytes.clone()).wait();
+            }
+        }
+    }
+    Ok(())
+}
