@@ -187,6 +187,46 @@ fn a_target_sent_on_the_planners_host_moves_the_robots_arm_and_tools_reach_it_re
         "{said}{}",
         String::from_utf8_lossy(&out.stderr)
     );
+    // `top` and `record` over the same bridge: every group, the remote one included.
+    let out = pliant(
+        &tool,
+        &[
+            "top",
+            "--once",
+            "--json",
+            "--timeout",
+            "10",
+            "--remote",
+            &ep,
+        ],
+    );
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success() && text.contains("\"main\"") && text.contains("\"planner\""),
+        "{text}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let mcap = hosts.file.with_file_name("remote.mcap");
+    let out = pliant(
+        &tool,
+        &[
+            "record",
+            "--duration",
+            "1",
+            "--timeout",
+            "10",
+            "-o",
+            mcap.to_str().unwrap(),
+            "--remote",
+            &ep,
+        ],
+    );
+    let said = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        out.status.success() && said.contains("2 groups: main, planner"),
+        "{said}"
+    );
+    assert!(std::fs::metadata(&mcap).unwrap().len() > 10_000);
     assert!(
         hosts
             .robot_said()

@@ -21,6 +21,11 @@ pub fn inject_key(pipeline: &str, group: &str) -> String {
     format!("pliant/{pipeline}/{group}/inject")
 }
 
+/// The key of group `group`'s status text (`pliant top --remote`).
+pub fn status_key(pipeline: &str, group: &str) -> String {
+    format!("pliant/{pipeline}/{group}/status")
+}
+
 /// One side's view of the pipeline.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct Hello {

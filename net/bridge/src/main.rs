@@ -181,12 +181,21 @@ fn robot(file: &str, stop: Arc<AtomicBool>) -> Result<(), String> {
         frames: layouts(&remote),
         injections: layouts(&local),
         wake: Vec::new(),
+        statuses: Vec::new(),
         from: "a remote group's bridge".into(),
     };
+    // The supervisor's word on the groups, and each local group's own.
+    let statuses = local
+        .iter()
+        .map(|&g| plan.groups[g].name.clone())
+        .chain([transport::SUPERVISOR_STATUS.to_string()])
+        .map(|g| (pipeline.clone(), g))
+        .collect();
     let outbound = Outbound {
         frames: layouts(&local),
         injections: Vec::new(),
         woken_as: remote.first().map(|&g| plan.groups[g].name.clone()),
+        statuses,
     };
     eprintln!(
         "bridge: pipeline `{pipeline}` listening on {} ({}); remote groups: {}",
@@ -272,12 +281,14 @@ fn remote(file: &str, group: &str, stop: Arc<AtomicBool>) -> Result<(), String> 
             .collect(),
         injections: vec![gp.layout.clone()],
         wake: vec![group.to_string()],
+        statuses: Vec::new(),
         from: "the robot".into(),
     };
     let outbound = Outbound {
         frames: vec![gp.layout.clone()],
         injections: Vec::new(),
         woken_as: gp.consumers.first().map(|&c| plan.groups[c].name.clone()),
+        statuses: vec![(pipeline.clone(), group.to_string())],
     };
     eprintln!(
         "bridge: remote group `{group}` connected to pipeline `{pipeline}` at {}",
@@ -306,16 +317,29 @@ fn mirror(endpoint: &str, tls_from: Option<&str>, stop: Arc<AtomicBool>) -> Resu
         let key = hello::frame_key(&l.pipeline, &l.group);
         relay::subscribe(&session, key, tx.clone(), move |b| Arrival::Frame(k, b))?;
     }
+    let statuses: Vec<(String, String)> = theirs
+        .layouts
+        .iter()
+        .map(|l| l.group.clone())
+        .chain([transport::SUPERVISOR_STATUS.to_string()])
+        .map(|g| (theirs.pipeline.clone(), g))
+        .collect();
+    for (k, (p, g)) in statuses.iter().enumerate() {
+        let key = hello::status_key(p, g);
+        relay::subscribe(&session, key, tx.clone(), move |b| Arrival::Status(k, b))?;
+    }
     let inbound = Inbound {
         frames: theirs.layouts.clone(),
         injections: Vec::new(),
         wake: Vec::new(),
+        statuses,
         from: "the robot".into(),
     };
     let outbound = Outbound {
         frames: Vec::new(),
         injections: theirs.layouts.clone(),
         woken_as: None,
+        statuses: Vec::new(),
     };
     eprintln!(
         "bridge: mirroring pipeline `{}` at {endpoint} ({} groups)",

@@ -15,8 +15,8 @@ use std::time::{Duration, Instant};
 
 use pliant_runtime::frame::{FRAME_MAGIC, FrameHeader, FrameLayout};
 use pliant_runtime::transport::{
-    FramePublisher, FrameSubscriber, InjectSubscriber, Injector, IpcNode, WakeListener,
-    WakeNotifier,
+    FramePublisher, FrameSubscriber, InjectSubscriber, Injector, IpcNode, StatusPublisher,
+    StatusSubscriber, WakeListener, WakeNotifier,
 };
 use zenoh::Wait;
 
@@ -26,6 +26,8 @@ pub enum Arrival {
     Frame(usize, Vec<u8>),
     /// An injection for inbound-injection group `k`.
     Inject(usize, Vec<u8>),
+    /// Status text of inbound status `k` (`pliant top`).
+    Status(usize, Vec<u8>),
 }
 
 /// Subscribes `key` on `session`, sending what arrives to `tx` as `make(bytes)`.
@@ -53,6 +55,8 @@ pub struct Inbound {
     pub injections: Vec<FrameLayout>,
     /// Groups (of this pipeline) to wake after a frame arrives.
     pub wake: Vec<String>,
+    /// (pipeline, group) whose status text arrives, published here for `pliant top`.
+    pub statuses: Vec<(String, String)>,
     /// Who sends the frames, for messages ("the robot", "remote group `planner`").
     pub from: String,
 }
@@ -92,6 +96,12 @@ pub fn inbound(
         .map(|g| node.wake_notifier(&pipeline, g))
         .collect::<Result<_, _>>()
         .map_err(|e| e.to_string())?;
+    let statuses: Vec<StatusPublisher> = setup
+        .statuses
+        .iter()
+        .map(|(p, g)| node.status_publisher(p, g))
+        .collect::<Result<_, _>>()
+        .map_err(|e| e.to_string())?;
     let mut last_seq = vec![0u64; setup.frames.len()];
     let mut refused = vec![None::<u64>; setup.frames.len()];
     let mut words: Vec<u64> = Vec::new();
@@ -129,6 +139,11 @@ pub fn inbound(
                 }
                 for w in &wakes {
                     w.notify();
+                }
+            }
+            Arrival::Status(k, bytes) => {
+                if let Ok(text) = core::str::from_utf8(&bytes) {
+                    statuses[k].send(text);
                 }
             }
             Arrival::Inject(k, bytes) => {
@@ -217,6 +232,9 @@ pub struct Outbound {
     pub injections: Vec<FrameLayout>,
     /// The group whose wake-up word announces new frames (one of their consumers), if any.
     pub woken_as: Option<String>,
+    /// (pipeline, group) whose status text goes out, read only while someone elsewhere
+    /// listens (a group publishes its status only while it is read).
+    pub statuses: Vec<(String, String)>,
 }
 
 /// Runs the outbound direction until `stop`.
@@ -259,6 +277,13 @@ pub fn outbound(
         ),
         _ => None,
     };
+    let status_out = setup
+        .statuses
+        .iter()
+        .map(|(p, g)| publisher(crate::hello::status_key(p, g)))
+        .collect::<Result<Vec<_>, _>>()?;
+    let mut status_in: Vec<Option<StatusSubscriber>> =
+        setup.statuses.iter().map(|_| None).collect();
     let mut last_open = Instant::now() - Duration::from_secs(1);
     let mut bytes: Vec<u8> = Vec::new();
     while !stop.load(Ordering::Relaxed) {
@@ -276,6 +301,17 @@ pub fn outbound(
                     subscribers[k] = node.frame_subscriber_buffered(l, 64).ok();
                 }
             }
+            for (k, (p, g)) in setup.statuses.iter().enumerate() {
+                let wanted = status_out[k]
+                    .matching_status()
+                    .wait()
+                    .is_ok_and(|m| m.matching());
+                match (wanted, status_in[k].is_some()) {
+                    (true, false) => status_in[k] = node.status_subscriber(p, g).ok(),
+                    (false, true) => status_in[k] = None,
+                    _ => {}
+                }
+            }
         }
         for (k, sub) in subscribers.iter().enumerate() {
             let Some(sub) = sub else { continue };
@@ -285,6 +321,12 @@ pub fn outbound(
                     bytes.extend_from_slice(&w.to_le_bytes());
                 }
                 let _ = frame_out[k].put(bytes.clone()).wait();
+            }
+        }
+        for (k, sub) in status_in.iter().enumerate() {
+            let Some(sub) = sub else { continue };
+            while let Ok(Some(sample)) = sub.receive() {
+                let _ = status_out[k].put(sample.payload().to_vec()).wait();
             }
         }
         for (k, inj) in injections.iter().enumerate() {
