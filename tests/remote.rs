@@ -416,3 +416,163 @@ fn without_tls_the_bridge_listens_on_loopback_only_and_refuses_a_peer_without_th
         "{mode}"
     );
 }
+
+/// Makes a certificate authority `name` in `dir` and, signed by it, a certificate and key
+/// for each of `hosts` (valid for 127.0.0.1 and localhost), with the openssl command.
+fn certificates(dir: &std::path::Path, name: &str, hosts: &[&str]) {
+    let openssl = |args: &[&str]| {
+        let out = std::process::Command::new("openssl")
+            .args(args)
+            .current_dir(dir)
+            .output()
+            .expect("openssl (.ci/run installs it)");
+        assert!(
+            out.status.success(),
+            "openssl {args:?}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    };
+    let ca = format!("{name}.pem");
+    let ca_key = format!("{name}.key");
+    openssl(&[
+        "req",
+        "-x509",
+        "-newkey",
+        "rsa:2048",
+        "-nodes",
+        "-keyout",
+        &ca_key,
+        "-out",
+        &ca,
+        "-days",
+        "2",
+        "-subj",
+        &format!("/CN={name}"),
+    ]);
+    std::fs::write(
+        dir.join("san.ext"),
+        "subjectAltName=IP:127.0.0.1,DNS:localhost\n",
+    )
+    .unwrap();
+    for h in hosts {
+        let (key, csr, pem) = (format!("{h}.key"), format!("{h}.csr"), format!("{h}.pem"));
+        openssl(&[
+            "req",
+            "-newkey",
+            "rsa:2048",
+            "-nodes",
+            "-keyout",
+            &key,
+            "-out",
+            &csr,
+            "-subj",
+            &format!("/CN={h}"),
+        ]);
+        openssl(&[
+            "x509",
+            "-req",
+            "-in",
+            &csr,
+            "-CA",
+            &ca,
+            "-CAkey",
+            &ca_key,
+            "-CAcreateserial",
+            "-out",
+            &pem,
+            "-days",
+            "2",
+            "-extfile",
+            "san.ext",
+        ]);
+    }
+}
+
+#[test]
+fn over_tls_only_a_peer_with_a_certificate_of_the_pipelines_authority_connects() {
+    let robot = IpcPrefix::new();
+    let port = free_port();
+    let dir = std::env::temp_dir().join(format!("pliant-tls-{}", robot.0));
+    std::fs::create_dir_all(&dir).unwrap();
+    certificates(&dir, "ca", &["robot", "planner"]);
+    certificates(&dir, "other_ca", &["stranger"]);
+    let tls = |host: &str, ca: &str| {
+        format!(
+            "bridge: Some(Bridge(endpoint: \"tls/127.0.0.1:{port}\", tls: Some(Tls(root_ca: \"{d}/{ca}.pem\", certificate: \"{d}/{host}.pem\", private_key: \"{d}/{host}.key\")))),",
+            d = dir.display()
+        )
+    };
+    let text = remote_pipeline(port).replace(
+        &format!("bridge: Some(Bridge(endpoint: \"tcp/127.0.0.1:{port}\")),"),
+        &tls("robot", "ca"),
+    );
+    let file = write(&robot, "tls.ron", &text);
+    // What the planner's machine and a stranger's hold: the same file, their own certificates.
+    let planner_file = write(
+        &robot,
+        "tls_planner.ron",
+        &text.replace(&tls("robot", "ca"), &tls("planner", "ca")),
+    );
+    let stranger_file = write(
+        &robot,
+        "tls_stranger.ron",
+        &text.replace(&tls("robot", "ca"), &tls("stranger", "other_ca")),
+    );
+    let run_name = format!("test_tls_{}", robot.0);
+    let args = run_args(file.to_str().unwrap(), &run_name);
+    let args: Vec<&str> = args.iter().map(String::as_str).collect();
+    let run = spawn(&robot, &args);
+    wait_for("the robot in standby", Duration::from_secs(30), || {
+        echoed_mode(&echo(&robot, "safety.mode")) == Some(SafetyMode::STANDBY)
+    });
+    let ep = format!("tls/127.0.0.1:{port}");
+    let tool = IpcPrefix::new();
+    let out = pliant(
+        &tool,
+        &[
+            "echo",
+            "drive.joint_state",
+            "-n",
+            "1",
+            "--timeout",
+            "10",
+            "--remote",
+            &ep,
+            "--tls-from",
+            planner_file.to_str().unwrap(),
+        ],
+    );
+    let text_out = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success() && text_out.contains("JointState"),
+        "{text_out}{}{}",
+        String::from_utf8_lossy(&out.stderr),
+        run.said()
+    );
+    let out = pliant(
+        &tool,
+        &[
+            "send",
+            "target",
+            "0.3",
+            "-0.2",
+            "-0.2",
+            "--remote",
+            &ep,
+            "--tls-from",
+            stranger_file.to_str().unwrap(),
+        ],
+    );
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("cannot connect to zenoh endpoint"),
+        "a stranger's certificate: {}{err}",
+        String::from_utf8_lossy(&out.stdout)
+    );
+    let mode = echo(&robot, "safety.mode");
+    assert!(!mode.contains("TARGET_ACCEPTED"), "{mode}");
+    drop(run);
+    std::fs::remove_dir_all(workspace_root().join("runs").join(&run_name)).ok();
+    std::fs::remove_dir_all(file.parent().unwrap()).ok();
+    std::fs::remove_dir_all(&dir).ok();
+}
