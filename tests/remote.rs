@@ -56,9 +56,15 @@ fn run_args<'a>(file: &'a str, run_name: &'a str) -> Vec<String> {
 impl Hosts {
     /// Starts the robot and waits until its arm is in standby.
     fn robot() -> Hosts {
+        Hosts::robot_running(remote_pipeline, "tcp")
+    }
+
+    /// Starts the robot on the pipeline `text(port)` (its bridge on loopback `port`, endpoint
+    /// protocol `proto`) and waits until its arm is in standby.
+    fn robot_running(text: impl FnOnce(u16) -> String, proto: &str) -> Hosts {
         let robot = IpcPrefix::new();
         let port = free_port();
-        let file = write(&robot, "remote.ron", &remote_pipeline(port));
+        let file = write(&robot, "remote.ron", &text(port));
         let run_name = format!("test_remote_{}", robot.0);
         let args = run_args(file.to_str().unwrap(), &run_name);
         let args: Vec<&str> = args.iter().map(String::as_str).collect();
@@ -72,7 +78,7 @@ impl Hosts {
             robot_run: Some(robot_run),
             planner_run: None,
             file,
-            endpoint: format!("tcp/127.0.0.1:{port}"),
+            endpoint: format!("{proto}/127.0.0.1:{port}"),
             run_name,
         }
     }
@@ -107,6 +113,23 @@ impl Drop for Hosts {
         }
         std::fs::remove_dir_all(self.file.parent().unwrap()).ok();
     }
+}
+
+/// `pliant echo drive.joint_state` once, through `--remote` (and `more` options), from a
+/// process with a prefix of its own.
+fn echo_joints_remotely(tool: &IpcPrefix, endpoint: &str, more: &[&str]) -> std::process::Output {
+    let mut args = vec![
+        "echo",
+        "drive.joint_state",
+        "-n",
+        "1",
+        "--timeout",
+        "10",
+        "--remote",
+        endpoint,
+    ];
+    args.extend(more);
+    pliant(tool, &args)
 }
 
 /// The tick `pliant echo` printed a value at (`tick N [fresh] …`).
@@ -158,19 +181,7 @@ fn a_target_sent_on_the_planners_host_moves_the_robots_arm_and_tools_reach_it_re
     // A third process with a prefix of its own reaches the robot only through `--remote`.
     let tool = IpcPrefix::new();
     let ep = hosts.endpoint.clone();
-    let out = pliant(
-        &tool,
-        &[
-            "echo",
-            "drive.joint_state",
-            "-n",
-            "1",
-            "--timeout",
-            "10",
-            "--remote",
-            &ep,
-        ],
-    );
+    let out = echo_joints_remotely(&tool, &ep, &[]);
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(
         out.status.success() && text.contains("JointState") && text.contains("[fresh]"),
@@ -223,7 +234,9 @@ fn a_target_sent_on_the_planners_host_moves_the_robots_arm_and_tools_reach_it_re
     );
     let said = String::from_utf8_lossy(&out.stderr);
     assert!(
-        out.status.success() && said.contains("2 groups: main, planner"),
+        out.status.success()
+            && (said.contains("2 groups: main, planner")
+                || said.contains("2 groups: planner, main")),
         "{said}"
     );
     assert!(std::fs::metadata(&mcap).unwrap().len() > 10_000);
@@ -490,64 +503,41 @@ fn certificates(dir: &std::path::Path, name: &str, hosts: &[&str]) {
 
 #[test]
 fn over_tls_only_a_peer_with_a_certificate_of_the_pipelines_authority_connects() {
-    let robot = IpcPrefix::new();
-    let port = free_port();
-    let dir = std::env::temp_dir().join(format!("pliant-tls-{}", robot.0));
+    let dir = std::env::temp_dir().join(format!("pliant-tls-{}", IpcPrefix::new().0));
     std::fs::create_dir_all(&dir).unwrap();
     certificates(&dir, "ca", &["robot", "planner"]);
     certificates(&dir, "other_ca", &["stranger"]);
-    let tls = |host: &str, ca: &str| {
+    let tls = |port: u16, host: &str, ca: &str| {
         format!(
             "bridge: Some(Bridge(endpoint: \"tls/127.0.0.1:{port}\", tls: Some(Tls(root_ca: \"{d}/{ca}.pem\", certificate: \"{d}/{host}.pem\", private_key: \"{d}/{host}.key\")))),",
             d = dir.display()
         )
     };
-    let text = remote_pipeline(port).replace(
-        &format!("bridge: Some(Bridge(endpoint: \"tcp/127.0.0.1:{port}\")),"),
-        &tls("robot", "ca"),
-    );
-    let file = write(&robot, "tls.ron", &text);
+    let with_tls = |port: u16, host: &str, ca: &str| {
+        remote_pipeline(port).replace(
+            &format!("bridge: Some(Bridge(endpoint: \"tcp/127.0.0.1:{port}\")),"),
+            &tls(port, host, ca),
+        )
+    };
+    let hosts = Hosts::robot_running(|port| with_tls(port, "robot", "ca"), "tls");
+    let port: u16 = hosts.endpoint.rsplit(':').next().unwrap().parse().unwrap();
     // What the planner's machine and a stranger's hold: the same file, their own certificates.
-    let planner_file = write(
-        &robot,
-        "tls_planner.ron",
-        &text.replace(&tls("robot", "ca"), &tls("planner", "ca")),
-    );
-    let stranger_file = write(
-        &robot,
-        "tls_stranger.ron",
-        &text.replace(&tls("robot", "ca"), &tls("stranger", "other_ca")),
-    );
-    let run_name = format!("test_tls_{}", robot.0);
-    let args = run_args(file.to_str().unwrap(), &run_name);
-    let args: Vec<&str> = args.iter().map(String::as_str).collect();
-    let run = spawn(&robot, &args);
-    wait_for("the robot in standby", Duration::from_secs(30), || {
-        echoed_mode(&echo(&robot, "safety.mode")) == Some(SafetyMode::STANDBY)
-    });
-    let ep = format!("tls/127.0.0.1:{port}");
+    let planner_file = hosts.file.with_file_name("tls_planner.ron");
+    std::fs::write(&planner_file, with_tls(port, "planner", "ca")).unwrap();
+    let stranger_file = hosts.file.with_file_name("tls_stranger.ron");
+    std::fs::write(&stranger_file, with_tls(port, "stranger", "other_ca")).unwrap();
     let tool = IpcPrefix::new();
-    let out = pliant(
+    let out = echo_joints_remotely(
         &tool,
-        &[
-            "echo",
-            "drive.joint_state",
-            "-n",
-            "1",
-            "--timeout",
-            "10",
-            "--remote",
-            &ep,
-            "--tls-from",
-            planner_file.to_str().unwrap(),
-        ],
+        &hosts.endpoint,
+        &["--tls-from", planner_file.to_str().unwrap()],
     );
     let text_out = String::from_utf8_lossy(&out.stdout);
     assert!(
         out.status.success() && text_out.contains("JointState"),
         "{text_out}{}{}",
         String::from_utf8_lossy(&out.stderr),
-        run.said()
+        hosts.robot_said()
     );
     let out = pliant(
         &tool,
@@ -558,7 +548,7 @@ fn over_tls_only_a_peer_with_a_certificate_of_the_pipelines_authority_connects()
             "-0.2",
             "-0.2",
             "--remote",
-            &ep,
+            &hosts.endpoint,
             "--tls-from",
             stranger_file.to_str().unwrap(),
         ],
@@ -569,10 +559,8 @@ fn over_tls_only_a_peer_with_a_certificate_of_the_pipelines_authority_connects()
         "a stranger's certificate: {}{err}",
         String::from_utf8_lossy(&out.stdout)
     );
-    let mode = echo(&robot, "safety.mode");
+    let mode = echo(&hosts.robot, "safety.mode");
     assert!(!mode.contains("TARGET_ACCEPTED"), "{mode}");
-    drop(run);
-    std::fs::remove_dir_all(workspace_root().join("runs").join(&run_name)).ok();
-    std::fs::remove_dir_all(file.parent().unwrap()).ok();
+    drop(hosts);
     std::fs::remove_dir_all(&dir).ok();
 }

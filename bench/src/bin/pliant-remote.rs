@@ -122,7 +122,12 @@ fn main() -> Result<(), String> {
         format!("pliant_bench_robot_{pid}_"),
         format!("pliant_bench_remote_{pid}_"),
     );
+    // What each host says goes to a log beside the report (kept when something fails).
+    let log = |host: &str| {
+        std::fs::File::create(out.join(format!("{host}.log"))).map_err(|e| e.to_string())
+    };
     let start = |prefix: &str, group: Option<&str>| -> Result<Run, String> {
+        let host = if group.is_some() { "remote" } else { "robot" };
         let mut c = Command::new(bin.join("pliant"));
         c.args(["run", file.to_str().expect("utf-8 path")])
             .args(["--var", "scenario=tests/scenarios/idle.ron"])
@@ -130,7 +135,8 @@ fn main() -> Result<(), String> {
             .arg("--quiet")
             .current_dir(&root)
             .env("PLIANT_IPC_PREFIX", prefix)
-            .stdout(std::process::Stdio::null());
+            .stdout(std::process::Stdio::null())
+            .stderr(log(host)?);
         if let Some(g) = group {
             c.args(["--group", g]);
         }
@@ -234,7 +240,10 @@ fn main() -> Result<(), String> {
             }
             None => lost += 1,
         }
-        std::thread::sleep(Duration::from_millis(args.every_ms));
+        // Spaced so the sends fall at every phase of the 1 ms tick, not at one.
+        std::thread::sleep(Duration::from_micros(
+            args.every_ms * 1000 + u64::from(k) * 137 % 1000,
+        ));
     }
     stop.store(true, Ordering::Relaxed);
     let at_remote = at_remote.join().map_err(|_| "poller panicked")??;
@@ -270,6 +279,9 @@ fn main() -> Result<(), String> {
     )
     .map_err(|e| e.to_string())?;
     std::fs::remove_file(&file).ok();
+    for host in ["robot", "remote"] {
+        std::fs::remove_file(out.join(format!("{host}.log"))).ok();
+    }
     print!("{md}");
     Ok(())
 }
