@@ -78,12 +78,9 @@ pub fn inbound(
         .map(|l| node.frame_publisher(l))
         .collect::<Result<_, _>>()
         .map_err(|e| e.to_string())?;
-    let injectors: Vec<Injector> = setup
-        .injections
-        .iter()
-        .map(|l| node.injector(l))
-        .collect::<Result<_, _>>()
-        .map_err(|e| e.to_string())?;
+    // Made at the first value for the group and kept: a group with a sender looks for values
+    // every tick, so none is held before anyone sends.
+    let mut injectors: Vec<Option<Injector>> = setup.injections.iter().map(|_| None).collect();
     let pipeline = setup
         .frames
         .first()
@@ -148,7 +145,11 @@ pub fn inbound(
             }
             Arrival::Inject(k, bytes) => {
                 let layout = &setup.injections[k];
-                if let Err(e) = inject(layout, &injectors[k], &bytes) {
+                if injectors[k].is_none() {
+                    injectors[k] = Some(node.injector(layout).map_err(|e| e.to_string())?);
+                }
+                let injector = injectors[k].as_ref().expect("made above");
+                if let Err(e) = inject(layout, injector, &bytes) {
                     eprintln!(
                         "bridge: refused a value for group `{}` from {}: {e}",
                         layout.group, setup.from
