@@ -18,5 +18,7 @@ $P bench bench/thesis_hybrid.ron --to drive --duration "$D" --out bench/results/
 $P bench bench/thesis_per_stage.ron --to drive --duration "$D" --out bench/results/thesis-per-stage
 $P bench pipeline.ron --from sensor --to drive --wait spin --search --search-seconds 3 --duration 3 --out bench/results/thesis-rate-search
 bench/peers/run.sh --duration "$D" --out bench/results/peers
+# A remote group's link over loopback (two hosts, their zenoh bridges).
+target/release/pliant-remote --targets 300 --out bench/results/remote
 # Criterion: per-stage steps and the framework's per-tick and per-stage cost.
 cargo bench -p pliant-bench 2>&1 | grep -E "^[a-z_/0-9+-]+ +time:|^[a-z_]+(/[a-z_0-9+-]+)+$|time:" | tee bench/results/criterion.txt

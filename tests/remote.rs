@@ -250,7 +250,8 @@ fn a_target_sent_on_the_planners_host_moves_the_robots_arm_and_tools_reach_it_re
 }
 
 #[test]
-fn a_killed_remote_group_goes_stale_the_loop_ticks_on_and_a_restart_resumes() {
+fn a_killed_remote_group_goes_stale_the_loop_ticks_on_and_a_restart_resumes_as_does_a_killed_bridge()
+ {
     let mut hosts = Hosts::robot();
     hosts.start_planner();
     let planner_pid = pid_of(&[hosts.file.to_str().unwrap(), "--group", "planner"])
@@ -294,6 +295,31 @@ fn a_killed_remote_group_goes_stale_the_loop_ticks_on_and_a_restart_resumes() {
             .contains("receives group `planner` again"),
         "{}",
         hosts.robot_said()
+    );
+    // The robot's bridge killed: `pliant run` starts it again, the planner's side reconnects
+    // by itself, and targets flow again.
+    let bridge = pid_of(&["pliant-bridge", "robot", hosts.file.to_str().unwrap()])
+        .expect("the robot's bridge");
+    kill(bridge, 9);
+    wait_for(
+        "the robot's bridge to start again",
+        Duration::from_secs(10),
+        || {
+            pid_of(&["pliant-bridge", "robot", hosts.file.to_str().unwrap()])
+                .is_some_and(|p| p != bridge)
+        },
+    );
+    assert!(
+        hosts
+            .robot_said()
+            .contains("the robot's bridge ended (signal: 9"),
+        "{}",
+        hosts.robot_said()
+    );
+    reach_target(
+        &hosts.planner,
+        ["0.35", "0.05", "-0.15"],
+        Duration::from_secs(30),
     );
 }
 

@@ -6,6 +6,8 @@
 
 use std::io::BufRead as _;
 use std::process::{Child, Command, Stdio};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 /// `--remote` for the tools: the robot's bridge endpoint, and where this machine's TLS
@@ -22,12 +24,19 @@ pub struct RemoteArgs {
     pub tls_from: Option<String>,
 }
 
-/// A running `pliant-bridge`; stopped (SIGTERM, then SIGKILL after 3 s) when dropped.
+/// A running `pliant-bridge`; stopped (SIGTERM, then SIGKILL after 3 s) when dropped. The
+/// bridge of a run or a remote group is started again when it dies ([`Bridge::keep_alive`]).
 pub struct Bridge {
-    child: Child,
+    /// The process, until a watcher takes it.
+    child: Option<Child>,
+    /// The watcher that restarts it, and its stop flag.
+    watcher: Option<(Arc<AtomicBool>, std::thread::JoinHandle<()>)>,
     /// A mirror's own iceoryx2 prefix, removed after it stops.
     prefix: Option<String>,
 }
+
+/// Restarts allowed to a bridge that dies during a run; the back-off doubles from 0.5 s.
+const BRIDGE_RESTARTS: u32 = 5;
 
 fn program() -> Result<std::path::PathBuf, String> {
     let exe = std::env::current_exe().map_err(|e| format!("cannot find the pliant binary: {e}"))?;
@@ -51,17 +60,21 @@ impl Bridge {
         if plan.file.config.bridge.is_none() {
             return Ok(None);
         }
-        let mut c = Command::new(program()?);
-        c.args(["robot", file]);
-        Bridge::start(c, None, "the robot's bridge").map(Some)
+        let args = vec!["robot".to_string(), file.to_string()];
+        let what = "the robot's bridge";
+        let bridge = Bridge::start(Bridge::command(&args)?, None, what)?;
+        Ok(Some(bridge.keep_alive(args, what)))
     }
 
     /// The side of remote group `group`, connected (and agreed on the pipeline) when this
     /// returns.
     pub fn for_remote_group(file: &str, group: &str) -> Result<Bridge, String> {
-        let mut c = Command::new(program()?);
-        c.args(["remote", file, "--group", group]);
-        Bridge::start(c, None, &format!("the bridge of remote group `{group}`"))
+        let args = ["remote", file, "--group", group]
+            .map(String::from)
+            .to_vec();
+        let what = format!("the bridge of remote group `{group}`");
+        let bridge = Bridge::start(Bridge::command(&args)?, None, &what)?;
+        Ok(bridge.keep_alive(args, &what))
     }
 
     /// A mirror of the pipeline at `args.remote` under a fresh prefix, which this process
@@ -71,12 +84,12 @@ impl Bridge {
             return Ok(None);
         };
         let prefix = format!("pliant_remote_{}_", std::process::id());
-        let mut c = Command::new(program()?);
-        c.args(["mirror", "--connect", endpoint])
-            .env("PLIANT_IPC_PREFIX", &prefix);
+        let mut command = vec!["mirror".to_string(), "--connect".into(), endpoint.clone()];
         if let Some(f) = &args.tls_from {
-            c.args(["--tls-from", f]);
+            command.extend(["--tls-from".to_string(), f.clone()]);
         }
+        let mut c = Bridge::command(&command)?;
+        c.env("PLIANT_IPC_PREFIX", &prefix);
         let bridge = Bridge::start(
             c,
             Some(prefix.clone()),
@@ -87,10 +100,69 @@ impl Bridge {
         Ok(Some(bridge))
     }
 
-    fn start(mut c: Command, prefix: Option<String>, what: &str) -> Result<Bridge, String> {
-        c.stdout(Stdio::piped()).stdin(Stdio::null());
+    /// `pliant-bridge ARGS`, ending with this process.
+    fn command(args: &[String]) -> Result<Command, String> {
+        let mut c = Command::new(program()?);
+        c.args(args).stdin(Stdio::null());
         // It ends with this process, even one killed with SIGKILL.
         crate::supervisor::die_with_supervisor(&mut c);
+        Ok(c)
+    }
+
+    /// Hands the process to a watcher thread that starts `pliant-bridge ARGS` again when it
+    /// dies (up to [`BRIDGE_RESTARTS`] times, doubling back-off): meanwhile the remote links
+    /// are stale and the arm holds, as for any dead group; zenoh's clients reconnect by
+    /// themselves.
+    fn keep_alive(mut self, args: Vec<String>, what: &str) -> Bridge {
+        let Some(mut child) = self.child.take() else {
+            return self;
+        };
+        let what = what.to_string();
+        let stop = Arc::new(AtomicBool::new(false));
+        let flag = stop.clone();
+        let thread = std::thread::spawn(move || {
+            let mut restarts = 0;
+            let mut backoff = Duration::from_millis(500);
+            while !flag.load(Ordering::Relaxed) {
+                std::thread::sleep(Duration::from_millis(50));
+                let Ok(Some(status)) = child.try_wait() else {
+                    continue;
+                };
+                if restarts == BRIDGE_RESTARTS {
+                    eprintln!(
+                        "{what} ended ({status}) after {restarts} restarts: not started again; its remote links stay stale"
+                    );
+                    while !flag.load(Ordering::Relaxed) {
+                        std::thread::sleep(Duration::from_millis(50));
+                    }
+                    return;
+                }
+                eprintln!(
+                    "{what} ended ({status}); starting it again in {:.1} s",
+                    backoff.as_secs_f64()
+                );
+                let until = Instant::now() + backoff;
+                while Instant::now() < until && !flag.load(Ordering::Relaxed) {
+                    std::thread::sleep(Duration::from_millis(20));
+                }
+                restarts += 1;
+                backoff *= 2;
+                match Bridge::command(&args)
+                    .and_then(|mut c| c.stdout(Stdio::null()).spawn().map_err(|e| e.to_string()))
+                {
+                    Ok(c) => child = c,
+                    Err(e) => eprintln!("cannot start {what} again: {e}"),
+                }
+            }
+            crate::supervisor::signal(&child, libc::SIGTERM);
+            crate::supervisor::wait_or_kill(&mut child, Instant::now() + Duration::from_secs(3));
+        });
+        self.watcher = Some((stop, thread));
+        self
+    }
+
+    fn start(mut c: Command, prefix: Option<String>, what: &str) -> Result<Bridge, String> {
+        c.stdout(Stdio::piped());
         let mut child = c.spawn().map_err(|e| format!("cannot start {what}: {e}"))?;
         let stdout = child.stdout.take().expect("piped");
         let (tx, rx) = std::sync::mpsc::channel();
@@ -102,13 +174,17 @@ impl Bridge {
                 }
             }
         });
-        let mut bridge = Bridge { child, prefix };
+        let mut bridge = Bridge {
+            child: Some(child),
+            watcher: None,
+            prefix,
+        };
         let t0 = Instant::now();
         loop {
             if rx.recv_timeout(Duration::from_millis(20)).is_ok() {
                 return Ok(bridge);
             }
-            if let Ok(Some(status)) = bridge.child.try_wait() {
+            if let Some(Ok(Some(status))) = bridge.child.as_mut().map(|c| c.try_wait()) {
                 return Err(format!(
                     "{what} ended before it was ready ({status}); its message is above"
                 ));
@@ -122,8 +198,14 @@ impl Bridge {
 
 impl Drop for Bridge {
     fn drop(&mut self) {
-        crate::supervisor::signal(&self.child, libc::SIGTERM);
-        crate::supervisor::wait_or_kill(&mut self.child, Instant::now() + Duration::from_secs(3));
+        if let Some((stop, thread)) = self.watcher.take() {
+            stop.store(true, Ordering::Relaxed);
+            let _ = thread.join();
+        }
+        if let Some(child) = &mut self.child {
+            crate::supervisor::signal(child, libc::SIGTERM);
+            crate::supervisor::wait_or_kill(child, Instant::now() + Duration::from_secs(3));
+        }
         match &self.prefix {
             Some(p) => {
                 pliant_runtime::transport::remove_files_with_prefix(p);

@@ -246,6 +246,70 @@ mod tests {
         assert!(e.contains("a remote group can never be the clock"), "{e}");
     }
 
+    /// What `pliant check` says of pipeline `planner_pipeline` with `bridge` in its place.
+    fn check_with_bridge(bridge: &str) -> Result<(), String> {
+        let text = planner_pipeline().replace(
+            r#"bridge: Some(Bridge(endpoint: "tcp/127.0.0.1:7447"))"#,
+            bridge,
+        );
+        let file = crate::config::PipelineFile::parse("test.ron", text).unwrap();
+        crate::graph::Plan::build(file, &search())
+            .map(|_| ())
+            .map_err(|d| d.to_string())
+    }
+
+    #[test]
+    fn the_bridge_reaches_beyond_loopback_only_with_tls_and_says_what_to_write() {
+        let tls =
+            r#"tls: Some(Tls(root_ca: "ca.pem", certificate: "me.pem", private_key: "me.key"))"#;
+        assert_eq!(
+            check_with_bridge(r#"bridge: Some(Bridge(endpoint: "tcp/[::1]:7447"))"#),
+            Ok(())
+        );
+        assert_eq!(
+            check_with_bridge(&format!(
+                r#"bridge: Some(Bridge(endpoint: "tls/10.0.0.1:7447", {tls}))"#
+            )),
+            Ok(())
+        );
+        let e = check_with_bridge(r#"bridge: Some(Bridge(endpoint: "tls/10.0.0.1:7447"))"#)
+            .unwrap_err();
+        assert!(e.contains("beyond this machine without TLS"), "{e}");
+        let e = check_with_bridge(r#"bridge: Some(Bridge(endpoint: "tls/127.0.0.1:7447"))"#)
+            .unwrap_err();
+        assert!(
+            e.contains("is TLS, but the bridge has no certificates"),
+            "{e}"
+        );
+        let e = check_with_bridge(&format!(
+            r#"bridge: Some(Bridge(endpoint: "tcp/10.0.0.1:7447", {tls}))"#
+        ))
+        .unwrap_err();
+        assert!(e.contains("write `endpoint: \"tls/10.0.0.1:7447\"`"), "{e}");
+        for bad in [
+            "udp/127.0.0.1:7447",
+            "tcp/127.0.0.1",
+            "127.0.0.1:7447",
+            "tcp/:7447",
+        ] {
+            let e = check_with_bridge(&format!(r#"bridge: Some(Bridge(endpoint: "{bad}"))"#))
+                .unwrap_err();
+            assert!(
+                e.contains("is not a zenoh TCP or TLS endpoint"),
+                "{bad}: {e}"
+            );
+        }
+        let e = planner_pipeline().replace("deadline_s: 0.25", "deadline_s: -1.0");
+        let file = crate::config::PipelineFile::parse("test.ron", e).unwrap();
+        let e = crate::graph::Plan::build(file, &search())
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("deadline must be more than 0 and at most 60 s"),
+            "{e}"
+        );
+    }
+
     #[test]
     fn loopback_endpoints_are_told_apart() {
         use crate::config::endpoint_is_loopback as lo;
