@@ -132,6 +132,13 @@ fn echo_joints_remotely(tool: &IpcPrefix, endpoint: &str, more: &[&str]) -> std:
     pliant(tool, &args)
 }
 
+/// `pliant send target 0.3 -0.2 -0.2 --remote ENDPOINT`'s arguments.
+fn send_target_to(endpoint: &str) -> Vec<&str> {
+    vec![
+        "send", "target", "0.3", "-0.2", "-0.2", "--remote", endpoint,
+    ]
+}
+
 /// The tick `pliant echo` printed a value at (`tick N [fresh] …`).
 fn tick_of(echoed: &str) -> u64 {
     let rest = echoed
@@ -429,15 +436,7 @@ fn without_tls_the_bridge_listens_on_loopback_only_and_refuses_a_peer_without_th
     std::fs::write(&secret, "not-the-secret").unwrap();
     std::fs::set_permissions(&secret, std::fs::Permissions::from_mode(0o600)).unwrap();
     let out = std::process::Command::new(pliant_tests::pliant_bin())
-        .args([
-            "send",
-            "target",
-            "0.3",
-            "-0.2",
-            "-0.2",
-            "--remote",
-            &hosts.endpoint,
-        ])
+        .args(send_target_to(&hosts.endpoint))
         .current_dir(workspace_root())
         .env("PLIANT_IPC_PREFIX", &IpcPrefix::new().0)
         .env("XDG_RUNTIME_DIR", &stranger)
@@ -568,16 +567,10 @@ fn over_tls_only_a_peer_with_a_certificate_of_the_pipelines_authority_connects()
     let out = pliant(
         &tool,
         &[
-            "send",
-            "target",
-            "0.3",
-            "-0.2",
-            "-0.2",
-            "--remote",
-            &hosts.endpoint,
-            "--tls-from",
-            stranger_file.to_str().unwrap(),
-        ],
+            send_target_to(&hosts.endpoint).as_slice(),
+            &["--tls-from", stranger_file.to_str().unwrap()],
+        ]
+        .concat(),
     );
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(
@@ -589,4 +582,26 @@ fn over_tls_only_a_peer_with_a_certificate_of_the_pipelines_authority_connects()
     assert!(!mode.contains("TARGET_ACCEPTED"), "{mode}");
     drop(hosts);
     std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn a_tool_pointed_at_no_robot_says_so_and_fails() {
+    let tool = IpcPrefix::new();
+    // No bridge ever listened here under this user: there is no secret to connect with.
+    let port = free_port();
+    let out = echo_joints_remotely(&tool, &format!("tcp/127.0.0.1:{port}"), &[]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{err}");
+    assert!(
+        err.contains("no bridge secret at")
+            && err.contains("once it runs (`pliant run` starts it)"),
+        "{err}"
+    );
+    // Beyond loopback without TLS, a tool refuses as the bridge does.
+    let out = echo_joints_remotely(&tool, "tcp/10.0.0.1:7447", &[]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("reaches beyond this machine without TLS: refused"),
+        "{err}"
+    );
 }

@@ -157,9 +157,11 @@ pub fn echoed_numbers(echo_output: &str, field: &str) -> Vec<f64> {
         .collect()
 }
 
-/// The header's tick (`seq`) of the last value that `pliant echo` printed.
+/// The header's tick (`seq`) of the last value that `pliant echo` printed (not a field that
+/// ends in `seq`, like a mode report's `event_seq`).
 pub fn echoed_seq(echo_output: &str) -> u64 {
-    let at = echo_output.rfind("seq: ").expect("a header") + "seq: ".len();
+    const AT: &str = "Header { seq: ";
+    let at = echo_output.rfind(AT).expect("a header") + AT.len();
     echo_output[at..]
         .split(|c: char| !c.is_ascii_digit())
         .next()
