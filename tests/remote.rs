@@ -185,6 +185,18 @@ fn a_target_sent_on_the_planners_host_moves_the_robots_arm_and_tools_reach_it_re
         "the arm moved {moved} rad: {before:?} → {after:?}"
     );
 
+    // A second copy of the planner (another machine) is refused while the first runs.
+    let mut args = run_args(hosts.file.to_str().unwrap(), "unused");
+    args.extend(["--group".into(), "planner".into()]);
+    let args: Vec<&str> = args.iter().map(String::as_str).collect();
+    let out = pliant(&IpcPrefix::new(), &args);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success()
+            && err.contains("group `planner` of pipeline `thesis` already runs on another machine"),
+        "{err}"
+    );
+
     // A third process with a prefix of its own reaches the robot only through `--remote`.
     let tool = IpcPrefix::new();
     let ep = hosts.endpoint.clone();

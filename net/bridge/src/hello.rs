@@ -21,6 +21,11 @@ pub fn inject_key(pipeline: &str, group: &str) -> String {
     format!("pliant/{pipeline}/{group}/inject")
 }
 
+/// The liveliness token of remote group `group` while its bridge runs.
+pub fn alive_key(pipeline: &str, group: &str) -> String {
+    format!("pliant/{pipeline}/{group}/alive")
+}
+
 /// The key of group `group`'s status text (`pliant top --remote`).
 pub fn status_key(pipeline: &str, group: &str) -> String {
     format!("pliant/{pipeline}/{group}/status")

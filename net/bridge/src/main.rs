@@ -161,7 +161,7 @@ fn robot(file: &str, stop: Arc<AtomicBool>) -> Result<(), String> {
         .background()
         .wait()
         .map_err(|e| format!("cannot listen on {REMOTE_HELLO}: {e}"))?;
-    let (tx, rx) = std::sync::mpsc::channel();
+    let (tx, rx) = relay::queue();
     let remote: Vec<usize> = (0..plan.groups.len())
         .filter(|&g| plan.is_remote(g))
         .collect();
@@ -257,6 +257,24 @@ fn remote(file: &str, group: &str, stop: Arc<AtomicBool>) -> Result<(), String> 
     let ours = Hello::of(&plan, &format!("remote group `{group}`"));
     let theirs = robot_hello(&session, &bridge.endpoint, Duration::from_secs(10))?;
     ours.agrees_with(&theirs)?;
+    // One copy of the group at a time: a second would send the robot two streams of frames.
+    let alive = hello::alive_key(&pipeline, group);
+    let running = session
+        .liveliness()
+        .get(&alive)
+        .timeout(Duration::from_millis(500))
+        .wait()
+        .map_err(|e| format!("cannot ask who runs group `{group}`: {e}"))?;
+    if running.recv().is_ok_and(|r| r.result().is_ok()) {
+        return Err(format!(
+            "refused: group `{group}` of pipeline `{pipeline}` already runs on another machine (or its link is still up: zenoh drops a silent peer after 10 s); stop it first"
+        ));
+    }
+    let _alive = session
+        .liveliness()
+        .declare_token(&alive)
+        .wait()
+        .map_err(|e| format!("cannot announce group `{group}`: {e}"))?;
     session
         .put(REMOTE_HELLO, ours.to_text())
         .wait()
@@ -265,7 +283,7 @@ fn remote(file: &str, group: &str, stop: Arc<AtomicBool>) -> Result<(), String> 
     let mut reads: Vec<usize> = gp.upstream.clone();
     reads.extend(gp.feedback_upstream.iter().copied());
     reads.dedup();
-    let (tx, rx) = std::sync::mpsc::channel();
+    let (tx, rx) = relay::queue();
     for (k, &u) in reads.iter().enumerate() {
         let key = hello::frame_key(&pipeline, &plan.groups[u].name);
         relay::subscribe(&session, key, tx.clone(), move |b| Arrival::Frame(k, b))?;
@@ -312,7 +330,7 @@ fn mirror(endpoint: &str, tls_from: Option<&str>, stop: Arc<AtomicBool>) -> Resu
     };
     let session = session::open(&bridge, Side::Connect)?;
     let theirs = robot_hello(&session, endpoint, Duration::from_secs(5))?;
-    let (tx, rx) = std::sync::mpsc::channel();
+    let (tx, rx) = relay::queue();
     for (k, l) in theirs.layouts.iter().enumerate() {
         let key = hello::frame_key(&l.pipeline, &l.group);
         relay::subscribe(&session, key, tx.clone(), move |b| Arrival::Frame(k, b))?;

@@ -10,7 +10,7 @@
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::mpsc::{Receiver, RecvTimeoutError, Sender};
+use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender};
 use std::time::{Duration, Instant};
 
 use pliant_runtime::frame::{FRAME_MAGIC, FrameHeader, FrameLayout};
@@ -30,17 +30,27 @@ pub enum Arrival {
     Status(usize, Vec<u8>),
 }
 
-/// Subscribes `key` on `session`, sending what arrives to `tx` as `make(bytes)`.
+/// What may wait in the inbound queue at most; more is dropped (a peer that floods the bridge
+/// costs it bounded memory, and the loop reads only the newest frame anyway).
+pub const INBOUND_QUEUE: usize = 4096;
+
+/// The inbound queue: zenoh's callbacks put into it, the inbound thread takes from it.
+pub fn queue() -> (SyncSender<Arrival>, Receiver<Arrival>) {
+    std::sync::mpsc::sync_channel(INBOUND_QUEUE)
+}
+
+/// Subscribes `key` on `session`, sending what arrives to `tx` as `make(bytes)` (dropped
+/// when the queue is full).
 pub fn subscribe(
     session: &zenoh::Session,
     key: String,
-    tx: Sender<Arrival>,
+    tx: SyncSender<Arrival>,
     make: impl Fn(Vec<u8>) -> Arrival + Send + Sync + 'static,
 ) -> Result<(), String> {
     session
         .declare_subscriber(&key)
         .callback(move |sample| {
-            let _ = tx.send(make(sample.payload().to_bytes().into_owned()));
+            let _ = tx.try_send(make(sample.payload().to_bytes().into_owned()));
         })
         .background()
         .wait()
