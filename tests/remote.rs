@@ -419,7 +419,10 @@ fn is_loopback(address: &str) -> bool {
 
 #[test]
 fn without_tls_the_bridge_listens_on_loopback_only_and_refuses_a_peer_without_the_secret() {
-    let hosts = Hosts::robot();
+    let mut hosts = Hosts::robot();
+    // With the planner up, a target sent through the robot's bridge would be taken: what
+    // stops a stranger's below is the bridge, nothing else.
+    hosts.start_planner();
     let bridge = pid_of(&["pliant-bridge", "robot", hosts.file.to_str().unwrap()])
         .expect("the robot's bridge");
     let bound = bound_addresses(bridge);
@@ -433,6 +436,14 @@ fn without_tls_the_bridge_listens_on_loopback_only_and_refuses_a_peer_without_th
             "{proto} socket on {address}: beyond loopback ({bound:?})"
         );
     }
+    // The other side's bridge only connects: it listens nowhere.
+    let remote = pid_of(&["pliant-bridge", "remote", hosts.file.to_str().unwrap()])
+        .expect("the planner's bridge");
+    assert_eq!(
+        bound_addresses(remote),
+        vec![],
+        "the planner's bridge listens"
+    );
     // A peer that does not hold this user's secret (another user's process) cannot connect:
     // its target never reaches the arm.
     let stranger = std::env::temp_dir().join(format!("pliant-stranger-{}", hosts.robot.0));
@@ -455,9 +466,10 @@ fn without_tls_the_bridge_listens_on_loopback_only_and_refuses_a_peer_without_th
         .output()
         .unwrap();
     std::fs::remove_dir_all(&stranger).ok();
+    let err = String::from_utf8_lossy(&out.stderr);
     assert!(
-        !out.status.success(),
-        "{}",
+        !out.status.success() && err.contains("cannot connect to zenoh endpoint"),
+        "a stranger's secret: {}{err}",
         String::from_utf8_lossy(&out.stdout)
     );
     let mode = echo(&hosts.robot, "safety.mode");

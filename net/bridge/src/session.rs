@@ -77,6 +77,9 @@ pub fn config(bridge: &BridgeConfig, side: Side) -> Result<zenoh::Config, String
     }
     set("scouting/multicast/enabled", "false".into())?;
     set("scouting/gossip/enabled", "false".into())?;
+    // No admin space (zenoh's default, said here so it stays so): peers query frames, nothing
+    // about the session.
+    set("adminspace/enabled", "false".into())?;
     match (&bridge.tls, side) {
         (Some(tls), side) => tls_settings(tls, side, &mut set)?,
         // zenoh's user/password check runs one way: the listener holds the dictionary and
