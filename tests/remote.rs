@@ -629,3 +629,27 @@ fn a_tool_pointed_at_no_robot_says_so_and_fails() {
         "{err}"
     );
 }
+
+#[test]
+fn a_force_loop_stage_goes_behind_a_remote_link_only_when_the_file_says_so() {
+    let golden = workspace_root().join("tests/golden/config/remote_in_force_loop.ron");
+    let text = std::fs::read_to_string(&golden).unwrap();
+    let prefix = IpcPrefix::new();
+    let refused = pliant(&prefix, &["check", golden.to_str().unwrap()]);
+    assert!(!refused.status.success());
+    let marked = write(
+        &prefix,
+        "force_loop.ron",
+        &text.replace(
+            "Zenoh(deadline_s: 0.3)",
+            "Zenoh(deadline_s: 0.3, force_loop: true)",
+        ),
+    );
+    let out = pliant(&prefix, &["check", marked.to_str().unwrap()]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    std::fs::remove_dir_all(marked.parent().unwrap()).ok();
+}
