@@ -17,16 +17,14 @@ fn free_port() -> u16 {
         .port()
 }
 
-/// The thesis pipeline in real time with its target source `targets` in group `planner`,
-/// on another machine behind a bridge on loopback port `port`.
+/// `remote.ron` (the thesis loop in real time, its target source `targets` in group
+/// `planner` on another machine) with its bridge on loopback port `port`.
 fn remote_pipeline(port: u16) -> String {
-    let text = std::fs::read_to_string(workspace_root().join("pipeline.ron")).unwrap();
-    text.replace("clock: Simulated", "clock: RealTime").replacen(
-        "    stages: [",
-        &format!(
-            "    bridge: Some(Bridge(endpoint: \"tcp/127.0.0.1:{port}\")),\n    groups: [Group(name: \"planner\", stages: [\"targets\"], remote: Some(Zenoh(deadline_s: 0.3)))],\n    stages: ["
-        ),
-        1,
+    let text = std::fs::read_to_string(workspace_root().join("remote.ron")).unwrap();
+    assert!(text.contains("\"tcp/127.0.0.1:7447\""));
+    text.replace(
+        "\"tcp/127.0.0.1:7447\"",
+        &format!("\"tcp/127.0.0.1:{port}\""),
     )
 }
 

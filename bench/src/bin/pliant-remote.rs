@@ -1,5 +1,5 @@
-//! `pliant-remote`: what a remote link costs, over loopback. Runs the thesis loop in real time
-//! on a "robot" host and its target source (`targets`, group `planner`) on a second host —
+//! `pliant-remote`: what a remote link costs, over loopback. Runs `remote.ron` — the thesis loop
+//! in real time on a "robot" host and its target source (`targets`, group `planner`) on a second host —
 //! two `pliant run` process trees under separate iceoryx2 prefixes, linked only by their zenoh
 //! bridges over loopback TCP — and measures, in one run:
 //!
@@ -109,11 +109,11 @@ fn main() -> Result<(), String> {
     let out = root.join(&args.out);
     std::fs::create_dir_all(&out).map_err(|e| e.to_string())?;
     let port = free_port();
-    let text = std::fs::read_to_string(root.join("pipeline.ron")).map_err(|e| e.to_string())?;
-    let text = text.replace("clock: Simulated", "clock: RealTime").replacen(
-        "    stages: [",
-        &format!("    bridge: Some(Bridge(endpoint: \"tcp/127.0.0.1:{port}\")),\n    groups: [Group(name: \"planner\", stages: [\"targets\"], remote: Some(Zenoh(deadline_s: 0.3)))],\n    stages: ["),
-        1,
+    // remote.ron, its bridge on a free port.
+    let text = std::fs::read_to_string(root.join("remote.ron")).map_err(|e| e.to_string())?;
+    let text = text.replace(
+        "\"tcp/127.0.0.1:7447\"",
+        &format!("\"tcp/127.0.0.1:{port}\""),
     );
     let file = out.join("remote.ron");
     std::fs::write(&file, &text).map_err(|e| e.to_string())?;
