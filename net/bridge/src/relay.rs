@@ -171,6 +171,21 @@ pub fn inbound(
     Ok(())
 }
 
+/// Words as they travel: little-endian bytes (frames, injections).
+fn to_wire(words: &[u64]) -> Vec<u8> {
+    words.iter().flat_map(|w| w.to_le_bytes()).collect()
+}
+
+/// The words of `bytes` (a multiple of 8 long) into `words`.
+fn from_wire(bytes: &[u8], words: &mut Vec<u64>) {
+    words.clear();
+    words.extend(
+        bytes
+            .chunks_exact(8)
+            .map(|c| u64::from_le_bytes(c.try_into().expect("8 bytes"))),
+    );
+}
+
 /// Checks a frame's size, magic and layout hash, leaving its words in `words`. Err: a key
 /// for saying it once, and why.
 fn check_frame(
@@ -188,12 +203,7 @@ fn check_frame(
             ),
         ));
     }
-    words.clear();
-    words.extend(
-        bytes
-            .chunks_exact(8)
-            .map(|c| u64::from_le_bytes(c.try_into().expect("8 bytes"))),
-    );
+    from_wire(bytes, words);
     let h = FrameHeader::of_words(words);
     if h.magic != FRAME_MAGIC {
         return Err((u64::MAX - 1, "not a pliant frame".into()));
@@ -219,8 +229,9 @@ fn inject(layout: &FrameLayout, injector: &Injector, bytes: &[u8]) -> Result<(),
     if bytes.len() < 32 || bytes.len() % 8 != 0 {
         return Err(format!("{} bytes is no injection", bytes.len()));
     }
-    let word = |k: usize| u64::from_le_bytes(bytes[k * 8..k * 8 + 8].try_into().expect("8"));
-    let (hash, type_id, offset) = (word(0), word(1), word(2) as usize);
+    let mut words = Vec::new();
+    from_wire(&bytes[..32], &mut words);
+    let (hash, type_id, offset) = (words[0], words[1], words[2] as usize);
     if hash != layout.hash {
         return Err(format!(
             "it was made for layout {hash:016x}, the group's is {:016x}",
@@ -296,7 +307,6 @@ pub fn outbound(
     let mut status_in: Vec<Option<StatusSubscriber>> =
         setup.statuses.iter().map(|_| None).collect();
     let mut last_open = Instant::now() - Duration::from_secs(1);
-    let mut bytes: Vec<u8> = Vec::new();
     while !stop.load(Ordering::Relaxed) {
         match &wake {
             Some(w) => {
@@ -327,11 +337,7 @@ pub fn outbound(
         for (k, sub) in subscribers.iter().enumerate() {
             let Some(sub) = sub else { continue };
             while let Ok(Some(sample)) = sub.receive() {
-                bytes.clear();
-                for w in sample.payload() {
-                    bytes.extend_from_slice(&w.to_le_bytes());
-                }
-                let _ = frame_out[k].put(bytes.clone()).wait();
+                let _ = frame_out[k].put(to_wire(sample.payload())).wait();
             }
         }
         for (k, sub) in status_in.iter().enumerate() {
@@ -342,13 +348,58 @@ pub fn outbound(
         }
         for (k, inj) in injections.iter().enumerate() {
             while let Ok(Some(sample)) = inj.subscriber.receive() {
-                bytes.clear();
-                for w in sample.payload() {
-                    bytes.extend_from_slice(&w.to_le_bytes());
-                }
-                let _ = inject_out[k].put(bytes.clone()).wait();
+                let _ = inject_out[k].put(to_wire(sample.payload())).wait();
             }
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn layout() -> FrameLayout {
+        FrameLayout::new("thesis", "planner", Vec::new())
+    }
+
+    fn frame(layout: &FrameLayout) -> Vec<u64> {
+        let mut words = vec![0u64; layout.words];
+        words[0] = FRAME_MAGIC;
+        words[1] = layout.hash;
+        words[2] = 7;
+        words
+    }
+
+    #[test]
+    fn a_frame_passes_only_whole_with_its_magic_and_its_layouts_hash() {
+        let l = layout();
+        let mut words = Vec::new();
+        let good = to_wire(&frame(&l));
+        assert!(check_frame(&l, &good, &mut words).is_ok());
+        assert_eq!(FrameHeader::of_words(&words).seq, 7);
+        let e = check_frame(&l, &good[..good.len() - 3], &mut words).unwrap_err();
+        assert!(e.1.contains("bytes where its layout has"), "{}", e.1);
+        assert!(check_frame(&l, &[], &mut words).is_err());
+        let mut w = frame(&l);
+        w[0] = 0;
+        let e = check_frame(&l, &to_wire(&w), &mut words).unwrap_err();
+        assert_eq!(e.1, "not a pliant frame");
+        let mut w = frame(&l);
+        w[1] ^= 1;
+        let e = check_frame(&l, &to_wire(&w), &mut words).unwrap_err();
+        assert!(
+            e.1.contains("its layout hash is") && e.1.contains("another build"),
+            "{}",
+            e.1
+        );
+    }
+
+    #[test]
+    fn words_survive_the_wire() {
+        let words = [0, 1, u64::MAX, 0x0102_0304_0506_0708];
+        let mut back = Vec::new();
+        from_wire(&to_wire(&words), &mut back);
+        assert_eq!(back, words);
+    }
 }

@@ -359,12 +359,7 @@ impl<S: Service> Links<S> {
 
     /// Deadline bookkeeping per this-tick link: a miss when its frame of `run_seq` is not
     /// there; the start and the end of an outage are events.
-    pub(crate) fn count_deadlines(
-        &mut self,
-        ctx: &WaitContext,
-        run_seq: u64,
-        events: &mut EventLog,
-    ) {
+    fn count_deadlines(&mut self, ctx: &WaitContext, run_seq: u64, events: &mut EventLog) {
         let me = &ctx.plan.groups[ctx.group].name;
         let clock_driven = self.clock_driven();
         for u in self.links.iter_mut().filter(|u| u.has_deadline()) {
