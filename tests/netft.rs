@@ -213,3 +213,79 @@ fn pliant_send_bias_zeroes_the_sensors_offset_and_the_arm_stops_drifting() {
     assert!(log.contains("netft_sensor: biased the Net F/T"), "{log}");
     assert!(sim_log.contains("bias set by"), "{sim_log}");
 }
+
+/// A sensor of the test's own on `port` (RDT records at 500 Hz to whoever asked to stream),
+/// reading 0 N until `garbage` is set, then every count at i32::MIN with status 0.
+fn garbage_sensor(
+    port: u16,
+    garbage: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+) -> std::thread::JoinHandle<()> {
+    use std::sync::atomic::Ordering;
+    std::thread::spawn(move || {
+        let socket = std::net::UdpSocket::bind(("127.0.0.1", port)).unwrap();
+        socket.set_nonblocking(true).unwrap();
+        let mut peer = None;
+        let mut seq = 0u32;
+        let mut buf = [0u8; 64];
+        while !stop.load(Ordering::Relaxed) {
+            while let Ok((_, from)) = socket.recv_from(&mut buf) {
+                peer = Some(from);
+            }
+            if let Some(to) = peer {
+                seq = seq.wrapping_add(1);
+                let counts = if garbage.load(Ordering::Relaxed) {
+                    [i32::MIN; 6]
+                } else {
+                    [0; 6]
+                };
+                let record = pliant_rdt::Record {
+                    rdt_sequence: seq,
+                    ft_sequence: seq,
+                    status: 0,
+                    counts,
+                };
+                let _ = socket.send_to(&record.encode(), to);
+            }
+            std::thread::sleep(Duration::from_millis(2));
+        }
+    })
+}
+
+#[test]
+fn a_net_ft_record_with_every_count_at_i32_min_holds_the_arm_in_fault() {
+    use std::sync::Arc;
+    use std::sync::atomic::{AtomicBool, Ordering};
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
+    let prefix = IpcPrefix::new();
+    let port = free_port();
+    let garbage = Arc::new(AtomicBool::new(false));
+    let stop_sensor = Arc::new(AtomicBool::new(false));
+    let sensor = garbage_sensor(port, garbage.clone(), stop_sensor.clone());
+    let (run, file, run_name) = start_in_standby(&prefix, "netft_garbage", &netft_pipeline(port));
+    let before = joints(&echo(&prefix, "drive.joint_state"));
+    garbage.store(true, Ordering::Relaxed);
+    wait_for("the fault hold", Duration::from_secs(5), || {
+        echoed_mode(&echo(&prefix, "safety.mode")) == Some(SafetyMode::FAULT)
+    });
+    // Two seconds of ~2147 N on every axis: the arm does not move, the mode stays FAULT.
+    std::thread::sleep(Duration::from_secs(2));
+    let after = joints(&echo(&prefix, "drive.joint_state"));
+    let moved = before
+        .iter()
+        .zip(&after)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0, f64::max);
+    assert!(
+        moved < 1e-3,
+        "the joints moved {moved} rad: {before:?} → {after:?}"
+    );
+    assert_eq!(
+        echoed_mode(&echo(&prefix, "safety.mode")),
+        Some(SafetyMode::FAULT)
+    );
+    let log = stop(prefix, run, &file, &run_name);
+    stop_sensor.store(true, Ordering::Relaxed);
+    sensor.join().unwrap();
+    assert!(log.contains("beyond its rated range"), "{log}");
+}

@@ -175,7 +175,7 @@ pub enum FaultKind {
 impl Scenario {
     /// Reads a scenario file.
     pub fn load(path: &str) -> Result<Scenario, String> {
-        let text = std::fs::read_to_string(path).map_err(|e| {
+        let text = pliant_sdk::files::read_text(path).map_err(|e| {
             format!(
                 "cannot read scenario `{path}`: {e} (paths are relative to the working directory)"
             )

@@ -709,14 +709,7 @@ fn run(
             &bench_child,
         );
     }
-    // The pipeline's device simulators run for as long as the run (stopped when this ends).
-    let _simulators = match Simulators::start(file, &pairs) {
-        Ok(s) => s,
-        Err(e) => {
-            eprintln!("error: {e}");
-            return ExitCode::FAILURE;
-        }
-    };
+    // Nothing is started from a file that does not check: the simulators come after.
     let (plan, instances) =
         match pliant_runtime::check_with(file, &PluginSearch::from_env(), &pairs) {
             Ok(x) => x,
@@ -725,6 +718,14 @@ fn run(
                 return ExitCode::FAILURE;
             }
         };
+    // The pipeline's device simulators run for as long as the run (stopped when this ends).
+    let _simulators = match Simulators::start(&plan.file) {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
     let cfg = &plan.file.config;
     let order = plan
         .stages
@@ -1487,14 +1488,8 @@ fn await_decision(
 struct Simulators(Vec<(String, std::process::Child)>);
 
 impl Simulators {
-    fn start(file: &str, vars: &[(String, String)]) -> Result<Simulators, String> {
-        // A file that does not load is reported by the check that follows.
-        let Ok(mut f) = pliant_runtime::config::PipelineFile::load(file) else {
-            return Ok(Simulators(Vec::new()));
-        };
-        for (k, v) in vars {
-            f.set_var(k, v);
-        }
+    /// Starts the simulators of a checked file (its variables set).
+    fn start(f: &pliant_runtime::config::PipelineFile) -> Result<Simulators, String> {
         let exe_dir = std::env::current_exe()
             .ok()
             .and_then(|e| e.parent().map(|p| p.to_path_buf()))

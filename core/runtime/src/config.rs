@@ -149,14 +149,123 @@ pub enum SimulatorConfig {
     },
 }
 
+/// `text` with every `${name}` of `vars` replaced by its value.
+fn expand_vars(text: &str, vars: &[(String, String)]) -> String {
+    vars.iter().fold(text.to_string(), |t, (k, v)| {
+        t.replace(&format!("${{{k}}}"), v)
+    })
+}
+
+/// What an option of a simulator takes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum OptionValue {
+    /// A number (f64).
+    Number,
+    /// Text (a path, a port name, a list).
+    Text,
+}
+
 impl SimulatorConfig {
+    /// The options a pipeline may pass to this simulator (`options:`), each `--flag value`.
+    /// Options that `check` verifies from the file's own fields (`--listen`, `--interface`,
+    /// `--scenario`) are not among them: `options:` cannot override them. tests/simulators.rs
+    /// holds this list to the simulators' `--help`.
+    pub fn allowed_options(&self) -> &'static [(&'static str, OptionValue)] {
+        use OptionValue::{Number, Text};
+        match self {
+            SimulatorConfig::NetFt { .. } => &[
+                ("--robot", Text),
+                ("--joints", Text),
+                ("--rate", Number),
+                ("--counts-per-force", Number),
+                ("--loss", Number),
+                ("--reorder", Number),
+                ("--delay-ms", Number),
+                ("--status-error-at", Number),
+                ("--status-error-for", Number),
+                ("--stop-after", Number),
+                ("--offset", Text),
+                ("--seed", Number),
+            ],
+            SimulatorConfig::CanOpen { .. } => &[
+                ("--robot", Text),
+                ("--rate", Number),
+                ("--nodes", Text),
+                ("--fault", Text),
+            ],
+        }
+    }
+
+    /// The options that the file's own fields set (refused in `options:`), with the field.
+    pub fn fixed_options(&self) -> &'static [(&'static str, &'static str)] {
+        match self {
+            SimulatorConfig::NetFt { .. } => &[("--listen", "listen"), ("--scenario", "scenario")],
+            SimulatorConfig::CanOpen { .. } => {
+                &[("--interface", "interface"), ("--scenario", "scenario")]
+            }
+        }
+    }
+
+    /// The `options:` as written.
+    pub fn options(&self) -> &[String] {
+        match self {
+            SimulatorConfig::NetFt { options, .. } | SimulatorConfig::CanOpen { options, .. } => {
+                options
+            }
+        }
+    }
+
+    /// Why `options:` cannot be passed as written (with the pipeline's variables `vars`
+    /// replaced), if it cannot: each option must be one the simulator takes (not one the
+    /// file's fields set), followed by its value.
+    pub fn check_options(&self, vars: &[(String, String)]) -> Result<(), String> {
+        let allowed = self.allowed_options();
+        let names = || {
+            allowed
+                .iter()
+                .map(|(n, _)| format!("`{n}`"))
+                .collect::<Vec<_>>()
+                .join(", ")
+        };
+        let expanded: Vec<String> = self
+            .options()
+            .iter()
+            .map(|o| expand_vars(o, vars))
+            .collect();
+        let mut items = expanded.iter();
+        while let Some(item) = items.next() {
+            let (flag, inline) = match item.split_once('=') {
+                Some((f, v)) if f.starts_with("--") => (f, Some(v.to_string())),
+                _ => (item.as_str(), None),
+            };
+            if let Some((_, field)) = self.fixed_options().iter().find(|(f, _)| *f == flag) {
+                return Err(format!(
+                    "option `{flag}` overrides the simulator's `{field}:`, which check verified: set `{field}:` instead and remove `{flag}` from `options`"
+                ));
+            }
+            let Some((_, kind)) = allowed.iter().find(|(f, _)| *f == flag) else {
+                return Err(format!(
+                    "`{item}` is not an option of this simulator: write `--flag value` pairs, the flags one of {}",
+                    names()
+                ));
+            };
+            let Some(value) = inline.or_else(|| items.next().cloned()) else {
+                return Err(format!("option `{flag}` needs a value after it"));
+            };
+            if *kind == OptionValue::Number
+                && !value.trim().parse::<f64>().is_ok_and(f64::is_finite)
+            {
+                return Err(format!(
+                    "option `{flag}` takes a finite number, not {value:?}"
+                ));
+            }
+        }
+        Ok(())
+    }
+
     /// The program and its arguments, with the pipeline's variables `vars` replaced.
     pub fn command(&self, vars: &[(String, String)]) -> (&'static str, Vec<String>) {
-        let expand = |s: &str| {
-            vars.iter().fold(s.to_string(), |t, (k, v)| {
-                t.replace(&format!("${{{k}}}"), v)
-            })
-        };
+        let expand = |s: &str| expand_vars(s, vars);
         let (program, flag, at, scenario, options) = match self {
             SimulatorConfig::NetFt {
                 listen,
@@ -415,13 +524,17 @@ pub struct PipelineFile {
 impl PipelineFile {
     /// Reads and parses a file; errors are located diagnostics.
     pub fn load(path: &str) -> Result<PipelineFile, Diagnostics> {
-        let bytes = std::fs::read(path).map_err(|e| {
-            Diagnostics(vec![
-                Diagnostic::new(format!("cannot read pipeline file `{path}`: {e}")).help(
-                    "give the path of a pipeline file, for example `pliant check pipeline.ron`",
-                ),
-            ])
-        })?;
+        let bytes =
+            match pliant_sdk::files::read_bytes(path, pliant_sdk::files::MAX_TEXT_FILE_BYTES) {
+                Ok(b) => b,
+                Err(e) => {
+                    return Err(Diagnostics(vec![
+                    Diagnostic::new(format!("cannot read pipeline file `{path}`: {e}")).help(
+                        "give the path of a pipeline file, for example `pliant check pipeline.ron`",
+                    ),
+                ]));
+                }
+            };
         let text = String::from_utf8(bytes).map_err(|e| {
             // Located at the first bad byte, on the text read up to there.
             let at = e.utf8_error().valid_up_to();

@@ -302,6 +302,8 @@ struct Watch {
     text: String,
     structure: String,
     last_check: Instant,
+    /// The last reason the file could not be read (said once, until it reads again).
+    unreadable: Option<String>,
 }
 
 struct Server {
@@ -355,6 +357,7 @@ impl Server {
                 path,
                 vars,
                 last_check: Instant::now(),
+                unreadable: None,
             }
         });
         Server {
@@ -642,12 +645,31 @@ impl Server {
             return;
         }
         w.last_check = Instant::now();
-        let modified = std::fs::metadata(&w.path).and_then(|m| m.modified()).ok();
-        if modified == w.modified {
+        let meta = std::fs::metadata(&w.path);
+        let modified = meta.as_ref().ok().and_then(|m| m.modified().ok());
+        if modified == w.modified && meta.is_ok() && w.unreadable.is_none() {
             return;
         }
-        let Ok(text) = std::fs::read_to_string(&w.path) else {
-            return; // being rewritten: look again next time
+        // Only a regular file, within the cap (a FIFO or /dev/zero at the path never blocks
+        // this thread or fills its memory); a file gone or replaced is said once.
+        let text = match pliant_sdk::files::read_text(&w.path) {
+            Ok(t) => {
+                w.unreadable = None;
+                t
+            }
+            Err(e) => {
+                let why = e.to_string();
+                let first = w.unreadable.as_deref() != Some(why.as_str());
+                let path = w.path.display().to_string();
+                w.unreadable = Some(why.clone());
+                if first && self.group == 0 {
+                    let seq = self.seq.load(Ordering::Relaxed);
+                    self.event(format!(
+                        "tick {seq}: the watched file {path} cannot be read: {why}; the pipeline runs on unchanged, and the path is watched on"
+                    ));
+                }
+                return;
+            }
         };
         w.modified = modified;
         if text == w.text {

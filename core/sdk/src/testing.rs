@@ -176,6 +176,13 @@ impl<S: Stage> TestStage<S> {
         }
     }
 
+    /// The stage itself, to read what it keeps (counts, state) between steps.
+    pub fn stage(&self) -> &S {
+        // SAFETY: the handle is the `Box<S>` that create made, alive until drop; `&self`
+        // keeps any step from running while the reference lives.
+        unsafe { &*self.handle.cast::<S>() }
+    }
+
     /// Starts the stage (done by [`TestStage::new`]).
     pub fn start(&mut self) -> Result<(), String> {
         assert!(!self.started, "the stage is already started");

@@ -11,6 +11,19 @@
 //! record this tick publishes nothing, so the wrench goes stale and the safety stage holds
 //! within its staleness limit. `stop` sends "stop streaming" and reports the counts.
 //!
+//! A record is never believed beyond what the sensor can measure: a channel beyond the
+//! calibration's rated range (`rated_force_n`, `rated_torque_n_m`; the defaults are those of
+//! ATI's common Gamma SI-130-10 calibration at 10⁶ counts per unit), a count at the ends of
+//! the i32 range, or a change between two records larger than `max_step_fraction` of the rated
+//! range per record interval, publishes the wrench marked `Wrench::SATURATED`: the safety stage
+//! faults and holds, as on the simulated path.
+//!
+//! Sequence numbers are compared in modular arithmetic (`int32(seq − last)`, as RDT wraps at
+//! 2³²): < 1 is out of order, > 1 counts the records between as lost. A jump of more than
+//! `max_sequence_jump` records is believed only when the next record continues from it (a
+//! sensor that renumbered); a single record out of the stream's numbering is dropped as an
+//! outlier and counted.
+//!
 //! Output: the wrench in the sensor frame [N, N·m] (force = counts / `counts_per_force`), for
 //! `frame_rotation` — the sensor replaces `sim_ft_sensor` and `calibration` of the simulated
 //! pipeline.
@@ -57,6 +70,19 @@ pub struct NetFtConfig {
     /// Bias the sensor once its stream has started (said on stderr). Only with the arm still
     /// and nothing touching the tool; off by default (bias with `pliant send bias`).
     pub bias_at_start: bool,
+    /// The calibration's rated force range per axis (x, y, z) [N] (0.01…10⁵): a reading beyond
+    /// it is saturated. Default: ATI Gamma SI-130-10 (±130, ±130, ±400 N).
+    pub rated_force_n: [f64; 3],
+    /// The calibration's rated torque range per axis [N·m] (0.001…10⁴). Default: ATI Gamma
+    /// SI-130-10 (±10 N·m).
+    pub rated_torque_n_m: [f64; 3],
+    /// The largest change of a channel between two consecutive records, as a fraction of its
+    /// rated range (0.01…2); a larger step is not a load the sensor can see in one record
+    /// interval, and the record is marked saturated.
+    pub max_step_fraction: f64,
+    /// Sequence jumps beyond this many records are believed only when the next record
+    /// continues from them (1…2³⁰).
+    pub max_sequence_jump: u32,
 }
 
 impl Default for NetFtConfig {
@@ -71,6 +97,10 @@ impl Default for NetFtConfig {
             receive_buffer_bytes: 4096,
             restart_every_s: 0.5,
             bias_at_start: false,
+            rated_force_n: [130.0, 130.0, 400.0],
+            rated_torque_n_m: [10.0, 10.0, 10.0],
+            max_step_fraction: 1.0,
+            max_sequence_jump: 1 << 16,
         }
     }
 }
@@ -100,6 +130,10 @@ pub struct Counts {
     pub foreign: u64,
     /// Records with a non-zero status word.
     pub status_errors: u64,
+    /// Records beyond the rated range, or a step no load can make: published as saturated.
+    pub saturated: u64,
+    /// Single records numbered out of the stream (a jump the next record did not confirm).
+    pub outliers: u64,
     /// Start commands sent.
     pub start_commands: u32,
     /// Bias commands sent.
@@ -112,6 +146,11 @@ pub struct NetFt {
     sensor: SocketAddr,
     socket: Option<UdpSocket>,
     last_sequence: Option<u32>,
+    /// A record whose number jumped beyond `max_sequence_jump`: believed only if the next one
+    /// continues from it.
+    jumped: Option<Record>,
+    /// The counts of the last record used (for the step check), and its sequence number.
+    last_counts: Option<(u32, [i32; 6])>,
     counts: Counts,
     /// The status word last reported (so each change is said once).
     status: u32,
@@ -148,10 +187,11 @@ impl NetFt {
 
     /// Every datagram waiting in the socket; the newest record, if any came.
     fn drain(&mut self) -> Option<Record> {
-        let socket = self.socket.as_ref()?;
+        self.socket.as_ref()?;
         let mut buf = [0u8; 64];
         let mut newest = None;
         loop {
+            let socket = self.socket.as_ref().expect("checked above");
             let (n, from) = match socket.recv_from(&mut buf) {
                 Ok(x) => x,
                 Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => break,
@@ -166,19 +206,77 @@ impl NetFt {
                 self.counts.malformed += 1;
                 continue;
             };
-            match self.last_sequence {
-                Some(last) if r.rdt_sequence <= last => {
-                    self.counts.out_of_order += 1;
-                    continue;
-                }
-                Some(last) => self.counts.lost += u64::from(r.rdt_sequence - last - 1),
-                None => {}
+            if let Some(r) = self.sequenced(r) {
+                self.counts.records += 1;
+                newest = Some(r);
             }
-            self.last_sequence = Some(r.rdt_sequence);
-            self.counts.records += 1;
-            newest = Some(r);
         }
         newest
+    }
+
+    /// The record if its sequence number follows the stream (modular: RDT wraps at 2³²), with
+    /// losses counted; `None` if it is out of order or a single outlier.
+    fn sequenced(&mut self, r: Record) -> Option<Record> {
+        let Some(last) = self.last_sequence else {
+            self.last_sequence = Some(r.rdt_sequence);
+            return Some(r);
+        };
+        let gap = r.rdt_sequence.wrapping_sub(last) as i32;
+        if (1..=self.config.max_sequence_jump as i32).contains(&gap) {
+            // The stream goes on: a jump held back is an outlier.
+            if self.jumped.take().is_some() {
+                self.counts.outliers += 1;
+            }
+            self.counts.lost += (gap - 1) as u64;
+            self.last_sequence = Some(r.rdt_sequence);
+            return Some(r);
+        }
+        // Out of order, or a jump: believed when the next record continues from it.
+        if let Some(j) = self.jumped.take() {
+            let from_jump = r.rdt_sequence.wrapping_sub(j.rdt_sequence) as i32;
+            if (1..=self.config.max_sequence_jump as i32).contains(&from_jump) {
+                eprintln!(
+                    "netft_sensor: the Net F/T renumbered its records ({last} → {}): following the new numbering",
+                    j.rdt_sequence
+                );
+                self.counts.lost += (from_jump - 1) as u64;
+                self.last_sequence = Some(r.rdt_sequence);
+                self.last_counts = None;
+                return Some(r);
+            }
+            self.counts.outliers += 1;
+        }
+        if gap < 1 {
+            self.counts.out_of_order += 1;
+        } else {
+            self.jumped = Some(r);
+        }
+        None
+    }
+
+    /// Whether a record is beyond what the sensor can measure: a channel past its rated range
+    /// or at the ends of the i32 range, or a step from the last record no load can make.
+    fn beyond_range(&self, r: &Record) -> bool {
+        let c = &self.config;
+        let range = |k: usize| {
+            if k < 3 {
+                c.rated_force_n[k] * c.counts_per_force
+            } else {
+                c.rated_torque_n_m[k - 3] * c.counts_per_torque
+            }
+        };
+        let out_of_range = (0..6).any(|k| {
+            let v = r.counts[k];
+            v == i32::MIN || v == i32::MAX || f64::from(v).abs() > range(k)
+        });
+        let jumped = self.last_counts.is_some_and(|(seq, before)| {
+            let intervals = f64::from(r.rdt_sequence.wrapping_sub(seq).max(1));
+            (0..6).any(|k| {
+                (f64::from(r.counts[k]) - f64::from(before[k])).abs()
+                    > c.max_step_fraction * range(k) * intervals
+            })
+        });
+        out_of_range || jumped
     }
 
     /// Sends "set software bias": the sensor's present reading becomes zero.
@@ -192,14 +290,28 @@ impl NetFt {
         Ok(())
     }
 
-    fn wrench_of(&self, r: &Record) -> Wrench {
+    /// The wrench of a record: invalid with a status error, saturated beyond the sensor's
+    /// range (the step check needs the record before it, so this remembers `r`).
+    fn wrench_of(&mut self, r: &Record) -> Wrench {
         let f = |k: usize| r.counts[k] as f64 / self.config.counts_per_force;
         let t = |k: usize| r.counts[k] as f64 / self.config.counts_per_torque;
+        let mut flags = if r.status != 0 { Wrench::INVALID } else { 0 };
+        if self.beyond_range(r) {
+            flags |= Wrench::SATURATED;
+            if self.counts.saturated == 0 {
+                eprintln!(
+                    "netft_sensor: a record of the Net F/T at {} is beyond its rated range or changed faster than any load can ({:?} counts): marked saturated, the safety stage holds",
+                    self.sensor, r.counts
+                );
+            }
+            self.counts.saturated += 1;
+        }
+        self.last_counts = Some((r.rdt_sequence, r.counts));
         Wrench {
             force: [f(0), f(1), f(2)],
             torque: [t(3), t(4), t(5)],
             frame: FrameId::Sensor as u32,
-            flags: if r.status != 0 { Wrench::INVALID } else { 0 },
+            flags,
             ..Default::default()
         }
     }
@@ -254,11 +366,29 @@ impl Stage for NetFt {
             1048576.0,
             "bytes",
         )?;
+        f.each_within("rated_force_n", &config.rated_force_n, 0.01, 1e5, "N")?;
+        f.each_within(
+            "rated_torque_n_m",
+            &config.rated_torque_n_m,
+            0.001,
+            1e4,
+            "N·m",
+        )?;
+        f.within("max_step_fraction", config.max_step_fraction, 0.01, 2.0, "")?;
+        f.within(
+            "max_sequence_jump",
+            f64::from(config.max_sequence_jump),
+            1.0,
+            f64::from(1u32 << 30),
+            "records",
+        )?;
         Ok(NetFt {
             config,
             sensor,
             socket: None,
             last_sequence: None,
+            jumped: None,
+            last_counts: None,
             counts: Counts::default(),
             status: 0,
             window: None,
@@ -360,6 +490,8 @@ impl Stage for NetFt {
                 self.counts.start_commands += 1;
                 // A sensor that restarted numbers its records from 1 again.
                 self.last_sequence = None;
+                self.jumped = None;
+                self.last_counts = None;
                 let _ = self.send(Command::StartRealTime);
             }
             return Ok(());
@@ -403,8 +535,15 @@ impl Stage for NetFt {
             let _ = self.send(Command::Stop);
             let c = self.counts;
             eprintln!(
-                "netft_sensor: {} records, {} lost, {} out of order (dropped), {} malformed, {} from other addresses, {} with a status error",
-                c.records, c.lost, c.out_of_order, c.malformed, c.foreign, c.status_errors
+                "netft_sensor: {} records, {} lost, {} out of order (dropped), {} outliers (dropped), {} malformed, {} from other addresses, {} with a status error, {} beyond the rated range",
+                c.records,
+                c.lost,
+                c.out_of_order,
+                c.outliers,
+                c.malformed,
+                c.foreign,
+                c.status_errors,
+                c.saturated
             );
         }
         self.socket = None;
@@ -624,5 +763,161 @@ mod tests {
         std::thread::sleep(Duration::from_millis(50));
         t.step().unwrap();
         assert_eq!(t.output::<Wrench>("wrench").unwrap().force[0], 1.0);
+    }
+
+    /// A started stage and the fake sensor that answered its start with record `first`.
+    fn streaming(first: u32) -> (TestStage<NetFt>, UdpSocket, std::net::SocketAddr) {
+        let s = sensor();
+        let cfg = config(&s);
+        let answer = std::thread::spawn(move || {
+            let mut buf = [0u8; 16];
+            let (_, stage) = s.recv_from(&mut buf).unwrap();
+            s.send_to(&record(first, 0, 0), stage).unwrap();
+            (s, stage)
+        });
+        let t = TestStage::<NetFt>::new(&cfg).unwrap();
+        let (s, stage) = answer.join().unwrap();
+        (t, s, stage)
+    }
+
+    /// Sends `records` and steps once: the wrench published, if any.
+    fn step_with(
+        t: &mut TestStage<NetFt>,
+        s: &UdpSocket,
+        stage: std::net::SocketAddr,
+        records: &[Record],
+    ) -> Option<Wrench> {
+        for r in records {
+            s.send_to(&r.encode(), stage).unwrap();
+        }
+        std::thread::sleep(Duration::from_millis(30));
+        t.step().unwrap();
+        t.output::<Wrench>("wrench")
+    }
+
+    fn counts(seq: u32, counts: [i32; 6]) -> Record {
+        Record {
+            rdt_sequence: seq,
+            ft_sequence: seq,
+            status: 0,
+            counts,
+        }
+    }
+
+    #[test]
+    fn a_record_beyond_the_rated_range_is_saturated_never_a_push() {
+        let (mut t, s, stage) = streaming(1);
+        let mut seq = 1;
+        let mut next = |c: [i32; 6]| {
+            seq += 1;
+            counts(seq, c)
+        };
+        // Within the Gamma's ±130 N: an ordinary reading.
+        let w = step_with(&mut t, &s, stage, &[next([20_000_000, 0, 0, 0, 0, 0])]).unwrap();
+        assert_eq!((w.force[0], w.flags), (20.0, 0));
+        // Every count at i32::MIN (status 0): ~2147 N, saturated, as is i32::MAX.
+        for extreme in [i32::MIN, i32::MAX] {
+            let w = step_with(&mut t, &s, stage, &[next([extreme; 6])]).unwrap();
+            assert_ne!(w.flags & Wrench::SATURATED, 0, "{extreme}: {w:?}");
+        }
+        // Past the rated range of one axis only (Fz 400 N, Tz 10 N·m).
+        let _ = step_with(&mut t, &s, stage, &[next([0; 6])]);
+        for c in [[0, 0, 401_000_000, 0, 0, 0], [0, 0, 0, 0, 0, -10_500_000]] {
+            let _ = step_with(&mut t, &s, stage, &[next([0; 6])]);
+            let w = step_with(&mut t, &s, stage, &[next(c)]).unwrap();
+            assert_ne!(w.flags & Wrench::SATURATED, 0, "{c:?}");
+        }
+        // A step no load makes in one record (−100 N → +100 N along x, both in range).
+        let _ = step_with(&mut t, &s, stage, &[next([-100_000_000, 0, 0, 0, 0, 0])]);
+        let w = step_with(&mut t, &s, stage, &[next([100_000_000, 0, 0, 0, 0, 0])]).unwrap();
+        assert_ne!(w.flags & Wrench::SATURATED, 0, "{w:?}");
+        // Held there, the reading is believed again.
+        let w = step_with(&mut t, &s, stage, &[next([100_000_000, 0, 0, 0, 0, 0])]).unwrap();
+        assert_eq!(w.flags, 0);
+        // The five above, and the three records that stepped back from an extreme reading.
+        assert_eq!(t.stage().counts().saturated, 8);
+    }
+
+    #[test]
+    fn a_range_of_the_config_replaces_the_default() {
+        let s = sensor();
+        let cfg = config(&s).replace(")", ", rated_force_n: (500.0, 500.0, 500.0))");
+        let answer = std::thread::spawn(move || {
+            let mut buf = [0u8; 16];
+            let (_, stage) = s.recv_from(&mut buf).unwrap();
+            s.send_to(&record(1, 0, 0), stage).unwrap();
+            (s, stage)
+        });
+        let mut t = TestStage::<NetFt>::new(&cfg).unwrap();
+        let (s, stage) = answer.join().unwrap();
+        let w = step_with(
+            &mut t,
+            &s,
+            stage,
+            &[counts(2, [0, 0, 450_000_000, 0, 0, 0])],
+        )
+        .unwrap();
+        assert_eq!(w.flags, 0, "450 N is within a 500 N calibration");
+        assert!(TestStage::<NetFt>::create("(rated_force_n: (1.0, NaN, 1.0))").is_err());
+        assert!(TestStage::<NetFt>::create("(max_step_fraction: 0.0)").is_err());
+    }
+
+    #[test]
+    fn sequence_numbers_wrap_around_and_a_single_forged_number_is_dropped() {
+        let (mut t, s, stage) = streaming(u32::MAX - 1);
+        // Across the wrap: MAX, 0, 1 follow MAX − 1, nothing lost.
+        let w = step_with(
+            &mut t,
+            &s,
+            stage,
+            &[
+                counts(u32::MAX, [0; 6]),
+                counts(0, [0; 6]),
+                counts(1, [1_000_000, 0, 0, 0, 0, 0]),
+            ],
+        )
+        .unwrap();
+        assert_eq!(w.force[0], 1.0);
+        assert_eq!(
+            (t.stage().counts().lost, t.stage().counts().out_of_order),
+            (0, 0)
+        );
+        // A forged record far ahead, then the stream goes on: the forged one is dropped, the
+        // stream's records are used, no fault, nothing counted lost.
+        let w = step_with(
+            &mut t,
+            &s,
+            stage,
+            &[
+                counts(3_000_000_000, [9_000_000; 6]),
+                counts(2, [2_000_000, 0, 0, 0, 0, 0]),
+            ],
+        )
+        .unwrap();
+        assert_eq!((w.force[0], w.flags), (2.0, 0));
+        let w = step_with(&mut t, &s, stage, &[counts(3, [3_000_000, 0, 0, 0, 0, 0])]).unwrap();
+        assert_eq!(w.force[0], 3.0);
+        let c = t.stage().counts();
+        assert_eq!((c.lost, c.outliers + c.out_of_order), (0, 1), "{c:?}");
+        // One numbered u32::MAX (behind, modulo 2³²): dropped as out of order.
+        let w = step_with(
+            &mut t,
+            &s,
+            stage,
+            &[counts(u32::MAX, [9_000_000; 6]), counts(4, [0; 6])],
+        )
+        .unwrap();
+        assert_eq!(w.force[0], 0.0);
+        // A sensor that renumbers: a jump the next record confirms is followed.
+        let _ = step_with(&mut t, &s, stage, &[counts(1_000_000, [0; 6])]);
+        let w = step_with(
+            &mut t,
+            &s,
+            stage,
+            &[counts(1_000_001, [5_000_000, 0, 0, 0, 0, 0])],
+        )
+        .unwrap();
+        assert_eq!(w.force[0], 5.0);
+        assert_eq!(t.stage().counts().lost, 0);
     }
 }

@@ -76,8 +76,22 @@ impl Plan {
 /// Rate, duration, and that there is something to run.
 fn check_globals(file: &PipelineFile, diags: &mut Vec<Diagnostic>) {
     let cfg = &file.config;
+    if let Err(why) = pipeline_name_rule(&cfg.name) {
+        diags.push(
+            Diagnostic::new(format!("pipeline name {:?} {why}", cfg.name))
+                .at_opt(file.top_field("name"))
+                .help("write 1 to 64 letters, digits, `_` or `-`, for example `name: \"thesis\"`: the name is part of every shared-memory service and zenoh key of the run"),
+        );
+    }
     for (k, sim) in cfg.simulators.iter().enumerate() {
         use crate::config::SimulatorConfig;
+        if let Err(e) = sim.check_options(&cfg.vars) {
+            diags.push(
+                Diagnostic::new(format!("simulator {}: {e}", k + 1))
+                    .at_opt(file.top_item_field("simulators", k, "options"))
+                    .help("see the simulator's `--help` for what each option does"),
+            );
+        }
         match sim {
             SimulatorConfig::NetFt { listen, .. } => {
                 let ok = listen
@@ -220,6 +234,33 @@ fn check_injectable(file: &PipelineFile, plugins: &Plugins, diags: &mut Vec<Diag
                 Some(_) => {}
             }
         }
+    }
+}
+
+/// The longest pipeline name: it is part of every iceoryx2 service name and file under the
+/// prefix, and of every zenoh key of the bridge.
+pub const PIPELINE_NAME_MAX: usize = 64;
+
+/// What a pipeline name must be: 1 to [`PIPELINE_NAME_MAX`] ASCII letters, digits, `_`, `-`
+/// (no `/`, `*`, `$`, `?` or `..`, which shared memory and zenoh read as structure).
+pub fn pipeline_name_rule(name: &str) -> Result<(), String> {
+    if name.is_empty() {
+        return Err("is empty".into());
+    }
+    if name.len() > PIPELINE_NAME_MAX {
+        return Err(format!(
+            "is {} characters long, more than {PIPELINE_NAME_MAX}",
+            name.len()
+        ));
+    }
+    match name
+        .chars()
+        .find(|c| !(c.is_ascii_alphanumeric() || *c == '_' || *c == '-'))
+    {
+        Some(c) => Err(format!(
+            "holds {c:?}, which is not a letter, digit, `_` or `-`"
+        )),
+        None => Ok(()),
     }
 }
 
@@ -883,6 +924,66 @@ mod tests {
                 "the pipeline has no stages"
             ]
         );
+    }
+
+    #[test]
+    fn a_pipeline_name_fits_shared_memory_and_zenoh_keys() {
+        for bad in ["", "a/b", "*", "../../etc", "a b", "x$y"] {
+            let mut diags = Vec::new();
+            check_globals(
+                &file(&format!(
+                    "Pipeline(\n  name: {bad:?}, stages: [{}])",
+                    stage("a", "source", &[], &[])
+                )),
+                &mut diags,
+            );
+            assert_eq!(diags.len(), 1, "{bad:?}: {diags:?}");
+            assert!(
+                diags[0].message.starts_with("pipeline name"),
+                "{:?}",
+                diags[0]
+            );
+            assert_eq!(
+                diags[0].location.as_ref().map(|l| l.line),
+                Some(2),
+                "{bad:?} located"
+            );
+        }
+        assert!(pipeline_name_rule(&"n".repeat(PIPELINE_NAME_MAX)).is_ok());
+        assert!(pipeline_name_rule(&"n".repeat(300)).is_err());
+        assert!(pipeline_name_rule("thesis-2_b").is_ok());
+    }
+
+    #[test]
+    fn simulator_options_that_override_checked_fields_or_are_unknown_are_refused() {
+        let with = |options: &str| {
+            let mut diags = Vec::new();
+            check_globals(
+                &file(&format!(
+                    r#"Pipeline(name: "s", simulators: [NetFt(listen: "127.0.0.1:49152", scenario: "x.ron", options: {options})], stages: [{}])"#,
+                    stage("a", "source", &[], &[])
+                )),
+                &mut diags,
+            );
+            diags.into_iter().map(|d| d.message).collect::<Vec<_>>()
+        };
+        assert!(with(r#"["--rate", "500", "--loss=0.1"]"#).is_empty());
+        let e = with(r#"["--listen", "0.0.0.0:49152"]"#);
+        assert!(
+            e[0].contains("overrides the simulator's `listen:`"),
+            "{e:?}"
+        );
+        let e = with(r#"["--scenario=y.ron"]"#);
+        assert!(e[0].contains("`scenario:`"), "{e:?}");
+        let e = with(r#"["--bogus", "1"]"#);
+        assert!(
+            e[0].contains("not an option") && e[0].contains("`--rate`"),
+            "{e:?}"
+        );
+        let e = with(r#"["--rate"]"#);
+        assert!(e[0].contains("needs a value"), "{e:?}");
+        let e = with(r#"["--rate", "fast"]"#);
+        assert!(e[0].contains("finite number"), "{e:?}");
     }
 
     #[test]

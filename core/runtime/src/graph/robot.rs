@@ -45,16 +45,16 @@ pub(super) fn load_robot(
     diags: &mut Vec<Diagnostic>,
 ) -> Option<RobotDescription> {
     let path = file.config.robot.as_ref()?;
-    let text = match std::fs::read(path) {
-        Ok(bytes) => match String::from_utf8(bytes) {
-            Ok(t) => t,
-            Err(e) => {
-                diags.push(Diagnostic::new(format!("the robot description `{path}` is not UTF-8 text (first bad byte at offset {})", e.utf8_error().valid_up_to()))
+    let text = match pliant_sdk::files::read_text(path) {
+        Ok(t) => t,
+        Err(e @ pliant_sdk::files::ReadError::NotUtf8 { .. }) => {
+            diags.push(
+                Diagnostic::new(format!("the robot description `{path}`: {e}"))
                     .at_opt(file.top_field("robot"))
-                    .help("a robot description is a RON file; see robots/thesis_arm.ron"));
-                return None;
-            }
-        },
+                    .help("a robot description is a RON file; see robots/thesis_arm.ron"),
+            );
+            return None;
+        }
         Err(e) => {
             diags.push(Diagnostic::new(format!("cannot read the robot description `{path}`: {e}"))
                 .at_opt(file.top_field("robot"))
