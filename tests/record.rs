@@ -303,3 +303,40 @@ fn a_full_disk_fails_the_recording_not_the_run_and_an_unwritable_path_is_said_at
     std::fs::remove_dir_all(file.parent().unwrap()).ok();
     std::fs::remove_dir_all(workspace_root().join("runs").join(&run_name)).ok();
 }
+
+#[test]
+fn on_the_simulated_clock_the_recording_reaches_the_disk_chunk_by_chunk() {
+    // Frames never stop coming on the simulated clock; the chunks must close all the same
+    // (by size and by time), so a recorder killed outright loses at most its last second.
+    let prefix = IpcPrefix::new();
+    let dir = std::env::temp_dir().join(format!("pliant-record-sim-{}", prefix.0));
+    std::fs::create_dir_all(&dir).unwrap();
+    let out = dir.join("long.mcap");
+    let run_name = format!("test_record_sim_{}", prefix.0);
+    let run = spawn(
+        &prefix,
+        &[
+            "run",
+            "--ticks",
+            "5000000",
+            "--var",
+            &format!("run_name={run_name}"),
+            "--record",
+            out.to_str().unwrap(),
+        ],
+    );
+    let size = || std::fs::metadata(&out).map(|m| m.len()).unwrap_or(0);
+    wait_for("the first chunks on disk", Duration::from_secs(30), || {
+        size() > 0
+    });
+    let first = size();
+    wait_for(
+        "more chunks on disk while the run goes on",
+        Duration::from_secs(10),
+        || size() > first,
+    );
+    let output = run.finish();
+    let _ = output;
+    std::fs::remove_dir_all(&dir).ok();
+    std::fs::remove_dir_all(workspace_root().join("runs").join(run_name)).ok();
+}

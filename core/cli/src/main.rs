@@ -451,8 +451,9 @@ fn main() -> ExitCode {
             replay,
             vars,
             quiet,
-        } => outcome(parse_vars(vars, None).and_then(|vars| {
-            replay::replay(&replay::ReplayPlan {
+        } => match parse_vars(vars, None) {
+            Err(e) => outcome(Err(e)),
+            Ok(vars) => match replay::replay(&replay::ReplayPlan {
                 input,
                 file,
                 out,
@@ -460,8 +461,16 @@ fn main() -> ExitCode {
                 stages: replay,
                 vars,
                 quiet,
-            })
-        })),
+            }) {
+                Ok(summary) => outcome(Ok(summary)),
+                // A damaged or unreadable recording: exit 2, as `pliant diff`.
+                Err(replay::ReplayError::Recording(e)) => {
+                    eprintln!("error: {e}");
+                    ExitCode::from(2)
+                }
+                Err(replay::ReplayError::Failed(e)) => outcome(Err(e)),
+            },
+        },
         Command::Top {
             pipeline,
             once,
@@ -1066,7 +1075,9 @@ fn echo_inner(
             if bytes.len() < layout.bytes() {
                 return Err("received a frame shorter than its layout".into());
             }
-            let header = pliant_runtime::frame::FrameHeader::read(bytes);
+            let Some(header) = pliant_runtime::frame::FrameHeader::read(bytes) else {
+                return Err("received a frame shorter than its header".into());
+            };
             if header.layout_hash != layout.hash {
                 return Err("the pipeline's layout changed; run echo again".into());
             }
@@ -1568,8 +1579,9 @@ impl Progress {
 impl scheduler::TickObserver for Progress {
     fn observe(&mut self, _layout: &pliant_runtime::frame::FrameLayout, frame: &[u8]) {
         self.ticks += 1;
-        if self.ticks % 100 == 0 {
-            let header = pliant_runtime::frame::FrameHeader::read(frame);
+        if self.ticks % 100 == 0
+            && let Some(header) = pliant_runtime::frame::FrameHeader::read(frame)
+        {
             self.bar.set_position(self.ticks);
             self.bar.set_message(format!(
                 "pipeline time {:.1} s",

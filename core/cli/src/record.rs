@@ -4,7 +4,8 @@
 //! per group the exact frame bytes on `/pliant/frame/<group>` with the layout as the schema, for
 //! bit-exact replay; metadata `pliant` with the pipeline's text, layouts, plugins and rate.
 //! Log time is the tick's time of validity, sequence the tick. Chunks (lz4) close every
-//! second, so a recorder killed outright loses at most the last second. Encoding happens here,
+//! second or every 4 MiB, whichever comes first (on the simulated clock too, where frames never
+//! stop coming), so a recorder killed outright loses at most the last second. Encoding happens here,
 //! never in the loop; the loop waits for a recorder only on the simulated clock
 //! (`pliant_runtime::scheduler::recorder`).
 
@@ -77,7 +78,15 @@ pub struct RecordSummary {
     pub missed: u64,
     /// Channels.
     pub channels: usize,
+    /// Bytes written into the open chunk (before compression).
+    pub unflushed_bytes: usize,
 }
+
+/// A chunk closes after this many bytes (before compression) or after a second, whichever
+/// comes first, however full the queue of frames is.
+const CHUNK_BYTES: usize = 4 << 20;
+/// Frames taken from one group before the recorder looks at the clock again.
+const FRAMES_PER_PASS: u64 = 256;
 
 /// Runs the recorder until the pipeline ends, a signal, or the duration.
 pub fn record(plan: &RecordPlan) -> Result<String, String> {
@@ -174,10 +183,11 @@ pub fn record(plan: &RecordPlan) -> Result<String, String> {
         if got > 0 {
             last_frame = now;
         }
-        if now - last_flush >= Duration::from_secs(1) {
+        if now - last_flush >= Duration::from_secs(1) || summary.unflushed_bytes >= CHUNK_BYTES {
             // Closes the chunk: what a SIGKILL can lose is what came after.
             writer.flush().map_err(written)?;
             last_flush = now;
+            summary.unflushed_bytes = 0;
         }
         if groups.iter().all(|g| g.ended) {
             break "the pipeline ended".to_string();
@@ -376,7 +386,11 @@ fn take_frames<W: Write + Seek>(
     summary: &mut RecordSummary,
 ) -> Result<u64, mcap::McapError> {
     let mut n = 0;
-    while let Ok(Some(sample)) = g.frames.receive() {
+    // A bounded pass: on the simulated clock the queue is never empty, and the chunk must
+    // still close by size and time.
+    while n < FRAMES_PER_PASS
+        && let Ok(Some(sample)) = g.frames.receive()
+    {
         let words = sample.payload();
         if words.len() < 6 {
             continue;
@@ -400,6 +414,7 @@ fn take_frames<W: Write + Seek>(
             publish_time: h.stamp_ns,
         };
         writer.write_to_known_channel(&header(g.frame_channel), bytes)?;
+        summary.unflushed_bytes += bytes.len();
         for (slot, channel) in g.layout.slots.iter().zip(&g.port_channels) {
             let Some(channel) = channel else { continue };
             let Some(at) = bytes.get(slot.offset..slot.offset + slot.size) else {
@@ -411,7 +426,9 @@ fn take_frames<W: Write + Seek>(
                 continue;
             }
             if let Some(v) = encoding::json_of(slot.type_id, at) {
-                writer.write_to_known_channel(&header(*channel), v.to_string().as_bytes())?;
+                let text = v.to_string();
+                summary.unflushed_bytes += text.len();
+                writer.write_to_known_channel(&header(*channel), text.as_bytes())?;
                 summary.messages += 1;
             }
         }

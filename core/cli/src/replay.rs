@@ -6,10 +6,117 @@
 //! the arm now does). `--replay sensor,targets,drive` makes the drive's joints recorded too
 //! (open loop). The replay runs in one process, whatever groups the file has.
 
-use pliant_runtime::plugin::PluginSearch;
-use pliant_runtime::scheduler::{self, replay::Replay};
+use std::collections::{BTreeMap, HashMap, VecDeque};
+use std::sync::mpsc::{Receiver, sync_channel};
+use std::sync::{Arc, Mutex};
 
-use crate::recording::Recording;
+use pliant_runtime::plugin::PluginSearch;
+use pliant_runtime::scheduler::replay::{RecordedFrames, Replay};
+use pliant_runtime::scheduler::{self};
+
+use crate::recording::{Item, Overview, Reader, RecordingError};
+
+/// Why a replay did not run.
+#[derive(Debug)]
+pub enum ReplayError {
+    /// The recording is damaged or unreadable (exit 2).
+    Recording(RecordingError),
+    /// Anything else: the pipeline, the options.
+    Failed(String),
+}
+
+impl From<String> for ReplayError {
+    fn from(e: String) -> Self {
+        ReplayError::Failed(e)
+    }
+}
+
+impl std::fmt::Display for ReplayError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            ReplayError::Recording(e) => write!(f, "{e}"),
+            ReplayError::Failed(e) => f.write_str(e),
+        }
+    }
+}
+
+/// Frames read from the recording while the replay runs, on a thread of their own, a
+/// bounded number ahead of the tick: memory stays constant however long the recording.
+struct StreamedFrames {
+    from_reader: Receiver<(Arc<str>, u64, Vec<u8>)>,
+    pending: HashMap<Arc<str>, VecDeque<(u64, Vec<u8>)>>,
+    current: HashMap<Arc<str>, (u64, Vec<u8>)>,
+    ended: bool,
+}
+
+impl StreamedFrames {
+    /// Streams the frames of `groups` from `path`.
+    fn start(path: &str, groups: Vec<String>) -> Result<StreamedFrames, RecordingError> {
+        let mut reader = Reader::open(path)?;
+        let (to_replay, from_reader) = sync_channel(1024);
+        std::thread::Builder::new()
+            .name("replay-reader".into())
+            .spawn(move || {
+                loop {
+                    match reader.next_item() {
+                        Ok(Some(Item::Frame { group, seq, data })) => {
+                            if groups.iter().any(|g| **g == *group)
+                                && to_replay.send((group, seq, data)).is_err()
+                            {
+                                return; // the replay ended
+                            }
+                        }
+                        Ok(Some(_)) => {}
+                        Ok(None) => return,
+                        Err(e) => {
+                            eprintln!("error: {e}");
+                            return;
+                        }
+                    }
+                }
+            })
+            .map_err(|e| RecordingError::Unreadable(format!("cannot start reading {path}: {e}")))?;
+        Ok(StreamedFrames {
+            from_reader,
+            pending: HashMap::new(),
+            current: HashMap::new(),
+            ended: false,
+        })
+    }
+}
+
+impl RecordedFrames for StreamedFrames {
+    fn frame(&mut self, group: &str, seq: u64) -> Option<&[u8]> {
+        if self.current.get(group).is_some_and(|(s, _)| *s == seq) {
+            return self.current.get(group).map(|(_, d)| d.as_slice());
+        }
+        loop {
+            if let Some(q) = self.pending.get_mut(group) {
+                while q.front().is_some_and(|(s, _)| *s < seq) {
+                    q.pop_front();
+                }
+                match q.front() {
+                    Some((s, _)) if *s == seq => {
+                        let (key, _) = self.pending.get_key_value(group).expect("there");
+                        let key = key.clone();
+                        let frame = self.pending.get_mut(group)?.pop_front()?;
+                        self.current.insert(key.clone(), frame);
+                        return self.current.get(&key).map(|(_, d)| d.as_slice());
+                    }
+                    Some(_) => return None, // the recording skips this tick
+                    None => {}
+                }
+            }
+            if self.ended {
+                return None;
+            }
+            match self.from_reader.recv() {
+                Ok((g, s, d)) => self.pending.entry(g).or_default().push_back((s, d)),
+                Err(_) => self.ended = true,
+            }
+        }
+    }
+}
 
 /// What to replay.
 pub struct ReplayPlan {
@@ -30,8 +137,15 @@ pub struct ReplayPlan {
 }
 
 /// Runs the replay; the run's summary.
-pub fn replay(p: &ReplayPlan) -> Result<String, String> {
-    let rec = Recording::read(&p.input)?;
+pub fn replay(p: &ReplayPlan) -> Result<String, ReplayError> {
+    // The whole file is checked first: a damaged recording replays nothing.
+    let rec = Overview::of(&p.input).map_err(ReplayError::Recording)?;
+    if rec.cut_short {
+        eprintln!(
+            "note: {} ends early (a recorder stopped outright); it is replayed up to its last whole chunk",
+            p.input
+        );
+    }
     let file = match &p.file {
         Some(f) => f.clone(),
         None => rec.metadata.get("pipeline_file").cloned().ok_or_else(|| {
@@ -53,6 +167,21 @@ pub fn replay(p: &ReplayPlan) -> Result<String, String> {
         .unwrap_or_default();
     // The replay's own run folder, so the original run's log stays.
     let mut f = pliant_runtime::config::PipelineFile::load(&file).map_err(|d| d.to_string())?;
+    if let Some(recorded) = rec.metadata.get("pipeline_text")
+        && *recorded != f.text
+    {
+        let differ = recorded
+            .lines()
+            .zip(f.text.lines())
+            .filter(|(a, b)| a != b)
+            .count()
+            + recorded.lines().count().abs_diff(f.text.lines().count());
+        eprintln!(
+            "note: {file} is not the text {} was recorded from ({differ} line{} differ): the replay runs {file} as it is now",
+            p.input,
+            if differ == 1 { "" } else { "s" }
+        );
+    }
     let run_name = vars
         .iter()
         .find(|(k, _)| k == "run_name")
@@ -83,7 +212,8 @@ pub fn replay(p: &ReplayPlan) -> Result<String, String> {
         return Err(format!(
             "--speed {}: write 0 (as fast as possible) or 1 (real time)",
             p.speed
-        ));
+        )
+        .into());
     };
     f.config.groups.clear();
     f.config.duration_s = None;
@@ -99,7 +229,7 @@ pub fn replay(p: &ReplayPlan) -> Result<String, String> {
     };
     for s in &stages {
         if !f.config.stages.iter().any(|c| c.name == *s) {
-            return Err(format!(
+            return Err(ReplayError::Failed(format!(
                 "--replay names `{s}`, which is not a stage of {file} (its stages: {})",
                 f.config
                     .stages
@@ -107,20 +237,34 @@ pub fn replay(p: &ReplayPlan) -> Result<String, String> {
                     .map(|c| c.name.as_str())
                     .collect::<Vec<_>>()
                     .join(", ")
-            ));
+            )));
         }
     }
     let plan = pliant_runtime::graph::Plan::build(f, &PluginSearch::from_env())
         .map_err(|d| d.to_string())?;
     let instances = plan.instantiate().map_err(|d| d.to_string())?;
+    // Only the groups that hold a replayed stage's port are streamed.
+    let layouts: BTreeMap<String, _> = rec
+        .groups
+        .iter()
+        .map(|(g, o)| (g.clone(), o.layout.clone()))
+        .collect();
+    let streamed: Vec<String> = layouts
+        .iter()
+        .filter(|(_, l)| l.slots.iter().any(|s| stages.contains(&s.stage)))
+        .map(|(g, _)| g.clone())
+        .collect();
+    let ticks = rec.groups.values().map(|g| g.last_tick).max().unwrap_or(0);
+    if ticks == 0 {
+        return Err(format!("{} holds no ticks", p.input).into());
+    }
+    let frames = StreamedFrames::start(&p.input, streamed).map_err(ReplayError::Recording)?;
     let replay = Replay {
         stages: stages.clone(),
-        frames: std::sync::Arc::new(rec.groups),
+        layouts,
+        last_tick: ticks,
+        frames: Arc::new(Mutex::new(Box::new(frames))),
     };
-    let ticks = replay.last_tick();
-    if ticks == 0 {
-        return Err(format!("{} holds no ticks", p.input));
-    }
     eprintln!(
         "replaying {} ({ticks} ticks) through {file}: {} from the recording, every other stage run again",
         p.input,
@@ -139,5 +283,5 @@ pub fn replay(p: &ReplayPlan) -> Result<String, String> {
     if let Some(r) = recorder {
         r.finish_result()?;
     }
-    result.map(|s| s.to_string())
+    Ok(result.map(|s| s.to_string())?)
 }

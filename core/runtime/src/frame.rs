@@ -48,18 +48,22 @@ impl FrameHeader {
         }
     }
 
-    /// Reads the header at the start of a frame's bytes (at least 48 of them).
-    pub fn read(frame: &[u8]) -> FrameHeader {
-        let word =
-            |k: usize| u64::from_ne_bytes(frame[k * 8..k * 8 + 8].try_into().expect("8 bytes"));
-        FrameHeader {
-            magic: word(0),
-            layout_hash: word(1),
-            seq: word(2),
-            stamp_ns: word(3),
-            flags: word(4),
-            origin_ns: word(5),
-        }
+    /// Reads the header at the start of a frame's bytes; `None` if they are fewer than a
+    /// header's [`FRAME_HEADER_BYTES`] (a damaged recording or a foreign message).
+    pub fn read(frame: &[u8]) -> Option<FrameHeader> {
+        let word = |k: usize| {
+            frame
+                .get(k * 8..k * 8 + 8)
+                .map(|b| u64::from_ne_bytes(b.try_into().expect("8 bytes")))
+        };
+        Some(FrameHeader {
+            magic: word(0)?,
+            layout_hash: word(1)?,
+            seq: word(2)?,
+            stamp_ns: word(3)?,
+            flags: word(4)?,
+            origin_ns: word(5)?,
+        })
     }
 }
 

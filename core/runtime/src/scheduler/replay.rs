@@ -5,17 +5,45 @@
 //! of the pipeline sees exactly what it saw when the recording was made.
 
 use std::collections::BTreeMap;
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 
 use crate::frame::{FrameHeader, FrameLayout};
 
+/// Where a replay's recorded frames come from: a recording read as the run goes (`pliant
+/// replay` streams its file), or frames held in memory (a `BTreeMap` group → tick → bytes).
+pub trait RecordedFrames: Send {
+    /// The recorded frame of `group` at tick `seq`, if the recording holds it. Ticks are
+    /// asked in increasing order; several ports may ask for the same tick.
+    fn frame(&mut self, group: &str, seq: u64) -> Option<&[u8]>;
+}
+
+impl RecordedFrames for BTreeMap<String, BTreeMap<u64, Vec<u8>>> {
+    fn frame(&mut self, group: &str, seq: u64) -> Option<&[u8]> {
+        self.get(group)?.get(&seq).map(Vec::as_slice)
+    }
+}
+
 /// The recording a run replays from.
-#[derive(Clone, Debug)]
+#[derive(Clone)]
 pub struct Replay {
     /// The stages whose outputs are replayed (by name).
     pub stages: Vec<String>,
-    /// The recorded frames: per recorded group, its layout and its frames by tick.
-    pub frames: Arc<BTreeMap<String, (FrameLayout, BTreeMap<u64, Vec<u8>>)>>,
+    /// The layout of each recorded group.
+    pub layouts: BTreeMap<String, FrameLayout>,
+    /// The last tick the recording holds, over all groups.
+    pub last_tick: u64,
+    /// The recorded frames.
+    pub frames: Arc<Mutex<Box<dyn RecordedFrames>>>,
+}
+
+impl std::fmt::Debug for Replay {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Replay")
+            .field("stages", &self.stages)
+            .field("groups", &self.layouts.keys().collect::<Vec<_>>())
+            .field("last_tick", &self.last_tick)
+            .finish()
+    }
 }
 
 /// Where one replayed output comes from.
@@ -44,7 +72,7 @@ impl Replay {
         }
         let mut ports = Vec::new();
         for (name, to, size, type_id) in outputs {
-            let found = self.frames.iter().find_map(|(group, (layout, _))| {
+            let found = self.layouts.iter().find_map(|(group, layout)| {
                 layout.find(name).map(|slot| (group.clone(), slot.clone()))
             });
             let Some((group, slot)) = found else {
@@ -69,15 +97,6 @@ impl Replay {
         Ok(Some(ports))
     }
 
-    /// The last tick the recording holds, over all groups.
-    pub fn last_tick(&self) -> u64 {
-        self.frames
-            .values()
-            .filter_map(|(_, f)| f.keys().next_back().copied())
-            .max()
-            .unwrap_or(0)
-    }
-
     /// Writes the recorded outputs of tick `seq` into `frame` (this run's frame bytes, from
     /// `base`); a port the recorded stage did not produce that tick keeps its value. Returns
     /// whether the recording holds the tick.
@@ -87,8 +106,9 @@ impl Replay {
     /// from its layout).
     pub(crate) unsafe fn write(&self, ports: &[ReplayedPort], seq: u64, base: *mut u8) -> bool {
         let mut held = true;
+        let mut frames = self.frames.lock().unwrap_or_else(|p| p.into_inner());
         for p in ports {
-            let Some(frame) = self.frames.get(&p.group).and_then(|(_, f)| f.get(&seq)) else {
+            let Some(frame) = frames.frame(&p.group, seq) else {
                 held = false;
                 continue;
             };
@@ -96,7 +116,7 @@ impl Replay {
                 continue;
             };
             let written = u64::from_ne_bytes(bytes[..8].try_into().expect("8 bytes"));
-            if written != seq || FrameHeader::read(frame).seq != seq {
+            if written != seq || FrameHeader::read(frame).is_none_or(|h| h.seq != seq) {
                 continue; // not produced in that tick: it keeps its value, and grows stale
             }
             // SAFETY: per the contract.
