@@ -681,9 +681,27 @@ fn sweep_runs_a_grid_of_sixteen_and_writes_the_table_and_the_plot() {
     assert!(!bad.status.success());
     let csv = std::fs::read_to_string(dir.join("sweep.csv")).unwrap();
     assert!(csv.contains("above its ceiling"), "{csv}");
+    // The failed point shows no figures: not those of the first sweep's run in its folder.
+    assert!(
+        !csv.lines().next().unwrap().contains("peak_force_n"),
+        "a failed point carries an earlier run's figures: {csv}"
+    );
     std::fs::remove_dir_all(dir).ok();
-    // Bad grids and rates are refused before anything runs.
+    // Bad grids and rates are refused before anything runs; a huge grid is refused by its
+    // size, before it is built.
+    let thousand = format!(
+        "k={}",
+        (0..1000)
+            .map(|k| k.to_string())
+            .collect::<Vec<_>>()
+            .join(",")
+    );
+    let huge = [
+        "sweep", "--var", &thousand, "--var", &thousand, "--var", &thousand,
+    ];
     for args in [
+        huge.to_vec(),
+        vec!["sweep", "--var", "=1,2"],
         vec!["sweep", "--var", "rate_hz"],
         vec!["sweep", "--var", "speed="],
         vec!["sweep", "--var", "speed=0.1", "--name", "../elsewhere"],

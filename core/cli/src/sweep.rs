@@ -53,6 +53,12 @@ pub fn axes(vars: &[String]) -> Result<Vec<(String, Vec<String>)>, String> {
             if vals.is_empty() {
                 return Err(format!("`--var {v}` gives no values"));
             }
+            let k = k.trim();
+            if k.is_empty() || !k.chars().all(|c| c.is_ascii_alphanumeric() || c == '_') {
+                return Err(format!(
+                    "`--var {v}` names no variable: write NAME=V1,V2,… with NAME a `${{NAME}}` of the file (letters, digits, `_`)"
+                ));
+            }
             Ok((k.to_string(), vals))
         })
         .collect()
@@ -80,14 +86,24 @@ pub const MAX_RUNS: usize = 10_000;
 
 /// Runs the sweep; the table's path on success.
 pub fn sweep(s: &Sweep) -> ExitCode {
-    let points = grid(&s.axes);
-    if points.len() > MAX_RUNS {
+    // The size first, multiplied without overflow: the grid is built only when it is allowed.
+    let runs = s
+        .axes
+        .iter()
+        .try_fold(1usize, |n, (_, v)| n.checked_mul(v.len()))
+        .filter(|n| *n <= MAX_RUNS);
+    let Some(_) = runs else {
         eprintln!(
             "error: the grid has {} runs; at most {MAX_RUNS} — give fewer values",
-            points.len()
+            s.axes
+                .iter()
+                .map(|(_, v)| v.len().to_string())
+                .collect::<Vec<_>>()
+                .join(" × ")
         );
         return ExitCode::FAILURE;
-    }
+    };
+    let points = grid(&s.axes);
     if let Err(d) = pliant_runtime::config::PipelineFile::load(&s.file) {
         eprintln!("{d}");
         return ExitCode::FAILURE;
@@ -138,6 +154,20 @@ pub fn sweep(s: &Sweep) -> ExitCode {
         while running.len() < s.jobs && next < points.len() {
             let p = &points[next];
             let err_file = dir.join(format!("{:03}.stderr", next));
+            // A point's folder holds only what its own run writes (an earlier sweep's figures
+            // would otherwise stand in for a run that failed).
+            let run_dir = PathBuf::from("runs").join(&p.run_name);
+            if run_dir.exists()
+                && let Err(e) = std::fs::remove_dir_all(&run_dir)
+            {
+                points[next].failure = Some(format!(
+                    "cannot clear {} from an earlier run: {e}",
+                    run_dir.display()
+                ));
+                next += 1;
+                bar.inc(1);
+                continue;
+            }
             let mut c = Command::new(&exe);
             c.args([
                 "run",
@@ -178,8 +208,8 @@ pub fn sweep(s: &Sweep) -> ExitCode {
                     p.failure = Some(why);
                 } else {
                     let _ = std::fs::remove_file(&*err_file);
+                    p.fields = read_fields(&PathBuf::from("runs").join(&p.run_name));
                 }
-                p.fields = read_fields(&PathBuf::from("runs").join(&p.run_name));
                 bar.inc(1);
                 bar.set_message(format!(
                     "{} failed",
@@ -232,7 +262,7 @@ fn read_fields(run_dir: &Path) -> Vec<(String, String)> {
     files.sort();
     let mut out = Vec::new();
     for f in files {
-        let Ok(text) = std::fs::read_to_string(&f) else {
+        let Ok(text) = pliant_sdk::files::read_text(&f) else {
             continue;
         };
         let Ok(ron::Value::Map(map)) = ron::from_str::<ron::Value>(&text) else {

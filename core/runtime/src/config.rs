@@ -107,6 +107,59 @@ impl BridgeConfig {
     }
 }
 
+/// A zenoh endpoint of the bridge, taken apart: `tcp` or `tls`, the host, the port.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Endpoint<'e> {
+    /// `tcp` or `tls`.
+    pub protocol: &'e str,
+    /// The host as written (brackets of an IPv6 address removed).
+    pub host: &'e str,
+    /// The port (never 0).
+    pub port: u16,
+}
+
+impl<'e> Endpoint<'e> {
+    /// Takes `tcp/HOST:PORT` or `tls/HOST:PORT` (maybe followed by `#config`) apart; what is
+    /// wrong with it otherwise, and what to write.
+    pub fn parse(endpoint: &'e str) -> Result<Endpoint<'e>, String> {
+        let form = || {
+            format!(
+                "{endpoint:?} is not a zenoh TCP or TLS endpoint: write `tcp/127.0.0.1:7447` (this machine only) or `tls/HOST:7447`"
+            )
+        };
+        let (protocol, locator) = endpoint.split_once('/').ok_or_else(form)?;
+        if !matches!(protocol, "tcp" | "tls") {
+            return Err(form());
+        }
+        let address = locator.split(['#', '?']).next().unwrap_or("");
+        let (host, port) = address.rsplit_once(':').ok_or_else(form)?;
+        let host = host.trim_start_matches('[').trim_end_matches(']');
+        let port: u16 = port.parse().map_err(|_| form())?;
+        if host.is_empty() {
+            return Err(form());
+        }
+        if port == 0 {
+            return Err(format!(
+                "{endpoint:?} has port 0, which picks a free port at random that no other side can know: write a port, for example 7447"
+            ));
+        }
+        Ok(Endpoint {
+            protocol,
+            host,
+            port,
+        })
+    }
+
+    /// Whether the host is this machine (`localhost` or a loopback address).
+    pub fn is_loopback(&self) -> bool {
+        self.host == "localhost"
+            || self
+                .host
+                .parse::<std::net::IpAddr>()
+                .is_ok_and(|ip| ip.is_loopback())
+    }
+}
+
 /// Whether a zenoh endpoint (`PROTO/ADDRESS:PORT`, maybe `#config`) names a loopback address.
 pub fn endpoint_is_loopback(endpoint: &str) -> bool {
     let Some((_, locator)) = endpoint.split_once('/') else {

@@ -17,6 +17,7 @@
 
 mod hello;
 mod relay;
+mod say;
 mod session;
 
 use std::process::ExitCode;
@@ -148,14 +149,15 @@ fn robot(file: &str, stop: Arc<AtomicBool>) -> Result<(), String> {
         .wait()
         .map_err(|e| format!("cannot answer on {ROBOT_HELLO}: {e}"))?;
     let judge = ours.clone();
+    let said = say::Say::default();
     session
         .declare_subscriber(REMOTE_HELLO)
         .callback(move |s| {
             match Hello::from_text(&s.payload().to_bytes())
                 .and_then(|h| judge.agrees_with(&h).map(|()| h))
             {
-                Ok(h) => eprintln!("bridge: {} connected", h.side),
-                Err(e) => eprintln!("bridge: {e}"),
+                Ok(h) => said.say("connected", &format!("{} connected", h.side)),
+                Err(e) => said.say("hello refused", &e),
             }
         })
         .background()

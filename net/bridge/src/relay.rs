@@ -111,6 +111,7 @@ pub fn inbound(
         .map_err(|e| e.to_string())?;
     let mut last_seq = vec![0u64; setup.frames.len()];
     let mut refused = vec![None::<u64>; setup.frames.len()];
+    let said = crate::say::Say::default();
     let mut words: Vec<u64> = Vec::new();
     while !stop.load(Ordering::Relaxed) {
         for p in publishers.iter_mut() {
@@ -127,9 +128,12 @@ pub fn inbound(
                 if let Err(why) = check_frame(layout, &bytes, &mut words) {
                     if refused[k] != Some(why.0) {
                         refused[k] = Some(why.0);
-                        eprintln!(
-                            "bridge: refused a frame of group `{}` from {}: {}",
-                            layout.group, setup.from, why.1
+                        said.say(
+                            "frame refused",
+                            &format!(
+                                "refused a frame of group `{}` from {}: {}",
+                                layout.group, setup.from, why.1
+                            ),
                         );
                     }
                     continue;
@@ -160,9 +164,12 @@ pub fn inbound(
                 }
                 let injector = injectors[k].as_ref().expect("made above");
                 if let Err(e) = inject(layout, injector, &bytes) {
-                    eprintln!(
-                        "bridge: refused a value for group `{}` from {}: {e}",
-                        layout.group, setup.from
+                    said.say(
+                        "value refused",
+                        &format!(
+                            "refused a value for group `{}` from {}: {e}",
+                            layout.group, setup.from
+                        ),
                     );
                 }
             }

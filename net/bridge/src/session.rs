@@ -15,7 +15,7 @@ use std::io::Write as _;
 use std::os::unix::fs::{MetadataExt, OpenOptionsExt, PermissionsExt};
 use std::path::PathBuf;
 
-use pliant_runtime::config::{BridgeConfig, TlsConfig, endpoint_is_loopback};
+use pliant_runtime::config::{BridgeConfig, Endpoint, TlsConfig, endpoint_is_loopback};
 use zenoh::Wait;
 
 /// The user name of the loopback secret.
@@ -48,6 +48,7 @@ pub fn open(bridge: &BridgeConfig, side: Side) -> Result<zenoh::Session, String>
 /// The zenoh configuration of `side`.
 pub fn config(bridge: &BridgeConfig, side: Side) -> Result<zenoh::Config, String> {
     let ep = &bridge.endpoint;
+    Endpoint::parse(ep).map_err(|why| format!("bridge endpoint {why}"))?;
     let loopback = endpoint_is_loopback(ep);
     if bridge.tls.is_none() && !loopback {
         return Err(format!(
@@ -190,10 +191,15 @@ pub fn secret_files(endpoint: &str) -> Result<SecretFiles, String> {
             dir.display()
         ));
     }
-    let name: String = endpoint
-        .chars()
-        .map(|c| if c.is_ascii_alphanumeric() { c } else { '_' })
-        .collect();
+    // Keyed on the port: `localhost`, `127.0.0.1` and `[::1]` are all this machine, and a
+    // robot listening on one is reached through any of them.
+    let name: String = match Endpoint::parse(endpoint) {
+        Ok(e) if e.is_loopback() => format!("loopback_{}", e.port),
+        _ => endpoint
+            .chars()
+            .map(|c| if c.is_ascii_alphanumeric() { c } else { '_' })
+            .collect(),
+    };
     Ok(SecretFiles {
         secret: dir.join(format!("bridge-{name}.secret")),
         dictionary: dir.join(format!("bridge-{name}.dict")),
@@ -259,4 +265,30 @@ fn write_owner_only(path: &std::path::Path, text: &str) -> Result<(), String> {
     f.write_all(text.as_bytes())
         .map_err(|e| format!("cannot write {}: {e}", tmp.display()))?;
     std::fs::rename(&tmp, path).map_err(|e| format!("cannot write {}: {e}", path.display()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_spelling_of_this_machine_finds_the_same_secret() {
+        let at = |ep: &str| secret_files(ep).unwrap().secret;
+        assert_eq!(at("tcp/127.0.0.1:7447"), at("tcp/localhost:7447"));
+        assert_eq!(at("tcp/127.0.0.1:7447"), at("tcp/[::1]:7447"));
+        assert_ne!(at("tcp/127.0.0.1:7447"), at("tcp/127.0.0.1:7448"));
+    }
+
+    #[test]
+    fn a_garbage_endpoint_is_said_to_be_no_endpoint() {
+        let e = config(
+            &BridgeConfig {
+                endpoint: "garbage".into(),
+                tls: None,
+            },
+            Side::Connect,
+        )
+        .unwrap_err();
+        assert!(e.contains("not a zenoh TCP or TLS endpoint"), "{e}");
+    }
 }

@@ -84,21 +84,17 @@ fn check_bridge(
 ) {
     let at = || file.top_field_of("bridge", "endpoint");
     let ep = &bridge.endpoint;
-    let proto = ep.split_once('/').map(|(p, _)| p);
-    let has_port = ep
-        .split_once('/')
-        .and_then(|(_, a)| a.split(['#', '?']).next()?.rsplit_once(':'))
-        .is_some_and(|(host, port)| !host.is_empty() && port.parse::<u16>().is_ok());
-    if !matches!(proto, Some("tcp" | "tls")) || !has_port {
-        diags.push(
-            Diagnostic::new(format!(
-                "bridge endpoint {ep:?} is not a zenoh TCP or TLS endpoint"
-            ))
-            .at_opt(at())
-            .help("write `endpoint: \"tcp/127.0.0.1:7447\"` (this machine only) or `endpoint: \"tls/10.0.0.1:7447\"` with `tls: Some(Tls(…))`"),
-        );
-        return;
-    }
+    let proto = match crate::config::Endpoint::parse(ep) {
+        Ok(e) => Some(e.protocol),
+        Err(why) => {
+            diags.push(
+                Diagnostic::new(format!("bridge endpoint {why}"))
+                    .at_opt(at())
+                    .help("write `endpoint: \"tcp/127.0.0.1:7447\"` (this machine only) or `endpoint: \"tls/10.0.0.1:7447\"` with `tls: Some(Tls(…))`"),
+            );
+            return;
+        }
+    };
     match (&bridge.tls, proto) {
         (None, _) if !endpoint_is_loopback(ep) => diags.push(
             Diagnostic::new(format!("bridge endpoint {ep:?} reaches beyond this machine without TLS: any host could then send targets to the arm"))
@@ -316,5 +312,37 @@ mod tests {
         assert!(lo("tcp/127.0.0.1:7447") && lo("tcp/[::1]:7447") && lo("tcp/localhost:1"));
         assert!(!lo("tcp/0.0.0.0:7447") && !lo("tls/10.0.0.2:7447") && !lo("tcp/[::]:7447"));
         assert!(!lo("127.0.0.1:7447"), "no protocol: not an endpoint");
+    }
+
+    #[test]
+    fn an_endpoint_has_a_protocol_a_host_and_a_port_other_than_0() {
+        use crate::config::Endpoint;
+        let e = Endpoint::parse("tcp/[::1]:7447#iface=lo").unwrap();
+        assert_eq!(
+            (e.protocol, e.host, e.port, e.is_loopback()),
+            ("tcp", "::1", 7447, true)
+        );
+        assert!(
+            Endpoint::parse("tcp/127.0.0.1:0")
+                .unwrap_err()
+                .contains("port 0")
+        );
+        for bad in [
+            "garbage",
+            "udp/127.0.0.1:7447",
+            "tcp/:7447",
+            "tcp/127.0.0.1",
+            "tcp/h:99999",
+        ] {
+            assert!(
+                Endpoint::parse(bad)
+                    .unwrap_err()
+                    .contains("not a zenoh TCP or TLS endpoint"),
+                "{bad}"
+            );
+        }
+        let e =
+            check_with_bridge(r#"bridge: Some(Bridge(endpoint: "tcp/127.0.0.1:0"))"#).unwrap_err();
+        assert!(e.contains("port 0"), "{e}");
     }
 }
