@@ -718,6 +718,38 @@ fn sweep_runs_a_grid_of_sixteen_and_writes_the_table_and_the_plot() {
 }
 
 #[test]
+fn a_port_no_running_pipeline_has_is_refused_once_every_group_has_announced_not_at_the_timeout() {
+    let prefix = IpcPrefix::new();
+    let path = write_pipeline(&prefix, REALTIME);
+    let mut run = spawn_run(&prefix, &path);
+    // Running: its port is found.
+    let found = pliant(
+        &prefix,
+        &["echo", "relay.output", "-n", "1", "--timeout", "30"],
+    );
+    assert_success(&found);
+    for args in [
+        vec!["echo", "relay.nosuch", "-n", "1", "--timeout", "60"],
+        vec!["send", "bias", "--timeout", "60"],
+    ] {
+        let t0 = Instant::now();
+        let out = pliant(&prefix, &args);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{args:?}: {err}");
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "{args:?} waited for its 60 s timeout: {err}"
+        );
+        assert!(
+            err.contains("relay.output") || err.contains("DeviceCommand"),
+            "{args:?}: {err}"
+        );
+    }
+    terminate(&run);
+    run.wait().unwrap();
+}
+
+#[test]
 fn help_names_every_command_in_its_first_line() {
     let prefix = IpcPrefix::new();
     let out = pliant(&prefix, &["--help"]);

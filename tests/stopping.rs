@@ -104,6 +104,46 @@ fn a_stage_that_never_returns_is_ended_by_a_second_signal() {
 }
 
 #[test]
+fn two_stop_signals_a_few_milliseconds_apart_are_one_stop_with_its_summary() {
+    // As a wrapper that forwards the signal it got (and the terminal's own) delivers them.
+    let prefix = IpcPrefix::new();
+    let file = pipeline(&prefix, "twice", r#""probe_relay""#, "");
+    let mut c = Command::new(pliant_bin());
+    c.args(["run", file.to_str().unwrap()])
+        .current_dir(workspace_root())
+        .env("PLIANT_IPC_PREFIX", &prefix.0)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped());
+    let run = c.spawn().unwrap();
+    let t0 = Instant::now();
+    while shm_files(&prefix.0).is_empty() && t0.elapsed() < Duration::from_secs(20) {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    std::thread::sleep(Duration::from_millis(500));
+    kill(run.id() as i32, 15);
+    std::thread::sleep(Duration::from_millis(3));
+    kill(run.id() as i32, 15);
+    let out = run.wait_with_output().unwrap();
+    let said = String::from_utf8_lossy(&out.stdout);
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "{said}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        said.contains("stage") && said.contains("steps"),
+        "no summary: {said}"
+    );
+    assert!(
+        shm_files(&prefix.0).is_empty(),
+        "{:?}",
+        shm_files(&prefix.0)
+    );
+    std::fs::remove_dir_all(file.parent().unwrap()).ok();
+}
+
+#[test]
 fn a_stage_that_never_returns_is_ended_by_the_grace_period_after_one_signal() {
     let prefix = IpcPrefix::new();
     let file = pipeline(

@@ -199,6 +199,27 @@ fn pliant_swap_replaces_a_stage_live_and_refuses_what_does_not_fit() {
         3.0,
         "every refused swap left the stage running"
     );
+    // A plugin that panics on its first step: the swap happened and failed, and says so.
+    let (ok, said) = swap(
+        &prefix,
+        &[
+            "scale",
+            "fault_stage",
+            "--config",
+            "(fault: PanicAtTick(0))",
+        ],
+    );
+    assert!(
+        !ok && said.contains("panicked on its first step (tick ")
+            && said.contains("swap it back with `pliant swap scale probe_relay`"),
+        "{said}"
+    );
+    let (ok, said) = swap(
+        &prefix,
+        &["scale", "probe_relay", "--config", "(gain: 3.0)"],
+    );
+    assert!(ok, "{said}");
+    assert_eq!(gain_now(&prefix), 3.0, "swapped back");
 
     let summary = run.stop();
     assert!(

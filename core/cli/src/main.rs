@@ -1307,7 +1307,7 @@ fn injectable_port<T: pliant_sdk::Message>(
     };
     let layout = match port {
         Some(p) => ipc.find_port(p, timeout)?,
-        None => ipc.find_layout(of_type, timeout).map_err(|seen| {
+        None => ipc.find_layout_among_running(of_type, timeout).map_err(|seen| {
             if seen.is_empty() {
                 ipc.nothing_running().to_string()
             } else {

@@ -131,6 +131,9 @@ pub struct FrameLayout {
     pub words: usize,
     /// The ports, in file order.
     pub slots: Vec<PortSlot>,
+    /// Every group of the pipeline that runs (empty in layouts of older builds).
+    #[serde(default)]
+    pub pipeline_groups: Vec<String>,
 }
 
 impl FrameLayout {
@@ -155,6 +158,7 @@ impl FrameLayout {
             hash: pliant_sdk::type_id_of(&text),
             words: offset / 8,
             slots,
+            pipeline_groups: Vec::new(),
         }
     }
     /// Frame length in bytes.

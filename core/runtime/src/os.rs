@@ -98,9 +98,14 @@ pub fn stop_grace() -> std::time::Duration {
         )
 }
 
+/// A second stop signal this soon after the first is the same request (a wrapper forwarding
+/// a signal it got itself, a process group signalled twice), not an insistence.
+pub const SECOND_SIGNAL_AFTER: std::time::Duration = std::time::Duration::from_millis(200);
+
 /// Stops on SIGINT/SIGTERM, always within a bounded time: the first signal sets `stop` (the
-/// loop ends after its tick and stops the stages, the drive holding); a second signal ends
-/// the process at once (exit 130), and so does `grace` passing after the first without the
+/// loop ends after its tick and stops the stages, the drive holding); a second signal (more
+/// than [`SECOND_SIGNAL_AFTER`] after the first) ends the process at once (exit 130), and so
+/// does `grace` passing after the first without the
 /// process having ended — whatever a stage is doing (a plot that never finishes, a device that
 /// does not answer). What a forced exit leaves in shared memory the next `pliant run` reclaims.
 pub fn stop_on_signals(
@@ -108,10 +113,25 @@ pub fn stop_on_signals(
     grace: std::time::Duration,
 ) -> std::io::Result<()> {
     use signal_hook::consts::{SIGINT, SIGTERM};
+    use std::sync::atomic::{AtomicU64, Ordering};
+    // When the first signal came [ns, CLOCK_MONOTONIC]; 0: none yet.
+    static FIRST_NS: AtomicU64 = AtomicU64::new(0);
     for sig in [SIGINT, SIGTERM] {
-        // Registered first, so it sees the flag as the previous signal left it.
-        signal_hook::flag::register_conditional_shutdown(sig, 130, stop.clone())?;
-        signal_hook::flag::register(sig, stop.clone())?;
+        let flag = stop.clone();
+        // SAFETY: the handler only reads the clock (clock_gettime is async-signal-safe),
+        // touches atomics and calls _exit.
+        unsafe {
+            signal_hook::low_level::register(sig, move || {
+                let now = monotonic_ns().max(1);
+                let first = FIRST_NS.load(Ordering::Relaxed);
+                if first == 0 || !flag.load(Ordering::Relaxed) {
+                    FIRST_NS.store(now, Ordering::Relaxed);
+                    flag.store(true, Ordering::Relaxed);
+                } else if now.saturating_sub(first) > SECOND_SIGNAL_AFTER.as_nanos() as u64 {
+                    libc::_exit(130);
+                }
+            })?;
+        }
     }
     static WATCHDOG: std::sync::Once = std::sync::Once::new();
     let flag = stop.clone();

@@ -187,6 +187,48 @@ pub(crate) struct TickSide {
     pub incoming: Receiver<Prepared>,
     pub retired: SyncSender<Retired>,
     pub seq: Arc<AtomicU64>,
+    /// How the first step of the stage swapped in last went: [`FirstStep::encode`].
+    pub first_step: Arc<AtomicU64>,
+}
+
+/// How a swapped-in stage's first step went, as the tick thread reports it to the server.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum FirstStep {
+    /// It stepped.
+    Stepped,
+    /// It panicked: it is not stepped again.
+    Panicked,
+    /// It returned an error (it is stepped again next tick).
+    Failed,
+}
+
+impl FirstStep {
+    /// One word: the tick and the outcome (0: nothing reported yet).
+    pub fn encode(self, seq: u64) -> u64 {
+        (seq + 1) << 2
+            | match self {
+                FirstStep::Stepped => 1,
+                FirstStep::Panicked => 2,
+                FirstStep::Failed => 3,
+            }
+    }
+
+    fn decode(word: u64) -> Option<(u64, FirstStep)> {
+        let outcome = match word & 3 {
+            1 => FirstStep::Stepped,
+            2 => FirstStep::Panicked,
+            3 => FirstStep::Failed,
+            _ => return None,
+        };
+        Some(((word >> 2) - 1, outcome))
+    }
+}
+
+/// A swap done and not yet answered: the answer waits for the new plugin's first step.
+struct Awaiting {
+    id: Option<u64>,
+    record: SwapRecord,
+    since: Instant,
 }
 
 /// What the server recorded, merged into the run's summary.
@@ -232,12 +274,14 @@ impl SwapServer {
         let (prepared_tx, prepared_rx) = sync_channel::<Prepared>(1);
         let (retired_tx, retired_rx) = sync_channel::<Retired>(1);
         let seq = Arc::new(AtomicU64::new(0));
+        let first_step = Arc::new(AtomicU64::new(0));
         let shutdown = Arc::new(AtomicBool::new(false));
         let log = Arc::new(Mutex::new(SwapLog {
             records: Vec::new(),
             events: EventLog::new(setup.report_events),
         }));
-        let state = Server::new(setup, prepared_tx, retired_rx, seq.clone(), log.clone());
+        let mut state = Server::new(setup, prepared_tx, retired_rx, seq.clone(), log.clone());
+        state.first_step = first_step.clone();
         let flag = shutdown.clone();
         let thread = std::thread::Builder::new()
             .name("pliant swap".into())
@@ -253,6 +297,7 @@ impl SwapServer {
                 incoming: prepared_rx,
                 retired: retired_tx,
                 seq,
+                first_step,
             },
         )
     }
@@ -322,6 +367,10 @@ struct Server {
     /// Edits of the pipeline file waiting to be swapped in.
     edits: VecDeque<Edit>,
     log: Arc<Mutex<SwapLog>>,
+    /// Written by the tick thread: how the last swapped-in stage's first step went.
+    first_step: Arc<AtomicU64>,
+    /// The swap done last, its answer waiting for the new plugin's first step.
+    awaiting: Option<Awaiting>,
 }
 
 impl Server {
@@ -375,6 +424,8 @@ impl Server {
             watch,
             edits: VecDeque::new(),
             log,
+            first_step: Arc::new(AtomicU64::new(0)),
+            awaiting: None,
         }
     }
 
@@ -418,7 +469,8 @@ impl Server {
         };
         while !shutdown.load(Ordering::Relaxed) {
             self.collect_retired(&replies);
-            if self.in_flight.is_none() {
+            self.answer_after_first_step(&replies, false);
+            if self.in_flight.is_none() && self.awaiting.is_none() {
                 if !self.edits.is_empty() {
                     self.apply_next_edit();
                     continue;
@@ -434,6 +486,7 @@ impl Server {
         // The runner ends: finish a swap it already took; one it did not take is dropped
         // with the channel (its stage is stopped and destroyed then).
         self.collect_retired(&replies);
+        self.answer_after_first_step(&replies, true);
         let _ = requests;
         core::mem::take(&mut *self.log.lock().unwrap_or_else(|p| p.into_inner()))
     }
@@ -626,14 +679,46 @@ impl Server {
             .unwrap_or_else(|p| p.into_inner())
             .records
             .push(record.clone());
-        if let Some(id) = flight.id {
-            self.reply(
-                replies,
-                SwapReply {
-                    id,
-                    result: Ok(record),
-                },
-            );
+        // Answered once the new plugin has stepped: a plugin that panics on its first step
+        // is a failed swap, not a done one.
+        self.awaiting = Some(Awaiting {
+            id: flight.id,
+            record,
+            since: Instant::now(),
+        });
+        self.answer_after_first_step(replies, false);
+    }
+
+    /// Answers the swap done last once its new plugin has stepped (or failed to), or when
+    /// the run ends or 2 s pass without a step (a group that waits for others).
+    fn answer_after_first_step(&mut self, replies: &TextPublisher, ending: bool) {
+        let Some(a) = &self.awaiting else { return };
+        let tick = a.record.tick;
+        let outcome = FirstStep::decode(self.first_step.load(Ordering::Acquire))
+            .filter(|(seq, _)| *seq >= tick);
+        let result = match outcome {
+            Some((_, FirstStep::Stepped)) => Ok(a.record.clone()),
+            Some((seq, FirstStep::Panicked)) => Err(format!(
+                "{}, but the new plugin panicked on its first step (tick {seq}): stage `{}` is not stepped again and its outputs stay stale (the safety stage holds); swap it back with `pliant swap {} {}`",
+                a.record, a.record.stage, a.record.stage, a.record.old_plugin
+            )),
+            Some((seq, FirstStep::Failed)) => Err(format!(
+                "{}, but the new plugin failed its first step (tick {seq}): {} now runs in stage `{}` and fails there (the run's log says why); swap it back with `pliant swap {} {}`",
+                a.record, a.record.new_plugin, a.record.stage, a.record.stage, a.record.old_plugin
+            )),
+            None if ending => Err(format!(
+                "{}, but the pipeline ended before the new plugin stepped",
+                a.record
+            )),
+            None if a.since.elapsed() > Duration::from_secs(2) => Ok(a.record.clone()),
+            None => return,
+        };
+        let a = self.awaiting.take().expect("checked above");
+        if let Err(e) = &result {
+            self.event(format!("tick {tick}: {e}"));
+        }
+        if let Some(id) = a.id {
+            self.reply(replies, SwapReply { id, result });
         }
     }
 

@@ -448,7 +448,7 @@ impl<S: Service> ServiceNode<S> {
         qualified: &str,
         timeout: Duration,
     ) -> Result<FrameLayout, TransportError> {
-        self.find_layout(|l| l.find(qualified).is_some(), timeout)
+        self.find_layout_among_running(|l| l.find(qualified).is_some(), timeout)
             .map_err(|seen| {
                 if seen.is_empty() {
                     return self.nothing_running();
@@ -471,11 +471,33 @@ impl<S: Service> ServiceNode<S> {
         wanted: impl Fn(&FrameLayout) -> bool,
         timeout: Duration,
     ) -> Result<FrameLayout, Vec<FrameLayout>> {
+        self.search_layouts(wanted, timeout, false)
+    }
+
+    /// [`IpcNode::find_layout`] that gives up as soon as every running group has announced
+    /// its layout and none is wanted (a wrong `--port` fails at once, not at the deadline);
+    /// with nothing running it waits up to `timeout` for a pipeline to start. For a `wanted`
+    /// that depends on one layout only.
+    pub fn find_layout_among_running(
+        &self,
+        wanted: impl Fn(&FrameLayout) -> bool,
+        timeout: Duration,
+    ) -> Result<FrameLayout, Vec<FrameLayout>> {
+        self.search_layouts(wanted, timeout, true)
+    }
+
+    fn search_layouts(
+        &self,
+        wanted: impl Fn(&FrameLayout) -> bool,
+        timeout: Duration,
+        settle: bool,
+    ) -> Result<FrameLayout, Vec<FrameLayout>> {
         let deadline = Instant::now() + timeout;
         let mut seen: Vec<FrameLayout> = Vec::new();
         // Subscribe to every layout service at once, then listen to all of them together.
         let mut subscribers: Vec<(String, Subscriber<S, [u8], ()>)> = Vec::new();
         let mut last_list: Option<Instant> = None;
+        let mut complete_since: Option<Instant> = None;
         loop {
             if last_list.is_none_or(|t| t.elapsed() > Duration::from_millis(200)) {
                 last_list = Some(Instant::now());
@@ -524,6 +546,29 @@ impl<S: Service> ServiceNode<S> {
             }
             if Instant::now() >= deadline {
                 return Err(seen);
+            }
+            // Every running group has announced its layout and none is wanted: waiting longer
+            // would only repeat that (a wrong `--port` fails now, not at the deadline). Settled
+            // over two listings, so a group that is still starting is not missed.
+            let every_group_heard = || {
+                seen.iter().all(|l| {
+                    l.pipeline_groups.iter().all(|g| {
+                        seen.iter()
+                            .any(|o| o.pipeline == l.pipeline && o.group == *g)
+                    })
+                })
+            };
+            if settle
+                && !subscribers.is_empty()
+                && seen.len() >= subscribers.len()
+                && every_group_heard()
+            {
+                let since = *complete_since.get_or_insert_with(Instant::now);
+                if since.elapsed() > Duration::from_millis(450) {
+                    return Err(seen);
+                }
+            } else {
+                complete_since = None;
             }
             std::thread::sleep(Duration::from_millis(5));
         }

@@ -109,9 +109,29 @@ impl<'t> Fields<'t> {
         if value.is_finite() && value > 0.0 && value <= ceiling.value {
             Ok(())
         } else if value.is_finite() && value > ceiling.value {
+            let outer = crate::limits::MotionLimits::OUTER
+                .each()
+                .into_iter()
+                .find(|(c, _, _)| c.field == ceiling.field)
+                .map_or(ceiling.value, |(_, _, outer)| outer);
+            let raise = if value <= outer {
+                format!(
+                    "or raise the ceiling in the pipeline's `limits:` block, e.g. `limits: ({}: {})`",
+                    ceiling.field,
+                    number(value)
+                )
+            } else if ceiling.value < outer {
+                format!(
+                    "or raise the ceiling in the pipeline's `limits:` block up to its outer bound, e.g. `limits: ({}: {})` (no arm goes beyond it)",
+                    ceiling.field,
+                    number(outer)
+                )
+            } else {
+                "the ceiling is at its outer bound already (no arm goes beyond it)".to_string()
+            };
             Err(self.error(path, format!(
-                "`{path}` = {value} {unit} is above its ceiling {c} {unit}; write at most {c}, or raise the ceiling in the pipeline's `limits:` block, e.g. `limits: ({field}: {value})`",
-                unit = ceiling.unit, c = ceiling.value, field = ceiling.field)))
+                "`{path}` = {} {unit} is above its ceiling {c} {unit}; write at most {c}, {raise}",
+                number(value), unit = ceiling.unit, c = number(ceiling.value))))
         } else {
             Err(self.error(
                 path,
@@ -203,7 +223,18 @@ fn show(v: f64, unit: &str) -> String {
     } else if v.is_infinite() {
         v.to_string()
     } else {
-        format!("{v}{}", space(unit))
+        format!("{}{}", number(v), space(unit))
+    }
+}
+
+/// A number for people: as written where that is short, with an exponent where it is huge or
+/// tiny (1e308, not 309 digits).
+pub fn number(v: f64) -> String {
+    let a = v.abs();
+    if v.is_finite() && a != 0.0 && !(1e-6..1e15).contains(&a) {
+        format!("{v:e}")
+    } else {
+        format!("{v}")
     }
 }
 
@@ -212,6 +243,36 @@ fn space(unit: &str) -> String {
         String::new()
     } else {
         format!(" {unit}")
+    }
+}
+
+#[cfg(test)]
+mod number_tests {
+    use super::*;
+    use crate::MotionLimits;
+
+    #[test]
+    fn huge_numbers_are_short_and_a_suggested_ceiling_is_one_check_accepts() {
+        assert_eq!(number(1e308), "1e308");
+        assert_eq!(number(0.25), "0.25");
+        assert_eq!(number(1e-320), "1e-320");
+        let f = Fields::of("(speed_m_s: 1e308)");
+        let e = f
+            .at_most("speed_m_s", 1e308, MotionLimits::DEFAULT.cartesian_speed())
+            .unwrap_err()
+            .message;
+        assert!(e.contains("1e308") && e.len() < 400, "{e}");
+        // 17 m/s is beyond the outer bound: the suggestion is the bound, not 17.
+        let e = f
+            .at_most("speed_m_s", 17.0, MotionLimits::DEFAULT.cartesian_speed())
+            .unwrap_err()
+            .message;
+        assert!(e.contains("`limits: (cartesian_speed_m_s: 1)`"), "{e}");
+        let e = f
+            .at_most("speed_m_s", 0.5, MotionLimits::DEFAULT.cartesian_speed())
+            .unwrap_err()
+            .message;
+        assert!(e.contains("`limits: (cartesian_speed_m_s: 0.5)`"), "{e}");
     }
 }
 

@@ -43,6 +43,9 @@ use pliant_sdk::{
 };
 use rdt::{Command, Record, Request};
 
+/// A bias request fails when no record came for this long [s]: the sensor is not streaming.
+const SILENT_FOR_BIAS_S: f64 = 0.1;
+
 /// Configuration of `netft_sensor`.
 #[derive(serde::Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -400,7 +403,7 @@ impl Stage for NetFt {
     }
 
     /// Opens the socket, starts the stream and waits for its first record.
-    fn start(&mut self, _tick: &Tick) -> Result<(), StageError> {
+    fn start(&mut self, tick: &Tick) -> Result<(), StageError> {
         let socket = UdpSocket::bind(&self.config.bind).map_err(|e| {
             format!(
                 "cannot bind UDP {}: {e}; set `bind` to an address of this machine",
@@ -420,6 +423,7 @@ impl Stage for NetFt {
             let until = Instant::now() + wait;
             while Instant::now() < until {
                 if self.drain().is_some() {
+                    self.last_record_s = tick.time();
                     if attempt > 1 {
                         eprintln!(
                             "netft_sensor: the Net F/T at {} answered start command {attempt} (the earlier ones were lost)",
@@ -459,7 +463,16 @@ impl Stage for NetFt {
         let now = tick.time();
         let asked = *outputs.command.current();
         if let Some(code) = asked.pending() {
+            // A sensor that sends nothing cannot be biased: saying "done" would be a lie.
+            let quiet_s = now - self.last_record_s;
             let result = match code {
+                DeviceCommandCode::BIAS if self.silent || quiet_s > SILENT_FOR_BIAS_S => {
+                    eprintln!(
+                        "netft_sensor: bias request #{} not carried out: the Net F/T at {} has sent no record for {quiet_s:.2} s",
+                        asked.id, self.sensor
+                    );
+                    DeviceCommandResult::FAILED
+                }
                 DeviceCommandCode::BIAS => match self.bias(&format!("by request #{}", asked.id)) {
                     Ok(()) => DeviceCommandResult::DONE,
                     Err(e) => {
@@ -919,5 +932,25 @@ mod tests {
         .unwrap();
         assert_eq!(w.force[0], 5.0);
         assert_eq!(t.stage().counts().lost, 0);
+    }
+
+    #[test]
+    fn a_bias_request_to_a_silent_sensor_fails() {
+        let (mut t, _s, _stage) = streaming(1);
+        // 0.2 s of ticks without a record.
+        for _ in 0..200 {
+            t.step().unwrap();
+        }
+        t.inject(
+            "command",
+            DeviceCommand::default().asking(9, DeviceCommandCode::BIAS),
+        );
+        t.step().unwrap();
+        let answered = t.output::<DeviceCommand>("command").expect("an answer");
+        assert_eq!(
+            (answered.done, answered.result),
+            (9, DeviceCommandResult::FAILED)
+        );
+        assert_eq!(t.stage().counts().bias_commands, 0);
     }
 }

@@ -703,6 +703,16 @@ fn link_groups(
             },
         })
         .collect();
+    // Every layout names the groups that run (an empty `main` is not started), so a tool
+    // knows when it has heard from all of them.
+    let running: Vec<String> = groups
+        .iter()
+        .filter(|g| !g.stages.is_empty())
+        .map(|g| g.name.clone())
+        .collect();
+    for g in &mut groups {
+        g.layout.pipeline_groups = running.clone();
+    }
     for s in stages {
         for w in s.inputs.iter().filter(|w| w.group != s.group) {
             let list = if w.feedback {

@@ -95,7 +95,10 @@ pub(super) fn check_robot_users(
         .filter(|&i| plugins[i].as_ref().is_some_and(|p| p.uses_robot))
         .collect();
     let Some(robot) = robot else {
-        if let Some(&first) = users.first() {
+        // A pipeline that names a robot it cannot read has been told so already.
+        if file.config.robot.is_none()
+            && let Some(&first) = users.first()
+        {
             let names: Vec<String> = users
                 .iter()
                 .map(|&i| format!("`{}`", file.config.stages[i].name))

@@ -39,6 +39,8 @@ pub(crate) struct BoundStage {
     steps: u64,
     errors: u64,
     pub panicked_at: Option<u64>,
+    /// Swapped in and not stepped since: its first step is reported to the swap server.
+    fresh_from_swap: bool,
     /// Replayed from a recording: where each output comes from (never started or stepped).
     replayed: Option<Vec<super::replay::ReplayedPort>>,
 }
@@ -206,6 +208,7 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
                     steps: 0,
                     errors: 0,
                     panicked_at: None,
+                    fresh_from_swap: false,
                     replayed: None,
                 }
             })
@@ -633,6 +636,7 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
         core::mem::swap(&mut st.outputs, &mut new.outputs);
         core::mem::swap(&mut st.binding, &mut new.binding);
         st.panicked_at = None;
+        st.fresh_from_swap = true;
         self.board.set_plugin(new.index, &st.instance.plugin.name);
         // The server waits for exactly this one: the slot is free.
         let _ = side.retired.try_send(crate::swap::Retired {
@@ -702,6 +706,18 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
             self.spans[k] = (t0, t1);
             if self.timing == StageTiming::Every {
                 let _ = st.histogram.record(((t1 - t0).as_nanos() as u64).max(1));
+            }
+        }
+        if st.fresh_from_swap {
+            st.fresh_from_swap = false;
+            let outcome = match &result {
+                Ok(()) => crate::swap::FirstStep::Stepped,
+                Err(CallError::Panicked(_)) => crate::swap::FirstStep::Panicked,
+                Err(_) => crate::swap::FirstStep::Failed,
+            };
+            if let Some(side) = &self.swap_side {
+                side.first_step
+                    .store(outcome.encode(seq), Ordering::Release);
             }
         }
         match result {

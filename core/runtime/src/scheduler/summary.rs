@@ -2,6 +2,9 @@
 
 use hdrhistogram::Histogram;
 
+/// The swaps a summary lists (the last ones; the count says how many there were).
+pub const MAX_SWAPS_SHOWN: usize = 10;
+
 /// The most events a run keeps (later ones are printed, not kept).
 pub(crate) const MAX_EVENTS: usize = 1000;
 
@@ -72,16 +75,6 @@ impl core::fmt::Display for Summary {
             "{:<20} {:<18} {:>9} {:>7} {:>10} {:>10} {:>10}",
             "stage", "plugin", "steps", "errors", "mean µs", "p99 µs", "max µs"
         )?;
-        for l in &self.links {
-            writeln!(
-                f,
-                "link {} → {}: {} deadline misses",
-                l.from, l.to, l.deadline_misses
-            )?;
-        }
-        for w in &self.swaps {
-            writeln!(f, "swap at {w}")?;
-        }
         for s in &self.stages {
             let note = s
                 .panicked_at
@@ -98,6 +91,25 @@ impl core::fmt::Display for Summary {
                 s.p99_ns as f64 / 1e3,
                 s.max_ns as f64 / 1e3
             )?;
+        }
+        // After the table, never between its header and its rows; the last few swaps only.
+        for l in &self.links {
+            writeln!(
+                f,
+                "link {} → {}: {} deadline misses",
+                l.from, l.to, l.deadline_misses
+            )?;
+        }
+        let earlier = self.swaps.len().saturating_sub(MAX_SWAPS_SHOWN);
+        if earlier > 0 {
+            writeln!(
+                f,
+                "{} swaps; the first {earlier} are not shown, the last {MAX_SWAPS_SHOWN}:",
+                self.swaps.len()
+            )?;
+        }
+        for w in &self.swaps[earlier..] {
+            writeln!(f, "swap at {w}")?;
         }
         Ok(())
     }
@@ -165,5 +177,58 @@ impl EventLog {
         if self.events.len() < MAX_EVENTS {
             self.events.push(event);
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_stage_table_follows_its_header_and_many_swaps_are_counted_not_listed() {
+        let swap = |tick| crate::swap::SwapRecord {
+            tick,
+            stage: "scale".into(),
+            old_plugin: "a".into(),
+            new_plugin: "b".into(),
+            by: "pliant swap".into(),
+        };
+        let summary = Summary {
+            pipeline: "p".into(),
+            ticks: 10,
+            overruns: 0,
+            wall_s: 1.0,
+            pipeline_s: 1.0,
+            stages: vec![StageStats {
+                name: "scale".into(),
+                plugin: "b".into(),
+                steps: 10,
+                errors: 0,
+                panicked_at: None,
+                mean_ns: 1.0,
+                p99_ns: 1,
+                max_ns: 1,
+            }],
+            links: Vec::new(),
+            events: Vec::new(),
+            swaps: (0..200).map(swap).collect(),
+            latency_ns: None,
+            wake_late_ns: Histogram::new(3).unwrap(),
+            stop_reason: "done".into(),
+        };
+        let text = summary.to_string();
+        let lines: Vec<&str> = text.lines().collect();
+        assert!(
+            lines[1].starts_with("stage") && lines[2].starts_with("scale"),
+            "{text}"
+        );
+        assert_eq!(
+            lines.iter().filter(|l| l.starts_with("swap at")).count(),
+            MAX_SWAPS_SHOWN
+        );
+        assert!(
+            text.contains("200 swaps; the first 190 are not shown"),
+            "{text}"
+        );
     }
 }
