@@ -386,6 +386,128 @@ fn process_faults(rows: &mut Vec<Row>) {
     rows.push(row("supervisor SIGKILL", "`kill -9` of `pliant run` (the supervisor)", "every group gets SIGTERM from the kernel (PR_SET_PDEATHSIG), stops its stages (the drive holds) and exits; the next run reclaims the shared memory", format!("all groups ended {} ms after the kill", took.as_millis()), "a new `pliant run` starts clean"));
 }
 
+/// The largest joint difference [rad].
+fn moved(a: &[f64], b: &[f64]) -> f64 {
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f64::max)
+}
+
+/// Polls the safety mode for `span`: whether it was ever FAULT.
+fn ever_fault(prefix: &IpcPrefix, span: Duration) -> bool {
+    let t0 = Instant::now();
+    let mut seen = false;
+    while t0.elapsed() < span {
+        seen |= echoed_mode(&echo(prefix, "safety.mode")) == Some(SafetyMode::FAULT);
+    }
+    seen
+}
+
+/// The count `what` in netft_sensor's closing line (`N records, N lost, …`).
+fn netft_count(log: &str, what: &str) -> u64 {
+    let line = log
+        .lines()
+        .find(|l| l.starts_with("netft_sensor: ") && l.contains(" lost, "))
+        .unwrap_or_else(|| panic!("{log}"));
+    line.split(", ")
+        .find(|p| p.contains(what))
+        .and_then(|p| p.split_whitespace().find_map(|w| w.parse().ok()))
+        .unwrap_or_else(|| panic!("no `{what}` in {line}"))
+}
+
+fn netft_faults(rows: &mut Vec<Row>) {
+    use pliant_tests::netft::{
+        ScriptedSensor, Stream, free_port, netft_pipeline_200_hz as netft_pipeline,
+    };
+    // Extreme counts, then back to a plausible reading.
+    let prefix = IpcPrefix::new();
+    let port = free_port();
+    let sensor = ScriptedSensor::start(port, 1);
+    let (run, file, run_name) =
+        start_in_standby(&prefix, "mx_netft_extreme", &netft_pipeline(port));
+    let before = joints(&echo(&prefix, "drive.joint_state"));
+    sensor.set(Stream::Extreme);
+    let took = time_to_fault(&prefix);
+    std::thread::sleep(Duration::from_millis(1000));
+    let held = joints(&echo(&prefix, "drive.joint_state"));
+    assert!(moved(&before, &held) < 1e-3, "{before:?} → {held:?}");
+    sensor.set(Stream::Normal);
+    wait_for("standby again", Duration::from_secs(10), || {
+        echoed_mode(&echo(&prefix, "safety.mode")) == Some(SafetyMode::STANDBY)
+    });
+    let log = stop(prefix, run, &file, &run_name);
+    assert!(netft_count(&log, "beyond the rated range") > 0, "{log}");
+    rows.push(row("Net F/T counts at i32::MIN, status 0", "an RDT peer of the test's own (`tests/support/netft.rs`) at 1 kHz, the loop at 200 Hz, real time", "`netft_sensor` marks the wrench saturated (beyond the rated range, default ±130/130/400 N, ±10 N·m): safety FAULT, the reference stops; the arm does not move (< 1 mrad over 1 s)", format!("FAULT seen {} ms after the first such record (polled with `pliant echo`, an upper bound)", took.as_millis()), "standby again once the readings are in range"));
+    drop(sensor);
+
+    // A frozen sequence number: every record a repeat, dropped; the wrench goes stale.
+    let prefix = IpcPrefix::new();
+    let port = free_port();
+    let sensor = ScriptedSensor::start(port, 1);
+    let (run, file, run_name) = start_in_standby(&prefix, "mx_netft_frozen", &netft_pipeline(port));
+    let before = joints(&echo(&prefix, "drive.joint_state"));
+    sensor.set(Stream::Frozen);
+    let took = time_to_fault(&prefix);
+    let held = joints(&echo(&prefix, "drive.joint_state"));
+    assert!(moved(&before, &held) < 1e-3);
+    sensor.set(Stream::Normal);
+    wait_for("standby again", Duration::from_secs(10), || {
+        echoed_mode(&echo(&prefix, "safety.mode")) == Some(SafetyMode::STANDBY)
+    });
+    let log = stop(prefix, run, &file, &run_name);
+    assert!(netft_count(&log, "out of order") > 0, "{log}");
+    rows.push(row("Net F/T sequence frozen", "the peer repeats one RDT sequence number", "each repeat is out of order and dropped: no new record, the wrench goes stale, safety FAULT", format!("the staleness limit; FAULT seen {} ms after the sequence froze (polled, an upper bound)", took.as_millis()), "standby again when the sequence moves on"));
+    drop(sensor);
+
+    // Across the wrap of the 32-bit sequence, and one forged record 2³¹ ahead: no fault.
+    let prefix = IpcPrefix::new();
+    let port = free_port();
+    let sensor = ScriptedSensor::start(port, u32::MAX - 2000);
+    let (run, file, run_name) = start_in_standby(&prefix, "mx_netft_wrap", &netft_pipeline(port));
+    let wrapped = ever_fault(&prefix, Duration::from_secs(5));
+    sensor.set(Stream::ForgeOnce);
+    let forged = ever_fault(&prefix, Duration::from_secs(1));
+    let log = stop(prefix, run, &file, &run_name);
+    assert!(
+        !wrapped && !forged,
+        "a fault across the wrap ({wrapped}) or at the forged record ({forged}): {log}"
+    );
+    // Across the wrap nothing is counted lost but what the small receive buffer drops when
+    // the loop is late (5 records a tick); a wrong subtraction would count ~4·10⁹.
+    let lost = netft_count(&log, "lost");
+    assert!(lost < 100, "{log}");
+    assert_eq!(
+        netft_count(&log, "out of order") + netft_count(&log, "outliers"),
+        1,
+        "the forged record, dropped: {log}"
+    );
+    rows.push(row("Net F/T sequence wraps past 2³², one forged record", "the peer starts 2000 records before u32::MAX (1 kHz: wraps after 2 s), then sends one record numbered 2³¹ ahead", "sequence numbers compared modulo 2³²: the wrap loses nothing; the forged record is dropped as an outlier (counted), the stream goes on", format!("no hold: the mode stays STANDBY (polled for 6 s); {lost} records lost (the receive buffer's, when the loop is late)"), "nothing to recover"));
+    drop(sensor);
+
+    // A flood: 20 datagrams of garbage around every record.
+    let prefix = IpcPrefix::new();
+    let port = free_port();
+    let sensor = ScriptedSensor::start(port, 1);
+    let (run, file, run_name) = start_in_standby(&prefix, "mx_netft_flood", &netft_pipeline(port));
+    let before = joints(&echo(&prefix, "drive.joint_state"));
+    sensor.set(Stream::Flood);
+    let faulted = ever_fault(&prefix, Duration::from_secs(2));
+    let during = joints(&echo(&prefix, "drive.joint_state"));
+    sensor.set(Stream::Normal);
+    wait_for("standby after the flood", Duration::from_secs(10), || {
+        echoed_mode(&echo(&prefix, "safety.mode")) == Some(SafetyMode::STANDBY)
+    });
+    let log = stop(prefix, run, &file, &run_name);
+    assert!(
+        moved(&before, &during) < 1e-3,
+        "the flood moved the arm: {log}"
+    );
+    assert!(netft_count(&log, "malformed") > 1000, "{log}");
+    rows.push(row("Net F/T flood of garbage datagrams", "20 datagrams of 0–63 random bytes around every record (~20 000/s) for 2 s", "every datagram is drained each tick; those that are not 36-byte records are counted as malformed and ignored, the newest record is used. The small receive buffer (4 KiB, so records never queue for seconds) fills with garbage and crowds records out: the wrench goes stale and safety holds", if faulted { "FAULT during the flood (stale wrench); the arm did not move (< 1 mrad)".into() } else { "no hold needed: records got through; the arm did not move (< 1 mrad)".into() }, "standby again when the flood ends"));
+    drop(sensor);
+}
+
 #[test]
 fn every_fault_holds_the_arm_and_the_matrix_says_how_fast() {
     std::env::set_current_dir(workspace_root()).unwrap();
@@ -395,6 +517,7 @@ fn every_fault_holds_the_arm_and_the_matrix_says_how_fast() {
     plugin_faults(&mut rows);
     load_faults(&mut rows);
     bad_injections(&mut rows);
+    netft_faults(&mut rows);
     process_faults(&mut rows);
     let mut md = String::from(
         "# Fault matrix\n\nGenerated by `tests/fault_matrix.rs` (`PLIANT_BLESS=1 cargo test --test fault_matrix` rewrites this file); every row is asserted by that test. Periods are of the 1 kHz loop. Simulated rows are exact and deterministic; real-time rows (processes) were measured on this 2-CPU machine and give the rule and an observed upper bound.\n\n| fault | injected by | what happens | until the arm holds | recovery |\n|---|---|---|---|---|\n",

@@ -5,21 +5,13 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use pliant_sdk::SafetyMode;
+use pliant_tests::netft::{ScriptedSensor, Stream, free_port, netft_pipeline};
 use pliant_tests::processes::{echo, joints, reach_target, start_in_standby, stop, wait_for};
 use pliant_tests::{IpcPrefix, echoed_mode, echoed_numbers, kill, target_dir, workspace_root};
 
 /// The real-time tests of this file run one at a time (two loops and two simulators on a
 /// 2-CPU machine starve each other into faults, which is not what they test).
 static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
-
-/// A free UDP port on loopback (bound and released; the simulator takes it next).
-fn free_port() -> u16 {
-    std::net::UdpSocket::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
 
 /// The simulator on `port`, on the compliance scenario unless `extra` names another.
 fn simulator(prefix: &IpcPrefix, port: u16, extra: &[&str]) -> Child {
@@ -38,20 +30,6 @@ fn simulator(prefix: &IpcPrefix, port: u16, extra: &[&str]) -> Child {
         .stderr(Stdio::piped())
         .spawn()
         .expect("pliant-netft-sim is built with the workspace")
-}
-
-/// The default pipeline in real time with the Net F/T at `port` in place of the simulated
-/// sensor and its calibration (the sensor is biased in hardware, not tared).
-fn netft_pipeline(port: u16) -> String {
-    let text = std::fs::read_to_string(workspace_root().join("pipeline.ron")).unwrap();
-    let sensor = "        Stage(name: \"sensor\", plugin: \"sim_ft_sensor\", config: (scenario: \"${scenario}\", report_dir: Some(\"runs/${run_name}\")),\n              feedback: {\"joints\": \"drive.joint_state\"}),\n        Stage(name: \"calibration\", plugin: \"calibration\", config: (tare_s: 0.2),\n              inputs: {\"counts\": \"sensor.counts\"}),\n";
-    assert!(
-        text.contains(sensor),
-        "pipeline.ron changed: update this test"
-    );
-    text.replace(sensor, &format!("        Stage(name: \"netft\", plugin: \"netft_sensor\", config: (address: \"127.0.0.1:{port}\", bind: \"127.0.0.1:0\"), injectable: [\"command\"]),\n"))
-        .replace("inputs: {\"wrench\": \"calibration.wrench\"}", "inputs: {\"wrench\": \"netft.wrench\"}")
-        .replace("clock: Simulated", "clock: RealTime")
 }
 
 #[test]
@@ -214,57 +192,15 @@ fn pliant_send_bias_zeroes_the_sensors_offset_and_the_arm_stops_drifting() {
     assert!(sim_log.contains("bias set by"), "{sim_log}");
 }
 
-/// A sensor of the test's own on `port` (RDT records at 500 Hz to whoever asked to stream),
-/// reading 0 N until `garbage` is set, then every count at i32::MIN with status 0.
-fn garbage_sensor(
-    port: u16,
-    garbage: std::sync::Arc<std::sync::atomic::AtomicBool>,
-    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
-) -> std::thread::JoinHandle<()> {
-    use std::sync::atomic::Ordering;
-    std::thread::spawn(move || {
-        let socket = std::net::UdpSocket::bind(("127.0.0.1", port)).unwrap();
-        socket.set_nonblocking(true).unwrap();
-        let mut peer = None;
-        let mut seq = 0u32;
-        let mut buf = [0u8; 64];
-        while !stop.load(Ordering::Relaxed) {
-            while let Ok((_, from)) = socket.recv_from(&mut buf) {
-                peer = Some(from);
-            }
-            if let Some(to) = peer {
-                seq = seq.wrapping_add(1);
-                let counts = if garbage.load(Ordering::Relaxed) {
-                    [i32::MIN; 6]
-                } else {
-                    [0; 6]
-                };
-                let record = pliant_rdt::Record {
-                    rdt_sequence: seq,
-                    ft_sequence: seq,
-                    status: 0,
-                    counts,
-                };
-                let _ = socket.send_to(&record.encode(), to);
-            }
-            std::thread::sleep(Duration::from_millis(2));
-        }
-    })
-}
-
 #[test]
 fn a_net_ft_record_with_every_count_at_i32_min_holds_the_arm_in_fault() {
-    use std::sync::Arc;
-    use std::sync::atomic::{AtomicBool, Ordering};
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
     let prefix = IpcPrefix::new();
     let port = free_port();
-    let garbage = Arc::new(AtomicBool::new(false));
-    let stop_sensor = Arc::new(AtomicBool::new(false));
-    let sensor = garbage_sensor(port, garbage.clone(), stop_sensor.clone());
+    let sensor = ScriptedSensor::start(port, 1);
     let (run, file, run_name) = start_in_standby(&prefix, "netft_garbage", &netft_pipeline(port));
     let before = joints(&echo(&prefix, "drive.joint_state"));
-    garbage.store(true, Ordering::Relaxed);
+    sensor.set(Stream::Extreme);
     wait_for("the fault hold", Duration::from_secs(5), || {
         echoed_mode(&echo(&prefix, "safety.mode")) == Some(SafetyMode::FAULT)
     });
@@ -285,7 +221,6 @@ fn a_net_ft_record_with_every_count_at_i32_min_holds_the_arm_in_fault() {
         Some(SafetyMode::FAULT)
     );
     let log = stop(prefix, run, &file, &run_name);
-    stop_sensor.store(true, Ordering::Relaxed);
-    sensor.join().unwrap();
+    drop(sensor);
     assert!(log.contains("beyond its rated range"), "{log}");
 }

@@ -1,6 +1,7 @@
 //! Helpers shared by the integration tests: where the build put `pliant` and the plugins,
 //! and per-test iceoryx2 prefixes that clean up after themselves.
 
+pub mod netft;
 pub mod processes;
 pub mod thesis;
 
