@@ -369,3 +369,42 @@ fn swapping_the_detour_rule_while_the_arm_moves_makes_no_joint_jump() {
     assert!(detour.contains("detour_slide"), "{detour}");
     std::fs::remove_dir_all(workspace_root().join("runs/swap_test")).ok();
 }
+
+#[test]
+fn a_fifo_or_a_device_at_the_watched_path_blocks_nothing_and_is_said() {
+    let _slot = real_time_slot();
+    let prefix = IpcPrefix::new();
+    let run = Running::start(&prefix, &chain(1.0, "scale.output"), &["--watch"]);
+    wait_until("the chain to run", Duration::from_secs(10), || {
+        echo(&prefix, "scale.output").contains("[fresh]")
+    });
+    // The watched file becomes a FIFO nobody writes, then a link to /dev/zero.
+    std::fs::remove_file(&run.file).unwrap();
+    assert!(
+        Command::new("mkfifo")
+            .arg(&run.file)
+            .status()
+            .unwrap()
+            .success()
+    );
+    wait_until("the FIFO to be reported", Duration::from_secs(10), || {
+        run.stderr().contains("cannot be read: it is a FIFO")
+    });
+    // The swap service still answers.
+    let (ok, said) = swap(
+        &prefix,
+        &["scale", "probe_relay", "--config", "(gain: 2.0)"],
+    );
+    assert!(ok, "{said}");
+    std::fs::remove_file(&run.file).unwrap();
+    std::os::unix::fs::symlink("/dev/zero", &run.file).unwrap();
+    wait_until("the device to be reported", Duration::from_secs(10), || {
+        run.stderr().contains("cannot be read: it is a device")
+    });
+    assert_eq!(gain_now(&prefix), 2.0);
+    // Ctrl-C ends the run at once, with its summary.
+    let t0 = std::time::Instant::now();
+    let summary = run.stop();
+    assert!(t0.elapsed() < Duration::from_secs(10), "waited for the grace period");
+    assert!(summary.contains("scale"), "{summary}");
+}
