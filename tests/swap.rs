@@ -281,7 +281,7 @@ fn run_watch_swaps_an_edited_stage_and_ignores_broken_or_structural_edits() {
         Duration::from_secs(10),
         || {
             run.stderr()
-                .contains("changed its wiring, groups or timing: restart `pliant run`")
+                .contains("changed `inputs` of stage `sink`: restart `pliant run`")
         },
     );
     assert_eq!(gain_now(&prefix), 5.0, "ignored edits change nothing");
@@ -405,6 +405,156 @@ fn a_fifo_or_a_device_at_the_watched_path_blocks_nothing_and_is_said() {
     // Ctrl-C ends the run at once, with its summary.
     let t0 = std::time::Instant::now();
     let summary = run.stop();
-    assert!(t0.elapsed() < Duration::from_secs(10), "waited for the grace period");
+    assert!(
+        t0.elapsed() < Duration::from_secs(10),
+        "waited for the grace period"
+    );
     assert!(summary.contains("scale"), "{summary}");
+}
+
+/// `dir/librebuilt_probe.so` replaced by build `version` of the fixture, as `cargo build`
+/// replaces a library: a new file renamed over the old one.
+fn build_into(dir: &std::path::Path, version: u32) -> PathBuf {
+    let from = pliant_tests::target_dir().join(format!(
+        "{}test_rebuilt_v{version}{}",
+        std::env::consts::DLL_PREFIX,
+        std::env::consts::DLL_SUFFIX
+    ));
+    let to = dir.join(format!(
+        "{}rebuilt_probe{}",
+        std::env::consts::DLL_PREFIX,
+        std::env::consts::DLL_SUFFIX
+    ));
+    let tmp = dir.join("next.so.tmp");
+    std::fs::copy(&from, &tmp).unwrap();
+    std::fs::rename(&tmp, &to).unwrap();
+    to
+}
+
+/// The first value `scale` puts out now (the fixture's build constant).
+fn build_now(prefix: &IpcPrefix) -> f64 {
+    echoed_numbers(&echo(prefix, "scale.output"), "value")[0]
+}
+
+fn rebuilt_chain(lib: &std::path::Path) -> String {
+    chain(1.0, "scale.output").replace(
+        r#"plugin: "probe_relay", config: (gain: 1.0), swappable: true"#,
+        &format!(r#"plugin: "{}", swappable: true"#, lib.display()),
+    )
+}
+
+#[test]
+fn a_rebuilt_plugin_swapped_in_under_the_same_path_runs_its_new_code() {
+    let _slot = real_time_slot();
+    let prefix = IpcPrefix::new();
+    let libs = std::env::temp_dir().join(format!("pliant-rebuilt-{}", prefix.0));
+    std::fs::create_dir_all(&libs).unwrap();
+    let lib = build_into(&libs, 1);
+    let text = rebuilt_chain(&lib);
+    assert!(text.contains("rebuilt_probe"), "{text}");
+    let run = Running::start(&prefix, &text, &[]);
+    wait_until("build 1 to run", Duration::from_secs(10), || {
+        echo(&prefix, "scale.output").contains("[fresh]")
+    });
+    assert_eq!(build_now(&prefix), 1.0);
+    // "cargo build" with the constant changed, then a swap under the same path.
+    build_into(&libs, 2);
+    let (ok, said) = swap(&prefix, &["scale", lib.to_str().unwrap()]);
+    assert!(ok, "{said}");
+    assert!(
+        said.contains("loaded ") && said.contains("(xxh3 "),
+        "{said}"
+    );
+    assert!(!said.contains("the same bytes"), "{said}");
+    wait_until("build 2's output", Duration::from_secs(5), || {
+        build_now(&prefix) == 2.0
+    });
+    // The same bytes again: said so.
+    let (ok, said) = swap(&prefix, &["scale", lib.to_str().unwrap()]);
+    assert!(
+        ok && said.contains("the same bytes as the code it replaced"),
+        "{said}"
+    );
+    let err = run.stderr();
+    assert!(
+        err.contains("rebuilt_probe: build 2 started"),
+        "the new start() never ran: {err}"
+    );
+    run.stop();
+    std::fs::remove_dir_all(&libs).ok();
+}
+
+#[test]
+fn run_watch_swaps_in_a_rebuilt_library_of_a_swappable_stage() {
+    let _slot = real_time_slot();
+    let prefix = IpcPrefix::new();
+    let libs = std::env::temp_dir().join(format!("pliant-rebuilt-watch-{}", prefix.0));
+    std::fs::create_dir_all(&libs).unwrap();
+    let lib = build_into(&libs, 1);
+    let run = Running::start(&prefix, &rebuilt_chain(&lib), &["--watch"]);
+    wait_until("build 1 to run", Duration::from_secs(10), || {
+        echo(&prefix, "scale.output").contains("[fresh]")
+    });
+    assert_eq!(build_now(&prefix), 1.0);
+    build_into(&libs, 2);
+    wait_until(
+        "the rebuilt library to be swapped in",
+        Duration::from_secs(10),
+        || build_now(&prefix) == 2.0,
+    );
+    let err = run.stderr();
+    assert!(
+        err.contains("was rebuilt") && err.contains("build 2 started"),
+        "{err}"
+    );
+    let summary = run.stop();
+    assert!(summary.contains("(--watch)"), "{summary}");
+    std::fs::remove_dir_all(&libs).ok();
+}
+
+#[test]
+fn run_watch_reports_an_edit_of_limits_or_robot_as_needing_a_restart_and_applies_nothing() {
+    let _slot = real_time_slot();
+    let prefix = IpcPrefix::new();
+    let text = chain(1.0, "scale.output");
+    let run = Running::start(&prefix, &text, &["--watch"]);
+    wait_until("the chain to run", Duration::from_secs(10), || {
+        echo(&prefix, "scale.output").contains("[fresh]")
+    });
+    // `limits:` together with a swappable stage's config: nothing of it is applied.
+    let with_limits = chain(4.0, "scale.output").replace(
+        "    rate_hz: 200.0,\n",
+        "    rate_hz: 200.0,\n    limits: (cartesian_speed_m_s: 0.5),\n",
+    );
+    assert!(with_limits.contains("limits:"));
+    std::fs::write(&run.file, &with_limits).unwrap();
+    wait_until(
+        "the limits edit to be reported",
+        Duration::from_secs(10),
+        || {
+            run.stderr()
+                .contains("changed `limits`: restart `pliant run`")
+        },
+    );
+    assert_eq!(
+        gain_now(&prefix),
+        1.0,
+        "the stage's config edit was not applied either"
+    );
+    // `robot:` alone.
+    let with_robot = text.replace(
+        "    rate_hz: 200.0,\n",
+        "    rate_hz: 200.0,\n    robot: Some(\"robots/thesis_arm.ron\"),\n",
+    );
+    std::fs::write(&run.file, &with_robot).unwrap();
+    wait_until(
+        "the robot edit to be reported",
+        Duration::from_secs(10),
+        || {
+            run.stderr()
+                .contains("changed `robot`: restart `pliant run`")
+        },
+    );
+    assert_eq!(gain_now(&prefix), 1.0);
+    run.stop();
 }

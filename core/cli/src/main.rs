@@ -1205,8 +1205,12 @@ fn swap(
             }
             return match reply.result {
                 Ok(r) => Ok(format!(
-                    "swapped stage `{}` of pipeline `{pipeline}`: {} → {} at tick {}",
-                    r.stage, r.old_plugin, r.new_plugin, r.tick
+                    "swapped stage `{}` of pipeline `{pipeline}`: {} → {} at tick {}; loaded {}",
+                    r.stage,
+                    r.old_plugin,
+                    r.new_plugin,
+                    r.tick,
+                    r.code()
                 )),
                 Err(e) => Err(format!(
                     "stage `{stage}` not swapped (it keeps running as it was): {e}"

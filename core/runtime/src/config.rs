@@ -349,6 +349,86 @@ impl SimulatorConfig {
 }
 
 impl PipelineConfig {
+    /// The fields of this file that differ from `other` and that a live swap cannot apply:
+    /// everything but a stage's `plugin:` and `config:` (which `--watch` swaps in). Written as
+    /// a destructuring without `..`, so a field added to the file's schema does not compile
+    /// until it is sorted here.
+    pub fn needs_restart_against(&self, other: &PipelineConfig) -> Vec<String> {
+        let PipelineConfig {
+            name,
+            rate_hz,
+            clock,
+            duration_s,
+            overrun,
+            wait,
+            cpu,
+            placement,
+            fifo_priority,
+            vars,
+            stages,
+            groups,
+            deadline_periods,
+            robot,
+            limits,
+            simulators,
+            bridge,
+        } = self;
+        let mut differ = Vec::new();
+        let mut field = |name: &str, same: bool| {
+            if !same {
+                differ.push(format!("`{name}`"));
+            }
+        };
+        field("name", *name == other.name);
+        field("rate_hz", rate_hz.to_bits() == other.rate_hz.to_bits());
+        field("clock", *clock == other.clock);
+        field(
+            "duration_s",
+            duration_s.map(f64::to_bits) == other.duration_s.map(f64::to_bits),
+        );
+        field("overrun", *overrun == other.overrun);
+        field("wait", *wait == other.wait);
+        field("cpu", *cpu == other.cpu);
+        field("placement", *placement == other.placement);
+        field("fifo_priority", *fifo_priority == other.fifo_priority);
+        field("vars", *vars == other.vars);
+        field("groups", *groups == other.groups);
+        field(
+            "deadline_periods",
+            *deadline_periods == other.deadline_periods,
+        );
+        field("robot", *robot == other.robot);
+        field("limits", *limits == other.limits);
+        field("simulators", *simulators == other.simulators);
+        field("bridge", *bridge == other.bridge);
+        if stages.len() != other.stages.len() {
+            differ.push("the stages (one added or removed)".into());
+        } else {
+            for (a, b) in stages.iter().zip(&other.stages) {
+                let StageConfig {
+                    name,
+                    plugin: _, // swapped live
+                    config: _, // swapped live (compared as expanded text by the swap)
+                    inputs,
+                    feedback,
+                    swappable,
+                    injectable,
+                } = a;
+                let mut stage = |what: &str, same: bool| {
+                    if !same {
+                        differ.push(format!("`{what}` of stage `{}`", a.name));
+                    }
+                };
+                stage("name", *name == b.name);
+                stage("inputs", *inputs == b.inputs);
+                stage("feedback", *feedback == b.feedback);
+                stage("swappable", *swappable == b.swappable);
+                stage("injectable", *injectable == b.injectable);
+            }
+        }
+        differ
+    }
+
     /// What a benchmark changes: the real-time clock at `rate_hz`, and the wait strategy and
     /// CPU when given (`pliant bench` and its group processes, `latency::measure`).
     pub fn for_benchmark(&mut self, rate_hz: f64, wait: Option<WaitStrategy>, cpu: Option<usize>) {
@@ -368,7 +448,7 @@ fn default_deadline_periods() -> u32 {
 }
 
 /// A process group.
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(rename = "Group", deny_unknown_fields)]
 pub struct GroupConfig {
     /// Group name (letters, digits, `_`); names the process and its shared-memory services.

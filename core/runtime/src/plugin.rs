@@ -1,9 +1,17 @@
 //! Finding, loading and calling stage plugins.
 //!
-//! A plugin is opened once with `RTLD_NOW | RTLD_LOCAL | RTLD_NODELETE` and never unloaded
+//! A plugin is opened with `RTLD_NOW | RTLD_LOCAL | RTLD_NODELETE` and never unloaded
 //! (unloading Rust cdylibs with thread-locals is unsound under glibc). Its header is checked
 //! field by field — magic, ABI version, panic strategy, descriptor — before any of its code
 //! runs beyond the entry function.
+//!
+//! A library is known by its file's identity (device, inode, size, modification time) and its
+//! contents by their hash (XXH3-128). The first version of a path is opened where it lies;
+//! when the file at that path is another one later (a `cargo build` of the plugin), the new
+//! bytes are copied into an owner-only folder under a name of their hash and opened from
+//! there — opening the same path again would hand back the old code, which stays mapped for
+//! the stages that still run it. A version whose bytes were loaded before is that plugin
+//! again.
 
 use std::collections::HashMap;
 use std::ffi::c_void;
@@ -57,6 +65,11 @@ pub struct Plugin {
     pub outputs: Vec<PortInfo>,
     /// It reads the pipeline's robot description (`Stage::USES_ROBOT`).
     pub uses_robot: bool,
+    /// The file whose code runs: `path` for the first version of a library, a private copy
+    /// named by its hash for a later one.
+    pub library: PathBuf,
+    /// XXH3-128 of the library's bytes (hex); empty for a stage linked into the binary.
+    pub hash: String,
     header: &'static PluginHeader,
 }
 
@@ -281,21 +294,154 @@ impl PluginSearch {
     }
 }
 
-fn registry() -> &'static Mutex<HashMap<PathBuf, Result<Arc<Plugin>, LoadError>>> {
-    static R: OnceLock<Mutex<HashMap<PathBuf, Result<Arc<Plugin>, LoadError>>>> = OnceLock::new();
+/// A library file without reading it: device, inode, size, modification time.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct FileIdentity {
+    dev: u64,
+    ino: u64,
+    size: u64,
+    mtime_ns: i128,
+}
+
+impl FileIdentity {
+    fn of(path: &Path) -> Result<FileIdentity, LoadError> {
+        use std::os::unix::fs::MetadataExt;
+        let m = std::fs::metadata(path)
+            .map_err(|e| LoadError::Open(format!("{}: {e}", path.display())))?;
+        Ok(FileIdentity {
+            dev: m.dev(),
+            ino: m.ino(),
+            size: m.size(),
+            mtime_ns: i128::from(m.mtime()) * 1_000_000_000 + i128::from(m.mtime_nsec()),
+        })
+    }
+}
+
+/// Every version of a library path loaded in this process, and every plugin by its bytes.
+#[derive(Default)]
+struct Registry {
+    versions: HashMap<PathBuf, Vec<(FileIdentity, Result<Arc<Plugin>, LoadError>)>>,
+    by_hash: HashMap<String, Arc<Plugin>>,
+}
+
+fn registry() -> &'static Mutex<Registry> {
+    static R: OnceLock<Mutex<Registry>> = OnceLock::new();
     R.get_or_init(Default::default)
 }
 
-/// Loads (once per process) and checks the plugin library at `path`.
+/// The hash pliant names a library's bytes by (XXH3-128, hex).
+pub fn content_hash(bytes: &[u8]) -> String {
+    format!("{:032x}", xxhash_rust::xxh3::xxh3_128(bytes))
+}
+
+/// The owner-only folder where later versions of a library are copied to be loaded:
+/// `$XDG_RUNTIME_DIR/pliant/plugins`, else `/tmp/pliant-<uid>/plugins`.
+fn private_copies() -> Result<PathBuf, LoadError> {
+    use std::os::unix::fs::{DirBuilderExt, MetadataExt};
+    // SAFETY: geteuid has no preconditions.
+    let me = unsafe { libc::geteuid() };
+    let base = match std::env::var_os("XDG_RUNTIME_DIR") {
+        Some(d) if !d.is_empty() => PathBuf::from(d).join("pliant"),
+        _ => PathBuf::from(format!("/tmp/pliant-{me}")),
+    };
+    let dir = base.join("plugins");
+    std::fs::DirBuilder::new()
+        .recursive(true)
+        .mode(0o700)
+        .create(&dir)
+        .map_err(|e| LoadError::Open(format!("cannot create {}: {e}", dir.display())))?;
+    for d in [&base, &dir] {
+        let m = std::fs::symlink_metadata(d)
+            .map_err(|e| LoadError::Open(format!("{}: {e}", d.display())))?;
+        if !m.is_dir() || m.uid() != me || m.mode() & 0o077 != 0 {
+            return Err(LoadError::Unsafe(format!(
+                "{} must be a folder of yours that no one else can read or write (rebuilt plugins are loaded from it): `chmod 700 {}`, or remove it",
+                d.display(),
+                d.display()
+            )));
+        }
+    }
+    Ok(dir)
+}
+
+/// Loads and checks the plugin library at `path`: once per version of the file (see the
+/// module's documentation), so a rebuilt plugin's new code is what runs.
 pub fn load(path: &Path) -> Result<Arc<Plugin>, LoadError> {
     let key = path.canonicalize().unwrap_or_else(|_| path.to_path_buf());
+    let identity = FileIdentity::of(&key)?;
     let mut reg = registry().lock().unwrap_or_else(|p| p.into_inner());
-    if let Some(r) = reg.get(&key) {
+    if let Some((_, r)) = reg
+        .versions
+        .get(&key)
+        .and_then(|v| v.iter().find(|(id, _)| *id == identity))
+    {
         return r.clone();
     }
-    let result = load_uncached(&key).map(Arc::new);
-    reg.insert(key, result.clone());
+    let result = load_version(&mut reg, &key);
+    reg.versions
+        .entry(key)
+        .or_default()
+        .push((identity, result.clone()));
     result
+}
+
+/// Loads a version of `key` not seen before in this process.
+fn load_version(reg: &mut Registry, key: &Path) -> Result<Arc<Plugin>, LoadError> {
+    check_ownership(key)?;
+    let bytes =
+        std::fs::read(key).map_err(|e| LoadError::Open(format!("{}: {e}", key.display())))?;
+    let hash = content_hash(&bytes);
+    if let Some(p) = reg.by_hash.get(&hash) {
+        return Ok(p.clone()); // the same bytes: the same plugin
+    }
+    let first = reg.versions.get(key).is_none_or(|v| v.is_empty());
+    let library = if first {
+        key.to_path_buf()
+    } else {
+        // A later version: its own file, or dlopen would hand back the old code.
+        let name = key
+            .file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_else(|| "plugin".into());
+        let copy = private_copies()?.join(format!(
+            "{name}-{}{}",
+            &hash[..16],
+            std::env::consts::DLL_SUFFIX
+        ));
+        if FileIdentity::of(&copy).map(|c| c.size) != Ok(bytes.len() as u64) {
+            write_private(&copy, &bytes)?;
+        }
+        copy
+    };
+    let mut plugin = load_uncached(&library)?;
+    plugin.path = key.to_path_buf();
+    plugin.library = library;
+    plugin.hash = hash.clone();
+    let plugin = Arc::new(plugin);
+    reg.by_hash.insert(hash, plugin.clone());
+    Ok(plugin)
+}
+
+/// Writes `bytes` to `path` (owner-only, read and execute), whole or not at all.
+fn write_private(path: &Path, bytes: &[u8]) -> Result<(), LoadError> {
+    use std::io::Write;
+    use std::os::unix::fs::OpenOptionsExt;
+    let tmp = path.with_extension(format!("tmp{}", std::process::id()));
+    let written = std::fs::OpenOptions::new()
+        .write(true)
+        .create(true)
+        .truncate(true)
+        .mode(0o500 | 0o200)
+        .open(&tmp)
+        .and_then(|mut f| f.write_all(bytes))
+        .and_then(|()| std::fs::rename(&tmp, path));
+    written.map_err(|e| {
+        let _ = std::fs::remove_file(&tmp);
+        LoadError::Open(format!(
+            "cannot copy the rebuilt library to {}: {e}",
+            path.display()
+        ))
+    })
 }
 
 /// A library runs its code in the loop's process: only one that no other user can replace is
@@ -450,6 +596,8 @@ unsafe fn check_header(header_ptr: *const PluginHeader, path: &Path) -> Result<P
         inputs: ports(desc.inputs, desc.n_inputs)?,
         outputs: ports(desc.outputs, desc.n_outputs)?,
         uses_robot: desc.uses & pliant_sdk::abi::USES_ROBOT != 0,
+        library: path.to_path_buf(),
+        hash: String::new(),
         header,
     })
 }

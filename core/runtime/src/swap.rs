@@ -89,6 +89,35 @@ pub struct SwapRecord {
     pub new_plugin: String,
     /// Who asked: `pliant swap` or `--watch`.
     pub by: String,
+    /// The library file whose code now runs (a private copy for a rebuilt plugin).
+    #[serde(default)]
+    pub library: String,
+    /// XXH3-128 of its bytes.
+    #[serde(default)]
+    pub hash: String,
+    /// The new code is the same bytes as the old (only the config changed, or a rebuild
+    /// that changed nothing).
+    #[serde(default)]
+    pub same_bytes: bool,
+}
+
+impl SwapRecord {
+    /// Which file was loaded, its hash, and whether it is the code that ran before.
+    pub fn code(&self) -> String {
+        if self.hash.is_empty() {
+            return "a stage linked into the binary".into();
+        }
+        format!(
+            "{} (xxh3 {}){}",
+            self.library,
+            &self.hash[..16.min(self.hash.len())],
+            if self.same_bytes {
+                ": the same bytes as the code it replaced"
+            } else {
+                ""
+            }
+        )
+    }
 }
 
 impl core::fmt::Display for SwapRecord {
@@ -224,6 +253,26 @@ impl FirstStep {
     }
 }
 
+/// A library file as `--watch` sees it: inode, size and modification time.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+struct LibraryStamp {
+    ino: u64,
+    size: u64,
+    mtime: Option<SystemTime>,
+}
+
+impl LibraryStamp {
+    fn of(path: &Path) -> Option<LibraryStamp> {
+        use std::os::unix::fs::MetadataExt;
+        let m = std::fs::metadata(path).ok()?;
+        Some(LibraryStamp {
+            ino: m.ino(),
+            size: m.size(),
+            mtime: m.modified().ok(),
+        })
+    }
+}
+
 /// A swap done and not yet answered: the answer waits for the new plugin's first step.
 struct Awaiting {
     id: Option<u64>,
@@ -345,8 +394,12 @@ struct Watch {
     vars: Vec<(String, String)>,
     modified: Option<SystemTime>,
     text: String,
-    structure: String,
     last_check: Instant,
+    /// The library file behind each swappable stage's plugin as last seen: a rebuild is
+    /// swapped in once the file stands still for one look.
+    libraries: Vec<Option<LibraryStamp>>,
+    /// Per stage: a changed stamp seen once (swapped in when the next look sees it again).
+    settling: Vec<Option<LibraryStamp>>,
     /// The last reason the file could not be read (said once, until it reads again).
     unreadable: Option<String>,
 }
@@ -382,7 +435,7 @@ impl Server {
         log: Arc<Mutex<SwapLog>>,
     ) -> Server {
         let plan = setup.plan;
-        let stages = plan.groups[setup.group]
+        let stages: Vec<StageView> = plan.groups[setup.group]
             .stages
             .iter()
             .zip(setup.bindings)
@@ -401,8 +454,16 @@ impl Server {
             let path = PathBuf::from(&plan.file.path);
             Watch {
                 modified: std::fs::metadata(&path).and_then(|m| m.modified()).ok(),
-                structure: structure(&plan.file),
                 text: plan.file.text.clone(),
+                libraries: stages
+                    .iter()
+                    .map(|s: &StageView| {
+                        s.swappable
+                            .then(|| LibraryStamp::of(&s.plugin.path))
+                            .flatten()
+                    })
+                    .collect(),
+                settling: vec![None; stages.len()],
                 path,
                 vars,
                 last_check: Instant::now(),
@@ -661,6 +722,9 @@ impl Server {
             old_plugin: old.plugin.name.clone(),
             new_plugin: flight.plugin.name.clone(),
             by: flight.by.clone(),
+            library: flight.plugin.library.display().to_string(),
+            hash: flight.plugin.hash.clone(),
+            same_bytes: flight.plugin.hash == old.plugin.hash,
         };
         view.plugin = flight.plugin;
         view.config_text = flight.config_text;
@@ -730,6 +794,8 @@ impl Server {
             return;
         }
         w.last_check = Instant::now();
+        self.poll_libraries();
+        let Some(w) = &mut self.watch else { return };
         let meta = std::fs::metadata(&w.path);
         let modified = meta.as_ref().ok().and_then(|m| m.modified().ok());
         if modified == w.modified && meta.is_ok() && w.unreadable.is_none() {
@@ -763,7 +829,7 @@ impl Server {
         w.text = text.clone();
         let path = self.plan.file.path.clone();
         let vars = w.vars.clone();
-        let old_structure = w.structure.clone();
+        let old_config = self.plan.file.config.clone();
         let seq = self.seq.load(Ordering::Relaxed);
         let first_group = self.group == 0;
         let parsed = PipelineFile::parse(&path, text).and_then(|mut file| {
@@ -783,11 +849,12 @@ impl Server {
                 return;
             }
         };
-        let new_structure = structure(&new_plan.file);
-        if new_structure != old_structure {
+        let differ = new_plan.file.config.needs_restart_against(&old_config);
+        if !differ.is_empty() {
             if first_group {
                 self.event(format!(
-                    "tick {seq}: {path} changed its wiring, groups or timing: restart `pliant run` to apply that (live, only a stage's `plugin:` and `config:` change)"
+                    "tick {seq}: {path} changed {}: restart `pliant run` to apply that; nothing of this edit is applied (live, only a stage's `plugin:` and `config:` change)",
+                    differ.join(", ")
                 ));
             }
             return;
@@ -824,6 +891,71 @@ impl Server {
         }
     }
 
+    /// Under `--watch`: a swappable stage whose library file was rebuilt (another file at its
+    /// path, standing still for one look) gets the new build swapped in with its config.
+    fn poll_libraries(&mut self) {
+        let Some(w) = &mut self.watch else { return };
+        let mut rebuilt = Vec::new();
+        for (k, view) in self.stages.iter().enumerate() {
+            let Some(known) = w.libraries[k] else {
+                continue;
+            };
+            let now = LibraryStamp::of(&view.plugin.path);
+            match now {
+                Some(n) if n != known => {
+                    if w.settling[k] == Some(n) {
+                        w.libraries[k] = Some(n);
+                        w.settling[k] = None;
+                        rebuilt.push(k);
+                    } else {
+                        w.settling[k] = Some(n);
+                    }
+                }
+                _ => w.settling[k] = None,
+            }
+        }
+        let seq = self.seq.load(Ordering::Relaxed);
+        for index in rebuilt {
+            let view = &self.stages[index];
+            let path = view.plugin.path.clone();
+            let loaded = crate::plugin::load(&path)
+                .map_err(|e| format!("{e}; {}", e.help()))
+                .and_then(|plugin| {
+                    if plugin.hash == self.stages[index].plugin.hash {
+                        return Err(
+                            "it holds the same bytes as the running code: nothing to swap".into(),
+                        );
+                    }
+                    let map = self.admit(index, &plugin)?;
+                    let instance = self
+                        .plan
+                        .create_instance(plugin.clone(), &self.stages[index].config_text)
+                        .map_err(|e| format!("{e:?}"))?;
+                    Ok((map, instance))
+                });
+            let name = self.stages[index].name.clone();
+            match loaded {
+                Ok((map, instance)) => {
+                    self.event(format!(
+                        "tick {seq}: the library of stage `{name}` was rebuilt ({}): swapping the new build in",
+                        path.display()
+                    ));
+                    let config_text = self.stages[index].config_text.clone();
+                    self.edits.push_back(Edit {
+                        index,
+                        map,
+                        instance,
+                        config_text,
+                    });
+                }
+                Err(e) => self.event(format!(
+                    "tick {seq}: the library of stage `{name}` changed ({}), not swapped in: {e}",
+                    path.display()
+                )),
+            }
+        }
+    }
+
     /// Launches the next queued edit of the pipeline file (one swap at a time).
     fn apply_next_edit(&mut self) {
         let Some(edit) = self.edits.pop_front() else {
@@ -846,32 +978,4 @@ impl Server {
             ));
         }
     }
-}
-
-/// Everything of a pipeline file that a live swap cannot change: timing, groups, stage
-/// names, wiring and what is swappable (not plugins and configs).
-fn structure(file: &PipelineFile) -> String {
-    let c = &file.config;
-    let stages: Vec<_> = c
-        .stages
-        .iter()
-        .map(|s| (&s.name, &s.inputs, &s.feedback, s.swappable))
-        .collect();
-    format!(
-        "{:?}",
-        (
-            &c.name,
-            c.rate_hz,
-            c.clock,
-            c.duration_s,
-            c.overrun,
-            c.wait,
-            c.cpu,
-            c.placement,
-            c.fifo_priority,
-            &c.groups,
-            c.deadline_periods,
-            stages
-        )
-    )
 }

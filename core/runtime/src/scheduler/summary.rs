@@ -192,6 +192,9 @@ mod tests {
             old_plugin: "a".into(),
             new_plugin: "b".into(),
             by: "pliant swap".into(),
+            library: String::new(),
+            hash: String::new(),
+            same_bytes: false,
         };
         let summary = Summary {
             pipeline: "p".into(),

@@ -1,0 +1,7 @@
+//! A test fixture: build 2 of the stage `rebuilt_probe` (its output's first value is 2.0), so
+//! a test can put a "rebuilt" library in place of another at the same path (tests/swap.rs).
+
+/// The constant this build differs in.
+const BUILD: f64 = 2.0;
+
+include!("../../test_rebuilt_v1/src/stage.rs");
