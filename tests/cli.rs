@@ -750,6 +750,47 @@ fn a_port_no_running_pipeline_has_is_refused_once_every_group_has_announced_not_
 }
 
 #[test]
+fn a_variable_the_file_does_not_use_is_refused_and_check_validates_with_given_values() {
+    let prefix = IpcPrefix::new();
+    for args in [
+        vec!["run", "--var", "b_max=40"],
+        vec!["check", "--var", "b_max=40"],
+        vec!["sweep", "--var", "b_max=40,80"],
+    ] {
+        let out = pliant(&prefix, &args);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{args:?}: {err}");
+        assert!(
+            err.contains("no `${b_max}` in pipeline.ron uses it")
+                && err.contains("`${scenario}`, `${speed}`, `${run_name}`"),
+            "{args:?}: {err}"
+        );
+    }
+    // `check --var` checks what `run --var` would run.
+    let fine = pliant(&prefix, &["check", "--var", "speed=0.1"]);
+    assert_success(&fine);
+    let fast = pliant(&prefix, &["check", "--var", "speed=0.3"]);
+    let err = String::from_utf8_lossy(&fast.stderr);
+    assert!(
+        !fast.status.success() && err.contains("above its ceiling"),
+        "{err}"
+    );
+    // A `${NAME}` with no value, located.
+    let path = write_pipeline(
+        &prefix,
+        &REALTIME.replace("config: (gain: 3.0)", "config: (gain: \"${gain}\")"),
+    );
+    let out = pliant(&prefix, &["check", path.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success()
+            && err.contains("`${gain}` has no value")
+            && err.contains(&format!("{}:", path.display())),
+        "{err}"
+    );
+}
+
+#[test]
 fn help_names_every_command_in_its_first_line() {
     let prefix = IpcPrefix::new();
     let out = pliant(&prefix, &["--help"]);

@@ -154,6 +154,12 @@ enum Command {
         /// The pipeline file.
         #[arg(default_value = "pipeline.ron")]
         file: String,
+        /// Check with a text variable set, as `pliant run --var NAME=VALUE` would run it.
+        #[arg(long = "var", value_name = "NAME=VALUE")]
+        vars: Vec<String>,
+        /// Shorthand for `--var scenario=scenarios/NAME.ron`, as for `pliant run`.
+        #[arg(long)]
+        scenario: Option<String>,
     },
     /// Print the wiring of a pipeline as a DOT or Mermaid graph.
     Graph {
@@ -544,7 +550,17 @@ fn main() -> ExitCode {
             pipeline,
             timeout,
         } => outcome(swap(&stage, &plugin, config, pipeline, timeout)),
-        Command::Check { file } => check(&file),
+        Command::Check {
+            file,
+            vars,
+            scenario,
+        } => match parse_vars(vars, scenario) {
+            Ok(pairs) => check(&file, &pairs),
+            Err(e) => {
+                eprintln!("error: {e}");
+                ExitCode::FAILURE
+            }
+        },
         Command::Graph { file, format } => graph(&file, format),
         Command::Plugins => plugins(),
         Command::Echo {
@@ -868,8 +884,8 @@ fn run_one_group(
     }
 }
 
-fn check(file: &str) -> ExitCode {
-    match pliant_runtime::check(file) {
+fn check(file: &str, vars: &[(String, String)]) -> ExitCode {
+    match pliant_runtime::check_with(file, &PluginSearch::from_env(), vars) {
         Ok((plan, _instances)) => {
             let ports = plan
                 .groups

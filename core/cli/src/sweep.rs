@@ -104,7 +104,20 @@ pub fn sweep(s: &Sweep) -> ExitCode {
         return ExitCode::FAILURE;
     };
     let points = grid(&s.axes);
-    if let Err(d) = pliant_runtime::config::PipelineFile::load(&s.file) {
+    // Every axis must be a variable the file uses (or its rows would all be the same run).
+    let first_values: Vec<(String, String)> = s
+        .axes
+        .iter()
+        .map(|(k, v)| (k.clone(), v[0].clone()))
+        .chain(
+            s.scenario
+                .iter()
+                .map(|sc| ("scenario".to_string(), sc.clone())),
+        )
+        .collect();
+    if let Err(d) = pliant_runtime::config::PipelineFile::load(&s.file)
+        .and_then(|f| f.check_vars(&first_values))
+    {
         eprintln!("{d}");
         return ExitCode::FAILURE;
     }

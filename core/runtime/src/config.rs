@@ -637,6 +637,37 @@ fn wiring<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Vec<(String, String)
     d.deserialize_map(V)
 }
 
+/// Every `${NAME}` in `text` (NAME: letters, digits, `_`), with its first byte offset; `//`
+/// comments are skipped.
+fn var_uses(text: &str) -> Vec<(String, usize)> {
+    let mut out: Vec<(String, usize)> = Vec::new();
+    let mut offset = 0;
+    for line in text.split_inclusive('\n') {
+        let code = match line.find("//") {
+            // A `//` inside a string (a URL) is rare in pipeline files; a comment is common.
+            Some(c) if line[..c].matches('"').count() % 2 == 0 => &line[..c],
+            _ => line,
+        };
+        let mut from = 0;
+        while let Some(k) = code[from..].find("${") {
+            let start = from + k;
+            let rest = &code[start + 2..];
+            let end = rest
+                .find(|c: char| !(c.is_ascii_alphanumeric() || c == '_'))
+                .unwrap_or(rest.len());
+            if end > 0 && rest[end..].starts_with('}') {
+                let name = &rest[..end];
+                if !out.iter().any(|(n, _)| n == name) {
+                    out.push((name.to_string(), offset + start));
+                }
+            }
+            from = start + 2;
+        }
+        offset += line.len();
+    }
+    out
+}
+
 /// The variable that is also the pipeline's loop rate (`--var rate_hz=100`).
 pub const RATE_VAR: &str = "rate_hz";
 
@@ -790,6 +821,74 @@ impl PipelineFile {
             .get(entry)?;
         let n = if key { k } else { v };
         Some(self.locate(n.start, n.end))
+    }
+
+    /// Every `${NAME}` the file's text uses, with the byte offset of its first use.
+    pub fn var_uses(&self) -> Vec<(String, usize)> {
+        var_uses(&self.text)
+    }
+
+    /// Refuses variables given from outside (`--var NAME=…`) that no `${NAME}` of the file
+    /// uses — a sweep over a setting the file writes as a literal gives identical rows, which
+    /// reads as "this parameter has no effect" — and any `${NAME}` left without a value.
+    /// [`RATE_VAR`] always has an effect; `run_name` is given to every run (by `--scenario`
+    /// and `pliant sweep`) and may go unused.
+    pub fn check_vars(&self, given: &[(String, String)]) -> Result<(), Diagnostics> {
+        let mut uses = self.var_uses();
+        for (_, v) in given {
+            for (name, _) in var_uses(v) {
+                if !uses.iter().any(|(u, _)| *u == name) {
+                    uses.push((name, usize::MAX));
+                }
+            }
+        }
+        let used: Vec<&str> = uses.iter().map(|(n, _)| n.as_str()).collect();
+        let listed = if used.is_empty() {
+            "it uses none".to_string()
+        } else {
+            format!(
+                "it uses {}",
+                used.iter()
+                    .map(|n| format!("`${{{n}}}`"))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            )
+        };
+        let mut diags = Vec::new();
+        for (name, _) in given {
+            if name == RATE_VAR || name == "run_name" || used.contains(&name.as_str()) {
+                continue;
+            }
+            diags.push(
+                Diagnostic::new(format!(
+                    "`--var {name}=…`: no `${{{name}}}` in {} uses it, so it would change nothing ({listed})",
+                    self.path
+                ))
+                .help(format!(
+                    "write `\"${{{name}}}\"` where the value belongs (a number field reads it with `number_or_text`), or give one of the variables the file uses"
+                )),
+            );
+        }
+        for (name, at) in &uses {
+            let has_value = self.config.vars.iter().any(|(k, _)| k == name)
+                || given.iter().any(|(k, _)| k == name);
+            if has_value {
+                continue;
+            }
+            let d = Diagnostic::new(format!("`${{{name}}}` has no value")).help(format!(
+                "add `\"{name}\": \"…\"` to the pipeline's `vars: {{…}}`, or give `--var {name}=…`"
+            ));
+            diags.push(if *at == usize::MAX {
+                d
+            } else {
+                d.at(self.locate(*at, at + name.len() + 3))
+            });
+        }
+        if diags.is_empty() {
+            Ok(())
+        } else {
+            Err(Diagnostics(diags))
+        }
     }
 
     /// Sets (or overrides) text variable `name`. [`RATE_VAR`] (`rate_hz`) also sets the

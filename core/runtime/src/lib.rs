@@ -48,6 +48,7 @@ pub fn check_with(
     vars: &[(String, String)],
 ) -> Result<(Plan, Vec<StageInstance>), Diagnostics> {
     let mut file = config::PipelineFile::load(path)?;
+    file.check_vars(vars)?;
     for (k, v) in vars {
         file.set_var(k, v);
     }
