@@ -679,7 +679,23 @@ fn sweep_runs_a_grid_of_sixteen_and_writes_the_table_and_the_plot() {
         ],
     );
     assert!(!bad.status.success());
-    let csv = std::fs::read_to_string(dir.join("sweep.csv")).unwrap();
+    // A folder of its own: the first sweep's table stays.
+    assert_eq!(
+        std::fs::read_to_string(dir.join("sweep.csv"))
+            .unwrap()
+            .lines()
+            .count(),
+        17,
+        "the second sweep replaced the first one's table"
+    );
+    let second = workspace_root().join("runs").join(format!("{name}-2"));
+    assert!(
+        String::from_utf8_lossy(&bad.stderr).contains(&format!("this one writes to runs/{name}-2")),
+        "{}",
+        String::from_utf8_lossy(&bad.stderr)
+    );
+    let csv = std::fs::read_to_string(second.join("sweep.csv")).unwrap();
+    std::fs::remove_dir_all(&second).ok();
     assert!(csv.contains("above its ceiling"), "{csv}");
     // The failed point shows no figures: not those of the first sweep's run in its folder.
     assert!(
@@ -788,6 +804,38 @@ fn a_variable_the_file_does_not_use_is_refused_and_check_validates_with_given_va
             && err.contains(&format!("{}:", path.display())),
         "{err}"
     );
+}
+
+#[test]
+fn a_second_run_of_the_same_name_writes_a_folder_of_its_own() {
+    let prefix = IpcPrefix::new();
+    let name = format!("test_twice_{}", prefix.0);
+    let runs = workspace_root().join("runs");
+    let run = || {
+        pliant(
+            &prefix,
+            &["run", "--ticks", "50", "--var", &format!("run_name={name}")],
+        )
+    };
+    let first = run();
+    assert_success(&first);
+    let log = runs.join(&name).join("log.csv");
+    let before = std::fs::read(&log).unwrap();
+    let second = run();
+    assert_success(&second);
+    let said = String::from_utf8_lossy(&second.stderr);
+    assert!(
+        said.contains(&format!("this one writes to runs/{name}-2")),
+        "{said}"
+    );
+    assert!(runs.join(format!("{name}-2")).join("log.csv").exists());
+    assert_eq!(
+        std::fs::read(&log).unwrap(),
+        before,
+        "the first run's log was rewritten"
+    );
+    std::fs::remove_dir_all(runs.join(&name)).ok();
+    std::fs::remove_dir_all(runs.join(format!("{name}-2"))).ok();
 }
 
 #[test]

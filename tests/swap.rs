@@ -226,7 +226,24 @@ fn pliant_swap_replaces_a_stage_live_and_refuses_what_does_not_fit() {
         summary.contains("stage `scale` swapped: plugin probe_relay → probe_relay (pliant swap)"),
         "{summary}"
     );
-    let scale = summary.lines().find(|l| l.starts_with("scale ")).unwrap();
+    // A row per plugin that ran in the stage, each with its own steps.
+    let rows: Vec<&str> = summary
+        .lines()
+        .filter(|l| l.starts_with("scale "))
+        .collect();
+    assert!(rows.len() >= 3, "{summary}");
+    assert!(
+        rows.iter().any(|r| r.contains("fault_stage")
+            && r.contains("panicked at tick")
+            && r.contains("until tick")),
+        "{summary}"
+    );
+    assert!(
+        rows.last().unwrap().contains("probe_relay")
+            && !rows.last().unwrap().contains("until tick"),
+        "{summary}"
+    );
+    let scale = rows[0];
     assert!(
         scale.contains(" 0 "),
         "no step failed across the swaps: {scale}"

@@ -16,6 +16,7 @@ mod new_stage;
 mod record;
 mod recording;
 mod replay;
+mod run_folder;
 mod supervisor;
 mod sweep;
 mod top;
@@ -624,7 +625,8 @@ fn main() -> ExitCode {
             scenario,
         } => {
             let result = (|| -> Result<String, String> {
-                let vars = parse_vars(vars, scenario)?;
+                let mut vars = parse_vars(vars, scenario)?;
+                run_folder::claim(&file, &mut vars);
                 let file_wait = pliant_runtime::config::PipelineFile::load(&file)
                     .map_err(|d| d.to_string())?
                     .config
@@ -714,7 +716,7 @@ fn run(
                 .then(|| "--with-recorder".to_string()),
         )
         .collect();
-    let pairs = match parse_vars(vars, scenario) {
+    let mut pairs = match parse_vars(vars, scenario) {
         Ok(p) => p,
         Err(e) => {
             eprintln!("error: {e}");
@@ -733,6 +735,17 @@ fn run(
             recording.with_recorder,
             &bench_child,
         );
+    }
+    // A folder of its own (an earlier run's files are never replaced), handed to the group
+    // processes as it is.
+    let mut var_args = var_args;
+    if let Some(dir) = run_folder::claim(file, &mut pairs) {
+        let name = dir
+            .strip_prefix(run_folder::RUNS)
+            .unwrap_or(&dir)
+            .display()
+            .to_string();
+        var_args.extend(["--var".to_string(), format!("run_name={name}")]);
     }
     // Nothing is started from a file that does not check: the simulators come after.
     let (plan, instances) =

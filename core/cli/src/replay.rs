@@ -194,8 +194,10 @@ pub fn replay(p: &ReplayPlan) -> Result<String, ReplayError> {
                 .map(|(_, v)| v.clone())
         });
     if let Some(name) = run_name {
+        // A folder of its own: the original run's log stays, and so does an earlier replay's.
+        let name = crate::run_folder::free_name(&format!("{name}-replay"));
         vars.retain(|(k, _)| k != "run_name");
-        vars.push(("run_name".into(), format!("{name}-replay")));
+        vars.push(("run_name".into(), name));
     }
     for (k, v) in &p.vars {
         vars.retain(|(x, _)| x != k);

@@ -128,7 +128,16 @@ pub fn sweep(s: &Sweep) -> ExitCode {
             return ExitCode::FAILURE;
         }
     };
-    let dir = PathBuf::from("runs").join(&s.name);
+    // A sweep's folder of its own too: a second sweep of one scenario does not replace the
+    // first one's table.
+    let name = crate::run_folder::free_name(&s.name);
+    if name != s.name {
+        eprintln!(
+            "runs/{} holds an earlier sweep: this one writes to runs/{name}",
+            s.name
+        );
+    }
+    let dir = PathBuf::from("runs").join(&name);
     if let Err(e) = std::fs::create_dir_all(&dir) {
         eprintln!("error: cannot create `{}`: {e}", dir.display());
         return ExitCode::FAILURE;
@@ -138,14 +147,14 @@ pub fn sweep(s: &Sweep) -> ExitCode {
         .enumerate()
         .map(|(k, vars)| Point {
             vars,
-            run_name: format!("{}/{k:03}", s.name),
+            run_name: format!("{name}/{k:03}"),
             fields: Vec::new(),
             failure: None,
         })
         .collect();
     eprintln!(
         "sweep `{}`: {} runs of {} ({}), {} at a time → {}",
-        s.name,
+        name,
         points.len(),
         s.file,
         s.axes

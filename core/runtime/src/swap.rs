@@ -199,6 +199,11 @@ pub(crate) struct Prepared {
     pub inputs: Vec<InputSlot>,
     pub outputs: Vec<OutputSlot>,
     pub binding: StageBinding,
+    /// Step statistics: empty for the new plugin; the old plugin's on the way back.
+    pub histogram: hdrhistogram::Histogram<u64>,
+    pub steps: u64,
+    pub errors: u64,
+    pub panicked_at: Option<u64>,
 }
 
 // SAFETY: the slot pointers are placeholders (null) until the tick thread points them into
@@ -285,6 +290,8 @@ struct Awaiting {
 pub(crate) struct SwapLog {
     pub records: Vec<SwapRecord>,
     pub events: EventLog,
+    /// The step statistics of every plugin swapped out, until the tick it left.
+    pub earlier_runs: Vec<crate::scheduler::StageStats>,
 }
 
 /// One stage of the group as the server knows it.
@@ -326,6 +333,7 @@ impl SwapServer {
         let first_step = Arc::new(AtomicU64::new(0));
         let shutdown = Arc::new(AtomicBool::new(false));
         let log = Arc::new(Mutex::new(SwapLog {
+            earlier_runs: Vec::new(),
             records: Vec::new(),
             events: EventLog::new(setup.report_events),
         }));
@@ -689,6 +697,10 @@ impl Server {
             inputs,
             outputs,
             binding: binding.clone(),
+            histogram: crate::scheduler::runner::step_histogram(),
+            steps: 0,
+            errors: 0,
+            panicked_at: None,
         };
         self.prepared
             .send(prepared)
@@ -714,6 +726,23 @@ impl Server {
             return;
         };
         let Retired { tick, stage } = retired;
+        let earlier = crate::scheduler::StageStats {
+            name: self.stages[flight.index].name.clone(),
+            plugin: stage.instance.plugin.name.clone(),
+            steps: stage.steps,
+            errors: stage.errors,
+            panicked_at: stage.panicked_at,
+            mean_ns: stage.histogram.mean(),
+            p99_ns: stage.histogram.value_at_quantile(0.99),
+            max_ns: stage.histogram.max(),
+            until_tick: Some(tick),
+            earlier: Vec::new(),
+        };
+        self.log
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .earlier_runs
+            .push(earlier);
         let mut old = stage.instance;
         let view = &mut self.stages[flight.index];
         let record = SwapRecord {

@@ -39,10 +39,17 @@ pub(crate) struct BoundStage {
     steps: u64,
     errors: u64,
     pub panicked_at: Option<u64>,
+    /// The step statistics of the plugins swapped out of this stage, in order.
+    earlier: Vec<StageStats>,
     /// Swapped in and not stepped since: its first step is reported to the swap server.
     fresh_from_swap: bool,
     /// Replayed from a recording: where each output comes from (never started or stepped).
     replayed: Option<Vec<super::replay::ReplayedPort>>,
+}
+
+/// The histogram of a stage's step times [ns].
+pub(crate) fn step_histogram() -> Histogram<u64> {
+    Histogram::new_with_bounds(1, 10_000_000_000, 3).expect("valid bounds")
 }
 
 /// Empty slot tables of `n` inputs and `m` outputs (pointed into the frames every tick).
@@ -202,12 +209,12 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
                     inputs,
                     outputs,
                     binding: binding.clone(),
-                    histogram: Histogram::new_with_bounds(1, 10_000_000_000, 3)
-                        .expect("valid bounds"),
+                    histogram: step_histogram(),
                     instance,
                     steps: 0,
                     errors: 0,
                     panicked_at: None,
+                    earlier: Vec::new(),
                     fresh_from_swap: false,
                     replayed: None,
                 }
@@ -635,6 +642,12 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
         core::mem::swap(&mut st.inputs, &mut new.inputs);
         core::mem::swap(&mut st.outputs, &mut new.outputs);
         core::mem::swap(&mut st.binding, &mut new.binding);
+        // The old plugin's statistics go back with it (the server made the new, empty ones):
+        // each plugin that ran in the stage keeps its own row.
+        core::mem::swap(&mut st.histogram, &mut new.histogram);
+        new.steps = core::mem::take(&mut st.steps);
+        new.errors = core::mem::take(&mut st.errors);
+        new.panicked_at = st.panicked_at;
         st.panicked_at = None;
         st.fresh_from_swap = true;
         self.board.set_plugin(new.index, &st.instance.plugin.name);
@@ -865,7 +878,7 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
 
     /// Ends the run: stops every stage (reverse wiring order) and tells what happened.
     pub fn finish(mut self, stop_reason: String) -> Summary {
-        let swap_log = self
+        let mut swap_log = self
             .swap_server
             .take()
             .map(crate::swap::SwapServer::finish)
@@ -887,6 +900,12 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
         }));
         // In tick order (the server's events interleave with the loop's); stable.
         events.sort_by_key(|e| super::summary::event_tick(e));
+        // The swapped-out plugins' rows, from the server, by stage.
+        for run in swap_log.earlier_runs.drain(..) {
+            if let Some(st) = self.stages.iter_mut().find(|s| s.name == run.name) {
+                st.earlier.push(run);
+            }
+        }
         let stats = self
             .stages
             .iter()
@@ -899,6 +918,8 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
                 mean_ns: s.histogram.mean(),
                 p99_ns: s.histogram.value_at_quantile(0.99),
                 max_ns: s.histogram.max(),
+                until_tick: None,
+                earlier: s.earlier.clone(),
             })
             .collect();
         let group = &self.plan.groups[self.group].name;

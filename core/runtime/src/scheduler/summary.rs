@@ -27,6 +27,10 @@ pub struct StageStats {
     pub p99_ns: u64,
     /// Longest step [ns].
     pub max_ns: u64,
+    /// For a plugin swapped out of its stage: the tick it left at (`None`: it runs to the end).
+    pub until_tick: Option<u64>,
+    /// The plugins that ran in this stage before this one, each with its own figures.
+    pub earlier: Vec<StageStats>,
 }
 
 /// What happened during a run.
@@ -75,11 +79,14 @@ impl core::fmt::Display for Summary {
             "{:<20} {:<18} {:>9} {:>7} {:>10} {:>10} {:>10}",
             "stage", "plugin", "steps", "errors", "mean µs", "p99 µs", "max µs"
         )?;
-        for s in &self.stages {
-            let note = s
+        for s in self.stages.iter().flat_map(|s| s.earlier.iter().chain([s])) {
+            let mut note = s
                 .panicked_at
                 .map(|t| format!("  panicked at tick {t}"))
                 .unwrap_or_default();
+            if let Some(t) = s.until_tick {
+                note.push_str(&format!("  until tick {t} (swapped out)"));
+            }
             writeln!(
                 f,
                 "{:<20} {:<18} {:>9} {:>7} {:>10.3} {:>10.3} {:>10.3}{note}",
@@ -211,6 +218,8 @@ mod tests {
                 mean_ns: 1.0,
                 p99_ns: 1,
                 max_ns: 1,
+                until_tick: None,
+                earlier: Vec::new(),
             }],
             links: Vec::new(),
             events: Vec::new(),
