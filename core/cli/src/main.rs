@@ -295,7 +295,7 @@ enum Command {
         /// The pipeline, when more than one runs.
         #[arg(long)]
         pipeline: Option<String>,
-        /// How long to wait for the pipeline's answer [s].
+        /// How long to wait for the pipeline (while it starts) and for its answer [s].
         #[arg(long, default_value_t = 10.0)]
         timeout: f64,
     },
@@ -1181,7 +1181,20 @@ fn swap(
         &transport::prefix_from_env(),
         &format!("pliant-swap-{}", std::process::id()),
     )?;
-    let running = ipc.pipelines_taking_swaps();
+    // A pipeline that is still starting is waited for, up to `--timeout`, as `send`, `echo`
+    // and `top` wait for it.
+    let t_start = std::time::Instant::now();
+    let running = loop {
+        let running = ipc.pipelines_taking_swaps();
+        let found = match &pipeline {
+            Some(p) => running.contains(p),
+            None => !running.is_empty(),
+        };
+        if found || t_start.elapsed() >= limit {
+            break running;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    };
     let pipeline = match (pipeline, running.as_slice()) {
         (Some(p), _) if running.contains(&p) => p,
         (Some(p), _) => {

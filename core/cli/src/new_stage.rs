@@ -94,25 +94,65 @@ pub fn create(name: &str, dir: &Path, sdk: Option<&Path>) -> Result<String, Stri
     ))
 }
 
-/// The pliant workspace that `dir` lies in, if any (a Cargo.toml with `[workspace]` and
-/// `pliant-sdk` among its workspace dependencies).
-fn find_workspace(dir: &Path) -> Option<PathBuf> {
-    let start = if dir.is_absolute() {
-        dir.to_path_buf()
+/// `path` made absolute and without `.` and `..` (resolved by the names, as a user reads
+/// them: `../stages` from inside a repository is beside it, not in it).
+fn normalized(path: &Path) -> Option<PathBuf> {
+    use std::path::Component;
+    let absolute = if path.is_absolute() {
+        path.to_path_buf()
     } else {
-        std::env::current_dir().ok()?.join(dir)
+        std::env::current_dir().ok()?.join(path)
     };
+    let mut out = PathBuf::new();
+    for c in absolute.components() {
+        match c {
+            Component::ParentDir => {
+                out.pop();
+            }
+            Component::CurDir => {}
+            other => out.push(other),
+        }
+    }
+    Some(out)
+}
+
+/// The pliant workspace whose members the new crate in `dir` would be one of, if any (a
+/// Cargo.toml with `[workspace]` and `pliant-sdk` among its workspace dependencies, whose
+/// `members` match `dir/NAME`). A folder inside a workspace that is not one of its members
+/// gets a crate with a workspace of its own.
+fn find_workspace(dir: &Path) -> Option<PathBuf> {
+    let start = normalized(dir)?;
     let mut cur: Option<&Path> = Some(&start);
     while let Some(d) = cur {
         if let Ok(text) = std::fs::read_to_string(d.join("Cargo.toml"))
             && text.contains("[workspace]")
             && text.contains("pliant-sdk")
         {
-            return Some(d.to_path_buf());
+            let inside = start.strip_prefix(d).ok()?.to_string_lossy().into_owned();
+            return members_of(&text)
+                .iter()
+                .any(|m| m.strip_suffix("/*").is_some_and(|parent| parent == inside))
+                .then(|| d.to_path_buf());
         }
         cur = d.parent();
     }
     None
+}
+
+/// The `members = [...]` patterns of a workspace's Cargo.toml text.
+fn members_of(cargo_toml: &str) -> Vec<String> {
+    let Some(at) = cargo_toml.find("members") else {
+        return Vec::new();
+    };
+    let rest = &cargo_toml[at..];
+    let (Some(open), Some(close)) = (rest.find('['), rest.find(']')) else {
+        return Vec::new();
+    };
+    rest[open + 1..close]
+        .split(',')
+        .map(|m| m.trim().trim_matches('"').to_string())
+        .filter(|m| !m.is_empty())
+        .collect()
 }
 
 /// The SDK crate this `pliant` was built from, if its sources are still there.
@@ -130,3 +170,27 @@ const TEMPLATE: &str = include_str!("../../../plugins/wrench_gain/src/lib.rs");
 /// The template's plugin name and type name, replaced by the new stage's.
 const TEMPLATE_NAME: &str = "wrench_gain";
 const TEMPLATE_TYPE: &str = "WrenchGain";
+
+#[cfg(test)]
+mod workspace_tests {
+    use super::*;
+
+    #[test]
+    fn a_folder_is_in_the_workspace_only_where_its_members_are() {
+        let ws = std::env::temp_dir().join(format!("pliant-new-ws-{}", std::process::id()));
+        std::fs::create_dir_all(ws.join("plugins")).unwrap();
+        std::fs::create_dir_all(ws.join("other")).unwrap();
+        std::fs::write(
+            ws.join("Cargo.toml"),
+            "[workspace]\nmembers = [\"core/*\", \"plugins/*\"]\n[workspace.dependencies]\npliant-sdk = { path = \"core/sdk\" }\n",
+        )
+        .unwrap();
+        assert_eq!(find_workspace(&ws.join("plugins")), Some(ws.clone()));
+        // `plugins/../other` is `other`: in the folder, not among the members.
+        assert_eq!(find_workspace(&ws.join("plugins/../other")), None);
+        assert_eq!(find_workspace(&ws.join("other")), None);
+        // Beside the workspace.
+        assert_eq!(find_workspace(&ws.join("plugins/../../elsewhere")), None);
+        std::fs::remove_dir_all(&ws).unwrap();
+    }
+}

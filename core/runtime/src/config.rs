@@ -1012,8 +1012,72 @@ pub(crate) fn syntax_diagnostic(
         ),
         _ => help,
     };
+    // A struct name where a field belongs (`Stage` inside a stage's config) is, nearly
+    // always, a bracket left open above: say where it opened, not where the parser noticed.
+    if let ron::Error::NoSuchStructField { found: field, .. } = &e.code
+        && field.starts_with(|c: char| c.is_ascii_uppercase())
+        && let Some(open) = innermost_open_bracket(&text[..start.min(text.len())])
+    {
+        let here = Location::of(path, text, start, end);
+        let at = Location::of(path, text, open, open + 1);
+        let mut d = Diagnostic::new(format!(
+            "invalid pipeline file: the `{}` opened at line {}, column {} is not closed before `{field}` at line {}, column {}",
+            &text[open..open + 1],
+            at.line,
+            at.column,
+            here.line,
+            here.column
+        ))
+        .at(at);
+        d.help = Some(format!(
+            "close it: a `{}` is missing before `{field}`",
+            match &text[open..open + 1] {
+                "(" => ")",
+                "[" => "]",
+                _ => "}",
+            }
+        ));
+        return d;
+    }
     let mut d = Diagnostic::new(format!("invalid pipeline file: {what}"))
         .at(Location::of(path, text, start, end));
     d.help = help;
     d
+}
+
+/// The offset of the innermost bracket still open at the end of `text` (strings and `//`
+/// comments skipped), if one was opened on an earlier line than the end.
+fn innermost_open_bracket(text: &str) -> Option<usize> {
+    let mut open: Vec<usize> = Vec::new();
+    let bytes = text.as_bytes();
+    let mut k = 0;
+    while k < bytes.len() {
+        match bytes[k] {
+            b'"' => {
+                k += 1;
+                while k < bytes.len() && bytes[k] != b'"' {
+                    if bytes[k] == b'\\' {
+                        k += 1;
+                    }
+                    k += 1;
+                }
+            }
+            b'/' if bytes.get(k + 1) == Some(&b'/') => {
+                while k < bytes.len() && bytes[k] != b'\n' {
+                    k += 1;
+                }
+            }
+            b'(' | b'[' | b'{' => open.push(k),
+            b')' | b']' | b'}' => {
+                open.pop();
+            }
+            _ => {}
+        }
+        k += 1;
+    }
+    // The bracket of the struct the parser was in is the innermost; the one left open is the
+    // one before it only when the struct began on this line. Take the innermost opened on an
+    // earlier line than the last.
+    let last_line_start = text.rfind('\n').map_or(0, |n| n + 1);
+    open.into_iter().rev().find(|&o| o < last_line_start)
 }

@@ -24,6 +24,17 @@ use pliant_sdk::abi::{
     PluginHeader, PortDesc, STATUS_OK, STATUS_PANIC, Status, StrRef, TickInfo,
 };
 
+/// Plugins of this workspace that exist for the tests (they misbehave on purpose, or are one
+/// constant apart): built with the workspace and loadable by name, but never listed by
+/// `pliant plugins` or offered in a "write one of" hint.
+pub const TEST_FIXTURES: &[&str] = &[
+    "fault_stage",
+    "wrong_abi",
+    "not_a_plugin",
+    "test_rebuilt_v1",
+    "test_rebuilt_v2",
+];
+
 /// A port as the runtime sees it.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct PortInfo {
@@ -255,8 +266,17 @@ impl PluginSearch {
         })
     }
 
-    /// Every library file in the search directories, by plugin name (first directory wins).
+    /// Every library file in the search directories, by plugin name (first directory wins),
+    /// without the test fixtures ([`TEST_FIXTURES`]: still loadable by name, never offered).
     pub fn candidates(&self) -> Vec<(String, PathBuf)> {
+        self.all_candidates()
+            .into_iter()
+            .filter(|(n, _)| !TEST_FIXTURES.contains(&n.as_str()))
+            .collect()
+    }
+
+    /// [`PluginSearch::candidates`] with the test fixtures.
+    pub fn all_candidates(&self) -> Vec<(String, PathBuf)> {
         let (pre, suf) = (std::env::consts::DLL_PREFIX, std::env::consts::DLL_SUFFIX);
         let mut seen = HashMap::new();
         let mut out = Vec::new();

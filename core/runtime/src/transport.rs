@@ -178,7 +178,7 @@ impl core::fmt::Display for TransportError {
             ),
             E::AlreadyRunning { service, pipeline } => write!(
                 f,
-                "cannot publish on `{service}`: another `pliant run` of pipeline `{pipeline}` is running; stop it, or rename this pipeline"
+                "cannot publish on `{service}`: another `pliant run` of pipeline `{pipeline}` is running under this shared-memory prefix; stop it, rename this pipeline, or run this one apart with its own prefix (`PLIANT_IPC_PREFIX=mine_ pliant run …`; on a shared account each user should set one)"
             ),
             E::Busy { service } => write!(
                 f,
