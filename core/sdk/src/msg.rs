@@ -334,6 +334,45 @@ named_codes! {
 }
 
 named_codes! {
+    /// Why the safety stage holds in its fault ([`ModeReport::fault`], set with
+    /// [`SafetyEvent::FAULT`] and kept until the next fault).
+    FaultCause {
+        /// No fault yet.
+        NONE = 0,
+        /// No fresh wrench within the staleness limit (a silent or dead sensor stage).
+        WRENCH_STALE = 1,
+        /// The wrench holds a value that is not a number.
+        WRENCH_NOT_A_NUMBER = 2,
+        /// The sensor marked its reading saturated (beyond its range, or a step no load makes).
+        WRENCH_SATURATED = 3,
+        /// The sensor marked its reading invalid (a device status error, or a stuck sensor).
+        WRENCH_INVALID = 4,
+        /// No fresh joint state within the staleness limit (the drive stage).
+        JOINTS_STALE = 5,
+    }
+}
+
+impl FaultCause {
+    /// In words, naming the input: "the wrench is saturated".
+    pub fn describe(self) -> &'static str {
+        match self {
+            FaultCause::WRENCH_STALE => {
+                "the wrench is stale (no fresh reading from the sensor stage)"
+            }
+            FaultCause::WRENCH_NOT_A_NUMBER => "the wrench is not a number (NaN)",
+            FaultCause::WRENCH_SATURATED => "the wrench is saturated (beyond the sensor's range)",
+            FaultCause::WRENCH_INVALID => {
+                "the wrench is marked invalid by its sensor (a status error, or stuck)"
+            }
+            FaultCause::JOINTS_STALE => {
+                "the joint state is stale (no fresh reading from the drive)"
+            }
+            _ => "no cause recorded",
+        }
+    }
+}
+
+named_codes! {
     /// How a device stage answered the last command ([`DeviceCommand::result`]).
     DeviceCommandResult {
         /// Not answered yet (or nothing asked).
@@ -414,6 +453,11 @@ pub struct ModeReport {
     pub decided_id: u32,
     /// Why it was refused, with [`SafetyEvent::TARGET_REJECTED`].
     pub refusal: TargetRefusal,
+    /// Why the last fault hold began (which input, what was wrong with it).
+    pub fault: FaultCause,
+    #[doc(hidden)]
+    #[serde(skip)]
+    pub _pad: u32,
 }
 
 /// A generic 64-byte payload for examples and framework benchmarks.
@@ -465,7 +509,7 @@ macro_rules! for_each_message {
             WristReference => "pliant.WristReference/2",
             Twist => "pliant.Twist/1",
             DetourProposal => "pliant.DetourProposal/1",
-            ModeReport => "pliant.ModeReport/2",
+            ModeReport => "pliant.ModeReport/3",
             DeviceCommand => "pliant.DeviceCommand/1",
             Probe => "pliant.Probe/1",
         }
@@ -573,7 +617,7 @@ mod tests {
         assert_eq!(core::mem::size_of::<DetourProposal>(), 16 + 24 + 8);
         assert_eq!(
             core::mem::size_of::<ModeReport>(),
-            16 + 24 + 24 + 24 + 8 + 8
+            16 + 24 + 24 + 24 + 8 + 8 + 8
         );
         assert_eq!(core::mem::size_of::<Probe>(), 64);
         assert_eq!(core::mem::size_of::<DeviceCommand>(), 16 + 16);

@@ -97,7 +97,8 @@ pub struct RunLog {
     dropped_rows: u64,
     samples: Vec<Sample>,
     targets: Vec<TargetSummary>,
-    events: Vec<(f64, SafetyEvent)>,
+    /// Safety events with their time [s], and the fault's cause with a fault.
+    events: Vec<(f64, SafetyEvent, pliant_sdk::FaultCause)>,
     last_event_seq: u32,
     path_length: f64,
     last_pos: Option<[f64; 3]>,
@@ -191,7 +192,7 @@ impl Stage for RunLog {
         if event != SafetyEvent::NONE {
             self.last_event_seq = m.event_seq;
             if self.events.len() < MAX_LOGGED_EVENTS {
-                self.events.push((t, event));
+                self.events.push((t, event, m.fault));
             }
             match event {
                 SafetyEvent::TARGET_ACCEPTED => {
@@ -453,8 +454,12 @@ impl RunLog {
             ));
         }
         s.push_str("events:\n");
-        for (t, e) in &self.events {
-            s.push_str(&format!("  {t:.3} s  {e}\n"));
+        for (t, e, cause) in &self.events {
+            if *e == SafetyEvent::FAULT {
+                s.push_str(&format!("  {t:.3} s  {e}: {}\n", cause.describe()));
+            } else {
+                s.push_str(&format!("  {t:.3} s  {e}\n"));
+            }
         }
         s
     }

@@ -12,9 +12,9 @@
 use nalgebra::Vector3;
 use pliant_arm::{ArmGeometry, JointLimits, Robot};
 use pliant_sdk::{
-    CartesianTarget, Context, DetourProposal, Fields, JointState, ModeReport, MotionLimits,
-    SafetyEvent, SafetyMode, Stage, StageError, TargetRefusal, Tick, Twist, Wrench, WristReference,
-    inputs, outputs, parse_config,
+    CartesianTarget, Context, DetourProposal, FaultCause, Fields, JointState, ModeReport,
+    MotionLimits, SafetyEvent, SafetyMode, Stage, StageError, TargetRefusal, Tick, Twist, Wrench,
+    WristReference, inputs, outputs, parse_config,
 };
 
 /// Configuration of `safety`. The arm (geometry, joint ranges) comes from the pipeline's robot
@@ -308,6 +308,17 @@ impl Stage for Safety {
                 self.mode = SafetyMode::FAULT;
                 self.target = None;
                 self.speed = 0.0;
+                self.report.fault = if stale(i.wrench.staleness()) {
+                    FaultCause::WRENCH_STALE
+                } else if !w.force.iter().all(|f| f.is_finite()) {
+                    FaultCause::WRENCH_NOT_A_NUMBER
+                } else if w.flags & Wrench::SATURATED != 0 {
+                    FaultCause::WRENCH_SATURATED
+                } else if w.flags & Wrench::INVALID != 0 {
+                    FaultCause::WRENCH_INVALID
+                } else {
+                    FaultCause::JOINTS_STALE
+                };
                 self.event(SafetyEvent::FAULT, tick.seq());
             }
             self.healthy_s = 0.0;
@@ -796,13 +807,27 @@ mod tests {
 
     #[test]
     fn a_nan_saturated_or_stale_wrench_holds_the_arm() {
-        for bad in [
-            base_wrench([f64::NAN, 0.0, 0.0]),
-            Wrench {
-                frame: 1,
-                flags: Wrench::SATURATED,
-                ..Default::default()
-            },
+        for (bad, cause) in [
+            (
+                base_wrench([f64::NAN, 0.0, 0.0]),
+                FaultCause::WRENCH_NOT_A_NUMBER,
+            ),
+            (
+                Wrench {
+                    frame: 1,
+                    flags: Wrench::SATURATED,
+                    ..Default::default()
+                },
+                FaultCause::WRENCH_SATURATED,
+            ),
+            (
+                Wrench {
+                    frame: 1,
+                    flags: Wrench::INVALID,
+                    ..Default::default()
+                },
+                FaultCause::WRENCH_INVALID,
+            ),
         ] {
             let (mut t, _) = ready();
             let before = t.output::<WristReference>("reference").unwrap().position;
@@ -810,6 +835,7 @@ mod tests {
             t.step().unwrap();
             let m = t.output::<ModeReport>("mode").unwrap();
             assert_eq!((m.mode, m.event), (SafetyMode::FAULT, SafetyEvent::FAULT));
+            assert_eq!(m.fault, cause, "the fault names its cause");
             assert_eq!(
                 t.output::<WristReference>("reference").unwrap().position,
                 before
@@ -819,10 +845,8 @@ mod tests {
         t.set_input_aged("wrench", base_wrench([0.0; 3]), 4);
         t.set_input("joints", joints);
         t.step().unwrap();
-        assert_eq!(
-            t.output::<ModeReport>("mode").unwrap().mode,
-            SafetyMode::FAULT,
-            "a wrench 4 ticks old is a fault"
-        );
+        let m = t.output::<ModeReport>("mode").unwrap();
+        assert_eq!(m.mode, SafetyMode::FAULT, "a wrench 4 ticks old is a fault");
+        assert_eq!(m.fault, FaultCause::WRENCH_STALE);
     }
 }
