@@ -169,13 +169,15 @@ fn check_and_graph_and_plugins_work_on_the_default_pipeline() {
         text.contains("probe_relay") && text.contains("in   input            Probe"),
         "{text}"
     );
-    assert!(
-        text.contains("wrong_abi")
-            && text
-                .contains("not loadable: built against an older pliant SDK (stage ABI version 1)")
-            && text.contains("rebuild the plugin against the current pliant-sdk"),
-        "{text}"
-    );
+    // The test fixtures are not offered as plugins (the wrong-ABI refusal is a golden file).
+    for fixture in [
+        "wrong_abi",
+        "not_a_plugin",
+        "fault_stage",
+        "test_rebuilt_v1",
+    ] {
+        assert!(!text.contains(fixture), "{fixture} listed: {text}");
+    }
     let missing = Command::new(pliant_bin())
         .args(["check", "no/such/file.ron"])
         .output()

@@ -340,3 +340,69 @@ fn on_the_simulated_clock_the_recording_reaches_the_disk_chunk_by_chunk() {
     std::fs::remove_dir_all(&dir).ok();
     std::fs::remove_dir_all(workspace_root().join("runs").join(run_name)).ok();
 }
+
+#[test]
+fn a_stages_named_values_are_channels_of_the_recording_and_echo_shows_them() {
+    // Live: `pliant echo STAGE.values` prints them by name.
+    {
+        let prefix = IpcPrefix::new();
+        let text = std::fs::read_to_string(workspace_root().join("pipeline.ron"))
+            .unwrap()
+            .replace("clock: Simulated", "clock: RealTime");
+        let (run, file, run_name) = start_in_standby(&prefix, "values_echo", &text);
+        let said = echo(&prefix, "admittance.values");
+        assert!(
+            said.contains("damping_n_s_per_m: 20, speed_m_s: "),
+            "{said}"
+        );
+        stop(prefix, run, &file, &run_name);
+    }
+    let prefix = IpcPrefix::new();
+    let dir = std::env::temp_dir().join(format!("pliant-record-values-{}", prefix.0));
+    std::fs::create_dir_all(&dir).unwrap();
+    let out = dir.join("values.mcap");
+    let run_name = format!("test_record_values_{}", prefix.0);
+    let done = pliant_tests::pliant(
+        &prefix,
+        &[
+            "run",
+            "--ticks",
+            "3000",
+            "--var",
+            &format!("run_name={run_name}"),
+            "--record",
+            out.to_str().unwrap(),
+        ],
+    );
+    assert!(
+        done.status.success(),
+        "{}",
+        String::from_utf8_lossy(&done.stderr)
+    );
+    // The MCAP project's reader: a json channel per stage that names values, each value a field.
+    let read = python_mcap(
+        r#"
+import sys, json
+from mcap.reader import make_reader
+with open(sys.argv[1], 'rb') as f:
+    r = make_reader(f)
+    seen = {}
+    for schema, ch, msg in r.iter_messages(topics=['/admittance/values', '/safety/values']):
+        v = json.loads(msg.data)
+        seen.setdefault(ch.topic, (schema.encoding, sorted(k for k in v if k != 'header'), v))
+        last = (ch.topic, v)
+    for t, (enc, names, v) in sorted(seen.items()):
+        print(t, enc, ','.join(names), v['header']['seq'] > 0)
+    print('damping', [v for t, (e, n, v) in seen.items() if t == '/admittance/values'][0]['damping_n_s_per_m'])
+"#,
+        &out,
+    );
+    assert!(
+        read.contains("/admittance/values jsonschema damping_n_s_per_m,speed_m_s True")
+            && read.contains("/safety/values jsonschema contact_force_n,distance_to_target_m True")
+            && read.contains("damping 20.0"),
+        "{read}"
+    );
+    std::fs::remove_dir_all(&dir).ok();
+    std::fs::remove_dir_all(workspace_root().join("runs").join(run_name)).ok();
+}

@@ -453,7 +453,7 @@ fn without_tls_the_bridge_listens_on_loopback_only_and_refuses_a_peer_without_th
     )
     .unwrap();
     let port = hosts.endpoint.rsplit(':').next().unwrap();
-    let secret = stranger.join(format!("pliant/bridge-tcp_127_0_0_1_{port}.secret"));
+    let secret = stranger.join(format!("pliant/bridge-loopback_{port}.secret"));
     std::fs::write(&secret, "not-the-secret").unwrap();
     std::fs::set_permissions(&secret, std::fs::Permissions::from_mode(0o600)).unwrap();
     let out = std::process::Command::new(pliant_tests::pliant_bin())

@@ -382,8 +382,17 @@ fn swapping_the_detour_rule_while_the_arm_moves_makes_no_joint_jump() {
         summary.contains("stage `detour` swapped: plugin detour_thesis → detour_slide"),
         "{summary}"
     );
-    let detour = summary.lines().find(|l| l.starts_with("detour ")).unwrap();
-    assert!(detour.contains("detour_slide"), "{detour}");
+    // A row per plugin: the one swapped out (with the tick it left at), then the one running.
+    let rows: Vec<&str> = summary
+        .lines()
+        .filter(|l| l.starts_with("detour "))
+        .collect();
+    assert_eq!(rows.len(), 2, "{summary}");
+    assert!(
+        rows[0].contains("detour_thesis") && rows[0].contains("until tick"),
+        "{summary}"
+    );
+    assert!(rows[1].contains("detour_slide"), "{summary}");
     std::fs::remove_dir_all(workspace_root().join("runs/swap_test")).ok();
 }
 

@@ -150,7 +150,18 @@ fn peak_contact_force_grows_with_speed() {
 fn every_sensor_fault_ends_in_a_hold_with_an_event_never_a_jump() {
     let (t, summary) = run("scenarios/sensor_faults.ron", |s| s);
     assert_no_jump(&t);
-    assert_eq!(summary.matches("s  fault\n").count(), 4, "{summary}");
+    assert_eq!(summary.matches("s  fault: ").count(), 4, "{summary}");
+    // Each names its cause: the dropout and the stuck sensor go stale, then NaN, saturation.
+    for cause in [
+        "the wrench is stale",
+        "the wrench is not a number",
+        "the wrench is saturated",
+    ] {
+        assert!(
+            summary.contains(&format!("fault: {cause}")),
+            "{cause}: {summary}"
+        );
+    }
     // During each fault window the reference holds still.
     for start in [1000usize, 3700, 6400, 9100] {
         let m = &t.modes[start + 50];

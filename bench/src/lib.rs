@@ -41,13 +41,7 @@ impl Harness {
             1000.0,
         )
         .unwrap_or_else(|e| panic!("{name}: {e}"));
-        let tick = TickInfo {
-            seq: 0,
-            stamp_ns: 0,
-            period_ns: 1_000_000,
-            stop_request: 0,
-            simulated: 1,
-        };
+        let tick = TickInfo::new(0, 0, 1_000_000, true);
         instance
             .start(&tick)
             .unwrap_or_else(|e| panic!("{name}: start: {e}"));

@@ -37,6 +37,56 @@ macro_rules! json_arms {
 
 pliant_sdk::for_each_message!(json_arms);
 
+/// A frame slot's message as JSON: a catalog message, or a stage's named values as an
+/// object `{header: {seq, stamp_ns}, NAME: value, …}` (NaN as `null`). `at` is the slot's
+/// bytes.
+pub fn slot_json(slot: &pliant_runtime::frame::PortSlot, at: &[u8]) -> Option<Value> {
+    if slot.type_id != pliant_runtime::frame::STAGE_VALUES_TYPE_ID {
+        return json_of(slot.type_id, at);
+    }
+    let word = |o: usize| {
+        at.get(o..o + 8)
+            .map(|b| u64::from_ne_bytes(b.try_into().expect("8")))
+    };
+    let mut obj = Map::new();
+    obj.insert(
+        "header".into(),
+        serde_json::json!({"seq": word(0)?, "stamp_ns": word(8)?}),
+    );
+    for (k, name) in slot.value_names.iter().enumerate() {
+        let v = f64::from_bits(word(16 + 8 * k)?);
+        obj.insert(
+            name.clone(),
+            serde_json::Number::from_f64(v).map_or(Value::Null, Value::Number),
+        );
+    }
+    Some(Value::Object(obj))
+}
+
+/// The JSON schema of a frame slot: its catalog type's, or that of a stage's named values.
+pub fn slot_schema(slot: &pliant_runtime::frame::PortSlot) -> Option<Value> {
+    if slot.type_id != pliant_runtime::frame::STAGE_VALUES_TYPE_ID {
+        return schema_of(slot.type_id);
+    }
+    let mut props = Map::new();
+    props.insert(
+        "header".into(),
+        serde_json::json!({"type": "object", "properties": {"seq": {"type": "integer"}, "stamp_ns": {"type": "integer"}}}),
+    );
+    for name in &slot.value_names {
+        props.insert(
+            name.clone(),
+            serde_json::json!({"type": ["number", "null"]}),
+        );
+    }
+    Some(serde_json::json!({
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "title": format!("{} of stage {}", pliant_runtime::frame::STAGE_VALUES_TYPE, slot.stage),
+        "type": "object",
+        "properties": props,
+    }))
+}
+
 /// The JSON schema (draft 2020-12) of catalog type `type_id`, titled with its type name.
 pub fn schema_of(type_id: u64) -> Option<Value> {
     let info = pliant_sdk::MessageInfo::by_id(type_id)?;

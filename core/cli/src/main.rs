@@ -1024,6 +1024,9 @@ fn plugins() -> ExitCode {
                 for o in &p.outputs {
                     println!("    out  {:<16} {}", o.name, o.type_label());
                 }
+                if !p.values.is_empty() {
+                    println!("    values           {}", p.values.join(", "));
+                }
             }
             Err(e) => println!("{name}  {}\n    not loadable: {e}", path.display()),
         }
@@ -1065,7 +1068,11 @@ fn echo_inner(
     let layout = ipc.find_port(port, timeout)?;
     let slot = layout.find(port).expect("find_port checked").clone();
     let info = pliant_sdk::MessageInfo::by_id(slot.type_id);
-    let label = info.map_or(slot.type_name.clone(), |m| m.short_name.to_string());
+    let label = if slot.type_id == pliant_runtime::frame::STAGE_VALUES_TYPE_ID {
+        format!("named values: {}", slot.value_names.join(", "))
+    } else {
+        info.map_or(slot.type_name.clone(), |m| m.short_name.to_string())
+    };
     if let Some(t) = &expect_type {
         let wanted = pliant_sdk::MessageInfo::by_name(t).ok_or_else(|| {
             let names: Vec<&str> = pliant_sdk::CATALOG.iter().map(|m| m.short_name).collect();
@@ -1126,7 +1133,16 @@ fn echo_inner(
                 Some(0) => "fresh".to_string(),
                 Some(n) => format!("stale {n} ticks"),
             };
-            let text = info.map_or_else(|| format!("{msg:02x?}"), |m| (m.format)(msg));
+            let text = match (slot.read_values(bytes), info) {
+                // A stage's named values, by name.
+                (Some((_, values)), _) => values
+                    .iter()
+                    .map(|(n, v)| format!("{n}: {v}"))
+                    .collect::<Vec<_>>()
+                    .join(", "),
+                (None, Some(m)) => (m.format)(msg),
+                (None, None) => format!("{msg:02x?}"),
+            };
             println!("tick {tick} [{age}] {text}");
             printed += 1;
             if count.is_some_and(|c| printed >= c) {

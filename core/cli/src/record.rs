@@ -271,7 +271,7 @@ fn open_group<W: Write + Seek>(
         .map_err(written)?;
     let mut port_channels = Vec::new();
     for slot in &layout.slots {
-        port_channels.push(match encoding::schema_of(slot.type_id) {
+        port_channels.push(match encoding::slot_schema(slot) {
             Some(s) => {
                 let schema = writer
                     .add_schema(&slot.type_name, "jsonschema", s.to_string().as_bytes())
@@ -425,7 +425,7 @@ fn take_frames<W: Write + Seek>(
             if seq != h.seq {
                 continue;
             }
-            if let Some(v) = encoding::json_of(slot.type_id, at) {
+            if let Some(v) = encoding::slot_json(slot, at) {
                 let text = v.to_string();
                 summary.unflushed_bytes += text.len();
                 writer.write_to_known_channel(&header(*channel), text.as_bytes())?;

@@ -138,6 +138,14 @@ pub struct ReplayPlan {
 
 /// Runs the replay; the run's summary.
 pub fn replay(p: &ReplayPlan) -> Result<String, ReplayError> {
+    // The options first: a wrong one is said before the file is read.
+    if p.speed != 0.0 && p.speed != 1.0 {
+        return Err(format!(
+            "--speed {}: write 0 (as fast as possible) or 1 (real time)",
+            p.speed
+        )
+        .into());
+    }
     // The whole file is checked first: a damaged recording replays nothing.
     let rec = Overview::of(&p.input).map_err(ReplayError::Recording)?;
     if rec.cut_short {

@@ -88,6 +88,57 @@ pub struct PortSlot {
     /// Other processes may write it (`pliant send`): the stage lists it in `injectable`.
     #[serde(default)]
     pub injectable: bool,
+    /// For a stage's named values ([`STAGE_VALUES_TYPE`], port [`VALUES_PORT`]): their
+    /// names, in order; the slot holds a message header and one f64 per name.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub value_names: Vec<String>,
+}
+
+/// The port name of a stage's named values (`admittance.values`).
+pub const VALUES_PORT: &str = "values";
+/// The type name of a named-values slot.
+pub const STAGE_VALUES_TYPE: &str = "pliant.StageValues/1";
+/// Its type id.
+pub const STAGE_VALUES_TYPE_ID: u64 = pliant_sdk::type_id_of(STAGE_VALUES_TYPE);
+
+impl PortSlot {
+    /// The slot of stage `stage`'s named values `names` (offset assigned by
+    /// [`FrameLayout::new`]).
+    pub fn values(stage: &str, names: &[String]) -> PortSlot {
+        PortSlot {
+            stage: stage.to_string(),
+            port: VALUES_PORT.to_string(),
+            type_id: STAGE_VALUES_TYPE_ID,
+            type_name: STAGE_VALUES_TYPE.to_string(),
+            offset: 0,
+            size: core::mem::size_of::<pliant_sdk::Header>() + 8 * names.len(),
+            injectable: false,
+            value_names: names.to_vec(),
+        }
+    }
+
+    /// The named values this slot holds in `frame` (with the tick that wrote them), if it is
+    /// a values slot that lies within the frame.
+    pub fn read_values(&self, frame: &[u8]) -> Option<(u64, Vec<(String, f64)>)> {
+        if self.type_id != STAGE_VALUES_TYPE_ID {
+            return None;
+        }
+        let at = frame.get(self.offset..self.offset + self.size)?;
+        let seq = u64::from_ne_bytes(at[..8].try_into().ok()?);
+        let values = self
+            .value_names
+            .iter()
+            .enumerate()
+            .map(|(k, n)| {
+                let o = 16 + 8 * k;
+                (
+                    n.clone(),
+                    f64::from_ne_bytes(at[o..o + 8].try_into().expect("8 bytes")),
+                )
+            })
+            .collect();
+        Some((seq, values))
+    }
 }
 
 impl PortSlot {
@@ -110,6 +161,7 @@ impl PortSlot {
             offset: 0,
             size: port.size,
             injectable: false,
+            value_names: Vec::new(),
         }
     }
     /// `stage.port`.

@@ -76,6 +76,8 @@ pub struct Plugin {
     pub outputs: Vec<PortInfo>,
     /// It reads the pipeline's robot description (`Stage::USES_ROBOT`).
     pub uses_robot: bool,
+    /// The names of the values it publishes per tick besides its ports (`Stage::VALUES`).
+    pub values: Vec<String>,
     /// The file whose code runs: `path` for the first version of a library, a private copy
     /// named by its hash for a later one.
     pub library: PathBuf,
@@ -608,11 +610,37 @@ unsafe fn check_header(header_ptr: *const PluginHeader, path: &Path) -> Result<P
             header.sdk_version.to_string_lossy(),
         )
     };
+    if desc.n_values > pliant_sdk::abi::MAX_VALUES || (desc.n_values > 0 && desc.values.is_null()) {
+        return Err(LoadError::BadDescriptor(format!(
+            "{} named values declared; at most {}",
+            desc.n_values,
+            pliant_sdk::abi::MAX_VALUES
+        )));
+    }
+    let values: Vec<String> = if desc.n_values == 0 {
+        Vec::new()
+    } else {
+        // SAFETY: static array of n_values names.
+        unsafe { core::slice::from_raw_parts(desc.values, desc.n_values) }
+            .iter()
+            // SAFETY: static strings of the plugin.
+            .map(|n| unsafe { n.to_string_lossy() })
+            .collect()
+    };
+    if let Some(bad) = values
+        .iter()
+        .find(|n| n.is_empty() || !n.chars().all(|c| c.is_ascii_alphanumeric() || c == '_'))
+    {
+        return Err(LoadError::BadDescriptor(format!(
+            "value name {bad:?} is not a plain identifier (letters, digits, `_`)"
+        )));
+    }
     Ok(Plugin {
         name,
         version,
         sdk_version,
         path: path.to_path_buf(),
+        values,
         inputs: ports(desc.inputs, desc.n_inputs)?,
         outputs: ports(desc.outputs, desc.n_outputs)?,
         uses_robot: desc.uses & pliant_sdk::abi::USES_ROBOT != 0,

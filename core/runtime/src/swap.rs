@@ -508,17 +508,12 @@ impl Server {
 
     fn tick_info(&self) -> TickInfo {
         let seq = self.seq.load(Ordering::Relaxed);
-        TickInfo {
-            seq,
-            stamp_ns: if self.simulated {
-                seq * self.period_ns
-            } else {
-                0
-            },
-            period_ns: self.period_ns,
-            stop_request: 0,
-            simulated: self.simulated as u32,
-        }
+        let stamp_ns = if self.simulated {
+            seq * self.period_ns
+        } else {
+            0
+        };
+        TickInfo::new(seq, stamp_ns, self.period_ns, self.simulated)
     }
 
     fn run(mut self, shutdown: &AtomicBool) -> SwapLog {
@@ -681,6 +676,21 @@ impl Server {
                 crate::scheduler::runner::lifecycle_failure(&e, "start")
             )
         })?;
+        // Named values go on in the stage's slot when the new plugin names the same ones;
+        // other names are not kept (the frame's layout is the pipeline's).
+        let values = view
+            .binding
+            .values
+            .filter(|_| plugin.values == view.plugin.values);
+        if values.is_none() && !plugin.values.is_empty() {
+            self.event(format!(
+                "stage `{}`: plugin {} names other values ({}) than the stage's slot: they are not recorded; restart the pipeline to record them",
+                view.name,
+                plugin.name,
+                plugin.values.join(", ")
+            ));
+        }
+        let view = &self.stages[index];
         let binding = StageBinding {
             inputs: map.inputs.iter().map(|&k| view.binding.inputs[k]).collect(),
             outputs: map
@@ -688,6 +698,7 @@ impl Server {
                 .iter()
                 .map(|&k| view.binding.outputs[k])
                 .collect(),
+            values,
         };
         let (inputs, outputs) =
             crate::scheduler::runner::empty_slots(binding.inputs.len(), binding.outputs.len());

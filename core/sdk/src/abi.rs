@@ -18,8 +18,24 @@ use core::ffi::c_void;
 pub const MAGIC: u64 = u64::from_be_bytes(*b"PLIANT\0\x01");
 /// The ABI version this SDK speaks. The runtime loads only plugins with the same number.
 ///
-/// History: 1 — `create`, `step`, `destroy`; 2 — adds the lifecycle calls `start` and `stop`.
-pub const ABI_VERSION: u32 = 3;
+/// History: 1 — `create`, `step`, `destroy`; 2 — adds the lifecycle calls `start` and `stop`;
+/// 3 — `create` takes a [`CreateContext`]; 4 — a stage's named values ([`StageDesc::values`],
+/// [`TickInfo::values`]).
+pub const ABI_VERSION: u32 = 4;
+
+/// The most named values a stage may declare (`Stage::VALUES`).
+pub const MAX_VALUES: usize = 16;
+
+/// `names` as a static table of [`StrRef`]s (for `export_stage!`).
+pub const fn str_refs<const N: usize>(names: &[&'static str]) -> [StrRef; N] {
+    let mut out = [StrRef::new(""); N];
+    let mut k = 0;
+    while k < N {
+        out[k] = StrRef::new(names[k]);
+        k += 1;
+    }
+    out
+}
 /// Name of the one symbol a plugin exports (without the trailing NUL).
 pub const ENTRY_SYMBOL: &str = "pliant_stage_entry";
 /// Version of the SDK crate a plugin was built with.
@@ -118,6 +134,10 @@ pub struct StageDesc {
     pub uses: u32,
     #[doc(hidden)]
     pub _pad: u32,
+    /// Names of the values the stage publishes per tick besides its ports (ABI 4).
+    pub values: *const StrRef,
+    /// Number of names (at most [`MAX_VALUES`]).
+    pub n_values: usize,
 }
 
 /// [`StageDesc::uses`]: the stage reads the pipeline's robot description.
@@ -237,6 +257,29 @@ pub struct TickInfo {
     pub stop_request: u32,
     /// Non-zero when the clock is simulated (deterministic, as fast as possible).
     pub simulated: u32,
+    /// Where the stage being stepped writes its named values this tick (ABI 4; null when
+    /// nobody keeps them, or outside `step`).
+    pub values: *mut f64,
+    /// How many values `values` holds.
+    pub n_values: u32,
+    #[doc(hidden)]
+    pub _pad: u32,
+}
+
+impl TickInfo {
+    /// A tick record with no value table.
+    pub const fn new(seq: u64, stamp_ns: u64, period_ns: u64, simulated: bool) -> TickInfo {
+        TickInfo {
+            seq,
+            stamp_ns,
+            period_ns,
+            stop_request: 0,
+            simulated: simulated as u32,
+            values: core::ptr::null_mut(),
+            n_values: 0,
+            _pad: 0,
+        }
+    }
 }
 
 impl TickInfo {

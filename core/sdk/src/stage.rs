@@ -22,13 +22,7 @@ impl Tick {
     /// `seq · period`, on the simulated clock.
     pub fn simulated(seq: u64, period_s: f64) -> Tick {
         let period_ns = (period_s * 1e9).round() as u64;
-        Tick(TickInfo {
-            seq,
-            stamp_ns: seq * period_ns,
-            period_ns,
-            stop_request: 0,
-            simulated: 1,
-        })
+        Tick(TickInfo::new(seq, seq * period_ns, period_ns, true))
     }
     /// The next tick of a simulated clock: one period later, no stop asked.
     pub fn next(&self) -> Tick {
@@ -53,6 +47,17 @@ impl Tick {
     /// The ABI record behind this view.
     pub fn info(&self) -> &TickInfo {
         &self.0
+    }
+    /// Sets named value `k` (an index into [`Stage::VALUES`]) for this tick: what the stage
+    /// is doing inside (a damping, a gain, a residual), recorded as the channel
+    /// `/<stage>/values`, shown by `pliant echo STAGE.values`. A store into host memory: no
+    /// allocation, nothing at all when the value table is absent (outside `step`).
+    #[inline]
+    pub fn set_value(&mut self, k: usize, value: f64) {
+        if k < self.0.n_values as usize && !self.0.values.is_null() {
+            // SAFETY: the host points `values` at `n_values` f64s for the length of the step.
+            unsafe { *self.0.values.add(k) = value };
+        }
     }
     /// Sequence number of this tick, from 1 (0 in `start`: no tick has run yet).
     pub fn seq(&self) -> u64 {
@@ -243,6 +248,10 @@ pub trait Stage: Sized + 'static {
     /// ([`Context::robot`]); the runtime hands it only to such stages, and refuses a pipeline
     /// that has none. Default: false.
     const USES_ROBOT: bool = false;
+    /// Names of the values the stage publishes each tick besides its ports, with their unit in
+    /// the name (`"damping_n_s_per_m"`): set with [`Tick::set_value`], by index. They do not
+    /// count in the swap's port check. At most [`crate::abi::MAX_VALUES`]. Default: none.
+    const VALUES: &'static [&'static str] = &[];
     /// Builds the stage from its RON configuration text (`()` when the file gives none) and
     /// the [`Context`]: parse and check every setting (see [`crate::Fields`]), touch nothing.
     fn create(config: &str, context: &Context<'_>) -> Result<Self, StageError>;
@@ -475,7 +484,12 @@ macro_rules! export_stage {
                     0
                 },
                 _pad: 0,
+                values: VALUE_NAMES.as_ptr(),
+                n_values: N_VALUES,
             };
+            const N_VALUES: usize = <$stage as $crate::Stage>::VALUES.len();
+            static VALUE_NAMES: [$crate::abi::StrRef; N_VALUES] =
+                $crate::abi::str_refs::<N_VALUES>(<$stage as $crate::Stage>::VALUES);
             static HEADER: $crate::abi::PluginHeader = $crate::abi::PluginHeader {
                 magic: $crate::abi::MAGIC,
                 abi_version: $crate::abi::ABI_VERSION,
@@ -577,6 +591,15 @@ pub mod __glue {
                 0
             },
             _pad: 0,
+            values: Box::leak(
+                S::VALUES
+                    .iter()
+                    .map(|n| StrRef::new(n))
+                    .collect::<Vec<_>>()
+                    .into_boxed_slice(),
+            )
+            .as_ptr(),
+            n_values: S::VALUES.len(),
         }));
         Box::leak(Box::new(crate::abi::PluginHeader {
             magic: crate::abi::MAGIC,

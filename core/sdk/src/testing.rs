@@ -109,6 +109,9 @@ pub struct TestStage<S: Stage> {
     /// The tick handed to the next call (`seq` and the time advance by one period per step;
     /// 1 kHz on the simulated clock unless changed).
     pub tick: Tick,
+    /// The stage's named values as its last step set them ([`Stage::VALUES`] order; NaN
+    /// where not set).
+    values: [f64; crate::abi::MAX_VALUES],
     _stage: PhantomData<S>,
 }
 
@@ -159,6 +162,7 @@ impl<S: Stage> TestStage<S> {
             error,
             started: false,
             tick: Tick::simulated(0, 1e-3),
+            values: [f64::NAN; crate::abi::MAX_VALUES],
             _stage: PhantomData,
         })
     }
@@ -250,6 +254,9 @@ impl<S: Stage> TestStage<S> {
             o.produced = 0;
         }
         let mut tick: TickInfo = *self.tick.info();
+        self.values = [f64::NAN; crate::abi::MAX_VALUES];
+        tick.values = self.values.as_mut_ptr();
+        tick.n_values = S::VALUES.len().min(crate::abi::MAX_VALUES) as u32;
         let (inputs, outputs) = (&self.ports.inputs, &mut self.ports.outputs);
         let mut buf = ErrorBuf::over(&mut self.error[..]);
         // SAFETY: handle from create; slots point into our memory with room for each message.
@@ -264,6 +271,8 @@ impl<S: Stage> TestStage<S> {
                 &mut buf,
             )
         };
+        tick.values = core::ptr::null_mut();
+        tick.n_values = 0;
         self.tick = *Tick::from_info(&tick);
         if status == STATUS_OK {
             Ok(())
@@ -271,6 +280,13 @@ impl<S: Stage> TestStage<S> {
             // SAFETY: the storage is alive.
             Err(unsafe { buf.message() })
         }
+    }
+
+    /// Named value `name` ([`Stage::VALUES`]) as the last step set it; `None` for a name the
+    /// stage does not declare or a value it did not set.
+    pub fn value(&self, name: &str) -> Option<f64> {
+        let k = S::VALUES.iter().position(|n| *n == name)?;
+        Some(self.values[k]).filter(|v| !v.is_nan())
     }
 
     /// Output `name` if the last step produced it.

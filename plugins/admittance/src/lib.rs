@@ -76,6 +76,10 @@ impl Admittance {
 impl Stage for Admittance {
     type Inputs<'a> = AdmittanceInputs<'a>;
     type Outputs<'a> = AdmittanceOutputs<'a>;
+    /// What it does inside, per tick (`pliant echo admittance.values`, the recording's
+    /// `/admittance/values`): the damping in force (mean over the axes, the B a variable
+    /// admittance would change) and the speed it commands.
+    const VALUES: &'static [&'static str] = &["damping_n_s_per_m", "speed_m_s"];
 
     fn create(text: &str, context: &Context<'_>) -> Result<Self, StageError> {
         let config: AdmittanceConfig = parse_config(text)?;
@@ -111,11 +115,15 @@ impl Stage for Admittance {
                 && w.flags & (Wrench::INVALID | Wrench::SATURATED | Wrench::UNTARED) == 0
                 && w.force.iter().all(|f| f.is_finite())
         });
+        let damping = self.config.damping_n_s_per_m.iter().sum::<f64>() / 3.0;
+        tick.set_value(0, damping);
         let Some(w) = usable else {
             self.velocity = [0.0; 3];
+            tick.set_value(1, 0.0);
             return Ok(());
         };
         let v = self.update(w.force, tick.dt());
+        tick.set_value(1, v.iter().map(|c| c * c).sum::<f64>().sqrt());
         outputs.twist.put(Twist {
             linear: v,
             ..Default::default()
@@ -136,6 +144,26 @@ mod tests {
     fn model(m: f64, b: f64) -> Admittance {
         let raised = Context::new(None, MotionLimits::OUTER);
         Admittance::create(&format!("(mass_kg: ({m}, {m}, {m}), damping_n_s_per_m: ({b}, {b}, {b}), dead_band_n: 0.0, max_speed_m_s: 1.0)"), &raised).unwrap()
+    }
+
+    #[test]
+    fn it_publishes_its_damping_and_the_speed_it_commands() {
+        use pliant_sdk::testing::TestStage;
+        let mut t =
+            TestStage::<Admittance>::new("(damping_n_s_per_m: (10.0, 20.0, 30.0))").unwrap();
+        t.set_input(
+            "wrench",
+            Wrench {
+                frame: FrameId::Base as u32,
+                force: [2.0, 0.0, 0.0],
+                ..Default::default()
+            },
+        );
+        t.step().unwrap();
+        assert_eq!(t.value("damping_n_s_per_m"), Some(20.0));
+        let v = t.output::<Twist>("twist").unwrap().linear;
+        assert_eq!(t.value("speed_m_s"), Some(v[0].abs()));
+        assert_eq!(t.value("no_such_value"), None);
     }
 
     #[test]

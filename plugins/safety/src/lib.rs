@@ -222,6 +222,8 @@ impl Stage for Safety {
     type Outputs<'a> = SafetyOutputs<'a>;
 
     const USES_ROBOT: bool = true;
+    /// `pliant echo safety.values`, the recording's `/safety/values`.
+    const VALUES: &'static [&'static str] = &["distance_to_target_m", "contact_force_n"];
 
     fn create(config: &str, context: &Context<'_>) -> Result<Self, StageError> {
         let c: SafetyConfig = parse_config(config)?;
@@ -475,6 +477,12 @@ impl Stage for Safety {
         }
         self.report.mode = self.mode;
         let r = self.reference.expect("set");
+        // Inside, per tick: how far the wrist reference is from the target it drives to
+        // (not set without a target) and the contact force it compares with its threshold.
+        if let Some((goal, _, _)) = self.target {
+            tick.set_value(0, (goal - r).norm());
+        }
+        tick.set_value(1, force.abs().max());
         let joints = match solved {
             Some((p, joints)) if p == r => Some(joints),
             _ => self.geometry.ik(&r, &seed, &self.joints).ok(),
@@ -545,6 +553,18 @@ mod tests {
             SafetyMode::STANDBY
         );
         (t, joints)
+    }
+
+    #[test]
+    fn it_says_how_far_the_target_is_and_the_force_it_compares() {
+        let (mut t, joints) = ready();
+        assert_eq!(t.value("distance_to_target_m"), None, "no target yet");
+        assert_eq!(t.value("contact_force_n"), Some(0.0));
+        t.set_input("target", target(1, [0.3, 0.1, -0.2]));
+        t.set_input("joints", joints);
+        t.step().unwrap();
+        let d = t.value("distance_to_target_m").expect("a target");
+        assert!((d - 0.2).abs() < 0.01, "{d}");
     }
 
     #[test]

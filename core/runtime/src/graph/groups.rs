@@ -60,6 +60,8 @@ pub struct StageBinding {
     pub inputs: Vec<InputSource>,
     /// Per plugin output, (byte offset, size) in this group's frame.
     pub outputs: Vec<(usize, usize)>,
+    /// Its named values: (byte offset of the slot, number of values), if it has any.
+    pub values: Option<(usize, usize)>,
 }
 
 /// Everything a group's runner needs to know, resolved from the plan.
@@ -202,7 +204,17 @@ impl Plan {
                 .iter()
                 .map(|&k| (gp.layout.slots[k].offset, gp.layout.slots[k].size))
                 .collect();
-            stages.push(StageBinding { inputs, outputs });
+            let values = s.values.map(|k| {
+                (
+                    gp.layout.slots[k].offset,
+                    gp.layout.slots[k].value_names.len(),
+                )
+            });
+            stages.push(StageBinding {
+                inputs,
+                outputs,
+                values,
+            });
         }
         // It wakes every group that waits for its frames: its consumers, and under the
         // simulated clock also its producers (they wait for it to finish a tick).

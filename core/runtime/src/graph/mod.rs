@@ -51,6 +51,8 @@ pub struct PlannedStage {
     pub group: usize,
     /// Slot index in its group's frame layout of each plugin output, in port order.
     pub outputs: Vec<usize>,
+    /// Slot index of its named values, if its plugin declares any.
+    pub values: Option<usize>,
 }
 
 /// A validated pipeline, ready to instantiate.

@@ -411,6 +411,19 @@ fn lay_out_frames(
                 slot.injectable = s.injectable.contains(&o.name);
                 group_slots[g].push(slot);
             }
+            // Its named values, after its ports: recorded and echoed, never wired.
+            if !p.values.is_empty()
+                && !p
+                    .outputs
+                    .iter()
+                    .any(|o| o.name == crate::frame::VALUES_PORT)
+            {
+                slot_of.insert(
+                    (s.name.clone(), crate::frame::VALUES_PORT.to_string()),
+                    (g, group_slots[g].len()),
+                );
+                group_slots[g].push(PortSlot::values(&s.name, &p.values));
+            }
         }
     }
     (group_slots, slot_of)
@@ -482,7 +495,15 @@ impl Wiring<'_> {
             .iter()
             .map(|o| self.slot_of[&(s.name.clone(), o.name.clone())].1)
             .collect();
+        let values = (!p.values.is_empty())
+            .then(|| {
+                self.slot_of
+                    .get(&(s.name.clone(), crate::frame::VALUES_PORT.to_string()))
+                    .map(|&(_, k)| k)
+            })
+            .flatten();
         ok.then(|| PlannedStage {
+            values,
             name: s.name.clone(),
             plugin: p.clone(),
             config_text,

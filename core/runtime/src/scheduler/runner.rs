@@ -366,13 +366,12 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
 
     /// The tick record handed to `start` (the first tick to come) and `stop` (the last).
     fn lifecycle_tick(&self) -> TickInfo {
-        TickInfo {
-            seq: self.seq,
-            stamp_ns: self.last_stamp,
-            period_ns: self.run.period_ns,
-            stop_request: 0,
-            simulated: self.run.simulated as u32,
-        }
+        TickInfo::new(
+            self.seq,
+            self.last_stamp,
+            self.run.period_ns,
+            self.run.simulated,
+        )
     }
 
     /// Starts every stage in wiring order. When one fails, the stages already started are
@@ -577,13 +576,7 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
             (*h).origin_ns = origin_ns;
         }
         TickFrames {
-            info: TickInfo {
-                seq,
-                stamp_ns,
-                period_ns: self.run.period_ns,
-                stop_request: 0,
-                simulated: simulated as u32,
-            },
+            info: TickInfo::new(seq, stamp_ns, self.run.period_ns, simulated),
             origin_ns,
             base,
             prev: self.shadow.as_ptr() as *const u8,
@@ -707,8 +700,28 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
             StageTiming::Span { from, to } => k == from || k == to,
         };
         let t0 = timed.then(Instant::now);
+        // Its named values are written into its slot of this frame, for this step only.
+        if let Some((offset, n)) = st.binding.values {
+            // SAFETY: the slot lies inside the frame (from the layout): a header, n f64s.
+            t.info.values = unsafe {
+                t.base
+                    .add(offset + core::mem::size_of::<pliant_sdk::Header>())
+            }
+            .cast::<f64>();
+            t.info.n_values = n as u32;
+        }
         // SAFETY: slots match the plugin's ports (checked by Plan::build) and point into live frames.
         let result = unsafe { st.instance.step(&mut t.info, &st.inputs, &mut st.outputs) };
+        t.info.values = core::ptr::null_mut();
+        t.info.n_values = 0;
+        if let (Ok(()), Some((offset, _))) = (&result, st.binding.values) {
+            // SAFETY: as above; the slot starts with a Header.
+            unsafe {
+                let h = t.base.add(offset) as *mut pliant_sdk::Header;
+                (*h).seq = seq;
+                (*h).stamp_ns = t.info.stamp_ns;
+            }
+        }
         if let Some((probe, h)) = &mut self.probe
             && *probe == k
         {
