@@ -213,10 +213,17 @@ impl Watcher {
                     .find(|(g, _, _)| g == name)
                     .map(|(_, s, r)| (Some(s.clone()), *r))
                     .unwrap_or((None, 0));
+                // A group whose process is gone has ended; one that is there and silent
+                // does not respond.
+                let gone = st.as_ref().is_some_and(|s| {
+                    // SAFETY: signal 0 only asks whether the process exists.
+                    s.pid > 0 && unsafe { libc::kill(s.pid as i32, 0) } != 0
+                });
                 let state = match (supervised, age_s) {
                     (Some(s), _) => s,
                     (None, Some(a)) if a < 1.5 => "running".into(),
-                    (None, Some(a)) => format!("not responding ({a:.1} s)"),
+                    (None, Some(a)) if gone => format!("ended ({a:.0} s ago)"),
+                    (None, Some(a)) => format!("not responding for {a:.1} s"),
                     (None, None) => "not responding".into(),
                 };
                 GroupView {
@@ -352,7 +359,9 @@ fn interactive(w: &mut Watcher) -> Result<(), String> {
                     ),
                     None => snap.pipeline.clone(),
                 };
-                let mut rows = Vec::new();
+                // Cells first, so each column is as wide as what it holds (names are not cut
+                // while the right of the screen stays empty).
+                let mut cells: Vec<(Vec<String>, bool)> = Vec::new();
                 for g in &snap.groups {
                     let (tick, overruns, links) = g.status.as_ref().map_or(
                         (String::new(), String::new(), String::new()),
@@ -368,8 +377,8 @@ fn interactive(w: &mut Watcher) -> Result<(), String> {
                             )
                         },
                     );
-                    rows.push(
-                        Row::new(vec![
+                    cells.push((
+                        vec![
                             format!("group {}", g.group),
                             g.state.clone(),
                             format!("tick {tick}"),
@@ -377,21 +386,48 @@ fn interactive(w: &mut Watcher) -> Result<(), String> {
                             format!("restarts {}", g.restarts),
                             String::new(),
                             links,
-                        ])
-                        .style(Style::default().add_modifier(Modifier::BOLD)),
-                    );
+                        ],
+                        true,
+                    ));
                     for t in g.status.iter().flat_map(|s| &s.stages) {
-                        rows.push(Row::new(vec![
-                            format!("  {}", t.name),
-                            t.plugin.clone(),
-                            format!("{:.2}", t.mean_us),
-                            format!("{:.2}", t.p99_us),
-                            format!("{:.2}", t.max_us),
-                            t.errors.to_string(),
-                            t.panicked_at.map_or(String::new(), |p| format!("panicked at {p}")),
-                        ]));
+                        cells.push((
+                            vec![
+                                format!("  {}", t.name),
+                                t.plugin.clone(),
+                                format!("{:.2}", t.mean_us),
+                                format!("{:.2}", t.p99_us),
+                                format!("{:.2}", t.max_us),
+                                t.errors.to_string(),
+                                t.panicked_at.map_or(String::new(), |p| format!("panicked at {p}")),
+                            ],
+                            false,
+                        ));
                     }
                 }
+                let header = ["stage", "plugin", "mean µs", "p99 µs", "max µs", "errors", ""];
+                let widths: Vec<u16> = (0..header.len())
+                    .map(|k| {
+                        cells
+                            .iter()
+                            .map(|(c, _)| c[k].chars().count())
+                            .chain([header[k].chars().count()])
+                            .max()
+                            .unwrap_or(0) as u16
+                            + 2
+                    })
+                    .collect();
+                let width = |k: usize| widths[k];
+                let rows: Vec<Row> = cells
+                    .into_iter()
+                    .map(|(c, bold)| {
+                        let r = Row::new(c);
+                        if bold {
+                            r.style(Style::default().add_modifier(Modifier::BOLD))
+                        } else {
+                            r
+                        }
+                    })
+                    .collect();
                 let [top, body] =
                     Layout::vertical([Constraint::Length(3), Constraint::Min(0)]).areas(f.area());
                 f.render_widget(
@@ -401,17 +437,17 @@ fn interactive(w: &mut Watcher) -> Result<(), String> {
                 let table = Table::new(
                     rows,
                     [
-                        Constraint::Length(22),
-                        Constraint::Length(18),
-                        Constraint::Length(12),
-                        Constraint::Length(12),
-                        Constraint::Length(12),
-                        Constraint::Length(8),
+                        Constraint::Length(width(0)),
+                        Constraint::Length(width(1)),
+                        Constraint::Length(width(2)),
+                        Constraint::Length(width(3)),
+                        Constraint::Length(width(4)),
+                        Constraint::Length(width(5)),
                         Constraint::Min(10),
                     ],
                 )
                 .header(
-                    Row::new(vec!["stage", "plugin", "mean µs", "p99 µs", "max µs", "errors", ""])
+                    Row::new(header.to_vec())
                         .style(Style::default().add_modifier(Modifier::UNDERLINED)),
                 )
                 .block(Block::default().borders(Borders::ALL));

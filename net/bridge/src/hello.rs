@@ -139,6 +139,7 @@ mod tests {
                 offset: 0,
                 size: 64,
                 injectable: false,
+                value_names: Vec::new(),
             })
             .collect();
         FrameLayout::new("thesis", group, slots)
