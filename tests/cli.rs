@@ -841,6 +841,69 @@ fn a_second_run_of_the_same_name_writes_a_folder_of_its_own() {
 }
 
 #[test]
+fn bench_stage_times_one_stage_on_recorded_inputs_and_counts_its_allocations() {
+    let prefix = IpcPrefix::new();
+    let dir = std::env::temp_dir().join(format!("pliant-bench-stage-{}", prefix.0));
+    std::fs::create_dir_all(&dir).unwrap();
+    // A chain whose middle stage allocates 3 blocks a step, recorded.
+    let file = dir.join("alloc.ron");
+    std::fs::write(
+        &file,
+        r#"Pipeline(
+    name: "bench_stage",
+    rate_hz: 1000.0,
+    stages: [
+        Stage(name: "source", plugin: "probe_source"),
+        Stage(name: "alloc", plugin: "fault_stage", config: (fault: AllocateEveryStep(3)), inputs: {"input": "source.sample"}),
+        Stage(name: "relay", plugin: "probe_relay", inputs: {"input": "alloc.output"}),
+    ],
+)"#,
+    )
+    .unwrap();
+    let rec = dir.join("rec.mcap");
+    assert_success(&pliant(
+        &prefix,
+        &[
+            "run",
+            file.to_str().unwrap(),
+            "--ticks",
+            "2000",
+            "--record",
+            rec.to_str().unwrap(),
+        ],
+    ));
+    let rec = rec.to_str().unwrap();
+    let alloc = pliant(&prefix, &["bench-stage", "alloc", rec, "--rounds", "2"]);
+    assert_success(&alloc);
+    let said = String::from_utf8_lossy(&alloc.stdout);
+    assert!(
+        said.contains("fed 2000 recorded ticks")
+            && said.contains("4000 steps, 0 returned an error"),
+        "{said}"
+    );
+    assert!(
+        said.contains("allocations: 12000 in 4000 steps (3.000 a step)"),
+        "{said}"
+    );
+    let relay = pliant(&prefix, &["bench-stage", "relay", rec]);
+    let said = String::from_utf8_lossy(&relay.stdout);
+    assert!(
+        said.contains("allocations: 0 in 6000 steps") && said.contains("p50 "),
+        "{said}"
+    );
+    // A stage the file does not have, or whose producer the recording lacks.
+    let none = pliant(&prefix, &["bench-stage", "nosuch", rec]);
+    assert!(
+        !none.status.success()
+            && String::from_utf8_lossy(&none.stderr)
+                .contains("has no stage `nosuch` (its stages: source, alloc, relay)"),
+        "{}",
+        String::from_utf8_lossy(&none.stderr)
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
 fn help_names_every_command_in_its_first_line() {
     let prefix = IpcPrefix::new();
     let out = pliant(&prefix, &["--help"]);

@@ -237,13 +237,27 @@ pub fn is_alive(pid: i32) -> bool {
 /// then waits until it reports the target reached.
 pub fn reach_target(prefix: &IpcPrefix, target: [&str; 3], limit: Duration) {
     let send = || {
-        let sent = crate::pliant(prefix, &["send", "target", target[0], target[1], target[2]]);
-        let said = String::from_utf8_lossy(&sent.stdout).into_owned();
-        assert!(
-            sent.status.success() && said.contains("accepted by `safety`"),
-            "{said}{}",
-            String::from_utf8_lossy(&sent.stderr)
-        );
+        // A target that arrives in a fault hold (a stale reading on a loaded machine) is
+        // refused, as the safety rules say; a user sends it again once the hold has cleared,
+        // and so does this (a few times).
+        for attempt in 1.. {
+            let sent = crate::pliant(prefix, &["send", "target", target[0], target[1], target[2]]);
+            let said = String::from_utf8_lossy(&sent.stdout).into_owned();
+            let err = String::from_utf8_lossy(&sent.stderr).into_owned();
+            if sent.status.success() && said.contains("accepted by `safety`") {
+                return;
+            }
+            assert!(
+                attempt < 4 && err.contains("rejected by `safety`: in fault"),
+                "{said}{err}"
+            );
+            eprintln!(
+                "target refused in a fault hold (attempt {attempt}); sending it again: {err}"
+            );
+            wait_for("standby again", Duration::from_secs(10), || {
+                crate::echoed_mode(&echo(prefix, "safety.mode")) == Some(SafetyMode::STANDBY)
+            });
+        }
     };
     send();
     // A fault on the way (a stale reading on a loaded machine) holds the arm and, once it

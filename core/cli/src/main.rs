@@ -8,7 +8,9 @@ use clap::{Parser, Subcommand, ValueEnum};
 use pliant_runtime::plugin::PluginSearch;
 use pliant_runtime::{scheduler, transport};
 
+mod alloc_count;
 mod bench;
+mod bench_stage;
 mod bridge;
 mod diff;
 mod encoding;
@@ -192,6 +194,23 @@ enum Command {
         /// How long to wait for a running pipeline [s].
         #[arg(long, default_value_t = 5.0)]
         timeout: f64,
+    },
+    /// Measure one stage fed the inputs a recording holds, in a tight loop: its step time (p50,
+    /// p99, max; ns) and the allocations a step makes.
+    BenchStage {
+        /// The stage, by its name in the pipeline file (e.g. `admittance`).
+        stage: String,
+        /// The recording (`pliant run --record`, `pliant record`).
+        input: String,
+        /// The pipeline file whose stage (plugin and config) is measured (default: the one the
+        /// recording names); a stage of your own in a copy of it is measured the same way.
+        file: Option<String>,
+        /// Passes over the recorded ticks.
+        #[arg(long, default_value_t = 3)]
+        rounds: u32,
+        /// At most this many recorded ticks.
+        #[arg(long)]
+        ticks: Option<u64>,
     },
     /// Measure end-to-end latency: run a pipeline in real time and record, per tick, the time
     /// from the first stage's step (the sensor sample) to the last stage's step (the drive
@@ -551,6 +570,19 @@ fn main() -> ExitCode {
             pipeline,
             timeout,
         } => outcome(swap(&stage, &plugin, config, pipeline, timeout)),
+        Command::BenchStage {
+            stage,
+            input,
+            file,
+            rounds,
+            ticks,
+        } => outcome(bench_stage::run(&bench_stage::StageBench {
+            stage,
+            input,
+            file,
+            rounds,
+            ticks,
+        })),
         Command::Check {
             file,
             vars,

@@ -31,6 +31,9 @@ pub enum Fault {
     FailStop,
     /// `stop` panics.
     PanicInStop,
+    /// `step` allocates (and frees) this many heap blocks every tick: what an allocation
+    /// counter must see.
+    AllocateEveryStep(u32),
 }
 
 /// Configuration of `fault_stage`.
@@ -144,6 +147,12 @@ impl Stage for FaultStage {
             Fault::HangAtTick(n) if tick.seq() >= n => loop {
                 std::thread::sleep(std::time::Duration::from_millis(100));
             },
+            Fault::AllocateEveryStep(n) => {
+                for k in 0..n {
+                    let block = vec![k as u8; 64 + k as usize];
+                    core::hint::black_box(&block);
+                }
+            }
             _ => {}
         }
         if let Some(input) = inputs.input.fresh() {
