@@ -69,6 +69,12 @@ fn top_once_json_lists_every_group_and_stage_of_a_multi_process_pipeline_and_rec
         plain.contains("group `sensing`: running") && plain.contains("safety (safety.mode)"),
         "{plain}"
     );
+    // The named values of the stages beside the safety stage.
+    assert!(
+        plain.contains("values of `safety`: distance_to_target_m: ")
+            && plain.contains("contact_force_n: "),
+        "{plain}"
+    );
     // A recorder attached from outside takes every group.
     let rec = file.with_file_name("groups.mcap");
     let recorder = spawn(

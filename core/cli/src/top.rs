@@ -60,6 +60,9 @@ pub struct Snapshot {
     pub groups: Vec<GroupView>,
     /// The safety stage, when the pipeline has one mode report.
     pub safety: Option<SafetyView>,
+    /// The named values of the stages in the safety stage's group (`Stage::VALUES`): per
+    /// stage, each name and its value at the last frame seen.
+    pub values: Vec<(String, Vec<(String, f64)>)>,
 }
 
 /// Readers of one pipeline's snapshots.
@@ -71,6 +74,9 @@ struct Watcher {
     states: Vec<(String, String, u32)>,
     safety: Option<(pliant_runtime::frame::PortSlot, transport::FrameSubscriber)>,
     last_safety: Option<SafetyView>,
+    /// The named-values slots of that group's frame, and what they held last.
+    value_slots: Vec<pliant_runtime::frame::PortSlot>,
+    last_values: Vec<(String, Vec<(String, f64)>)>,
 }
 
 impl Watcher {
@@ -119,6 +125,7 @@ impl Watcher {
         // pipeline has announced its layout without one (a loaded machine announces slowly).
         let has_mode = |l: &FrameLayout| l.slots.iter().any(|s| s.type_id == mode_report_id());
         let announced = std::cell::RefCell::new(std::collections::BTreeSet::new());
+        let value_slots = std::cell::RefCell::new(Vec::new());
         let safety = ipc
             .find_layout(
                 |l| {
@@ -141,6 +148,12 @@ impl Watcher {
                     .iter()
                     .find(|s| s.type_id == mode_report_id())?
                     .clone();
+                *value_slots.borrow_mut() = l
+                    .slots
+                    .iter()
+                    .filter(|s| s.type_id == pliant_runtime::frame::STAGE_VALUES_TYPE_ID)
+                    .cloned()
+                    .collect();
                 Some((slot, ipc.frame_subscriber(&l).ok()?))
             });
         let n = groups.len();
@@ -152,6 +165,8 @@ impl Watcher {
             states: Vec::new(),
             safety,
             last_safety: None,
+            value_slots: value_slots.into_inner(),
+            last_values: Vec::new(),
         })
     }
 
@@ -180,6 +195,14 @@ impl Watcher {
         if let Some((slot, frames)) = &self.safety {
             while let Ok(Some(s)) = frames.receive() {
                 let bytes = pliant_runtime::frame::words_as_bytes(s.payload());
+                self.last_values = self
+                    .value_slots
+                    .iter()
+                    .filter_map(|v| {
+                        v.read_values(bytes)
+                            .map(|(_, vals)| (v.stage.clone(), vals))
+                    })
+                    .collect();
                 if let Some(r) = slot.read::<pliant_sdk::ModeReport>(bytes) {
                     self.last_safety = Some(SafetyView {
                         port: slot.qualified(),
@@ -239,6 +262,7 @@ impl Watcher {
             pipeline: self.pipeline.clone(),
             groups,
             safety: self.last_safety.take(),
+            values: self.last_values.clone(),
         }
     }
 }
@@ -332,7 +356,19 @@ fn text(s: &Snapshot) -> String {
             None => out.push_str(&format!("group `{}`: {}\n", g.group, g.state)),
         }
     }
+    for (stage, values) in &s.values {
+        out.push_str(&format!("values of `{stage}`: {}\n", values_text(values)));
+    }
     out
+}
+
+/// `name: value, …` with values rounded for reading.
+fn values_text(values: &[(String, f64)]) -> String {
+    values
+        .iter()
+        .map(|(n, v)| format!("{n}: {v:.4}"))
+        .collect::<Vec<_>>()
+        .join(", ")
 }
 
 /// The live view, until `q`, Esc or Ctrl-C.
@@ -358,6 +394,18 @@ fn interactive(w: &mut Watcher) -> Result<(), String> {
                         snap.pipeline, v.tick, v.mode, v.event, v.target_id, v.target[0], v.target[1], v.target[2], v.collisions, v.detours, v.peak_force_n
                     ),
                     None => snap.pipeline.clone(),
+                };
+                let head = if snap.values.is_empty() {
+                    head
+                } else {
+                    format!(
+                        "{head}\n{}",
+                        snap.values
+                            .iter()
+                            .map(|(stage, v)| format!("{stage}: {}", values_text(v)))
+                            .collect::<Vec<_>>()
+                            .join("   ")
+                    )
                 };
                 // Cells first, so each column is as wide as what it holds (names are not cut
                 // while the right of the screen stays empty).
@@ -429,7 +477,7 @@ fn interactive(w: &mut Watcher) -> Result<(), String> {
                     })
                     .collect();
                 let [top, body] =
-                    Layout::vertical([Constraint::Length(3), Constraint::Min(0)]).areas(f.area());
+                    Layout::vertical([Constraint::Length(4), Constraint::Min(0)]).areas(f.area());
                 f.render_widget(
                     Paragraph::new(head).block(Block::default().borders(Borders::ALL).title("pliant top (q to quit)")),
                     top,
