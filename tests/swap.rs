@@ -220,6 +220,14 @@ fn pliant_swap_replaces_a_stage_live_and_refuses_what_does_not_fit() {
     );
     assert!(ok, "{said}");
     assert_eq!(gain_now(&prefix), 3.0, "swapped back");
+    // `pliant top` keeps a row per plugin that ran in the stage too.
+    let top = pliant(&prefix, &["top", "--once"]);
+    let top = String::from_utf8_lossy(&top.stdout).into_owned();
+    assert!(
+        top.lines()
+            .any(|l| l.contains("scale") && l.contains("fault_stage") && l.contains("until tick")),
+        "{top}"
+    );
 
     let summary = run.stop();
     assert!(

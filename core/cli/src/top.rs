@@ -345,8 +345,16 @@ fn text(s: &Snapshot) -> String {
                 ));
                 for t in &st.stages {
                     out.push_str(&format!(
-                        "  {:<16} {:<16} {:>9} {:>6} {:>9.2} {:>9.2} {:>9.2}\n",
-                        t.name, t.plugin, t.steps, t.errors, t.mean_us, t.p99_us, t.max_us
+                        "  {:<16} {:<16} {:>9} {:>6} {:>9.2} {:>9.2} {:>9.2}{}\n",
+                        t.name,
+                        t.plugin,
+                        t.steps,
+                        t.errors,
+                        t.mean_us,
+                        t.p99_us,
+                        t.max_us,
+                        t.until_tick
+                            .map_or(String::new(), |u| format!("  until tick {u} (swapped out)"))
                     ));
                 }
                 if let Some(e) = &st.last_event {
@@ -446,7 +454,11 @@ fn interactive(w: &mut Watcher) -> Result<(), String> {
                                 format!("{:.2}", t.p99_us),
                                 format!("{:.2}", t.max_us),
                                 t.errors.to_string(),
-                                t.panicked_at.map_or(String::new(), |p| format!("panicked at {p}")),
+                                match (t.panicked_at, t.until_tick) {
+                                    (_, Some(u)) => format!("swapped out at tick {u}"),
+                                    (Some(p), None) => format!("panicked at {p}"),
+                                    (None, None) => String::new(),
+                                },
                             ],
                             false,
                         ));

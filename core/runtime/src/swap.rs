@@ -315,6 +315,8 @@ pub(crate) struct ServerSetup {
     pub watch: Option<Vec<(String, String)>>,
     /// Per stage of the group (execution order): where its inputs and outputs are.
     pub bindings: Vec<StageBinding>,
+    /// The group's status board (`pliant top`): a swapped-out plugin's row goes on it.
+    pub board: Option<Arc<crate::scheduler::status::Board>>,
 }
 
 /// The running server: a thread and the flag that ends it.
@@ -432,6 +434,7 @@ struct Server {
     first_step: Arc<AtomicU64>,
     /// The swap done last, its answer waiting for the new plugin's first step.
     awaiting: Option<Awaiting>,
+    board: Option<Arc<crate::scheduler::status::Board>>,
 }
 
 impl Server {
@@ -495,6 +498,7 @@ impl Server {
             log,
             first_step: Arc::new(AtomicU64::new(0)),
             awaiting: None,
+            board: setup.board.clone(),
         }
     }
 
@@ -749,6 +753,19 @@ impl Server {
             until_tick: Some(tick),
             earlier: Vec::new(),
         };
+        if let Some(board) = &self.board {
+            board.add_earlier(crate::scheduler::status::StageStatus {
+                name: earlier.name.clone(),
+                plugin: earlier.plugin.clone(),
+                steps: earlier.steps,
+                errors: earlier.errors,
+                panicked_at: earlier.panicked_at,
+                mean_us: earlier.mean_ns / 1e3,
+                p99_us: earlier.p99_ns as f64 / 1e3,
+                max_us: earlier.max_ns as f64 / 1e3,
+                until_tick: Some(tick),
+            });
+        }
         self.log
             .lock()
             .unwrap_or_else(|p| p.into_inner())

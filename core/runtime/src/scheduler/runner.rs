@@ -240,7 +240,19 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
         }
         // The swap server starts before this thread is pinned and raised to SCHED_FIFO, so it
         // never competes with the tick for its CPU.
-        let (swap_server, swap_side) = Self::serve_swaps(plan, group, &run, &stages, &options);
+        let board = Arc::new(super::status::Board::new(
+            &stages
+                .iter()
+                .map(|s| (s.name.clone(), s.instance.plugin.name.clone()))
+                .collect::<Vec<_>>(),
+            links
+                .stats(plan, group)
+                .into_iter()
+                .map(|l| l.from)
+                .collect(),
+        ));
+        let (swap_server, swap_side) =
+            Self::serve_swaps(plan, group, &run, &stages, &options, &board);
         for w in apply_thread_settings(run.cpu, cfg.fifo_priority) {
             eprintln!("{w}");
         }
@@ -255,17 +267,6 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
         };
         // SAFETY: the frame starts with room for a header, and u64 words are 8-aligned.
         unsafe { (shadow.as_mut_ptr() as *mut FrameHeader).write(header) };
-        let board = Arc::new(super::status::Board::new(
-            &stages
-                .iter()
-                .map(|s| (s.name.clone(), s.instance.plugin.name.clone()))
-                .collect::<Vec<_>>(),
-            links
-                .stats(plan, group)
-                .into_iter()
-                .map(|l| l.from)
-                .collect(),
-        ));
         let status_thread = super::status::StatusThread::spawn::<S>(
             board.clone(),
             options.prefix.clone(),
@@ -339,6 +340,7 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
         run: &GroupRun,
         stages: &[BoundStage],
         options: &RunOptions,
+        board: &Arc<super::status::Board>,
     ) -> (
         Option<crate::swap::SwapServer>,
         Option<crate::swap::TickSide>,
@@ -360,6 +362,7 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
             report_events: options.report_events,
             watch: options.watch.clone(),
             bindings: stages.iter().map(|s| s.binding.clone()).collect(),
+            board: Some(board.clone()),
         });
         (Some(server), Some(side))
     }

@@ -53,6 +53,9 @@ pub struct StageStatus {
     pub p99_us: f64,
     /// Longest step [µs] while watched.
     pub max_us: f64,
+    /// For a plugin swapped out of the stage: the tick it left at.
+    #[serde(default)]
+    pub until_tick: Option<u64>,
 }
 
 impl GroupStatus {
@@ -95,6 +98,9 @@ pub(crate) struct Board {
     last_event: Mutex<String>,
     stages: Vec<StageBoard>,
     links: Vec<(String, AtomicU64)>,
+    /// The plugins swapped out of this group's stages, with their figures (written by the
+    /// swap server, never the tick thread).
+    earlier: Mutex<Vec<StageStatus>>,
 }
 
 struct StageBoard {
@@ -131,6 +137,7 @@ impl Board {
             Mutex::new(s)
         };
         Board {
+            earlier: Mutex::new(Vec::new()),
             wanted: AtomicBool::new(false),
             tick: AtomicU64::new(0),
             stamp_ns: AtomicU64::new(0),
@@ -212,6 +219,15 @@ impl Board {
         }
     }
 
+    /// A plugin swapped out of a stage, with its figures (the swap server, off the loop).
+    pub(crate) fn add_earlier(&self, row: StageStatus) {
+        if let Ok(mut e) = self.earlier.lock()
+            && e.len() < 256
+        {
+            e.push(row);
+        }
+    }
+
     /// Whether the board has link `k`.
     pub(crate) fn links(&self) -> usize {
         self.links.len()
@@ -234,36 +250,13 @@ impl Board {
             stages: self
                 .stages
                 .iter()
-                .map(|s| {
-                    let timed = s.timed.load(Ordering::Relaxed);
-                    let mut kept: Vec<u32> = s.ring[..(timed as usize).min(RING)]
-                        .iter()
-                        .map(|v| v.load(Ordering::Relaxed))
-                        .collect();
-                    kept.sort_unstable();
-                    let p99 = kept
-                        .get(
-                            ((kept.len() as f64 * 0.99) as usize).min(kept.len().saturating_sub(1)),
-                        )
-                        .copied()
-                        .unwrap_or(0);
-                    StageStatus {
-                        name: s.name.clone(),
-                        plugin: text(&s.plugin),
-                        steps: s.steps.load(Ordering::Relaxed),
-                        errors: s.errors.load(Ordering::Relaxed),
-                        panicked_at: match s.panicked_at.load(Ordering::Relaxed) {
-                            0 => None,
-                            t => Some(t),
-                        },
-                        mean_us: if timed > 0 {
-                            s.sum_ns.load(Ordering::Relaxed) as f64 / timed as f64 / 1e3
-                        } else {
-                            0.0
-                        },
-                        p99_us: p99 as f64 / 1e3,
-                        max_us: s.max_ns.load(Ordering::Relaxed) as f64 / 1e3,
-                    }
+                .flat_map(|s| {
+                    let earlier: Vec<StageStatus> = self
+                        .earlier
+                        .lock()
+                        .map(|e| e.iter().filter(|r| r.name == s.name).cloned().collect())
+                        .unwrap_or_default();
+                    earlier.into_iter().chain([self.stage_now(s)])
                 })
                 .collect(),
             links: self
@@ -273,6 +266,43 @@ impl Board {
                 .collect(),
             events: self.events.load(Ordering::Relaxed),
             last_event: (!last_event.is_empty()).then_some(last_event),
+        }
+    }
+
+    /// Stage `s` as its board says now.
+    fn stage_now(&self, s: &StageBoard) -> StageStatus {
+        let text = |m: &Mutex<String>| m.lock().map(|s| s.clone()).unwrap_or_default();
+        {
+            {
+                let timed = s.timed.load(Ordering::Relaxed);
+                let mut kept: Vec<u32> = s.ring[..(timed as usize).min(RING)]
+                    .iter()
+                    .map(|v| v.load(Ordering::Relaxed))
+                    .collect();
+                kept.sort_unstable();
+                let p99 = kept
+                    .get(((kept.len() as f64 * 0.99) as usize).min(kept.len().saturating_sub(1)))
+                    .copied()
+                    .unwrap_or(0);
+                StageStatus {
+                    name: s.name.clone(),
+                    plugin: text(&s.plugin),
+                    steps: s.steps.load(Ordering::Relaxed),
+                    errors: s.errors.load(Ordering::Relaxed),
+                    panicked_at: match s.panicked_at.load(Ordering::Relaxed) {
+                        0 => None,
+                        t => Some(t),
+                    },
+                    mean_us: if timed > 0 {
+                        s.sum_ns.load(Ordering::Relaxed) as f64 / timed as f64 / 1e3
+                    } else {
+                        0.0
+                    },
+                    p99_us: p99 as f64 / 1e3,
+                    max_us: s.max_ns.load(Ordering::Relaxed) as f64 / 1e3,
+                    until_tick: None,
+                }
+            }
         }
     }
 }
