@@ -1323,10 +1323,12 @@ fn send_target(
     timeout: f64,
 ) -> Result<String, String> {
     use pliant_sdk::CartesianTarget;
-    if position.iter().any(|v| !v.is_finite()) || speed.is_some_and(|s| !(s.is_finite() && s > 0.0))
+    // A speed so small the arm would never arrive (1e-300 m/s) is no speed: at least 1 mm/s.
+    if position.iter().any(|v| !v.is_finite())
+        || speed.is_some_and(|s| !(s.is_finite() && s >= 1e-3))
     {
         return Err(
-            "the position must be three finite numbers [m] and the speed a positive number [m/s]"
+            "the position must be three finite numbers [m] and the speed a number of at least 0.001 m/s (1 mm/s)"
                 .into(),
         );
     }

@@ -25,7 +25,7 @@ pub mod testing;
 
 pub use limits::{Ceiling, MotionLimits};
 pub use msg::*;
-pub use settings::{Fields, number_or_text};
+pub use settings::{Fields, number, number_or_text};
 pub use stage::{
     __glue, Context, Input, InputSet, Origin, Output, OutputSet, Stage, StageError, Tick,
     parse_config, parse_robot,

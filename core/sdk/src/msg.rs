@@ -319,6 +319,8 @@ named_codes! {
         SPEED_ABOVE_CEILING = 5,
         /// The target is not a finite position, or its speed not a finite number.
         NOT_FINITE = 6,
+        /// The speed asked for is above 0 but below 1 mm/s: the arm would never arrive.
+        SPEED_TOO_LOW = 7,
     }
 }
 

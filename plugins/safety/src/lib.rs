@@ -137,6 +137,14 @@ impl Safety {
                 TargetRefusal::NOT_FINITE,
                 format!("its speed {} is not a number of m/s ≥ 0", t.speed),
             ))
+        } else if t.speed > 0.0 && t.speed < MIN_SPEED_M_S {
+            Some((
+                TargetRefusal::SPEED_TOO_LOW,
+                format!(
+                    "its speed {} m/s is below {MIN_SPEED_M_S} m/s: the arm would never arrive (0 asks for the configured speed)",
+                    pliant_sdk::number(t.speed)
+                ),
+            ))
         } else if t.speed > ceiling.value {
             Some((
                 TargetRefusal::SPEED_ABOVE_CEILING,
@@ -216,6 +224,9 @@ impl Safety {
         (false, dir * self.speed)
     }
 }
+
+/// The slowest approach a target may ask for [m/s] (0: the configured speed).
+const MIN_SPEED_M_S: f64 = 1e-3;
 
 impl Stage for Safety {
     type Inputs<'a> = SafetyInputs<'a>;
@@ -553,6 +564,21 @@ mod tests {
             SafetyMode::STANDBY
         );
         (t, joints)
+    }
+
+    #[test]
+    fn a_target_too_slow_to_ever_arrive_is_refused() {
+        let (mut t, joints) = ready();
+        let mut slow = target(1, [0.3, 0.1, -0.2]);
+        slow.speed = 1e-300;
+        t.set_input("target", slow);
+        t.set_input("joints", joints);
+        t.step().unwrap();
+        let m = t.output::<ModeReport>("mode").unwrap();
+        assert_eq!(
+            (m.event, m.refusal),
+            (SafetyEvent::TARGET_REJECTED, TargetRefusal::SPEED_TOO_LOW)
+        );
     }
 
     #[test]
