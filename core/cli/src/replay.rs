@@ -190,18 +190,7 @@ pub fn replay(p: &ReplayPlan) -> Result<String, ReplayError> {
             if differ == 1 { "" } else { "s" }
         );
     }
-    let run_name = vars
-        .iter()
-        .find(|(k, _)| k == "run_name")
-        .map(|(_, v)| v.clone())
-        .or_else(|| {
-            f.config
-                .vars
-                .iter()
-                .find(|(k, _)| k == "run_name")
-                .map(|(_, v)| v.clone())
-        });
-    if let Some(name) = run_name {
+    if let Some(name) = crate::run_folder::run_name(&f, &vars) {
         // A folder of its own: the original run's log stays, and so does an earlier replay's.
         let name = crate::run_folder::free_name(&format!("{name}-replay"));
         vars.retain(|(k, _)| k != "run_name");

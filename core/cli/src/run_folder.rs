@@ -26,6 +26,17 @@ pub fn free_name(name: &str) -> String {
         .expect("some number is free")
 }
 
+/// The `run_name` a run of `f` gets: the last one given in `vars`, else the file's own.
+pub fn run_name(
+    f: &pliant_runtime::config::PipelineFile,
+    vars: &[(String, String)],
+) -> Option<String> {
+    fn given<'a>(mut list: impl Iterator<Item = &'a (String, String)>) -> Option<String> {
+        list.find(|(k, _)| k == "run_name").map(|(_, v)| v.clone())
+    }
+    given(vars.iter().rev()).or_else(|| given(f.config.vars.iter()))
+}
+
 /// Resolves the run's `run_name` (given in `vars`, else the file's own) to a free folder,
 /// when the file uses `${run_name}`: sets it in `vars` and says where the run writes, if
 /// that is not where the name alone would have put it. Returns the folder.
@@ -34,18 +45,7 @@ pub fn claim(file: &str, vars: &mut Vec<(String, String)>) -> Option<PathBuf> {
     if !f.var_uses().iter().any(|(n, _)| n == "run_name") {
         return None;
     }
-    let wanted = vars
-        .iter()
-        .rev()
-        .find(|(k, _)| k == "run_name")
-        .map(|(_, v)| v.clone())
-        .or_else(|| {
-            f.config
-                .vars
-                .iter()
-                .find(|(k, _)| k == "run_name")
-                .map(|(_, v)| v.clone())
-        })?;
+    let wanted = run_name(&f, vars)?;
     let name = free_name(&wanted);
     if name != wanted {
         eprintln!(

@@ -67,8 +67,9 @@ fn kind_of(t: std::fs::FileType) -> &'static str {
     }
 }
 
-/// O_NONBLOCK where its value is known: opening a FIFO never waits for a writer.
-#[cfg(all(
+/// O_NONBLOCK where its value is known (Linux on these architectures): opening a FIFO never
+/// waits for a writer. Elsewhere 0: the regular-file check before opening still holds.
+const O_NONBLOCK: i32 = if cfg!(all(
     target_os = "linux",
     any(
         target_arch = "x86_64",
@@ -77,19 +78,11 @@ fn kind_of(t: std::fs::FileType) -> &'static str {
         target_arch = "arm",
         target_arch = "riscv64"
     )
-))]
-const O_NONBLOCK: i32 = 0o4000;
-#[cfg(not(all(
-    target_os = "linux",
-    any(
-        target_arch = "x86_64",
-        target_arch = "aarch64",
-        target_arch = "x86",
-        target_arch = "arm",
-        target_arch = "riscv64"
-    )
-)))]
-const O_NONBLOCK: i32 = 0;
+)) {
+    0o4000
+} else {
+    0
+};
 
 /// The bytes of the regular file at `path` (symbolic links followed), at most `cap` of them.
 pub fn read_bytes(path: impl AsRef<Path>, cap: u64) -> Result<Vec<u8>, ReadError> {

@@ -780,8 +780,16 @@ mod tests {
 
     /// A started stage and the fake sensor that answered its start with record `first`.
     fn streaming(first: u32) -> (TestStage<NetFt>, UdpSocket, std::net::SocketAddr) {
+        streaming_with(first, |c| c)
+    }
+
+    /// [`streaming`] with the config text changed by `edit`.
+    fn streaming_with(
+        first: u32,
+        edit: impl FnOnce(String) -> String,
+    ) -> (TestStage<NetFt>, UdpSocket, std::net::SocketAddr) {
         let s = sensor();
-        let cfg = config(&s);
+        let cfg = edit(config(&s));
         let answer = std::thread::spawn(move || {
             let mut buf = [0u8; 16];
             let (_, stage) = s.recv_from(&mut buf).unwrap();
@@ -853,16 +861,9 @@ mod tests {
 
     #[test]
     fn a_range_of_the_config_replaces_the_default() {
-        let s = sensor();
-        let cfg = config(&s).replace(")", ", rated_force_n: (500.0, 500.0, 500.0))");
-        let answer = std::thread::spawn(move || {
-            let mut buf = [0u8; 16];
-            let (_, stage) = s.recv_from(&mut buf).unwrap();
-            s.send_to(&record(1, 0, 0), stage).unwrap();
-            (s, stage)
+        let (mut t, s, stage) = streaming_with(1, |c| {
+            c.replace(")", ", rated_force_n: (500.0, 500.0, 500.0))")
         });
-        let mut t = TestStage::<NetFt>::new(&cfg).unwrap();
-        let (s, stage) = answer.join().unwrap();
         let w = step_with(
             &mut t,
             &s,
