@@ -224,3 +224,144 @@ fn a_net_ft_record_with_every_count_at_i32_min_holds_the_arm_in_fault() {
     drop(sensor);
     assert!(log.contains("beyond its rated range"), "{log}");
 }
+
+/// The folder holding the NetFT package (an RDT client nobody here wrote) when the machine's
+/// Python lacks it: installed once from PyPI into the target folder.
+fn python_netft() -> std::path::PathBuf {
+    static ONCE: std::sync::Mutex<bool> = std::sync::Mutex::new(false);
+    let dir = target_dir().join("python-netft");
+    let mut done = ONCE.lock().unwrap_or_else(|p| p.into_inner());
+    let has = |path: &std::path::Path| {
+        Command::new("python3")
+            .args(["-c", "import NetFT"])
+            .env("PYTHONPATH", path)
+            .output()
+            .is_ok_and(|o| o.status.success())
+    };
+    if !*done && !has(&dir) {
+        let out = Command::new("python3")
+            .args([
+                "-m",
+                "pip",
+                "install",
+                "--quiet",
+                "--disable-pip-version-check",
+                "--target",
+            ])
+            .arg(&dir)
+            .arg("NetFT==2.0.1")
+            .output()
+            .expect("python3 with pip");
+        assert!(
+            out.status.success() && has(&dir),
+            "cannot install the NetFT package: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    *done = true;
+    dir
+}
+
+#[test]
+fn the_netft_package_gets_one_record_per_measurement_a_fresh_stream_and_a_bias_of_the_load() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
+    let prefix = IpcPrefix::new();
+    let port = free_port();
+    // At rest the unbiased sensor reads 1 N along its z axis (10⁶ counts).
+    let mut sim = simulator(
+        &prefix,
+        port,
+        &[
+            "--scenario",
+            "tests/scenarios/idle.ron",
+            "--offset",
+            "0,0,1",
+        ],
+    );
+    std::thread::sleep(Duration::from_millis(300));
+    let script = r#"
+import sys, socket, struct
+from NetFT import Sensor
+port = int(sys.argv[1])
+s = Sensor('127.0.0.1')
+s.sock.connect(('127.0.0.1', port))
+s.sock.settimeout(2.0)
+def quiet():
+    s.sock.settimeout(0.3)
+    try:
+        s.sock.recv(1024)
+        return False
+    except socket.timeout:
+        return True
+    finally:
+        s.sock.settimeout(2.0)
+m = s.getMeasurement()
+print('measurement', m[2], 'then quiet', quiet())
+s.getMeasurements(1)
+raw = s.sock.recv(1024)
+print('new stream starts at', struct.unpack('!III', raw[:12])[0], 'then quiet', quiet())
+mean = s.tare(n=10)
+print('tare of 10', round(mean[2]), 'then quiet', quiet())
+s.send(0x0042)
+s.zero()
+print('after bias', s.getMeasurement()[2])
+"#;
+    let out = Command::new("python3")
+        .args(["-c", script, &port.to_string()])
+        .env("PYTHONPATH", python_netft())
+        .output()
+        .unwrap();
+    kill(sim.id() as i32, 15);
+    sim.wait().unwrap();
+    let said = String::from_utf8_lossy(&out.stdout);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{said}{err}");
+    assert!(
+        said.contains("measurement 1000000 then quiet True"),
+        "{said}"
+    );
+    assert!(
+        said.contains("new stream starts at 1 then quiet True"),
+        "{said}"
+    );
+    assert!(
+        said.contains("tare of 10 1000000 then quiet True"),
+        "{said}"
+    );
+    assert!(said.contains("after bias 0"), "{said}");
+    // A bias before any stream has run zeroes the present load too, not a reading of zeros.
+    let port = free_port();
+    let mut sim = simulator(
+        &prefix,
+        port,
+        &[
+            "--scenario",
+            "tests/scenarios/idle.ron",
+            "--offset",
+            "0,0,1",
+        ],
+    );
+    std::thread::sleep(Duration::from_millis(300));
+    let first = r#"
+import sys
+from NetFT import Sensor
+s = Sensor('127.0.0.1')
+s.sock.connect(('127.0.0.1', int(sys.argv[1])))
+s.sock.settimeout(2.0)
+s.send(0x0042)
+print('biased first', s.getMeasurement()[2])
+"#;
+    let out = Command::new("python3")
+        .args(["-c", first, &port.to_string()])
+        .env("PYTHONPATH", python_netft())
+        .output()
+        .unwrap();
+    kill(sim.id() as i32, 15);
+    sim.wait().unwrap();
+    let said = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        said.contains("biased first 0"),
+        "{said}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}

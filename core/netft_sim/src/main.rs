@@ -184,11 +184,30 @@ fn run(o: &Options) -> Result<(), String> {
         o.listen, o.rate, o.scenario
     );
     let joints = follow_joints(o.joints.clone());
+    // What the sensor reads at rest at time `t` (the push and the offset at the start pose):
+    // the load a bias zeroes before any stream has run.
+    let present = |t: f64| -> [i32; 6] {
+        let (_, wrist) = robot.geometry.wrist_pose(&start_q);
+        let f_sensor = (wrist * mounting).transpose() * scenario.push_force(t);
+        core::array::from_fn(|k| {
+            if k < 3 {
+                ((f_sensor[k] + o.offset[k]) * o.counts_per_force).round() as i32
+            } else {
+                0
+            }
+        })
+    };
     let mut world = World::new(&scenario);
     let period = Duration::from_secs_f64(1.0 / o.rate);
     let dt = period.as_secs_f64();
+    // One stream at a time, to the address of the latest start request (as a Net F/T does:
+    // a second client's start takes the stream); `remaining` records of a counted request.
     let mut client: Option<SocketAddr> = None;
-    let (mut rdt_seq, mut t, mut rng) = (0u32, 0.0f64, o.seed.max(1));
+    let mut remaining: Option<u64> = None;
+    // `rdt_seq` numbers the records of a stream from 1; `ft_seq` counts the sensor's own
+    // samples since power-up, streaming or not.
+    let (mut rdt_seq, mut ft_seq, mut t, mut rng) = (0u32, 0u32, 0.0f64, o.seed.max(1));
+    let mut streamed_once = false;
     let (mut bias, mut last_raw) = ([0i32; 6], [0i32; 6]);
     let mut last_p: Option<Vector3<f64>> = None;
     let mut held_back: Option<Record> = None;
@@ -201,10 +220,17 @@ fn run(o: &Options) -> Result<(), String> {
         while let Ok((n, from)) = socket.recv_from(&mut buf) {
             match Request::decode(&buf[..n]).map(|r| r.command) {
                 Some(Command::StartRealTime) | Some(Command::StartBuffered) => {
+                    let count = Request::decode(&buf[..n]).map_or(0, |r| r.sample_count);
                     if client != Some(from) {
                         eprintln!("pliant-netft-sim: streaming to {from}");
                     }
                     client = Some(from);
+                    // A new stream: numbered from 1, exactly `count` records (0: until stopped).
+                    rdt_seq = 0;
+                    remaining = (count > 0).then_some(u64::from(count));
+                    held_back = None;
+                    delayed.clear();
+                    streamed_once = true;
                 }
                 Some(Command::Stop) => {
                     eprintln!(
@@ -213,7 +239,12 @@ fn run(o: &Options) -> Result<(), String> {
                     client = None;
                 }
                 Some(Command::SetBias) => {
-                    bias = last_raw; // the present reading becomes zero
+                    // The present reading becomes zero: the load now, measured whether or not
+                    // a stream has run.
+                    if !streamed_once {
+                        last_raw = present(t);
+                    }
+                    bias = last_raw;
                     eprintln!("pliant-netft-sim: bias set by {from}: {bias:?} counts");
                 }
                 None => eprintln!(
@@ -227,6 +258,7 @@ fn run(o: &Options) -> Result<(), String> {
             continue;
         }
         next += period;
+        ft_seq = ft_seq.wrapping_add(1);
         let Some(to) = client else {
             continue;
         };
@@ -255,7 +287,7 @@ fn run(o: &Options) -> Result<(), String> {
         };
         let record = Record {
             rdt_sequence: rdt_seq,
-            ft_sequence: rdt_seq,
+            ft_sequence: ft_seq,
             status,
             counts: core::array::from_fn(|k| raw[k] - bias[k]),
         };
@@ -279,6 +311,16 @@ fn run(o: &Options) -> Result<(), String> {
             let (_, r) = delayed.pop_front().expect("front");
             if socket.send_to(&r.encode(), to).is_ok() {
                 sent += 1;
+            }
+        }
+        // A counted request ends its stream after that many records.
+        if let Some(left) = &mut remaining {
+            *left -= 1;
+            if *left == 0 {
+                remaining = None;
+                client = None;
+                held_back = None;
+                delayed.clear();
             }
         }
     }

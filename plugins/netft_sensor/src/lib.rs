@@ -154,6 +154,9 @@ pub struct NetFt {
     jumped: Option<Record>,
     /// The counts of the last record used (for the step check), and its sequence number.
     last_counts: Option<(u32, [i32; 6])>,
+    /// Which of the 64 sequence numbers below the last one were counted lost (bit k: last −
+    /// 1 − k): a reordered record that arrives late is then counted out of order, not lost.
+    missing: u64,
     counts: Counts,
     /// The status word last reported (so each change is said once).
     status: u32,
@@ -231,6 +234,7 @@ impl NetFt {
                 self.counts.outliers += 1;
             }
             self.counts.lost += (gap - 1) as u64;
+            self.note_skipped(gap as u32);
             self.last_sequence = Some(r.rdt_sequence);
             return Some(r);
         }
@@ -250,11 +254,28 @@ impl NetFt {
             self.counts.outliers += 1;
         }
         if gap < 1 {
+            // Late: if its number was counted lost, it was not lost after all.
+            let behind = (-i64::from(gap)) as u32;
+            if (1..=64).contains(&behind) && self.missing & (1 << (behind - 1)) != 0 {
+                self.missing &= !(1 << (behind - 1));
+                self.counts.lost -= 1;
+            }
             self.counts.out_of_order += 1;
         } else {
             self.jumped = Some(r);
         }
         None
+    }
+
+    /// The stream moved `gap` numbers on: the `gap − 1` numbers between are missing so far.
+    fn note_skipped(&mut self, gap: u32) {
+        let shifted = if gap >= 64 { 0 } else { self.missing << gap };
+        let skipped = match gap.saturating_sub(1) {
+            0 => 0,
+            n if n >= 64 => u64::MAX,
+            n => (1u64 << n) - 1,
+        };
+        self.missing = shifted | skipped;
     }
 
     /// Whether a record is beyond what the sensor can measure: a channel past its rated range
@@ -392,6 +413,7 @@ impl Stage for NetFt {
             last_sequence: None,
             jumped: None,
             last_counts: None,
+            missing: 0,
             counts: Counts::default(),
             status: 0,
             window: None,
@@ -505,6 +527,7 @@ impl Stage for NetFt {
                 self.last_sequence = None;
                 self.jumped = None;
                 self.last_counts = None;
+                self.missing = 0;
                 let _ = self.send(Command::StartRealTime);
             }
             return Ok(());
@@ -953,5 +976,26 @@ mod tests {
             (9, DeviceCommandResult::FAILED)
         );
         assert_eq!(t.stage().counts().bias_commands, 0);
+    }
+
+    #[test]
+    fn a_reordered_record_is_counted_out_of_order_not_also_lost() {
+        let (mut t, s, stage) = streaming(1);
+        // 2, then 4 (3 looks lost), then 3 late, then 6 (5 lost), then 5 late, then 9: 7, 8 lost.
+        let _ = step_with(
+            &mut t,
+            &s,
+            stage,
+            &[
+                counts(2, [0; 6]),
+                counts(4, [0; 6]),
+                counts(3, [0; 6]),
+                counts(6, [0; 6]),
+                counts(5, [0; 6]),
+                counts(9, [0; 6]),
+            ],
+        );
+        let c = t.stage().counts();
+        assert_eq!((c.lost, c.out_of_order), (2, 2), "{c:?}");
     }
 }
