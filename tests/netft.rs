@@ -117,7 +117,42 @@ fn devices_ron_reaches_a_sent_target_through_the_net_ft_and_cia402_simulators() 
     let text = std::fs::read_to_string(workspace_root().join("devices.ron")).unwrap();
     let (run, file, run_name) = start_in_standby(&prefix, "devices", &text);
     reach_target(&prefix, ["0.3", "-0.2", "-0.2"], Duration::from_secs(20));
-    let log = stop(prefix, run, &file, &run_name);
+    let (log, can_log) =
+        pliant_tests::processes::stop_keeping(prefix, run, &file, &run_name, "can.log");
+    // The CAN log in candump's own format, read by python-can (nobody here wrote it): every
+    // line a frame, on one clock that never runs back, the bring-up's SDOs among them.
+    let can_log = can_log.expect("devices.ron writes runs/RUN/can.log");
+    let path = std::env::temp_dir().join(format!("pliant-can-{}.log", std::process::id()));
+    std::fs::write(&path, &can_log).unwrap();
+    let read = Command::new("python3")
+        .args([
+            "-c",
+            r#"
+import sys, can
+msgs = list(can.LogReader(sys.argv[1]))
+stamps = [m.timestamp for m in msgs]
+print('frames', len(msgs), 'monotonic', all(a <= b for a, b in zip(stamps, stamps[1:])))
+print('channels', sorted(set(m.channel for m in msgs)))
+print('mode 8 to node 1', any(m.arbitration_id == 0x601 and bytes(m.data) == bytes.fromhex('2F60600008000000') for m in msgs))
+"#,
+        ])
+        .arg(&path)
+        .env("PYTHONPATH", python_can())
+        .output()
+        .unwrap();
+    std::fs::remove_file(&path).ok();
+    let said = String::from_utf8_lossy(&read.stdout);
+    assert!(
+        read.status.success()
+            && said.contains(&format!(
+                "frames {} monotonic True",
+                can_log.lines().count()
+            ))
+            && said.contains("channels ['virtual']")
+            && said.contains("mode 8 to node 1 True"),
+        "{said}{}",
+        String::from_utf8_lossy(&read.stderr)
+    );
     assert!(
         log.contains("started simulator pliant-netft-sim")
             && log.contains("stopped simulator pliant-netft-sim"),
@@ -225,20 +260,25 @@ fn a_net_ft_record_with_every_count_at_i32_min_holds_the_arm_in_fault() {
     assert!(log.contains("beyond its rated range"), "{log}");
 }
 
-/// The folder holding the NetFT package (an RDT client nobody here wrote) when the machine's
-/// Python lacks it: installed once from PyPI into the target folder.
-fn python_netft() -> std::path::PathBuf {
-    static ONCE: std::sync::Mutex<bool> = std::sync::Mutex::new(false);
-    let dir = target_dir().join("python-netft");
-    let mut done = ONCE.lock().unwrap_or_else(|p| p.into_inner());
+/// The folder holding python-can (its candump log reader) when the machine's Python lacks
+/// it: installed once from PyPI into the target folder.
+fn python_can() -> std::path::PathBuf {
+    python_package("python-can", "python-can==4.6.1", "can")
+}
+
+/// `package` installed into `target/<folder>` unless Python already imports `module` there.
+fn python_package(folder: &str, package: &str, module: &str) -> std::path::PathBuf {
+    static ONCE: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    let _once = ONCE.lock().unwrap_or_else(|p| p.into_inner());
+    let dir = target_dir().join(folder);
     let has = |path: &std::path::Path| {
         Command::new("python3")
-            .args(["-c", "import NetFT"])
+            .args(["-c", &format!("import {module}")])
             .env("PYTHONPATH", path)
             .output()
             .is_ok_and(|o| o.status.success())
     };
-    if !*done && !has(&dir) {
+    if !has(&dir) {
         let out = Command::new("python3")
             .args([
                 "-m",
@@ -249,17 +289,21 @@ fn python_netft() -> std::path::PathBuf {
                 "--target",
             ])
             .arg(&dir)
-            .arg("NetFT==2.0.1")
+            .arg(package)
             .output()
             .expect("python3 with pip");
         assert!(
             out.status.success() && has(&dir),
-            "cannot install the NetFT package: {}",
+            "cannot install {package}: {}",
             String::from_utf8_lossy(&out.stderr)
         );
     }
-    *done = true;
     dir
+}
+
+/// The folder holding the NetFT package (an RDT client nobody here wrote).
+fn python_netft() -> std::path::PathBuf {
+    python_package("python-netft", "NetFT==2.0.1", "NetFT")
 }
 
 #[test]

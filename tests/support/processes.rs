@@ -209,7 +209,23 @@ pub fn stop(
     file: &std::path::Path,
     run_name: &str,
 ) -> String {
+    stop_keeping(prefix, child, file, run_name, "").0
+}
+
+/// [`stop`], and the text of file `name` of the run's folder as the run left it.
+pub fn stop_keeping(
+    prefix: IpcPrefix,
+    child: Supervised,
+    file: &std::path::Path,
+    run_name: &str,
+    name: &str,
+) -> (String, Option<String>) {
     let out = child.finish();
+    let kept = (!name.is_empty())
+        .then(|| {
+            std::fs::read_to_string(workspace_root().join("runs").join(run_name).join(name)).ok()
+        })
+        .flatten();
     std::fs::remove_dir_all(workspace_root().join("runs").join(run_name)).ok();
     std::fs::remove_dir_all(file.parent().unwrap()).ok();
     let p = prefix.0.clone();
@@ -219,7 +235,7 @@ pub fn stop(
         "left in /dev/shm: {:?}",
         shm_files(&p)
     );
-    String::from_utf8_lossy(&out.stderr).into_owned()
+    (String::from_utf8_lossy(&out.stderr).into_owned(), kept)
 }
 
 /// Whether process `pid` runs (a zombie has ended: only its entry in the process table is left).

@@ -136,6 +136,11 @@ pub struct CanopenDrive {
     state: [Joint; 4],
     hold: Option<([i32; 4], String)>,
     log: Option<std::io::BufWriter<std::fs::File>>,
+    /// The log's clock: seconds since the Unix epoch when it opened, and a monotonic clock
+    /// from then, so its stamps never run backwards (candump's own: wall time at capture).
+    log_clock: (f64, Instant),
+    /// The interface name the log gives (the SocketCAN interface, or `virtual`).
+    log_interface: String,
     last_position: Option<[f64; 4]>,
     start_q: [f64; 4],
     frames: u64,
@@ -149,12 +154,16 @@ pub fn periodic_frames() -> [u8; 9] {
 }
 
 impl CanopenDrive {
-    fn log(&mut self, time: f64, dir: &str, f: &Frame) {
+    /// One line of the log in candump's own format (`candump -l`: `(SECONDS.MICROS) IFACE
+    /// ID#DATA`, nothing after it), stamped by the log's clock whatever the pipeline's time.
+    fn log(&mut self, _time: f64, _dir: &str, f: &Frame) {
         if let Some(w) = &mut self.log {
+            let (epoch, t0) = self.log_clock;
+            let now = epoch + t0.elapsed().as_secs_f64();
             let _ = writeln!(
                 w,
-                "{} {dir}",
-                pliant_canopen::candump_line(time, "virtual", f)
+                "{}",
+                pliant_canopen::candump_line(now, &self.log_interface, f)
             );
         }
     }
@@ -434,6 +443,8 @@ impl Stage for CanopenDrive {
             state: [Joint::default(); 4],
             hold: None,
             log: None,
+            log_clock: (0.0, Instant::now()),
+            log_interface: "virtual".into(),
             last_position: None,
             start_q,
             frames: 0,
@@ -454,6 +465,13 @@ impl Stage for CanopenDrive {
             let file = std::fs::File::create(path)
                 .map_err(|e| format!("cannot create the CAN log `{path}`: {e}"))?;
             self.log = Some(std::io::BufWriter::new(file));
+            let epoch = std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0.0, |d| d.as_secs_f64());
+            self.log_clock = (epoch, Instant::now());
+            if let BusKind::SocketCan { interface } = &self.c.bus {
+                self.log_interface = interface.clone();
+            }
         }
         let fault = match self.c.bus.clone() {
             BusKind::SocketCan { interface } => {
@@ -759,16 +777,21 @@ mod tests {
         let text = std::fs::read_to_string(&log).unwrap();
         // The bring-up is in the log, as candump lines: mode 8 to node 1, then enable operation.
         assert!(
-            text.contains("601#2F60600008000000 tx"),
+            text.contains(" virtual 601#2F60600008000000\n"),
             "{}",
             &text[..400.min(text.len())]
         );
-        assert!(text.contains("601#2B4060000F000000 tx"));
+        assert!(text.contains(" virtual 601#2B4060000F000000\n"));
         assert!(text.contains("083#1023"), "the EMCY of node 3");
-        assert!(text.lines().all(|l| {
-            pliant_canopen::parse_candump_line(l.trim_end_matches(" tx").trim_end_matches(" rx"))
-                .is_some()
-        }));
+        // candump's own format, nothing after the frame, and a clock that never runs back.
+        let mut last = 0.0;
+        for l in text.lines() {
+            let (t, iface, _) =
+                pliant_canopen::parse_candump_line(l).unwrap_or_else(|| panic!("{l}"));
+            assert!(t >= last && t > 1e9, "{l} after {last}");
+            assert_eq!(iface, "virtual");
+            last = t;
+        }
         std::fs::remove_file(log).ok();
     }
 }
