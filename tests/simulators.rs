@@ -133,3 +133,32 @@ fn a_simulator_of_a_file_that_does_not_check_is_never_started() {
         assert!(!check.status.success(), "{why}: check accepts it");
     }
 }
+
+#[test]
+fn a_port_in_use_is_said_with_how_to_choose_another() {
+    let taken = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    let port = taken.local_addr().unwrap().port();
+    let out = Command::new(target_dir().join("pliant-netft-sim"))
+        .args(["--listen", &format!("127.0.0.1:{port}")])
+        .current_dir(workspace_root())
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{err}");
+    assert!(
+        err.contains(&format!("cannot listen on UDP 127.0.0.1:{port}"))
+            && err.contains("--var netft_port="),
+        "{err}"
+    );
+    // devices.ron's port is a variable: another one checks.
+    let prefix = IpcPrefix::new();
+    let check = pliant(
+        &prefix,
+        &["check", "devices.ron", "--var", "netft_port=49153"],
+    );
+    assert!(
+        check.status.success(),
+        "{}",
+        String::from_utf8_lossy(&check.stderr)
+    );
+}

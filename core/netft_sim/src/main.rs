@@ -172,8 +172,17 @@ fn run(o: &Options) -> Result<(), String> {
         .map_err(|e| format!("{}: {}", o.robot, e.message))?;
     let mounting = mounting_rotation(robot.sensor.mounting_rpy);
     let start_q = robot.joints_at(scenario.start)?;
-    let socket =
-        UdpSocket::bind(o.listen).map_err(|e| format!("cannot listen on UDP {}: {e}", o.listen))?;
+    let socket = UdpSocket::bind(o.listen).map_err(|e| {
+        format!(
+            "cannot listen on UDP {}: {e}{}",
+            o.listen,
+            if e.kind() == std::io::ErrorKind::AddrInUse {
+                " — another simulator or program holds that port: choose another with `--listen` (in devices.ron: `--var netft_port=49153`)"
+            } else {
+                ""
+            }
+        )
+    })?;
     socket.set_nonblocking(true).map_err(|e| e.to_string())?;
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {

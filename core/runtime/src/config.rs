@@ -203,7 +203,7 @@ pub enum SimulatorConfig {
 }
 
 /// `text` with every `${name}` of `vars` replaced by its value.
-fn expand_vars(text: &str, vars: &[(String, String)]) -> String {
+pub fn expand_vars(text: &str, vars: &[(String, String)]) -> String {
     vars.iter().fold(text.to_string(), |t, (k, v)| {
         t.replace(&format!("${{{k}}}"), v)
     })

@@ -94,6 +94,7 @@ fn check_globals(file: &PipelineFile, diags: &mut Vec<Diagnostic>) {
         }
         match sim {
             SimulatorConfig::NetFt { listen, .. } => {
+                let listen = &crate::config::expand_vars(listen, &cfg.vars);
                 let ok = listen
                     .parse::<std::net::SocketAddr>()
                     .is_ok_and(|a| a.ip().is_loopback());
