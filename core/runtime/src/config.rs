@@ -339,7 +339,7 @@ impl SimulatorConfig {
         };
         let mut args = vec![
             flag.to_string(),
-            at.clone(),
+            expand(at),
             "--scenario".into(),
             expand(scenario),
         ];
