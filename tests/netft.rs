@@ -134,6 +134,16 @@ stamps = [m.timestamp for m in msgs]
 print('frames', len(msgs), 'monotonic', all(a <= b for a, b in zip(stamps, stamps[1:])))
 print('channels', sorted(set(m.channel for m in msgs)))
 print('mode 8 to node 1', any(m.arbitration_id == 0x601 and bytes(m.data) == bytes.fromhex('2F60600008000000') for m in msgs))
+# CiA 301's remapping of node 1's TPDO, in order: invalidate, count 0, two entries, count 2,
+# transmission type 1, valid.
+want = ['2300180181010080', '2F001A0000000000', '2300 1A01 1000 4160', '2300 1A02 2000 6460',
+        '2F001A0002000000', '2F00180201000000', '2300180181010000']
+want = [bytes.fromhex(w.replace(' ', '')) for w in want]
+sent = [bytes(m.data) for m in msgs if m.arbitration_id == 0x601]
+at = 0
+for w in want:
+    at = sent.index(w, at) + 1
+print('tpdo remapped in order')
 "#,
         ])
         .arg(&path)
@@ -149,7 +159,8 @@ print('mode 8 to node 1', any(m.arbitration_id == 0x601 and bytes(m.data) == byt
                 can_log.lines().count()
             ))
             && said.contains("channels ['virtual']")
-            && said.contains("mode 8 to node 1 True"),
+            && said.contains("mode 8 to node 1 True")
+            && said.contains("tpdo remapped in order"),
         "{said}{}",
         String::from_utf8_lossy(&read.stderr)
     );

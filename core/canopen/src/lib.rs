@@ -256,6 +256,18 @@ pub mod object {
     pub const TARGET_POSITION: u16 = 0x607A;
     /// Producer heartbeat time (u16, ms).
     pub const HEARTBEAT_TIME: u16 = 0x1017;
+    /// RPDO1 communication parameter (CiA 301 §7.5.2.35): sub 1 COB-ID (bit 31 set: the PDO
+    /// is invalid), sub 2 transmission type (1…240: acted on at the next SYNC).
+    pub const RPDO1_COMM: u16 = 0x1400;
+    /// TPDO1 communication parameter (CiA 301 §7.5.2.37): sub 1 COB-ID (bit 31: invalid), sub 2
+    /// transmission type (1: sent on every SYNC).
+    pub const TPDO1_COMM: u16 = 0x1800;
+    /// The COB-ID bit that marks a PDO invalid (CiA 301: while set, its mapping may change).
+    pub const PDO_INVALID: u32 = 0x8000_0000;
+    /// Interpolation time period (CiA 402 §7.2.3): sub 1 the value, sub 2 the exponent of 10 s.
+    pub const INTERPOLATION_PERIOD: u16 = 0x60C2;
+    /// Modes of operation display (i8, CiA 402): the mode the drive is in.
+    pub const MODES_OF_OPERATION_DISPLAY: u16 = 0x6061;
     /// RPDO1 mapping.
     pub const RPDO1_MAPPING: u16 = 0x1600;
     /// TPDO1 mapping.

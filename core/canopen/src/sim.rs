@@ -59,6 +59,13 @@ pub struct Cia402Drive {
     controlword: u16,
     heartbeat_ms: u16,
     since_heartbeat_s: f64,
+    /// The PDOs' COB-IDs as written (bit 31: invalid) and transmission types (CiA 301).
+    rpdo_cob: u32,
+    tpdo_cob: u32,
+    rpdo_type: u8,
+    tpdo_type: u8,
+    /// Interpolation period (value, exponent of 10 s), for CSP.
+    interpolation: (u8, i8),
     target: f64,
     position: f64,
     following_error: bool,
@@ -78,6 +85,13 @@ impl Cia402Drive {
             controlword: 0,
             heartbeat_ms: 0,
             since_heartbeat_s: 0.0,
+            // CiA 301's pre-defined connection set: valid, the default COB-IDs; a drive's
+            // default transmission type is asynchronous (0xFF) until told otherwise.
+            rpdo_cob: u32::from(cob::RPDO1 + spec.node as u16),
+            tpdo_cob: u32::from(cob::TPDO1 + spec.node as u16),
+            rpdo_type: 0xFF,
+            tpdo_type: 0xFF,
+            interpolation: (0, 0),
             target: spec.start,
             position: spec.start,
             following_error: false,
@@ -137,12 +151,54 @@ impl Cia402Drive {
                 Ok(())
             }
             (object::MODES_OF_OPERATION, 0) => {
-                self.mode = value as u8 as i8;
+                // A mode the drive does not have is refused (value range exceeded).
+                let mode = value as u8 as i8;
+                if ![
+                    object::MODE_CSP,
+                    object::MODE_PROFILE_POSITION,
+                    object::MODE_EPOS_POSITION,
+                ]
+                .contains(&mode)
+                {
+                    return Err(ABORT_VALUE_RANGE);
+                }
+                self.mode = mode;
+                Ok(())
+            }
+            (object::RPDO1_COMM, 1) => {
+                self.rpdo_cob = value;
+                Ok(())
+            }
+            (object::TPDO1_COMM, 1) => {
+                self.tpdo_cob = value;
+                Ok(())
+            }
+            (object::RPDO1_COMM, 2) => {
+                self.rpdo_type = value as u8;
+                Ok(())
+            }
+            (object::TPDO1_COMM, 2) => {
+                self.tpdo_type = value as u8;
+                Ok(())
+            }
+            (object::INTERPOLATION_PERIOD, 1) => {
+                self.interpolation.0 = value as u8;
+                Ok(())
+            }
+            (object::INTERPOLATION_PERIOD, 2) => {
+                self.interpolation.1 = value as u8 as i8;
                 Ok(())
             }
             (object::HEARTBEAT_TIME, 0) => {
                 self.heartbeat_ms = value as u16;
                 Ok(())
+            }
+            // CiA 301 §7.5.2.36: a mapping changes only while its PDO is invalid.
+            (object::RPDO1_MAPPING, 0..=8) if self.rpdo_cob & object::PDO_INVALID == 0 => {
+                Err(ABORT_DEVICE_STATE)
+            }
+            (object::TPDO1_MAPPING, 0..=8) if self.tpdo_cob & object::PDO_INVALID == 0 => {
+                Err(ABORT_DEVICE_STATE)
             }
             (object::RPDO1_MAPPING | object::TPDO1_MAPPING, 0..=8) => Ok(()),
             _ => Err(0x0602_0000), // object does not exist
@@ -153,7 +209,11 @@ impl Cia402Drive {
         match (index, sub) {
             (object::STATUSWORD, 0) => Ok((u32::from(self.statusword()), 2)),
             (object::POSITION_ACTUAL, 0) => Ok((self.position.round() as i32 as u32, 4)),
-            (object::MODES_OF_OPERATION, 0) => Ok((self.mode as u8 as u32, 1)),
+            (object::MODES_OF_OPERATION | object::MODES_OF_OPERATION_DISPLAY, 0) => {
+                Ok((self.mode as u8 as u32, 1))
+            }
+            (object::TPDO1_COMM, 2) => Ok((u32::from(self.tpdo_type), 1)),
+            (object::RPDO1_COMM, 2) => Ok((u32::from(self.rpdo_type), 1)),
             _ => Err(0x0602_0000),
         }
     }
@@ -248,10 +308,17 @@ impl Cia402Drive {
                 ); // 0x8611: following error
             }
         }
-        let mut tpdo = [0u8; 6];
-        tpdo[0..2].copy_from_slice(&self.statusword().to_le_bytes());
-        tpdo[2..6].copy_from_slice(&(self.position.round() as i32).to_le_bytes());
-        out.push_back(Frame::new(cob::TPDO1 + self.spec.node as u16, &tpdo).expect("6 bytes"));
+        // A valid TPDO of a synchronous transmission type n (1…240) goes out every n-th SYNC;
+        // asynchronous or invalid: not on SYNC.
+        if self.tpdo_cob & object::PDO_INVALID == 0
+            && (1..=240).contains(&self.tpdo_type)
+            && self.syncs % u64::from(self.tpdo_type) == 0
+        {
+            let mut tpdo = [0u8; 6];
+            tpdo[0..2].copy_from_slice(&self.statusword().to_le_bytes());
+            tpdo[2..6].copy_from_slice(&(self.position.round() as i32).to_le_bytes());
+            out.push_back(Frame::new(cob::TPDO1 + self.spec.node as u16, &tpdo).expect("6 bytes"));
+        }
         if self.heartbeat_ms > 0 {
             self.since_heartbeat_s += dt;
             if self.since_heartbeat_s * 1e3 >= f64::from(self.heartbeat_ms) {
@@ -261,6 +328,11 @@ impl Cia402Drive {
         }
     }
 }
+
+/// SDO abort: value range of parameter exceeded (CiA 301 Table 22).
+pub const ABORT_VALUE_RANGE: u32 = 0x0609_0030;
+/// SDO abort: data cannot be transferred or stored because of the present device state.
+pub const ABORT_DEVICE_STATE: u32 = 0x0800_0022;
 
 /// A bus with simulated drives on it: what is sent reaches every drive at once; what they
 /// answer is received in order.
@@ -291,5 +363,119 @@ impl Bus for VirtualBus {
 
     fn recv(&mut self) -> Option<Frame> {
         self.received.pop_front()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The drive's answer to SDO `request` (CiA 301 expedited transfer).
+    fn ask(d: &mut Cia402Drive, request: Sdo) -> Sdo {
+        let mut out = VecDeque::new();
+        let f = Frame::new(cob::SDO_RX + d.spec.node as u16, &request.encode()).unwrap();
+        d.handle(&f, &mut out);
+        Sdo::decode(out.pop_front().expect("an answer").bytes()).expect("an SDO")
+    }
+
+    fn write(d: &mut Cia402Drive, index: u16, sub: u8, value: u32, size: u8) -> Sdo {
+        ask(
+            d,
+            Sdo::Download {
+                index,
+                sub,
+                value,
+                size,
+            },
+        )
+    }
+
+    fn drive() -> Cia402Drive {
+        Cia402Drive::new(DriveSpec::for_joint(1, 0.002, 1000.0, 1.0, 0.0))
+    }
+
+    #[test]
+    fn a_mapping_changes_only_while_its_pdo_is_invalid_as_cia_301_says() {
+        let mut d = drive();
+        // Valid (the pre-defined connection set): the mapping write is refused.
+        assert_eq!(
+            write(&mut d, object::TPDO1_MAPPING, 0, 0, 1),
+            Sdo::Abort {
+                index: object::TPDO1_MAPPING,
+                sub: 0,
+                code: ABORT_DEVICE_STATE
+            }
+        );
+        // Invalidated (bit 31 of the COB-ID), remapped, validated.
+        let cob_id = u32::from(cob::TPDO1) + 1;
+        for (index, sub, value, size) in [
+            (object::TPDO1_COMM, 1, object::PDO_INVALID | cob_id, 4),
+            (object::TPDO1_MAPPING, 0, 0, 1),
+            (
+                object::TPDO1_MAPPING,
+                1,
+                object::mapping(object::STATUSWORD, 0, 16),
+                4,
+            ),
+            (object::TPDO1_MAPPING, 0, 1, 1),
+            (object::TPDO1_COMM, 1, cob_id, 4),
+        ] {
+            assert_eq!(
+                write(&mut d, index, sub, value, size),
+                Sdo::DownloadOk { index, sub }
+            );
+        }
+        assert!(matches!(
+            write(&mut d, object::TPDO1_MAPPING, 0, 0, 1),
+            Sdo::Abort {
+                code: ABORT_DEVICE_STATE,
+                ..
+            }
+        ));
+    }
+
+    #[test]
+    fn a_mode_it_does_not_have_is_refused_and_the_display_shows_the_mode_it_is_in() {
+        let mut d = drive();
+        assert!(matches!(
+            write(&mut d, object::MODES_OF_OPERATION, 0, 42, 1),
+            Sdo::Abort {
+                code: ABORT_VALUE_RANGE,
+                ..
+            }
+        ));
+        write(&mut d, object::MODES_OF_OPERATION, 0, 8, 1);
+        assert!(matches!(
+            ask(
+                &mut d,
+                Sdo::Upload {
+                    index: object::MODES_OF_OPERATION_DISPLAY,
+                    sub: 0
+                }
+            ),
+            Sdo::UploadOk { value: 8, .. }
+        ));
+    }
+
+    #[test]
+    fn the_tpdo_goes_out_on_sync_only_with_a_synchronous_transmission_type() {
+        let mut d = drive();
+        d.handle(&crate::nmt(crate::Nmt::Start, 0), &mut VecDeque::new());
+        let tpdos = |d: &mut Cia402Drive| {
+            let mut out = VecDeque::new();
+            d.handle(&crate::sync(), &mut out);
+            out.iter()
+                .filter(|f| cob::split(f.id).0 == cob::TPDO1)
+                .count()
+        };
+        assert_eq!(
+            tpdos(&mut d),
+            0,
+            "asynchronous (0xFF) by default: not on SYNC"
+        );
+        write(&mut d, object::TPDO1_COMM, 2, 2, 1); // every second SYNC
+        assert_eq!(tpdos(&mut d) + tpdos(&mut d), 1);
+        write(&mut d, object::TPDO1_COMM, 2, 1, 1);
+        assert_eq!(tpdos(&mut d), 1);
     }
 }

@@ -141,6 +141,8 @@ pub struct CanopenDrive {
     log_clock: (f64, Instant),
     /// The interface name the log gives (the SocketCAN interface, or `virtual`).
     log_interface: String,
+    /// The loop's period [s] (the CSP interpolation period).
+    period_s: f64,
     last_position: Option<[f64; 4]>,
     start_q: [f64; 4],
     frames: u64,
@@ -269,39 +271,79 @@ impl CanopenDrive {
         }
     }
 
+    /// The bring-up of joint `k`'s drive, pre-operational (README, "bring-up"): the mode,
+    /// read back from its display; for CSP the interpolation period; each PDO remapped by
+    /// CiA 301's procedure (invalidate, count 0, entries, count, transmission type, valid);
+    /// the heartbeat.
     fn bring_up(&mut self, k: usize) -> Result<(), String> {
         let mode = match self.c.mode {
             DriveMode::Csp => object::MODE_CSP,
             DriveMode::EposPosition => object::MODE_EPOS_POSITION,
         };
         self.write(k, object::MODES_OF_OPERATION, 0, mode as u8 as u32, 1)?;
-        self.write(k, object::RPDO1_MAPPING, 0, 0, 1)?;
-        self.write(
+        let shown = match self.sdo(
             k,
+            Sdo::Upload {
+                index: object::MODES_OF_OPERATION_DISPLAY,
+                sub: 0,
+            },
+        )? {
+            Sdo::UploadOk { value, .. } => value as u8 as i8,
+            other => return Err(format!("θ{}: an unexpected SDO answer {other:?}", k + 1)),
+        };
+        if shown != mode {
+            return Err(format!(
+                "θ{} (node {}) was set to mode {mode} but displays mode {shown} (0x6061): check that the drive supports it",
+                k + 1,
+                self.c.nodes[k]
+            ));
+        }
+        if self.c.mode == DriveMode::Csp {
+            // The loop's period in ms (a period of 10⁻³ s units): 0x60C2:01 value, :02 = −3.
+            let ms = (self.period_s * 1e3).round().clamp(1.0, 255.0) as u32;
+            self.write(k, object::INTERPOLATION_PERIOD, 1, ms, 1)?;
+            self.write(k, object::INTERPOLATION_PERIOD, 2, (-3i8) as u8 as u32, 1)?;
+        }
+        let node = u32::from(self.c.nodes[k]);
+        self.remap(
+            k,
+            object::RPDO1_COMM,
             object::RPDO1_MAPPING,
-            1,
-            object::mapping(object::TARGET_POSITION, 0, 32),
-            4,
+            u32::from(cob::RPDO1) + node,
+            &[object::mapping(object::TARGET_POSITION, 0, 32)],
         )?;
-        self.write(k, object::RPDO1_MAPPING, 0, 1, 1)?;
-        self.write(k, object::TPDO1_MAPPING, 0, 0, 1)?;
-        self.write(
+        self.remap(
             k,
+            object::TPDO1_COMM,
             object::TPDO1_MAPPING,
-            1,
-            object::mapping(object::STATUSWORD, 0, 16),
-            4,
+            u32::from(cob::TPDO1) + node,
+            &[
+                object::mapping(object::STATUSWORD, 0, 16),
+                object::mapping(object::POSITION_ACTUAL, 0, 32),
+            ],
         )?;
-        self.write(
-            k,
-            object::TPDO1_MAPPING,
-            2,
-            object::mapping(object::POSITION_ACTUAL, 0, 32),
-            4,
-        )?;
-        self.write(k, object::TPDO1_MAPPING, 0, 2, 1)?;
         self.write(k, object::HEARTBEAT_TIME, 0, self.c.heartbeat_ms, 2)?;
         Ok(())
+    }
+
+    /// CiA 301's PDO remapping: invalidate (COB-ID bit 31), mapping count 0, the entries, the
+    /// count, transmission type 1 (synchronous, every SYNC), valid again.
+    fn remap(
+        &mut self,
+        k: usize,
+        comm: u16,
+        mapping: u16,
+        cob_id: u32,
+        entries: &[u32],
+    ) -> Result<(), String> {
+        self.write(k, comm, 1, object::PDO_INVALID | cob_id, 4)?;
+        self.write(k, mapping, 0, 0, 1)?;
+        for (sub, entry) in entries.iter().enumerate() {
+            self.write(k, mapping, sub as u8 + 1, *entry, 4)?;
+        }
+        self.write(k, mapping, 0, entries.len() as u32, 1)?;
+        self.write(k, comm, 2, 1, 1)?;
+        self.write(k, comm, 1, cob_id, 4)
     }
 
     fn enable(&mut self, k: usize) -> Result<(), String> {
@@ -445,6 +487,7 @@ impl Stage for CanopenDrive {
             log: None,
             log_clock: (0.0, Instant::now()),
             log_interface: "virtual".into(),
+            period_s: 0.001,
             last_position: None,
             start_q,
             frames: 0,
@@ -502,6 +545,7 @@ impl Stage for CanopenDrive {
                 .collect();
             self.bus = Some(Box::new(VirtualBus::new(drives)));
         }
+        self.period_s = tick.dt();
         self.send(0.0, pliant_canopen::nmt(Nmt::PreOperational, 0))?;
         for k in 0..4 {
             self.bring_up(k)?;
@@ -782,6 +826,27 @@ mod tests {
             &text[..400.min(text.len())]
         );
         assert!(text.contains(" virtual 601#2B4060000F000000\n"));
+        // CiA 301's remapping of node 1's RPDO, byte for byte and in this order: invalidate
+        // (COB-ID 0x201 with bit 31), count 0, target position 0x607A:00 (32 bits), count 1,
+        // transmission type 1, valid again; the mode read back from 0x6061; CSP's period.
+        let sequence = [
+            "601#2300140101020080",
+            "601#2F00160000000000",
+            "601#2300160120007A60",
+            "601#2F00160001000000",
+            "601#2F00140201000000",
+            "601#2300140101020000",
+        ];
+        let mut from = 0;
+        for frame in sequence {
+            let at = text[from..]
+                .find(frame)
+                .unwrap_or_else(|| panic!("{frame} missing or out of order"));
+            from += at + frame.len();
+        }
+        assert!(text.contains("601#4061600000000000"), "0x6061 read back");
+        // The test's 500 Hz: 2 × 10⁻³ s (0x60C2:01 = 2, :02 = −3).
+        assert!(text.contains("601#2FC2600102000000") && text.contains("601#2FC26002FD000000"));
         assert!(text.contains("083#1023"), "the EMCY of node 3");
         // candump's own format, nothing after the frame, and a clock that never runs back.
         let mut last = 0.0;
