@@ -274,47 +274,12 @@ fn a_net_ft_record_with_every_count_at_i32_min_holds_the_arm_in_fault() {
 /// The folder holding python-can (its candump log reader) when the machine's Python lacks
 /// it: installed once from PyPI into the target folder.
 fn python_can() -> std::path::PathBuf {
-    python_package("python-can", "python-can==4.6.1", "can")
-}
-
-/// `package` installed into `target/<folder>` unless Python already imports `module` there.
-fn python_package(folder: &str, package: &str, module: &str) -> std::path::PathBuf {
-    static ONCE: std::sync::Mutex<()> = std::sync::Mutex::new(());
-    let _once = ONCE.lock().unwrap_or_else(|p| p.into_inner());
-    let dir = target_dir().join(folder);
-    let has = |path: &std::path::Path| {
-        Command::new("python3")
-            .args(["-c", &format!("import {module}")])
-            .env("PYTHONPATH", path)
-            .output()
-            .is_ok_and(|o| o.status.success())
-    };
-    if !has(&dir) {
-        let out = Command::new("python3")
-            .args([
-                "-m",
-                "pip",
-                "install",
-                "--quiet",
-                "--disable-pip-version-check",
-                "--target",
-            ])
-            .arg(&dir)
-            .arg(package)
-            .output()
-            .expect("python3 with pip");
-        assert!(
-            out.status.success() && has(&dir),
-            "cannot install {package}: {}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-    }
-    dir
+    pliant_tests::python_package("python-can", "python-can==4.6.1", "can")
 }
 
 /// The folder holding the NetFT package (an RDT client nobody here wrote).
 fn python_netft() -> std::path::PathBuf {
-    python_package("python-netft", "NetFT==2.0.1", "NetFT")
+    pliant_tests::python_package("python-netft", "NetFT==2.0.1", "NetFT")
 }
 
 #[test]

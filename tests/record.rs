@@ -11,40 +11,7 @@ use pliant_tests::{IpcPrefix, workspace_root};
 /// The folder holding Python's `mcap` package when the machine's Python lacks it: installed
 /// once from PyPI into the target folder (`pip install --target`), never into the system.
 fn python_path() -> std::path::PathBuf {
-    static ONCE: std::sync::Mutex<bool> = std::sync::Mutex::new(false);
-    let dir = pliant_tests::target_dir().join("python-mcap");
-    let mut done = ONCE.lock().unwrap_or_else(|p| p.into_inner());
-    if !*done {
-        let has = |path: &std::path::Path| {
-            Command::new("python3")
-                .args(["-c", "import mcap"])
-                .env("PYTHONPATH", path)
-                .output()
-                .is_ok_and(|o| o.status.success())
-        };
-        if !has(&dir) {
-            let out = Command::new("python3")
-                .args([
-                    "-m",
-                    "pip",
-                    "install",
-                    "--quiet",
-                    "--disable-pip-version-check",
-                    "--target",
-                ])
-                .arg(&dir)
-                .arg("mcap==1.6.0")
-                .output()
-                .expect("python3 with pip");
-            assert!(
-                out.status.success() && has(&dir),
-                "cannot install the independent MCAP reader (`python3 -m pip install mcap`): {}",
-                String::from_utf8_lossy(&out.stderr)
-            );
-        }
-        *done = true;
-    }
-    dir
+    pliant_tests::python_package("python-mcap", "mcap==1.6.0", "mcap")
 }
 
 /// Runs `script` (Python, with the MCAP project's own `mcap` reader) on `file`; its stdout.

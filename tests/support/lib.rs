@@ -183,3 +183,39 @@ pub fn golden_config_files() -> Vec<PathBuf> {
     files.sort();
     files
 }
+
+/// An independent implementation from PyPI for a test (the MCAP project's reader, python-can,
+/// NetFT): `package` installed into `target/<folder>` unless Python already imports `module` there.
+pub fn python_package(folder: &str, package: &str, module: &str) -> std::path::PathBuf {
+    static ONCE: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    let _once = ONCE.lock().unwrap_or_else(|p| p.into_inner());
+    let dir = target_dir().join(folder);
+    let has = |path: &std::path::Path| {
+        std::process::Command::new("python3")
+            .args(["-c", &format!("import {module}")])
+            .env("PYTHONPATH", path)
+            .output()
+            .is_ok_and(|o| o.status.success())
+    };
+    if !has(&dir) {
+        let out = std::process::Command::new("python3")
+            .args([
+                "-m",
+                "pip",
+                "install",
+                "--quiet",
+                "--disable-pip-version-check",
+                "--target",
+            ])
+            .arg(&dir)
+            .arg(package)
+            .output()
+            .expect("python3 with pip");
+        assert!(
+            out.status.success() && has(&dir),
+            "cannot install {package}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    dir
+}
