@@ -282,14 +282,10 @@ fn python_netft() -> std::path::PathBuf {
     pliant_tests::python_package("python-netft", "NetFT==2.0.1", "NetFT")
 }
 
-#[test]
-fn the_netft_package_gets_one_record_per_measurement_a_fresh_stream_and_a_bias_of_the_load() {
-    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
-    let prefix = IpcPrefix::new();
-    let port = free_port();
-    // At rest the unbiased sensor reads 1 N along its z axis (10⁶ counts).
-    let mut sim = simulator(
-        &prefix,
+/// A simulator of a sensor reading 1 N along z at rest, listening once its port is bound.
+fn resting_simulator(prefix: &IpcPrefix, port: u16) -> Child {
+    let sim = simulator(
+        prefix,
         port,
         &[
             "--scenario",
@@ -298,13 +294,46 @@ fn the_netft_package_gets_one_record_per_measurement_a_fresh_stream_and_a_bias_o
             "0,0,1",
         ],
     );
-    std::thread::sleep(Duration::from_millis(300));
-    let script = r#"
+    wait_for(
+        "the simulator to bind its port",
+        Duration::from_secs(10),
+        || std::net::UdpSocket::bind(("127.0.0.1", port)).is_err(),
+    );
+    sim
+}
+
+/// Runs the NetFT `script` (Python) against a resting simulator; what it printed.
+fn with_netft_package(prefix: &IpcPrefix, script: &str) -> String {
+    let port = free_port();
+    let mut sim = resting_simulator(prefix, port);
+    let out = Command::new("python3")
+        .args(["-c", script, &port.to_string()])
+        .env("PYTHONPATH", python_netft())
+        .output()
+        .unwrap();
+    kill(sim.id() as i32, 15);
+    sim.wait().unwrap();
+    let said = String::from_utf8_lossy(&out.stdout).into_owned();
+    assert!(
+        out.status.success(),
+        "{said}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    said
+}
+
+#[test]
+fn the_netft_package_gets_one_record_per_measurement_a_fresh_stream_and_a_bias_of_the_load() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
+    let prefix = IpcPrefix::new();
+    // At rest the unbiased sensor reads 1 N along its z axis (10⁶ counts).
+    let said = with_netft_package(
+        &prefix,
+        r#"
 import sys, socket, struct
 from NetFT import Sensor
-port = int(sys.argv[1])
 s = Sensor('127.0.0.1')
-s.sock.connect(('127.0.0.1', port))
+s.sock.connect(('127.0.0.1', int(sys.argv[1])))
 s.sock.settimeout(2.0)
 def quiet():
     s.sock.settimeout(0.3)
@@ -325,44 +354,20 @@ print('tare of 10', round(mean[2]), 'then quiet', quiet())
 s.send(0x0042)
 s.zero()
 print('after bias', s.getMeasurement()[2])
-"#;
-    let out = Command::new("python3")
-        .args(["-c", script, &port.to_string()])
-        .env("PYTHONPATH", python_netft())
-        .output()
-        .unwrap();
-    kill(sim.id() as i32, 15);
-    sim.wait().unwrap();
-    let said = String::from_utf8_lossy(&out.stdout);
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success(), "{said}{err}");
-    assert!(
-        said.contains("measurement 1000000 then quiet True"),
-        "{said}"
+"#,
     );
-    assert!(
-        said.contains("new stream starts at 1 then quiet True"),
-        "{said}"
-    );
-    assert!(
-        said.contains("tare of 10 1000000 then quiet True"),
-        "{said}"
-    );
-    assert!(said.contains("after bias 0"), "{said}");
+    for expected in [
+        "measurement 1000000 then quiet True",
+        "new stream starts at 1 then quiet True",
+        "tare of 10 1000000 then quiet True",
+        "after bias 0",
+    ] {
+        assert!(said.contains(expected), "{expected}: {said}");
+    }
     // A bias before any stream has run zeroes the present load too, not a reading of zeros.
-    let port = free_port();
-    let mut sim = simulator(
+    let said = with_netft_package(
         &prefix,
-        port,
-        &[
-            "--scenario",
-            "tests/scenarios/idle.ron",
-            "--offset",
-            "0,0,1",
-        ],
-    );
-    std::thread::sleep(Duration::from_millis(300));
-    let first = r#"
+        r#"
 import sys
 from NetFT import Sensor
 s = Sensor('127.0.0.1')
@@ -370,18 +375,7 @@ s.sock.connect(('127.0.0.1', int(sys.argv[1])))
 s.sock.settimeout(2.0)
 s.send(0x0042)
 print('biased first', s.getMeasurement()[2])
-"#;
-    let out = Command::new("python3")
-        .args(["-c", first, &port.to_string()])
-        .env("PYTHONPATH", python_netft())
-        .output()
-        .unwrap();
-    kill(sim.id() as i32, 15);
-    sim.wait().unwrap();
-    let said = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        said.contains("biased first 0"),
-        "{said}{}",
-        String::from_utf8_lossy(&out.stderr)
+"#,
     );
+    assert!(said.contains("biased first 0"), "{said}");
 }
