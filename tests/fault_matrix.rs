@@ -417,15 +417,17 @@ fn netft_count(log: &str, what: &str) -> u64 {
 }
 
 fn netft_faults(rows: &mut Vec<Row>) {
-    use pliant_tests::netft::{
-        ScriptedSensor, Stream, free_port, netft_pipeline_200_hz as netft_pipeline,
+    use pliant_tests::netft::{ScriptedSensor, Stream, free_port, netft_pipeline_200_hz};
+    // A scripted sensor (first record `first`) and the Net F/T pipeline on it, in standby.
+    let start = |name: &str, first: u32| {
+        let prefix = IpcPrefix::new();
+        let port = free_port();
+        let sensor = ScriptedSensor::start(port, first);
+        let (run, file, run_name) = start_in_standby(&prefix, name, &netft_pipeline_200_hz(port));
+        (prefix, sensor, run, file, run_name)
     };
     // Extreme counts, then back to a plausible reading.
-    let prefix = IpcPrefix::new();
-    let port = free_port();
-    let sensor = ScriptedSensor::start(port, 1);
-    let (run, file, run_name) =
-        start_in_standby(&prefix, "mx_netft_extreme", &netft_pipeline(port));
+    let (prefix, sensor, run, file, run_name) = start("mx_netft_extreme", 1);
     let before = joints(&echo(&prefix, "drive.joint_state"));
     sensor.set(Stream::Extreme);
     let took = time_to_fault(&prefix);
@@ -442,10 +444,7 @@ fn netft_faults(rows: &mut Vec<Row>) {
     drop(sensor);
 
     // A frozen sequence number: every record a repeat, dropped; the wrench goes stale.
-    let prefix = IpcPrefix::new();
-    let port = free_port();
-    let sensor = ScriptedSensor::start(port, 1);
-    let (run, file, run_name) = start_in_standby(&prefix, "mx_netft_frozen", &netft_pipeline(port));
+    let (prefix, sensor, run, file, run_name) = start("mx_netft_frozen", 1);
     let before = joints(&echo(&prefix, "drive.joint_state"));
     sensor.set(Stream::Frozen);
     let took = time_to_fault(&prefix);
@@ -461,10 +460,7 @@ fn netft_faults(rows: &mut Vec<Row>) {
     drop(sensor);
 
     // Across the wrap of the 32-bit sequence, and one forged record 2³¹ ahead: no fault.
-    let prefix = IpcPrefix::new();
-    let port = free_port();
-    let sensor = ScriptedSensor::start(port, u32::MAX - 2000);
-    let (run, file, run_name) = start_in_standby(&prefix, "mx_netft_wrap", &netft_pipeline(port));
+    let (prefix, sensor, run, file, run_name) = start("mx_netft_wrap", u32::MAX - 2000);
     let wrapped = ever_fault(&prefix, Duration::from_secs(5));
     sensor.set(Stream::ForgeOnce);
     let forged = ever_fault(&prefix, Duration::from_secs(1));
@@ -486,10 +482,7 @@ fn netft_faults(rows: &mut Vec<Row>) {
     drop(sensor);
 
     // A flood: 20 datagrams of garbage around every record.
-    let prefix = IpcPrefix::new();
-    let port = free_port();
-    let sensor = ScriptedSensor::start(port, 1);
-    let (run, file, run_name) = start_in_standby(&prefix, "mx_netft_flood", &netft_pipeline(port));
+    let (prefix, sensor, run, file, run_name) = start("mx_netft_flood", 1);
     let before = joints(&echo(&prefix, "drive.joint_state"));
     sensor.set(Stream::Flood);
     let faulted = ever_fault(&prefix, Duration::from_secs(2));
