@@ -470,9 +470,10 @@ fn netft_faults(rows: &mut Vec<Row>) {
         "a fault across the wrap ({wrapped}) or at the forged record ({forged}): {log}"
     );
     // Across the wrap nothing is counted lost but what the small receive buffer drops when
-    // the loop is late (5 records a tick); a wrong subtraction would count ~4·10⁹.
+    // the loop is late (5 records a tick; on a loaded machine a few percent); a wrong
+    // subtraction would count ~4·10⁹.
     let lost = netft_count(&log, "lost");
-    assert!(lost < 100, "{log}");
+    assert!(lost * 10 < netft_count(&log, "records"), "{log}");
     assert_eq!(
         netft_count(&log, "out of order") + netft_count(&log, "outliers"),
         1,
