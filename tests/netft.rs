@@ -119,51 +119,31 @@ fn devices_ron_reaches_a_sent_target_through_the_net_ft_and_cia402_simulators() 
     reach_target(&prefix, ["0.3", "-0.2", "-0.2"], Duration::from_secs(20));
     let (log, can_log) =
         pliant_tests::processes::stop_keeping(prefix, run, &file, &run_name, "can.log");
-    // The CAN log in candump's own format, read by python-can (nobody here wrote it): every
-    // line a frame, on one clock that never runs back, the bring-up's SDOs among them.
+    // The CAN log in candump's own format, read by python-can and checked for CiA 301/402
+    // with the `canopen` package's SDO server and state machine (nobody here wrote either):
+    // tests/conformance/cia402_candump.py says what it checks.
     let can_log = can_log.expect("devices.ron writes runs/RUN/can.log");
     let path = std::env::temp_dir().join(format!("pliant-can-{}.log", std::process::id()));
     std::fs::write(&path, &can_log).unwrap();
     let read = Command::new("python3")
-        .args([
-            "-c",
-            r#"
-import sys, can
-msgs = list(can.LogReader(sys.argv[1]))
-stamps = [m.timestamp for m in msgs]
-print('frames', len(msgs), 'monotonic', all(a <= b for a, b in zip(stamps, stamps[1:])))
-print('channels', sorted(set(m.channel for m in msgs)))
-print('mode 8 to node 1', any(m.arbitration_id == 0x601 and bytes(m.data) == bytes.fromhex('2F60600008000000') for m in msgs))
-# CiA 301's remapping of node 1's TPDO, in order: invalidate, count 0, two entries, count 2,
-# transmission type 1, valid.
-want = ['2300180181010080', '2F001A0000000000', '2300 1A01 1000 4160', '2300 1A02 2000 6460',
-        '2F001A0002000000', '2F00180201000000', '2300180181010000']
-want = [bytes.fromhex(w.replace(' ', '')) for w in want]
-sent = [bytes(m.data) for m in msgs if m.arbitration_id == 0x601]
-at = 0
-for w in want:
-    at = sent.index(w, at) + 1
-print('tpdo remapped in order')
-"#,
-        ])
+        .arg(workspace_root().join("tests/conformance/cia402_candump.py"))
         .arg(&path)
-        .env("PYTHONPATH", python_can())
+        .env("PYTHONPATH", python_canopen())
         .output()
         .unwrap();
-    std::fs::remove_file(&path).ok();
     let said = String::from_utf8_lossy(&read.stdout);
     assert!(
         read.status.success()
             && said.contains(&format!(
-                "frames {} monotonic True",
+                "frames {} channels ['virtual']",
                 can_log.lines().count()
             ))
-            && said.contains("channels ['virtual']")
-            && said.contains("mode 8 to node 1 True")
-            && said.contains("tpdo remapped in order"),
-        "{said}{}",
-        String::from_utf8_lossy(&read.stderr)
+            && said.contains("\nconformant"),
+        "{said}{}\n(the log is kept at {})",
+        String::from_utf8_lossy(&read.stderr),
+        path.display()
     );
+    std::fs::remove_file(&path).ok();
     assert!(
         log.contains("started simulator pliant-netft-sim")
             && log.contains("stopped simulator pliant-netft-sim"),
@@ -271,10 +251,14 @@ fn a_net_ft_record_with_every_count_at_i32_min_holds_the_arm_in_fault() {
     assert!(log.contains("beyond its rated range"), "{log}");
 }
 
-/// The folder holding python-can (its candump log reader) when the machine's Python lacks
-/// it: installed once from PyPI into the target folder.
-fn python_can() -> std::path::PathBuf {
-    pliant_tests::python_package("python-can", "python-can==4.6.1", "can")
+/// The folder holding the `canopen` package and python-can (its candump log reader), pinned,
+/// installed once from PyPI into the target folder.
+fn python_canopen() -> std::path::PathBuf {
+    pliant_tests::python_package(
+        "python-canopen",
+        "canopen==2.4.1 python-can==4.6.1",
+        "canopen",
+    )
 }
 
 /// The folder holding the NetFT package (an RDT client nobody here wrote).

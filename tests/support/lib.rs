@@ -185,8 +185,9 @@ pub fn golden_config_files() -> Vec<PathBuf> {
 }
 
 /// An independent implementation from PyPI for a test (the MCAP project's reader, python-can,
-/// NetFT): `package` installed into `target/<folder>` unless Python already imports `module` there.
-pub fn python_package(folder: &str, package: &str, module: &str) -> std::path::PathBuf {
+/// NetFT, `canopen`): `packages` (pinned requirements, separated by spaces) installed into
+/// `target/<folder>` unless Python already imports `module` there.
+pub fn python_package(folder: &str, packages: &str, module: &str) -> std::path::PathBuf {
     static ONCE: std::sync::Mutex<()> = std::sync::Mutex::new(());
     let _once = ONCE.lock().unwrap_or_else(|p| p.into_inner());
     let dir = target_dir().join(folder);
@@ -208,12 +209,12 @@ pub fn python_package(folder: &str, package: &str, module: &str) -> std::path::P
                 "--target",
             ])
             .arg(&dir)
-            .arg(package)
+            .args(packages.split_whitespace())
             .output()
             .expect("python3 with pip");
         assert!(
             out.status.success() && has(&dir),
-            "cannot install {package}: {}",
+            "cannot install {packages}: {}",
             String::from_utf8_lossy(&out.stderr)
         );
     }

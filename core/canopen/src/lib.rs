@@ -19,6 +19,10 @@ pub trait Bus {
     fn send(&mut self, frame: &Frame) -> std::io::Result<()>;
     /// The next frame received, if any (never blocks).
     fn recv(&mut self) -> Option<Frame>;
+    /// The time now [s] on the clock of whoever drives the bus. A bus of simulated devices
+    /// moves their own timers (the heartbeat producer's) by it; a real bus has real devices
+    /// with clocks of their own and ignores it.
+    fn at(&mut self, _now_s: f64) {}
 }
 
 /// A classic CAN frame: an 11-bit identifier and up to 8 data bytes.

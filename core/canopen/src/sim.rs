@@ -1,6 +1,6 @@
 //! A simulated CiA 402 position drive on a virtual bus: the NMT and SDO server, the power
 //! state machine, RPDO1 (target position) applied at SYNC, TPDO1 (statusword, position actual)
-//! sent at SYNC, heartbeats, a position loop with a speed limit, following error and faults on
+//! sent at SYNC, heartbeats on the drive's own clock, a position loop with a speed limit, following error and faults on
 //! command. What it answers is what a real drive answers, so the stage's code is the same.
 
 use std::collections::VecDeque;
@@ -191,6 +191,7 @@ impl Cia402Drive {
             }
             (object::HEARTBEAT_TIME, 0) => {
                 self.heartbeat_ms = value as u16;
+                self.since_heartbeat_s = 0.0;
                 Ok(())
             }
             // CiA 301 §7.5.2.36: a mapping changes only while its PDO is invalid.
@@ -319,12 +320,27 @@ impl Cia402Drive {
             tpdo[2..6].copy_from_slice(&(self.position.round() as i32).to_le_bytes());
             out.push_back(Frame::new(cob::TPDO1 + self.spec.node as u16, &tpdo).expect("6 bytes"));
         }
-        if self.heartbeat_ms > 0 {
-            self.since_heartbeat_s += dt;
-            if self.since_heartbeat_s * 1e3 >= f64::from(self.heartbeat_ms) {
-                self.since_heartbeat_s = 0.0;
-                out.push_back(heartbeat(self.spec.node, self.nmt));
-            }
+    }
+
+    /// The drive's power-on: its boot-up message (CiA 301 §7.2.8.3.2.2), then pre-operational.
+    pub fn boot(&mut self, out: &mut VecDeque<Frame>) {
+        self.nmt = NmtState::PreOperational;
+        self.since_heartbeat_s = 0.0;
+        out.push_back(heartbeat(self.spec.node, NmtState::BootUp));
+    }
+
+    /// `dt_s` of the drive's own clock pass: the heartbeat producer (0x1017) runs on it, in
+    /// every NMT state (pre-operational and stopped included, CiA 301 §7.2.8.3.2.2), whatever
+    /// SYNC does. A late call sends one heartbeat, not a burst.
+    pub fn elapse(&mut self, dt_s: f64, out: &mut VecDeque<Frame>) {
+        if self.heartbeat_ms == 0 || !(dt_s > 0.0) {
+            return;
+        }
+        let period = f64::from(self.heartbeat_ms) * 1e-3;
+        self.since_heartbeat_s += dt_s;
+        if self.since_heartbeat_s >= period {
+            self.since_heartbeat_s = (self.since_heartbeat_s - period) % period;
+            out.push_back(heartbeat(self.spec.node, self.nmt));
         }
     }
 }
@@ -335,20 +351,29 @@ pub const ABORT_VALUE_RANGE: u32 = 0x0609_0030;
 pub const ABORT_DEVICE_STATE: u32 = 0x0800_0022;
 
 /// A bus with simulated drives on it: what is sent reaches every drive at once; what they
-/// answer is received in order.
+/// answer is received in order. Their clocks run on the time given to [`Bus::at`] (the
+/// pipeline's), so a run faster or slower than real time sees the heartbeats it would see in
+/// real time.
 #[derive(Debug, Default)]
 pub struct VirtualBus {
     /// The drives on the bus.
     pub drives: Vec<Cia402Drive>,
     received: VecDeque<Frame>,
+    /// The last time given to [`Bus::at`].
+    now_s: Option<f64>,
 }
 
 impl VirtualBus {
-    /// A bus with these drives.
-    pub fn new(drives: Vec<Cia402Drive>) -> VirtualBus {
+    /// A bus with these drives, just powered on (each has sent its boot-up message).
+    pub fn new(mut drives: Vec<Cia402Drive>) -> VirtualBus {
+        let mut received = VecDeque::new();
+        for d in &mut drives {
+            d.boot(&mut received);
+        }
         VirtualBus {
             drives,
-            received: VecDeque::new(),
+            received,
+            now_s: None,
         }
     }
 }
@@ -363,6 +388,14 @@ impl Bus for VirtualBus {
 
     fn recv(&mut self) -> Option<Frame> {
         self.received.pop_front()
+    }
+
+    fn at(&mut self, now_s: f64) {
+        if let Some(before) = self.now_s.replace(now_s) {
+            for d in &mut self.drives {
+                d.elapse(now_s - before, &mut self.received);
+            }
+        }
     }
 }
 
@@ -455,6 +488,85 @@ mod tests {
             ),
             Sdo::UploadOk { value: 8, .. }
         ));
+    }
+
+    #[test]
+    fn heartbeats_run_on_their_own_timer_in_every_nmt_state_not_on_sync() {
+        let mut d = drive();
+        let mut out = VecDeque::new();
+        d.boot(&mut out);
+        assert_eq!(
+            out.drain(..).collect::<Vec<_>>(),
+            [heartbeat(1, NmtState::BootUp)]
+        );
+        // 0x1017 = 100 ms, pre-operational: no SYNC at all, 350 ms in 10 ms steps → three
+        // heartbeats, state byte 0x7F.
+        write(&mut d, object::HEARTBEAT_TIME, 0, 100, 2);
+        for _ in 0..35 {
+            d.elapse(0.01, &mut out);
+        }
+        let beats: Vec<Frame> = out.drain(..).collect();
+        assert_eq!(beats.len(), 3, "{beats:?}");
+        assert!(beats.iter().all(|f| f.id == 0x701 && f.bytes() == [0x7F]));
+        // SYNC alone sends none, operational or not.
+        d.handle(&crate::nmt(crate::Nmt::Start, 0), &mut out);
+        for _ in 0..100 {
+            d.handle(&crate::sync(), &mut out);
+        }
+        assert!(out.iter().all(|f| cob::split(f.id).0 != cob::HEARTBEAT));
+        out.clear();
+        // Operational (0x05) and stopped (0x04): still on the timer.
+        d.elapse(0.06, &mut out);
+        d.handle(&crate::nmt(crate::Nmt::Stop, 0), &mut out);
+        d.elapse(0.1, &mut out);
+        let states: Vec<&[u8]> = out.iter().map(Frame::bytes).collect();
+        assert_eq!(states, [&[0x05][..], &[0x04][..]]);
+        // A late call (a stalled host) sends one heartbeat, not a burst.
+        out.clear();
+        d.elapse(1.0, &mut out);
+        assert_eq!(out.len(), 1);
+    }
+
+    #[test]
+    fn an_enable_without_the_state_sequence_is_not_obeyed() {
+        let mut d = drive();
+        let mut out = VecDeque::new();
+        d.handle(&crate::nmt(crate::Nmt::Start, 0), &mut out);
+        // 0x0F straight from switch on disabled: CiA 402 has no such transition.
+        write(
+            &mut d,
+            object::CONTROLWORD,
+            0,
+            u32::from(control::ENABLE_OPERATION),
+            2,
+        );
+        let status = |d: &mut Cia402Drive| match ask(
+            d,
+            Sdo::Upload {
+                index: object::STATUSWORD,
+                sub: 0,
+            },
+        ) {
+            Sdo::UploadOk { value, .. } => value,
+            other => panic!("{other:?}"),
+        };
+        assert_eq!(status(&mut d), 0x40, "switch on disabled");
+        // A target sent meanwhile is not followed.
+        let rpdo = Frame::new(cob::RPDO1 + 1, &5000i32.to_le_bytes()).unwrap();
+        d.handle(&rpdo, &mut out);
+        d.handle(&crate::sync(), &mut out);
+        assert_eq!(d.position, 0.0);
+        // The sequence 06 → 07 → 0F: 0x21, 0x23, 0x27.
+        let mut seen = Vec::new();
+        for cw in [
+            control::SHUTDOWN,
+            control::SWITCH_ON,
+            control::ENABLE_OPERATION,
+        ] {
+            write(&mut d, object::CONTROLWORD, 0, u32::from(cw), 2);
+            seen.push(status(&mut d));
+        }
+        assert_eq!(seen, [0x21, 0x23, 0x27]);
     }
 
     #[test]

@@ -1,6 +1,6 @@
 //! `pliant-canopen-sim`: four simulated CiA 402 drives (`pliant_canopen::sim`) answering on a
 //! virtual SocketCAN interface, as the real drives answer on the robot's bus: NMT, SDO, the
-//! power state machine, RPDO1 applied and TPDO1 sent at each SYNC, heartbeats, the speed limits
+//! power state machine, RPDO1 applied and TPDO1 sent at each SYNC, heartbeats on their own clock, the speed limits
 //! of the robot description and a fault on command. `canopen_drive` with
 //! `bus: SocketCan(interface: "vcan0")` talks to it exactly as to the robot's drives.
 //!
@@ -116,8 +116,19 @@ fn run(o: &Options) -> Result<(), String> {
         o.nodes, o.interface, o.rate
     );
     let mut answers: VecDeque<Frame> = VecDeque::new();
+    for d in &mut drives {
+        d.boot(&mut answers);
+    }
     let (mut received, mut sent) = (0u64, 0u64);
+    // The drives' own clock: their heartbeats run on it, SYNC or not.
+    let mut clock = std::time::Instant::now();
     while !stop.load(Ordering::Relaxed) {
+        let now = std::time::Instant::now();
+        let dt = now.duration_since(clock).as_secs_f64();
+        clock = now;
+        for d in &mut drives {
+            d.elapse(dt, &mut answers);
+        }
         let mut idle = true;
         while let Some(f) = bus.recv() {
             idle = false;

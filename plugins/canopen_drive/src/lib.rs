@@ -200,6 +200,9 @@ impl CanopenDrive {
     }
 
     fn drain(&mut self, seq: u64, time: f64) {
+        if let Some(bus) = self.bus.as_mut() {
+            bus.at(time);
+        }
         while let Some(f) = self.bus.as_mut().and_then(|b| b.recv()) {
             self.log(time, "rx", &f);
             self.frames += 1;
