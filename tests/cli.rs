@@ -115,13 +115,32 @@ fn echo_prints_a_port_of_a_pipeline_running_in_another_process() {
         "{summary}"
     );
     std::fs::remove_dir_all(path.parent().unwrap()).ok();
-    let p = prefix.0.clone();
-    drop(prefix);
-    assert!(
-        shm_files(&p).is_empty(),
-        "left in /dev/shm: {:?}",
-        shm_files(&p)
-    );
+    // The run's last node, ending, removed what iceoryx2 keeps (the node counter included).
+    assert_eq!(pliant_tests::ipc_leftovers(&prefix.0), Vec::<String>::new());
+}
+
+#[test]
+fn tools_with_no_pipeline_running_leave_nothing_in_shared_memory() {
+    let prefix = IpcPrefix::new();
+    for args in [
+        &["echo", "drive.joint_state", "--timeout", "0.3"][..],
+        &["top", "--once", "--timeout", "0.3"],
+        &["send", "target", "0.3", "0", "0", "--timeout", "0.3"],
+        &["swap", "drive", "sim_drive", "--timeout", "0.3"],
+    ] {
+        let out = pliant_tests::pliant(&prefix, args);
+        assert!(
+            !out.status.success(),
+            "`pliant {}` with no pipeline succeeded",
+            args.join(" ")
+        );
+        assert_eq!(
+            pliant_tests::ipc_leftovers(&prefix.0),
+            Vec::<String>::new(),
+            "after `pliant {}`",
+            args.join(" ")
+        );
+    }
 }
 
 #[test]
@@ -595,19 +614,33 @@ fn shared_memory_is_owner_only_and_another_users_file_under_the_prefix_is_refuse
     use std::os::unix::fs::{MetadataExt, PermissionsExt};
     let prefix = IpcPrefix::new();
     // Any tool makes a node: iceoryx2 creates its node counter, world-writable; pliant makes
-    // it owner-only.
-    let out = pliant(&prefix, &["echo", "a.b", "-n", "1", "--timeout", "0.2"]);
-    assert!(!out.status.success());
-    let files = shm_files(&prefix.0);
-    let mgmt: Vec<_> = files
-        .iter()
-        .filter(|f| f.ends_with(".global_mgmt"))
-        .collect();
-    assert!(!mgmt.is_empty(), "{files:?}");
-    for f in &files {
-        let mode = std::fs::metadata(format!("/dev/shm/{f}")).unwrap().mode() & 0o777;
+    // it owner-only while it runs (and removes it when its node, the last, ends).
+    let mut echo = std::process::Command::new(pliant_tests::pliant_bin())
+        .args(["echo", "a.b", "-n", "1", "--timeout", "3"])
+        .current_dir(workspace_root())
+        .env("PLIANT_IPC_PREFIX", &prefix.0)
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let t0 = Instant::now();
+    let files = loop {
+        let files = shm_files(&prefix.0);
+        if files.iter().any(|f| f.ends_with(".global_mgmt")) || t0.elapsed().as_secs() > 5 {
+            break files;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    };
+    assert!(
+        files.iter().any(|f| f.ends_with(".global_mgmt")),
+        "{files:?}"
+    );
+    // Made owner-only just after the node: allow the tool that instant.
+    std::thread::sleep(Duration::from_millis(200));
+    for f in &shm_files(&prefix.0) {
+        let mode = std::fs::metadata(format!("/dev/shm/{f}")).map_or(0, |m| m.mode() & 0o777);
         assert_eq!(mode & 0o077, 0, "{f}: {mode:o}");
     }
+    assert!(!echo.wait().unwrap().success());
     // A file of another user under the prefix: refused, said so. (Needs root to chown.)
     let planted = format!("/dev/shm/{}planted.global_mgmt", prefix.0);
     std::fs::write(&planted, [0u8; 16]).unwrap();

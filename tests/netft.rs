@@ -117,7 +117,7 @@ fn devices_ron_reaches_a_sent_target_through_the_net_ft_and_cia402_simulators() 
     let text = std::fs::read_to_string(workspace_root().join("devices.ron")).unwrap();
     let (run, file, run_name) = start_in_standby(&prefix, "devices", &text);
     reach_target(&prefix, ["0.3", "-0.2", "-0.2"], Duration::from_secs(20));
-    let (log, can_log) =
+    let (log, can_log, leftovers) =
         pliant_tests::processes::stop_keeping(prefix, run, &file, &run_name, "can.log");
     // The CAN log in candump's own format, read by python-can and checked for CiA 301/402
     // with the `canopen` package's SDO server and state machine (nobody here wrote either):
@@ -150,6 +150,8 @@ fn devices_ron_reaches_a_sent_target_through_the_net_ft_and_cia402_simulators() 
         "{log}"
     );
     assert!(log.contains("canopen_drive: every drive disabled"), "{log}");
+    // The run and its simulator, ended, left nothing in /dev/shm or iceoryx2's folders.
+    assert_eq!(leftovers, Vec::<String>::new());
 }
 
 #[test]

@@ -213,10 +213,10 @@ fn group_processes_stop_when_their_supervisor_is_killed() {
         "{}",
         String::from_utf8_lossy(&next.stderr)
     );
-    assert!(
-        shm_files(&prefix.0).is_empty(),
-        "{:?}",
-        shm_files(&prefix.0)
+    assert_eq!(
+        pliant_tests::ipc_leftovers(&prefix.0),
+        Vec::<String>::new(),
+        "the next run's end reclaims everything the killed run left"
     );
     std::fs::remove_dir_all(file.parent().unwrap()).ok();
 }

@@ -85,6 +85,26 @@ pub fn shm_files(prefix: &str) -> Vec<String> {
         .unwrap_or_default()
 }
 
+/// What iceoryx2 holds under `prefix` on this machine: its files in /dev/shm, and its files
+/// and folders under /tmp/iceoryx2 (nodes, services). Empty once every process of the prefix
+/// has ended cleanly.
+pub fn ipc_leftovers(prefix: &str) -> Vec<String> {
+    fn walk(dir: &Path, prefix: &str, found: &mut Vec<String>) {
+        for e in std::fs::read_dir(dir).into_iter().flatten().flatten() {
+            let path = e.path();
+            if e.file_name().to_string_lossy().starts_with(prefix) {
+                found.push(path.display().to_string());
+            } else if path.is_dir() {
+                walk(&path, prefix, found);
+            }
+        }
+    }
+    let mut found = Vec::new();
+    walk(Path::new("/dev/shm"), prefix, &mut found);
+    walk(Path::new("/tmp/iceoryx2"), prefix, &mut found);
+    found
+}
+
 /// Runs `bin` with `args` from the workspace root under the test's iceoryx2 prefix and waits
 /// for it; the caller checks the status (see [`assert_success`]).
 pub fn run_in_root(bin: &Path, prefix: &IpcPrefix, args: &[&str]) -> Output {

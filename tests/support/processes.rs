@@ -5,9 +5,7 @@
 use std::process::{Child, Command};
 use std::time::{Duration, Instant};
 
-use crate::{
-    IpcPrefix, echoed_mode, echoed_numbers, kill, pliant, pliant_bin, shm_files, workspace_root,
-};
+use crate::{IpcPrefix, echoed_mode, echoed_numbers, kill, pliant, pliant_bin, workspace_root};
 use pliant_sdk::SafetyMode;
 
 /// The default pipeline with process groups (and optionally another clock and restart policy).
@@ -212,14 +210,17 @@ pub fn stop(
     stop_keeping(prefix, child, file, run_name, "").0
 }
 
-/// [`stop`], and the text of file `name` of the run's folder as the run left it.
+/// [`stop`], and the text of file `name` of the run's folder as the run left it, and what
+/// iceoryx2 still held under the prefix once the run had ended ([`crate::ipc_leftovers`]:
+/// empty when the run and its simulators ended cleanly; processes the test started itself
+/// may still hold theirs).
 pub fn stop_keeping(
     prefix: IpcPrefix,
     child: Supervised,
     file: &std::path::Path,
     run_name: &str,
     name: &str,
-) -> (String, Option<String>) {
+) -> (String, Option<String>, Vec<String>) {
     let out = child.finish();
     let kept = (!name.is_empty())
         .then(|| {
@@ -228,14 +229,13 @@ pub fn stop_keeping(
         .flatten();
     std::fs::remove_dir_all(workspace_root().join("runs").join(run_name)).ok();
     std::fs::remove_dir_all(file.parent().unwrap()).ok();
-    let p = prefix.0.clone();
+    let leftovers = crate::ipc_leftovers(&prefix.0);
     drop(prefix);
-    assert!(
-        shm_files(&p).is_empty(),
-        "left in /dev/shm: {:?}",
-        shm_files(&p)
-    );
-    (String::from_utf8_lossy(&out.stderr).into_owned(), kept)
+    (
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+        kept,
+        leftovers,
+    )
 }
 
 /// Whether process `pid` runs (a zombie has ended: only its entry in the process table is left).

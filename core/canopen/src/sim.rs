@@ -1,7 +1,7 @@
 //! A simulated CiA 402 position drive on a virtual bus: the NMT and SDO server, the power
 //! state machine, RPDO1 (target position) applied at SYNC, TPDO1 (statusword, position actual)
-//! sent at SYNC, heartbeats on the drive's own clock, a position loop with a speed limit, following error and faults on
-//! command. What it answers is what a real drive answers, so the stage's code is the same.
+//! sent at SYNC, boot-up and heartbeats on the drive's own clock, a position loop with a speed
+//! limit, following error and faults on command. What it answers is what a real drive answers, so the stage's code is the same.
 
 use std::collections::VecDeque;
 

@@ -84,11 +84,15 @@ struct Options {
 const STATUS_ERROR: u32 = 0x8000_0000;
 
 /// The pipeline's measured joints, read on a thread of their own (finding the port and
-/// receiving frames never stalls the stream), newest first.
-fn follow_joints(port: String) -> Arc<Mutex<Option<[f64; 4]>>> {
+/// receiving frames never stalls the stream), newest first. The thread ends, its iceoryx2 node
+/// with it, once `stop` is set: join it before exiting, so the simulator leaves no node behind.
+type Joints = Arc<Mutex<Option<[f64; 4]>>>;
+
+fn follow_joints(port: String, stop: Arc<AtomicBool>) -> (Joints, std::thread::JoinHandle<()>) {
     let latest = Arc::new(Mutex::new(None));
     let out = latest.clone();
-    std::thread::spawn(move || {
+    let running = move || !stop.load(Ordering::Relaxed);
+    let thread = std::thread::spawn(move || {
         let Ok(ipc) = IpcNode::new(
             &transport::prefix_from_env(),
             &format!("pliant-netft-sim-{}", std::process::id()),
@@ -98,8 +102,8 @@ fn follow_joints(port: String) -> Arc<Mutex<Option<[f64; 4]>>> {
             );
             return;
         };
-        loop {
-            let Ok(layout) = ipc.find_port(&port, Duration::from_secs(1)) else {
+        while running() {
+            let Ok(layout) = ipc.find_port(&port, Duration::from_millis(200)) else {
                 continue;
             };
             let Ok(sub) = ipc.frame_subscriber(&layout) else {
@@ -111,7 +115,7 @@ fn follow_joints(port: String) -> Arc<Mutex<Option<[f64; 4]>>> {
                 layout.pipeline
             );
             let mut quiet = Instant::now();
-            while quiet.elapsed() < Duration::from_secs(2) {
+            while quiet.elapsed() < Duration::from_secs(2) && running() {
                 while let Ok(Some(sample)) = sub.receive() {
                     if let Some(j) = slot
                         .read::<JointState>(pliant_runtime::frame::words_as_bytes(sample.payload()))
@@ -125,7 +129,7 @@ fn follow_joints(port: String) -> Arc<Mutex<Option<[f64; 4]>>> {
             // The pipeline went away: look for it again.
         }
     });
-    latest
+    (latest, thread)
 }
 
 /// xorshift64*: a deterministic draw in [0, 1).
@@ -192,7 +196,7 @@ fn run(o: &Options) -> Result<(), String> {
         "pliant-netft-sim: RDT on {} ({} Hz, scenario {})",
         o.listen, o.rate, o.scenario
     );
-    let joints = follow_joints(o.joints.clone());
+    let (joints, follower) = follow_joints(o.joints.clone(), stop.clone());
     // What the sensor reads at rest at time `t` (the push and the offset at the start pose):
     // the load a bias zeroes before any stream has run.
     let present = |t: f64| -> [i32; 6] {
@@ -334,5 +338,7 @@ fn run(o: &Options) -> Result<(), String> {
         }
     }
     eprintln!("pliant-netft-sim: {sent} records sent, {lost} dropped on purpose");
+    stop.store(true, Ordering::Relaxed);
+    let _ = follower.join();
     Ok(())
 }

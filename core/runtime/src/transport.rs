@@ -256,10 +256,24 @@ fn port_error(service: &ServiceName, role: &'static str) -> impl FnOnce(String) 
 
 /// One iceoryx2 node of this process, of service variant `S` ([`IpcNode`]: shared memory
 /// between processes; `local::Service` in tests: within one process).
-pub struct ServiceNode<S: Service> {
-    node: Node<S>,
+///
+/// When the last node of a prefix on this machine ends (this one, with no other alive), it
+/// removes what iceoryx2 would leave behind ([`remove_if_unused`]), so a run, a simulator or a
+/// tool leaves nothing in /dev/shm or iceoryx2's node folder.
+pub struct ServiceNode<S: Service + 'static> {
+    node: std::mem::ManuallyDrop<Node<S>>,
     /// The prefix its files carry.
     pub prefix: String,
+}
+
+impl<S: Service + 'static> Drop for ServiceNode<S> {
+    fn drop(&mut self) {
+        // SAFETY: dropped once, here, and never used after.
+        unsafe { std::mem::ManuallyDrop::drop(&mut self.node) };
+        if std::any::TypeId::of::<S>() == std::any::TypeId::of::<ipc::Service>() {
+            remove_if_unused(&self.prefix);
+        }
+    }
 }
 
 /// Where iceoryx2 keeps its shared-memory files (POSIX shared memory on Linux).
@@ -307,7 +321,7 @@ fn restrict_to_owner(prefix: &str) {
     }
 }
 
-impl<S: Service> ServiceNode<S> {
+impl<S: Service + 'static> ServiceNode<S> {
     /// A node under `prefix` (letters, digits, `_`, `-`, `.`), with signal handling disabled.
     pub fn new(prefix: &str, node_name: &str) -> Result<ServiceNode<S>, TransportError> {
         iceoryx2::prelude::set_log_level(LogLevel::Error);
@@ -330,7 +344,7 @@ impl<S: Service> ServiceNode<S> {
             .map_err(TransportError::Node)?;
         restrict_to_owner(prefix);
         Ok(ServiceNode {
-            node,
+            node: std::mem::ManuallyDrop::new(node),
             prefix: prefix.to_string(),
         })
     }
@@ -721,7 +735,7 @@ impl<S: Service> ServiceNode<S> {
     }
 }
 
-impl<S: Service> ServiceNode<S> {
+impl<S: Service + 'static> ServiceNode<S> {
     fn status_service(
         &self,
         pipeline: &str,
@@ -920,7 +934,7 @@ pub type StatusSubscriber<S = ipc::Service> = Subscriber<S, [u8], ()>;
 pub type RecordedPublisher<S = ipc::Service> = Publisher<S, u64, ()>;
 pub use crate::wake::{WakeListener, WakeNotifier};
 
-impl<S: Service> ServiceNode<S> {
+impl<S: Service + 'static> ServiceNode<S> {
     /// The listener group `group` waits on (producers notify it after each frame).
     pub fn wake_listener(
         &self,
@@ -1010,23 +1024,49 @@ impl<S: Service> FramePublisher<S> {
     }
 }
 
-/// When no process uses `prefix` any more (no live iceoryx2 node), removes what iceoryx2 keeps
-/// under it after the last node ends (its global management segment), so a run leaves nothing
-/// in /dev/shm. Returns whether it removed anything.
+/// When no process uses `prefix` any more (no live iceoryx2 node of it on this machine),
+/// removes what is left under it: the resources of nodes whose process died without ending
+/// them (by iceoryx2's own stale-resource removal, which frees their ports and the services no
+/// one else holds), iceoryx2's node-counter segment (`….global_mgmt`, persistent by its
+/// design) and the groups' wake words ([`crate::wake`], opened only by a process with a live
+/// node). Nothing of a live node is touched. A process starting meanwhile loses
+/// nothing: the counter is only mixed with the pid and the time into new node ids, and the
+/// next node creates it again. Returns whether it removed anything.
 pub fn remove_if_unused(prefix: &str) -> bool {
     let mut config = Config::default();
     let Ok(name) = FileName::new(prefix.as_bytes()) else {
         return false;
     };
     config.global.prefix = name;
-    let mut alive = 0;
-    let _ = Node::<ipc::Service>::list(&config, |state| {
-        if let NodeState::Alive(_) = state {
-            alive += 1;
+    let (mut others, mut dead) = (0, Vec::new());
+    let listed = Node::<ipc::Service>::list(&config, |state| {
+        match state {
+            NodeState::Dead(view) => dead.push(view),
+            // Alive, or not ours to judge (another user's, half made): leave everything.
+            _ => others += 1,
         }
         CallbackProgression::Continue
     });
-    alive == 0 && remove_files_with_prefix(prefix) > 0
+    if listed.is_err() || others > 0 {
+        return false;
+    }
+    let mut removed = false;
+    for view in dead {
+        removed |= view.try_remove_stale_resources().is_ok();
+    }
+    let (files, me) = files_under(prefix);
+    for (path, m) in files {
+        use std::os::unix::fs::MetadataExt;
+        let name = path
+            .file_name()
+            .map_or(String::new(), |n| n.to_string_lossy().into_owned());
+        let ours = name.ends_with(".global_mgmt")
+            || name[prefix.len().min(name.len())..].starts_with(crate::wake::FILE_MARK);
+        if ours && m.uid() == me {
+            removed |= std::fs::remove_file(&path).is_ok();
+        }
+    }
+    removed
 }
 
 /// Removes every file iceoryx2 left under `prefix` in /dev/shm and /tmp/iceoryx2.
@@ -1119,7 +1159,7 @@ enum ControlEnd {
     Tool,
 }
 
-impl<S: Service> ServiceNode<S> {
+impl<S: Service + 'static> ServiceNode<S> {
     fn control_service(
         &self,
         pipeline: &str,

@@ -51,6 +51,9 @@ impl Mapped {
     }
 }
 
+/// What follows the prefix in the name of every wake word's file.
+pub const FILE_MARK: &str = "pliant_wake_";
+
 /// The file of group `group`'s wake word under `prefix` (names outside `[A-Za-z0-9_-]` are
 /// replaced, and a hash of the exact names keeps two such pairs apart).
 pub fn path(prefix: &str, pipeline: &str, group: &str) -> std::path::PathBuf {
@@ -71,7 +74,7 @@ pub fn path(prefix: &str, pipeline: &str, group: &str) -> std::path::PathBuf {
         h = (h ^ b as u64).wrapping_mul(0x0100_0000_01b3);
     }
     std::path::Path::new("/dev/shm").join(format!(
-        "{prefix}pliant_wake_{}_{}_{h:016x}",
+        "{prefix}{FILE_MARK}{}_{}_{h:016x}",
         clean(pipeline),
         clean(group)
     ))
