@@ -127,6 +127,7 @@ fn tools_with_no_pipeline_running_leave_nothing_in_shared_memory() {
         &["top", "--once", "--timeout", "0.3"],
         &["send", "target", "0.3", "0", "0", "--timeout", "0.3"],
         &["swap", "drive", "sim_drive", "--timeout", "0.3"],
+        &["record", "--out", "/dev/null", "--timeout", "0.3"],
     ] {
         let out = pliant_tests::pliant(&prefix, args);
         assert!(
