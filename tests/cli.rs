@@ -564,11 +564,9 @@ fn out_of_range_numbers_on_the_command_line_are_refused_not_panicked_on() {
     ] {
         let out = pliant(&prefix, &args);
         let err = String::from_utf8_lossy(&out.stderr);
-        assert_eq!(
-            out.status.code(),
-            Some(if args[0] == "run" { 2 } else { 1 }),
-            "{args:?}: {err}"
-        );
+        // Refused by the option's value parser: a usage error, exit 2, naming the option.
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains("invalid value"), "{args:?}: {err}");
         assert!(!err.contains("panicked"), "{args:?}: {err}");
     }
 }

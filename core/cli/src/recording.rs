@@ -1,4 +1,4 @@
-//! Reading what `pliant record` wrote (record.rs), as a stream: the metadata, each group's
+//! Reading what `pliant record` wrote (commands/record.rs), as a stream: the metadata, each group's
 //! layout and exact frames, and every port's messages as JSON, one record at a time, so
 //! `pliant diff` and `pliant replay` hold a constant amount of the file however long it is.
 //!
@@ -17,7 +17,12 @@ use mcap::records::Record;
 use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
 use pliant_runtime::frame::{FrameHeader, FrameLayout};
 
-use crate::record::{FRAME_ENCODING, METADATA};
+/// The metadata record's name.
+pub const METADATA: &str = "pliant";
+/// Message encoding of the raw frame channels.
+pub const FRAME_ENCODING: &str = "pliant.frame";
+/// Schema name of the raw frame channels (its data: the layout in RON).
+pub const LAYOUT_SCHEMA: &str = "pliant.FrameLayout";
 
 /// The largest record or chunk (compressed or not) read [bytes]: pliant's recorder closes
 /// chunks far below it.

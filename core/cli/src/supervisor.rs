@@ -12,7 +12,9 @@ macro_rules! say {
     }};
 }
 
-use std::process::{Child, Command, ExitCode};
+use std::process::{Child, Command};
+
+use crate::children::RunProcess;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
@@ -66,28 +68,10 @@ pub fn wait_or_kill(child: &mut Child, deadline: Instant) {
     }
 }
 
-/// Starts every group, supervises them until they end or a signal arrives, and reports.
-pub fn supervise(
-    file: &str,
-    plan: &Plan,
-    var_args: &[String],
-    ticks: Option<u64>,
-    quiet: bool,
-) -> ExitCode {
-    supervise_with(file, plan, var_args, &[], ticks, quiet)
-}
-
-/// [`supervise`] with extra arguments for every child (the benchmark's overrides): start
-/// every group, watch them (restarting by policy) until the run ends or a signal arrives,
-/// stop what still runs, reclaim shared memory, report.
-pub fn supervise_with(
-    file: &str,
-    plan: &Plan,
-    var_args: &[String],
-    extra_args: &[String],
-    ticks: Option<u64>,
-    quiet: bool,
-) -> ExitCode {
+/// Starts every group (each `child.for_group(NAME)`), watches them (restarting by policy)
+/// until the run ends or a signal arrives, stops what still runs, reclaims shared memory and
+/// reports: Err names every group that failed and why.
+pub fn supervise(plan: &Plan, child: &RunProcess) -> Result<(), String> {
     let stop = Arc::new(AtomicBool::new(false));
     // A second Ctrl-C ends the supervisor at once; its groups then get SIGTERM from the
     // kernel (die_with_supervisor) and stop on their own.
@@ -95,13 +79,7 @@ pub fn supervise_with(
     {
         say!("warning: cannot handle SIGINT/SIGTERM: {e}");
     }
-    let launcher = match Launcher::new(file, var_args, extra_args, ticks, quiet) {
-        Ok(l) => l,
-        Err(e) => {
-            say!("error: cannot find the pliant binary to start the groups: {e}");
-            return ExitCode::FAILURE;
-        }
-    };
+    let launcher = Launcher { child };
     let mut groups = group_processes(plan);
     for g in groups.iter_mut() {
         g.state = match launcher.spawn(&g.name) {
@@ -132,45 +110,15 @@ pub fn supervise_with(
 }
 
 /// How a group's child process is started: the same binary, `run FILE --group NAME`, with the
-/// run's variables and options.
+/// run's variables and options ([`RunProcess`]).
 struct Launcher<'a> {
-    exe: std::path::PathBuf,
-    file: &'a str,
-    var_args: &'a [String],
-    extra_args: &'a [String],
-    ticks: Option<u64>,
-    quiet: bool,
+    child: &'a RunProcess,
 }
 
-impl<'a> Launcher<'a> {
-    fn new(
-        file: &'a str,
-        var_args: &'a [String],
-        extra_args: &'a [String],
-        ticks: Option<u64>,
-        quiet: bool,
-    ) -> std::io::Result<Launcher<'a>> {
-        Ok(Launcher {
-            exe: std::env::current_exe()?,
-            file,
-            var_args,
-            extra_args,
-            ticks,
-            quiet,
-        })
-    }
-
+impl Launcher<'_> {
     fn spawn(&self, group: &str) -> std::io::Result<Child> {
-        let mut c = Command::new(&self.exe);
-        c.args(["run", self.file, "--group", group])
-            .args(self.var_args)
-            .args(self.extra_args);
-        if let Some(t) = self.ticks {
-            c.args(["--ticks", &t.to_string()]);
-        }
-        if self.quiet {
-            c.arg("--quiet");
-        }
+        let mut c = crate::children::command(&self.child.for_group(group).args())
+            .map_err(std::io::Error::other)?;
         die_with_supervisor(&mut c);
         c.spawn()
     }
@@ -376,7 +324,7 @@ fn reclaim_shared_memory() {
 }
 
 /// The run's outcome: success unless a group failed (each named with why).
-fn report(groups: &[GroupProcess]) -> ExitCode {
+fn report(groups: &[GroupProcess]) -> Result<(), String> {
     let failed: Vec<String> = groups
         .iter()
         .filter_map(|g| match &g.state {
@@ -386,9 +334,8 @@ fn report(groups: &[GroupProcess]) -> ExitCode {
         .collect();
     if failed.is_empty() {
         say!("all {} groups stopped", groups.len());
-        ExitCode::SUCCESS
+        Ok(())
     } else {
-        say!("stopped; failed groups: {}", failed.join(", "));
-        ExitCode::FAILURE
+        Err(format!("stopped; failed groups: {}", failed.join(", ")))
     }
 }

@@ -13,17 +13,21 @@ use pliant_sdk::abi::{InputSlot, OutputSlot, TickInfo};
 
 use crate::recording::{Item, Overview, Reader};
 
-/// What to measure.
-pub struct StageBench {
-    /// The stage (its name in the pipeline file).
+/// `pliant bench-stage`.
+#[derive(clap::Args)]
+pub struct BenchStageArgs {
+    /// The stage, by its name in the pipeline file (e.g. `admittance`).
     pub stage: String,
-    /// The recording.
+    /// The recording (`pliant run --record`, `pliant record`).
     pub input: String,
-    /// The pipeline file (default: the one the recording names).
+    /// The pipeline file whose stage (plugin and config) is measured (default: the one the
+    /// recording names); a stage of your own in a copy of it is measured the same way.
     pub file: Option<String>,
-    /// Passes over the recorded ticks.
+    /// Passes over the recorded ticks (1…1000).
+    #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u32).range(1..=1000))]
     pub rounds: u32,
     /// At most this many recorded ticks.
+    #[arg(long)]
     pub ticks: Option<u64>,
 }
 
@@ -57,14 +61,15 @@ struct RecordedInputs {
 }
 
 /// Runs the measurement; the report.
-pub fn run(b: &StageBench) -> Result<String, String> {
-    if b.rounds == 0 || b.rounds > 1000 {
-        return Err(format!("--rounds {}: write 1 to 1000", b.rounds));
-    }
-    let overview = Overview::of(&b.input).map_err(|e| e.to_string())?;
+pub fn run(b: &BenchStageArgs) -> Result<crate::error::Done, crate::error::CliError> {
+    bench(b).map(crate::error::Done::Said)
+}
+
+fn bench(b: &BenchStageArgs) -> Result<String, crate::error::CliError> {
+    let overview = Overview::of(&b.input)?;
     let plan = recorded_plan(b, &overview)?;
     let Some(planned) = plan.stages.iter().find(|s| s.name == b.stage) else {
-        return Err(format!(
+        return Err(crate::error::CliError::Failed(format!(
             "{} has no stage `{}` (its stages: {})",
             plan.file.path,
             b.stage,
@@ -73,13 +78,13 @@ pub fn run(b: &StageBench) -> Result<String, String> {
                 .map(|s| s.name.as_str())
                 .collect::<Vec<_>>()
                 .join(", ")
-        ));
+        )));
     };
     let sources = sources_of(b, planned, &overview)?;
     let recorded = load_inputs(b, &sources)?;
     let n = recorded.seqs.len();
     let period_ns = (1e9 / plan.file.config.rate_hz).round() as u64;
-    let mut instance = plan.create_stage(planned).map_err(|d| d.to_string())?;
+    let mut instance = plan.create_stage(planned)?;
     instance
         .start(&TickInfo::new(0, 0, period_ns, true))
         .map_err(|e| format!("stage `{}` did not start: {e:?}", b.stage))?;
@@ -118,9 +123,9 @@ pub fn run(b: &StageBench) -> Result<String, String> {
 /// The pipeline the stage is measured in: the file given, or the recorded one, with the
 /// recorded variables.
 fn recorded_plan(
-    b: &StageBench,
+    b: &BenchStageArgs,
     overview: &Overview,
-) -> Result<pliant_runtime::graph::Plan, String> {
+) -> Result<pliant_runtime::graph::Plan, crate::error::CliError> {
     let file = match &b.file {
         Some(f) => f.clone(),
         None => overview
@@ -129,7 +134,7 @@ fn recorded_plan(
             .cloned()
             .ok_or_else(|| format!("{} names no pipeline file: give one after it", b.input))?,
     };
-    let mut f = pliant_runtime::config::PipelineFile::load(&file).map_err(|d| d.to_string())?;
+    let mut f = pliant_runtime::config::PipelineFile::load(&file)?;
     let vars = overview
         .metadata
         .get("vars")
@@ -138,14 +143,16 @@ fn recorded_plan(
     for (k, v) in vars.lines().filter_map(|l| l.split_once('=')) {
         f.set_var(k, v);
     }
-    pliant_runtime::graph::Plan::build(f, &pliant_runtime::plugin::PluginSearch::from_env())
-        .map_err(|d| d.to_string())
+    Ok(pliant_runtime::graph::Plan::build(
+        f,
+        &pliant_runtime::plugin::PluginSearch::from_env(),
+    )?)
 }
 
 /// Where each input of the stage is in the recording (its producer's slot), checked to carry
 /// the port's type.
 fn sources_of(
-    b: &StageBench,
+    b: &BenchStageArgs,
     planned: &pliant_runtime::graph::PlannedStage,
     overview: &Overview,
 ) -> Result<Vec<Source>, String> {
@@ -186,7 +193,7 @@ fn sources_of(
 
 /// Reads the recording once: per tick (every needed group at it), the inputs' messages —
 /// this tick's, or the previous frame's for a feedback edge — and their staleness.
-fn load_inputs(b: &StageBench, sources: &[Source]) -> Result<RecordedInputs, String> {
+fn load_inputs(b: &BenchStageArgs, sources: &[Source]) -> Result<RecordedInputs, String> {
     use std::collections::BTreeMap;
     let stride = sources
         .iter()

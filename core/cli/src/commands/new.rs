@@ -7,7 +7,41 @@ use std::path::{Path, PathBuf};
 /// Creates `dir/name` with a Cargo.toml and a working stage; returns what to do next.
 /// `sdk`: the pliant-sdk crate a crate outside the workspace depends on (default: the SDK
 /// this `pliant` was built from).
-pub fn create(name: &str, dir: &Path, sdk: Option<&Path>) -> Result<String, String> {
+/// `pliant new`.
+#[derive(clap::Args)]
+pub struct NewArgs {
+    #[command(subcommand)]
+    pub what: NewWhat,
+}
+
+/// What `pliant new` creates.
+#[derive(clap::Subcommand)]
+pub enum NewWhat {
+    /// A stage plugin crate that builds and loads without touching the core.
+    Stage {
+        /// Plugin name (letters, digits, `_`), e.g. `my_detour_rule`.
+        name: String,
+        /// Directory to create it in (the crate is DIR/NAME). Inside the pliant workspace it
+        /// becomes a member; anywhere else, a crate of its own that builds with
+        /// `cargo build --release` and loads via PLIANT_PLUGIN_DIR.
+        #[arg(long, visible_alias = "dir", default_value = "plugins")]
+        out: std::path::PathBuf,
+        /// The pliant-sdk crate a crate outside the workspace depends on (default: the one
+        /// this pliant was built from).
+        #[arg(long)]
+        sdk: Option<std::path::PathBuf>,
+    },
+}
+
+pub fn run(a: &NewArgs) -> Result<crate::error::Done, crate::error::CliError> {
+    match &a.what {
+        NewWhat::Stage { name, out, sdk } => create(name, out, sdk.as_deref())
+            .map(crate::error::Done::Said)
+            .map_err(crate::error::CliError::Failed),
+    }
+}
+
+fn create(name: &str, dir: &Path, sdk: Option<&Path>) -> Result<String, String> {
     let valid = !name.is_empty()
         && name
             .chars()
@@ -166,7 +200,7 @@ fn sdk_path() -> Option<PathBuf> {
 
 /// The template: the `wrench_gain` plugin of this workspace, compiled and tested with it, so
 /// a new stage always starts from code that builds against the current SDK.
-const TEMPLATE: &str = include_str!("../../../plugins/wrench_gain/src/lib.rs");
+const TEMPLATE: &str = include_str!("../../../../plugins/wrench_gain/src/lib.rs");
 /// The template's plugin name and type name, replaced by the new stage's.
 const TEMPLATE_NAME: &str = "wrench_gain";
 const TEMPLATE_TYPE: &str = "WrenchGain";

@@ -273,7 +273,33 @@ fn mode_report_id() -> u64 {
 }
 
 /// `pliant top`.
-pub fn top(
+/// `pliant top`.
+#[derive(clap::Args)]
+pub struct TopArgs {
+    /// Reach a pipeline on another machine (`--remote ENDPOINT`).
+    #[command(flatten)]
+    pub remote: crate::bridge::RemoteArgs,
+    /// The pipeline, when more than one runs.
+    #[arg(long)]
+    pub pipeline: Option<String>,
+    /// Print one snapshot and exit (for scripts; with `--json`, as JSON).
+    #[arg(long)]
+    pub once: bool,
+    /// With `--once`: JSON.
+    #[arg(long, requires = "once")]
+    pub json: bool,
+    /// How long to wait for a running pipeline [s].
+    #[arg(long, default_value = "5", value_parser = crate::args::wait)]
+    pub timeout: Duration,
+}
+
+pub fn run(a: &TopArgs) -> Result<crate::error::Done, crate::error::CliError> {
+    top(a.pipeline.as_deref(), a.once, a.json, a.timeout)
+        .map(crate::error::Done::Said)
+        .map_err(crate::error::CliError::Failed)
+}
+
+fn top(
     pipeline: Option<&str>,
     once: bool,
     json: bool,

@@ -7,7 +7,28 @@ use std::collections::{BTreeMap, HashMap};
 use std::sync::Arc;
 
 use crate::encoding::numbers;
+use crate::error::{CliError, Done};
 use crate::recording::{Item, Reader, RecordingError};
+
+/// `pliant diff`.
+#[derive(clap::Args)]
+pub struct DiffArgs {
+    /// A recording (`pliant record`, `pliant run --record`, `pliant replay`).
+    pub a: String,
+    /// The other.
+    pub b: String,
+}
+
+/// `pliant diff`: the comparison on stdout; exit 0 when the same, 1 when they differ, 2 when
+/// a recording cannot be read.
+pub fn run(a: &DiffArgs) -> Result<Done, CliError> {
+    let (text, same) = diff(&a.a, &a.b)?;
+    Ok(if same {
+        Done::Said(text)
+    } else {
+        Done::Differ(text)
+    })
+}
 
 /// How one port differs.
 #[derive(Debug, Default)]

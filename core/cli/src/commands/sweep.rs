@@ -9,11 +9,61 @@
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, ExitCode, Stdio};
+use std::process::{Child, Stdio};
+
+use crate::error::{CliError, Done};
 use std::time::Duration;
 
-/// What the user asked for.
-pub struct Sweep {
+/// `pliant sweep`.
+#[derive(clap::Args)]
+pub struct SweepArgs {
+    #[command(flatten)]
+    pub pipeline: crate::args::PipelineArg,
+    /// A grid axis: `NAME=V1,V2,…` (repeat for more axes; the first is the plot's x axis).
+    #[arg(long = "var", value_name = "NAME=V1,V2,…", required = true, value_parser = axis)]
+    pub axes: Vec<(String, Vec<String>)>,
+    /// Shorthand for `--var scenario=scenarios/NAME.ron` on every run.
+    #[arg(long)]
+    pub scenario: Option<String>,
+    /// Runs at once (default: the CPUs this process may use).
+    #[arg(long)]
+    pub jobs: Option<usize>,
+    /// The folder under runs/ (default: sweep_SCENARIO).
+    #[arg(long, value_parser = folder_name)]
+    pub name: Option<String>,
+    /// The summary field plotted against the first axis.
+    #[arg(long, default_value = "peak_force_n")]
+    pub plot: String,
+}
+
+/// `--name`: a plain folder name under runs/.
+fn folder_name(name: &str) -> Result<String, String> {
+    if name.is_empty() || name.contains(['/', '\\']) || name.starts_with('.') {
+        return Err(format!(
+            "`{name}` must be a plain folder name under runs/, for example --name bottle"
+        ));
+    }
+    Ok(name.to_string())
+}
+
+/// `pliant sweep`: the arguments resolved (the folder's name, the jobs), then run.
+pub fn run(a: &SweepArgs) -> Result<Done, CliError> {
+    let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
+    sweep(&Sweep {
+        file: a.pipeline.file.clone(),
+        scenario: a.scenario.clone(),
+        axes: a.axes.clone(),
+        jobs: a.jobs.unwrap_or(cpus).clamp(1, 64),
+        name: a
+            .name
+            .clone()
+            .unwrap_or_else(|| format!("sweep_{}", a.scenario.as_deref().unwrap_or("pipeline"))),
+        plot: a.plot.clone(),
+    })
+}
+
+/// What to sweep: [`SweepArgs`] resolved.
+struct Sweep {
     /// The pipeline file.
     pub file: String,
     /// `--scenario`, passed to every run.
@@ -36,32 +86,26 @@ struct Point {
     failure: Option<String>,
 }
 
-/// Parses `--var NAME=V1,V2,…` arguments into axes.
-pub fn axes(vars: &[String]) -> Result<Vec<(String, Vec<String>)>, String> {
-    vars.iter()
-        .map(|v| {
-            let (k, vals) = v.split_once('=').ok_or_else(|| {
-                format!(
-                    "`--var {v}` needs the form NAME=V1,V2,…, for example --var rate_hz=100,1000"
-                )
-            })?;
-            let vals: Vec<String> = vals
-                .split(',')
-                .map(|s| s.trim().to_string())
-                .filter(|s| !s.is_empty())
-                .collect();
-            if vals.is_empty() {
-                return Err(format!("`--var {v}` gives no values"));
-            }
-            let k = k.trim();
-            if k.is_empty() || !k.chars().all(|c| c.is_ascii_alphanumeric() || c == '_') {
-                return Err(format!(
-                    "`--var {v}` names no variable: write NAME=V1,V2,… with NAME a `${{NAME}}` of the file (letters, digits, `_`)"
-                ));
-            }
-            Ok((k.to_string(), vals))
-        })
-        .collect()
+/// `--var NAME=V1,V2,…`: an axis of the grid.
+fn axis(v: &str) -> Result<(String, Vec<String>), String> {
+    let (k, vals) = v.split_once('=').ok_or_else(|| {
+        format!("`{v}` needs the form NAME=V1,V2,…, for example --var rate_hz=100,1000")
+    })?;
+    let vals: Vec<String> = vals
+        .split(',')
+        .map(|s| s.trim().to_string())
+        .filter(|s| !s.is_empty())
+        .collect();
+    if vals.is_empty() {
+        return Err(format!("`{v}` gives no values"));
+    }
+    let k = k.trim();
+    if k.is_empty() || !k.chars().all(|c| c.is_ascii_alphanumeric() || c == '_') {
+        return Err(format!(
+            "`{v}` names no variable: write NAME=V1,V2,… with NAME a `${{NAME}}` of the file (letters, digits, `_`)"
+        ));
+    }
+    Ok((k.to_string(), vals))
 }
 
 /// Every combination of the axes' values, the first axis changing slowest.
@@ -85,7 +129,7 @@ fn grid(axes: &[(String, Vec<String>)]) -> Vec<Vec<(String, String)>> {
 pub const MAX_RUNS: usize = 10_000;
 
 /// Runs the sweep; the table's path on success.
-pub fn sweep(s: &Sweep) -> ExitCode {
+fn sweep(s: &Sweep) -> Result<Done, CliError> {
     // The size first, multiplied without overflow: the grid is built only when it is allowed.
     let runs = s
         .axes
@@ -93,15 +137,14 @@ pub fn sweep(s: &Sweep) -> ExitCode {
         .try_fold(1usize, |n, (_, v)| n.checked_mul(v.len()))
         .filter(|n| *n <= MAX_RUNS);
     let Some(_) = runs else {
-        eprintln!(
-            "error: the grid has {} runs; at most {MAX_RUNS} — give fewer values",
+        return Err(CliError::Failed(format!(
+            "the grid has {} runs; at most {MAX_RUNS} — give fewer values",
             s.axes
                 .iter()
                 .map(|(_, v)| v.len().to_string())
                 .collect::<Vec<_>>()
                 .join(" × ")
-        );
-        return ExitCode::FAILURE;
+        )));
     };
     let points = grid(&s.axes);
     // Every axis must be a variable the file uses (or its rows would all be the same run).
@@ -115,19 +158,8 @@ pub fn sweep(s: &Sweep) -> ExitCode {
                 .map(|sc| ("scenario".to_string(), sc.clone())),
         )
         .collect();
-    if let Err(d) = pliant_runtime::config::PipelineFile::load(&s.file)
-        .and_then(|f| f.check_vars(&first_values))
-    {
-        eprintln!("{d}");
-        return ExitCode::FAILURE;
-    }
-    let exe = match std::env::current_exe() {
-        Ok(e) => e,
-        Err(e) => {
-            eprintln!("error: cannot find the pliant binary to start the runs: {e}");
-            return ExitCode::FAILURE;
-        }
-    };
+    pliant_runtime::config::PipelineFile::load(&s.file)
+        .and_then(|f| f.check_vars(&first_values))?;
     // A sweep's folder of its own too: a second sweep of one scenario does not replace the
     // first one's table.
     let name = crate::run_folder::free_name(&s.name);
@@ -138,10 +170,7 @@ pub fn sweep(s: &Sweep) -> ExitCode {
         );
     }
     let dir = PathBuf::from("runs").join(&name);
-    if let Err(e) = std::fs::create_dir_all(&dir) {
-        eprintln!("error: cannot create `{}`: {e}", dir.display());
-        return ExitCode::FAILURE;
-    }
+    std::fs::create_dir_all(&dir).map_err(|e| format!("cannot create `{}`: {e}", dir.display()))?;
     let mut points: Vec<Point> = points
         .into_iter()
         .enumerate()
@@ -190,20 +219,20 @@ pub fn sweep(s: &Sweep) -> ExitCode {
                 bar.inc(1);
                 continue;
             }
-            let mut c = Command::new(&exe);
-            c.args([
-                "run",
-                &s.file,
-                "--quiet",
-                "--var",
-                &format!("run_name={}", p.run_name),
-            ]);
-            if let Some(sc) = &s.scenario {
-                c.args(["--scenario", sc]);
-            }
-            for (k, v) in &p.vars {
-                c.args(["--var", &format!("{k}={v}")]);
-            }
+            let point = crate::children::RunProcess {
+                file: s.file.clone(),
+                vars: crate::args::RunVars {
+                    scenario: s.scenario.clone(),
+                    ..crate::args::RunVars::from_pairs(
+                        &std::iter::once(("run_name".to_string(), p.run_name.clone()))
+                            .chain(p.vars.iter().cloned())
+                            .collect::<Vec<_>>(),
+                    )
+                },
+                quiet: true,
+                ..Default::default()
+            };
+            let mut c = crate::children::command(&point.args())?;
             // Each run its own shared-memory prefix: the same pipeline runs many times at once.
             c.env(
                 "PLIANT_IPC_PREFIX",
@@ -222,11 +251,7 @@ pub fn sweep(s: &Sweep) -> ExitCode {
                 let p = &mut points[*k];
                 if !status.success() {
                     let err = std::fs::read_to_string(&*err_file).unwrap_or_default();
-                    let why = err
-                        .lines()
-                        .find(|l| l.starts_with("error"))
-                        .unwrap_or("failed")
-                        .to_string();
+                    let why = crate::children::why_it_failed(&err).to_string();
                     p.failure = Some(why);
                 } else {
                     let _ = std::fs::remove_file(&*err_file);
@@ -254,10 +279,7 @@ pub fn sweep(s: &Sweep) -> ExitCode {
         std::fs::write(dir.join(f), text)
             .map_err(|e| format!("cannot write {}: {e}", dir.join(f).display()))
     });
-    if let Err(e) = written.and_then(|()| plot(&dir.join("sweep.svg"), &s.axes, &points, &s.plot)) {
-        eprintln!("error: {e}");
-        return ExitCode::FAILURE;
-    }
+    written.and_then(|()| plot(&dir.join("sweep.svg"), &s.axes, &points, &s.plot))?;
     print!("{}", table.markdown(&s.file, s.scenario.as_deref()));
     let failed = points.iter().filter(|p| p.failure.is_some()).count();
     eprintln!(
@@ -266,9 +288,13 @@ pub fn sweep(s: &Sweep) -> ExitCode {
         points.len()
     );
     if failed > 0 {
-        ExitCode::FAILURE
+        Err(CliError::Failed(format!(
+            "{failed} of {} runs failed; each one's messages are in {}/NNN.stderr",
+            points.len(),
+            dir.display()
+        )))
     } else {
-        ExitCode::SUCCESS
+        Ok(Done::Said(String::new()))
     }
 }
 
@@ -502,7 +528,10 @@ mod tests {
 
     #[test]
     fn the_grid_is_every_combination_with_the_first_axis_slowest() {
-        let a = axes(&["rate_hz=100,1000".into(), "speed=0.1, 0.2,0.3".into()]).unwrap();
+        let a = vec![
+            axis("rate_hz=100,1000").unwrap(),
+            axis("speed=0.1, 0.2,0.3").unwrap(),
+        ];
         let g = grid(&a);
         assert_eq!(g.len(), 6);
         assert_eq!(
@@ -519,7 +548,9 @@ mod tests {
                 ("speed".into(), "0.3".into())
             ]
         );
-        assert!(axes(&["rate_hz".into()]).is_err());
-        assert!(axes(&["rate_hz=".into()]).is_err());
+        assert!(axis("rate_hz").is_err());
+        assert!(axis("rate_hz=").is_err());
+        assert!(axis("rate hz=1").is_err());
+        assert!(folder_name("../x").is_err() && folder_name(".hidden").is_err());
     }
 }

@@ -14,31 +14,9 @@ use pliant_runtime::plugin::PluginSearch;
 use pliant_runtime::scheduler::replay::{RecordedFrames, Replay};
 use pliant_runtime::scheduler::{self};
 
+use crate::args::Vars;
+use crate::error::{CliError, Done};
 use crate::recording::{Item, Overview, Reader, RecordingError};
-
-/// Why a replay did not run.
-#[derive(Debug)]
-pub enum ReplayError {
-    /// The recording is damaged or unreadable (exit 2).
-    Recording(RecordingError),
-    /// Anything else: the pipeline, the options.
-    Failed(String),
-}
-
-impl From<String> for ReplayError {
-    fn from(e: String) -> Self {
-        ReplayError::Failed(e)
-    }
-}
-
-impl std::fmt::Display for ReplayError {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match self {
-            ReplayError::Recording(e) => write!(f, "{e}"),
-            ReplayError::Failed(e) => f.write_str(e),
-        }
-    }
-}
 
 /// Frames read from the recording while the replay runs, on a thread of their own, a
 /// bounded number ahead of the tick: memory stays constant however long the recording.
@@ -118,36 +96,46 @@ impl RecordedFrames for StreamedFrames {
     }
 }
 
-/// What to replay.
-pub struct ReplayPlan {
+/// `pliant replay`.
+#[derive(clap::Args)]
+pub struct ReplayArgs {
     /// The recording.
     pub input: String,
-    /// The pipeline to run (default: the recorded one's file).
+    /// The pipeline to run (default: the file the recording was made from), for example
+    /// one with another detour rule.
     pub file: Option<String>,
-    /// Record the replay here.
+    /// Record the replay to this MCAP file.
+    #[arg(long, short = 'o')]
     pub out: Option<String>,
-    /// 0: as fast as possible (simulated clock); 1: in real time.
+    /// 0: as fast as possible; 1: in real time.
+    #[arg(long, default_value = "0", value_parser = speed)]
     pub speed: f64,
-    /// The stages fed from the recording (default: those with no wired inputs).
+    /// The stages fed from the recording, e.g. `sensor,targets,drive` for an open-loop
+    /// replay (default: the stages without wired inputs).
+    #[arg(long = "replay", value_delimiter = ',')]
     pub stages: Option<Vec<String>>,
     /// Variables over the recorded ones.
-    pub vars: Vec<(String, String)>,
+    #[command(flatten)]
+    pub vars: Vars,
     /// Do not print stage failures as they happen.
+    #[arg(long)]
     pub quiet: bool,
 }
 
-/// Runs the replay; the run's summary.
-pub fn replay(p: &ReplayPlan) -> Result<String, ReplayError> {
-    // The options first: a wrong one is said before the file is read.
-    if p.speed != 0.0 && p.speed != 1.0 {
-        return Err(format!(
-            "--speed {}: write 0 (as fast as possible) or 1 (real time)",
-            p.speed
-        )
-        .into());
+/// `--speed`: 0 or 1.
+fn speed(text: &str) -> Result<f64, String> {
+    match text.trim().parse::<f64>() {
+        Ok(s) if s == 0.0 || s == 1.0 => Ok(s),
+        _ => Err(format!(
+            "write 0 (as fast as possible) or 1 (real time), not {text}"
+        )),
     }
+}
+
+/// Runs the replay; the run's summary.
+pub fn run(p: &ReplayArgs) -> Result<Done, CliError> {
     // The whole file is checked first: a damaged recording replays nothing.
-    let rec = Overview::of(&p.input).map_err(ReplayError::Recording)?;
+    let rec = Overview::of(&p.input)?;
     if rec.cut_short {
         eprintln!(
             "note: {} ends early (a recorder stopped outright); it is replayed up to its last whole chunk",
@@ -174,7 +162,7 @@ pub fn replay(p: &ReplayPlan) -> Result<String, ReplayError> {
         })
         .unwrap_or_default();
     // The replay's own run folder, so the original run's log stays.
-    let mut f = pliant_runtime::config::PipelineFile::load(&file).map_err(|d| d.to_string())?;
+    let mut f = pliant_runtime::config::PipelineFile::load(&file)?;
     if let Some(recorded) = rec.metadata.get("pipeline_text")
         && *recorded != f.text
     {
@@ -196,23 +184,18 @@ pub fn replay(p: &ReplayPlan) -> Result<String, ReplayError> {
         vars.retain(|(k, _)| k != "run_name");
         vars.push(("run_name".into(), name));
     }
-    for (k, v) in &p.vars {
+    for (k, v) in &p.vars.pairs() {
         vars.retain(|(x, _)| x != k);
         vars.push((k.clone(), v.clone()));
     }
     for (k, v) in &vars {
         f.set_var(k, v);
     }
+    // `--speed` is 0 or 1 (its parser).
     f.config.clock = if p.speed == 0.0 {
         pliant_runtime::config::Clock::Simulated
-    } else if p.speed == 1.0 {
-        pliant_runtime::config::Clock::RealTime
     } else {
-        return Err(format!(
-            "--speed {}: write 0 (as fast as possible) or 1 (real time)",
-            p.speed
-        )
-        .into());
+        pliant_runtime::config::Clock::RealTime
     };
     f.config.groups.clear();
     f.config.duration_s = None;
@@ -228,7 +211,7 @@ pub fn replay(p: &ReplayPlan) -> Result<String, ReplayError> {
     };
     for s in &stages {
         if !f.config.stages.iter().any(|c| c.name == *s) {
-            return Err(ReplayError::Failed(format!(
+            return Err(CliError::Failed(format!(
                 "--replay names `{s}`, which is not a stage of {file} (its stages: {})",
                 f.config
                     .stages
@@ -239,9 +222,8 @@ pub fn replay(p: &ReplayPlan) -> Result<String, ReplayError> {
             )));
         }
     }
-    let plan = pliant_runtime::graph::Plan::build(f, &PluginSearch::from_env())
-        .map_err(|d| d.to_string())?;
-    let instances = plan.instantiate().map_err(|d| d.to_string())?;
+    let plan = pliant_runtime::graph::Plan::build(f, &PluginSearch::from_env())?;
+    let instances = plan.instantiate()?;
     // Only the groups that hold a replayed stage's port are streamed.
     let layouts: BTreeMap<String, _> = rec
         .groups
@@ -255,9 +237,9 @@ pub fn replay(p: &ReplayPlan) -> Result<String, ReplayError> {
         .collect();
     let ticks = rec.groups.values().map(|g| g.last_tick).max().unwrap_or(0);
     if ticks == 0 {
-        return Err(format!("{} holds no ticks", p.input).into());
+        return Err(CliError::Failed(format!("{} holds no ticks", p.input)));
     }
-    let frames = StreamedFrames::start(&p.input, streamed).map_err(ReplayError::Recording)?;
+    let frames = StreamedFrames::start(&p.input, streamed)?;
     let replay = Replay {
         stages: stages.clone(),
         layouts,
@@ -270,7 +252,9 @@ pub fn replay(p: &ReplayPlan) -> Result<String, ReplayError> {
         stages.join(", ")
     );
     let recorder = match &p.out {
-        Some(out) => Some(crate::record::Recorder::start(out, &file, &vars, true)?),
+        Some(out) => Some(crate::commands::record::Recorder::start(
+            out, &file, &vars, true,
+        )?),
         None => None,
     };
     let mut options = scheduler::RunOptions::new();
@@ -278,9 +262,8 @@ pub fn replay(p: &ReplayPlan) -> Result<String, ReplayError> {
     options.report_events = !p.quiet;
     options.recorder = recorder.is_some();
     options.replay = Some(replay);
-    let result = scheduler::run(&plan, instances, options).map_err(|e| e.to_string());
-    if let Some(r) = recorder {
-        r.finish_result()?;
-    }
-    Ok(result.map(|s| s.to_string())?)
+    let result = scheduler::run(&plan, instances, options)
+        .map(|s| s.to_string())
+        .map_err(|e| e.to_string());
+    crate::commands::record::finish_run(recorder, result)
 }

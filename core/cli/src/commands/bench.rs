@@ -32,7 +32,106 @@ fn wait_label(w: WaitStrategy) -> String {
     }
 }
 
-/// What to run.
+/// `pliant bench`.
+#[derive(clap::Args)]
+pub struct BenchArgs {
+    #[command(flatten)]
+    pub pipeline: crate::args::PipelineArg,
+    /// Tick rate [Hz].
+    #[arg(long, default_value_t = 1000.0)]
+    pub rate: f64,
+    /// Seconds per measurement.
+    #[arg(long, default_value_t = 10.0)]
+    pub duration: f64,
+    /// Stage where latency starts (default: the first).
+    #[arg(long)]
+    pub from: Option<String>,
+    /// Stage where latency ends (default: the last).
+    #[arg(long)]
+    pub to: Option<String>,
+    /// Wait strategies to compare, e.g. `--wait sleep --wait sleep-then-spin:200 --wait spin`
+    /// (default: the file's).
+    #[arg(long = "wait", value_parser = parse_wait)]
+    pub waits: Vec<WaitStrategy>,
+    /// Pin the scheduler to this CPU.
+    #[arg(long)]
+    pub cpu: Option<usize>,
+    /// Time every stage too (per-stage table; adds two clock reads per stage to the loop).
+    #[arg(long)]
+    pub stage_timing: bool,
+    /// Also search the highest rate (1 k … 64 kHz) that runs without overruns.
+    #[arg(long)]
+    pub search: bool,
+    /// Seconds per rate in the search.
+    #[arg(long, default_value_t = 3.0)]
+    pub search_seconds: f64,
+    /// Also run a bare loop (no stages) with the same rate, wait and pinning: what the
+    /// machine alone does to the schedule, so overruns can be told from the pipeline's own.
+    #[arg(long)]
+    pub baseline: bool,
+    /// Also measure the machine's floor for a hop between processes: a bare futex
+    /// ping-pong between two processes pinned to one CPU, reported beside the figures.
+    #[arg(long)]
+    pub floor: bool,
+    /// Measure each wait strategy twice: alone, and with another process reading every
+    /// frame (`pliant echo` of the last stage's output), to show what an observer costs.
+    #[arg(long)]
+    pub observer: bool,
+    /// Measure each wait strategy twice: alone, and with `pliant record` attached (every
+    /// port to MCAP from another process); the report gives both and what the recorder
+    /// wrote and missed.
+    #[arg(long)]
+    pub recorder: bool,
+    /// Report folder.
+    #[arg(long, default_value = "bench/results/latest")]
+    pub out: String,
+    #[command(flatten)]
+    pub vars: crate::args::RunVars,
+}
+
+/// `pliant bench`: the arguments resolved (the run folder claimed, the file's wait strategy
+/// where none is given), then measured.
+pub fn run(a: &BenchArgs) -> Result<crate::error::Done, crate::error::CliError> {
+    let file = a.pipeline.file.clone();
+    let mut vars = a.vars.pairs();
+    crate::run_folder::claim(&file, &mut vars);
+    let waits = if a.waits.is_empty() {
+        vec![
+            pliant_runtime::config::PipelineFile::load(&file)?
+                .config
+                .wait,
+        ]
+    } else {
+        a.waits.clone()
+    };
+    let options = LatencyOptions {
+        rate_hz: a.rate,
+        duration_s: a.duration,
+        from: a.from.clone(),
+        to: a.to.clone(),
+        wait: None,
+        cpu: a.cpu,
+        stage_timing: a.stage_timing,
+        prefix: pliant_runtime::transport::prefix_from_env(),
+        vars,
+        recorder: false,
+    };
+    measure(&BenchPlan {
+        file,
+        options,
+        waits,
+        search: a.search,
+        search_seconds: a.search_seconds,
+        baseline: a.baseline,
+        floor: a.floor,
+        observer: a.observer,
+        recorder: a.recorder,
+        out: a.out.clone(),
+    })
+    .map(crate::error::Done::Said)
+}
+
+/// What to run: [`BenchArgs`] resolved.
 pub struct BenchPlan {
     /// Pipeline file.
     pub file: String,
@@ -122,24 +221,25 @@ fn measure_multi(
         std::process::id(),
         RUN.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
     ));
-    let dir_s = dir.to_string_lossy().into_owned();
-    let extra: Vec<String> = vec![
-        "--latency-to".into(),
-        to.clone(),
-        "--report-dir".into(),
-        dir_s,
-        "--rate-override".into(),
-        options.rate_hz.to_string(),
-        "--wait-override".into(),
-        wait_label(wait),
-    ];
-    let var_args: Vec<String> = options
-        .vars
-        .iter()
-        .flat_map(|(k, v)| ["--var".to_string(), format!("{k}={v}")])
-        .collect();
-    let ticks = options.ticks();
-    let _ = crate::supervisor::supervise_with(file, pplan, &var_args, &extra, Some(ticks), true);
+    let groups = crate::children::RunProcess {
+        file: file.to_string(),
+        vars: crate::args::RunVars::from_pairs(&options.vars),
+        ticks: Some(options.ticks()),
+        quiet: true,
+        watch: false,
+        flags: crate::children::GroupFlags {
+            group: None,
+            with_recorder: false,
+            bench: crate::children::BenchFlags {
+                latency_to: Some(to.clone()),
+                report_dir: Some(dir.to_string_lossy().into_owned()),
+                rate_override: Some(options.rate_hz),
+                wait_override: Some(wait_label(wait)),
+            },
+        },
+    };
+    // Its own outcome is in the groups' reports, read below.
+    let _ = crate::supervisor::supervise(pplan, &groups);
     let (mut overruns, mut misses, mut cpu_s, mut wall_s, mut ticks_run) = (0, 0, 0.0, 0.0_f64, 0);
     let mut resident_kib = Vec::new();
     let mut wake =
@@ -192,15 +292,15 @@ fn measure_multi(
 }
 
 /// Runs the plan, prints the table and writes report.md, report.json and latency.svg.
-pub fn run(plan: &BenchPlan) -> Result<String, String> {
-    let mut file =
-        pliant_runtime::config::PipelineFile::load(&plan.file).map_err(|d| d.to_string())?;
+fn measure(plan: &BenchPlan) -> Result<String, crate::error::CliError> {
+    let mut file = pliant_runtime::config::PipelineFile::load(&plan.file)?;
     for (k, v) in &plan.options.vars {
         file.set_var(k, v);
     }
-    let pplan =
-        pliant_runtime::graph::Plan::build(file, &pliant_runtime::plugin::PluginSearch::from_env())
-            .map_err(|d| d.to_string())?;
+    let pplan = pliant_runtime::graph::Plan::build(
+        file,
+        &pliant_runtime::plugin::PluginSearch::from_env(),
+    )?;
     let (results, recordings) = measure_each_wait(plan, &pplan)?;
     let measured = Measured {
         results,
@@ -216,7 +316,7 @@ pub fn run(plan: &BenchPlan) -> Result<String, String> {
             None
         },
     };
-    write_reports(plan, &measured)
+    Ok(write_reports(plan, &measured)?)
 }
 
 /// `--search`: the highest rate without overruns, and each rate's measurement.
@@ -406,8 +506,11 @@ fn with_observer<T>(
     prefix: &str,
     measure: impl FnOnce() -> Result<T, String>,
 ) -> Result<T, String> {
-    let mut echo = std::process::Command::new(std::env::current_exe().map_err(|e| e.to_string())?)
-        .args(["echo", port, "--every-ms", "0", "--timeout", "10"])
+    let observer = crate::children::ObserverProcess {
+        port: port.to_string(),
+        timeout: Duration::from_secs(10),
+    };
+    let mut echo = crate::children::command(&observer.args())?
         .env("PLIANT_IPC_PREFIX", prefix)
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::null())
@@ -432,16 +535,13 @@ fn with_recorder<T>(
     measure: impl FnOnce() -> Result<T, String>,
 ) -> Result<(Result<T, String>, String), String> {
     let log = format!("{out}.log");
-    let mut rec = std::process::Command::new(std::env::current_exe().map_err(|e| e.to_string())?)
-        .args([
-            "record",
-            "--out",
-            out,
-            "--pipeline",
-            pipeline,
-            "--timeout",
-            "30",
-        ])
+    let recorder = crate::children::RecorderProcess {
+        out: out.to_string(),
+        pipeline: Some(pipeline.to_string()),
+        timeout: Duration::from_secs(30),
+        ..Default::default()
+    };
+    let mut rec = crate::children::command(&recorder.args())?
         .env("PLIANT_IPC_PREFIX", prefix)
         .stdout(std::process::Stdio::null())
         .stderr(std::fs::File::create(&log).map_err(|e| format!("cannot create {log}: {e}"))?)
@@ -458,7 +558,7 @@ fn with_recorder<T>(
     let said = std::fs::read_to_string(&log)
         .unwrap_or_default()
         .lines()
-        .rfind(|l| l.starts_with("pliant record:") || l.starts_with("error:"))
+        .rfind(|l| l.starts_with(crate::children::RecorderProcess::DONE) || l.starts_with("error:"))
         .unwrap_or("the recorder said nothing")
         .to_string();
     pliant_runtime::transport::remove_if_unused(prefix);

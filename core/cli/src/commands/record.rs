@@ -18,38 +18,71 @@ use std::time::{Duration, Instant};
 use pliant_runtime::frame::{FrameHeader, FrameLayout, words_as_bytes};
 use pliant_runtime::transport::{self, FrameSubscriber, IpcNode, RECORDER_BUFFER_FRAMES};
 
+use crate::args::Vars;
+use crate::children::RecorderProcess;
 use crate::encoding;
-
-/// The metadata record's name.
-pub const METADATA: &str = "pliant";
-/// Message encoding of the raw frame channels.
-pub const FRAME_ENCODING: &str = "pliant.frame";
-/// Schema name of the raw frame channels (its data: the layout in RON).
-pub const LAYOUT_SCHEMA: &str = "pliant.FrameLayout";
+use crate::error::{CliError, Done};
+use crate::recording::{FRAME_ENCODING, LAYOUT_SCHEMA, METADATA};
 
 /// The raw frame channel of `group`.
 pub fn frame_topic(group: &str) -> String {
     format!("/pliant/frame/{group}")
 }
 
-/// What to record.
-pub struct RecordPlan {
+/// `pliant record`.
+#[derive(clap::Args)]
+pub struct RecordArgs {
+    /// Reach a pipeline on another machine (`--remote ENDPOINT`).
+    #[command(flatten)]
+    pub remote: crate::bridge::RemoteArgs,
     /// The MCAP file to write.
+    #[arg(long, short = 'o', default_value = "recording.mcap")]
     pub out: String,
-    /// The pipeline (default: the only one running).
+    /// The pipeline, when more than one runs.
+    #[arg(long)]
     pub pipeline: Option<String>,
-    /// The pipeline file and its `--var`s: its text and plugins go into the metadata, and
-    /// its groups are waited for.
-    pub file: Option<(String, Vec<(String, String)>)>,
-    /// Stop after this long [s].
-    pub duration_s: Option<f64>,
-    /// How long to wait for the pipeline.
+    /// The pipeline file: its text and plugins go into the metadata, and every group it
+    /// has is waited for.
+    #[arg(long)]
+    pub file: Option<String>,
+    #[command(flatten)]
+    pub vars: Vars,
+    /// Stop after this many seconds (default: when the pipeline ends, or Ctrl-C).
+    #[arg(long, value_parser = crate::args::positive_seconds)]
+    pub duration: Option<f64>,
+    /// How long to wait for a running pipeline [s].
+    #[arg(long, default_value = "10", value_parser = crate::args::wait)]
     pub timeout: Duration,
     /// Started by `pliant run --record`: a Ctrl-C (which reaches the whole terminal) lets the
     /// run's last frames in before the file is closed.
+    #[arg(long, hide = true)]
     pub follow_run: bool,
-    /// The file's stages run in one process (`pliant replay`): one group, `main`.
+    /// The file's stages run in one process (`pliant replay`), whatever its groups: one
+    /// group, `main`.
+    #[arg(long, hide = true)]
     pub one_process: bool,
+}
+
+impl RecordArgs {
+    /// This command line as another command starts it ([`RecorderProcess`]; the round trip
+    /// of `children.rs`'s tests).
+    #[cfg(test)]
+    pub fn process(&self) -> RecorderProcess {
+        RecorderProcess {
+            out: self.out.clone(),
+            file: self.file.clone(),
+            vars: self.vars.pairs(),
+            pipeline: self.pipeline.clone(),
+            timeout: self.timeout,
+            follow_run: self.follow_run,
+            one_process: self.one_process,
+        }
+    }
+}
+
+/// `pliant record`: what it wrote, said on stderr (its stdout stays free).
+pub fn run(a: &RecordArgs) -> Result<Done, CliError> {
+    record(a).map(Done::Told)
 }
 
 /// One group being recorded.
@@ -89,7 +122,7 @@ const CHUNK_BYTES: usize = 4 << 20;
 const FRAMES_PER_PASS: u64 = 256;
 
 /// Runs the recorder until the pipeline ends, a signal, or the duration.
-pub fn record(plan: &RecordPlan) -> Result<String, String> {
+fn record(plan: &RecordArgs) -> Result<String, CliError> {
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         signal_hook::flag::register(sig, stop.clone()).map_err(|e| e.to_string())?;
@@ -100,16 +133,16 @@ pub fn record(plan: &RecordPlan) -> Result<String, String> {
     )
     .map_err(|e| e.to_string())?;
     let (meta, want_groups) = match &plan.file {
-        Some((path, vars)) => {
-            let (meta, mut groups, name) = file_metadata(path, vars)?;
+        Some(path) => {
+            let (meta, mut groups, name) = file_metadata(path, &plan.vars.pairs())?;
             if plan.one_process {
                 groups = vec!["main".to_string()];
             }
             if plan.pipeline.as_ref().is_some_and(|p| *p != name) {
-                return Err(format!(
+                return Err(CliError::Failed(format!(
                     "{path} is pipeline `{name}`, not `{}`",
                     plan.pipeline.as_deref().unwrap_or_default()
-                ));
+                )));
             }
             (meta, Some((name, groups)))
         }
@@ -205,10 +238,10 @@ pub fn record(plan: &RecordPlan) -> Result<String, String> {
             break "stopped by a signal".to_string();
         }
         if plan
-            .duration_s
+            .duration
             .is_some_and(|d| t0.elapsed().as_secs_f64() >= d)
         {
-            break format!("recorded for {} s", plan.duration_s.unwrap_or_default());
+            break format!("recorded for {} s", plan.duration.unwrap_or_default());
         }
         if now - last_frame > Duration::from_secs(5) {
             break "no frame for 5 s: the pipeline stopped sending".to_string();
@@ -453,15 +486,14 @@ fn take_frames<W: Write + Seek>(
 fn file_metadata(
     path: &str,
     vars: &[(String, String)],
-) -> Result<(BTreeMap<String, String>, Vec<String>, String), String> {
-    let mut f = pliant_runtime::config::PipelineFile::load(path).map_err(|d| d.to_string())?;
+) -> Result<(BTreeMap<String, String>, Vec<String>, String), CliError> {
+    let mut f = pliant_runtime::config::PipelineFile::load(path)?;
     for (k, v) in vars {
         f.set_var(k, v);
     }
     let text = f.text.clone();
     let plan =
-        pliant_runtime::graph::Plan::build(f, &pliant_runtime::plugin::PluginSearch::from_env())
-            .map_err(|d| d.to_string())?;
+        pliant_runtime::graph::Plan::build(f, &pliant_runtime::plugin::PluginSearch::from_env())?;
     let cfg = &plan.file.config;
     let mut meta = BTreeMap::new();
     meta.insert("pipeline_file".into(), path.to_string());
@@ -500,7 +532,7 @@ fn file_metadata(
 /// announces itself within half a second of the first.
 fn find_layouts(
     ipc: &IpcNode,
-    plan: &RecordPlan,
+    plan: &RecordArgs,
     want: Option<&(String, Vec<String>)>,
 ) -> Result<Vec<FrameLayout>, String> {
     let timeout = plan.timeout;
@@ -581,18 +613,19 @@ impl Recorder {
             .write(true)
             .open(out)
             .map_err(|e| format!("cannot create the recording {out}: {e}; choose a path in a folder you may write"))?;
-        let exe = std::env::current_exe().map_err(|e| e.to_string())?;
-        let mut cmd = std::process::Command::new(exe);
-        cmd.args(["record", "--out", out, "--file", file, "--follow-run"]);
-        if one_process {
-            cmd.arg("--one-process");
-        }
-        for (k, v) in vars {
-            cmd.args(["--var", &format!("{k}={v}")]);
-        }
-        let child = cmd
-            .spawn()
-            .map_err(|e| format!("cannot start the recorder: {e}"))?;
+        let child = crate::children::command(
+            &RecorderProcess {
+                out: out.to_string(),
+                file: Some(file.to_string()),
+                vars: vars.to_vec(),
+                follow_run: true,
+                one_process,
+                ..RecorderProcess::default()
+            }
+            .args(),
+        )?
+        .spawn()
+        .map_err(|e| format!("cannot start the recorder: {e}"))?;
         Ok(Recorder {
             child,
             out: out.to_string(),
@@ -629,16 +662,21 @@ impl Recorder {
     }
 }
 
-/// The exit code of a run with `recorder`: the run's, or a failure if the recording failed.
+/// The outcome of a run with `recorder`: the run's, or a failure if the recording failed
+/// (the run's summary is printed all the same).
 pub fn finish_run(
     recorder: Option<Recorder>,
-    code: std::process::ExitCode,
-) -> std::process::ExitCode {
-    match recorder.map(Recorder::finish_result) {
-        Some(Err(e)) => {
-            eprintln!("error: {e}");
-            std::process::ExitCode::FAILURE
+    run: Result<String, String>,
+) -> Result<Done, CliError> {
+    match (run, recorder.map(Recorder::finish_result)) {
+        (run, None | Some(Ok(()))) => run.map(Done::Said).map_err(CliError::Failed),
+        (Ok(summary), Some(Err(e))) => {
+            println!("{summary}");
+            Err(CliError::Failed(e))
         }
-        _ => code,
+        (Err(run), Some(Err(e))) => {
+            eprintln!("error: {e}");
+            Err(CliError::Failed(run))
+        }
     }
 }
