@@ -686,9 +686,11 @@ pub struct StageInstance {
     started: bool,
 }
 
-// SAFETY: a stage handle is plain heap data of its plugin, used by one thread at a time: the
-// runtime creates and starts a replacement on a helper thread and hands it to the tick thread
-// (live swap), and hands the old one back to be stopped and destroyed.
+// SAFETY: a stage handle is a boxed `Stage` of its plugin, and `Stage: Send` (the SDK's bound,
+// so `export_stage!` of a type that is not Send does not compile); the runtime uses it from
+// one thread at a time: it creates and starts a replacement on a helper thread, hands it to
+// the tick thread (live swap), and hands the old one back to be stopped and destroyed. The
+// error buffer is owned. A raw pointer is all that keeps the compiler from seeing it.
 unsafe impl Send for StageInstance {}
 
 /// Decodes a table call's status and error buffer.

@@ -20,7 +20,7 @@ use std::sync::mpsc::{Receiver, SyncSender, TryRecvError, sync_channel};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant, SystemTime};
 
-use pliant_sdk::abi::{InputSlot, OutputSlot, TickInfo};
+use pliant_sdk::abi::TickInfo;
 use serde::{Deserialize, Serialize};
 
 use crate::config::PipelineFile;
@@ -193,11 +193,14 @@ pub fn port_mapping(old: &Plugin, new: &Plugin) -> Result<PortMapping, String> {
 }
 
 /// A created and started stage, ready to take the place of stage `index` of the group.
+///
+/// It carries no slot tables: the new plugin has the stage's ports (the admission checked
+/// them), so the tick thread keeps the stage's own tables, pointed into its frames at every
+/// step. Nothing in it points into a frame, on the way in or back: it is `Send` as its parts
+/// are (the instance, since `Stage: Send`).
 pub(crate) struct Prepared {
     pub index: usize,
     pub instance: StageInstance,
-    pub inputs: Vec<InputSlot>,
-    pub outputs: Vec<OutputSlot>,
     pub binding: StageBinding,
     /// Step statistics: empty for the new plugin; the old plugin's on the way back.
     pub histogram: hdrhistogram::Histogram<u64>,
@@ -205,10 +208,6 @@ pub(crate) struct Prepared {
     pub errors: u64,
     pub panicked_at: Option<u64>,
 }
-
-// SAFETY: the slot pointers are placeholders (null) until the tick thread points them into
-// its frame; the instance is Send.
-unsafe impl Send for Prepared {}
 
 /// The stage that was swapped out, handed back to the server to be stopped and destroyed.
 pub(crate) struct Retired {
@@ -704,13 +703,9 @@ impl Server {
                 .collect(),
             values,
         };
-        let (inputs, outputs) =
-            crate::scheduler::runner::empty_slots(binding.inputs.len(), binding.outputs.len());
         let prepared = Prepared {
             index,
             instance,
-            inputs,
-            outputs,
             binding: binding.clone(),
             histogram: crate::scheduler::runner::step_histogram(),
             steps: 0,

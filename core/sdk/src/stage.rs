@@ -239,7 +239,48 @@ pub fn parse_robot<T: serde::de::DeserializeOwned>(text: &str) -> Result<T, Stag
 ///    pipeline runs. Only a started stage is stopped.
 ///
 /// A panic in any of them is caught inside the plugin and reported with the stage's name.
-pub trait Stage: Sized + 'static {
+///
+/// A stage is [`Send`]: the runtime may create and start it on one thread (a live swap's
+/// helper) and step it on another (the tick thread), one thread at a time. A stage holding
+/// an `Rc`, a `RefCell` shared with another value, or a raw pointer does not compile; hold an
+/// `Arc`, a `Mutex`, or plain owned data instead:
+///
+/// ```compile_fail
+/// use pliant_sdk::{Context, Stage, StageError, Tick};
+/// pliant_sdk::inputs! { pub struct NoInputs {} }
+/// pliant_sdk::outputs! { pub struct NoOutputs {} }
+/// struct Counter(std::rc::Rc<u64>); // not Send
+/// impl Stage for Counter {
+///     type Inputs<'a> = NoInputs<'a>;
+///     type Outputs<'a> = NoOutputs<'a>;
+///     fn create(_: &str, _: &Context<'_>) -> Result<Self, StageError> {
+///         Ok(Counter(std::rc::Rc::new(0)))
+///     }
+///     fn step(&mut self, _: &mut Tick, _: NoInputs<'_>, _: NoOutputs<'_>) -> Result<(), StageError> {
+///         Ok(())
+///     }
+/// }
+/// ```
+///
+/// The same stage with an `Arc` compiles:
+///
+/// ```
+/// use pliant_sdk::{Context, Stage, StageError, Tick};
+/// pliant_sdk::inputs! { pub struct NoInputs {} }
+/// pliant_sdk::outputs! { pub struct NoOutputs {} }
+/// struct Counter(std::sync::Arc<u64>);
+/// impl Stage for Counter {
+///     type Inputs<'a> = NoInputs<'a>;
+///     type Outputs<'a> = NoOutputs<'a>;
+///     fn create(_: &str, _: &Context<'_>) -> Result<Self, StageError> {
+///         Ok(Counter(std::sync::Arc::new(0)))
+///     }
+///     fn step(&mut self, _: &mut Tick, _: NoInputs<'_>, _: NoOutputs<'_>) -> Result<(), StageError> {
+///         Ok(())
+///     }
+/// }
+/// ```
+pub trait Stage: Sized + Send + 'static {
     /// The input ports, declared with [`crate::inputs!`].
     type Inputs<'a>: InputSet<'a>;
     /// The output ports, declared with [`crate::outputs!`].

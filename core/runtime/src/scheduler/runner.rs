@@ -635,8 +635,6 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
         };
         let st = &mut self.stages[new.index];
         core::mem::swap(&mut st.instance, &mut new.instance);
-        core::mem::swap(&mut st.inputs, &mut new.inputs);
-        core::mem::swap(&mut st.outputs, &mut new.outputs);
         core::mem::swap(&mut st.binding, &mut new.binding);
         // The old plugin's statistics go back with it (the server made the new, empty ones):
         // each plugin that ran in the stage keeps its own row.
