@@ -264,17 +264,25 @@ fn a_group_process_that_ends_stops_its_stages() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let mut journal = names(&chain.journal());
-    journal.sort();
+    // The two processes write one journal in whatever interleaving; within each process
+    // the order is the rule: started in wiring order, stopped in reverse.
+    let journal = names(&chain.journal());
+    let of = |stages: &[&str]| -> Vec<String> {
+        journal
+            .iter()
+            .filter(|l| stages.iter().any(|s| l.ends_with(&format!(" {s}"))))
+            .cloned()
+            .collect()
+    };
     assert_eq!(
-        journal,
-        [
-            "start first",
-            "start second",
-            "start third",
-            "stop first",
-            "stop second",
-            "stop third"
-        ]
+        of(&["first", "second"]),
+        ["start first", "start second", "stop second", "stop first"],
+        "main: {journal:?}"
     );
+    assert_eq!(
+        of(&["third"]),
+        ["start third", "stop third"],
+        "tail: {journal:?}"
+    );
+    assert_eq!(journal.len(), 6, "{journal:?}");
 }

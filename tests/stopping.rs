@@ -31,6 +31,33 @@ fn pipeline(prefix: &IpcPrefix, name: &str, second: &str, groups: &str) -> PathB
     file
 }
 
+/// The second stage: `fault_stage` hanging from tick 20 on, saying so in a journal beside
+/// the pipeline file first.
+fn hanging_stage(prefix: &IpcPrefix, name: &str) -> (String, PathBuf) {
+    let journal = std::env::temp_dir()
+        .join(format!("pliant-stop-{}-{name}", prefix.0))
+        .join("journal.txt");
+    (
+        format!(
+            r#""fault_stage", config: (fault: HangAtTick(20), journal: Some("{}"), name: "second")"#,
+            journal.display()
+        ),
+        journal,
+    )
+}
+
+/// Waits (up to 20 s, a loaded machine's start included) until the journal says the step hangs.
+fn wait_for_the_hang(journal: &PathBuf) {
+    let t0 = Instant::now();
+    while !std::fs::read_to_string(journal).is_ok_and(|j| j.contains("hang second 20")) {
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "the stage never reached tick 20"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
 fn start(prefix: &IpcPrefix, file: &PathBuf, grace_s: Option<&str>) -> Child {
     let mut c = Command::new(pliant_bin());
     c.args(["run", file.to_str().unwrap()])
@@ -83,14 +110,10 @@ fn children_of(parent: i32) -> Vec<i32> {
 #[test]
 fn a_stage_that_never_returns_is_ended_by_a_second_signal() {
     let prefix = IpcPrefix::new();
-    let file = pipeline(
-        &prefix,
-        "hang2",
-        r#""fault_stage", config: (fault: HangAtTick(20))"#,
-        "",
-    );
+    let (second, journal) = hanging_stage(&prefix, "hang2");
+    let file = pipeline(&prefix, "hang2", &second, "");
     let mut run = start(&prefix, &file, None);
-    std::thread::sleep(Duration::from_millis(1500)); // tick 20 came at 0.1 s: the step hangs
+    wait_for_the_hang(&journal);
     kill(run.id() as i32, libc_sigint());
     assert!(
         ended_within(&mut run, Duration::from_millis(500)).is_none(),
@@ -146,14 +169,10 @@ fn two_stop_signals_a_few_milliseconds_apart_are_one_stop_with_its_summary() {
 #[test]
 fn a_stage_that_never_returns_is_ended_by_the_grace_period_after_one_signal() {
     let prefix = IpcPrefix::new();
-    let file = pipeline(
-        &prefix,
-        "hang1",
-        r#""fault_stage", config: (fault: HangAtTick(20))"#,
-        "",
-    );
+    let (second, journal) = hanging_stage(&prefix, "hang1");
+    let file = pipeline(&prefix, "hang1", &second, "");
     let mut run = start(&prefix, &file, Some("1.0"));
-    std::thread::sleep(Duration::from_millis(1500));
+    wait_for_the_hang(&journal);
     let t0 = Instant::now();
     kill(run.id() as i32, libc_sigterm());
     let status =

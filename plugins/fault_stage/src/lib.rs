@@ -144,9 +144,13 @@ impl Stage for FaultStage {
                 // SAFETY: none — this is the point: a plugin bug that kills its process.
                 unsafe { core::ptr::write_volatile(core::ptr::null_mut::<u64>(), 0xdead) };
             }
-            Fault::HangAtTick(n) if tick.seq() >= n => loop {
-                std::thread::sleep(std::time::Duration::from_millis(100));
-            },
+            Fault::HangAtTick(n) if tick.seq() >= n => {
+                // Said first, so a test knows the step now hangs (`hang NAME SEQ`).
+                self.note("hang", tick);
+                loop {
+                    std::thread::sleep(std::time::Duration::from_millis(100));
+                }
+            }
             Fault::AllocateEveryStep(n) => {
                 for k in 0..n {
                     let block = vec![k as u8; 64 + k as usize];

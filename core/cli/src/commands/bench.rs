@@ -273,7 +273,7 @@ fn measure_multi(
         pipeline: pplan.file.config.name.clone(),
         rate_hz: options.rate_hz,
         wait,
-        placement: pplan.placement_summary(Some(wait)),
+        placement: pplan.placement_summary(Some(wait), pliant_runtime::os::last_allowed_cpu()),
         from: "tick origin".into(),
         to,
         ticks: ticks_run,

@@ -69,8 +69,8 @@ pub struct StageBinding {
 pub struct GroupRun {
     /// How it waits: for the next period (the clock group) or for its inputs (the others).
     pub wait: WaitStrategy,
-    /// The CPU it is pinned to, if any ([`Plan::group_cpu`]).
-    pub cpu: Option<usize>,
+    /// Where its thread runs ([`Plan::group_pinning`]; resolved where it is pinned).
+    pub pinning: super::Pinning,
     /// Nominal period [ns].
     pub period_ns: u64,
     /// How long it waits for a this-tick frame before ticking on with stale inputs [ns]: the
@@ -244,7 +244,7 @@ impl Plan {
         };
         GroupRun {
             wait,
-            cpu: self.group_cpu(group, wait),
+            pinning: self.group_pinning(group, wait),
             period_ns: self.period_ns(),
             link_deadline_ns,
             simulated,
@@ -282,6 +282,32 @@ mod tests {
             ),
             stage("drive", "relay", &[("input", "controller.output")], &[]),
         ))
+    }
+
+    #[test]
+    fn where_a_group_runs_is_decided_without_asking_the_machine() {
+        use crate::graph::Pinning;
+        let plan = three_groups("RealTime");
+        let g = |n: &str| plan.group_index(n).unwrap();
+        // OneCore (the default), blocking groups: the last allowed CPU, named, not looked up.
+        assert_eq!(plan.group_run(g("b")).pinning, Pinning::LastAllowedCpu);
+        assert_eq!(Pinning::LastAllowedCpu.resolve(Some(7)), Some(7));
+        assert_eq!(
+            plan.placement_summary(None, Some(3)),
+            "main on CPU 3, a on CPU 3, b on CPU 3"
+        );
+        // A spinning group is left to the OS; a group's own cpu wins.
+        let spin = plan_of(
+            r#"Pipeline(name: "p", wait: Spin, stages: [
+                Stage(name: "s", plugin: "source"), Stage(name: "r", plugin: "relay", inputs: {"input": "s.sample"}),
+            ], groups: [Group(name: "a", stages: ["s"], cpu: Some(1))])"#,
+        );
+        assert_eq!(spin.group_run(1).pinning, Pinning::Cpu(1));
+        assert_eq!(spin.group_run(0).pinning, Pinning::Unpinned);
+        assert_eq!(
+            spin.placement_summary(None, Some(3)),
+            "main unpinned, a on CPU 1"
+        );
     }
 
     #[test]

@@ -92,6 +92,28 @@ pub struct GroupPlan {
     pub remote: Option<crate::config::RemoteConfig>,
 }
 
+/// Where a group's thread runs ([`Plan::group_pinning`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Pinning {
+    /// On this CPU (the file's `cpu`).
+    Cpu(usize),
+    /// On the last CPU the process may use (blocking groups of a `OneCore` placement).
+    LastAllowedCpu,
+    /// Wherever the kernel puts it.
+    Unpinned,
+}
+
+impl Pinning {
+    /// The CPU, the last allowed one being `last_allowed` (`os::last_allowed_cpu()`).
+    pub fn resolve(self, last_allowed: Option<usize>) -> Option<usize> {
+        match self {
+            Pinning::Cpu(c) => Some(c),
+            Pinning::LastAllowedCpu => last_allowed,
+            Pinning::Unpinned => None,
+        }
+    }
+}
+
 impl Plan {
     /// The layout of the one-process case, or of group 0.
     pub fn layout(&self) -> &FrameLayout {
@@ -102,35 +124,47 @@ impl Plan {
         self.groups.len() > 1
     }
 
-    /// The CPU group `group` (0: `main`) is pinned to when it waits with `wait`: its own
-    /// `cpu`, else the pipeline's, else, in a multi-process pipeline placed
-    /// [`OneCore`](crate::config::Placement::OneCore), the shared CPU for blocking groups.
-    pub fn group_cpu(&self, group: usize, wait: crate::config::WaitStrategy) -> Option<usize> {
+    /// Where group `group` (0: `main`) runs when it waits with `wait`: on its own `cpu`, else
+    /// the pipeline's, else, in a multi-process pipeline placed
+    /// [`OneCore`](crate::config::Placement::OneCore), a blocking group on the last CPU the
+    /// process may use — which the plan does not look up (it depends on the caller's
+    /// affinity): [`Pinning::resolve`] does, where the thread is pinned.
+    pub fn group_pinning(&self, group: usize, wait: crate::config::WaitStrategy) -> Pinning {
         let cfg = &self.file.config;
         let own = if group == 0 {
             None
         } else {
             cfg.groups[group - 1].cpu
         };
-        own.or(cfg.cpu).or_else(|| {
-            (self.is_multi_process()
+        match own.or(cfg.cpu) {
+            Some(cpu) => Pinning::Cpu(cpu),
+            None if self.is_multi_process()
                 && cfg.placement == crate::config::Placement::OneCore
-                && wait == crate::config::WaitStrategy::Sleep)
-                .then(crate::os::last_allowed_cpu)
-                .flatten()
-        })
+                && wait == crate::config::WaitStrategy::Sleep =>
+            {
+                Pinning::LastAllowedCpu
+            }
+            None => Pinning::Unpinned,
+        }
     }
 
-    /// One line saying where the groups run, for reports.
-    /// `wait` replaces the pipeline's `wait` when given (as `pliant bench --wait` does).
-    pub fn placement_summary(&self, wait: Option<crate::config::WaitStrategy>) -> String {
+    /// One line saying where the groups run, for reports, the last allowed CPU being
+    /// `last_allowed` (the caller's). `wait` replaces the pipeline's `wait` when given (as
+    /// `pliant bench --wait` does).
+    pub fn placement_summary(
+        &self,
+        wait: Option<crate::config::WaitStrategy>,
+        last_allowed: Option<usize>,
+    ) -> String {
         let wait_of = |g: usize| self.group_wait(g, wait);
         let parts: Vec<String> = (0..self.groups.len())
             .filter(|&g| !self.groups[g].stages.is_empty())
-            .map(|g| match self.group_cpu(g, wait_of(g)) {
-                Some(c) => format!("{} on CPU {c}", self.groups[g].name),
-                None => format!("{} unpinned", self.groups[g].name),
-            })
+            .map(
+                |g| match self.group_pinning(g, wait_of(g)).resolve(last_allowed) {
+                    Some(c) => format!("{} on CPU {c}", self.groups[g].name),
+                    None => format!("{} unpinned", self.groups[g].name),
+                },
+            )
             .collect();
         parts.join(", ")
     }

@@ -1090,16 +1090,19 @@ mod tests {
 
     #[test]
     fn groups_that_read_each_other_within_a_tick_are_refused_and_one_clock_is_chosen() {
+        // No stage cycle (a → b → c), but `x` holds a and c: x waits for y (c reads b this
+        // tick) and y for x (b reads a this tick). Only the group check can refuse it.
         let e = build_err(&format!(
-            r#"Pipeline(name: "g", stages: [{}, {}, {}], groups: [Group(name: "x", stages: ["a"]), Group(name: "y", stages: ["b"])])"#,
-            stage("s", "source", &[], &[]),
-            stage("a", "pair", &[("a", "s.sample"), ("b", "b.output")], &[]),
-            stage("b", "relay", &[("input", "a.output")], &[])
+            r#"Pipeline(name: "g", stages: [{}, {}, {}], groups: [Group(name: "x", stages: ["a", "c"]), Group(name: "y", stages: ["b"])])"#,
+            stage("a", "source", &[], &[]),
+            stage("b", "relay", &[("input", "a.sample")], &[]),
+            stage("c", "relay", &[("input", "b.output")], &[])
         ));
         assert!(
-            e.contains("cycle without a feedback edge") || e.contains("read each other's outputs"),
+            e.contains("groups `x` and `y` read each other's outputs within one tick"),
             "{e}"
         );
+        assert!(!e.contains("cycle without a feedback edge"), "{e}");
         let plan = Plan::build(
             file(&format!(
                 r#"Pipeline(name: "g", stages: [{}, {}], groups: [Group(name: "x", stages: ["b"])])"#,

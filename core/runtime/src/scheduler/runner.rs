@@ -253,7 +253,8 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
         ));
         let (swap_server, swap_side) =
             Self::serve_swaps(plan, group, &run, &stages, &options, &board);
-        for w in apply_thread_settings(run.cpu, cfg.fifo_priority) {
+        let cpu = run.pinning.resolve(crate::os::last_allowed_cpu());
+        for w in apply_thread_settings(cpu, cfg.fifo_priority) {
             eprintln!("{w}");
         }
         let mut shadow: Vec<u64> = vec![0; layout.words];
