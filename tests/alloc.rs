@@ -1,7 +1,10 @@
 //! Architecture invariant: no allocation on the tick path — not in a plain tick, not in a
 //! tick that takes an injected value (`pliant send`), not in a tick that swaps a stage in
-//! (`pliant swap`). A counting global allocator counts what the tick thread allocates inside
-//! `Runner::tick`; other threads (the swap server) are free to allocate.
+//! (`pliant swap`), and with events reported as `pliant run` reports them while a stage fails
+//! every tick (each failure an event, said by the reporter thread). A counting global
+//! allocator counts what the tick thread allocates inside `Runner::tick`; other threads (the
+//! swap server, the event reporter) are free to allocate. (A plugin's own allocations go to
+//! its library's allocator and are not seen here; `pliant bench-stage` counts those.)
 //!
 //! The one allocation a tick makes is iceoryx2's, not pliant's: iceoryx2 0.10 allocates a
 //! small shared-state block for every loaned sample (`Publisher::loan_slice_uninit` →
@@ -82,6 +85,8 @@ fn a_tick_allocates_nothing_also_when_it_takes_an_injection_or_swaps_a_stage() {
         Stage(name: "scale", plugin: "probe_relay", config: (gain: 2.0), swappable: true,
               inputs: {{"input": "source.sample"}}),
         Stage(name: "sink", plugin: "probe_relay", inputs: {{"input": "scale.output"}}),
+        Stage(name: "flaky", plugin: "fault_stage", config: (fault: ErrorFromTick(1)),
+              inputs: {{"input": "sink.output"}}),
     ],
 )"#
         ),
@@ -89,7 +94,8 @@ fn a_tick_allocates_nothing_also_when_it_takes_an_injection_or_swaps_a_stage() {
     .unwrap();
     let (plan, instances) =
         pliant_runtime::check(file.to_str().unwrap()).unwrap_or_else(|d| panic!("{d}"));
-    let options = prefix.run_options();
+    let mut options = prefix.run_options();
+    options.report_events = true;
     let mut runner = Runner::new(&plan, instances, options).unwrap();
     for _ in 0..50 {
         runner.tick().unwrap(); // warm-up: first loans, lazily built state
@@ -198,5 +204,18 @@ fn a_tick_allocates_nothing_also_when_it_takes_an_injection_or_swaps_a_stage() {
     );
     let summary = runner.finish("test".into());
     assert_eq!(summary.swaps, vec![record]);
+    // Every tick's failure became an event, kept for the summary up to its bound.
+    let failures = summary
+        .events
+        .iter()
+        .filter(|e| {
+            e.contains("stage `flaky` (plugin fault_stage) failed: told to fail from tick 1 on")
+        })
+        .count();
+    assert!(
+        failures >= 500,
+        "{failures} failures kept: {:?}",
+        &summary.events[..3]
+    );
     std::fs::remove_dir_all(&dir).ok();
 }

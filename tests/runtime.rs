@@ -252,33 +252,45 @@ fn chain_in_processes(placement: &str) -> String {
 #[test]
 fn blocking_groups_share_one_cpu_unless_told_otherwise() {
     use pliant_runtime::config::WaitStrategy::{Sleep, Spin};
+    use pliant_runtime::graph::Pinning;
     let plan = plan_of(&chain_in_processes(""));
-    let shared = plan.group_cpu(0, Sleep);
-    assert!(shared.is_some(), "the clock group is pinned by default");
-    assert_eq!(plan.group_cpu(1, Sleep), shared, "a chain shares one CPU");
-    assert_eq!(plan.group_cpu(2, Sleep), Some(0), "a group's own cpu wins");
     assert_eq!(
-        plan.group_cpu(3, Spin),
-        None,
+        plan.group_pinning(0, Sleep),
+        Pinning::LastAllowedCpu,
+        "the clock group is pinned by default"
+    );
+    assert_eq!(
+        plan.group_pinning(1, Sleep),
+        Pinning::LastAllowedCpu,
+        "a chain shares one CPU"
+    );
+    assert_eq!(
+        plan.group_pinning(2, Sleep),
+        Pinning::Cpu(0),
+        "a group's own cpu wins"
+    );
+    assert_eq!(
+        plan.group_pinning(3, Spin),
+        Pinning::Unpinned,
         "a spinning group is left to the OS"
     );
 
     let plan = plan_of(&chain_in_processes("placement: Os,"));
-    assert_eq!(plan.group_cpu(0, Sleep), None);
-    assert_eq!(plan.group_cpu(1, Sleep), None);
-    assert_eq!(plan.group_cpu(2, Sleep), Some(0));
+    assert_eq!(plan.group_pinning(0, Sleep), Pinning::Unpinned);
+    assert_eq!(plan.group_pinning(1, Sleep), Pinning::Unpinned);
+    assert_eq!(plan.group_pinning(2, Sleep), Pinning::Cpu(0));
 
     let plan = plan_of(&chain_in_processes("cpu: Some(1),"));
     assert_eq!(
-        plan.group_cpu(1, Sleep),
-        Some(1),
+        plan.group_pinning(1, Sleep),
+        Pinning::Cpu(1),
         "the pipeline's cpu is the shared one"
     );
 
     // One process: nothing to place.
     let plan =
         plan_of(r#"Pipeline(name: "single", stages: [Stage(name: "a", plugin: "probe_source")])"#);
-    assert_eq!(plan.group_cpu(0, Sleep), None);
+    assert_eq!(plan.group_pinning(0, Sleep), Pinning::Unpinned);
 }
 
 #[test]
@@ -378,9 +390,16 @@ fn only_ports_declared_injectable_take_values_from_other_processes_and_each_is_a
         .iter()
         .filter(|e| e.contains("sent from another process"))
         .collect();
-    assert_eq!(injected.len(), 1, "{:?}", summary.events);
+    // The refused one is an event too, with its reason, before the one taken.
+    assert_eq!(injected.len(), 2, "{:?}", summary.events);
     assert!(
-        injected[0].contains("written into `source.sample`"),
+        injected[0].contains(
+            "ignored a value sent from another process: port `relay.output` is not injectable"
+        ),
+        "{injected:?}"
+    );
+    assert!(
+        injected[1].contains("written into `source.sample`"),
         "{injected:?}"
     );
     std::fs::remove_dir_all(&dir).ok();

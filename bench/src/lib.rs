@@ -70,11 +70,17 @@ impl Harness {
         self.tick.seq += 1;
         self.tick.stamp_ns += self.tick.period_ns;
         // SAFETY: slots point into our memory with room for every message of the ports.
-        unsafe {
+        let stepped = unsafe {
             self.instance
                 .step(&mut self.tick, &self.ports.inputs, &mut self.ports.outputs)
+        };
+        if let Err(e) = stepped {
+            panic!(
+                "{}: {e:?}: {}",
+                self.instance.plugin.name,
+                self.instance.step_message()
+            );
         }
-        .unwrap_or_else(|e| panic!("{}: {e}", self.instance.plugin.name));
     }
 }
 

@@ -25,6 +25,7 @@ pub mod os;
 pub mod plugin;
 pub mod scheduler;
 pub mod spans;
+pub mod stats;
 pub mod swap;
 #[cfg(test)]
 mod testing;

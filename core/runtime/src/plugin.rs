@@ -666,6 +666,17 @@ pub enum CallError {
     Panicked(String),
 }
 
+impl CallError {
+    /// What happened in lifecycle call `call` (`start`, `stop`), as a run reports it:
+    /// `failed to start: …`, or the panic's message and `in stop`.
+    pub fn during(&self, call: &str) -> String {
+        match self {
+            CallError::Panicked(m) => format!("{m} in {call}"),
+            CallError::Failed { message, .. } => format!("failed to {call}: {message}"),
+        }
+    }
+}
+
 impl core::fmt::Display for CallError {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         match self {
@@ -683,6 +694,8 @@ pub struct StageInstance {
     pub plugin: Arc<Plugin>,
     handle: *mut c_void,
     error: Box<[u8; ERROR_CAPACITY]>,
+    /// Bytes of `error` the last failed step wrote.
+    error_len: usize,
     started: bool,
 }
 
@@ -750,6 +763,7 @@ impl StageInstance {
             plugin,
             handle,
             error,
+            error_len: 0,
             started: false,
         })
     }
@@ -783,7 +797,8 @@ impl StageInstance {
         outcome(status, &buf)
     }
 
-    /// Calls the plugin's `step`.
+    /// Calls the plugin's `step`. A failure leaves its message in the stage's own error buffer
+    /// ([`StageInstance::step_message`]): a failing step allocates nothing here.
     ///
     /// # Safety
     /// Slots must match the plugin's ports in number and type and point to live messages.
@@ -793,7 +808,7 @@ impl StageInstance {
         tick: &mut TickInfo,
         inputs: &[InputSlot],
         outputs: &mut [OutputSlot],
-    ) -> Result<(), CallError> {
+    ) -> Result<(), StepError> {
         let mut buf = ErrorBuf::over(&mut self.error[..]);
         // SAFETY: per the caller's contract.
         let status = unsafe {
@@ -810,8 +825,32 @@ impl StageInstance {
         if status == STATUS_OK {
             return Ok(());
         }
-        outcome(status, &buf)
+        self.error_len = buf.len.min(ERROR_CAPACITY);
+        Err(if status == STATUS_PANIC {
+            StepError::Panicked
+        } else {
+            StepError::Failed
+        })
     }
+
+    /// The message of the last failed step (the valid UTF-8 it begins with: a plugin's bytes
+    /// are never trusted), borrowed from the error buffer.
+    pub fn step_message(&self) -> &str {
+        let written = &self.error[..self.error_len];
+        match core::str::from_utf8(written) {
+            Ok(m) => m,
+            Err(e) => core::str::from_utf8(&written[..e.valid_up_to()]).unwrap_or(""),
+        }
+    }
+}
+
+/// How a step went wrong; its message is [`StageInstance::step_message`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StepError {
+    /// The plugin returned an error.
+    Failed,
+    /// The plugin panicked (caught inside the plugin).
+    Panicked,
 }
 
 impl Drop for StageInstance {

@@ -276,8 +276,6 @@ impl Stage for Safety {
         i: SafetyInputs<'_>,
         mut o: SafetyOutputs<'_>,
     ) -> Result<(), StageError> {
-        let dt = tick.dt();
-        let stale = |s: Option<u32>| s.is_none_or(|s| s > self.c.max_stale_ticks);
         let Some(joints) = i.joints.latest() else {
             return Ok(());
         };
@@ -285,18 +283,8 @@ impl Stage for Safety {
         if self.reference.is_none() {
             self.reference = Some(self.geometry.fk(&q));
         }
-        let w = i.wrench.get();
-        let wrench_ok = !stale(i.wrench.staleness())
-            && w.flags & (Wrench::INVALID | Wrench::SATURATED) == 0
-            && w.force.iter().all(|f| f.is_finite());
-        let joints_ok = !stale(i.joints.staleness());
-        let tared = w.flags & Wrench::UNTARED == 0;
-        let force = Vector3::from(w.force);
-        let mut velocity = Vector3::zeros();
-        // A point solved this tick and its joints: published with them when it is the
-        // reference (one solve per tick for checking and for the IK stage).
-        let mut solved: Option<(Vector3<f64>, [f64; 4])> = None;
-        let seed = self.solution.unwrap_or(q);
+        let now = Now::of(tick, &q, self.solution.unwrap_or(q));
+        let health = self.health(&i);
         // A new target is never dropped: taken when the machine can, queued while the sensor
         // tares, refused with a reason in the fault hold. New by its id, whatever its age: a
         // target from another process whose frame came late is still the target sent.
@@ -307,185 +295,321 @@ impl Stage for Safety {
             self.last_target_id = t.id;
             self.next_target = Some(*t);
         }
-
-        if !(wrench_ok && joints_ok) {
-            // While starting up, inputs that have not arrived yet are expected; a reading
-            // that arrived but is NaN or saturated is a fault even then.
-            let bad_reading = !stale(i.wrench.staleness()) && !wrench_ok;
-            let enter_fault = match self.mode {
-                SafetyMode::FAULT => false,
-                SafetyMode::WAITING => bad_reading,
-                _ => true,
-            };
-            if enter_fault {
-                self.mode = SafetyMode::FAULT;
-                self.target = None;
-                self.speed = 0.0;
-                self.report.fault = if stale(i.wrench.staleness()) {
-                    FaultCause::WRENCH_STALE
-                } else if !w.force.iter().all(|f| f.is_finite()) {
-                    FaultCause::WRENCH_NOT_A_NUMBER
-                } else if w.flags & Wrench::SATURATED != 0 {
-                    FaultCause::WRENCH_SATURATED
-                } else if w.flags & Wrench::INVALID != 0 {
-                    FaultCause::WRENCH_INVALID
-                } else {
-                    FaultCause::JOINTS_STALE
-                };
-                self.event(SafetyEvent::FAULT, tick.seq());
-            }
-            self.healthy_s = 0.0;
-            self.refuse_in_fault(tick.seq());
+        let moved = if !health.ok() {
+            self.on_bad_inputs(&health, now.seq);
+            Moved::default()
         } else if self.mode == SafetyMode::FAULT {
-            self.healthy_s += dt;
-            if self.healthy_s >= self.c.recover_s - 1e-3 * dt {
-                self.mode = SafetyMode::STANDBY;
-                self.event(SafetyEvent::FAULT_CLEARED, tick.seq());
-            } else {
-                self.refuse_in_fault(tick.seq());
-            }
+            self.recover(now.seq, now.dt);
+            Moved::default()
         } else if self.mode == SafetyMode::WAITING {
-            if let Some(t) = &self.next_target
-                && self.report.event != SafetyEvent::TARGET_QUEUED
-            {
-                eprintln!(
-                    "safety: target #{} queued: the sensor is still taring (or the joints have not arrived); it is taken when the arm is ready",
-                    t.id
-                );
-                let id = t.id;
-                self.decide(
-                    SafetyEvent::TARGET_QUEUED,
-                    id,
-                    TargetRefusal::NONE,
-                    tick.seq(),
-                );
-            }
-            if tared {
-                self.mode = SafetyMode::STANDBY;
-            }
+            self.wait_for_tare(health.tared, now.seq);
+            Moved::default()
         } else {
-            // New target?
-            if let Some(t) = self.next_target.take() {
-                let goal = Vector3::from(t.position);
-                let from = self.reference.expect("set");
-                let verdict = match self.refuse_speed(&t) {
-                    Some(refusal) => Err(refusal),
-                    None => self.check_target(&from, &goal, &q),
+            self.take_next_target(&now);
+            self.step_mode(&now, &health.force, i.twist.fresh(), i.detour.fresh())
+        };
+        self.publish(tick, &now, &health.force, moved, &mut o);
+        Ok(())
+    }
+}
+
+/// What a step knows of the tick and the arm.
+struct Now {
+    seq: u64,
+    time: f64,
+    dt: f64,
+    /// The measured joints.
+    q: [f64; 4],
+    /// The joints the next solve starts from (the last reference's, else the measured).
+    seed: [f64; 4],
+}
+
+impl Now {
+    fn of(tick: &Tick, q: &[f64; 4], seed: [f64; 4]) -> Now {
+        Now {
+            seq: tick.seq(),
+            time: tick.time(),
+            dt: tick.dt(),
+            q: *q,
+            seed,
+        }
+    }
+}
+
+/// The inputs' health this tick.
+struct Health {
+    /// The wrench is fresh enough, valid, unsaturated and finite.
+    wrench_ok: bool,
+    joints_ok: bool,
+    /// The wrench is stale (or never came).
+    wrench_stale: bool,
+    /// The sensor has been tared.
+    tared: bool,
+    /// The wrench's flags and force, as read.
+    flags: u32,
+    force: Vector3<f64>,
+}
+
+impl Health {
+    fn ok(&self) -> bool {
+        self.wrench_ok && self.joints_ok
+    }
+}
+
+/// How the reference moved this tick, and the point solved on the way, if any (published with
+/// its joints when it is the reference: one solve per tick for checking and for the IK stage).
+#[derive(Default)]
+struct Moved {
+    velocity: Vector3<f64>,
+    solved: Option<(Vector3<f64>, [f64; 4])>,
+}
+
+impl Safety {
+    fn health(&self, i: &SafetyInputs<'_>) -> Health {
+        let stale = |s: Option<u32>| s.is_none_or(|s| s > self.c.max_stale_ticks);
+        let w = i.wrench.get();
+        let wrench_stale = stale(i.wrench.staleness());
+        Health {
+            wrench_ok: !wrench_stale
+                && w.flags & (Wrench::INVALID | Wrench::SATURATED) == 0
+                && w.force.iter().all(|f| f.is_finite()),
+            joints_ok: !stale(i.joints.staleness()),
+            wrench_stale,
+            tared: w.flags & Wrench::UNTARED == 0,
+            flags: w.flags,
+            force: Vector3::from(w.force),
+        }
+    }
+
+    /// Inputs stale, NaN or saturated: the fault hold (entered once, with its cause), and any
+    /// new target refused.
+    fn on_bad_inputs(&mut self, h: &Health, seq: u64) {
+        // While starting up, inputs that have not arrived yet are expected; a reading that
+        // arrived but is NaN or saturated is a fault even then.
+        let bad_reading = !h.wrench_stale && !h.wrench_ok;
+        let enter_fault = match self.mode {
+            SafetyMode::FAULT => false,
+            SafetyMode::WAITING => bad_reading,
+            _ => true,
+        };
+        if enter_fault {
+            self.mode = SafetyMode::FAULT;
+            self.target = None;
+            self.speed = 0.0;
+            self.report.fault = if h.wrench_stale {
+                FaultCause::WRENCH_STALE
+            } else if !h.force.iter().all(|f| f.is_finite()) {
+                FaultCause::WRENCH_NOT_A_NUMBER
+            } else if h.flags & Wrench::SATURATED != 0 {
+                FaultCause::WRENCH_SATURATED
+            } else if h.flags & Wrench::INVALID != 0 {
+                FaultCause::WRENCH_INVALID
+            } else {
+                FaultCause::JOINTS_STALE
+            };
+            self.event(SafetyEvent::FAULT, seq);
+        }
+        self.healthy_s = 0.0;
+        self.refuse_in_fault(seq);
+    }
+
+    /// In the fault hold with healthy inputs: standby again after `recover_s` of them.
+    fn recover(&mut self, seq: u64, dt: f64) {
+        self.healthy_s += dt;
+        if self.healthy_s >= self.c.recover_s - 1e-3 * dt {
+            self.mode = SafetyMode::STANDBY;
+            self.event(SafetyEvent::FAULT_CLEARED, seq);
+        } else {
+            self.refuse_in_fault(seq);
+        }
+    }
+
+    /// Waiting for the sensor's tare: a target meanwhile is queued (said once); standby when
+    /// tared.
+    fn wait_for_tare(&mut self, tared: bool, seq: u64) {
+        if let Some(t) = &self.next_target
+            && self.report.event != SafetyEvent::TARGET_QUEUED
+        {
+            eprintln!(
+                "safety: target #{} queued: the sensor is still taring (or the joints have not arrived); it is taken when the arm is ready",
+                t.id
+            );
+            let id = t.id;
+            self.decide(SafetyEvent::TARGET_QUEUED, id, TargetRefusal::NONE, seq);
+        }
+        if tared {
+            self.mode = SafetyMode::STANDBY;
+        }
+    }
+
+    /// A waiting target, checked (speed, reach, path): accepted into motion, or refused with
+    /// its reason while the arm stays.
+    fn take_next_target(&mut self, now: &Now) {
+        let Some(t) = self.next_target.take() else {
+            return;
+        };
+        let goal = Vector3::from(t.position);
+        let from = self.reference.expect("set");
+        let verdict = match self.refuse_speed(&t) {
+            Some(refusal) => Err(refusal),
+            None => self.check_target(&from, &goal, &now.q),
+        };
+        match verdict {
+            Ok(()) => {
+                let speed = if t.speed > 0.0 {
+                    t.speed
+                } else {
+                    self.c.speed_m_s
                 };
-                match verdict {
-                    Ok(()) => {
-                        let speed = if t.speed > 0.0 {
-                            t.speed
-                        } else {
-                            self.c.speed_m_s
-                        };
-                        self.target = Some((goal, speed, t.id));
-                        self.report.collisions = 0;
-                        self.report.detours = 0;
-                        self.report.peak_force = 0.0;
-                        self.report.target = t.position;
-                        self.report.target_id = t.id;
-                        self.mode = SafetyMode::MOTION;
-                        self.speed = 0.0;
-                        self.decide(
-                            SafetyEvent::TARGET_ACCEPTED,
-                            t.id,
-                            TargetRefusal::NONE,
-                            tick.seq(),
-                        );
-                    }
-                    Err((refusal, why)) => {
-                        eprintln!(
-                            "safety: target #{} ({:.3}, {:.3}, {:.3}) m rejected: {why}; the arm stays where it is",
-                            t.id, goal.x, goal.y, goal.z
-                        );
-                        self.decide(SafetyEvent::TARGET_REJECTED, t.id, refusal, tick.seq());
-                    }
-                }
+                self.target = Some((goal, speed, t.id));
+                self.report.collisions = 0;
+                self.report.detours = 0;
+                self.report.peak_force = 0.0;
+                self.report.target = t.position;
+                self.report.target_id = t.id;
+                self.mode = SafetyMode::MOTION;
+                self.speed = 0.0;
+                self.decide(
+                    SafetyEvent::TARGET_ACCEPTED,
+                    t.id,
+                    TargetRefusal::NONE,
+                    now.seq,
+                );
             }
-            let over = (0..3).any(|k| force[k].abs() > self.c.threshold_n[k]);
-            let under = (0..3).all(|k| force[k].abs() < self.c.threshold_n[k] * self.c.hysteresis);
-            if under {
-                self.armed = true;
-            }
-            if matches!(
-                self.mode,
-                SafetyMode::MOTION | SafetyMode::CONTACT | SafetyMode::DETOUR
-            ) {
-                self.report.peak_force = self.report.peak_force.max(w.max_abs_force());
-            }
-            match self.mode {
-                SafetyMode::STANDBY => {
-                    // At rest (no push beyond the admittance dead band) there is nothing to check.
-                    if let Some(tw) = i.twist.fresh().filter(|tw| tw.linear != [0.0; 3]) {
-                        let v = Vector3::from(tw.linear);
-                        let r = self.reference.expect("set") + v * dt;
-                        let clamped = self
-                            .geometry
-                            .clamp_to_workspace(&r, self.c.workspace_margin_m);
-                        // Yield only where the arm can go (joint limits included).
-                        if let Ok(joints) = self.geometry.ik(&clamped, &seed, &self.joints) {
-                            self.reference = Some(clamped);
-                            velocity = v;
-                            solved = Some((clamped, joints));
-                        }
-                    }
-                }
-                SafetyMode::MOTION => {
-                    let (goal, cruise, _) = self.target.expect("motion has a target");
-                    if over && self.armed {
-                        self.armed = false;
-                        self.report.collisions += 1;
-                        self.event(SafetyEvent::CONTACT, tick.seq());
-                        if self.report.detours >= self.c.max_detours {
-                            self.mode = SafetyMode::GAVE_UP;
-                            self.event(SafetyEvent::GAVE_UP, tick.seq());
-                        } else {
-                            let p = i
-                                .detour
-                                .fresh()
-                                .filter(|d| d.valid != 0)
-                                .map(|d| Vector3::from(d.point));
-                            let r = self.reference.expect("set");
-                            self.detour_point =
-                                p.unwrap_or_else(|| r - (goal - r).normalize() * 0.02);
-                            self.report.detour_point = self.detour_point.into();
-                            self.mode = SafetyMode::CONTACT;
-                            self.hold_until = tick.time() + self.c.hold_s;
-                            if self.c.contact_stop == ContactStop::AtMeasured {
-                                self.reference = Some(self.geometry.fk(&q));
-                            }
-                        }
-                        self.speed = 0.0;
-                    } else {
-                        let (arrived, v) = self.move_toward(&goal, cruise, dt);
-                        velocity = v;
-                        if arrived {
-                            self.mode = SafetyMode::STANDBY;
-                            self.target = None;
-                            self.event(SafetyEvent::TARGET_REACHED, tick.seq());
-                        }
-                    }
-                }
-                SafetyMode::CONTACT => {
-                    if tick.time() >= self.hold_until {
-                        self.mode = SafetyMode::DETOUR;
-                        self.event(SafetyEvent::DETOUR, tick.seq());
-                    }
-                }
-                SafetyMode::DETOUR => {
-                    let goal = self.detour_point;
-                    let (arrived, v) = self.move_toward(&goal, self.c.speed_m_s, dt);
-                    velocity = v;
-                    if arrived {
-                        self.report.detours += 1;
-                        self.mode = SafetyMode::MOTION;
-                        self.event(SafetyEvent::RESUMED, tick.seq());
-                    }
-                }
-                _ => {}
+            Err((refusal, why)) => {
+                eprintln!(
+                    "safety: target #{} ({:.3}, {:.3}, {:.3}) m rejected: {why}; the arm stays where it is",
+                    t.id, goal.x, goal.y, goal.z
+                );
+                self.decide(SafetyEvent::TARGET_REJECTED, t.id, refusal, now.seq);
             }
         }
+    }
+
+    /// One step of the mode machine with healthy inputs (the thesis's Fig. 4.x): standby
+    /// yields, motion drives and stops on contact, contact holds, detour retreats.
+    fn step_mode(
+        &mut self,
+        now: &Now,
+        force: &Vector3<f64>,
+        twist: Option<&Twist>,
+        detour: Option<&DetourProposal>,
+    ) -> Moved {
+        let over = (0..3).any(|k| force[k].abs() > self.c.threshold_n[k]);
+        let under = (0..3).all(|k| force[k].abs() < self.c.threshold_n[k] * self.c.hysteresis);
+        if under {
+            self.armed = true;
+        }
+        if matches!(
+            self.mode,
+            SafetyMode::MOTION | SafetyMode::CONTACT | SafetyMode::DETOUR
+        ) {
+            let peak = force.abs().max();
+            self.report.peak_force = self.report.peak_force.max(peak);
+        }
+        match self.mode {
+            SafetyMode::STANDBY => self.yield_to_push(now, twist),
+            SafetyMode::MOTION => self.drive_to_target(now, over, detour),
+            SafetyMode::CONTACT => {
+                if now.time >= self.hold_until {
+                    self.mode = SafetyMode::DETOUR;
+                    self.event(SafetyEvent::DETOUR, now.seq);
+                }
+                Moved::default()
+            }
+            SafetyMode::DETOUR => self.go_to_detour_point(now),
+            _ => Moved::default(),
+        }
+    }
+
+    /// Standby: the reference follows the compliant velocity, only where the arm can go.
+    fn yield_to_push(&mut self, now: &Now, twist: Option<&Twist>) -> Moved {
+        // At rest (no push beyond the admittance dead band) there is nothing to check.
+        let Some(tw) = twist.filter(|tw| tw.linear != [0.0; 3]) else {
+            return Moved::default();
+        };
+        let v = Vector3::from(tw.linear);
+        let r = self.reference.expect("set") + v * now.dt;
+        let clamped = self
+            .geometry
+            .clamp_to_workspace(&r, self.c.workspace_margin_m);
+        // Yield only where the arm can go (joint limits included).
+        match self.geometry.ik(&clamped, &now.seed, &self.joints) {
+            Ok(joints) => {
+                self.reference = Some(clamped);
+                Moved {
+                    velocity: v,
+                    solved: Some((clamped, joints)),
+                }
+            }
+            Err(_) => Moved::default(),
+        }
+    }
+
+    /// Motion: toward the target; on contact (armed, above the threshold) stop, count it and
+    /// take the detour point (the rule's, else 2 cm back) — or give up after `max_detours`.
+    fn drive_to_target(&mut self, now: &Now, over: bool, detour: Option<&DetourProposal>) -> Moved {
+        let (goal, cruise, _) = self.target.expect("motion has a target");
+        if !(over && self.armed) {
+            let (arrived, velocity) = self.move_toward(&goal, cruise, now.dt);
+            if arrived {
+                self.mode = SafetyMode::STANDBY;
+                self.target = None;
+                self.event(SafetyEvent::TARGET_REACHED, now.seq);
+            }
+            return Moved {
+                velocity,
+                solved: None,
+            };
+        }
+        self.armed = false;
+        self.report.collisions += 1;
+        self.event(SafetyEvent::CONTACT, now.seq);
+        if self.report.detours >= self.c.max_detours {
+            self.mode = SafetyMode::GAVE_UP;
+            self.event(SafetyEvent::GAVE_UP, now.seq);
+        } else {
+            let p = detour
+                .filter(|d| d.valid != 0)
+                .map(|d| Vector3::from(d.point));
+            let r = self.reference.expect("set");
+            self.detour_point = p.unwrap_or_else(|| r - (goal - r).normalize() * 0.02);
+            self.report.detour_point = self.detour_point.into();
+            self.mode = SafetyMode::CONTACT;
+            self.hold_until = now.time + self.c.hold_s;
+            if self.c.contact_stop == ContactStop::AtMeasured {
+                self.reference = Some(self.geometry.fk(&now.q));
+            }
+        }
+        self.speed = 0.0;
+        Moved::default()
+    }
+
+    /// Detour: to the detour point at the configured speed, then motion again.
+    fn go_to_detour_point(&mut self, now: &Now) -> Moved {
+        let goal = self.detour_point;
+        let (arrived, velocity) = self.move_toward(&goal, self.c.speed_m_s, now.dt);
+        if arrived {
+            self.report.detours += 1;
+            self.mode = SafetyMode::MOTION;
+            self.event(SafetyEvent::RESUMED, now.seq);
+        }
+        Moved {
+            velocity,
+            solved: None,
+        }
+    }
+
+    /// The mode report, the named values and the reference with the joints that put the
+    /// wrist there (solved here unless this tick's solve was of the reference itself).
+    fn publish(
+        &mut self,
+        tick: &mut Tick,
+        now: &Now,
+        force: &Vector3<f64>,
+        moved: Moved,
+        o: &mut SafetyOutputs<'_>,
+    ) {
         self.report.mode = self.mode;
         let r = self.reference.expect("set");
         // Inside, per tick: how far the wrist reference is from the target it drives to
@@ -494,22 +618,21 @@ impl Stage for Safety {
             tick.set_value(0, (goal - r).norm());
         }
         tick.set_value(1, force.abs().max());
-        let joints = match solved {
+        let joints = match moved.solved {
             Some((p, joints)) if p == r => Some(joints),
-            _ => self.geometry.ik(&r, &seed, &self.joints).ok(),
+            _ => self.geometry.ik(&r, &now.seed, &self.joints).ok(),
         };
         if joints.is_some() {
             self.solution = joints;
         }
         o.reference.put(WristReference {
             position: r.into(),
-            velocity: velocity.into(),
+            velocity: moved.velocity.into(),
             joints: joints.unwrap_or_default(),
             solved: joints.is_some() as u32,
             ..Default::default()
         });
         o.mode.put(self.report);
-        Ok(())
     }
 }
 

@@ -132,6 +132,19 @@ impl Plan {
         }
     }
 
+    /// Whether group `group`'s process serves live swaps (a swap server beside its tick):
+    /// `main` always (a swap request is answered, if only with a refusal), every group under
+    /// `--watch` (`watch`), and a group holding a stage marked `swappable`.
+    pub fn serves_swaps(&self, group: usize, watch: bool) -> bool {
+        let cfg = &self.file.config;
+        group == 0
+            || watch
+            || self.groups[group]
+                .stages
+                .iter()
+                .any(|&k| cfg.stages[self.stages[k].file_index].swappable)
+    }
+
     /// What group `group` does at run time.
     pub fn group_run(&self, group: usize) -> GroupRun {
         let gp = &self.groups[group];
@@ -282,6 +295,22 @@ mod tests {
             ),
             stage("drive", "relay", &[("input", "controller.output")], &[]),
         ))
+    }
+
+    #[test]
+    fn main_and_groups_with_a_swappable_stage_serve_swaps_and_under_watch_every_group() {
+        let plan = plan_of(
+            r#"Pipeline(name: "p", stages: [
+                Stage(name: "s", plugin: "source"),
+                Stage(name: "r", plugin: "relay", inputs: {"input": "s.sample"}, swappable: true),
+                Stage(name: "t", plugin: "relay", inputs: {"input": "r.output"}),
+            ], groups: [Group(name: "a", stages: ["r"]), Group(name: "b", stages: ["t"])])"#,
+        );
+        let g = |n: &str| plan.group_index(n).unwrap();
+        assert!(plan.serves_swaps(g("main"), false));
+        assert!(plan.serves_swaps(g("a"), false), "holds a swappable stage");
+        assert!(!plan.serves_swaps(g("b"), false));
+        assert!(plan.serves_swaps(g("b"), true), "--watch");
     }
 
     #[test]

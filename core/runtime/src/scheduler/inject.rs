@@ -16,15 +16,61 @@ pub(crate) struct Injection {
     words: [u64; INJECT_WORDS],
 }
 
+/// Why a value sent from another process was refused (data: made on the tick thread, said
+/// by the event reporter with the port's name).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum Refusal {
+    /// Shorter than its header.
+    TooShort,
+    /// Meant for another layout of this pipeline.
+    OtherLayout,
+    /// It names no port.
+    NoPort,
+    /// Its type or size does not match the port at this frame offset.
+    Mismatch { offset: usize },
+    /// The port at this offset is not injectable.
+    NotInjectable { offset: usize },
+    /// The port at this offset is larger than an injection can carry.
+    TooLarge { offset: usize, size: usize },
+    /// [`MAX_PENDING_INJECTIONS`] values are already waiting.
+    QueueFull,
+}
+
+impl Refusal {
+    /// In words; `port` names the port at a frame offset.
+    pub(crate) fn say(&self, port: impl Fn(usize) -> String) -> String {
+        match *self {
+            Refusal::TooShort => "too short".into(),
+            Refusal::OtherLayout => "it was meant for another layout of this pipeline".into(),
+            Refusal::NoPort => "it names no port".into(),
+            Refusal::Mismatch { offset } => {
+                format!("its type or size does not match port {}", port(offset))
+            }
+            Refusal::NotInjectable { offset } => format!(
+                "port {} is not injectable (its stage does not list it in `injectable`)",
+                port(offset)
+            ),
+            Refusal::TooLarge { offset, size } => format!(
+                "port {} carries {size} bytes; at most {} can be sent into a port",
+                port(offset),
+                INJECT_WORDS * 8
+            ),
+            Refusal::QueueFull => {
+                format!("{MAX_PENDING_INJECTIONS} are already waiting")
+            }
+        }
+    }
+}
+
 impl Injection {
-    /// Checks an injection sample against the layout.
+    /// Checks an injection sample against the layout (no allocation).
     pub(crate) fn accept(
         payload: &[u64],
         layout: &FrameLayout,
         slot_owner: &[usize],
-    ) -> Result<Injection, String> {
+    ) -> Result<Injection, Refusal> {
         if payload.len() < 4 {
-            return Err("too short".into());
+            return Err(Refusal::TooShort);
         }
         let h = crate::transport::InjectHeader {
             layout_hash: payload[0],
@@ -33,37 +79,30 @@ impl Injection {
             size: payload[3],
         };
         if h.layout_hash != layout.hash {
-            return Err("it was meant for another layout of this pipeline".into());
+            return Err(Refusal::OtherLayout);
         }
         let (k, slot) = layout
             .slots
             .iter()
             .enumerate()
             .find(|(_, s)| s.offset as u64 == h.offset)
-            .ok_or("it names no port")?;
+            .ok_or(Refusal::NoPort)?;
+        let offset = slot.offset;
         if slot.type_id != h.type_id
             || slot.size as u64 != h.size
             || payload.len() - 4 != slot.size / 8
         {
-            return Err(format!(
-                "its type or size does not match port `{}`",
-                slot.qualified()
-            ));
+            return Err(Refusal::Mismatch { offset });
         }
         if !slot.injectable {
-            return Err(format!(
-                "port `{}` is not injectable (its stage does not list it in `injectable`)",
-                slot.qualified()
-            ));
+            return Err(Refusal::NotInjectable { offset });
         }
         let len = slot.size / 8;
         if len > INJECT_WORDS {
-            return Err(format!(
-                "port `{}` carries {} bytes; at most {} can be sent into a port",
-                slot.qualified(),
-                slot.size,
-                INJECT_WORDS * 8
-            ));
+            return Err(Refusal::TooLarge {
+                offset,
+                size: slot.size,
+            });
         }
         let mut words = [0u64; INJECT_WORDS];
         words[..len].copy_from_slice(&payload[4..4 + len]);

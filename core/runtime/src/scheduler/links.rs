@@ -9,7 +9,8 @@ use crate::config::WaitStrategy;
 use crate::frame::FrameHeader;
 use crate::graph::Plan;
 use crate::graph::groups::{GroupRun, LinkKind, LinkPlan};
-use crate::scheduler::summary::{EventLog, LinkStats};
+use crate::scheduler::events::{EventSink, RunEvent};
+use crate::scheduler::summary::LinkStats;
 use iceoryx2::service::Service;
 
 use crate::transport::{
@@ -145,7 +146,7 @@ impl<S: Service> Links<S> {
         ctx: &WaitContext,
         publisher: &FramePublisher<S>,
         subscribers_expected: usize,
-        events: &mut EventLog,
+        events: &mut EventSink,
     ) -> Result<u64, RunError> {
         if self.links.is_empty() && subscribers_expected == 0 {
             return Ok(0);
@@ -170,9 +171,7 @@ impl<S: Service> Links<S> {
                         waited_s: limit.as_secs(),
                     });
                 }
-                events.push(format!(
-                    "group `{group}`: starting before every linked group is up"
-                ));
+                events.push(RunEvent::StartedEarly);
                 break;
             }
             std::thread::sleep(Duration::from_millis(2));
@@ -270,7 +269,7 @@ impl<S: Service> Links<S> {
         ipc: &ServiceNode<S>,
         ctx: &WaitContext,
         seq: u64,
-        events: &mut EventLog,
+        events: &mut EventSink,
     ) -> Result<u64, RunError> {
         let deadline = if ctx.simulated {
             Instant::now() + LOCKSTEP_TIMEOUT
@@ -359,8 +358,7 @@ impl<S: Service> Links<S> {
 
     /// Deadline bookkeeping per this-tick link: a miss when its frame of `run_seq` is not
     /// there; the start and the end of an outage are events.
-    fn count_deadlines(&mut self, ctx: &WaitContext, run_seq: u64, events: &mut EventLog) {
-        let me = &ctx.plan.groups[ctx.group].name;
+    fn count_deadlines(&mut self, ctx: &WaitContext, run_seq: u64, events: &mut EventSink) {
         let clock_driven = self.clock_driven();
         for u in self.links.iter_mut().filter(|u| u.has_deadline()) {
             let from = &ctx.plan.groups[u.plan.group];
@@ -377,29 +375,20 @@ impl<S: Service> Links<S> {
             if arrived {
                 if u.missing {
                     u.missing = false;
-                    events.push(format!(
-                        "tick {run_seq}: group `{me}` receives group `{}` again ({} deadline misses so far)",
-                        from.name, u.misses
-                    ));
+                    events.push(RunEvent::LinkBack {
+                        tick: run_seq,
+                        from: u.plan.group as u16,
+                        misses: u.misses,
+                    });
                 }
             } else {
                 u.misses += 1;
                 if !u.missing {
                     u.missing = true;
-                    let stages = from
-                        .stages
-                        .iter()
-                        .map(|&i| ctx.plan.stages[i].name.as_str())
-                        .collect::<Vec<_>>()
-                        .join(", ");
-                    let within = match from.remote {
-                        Some(r) => format!("{} s (remote link)", r.deadline_s()),
-                        None => format!("{} periods", ctx.plan.file.config.deadline_periods),
-                    };
-                    events.push(format!(
-                        "tick {run_seq}: group `{me}`: no frame from group `{}` ({stages}) within {within} (deadline missed): it is dead or stalled; ticking on with its outputs stale",
-                        from.name,
-                    ));
+                    events.push(RunEvent::LinkMissed {
+                        tick: run_seq,
+                        from: u.plan.group as u16,
+                    });
                 }
             }
         }

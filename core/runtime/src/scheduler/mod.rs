@@ -9,6 +9,7 @@
 
 use std::sync::atomic::Ordering;
 
+pub(crate) mod events;
 pub(crate) mod inject;
 pub(crate) mod links;
 pub mod options;
@@ -89,7 +90,7 @@ impl core::fmt::Display for RunError {
                 write!(
                     f,
                     "stage `{stage}` (plugin {plugin}) {}",
-                    runner::lifecycle_failure(error, "start")
+                    error.during("start")
                 )?;
                 if !stopped.is_empty() {
                     write!(f, "; stopped again: {}", stopped.join(", "))?;

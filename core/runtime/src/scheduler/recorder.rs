@@ -9,7 +9,7 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 
 use super::RunError;
-use super::summary::EventLog;
+use super::events::{EventSink, RunEvent};
 use crate::transport::{FramePublisher, RECORDER_BUFFER_FRAMES, ServiceNode};
 
 /// Ticks a simulated run may be ahead of the recorder (half its buffer).
@@ -71,7 +71,7 @@ impl<S: Service> RecorderLink<S> {
     /// Before tick `seq`: on the simulated clock, waits while the recorder is more than
     /// [`WINDOW`] ticks behind; one that does not move for two seconds is left behind (said
     /// once). Real time returns at once.
-    pub(crate) fn keep_pace(&mut self, seq: u64, events: &mut EventLog) {
+    pub(crate) fn keep_pace(&mut self, seq: u64, events: &mut EventSink) {
         if !self.simulated || self.gone || seq <= self.acked + WINDOW {
             return;
         }
@@ -85,11 +85,11 @@ impl<S: Service> RecorderLink<S> {
                 last = (self.acked, Instant::now());
             } else if last.1.elapsed() > STALL_TIMEOUT {
                 self.gone = true;
-                events.push(format!(
-                    "tick {seq}: the recorder wrote nothing for {} s (at tick {}); going on without waiting for it",
-                    STALL_TIMEOUT.as_secs(),
-                    self.acked
-                ));
+                events.push(RunEvent::RecorderStalled {
+                    tick: seq,
+                    acked: self.acked,
+                    stalled_s: STALL_TIMEOUT.as_secs(),
+                });
                 return;
             }
             std::thread::sleep(Duration::from_micros(20));

@@ -14,18 +14,19 @@ use crate::frame::{FRAME_MAGIC, FrameHeader};
 use crate::graph::Plan;
 use crate::graph::groups::{GroupRun, InputSource, StageBinding};
 use crate::os::{apply_thread_settings, monotonic_ns};
-use crate::plugin::{CallError, StageInstance};
+use crate::plugin::{StageInstance, StepError};
 use iceoryx2::prelude::ipc;
 use iceoryx2::service::Service;
 
 use crate::transport::{FramePublisher, ServiceNode};
 
 use super::RunError;
+use super::events::{EventSink, Names, Reporter, RunEvent, Text};
 use super::inject::{Injection, MAX_PENDING_INJECTIONS, WrittenThisTick, apply_injections};
 use super::links::{Links, WaitContext};
 use super::options::{RunOptions, StageTiming, TickObserver};
 use super::pacer::Pacer;
-use super::summary::{EventLog, LinkStats, StageStats, Summary, TickReport};
+use super::summary::{LinkStats, StageStats, Summary, TickReport};
 
 /// A created stage bound to its ports in this group's frames.
 pub(crate) struct BoundStage {
@@ -45,11 +46,6 @@ pub(crate) struct BoundStage {
     fresh_from_swap: bool,
     /// Replayed from a recording: where each output comes from (never started or stepped).
     replayed: Option<Vec<super::replay::ReplayedPort>>,
-}
-
-/// The histogram of a stage's step times [ns].
-pub(crate) fn step_histogram() -> Histogram<u64> {
-    Histogram::new_with_bounds(1, 10_000_000_000, 3).expect("valid bounds")
 }
 
 /// Empty slot tables of `n` inputs and `m` outputs (pointed into the frames every tick).
@@ -104,9 +100,6 @@ pub struct Runner<'p, S: Service + 'static = ipc::Service> {
     pending: Vec<Injection>,
     /// The ports written from outside this tick (one value per port and tick).
     written_this_tick: WrittenThisTick,
-    /// Every value taken from another process: (tick, slot offset), preallocated; they become
-    /// events when the run ends (formatting them in the loop would allocate).
-    injected: Vec<(u64, usize)>,
     /// The previous tick's frame: feedback inputs read it, failed stages are restored from it.
     shadow: Vec<u64>,
     /// Start and end of each stage's last step.
@@ -115,7 +108,9 @@ pub struct Runner<'p, S: Service + 'static = ipc::Service> {
     /// The real-time schedule: next start, overruns, wake-up lateness.
     pacer: Pacer,
     observers: Vec<Box<dyn TickObserver>>,
-    events: EventLog,
+    /// Where this thread's events go (typed, no allocation), and the thread that says them.
+    events: EventSink,
+    reporter: Option<Reporter>,
     seq: u64,
     last_stamp: u64,
     start_ns: u64,
@@ -209,7 +204,7 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
                     inputs,
                     outputs,
                     binding: binding.clone(),
-                    histogram: step_histogram(),
+                    histogram: crate::stats::step_histogram(),
                     instance,
                     steps: 0,
                     errors: 0,
@@ -253,6 +248,11 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
         ));
         let (swap_server, swap_side) =
             Self::serve_swaps(plan, group, &run, &stages, &options, &board);
+        let (events, reporter) = Reporter::start(
+            event_names(plan, group, &stages),
+            options.report_events,
+            board.clone(),
+        );
         let cpu = run.pinning.resolve(crate::os::last_allowed_cpu());
         for w in apply_thread_settings(cpu, cfg.fifo_priority) {
             eprintln!("{w}");
@@ -291,10 +291,10 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
             node: ipc,
             pending: Vec::with_capacity(MAX_PENDING_INJECTIONS),
             written_this_tick: WrittenThisTick::default(),
-            injected: Vec::with_capacity(super::summary::MAX_EVENTS),
             shadow,
             observers: options.observers,
-            events: EventLog::new(options.report_events),
+            events,
+            reporter: Some(reporter),
             seq: 0,
             last_stamp: 0,
             start_ns: monotonic_ns(),
@@ -346,12 +346,7 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
         Option<crate::swap::SwapServer>,
         Option<crate::swap::TickSide>,
     ) {
-        let cfg = &plan.file.config;
-        let swappable = plan.groups[group]
-            .stages
-            .iter()
-            .any(|&k| cfg.stages[plan.stages[k].file_index].swappable);
-        if !(options.live_swap && (group == 0 || options.watch.is_some() || swappable)) {
+        if !(options.live_swap && plan.serves_swaps(group, options.watch.is_some())) {
             return (None, None);
         }
         let (server, side) = crate::swap::SwapServer::spawn(crate::swap::ServerSetup {
@@ -363,7 +358,7 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
             report_events: options.report_events,
             watch: options.watch.clone(),
             bindings: stages.iter().map(|s| s.binding.clone()).collect(),
-            board: Some(board.clone()),
+            board: Some(board.clone() as Arc<dyn crate::swap::SwapWitness>),
         });
         (Some(server), Some(side))
     }
@@ -414,14 +409,12 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
             }
             stopped.push(st.name.clone());
             if let Err(e) = st.instance.stop(&tick) {
-                let event = format!(
-                    "tick {}: stage `{}` (plugin {}) {}",
-                    tick.seq,
-                    st.name,
-                    st.instance.plugin.name,
-                    lifecycle_failure(&e, "stop")
-                );
-                self.events.push(event);
+                self.events.push(RunEvent::StopFailed {
+                    tick: tick.seq,
+                    stage: k as u16,
+                    plugin: Text::of(&st.instance.plugin.name),
+                    message: Text::of(&e.during("stop")),
+                });
             }
         }
         stopped
@@ -595,33 +588,22 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
         let layout = &self.plan.groups[self.group].layout;
         while let Ok(Some(sample)) = self.injections.subscriber.receive() {
             match Injection::accept(sample.payload(), layout, &self.run.slot_owner) {
-                Ok(inj) => {
-                    if self.injected.len() < self.injected.capacity() {
-                        self.injected.push((seq, inj.offset));
-                    }
-                    if self.events.report
-                        && let Some(slot) = layout.slots.iter().find(|s| s.offset == inj.offset)
-                    {
-                        eprintln!(
-                            "tick {seq}: a value sent from another process goes into `{}.{}`",
-                            slot.stage, slot.port
-                        );
-                    }
-                    // Kept in arrival order: `apply_injections` writes one per port and tick,
-                    // so a second sender's value follows the first, never replaces it unseen.
-                    if self.pending.len() < MAX_PENDING_INJECTIONS {
-                        self.pending.push(inj);
-                    } else if self.events.report {
-                        eprintln!(
-                            "tick {seq}: ignored an injected value: {MAX_PENDING_INJECTIONS} are already waiting"
-                        );
-                    }
+                // Kept in arrival order: `apply_injections` writes one per port and tick, so a
+                // second sender's value follows the first, never replaces it unseen.
+                Ok(inj) if self.pending.len() < MAX_PENDING_INJECTIONS => {
+                    self.events.push(RunEvent::Injected {
+                        tick: seq,
+                        offset: inj.offset as u32,
+                    });
+                    self.pending.push(inj);
                 }
-                Err(e) => {
-                    if self.events.report {
-                        eprintln!("tick {seq}: ignored an injected value: {e}");
-                    }
-                }
+                Ok(_) => self.events.push(RunEvent::InjectionRefused {
+                    tick: seq,
+                    why: super::inject::Refusal::QueueFull,
+                }),
+                Err(why) => self
+                    .events
+                    .push(RunEvent::InjectionRefused { tick: seq, why }),
             }
         }
     }
@@ -740,7 +722,7 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
             st.fresh_from_swap = false;
             let outcome = match &result {
                 Ok(()) => crate::swap::FirstStep::Stepped,
-                Err(CallError::Panicked(_)) => crate::swap::FirstStep::Panicked,
+                Err(StepError::Panicked) => crate::swap::FirstStep::Panicked,
                 Err(_) => crate::swap::FirstStep::Failed,
             };
             if let Some(side) = &self.swap_side {
@@ -770,26 +752,29 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
                         core::ptr::copy_nonoverlapping(t.prev.add(offset), t.base.add(offset), size)
                     };
                 }
-                let plugin = &st.instance.plugin.name;
-                let event = match &e {
-                    CallError::Panicked(m) => {
+                let plugin = Text::of(&st.instance.plugin.name);
+                let message = Text::of(st.instance.step_message());
+                let stage = k as u16;
+                self.events.push(match e {
+                    StepError::Panicked => {
                         st.panicked_at = Some(seq);
-                        format!(
-                            "tick {seq}: stage `{}` (plugin {plugin}) {m}; it is not stepped again and its outputs stay stale",
-                            st.name
-                        )
+                        RunEvent::StepPanicked {
+                            tick: seq,
+                            stage,
+                            plugin,
+                            message,
+                        }
                     }
-                    CallError::Failed { message, .. } => {
+                    StepError::Failed => {
                         st.errors += 1;
-                        format!(
-                            "tick {seq}: stage `{}` (plugin {plugin}) failed: {message}; its outputs are stale this tick",
-                            st.name
-                        )
+                        RunEvent::StepFailed {
+                            tick: seq,
+                            stage,
+                            plugin,
+                            message,
+                        }
                     }
-                };
-                let loud =
-                    st.errors <= 5 || st.errors.is_power_of_two() || st.panicked_at.is_some();
-                self.events.push_quietly(event, loud);
+                });
             }
         }
         let stop = t.info.stop_request != 0;
@@ -829,10 +814,6 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
             let step_ns = (timed && t1 > t0).then(|| (t1 - t0).as_nanos() as u64);
             b.set_stage(k, st.steps, st.errors, st.panicked_at, step_ns);
         }
-        b.set_events(
-            self.events.events.len() as u64,
-            self.events.events.last().map(String::as_str),
-        );
         for k in 0..b.links() {
             b.set_link(k, self.links.misses(k));
         }
@@ -899,22 +880,15 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
             .map(crate::swap::SwapServer::finish)
             .unwrap_or_default();
         self.stop_stages();
-        let mut events = core::mem::take(&mut self.events.events);
-        events.extend(swap_log.events.events);
-        let layout = &self.plan.groups[self.group].layout;
-        events.extend(self.injected.iter().map(|&(tick, offset)| {
-            let port = layout
-                .slots
-                .iter()
-                .find(|s| s.offset == offset)
-                .map_or_else(
-                    || format!("byte {offset}"),
-                    |s| format!("`{}`", s.qualified()),
-                );
-            format!("tick {tick}: a value sent from another process was written into {port}")
-        }));
+        let sink = core::mem::replace(&mut self.events, EventSink::closed());
+        let mut events = match self.reporter.take() {
+            Some(r) => r.finish(sink),
+            None => Vec::new(),
+        };
+        events.append(&mut swap_log.events);
         // In tick order (the server's events interleave with the loop's); stable.
-        events.sort_by_key(|e| super::summary::event_tick(e));
+        events.sort_by_key(|(tick, _)| *tick);
+        let events: Vec<String> = events.into_iter().map(|(_, text)| text).collect();
         // The swapped-out plugins' rows, from the server, by stage.
         for run in swap_log.earlier_runs.drain(..) {
             if let Some(st) = self.stages.iter_mut().find(|s| s.name == run.name) {
@@ -985,10 +959,38 @@ fn wait_context<'a>(
 
 /// What went wrong in a lifecycle call, for an event or an error: `failed to stop: …` or
 /// `panicked at …: … in stop`.
-pub(crate) fn lifecycle_failure(e: &CallError, call: &str) -> String {
-    match e {
-        CallError::Panicked(m) => format!("{m} in {call}"),
-        CallError::Failed { message, .. } => format!("failed to {call}: {message}"),
+/// What the event reporter of group `group` needs to name its stages, groups and ports.
+fn event_names(plan: &Plan, group: usize, stages: &[BoundStage]) -> Names {
+    let cfg = &plan.file.config;
+    Names {
+        group: plan.groups[group].name.clone(),
+        stages: stages.iter().map(|s| s.name.clone()).collect(),
+        groups: plan
+            .groups
+            .iter()
+            .map(|g| {
+                let names: Vec<&str> = g
+                    .stages
+                    .iter()
+                    .map(|&i| plan.stages[i].name.as_str())
+                    .collect();
+                (g.name.clone(), names.join(", "))
+            })
+            .collect(),
+        ports: plan.groups[group]
+            .layout
+            .slots
+            .iter()
+            .map(|s| (s.offset, s.qualified()))
+            .collect(),
+        deadlines: plan
+            .groups
+            .iter()
+            .map(|g| match g.remote {
+                Some(r) => format!("{} s (remote link)", r.deadline_s()),
+                None => format!("{} periods", cfg.deadline_periods),
+            })
+            .collect(),
     }
 }
 

@@ -220,7 +220,7 @@ impl Board {
     }
 
     /// A plugin swapped out of a stage, with its figures (the swap server, off the loop).
-    pub(crate) fn add_earlier(&self, row: StageStatus) {
+    fn add_earlier(&self, row: StageStatus) {
         if let Ok(mut e) = self.earlier.lock()
             && e.len() < 256
         {
@@ -363,5 +363,21 @@ impl Drop for StatusThread {
         if let Some(t) = self.thread.take() {
             let _ = t.join();
         }
+    }
+}
+
+impl crate::swap::SwapWitness for Board {
+    fn retired(&self, e: &crate::stats::StageStats) {
+        self.add_earlier(StageStatus {
+            name: e.name.clone(),
+            plugin: e.plugin.clone(),
+            steps: e.steps,
+            errors: e.errors,
+            panicked_at: e.panicked_at,
+            mean_us: e.mean_ns / 1e3,
+            p99_us: e.p99_ns as f64 / 1e3,
+            max_us: e.max_ns as f64 / 1e3,
+            until_tick: e.until_tick,
+        });
     }
 }

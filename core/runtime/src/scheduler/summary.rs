@@ -2,36 +2,10 @@
 
 use hdrhistogram::Histogram;
 
+pub use crate::stats::StageStats;
+
 /// The swaps a summary lists (the last ones; the count says how many there were).
 pub const MAX_SWAPS_SHOWN: usize = 10;
-
-/// The most events a run keeps (later ones are printed, not kept).
-pub(crate) const MAX_EVENTS: usize = 1000;
-
-/// Timing and health of one stage over a run.
-#[derive(Debug, Clone)]
-pub struct StageStats {
-    /// Instance name.
-    pub name: String,
-    /// Plugin name.
-    pub plugin: String,
-    /// Successful steps.
-    pub steps: u64,
-    /// Steps that returned an error.
-    pub errors: u64,
-    /// Tick at which it panicked (it was not stepped again).
-    pub panicked_at: Option<u64>,
-    /// Step time [ns]: mean, p99, max.
-    pub mean_ns: f64,
-    /// 99th percentile step time [ns].
-    pub p99_ns: u64,
-    /// Longest step [ns].
-    pub max_ns: u64,
-    /// For a plugin swapped out of its stage: the tick it left at (`None`: it runs to the end).
-    pub until_tick: Option<u64>,
-    /// The plugins that ran in this stage before this one, each with its own figures.
-    pub earlier: Vec<StageStats>,
-}
 
 /// What happened during a run.
 #[derive(Debug, Clone)]
@@ -140,51 +114,6 @@ pub struct TickReport {
     pub seq: u64,
     /// A stage asked the pipeline to stop.
     pub stop_requested: bool,
-}
-
-/// The tick an event names (`tick N: …`), 0 for other events.
-pub(crate) fn event_tick(event: &str) -> u64 {
-    event
-        .strip_prefix("tick ")
-        .and_then(|r| r.split(':').next())
-        .and_then(|n| n.parse().ok())
-        .unwrap_or(0)
-}
-
-/// The events of a run (`tick N: …`): printed as they happen when asked to, kept up to
-/// [`MAX_EVENTS`].
-#[derive(Debug, Default)]
-pub(crate) struct EventLog {
-    /// Print each event to stderr as it happens.
-    pub report: bool,
-    /// The events kept, in order.
-    pub events: Vec<String>,
-}
-
-impl EventLog {
-    /// An empty log.
-    pub fn new(report: bool) -> EventLog {
-        EventLog {
-            report,
-            events: Vec::new(),
-        }
-    }
-    /// Records (and maybe prints) an event.
-    pub fn push(&mut self, event: String) {
-        self.push_quietly(event, self.report);
-    }
-    /// Records an event, printing it only when `loud` (and the log prints).
-    pub fn push_quietly(&mut self, event: String, loud: bool) {
-        if self.report && loud {
-            // One write: group processes share the supervisor's stderr, and a line written in
-            // pieces (text, then newline) would interleave with theirs.
-            use std::io::Write as _;
-            let _ = std::io::stderr().write_all(format!("{event}\n").as_bytes());
-        }
-        if self.events.len() < MAX_EVENTS {
-            self.events.push(event);
-        }
-    }
 }
 
 #[cfg(test)]

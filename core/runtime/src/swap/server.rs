@@ -1,17 +1,9 @@
-//! Live stage swap: replacing a stage of a running pipeline at a tick boundary.
-//!
-//! Each group process runs one *swap server* thread beside its tick thread (never on it):
-//! it takes requests from `pliant swap` over the pipeline's control services (and, under
-//! `pliant run --watch`, from edits of the pipeline file), loads and checks the new plugin,
-//! creates and starts it, and hands it to the tick thread through a one-slot channel. The
-//! tick thread swaps it in before the next tick's first step — a pointer exchange, no
-//! allocation, no system call — and hands the old stage back; the server stops and destroys
-//! it and answers the request. The new stage's outputs start as the old stage's last ones
-//! (the frame is pre-filled with the previous tick), so nothing downstream jumps.
-//!
-//! What may be swapped is declared in the pipeline file (`swappable: true` on the stage), and
-//! the new plugin must have the same ports with the same types (the difference is spelled
-//! out otherwise). A plugin that fails to load, create or start leaves the old stage running.
+//! The swap server: a thread beside a group's tick thread (never on it) that takes requests
+//! from `pliant swap` over the pipeline's control services (and, under `pliant run --watch`,
+//! edits of the pipeline file and rebuilt libraries), admits the new plugin
+//! ([`super::admission`]), creates and starts it, hands it to the tick thread
+//! ([`super::handoff`]), stops and destroys the old one it gets back, and answers.
+//! It knows nothing of the scheduler: what it tells `pliant top` goes through [`SwapWitness`].
 
 use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
@@ -21,240 +13,25 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant, SystemTime};
 
 use pliant_sdk::abi::TickInfo;
-use serde::{Deserialize, Serialize};
 
 use crate::config::PipelineFile;
 use crate::graph::Plan;
 use crate::graph::groups::StageBinding;
-use crate::plugin::{self, CallError, Plugin, StageInstance};
-use crate::scheduler::summary::EventLog;
+use crate::plugin::{CallError, Plugin, StageInstance};
+
+use super::admission::{PortMapping, port_mapping};
+use super::handoff::{FirstStep, Prepared, Retired, TickSide};
+use super::wire::{SwapRecord, SwapReply, SwapRequest};
 use crate::transport::{IpcNode, TextPublisher};
 
-/// What `pliant swap` sends: replace `stage` by `plugin` (a name or an absolute path),
-/// created with `config` (RON; default: the stage's config if the plugin stays the same,
-/// else `()`).
-#[derive(Debug, Clone, Serialize, Deserialize)]
-pub struct SwapRequest {
-    /// Chosen by the sender; the reply carries it back.
-    pub id: u64,
-    /// The stage to replace.
-    pub stage: String,
-    /// The plugin to put in its place.
-    pub plugin: String,
-    /// Its config text.
-    pub config: Option<String>,
-}
+/// What the server says the most of (later ones are printed, not kept).
+const MAX_SAID: usize = 1000;
 
-impl SwapRequest {
-    /// The request as sent on the control service (RON text).
-    pub fn encode(&self) -> String {
-        ron::ser::to_string(self).expect("a request serializes")
-    }
-    /// A request from its text; `None` for anything else.
-    pub fn decode(text: &str) -> Option<SwapRequest> {
-        ron::from_str(text).ok()
-    }
-}
-
-impl SwapReply {
-    /// The reply as sent on the control service (RON text).
-    pub fn encode(&self) -> String {
-        ron::ser::to_string(self).expect("a reply serializes")
-    }
-    /// A reply from its text; `None` for anything else.
-    pub fn decode(text: &str) -> Option<SwapReply> {
-        ron::from_str(text).ok()
-    }
-}
-
-/// The answer to a [`SwapRequest`].
-#[derive(Debug, Clone, Serialize, Deserialize)]
-pub struct SwapReply {
-    /// The request's id.
-    pub id: u64,
-    /// What happened, or why nothing did (the old stage keeps running then).
-    pub result: Result<SwapRecord, String>,
-}
-
-/// One swap that happened.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct SwapRecord {
-    /// The first tick the new stage stepped.
-    pub tick: u64,
-    /// The stage.
-    pub stage: String,
-    /// Plugin before.
-    pub old_plugin: String,
-    /// Plugin after.
-    pub new_plugin: String,
-    /// Who asked: `pliant swap` or `--watch`.
-    pub by: String,
-    /// The library file whose code now runs (a private copy for a rebuilt plugin).
-    #[serde(default)]
-    pub library: String,
-    /// XXH3-128 of its bytes.
-    #[serde(default)]
-    pub hash: String,
-    /// The new code is the same bytes as the old (only the config changed, or a rebuild
-    /// that changed nothing).
-    #[serde(default)]
-    pub same_bytes: bool,
-}
-
-impl SwapRecord {
-    /// Which file was loaded, its hash, and whether it is the code that ran before.
-    pub fn code(&self) -> String {
-        if self.hash.is_empty() {
-            return "a stage linked into the binary".into();
-        }
-        format!(
-            "{} (xxh3 {}){}",
-            self.library,
-            &self.hash[..16.min(self.hash.len())],
-            if self.same_bytes {
-                ": the same bytes as the code it replaced"
-            } else {
-                ""
-            }
-        )
-    }
-}
-
-impl core::fmt::Display for SwapRecord {
-    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
-        write!(
-            f,
-            "tick {}: stage `{}` swapped: plugin {} → {} ({})",
-            self.tick, self.stage, self.old_plugin, self.new_plugin, self.by
-        )
-    }
-}
-
-/// How the ports of a new plugin map onto the stage's: for each new input (output), the
-/// index of the old port of the same name.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct PortMapping {
-    /// New input `k` is old input `inputs[k]`.
-    pub inputs: Vec<usize>,
-    /// New output `k` is old output `outputs[k]`.
-    pub outputs: Vec<usize>,
-}
-
-/// Checks that `new` has the same ports with the same types as `old` (in any order); the
-/// error lists every difference.
-pub fn port_mapping(old: &Plugin, new: &Plugin) -> Result<PortMapping, String> {
-    fn side(
-        what: &str,
-        old: &[plugin::PortInfo],
-        new: &[plugin::PortInfo],
-        diffs: &mut Vec<String>,
-    ) -> Vec<usize> {
-        let mut map = Vec::new();
-        for p in new {
-            match old.iter().position(|o| o.name == p.name) {
-                Some(k) if old[k].type_id == p.type_id => map.push(k),
-                Some(k) => diffs.push(format!(
-                    "{what} `{}` carries {} but the stage's carries {}",
-                    p.name,
-                    p.type_label(),
-                    old[k].type_label()
-                )),
-                None => diffs.push(format!(
-                    "{what} `{}` ({}) is not a port of the stage",
-                    p.name,
-                    p.type_label()
-                )),
-            }
-        }
-        for o in old {
-            if !new.iter().any(|p| p.name == o.name) {
-                diffs.push(format!(
-                    "{what} `{}` ({}) is missing",
-                    o.name,
-                    o.type_label()
-                ));
-            }
-        }
-        map
-    }
-    let mut diffs = Vec::new();
-    let inputs = side("input", &old.inputs, &new.inputs, &mut diffs);
-    let outputs = side("output", &old.outputs, &new.outputs, &mut diffs);
-    if diffs.is_empty() {
-        Ok(PortMapping { inputs, outputs })
-    } else {
-        Err(format!(
-            "plugin {} does not have the ports of {}: {}",
-            new.name,
-            old.name,
-            diffs.join("; ")
-        ))
-    }
-}
-
-/// A created and started stage, ready to take the place of stage `index` of the group.
-///
-/// It carries no slot tables: the new plugin has the stage's ports (the admission checked
-/// them), so the tick thread keeps the stage's own tables, pointed into its frames at every
-/// step. Nothing in it points into a frame, on the way in or back: it is `Send` as its parts
-/// are (the instance, since `Stage: Send`).
-pub(crate) struct Prepared {
-    pub index: usize,
-    pub instance: StageInstance,
-    pub binding: StageBinding,
-    /// Step statistics: empty for the new plugin; the old plugin's on the way back.
-    pub histogram: hdrhistogram::Histogram<u64>,
-    pub steps: u64,
-    pub errors: u64,
-    pub panicked_at: Option<u64>,
-}
-
-/// The stage that was swapped out, handed back to the server to be stopped and destroyed.
-pub(crate) struct Retired {
-    pub tick: u64,
-    pub stage: Prepared,
-}
-
-/// The tick thread's end of the server: a one-slot channel each way and the tick counter.
-pub(crate) struct TickSide {
-    pub incoming: Receiver<Prepared>,
-    pub retired: SyncSender<Retired>,
-    pub seq: Arc<AtomicU64>,
-    /// How the first step of the stage swapped in last went: [`FirstStep::encode`].
-    pub first_step: Arc<AtomicU64>,
-}
-
-/// How a swapped-in stage's first step went, as the tick thread reports it to the server.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub(crate) enum FirstStep {
-    /// It stepped.
-    Stepped,
-    /// It panicked: it is not stepped again.
-    Panicked,
-    /// It returned an error (it is stepped again next tick).
-    Failed,
-}
-
-impl FirstStep {
-    /// One word: the tick and the outcome (0: nothing reported yet).
-    pub fn encode(self, seq: u64) -> u64 {
-        (seq + 1) << 2
-            | match self {
-                FirstStep::Stepped => 1,
-                FirstStep::Panicked => 2,
-                FirstStep::Failed => 3,
-            }
-    }
-
-    fn decode(word: u64) -> Option<(u64, FirstStep)> {
-        let outcome = match word & 3 {
-            1 => FirstStep::Stepped,
-            2 => FirstStep::Panicked,
-            3 => FirstStep::Failed,
-            _ => return None,
-        };
-        Some(((word >> 2) - 1, outcome))
-    }
+/// Where the server tells what it did beyond its log: the group's status board, which
+/// `pliant top` shows (implemented by the scheduler's board; the server does not know it).
+pub(crate) trait SwapWitness: Send + Sync {
+    /// A plugin left its stage at `row.until_tick`, with these figures.
+    fn retired(&self, row: &crate::stats::StageStats);
 }
 
 /// A library file as `--watch` sees it: inode, size and modification time.
@@ -288,9 +65,13 @@ struct Awaiting {
 #[derive(Default)]
 pub(crate) struct SwapLog {
     pub records: Vec<SwapRecord>,
-    pub events: EventLog,
+    /// What the server said, with the tick it said it at (printed as it happens when the
+    /// run reports events).
+    pub events: Vec<(u64, String)>,
+    /// Print each event to stderr as it happens.
+    pub report: bool,
     /// The step statistics of every plugin swapped out, until the tick it left.
-    pub earlier_runs: Vec<crate::scheduler::StageStats>,
+    pub earlier_runs: Vec<crate::stats::StageStats>,
 }
 
 /// One stage of the group as the server knows it.
@@ -315,7 +96,7 @@ pub(crate) struct ServerSetup {
     /// Per stage of the group (execution order): where its inputs and outputs are.
     pub bindings: Vec<StageBinding>,
     /// The group's status board (`pliant top`): a swapped-out plugin's row goes on it.
-    pub board: Option<Arc<crate::scheduler::status::Board>>,
+    pub board: Option<Arc<dyn SwapWitness>>,
 }
 
 /// The running server: a thread and the flag that ends it.
@@ -336,7 +117,8 @@ impl SwapServer {
         let log = Arc::new(Mutex::new(SwapLog {
             earlier_runs: Vec::new(),
             records: Vec::new(),
-            events: EventLog::new(setup.report_events),
+            events: Vec::new(),
+            report: setup.report_events,
         }));
         let mut state = Server::new(setup, prepared_tx, retired_rx, seq.clone(), log.clone());
         state.first_step = first_step.clone();
@@ -433,7 +215,7 @@ struct Server {
     first_step: Arc<AtomicU64>,
     /// The swap done last, its answer waiting for the new plugin's first step.
     awaiting: Option<Awaiting>,
-    board: Option<Arc<crate::scheduler::status::Board>>,
+    board: Option<Arc<dyn SwapWitness>>,
 }
 
 impl Server {
@@ -502,11 +284,16 @@ impl Server {
     }
 
     fn event(&self, text: String) {
-        self.log
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
-            .events
-            .push(text);
+        let tick = self.seq.load(Ordering::Relaxed);
+        let mut log = self.log.lock().unwrap_or_else(|p| p.into_inner());
+        if log.report {
+            // One write: group processes share the supervisor's stderr.
+            use std::io::Write as _;
+            let _ = std::io::stderr().write_all(format!("{text}\n").as_bytes());
+        }
+        if log.events.len() < MAX_SAID {
+            log.events.push((tick, text));
+        }
     }
 
     fn tick_info(&self) -> TickInfo {
@@ -672,13 +459,9 @@ impl Server {
     ) -> Result<(), String> {
         let plugin = instance.plugin.clone();
         let view = &self.stages[index];
-        instance.start(&self.tick_info()).map_err(|e| {
-            format!(
-                "plugin {} {}",
-                plugin.name,
-                crate::scheduler::runner::lifecycle_failure(&e, "start")
-            )
-        })?;
+        instance
+            .start(&self.tick_info())
+            .map_err(|e| format!("plugin {} {}", plugin.name, e.during("start")))?;
         // Named values go on in the stage's slot when the new plugin names the same ones;
         // other names are not kept (the frame's layout is the pipeline's).
         let values = view
@@ -707,7 +490,7 @@ impl Server {
             index,
             instance,
             binding: binding.clone(),
-            histogram: crate::scheduler::runner::step_histogram(),
+            histogram: crate::stats::step_histogram(),
             steps: 0,
             errors: 0,
             panicked_at: None,
@@ -736,7 +519,7 @@ impl Server {
             return;
         };
         let Retired { tick, stage } = retired;
-        let earlier = crate::scheduler::StageStats {
+        let earlier = crate::stats::StageStats {
             name: self.stages[flight.index].name.clone(),
             plugin: stage.instance.plugin.name.clone(),
             steps: stage.steps,
@@ -749,17 +532,7 @@ impl Server {
             earlier: Vec::new(),
         };
         if let Some(board) = &self.board {
-            board.add_earlier(crate::scheduler::status::StageStatus {
-                name: earlier.name.clone(),
-                plugin: earlier.plugin.clone(),
-                steps: earlier.steps,
-                errors: earlier.errors,
-                panicked_at: earlier.panicked_at,
-                mean_us: earlier.mean_ns / 1e3,
-                p99_us: earlier.p99_ns as f64 / 1e3,
-                max_us: earlier.max_ns as f64 / 1e3,
-                until_tick: Some(tick),
-            });
+            board.retired(&earlier);
         }
         self.log
             .lock()
