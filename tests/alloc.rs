@@ -1,7 +1,8 @@
 //! Architecture invariant: no allocation on the tick path — not in a plain tick, not in a
 //! tick that takes an injected value (`pliant send`), not in a tick that swaps a stage in
 //! (`pliant swap`), and with events reported as `pliant run` reports them while a stage fails
-//! every tick (each failure an event, said by the reporter thread). A counting global
+//! every tick and another says an event every tick (`Tick::event`; each one an event, said by
+//! the reporter thread). A counting global
 //! allocator counts what the tick thread allocates inside `Runner::tick`; other threads (the
 //! swap server, the event reporter) are free to allocate. (A plugin's own allocations go to
 //! its library's allocator and are not seen here; `pliant bench-stage` counts those.)
@@ -86,6 +87,8 @@ fn a_tick_allocates_nothing_also_when_it_takes_an_injection_or_swaps_a_stage() {
               inputs: {{"input": "source.sample"}}),
         Stage(name: "sink", plugin: "probe_relay", inputs: {{"input": "scale.output"}}),
         Stage(name: "flaky", plugin: "fault_stage", config: (fault: ErrorFromTick(1)),
+              inputs: {{"input": "sink.output"}}),
+        Stage(name: "talker", plugin: "fault_stage", config: (fault: SayEveryStep),
               inputs: {{"input": "sink.output"}}),
     ],
 )"#

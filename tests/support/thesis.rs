@@ -69,8 +69,21 @@ pub fn run(scenario: &str, edit: impl Fn(String) -> String) -> (Trace, String) {
     let mut options = prefix.run_options();
     options.observers.push(Box::new(Obs(trace.clone())));
     let summary = scheduler::run(&plan, stages, options).unwrap();
+    // No stage failed or panicked (what stages say, such as a drive holding until the first
+    // command comes, are events too, and allowed).
     assert!(
-        summary.events.is_empty(),
+        summary
+            .stages
+            .iter()
+            .all(|s| s.errors == 0 && s.panicked_at.is_none()),
+        "stage failures: {:?}",
+        summary.events
+    );
+    assert!(
+        !summary
+            .events
+            .iter()
+            .any(|e| e.contains(") failed: ") || e.contains("panicked")),
         "stage failures: {:?}",
         summary.events
     );

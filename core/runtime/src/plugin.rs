@@ -78,6 +78,8 @@ pub struct Plugin {
     pub uses_robot: bool,
     /// The names of the values it publishes per tick besides its ports (`Stage::VALUES`).
     pub values: Vec<String>,
+    /// The templates of the events it says from `step` (`Stage::EVENTS`).
+    pub events: Vec<String>,
     /// The file whose code runs: `path` for the first version of a library, a private copy
     /// named by its hash for a later one.
     pub library: PathBuf,
@@ -635,12 +637,39 @@ unsafe fn check_header(header_ptr: *const PluginHeader, path: &Path) -> Result<P
             "value name {bad:?} is not a plain identifier (letters, digits, `_`)"
         )));
     }
+    if desc.n_events > pliant_sdk::abi::MAX_EVENTS || (desc.n_events > 0 && desc.events.is_null()) {
+        return Err(LoadError::BadDescriptor(format!(
+            "{} events declared; at most {}",
+            desc.n_events,
+            pliant_sdk::abi::MAX_EVENTS
+        )));
+    }
+    let events: Vec<String> = if desc.n_events == 0 {
+        Vec::new()
+    } else {
+        // SAFETY: static array of n_events templates.
+        unsafe { core::slice::from_raw_parts(desc.events, desc.n_events) }
+            .iter()
+            // SAFETY: static strings of the plugin.
+            .map(|n| unsafe { n.to_string_lossy() })
+            .collect()
+    };
+    if let Some(bad) = events
+        .iter()
+        .find(|t| pliant_sdk::events::placeholders(t) > pliant_sdk::abi::EVENT_VALUES)
+    {
+        return Err(LoadError::BadDescriptor(format!(
+            "event {bad:?} takes more than {} numbers",
+            pliant_sdk::abi::EVENT_VALUES
+        )));
+    }
     Ok(Plugin {
         name,
         version,
         sdk_version,
         path: path.to_path_buf(),
         values,
+        events,
         inputs: ports(desc.inputs, desc.n_inputs)?,
         outputs: ports(desc.outputs, desc.n_outputs)?,
         uses_robot: desc.uses & pliant_sdk::abi::USES_ROBOT != 0,

@@ -81,9 +81,43 @@ impl Stage for Pair {
     }
 }
 
-/// A plugin search that finds the linked-in test stages `source`, `relay` and `pair`.
+/// `talker`: passes its input on, and says how far each tick is from the last multiple of
+/// ten (event 0) and, at every tenth tick, that it reached it (event 1) — nine times in that
+/// step, beyond what one step keeps.
+pub struct Talker;
+impl Stage for Talker {
+    type Inputs<'a> = OneInput<'a>;
+    type Outputs<'a> = OneOutput<'a>;
+    const EVENTS: &'static [&'static str] = &["{} ticks past a tenth (joint θ{n})", "reached {x}"];
+    fn create(_: &str, _: &pliant_sdk::Context<'_>) -> Result<Self, StageError> {
+        Ok(Talker)
+    }
+    fn step(
+        &mut self,
+        t: &mut Tick,
+        i: OneInput<'_>,
+        mut o: OneOutput<'_>,
+    ) -> Result<(), StageError> {
+        let past = t.seq() % 10;
+        if past == 0 {
+            for _ in 0..9 {
+                t.event(1, &[t.seq() as f64]);
+            }
+        } else {
+            t.event(0, &[past as f64, 0.0]);
+        }
+        if let Some(v) = i.input.fresh() {
+            o.output.put(*v);
+        }
+        Ok(())
+    }
+}
+
+/// A plugin search that finds the linked-in test stages `source`, `relay`, `pair` and
+/// `talker`.
 pub fn search() -> PluginSearch {
     let statics = [
+        pliant_sdk::__glue::static_header::<Talker>("talker", "0"),
         pliant_sdk::__glue::static_header::<Source>("source", "0"),
         pliant_sdk::__glue::static_header::<Relay>("relay", "0"),
         pliant_sdk::__glue::static_header::<Pair>("pair", "0"),

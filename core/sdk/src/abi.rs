@@ -20,11 +20,30 @@ pub const MAGIC: u64 = u64::from_be_bytes(*b"PLIANT\0\x01");
 ///
 /// History: 1 — `create`, `step`, `destroy`; 2 — adds the lifecycle calls `start` and `stop`;
 /// 3 — `create` takes a [`CreateContext`]; 4 — a stage's named values ([`StageDesc::values`],
-/// [`TickInfo::values`]).
-pub const ABI_VERSION: u32 = 4;
+/// [`TickInfo::values`]); 5 — a stage's events ([`StageDesc::events`], [`TickInfo::events`]).
+pub const ABI_VERSION: u32 = 5;
 
 /// The most named values a stage may declare (`Stage::VALUES`).
 pub const MAX_VALUES: usize = 16;
+/// The most events a stage may declare (`Stage::EVENTS`).
+pub const MAX_EVENTS: usize = 32;
+/// The most events a stage may say in one step (more are counted, not kept).
+pub const EVENTS_PER_STEP: usize = 8;
+/// The numbers one event carries.
+pub const EVENT_VALUES: usize = 4;
+
+/// One event a stage said in a step ([`crate::Tick::event`]): which of its declared events,
+/// and its numbers. Host memory, written by the stage: no allocation.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct EventSlot {
+    /// Index into the stage's [`StageDesc::events`].
+    pub code: u32,
+    /// How many of `values` count.
+    pub n_values: u32,
+    /// The numbers, in the template's order.
+    pub values: [f64; EVENT_VALUES],
+}
 
 /// `names` as a static table of [`StrRef`]s (for `export_stage!`).
 pub const fn str_refs<const N: usize>(names: &[&'static str]) -> [StrRef; N] {
@@ -138,6 +157,11 @@ pub struct StageDesc {
     pub values: *const StrRef,
     /// Number of names (at most [`MAX_VALUES`]).
     pub n_values: usize,
+    /// The templates of the events the stage says from `step` (ABI 5; see
+    /// [`crate::events::render`]).
+    pub events: *const StrRef,
+    /// Number of templates (at most [`MAX_EVENTS`]).
+    pub n_events: usize,
 }
 
 /// [`StageDesc::uses`]: the stage reads the pipeline's robot description.
@@ -264,6 +288,14 @@ pub struct TickInfo {
     pub n_values: u32,
     #[doc(hidden)]
     pub _pad: u32,
+    /// Where the stage being stepped writes the events it says this tick (ABI 5; null when
+    /// nobody takes them, or outside `step`).
+    pub events: *mut EventSlot,
+    /// How many slots `events` has.
+    pub events_cap: u32,
+    /// How many events the stage said this step (more than `events_cap`: the rest were
+    /// counted, not kept).
+    pub events_said: u32,
 }
 
 impl TickInfo {
@@ -278,6 +310,9 @@ impl TickInfo {
             values: core::ptr::null_mut(),
             n_values: 0,
             _pad: 0,
+            events: core::ptr::null_mut(),
+            events_cap: 0,
+            events_said: 0,
         }
     }
 }

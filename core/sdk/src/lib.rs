@@ -16,6 +16,7 @@
 #![warn(missing_docs)]
 
 pub mod abi;
+pub mod events;
 pub mod files;
 pub mod limits;
 pub mod msg;

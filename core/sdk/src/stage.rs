@@ -59,6 +59,31 @@ impl Tick {
             unsafe { *self.0.values.add(k) = value };
         }
     }
+    /// Says event `k` (an index into [`Stage::EVENTS`]) with its numbers, for the runtime
+    /// to say with the stage's name — off the tick, a stage failing the same way every tick
+    /// thinned to its first five and then every power of two — and to keep in the run's
+    /// summary. A store into host memory: no allocation, no system call; nothing outside
+    /// `step`. At most [`crate::abi::EVENTS_PER_STEP`] per step are kept (the rest are
+    /// counted), at most [`crate::abi::EVENT_VALUES`] numbers each.
+    #[inline]
+    pub fn event(&mut self, k: usize, values: &[f64]) {
+        if self.0.events.is_null() {
+            return;
+        }
+        let said = self.0.events_said as usize;
+        self.0.events_said = self.0.events_said.saturating_add(1);
+        if said < self.0.events_cap as usize {
+            let n = values.len().min(crate::abi::EVENT_VALUES);
+            let mut slot = crate::abi::EventSlot {
+                code: k as u32,
+                n_values: n as u32,
+                values: [0.0; crate::abi::EVENT_VALUES],
+            };
+            slot.values[..n].copy_from_slice(&values[..n]);
+            // SAFETY: the host points `events` at `events_cap` slots for the step.
+            unsafe { *self.0.events.add(said) = slot };
+        }
+    }
     /// Sequence number of this tick, from 1 (0 in `start`: no tick has run yet).
     pub fn seq(&self) -> u64 {
         self.0.seq
@@ -293,6 +318,13 @@ pub trait Stage: Sized + Send + 'static {
     /// the name (`"damping_n_s_per_m"`): set with [`Tick::set_value`], by index. They do not
     /// count in the swap's port check. At most [`crate::abi::MAX_VALUES`]. Default: none.
     const VALUES: &'static [&'static str] = &[];
+    /// What the stage says from `step` besides failing, each a template whose `{}` take the
+    /// numbers given to [`Tick::event`] in order (`{x}`: an integer in hexadecimal, `{n}`:
+    /// 1-based, for a joint or node index given 0-based) — for example
+    /// `"every drive holds: θ{n} sent an emergency, error code {x}"`. Never `eprintln!` from
+    /// `step`: that formats and writes on the tick. At most [`crate::abi::MAX_EVENTS`].
+    /// Default: none.
+    const EVENTS: &'static [&'static str] = &[];
     /// Builds the stage from its RON configuration text (`()` when the file gives none) and
     /// the [`Context`]: parse and check every setting (see [`crate::Fields`]), touch nothing.
     fn create(config: &str, context: &Context<'_>) -> Result<Self, StageError>;
@@ -527,7 +559,12 @@ macro_rules! export_stage {
                 _pad: 0,
                 values: VALUE_NAMES.as_ptr(),
                 n_values: N_VALUES,
+                events: EVENT_TEMPLATES.as_ptr(),
+                n_events: N_EVENTS,
             };
+            const N_EVENTS: usize = <$stage as $crate::Stage>::EVENTS.len();
+            static EVENT_TEMPLATES: [$crate::abi::StrRef; N_EVENTS] =
+                $crate::abi::str_refs::<N_EVENTS>(<$stage as $crate::Stage>::EVENTS);
             const N_VALUES: usize = <$stage as $crate::Stage>::VALUES.len();
             static VALUE_NAMES: [$crate::abi::StrRef; N_VALUES] =
                 $crate::abi::str_refs::<N_VALUES>(<$stage as $crate::Stage>::VALUES);
@@ -641,6 +678,15 @@ pub mod __glue {
             )
             .as_ptr(),
             n_values: S::VALUES.len(),
+            events: Box::leak(
+                S::EVENTS
+                    .iter()
+                    .map(|n| StrRef::new(n))
+                    .collect::<Vec<_>>()
+                    .into_boxed_slice(),
+            )
+            .as_ptr(),
+            n_events: S::EVENTS.len(),
         }));
         Box::leak(Box::new(crate::abi::PluginHeader {
             magic: crate::abi::MAGIC,

@@ -112,6 +112,9 @@ pub struct TestStage<S: Stage> {
     /// The stage's named values as its last step set them ([`Stage::VALUES`] order; NaN
     /// where not set).
     values: [f64; crate::abi::MAX_VALUES],
+    /// The events the last step said, and how many it said in all.
+    events: [crate::abi::EventSlot; crate::abi::EVENTS_PER_STEP],
+    events_said: u32,
     _stage: PhantomData<S>,
 }
 
@@ -163,6 +166,8 @@ impl<S: Stage> TestStage<S> {
             started: false,
             tick: Tick::simulated(0, 1e-3),
             values: [f64::NAN; crate::abi::MAX_VALUES],
+            events: [crate::abi::EventSlot::default(); crate::abi::EVENTS_PER_STEP],
+            events_said: 0,
             _stage: PhantomData,
         })
     }
@@ -257,6 +262,9 @@ impl<S: Stage> TestStage<S> {
         self.values = [f64::NAN; crate::abi::MAX_VALUES];
         tick.values = self.values.as_mut_ptr();
         tick.n_values = S::VALUES.len().min(crate::abi::MAX_VALUES) as u32;
+        tick.events = self.events.as_mut_ptr();
+        tick.events_cap = crate::abi::EVENTS_PER_STEP as u32;
+        tick.events_said = 0;
         let (inputs, outputs) = (&self.ports.inputs, &mut self.ports.outputs);
         let mut buf = ErrorBuf::over(&mut self.error[..]);
         // SAFETY: handle from create; slots point into our memory with room for each message.
@@ -273,6 +281,10 @@ impl<S: Stage> TestStage<S> {
         };
         tick.values = core::ptr::null_mut();
         tick.n_values = 0;
+        self.events_said = tick.events_said;
+        tick.events = core::ptr::null_mut();
+        tick.events_cap = 0;
+        tick.events_said = 0;
         self.tick = *Tick::from_info(&tick);
         if status == STATUS_OK {
             Ok(())
@@ -280,6 +292,19 @@ impl<S: Stage> TestStage<S> {
             // SAFETY: the storage is alive.
             Err(unsafe { buf.message() })
         }
+    }
+
+    /// What the last step said ([`Tick::event`]), each event rendered from its template as
+    /// the runtime renders it; a code the stage does not declare is said as such.
+    pub fn said(&self) -> Vec<String> {
+        let kept = (self.events_said as usize).min(crate::abi::EVENTS_PER_STEP);
+        self.events[..kept]
+            .iter()
+            .map(|e| match S::EVENTS.get(e.code as usize) {
+                Some(t) => crate::events::render(t, &e.values[..e.n_values as usize]),
+                None => format!("an event it does not declare (code {})", e.code),
+            })
+            .collect()
     }
 
     /// Named value `name` ([`Stage::VALUES`]) as the last step set it; `None` for a name the

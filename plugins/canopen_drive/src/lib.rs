@@ -134,7 +134,7 @@ pub struct CanopenDrive {
     per_rad: [f64; 4],
     bus: Option<Box<dyn Bus + Send>>,
     state: [Joint; 4],
-    hold: Option<([i32; 4], String)>,
+    hold: Option<([i32; 4], Hold)>,
     log: Option<std::io::BufWriter<std::fs::File>>,
     /// The log's clock: seconds since the Unix epoch when it opened, and a monotonic clock
     /// from then, so its stamps never run backwards (candump's own: wall time at capture).
@@ -378,63 +378,140 @@ impl CanopenDrive {
         Ok(())
     }
 
-    /// Why every drive must hold this tick, if one must.
+    /// Why every drive must hold this tick, if one must (no allocation).
     fn reason_to_hold(
         &self,
         seq: u64,
         time: f64,
         command: Option<&JointCommand>,
         targets: &[i32; 4],
-    ) -> Option<String> {
-        for (k, j) in self.state.iter().enumerate() {
-            let name = format!("θ{} (node {})", k + 1, self.c.nodes[k]);
+    ) -> Option<Hold> {
+        for (joint, j) in self.state.iter().enumerate() {
             if let Some(code) = j.emcy {
-                return Some(format!("{name} sent an emergency, error code {code:#06x}"));
+                return Some(Hold::Emergency { joint, code });
             }
             if j.statusword & STATUS_FOLLOWING_ERROR != 0 {
-                return Some(format!("{name} reports a following error"));
+                return Some(Hold::FollowingError { joint });
             }
-            match DriveState::of_statusword(j.statusword) {
-                Some(DriveState::OperationEnabled) => {}
-                s => return Some(format!("{name} left operation enabled: it is {s:?}")),
+            if DriveState::of_statusword(j.statusword) != Some(DriveState::OperationEnabled) {
+                return Some(Hold::LeftEnabled {
+                    joint,
+                    statusword: j.statusword,
+                });
             }
             if seq.saturating_sub(j.tpdo_seq) > u64::from(self.c.max_stale_ticks) + 1 {
-                return Some(format!(
-                    "{name} has sent no position for {} periods",
-                    seq - j.tpdo_seq
-                ));
+                return Some(Hold::NoPosition {
+                    joint,
+                    periods: seq - j.tpdo_seq,
+                });
             }
             if time - j.heartbeat_s > 3.0 * f64::from(self.c.heartbeat_ms) * 1e-3 {
-                return Some(format!("{name} missed three heartbeats"));
+                return Some(Hold::MissedHeartbeats { joint });
             }
         }
         let Some(c) = command else {
-            return Some("the joint command is stale".into());
+            return Some(Hold::StaleCommand);
         };
         if c.hold != 0 {
-            return Some("the command asks to hold".into());
+            return Some(Hold::AskedToHold);
         }
-        if let Some(why) = self.joints.violation(&c.position) {
-            return Some(format!(
-                "the command is beyond a joint's range ({why}); it is not sent"
-            ));
+        if let Some(joint) = self.joints.violated_joint(&c.position) {
+            return Some(Hold::BeyondRange {
+                joint,
+                position: c.position[joint],
+            });
         }
         if targets
             .iter()
             .zip(&self.state)
             .any(|(t, j)| (*t as i64 - j.position as i64).unsigned_abs() > i32::MAX as u64 / 2)
         {
-            return Some("the command is not a position".into());
+            return Some(Hold::NotAPosition);
         }
         None
     }
+
+    /// Says `hold` as an event ([`CanopenDrive::EVENTS`]) with its numbers.
+    fn say_hold(&self, tick: &mut Tick, hold: Hold) {
+        let node = |joint: usize| f64::from(self.c.nodes[joint]);
+        match hold {
+            Hold::Emergency { joint, code } => {
+                tick.event(0, &[joint as f64, node(joint), f64::from(code)])
+            }
+            Hold::FollowingError { joint } => tick.event(1, &[joint as f64, node(joint)]),
+            Hold::LeftEnabled { joint, statusword } => {
+                tick.event(2, &[joint as f64, node(joint), f64::from(statusword)])
+            }
+            Hold::NoPosition { joint, periods } => {
+                tick.event(3, &[joint as f64, node(joint), periods as f64])
+            }
+            Hold::MissedHeartbeats { joint } => tick.event(4, &[joint as f64, node(joint)]),
+            Hold::StaleCommand => tick.event(5, &[]),
+            Hold::AskedToHold => tick.event(6, &[]),
+            Hold::BeyondRange { joint, position } => {
+                // Said to the millirad.
+                let mrad = |x: f64| (x * 1e3).round() / 1e3;
+                tick.event(
+                    7,
+                    &[
+                        joint as f64,
+                        mrad(position),
+                        mrad(self.joints.min[joint]),
+                        mrad(self.joints.max[joint]),
+                    ],
+                )
+            }
+            Hold::NotAPosition => tick.event(8, &[]),
+        }
+    }
 }
+
+/// Why every drive holds (said once per kind: a count that grows is not news).
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Hold {
+    Emergency { joint: usize, code: u16 },
+    FollowingError { joint: usize },
+    LeftEnabled { joint: usize, statusword: u16 },
+    NoPosition { joint: usize, periods: u64 },
+    MissedHeartbeats { joint: usize },
+    StaleCommand,
+    AskedToHold,
+    BeyondRange { joint: usize, position: f64 },
+    NotAPosition,
+}
+
+impl Hold {
+    /// The same reason, whatever its numbers that change by themselves (periods, position).
+    fn same_as(&self, other: &Hold) -> bool {
+        match (self, other) {
+            (Hold::NoPosition { joint: a, .. }, Hold::NoPosition { joint: b, .. })
+            | (Hold::BeyondRange { joint: a, .. }, Hold::BeyondRange { joint: b, .. }) => a == b,
+            _ => self == other,
+        }
+    }
+}
+
+/// [`CanopenDrive::EVENTS`]: the drives follow the command again.
+const FOLLOWING_AGAIN: usize = 9;
 
 impl Stage for CanopenDrive {
     type Inputs<'a> = CanopenInputs<'a>;
     type Outputs<'a> = CanopenOutputs<'a>;
 
     const USES_ROBOT: bool = true;
+    /// What `step` says (a [`Hold`] each, then [`FOLLOWING_AGAIN`]).
+    const EVENTS: &'static [&'static str] = &[
+        "every drive holds: θ{n} (node {}) sent an emergency, error code {x}",
+        "every drive holds: θ{n} (node {}) reports a following error",
+        "every drive holds: θ{n} (node {}) left operation enabled (statusword {x})",
+        "every drive holds: θ{n} (node {}) has sent no position for {} periods",
+        "every drive holds: θ{n} (node {}) missed three heartbeats",
+        "every drive holds: the joint command is stale",
+        "every drive holds: the command asks to hold",
+        "every drive holds: the command θ{n} = {} rad is beyond its range {} … {} rad; it is not sent",
+        "every drive holds: the command is not a position",
+        "following the command again",
+    ];
 
     fn create(text: &str, context: &Context<'_>) -> Result<Self, StageError> {
         let c: CanopenConfig = parse_config(text)?;
@@ -588,23 +665,22 @@ impl Stage for CanopenDrive {
             _ => core::array::from_fn(|k| self.state[k].position),
         };
         let why = self.reason_to_hold(seq, time, command, &wanted);
-        let targets = match (why, &self.hold) {
+        let targets = match (why, self.hold) {
             (None, _) => {
                 if self.hold.take().is_some() {
-                    eprintln!("tick {seq}: canopen_drive: following the command again");
+                    tick.event(FOLLOWING_AGAIN, &[]);
                 }
                 wanted
             }
             (Some(why), None) => {
-                eprintln!("tick {seq}: canopen_drive: every drive holds: {why}");
+                self.say_hold(tick, why);
                 let here = core::array::from_fn(|k| self.state[k].position);
                 self.hold = Some((here, why));
                 here
             }
             (Some(why), Some((here, said))) => {
-                let here = *here;
-                if why != *said {
-                    eprintln!("tick {seq}: canopen_drive: every drive holds: {why}");
+                if !why.same_as(&said) {
+                    self.say_hold(tick, why);
                     self.hold = Some((here, why));
                 }
                 here
@@ -789,6 +865,7 @@ mod tests {
         // A command beyond θ2's range (115°) is not sent: every drive holds.
         let mut beyond = now;
         beyond[1] = 2.5;
+        let mut said = Vec::new();
         for _ in 0..20 {
             t.set_input(
                 "command",
@@ -798,9 +875,22 @@ mod tests {
                 },
             );
             t.step().unwrap();
+            said.extend(t.said());
         }
         let held = t.output::<JointState>("joint_state").unwrap().position;
         assert!((held[1] - now[1]).abs() < 1e-3, "{held:?}");
+        // Said once, as an event with the joint and its range, not every held tick.
+        assert_eq!(
+            said[0],
+            "every drive holds: the command θ2 = 2.5 rad is beyond its range -0.524 … 2.007 rad; it is not sent"
+        );
+        assert_eq!(
+            said.iter()
+                .filter(|s| s.contains("beyond its range"))
+                .count(),
+            1,
+            "{said:?}"
+        );
         // θ3's drive faulted at 0.22 s (EMCY): every drive holds; a new command is not followed,
         // and the faulted drive is not re-enabled by itself.
         let mut back = held;
@@ -814,7 +904,13 @@ mod tests {
                 },
             );
             t.step().unwrap();
+            said.extend(t.said());
         }
+        assert_eq!(
+            said[1..],
+            ["every drive holds: θ3 (node 3) sent an emergency, error code 0x2310"],
+            "the fault, said once in 200 held ticks"
+        );
         let after = t.output::<JointState>("joint_state").unwrap().position;
         assert!(
             (after[0] - held[0]).abs() < 1e-3,

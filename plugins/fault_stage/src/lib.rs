@@ -34,6 +34,8 @@ pub enum Fault {
     /// `step` allocates (and frees) this many heap blocks every tick: what an allocation
     /// counter must see.
     AllocateEveryStep(u32),
+    /// `step` says an event every tick (`Tick::event`), with the tick's number.
+    SayEveryStep,
 }
 
 /// Configuration of `fault_stage`.
@@ -84,6 +86,7 @@ impl FaultStage {
 impl Stage for FaultStage {
     type Inputs<'a> = FaultInputs<'a>;
     type Outputs<'a> = FaultOutputs<'a>;
+    const EVENTS: &'static [&'static str] = &["said at tick {}"];
 
     fn create(config: &str, _context: &pliant_sdk::Context<'_>) -> Result<Self, StageError> {
         let config: FaultConfig = parse_config(config)?;
@@ -151,6 +154,7 @@ impl Stage for FaultStage {
                     std::thread::sleep(std::time::Duration::from_millis(100));
                 }
             }
+            Fault::SayEveryStep => tick.event(0, &[tick.seq() as f64]),
             Fault::AllocateEveryStep(n) => {
                 for k in 0..n {
                     let block = vec![k as u8; 64 + k as usize];

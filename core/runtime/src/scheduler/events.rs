@@ -89,6 +89,19 @@ pub(crate) enum RunEvent {
         acked: u64,
         stalled_s: u64,
     },
+    /// Stage `stage` said one of its events ([`pliant_sdk::Tick::event`]): its template
+    /// (copied: the plugin may be swapped out before it is said) and numbers.
+    StageSaid {
+        tick: u64,
+        stage: u16,
+        plugin: PluginName,
+        code: u32,
+        template: Message,
+        n_values: u8,
+        values: [f64; pliant_sdk::abi::EVENT_VALUES],
+    },
+    /// Stage `stage` said `more` events beyond what one step keeps.
+    StageSaidMore { tick: u64, stage: u16, more: u32 },
 }
 
 impl RunEvent {
@@ -102,7 +115,9 @@ impl RunEvent {
             | RunEvent::InjectionRefused { tick, .. }
             | RunEvent::LinkMissed { tick, .. }
             | RunEvent::LinkBack { tick, .. }
-            | RunEvent::RecorderStalled { tick, .. } => tick,
+            | RunEvent::RecorderStalled { tick, .. }
+            | RunEvent::StageSaid { tick, .. }
+            | RunEvent::StageSaidMore { tick, .. } => tick,
             RunEvent::StartedEarly => 0,
         }
     }
@@ -213,6 +228,31 @@ impl Names {
             } => format!(
                 "tick {tick}: the recorder wrote nothing for {stalled_s} s (at tick {acked}); going on without waiting for it"
             ),
+            RunEvent::StageSaid {
+                tick,
+                stage,
+                plugin,
+                code,
+                template,
+                n_values,
+                values,
+            } => {
+                let said = if template.as_str().is_empty() {
+                    format!("an event it does not declare (code {code})")
+                } else {
+                    pliant_sdk::events::render(template.as_str(), &values[..*n_values as usize])
+                };
+                format!(
+                    "tick {tick}: stage `{}` (plugin {}): {said}",
+                    self.stage(*stage),
+                    plugin.as_str()
+                )
+            }
+            RunEvent::StageSaidMore { tick, stage, more } => format!(
+                "tick {tick}: stage `{}` said {more} more events than one step keeps ({})",
+                self.stage(*stage),
+                pliant_sdk::abi::EVENTS_PER_STEP
+            ),
         }
     }
 }
@@ -301,6 +341,8 @@ fn report_events(
 ) -> Vec<(u64, String)> {
     let mut kept = Vec::new();
     let mut failures = vec![0u64; names.stages.len()];
+    // How often each stage said each of its events (thinned like failures).
+    let mut said = std::collections::HashMap::<(u16, u32), u64>::new();
     let mut count = 0u64;
     for event in rx {
         count += 1;
@@ -312,6 +354,11 @@ fn report_events(
                     *n
                 });
                 n <= 5 || n.is_power_of_two()
+            }
+            RunEvent::StageSaid { stage, code, .. } => {
+                let n = said.entry((stage, code)).or_insert(0);
+                *n += 1;
+                *n <= 5 || n.is_power_of_two()
             }
             _ => true,
         };

@@ -111,6 +111,8 @@ pub struct Runner<'p, S: Service + 'static = ipc::Service> {
     /// Where this thread's events go (typed, no allocation), and the thread that says them.
     events: EventSink,
     reporter: Option<Reporter>,
+    /// Where the stage being stepped writes the events it says ([`pliant_sdk::Tick::event`]).
+    said: [pliant_sdk::abi::EventSlot; pliant_sdk::abi::EVENTS_PER_STEP],
     seq: u64,
     last_stamp: u64,
     start_ns: u64,
@@ -295,6 +297,7 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
             observers: options.observers,
             events,
             reporter: Some(reporter),
+            said: [pliant_sdk::abi::EventSlot::default(); pliant_sdk::abi::EVENTS_PER_STEP],
             seq: 0,
             last_stamp: 0,
             start_ns: monotonic_ns(),
@@ -694,10 +697,39 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
             .cast::<f64>();
             t.info.n_values = n as u32;
         }
+        t.info.events = self.said.as_mut_ptr();
+        t.info.events_cap = self.said.len() as u32;
+        t.info.events_said = 0;
         // SAFETY: slots match the plugin's ports (checked by Plan::build) and point into live frames.
         let result = unsafe { st.instance.step(&mut t.info, &st.inputs, &mut st.outputs) };
         t.info.values = core::ptr::null_mut();
         t.info.n_values = 0;
+        let said = core::mem::take(&mut t.info.events_said) as usize;
+        t.info.events = core::ptr::null_mut();
+        t.info.events_cap = 0;
+        if said > 0 {
+            // What the stage said becomes events as it is: typed, its template copied, no
+            // formatting here.
+            let plugin = &st.instance.plugin;
+            for e in &self.said[..said.min(self.said.len())] {
+                self.events.push(RunEvent::StageSaid {
+                    tick: seq,
+                    stage: k as u16,
+                    plugin: Text::of(&plugin.name),
+                    code: e.code,
+                    template: Text::of(plugin.events.get(e.code as usize).map_or("", |t| t)),
+                    n_values: e.n_values.min(pliant_sdk::abi::EVENT_VALUES as u32) as u8,
+                    values: e.values,
+                });
+            }
+            if said > self.said.len() {
+                self.events.push(RunEvent::StageSaidMore {
+                    tick: seq,
+                    stage: k as u16,
+                    more: (said - self.said.len()) as u32,
+                });
+            }
+        }
         if let (Ok(()), Some((offset, _))) = (&result, st.binding.values) {
             // SAFETY: as above; the slot starts with a Header.
             unsafe {
@@ -1049,6 +1081,38 @@ mod tests {
         );
         let s = r.finish("test".into());
         assert_eq!(s.stages.iter().map(|s| s.steps).collect::<Vec<_>>(), [5, 5]);
+    }
+
+    #[test]
+    fn what_a_stage_says_reaches_the_summary_typed_rendered_and_bounded_per_step() {
+        let plan = plan_of(&format!(
+            r#"Pipeline(name: "talk", clock: Simulated, stages: [{}, {}])"#,
+            stage("source", "source", &[], &[]),
+            stage("chatty", "talker", &[("input", "source.sample")], &[]),
+        ));
+        let instances = plan.instantiate().unwrap();
+        let mut r =
+            Runner::<local::Service>::open(&plan, 0, instances, options("rt_talk_")).unwrap();
+        for _ in 0..20 {
+            r.tick().unwrap();
+        }
+        let s = r.finish("test".into());
+        let said = |what: &str| s.events.iter().filter(|e| e.contains(what)).count();
+        assert_eq!(
+            s.events[0],
+            "tick 1: stage `chatty` (plugin talker): 1 ticks past a tenth (joint θ1)"
+        );
+        assert_eq!(said("ticks past a tenth"), 18);
+        // Nine said at tick 10, eight kept, the ninth counted.
+        assert_eq!(
+            said("tick 10: stage `chatty` (plugin talker): reached 0x000a"),
+            8
+        );
+        assert_eq!(
+            said("tick 10: stage `chatty` said 1 more events than one step keeps (8)"),
+            1
+        );
+        assert_eq!(s.stages[1].errors, 0, "saying is not failing");
     }
 
     #[test]
