@@ -92,7 +92,7 @@ fn the_loop_runs_on_the_net_ft_simulator_holds_when_it_dies_and_resumes_when_it_
     kill(sim.id() as i32, 15);
     sim.wait().unwrap();
     assert!(
-        log.contains("netft_sensor: no record from the Net F/T"),
+        log.contains("(plugin netft_sensor): no record from the Net F/T"),
         "{log}"
     );
     assert!(log.contains("streams again"), "{log}");
@@ -216,7 +216,10 @@ fn pliant_send_bias_zeroes_the_sensors_offset_and_the_arm_stops_drifting() {
             .unwrap();
         text
     };
-    assert!(log.contains("netft_sensor: biased the Net F/T"), "{log}");
+    assert!(
+        log.contains("(plugin netft_sensor): biased the Net F/T by request #"),
+        "{log}"
+    );
     assert!(sim_log.contains("bias set by"), "{sim_log}");
 }
 

@@ -146,6 +146,8 @@ pub struct Counts {
 /// The stage.
 pub struct NetFt {
     config: NetFtConfig,
+    /// What reading the records found that `step` says (renumbering, a first saturation).
+    news: News,
     sensor: SocketAddr,
     socket: Option<UdpSocket>,
     last_sequence: Option<u32>,
@@ -242,10 +244,7 @@ impl NetFt {
         if let Some(j) = self.jumped.take() {
             let from_jump = r.rdt_sequence.wrapping_sub(j.rdt_sequence) as i32;
             if (1..=self.config.max_sequence_jump as i32).contains(&from_jump) {
-                eprintln!(
-                    "netft_sensor: the Net F/T renumbered its records ({last} → {}): following the new numbering",
-                    j.rdt_sequence
-                );
+                self.news.renumbered = Some((last, j.rdt_sequence));
                 self.counts.lost += (from_jump - 1) as u64;
                 self.last_sequence = Some(r.rdt_sequence);
                 self.last_counts = None;
@@ -304,13 +303,9 @@ impl NetFt {
     }
 
     /// Sends "set software bias": the sensor's present reading becomes zero.
-    fn bias(&mut self, why: &str) -> std::io::Result<()> {
+    fn bias(&mut self) -> std::io::Result<()> {
         self.send(Command::SetBias)?;
         self.counts.bias_commands += 1;
-        eprintln!(
-            "netft_sensor: biased the Net F/T at {} {why}: its present reading is now zero",
-            self.sensor
-        );
         Ok(())
     }
 
@@ -323,10 +318,7 @@ impl NetFt {
         if self.beyond_range(r) {
             flags |= Wrench::SATURATED;
             if self.counts.saturated == 0 {
-                eprintln!(
-                    "netft_sensor: a record of the Net F/T at {} is beyond its rated range or changed faster than any load can ({:?} counts): marked saturated, the safety stage holds",
-                    self.sensor, r.counts
-                );
+                self.news.saturated = r.counts.iter().copied().max_by_key(|c| c.unsigned_abs());
             }
             self.counts.saturated += 1;
         }
@@ -341,9 +333,44 @@ impl NetFt {
     }
 }
 
+/// What reading the records found, for `step` to say.
+#[derive(Default)]
+struct News {
+    /// The sensor renumbered its records: (the last number, the new one).
+    renumbered: Option<(u32, u32)>,
+    /// The first record beyond the range: its largest channel [counts].
+    saturated: Option<i32>,
+}
+
+/// What `step` says ([`NetFt::EVENTS`], by index).
+mod said {
+    pub const SILENT: usize = 0;
+    pub const STREAMS_AGAIN: usize = 1;
+    pub const STATUS_ERROR: usize = 2;
+    pub const STATUS_CLEAR: usize = 3;
+    pub const RATE_DIFFERS: usize = 4;
+    pub const BIASED: usize = 5;
+    pub const BIAS_REFUSED_SILENT: usize = 6;
+    pub const BIAS_NOT_SENT: usize = 7;
+    pub const SATURATED: usize = 8;
+    pub const RENUMBERED: usize = 9;
+}
+
 impl Stage for NetFt {
     type Inputs<'a> = NetFtInputs<'a>;
     type Outputs<'a> = NetFtOutputs<'a>;
+    const EVENTS: &'static [&'static str] = &[
+        "no record from the Net F/T for {} s; asking it to stream again every {} s",
+        "the Net F/T streams again",
+        "the Net F/T reports status {x}: its wrench is marked invalid (the safety stage holds) until the status clears",
+        "the Net F/T status is clear again",
+        "the sensor streams at {} Hz and the loop runs at {} Hz; set the sensor's RDT output rate to the loop rate (only the newest record of each tick is used)",
+        "biased the Net F/T by request #{}: its present reading is now zero",
+        "bias request #{} not carried out: the Net F/T has sent no record for {} s",
+        "bias request #{} not carried out: the command could not be sent (OS error {})",
+        "a record of the Net F/T is beyond its rated range or changed faster than any load can (largest channel {} counts): marked saturated, the safety stage holds",
+        "the Net F/T renumbered its records ({} → {}): following the new numbering",
+    ];
 
     fn create(text: &str, _context: &Context<'_>) -> Result<Self, StageError> {
         let config: NetFtConfig = parse_config(text)?;
@@ -421,6 +448,7 @@ impl Stage for NetFt {
             last_record_s: 0.0,
             last_restart_s: 0.0,
             silent: false,
+            news: News::default(),
         })
     }
 
@@ -453,12 +481,16 @@ impl Stage for NetFt {
                         );
                     }
                     if self.config.bias_at_start {
-                        self.bias("at start (`bias_at_start: true`)").map_err(|e| {
+                        self.bias().map_err(|e| {
                             format!(
                                 "cannot send the bias command to the Net F/T at {}: {e}",
                                 self.sensor
                             )
                         })?;
+                        eprintln!(
+                            "netft_sensor: biased the Net F/T at {} at start (`bias_at_start: true`): its present reading is now zero",
+                            self.sensor
+                        );
                     }
                     return Ok(());
                 }
@@ -489,19 +521,18 @@ impl Stage for NetFt {
             let quiet_s = now - self.last_record_s;
             let result = match code {
                 DeviceCommandCode::BIAS if self.silent || quiet_s > SILENT_FOR_BIAS_S => {
-                    eprintln!(
-                        "netft_sensor: bias request #{} not carried out: the Net F/T at {} has sent no record for {quiet_s:.2} s",
-                        asked.id, self.sensor
-                    );
+                    let quiet_ms = (quiet_s * 1e3).round() / 1e3;
+                    tick.event(said::BIAS_REFUSED_SILENT, &[f64::from(asked.id), quiet_ms]);
                     DeviceCommandResult::FAILED
                 }
-                DeviceCommandCode::BIAS => match self.bias(&format!("by request #{}", asked.id)) {
-                    Ok(()) => DeviceCommandResult::DONE,
+                DeviceCommandCode::BIAS => match self.bias() {
+                    Ok(()) => {
+                        tick.event(said::BIASED, &[f64::from(asked.id)]);
+                        DeviceCommandResult::DONE
+                    }
                     Err(e) => {
-                        eprintln!(
-                            "netft_sensor: cannot send the bias command to the Net F/T at {}: {e}",
-                            self.sensor
-                        );
+                        let os = e.raw_os_error().map_or(f64::NAN, f64::from);
+                        tick.event(said::BIAS_NOT_SENT, &[f64::from(asked.id), os]);
                         DeviceCommandResult::FAILED
                     }
                 },
@@ -515,10 +546,7 @@ impl Stage for NetFt {
             let every = self.config.restart_every_s;
             if now - self.last_record_s >= every && now - self.last_restart_s >= every {
                 if !self.silent {
-                    eprintln!(
-                        "netft_sensor: no record from the Net F/T at {} for {every} s; asking it to stream again every {every} s",
-                        self.sensor
-                    );
+                    tick.event(said::SILENT, &[every, every]);
                     self.silent = true;
                 }
                 self.last_restart_s = now;
@@ -534,18 +562,15 @@ impl Stage for NetFt {
         };
         self.last_record_s = now;
         if self.silent {
-            eprintln!("netft_sensor: the Net F/T at {} streams again", self.sensor);
+            tick.event(said::STREAMS_AGAIN, &[]);
             self.silent = false;
         }
         if r.status != self.status {
             if r.status != 0 {
                 self.counts.status_errors += 1;
-                eprintln!(
-                    "netft_sensor: the Net F/T reports status {:#010x}: its wrench is marked invalid (the safety stage holds) until the status clears",
-                    r.status
-                );
+                tick.event(said::STATUS_ERROR, &[f64::from(r.status)]);
             } else {
-                eprintln!("netft_sensor: the Net F/T status is clear again");
+                tick.event(said::STATUS_CLEAR, &[]);
             }
             self.status = r.status;
         }
@@ -554,14 +579,20 @@ impl Stage for NetFt {
         if !self.rate_said && now - since >= 1.0 {
             let rate = f64::from(r.rdt_sequence.wrapping_sub(first)) / (now - since);
             if (rate - tick.rate_hz()).abs() > 0.1 * tick.rate_hz() {
-                eprintln!(
-                    "netft_sensor: the sensor streams at {rate:.0} Hz and the loop runs at {:.0} Hz; set the sensor's RDT output rate to the loop rate (only the newest record of each tick is used)",
-                    tick.rate_hz()
-                );
+                let loop_hz = tick.rate_hz().round();
+                tick.event(said::RATE_DIFFERS, &[rate.round(), loop_hz]);
             }
             self.rate_said = true;
         }
-        outputs.wrench.put(self.wrench_of(&r));
+        let wrench = self.wrench_of(&r);
+        let news = core::mem::take(&mut self.news);
+        if let Some(largest) = news.saturated {
+            tick.event(said::SATURATED, &[f64::from(largest)]);
+        }
+        if let Some((from, to)) = news.renumbered {
+            tick.event(said::RENUMBERED, &[f64::from(from), f64::from(to)]);
+        }
+        outputs.wrench.put(wrench);
         Ok(())
     }
 
@@ -859,10 +890,22 @@ mod tests {
         // Within the Gamma's ±130 N: an ordinary reading.
         let w = step_with(&mut t, &s, stage, &[next([20_000_000, 0, 0, 0, 0, 0])]).unwrap();
         assert_eq!((w.force[0], w.flags), (20.0, 0));
-        // Every count at i32::MIN (status 0): ~2147 N, saturated, as is i32::MAX.
+        // Every count at i32::MIN (status 0): ~2147 N, saturated, as is i32::MAX. The first
+        // is said, as an event (never printed from step), the next ones not again.
         for extreme in [i32::MIN, i32::MAX] {
             let w = step_with(&mut t, &s, stage, &[next([extreme; 6])]).unwrap();
             assert_ne!(w.flags & Wrench::SATURATED, 0, "{extreme}: {w:?}");
+            let said = t.said();
+            if extreme == i32::MIN {
+                assert_eq!(
+                    said,
+                    [
+                        "a record of the Net F/T is beyond its rated range or changed faster than any load can (largest channel -2147483648 counts): marked saturated, the safety stage holds"
+                    ]
+                );
+            } else {
+                assert!(said.is_empty(), "{said:?}");
+            }
         }
         // Past the rated range of one axis only (Fz 400 N, Tz 10 N·m).
         let _ = step_with(&mut t, &s, stage, &[next([0; 6])]);
