@@ -612,23 +612,15 @@ unsafe fn check_header(header_ptr: *const PluginHeader, path: &Path) -> Result<P
             header.sdk_version.to_string_lossy(),
         )
     };
-    if desc.n_values > pliant_sdk::abi::MAX_VALUES || (desc.n_values > 0 && desc.values.is_null()) {
-        return Err(LoadError::BadDescriptor(format!(
-            "{} named values declared; at most {}",
+    // SAFETY: the descriptor's tables are static data of the plugin.
+    let values = unsafe {
+        texts(
+            desc.values,
             desc.n_values,
-            pliant_sdk::abi::MAX_VALUES
-        )));
-    }
-    let values: Vec<String> = if desc.n_values == 0 {
-        Vec::new()
-    } else {
-        // SAFETY: static array of n_values names.
-        unsafe { core::slice::from_raw_parts(desc.values, desc.n_values) }
-            .iter()
-            // SAFETY: static strings of the plugin.
-            .map(|n| unsafe { n.to_string_lossy() })
-            .collect()
-    };
+            pliant_sdk::abi::MAX_VALUES,
+            "named values",
+        )
+    }?;
     if let Some(bad) = values
         .iter()
         .find(|n| n.is_empty() || !n.chars().all(|c| c.is_ascii_alphanumeric() || c == '_'))
@@ -637,23 +629,15 @@ unsafe fn check_header(header_ptr: *const PluginHeader, path: &Path) -> Result<P
             "value name {bad:?} is not a plain identifier (letters, digits, `_`)"
         )));
     }
-    if desc.n_events > pliant_sdk::abi::MAX_EVENTS || (desc.n_events > 0 && desc.events.is_null()) {
-        return Err(LoadError::BadDescriptor(format!(
-            "{} events declared; at most {}",
+    // SAFETY: as above.
+    let events = unsafe {
+        texts(
+            desc.events,
             desc.n_events,
-            pliant_sdk::abi::MAX_EVENTS
-        )));
-    }
-    let events: Vec<String> = if desc.n_events == 0 {
-        Vec::new()
-    } else {
-        // SAFETY: static array of n_events templates.
-        unsafe { core::slice::from_raw_parts(desc.events, desc.n_events) }
-            .iter()
-            // SAFETY: static strings of the plugin.
-            .map(|n| unsafe { n.to_string_lossy() })
-            .collect()
-    };
+            pliant_sdk::abi::MAX_EVENTS,
+            "events",
+        )
+    }?;
     if let Some(bad) = events
         .iter()
         .find(|t| pliant_sdk::events::placeholders(t) > pliant_sdk::abi::EVENT_VALUES)
@@ -677,6 +661,32 @@ unsafe fn check_header(header_ptr: *const PluginHeader, path: &Path) -> Result<P
         hash: String::new(),
         header,
     })
+}
+
+/// A descriptor's table of `n` static strings (value names, event templates), at most `max`.
+///
+/// # Safety
+/// `table` must be null or point to `n` [`StrRef`]s of static strings.
+unsafe fn texts(
+    table: *const StrRef,
+    n: usize,
+    max: usize,
+    what: &str,
+) -> Result<Vec<String>, LoadError> {
+    if n > max || (n > 0 && table.is_null()) {
+        return Err(LoadError::BadDescriptor(format!(
+            "{n} {what} declared; at most {max}"
+        )));
+    }
+    if n == 0 {
+        return Ok(Vec::new());
+    }
+    // SAFETY: per the contract.
+    Ok(unsafe { core::slice::from_raw_parts(table, n) }
+        .iter()
+        // SAFETY: static strings of the plugin.
+        .map(|t| unsafe { t.to_string_lossy() })
+        .collect())
 }
 
 /// The result of a call into a plugin that can fail.
