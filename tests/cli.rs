@@ -633,10 +633,16 @@ fn shared_memory_is_owner_only_and_another_users_file_under_the_prefix_is_refuse
         files.iter().any(|f| f.ends_with(".global_mgmt")),
         "{files:?}"
     );
-    // Made owner-only just after the node: allow the tool that instant.
-    std::thread::sleep(Duration::from_millis(200));
+    // Made owner-only just after the node is made: wait (up to 5 s) for that, not a fixed time.
+    let mode_of =
+        |f: &str| std::fs::metadata(format!("/dev/shm/{f}")).map_or(0, |m| m.mode() & 0o777);
+    let t0 = Instant::now();
+    while shm_files(&prefix.0).iter().any(|f| mode_of(f) & 0o077 != 0) && t0.elapsed().as_secs() < 5
+    {
+        std::thread::sleep(Duration::from_millis(10));
+    }
     for f in &shm_files(&prefix.0) {
-        let mode = std::fs::metadata(format!("/dev/shm/{f}")).map_or(0, |m| m.mode() & 0o777);
+        let mode = mode_of(f);
         assert_eq!(mode & 0o077, 0, "{f}: {mode:o}");
     }
     assert!(!echo.wait().unwrap().success());
