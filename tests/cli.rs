@@ -67,6 +67,19 @@ fn echo_prints_a_port_of_a_pipeline_running_in_another_process() {
         .env("PLIANT_IPC_PREFIX", &prefix.0)
         .output()
         .unwrap();
+    // The same as JSON lines, the value as the recorder encodes it.
+    let json = pliant(
+        &prefix,
+        &[
+            "echo",
+            "relay.output",
+            "-n",
+            "3",
+            "--every-ms",
+            "0",
+            "--json",
+        ],
+    );
     // A wrong type is refused, by name.
     let wrong = pliant(
         &prefix,
@@ -92,6 +105,22 @@ fn echo_prints_a_port_of_a_pipeline_running_in_another_process() {
             "{l}"
         );
     }
+    let json = String::from_utf8_lossy(&json.stdout);
+    let values = pliant_tests::echoed_values(&json);
+    assert_eq!(values.len(), 3, "{json}");
+    for (line, e) in json.lines().zip(&values) {
+        let v: serde_json::Value = serde_json::from_str(line).unwrap();
+        assert_eq!(v["port"], "relay.output", "{line}");
+        assert_eq!(v["type"], "Probe", "{line}");
+        assert!(e.is_fresh(), "{line}");
+        assert_eq!(
+            e.seq(),
+            e.tick,
+            "a fresh value was written in its tick: {line}"
+        );
+        assert_eq!(e.numbers("value").len(), 6, "{line}");
+    }
+    assert!(values.windows(2).all(|w| w[1].tick > w[0].tick), "{json}");
     assert!(!wrong.status.success());
     assert!(
         String::from_utf8_lossy(&wrong.stderr)
@@ -313,7 +342,16 @@ fn send_target_injects_a_target_into_a_running_thesis_pipeline() {
     };
     let mode = || {
         String::from_utf8_lossy(
-            &pliant(&["echo", "safety.mode", "-n", "1", "--every-ms", "0"]).stdout,
+            &pliant(&[
+                "echo",
+                "safety.mode",
+                "-n",
+                "1",
+                "--every-ms",
+                "0",
+                "--json",
+            ])
+            .stdout,
         )
         .into_owned()
     };

@@ -335,10 +335,10 @@ fn process_faults(rows: &mut Vec<Row>) {
     kill(pid, 19);
     std::thread::sleep(Duration::from_millis(300));
     let a = echo(&prefix, "drive.joint_state");
-    assert!(a.contains("[fresh]") && still(&before, &joints(&a)));
+    assert!(pliant_tests::echoed_fresh(&a) && still(&before, &joints(&a)));
     kill(pid, 18);
     wait_for("control again", Duration::from_secs(10), || {
-        echo(&prefix, "safety.mode").contains("[fresh]")
+        pliant_tests::echoed_fresh(&echo(&prefix, "safety.mode"))
     });
     let after = joints(&echo(&prefix, "drive.joint_state"));
     assert!(still(&before, &after));

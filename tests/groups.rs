@@ -79,10 +79,11 @@ fn a_plugin_that_segfaults_in_its_own_process_is_reported_and_the_rest_keeps_run
     let run = spawn(&prefix, &["run", "tests/pipelines/isolated_fault.ron"]);
     // `healthy` keeps getting fresh values; `after`, downstream of the crashed stage, goes stale.
     wait_for("the crash", Duration::from_secs(15), || {
-        echo(&prefix, "after.output").contains("[stale")
+        pliant_tests::echoed(&echo(&prefix, "after.output"))
+            .is_some_and(|e| e.age_ticks.is_some_and(|a| a > 0))
     });
     let healthy = echo(&prefix, "healthy.output");
-    assert!(healthy.contains("[fresh]"), "{healthy}");
+    assert!(pliant_tests::echoed_fresh(&healthy), "{healthy}");
     let out = run.finish();
     let log = String::from_utf8_lossy(&out.stderr);
     assert!(log.contains("group `research` (flaky) crashed (segmentation fault); its consumers hold on stale inputs; restarting in 0.20 s (restart 1 of 2)"), "{log}");
@@ -156,7 +157,7 @@ fn a_stalled_group_is_detected_and_the_arm_holds_until_it_resumes() {
     std::thread::sleep(Duration::from_millis(300));
     let a = echo(&prefix, "drive.joint_state");
     assert!(
-        a.contains("[fresh]"),
+        pliant_tests::echoed_fresh(&a),
         "the drive keeps publishing while control is stopped: {a}"
     );
     let held = joints(&a);
@@ -168,7 +169,7 @@ fn a_stalled_group_is_detected_and_the_arm_holds_until_it_resumes() {
     }
     kill(pid, 18); // SIGCONT
     wait_for("control again", Duration::from_secs(10), || {
-        echo(&prefix, "safety.mode").contains("[fresh]")
+        pliant_tests::echoed_fresh(&echo(&prefix, "safety.mode"))
     });
     let log = stop(prefix, run, &file, &run_name);
     assert!(log.contains("group `actuation`: no frame from group `control` (safety, ik) within 3 periods (deadline missed)"), "{log}");
@@ -213,7 +214,10 @@ fn one_process_per_stage_runs_the_thesis_pipeline_in_real_time() {
     );
     // Every stage's process ticks: the drive's joint state and the mode report are fresh.
     let (run, file, run_name) = start_in_standby(&prefix, "per_stage", &text);
-    assert!(echo(&prefix, "drive.joint_state").contains("[fresh]"));
+    assert!(pliant_tests::echoed_fresh(&echo(
+        &prefix,
+        "drive.joint_state"
+    )));
     // A target sent from another process crosses all ten: accepted by the safety stage. (A
     // stall of this shared VM can fault the loop — a stale wrench holds the arm, by design —
     // and a faulted machine ignores targets, so it is sent again after the hold clears.)

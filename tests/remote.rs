@@ -123,6 +123,7 @@ fn echo_joints_remotely(tool: &IpcPrefix, endpoint: &str, more: &[&str]) -> std:
         "1",
         "--timeout",
         "10",
+        "--json",
         "--remote",
         endpoint,
     ];
@@ -137,13 +138,9 @@ fn send_target_to(endpoint: &str) -> Vec<&str> {
     ]
 }
 
-/// The tick `pliant echo` printed a value at (`tick N [fresh] …`).
+/// The tick `pliant echo --json` printed a value at.
 fn tick_of(echoed: &str) -> u64 {
-    let rest = echoed
-        .trim_start()
-        .strip_prefix("tick ")
-        .expect("an echoed value");
-    rest.split(' ').next().unwrap().parse().unwrap()
+    pliant_tests::echoed(echoed).expect("an echoed value").tick
 }
 
 /// The pid of the process whose command line contains all of `parts`, in order.
@@ -169,7 +166,7 @@ fn a_target_sent_on_the_planners_host_moves_the_robots_arm_and_tools_reach_it_re
     );
     let mode = echo(&hosts.robot, "safety.mode");
     assert!(
-        mode.contains("TARGET_REACHED"),
+        pliant_tests::echoed_event(&mode) == Some(pliant_sdk::SafetyEvent::TARGET_REACHED),
         "the robot's own view: {mode}"
     );
     let after = joints(&echo(&hosts.robot, "drive.joint_state"));
@@ -201,7 +198,9 @@ fn a_target_sent_on_the_planners_host_moves_the_robots_arm_and_tools_reach_it_re
     let out = echo_joints_remotely(&tool, &ep, &[]);
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(
-        out.status.success() && text.contains("JointState") && text.contains("[fresh]"),
+        out.status.success()
+            && pliant_tests::echoed_fresh(&text)
+            && text.contains(r#""type":"JointState""#),
         "{text}{}",
         String::from_utf8_lossy(&out.stderr)
     );
@@ -472,7 +471,8 @@ fn without_tls_the_bridge_listens_on_loopback_only_and_refuses_a_peer_without_th
     );
     let mode = echo(&hosts.robot, "safety.mode");
     assert!(
-        echoed_mode(&mode) == Some(SafetyMode::STANDBY) && !mode.contains("TARGET_ACCEPTED"),
+        echoed_mode(&mode) == Some(SafetyMode::STANDBY)
+            && pliant_tests::echoed_event(&mode) != Some(pliant_sdk::SafetyEvent::TARGET_ACCEPTED),
         "{mode}"
     );
 }
@@ -601,7 +601,11 @@ fn over_tls_only_a_peer_with_a_certificate_of_the_pipelines_authority_connects()
         String::from_utf8_lossy(&out.stdout)
     );
     let mode = echo(&hosts.robot, "safety.mode");
-    assert!(!mode.contains("TARGET_ACCEPTED"), "{mode}");
+    assert_ne!(
+        pliant_tests::echoed_event(&mode),
+        Some(pliant_sdk::SafetyEvent::TARGET_ACCEPTED),
+        "{mode}"
+    );
     drop(hosts);
     std::fs::remove_dir_all(&dir).ok();
 }

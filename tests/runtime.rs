@@ -369,7 +369,7 @@ fn only_ports_declared_injectable_take_values_from_other_processes_and_each_is_a
     injector
         .send(&relay, pliant_sdk::as_bytes(&value(-99.0)))
         .unwrap();
-    std::thread::sleep(std::time::Duration::from_millis(20));
+    // iceoryx2 delivers within `send`: the sample is in the group's queue before the tick.
     runner.tick().unwrap();
     assert_eq!(
         read(&runner, "relay.output").value[0],
@@ -381,7 +381,6 @@ fn only_ports_declared_injectable_take_values_from_other_processes_and_each_is_a
     injector
         .send(&source, pliant_sdk::as_bytes(&value(500.0)))
         .unwrap();
-    std::thread::sleep(std::time::Duration::from_millis(20));
     runner.tick().unwrap();
     assert_eq!(read(&runner, "relay.output").value[0], 500.0);
     let summary = runner.finish("test".into());

@@ -95,7 +95,17 @@ impl Drop for Running {
 fn echo(prefix: &IpcPrefix, port: &str) -> String {
     let out = pliant(
         prefix,
-        &["echo", port, "-n", "1", "--every-ms", "0", "--timeout", "5"],
+        &[
+            "echo",
+            port,
+            "-n",
+            "1",
+            "--every-ms",
+            "0",
+            "--timeout",
+            "5",
+            "--json",
+        ],
     );
     String::from_utf8_lossy(&out.stdout).into_owned()
 }
@@ -105,7 +115,7 @@ fn echo(prefix: &IpcPrefix, port: &str) -> String {
 fn gain_now(prefix: &IpcPrefix) -> f64 {
     let line = echo(prefix, "scale.output");
     assert!(
-        line.contains("[fresh]"),
+        pliant_tests::echoed_fresh(&line),
         "scale.output is not fresh: {line}"
     );
     echoed_numbers(&line, "value")[0] / echoed_seq(&line) as f64
@@ -137,7 +147,7 @@ fn pliant_swap_replaces_a_stage_live_and_refuses_what_does_not_fit() {
     let prefix = IpcPrefix::new();
     let run = Running::start(&prefix, &chain(1.0, "scale.output"), &[]);
     wait_until("the chain to run", Duration::from_secs(10), || {
-        echo(&prefix, "scale.output").contains("[fresh]")
+        pliant_tests::echoed_fresh(&echo(&prefix, "scale.output"))
     });
     assert_eq!(gain_now(&prefix), 1.0);
 
@@ -264,7 +274,7 @@ fn run_watch_swaps_an_edited_stage_and_ignores_broken_or_structural_edits() {
     let prefix = IpcPrefix::new();
     let run = Running::start(&prefix, &chain(1.0, "scale.output"), &["--watch"]);
     wait_until("the chain to run", Duration::from_secs(10), || {
-        echo(&prefix, "scale.output").contains("[fresh]")
+        pliant_tests::echoed_fresh(&echo(&prefix, "scale.output"))
     });
     let edit = |text: &str| std::fs::write(&run.file, text).unwrap();
 
@@ -316,17 +326,9 @@ fn run_watch_swaps_an_edited_stage_and_ignores_broken_or_structural_edits() {
 
 /// Joint positions of `drive.joint_state`, one line per tick echo printed.
 fn joint_trace(lines: &str) -> Vec<(u64, Vec<f64>)> {
-    lines
-        .lines()
-        .filter(|l| l.contains("position: ["))
-        .map(|l| {
-            let tick: u64 = l
-                .strip_prefix("tick ")
-                .and_then(|r| r.split(' ').next())
-                .and_then(|t| t.parse().ok())
-                .unwrap();
-            (tick, echoed_numbers(l, "position"))
-        })
+    pliant_tests::echoed_values(lines)
+        .iter()
+        .map(|e| (e.tick, e.numbers("position")))
         .collect()
 }
 
@@ -353,7 +355,15 @@ fn swapping_the_detour_rule_while_the_arm_moves_makes_no_joint_jump() {
     });
     // Record every tick of the joints while the arm drives to a target and the rule changes.
     let trace = Command::new(pliant_bin())
-        .args(["echo", "drive.joint_state", "-n", "1500", "--every-ms", "0"])
+        .args([
+            "echo",
+            "drive.joint_state",
+            "-n",
+            "1500",
+            "--every-ms",
+            "0",
+            "--json",
+        ])
         .current_dir(workspace_root())
         .env("PLIANT_IPC_PREFIX", &prefix.0)
         .stdout(Stdio::piped())
@@ -361,7 +371,11 @@ fn swapping_the_detour_rule_while_the_arm_moves_makes_no_joint_jump() {
         .unwrap();
     let sent = pliant(&prefix, &["send", "target", "0.3", "-0.2", "-0.2"]);
     assert!(sent.status.success());
-    std::thread::sleep(Duration::from_millis(300));
+    // Swapped while the arm drives to the target.
+    wait_until("motion", Duration::from_secs(20), || {
+        pliant_tests::echoed_mode(&echo(&prefix, "safety.mode"))
+            == Some(pliant_sdk::SafetyMode::MOTION)
+    });
     let (ok, said) = swap(&prefix, &["detour", "detour_slide"]);
     assert!(ok, "{said}");
     let out = trace.wait_with_output().unwrap();
@@ -410,7 +424,7 @@ fn a_fifo_or_a_device_at_the_watched_path_blocks_nothing_and_is_said() {
     let prefix = IpcPrefix::new();
     let run = Running::start(&prefix, &chain(1.0, "scale.output"), &["--watch"]);
     wait_until("the chain to run", Duration::from_secs(10), || {
-        echo(&prefix, "scale.output").contains("[fresh]")
+        pliant_tests::echoed_fresh(&echo(&prefix, "scale.output"))
     });
     // The watched file becomes a FIFO nobody writes, then a link to /dev/zero.
     std::fs::remove_file(&run.file).unwrap();
@@ -488,7 +502,7 @@ fn a_rebuilt_plugin_swapped_in_under_the_same_path_runs_its_new_code() {
     assert!(text.contains("rebuilt_probe"), "{text}");
     let run = Running::start(&prefix, &text, &[]);
     wait_until("build 1 to run", Duration::from_secs(10), || {
-        echo(&prefix, "scale.output").contains("[fresh]")
+        pliant_tests::echoed_fresh(&echo(&prefix, "scale.output"))
     });
     assert_eq!(build_now(&prefix), 1.0);
     // "cargo build" with the constant changed, then a swap under the same path.
@@ -527,7 +541,7 @@ fn run_watch_swaps_in_a_rebuilt_library_of_a_swappable_stage() {
     let lib = build_into(&libs, 1);
     let run = Running::start(&prefix, &rebuilt_chain(&lib), &["--watch"]);
     wait_until("build 1 to run", Duration::from_secs(10), || {
-        echo(&prefix, "scale.output").contains("[fresh]")
+        pliant_tests::echoed_fresh(&echo(&prefix, "scale.output"))
     });
     assert_eq!(build_now(&prefix), 1.0);
     build_into(&libs, 2);
@@ -553,7 +567,7 @@ fn run_watch_reports_an_edit_of_limits_or_robot_as_needing_a_restart_and_applies
     let text = chain(1.0, "scale.output");
     let run = Running::start(&prefix, &text, &["--watch"]);
     wait_until("the chain to run", Duration::from_secs(10), || {
-        echo(&prefix, "scale.output").contains("[fresh]")
+        pliant_tests::echoed_fresh(&echo(&prefix, "scale.output"))
     });
     // `limits:` together with a swappable stage's config: nothing of it is applied.
     let with_limits = chain(4.0, "scale.output").replace(

@@ -130,26 +130,89 @@ pub fn assert_success(out: &Output) {
     );
 }
 
-/// The word after `FIELD: ` in the last value that `pliant echo` printed.
-fn echoed_word<'a>(echo_output: &'a str, field: &str) -> Option<&'a str> {
-    let key = format!(" {field}: ");
-    let at = echo_output.rfind(&key)? + key.len();
-    let rest = &echo_output[at..];
-    let end = rest
-        .find(|c: char| !(c.is_ascii_alphanumeric() || c == '_'))
-        .unwrap_or(rest.len());
-    Some(&rest[..end])
+/// One value `pliant echo --json` printed.
+#[derive(Debug, Clone)]
+pub struct Echoed {
+    /// The tick of the frame it was read from.
+    pub tick: u64,
+    /// Ticks since it was written (0: fresh); `None`: never written.
+    pub age_ticks: Option<u64>,
+    /// The message, as the recorder encodes it (`null` for a type outside the catalog).
+    pub value: serde_json::Value,
 }
 
-/// The safety mode in `pliant echo safety.mode` output (the last value printed), read by the
-/// mode's name as the message catalog prints it.
+impl Echoed {
+    /// Written this tick.
+    pub fn is_fresh(&self) -> bool {
+        self.age_ticks == Some(0)
+    }
+
+    /// Written before this tick (or never).
+    pub fn is_stale(&self) -> bool {
+        self.age_ticks != Some(0)
+    }
+
+    /// The numbers of array field `path` (`position`, `wrench.force`).
+    pub fn numbers(&self, path: &str) -> Vec<f64> {
+        let field = path
+            .split('.')
+            .try_fold(&self.value, |v, k| v.get(k))
+            .unwrap_or_else(|| panic!("no `{path}` in {}", self.value));
+        match field {
+            serde_json::Value::Array(a) => {
+                a.iter().map(|n| n.as_f64().unwrap_or(f64::NAN)).collect()
+            }
+            n => vec![n.as_f64().unwrap_or(f64::NAN)],
+        }
+    }
+
+    /// The message header's tick (`header.seq`).
+    pub fn seq(&self) -> u64 {
+        self.value["header"]["seq"].as_u64().expect("a header")
+    }
+
+    /// A code field (`mode`, `event`) as its number.
+    fn code(&self, field: &str) -> Option<u32> {
+        self.value.get(field)?.as_u64().map(|c| c as u32)
+    }
+}
+
+/// Every value in `pliant echo --json` output, in order (lines that are not a value, such as
+/// a partial last line of a killed echo, are left out).
+pub fn echoed_values(echo_output: &str) -> Vec<Echoed> {
+    echo_output
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter_map(|mut v| {
+            Some(Echoed {
+                tick: v.get("tick")?.as_u64()?,
+                age_ticks: v.get("age_ticks")?.as_u64(),
+                value: v
+                    .get_mut("value")
+                    .map(serde_json::Value::take)
+                    .unwrap_or_default(),
+            })
+        })
+        .collect()
+}
+
+/// The last value in `pliant echo --json` output.
+pub fn echoed(echo_output: &str) -> Option<Echoed> {
+    echoed_values(echo_output).pop()
+}
+
+/// The safety mode in `pliant echo --json safety.mode` output (the last value printed).
 pub fn echoed_mode(echo_output: &str) -> Option<pliant_sdk::SafetyMode> {
-    pliant_sdk::SafetyMode::by_name(echoed_word(echo_output, "mode")?)
+    echoed(echo_output)?
+        .code("mode")
+        .map(pliant_sdk::SafetyMode)
 }
 
-/// The last safety event in `pliant echo safety.mode` output, by name.
+/// The last safety event in `pliant echo --json safety.mode` output.
 pub fn echoed_event(echo_output: &str) -> Option<pliant_sdk::SafetyEvent> {
-    pliant_sdk::SafetyEvent::by_name(echoed_word(echo_output, "event")?)
+    echoed(echo_output)?
+        .code("event")
+        .map(pliant_sdk::SafetyEvent)
 }
 
 /// Sends signal `sig` to process `pid` (a process the test started).
@@ -161,34 +224,22 @@ pub fn kill(pid: i32, sig: i32) {
     unsafe { kill(pid, sig) };
 }
 
-/// The numbers of array field `field` (`position: [0.1, 0.2]`) in the last value that
-/// `pliant echo` printed.
+/// The numbers of array field `field` (`position`) in the last value that `pliant echo --json`
+/// printed.
 pub fn echoed_numbers(echo_output: &str, field: &str) -> Vec<f64> {
-    let key = format!("{field}: [");
-    let at = echo_output
-        .rfind(&key)
-        .unwrap_or_else(|| panic!("no `{field}` in {echo_output:?}"))
-        + key.len();
-    echo_output[at..]
-        .split(']')
-        .next()
-        .unwrap_or_default()
-        .split(',')
-        .map(|v| v.trim().parse().unwrap())
-        .collect()
+    echoed(echo_output)
+        .unwrap_or_else(|| panic!("no value in {echo_output:?}"))
+        .numbers(field)
 }
 
-/// The header's tick (`seq`) of the last value that `pliant echo` printed (not a field that
-/// ends in `seq`, like a mode report's `event_seq`).
+/// The header's tick (`header.seq`) of the last value that `pliant echo --json` printed.
 pub fn echoed_seq(echo_output: &str) -> u64 {
-    const AT: &str = "Header { seq: ";
-    let at = echo_output.rfind(AT).expect("a header") + AT.len();
-    echo_output[at..]
-        .split(|c: char| !c.is_ascii_digit())
-        .next()
-        .unwrap()
-        .parse()
-        .unwrap()
+    echoed(echo_output).expect("a value").seq()
+}
+
+/// Whether the last value `pliant echo --json` printed was written in its tick.
+pub fn echoed_fresh(echo_output: &str) -> bool {
+    echoed(echo_output).is_some_and(|e| e.is_fresh())
 }
 
 /// The golden pipeline files (`tests/golden/config/*.ron`), sorted: the broken configs whose

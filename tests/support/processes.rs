@@ -137,7 +137,17 @@ pub fn group_pid(file: &std::path::Path, group: &str) -> Option<i32> {
 pub fn echo(prefix: &IpcPrefix, port: &str) -> String {
     let out = pliant(
         prefix,
-        &["echo", port, "-n", "1", "--every-ms", "0", "--timeout", "3"],
+        &[
+            "echo",
+            port,
+            "-n",
+            "1",
+            "--every-ms",
+            "0",
+            "--timeout",
+            "3",
+            "--json",
+        ],
     );
     let text = String::from_utf8_lossy(&out.stdout).into_owned();
     LAST_ECHO.with(|l| {

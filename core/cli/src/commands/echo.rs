@@ -24,6 +24,11 @@ pub struct EchoArgs {
     /// Fail unless the port carries this message type (e.g. `Wrench`).
     #[arg(long = "type")]
     pub expect_type: Option<String>,
+    /// One JSON object per line instead of text: `{"tick", "age_ticks" (0 fresh, null never
+    /// written), "port", "type", "value"}`, the value as the recorder writes it (field names of
+    /// the catalog, SI units, codes as numbers, NaN as null).
+    #[arg(long)]
+    pub json: bool,
     /// How long to wait for a running pipeline [s].
     #[arg(long, default_value = "5", value_parser = crate::args::wait)]
     pub timeout: Duration,
@@ -116,25 +121,17 @@ fn echo(a: &EchoArgs) -> Result<(), String> {
             }
             last_print = Some(now);
             let msg = &bytes[slot.offset..slot.offset + slot.size];
-            let age = match pliant_runtime::frame::staleness(
-                pliant_runtime::frame::message_seq(msg, 0),
-                tick,
-            ) {
-                None => "never written".to_string(),
-                Some(0) => "fresh".to_string(),
-                Some(n) => format!("stale {n} ticks"),
-            };
-            let text = match (slot.read_values(bytes), info) {
-                // A stage's named values, by name.
-                (Some((_, values)), _) => values
-                    .iter()
-                    .map(|(n, v)| format!("{n}: {v}"))
-                    .collect::<Vec<_>>()
-                    .join(", "),
-                (None, Some(m)) => (m.format)(msg),
-                (None, None) => format!("{msg:02x?}"),
-            };
-            println!("tick {tick} [{age}] {text}");
+            let age =
+                pliant_runtime::frame::staleness(pliant_runtime::frame::message_seq(msg, 0), tick);
+            if a.json {
+                println!("{}", json_line(&slot, info, tick, age, msg));
+            } else {
+                println!(
+                    "tick {tick} [{}] {}",
+                    age_text(age),
+                    text_of(&slot, info, bytes, msg)
+                );
+            }
             printed += 1;
             if count.is_some_and(|c| printed >= c) {
                 return Ok(());
@@ -152,4 +149,54 @@ fn echo(a: &EchoArgs) -> Result<(), String> {
         }
     }
     Ok(())
+}
+
+/// "fresh", "stale N ticks" or "never written".
+fn age_text(age: Option<u32>) -> String {
+    match age {
+        None => "never written".to_string(),
+        Some(0) => "fresh".to_string(),
+        Some(n) => format!("stale {n} ticks"),
+    }
+}
+
+/// The value as text: a stage's named values by name, a catalog message as the catalog
+/// prints it, anything else as bytes.
+fn text_of(
+    slot: &pliant_runtime::frame::PortSlot,
+    info: Option<&pliant_sdk::MessageInfo>,
+    frame: &[u8],
+    msg: &[u8],
+) -> String {
+    match (slot.read_values(frame), info) {
+        (Some((_, values)), _) => values
+            .iter()
+            .map(|(n, v)| format!("{n}: {v}"))
+            .collect::<Vec<_>>()
+            .join(", "),
+        (None, Some(m)) => (m.format)(msg),
+        (None, None) => format!("{msg:02x?}"),
+    }
+}
+
+/// One line of `--json`: the value as the recorder encodes it (a type outside this build's
+/// catalog as its bytes).
+fn json_line(
+    slot: &pliant_runtime::frame::PortSlot,
+    info: Option<&pliant_sdk::MessageInfo>,
+    tick: u64,
+    age: Option<u32>,
+    msg: &[u8],
+) -> serde_json::Value {
+    let mut line = serde_json::json!({
+        "tick": tick,
+        "age_ticks": age,
+        "port": slot.qualified(),
+        "type": info.map_or(slot.type_name.as_str(), |m| m.short_name),
+    });
+    match crate::encoding::slot_json(slot, msg) {
+        Some(v) => line["value"] = v,
+        None => line["bytes"] = serde_json::json!(msg),
+    }
+    line
 }
