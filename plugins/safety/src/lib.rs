@@ -113,6 +113,28 @@ pub struct Safety {
     /// A target that arrived and waits to be checked (or, while taring, to be taken).
     next_target: Option<CartesianTarget>,
     report: ModeReport,
+    /// What this step decided about a target, said when the step publishes ([`said`]).
+    to_say: Option<Said>,
+}
+
+/// An event of [`Safety::EVENTS`] with its numbers.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Said {
+    event: usize,
+    values: [f64; 4],
+    count: usize,
+}
+
+/// What `step` says about targets ([`Safety::EVENTS`], by index).
+mod said {
+    pub const QUEUED: usize = 0;
+    pub const IN_FAULT: usize = 1;
+    pub const OUT_OF_REACH: usize = 2;
+    pub const JOINT_LIMIT: usize = 3;
+    pub const PATH_LEAVES_WORKSPACE: usize = 4;
+    pub const SPEED_ABOVE_CEILING: usize = 5;
+    pub const NOT_FINITE: usize = 6;
+    pub const SPEED_TOO_LOW: usize = 7;
 }
 
 impl Safety {
@@ -127,6 +149,34 @@ impl Safety {
         self.event(event, seq);
         self.report.decided_id = id;
         self.report.refusal = refusal;
+    }
+
+    /// Says event `event` of [`Safety::EVENTS`] when the step publishes.
+    fn say(&mut self, event: usize, numbers: &[f64]) {
+        let mut values = [0.0; 4];
+        values[..numbers.len()].copy_from_slice(numbers);
+        self.to_say = Some(Said {
+            event,
+            values,
+            count: numbers.len(),
+        });
+    }
+
+    /// Says why target `t` was refused, with its numbers.
+    fn say_refusal(&mut self, refusal: TargetRefusal, t: &CartesianTarget) {
+        let id = f64::from(t.id);
+        let [x, y, z] = t.position;
+        let ceiling = self.limits.cartesian_speed().value;
+        match refusal {
+            TargetRefusal::OUT_OF_REACH => self.say(said::OUT_OF_REACH, &[id, x, y, z]),
+            TargetRefusal::JOINT_LIMIT => self.say(said::JOINT_LIMIT, &[id, x, y, z]),
+            TargetRefusal::SPEED_ABOVE_CEILING => {
+                self.say(said::SPEED_ABOVE_CEILING, &[id, t.speed, ceiling])
+            }
+            TargetRefusal::SPEED_TOO_LOW => self.say(said::SPEED_TOO_LOW, &[id, t.speed]),
+            TargetRefusal::NOT_FINITE => self.say(said::NOT_FINITE, &[id]),
+            _ => self.say(said::PATH_LEAVES_WORKSPACE, &[id, x, y, z]),
+        }
     }
 
     /// Why a target's own numbers (not its place) refuse it: a speed above the ceiling.
@@ -191,10 +241,7 @@ impl Safety {
     /// A target that arrives during the fault hold is refused, with the reason.
     fn refuse_in_fault(&mut self, seq: u64) {
         if let Some(t) = self.next_target.take() {
-            eprintln!(
-                "safety: target #{} rejected: the arm holds in a fault (stale, NaN or saturated inputs); send it again when the fault has cleared",
-                t.id
-            );
+            self.say(said::IN_FAULT, &[f64::from(t.id)]);
             self.decide(
                 SafetyEvent::TARGET_REJECTED,
                 t.id,
@@ -233,6 +280,16 @@ impl Stage for Safety {
     type Outputs<'a> = SafetyOutputs<'a>;
 
     const USES_ROBOT: bool = true;
+    const EVENTS: &'static [&'static str] = &[
+        "target #{} queued: the sensor is still taring (or the joints have not arrived); it is taken when the arm is ready",
+        "target #{} rejected: the arm holds in a fault (stale, NaN or saturated inputs); send it again when the fault has cleared",
+        "target #{} ({}, {}, {}) m rejected: it is out of reach (farther than the arm reaches, or closer than it folds); the arm stays where it is",
+        "target #{} ({}, {}, {}) m rejected: every joint solution puts a joint outside its range; the arm stays where it is",
+        "target #{} ({}, {}, {}) m rejected: the straight path to it leaves the workspace; the arm stays where it is",
+        "target #{} rejected: its speed {} m/s is above the pipeline's Cartesian speed ceiling {} m/s; the arm stays where it is",
+        "target #{} rejected: its position or speed is not a finite number; the arm stays where it is",
+        "target #{} rejected: its speed {} m/s is below 0.001 m/s, so the arm would never arrive (0 asks for the configured speed); the arm stays where it is",
+    ];
     /// `pliant echo safety.values`, the recording's `/safety/values`.
     const VALUES: &'static [&'static str] = &["distance_to_target_m", "contact_force_n"];
 
@@ -266,6 +323,7 @@ impl Stage for Safety {
             armed: true,
             healthy_s: 0.0,
             next_target: None,
+            to_say: None,
             report: ModeReport::default(),
         })
     }
@@ -430,11 +488,8 @@ impl Safety {
         if let Some(t) = &self.next_target
             && self.report.event != SafetyEvent::TARGET_QUEUED
         {
-            eprintln!(
-                "safety: target #{} queued: the sensor is still taring (or the joints have not arrived); it is taken when the arm is ready",
-                t.id
-            );
             let id = t.id;
+            self.say(said::QUEUED, &[f64::from(id)]);
             self.decide(SafetyEvent::TARGET_QUEUED, id, TargetRefusal::NONE, seq);
         }
         if tared {
@@ -476,11 +531,8 @@ impl Safety {
                     now.seq,
                 );
             }
-            Err((refusal, why)) => {
-                eprintln!(
-                    "safety: target #{} ({:.3}, {:.3}, {:.3}) m rejected: {why}; the arm stays where it is",
-                    t.id, goal.x, goal.y, goal.z
-                );
+            Err((refusal, _)) => {
+                self.say_refusal(refusal, &t);
                 self.decide(SafetyEvent::TARGET_REJECTED, t.id, refusal, now.seq);
             }
         }
@@ -610,6 +662,9 @@ impl Safety {
         moved: Moved,
         o: &mut SafetyOutputs<'_>,
     ) {
+        if let Some(said) = self.to_say.take() {
+            tick.event(said.event, &said.values[..said.count]);
+        }
         self.report.mode = self.mode;
         let r = self.reference.expect("set");
         // Inside, per tick: how far the wrist reference is from the target it drives to
@@ -702,6 +757,33 @@ mod tests {
             (m.event, m.refusal),
             (SafetyEvent::TARGET_REJECTED, TargetRefusal::SPEED_TOO_LOW)
         );
+        assert_eq!(
+            t.said(),
+            [
+                "target #1 rejected: its speed 1e-300 m/s is below 0.001 m/s, so the arm would never arrive (0 asks for the configured speed); the arm stays where it is"
+            ]
+        );
+    }
+
+    #[test]
+    fn a_target_out_of_reach_is_refused_and_said_once_with_its_place() {
+        let (mut t, joints) = ready();
+        t.set_input("target", target(4, [2.0, 0.0, 0.0]));
+        t.set_input("joints", joints);
+        t.step().unwrap();
+        let m = t.output::<ModeReport>("mode").unwrap();
+        assert_eq!(m.refusal, TargetRefusal::OUT_OF_REACH);
+        assert_eq!(
+            t.said(),
+            [
+                "target #4 (2, 0, 0) m rejected: it is out of reach (farther than the arm reaches, or closer than it folds); the arm stays where it is"
+            ]
+        );
+        // The same target is not decided again, nor said again.
+        t.set_input_aged("target", target(4, [2.0, 0.0, 0.0]), 1);
+        t.set_input("joints", joints);
+        t.step().unwrap();
+        assert!(t.said().is_empty(), "{:?}", t.said());
     }
 
     #[test]
@@ -758,6 +840,12 @@ mod tests {
             (m.mode, m.event),
             (SafetyMode::WAITING, SafetyEvent::TARGET_QUEUED)
         );
+        assert_eq!(
+            w.said(),
+            [
+                "target #3 queued: the sensor is still taring (or the joints have not arrived); it is taken when the arm is ready"
+            ]
+        );
         w.set_input_aged("target", target(3, [0.3, -0.2, -0.2]), 5);
         w.set_input("wrench", base_wrench([0.0; 3])); // tared now
         w.step().unwrap();
@@ -777,6 +865,12 @@ mod tests {
         assert_eq!(
             (m.mode, m.event),
             (SafetyMode::FAULT, SafetyEvent::TARGET_REJECTED)
+        );
+        assert_eq!(
+            t.said(),
+            [
+                "target #9 rejected: the arm holds in a fault (stale, NaN or saturated inputs); send it again when the fault has cleared"
+            ]
         );
     }
 

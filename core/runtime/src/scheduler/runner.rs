@@ -652,6 +652,42 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
             // SAFETY: the offsets come from this group's layout.
             return !unsafe { replay.write(ports, seq, t.base) };
         }
+        self.bind_ports(k, t);
+        let timed = match self.timing {
+            StageTiming::Every => true,
+            StageTiming::Span { from, to } => k == from || k == to,
+        };
+        let t0 = timed.then(Instant::now);
+        let (result, said) = self.call_step(k, t);
+        self.take_said(k, seq, said);
+        if let (Ok(()), Some((offset, _))) = (&result, self.stages[k].binding.values) {
+            // SAFETY: the values slot lies inside the frame and starts with a Header.
+            unsafe { stamp(t.base.add(offset), seq, t.info.stamp_ns) };
+        }
+        if let Some((probe, h)) = &mut self.probe
+            && *probe == k
+        {
+            let _ = h.record((monotonic_ns().saturating_sub(t.origin_ns)).max(1));
+        }
+        if let Some(t0) = t0 {
+            self.record_span(k, t0);
+        }
+        self.note_first_step_after_swap(k, seq, &result);
+        match result {
+            Ok(()) => self.commit_outputs(k, t),
+            Err(e) => self.withdraw_outputs(k, t, e),
+        }
+        let stop = t.info.stop_request != 0;
+        t.info.stop_request = 0;
+        stop
+    }
+
+    /// Points stage `k`'s input slots at this tick's messages (with their staleness) and its
+    /// output slots at its ports in this frame.
+    fn bind_ports(&mut self, k: usize, t: &mut TickFrames) {
+        let seq = t.info.seq;
+        let Runner { stages, links, .. } = self;
+        let st = &mut stages[k];
         for (slot, source) in st.inputs.iter_mut().zip(&st.binding.inputs) {
             // SAFETY: offsets come from the layouts and lie inside the frames.
             let (src, now) = unsafe {
@@ -663,7 +699,7 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
                         offset,
                         feedback,
                     } => {
-                        let (this, previous) = self.links.frames(link);
+                        let (this, previous) = links.frames(link);
                         if feedback {
                             (previous.add(offset), seq - 1)
                         } else {
@@ -682,11 +718,12 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
             slot.data = unsafe { t.base.add(offset) };
             slot.produced = 0;
         }
-        let timed = match self.timing {
-            StageTiming::Every => true,
-            StageTiming::Span { from, to } => k == from || k == to,
-        };
-        let t0 = timed.then(Instant::now);
+    }
+
+    /// Steps stage `k` with its named values and event slots lent for this step only.
+    /// Returns its result and how many events it said (more than the slots: counted only).
+    fn call_step(&mut self, k: usize, t: &mut TickFrames) -> (Result<(), StepError>, usize) {
+        let st = &mut self.stages[k];
         // Its named values are written into its slot of this frame, for this step only.
         if let Some((offset, n)) = st.binding.values {
             // SAFETY: the slot lies inside the frame (from the layout): a header, n f64s.
@@ -707,111 +744,109 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
         let said = core::mem::take(&mut t.info.events_said) as usize;
         t.info.events = core::ptr::null_mut();
         t.info.events_cap = 0;
-        if said > 0 {
-            // What the stage said becomes events as it is: typed, its template copied, no
-            // formatting here.
-            let plugin = &st.instance.plugin;
-            for e in &self.said[..said.min(self.said.len())] {
-                self.events.push(RunEvent::StageSaid {
+        (result, said)
+    }
+
+    /// What stage `k` said in this step becomes events as it is: typed, its template copied,
+    /// no formatting here; what did not fit in the slots is counted.
+    fn take_said(&mut self, k: usize, seq: u64, said: usize) {
+        if said == 0 {
+            return;
+        }
+        let plugin = &self.stages[k].instance.plugin;
+        for e in &self.said[..said.min(self.said.len())] {
+            self.events.push(RunEvent::StageSaid {
+                tick: seq,
+                stage: k as u16,
+                plugin: Text::of(&plugin.name),
+                code: e.code,
+                template: Text::of(plugin.events.get(e.code as usize).map_or("", |t| t)),
+                n_values: e.n_values.min(pliant_sdk::abi::EVENT_VALUES as u32) as u8,
+                values: e.values,
+            });
+        }
+        if said > self.said.len() {
+            self.events.push(RunEvent::StageSaidMore {
+                tick: seq,
+                stage: k as u16,
+                more: (said - self.said.len()) as u32,
+            });
+        }
+    }
+
+    /// Keeps stage `k`'s step span from `t0` to now (and its histogram with `--stage-timing`).
+    fn record_span(&mut self, k: usize, t0: Instant) {
+        let t1 = Instant::now();
+        self.spans[k] = (t0, t1);
+        if self.timing == StageTiming::Every {
+            let _ = self.stages[k]
+                .histogram
+                .record(((t1 - t0).as_nanos() as u64).max(1));
+        }
+    }
+
+    /// Tells the swap's hand-off how the first step of a stage swapped in went.
+    fn note_first_step_after_swap(&mut self, k: usize, seq: u64, result: &Result<(), StepError>) {
+        let st = &mut self.stages[k];
+        if !st.fresh_from_swap {
+            return;
+        }
+        st.fresh_from_swap = false;
+        let outcome = match result {
+            Ok(()) => crate::swap::FirstStep::Stepped,
+            Err(StepError::Panicked) => crate::swap::FirstStep::Panicked,
+            Err(_) => crate::swap::FirstStep::Failed,
+        };
+        if let Some(side) = &self.swap_side {
+            side.first_step
+                .store(outcome.encode(seq), Ordering::Release);
+        }
+    }
+
+    /// A step that succeeded: the outputs it produced are stamped with this tick.
+    fn commit_outputs(&mut self, k: usize, t: &TickFrames) {
+        let st = &mut self.stages[k];
+        st.steps += 1;
+        for (slot, &(offset, _)) in st.outputs.iter().zip(&st.binding.outputs) {
+            if slot.produced != 0 {
+                // SAFETY: the port lies inside the frame and starts with a Header.
+                unsafe { stamp(t.base.add(offset), t.info.seq, t.info.stamp_ns) };
+            }
+        }
+    }
+
+    /// A step that failed or panicked: whatever the stage wrote is withdrawn (its outputs
+    /// keep last tick's values, stale) and the failure is an event with its message.
+    fn withdraw_outputs(&mut self, k: usize, t: &TickFrames, e: StepError) {
+        let seq = t.info.seq;
+        let st = &mut self.stages[k];
+        for &(offset, size) in &st.binding.outputs {
+            // SAFETY: same offset and size in both frames.
+            unsafe { core::ptr::copy_nonoverlapping(t.prev.add(offset), t.base.add(offset), size) };
+        }
+        let plugin = Text::of(&st.instance.plugin.name);
+        let message = Text::of(st.instance.step_message());
+        let stage = k as u16;
+        self.events.push(match e {
+            StepError::Panicked => {
+                st.panicked_at = Some(seq);
+                RunEvent::StepPanicked {
                     tick: seq,
-                    stage: k as u16,
-                    plugin: Text::of(&plugin.name),
-                    code: e.code,
-                    template: Text::of(plugin.events.get(e.code as usize).map_or("", |t| t)),
-                    n_values: e.n_values.min(pliant_sdk::abi::EVENT_VALUES as u32) as u8,
-                    values: e.values,
-                });
-            }
-            if said > self.said.len() {
-                self.events.push(RunEvent::StageSaidMore {
-                    tick: seq,
-                    stage: k as u16,
-                    more: (said - self.said.len()) as u32,
-                });
-            }
-        }
-        if let (Ok(()), Some((offset, _))) = (&result, st.binding.values) {
-            // SAFETY: as above; the slot starts with a Header.
-            unsafe {
-                let h = t.base.add(offset) as *mut pliant_sdk::Header;
-                (*h).seq = seq;
-                (*h).stamp_ns = t.info.stamp_ns;
-            }
-        }
-        if let Some((probe, h)) = &mut self.probe
-            && *probe == k
-        {
-            let _ = h.record((monotonic_ns().saturating_sub(t.origin_ns)).max(1));
-        }
-        if let Some(t0) = t0 {
-            let t1 = Instant::now();
-            self.spans[k] = (t0, t1);
-            if self.timing == StageTiming::Every {
-                let _ = st.histogram.record(((t1 - t0).as_nanos() as u64).max(1));
-            }
-        }
-        if st.fresh_from_swap {
-            st.fresh_from_swap = false;
-            let outcome = match &result {
-                Ok(()) => crate::swap::FirstStep::Stepped,
-                Err(StepError::Panicked) => crate::swap::FirstStep::Panicked,
-                Err(_) => crate::swap::FirstStep::Failed,
-            };
-            if let Some(side) = &self.swap_side {
-                side.first_step
-                    .store(outcome.encode(seq), Ordering::Release);
-            }
-        }
-        match result {
-            Ok(()) => {
-                st.steps += 1;
-                for (slot, &(offset, _)) in st.outputs.iter().zip(&st.binding.outputs) {
-                    if slot.produced != 0 {
-                        // SAFETY: every message starts with a Header {seq, stamp_ns}.
-                        unsafe {
-                            let h = t.base.add(offset) as *mut pliant_sdk::Header;
-                            (*h).seq = seq;
-                            (*h).stamp_ns = t.info.stamp_ns;
-                        }
-                    }
+                    stage,
+                    plugin,
+                    message,
                 }
             }
-            Err(e) => {
-                // Whatever the stage wrote is withdrawn: its outputs keep last tick's values, stale.
-                for &(offset, size) in &st.binding.outputs {
-                    // SAFETY: same offset and size in both frames.
-                    unsafe {
-                        core::ptr::copy_nonoverlapping(t.prev.add(offset), t.base.add(offset), size)
-                    };
+            StepError::Failed => {
+                st.errors += 1;
+                RunEvent::StepFailed {
+                    tick: seq,
+                    stage,
+                    plugin,
+                    message,
                 }
-                let plugin = Text::of(&st.instance.plugin.name);
-                let message = Text::of(st.instance.step_message());
-                let stage = k as u16;
-                self.events.push(match e {
-                    StepError::Panicked => {
-                        st.panicked_at = Some(seq);
-                        RunEvent::StepPanicked {
-                            tick: seq,
-                            stage,
-                            plugin,
-                            message,
-                        }
-                    }
-                    StepError::Failed => {
-                        st.errors += 1;
-                        RunEvent::StepFailed {
-                            tick: seq,
-                            stage,
-                            plugin,
-                            message,
-                        }
-                    }
-                });
             }
-        }
-        let stop = t.info.stop_request != 0;
-        t.info.stop_request = 0;
-        stop
+        });
     }
 
     /// Keeps this tick's frame for the next one, publishes it, wakes the groups that wait for
@@ -1031,6 +1066,21 @@ impl<S: Service + 'static> Drop for Runner<'_, S> {
     /// host) still stops its started stages, in reverse order.
     fn drop(&mut self) {
         self.stop_stages();
+    }
+}
+
+/// Stamps the message at `at` (a port in a frame) as written in tick `seq` at `stamp_ns`.
+///
+/// # Safety
+/// `at` points at a message in a live frame; every message starts with a
+/// [`pliant_sdk::Header`].
+#[inline]
+unsafe fn stamp(at: *mut u8, seq: u64, stamp_ns: u64) {
+    // SAFETY: as the caller promises.
+    unsafe {
+        let h = at as *mut pliant_sdk::Header;
+        (*h).seq = seq;
+        (*h).stamp_ns = stamp_ns;
     }
 }
 
