@@ -107,12 +107,21 @@ fn main() -> Result<(), String> {
         return pliant_bench::uds::relay(&dir, k).map_err(|e| e.to_string());
     }
     let (rate, duration, out, rounds) = (args.rate, args.duration, args.out, args.rounds.max(1));
-    let chain = pliant_bench::repo_path("bench/chain9.ron");
-    let prefix = format!("pliant_compare_{}_", std::process::id());
-    let rate_s = rate.to_string();
-    let duration_s = duration.to_string();
     let exe = std::env::current_exe().map_err(|e| e.to_string())?;
     let mut systems: Vec<(String, Measure)> = Vec::new();
+    let mut missing: Vec<String> = Vec::new();
+    pliant_in_one_process(&mut systems, rate, duration);
+    pliant_in_nine_processes(&mut systems, &mut missing, rate, duration);
+    uds_chains(&mut systems, &exe, rate, duration);
+    peers(&mut systems, &mut missing, rate, duration);
+    let results = measure_in_rounds(&mut systems, rounds)?;
+    report(&results, &missing, rate, duration, rounds, &out)
+}
+
+/// pliant's chain in one process, spinning and sleeping.
+fn pliant_in_one_process(systems: &mut Vec<(String, Measure)>, rate: f64, duration: f64) {
+    let chain = pliant_bench::repo_path("bench/chain9.ron");
+    let prefix = format!("pliant_compare_{}_", std::process::id());
     for (label, wait) in [
         ("pliant, one process, spin", WaitStrategy::Spin),
         ("pliant, one process, sleep", WaitStrategy::Sleep),
@@ -144,8 +153,16 @@ fn main() -> Result<(), String> {
             }),
         ));
     }
-    let mut missing: Vec<String> = Vec::new();
-    // pliant with one process per stage, as `pliant bench` runs it (default placement).
+}
+
+/// pliant with one process per stage, as `pliant bench` runs it (default placement).
+fn pliant_in_nine_processes(
+    systems: &mut Vec<(String, Measure)>,
+    missing: &mut Vec<String>,
+    rate: f64,
+    duration: f64,
+) {
+    let (rate_s, duration_s) = (rate.to_string(), duration.to_string());
     let pliant_bin = PathBuf::from(pliant_bench::repo_path("target/release/pliant"));
     if pliant_bin.exists() {
         let label = "pliant, 9 processes, blocking (one CPU)";
@@ -192,6 +209,15 @@ fn main() -> Result<(), String> {
     } else {
         missing.push("pliant in 9 processes (needs target/release/pliant)".into());
     }
+}
+
+/// The same chain over Unix domain sockets with postcard, on any CPU and on one.
+fn uds_chains(
+    systems: &mut Vec<(String, Measure)>,
+    exe: &std::path::Path,
+    rate: f64,
+    duration: f64,
+) {
     for (label, cpu) in [
         ("UDS + serde (postcard), 9 processes, blocking", None),
         (
@@ -199,7 +225,7 @@ fn main() -> Result<(), String> {
             pliant_runtime::os::last_allowed_cpu(),
         ),
     ] {
-        let exe = exe.clone();
+        let exe = exe.to_path_buf();
         systems.push((
             label.to_string(),
             Box::new(move || {
@@ -209,6 +235,16 @@ fn main() -> Result<(), String> {
             }),
         ));
     }
+}
+
+/// copper-rs and zenoh, when bench/peers/run.sh has built them.
+fn peers(
+    systems: &mut Vec<(String, Measure)>,
+    missing: &mut Vec<String>,
+    rate: f64,
+    duration: f64,
+) {
+    let (rate_s, duration_s) = (rate.to_string(), duration.to_string());
     // copper-rs and zenoh live in their own crates (their own workspaces): built by
     // bench/peers/run.sh. Each prints one JSON line per configuration it measured.
     let copper = |wait: &'static str| {
@@ -273,8 +309,14 @@ fn main() -> Result<(), String> {
             }),
         ));
     }
+}
 
-    // Rounds: every system once per round, in the same order (A B C A B C …), so each
+/// Every system once per round, `rounds` times; per system, its figures of each round.
+fn measure_in_rounds(
+    systems: &mut [(String, Measure)],
+    rounds: usize,
+) -> Result<Vec<(String, Vec<Figures>)>, String> {
+    // Every system once per round, in the same order (A B C A B C …), so each
     // figure is compared against the others measured moments apart, not minutes.
     let mut results: Vec<(String, Vec<Figures>)> = Vec::new();
     for round in 1..=rounds {
@@ -288,6 +330,19 @@ fn main() -> Result<(), String> {
             }
         }
     }
+    Ok(results)
+}
+
+/// report.md and report.json in `out`: per system the medians over the rounds with their
+/// spread, its ratio to pliant's spin p50, and the machine's floor measured right after.
+fn report(
+    results: &[(String, Vec<Figures>)],
+    missing: &[String],
+    rate: f64,
+    duration: f64,
+    rounds: usize,
+    out: &str,
+) -> Result<(), String> {
     // The machine's own limits, right after the rounds, so each ratio has its floor beside it.
     eprintln!("the machine's floor: a futex ping-pong on one CPU, a cache line between two …");
     let floor = pliant_runtime::floor::measure()?;
@@ -308,7 +363,7 @@ fn main() -> Result<(), String> {
         latency::commit()
     );
     let mut json: Vec<serde_json::Value> = Vec::new();
-    for (system, v) in &results {
+    for (system, v) in results {
         let (p50_lo, p50_hi) = spread(v, |f| f.p50);
         let (p999_lo, p999_hi) = spread(v, |f| f.p999);
         let p50 = med(v, |f| f.p50);

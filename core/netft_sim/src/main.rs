@@ -152,23 +152,7 @@ fn main() -> std::process::ExitCode {
 }
 
 fn run(o: &Options) -> Result<(), String> {
-    if o.offset.len() != 3 {
-        return Err("--offset takes three forces [N], e.g. --offset 0,0,2.5".into());
-    }
-    for (name, v, lo, hi) in [
-        ("--loss", o.loss, 0.0, 1.0),
-        ("--reorder", o.reorder, 0.0, 1.0),
-        ("--delay-ms", o.delay_ms, 0.0, 1000.0),
-        ("--rate", o.rate, 1.0, 100_000.0),
-        ("--counts-per-force", o.counts_per_force, 1.0, 1e9),
-        ("--offset", o.offset[0], -1e3, 1e3),
-        ("--offset", o.offset[1], -1e3, 1e3),
-        ("--offset", o.offset[2], -1e3, 1e3),
-    ] {
-        if !(v.is_finite() && (lo..=hi).contains(&v)) {
-            return Err(format!("{name} {v}: give a number in {lo}…{hi}"));
-        }
-    }
+    check_options(o)?;
     let scenario = Scenario::load(&o.scenario)?;
     let robot_text = std::fs::read_to_string(&o.robot)
         .map_err(|e| format!("cannot read the robot description {}: {e}", o.robot))?;
@@ -201,69 +185,24 @@ fn run(o: &Options) -> Result<(), String> {
     // the load a bias zeroes before any stream has run.
     let present = |t: f64| -> [i32; 6] {
         let (_, wrist) = robot.geometry.wrist_pose(&start_q);
-        let f_sensor = (wrist * mounting).transpose() * scenario.push_force(t);
-        core::array::from_fn(|k| {
-            if k < 3 {
-                ((f_sensor[k] + o.offset[k]) * o.counts_per_force).round() as i32
-            } else {
-                0
-            }
-        })
+        counts_of(
+            o,
+            &((wrist * mounting).transpose() * scenario.push_force(t)),
+        )
     };
     let mut world = World::new(&scenario);
     let period = Duration::from_secs_f64(1.0 / o.rate);
     let dt = period.as_secs_f64();
-    // One stream at a time, to the address of the latest start request (as a Net F/T does:
-    // a second client's start takes the stream); `remaining` records of a counted request.
-    let mut client: Option<SocketAddr> = None;
-    let mut remaining: Option<u64> = None;
-    // `rdt_seq` numbers the records of a stream from 1; `ft_seq` counts the sensor's own
-    // samples since power-up, streaming or not.
-    let (mut rdt_seq, mut ft_seq, mut t, mut rng) = (0u32, 0u32, 0.0f64, o.seed.max(1));
-    let mut streamed_once = false;
-    let (mut bias, mut last_raw) = ([0i32; 6], [0i32; 6]);
+    let mut stream = Stream::default();
+    // `ft_seq` counts the sensor's own samples since power-up, streaming or not.
+    let (mut ft_seq, mut t, mut rng) = (0u32, 0.0f64, o.seed.max(1));
     let mut last_p: Option<Vector3<f64>> = None;
-    let mut held_back: Option<Record> = None;
-    let mut delayed: std::collections::VecDeque<(Instant, Record)> = Default::default();
-    let (mut sent, mut lost) = (0u64, 0u64);
     let mut next = Instant::now();
     let mut buf = [0u8; 64];
     while !stop.load(Ordering::Relaxed) {
         // Requests: start, stop, bias.
         while let Ok((n, from)) = socket.recv_from(&mut buf) {
-            match Request::decode(&buf[..n]).map(|r| r.command) {
-                Some(Command::StartRealTime) | Some(Command::StartBuffered) => {
-                    let count = Request::decode(&buf[..n]).map_or(0, |r| r.sample_count);
-                    if client != Some(from) {
-                        eprintln!("pliant-netft-sim: streaming to {from}");
-                    }
-                    client = Some(from);
-                    // A new stream: numbered from 1, exactly `count` records (0: until stopped).
-                    rdt_seq = 0;
-                    remaining = (count > 0).then_some(u64::from(count));
-                    held_back = None;
-                    delayed.clear();
-                    streamed_once = true;
-                }
-                Some(Command::Stop) => {
-                    eprintln!(
-                        "pliant-netft-sim: stopped by {from} ({sent} records sent, {lost} dropped on purpose)"
-                    );
-                    client = None;
-                }
-                Some(Command::SetBias) => {
-                    // The present reading becomes zero: the load now, measured whether or not
-                    // a stream has run.
-                    if !streamed_once {
-                        last_raw = present(t);
-                    }
-                    bias = last_raw;
-                    eprintln!("pliant-netft-sim: bias set by {from}: {bias:?} counts");
-                }
-                None => eprintln!(
-                    "pliant-netft-sim: ignored a datagram of {n} bytes from {from}: not an RDT request"
-                ),
-            }
+            stream.on_request(&buf[..n], from, || present(t));
         }
         let now = Instant::now();
         if now < next {
@@ -272,7 +211,7 @@ fn run(o: &Options) -> Result<(), String> {
         }
         next += period;
         ft_seq = ft_seq.wrapping_add(1);
-        let Some(to) = client else {
+        let Some(to) = stream.client else {
             continue;
         };
         t += dt;
@@ -284,61 +223,170 @@ fn run(o: &Options) -> Result<(), String> {
         let v = last_p.map_or(Vector3::zeros(), |l| (p - l) / dt);
         last_p = Some(p);
         let f_base = scenario.push_force(t) + world.contact_force(&scenario, &p, &v, t, dt);
-        let f_sensor = (wrist * mounting).transpose() * f_base;
-        let raw: [i32; 6] = core::array::from_fn(|k| {
-            if k < 3 {
-                ((f_sensor[k] + o.offset[k]) * o.counts_per_force).round() as i32
-            } else {
-                0
-            }
-        });
-        last_raw = raw;
-        rdt_seq = rdt_seq.wrapping_add(1);
+        let raw = counts_of(o, &((wrist * mounting).transpose() * f_base));
+        stream.last_raw = raw;
+        stream.rdt_seq = stream.rdt_seq.wrapping_add(1);
         let status = match o.status_error_at {
             Some(at) if t >= at && t < at + o.status_error_for => STATUS_ERROR,
             _ => 0,
         };
         let record = Record {
-            rdt_sequence: rdt_seq,
+            rdt_sequence: stream.rdt_seq,
             ft_sequence: ft_seq,
             status,
-            counts: core::array::from_fn(|k| raw[k] - bias[k]),
+            counts: core::array::from_fn(|k| raw[k] - stream.bias[k]),
         };
         if o.stop_after.is_some_and(|s| t >= s) {
             continue; // a sensor that stopped sending
         }
         if draw(&mut rng) < o.loss {
-            lost += 1;
+            stream.lost += 1;
             continue;
         }
-        let mut out = vec![record];
-        if let Some(prev) = held_back.take() {
-            out.push(prev); // sent after the one that followed it
-        } else if draw(&mut rng) < o.reorder {
-            held_back = out.pop();
-        }
-        for r in out {
-            delayed.push_back((now + Duration::from_secs_f64(o.delay_ms / 1e3), r));
-        }
-        while delayed.front().is_some_and(|(due, _)| *due <= now) {
-            let (_, r) = delayed.pop_front().expect("front");
-            if socket.send_to(&r.encode(), to).is_ok() {
-                sent += 1;
-            }
-        }
-        // A counted request ends its stream after that many records.
-        if let Some(left) = &mut remaining {
-            *left -= 1;
-            if *left == 0 {
-                remaining = None;
-                client = None;
-                held_back = None;
-                delayed.clear();
-            }
-        }
+        let reorder = || draw(&mut rng) < o.reorder;
+        stream.send(&socket, to, record, reorder, now, o.delay_ms);
     }
-    eprintln!("pliant-netft-sim: {sent} records sent, {lost} dropped on purpose");
+    eprintln!(
+        "pliant-netft-sim: {} records sent, {} dropped on purpose",
+        stream.sent, stream.lost
+    );
     stop.store(true, Ordering::Relaxed);
     let _ = follower.join();
     Ok(())
+}
+
+/// Refuses an option outside what the simulator models.
+fn check_options(o: &Options) -> Result<(), String> {
+    if o.offset.len() != 3 {
+        return Err("--offset takes three forces [N], e.g. --offset 0,0,2.5".into());
+    }
+    for (name, v, lo, hi) in [
+        ("--loss", o.loss, 0.0, 1.0),
+        ("--reorder", o.reorder, 0.0, 1.0),
+        ("--delay-ms", o.delay_ms, 0.0, 1000.0),
+        ("--rate", o.rate, 1.0, 100_000.0),
+        ("--counts-per-force", o.counts_per_force, 1.0, 1e9),
+        ("--offset", o.offset[0], -1e3, 1e3),
+        ("--offset", o.offset[1], -1e3, 1e3),
+        ("--offset", o.offset[2], -1e3, 1e3),
+    ] {
+        if !(v.is_finite() && (lo..=hi).contains(&v)) {
+            return Err(format!("{name} {v}: give a number in {lo}…{hi}"));
+        }
+    }
+    Ok(())
+}
+
+/// The sensor's raw counts for force `f_sensor` [N] in its frame, with the offset (no torque).
+fn counts_of(o: &Options, f_sensor: &Vector3<f64>) -> [i32; 6] {
+    core::array::from_fn(|k| {
+        if k < 3 {
+            ((f_sensor[k] + o.offset[k]) * o.counts_per_force).round() as i32
+        } else {
+            0
+        }
+    })
+}
+
+/// The stream as a Net F/T keeps it: one at a time, to the address of the latest start
+/// request (a second client's start takes the stream).
+#[derive(Default)]
+struct Stream {
+    client: Option<SocketAddr>,
+    /// Records left of a counted request.
+    remaining: Option<u64>,
+    /// Numbers the records of a stream from 1.
+    rdt_seq: u32,
+    streamed_once: bool,
+    bias: [i32; 6],
+    last_raw: [i32; 6],
+    /// A record held back to be sent after the one that follows it (`--reorder`).
+    held_back: Option<Record>,
+    /// Records waiting for their `--delay-ms`.
+    delayed: std::collections::VecDeque<(Instant, Record)>,
+    sent: u64,
+    lost: u64,
+}
+
+impl Stream {
+    /// A request from `from`: start (a new stream numbered from 1, exactly its count of
+    /// records, 0: until stopped), stop, or bias (the present reading becomes zero, the load
+    /// now from `present` when no stream has run). Anything else is said and ignored.
+    fn on_request(&mut self, datagram: &[u8], from: SocketAddr, present: impl Fn() -> [i32; 6]) {
+        let request = Request::decode(datagram);
+        match request.map(|r| r.command) {
+            Some(Command::StartRealTime) | Some(Command::StartBuffered) => {
+                let count = request.map_or(0, |r| r.sample_count);
+                if self.client != Some(from) {
+                    eprintln!("pliant-netft-sim: streaming to {from}");
+                }
+                self.client = Some(from);
+                self.rdt_seq = 0;
+                self.remaining = (count > 0).then_some(u64::from(count));
+                self.held_back = None;
+                self.delayed.clear();
+                self.streamed_once = true;
+            }
+            Some(Command::Stop) => {
+                eprintln!(
+                    "pliant-netft-sim: stopped by {from} ({} records sent, {} dropped on purpose)",
+                    self.sent, self.lost
+                );
+                self.client = None;
+            }
+            Some(Command::SetBias) => {
+                if !self.streamed_once {
+                    self.last_raw = present();
+                }
+                self.bias = self.last_raw;
+                eprintln!(
+                    "pliant-netft-sim: bias set by {from}: {:?} counts",
+                    self.bias
+                );
+            }
+            None => eprintln!(
+                "pliant-netft-sim: ignored a datagram of {} bytes from {from}: not an RDT request",
+                datagram.len()
+            ),
+        }
+    }
+
+    /// Sends `record` to `to` after `delay_ms` (held back one record when `reorder` says so,
+    /// asked only when none is held back already), and ends a counted stream after its last
+    /// record.
+    fn send(
+        &mut self,
+        socket: &UdpSocket,
+        to: SocketAddr,
+        record: Record,
+        reorder: impl FnOnce() -> bool,
+        now: Instant,
+        delay_ms: f64,
+    ) {
+        let mut out = vec![record];
+        if let Some(prev) = self.held_back.take() {
+            out.push(prev); // sent after the one that followed it
+        } else if reorder() {
+            self.held_back = out.pop();
+        }
+        for r in out {
+            self.delayed
+                .push_back((now + Duration::from_secs_f64(delay_ms / 1e3), r));
+        }
+        while self.delayed.front().is_some_and(|(due, _)| *due <= now) {
+            let (_, r) = self.delayed.pop_front().expect("front");
+            if socket.send_to(&r.encode(), to).is_ok() {
+                self.sent += 1;
+            }
+        }
+        if let Some(left) = &mut self.remaining {
+            *left -= 1;
+            if *left == 0 {
+                self.remaining = None;
+                self.client = None;
+                self.held_back = None;
+                self.delayed.clear();
+            }
+        }
+    }
 }

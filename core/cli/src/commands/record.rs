@@ -132,7 +132,7 @@ fn record(plan: &RecordArgs) -> Result<String, CliError> {
         &format!("pliant-record-{}", std::process::id()),
     )
     .map_err(|e| e.to_string())?;
-    let (meta, want_groups) = match &plan.file {
+    let (mut meta, want_groups) = match &plan.file {
         Some(path) => {
             let (meta, mut groups, name) = file_metadata(path, &plan.vars.pairs())?;
             if plan.one_process {
@@ -150,27 +150,9 @@ fn record(plan: &RecordArgs) -> Result<String, CliError> {
     };
     let layouts = find_layouts(&ipc, plan, want_groups.as_ref())?;
     // The file first: an unwritable path is said before anything waits for the recorder.
-    let file = std::fs::File::create(&plan.out)
-        .map_err(|e| format!("cannot create the recording {}: {e}", plan.out))?;
-    let mut writer = mcap::WriteOptions::new()
-        .compression(Some(mcap::Compression::Lz4))
-        .chunk_size(None)
-        .library(format!("pliant {}", env!("CARGO_PKG_VERSION")))
-        .profile("")
-        .create(CommitWriter::new(file))
-        .map_err(|e| format!("cannot start the recording {}: {e}", plan.out))?;
+    let mut writer = create_recording(&plan.out)?;
+    let written = |e: mcap::McapError| write_error(&plan.out, e);
     let mut groups = Vec::new();
-    let mut meta = meta;
-    let written = |e: mcap::McapError| {
-        // The OS's reason (a full disk) is the error's source.
-        let mut why = e.to_string();
-        let mut source = std::error::Error::source(&e);
-        while let Some(inner) = source {
-            why = format!("{inner}");
-            source = inner.source();
-        }
-        format!("cannot write the recording {}: {why}", plan.out)
-    };
     for layout in layouts {
         groups.push(open_group(&mut writer, &ipc, layout, &mut meta, &written)?);
     }
@@ -204,13 +186,69 @@ fn record(plan: &RecordArgs) -> Result<String, CliError> {
             .sum(),
         ..Default::default()
     };
+    let why = record_until_done(plan, &mut groups, &mut writer, &mut summary, &stop)?;
+    writer.finish().map_err(written)?;
+    let mut inner = writer.into_inner();
+    inner
+        .flush()
+        .map_err(|e| format!("cannot write the recording {}: {e}", plan.out))?;
+    let size = inner.stream_position().unwrap_or(0);
+    summary.missed = groups.iter().map(|g| g.missed).sum();
+    Ok(format!(
+        "pliant record: {why}; wrote {} frames ({}), {} port messages on {} channels to {} ({:.2} MB); frames missed: {} (ticks absent between the first and the last: lost by the recorder, or skipped by a group that runs behind its producer)",
+        summary.frames,
+        ticks_of(&groups),
+        summary.messages,
+        summary.channels,
+        plan.out,
+        size as f64 / 1e6,
+        summary.missed
+    ))
+}
+
+/// The recording file, its MCAP writer started (lz4 chunks, committed as they close).
+fn create_recording(out: &str) -> Result<mcap::Writer<CommitWriter>, String> {
+    let file = std::fs::File::create(out)
+        .map_err(|e| format!("cannot create the recording {out}: {e}"))?;
+    mcap::WriteOptions::new()
+        .compression(Some(mcap::Compression::Lz4))
+        .chunk_size(None)
+        .library(format!("pliant {}", env!("CARGO_PKG_VERSION")))
+        .profile("")
+        .create(CommitWriter::new(file))
+        .map_err(|e| format!("cannot start the recording {out}: {e}"))
+}
+
+/// "Cannot write the recording": with the OS's reason (a full disk), the error's last source.
+fn write_error(out: &str, e: mcap::McapError) -> String {
+    let mut why = e.to_string();
+    let mut source = std::error::Error::source(&e);
+    while let Some(inner) = source {
+        why = format!("{inner}");
+        source = inner.source();
+    }
+    format!("cannot write the recording {out}: {why}")
+}
+
+/// Writes the groups' frames as they come until the pipeline ends, a signal stops it (with
+/// `--follow-run`, once the run's last frames are in), `--duration` has passed or no frame
+/// came for 5 s; says which. A chunk is closed every second (or at its size), so a SIGKILL
+/// loses at most the last second.
+fn record_until_done(
+    plan: &RecordArgs,
+    groups: &mut [Group],
+    writer: &mut mcap::Writer<CommitWriter>,
+    summary: &mut RecordSummary,
+    stop: &AtomicBool,
+) -> Result<String, String> {
+    let written = |e: mcap::McapError| write_error(&plan.out, e);
     let t0 = Instant::now();
     let (mut last_flush, mut last_frame) = (Instant::now(), Instant::now());
     let mut stopping: Option<Instant> = None;
-    let why = loop {
+    loop {
         let mut got = 0;
-        for g in &mut groups {
-            got += take_frames(g, &mut writer, &mut summary).map_err(written)?;
+        for g in groups.iter_mut() {
+            got += take_frames(g, writer, summary).map_err(written)?;
         }
         let now = Instant::now();
         if got > 0 {
@@ -223,11 +261,11 @@ fn record(plan: &RecordArgs) -> Result<String, CliError> {
             summary.unflushed_bytes = 0;
         }
         if groups.iter().all(|g| g.ended) {
-            break "the pipeline ended".to_string();
+            return Ok("the pipeline ended".to_string());
         }
         if stop.load(Ordering::Relaxed) && stopping.is_none() {
             if !plan.follow_run {
-                break "stopped by a signal".to_string();
+                return Ok("stopped by a signal".to_string());
             }
             stopping = Some(now);
         }
@@ -235,29 +273,29 @@ fn record(plan: &RecordArgs) -> Result<String, CliError> {
             && (now - at > Duration::from_secs(5)
                 || (got == 0 && now - last_frame > Duration::from_millis(300)))
         {
-            break "stopped by a signal".to_string();
+            return Ok("stopped by a signal".to_string());
         }
         if plan
             .duration
             .is_some_and(|d| t0.elapsed().as_secs_f64() >= d)
         {
-            break format!("recorded for {} s", plan.duration.unwrap_or_default());
+            return Ok(format!(
+                "recorded for {} s",
+                plan.duration.unwrap_or_default()
+            ));
         }
         if now - last_frame > Duration::from_secs(5) {
-            break "no frame for 5 s: the pipeline stopped sending".to_string();
+            return Ok("no frame for 5 s: the pipeline stopped sending".to_string());
         }
         if got == 0 {
             std::thread::sleep(Duration::from_micros(200));
         }
-    };
-    writer.finish().map_err(written)?;
-    let mut inner = writer.into_inner();
-    inner
-        .flush()
-        .map_err(|e| format!("cannot write the recording {}: {e}", plan.out))?;
-    let size = inner.stream_position().unwrap_or(0);
-    summary.missed = groups.iter().map(|g| g.missed).sum();
-    let ticks = groups
+    }
+}
+
+/// Per group, the ticks recorded (`main: ticks 1…500, 2 absent`).
+fn ticks_of(groups: &[Group]) -> String {
+    groups
         .iter()
         .map(|g| match (g.first_seq, g.last_seq) {
             (Some(a), Some(b)) if g.missed > 0 => {
@@ -267,16 +305,7 @@ fn record(plan: &RecordArgs) -> Result<String, CliError> {
             _ => format!("{}: no ticks", g.layout.group),
         })
         .collect::<Vec<_>>()
-        .join(", ");
-    Ok(format!(
-        "pliant record: {why}; wrote {} frames ({ticks}), {} port messages on {} channels to {} ({:.2} MB); frames missed: {} (ticks absent between the first and the last: lost by the recorder, or skipped by a group that runs behind its producer)",
-        summary.frames,
-        summary.messages,
-        summary.channels,
-        plan.out,
-        size as f64 / 1e6,
-        summary.missed
-    ))
+        .join(", ")
 }
 
 /// Group `layout`'s channels in the file (its frames, each of its ports), its layout in the

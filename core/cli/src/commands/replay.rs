@@ -151,77 +151,8 @@ pub fn run(p: &ReplayArgs) -> Result<Done, CliError> {
             )
         })?,
     };
-    let mut vars: Vec<(String, String)> = rec
-        .metadata
-        .get("vars")
-        .map(|v| {
-            v.lines()
-                .filter_map(|l| l.split_once('='))
-                .map(|(k, v)| (k.to_string(), v.to_string()))
-                .collect()
-        })
-        .unwrap_or_default();
-    // The replay's own run folder, so the original run's log stays.
-    let mut f = pliant_runtime::config::PipelineFile::load(&file)?;
-    if let Some(recorded) = rec.metadata.get("pipeline_text")
-        && *recorded != f.text
-    {
-        let differ = recorded
-            .lines()
-            .zip(f.text.lines())
-            .filter(|(a, b)| a != b)
-            .count()
-            + recorded.lines().count().abs_diff(f.text.lines().count());
-        eprintln!(
-            "note: {file} is not the text {} was recorded from ({differ} line{} differ): the replay runs {file} as it is now",
-            p.input,
-            if differ == 1 { "" } else { "s" }
-        );
-    }
-    if let Some(name) = crate::run_folder::run_name(&f, &vars) {
-        // A folder of its own: the original run's log stays, and so does an earlier replay's.
-        let name = crate::run_folder::free_name(&format!("{name}-replay"));
-        vars.retain(|(k, _)| k != "run_name");
-        vars.push(("run_name".into(), name));
-    }
-    for (k, v) in &p.vars.pairs() {
-        vars.retain(|(x, _)| x != k);
-        vars.push((k.clone(), v.clone()));
-    }
-    for (k, v) in &vars {
-        f.set_var(k, v);
-    }
-    // `--speed` is 0 or 1 (its parser).
-    f.config.clock = if p.speed == 0.0 {
-        pliant_runtime::config::Clock::Simulated
-    } else {
-        pliant_runtime::config::Clock::RealTime
-    };
-    f.config.groups.clear();
-    f.config.duration_s = None;
-    let stages = match &p.stages {
-        Some(s) => s.clone(),
-        None => f
-            .config
-            .stages
-            .iter()
-            .filter(|s| s.inputs.is_empty())
-            .map(|s| s.name.clone())
-            .collect(),
-    };
-    for s in &stages {
-        if !f.config.stages.iter().any(|c| c.name == *s) {
-            return Err(CliError::Failed(format!(
-                "--replay names `{s}`, which is not a stage of {file} (its stages: {})",
-                f.config
-                    .stages
-                    .iter()
-                    .map(|c| c.name.as_str())
-                    .collect::<Vec<_>>()
-                    .join(", ")
-            )));
-        }
-    }
+    let (f, vars) = replay_file(p, &rec, &file)?;
+    let stages = replayed_stages(p, &f, &file)?;
     let plan = pliant_runtime::graph::Plan::build(f, &PluginSearch::from_env())?;
     let instances = plan.instantiate()?;
     // Only the groups that hold a replayed stage's port are streamed.
@@ -266,4 +197,96 @@ pub fn run(p: &ReplayArgs) -> Result<Done, CliError> {
         .map(|s| s.to_string())
         .map_err(|e| e.to_string());
     crate::commands::record::finish_run(recorder, result)
+}
+
+/// The pipeline file as the replay runs it: the recording's variables (its own run folder,
+/// `NAME-replay`, so the original run's log stays), the command line's over them, one
+/// process, the clock `--speed` asks for, no duration. Notes a file that is not the text
+/// recorded.
+fn replay_file(
+    p: &ReplayArgs,
+    rec: &Overview,
+    file: &str,
+) -> Result<(pliant_runtime::config::PipelineFile, Vec<(String, String)>), CliError> {
+    let mut vars: Vec<(String, String)> = rec
+        .metadata
+        .get("vars")
+        .map(|v| {
+            v.lines()
+                .filter_map(|l| l.split_once('='))
+                .map(|(k, v)| (k.to_string(), v.to_string()))
+                .collect()
+        })
+        .unwrap_or_default();
+    let mut f = pliant_runtime::config::PipelineFile::load(file)?;
+    if let Some(recorded) = rec.metadata.get("pipeline_text")
+        && *recorded != f.text
+    {
+        let differ = recorded
+            .lines()
+            .zip(f.text.lines())
+            .filter(|(a, b)| a != b)
+            .count()
+            + recorded.lines().count().abs_diff(f.text.lines().count());
+        eprintln!(
+            "note: {file} is not the text {} was recorded from ({differ} line{} differ): the replay runs {file} as it is now",
+            p.input,
+            if differ == 1 { "" } else { "s" }
+        );
+    }
+    if let Some(name) = crate::run_folder::run_name(&f, &vars) {
+        // A folder of its own: the original run's log stays, and so does an earlier replay's.
+        let name = crate::run_folder::free_name(&format!("{name}-replay"));
+        vars.retain(|(k, _)| k != "run_name");
+        vars.push(("run_name".into(), name));
+    }
+    for (k, v) in &p.vars.pairs() {
+        vars.retain(|(x, _)| x != k);
+        vars.push((k.clone(), v.clone()));
+    }
+    for (k, v) in &vars {
+        f.set_var(k, v);
+    }
+    // `--speed` is 0 or 1 (its parser).
+    f.config.clock = if p.speed == 0.0 {
+        pliant_runtime::config::Clock::Simulated
+    } else {
+        pliant_runtime::config::Clock::RealTime
+    };
+    f.config.groups.clear();
+    f.config.duration_s = None;
+    Ok((f, vars))
+}
+
+/// The stages whose outputs come from the recording: `--replay`'s (each a stage of the file),
+/// else the sources (the stages without inputs).
+fn replayed_stages(
+    p: &ReplayArgs,
+    f: &pliant_runtime::config::PipelineFile,
+    file: &str,
+) -> Result<Vec<String>, CliError> {
+    let stages = match &p.stages {
+        Some(s) => s.clone(),
+        None => f
+            .config
+            .stages
+            .iter()
+            .filter(|s| s.inputs.is_empty())
+            .map(|s| s.name.clone())
+            .collect(),
+    };
+    for s in &stages {
+        if !f.config.stages.iter().any(|c| c.name == *s) {
+            return Err(CliError::Failed(format!(
+                "--replay names `{s}`, which is not a stage of {file} (its stages: {})",
+                f.config
+                    .stages
+                    .iter()
+                    .map(|c| c.name.as_str())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            )));
+        }
+    }
+    Ok(stages)
 }

@@ -130,36 +130,7 @@ pub const MAX_RUNS: usize = 10_000;
 
 /// Runs the sweep; the table's path on success.
 fn sweep(s: &Sweep) -> Result<Done, CliError> {
-    // The size first, multiplied without overflow: the grid is built only when it is allowed.
-    let runs = s
-        .axes
-        .iter()
-        .try_fold(1usize, |n, (_, v)| n.checked_mul(v.len()))
-        .filter(|n| *n <= MAX_RUNS);
-    let Some(_) = runs else {
-        return Err(CliError::Failed(format!(
-            "the grid has {} runs; at most {MAX_RUNS} — give fewer values",
-            s.axes
-                .iter()
-                .map(|(_, v)| v.len().to_string())
-                .collect::<Vec<_>>()
-                .join(" × ")
-        )));
-    };
-    let points = grid(&s.axes);
-    // Every axis must be a variable the file uses (or its rows would all be the same run).
-    let first_values: Vec<(String, String)> = s
-        .axes
-        .iter()
-        .map(|(k, v)| (k.clone(), v[0].clone()))
-        .chain(
-            s.scenario
-                .iter()
-                .map(|sc| ("scenario".to_string(), sc.clone())),
-        )
-        .collect();
-    pliant_runtime::config::PipelineFile::load(&s.file)
-        .and_then(|f| f.check_vars(&first_values))?;
+    check_grid(s)?;
     // A sweep's folder of its own too: a second sweep of one scenario does not replace the
     // first one's table.
     let name = crate::run_folder::free_name(&s.name);
@@ -171,7 +142,7 @@ fn sweep(s: &Sweep) -> Result<Done, CliError> {
     }
     let dir = PathBuf::from("runs").join(&name);
     std::fs::create_dir_all(&dir).map_err(|e| format!("cannot create `{}`: {e}", dir.display()))?;
-    let mut points: Vec<Point> = points
+    let mut points: Vec<Point> = grid(&s.axes)
         .into_iter()
         .enumerate()
         .map(|(k, vars)| Point {
@@ -194,81 +165,7 @@ fn sweep(s: &Sweep) -> Result<Done, CliError> {
         s.jobs,
         dir.display()
     );
-    let bar = indicatif::ProgressBar::new(points.len() as u64).with_style(
-        indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} runs  {elapsed}  {msg}")
-            .expect("valid template"),
-    );
-    let prefix = pliant_runtime::transport::prefix_from_env();
-    let mut running: Vec<(usize, Child, PathBuf)> = Vec::new();
-    let mut next = 0;
-    while next < points.len() || !running.is_empty() {
-        while running.len() < s.jobs && next < points.len() {
-            let p = &points[next];
-            let err_file = dir.join(format!("{:03}.stderr", next));
-            // A point's folder holds only what its own run writes (an earlier sweep's figures
-            // would otherwise stand in for a run that failed).
-            let run_dir = PathBuf::from("runs").join(&p.run_name);
-            if run_dir.exists()
-                && let Err(e) = std::fs::remove_dir_all(&run_dir)
-            {
-                points[next].failure = Some(format!(
-                    "cannot clear {} from an earlier run: {e}",
-                    run_dir.display()
-                ));
-                next += 1;
-                bar.inc(1);
-                continue;
-            }
-            let point = crate::children::RunProcess {
-                file: s.file.clone(),
-                vars: crate::args::RunVars {
-                    scenario: s.scenario.clone(),
-                    ..crate::args::RunVars::from_pairs(
-                        &std::iter::once(("run_name".to_string(), p.run_name.clone()))
-                            .chain(p.vars.iter().cloned())
-                            .collect::<Vec<_>>(),
-                    )
-                },
-                quiet: true,
-                ..Default::default()
-            };
-            let mut c = crate::children::command(&point.args())?;
-            // Each run its own shared-memory prefix: the same pipeline runs many times at once.
-            c.env(
-                "PLIANT_IPC_PREFIX",
-                format!("{prefix}sweep{}_{next}_", std::process::id()),
-            )
-            .stdout(Stdio::null());
-            match std::fs::File::create(&err_file).map(|f| c.stderr(f).spawn()) {
-                Ok(Ok(child)) => running.push((next, child, err_file)),
-                Ok(Err(e)) | Err(e) => points[next].failure = Some(format!("cannot start: {e}")),
-            }
-            next += 1;
-        }
-        std::thread::sleep(Duration::from_millis(20));
-        running.retain_mut(|(k, child, err_file)| match child.try_wait() {
-            Ok(Some(status)) => {
-                let p = &mut points[*k];
-                if !status.success() {
-                    let err = std::fs::read_to_string(&*err_file).unwrap_or_default();
-                    let why = crate::children::why_it_failed(&err).to_string();
-                    p.failure = Some(why);
-                } else {
-                    let _ = std::fs::remove_file(&*err_file);
-                    p.fields = read_fields(&PathBuf::from("runs").join(&p.run_name));
-                }
-                bar.inc(1);
-                bar.set_message(format!(
-                    "{} failed",
-                    points.iter().filter(|p| p.failure.is_some()).count()
-                ));
-                false
-            }
-            Ok(None) => true,
-            Err(_) => false,
-        });
-    }
-    bar.finish();
+    run_points(s, &dir, &mut points)?;
     let table = Table::of(&s.axes, &points);
     let written = [
         ("sweep.md", table.markdown(&s.file, s.scenario.as_deref())),
@@ -296,6 +193,134 @@ fn sweep(s: &Sweep) -> Result<Done, CliError> {
     } else {
         Ok(Done::Said(String::new()))
     }
+}
+
+/// Refuses a grid beyond [`MAX_RUNS`] (its size multiplied without overflow, before it is
+/// built) and an axis the file does not use (its rows would all be the same run).
+fn check_grid(s: &Sweep) -> Result<(), CliError> {
+    let runs = s
+        .axes
+        .iter()
+        .try_fold(1usize, |n, (_, v)| n.checked_mul(v.len()))
+        .filter(|n| *n <= MAX_RUNS);
+    if runs.is_none() {
+        return Err(CliError::Failed(format!(
+            "the grid has {} runs; at most {MAX_RUNS} — give fewer values",
+            s.axes
+                .iter()
+                .map(|(_, v)| v.len().to_string())
+                .collect::<Vec<_>>()
+                .join(" × ")
+        )));
+    }
+    let first_values: Vec<(String, String)> = s
+        .axes
+        .iter()
+        .map(|(k, v)| (k.clone(), v[0].clone()))
+        .chain(
+            s.scenario
+                .iter()
+                .map(|sc| ("scenario".to_string(), sc.clone())),
+        )
+        .collect();
+    pliant_runtime::config::PipelineFile::load(&s.file)
+        .and_then(|f| f.check_vars(&first_values))?;
+    Ok(())
+}
+
+/// Runs every point, `--jobs` at a time, each a `pliant run` of its own (its own
+/// shared-memory prefix, its stderr in `DIR/NNN.stderr`, kept only when it failed), with a
+/// progress bar; fills each point's fields from its summaries, or its failure.
+fn run_points(s: &Sweep, dir: &Path, points: &mut [Point]) -> Result<(), CliError> {
+    let bar = indicatif::ProgressBar::new(points.len() as u64).with_style(
+        indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} runs  {elapsed}  {msg}")
+            .expect("valid template"),
+    );
+    let prefix = pliant_runtime::transport::prefix_from_env();
+    let mut running: Vec<(usize, Child, PathBuf)> = Vec::new();
+    let mut next = 0;
+    while next < points.len() || !running.is_empty() {
+        while running.len() < s.jobs && next < points.len() {
+            let k = next;
+            next += 1;
+            let err_file = dir.join(format!("{k:03}.stderr"));
+            match start_point(
+                s,
+                &points[k],
+                &format!("{prefix}sweep{}_{k}_", std::process::id()),
+                &err_file,
+            )? {
+                Ok(child) => running.push((k, child, err_file)),
+                Err(why) => {
+                    points[k].failure = Some(why);
+                    bar.inc(1);
+                }
+            }
+        }
+        std::thread::sleep(Duration::from_millis(20));
+        running.retain_mut(|(k, child, err_file)| match child.try_wait() {
+            Ok(Some(status)) => {
+                let p = &mut points[*k];
+                if !status.success() {
+                    let err = std::fs::read_to_string(&*err_file).unwrap_or_default();
+                    p.failure = Some(crate::children::why_it_failed(&err).to_string());
+                } else {
+                    let _ = std::fs::remove_file(&*err_file);
+                    p.fields = read_fields(&PathBuf::from("runs").join(&p.run_name));
+                }
+                bar.inc(1);
+                bar.set_message(format!(
+                    "{} failed",
+                    points.iter().filter(|p| p.failure.is_some()).count()
+                ));
+                false
+            }
+            Ok(None) => true,
+            Err(_) => false,
+        });
+    }
+    bar.finish();
+    Ok(())
+}
+
+/// Starts the run of point `p` under shared-memory prefix `prefix`, its stderr to `err_file`;
+/// `Ok(Err(why))` when this point cannot start (its folder cannot be cleared, no process).
+fn start_point(
+    s: &Sweep,
+    p: &Point,
+    prefix: &str,
+    err_file: &Path,
+) -> Result<Result<Child, String>, CliError> {
+    // A point's folder holds only what its own run writes (an earlier sweep's figures
+    // would otherwise stand in for a run that failed).
+    let run_dir = PathBuf::from("runs").join(&p.run_name);
+    if run_dir.exists()
+        && let Err(e) = std::fs::remove_dir_all(&run_dir)
+    {
+        return Ok(Err(format!(
+            "cannot clear {} from an earlier run: {e}",
+            run_dir.display()
+        )));
+    }
+    let point = crate::children::RunProcess {
+        file: s.file.clone(),
+        vars: crate::args::RunVars {
+            scenario: s.scenario.clone(),
+            ..crate::args::RunVars::from_pairs(
+                &std::iter::once(("run_name".to_string(), p.run_name.clone()))
+                    .chain(p.vars.iter().cloned())
+                    .collect::<Vec<_>>(),
+            )
+        },
+        quiet: true,
+        ..Default::default()
+    };
+    let mut c = crate::children::command(&point.args())?;
+    // Each run its own shared-memory prefix: the same pipeline runs many times at once.
+    c.env("PLIANT_IPC_PREFIX", prefix).stdout(Stdio::null());
+    Ok(std::fs::File::create(err_file)
+        .and_then(|f| c.stderr(f).spawn())
+        .map_err(|e| format!("cannot start: {e}")))
 }
 
 /// The fields of every `*.summary.ron` map in a run's folder, in file order.

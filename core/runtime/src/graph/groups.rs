@@ -149,86 +149,27 @@ impl Plan {
     pub fn group_run(&self, group: usize) -> GroupRun {
         let gp = &self.groups[group];
         let simulated = self.simulated();
-        let mut links: Vec<LinkPlan> = Vec::new();
-        let local = gp.remote.is_none();
-        // One link per other group; the strongest reason wins (this tick > feedback > lockstep);
-        // a group on this machine never waits for a remote one.
-        let mut link_of = |g: usize, kind: LinkKind| -> usize {
-            let kind = if local && self.groups[g].remote.is_some() {
-                LinkKind::Remote
-            } else {
-                kind
-            };
-            let rank = |k: LinkKind| match k {
-                LinkKind::Remote => 3,
-                LinkKind::ThisTick => 2,
-                LinkKind::Feedback => 1,
-                LinkKind::Lockstep => 0,
-            };
-            if let Some(k) = links.iter().position(|l| l.group == g) {
-                if rank(kind) > rank(links[k].kind) {
-                    links[k].kind = kind;
-                }
-                return k;
-            }
-            links.push(LinkPlan { group: g, kind });
-            links.len() - 1
+        let mut links = LinkSet {
+            local: gp.remote.is_none(),
+            links: Vec::new(),
         };
         for &u in &gp.upstream {
-            link_of(u, LinkKind::ThisTick);
+            links.link(self, u, LinkKind::ThisTick);
         }
         if simulated {
             for &c in &gp.consumers {
-                link_of(c, LinkKind::Lockstep);
+                links.link(self, c, LinkKind::Lockstep);
             }
         }
         let mut slot_owner = vec![usize::MAX; gp.layout.slots.len()];
         let mut stages = Vec::new();
         for (k, &si) in gp.stages.iter().enumerate() {
-            let s = &self.stages[si];
-            for &slot in &s.outputs {
+            for &slot in &self.stages[si].outputs {
                 slot_owner[slot] = k;
             }
-            let inputs = s
-                .inputs
-                .iter()
-                .map(|w| {
-                    let offset = self.groups[w.group].layout.slots[w.slot].offset;
-                    match (w.group == group, w.feedback) {
-                        (true, false) => InputSource::Frame(offset),
-                        (true, true) => InputSource::Previous(offset),
-                        (false, feedback) => InputSource::Link {
-                            link: link_of(
-                                w.group,
-                                if feedback {
-                                    LinkKind::Feedback
-                                } else {
-                                    LinkKind::ThisTick
-                                },
-                            ),
-                            offset,
-                            feedback,
-                        },
-                    }
-                })
-                .collect();
-            let outputs = s
-                .outputs
-                .iter()
-                .map(|&k| (gp.layout.slots[k].offset, gp.layout.slots[k].size))
-                .collect();
-            let values = s.values.map(|k| {
-                (
-                    gp.layout.slots[k].offset,
-                    gp.layout.slots[k].value_names.len(),
-                )
-            });
-            stages.push(StageBinding {
-                inputs,
-                outputs,
-                values,
-            });
+            stages.push(self.stage_binding(group, si, &mut links));
         }
+        let links = links.links;
         // It wakes every group that waits for its frames: its consumers, and under the
         // simulated clock also its producers (they wait for it to finish a tick).
         let mut waiting: Vec<usize> = gp.consumers.clone();
@@ -246,14 +187,13 @@ impl Plan {
             .collect();
         // Every consumer across the bridge is one subscriber: the bridge process on this
         // side (for a remote group, all its consumers are across).
-        let across = |g: &usize| !local || self.groups[*g].remote.is_some();
+        let across = |g: &usize| gp.remote.is_some() || self.groups[*g].remote.is_some();
         let subscribers_expected =
             waiting.iter().filter(|g| !across(g)).count() + waiting.iter().any(across) as usize;
         let wait = self.group_wait(group, None);
-        let cfg = &self.file.config;
         let link_deadline_ns = match gp.remote {
             Some(r) => (r.deadline_s() * 1e9) as u64,
-            None => self.period_ns() * u64::from(cfg.deadline_periods.max(1)),
+            None => self.period_ns() * u64::from(self.file.config.deadline_periods.max(1)),
         };
         GroupRun {
             wait,
@@ -267,6 +207,85 @@ impl Plan {
             stages,
             slot_owner,
         }
+    }
+
+    /// Where stage `si` of group `group` reads each input (this frame, the previous one, or a
+    /// link to another group, added to `links`) and writes its outputs and named values.
+    fn stage_binding(&self, group: usize, si: usize, links: &mut LinkSet) -> StageBinding {
+        let gp = &self.groups[group];
+        let s = &self.stages[si];
+        let inputs = s
+            .inputs
+            .iter()
+            .map(|w| {
+                let offset = self.groups[w.group].layout.slots[w.slot].offset;
+                match (w.group == group, w.feedback) {
+                    (true, false) => InputSource::Frame(offset),
+                    (true, true) => InputSource::Previous(offset),
+                    (false, feedback) => {
+                        let kind = if feedback {
+                            LinkKind::Feedback
+                        } else {
+                            LinkKind::ThisTick
+                        };
+                        InputSource::Link {
+                            link: links.link(self, w.group, kind),
+                            offset,
+                            feedback,
+                        }
+                    }
+                }
+            })
+            .collect();
+        let outputs = s
+            .outputs
+            .iter()
+            .map(|&k| (gp.layout.slots[k].offset, gp.layout.slots[k].size))
+            .collect();
+        let values = s.values.map(|k| {
+            (
+                gp.layout.slots[k].offset,
+                gp.layout.slots[k].value_names.len(),
+            )
+        });
+        StageBinding {
+            inputs,
+            outputs,
+            values,
+        }
+    }
+}
+
+/// The links of one group as they are found: one per other group.
+struct LinkSet {
+    /// The group runs on this machine (it never waits for a remote one).
+    local: bool,
+    links: Vec<LinkPlan>,
+}
+
+impl LinkSet {
+    /// The link to group `g` for a reason of `kind`: the strongest reason wins (remote > this
+    /// tick > feedback > lockstep). Returns its index.
+    fn link(&mut self, plan: &Plan, g: usize, kind: LinkKind) -> usize {
+        let kind = if self.local && plan.groups[g].remote.is_some() {
+            LinkKind::Remote
+        } else {
+            kind
+        };
+        let rank = |k: LinkKind| match k {
+            LinkKind::Remote => 3,
+            LinkKind::ThisTick => 2,
+            LinkKind::Feedback => 1,
+            LinkKind::Lockstep => 0,
+        };
+        if let Some(k) = self.links.iter().position(|l| l.group == g) {
+            if rank(kind) > rank(self.links[k].kind) {
+                self.links[k].kind = kind;
+            }
+            return k;
+        }
+        self.links.push(LinkPlan { group: g, kind });
+        self.links.len() - 1
     }
 }
 

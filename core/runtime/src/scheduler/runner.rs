@@ -194,46 +194,9 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
         let publisher = ipc.frame_publisher(layout)?;
         let injections = ipc.inject_subscriber(layout)?;
         let links = Links::open(&ipc, plan, group, &run)?;
-        let stages: Vec<BoundStage> = plan.groups[group]
-            .stages
-            .iter()
-            .zip(instances)
-            .zip(&run.stages)
-            .map(|((&si, instance), binding)| {
-                let (inputs, outputs) = empty_slots(binding.inputs.len(), binding.outputs.len());
-                BoundStage {
-                    name: plan.stages[si].name.clone(),
-                    inputs,
-                    outputs,
-                    binding: binding.clone(),
-                    histogram: crate::stats::step_histogram(),
-                    instance,
-                    steps: 0,
-                    errors: 0,
-                    panicked_at: None,
-                    earlier: Vec::new(),
-                    fresh_from_swap: false,
-                    replayed: None,
-                }
-            })
-            .collect();
-        let mut stages = stages;
+        let mut stages = bind_stages(plan, group, instances, &run);
         if let Some(r) = &options.replay {
-            for st in &mut stages {
-                let outputs: Vec<(String, usize, usize, u64)> = st
-                    .binding
-                    .outputs
-                    .iter()
-                    .filter_map(|&(offset, size)| {
-                        layout
-                            .slots
-                            .iter()
-                            .find(|s| s.offset == offset)
-                            .map(|s| (s.qualified(), offset, size, s.type_id))
-                    })
-                    .collect();
-                st.replayed = r.ports_of(&st.name, &outputs).map_err(RunError::Replay)?;
-            }
+            replay_outputs(&mut stages, layout, r)?;
         }
         // The swap server starts before this thread is pinned and raised to SCHED_FIFO, so it
         // never competes with the tick for its CPU.
@@ -259,17 +222,7 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
         for w in apply_thread_settings(cpu, cfg.fifo_priority) {
             eprintln!("{w}");
         }
-        let mut shadow: Vec<u64> = vec![0; layout.words];
-        let header = FrameHeader {
-            magic: FRAME_MAGIC,
-            layout_hash: layout.hash,
-            seq: 0,
-            stamp_ns: 0,
-            flags: 0,
-            origin_ns: 0,
-        };
-        // SAFETY: the frame starts with room for a header, and u64 words are 8-aligned.
-        unsafe { (shadow.as_mut_ptr() as *mut FrameHeader).write(header) };
+        let shadow = first_frame(layout);
         let status_thread = super::status::StatusThread::spawn::<S>(
             board.clone(),
             options.prefix.clone(),
@@ -314,27 +267,35 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
             _status_thread: status_thread,
             run,
         };
-        let ctx = wait_context(plan, group, &runner.run, 0, now, &runner.stop);
-        runner.seq = runner.links.connect(
-            &runner.node,
-            &ctx,
-            &runner.publisher,
-            runner.run.subscribers_expected,
-            &mut runner.events,
-        )?;
-        if options.recorder {
-            runner.recorder = Some(super::recorder::RecorderLink::attach(
-                &runner.node,
-                &mut runner.publisher,
-                &cfg.name,
-                &plan.groups[group].name,
-                runner.run.simulated,
-            )?);
-        }
+        runner.connect(options.recorder)?;
         runner.start_stages()?;
         // The schedule starts now: waiting for a recorder or a slow `start` is not an overrun.
         runner.pacer = Pacer::new(Duration::from_nanos(runner.run.period_ns), Instant::now());
         Ok(runner)
+    }
+
+    /// Connects to the other groups (and waits for the subscribers the plan expects), then to
+    /// the recorder when there is one.
+    fn connect(&mut self, recorder: bool) -> Result<(), RunError> {
+        let (plan, group) = (self.plan, self.group);
+        let ctx = wait_context(plan, group, &self.run, 0, self.start_wall, &self.stop);
+        self.seq = self.links.connect(
+            &self.node,
+            &ctx,
+            &self.publisher,
+            self.run.subscribers_expected,
+            &mut self.events,
+        )?;
+        if recorder {
+            self.recorder = Some(super::recorder::RecorderLink::attach(
+                &self.node,
+                &mut self.publisher,
+                &plan.file.config.name,
+                &plan.groups[group].name,
+                self.run.simulated,
+            )?);
+        }
+        Ok(())
     }
 
     /// Starts the live-swap server when this group can be asked for one.
@@ -1067,6 +1028,80 @@ impl<S: Service + 'static> Drop for Runner<'_, S> {
     fn drop(&mut self) {
         self.stop_stages();
     }
+}
+
+/// The stages of group `group`, each with its created instance and its binding.
+fn bind_stages(
+    plan: &Plan,
+    group: usize,
+    instances: Vec<StageInstance>,
+    run: &GroupRun,
+) -> Vec<BoundStage> {
+    plan.groups[group]
+        .stages
+        .iter()
+        .zip(instances)
+        .zip(&run.stages)
+        .map(|((&si, instance), binding)| {
+            let (inputs, outputs) = empty_slots(binding.inputs.len(), binding.outputs.len());
+            BoundStage {
+                name: plan.stages[si].name.clone(),
+                inputs,
+                outputs,
+                binding: binding.clone(),
+                histogram: crate::stats::step_histogram(),
+                instance,
+                steps: 0,
+                errors: 0,
+                panicked_at: None,
+                earlier: Vec::new(),
+                fresh_from_swap: false,
+                replayed: None,
+            }
+        })
+        .collect()
+}
+
+/// Which outputs of each stage a replay writes from the recording instead of stepping it.
+fn replay_outputs(
+    stages: &mut [BoundStage],
+    layout: &crate::frame::FrameLayout,
+    replay: &super::replay::Replay,
+) -> Result<(), RunError> {
+    for st in stages {
+        let outputs: Vec<(String, usize, usize, u64)> = st
+            .binding
+            .outputs
+            .iter()
+            .filter_map(|&(offset, size)| {
+                layout
+                    .slots
+                    .iter()
+                    .find(|s| s.offset == offset)
+                    .map(|s| (s.qualified(), offset, size, s.type_id))
+            })
+            .collect();
+        st.replayed = replay
+            .ports_of(&st.name, &outputs)
+            .map_err(RunError::Replay)?;
+    }
+    Ok(())
+}
+
+/// The frame before the first tick: its header (tick 0), every port never written.
+fn first_frame(layout: &crate::frame::FrameLayout) -> Vec<u64> {
+    let mut shadow: Vec<u64> = vec![0; layout.words];
+    let header = FrameHeader {
+        magic: FRAME_MAGIC,
+        layout_hash: layout.hash,
+        seq: 0,
+        stamp_ns: 0,
+        flags: 0,
+        origin_ns: 0,
+    };
+    // SAFETY: the frame starts with room for a header, and u64 words are 8-aligned.
+    unsafe { (shadow.as_mut_ptr() as *mut FrameHeader).write(header) };
+    shadow
 }
 
 /// Stamps the message at `at` (a port in a frame) as written in tick `seq` at `stamp_ns`.
