@@ -901,3 +901,93 @@ impl Drop for StageInstance {
         unsafe { (self.plugin.header.destroy)(self.handle) };
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use pliant_sdk::{Context, Stage, StageError, Tick, inputs, outputs};
+
+    use super::*;
+
+    inputs! {
+        /// None.
+        pub struct NoInputs {}
+    }
+    outputs! {
+        /// None.
+        pub struct NoOutputs {}
+    }
+
+    /// A stage whose only difference is what it declares.
+    macro_rules! declaring {
+        ($name:ident, $($decl:tt)*) => {
+            struct $name;
+            impl Stage for $name {
+                type Inputs<'a> = NoInputs<'a>;
+                type Outputs<'a> = NoOutputs<'a>;
+                $($decl)*
+                fn create(_: &str, _: &Context<'_>) -> Result<Self, StageError> {
+                    Ok($name)
+                }
+                fn step(&mut self, _: &mut Tick, _: NoInputs<'_>, _: NoOutputs<'_>) -> Result<(), StageError> {
+                    Ok(())
+                }
+            }
+        };
+    }
+
+    declaring!(
+        ThirtyThreeEvents,
+        const EVENTS: &'static [&'static str] = &["said"; 33];
+    );
+    declaring!(
+        FiveNumbers,
+        const EVENTS: &'static [&'static str] = &["fine {}", "{} {} {x} {n} {}"];
+    );
+    declaring!(
+        BadValueName,
+        const VALUES: &'static [&'static str] = &["gain", "not a name"];
+    );
+    declaring!(
+        AtTheLimits,
+        const EVENTS: &'static [&'static str] = &["{} {} {x} {n}"; 32];,
+        const VALUES: &'static [&'static str] = &["gain"];
+    );
+
+    fn load<S: Stage>() -> Result<Plugin, LoadError> {
+        Plugin::from_static(pliant_sdk::__glue::static_header::<S>("declaring", "0"))
+    }
+
+    #[test]
+    fn more_events_than_the_abi_keeps_are_refused_by_the_plugins_name() {
+        let e = load::<ThirtyThreeEvents>().err().expect("refused");
+        assert!(matches!(e, LoadError::BadDescriptor(_)), "{e}");
+        assert!(e.to_string().contains("events"), "{e}");
+    }
+
+    #[test]
+    fn an_event_with_more_numbers_than_a_slot_holds_is_refused() {
+        let e = load::<FiveNumbers>().err().expect("refused");
+        assert!(
+            e.to_string()
+                .contains("event \"{} {} {x} {n} {}\" takes more than 4 numbers"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn a_value_name_that_is_not_an_identifier_is_refused() {
+        let e = load::<BadValueName>().err().expect("refused");
+        assert!(
+            e.to_string()
+                .contains("\"not a name\" is not a plain identifier"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn what_fits_the_abi_exactly_loads() {
+        let p = load::<AtTheLimits>().expect("at the limits");
+        assert_eq!(p.events.len(), pliant_sdk::abi::MAX_EVENTS);
+        assert_eq!(p.values, ["gain"]);
+    }
+}

@@ -83,7 +83,7 @@ impl Stage for Pair {
 
 /// `talker`: passes its input on, and says how far each tick is from the last multiple of
 /// ten (event 0) and, at every tenth tick, that it reached it (event 1) — nine times in that
-/// step, beyond what one step keeps.
+/// step, beyond what one step keeps; at tick 15 it says an event it does not declare (7).
 pub struct Talker;
 impl Stage for Talker {
     type Inputs<'a> = OneInput<'a>;
@@ -103,6 +103,8 @@ impl Stage for Talker {
             for _ in 0..9 {
                 t.event(1, &[t.seq() as f64]);
             }
+        } else if t.seq() == 15 {
+            t.event(7, &[15.0]);
         } else {
             t.event(0, &[past as f64, 0.0]);
         }

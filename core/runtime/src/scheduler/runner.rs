@@ -1187,7 +1187,12 @@ mod tests {
             s.events[0],
             "tick 1: stage `chatty` (plugin talker): 1 ticks past a tenth (joint θ1)"
         );
-        assert_eq!(said("ticks past a tenth"), 18);
+        assert_eq!(said("ticks past a tenth"), 17);
+        // A code beyond its templates is said as such, never indexed past them.
+        assert_eq!(
+            said("tick 15: stage `chatty` (plugin talker): an event it does not declare (code 7)"),
+            1
+        );
         // Nine said at tick 10, eight kept, the ninth counted.
         assert_eq!(
             said("tick 10: stage `chatty` (plugin talker): reached 0x000a"),
