@@ -935,23 +935,14 @@ mod tests {
         };
     }
 
-    declaring!(
-        ThirtyThreeEvents,
-        const EVENTS: &'static [&'static str] = &["said"; 33];
-    );
-    declaring!(
-        FiveNumbers,
-        const EVENTS: &'static [&'static str] = &["fine {}", "{} {} {x} {n} {}"];
-    );
-    declaring!(
-        BadValueName,
-        const VALUES: &'static [&'static str] = &["gain", "not a name"];
-    );
-    declaring!(
+    declaring! { ThirtyThreeEvents, const EVENTS: &'static [&'static str] = &["said"; 33]; }
+    declaring! { FiveNumbers, const EVENTS: &'static [&'static str] = &["fine {}", "{} {} {x} {n} {}"]; }
+    declaring! { BadValueName, const VALUES: &'static [&'static str] = &["gain", "not a name"]; }
+    declaring! {
         AtTheLimits,
-        const EVENTS: &'static [&'static str] = &["{} {} {x} {n}"; 32];,
+        const EVENTS: &'static [&'static str] = &["{} {} {x} {n}"; 32];
         const VALUES: &'static [&'static str] = &["gain"];
-    );
+    }
 
     fn load<S: Stage>() -> Result<Plugin, LoadError> {
         Plugin::from_static(pliant_sdk::__glue::static_header::<S>("declaring", "0"))
