@@ -382,7 +382,7 @@ fn send_target_injects_a_target_into_a_running_thesis_pipeline() {
     let t0 = Instant::now();
     loop {
         let m = mode();
-        if m.contains(&format!("target_id: {id},"))
+        if pliant_tests::echoed(&m).is_some_and(|e| e.value["target_id"].to_string() == id)
             && echoed_event(&m) == Some(SafetyEvent::TARGET_REACHED)
         {
             break; // reached
@@ -456,7 +456,7 @@ fn send_target_injects_a_target_into_a_running_thesis_pipeline() {
     let out = run.wait_with_output().unwrap();
     assert!(out.status.success());
     let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(stderr.contains("rejected: unreachable: the target is 550.0 mm from the shoulder, the arm reaches 18.0…522.0 mm; the arm stays where it is"), "{stderr}");
+    assert!(stderr.contains("rejected: unreachable: the target is 550 mm from the shoulder, the arm reaches 18…522 mm; the arm stays where it is"), "{stderr}");
     assert!(stderr.contains("rejected: its speed 1000000000 m/s is above the pipeline's ceiling 0.25 m/s (limits: cartesian_speed_m_s)"), "{stderr}");
     std::fs::remove_dir_all(root.join("runs").join(&run_name)).ok();
     std::fs::remove_dir_all(path.parent().unwrap()).ok();

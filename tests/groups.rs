@@ -244,7 +244,9 @@ fn one_process_per_stage_runs_the_thesis_pipeline_in_real_time() {
             .take_while(|c| c.is_ascii_digit())
             .collect();
         std::thread::sleep(Duration::from_millis(100));
-        if echo(&prefix, "safety.mode").contains(&format!("target_id: {id},")) {
+        if pliant_tests::echoed(&echo(&prefix, "safety.mode"))
+            .is_some_and(|e| e.value["target_id"].to_string() == id)
+        {
             accepted = true;
             break;
         }

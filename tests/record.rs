@@ -166,10 +166,9 @@ fn a_recorder_killed_outright_leaves_a_file_that_reads_to_its_last_second_and_th
     let recorder = spawn(&prefix, &["record", "--out", out.to_str().unwrap()]);
     let tick = |prefix: &IpcPrefix| -> u64 {
         let line = echo(prefix, "safety.mode");
-        line.split_whitespace()
-            .nth(1)
-            .and_then(|t| t.parse().ok())
+        pliant_tests::echoed(&line)
             .unwrap_or_else(|| panic!("{line}"))
+            .tick
     };
     // From the moment it records (attaching takes what a loaded machine gives it).
     wait_for("the recorder to attach", Duration::from_secs(30), || {
@@ -318,10 +317,9 @@ fn a_stages_named_values_are_channels_of_the_recording_and_echo_shows_them() {
             .replace("clock: Simulated", "clock: RealTime");
         let (run, file, run_name) = start_in_standby(&prefix, "values_echo", &text);
         let said = echo(&prefix, "admittance.values");
-        assert!(
-            said.contains("damping_n_s_per_m: 20, speed_m_s: "),
-            "{said}"
-        );
+        let values = pliant_tests::echoed(&said).unwrap_or_else(|| panic!("{said}"));
+        assert_eq!(values.numbers("damping_n_s_per_m"), [20.0], "{said}");
+        assert!(values.value["speed_m_s"].is_number(), "{said}");
         stop(prefix, run, &file, &run_name);
     }
     let prefix = IpcPrefix::new();

@@ -162,13 +162,26 @@ impl Safety {
         });
     }
 
-    /// Says why target `t` was refused, with its numbers.
-    fn say_refusal(&mut self, refusal: TargetRefusal, t: &CartesianTarget) {
+    /// Says why target `t` was refused (at joints `q`), with its numbers.
+    fn say_refusal(&mut self, refusal: TargetRefusal, t: &CartesianTarget, q: &[f64; 4]) {
         let id = f64::from(t.id);
         let [x, y, z] = t.position;
         let ceiling = self.limits.cartesian_speed().value;
+        let mm = |m: f64| (m * 1e4).round() / 10.0;
+        let reach = match self
+            .geometry
+            .ik(&Vector3::from(t.position), q, &self.joints)
+        {
+            Err(pliant_arm::IkError::OutOfReach { distance, min, max }) => {
+                Some([id, mm(distance), mm(min), mm(max)])
+            }
+            _ => None,
+        };
         match refusal {
-            TargetRefusal::OUT_OF_REACH => self.say(said::OUT_OF_REACH, &[id, x, y, z]),
+            TargetRefusal::OUT_OF_REACH => match reach {
+                Some(numbers) => self.say(said::OUT_OF_REACH, &numbers),
+                None => self.say(said::PATH_LEAVES_WORKSPACE, &[id, x, y, z]),
+            },
             TargetRefusal::JOINT_LIMIT => self.say(said::JOINT_LIMIT, &[id, x, y, z]),
             TargetRefusal::SPEED_ABOVE_CEILING => {
                 self.say(said::SPEED_ABOVE_CEILING, &[id, t.speed, ceiling])
@@ -283,10 +296,10 @@ impl Stage for Safety {
     const EVENTS: &'static [&'static str] = &[
         "target #{} queued: the sensor is still taring (or the joints have not arrived); it is taken when the arm is ready",
         "target #{} rejected: the arm holds in a fault (stale, NaN or saturated inputs); send it again when the fault has cleared",
-        "target #{} ({}, {}, {}) m rejected: it is out of reach (farther than the arm reaches, or closer than it folds); the arm stays where it is",
+        "target #{} rejected: unreachable: the target is {} mm from the shoulder, the arm reaches {}…{} mm; the arm stays where it is",
         "target #{} ({}, {}, {}) m rejected: every joint solution puts a joint outside its range; the arm stays where it is",
         "target #{} ({}, {}, {}) m rejected: the straight path to it leaves the workspace; the arm stays where it is",
-        "target #{} rejected: its speed {} m/s is above the pipeline's Cartesian speed ceiling {} m/s; the arm stays where it is",
+        "target #{} rejected: its speed {} m/s is above the pipeline's ceiling {} m/s (limits: cartesian_speed_m_s); the arm stays where it is",
         "target #{} rejected: its position or speed is not a finite number; the arm stays where it is",
         "target #{} rejected: its speed {} m/s is below 0.001 m/s, so the arm would never arrive (0 asks for the configured speed); the arm stays where it is",
     ];
@@ -532,7 +545,7 @@ impl Safety {
                 );
             }
             Err((refusal, _)) => {
-                self.say_refusal(refusal, &t);
+                self.say_refusal(refusal, &t, &now.q);
                 self.decide(SafetyEvent::TARGET_REJECTED, t.id, refusal, now.seq);
             }
         }
@@ -776,7 +789,7 @@ mod tests {
         assert_eq!(
             t.said(),
             [
-                "target #4 (2, 0, 0) m rejected: it is out of reach (farther than the arm reaches, or closer than it folds); the arm stays where it is"
+                "target #4 rejected: unreachable: the target is 2000 mm from the shoulder, the arm reaches 18…522 mm; the arm stays where it is"
             ]
         );
         // The same target is not decided again, nor said again.
