@@ -76,6 +76,9 @@ pub struct Plugin {
     pub outputs: Vec<PortInfo>,
     /// It reads the pipeline's robot description (`Stage::USES_ROBOT`).
     pub uses_robot: bool,
+    /// It reads its config and the robot description as flat settings
+    /// ([`pliant_sdk::flat`]), not RON (a C or C++ stage).
+    pub flat_settings: bool,
     /// The names of the values it publishes per tick besides its ports (`Stage::VALUES`).
     pub values: Vec<String>,
     /// The templates of the events it says from `step` (`Stage::EVENTS`).
@@ -657,6 +660,7 @@ unsafe fn check_header(header_ptr: *const PluginHeader, path: &Path) -> Result<P
         inputs: ports(desc.inputs, desc.n_inputs)?,
         outputs: ports(desc.outputs, desc.n_outputs)?,
         uses_robot: desc.uses & pliant_sdk::abi::USES_ROBOT != 0,
+        flat_settings: desc.uses & pliant_sdk::abi::USES_FLAT_SETTINGS != 0,
         library: path.to_path_buf(),
         hash: String::new(),
         header,
@@ -781,16 +785,72 @@ impl StageInstance {
         } else {
             ""
         };
+        // A stage that reads flat settings gets them made from the RON texts here, and its
+        // errors about a line of them are located at that line's key in the RON text.
+        let flat = if plugin.flat_settings {
+            let flat = |text: &str, in_robot: bool| {
+                pliant_sdk::flat::flatten(text).map_err(|e| CallError::Failed {
+                    message: e.message,
+                    location: e.location,
+                    in_robot,
+                })
+            };
+            let robot = if robot.is_empty() {
+                String::new()
+            } else {
+                flat(robot, true)?
+            };
+            Some((flat(config, false)?, robot))
+        } else {
+            None
+        };
+        let (config_text, robot_text) = match &flat {
+            Some((c, r)) => (c.as_str(), r.as_str()),
+            None => (config, robot),
+        };
         let context = CreateContext {
-            robot: StrRef::borrow(robot),
+            robot: StrRef::borrow(robot_text),
             limits: *limits,
             rate_hz,
         };
         // SAFETY: ABI contract: valid strings and context, host-owned buffer, out pointer.
         let status = unsafe {
-            (plugin.header.create)(StrRef::borrow(config), &context, &mut buf, &mut handle)
+            (plugin.header.create)(StrRef::borrow(config_text), &context, &mut buf, &mut handle)
         };
-        outcome(status, &buf)?;
+        outcome(status, &buf).map_err(|e| match (&flat, e) {
+            (
+                Some((flat_config, flat_robot)),
+                CallError::Failed {
+                    message,
+                    location: Some((line, _)),
+                    in_robot,
+                },
+            ) => {
+                let (flat, ron) = if in_robot {
+                    (flat_robot, robot)
+                } else {
+                    (flat_config, config)
+                };
+                // The key, or the nearest field above it that the text writes (`joints.min`
+                // for `joints.min.0`).
+                let location = pliant_sdk::flat::key_of_line(flat, line).and_then(|key| {
+                    let fields = pliant_sdk::Fields::of(ron);
+                    let mut path = key;
+                    loop {
+                        if let Some(at) = fields.locate(path) {
+                            return Some(at);
+                        }
+                        path = path.rsplit_once('.')?.0;
+                    }
+                });
+                CallError::Failed {
+                    message,
+                    location,
+                    in_robot,
+                }
+            }
+            (_, e) => e,
+        })?;
         if handle.is_null() {
             return Err(CallError::Failed {
                 message: "create returned no stage".into(),

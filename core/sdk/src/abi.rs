@@ -166,6 +166,11 @@ pub struct StageDesc {
 
 /// [`StageDesc::uses`]: the stage reads the pipeline's robot description.
 pub const USES_ROBOT: u32 = 1;
+/// [`StageDesc::uses`]: the stage reads its config, and the robot description, as flat
+/// settings ([`crate::flat`]: one `key = value` line per scalar) instead of RON: for stages in
+/// C and C++. An error it reports at line N of that text is about line N's key; the runtime
+/// locates the key in the RON text.
+pub const USES_FLAT_SETTINGS: u32 = 2;
 
 /// What the runtime hands `create` besides the stage's own config (ABI 3).
 #[repr(C)]

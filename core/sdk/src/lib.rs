@@ -18,6 +18,7 @@
 pub mod abi;
 pub mod events;
 pub mod files;
+pub mod flat;
 pub mod limits;
 pub mod msg;
 mod settings;

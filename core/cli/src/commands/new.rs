@@ -27,21 +27,44 @@ pub enum NewWhat {
         #[arg(long, visible_alias = "dir", default_value = "plugins")]
         out: std::path::PathBuf,
         /// The pliant-sdk crate a crate outside the workspace depends on (default: the one
-        /// this pliant was built from).
+        /// this pliant was built from); for `--lang cpp`, the SDK whose `include/` folder
+        /// (pliant.h, pliant.hpp) the Makefile uses.
         #[arg(long)]
         sdk: Option<std::path::PathBuf>,
+        /// The stage's language: `rust` (a crate), or `cpp` (a C++17 file, its test and a
+        /// Makefile: `make` builds the plugin, `make test` runs its tests).
+        #[arg(long, value_enum, default_value_t = Lang::Rust)]
+        lang: Lang,
     },
+}
+
+/// The language of a new stage.
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Lang {
+    /// A Rust crate (a cdylib on pliant-sdk).
+    Rust,
+    /// C++17 on the generated C header and pliant.hpp, built by make.
+    Cpp,
 }
 
 pub fn run(a: &NewArgs) -> Result<crate::error::Done, crate::error::CliError> {
     match &a.what {
-        NewWhat::Stage { name, out, sdk } => create(name, out, sdk.as_deref())
-            .map(crate::error::Done::Said)
-            .map_err(crate::error::CliError::Failed),
+        NewWhat::Stage {
+            name,
+            out,
+            sdk,
+            lang,
+        } => match lang {
+            Lang::Rust => create(name, out, sdk.as_deref()),
+            Lang::Cpp => create_cpp(name, out, sdk.as_deref()),
+        }
+        .map(crate::error::Done::Said)
+        .map_err(crate::error::CliError::Failed),
     }
 }
 
-fn create(name: &str, dir: &Path, sdk: Option<&Path>) -> Result<String, String> {
+/// Refuses a name that is not a plugin name.
+fn check_name(name: &str) -> Result<(), String> {
     let valid = !name.is_empty()
         && name
             .chars()
@@ -52,6 +75,72 @@ fn create(name: &str, dir: &Path, sdk: Option<&Path>) -> Result<String, String> 
             "`{name}` is not a valid plugin name; use lowercase letters, digits and `_`, starting with a letter, e.g. `my_detour_rule`"
         ));
     }
+    Ok(())
+}
+
+/// `my_detour_rule` → `MyDetourRule`.
+fn type_name_of(name: &str) -> String {
+    name.split('_')
+        .filter(|p| !p.is_empty())
+        .map(|p| {
+            let mut c = p.chars();
+            c.next()
+                .map(|f| f.to_ascii_uppercase().to_string() + c.as_str())
+                .unwrap_or_default()
+        })
+        .collect()
+}
+
+/// Creates `dir/name` with a C++ stage from the template (examples/cpp/wrench_gain), its test
+/// and a Makefile whose include folder is the SDK's.
+fn create_cpp(name: &str, dir: &Path, sdk: Option<&Path>) -> Result<String, String> {
+    check_name(name)?;
+    let root = dir.join(name);
+    if root.exists() {
+        return Err(format!(
+            "{} already exists; pick another name or remove it",
+            root.display()
+        ));
+    }
+    let sdk = match sdk {
+        Some(p) => p.canonicalize().map_err(|e| {
+            format!("--sdk {}: {e}; give the folder of the pliant-sdk crate (core/sdk in the pliant repository)", p.display())
+        })?,
+        None => sdk_path().ok_or_else(|| {
+            "the pliant-sdk sources this pliant was built from are gone; pass `--sdk PATH` (the folder core/sdk of a pliant checkout)".to_string()
+        })?,
+    };
+    let include = sdk.join("include");
+    if !include.join("pliant.hpp").exists() {
+        return Err(format!(
+            "{} has no pliant.hpp: give `--sdk` the folder core/sdk of a pliant checkout",
+            include.display()
+        ));
+    }
+    let type_name = type_name_of(name);
+    let fill = |text: &str| {
+        text.replace(CPP_TEMPLATE_NAME, name)
+            .replace(CPP_TEMPLATE_TYPE, &type_name)
+            .replace(CPP_TEMPLATE_FILE, name)
+            .replace(CPP_TEMPLATE_INCLUDE, &include.display().to_string())
+    };
+    std::fs::create_dir_all(&root).map_err(|e| format!("cannot create {}: {e}", root.display()))?;
+    for (file, text) in [
+        (format!("{name}.cpp"), CPP_TEMPLATE),
+        (format!("test_{name}.cpp"), CPP_TEMPLATE_TEST),
+        ("Makefile".to_string(), CPP_TEMPLATE_MAKEFILE),
+    ] {
+        std::fs::write(root.join(&file), fill(text))
+            .map_err(|e| format!("cannot write {}: {e}", root.join(&file).display()))?;
+    }
+    Ok(format!(
+        "created {root}\n\nnext:\n  1. edit {root}/{name}.cpp (ports, settings, step)\n  2. make -C {root} test   (its tests)\n  3. make -C {root}        (the plugin: {root}/build/lib{name}.so)\n  4. let pliant find it: export PLIANT_PLUGIN_DIR={root}/build\n  5. add it to pipeline.ron:\n       Stage(name: \"{name}\", plugin: \"{name}\", config: (gain: 1.0), inputs: {{\"wrench\": \"calibration.wrench\"}}),\n  6. pliant check pipeline.ron",
+        root = root.display()
+    ))
+}
+
+fn create(name: &str, dir: &Path, sdk: Option<&Path>) -> Result<String, String> {
+    check_name(name)?;
     let root = dir.join(name);
     if root.exists() {
         return Err(format!(
@@ -92,16 +181,7 @@ fn create(name: &str, dir: &Path, sdk: Option<&Path>) -> Result<String, String> 
     let cargo = format!(
         "[package]\nname = \"{name}\"\ndescription = \"A pliant stage plugin\"\n{package_fields}\npublish = false\n\n[lib]\ncrate-type = [\"cdylib\", \"rlib\"]\n\n[dependencies]\n{sdk_dep}\n{serde_dep}\n{own_workspace}"
     );
-    let type_name: String = name
-        .split('_')
-        .filter(|p| !p.is_empty())
-        .map(|p| {
-            let mut c = p.chars();
-            c.next()
-                .map(|f| f.to_ascii_uppercase().to_string() + c.as_str())
-                .unwrap_or_default()
-        })
-        .collect();
+    let type_name = type_name_of(name);
     let lib = TEMPLATE
         .replace(TEMPLATE_NAME, name)
         .replace(TEMPLATE_TYPE, &type_name);
@@ -204,6 +284,18 @@ const TEMPLATE: &str = include_str!("../../../../plugins/wrench_gain/src/lib.rs"
 /// The template's plugin name and type name, replaced by the new stage's.
 const TEMPLATE_NAME: &str = "wrench_gain";
 const TEMPLATE_TYPE: &str = "WrenchGain";
+
+/// The C++ template: the example `examples/cpp/wrench_gain`, built and tested by tests/cpp.rs.
+const CPP_TEMPLATE: &str = include_str!("../../../../examples/cpp/wrench_gain/wrench_gain.cpp");
+const CPP_TEMPLATE_TEST: &str =
+    include_str!("../../../../examples/cpp/wrench_gain/test_wrench_gain.cpp");
+const CPP_TEMPLATE_MAKEFILE: &str = include_str!("../../../../examples/cpp/wrench_gain/Makefile");
+/// What the C++ template's texts are named by (its plugin name, class, files and include
+/// folder), replaced by the new stage's, in this order.
+const CPP_TEMPLATE_NAME: &str = "wrench_gain_cpp";
+const CPP_TEMPLATE_TYPE: &str = "WrenchGainCpp";
+const CPP_TEMPLATE_FILE: &str = "wrench_gain";
+const CPP_TEMPLATE_INCLUDE: &str = "../../../core/sdk/include";
 
 #[cfg(test)]
 mod workspace_tests {
