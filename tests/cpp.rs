@@ -326,3 +326,37 @@ fn a_stage_from_new_stage_lang_cpp_builds_with_make_loads_and_runs() {
     std::fs::remove_dir_all(workspace_root().join("runs").join(&run_name)).ok();
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn a_cpp_stage_is_swapped_in_live_like_a_rust_one() {
+    let Some(plugins) = build_example("detour_thesis", "all") else {
+        return;
+    };
+    let prefix = IpcPrefix::new();
+    let text = std::fs::read_to_string(workspace_root().join("pipeline.ron"))
+        .unwrap()
+        .replace("clock: Simulated", "clock: RealTime");
+    let (run, file, run_name) =
+        pliant_tests::processes::start_in_standby(&prefix, "cpp_swap", &text);
+    let library = plugins.join("libdetour_thesis_cpp.so");
+    let out = pliant_tests::pliant(&prefix, &["swap", "detour", library.to_str().unwrap()]);
+    let said = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(out.status.success(), "{said}");
+    assert!(said.contains("detour_thesis_cpp"), "{said}");
+    // And back to the Rust rule.
+    let back = pliant_tests::pliant(&prefix, &["swap", "detour", "detour_thesis"]);
+    assert!(
+        back.status.success(),
+        "{}",
+        String::from_utf8_lossy(&back.stderr)
+    );
+    let log = pliant_tests::processes::stop(prefix, run, &file, &run_name);
+    assert!(
+        log.contains("detour_thesis_cpp"),
+        "the summary keeps the C++ rule's row: {log}"
+    );
+}

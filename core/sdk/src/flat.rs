@@ -28,9 +28,15 @@ use ron::Value;
 
 /// `text` (RON) as flat settings; `Err` with RON's own message where the text is not RON.
 pub fn flatten(text: &str) -> Result<String, crate::StageError> {
+    if text.trim().is_empty() {
+        return Ok(String::new());
+    }
     let value: Value = crate::parse_config(text)?;
     let mut out = String::new();
-    write_value(&mut out, "", &value);
+    // `()` (no settings) and `None` write nothing.
+    if !matches!(value, Value::Unit | Value::Option(None)) {
+        write_value(&mut out, "", &value);
+    }
     Ok(out)
 }
 
@@ -158,6 +164,13 @@ mod tests {
             if let Ok(x) = v.parse::<f64>() {
                 assert_eq!(format!("{x:?}").parse::<f64>().unwrap(), x);
             }
+        }
+    }
+
+    #[test]
+    fn no_settings_are_no_lines() {
+        for empty in ["", "  \n", "()", "None"] {
+            assert_eq!(flatten(empty).unwrap(), "", "{empty:?}");
         }
     }
 
