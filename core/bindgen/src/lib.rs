@@ -77,6 +77,31 @@ fn rust_sizes() -> BTreeMap<&'static str, usize> {
     m
 }
 
+/// Rust's alignment of every struct the header declares.
+fn rust_aligns() -> BTreeMap<&'static str, usize> {
+    use core::mem::align_of;
+    let mut m: BTreeMap<&'static str, usize> = [
+        ("StrRef", align_of::<abi::StrRef>()),
+        ("PortDesc", align_of::<abi::PortDesc>()),
+        ("StageDesc", align_of::<abi::StageDesc>()),
+        ("MotionLimits", align_of::<pliant_sdk::MotionLimits>()),
+        ("CreateContext", align_of::<abi::CreateContext>()),
+        ("ErrorBuf", align_of::<abi::ErrorBuf>()),
+        ("EventSlot", align_of::<abi::EventSlot>()),
+        ("TickInfo", align_of::<abi::TickInfo>()),
+        ("InputSlot", align_of::<abi::InputSlot>()),
+        ("OutputSlot", align_of::<abi::OutputSlot>()),
+        ("PluginHeader", align_of::<abi::PluginHeader>()),
+        ("Header", align_of::<pliant_sdk::Header>()),
+    ]
+    .into_iter()
+    .collect();
+    for m_info in pliant_sdk::CATALOG {
+        m.insert(m_info.short_name, m_info.align);
+    }
+    m
+}
+
 /// The constants array lengths are written with.
 fn array_len(name: &str) -> usize {
     match name {
@@ -459,10 +484,16 @@ impl Generator {
             "the C layout of {} ({size} bytes) differs from Rust's ({rust}): the generator's type rules need a look",
             s.name
         );
+        assert_eq!(
+            align,
+            rust_aligns()[s.name.as_str()],
+            "the C alignment of {}",
+            s.name
+        );
         text.push_str("};\n\n");
         let _ = writeln!(
             self.asserts,
-            "PLIANT_STATIC_ASSERT(sizeof(pliant_{0}) == {size}, \"pliant_{0} is {size} bytes in Rust\");",
+            "PLIANT_STATIC_ASSERT(sizeof(pliant_{0}) == {size}, \"pliant_{0} is {size} bytes in Rust\");\nPLIANT_STATIC_ASSERT(PLIANT_ALIGNOF(pliant_{0}) == {align}, \"pliant_{0} is aligned to {align} bytes in Rust\");",
             s.name
         );
         self.asserts.push_str(&asserts);
@@ -500,9 +531,11 @@ pub fn generate() -> String {
 
 #ifdef __cplusplus
 #define PLIANT_STATIC_ASSERT(c, m) static_assert(c, m)
+#define PLIANT_ALIGNOF(t) alignof(t)
 extern "C" {{
 #else
 #define PLIANT_STATIC_ASSERT(c, m) _Static_assert(c, m)
+#define PLIANT_ALIGNOF(t) _Alignof(t)
 #endif
 
 /* The ABI. */
@@ -665,10 +698,11 @@ impl Generator {
             rust_sizes()["PluginHeader"],
             "PluginHeader's C layout"
         );
+        assert_eq!(rust_aligns()["PluginHeader"], 8, "PluginHeader's alignment");
         text.push_str("};\n\n");
         let _ = writeln!(
             self.asserts,
-            "PLIANT_STATIC_ASSERT(sizeof(pliant_PluginHeader) == {size}, \"pliant_PluginHeader is {size} bytes in Rust\");"
+            "PLIANT_STATIC_ASSERT(sizeof(pliant_PluginHeader) == {size}, \"pliant_PluginHeader is {size} bytes in Rust\");\nPLIANT_STATIC_ASSERT(PLIANT_ALIGNOF(pliant_PluginHeader) == 8, \"pliant_PluginHeader is aligned to 8 bytes in Rust\");"
         );
         self.asserts.push_str(&asserts);
         self.out.push_str(&text);

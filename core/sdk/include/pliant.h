@@ -16,9 +16,11 @@
 
 #ifdef __cplusplus
 #define PLIANT_STATIC_ASSERT(c, m) static_assert(c, m)
+#define PLIANT_ALIGNOF(t) alignof(t)
 extern "C" {
 #else
 #define PLIANT_STATIC_ASSERT(c, m) _Static_assert(c, m)
+#define PLIANT_ALIGNOF(t) _Alignof(t)
 #endif
 
 /* The ABI. */
@@ -520,15 +522,18 @@ struct pliant_Probe {
 
 /* Every size and offset is Rust's: a compiler refuses a header that is not the SDK's. */
 PLIANT_STATIC_ASSERT(sizeof(pliant_StrRef) == 16, "pliant_StrRef is 16 bytes in Rust");
+PLIANT_STATIC_ASSERT(PLIANT_ALIGNOF(pliant_StrRef) == 8, "pliant_StrRef is aligned to 8 bytes in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_StrRef, ptr) == 0, "pliant_StrRef.ptr is at byte 0 in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_StrRef, len) == 8, "pliant_StrRef.len is at byte 8 in Rust");
 PLIANT_STATIC_ASSERT(sizeof(pliant_PortDesc) == 48, "pliant_PortDesc is 48 bytes in Rust");
+PLIANT_STATIC_ASSERT(PLIANT_ALIGNOF(pliant_PortDesc) == 8, "pliant_PortDesc is aligned to 8 bytes in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_PortDesc, name) == 0, "pliant_PortDesc.name is at byte 0 in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_PortDesc, type_id) == 16, "pliant_PortDesc.type_id is at byte 16 in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_PortDesc, type_name) == 24, "pliant_PortDesc.type_name is at byte 24 in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_PortDesc, size) == 40, "pliant_PortDesc.size is at byte 40 in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_PortDesc, align) == 44, "pliant_PortDesc.align is at byte 44 in Rust");
 PLIANT_STATIC_ASSERT(sizeof(pliant_StageDesc) == 104, "pliant_StageDesc is 104 bytes in Rust");
+PLIANT_STATIC_ASSERT(PLIANT_ALIGNOF(pliant_StageDesc) == 8, "pliant_StageDesc is aligned to 8 bytes in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_StageDesc, name) == 0, "pliant_StageDesc.name is at byte 0 in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_StageDesc, version) == 16, "pliant_StageDesc.version is at byte 16 in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_StageDesc, inputs) == 32, "pliant_StageDesc.inputs is at byte 32 in Rust");
@@ -542,15 +547,18 @@ PLIANT_STATIC_ASSERT(offsetof(pliant_StageDesc, n_values) == 80, "pliant_StageDe
 PLIANT_STATIC_ASSERT(offsetof(pliant_StageDesc, events) == 88, "pliant_StageDesc.events is at byte 88 in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_StageDesc, n_events) == 96, "pliant_StageDesc.n_events is at byte 96 in Rust");
 PLIANT_STATIC_ASSERT(sizeof(pliant_MotionLimits) == 32, "pliant_MotionLimits is 32 bytes in Rust");
+PLIANT_STATIC_ASSERT(PLIANT_ALIGNOF(pliant_MotionLimits) == 8, "pliant_MotionLimits is aligned to 8 bytes in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_MotionLimits, cartesian_speed_m_s) == 0, "pliant_MotionLimits.cartesian_speed_m_s is at byte 0 in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_MotionLimits, cartesian_accel_m_s2) == 8, "pliant_MotionLimits.cartesian_accel_m_s2 is at byte 8 in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_MotionLimits, contact_threshold_n) == 16, "pliant_MotionLimits.contact_threshold_n is at byte 16 in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_MotionLimits, joint_speed_rad_s) == 24, "pliant_MotionLimits.joint_speed_rad_s is at byte 24 in Rust");
 PLIANT_STATIC_ASSERT(sizeof(pliant_CreateContext) == 56, "pliant_CreateContext is 56 bytes in Rust");
+PLIANT_STATIC_ASSERT(PLIANT_ALIGNOF(pliant_CreateContext) == 8, "pliant_CreateContext is aligned to 8 bytes in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_CreateContext, robot) == 0, "pliant_CreateContext.robot is at byte 0 in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_CreateContext, limits) == 16, "pliant_CreateContext.limits is at byte 16 in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_CreateContext, rate_hz) == 48, "pliant_CreateContext.rate_hz is at byte 48 in Rust");
 PLIANT_STATIC_ASSERT(sizeof(pliant_ErrorBuf) == 40, "pliant_ErrorBuf is 40 bytes in Rust");
+PLIANT_STATIC_ASSERT(PLIANT_ALIGNOF(pliant_ErrorBuf) == 8, "pliant_ErrorBuf is aligned to 8 bytes in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_ErrorBuf, ptr) == 0, "pliant_ErrorBuf.ptr is at byte 0 in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_ErrorBuf, cap) == 8, "pliant_ErrorBuf.cap is at byte 8 in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_ErrorBuf, len) == 16, "pliant_ErrorBuf.len is at byte 16 in Rust");
@@ -559,10 +567,12 @@ PLIANT_STATIC_ASSERT(offsetof(pliant_ErrorBuf, column) == 28, "pliant_ErrorBuf.c
 PLIANT_STATIC_ASSERT(offsetof(pliant_ErrorBuf, origin) == 32, "pliant_ErrorBuf.origin is at byte 32 in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_ErrorBuf, _pad) == 36, "pliant_ErrorBuf._pad is at byte 36 in Rust");
 PLIANT_STATIC_ASSERT(sizeof(pliant_EventSlot) == 40, "pliant_EventSlot is 40 bytes in Rust");
+PLIANT_STATIC_ASSERT(PLIANT_ALIGNOF(pliant_EventSlot) == 8, "pliant_EventSlot is aligned to 8 bytes in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_EventSlot, code) == 0, "pliant_EventSlot.code is at byte 0 in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_EventSlot, n_values) == 4, "pliant_EventSlot.n_values is at byte 4 in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_EventSlot, values) == 8, "pliant_EventSlot.values is at byte 8 in Rust");
 PLIANT_STATIC_ASSERT(sizeof(pliant_TickInfo) == 64, "pliant_TickInfo is 64 bytes in Rust");
+PLIANT_STATIC_ASSERT(PLIANT_ALIGNOF(pliant_TickInfo) == 8, "pliant_TickInfo is aligned to 8 bytes in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_TickInfo, seq) == 0, "pliant_TickInfo.seq is at byte 0 in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_TickInfo, stamp_ns) == 8, "pliant_TickInfo.stamp_ns is at byte 8 in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_TickInfo, period_ns) == 16, "pliant_TickInfo.period_ns is at byte 16 in Rust");
@@ -575,14 +585,17 @@ PLIANT_STATIC_ASSERT(offsetof(pliant_TickInfo, events) == 48, "pliant_TickInfo.e
 PLIANT_STATIC_ASSERT(offsetof(pliant_TickInfo, events_cap) == 56, "pliant_TickInfo.events_cap is at byte 56 in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_TickInfo, events_said) == 60, "pliant_TickInfo.events_said is at byte 60 in Rust");
 PLIANT_STATIC_ASSERT(sizeof(pliant_InputSlot) == 16, "pliant_InputSlot is 16 bytes in Rust");
+PLIANT_STATIC_ASSERT(PLIANT_ALIGNOF(pliant_InputSlot) == 8, "pliant_InputSlot is aligned to 8 bytes in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_InputSlot, data) == 0, "pliant_InputSlot.data is at byte 0 in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_InputSlot, staleness) == 8, "pliant_InputSlot.staleness is at byte 8 in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_InputSlot, _pad) == 12, "pliant_InputSlot._pad is at byte 12 in Rust");
 PLIANT_STATIC_ASSERT(sizeof(pliant_OutputSlot) == 16, "pliant_OutputSlot is 16 bytes in Rust");
+PLIANT_STATIC_ASSERT(PLIANT_ALIGNOF(pliant_OutputSlot) == 8, "pliant_OutputSlot is aligned to 8 bytes in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_OutputSlot, data) == 0, "pliant_OutputSlot.data is at byte 0 in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_OutputSlot, produced) == 8, "pliant_OutputSlot.produced is at byte 8 in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_OutputSlot, _pad) == 12, "pliant_OutputSlot._pad is at byte 12 in Rust");
 PLIANT_STATIC_ASSERT(sizeof(pliant_PluginHeader) == 96, "pliant_PluginHeader is 96 bytes in Rust");
+PLIANT_STATIC_ASSERT(PLIANT_ALIGNOF(pliant_PluginHeader) == 8, "pliant_PluginHeader is aligned to 8 bytes in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_PluginHeader, magic) == 0, "pliant_PluginHeader.magic is at byte 0 in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_PluginHeader, abi_version) == 8, "pliant_PluginHeader.abi_version is at byte 8 in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_PluginHeader, panic_unwind) == 12, "pliant_PluginHeader.panic_unwind is at byte 12 in Rust");
@@ -595,35 +608,42 @@ PLIANT_STATIC_ASSERT(offsetof(pliant_PluginHeader, destroy) == 72, "pliant_Plugi
 PLIANT_STATIC_ASSERT(offsetof(pliant_PluginHeader, start) == 80, "pliant_PluginHeader.start is at byte 80 in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_PluginHeader, stop) == 88, "pliant_PluginHeader.stop is at byte 88 in Rust");
 PLIANT_STATIC_ASSERT(sizeof(pliant_Header) == 16, "pliant_Header is 16 bytes in Rust");
+PLIANT_STATIC_ASSERT(PLIANT_ALIGNOF(pliant_Header) == 8, "pliant_Header is aligned to 8 bytes in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_Header, seq) == 0, "pliant_Header.seq is at byte 0 in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_Header, stamp_ns) == 8, "pliant_Header.stamp_ns is at byte 8 in Rust");
 PLIANT_STATIC_ASSERT(sizeof(pliant_RawCounts) == 48, "pliant_RawCounts is 48 bytes in Rust");
+PLIANT_STATIC_ASSERT(PLIANT_ALIGNOF(pliant_RawCounts) == 8, "pliant_RawCounts is aligned to 8 bytes in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_RawCounts, header) == 0, "pliant_RawCounts.header is at byte 0 in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_RawCounts, counts) == 16, "pliant_RawCounts.counts is at byte 16 in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_RawCounts, status) == 40, "pliant_RawCounts.status is at byte 40 in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_RawCounts, sample) == 44, "pliant_RawCounts.sample is at byte 44 in Rust");
 PLIANT_STATIC_ASSERT(sizeof(pliant_Wrench) == 72, "pliant_Wrench is 72 bytes in Rust");
+PLIANT_STATIC_ASSERT(PLIANT_ALIGNOF(pliant_Wrench) == 8, "pliant_Wrench is aligned to 8 bytes in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_Wrench, header) == 0, "pliant_Wrench.header is at byte 0 in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_Wrench, force) == 16, "pliant_Wrench.force is at byte 16 in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_Wrench, torque) == 40, "pliant_Wrench.torque is at byte 40 in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_Wrench, frame) == 64, "pliant_Wrench.frame is at byte 64 in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_Wrench, flags) == 68, "pliant_Wrench.flags is at byte 68 in Rust");
 PLIANT_STATIC_ASSERT(sizeof(pliant_JointState) == 80, "pliant_JointState is 80 bytes in Rust");
+PLIANT_STATIC_ASSERT(PLIANT_ALIGNOF(pliant_JointState) == 8, "pliant_JointState is aligned to 8 bytes in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_JointState, header) == 0, "pliant_JointState.header is at byte 0 in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_JointState, position) == 16, "pliant_JointState.position is at byte 16 in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_JointState, velocity) == 48, "pliant_JointState.velocity is at byte 48 in Rust");
 PLIANT_STATIC_ASSERT(sizeof(pliant_JointCommand) == 56, "pliant_JointCommand is 56 bytes in Rust");
+PLIANT_STATIC_ASSERT(PLIANT_ALIGNOF(pliant_JointCommand) == 8, "pliant_JointCommand is aligned to 8 bytes in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_JointCommand, header) == 0, "pliant_JointCommand.header is at byte 0 in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_JointCommand, position) == 16, "pliant_JointCommand.position is at byte 16 in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_JointCommand, hold) == 48, "pliant_JointCommand.hold is at byte 48 in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_JointCommand, _pad) == 52, "pliant_JointCommand._pad is at byte 52 in Rust");
 PLIANT_STATIC_ASSERT(sizeof(pliant_CartesianTarget) == 56, "pliant_CartesianTarget is 56 bytes in Rust");
+PLIANT_STATIC_ASSERT(PLIANT_ALIGNOF(pliant_CartesianTarget) == 8, "pliant_CartesianTarget is aligned to 8 bytes in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_CartesianTarget, header) == 0, "pliant_CartesianTarget.header is at byte 0 in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_CartesianTarget, position) == 16, "pliant_CartesianTarget.position is at byte 16 in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_CartesianTarget, speed) == 40, "pliant_CartesianTarget.speed is at byte 40 in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_CartesianTarget, id) == 48, "pliant_CartesianTarget.id is at byte 48 in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_CartesianTarget, _pad) == 52, "pliant_CartesianTarget._pad is at byte 52 in Rust");
 PLIANT_STATIC_ASSERT(sizeof(pliant_WristReference) == 104, "pliant_WristReference is 104 bytes in Rust");
+PLIANT_STATIC_ASSERT(PLIANT_ALIGNOF(pliant_WristReference) == 8, "pliant_WristReference is aligned to 8 bytes in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_WristReference, header) == 0, "pliant_WristReference.header is at byte 0 in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_WristReference, position) == 16, "pliant_WristReference.position is at byte 16 in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_WristReference, velocity) == 40, "pliant_WristReference.velocity is at byte 40 in Rust");
@@ -631,15 +651,18 @@ PLIANT_STATIC_ASSERT(offsetof(pliant_WristReference, joints) == 64, "pliant_Wris
 PLIANT_STATIC_ASSERT(offsetof(pliant_WristReference, solved) == 96, "pliant_WristReference.solved is at byte 96 in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_WristReference, _pad) == 100, "pliant_WristReference._pad is at byte 100 in Rust");
 PLIANT_STATIC_ASSERT(sizeof(pliant_Twist) == 64, "pliant_Twist is 64 bytes in Rust");
+PLIANT_STATIC_ASSERT(PLIANT_ALIGNOF(pliant_Twist) == 8, "pliant_Twist is aligned to 8 bytes in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_Twist, header) == 0, "pliant_Twist.header is at byte 0 in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_Twist, linear) == 16, "pliant_Twist.linear is at byte 16 in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_Twist, angular) == 40, "pliant_Twist.angular is at byte 40 in Rust");
 PLIANT_STATIC_ASSERT(sizeof(pliant_DetourProposal) == 48, "pliant_DetourProposal is 48 bytes in Rust");
+PLIANT_STATIC_ASSERT(PLIANT_ALIGNOF(pliant_DetourProposal) == 8, "pliant_DetourProposal is aligned to 8 bytes in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_DetourProposal, header) == 0, "pliant_DetourProposal.header is at byte 0 in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_DetourProposal, point) == 16, "pliant_DetourProposal.point is at byte 16 in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_DetourProposal, valid) == 40, "pliant_DetourProposal.valid is at byte 40 in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_DetourProposal, _pad) == 44, "pliant_DetourProposal._pad is at byte 44 in Rust");
 PLIANT_STATIC_ASSERT(sizeof(pliant_ModeReport) == 112, "pliant_ModeReport is 112 bytes in Rust");
+PLIANT_STATIC_ASSERT(PLIANT_ALIGNOF(pliant_ModeReport) == 8, "pliant_ModeReport is aligned to 8 bytes in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_ModeReport, header) == 0, "pliant_ModeReport.header is at byte 0 in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_ModeReport, mode) == 16, "pliant_ModeReport.mode is at byte 16 in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_ModeReport, event) == 20, "pliant_ModeReport.event is at byte 20 in Rust");
@@ -655,12 +678,14 @@ PLIANT_STATIC_ASSERT(offsetof(pliant_ModeReport, refusal) == 100, "pliant_ModeRe
 PLIANT_STATIC_ASSERT(offsetof(pliant_ModeReport, fault) == 104, "pliant_ModeReport.fault is at byte 104 in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_ModeReport, _pad) == 108, "pliant_ModeReport._pad is at byte 108 in Rust");
 PLIANT_STATIC_ASSERT(sizeof(pliant_DeviceCommand) == 32, "pliant_DeviceCommand is 32 bytes in Rust");
+PLIANT_STATIC_ASSERT(PLIANT_ALIGNOF(pliant_DeviceCommand) == 8, "pliant_DeviceCommand is aligned to 8 bytes in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_DeviceCommand, header) == 0, "pliant_DeviceCommand.header is at byte 0 in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_DeviceCommand, id) == 16, "pliant_DeviceCommand.id is at byte 16 in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_DeviceCommand, code) == 20, "pliant_DeviceCommand.code is at byte 20 in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_DeviceCommand, done) == 24, "pliant_DeviceCommand.done is at byte 24 in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_DeviceCommand, result) == 28, "pliant_DeviceCommand.result is at byte 28 in Rust");
 PLIANT_STATIC_ASSERT(sizeof(pliant_Probe) == 64, "pliant_Probe is 64 bytes in Rust");
+PLIANT_STATIC_ASSERT(PLIANT_ALIGNOF(pliant_Probe) == 8, "pliant_Probe is aligned to 8 bytes in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_Probe, header) == 0, "pliant_Probe.header is at byte 0 in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_Probe, value) == 16, "pliant_Probe.value is at byte 16 in Rust");
 

@@ -3,7 +3,7 @@
 //
 // A stage is a class with its ports, its state and one update, as a Rust stage is:
 //
-//     struct Gain {
+//     struct Gain : pliant::Stage {
 //         static constexpr const char* name = "gain_cpp";      // what pipeline.ron names
 //         static constexpr const char* version = "0.1.0";
 //         static constexpr bool uses_robot = false;           // true: Context::robot is read
@@ -17,7 +17,7 @@
 //         void step(pliant::Tick& tick, const pliant::Inputs& in, pliant::Outputs& out) {
 //             if (const pliant_Wrench* w = in.fresh<pliant_Wrench>("wrench")) { ... out.put("scaled", v); }
 //         }
-//         // optional: void start(pliant::Tick&); void stop(pliant::Tick&);
+//         // optional (pliant::Stage's do nothing): void start(pliant::Tick&); void stop(pliant::Tick&);
 //         double gain;
 //     };
 //     PLIANT_EXPORT_STAGE(Gain)
@@ -50,6 +50,17 @@
 #include "pliant.h"
 
 namespace pliant {
+
+class Tick;
+
+/// What every stage derives from: `start` and `stop` that do nothing, for a stage that needs
+/// neither. A stage adds its ports, settings and `step` (see the top of this file).
+struct Stage {
+    /// Once before the first step (`tick` is the first tick to come).
+    void start(Tick&) {}
+    /// Once after the last step.
+    void stop(Tick&) {}
+};
 
 /// A port of a stage: its name and message type.
 struct Port {

@@ -57,7 +57,7 @@ double checked(const pliant::Settings& s, const char* key, double fallback, doub
 
 }  // namespace
 
-struct DetourThesisCpp {
+struct DetourThesisCpp : pliant::Stage {
     static constexpr const char* name = "detour_thesis_cpp";
     static constexpr const char* version = "0.1.0";
     static constexpr bool uses_robot = true;

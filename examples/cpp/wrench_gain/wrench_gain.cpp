@@ -7,7 +7,7 @@
 
 #include "pliant.hpp"
 
-struct WrenchGainCpp {
+struct WrenchGainCpp : pliant::Stage {
     // What pipeline.ron names (`plugin: "wrench_gain_cpp"`) and its version.
     static constexpr const char* name = "wrench_gain_cpp";
     static constexpr const char* version = "0.1.0";
