@@ -33,6 +33,7 @@ pub const PYTHON_PATH: &str = "core/sdk/python/pliant/messages.py";
 const ABI_STRUCTS: &[&str] = &[
     "StrRef",
     "PortDesc",
+    "PortTable",
     "StageDesc",
     "MotionLimits",
     "CreateContext",
@@ -50,6 +51,7 @@ const ABI_FUNCTIONS: &[&str] = &[
     "StartFn",
     "StopFn",
     "EntryFn",
+    "PortsFn",
 ];
 
 /// Rust's size of every struct the header declares: what the computed C layout must equal.
@@ -58,6 +60,7 @@ fn rust_sizes() -> BTreeMap<&'static str, usize> {
     let mut m: BTreeMap<&'static str, usize> = [
         ("StrRef", size_of::<abi::StrRef>()),
         ("PortDesc", size_of::<abi::PortDesc>()),
+        ("PortTable", size_of::<abi::PortTable>()),
         ("StageDesc", size_of::<abi::StageDesc>()),
         ("MotionLimits", size_of::<pliant_sdk::MotionLimits>()),
         ("CreateContext", size_of::<abi::CreateContext>()),
@@ -83,6 +86,7 @@ fn rust_aligns() -> BTreeMap<&'static str, usize> {
     let mut m: BTreeMap<&'static str, usize> = [
         ("StrRef", align_of::<abi::StrRef>()),
         ("PortDesc", align_of::<abi::PortDesc>()),
+        ("PortTable", align_of::<abi::PortTable>()),
         ("StageDesc", align_of::<abi::StageDesc>()),
         ("MotionLimits", align_of::<pliant_sdk::MotionLimits>()),
         ("CreateContext", align_of::<abi::CreateContext>()),
@@ -550,6 +554,9 @@ extern "C" {{
 #define PLIANT_EVENT_VALUES {event_values}
 #define PLIANT_USES_ROBOT {uses_robot}u
 #define PLIANT_USES_FLAT_SETTINGS {uses_flat}u
+#define PLIANT_USES_CONFIG_PORTS {uses_ports}u
+#define PLIANT_PORTS_SYMBOL "{ports_symbol}"
+#define PLIANT_MAX_PORTS {max_ports}
 #define PLIANT_STATUS_OK {ok}u
 #define PLIANT_STATUS_ERROR {error}u
 #define PLIANT_STATUS_PANIC {panic}u
@@ -570,6 +577,9 @@ extern "C" {{
         event_values = abi::EVENT_VALUES,
         uses_robot = abi::USES_ROBOT,
         uses_flat = abi::USES_FLAT_SETTINGS,
+        uses_ports = abi::USES_CONFIG_PORTS,
+        ports_symbol = abi::PORTS_SYMBOL,
+        max_ports = abi::MAX_PORTS,
         ok = abi::STATUS_OK,
         error = abi::STATUS_ERROR,
         panic = abi::STATUS_PANIC,

@@ -21,7 +21,7 @@ use std::sync::{Arc, Mutex, OnceLock};
 use pliant_sdk::MotionLimits;
 use pliant_sdk::abi::{
     ABI_VERSION, CreateContext, ENTRY_SYMBOL, EntryFn, ErrorBuf, InputSlot, MAGIC, OutputSlot,
-    PluginHeader, PortDesc, STATUS_OK, STATUS_PANIC, Status, StrRef, TickInfo,
+    PORTS_SYMBOL, PluginHeader, PortDesc, STATUS_OK, STATUS_PANIC, Status, StrRef, TickInfo,
 };
 
 /// Plugins of this workspace that exist for the tests (they misbehave on purpose, or are one
@@ -61,6 +61,7 @@ impl PortInfo {
 }
 
 /// A loaded, checked plugin library.
+#[derive(Clone)]
 pub struct Plugin {
     /// The stage name the plugin declares.
     pub name: String,
@@ -79,6 +80,11 @@ pub struct Plugin {
     /// It reads its config and the robot description as flat settings
     /// ([`pliant_sdk::flat`]), not RON (a C or C++ stage).
     pub flat_settings: bool,
+    /// Its ports depend on its config ([`pliant_sdk::abi::USES_CONFIG_PORTS`]): `inputs` and
+    /// `outputs` are empty until [`Plugin::for_config`] asks it.
+    pub config_ports: bool,
+    /// The function that says them.
+    ports_fn: Option<pliant_sdk::abi::PortsFn>,
     /// The names of the values it publishes per tick besides its ports (`Stage::VALUES`).
     pub values: Vec<String>,
     /// The templates of the events it says from `step` (`Stage::EVENTS`).
@@ -518,12 +524,18 @@ fn load_uncached(path: &Path) -> Result<Plugin, LoadError> {
     let entry: EntryFn = unsafe { lib.get::<EntryFn>(ENTRY_SYMBOL.as_bytes()) }
         .map(|s| *s)
         .map_err(|_| LoadError::NoEntry)?;
+    // SAFETY: the symbol's type is fixed by the ABI; looked up only for a plugin that says it
+    // exports it.
+    let ports_fn = unsafe { lib.get::<pliant_sdk::abi::PortsFn>(PORTS_SYMBOL.as_bytes()) }
+        .map(|s| *s)
+        .ok();
     // Never unload: RTLD_NODELETE keeps it mapped, and forgetting the handle keeps dlclose away.
     core::mem::forget(lib);
     // SAFETY: the entry function only returns a pointer to static data.
     let header_ptr = unsafe { entry() };
     // SAFETY: the library stays loaded for the life of the process.
-    unsafe { check_header(header_ptr, path) }
+    let plugin = unsafe { check_header(header_ptr, path) }?;
+    plugin.with_ports_fn(ports_fn)
 }
 
 impl Plugin {
@@ -531,10 +543,136 @@ impl Plugin {
     /// (`pliant_sdk::__glue::static_header::<S>(name, version)`), checked exactly as a loaded
     /// library's is.
     pub fn from_static(header: &'static PluginHeader) -> Result<Plugin, LoadError> {
+        Plugin::from_static_with_ports(header, None)
+    }
+
+    /// [`Plugin::from_static`] for a stage whose ports depend on its config, with its
+    /// [`pliant_sdk::abi::PortsFn`].
+    pub fn from_static_with_ports(
+        header: &'static PluginHeader,
+        ports_fn: Option<pliant_sdk::abi::PortsFn>,
+    ) -> Result<Plugin, LoadError> {
         // SAFETY: a 'static header; its descriptor is static data of this binary.
         let name = unsafe { (*header.desc).name.to_string_lossy() };
         // SAFETY: as above.
-        unsafe { check_header(header, Path::new(&format!("<linked stage {name}>"))) }
+        let plugin = unsafe { check_header(header, Path::new(&format!("<linked stage {name}>"))) }?;
+        plugin.with_ports_fn(ports_fn)
+    }
+
+    /// Takes the function that says its ports, which a plugin of config ports must have (and
+    /// only it uses).
+    fn with_ports_fn(
+        mut self,
+        ports_fn: Option<pliant_sdk::abi::PortsFn>,
+    ) -> Result<Plugin, LoadError> {
+        if !self.config_ports {
+            return Ok(self);
+        }
+        if !self.inputs.is_empty() || !self.outputs.is_empty() {
+            return Err(LoadError::BadDescriptor(
+                "it takes its ports from its config but also declares fixed ones".into(),
+            ));
+        }
+        match ports_fn {
+            Some(f) => {
+                self.ports_fn = Some(f);
+                Ok(self)
+            }
+            None => Err(LoadError::BadDescriptor(format!(
+                "it takes its ports from its config but exports no `{PORTS_SYMBOL}`"
+            ))),
+        }
+    }
+
+    /// This plugin as the stage `config` describes: itself for a plugin of fixed ports; for one
+    /// whose ports depend on its config, a copy with the ports it says for `config` (checked as
+    /// a descriptor's are). `robot`, `limits` and `rate_hz` as `create` gets them.
+    pub fn for_config(
+        self: &Arc<Plugin>,
+        config: &str,
+        robot: Option<&str>,
+        limits: &MotionLimits,
+        rate_hz: f64,
+    ) -> Result<Arc<Plugin>, CallError> {
+        let Some(ports_fn) = self.ports_fn.filter(|_| self.config_ports) else {
+            return Ok(self.clone());
+        };
+        let robot = if self.uses_robot {
+            robot.unwrap_or("")
+        } else {
+            ""
+        };
+        let context = CreateContext {
+            robot: StrRef::borrow(robot),
+            limits: *limits,
+            rate_hz,
+        };
+        let empty = PortDesc {
+            name: StrRef::new(""),
+            type_id: 0,
+            type_name: StrRef::new(""),
+            size: 0,
+            align: 0,
+        };
+        let mut inputs = [empty; pliant_sdk::abi::MAX_PORTS];
+        let mut outputs = [empty; pliant_sdk::abi::MAX_PORTS];
+        let mut table = pliant_sdk::abi::PortTable {
+            inputs: inputs.as_mut_ptr(),
+            n_inputs: 0,
+            outputs: outputs.as_mut_ptr(),
+            n_outputs: 0,
+            capacity: pliant_sdk::abi::MAX_PORTS,
+        };
+        let mut error = [0u8; ERROR_CAPACITY];
+        let mut buf = ErrorBuf::over(&mut error[..]);
+        // SAFETY: ABI contract: a valid config, context, host-owned buffer and table.
+        let status = unsafe { ports_fn(StrRef::borrow(config), &context, &mut buf, &mut table) };
+        outcome(status, &buf)?;
+        let bad = |why: String| CallError::Failed {
+            message: format!("its ports for this config are not usable: {why}"),
+            location: None,
+            in_robot: false,
+        };
+        if table.n_inputs > table.capacity || table.n_outputs > table.capacity {
+            return Err(bad(format!(
+                "{} inputs and {} outputs; at most {} each",
+                table.n_inputs, table.n_outputs, table.capacity
+            )));
+        }
+        // SAFETY: the plugin wrote that many descriptors into the host's tables; their strings
+        // are the plugin's, live while it is loaded (never unloaded).
+        let (ins, outs) = unsafe {
+            (
+                port_infos(inputs.as_ptr(), table.n_inputs),
+                port_infos(outputs.as_ptr(), table.n_outputs),
+            )
+        };
+        let (ins, outs) = (
+            ins.map_err(|e| bad(e.to_string()))?,
+            outs.map_err(|e| bad(e.to_string()))?,
+        );
+        for (side, ports) in [("input", &ins), ("output", &outs)] {
+            for (k, p) in ports.iter().enumerate() {
+                let plain = !p.name.is_empty()
+                    && p.name
+                        .chars()
+                        .all(|c| c.is_ascii_alphanumeric() || c == '_');
+                if !plain {
+                    return Err(bad(format!(
+                        "{side} {:?} is not a plain name (letters, digits, `_`)",
+                        p.name
+                    )));
+                }
+                if ports[..k].iter().any(|q| q.name == p.name) {
+                    return Err(bad(format!("two {side}s are named `{}`", p.name)));
+                }
+            }
+        }
+        Ok(Arc::new(Plugin {
+            inputs: ins,
+            outputs: outs,
+            ..(**self).clone()
+        }))
     }
 }
 
@@ -571,42 +709,6 @@ unsafe fn check_header(header_ptr: *const PluginHeader, path: &Path) -> Result<P
     }
     // SAFETY: descriptor and its arrays are static data of the plugin.
     let desc = unsafe { &*header.desc };
-    let ports = |ptr: *const PortDesc, n: usize| -> Result<Vec<PortInfo>, LoadError> {
-        if n == 0 {
-            return Ok(Vec::new());
-        }
-        if ptr.is_null() || n > 256 {
-            return Err(LoadError::BadDescriptor(
-                "port table pointer is null or absurdly long".into(),
-            ));
-        }
-        // SAFETY: static array of n descriptors.
-        let slice = unsafe { core::slice::from_raw_parts(ptr, n) };
-        slice
-            .iter()
-            .map(|p| {
-                // SAFETY: static strings of the plugin.
-                let info = unsafe {
-                    PortInfo {
-                        name: p.name.to_string_lossy(),
-                        type_id: p.type_id,
-                        type_name: p.type_name.to_string_lossy(),
-                        size: p.size as usize,
-                        align: p.align as usize,
-                    }
-                };
-                if info.align == 0 || info.align > 8 || info.size % info.align != 0 || info.size < 16 {
-                    return Err(LoadError::BadDescriptor(format!("port `{}` has size {} and alignment {} (messages are at least 16 bytes, aligned to at most 8)", info.name, info.size, info.align)));
-                }
-                if let Some(known) = pliant_sdk::MessageInfo::by_id(info.type_id)
-                    && known.size != info.size
-                {
-                    return Err(LoadError::BadDescriptor(format!("port `{}` says {} is {} bytes, the catalog says {}", info.name, known.short_name, info.size, known.size)));
-                }
-                Ok(info)
-            })
-            .collect()
-    };
     // SAFETY: static strings of the plugin.
     let (name, version, sdk_version) = unsafe {
         (
@@ -657,14 +759,59 @@ unsafe fn check_header(header_ptr: *const PluginHeader, path: &Path) -> Result<P
         path: path.to_path_buf(),
         values,
         events,
-        inputs: ports(desc.inputs, desc.n_inputs)?,
-        outputs: ports(desc.outputs, desc.n_outputs)?,
+        // SAFETY: static tables of the plugin.
+        inputs: unsafe { port_infos(desc.inputs, desc.n_inputs) }?,
+        // SAFETY: as above.
+        outputs: unsafe { port_infos(desc.outputs, desc.n_outputs) }?,
         uses_robot: desc.uses & pliant_sdk::abi::USES_ROBOT != 0,
         flat_settings: desc.uses & pliant_sdk::abi::USES_FLAT_SETTINGS != 0,
+        config_ports: desc.uses & pliant_sdk::abi::USES_CONFIG_PORTS != 0,
+        ports_fn: None,
         library: path.to_path_buf(),
         hash: String::new(),
         header,
     })
+}
+
+/// A table of `n` port descriptors, checked (sizes, alignment, the catalog's sizes).
+///
+/// # Safety
+/// `ptr` must be null or point to `n` descriptors whose strings are live.
+unsafe fn port_infos(ptr: *const PortDesc, n: usize) -> Result<Vec<PortInfo>, LoadError> {
+    if n == 0 {
+        return Ok(Vec::new());
+    }
+    if ptr.is_null() || n > 256 {
+        return Err(LoadError::BadDescriptor(
+            "port table pointer is null or absurdly long".into(),
+        ));
+    }
+    // SAFETY: static array of n descriptors.
+    let slice = unsafe { core::slice::from_raw_parts(ptr, n) };
+    slice
+        .iter()
+        .map(|p| {
+            // SAFETY: static strings of the plugin.
+            let info = unsafe {
+                PortInfo {
+                    name: p.name.to_string_lossy(),
+                    type_id: p.type_id,
+                    type_name: p.type_name.to_string_lossy(),
+                    size: p.size as usize,
+                    align: p.align as usize,
+                }
+            };
+            if info.align == 0 || info.align > 8 || info.size % info.align != 0 || info.size < 16 {
+                return Err(LoadError::BadDescriptor(format!("port `{}` has size {} and alignment {} (messages are at least 16 bytes, aligned to at most 8)", info.name, info.size, info.align)));
+            }
+            if let Some(known) = pliant_sdk::MessageInfo::by_id(info.type_id)
+                && known.size != info.size
+            {
+                return Err(LoadError::BadDescriptor(format!("port `{}` says {} is {} bytes, the catalog says {}", info.name, known.short_name, info.size, known.size)));
+            }
+            Ok(info)
+        })
+        .collect()
 }
 
 /// A descriptor's table of `n` static strings (value names, event templates), at most `max`.

@@ -115,8 +115,175 @@ impl Stage for Talker {
     }
 }
 
-/// A plugin search that finds the linked-in test stages `source`, `relay`, `pair` and
-/// `talker`.
+/// `fanout`: a stage whose ports its config says ([`pliant_sdk::abi::USES_CONFIG_PORTS`]),
+/// written against the raw ABI as a script host (a Python stage) is. `(outputs: N)` (1…8,
+/// default 2) gives input `input` and outputs `out0`…; each step, output k is the fresh input
+/// with k added to its values.
+pub mod fanout {
+    use core::ffi::c_void;
+
+    use pliant_sdk::abi::{
+        CreateContext, ErrorBuf, InputSlot, OutputSlot, PluginHeader, PortDesc, PortTable,
+        STATUS_ERROR, STATUS_OK, StageDesc, Status, StrRef, TickInfo,
+    };
+    use pliant_sdk::{Fields, Probe};
+
+    const NAMES: [&str; 8] = [
+        "out0", "out1", "out2", "out3", "out4", "out5", "out6", "out7",
+    ];
+
+    #[derive(serde::Deserialize)]
+    #[serde(default, deny_unknown_fields)]
+    struct Config {
+        outputs: usize,
+    }
+    impl Default for Config {
+        fn default() -> Self {
+            Config { outputs: 2 }
+        }
+    }
+
+    /// How many outputs `config` asks for, or the error (located) to write.
+    fn outputs(config: &str) -> Result<usize, pliant_sdk::StageError> {
+        let c: Config = pliant_sdk::parse_config(config)?;
+        if c.outputs == 0 || c.outputs > NAMES.len() {
+            return Err(Fields::of(config)
+                .error("outputs", format!("`outputs` = {} is not 1…8", c.outputs)));
+        }
+        Ok(c.outputs)
+    }
+
+    /// Writes `e` into the host's buffer.
+    unsafe fn refuse(error: *mut ErrorBuf, e: pliant_sdk::StageError) -> Status {
+        let (line, column) = e.location.unwrap_or((0, 0));
+        // SAFETY: the host's buffer, valid for the call.
+        unsafe { (*error).write(&e.message, line, column) };
+        STATUS_ERROR
+    }
+
+    fn probe(name: &'static str) -> PortDesc {
+        PortDesc::of::<Probe>(name)
+    }
+
+    /// The ports for `config`.
+    pub unsafe extern "C" fn ports(
+        config: StrRef,
+        _: *const CreateContext,
+        error: *mut ErrorBuf,
+        table: *mut PortTable,
+    ) -> Status {
+        // SAFETY: the host's config text, valid for the call.
+        let text = unsafe { config.to_string_lossy() };
+        match outputs(&text) {
+            Err(e) => unsafe { refuse(error, e) },
+            Ok(n) => {
+                // SAFETY: the host's table, with room for `capacity` descriptors each.
+                let t = unsafe { &mut *table };
+                unsafe { *t.inputs = probe("input") };
+                t.n_inputs = 1;
+                for (k, name) in NAMES[..n].iter().enumerate() {
+                    unsafe { *t.outputs.add(k) = probe(name) };
+                }
+                t.n_outputs = n;
+                STATUS_OK
+            }
+        }
+    }
+
+    unsafe extern "C" fn create(
+        config: StrRef,
+        _: *const CreateContext,
+        error: *mut ErrorBuf,
+        handle: *mut *mut c_void,
+    ) -> Status {
+        // SAFETY: as in `ports`.
+        match outputs(&unsafe { config.to_string_lossy() }) {
+            Err(e) => unsafe { refuse(error, e) },
+            Ok(n) => {
+                // SAFETY: the host's out pointer.
+                unsafe { *handle = Box::into_raw(Box::new(n)).cast() };
+                STATUS_OK
+            }
+        }
+    }
+
+    unsafe extern "C" fn step(
+        _: *mut c_void,
+        _: *mut TickInfo,
+        inputs: *const InputSlot,
+        n_inputs: usize,
+        outputs: *mut OutputSlot,
+        n_outputs: usize,
+        _: *mut ErrorBuf,
+    ) -> Status {
+        // SAFETY: the runtime's slots, as many as the ports it was told.
+        let (ins, outs) = unsafe {
+            (
+                core::slice::from_raw_parts(inputs, n_inputs),
+                core::slice::from_raw_parts_mut(outputs, n_outputs),
+            )
+        };
+        if ins[0].staleness != 0 {
+            return STATUS_OK;
+        }
+        // SAFETY: the input is a Probe (its port's type).
+        let input = unsafe { core::ptr::read(ins[0].data.cast::<Probe>()) };
+        for (k, out) in outs.iter_mut().enumerate() {
+            let mut v = input;
+            for x in &mut v.value {
+                *x += k as f64;
+            }
+            // SAFETY: the output is a Probe's room in the frame.
+            unsafe { core::ptr::write(out.data.cast::<Probe>(), v) };
+            out.produced = 1;
+        }
+        STATUS_OK
+    }
+
+    unsafe extern "C" fn destroy(handle: *mut c_void) -> Status {
+        // SAFETY: the box `create` made.
+        drop(unsafe { Box::from_raw(handle.cast::<usize>()) });
+        STATUS_OK
+    }
+
+    unsafe extern "C" fn lifecycle(_: *mut c_void, _: *const TickInfo, _: *mut ErrorBuf) -> Status {
+        STATUS_OK
+    }
+
+    /// Its header: no fixed ports, `USES_CONFIG_PORTS`.
+    pub fn header() -> &'static PluginHeader {
+        let desc: &'static StageDesc = Box::leak(Box::new(StageDesc {
+            name: StrRef::new("fanout"),
+            version: StrRef::new("0"),
+            inputs: core::ptr::null(),
+            n_inputs: 0,
+            outputs: core::ptr::null(),
+            n_outputs: 0,
+            uses: pliant_sdk::abi::USES_CONFIG_PORTS,
+            _pad: 0,
+            values: core::ptr::null(),
+            n_values: 0,
+            events: core::ptr::null(),
+            n_events: 0,
+        }));
+        Box::leak(Box::new(PluginHeader {
+            magic: pliant_sdk::abi::MAGIC,
+            abi_version: pliant_sdk::abi::ABI_VERSION,
+            panic_unwind: 1,
+            sdk_version: StrRef::new(pliant_sdk::abi::SDK_VERSION),
+            target: StrRef::new(pliant_sdk::abi::TARGET),
+            desc,
+            create,
+            step,
+            destroy,
+            start: lifecycle,
+            stop: lifecycle,
+        }))
+    }
+}
+
+/// A plugin search that finds the linked-in test stages `source`, `relay`, `pair`, `talker`
+/// and `fanout`.
 pub fn search() -> PluginSearch {
     let statics = [
         pliant_sdk::__glue::static_header::<Talker>("talker", "0"),
@@ -126,6 +293,10 @@ pub fn search() -> PluginSearch {
     ]
     .into_iter()
     .map(|h| Arc::new(Plugin::from_static(h).expect("a valid linked stage")))
+    .chain(std::iter::once(Arc::new(
+        Plugin::from_static_with_ports(fanout::header(), Some(fanout::ports))
+            .expect("a valid linked stage"),
+    )))
     .collect();
     PluginSearch {
         dirs: Vec::new(),

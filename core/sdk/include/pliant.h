@@ -35,6 +35,9 @@ extern "C" {
 #define PLIANT_EVENT_VALUES 4
 #define PLIANT_USES_ROBOT 1u
 #define PLIANT_USES_FLAT_SETTINGS 2u
+#define PLIANT_USES_CONFIG_PORTS 4u
+#define PLIANT_PORTS_SYMBOL "pliant_stage_ports"
+#define PLIANT_MAX_PORTS 32
 #define PLIANT_STATUS_OK 0u
 #define PLIANT_STATUS_ERROR 1u
 #define PLIANT_STATUS_PANIC 2u
@@ -45,6 +48,7 @@ extern "C" {
 
 typedef struct pliant_StrRef pliant_StrRef;
 typedef struct pliant_PortDesc pliant_PortDesc;
+typedef struct pliant_PortTable pliant_PortTable;
 typedef struct pliant_StageDesc pliant_StageDesc;
 typedef struct pliant_MotionLimits pliant_MotionLimits;
 typedef struct pliant_CreateContext pliant_CreateContext;
@@ -146,6 +150,20 @@ struct pliant_PortDesc {
     uint32_t size;
     /** Alignment of the message in bytes. */
     uint32_t align;
+};
+
+/** Host-owned room for the ports a PortsFn declares: capacity descriptors for inputs and as many for outputs; the plugin fills them and sets the counts. The strings a descriptor points to are the plugin's and must stay valid while the library is loaded. */
+struct pliant_PortTable {
+    /** Room for the input ports. */
+    pliant_PortDesc* inputs;
+    /** Input ports written (set by the plugin). */
+    size_t n_inputs;
+    /** Room for the output ports. */
+    pliant_PortDesc* outputs;
+    /** Output ports written (set by the plugin). */
+    size_t n_outputs;
+    /** Descriptors each of inputs and outputs has room for (MAX_PORTS). */
+    size_t capacity;
 };
 
 /** What a stage is: its name, version and ports. */
@@ -289,6 +307,9 @@ typedef pliant_Status (*pliant_StopFn)(void* handle, const pliant_TickInfo* tick
 
 /** Type of the exported entry function. */
 typedef const pliant_PluginHeader* (*pliant_EntryFn)(void);
+
+/** ports(config, context, error, table): the ports of the stage config describes (see USES_CONFIG_PORTS); refuses a config as create does (the error located in it). */
+typedef pliant_Status (*pliant_PortsFn)(pliant_StrRef config, const pliant_CreateContext* context, pliant_ErrorBuf* error, pliant_PortTable* ports);
 
 /** The static header a plugin's entry function returns. */
 struct pliant_PluginHeader {
@@ -532,6 +553,13 @@ PLIANT_STATIC_ASSERT(offsetof(pliant_PortDesc, type_id) == 16, "pliant_PortDesc.
 PLIANT_STATIC_ASSERT(offsetof(pliant_PortDesc, type_name) == 24, "pliant_PortDesc.type_name is at byte 24 in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_PortDesc, size) == 40, "pliant_PortDesc.size is at byte 40 in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_PortDesc, align) == 44, "pliant_PortDesc.align is at byte 44 in Rust");
+PLIANT_STATIC_ASSERT(sizeof(pliant_PortTable) == 40, "pliant_PortTable is 40 bytes in Rust");
+PLIANT_STATIC_ASSERT(PLIANT_ALIGNOF(pliant_PortTable) == 8, "pliant_PortTable is aligned to 8 bytes in Rust");
+PLIANT_STATIC_ASSERT(offsetof(pliant_PortTable, inputs) == 0, "pliant_PortTable.inputs is at byte 0 in Rust");
+PLIANT_STATIC_ASSERT(offsetof(pliant_PortTable, n_inputs) == 8, "pliant_PortTable.n_inputs is at byte 8 in Rust");
+PLIANT_STATIC_ASSERT(offsetof(pliant_PortTable, outputs) == 16, "pliant_PortTable.outputs is at byte 16 in Rust");
+PLIANT_STATIC_ASSERT(offsetof(pliant_PortTable, n_outputs) == 24, "pliant_PortTable.n_outputs is at byte 24 in Rust");
+PLIANT_STATIC_ASSERT(offsetof(pliant_PortTable, capacity) == 32, "pliant_PortTable.capacity is at byte 32 in Rust");
 PLIANT_STATIC_ASSERT(sizeof(pliant_StageDesc) == 104, "pliant_StageDesc is 104 bytes in Rust");
 PLIANT_STATIC_ASSERT(PLIANT_ALIGNOF(pliant_StageDesc) == 8, "pliant_StageDesc is aligned to 8 bytes in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_StageDesc, name) == 0, "pliant_StageDesc.name is at byte 0 in Rust");

@@ -171,6 +171,42 @@ pub const USES_ROBOT: u32 = 1;
 /// C and C++. An error it reports at line N of that text is about line N's key; the runtime
 /// locates the key in the RON text.
 pub const USES_FLAT_SETTINGS: u32 = 2;
+/// [`StageDesc::uses`]: the stage's ports depend on its config (a stage whose ports a script
+/// declares, as a Python stage's class does). Its descriptor's port tables are empty; the
+/// plugin also exports [`PORTS_SYMBOL`], a [`PortsFn`] the runtime calls with the stage's
+/// config when it plans the stage (and when it admits it in a swap), before `create`.
+pub const USES_CONFIG_PORTS: u32 = 4;
+/// The function a plugin with [`USES_CONFIG_PORTS`] exports besides [`ENTRY_SYMBOL`].
+pub const PORTS_SYMBOL: &str = "pliant_stage_ports";
+/// The most inputs, and the most outputs, a [`PortTable`] holds.
+pub const MAX_PORTS: usize = 32;
+
+/// Host-owned room for the ports a [`PortsFn`] declares: `capacity` descriptors for inputs and
+/// as many for outputs; the plugin fills them and sets the counts. The strings a descriptor
+/// points to are the plugin's and must stay valid while the library is loaded.
+#[repr(C)]
+#[derive(Debug)]
+pub struct PortTable {
+    /// Room for the input ports.
+    pub inputs: *mut PortDesc,
+    /// Input ports written (set by the plugin).
+    pub n_inputs: usize,
+    /// Room for the output ports.
+    pub outputs: *mut PortDesc,
+    /// Output ports written (set by the plugin).
+    pub n_outputs: usize,
+    /// Descriptors each of `inputs` and `outputs` has room for ([`MAX_PORTS`]).
+    pub capacity: usize,
+}
+
+/// `ports(config, context, error, table)`: the ports of the stage `config` describes (see
+/// [`USES_CONFIG_PORTS`]); refuses a config as `create` does (the error located in it).
+pub type PortsFn = unsafe extern "C" fn(
+    config: StrRef,
+    context: *const CreateContext,
+    error: *mut ErrorBuf,
+    ports: *mut PortTable,
+) -> Status;
 
 /// What the runtime hands `create` besides the stage's own config (ABI 3).
 #[repr(C)]

@@ -213,6 +213,21 @@ impl Plan {
         )
     }
 
+    /// `plugin` as the stage `config` describes ([`Plugin::for_config`]: the ports of a plugin
+    /// whose ports depend on its config), with this pipeline's robot description and ceilings.
+    pub fn plugin_for_config(
+        &self,
+        plugin: &Arc<Plugin>,
+        config: &str,
+    ) -> Result<Arc<Plugin>, CallError> {
+        plugin.for_config(
+            config,
+            self.robot.as_ref().map(|r| r.text.as_str()),
+            &self.file.config.limits,
+            self.file.config.rate_hz,
+        )
+    }
+
     fn create_stages<'a>(
         &'a self,
         stages: impl Iterator<Item = &'a PlannedStage>,
@@ -241,40 +256,73 @@ impl Plan {
     }
 
     fn create_diagnostic(&self, s: &PlannedStage, e: &CallError) -> Diagnostic {
-        let file = &self.file;
-        let cfg_offset = file
-            .stage_config_text(s.file_index)
-            .ok()
-            .and_then(|(_, at)| at);
-        match e {
-            CallError::Panicked(m) => Diagnostic::new(format!("stage `{}` (plugin {}) panicked in create: {m}", s.name, s.plugin.name))
-                .at_opt(file.stage_field(s.file_index, "plugin"))
-                .help("this is a bug in the plugin; its author should return an error instead of panicking"),
-            CallError::Failed { message, location, in_robot: true } => {
-                let robot = self.robot.as_ref();
-                let loc = match (location, robot) {
-                    (Some((line, col)), Some(r)) => Some(r.locate_line_col(*line, *col)),
-                    _ => file.top_field("robot"),
-                };
-                Diagnostic::new(format!("the robot description {} is rejected by stage `{}` (plugin {}): {message}",
-                    robot.map_or("", |r| r.path.as_str()), s.name, s.plugin.name))
-                    .at_opt(loc)
-                    .help("fix the robot description; robots/thesis_arm.ron is a complete example")
-            }
-            CallError::Failed { message, location, in_robot: false } => {
-                let loc = match (location, cfg_offset) {
-                    (Some((line, col)), Some(base)) => {
-                        let (bl, bc) = crate::spans::line_col(&file.text, base);
-                        let (l, c) = if *line == 1 { (bl, bc + *col as usize - 1) } else { (bl + *line as usize - 1, *col as usize) };
-                        let at = crate::spans::offset_of(&file.text, l, c);
-                        Some(file.locate(at, at + 1))
-                    }
-                    _ => file.stage_field(s.file_index, "config").or_else(|| file.stage_start(s.file_index)),
-                };
-                Diagnostic::new(format!("stage `{}` (plugin {}) rejected its config: {message}", s.name, s.plugin.name))
-                    .at_opt(loc)
-                    .help(format!("fix the stage's `config: (…)`; `pliant plugins` lists what {} reads", s.plugin.name))
-            }
+        if let CallError::Failed {
+            message,
+            location,
+            in_robot: true,
+        } = e
+        {
+            let robot = self.robot.as_ref();
+            let loc = match (location, robot) {
+                (Some((line, col)), Some(r)) => Some(r.locate_line_col(*line, *col)),
+                _ => self.file.top_field("robot"),
+            };
+            return Diagnostic::new(format!(
+                "the robot description {} is rejected by stage `{}` (plugin {}): {message}",
+                robot.map_or("", |r| r.path.as_str()),
+                s.name,
+                s.plugin.name
+            ))
+            .at_opt(loc)
+            .help("fix the robot description; robots/thesis_arm.ron is a complete example");
+        }
+        config_error_diagnostic(&self.file, s.file_index, &s.name, &s.plugin.name, e)
+    }
+}
+
+/// Stage `stage` (the file's `index`-th, plugin `plugin`) refused its config (`create`, or a
+/// plugin saying its ports) or panicked: located in the pipeline file where the plugin says.
+pub(crate) fn config_error_diagnostic(
+    file: &PipelineFile,
+    index: usize,
+    stage: &str,
+    plugin: &str,
+    e: &CallError,
+) -> Diagnostic {
+    let cfg_offset = file.stage_config_text(index).ok().and_then(|(_, at)| at);
+    match e {
+        CallError::Panicked(m) => Diagnostic::new(format!(
+            "stage `{stage}` (plugin {plugin}) panicked in create: {m}"
+        ))
+        .at_opt(file.stage_field(index, "plugin"))
+        .help(
+            "this is a bug in the plugin; its author should return an error instead of panicking",
+        ),
+        CallError::Failed {
+            message, location, ..
+        } => {
+            let loc = match (location, cfg_offset) {
+                (Some((line, col)), Some(base)) => {
+                    let (bl, bc) = crate::spans::line_col(&file.text, base);
+                    let (l, c) = if *line == 1 {
+                        (bl, bc + *col as usize - 1)
+                    } else {
+                        (bl + *line as usize - 1, *col as usize)
+                    };
+                    let at = crate::spans::offset_of(&file.text, l, c);
+                    Some(file.locate(at, at + 1))
+                }
+                _ => file
+                    .stage_field(index, "config")
+                    .or_else(|| file.stage_start(index)),
+            };
+            Diagnostic::new(format!(
+                "stage `{stage}` (plugin {plugin}) rejected its config: {message}"
+            ))
+            .at_opt(loc)
+            .help(format!(
+                "fix the stage's `config: (…)`; `pliant plugins` lists what {plugin} reads"
+            ))
         }
     }
 }

@@ -33,7 +33,12 @@ impl Plan {
         super::robot::check_limits(&file, &mut diags);
         let robot = super::robot::load_robot(&file, &mut diags);
         let by_name = index_names(&file, &mut diags);
-        let plugins = load_plugins(&file, search, &mut diags);
+        let plugins = load_plugins(
+            &file,
+            search,
+            robot.as_ref().map(|r| r.text.as_str()),
+            &mut diags,
+        );
         check_injectable(&file, &plugins, &mut diags);
         super::robot::check_robot_users(&file, &plugins, robot.as_ref(), &mut diags);
         let (group_names, group_of) = assign_groups(&file, &by_name, &mut diags);
@@ -302,6 +307,7 @@ fn index_names<'f>(file: &'f PipelineFile, diags: &mut Vec<Diagnostic>) -> HashM
 fn load_plugins(
     file: &PipelineFile,
     search: &PluginSearch,
+    robot: Option<&str>,
     diags: &mut Vec<Diagnostic>,
 ) -> Plugins {
     let base_dir = Path::new(&file.path)
@@ -313,7 +319,22 @@ fn load_plugins(
         .iter()
         .enumerate()
         .map(|(i, s)| match search.load(&s.plugin, &base_dir) {
-            Ok(p) => Some(p),
+            // A plugin whose ports depend on its config says them for this stage's.
+            Ok(p) => {
+                let config = file
+                    .stage_config_text(i)
+                    .map(|(t, _)| t)
+                    .unwrap_or_default();
+                match p.for_config(&config, robot, &file.config.limits, file.config.rate_hz) {
+                    Ok(p) => Some(p),
+                    Err(e) => {
+                        diags.push(super::config_error_diagnostic(
+                            file, i, &s.name, &p.name, &e,
+                        ));
+                        None
+                    }
+                }
+            }
             Err(e) => {
                 let mut help = e.help();
                 if let plugin::LoadError::NotFound { available, .. } = &e

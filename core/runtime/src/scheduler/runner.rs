@@ -1140,6 +1140,66 @@ mod tests {
         slot.read(frame).expect("a Probe port inside the frame")
     }
 
+    /// `Stage(name: "fan", plugin: "fanout", config: CONFIG, inputs: {"input": "source.sample"})`.
+    fn fanout(config: &str) -> String {
+        format!(
+            r#"Stage(name: "fan", plugin: "fanout", config: {config}, inputs: {{"input": "source.sample"}})"#
+        )
+    }
+
+    #[test]
+    fn a_stage_takes_its_ports_from_its_config() {
+        let plan = plan_of(&format!(
+            r#"Pipeline(name: "fan", clock: Simulated, stages: [{}, {}, {}])"#,
+            stage("source", "source", &[], &[]),
+            fanout("(outputs: 3)"),
+            stage("relay", "relay", &[("input", "fan.out2")], &[]),
+        ));
+        let fan = plan.stages.iter().find(|s| s.name == "fan").unwrap();
+        let names: Vec<&str> = fan.plugin.outputs.iter().map(|p| p.name.as_str()).collect();
+        assert_eq!(names, ["out0", "out1", "out2"]);
+        let instances = plan.instantiate().unwrap();
+        let mut r =
+            Runner::<local::Service>::open(&plan, 0, instances, options("rt_fan_")).unwrap();
+        for _ in 0..4 {
+            r.tick().unwrap();
+        }
+        // Tick 4's sample (4 in every value) plus 2, through `out2`.
+        assert_eq!(
+            probe(r.last_frame(), &plan, 0, "relay.output").value,
+            [6.0; 6]
+        );
+        assert_eq!(probe(r.last_frame(), &plan, 0, "fan.out0").value, [4.0; 6]);
+    }
+
+    #[test]
+    fn a_port_its_config_does_not_give_is_refused_and_a_config_it_refuses_is_located() {
+        let build = |text: String| {
+            let file = crate::config::PipelineFile::parse("test.ron", text).unwrap();
+            crate::graph::Plan::build(file, &crate::testing::search())
+                .err()
+                .expect("refused")
+                .to_string()
+        };
+        let err = build(format!(
+            r#"Pipeline(name: "fan", clock: Simulated, stages: [{}, {}, {}])"#,
+            stage("source", "source", &[], &[]),
+            fanout("(outputs: 2)"),
+            stage("relay", "relay", &[("input", "fan.out2")], &[]),
+        ));
+        assert!(
+            err.contains("out2") && err.contains("out0") && err.contains("out1"),
+            "{err}"
+        );
+        let err = build(format!(
+            "Pipeline(name: \"fan\", clock: Simulated, stages: [{},\n{}])",
+            stage("source", "source", &[], &[]),
+            fanout("(\n  outputs: 99)"),
+        ));
+        assert!(err.contains("`outputs` = 99 is not 1…8"), "{err}");
+        assert!(err.contains("test.ron:3:3"), "located at the field: {err}");
+    }
+
     #[test]
     fn a_tick_steps_the_stages_in_order_and_stamps_what_they_wrote() {
         let plan = plan_of(&format!(

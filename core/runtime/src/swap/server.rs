@@ -393,31 +393,16 @@ impl Server {
                     "()".to_string()
                 }
             });
+            // A plugin whose ports depend on its config is admitted with the ports of this one.
+            let plugin = self
+                .plan
+                .plugin_for_config(&plugin, &config)
+                .map_err(|e| refused(&plugin.name, e))?;
             let map = self.admit(index, &plugin)?;
-            let instance =
-                self.plan
-                    .create_instance(plugin.clone(), &config)
-                    .map_err(|e| match e {
-                        CallError::Failed {
-                            message,
-                            location,
-                            in_robot,
-                        } => match location {
-                            Some((l, c)) => format!(
-                                "plugin {} rejected the {} at line {l}, column {c}: {message}",
-                                plugin.name,
-                                if in_robot {
-                                    "robot description"
-                                } else {
-                                    "config"
-                                }
-                            ),
-                            None => {
-                                format!("plugin {} rejected the config: {message}", plugin.name)
-                            }
-                        },
-                        CallError::Panicked(m) => format!("plugin {} {m} in create", plugin.name),
-                    })?;
+            let instance = self
+                .plan
+                .create_instance(plugin.clone(), &config)
+                .map_err(|e| refused(&plugin.name, e))?;
             self.launch(index, map, instance, config, Some(req.id), "pliant swap")
         });
         if let Err(e) = result {
@@ -802,5 +787,27 @@ impl Server {
                 self.plan.file.path, self.stages[index].name
             ));
         }
+    }
+}
+
+/// Why plugin `plugin` refused a swap's config (or panicked creating the stage), for the reply.
+fn refused(plugin: &str, e: CallError) -> String {
+    match e {
+        CallError::Failed {
+            message,
+            location: Some((l, c)),
+            in_robot,
+        } => format!(
+            "plugin {plugin} rejected the {} at line {l}, column {c}: {message}",
+            if in_robot {
+                "robot description"
+            } else {
+                "config"
+            }
+        ),
+        CallError::Failed { message, .. } => {
+            format!("plugin {plugin} rejected the config: {message}")
+        }
+        CallError::Panicked(m) => format!("plugin {plugin} {m} in create"),
     }
 }
