@@ -2,6 +2,7 @@
 //! and per-test iceoryx2 prefixes that clean up after themselves.
 
 pub mod netft;
+pub mod pipelines;
 pub mod processes;
 pub mod thesis;
 

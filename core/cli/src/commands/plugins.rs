@@ -36,7 +36,9 @@ pub fn run() -> Result<Done, CliError> {
                     path.display()
                 );
                 if p.config_ports {
-                    say!("    ports            from each stage's config (`pliant check FILE` shows them)");
+                    say!(
+                        "    ports            from each stage's config (`pliant check FILE` shows them)"
+                    );
                 }
                 for i in &p.inputs {
                     say!("    in   {:<16} {}", i.name, i.type_label());

@@ -1,0 +1,204 @@
+//! Python stages through the `python` plugin (lang/python: CPython embedded with PyO3, built by
+//! `cargo build --workspace`): the thesis detour rule written in Python reproduces the Rust
+//! rule's detour scenarios to the bit; a setting the class refuses is located in the pipeline
+//! file; a missing module or class is named; an exception in `step` is reported with the
+//! stage's name and the line of the user's code, and the arm holds.
+
+use std::path::PathBuf;
+
+use pliant_tests::pipelines::{pliant_with, temp_dir, thesis_with_detour, thesis_with_gain};
+use pliant_tests::{IpcPrefix, assert_success, target_dir, workspace_root};
+
+/// The folder of the `python` plugin (next to `pliant`), asserted built.
+fn plugins() -> PathBuf {
+    let dir = target_dir();
+    assert!(
+        dir.join("libpython.so").exists(),
+        "the python plugin is not built: `cargo build --workspace` builds it (lang/python; it needs a Python 3 with its shared library, which .ci/run installs)"
+    );
+    dir
+}
+
+fn run(
+    file: &std::path::Path,
+    scenario: &str,
+    run_name: &str,
+    more: &[&str],
+) -> std::process::Output {
+    let prefix = IpcPrefix::new();
+    let var = format!("run_name={run_name}");
+    let mut args = vec![
+        "run",
+        file.to_str().unwrap(),
+        "--scenario",
+        scenario,
+        "--var",
+        &var,
+    ];
+    args.extend_from_slice(more);
+    pliant_with(&plugins(), &prefix, &args)
+}
+
+fn summary(run_name: &str) -> String {
+    let dir = workspace_root().join("runs").join(run_name);
+    let text = std::fs::read_to_string(dir.join("summary.txt")).unwrap_or_default();
+    std::fs::remove_dir_all(dir).ok();
+    text
+}
+
+const DETOUR: &str =
+    r#"(module: "examples/python/detour_thesis.py", class: "DetourThesis", gain: 400.0)"#;
+
+#[test]
+fn the_python_detour_rule_reproduces_the_rust_rules_detour_scenarios_to_the_bit() {
+    let dir = temp_dir("py-detour");
+    let python = thesis_with_detour(&dir, "python", DETOUR);
+    for scenario in ["detour_1", "detour_2", "detour_3"] {
+        let mut recordings = Vec::new();
+        for (lang, file) in [
+            ("rust", workspace_root().join("pipeline.ron")),
+            ("python", python.clone()),
+        ] {
+            let run_name = format!("py_test_{scenario}_{lang}_{}", std::process::id());
+            let mcap = dir.join(format!("{scenario}-{lang}.mcap"));
+            let out = run(
+                &file,
+                scenario,
+                &run_name,
+                &["--record", mcap.to_str().unwrap(), "--quiet"],
+            );
+            assert_success(&out);
+            let said = summary(&run_name);
+            assert!(said.contains("detour"), "{lang} {scenario}: {said}");
+            recordings.push(mcap);
+        }
+        let diff = pliant_with(
+            &plugins(),
+            &IpcPrefix::new(),
+            &[
+                "diff",
+                recordings[0].to_str().unwrap(),
+                recordings[1].to_str().unwrap(),
+            ],
+        );
+        let said = String::from_utf8_lossy(&diff.stdout);
+        assert!(
+            diff.status.success() && said.contains("byte-identical"),
+            "{scenario}: {said}{}",
+            String::from_utf8_lossy(&diff.stderr)
+        );
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn what_a_python_stage_refuses_or_lacks_is_said_located_and_by_name() {
+    let dir = temp_dir("py-refused");
+    let prefix = IpcPrefix::new();
+    let check = |config: &str| {
+        let file = thesis_with_detour(&dir, "python", config);
+        let out = pliant_with(&plugins(), &prefix, &["check", file.to_str().unwrap()]);
+        assert!(!out.status.success());
+        (file, String::from_utf8_lossy(&out.stderr).into_owned())
+    };
+    let (file, err) = check(
+        "(module: \"examples/python/detour_thesis.py\", class: \"DetourThesis\",\n              mass_kg: -1.0)",
+    );
+    let text = std::fs::read_to_string(&file).unwrap();
+    let line = text
+        .lines()
+        .position(|l| l.trim_start().starts_with("mass_kg: -1.0"))
+        .unwrap()
+        + 1;
+    assert!(err.contains("`mass_kg` = -1.0 is out of range"), "{err}");
+    assert!(
+        err.contains(&format!("{}:{line}:15", file.display())),
+        "located: {err}"
+    );
+    assert!(err.contains("stage `detour` (plugin python)"), "{err}");
+    let (_, err) = check(r#"(module: "examples/python/nowhere.py", class: "DetourThesis")"#);
+    assert!(
+        err.contains("the stage module examples/python/nowhere.py cannot be read"),
+        "{err}"
+    );
+    let (_, err) = check(r#"(module: "examples/python/detour_thesis.py", class: "Detour")"#);
+    assert!(
+        err.contains("has no class `Detour`; its stage classes: DetourThesis"),
+        "{err}"
+    );
+    let (_, err) = check(r#"(class: "DetourThesis")"#);
+    assert!(err.contains("the python stage needs `module`"), "{err}");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+const GAIN: &str = r#"from pliant import Stage
+from pliant.messages import Wrench
+
+
+class Gain(Stage):
+    inputs = {"wrench": Wrench}
+    outputs = {"wrench": Wrench}
+
+    def __init__(self, config, context):
+        self.gain = float(config.get("gain", 1.0))
+        self.fail_at = int(config.get("fail_at", 0))
+
+    def step(self, tick, inputs, outputs):
+        w = inputs.fresh("wrench")
+        if self.fail_at and tick.seq >= self.fail_at:
+            raise RuntimeError(f"asked to fail at tick {tick.seq}")
+        if w is not None:
+            for k in range(3):
+                w.force[k] *= self.gain
+            outputs.wrench = w
+"#;
+
+#[test]
+fn an_exception_in_a_python_step_names_the_stage_and_the_line_and_the_arm_holds() {
+    let dir = temp_dir("py-raise");
+    let module = dir.join("gain.py");
+    std::fs::write(&module, GAIN).unwrap();
+    let file = thesis_with_gain(
+        &dir,
+        "python",
+        &format!(
+            "(module: {:?}, class: \"Gain\", gain: 1.0, fail_at: 3000)",
+            module.display().to_string()
+        ),
+    );
+    let run_name = format!("py_raise_{}", std::process::id());
+    let out = run(&file, "detour_1", &run_name, &[]);
+    let said = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        said.contains("tick 3000: stage `gain` (plugin python)"),
+        "{said}"
+    );
+    assert!(
+        said.contains(&format!("File \"{}\", line 16, in step", module.display())),
+        "{said}"
+    );
+    assert!(
+        said.contains("RuntimeError: asked to fail at tick 3000"),
+        "{said}"
+    );
+    let held = summary(&run_name);
+    assert!(held.contains("fault"), "{held}");
+    assert!(!held.contains("target reached"), "{held}");
+    // The same stage without the failure carries the wrench: the target is reached.
+    let file = thesis_with_gain(
+        &dir,
+        "python",
+        &format!(
+            "(module: {:?}, class: \"Gain\", gain: 1.0)",
+            module.display().to_string()
+        ),
+    );
+    let run_name = format!("py_gain_{}", std::process::id());
+    assert_success(&run(&file, "detour_1", &run_name, &["--quiet"]));
+    assert!(summary(&run_name).contains("target reached"));
+    std::fs::remove_dir_all(&dir).ok();
+}
