@@ -7,7 +7,7 @@
 use std::path::PathBuf;
 
 use pliant_tests::pipelines::{pliant_with, temp_dir, thesis_with_detour, thesis_with_gain};
-use pliant_tests::{IpcPrefix, assert_success, target_dir, workspace_root};
+use pliant_tests::{IpcPrefix, assert_success, python_package, target_dir, workspace_root};
 
 /// The folder of the `python` plugin (next to `pliant`), asserted built.
 fn plugins() -> PathBuf {
@@ -198,6 +198,83 @@ fn an_exception_in_a_python_step_names_the_stage_and_the_line_and_the_arm_holds(
         ),
     );
     let run_name = format!("py_gain_{}", std::process::id());
+    assert_success(&run(&file, "detour_1", &run_name, &["--quiet"]));
+    assert!(summary(&run_name).contains("target reached"));
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+/// `python3 -m pytest -q DIR` with pytest (from PyPI), the `pliant` package and DIR on the path.
+fn pytest(dir: &std::path::Path) -> String {
+    let pytest = python_package("python-pytest", "pytest==8.3.4", "pytest");
+    let path = [
+        pytest,
+        workspace_root().join("core/sdk/python"),
+        dir.to_path_buf(),
+    ]
+    .iter()
+    .map(|p| p.display().to_string())
+    .collect::<Vec<_>>()
+    .join(":");
+    let out = std::process::Command::new("python3")
+        .args(["-m", "pytest", "-q", "-p", "no:cacheprovider"])
+        .arg(dir)
+        .env("PYTHONPATH", path)
+        .env("PYTHONDONTWRITEBYTECODE", "1")
+        .output()
+        .expect("python3 runs");
+    let said = String::from_utf8_lossy(&out.stdout).into_owned();
+    assert!(
+        out.status.success(),
+        "{said}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    said
+}
+
+#[test]
+fn the_python_template_passes_its_own_tests_with_plain_pytest() {
+    let dir = temp_dir("py-template");
+    for f in ["wrench_gain.py", "test_wrench_gain.py"] {
+        std::fs::copy(
+            workspace_root().join("examples/python").join(f),
+            dir.join(f),
+        )
+        .unwrap();
+    }
+    assert!(pytest(&dir).contains("2 passed"));
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn a_stage_from_new_stage_lang_python_passes_its_test_and_runs_in_the_loop() {
+    let dir = temp_dir("py-new");
+    let prefix = IpcPrefix::new();
+    let out = pliant_with(
+        &plugins(),
+        &prefix,
+        &[
+            "new",
+            "stage",
+            "my_filter",
+            "--lang",
+            "python",
+            "--out",
+            dir.to_str().unwrap(),
+        ],
+    );
+    assert_success(&out);
+    let root = dir.join("my_filter");
+    assert!(pytest(&root).contains("2 passed"));
+    let module = root.join("my_filter.py");
+    let file = thesis_with_gain(
+        &dir,
+        "python",
+        &format!(
+            "(module: {:?}, class: \"MyFilter\", gain: 1.0)",
+            module.display().to_string()
+        ),
+    );
+    let run_name = format!("py_new_{}", std::process::id());
     assert_success(&run(&file, "detour_1", &run_name, &["--quiet"]));
     assert!(summary(&run_name).contains("target reached"));
     std::fs::remove_dir_all(&dir).ok();

@@ -31,8 +31,9 @@ pub enum NewWhat {
         /// (pliant.h, pliant.hpp) the Makefile uses.
         #[arg(long)]
         sdk: Option<std::path::PathBuf>,
-        /// The stage's language: `rust` (a crate), or `cpp` (a C++17 file, its test and a
-        /// Makefile: `make` builds the plugin, `make test` runs its tests).
+        /// The stage's language: `rust` (a crate), `cpp` (a C++17 file, its test and a
+        /// Makefile: `make` builds the plugin, `make test` runs its tests), or `python` (a
+        /// class for the `python` plugin and its pytest test).
         #[arg(long, value_enum, default_value_t = Lang::Rust)]
         lang: Lang,
     },
@@ -45,6 +46,8 @@ pub enum Lang {
     Rust,
     /// C++17 on the generated C header and pliant.hpp, built by make.
     Cpp,
+    /// A Python class (`pliant.Stage`), run by the `python` plugin.
+    Python,
 }
 
 pub fn run(a: &NewArgs) -> Result<crate::error::Done, crate::error::CliError> {
@@ -57,6 +60,7 @@ pub fn run(a: &NewArgs) -> Result<crate::error::Done, crate::error::CliError> {
         } => match lang {
             Lang::Rust => create(name, out, sdk.as_deref()),
             Lang::Cpp => create_cpp(name, out, sdk.as_deref()),
+            Lang::Python => create_python(name, out, sdk.as_deref()),
         }
         .map(crate::error::Done::Said)
         .map_err(crate::error::CliError::Failed),
@@ -136,6 +140,44 @@ fn create_cpp(name: &str, dir: &Path, sdk: Option<&Path>) -> Result<String, Stri
     Ok(format!(
         "created {root}\n\nnext:\n  1. edit {root}/{name}.cpp (ports, settings, step)\n  2. make -C {root} test   (its tests)\n  3. make -C {root}        (the plugin: {root}/build/lib{name}.so)\n  4. let pliant find it: export PLIANT_PLUGIN_DIR={root}/build\n  5. add it to pipeline.ron:\n       Stage(name: \"{name}\", plugin: \"{name}\", config: (gain: 1.0), inputs: {{\"wrench\": \"calibration.wrench\"}}),\n  6. pliant check pipeline.ron",
         root = root.display()
+    ))
+}
+
+/// Creates `dir/name` with a Python stage from the template (examples/python/wrench_gain.py)
+/// and its pytest test.
+fn create_python(name: &str, dir: &Path, sdk: Option<&Path>) -> Result<String, String> {
+    check_name(name)?;
+    let root = dir.join(name);
+    if root.exists() {
+        return Err(format!(
+            "{} already exists; pick another name or remove it",
+            root.display()
+        ));
+    }
+    let sdk = match sdk {
+        Some(p) => p.canonicalize().map_err(|e| format!("--sdk {}: {e}", p.display()))?,
+        None => sdk_path().ok_or_else(|| {
+            "the pliant-sdk sources this pliant was built from are gone; pass `--sdk PATH` (the folder core/sdk of a pliant checkout)".to_string()
+        })?,
+    };
+    let type_name = type_name_of(name);
+    let fill = |text: &str| {
+        text.replace(PY_TEMPLATE_TYPE, &type_name)
+            .replace(PY_TEMPLATE_NAME, name)
+            .replace("examples/python/", &format!("{}/", root.display()))
+    };
+    std::fs::create_dir_all(&root).map_err(|e| format!("cannot create {}: {e}", root.display()))?;
+    for (file, text) in [
+        (format!("{name}.py"), PY_TEMPLATE),
+        (format!("test_{name}.py"), PY_TEMPLATE_TEST),
+    ] {
+        std::fs::write(root.join(&file), fill(text))
+            .map_err(|e| format!("cannot write {}: {e}", root.join(&file).display()))?;
+    }
+    Ok(format!(
+        "created {root}\n\nnext:\n  1. edit {root}/{name}.py (ports, settings, step)\n  2. PYTHONPATH={python}:{root} python3 -m pytest {root}   (its tests; pytest from PyPI)\n  3. add it to pipeline.ron (the `python` plugin, built by `cargo build --workspace`, runs it):\n       Stage(name: \"{name}\", plugin: \"python\", config: (module: \"{root}/{name}.py\", class: \"{type_name}\", gain: 1.0), inputs: {{\"wrench\": \"calibration.wrench\"}}),\n  4. pliant check pipeline.ron",
+        root = root.display(),
+        python = sdk.join("python").display(),
     ))
 }
 
@@ -296,6 +338,13 @@ const CPP_TEMPLATE_NAME: &str = "wrench_gain_cpp";
 const CPP_TEMPLATE_TYPE: &str = "WrenchGainCpp";
 const CPP_TEMPLATE_FILE: &str = "wrench_gain";
 const CPP_TEMPLATE_INCLUDE: &str = "../../../core/sdk/include";
+
+/// The Python template: examples/python/wrench_gain.py and its test, run by tests/python.rs.
+const PY_TEMPLATE: &str = include_str!("../../../../examples/python/wrench_gain.py");
+const PY_TEMPLATE_TEST: &str = include_str!("../../../../examples/python/test_wrench_gain.py");
+/// Its class and module names, replaced by the new stage's (the class first).
+const PY_TEMPLATE_TYPE: &str = "WrenchGain";
+const PY_TEMPLATE_NAME: &str = "wrench_gain";
 
 #[cfg(test)]
 mod workspace_tests {

@@ -55,7 +55,16 @@ class Host:
     """One stage: its object and port types, in declaration order."""
 
     def __init__(self, path, class_name, config, context):
-        cls = load_class(path, class_name)
+        self._make(load_class(path, class_name), config, context)
+
+    @classmethod
+    def of_class(cls_, cls, config, context):
+        """A host of class `cls` itself (pliant.testing)."""
+        host = cls_.__new__(cls_)
+        host._make(cls, config, context)
+        return host
+
+    def _make(self, cls, config, context):
         self.inputs = [(n, messages.BY_TYPE_ID[t]) for n, t in _port_list(cls, "inputs")]
         self.outputs = [(n, messages.BY_TYPE_ID[t]) for n, t in _port_list(cls, "outputs")]
         self.output_types = dict(self.outputs)
