@@ -279,3 +279,50 @@ fn a_stage_from_new_stage_lang_python_passes_its_test_and_runs_in_the_loop() {
     assert!(summary(&run_name).contains("target reached"));
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn an_edited_python_module_is_swapped_in_live() {
+    use pliant_tests::processes::{echo, start_in_standby, stop, wait_for};
+    let dir = temp_dir("py-swap");
+    let module = dir.join("gain.py");
+    std::fs::write(&module, GAIN).unwrap();
+    let with_gain = thesis_with_gain(
+        &dir,
+        "python",
+        &format!(
+            "(module: {:?}, class: \"Gain\", gain: 1.0), swappable: true",
+            module.display().to_string()
+        ),
+    );
+    let text = std::fs::read_to_string(&with_gain)
+        .unwrap()
+        .replace("clock: Simulated", "clock: RealTime");
+    let prefix = IpcPrefix::new();
+    let (run, file, run_name) = start_in_standby(&prefix, "py_swap", &text);
+    let force_x =
+        |prefix: &IpcPrefix| pliant_tests::echoed_numbers(&echo(prefix, "gain.wrench"), "force")[0];
+    assert_ne!(force_x(&prefix), 0.125);
+    // The edit: the class now publishes 0.125 N along x (below the admittance's dead band).
+    std::fs::write(
+        &module,
+        GAIN.replace(
+            "            outputs.wrench = w",
+            "            w.force[0] = 0.125\n            outputs.wrench = w",
+        ),
+    )
+    .unwrap();
+    let out = pliant_tests::pliant(&prefix, &["swap", "gain", "python"]);
+    assert!(
+        out.status.success(),
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    wait_for(
+        "the edited module's output",
+        std::time::Duration::from_secs(10),
+        || force_x(&prefix) == 0.125,
+    );
+    stop(prefix, run, &file, &run_name);
+    std::fs::remove_dir_all(&dir).ok();
+}
