@@ -6,7 +6,9 @@
 
 use std::path::PathBuf;
 
-use pliant_tests::pipelines::{pliant_with, temp_dir, thesis_with_detour, thesis_with_gain};
+use pliant_tests::pipelines::{
+    in_main, pliant_with, temp_dir, thesis_with_detour, thesis_with_gain,
+};
 use pliant_tests::{IpcPrefix, assert_success, python_package, target_dir, workspace_root};
 
 /// The folder of the `python` plugin (next to `pliant`), asserted built.
@@ -53,6 +55,8 @@ const DETOUR: &str =
 fn the_python_detour_rule_reproduces_the_rust_rules_detour_scenarios_to_the_bit() {
     let dir = temp_dir("py-detour");
     let python = thesis_with_detour(&dir, "python", DETOUR);
+    // Inside the loop's tick, said explicitly (a Python stage runs apart by default).
+    in_main(&python, &["detour"]);
     for scenario in ["detour_1", "detour_2", "detour_3"] {
         let mut recordings = Vec::new();
         for (lang, file) in [
@@ -97,6 +101,7 @@ fn what_a_python_stage_refuses_or_lacks_is_said_located_and_by_name() {
     let prefix = IpcPrefix::new();
     let check = |config: &str| {
         let file = thesis_with_detour(&dir, "python", config);
+        in_main(&file, &["detour"]);
         let out = pliant_with(&plugins(), &prefix, &["check", file.to_str().unwrap()]);
         assert!(!out.status.success());
         (file, String::from_utf8_lossy(&out.stderr).into_owned())
@@ -166,6 +171,7 @@ fn an_exception_in_a_python_step_names_the_stage_and_the_line_and_the_arm_holds(
             module.display().to_string()
         ),
     );
+    in_main(&file, &["gain"]);
     let run_name = format!("py_raise_{}", std::process::id());
     let out = run(&file, "detour_1", &run_name, &[]);
     let said = format!(
@@ -197,6 +203,7 @@ fn an_exception_in_a_python_step_names_the_stage_and_the_line_and_the_arm_holds(
             module.display().to_string()
         ),
     );
+    in_main(&file, &["gain"]);
     let run_name = format!("py_gain_{}", std::process::id());
     assert_success(&run(&file, "detour_1", &run_name, &["--quiet"]));
     assert!(summary(&run_name).contains("target reached"));
@@ -274,6 +281,7 @@ fn a_stage_from_new_stage_lang_python_passes_its_test_and_runs_in_the_loop() {
             module.display().to_string()
         ),
     );
+    in_main(&file, &["gain"]);
     let run_name = format!("py_new_{}", std::process::id());
     assert_success(&run(&file, "detour_1", &run_name, &["--quiet"]));
     assert!(summary(&run_name).contains("target reached"));
@@ -294,6 +302,7 @@ fn an_edited_python_module_is_swapped_in_live() {
             module.display().to_string()
         ),
     );
+    in_main(&with_gain, &["gain"]);
     let text = std::fs::read_to_string(&with_gain)
         .unwrap()
         .replace("clock: Simulated", "clock: RealTime");
@@ -325,4 +334,83 @@ fn an_edited_python_module_is_swapped_in_live() {
     );
     stop(prefix, run, &file, &run_name);
     std::fs::remove_dir_all(&dir).ok();
+}
+
+const MONITOR: &str = r#"from pliant import Stage
+from pliant.messages import ModeReport, Probe
+
+
+class Monitor(Stage):
+    inputs = {"mode": ModeReport}
+    outputs = {"seen": Probe}
+
+    def __init__(self, config, context):
+        self.contacts = 0
+
+    def step(self, tick, inputs, outputs):
+        m = inputs.fresh("mode")
+        if m is not None:
+            self.contacts = m.collisions
+            outputs.seen = Probe(value=(float(self.contacts),) * 6)
+"#;
+
+#[test]
+fn a_python_stage_runs_in_a_process_of_its_own_unless_the_file_keeps_it_in_the_loops() {
+    let dir = temp_dir("py-apart");
+    let module = dir.join("monitor.py");
+    std::fs::write(&module, MONITOR).unwrap();
+    let text = std::fs::read_to_string(workspace_root().join("pipeline.ron")).unwrap();
+    let text = text.replacen(
+        "        Stage(name: \"detour\"",
+        &format!(
+            "        Stage(name: \"monitor\", plugin: \"python\", config: (module: {:?}, class: \"Monitor\"), inputs: {{\"mode\": \"safety.mode\"}}),\n        Stage(name: \"detour\"",
+            module.display().to_string()
+        ),
+        1,
+    );
+    let file = dir.join("monitored.ron");
+    std::fs::write(&file, &text).unwrap();
+    // Apart: the loop's process and the monitor's, the run as the thesis's.
+    let run_name = format!("py_apart_{}", std::process::id());
+    let out = run(&file, "detour_1", &run_name, &[]);
+    let said = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(out.status.success(), "{said}");
+    assert!(
+        said.contains("group `monitor` (monitor): running, pid"),
+        "{said}"
+    );
+    assert!(summary(&run_name).contains("target reached"));
+    // In the middle of the loop's tick it cannot be apart: said how to keep it in.
+    let dir2 = temp_dir("py-apart-cycle");
+    let gain = dir2.join("gain.py");
+    std::fs::write(&gain, GAIN).unwrap();
+    let cycle = thesis_with_gain(
+        &dir2,
+        "python",
+        &format!(
+            "(module: {:?}, class: \"Gain\")",
+            gain.display().to_string()
+        ),
+    );
+    let out = pliant_with(
+        &plugins(),
+        &IpcPrefix::new(),
+        &["check", cycle.to_str().unwrap()],
+    );
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        err.contains("stage `gain` runs in a process of its own by default"),
+        "{err}"
+    );
+    assert!(
+        err.contains(r#"groups: [Group(name: "main", stages: ["gain"])]"#),
+        "{err}"
+    );
+    std::fs::remove_dir_all(&dir).ok();
+    std::fs::remove_dir_all(&dir2).ok();
 }

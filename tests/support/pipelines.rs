@@ -56,3 +56,25 @@ pub fn temp_dir(what: &str) -> PathBuf {
     std::fs::create_dir_all(&d).unwrap();
     d
 }
+
+/// Rewrites pipeline `file` so that `stages` run in the loop's process, said explicitly
+/// (`groups: [Group(name: "main", stages: [...])]`): what a stage that may stall (Python)
+/// needs to sit inside the loop's tick.
+pub fn in_main(file: &Path, stages: &[&str]) {
+    let text = std::fs::read_to_string(file).unwrap();
+    let list = stages
+        .iter()
+        .map(|s| format!("{s:?}"))
+        .collect::<Vec<_>>()
+        .join(", ");
+    assert!(
+        text.contains("\n    stages: ["),
+        "the pipeline's layout changed"
+    );
+    let text = text.replacen(
+        "\n    stages: [",
+        &format!("\n    groups: [Group(name: \"main\", stages: [{list}])],\n    stages: ["),
+        1,
+    );
+    std::fs::write(file, text).unwrap();
+}

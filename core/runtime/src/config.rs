@@ -349,6 +349,14 @@ impl SimulatorConfig {
 }
 
 impl PipelineConfig {
+    /// The settings the file gives group `name` (`None` for `main`, whose settings are the
+    /// pipeline's own, and for a group the plan made for a stage of its own).
+    pub fn declared_group(&self, name: &str) -> Option<&GroupConfig> {
+        (name != "main")
+            .then(|| self.groups.iter().find(|g| g.name == name))
+            .flatten()
+    }
+
     /// The fields of this file that differ from `other` and that a live swap cannot apply:
     /// everything but a stage's `plugin:` and `config:` (which `--watch` swaps in). Written as
     /// a destructuring without `..`, so a field added to the file's schema does not compile

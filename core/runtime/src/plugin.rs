@@ -85,6 +85,9 @@ pub struct Plugin {
     pub config_ports: bool,
     /// The function that says them.
     ports_fn: Option<pliant_sdk::abi::PortsFn>,
+    /// It may stall its thread ([`pliant_sdk::abi::USES_OWN_PROCESS`]): unless the file places
+    /// it, the plan gives it a process of its own.
+    pub own_process: bool,
     /// The names of the values it publishes per tick besides its ports (`Stage::VALUES`).
     pub values: Vec<String>,
     /// The templates of the events it says from `step` (`Stage::EVENTS`).
@@ -766,6 +769,7 @@ unsafe fn check_header(header_ptr: *const PluginHeader, path: &Path) -> Result<P
         uses_robot: desc.uses & pliant_sdk::abi::USES_ROBOT != 0,
         flat_settings: desc.uses & pliant_sdk::abi::USES_FLAT_SETTINGS != 0,
         config_ports: desc.uses & pliant_sdk::abi::USES_CONFIG_PORTS != 0,
+        own_process: desc.uses & pliant_sdk::abi::USES_OWN_PROCESS != 0,
         ports_fn: None,
         library: path.to_path_buf(),
         hash: String::new(),

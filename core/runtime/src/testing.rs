@@ -252,14 +252,20 @@ pub mod fanout {
 
     /// Its header: no fixed ports, `USES_CONFIG_PORTS`.
     pub fn header() -> &'static PluginHeader {
+        header_of("fanout", pliant_sdk::abi::USES_CONFIG_PORTS)
+    }
+
+    /// The same stage as plugin `name`, with descriptor flags `uses` (`fanout_apart`: one that
+    /// may stall its thread, so it runs in a process of its own unless placed).
+    pub fn header_of(name: &'static str, uses: u32) -> &'static PluginHeader {
         let desc: &'static StageDesc = Box::leak(Box::new(StageDesc {
-            name: StrRef::new("fanout"),
+            name: StrRef::new(name),
             version: StrRef::new("0"),
             inputs: core::ptr::null(),
             n_inputs: 0,
             outputs: core::ptr::null(),
             n_outputs: 0,
-            uses: pliant_sdk::abi::USES_CONFIG_PORTS,
+            uses,
             _pad: 0,
             values: core::ptr::null(),
             n_values: 0,
@@ -293,10 +299,22 @@ pub fn search() -> PluginSearch {
     ]
     .into_iter()
     .map(|h| Arc::new(Plugin::from_static(h).expect("a valid linked stage")))
-    .chain(std::iter::once(Arc::new(
-        Plugin::from_static_with_ports(fanout::header(), Some(fanout::ports))
-            .expect("a valid linked stage"),
-    )))
+    .chain(
+        [
+            fanout::header(),
+            fanout::header_of(
+                "fanout_apart",
+                pliant_sdk::abi::USES_CONFIG_PORTS | pliant_sdk::abi::USES_OWN_PROCESS,
+            ),
+        ]
+        .into_iter()
+        .map(|h| {
+            Arc::new(
+                Plugin::from_static_with_ports(h, Some(fanout::ports))
+                    .expect("a valid linked stage"),
+            )
+        }),
+    )
     .collect();
     PluginSearch {
         dirs: Vec::new(),

@@ -176,6 +176,10 @@ pub const USES_FLAT_SETTINGS: u32 = 2;
 /// plugin also exports [`PORTS_SYMBOL`], a [`PortsFn`] the runtime calls with the stage's
 /// config when it plans the stage (and when it admits it in a swap), before `create`.
 pub const USES_CONFIG_PORTS: u32 = 4;
+/// [`StageDesc::uses`]: the stage may stall the thread it runs on (an interpreter lock, a
+/// garbage collector — a Python stage): unless the pipeline file places it, the plan runs it
+/// in a process group of its own, named after the stage, so it never delays the loop's process.
+pub const USES_OWN_PROCESS: u32 = 8;
 /// The function a plugin with [`USES_CONFIG_PORTS`] exports besides [`ENTRY_SYMBOL`].
 pub const PORTS_SYMBOL: &str = "pliant_stage_ports";
 /// The most inputs, and the most outputs, a [`PortTable`] holds.

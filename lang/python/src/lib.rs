@@ -491,7 +491,8 @@ unsafe extern "C" fn destroy(handle: *mut c_void) -> Status {
     })
 }
 
-/// The plugin's header: no fixed ports (`USES_CONFIG_PORTS`), the robot description read.
+/// The plugin's header: no fixed ports (`USES_CONFIG_PORTS`), the robot description read, a
+/// process of its own by default (`USES_OWN_PROCESS`).
 fn header() -> &'static PluginHeader {
     static DESC: StageDesc = StageDesc {
         name: StrRef::new("python"),
@@ -500,7 +501,11 @@ fn header() -> &'static PluginHeader {
         n_inputs: 0,
         outputs: core::ptr::null(),
         n_outputs: 0,
-        uses: pliant_sdk::abi::USES_CONFIG_PORTS | pliant_sdk::abi::USES_ROBOT,
+        // A Python stage runs in a process of its own unless the file keeps it in the loop's:
+        // the interpreter lock and the garbage collector must not delay the loop.
+        uses: pliant_sdk::abi::USES_CONFIG_PORTS
+            | pliant_sdk::abi::USES_ROBOT
+            | pliant_sdk::abi::USES_OWN_PROCESS,
         _pad: 0,
         values: core::ptr::null(),
         n_values: 0,

@@ -126,10 +126,9 @@ impl Plan {
     pub fn group_wait(&self, group: usize, base: Option<WaitStrategy>) -> WaitStrategy {
         let cfg = &self.file.config;
         let base = base.unwrap_or(cfg.wait);
-        match group {
-            0 => base,
-            g => cfg.groups[g - 1].wait.unwrap_or(base),
-        }
+        cfg.declared_group(&self.groups[group].name)
+            .and_then(|g| g.wait)
+            .unwrap_or(base)
     }
 
     /// Whether group `group`'s process serves live swaps (a swap server beside its tick):

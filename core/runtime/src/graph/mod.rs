@@ -90,6 +90,9 @@ pub struct GroupPlan {
     pub consumers: Vec<usize>,
     /// Set when it runs on another machine, behind the pipeline's zenoh bridge.
     pub remote: Option<crate::config::RemoteConfig>,
+    /// Made by the plan for a stage that runs in a process of its own (its plugin may stall
+    /// its thread), not written in the file.
+    pub automatic: bool,
 }
 
 /// Where a group's thread runs ([`Plan::group_pinning`]).
@@ -131,11 +134,9 @@ impl Plan {
     /// affinity): [`Pinning::resolve`] does, where the thread is pinned.
     pub fn group_pinning(&self, group: usize, wait: crate::config::WaitStrategy) -> Pinning {
         let cfg = &self.file.config;
-        let own = if group == 0 {
-            None
-        } else {
-            cfg.groups[group - 1].cpu
-        };
+        let own = cfg
+            .declared_group(&self.groups[group].name)
+            .and_then(|g| g.cpu);
         match own.or(cfg.cpu) {
             Some(cpu) => Pinning::Cpu(cpu),
             None if self.is_multi_process()

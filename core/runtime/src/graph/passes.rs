@@ -41,7 +41,8 @@ impl Plan {
         );
         check_injectable(&file, &plugins, &mut diags);
         super::robot::check_robot_users(&file, &plugins, robot.as_ref(), &mut diags);
-        let (group_names, group_of) = assign_groups(&file, &by_name, &mut diags);
+        let (group_names, group_of, automatic) =
+            assign_groups(&file, &by_name, &plugins, &mut diags);
         let (group_slots, slot_of) = lay_out_frames(cfg, &plugins, &group_of, group_names.len());
         let wiring = Wiring {
             file: &file,
@@ -64,7 +65,7 @@ impl Plan {
             .into_iter()
             .map(|k| planned[k].take().expect("every stage is planned"))
             .collect();
-        let mut groups = link_groups(cfg, &stages, &group_names, group_slots);
+        let mut groups = link_groups(cfg, &stages, &group_names, &automatic, group_slots);
         check_group_links(&file, &groups).map_err(|d| Diagnostics(vec![d]))?;
         super::remote::check_remote_groups(&file, &stages, &groups)?;
         choose_clock(&file, &mut groups).map_err(|d| Diagnostics(vec![d]))?;
@@ -355,11 +356,15 @@ fn load_plugins(
 
 /// Process groups: `main` first, then the listed ones; every stage in exactly one. Returns
 /// the group names and each stage's group.
+/// A stage whose plugin may stall its thread ([`Plugin::own_process`]) and that no group lists
+/// runs in a group of its own, named after it (the returned indices); `Group(name: "main",
+/// stages: [...])` keeps listed stages in the loop's process, which says so explicitly.
 fn assign_groups(
     file: &PipelineFile,
     by_name: &HashMap<&str, usize>,
+    plugins: &Plugins,
     diags: &mut Vec<Diagnostic>,
-) -> (Vec<String>, Vec<usize>) {
+) -> (Vec<String>, Vec<usize>, Vec<usize>) {
     let cfg = &file.config;
     let mut group_names = vec!["main".to_string()];
     let mut group_of = vec![0usize; cfg.stages.len()];
@@ -367,7 +372,37 @@ fn assign_groups(
     let loc = || file.top_field("groups");
     for g in &cfg.groups {
         let valid = plain_identifier(&g.name);
-        if !valid || g.name == "main" || group_names.contains(&g.name) {
+        if g.name == "main" {
+            // Places its stages in the loop's process; its settings are the pipeline's own.
+            if g.cpu.is_some() || g.wait.is_some() || g.remote.is_some() {
+                diags.push(
+                    Diagnostic::new("`Group(name: \"main\", …)` only places stages in the loop's process; it takes no `cpu`, `wait` or `remote`")
+                        .at_opt(loc())
+                        .help("set the loop's `cpu:` and `wait:` at the top of the pipeline file"),
+                );
+            }
+            for st in &g.stages {
+                match by_name.get(st.as_str()) {
+                    Some(&si) if assigned[si].is_none() => assigned[si] = Some("main"),
+                    Some(_) => diags.push(
+                        Diagnostic::new(format!(
+                            "stage `{st}` is listed in `main` and another group"
+                        ))
+                        .at_opt(loc())
+                        .help("a stage runs in exactly one process; list it in one group only"),
+                    ),
+                    None => diags.push(
+                        Diagnostic::new(format!(
+                            "group `main` lists `{st}`, but there is no such stage"
+                        ))
+                        .at_opt(loc())
+                        .help(format!("the stages are: {}", stage_names(cfg).join(", "))),
+                    ),
+                }
+            }
+            continue;
+        }
+        if !valid || group_names.contains(&g.name) {
             diags.push(
                 Diagnostic::new(format!(
                     "group name `{}` is {}",
@@ -408,7 +443,25 @@ fn assign_groups(
             }
         }
     }
-    (group_names, group_of)
+    let mut automatic = Vec::new();
+    for (si, s) in cfg.stages.iter().enumerate() {
+        let own = plugins[si].as_ref().is_some_and(|p| p.own_process);
+        if !own || assigned[si].is_some() {
+            continue;
+        }
+        if group_names.contains(&s.name) {
+            diags.push(
+                Diagnostic::new(format!("stage `{}` runs in a process of its own (its plugin may stall its thread), named after it, but a group is already named `{}`", s.name, s.name))
+                    .at_opt(file.stage_field(si, "plugin"))
+                    .help(format!("list `{}` in a group, or rename that group", s.name)),
+            );
+            continue;
+        }
+        group_names.push(s.name.clone());
+        group_of[si] = group_names.len() - 1;
+        automatic.push(group_names.len() - 1);
+    }
+    (group_names, group_of, automatic)
 }
 
 fn stage_names(cfg: &PipelineConfig) -> Vec<String> {
@@ -716,6 +769,7 @@ fn link_groups(
     cfg: &PipelineConfig,
     stages: &[PlannedStage],
     group_names: &[String],
+    automatic: &[usize],
     group_slots: Vec<Vec<PortSlot>>,
 ) -> Vec<GroupPlan> {
     let mut groups: Vec<GroupPlan> = group_names
@@ -724,11 +778,9 @@ fn link_groups(
         .enumerate()
         .map(|(g, (name, slots))| GroupPlan {
             name: name.clone(),
-            restart: if g == 0 {
-                Default::default()
-            } else {
-                cfg.groups[g - 1].restart
-            },
+            restart: cfg
+                .declared_group(name)
+                .map_or_else(Default::default, |d| d.restart),
             stages: stages
                 .iter()
                 .enumerate()
@@ -739,11 +791,8 @@ fn link_groups(
             upstream: Vec::new(),
             feedback_upstream: Vec::new(),
             consumers: Vec::new(),
-            remote: if g == 0 {
-                None
-            } else {
-                cfg.groups[g - 1].remote
-            },
+            remote: cfg.declared_group(name).and_then(|d| d.remote),
+            automatic: automatic.contains(&g),
         })
         .collect();
     // Every layout names the groups that run (an empty `main` is not started), so a tool
@@ -781,12 +830,19 @@ fn check_group_links(file: &PipelineFile, groups: &[GroupPlan]) -> Result<(), Di
     for (g, gp) in groups.iter().enumerate() {
         for &u in gp.upstream.iter().filter(|&&u| waits_for(groups, g, u)) {
             if reaches(groups, u, g) {
-                return Err(Diagnostic::new(format!(
+                let cycle = Diagnostic::new(format!(
                     "groups `{}` and `{}` read each other's outputs within one tick: neither process could start its tick first",
                     gp.name, groups[u].name
-                ))
-                .at_opt(file.top_field("groups"))
-                .help("put the stages of that loop in one group, or make one of the edges a `feedback` edge"));
+                ));
+                // A group the plan made for a stage that may stall: say why it is apart.
+                if let Some(own) = [gp, &groups[u]].into_iter().find(|x| x.automatic) {
+                    return Err(cycle
+                        .at_opt(file.top_field("stages"))
+                        .help(format!("stage `{0}` runs in a process of its own by default: its plugin may stall its thread (an interpreter lock, a garbage collector) and so delay the loop. Keep it in the loop's process by saying so — `groups: [Group(name: \"main\", stages: [\"{0}\"])]` — or make one of its edges a `feedback` edge (read a tick later)", own.name)));
+                }
+                return Err(cycle
+                    .at_opt(file.top_field("groups"))
+                    .help("put the stages of that loop in one group, or make one of the edges a `feedback` edge"));
             }
         }
     }
@@ -1055,6 +1111,46 @@ mod tests {
     }
 
     #[test]
+    fn a_stage_that_may_stall_runs_apart_unless_the_file_keeps_it_in_main() {
+        let fan = r#"Stage(name: "fan", plugin: "fanout_apart", config: (outputs: 1), inputs: {"input": "source.sample"})"#;
+        let pipeline = |more: &str, groups: &str| {
+            format!(
+                r#"Pipeline(name: "n", clock: Simulated, {groups} stages: [{}, {fan}{more}])"#,
+                stage("source", "source", &[], &[])
+            )
+        };
+        // Alone at the end of the chain: its own process, named after it.
+        let plan = crate::testing::plan_of(&pipeline("", ""));
+        let names: Vec<&str> = plan.groups.iter().map(|g| g.name.as_str()).collect();
+        assert_eq!(names, ["main", "fan"]);
+        assert!(plan.groups[1].automatic && !plan.groups[0].automatic);
+        // In the middle of the loop's tick: a cycle between the processes, and the way out said.
+        let relay = format!(
+            ", {}",
+            stage("relay", "relay", &[("input", "fan.out0")], &[])
+        );
+        let f = file(&pipeline(&relay, ""));
+        let err = Plan::build(f, &crate::testing::search())
+            .err()
+            .expect("a cycle")
+            .to_string();
+        assert!(
+            err.contains("stage `fan` runs in a process of its own by default"),
+            "{err}"
+        );
+        assert!(
+            err.contains(r#"groups: [Group(name: "main", stages: ["fan"])]"#),
+            "{err}"
+        );
+        // Said so: in the loop's process.
+        let kept = crate::testing::plan_of(&pipeline(
+            &relay,
+            r#"groups: [Group(name: "main", stages: ["fan"])],"#,
+        ));
+        assert_eq!(kept.groups.len(), 1);
+    }
+
+    #[test]
     fn a_misnamed_group_does_not_shift_the_next_groups_stages() {
         // `bad-name` is refused; `g` still gets its stage, and no index runs off the end.
         let f = file(&format!(
@@ -1064,7 +1160,9 @@ mod tests {
         ));
         let mut diags = Vec::new();
         let by_name = index_names(&f, &mut diags);
-        let (names, group_of) = assign_groups(&f, &by_name, &mut diags);
+        let (names, group_of, automatic) =
+            assign_groups(&f, &by_name, &vec![None, None], &mut diags);
+        assert!(automatic.is_empty());
         assert_eq!(names, ["main", "g"]);
         assert_eq!(group_of, [0, 1]);
         assert_eq!(diags.len(), 1);
