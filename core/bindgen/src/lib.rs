@@ -106,6 +106,18 @@ fn rust_aligns() -> BTreeMap<&'static str, usize> {
     m
 }
 
+/// The ceilings of a pipeline without a `limits:` block ([`pliant_sdk::MotionLimits::DEFAULT`]),
+/// by field, in the struct's order (checked against the source's fields where used).
+fn default_limits() -> [(&'static str, f64); 4] {
+    let d = pliant_sdk::MotionLimits::DEFAULT;
+    [
+        ("cartesian_speed_m_s", d.cartesian_speed_m_s),
+        ("cartesian_accel_m_s2", d.cartesian_accel_m_s2),
+        ("contact_threshold_n", d.contact_threshold_n),
+        ("joint_speed_rad_s", d.joint_speed_rad_s),
+    ]
+}
+
 /// The constants array lengths are written with.
 fn array_len(name: &str) -> usize {
     match name {
@@ -516,6 +528,7 @@ pub fn generate() -> String {
     };
     let messages: Vec<&pliant_sdk::MessageInfo> = pliant_sdk::CATALOG.iter().collect();
     g.constants();
+    g.default_limits();
     g.forward_declarations(&messages);
     g.named_codes();
     g.abi_structs();
@@ -600,6 +613,29 @@ extern "C" {{
             or = abi::ORIGIN_ROBOT,
             never = abi::NEVER_WRITTEN,
             joints = pliant_sdk::JOINTS,
+        );
+    }
+
+    /// `PLIANT_DEFAULT_LIMITS`, the ceilings of a pipeline without `limits:` (as an initialiser
+    /// of `pliant_MotionLimits`), for tests of stages outside the runtime.
+    fn default_limits(&mut self) {
+        let names: Vec<&str> = self.src.structs["MotionLimits"]
+            .fields
+            .iter()
+            .map(|f| f.name.as_str())
+            .collect();
+        let limits = default_limits();
+        assert_eq!(
+            names,
+            limits.iter().map(|(n, _)| *n).collect::<Vec<_>>(),
+            "MotionLimits' fields"
+        );
+        let values: Vec<String> = limits.iter().map(|(_, v)| format!("{v:?}")).collect();
+        let _ = writeln!(
+            self.out,
+            "/* The ceilings of a pipeline without a `limits:` block ({}). */\n#define PLIANT_DEFAULT_LIMITS {{{}}}\n",
+            names.join(", "),
+            values.join(", ")
         );
     }
 
@@ -830,11 +866,18 @@ import enum
 ABI_VERSION = {abi}
 SDK_VERSION = {sdk}
 JOINTS = {joints}
+#: The ceilings of a pipeline without a `limits:` block.
+DEFAULT_LIMITS = {{{limits}}}
 
 "#,
         abi = abi::ABI_VERSION,
         sdk = py_str(abi::SDK_VERSION),
         joints = pliant_sdk::JOINTS,
+        limits = default_limits()
+            .iter()
+            .map(|(n, v)| format!("{n:?}: {v:?}"))
+            .collect::<Vec<_>>()
+            .join(", "),
     );
     for c in &g.src.codes {
         let _ = writeln!(

@@ -46,6 +46,9 @@ extern "C" {
 #define PLIANT_NEVER_WRITTEN 4294967295u
 #define PLIANT_JOINTS 4
 
+/* The ceilings of a pipeline without a `limits:` block (cartesian_speed_m_s, cartesian_accel_m_s2, contact_threshold_n, joint_speed_rad_s). */
+#define PLIANT_DEFAULT_LIMITS {0.25, 2.5, 65.0, 6.283185307179586}
+
 typedef struct pliant_StrRef pliant_StrRef;
 typedef struct pliant_PortDesc pliant_PortDesc;
 typedef struct pliant_PortTable pliant_PortTable;

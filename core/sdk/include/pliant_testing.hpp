@@ -36,7 +36,7 @@ public:
         : config_(config), robot_(robot) {
         pliant_CreateContext ctx{};
         ctx.robot = detail::str(robot_.c_str());
-        ctx.limits = pliant_MotionLimits{0.25, 2.5, 65.0, 6.283185307179586};
+        ctx.limits = pliant_MotionLimits PLIANT_DEFAULT_LIMITS;
         ctx.rate_hz = rate_hz;
         pliant_ErrorBuf e = buffer();
         check(header()->create(detail::str(config_.c_str()), &ctx, &e, &handle_), e);

@@ -102,6 +102,16 @@ fn where_of(text: &str) -> Result<Where, pliant_sdk::StageError> {
     })
 }
 
+/// [`where_of`], its refusal written into the host's `error` buffer.
+fn where_or_refuse(text: &str, error: *mut ErrorBuf) -> Option<Where> {
+    where_of(text)
+        .map_err(|e| {
+            // SAFETY: the host's buffer, live for the call.
+            unsafe { write_error(error, &e.message, e.location) }
+        })
+        .ok()
+}
+
 /// A RON value as a Python object (a struct or map a dict, a list or tuple a list).
 fn to_python<'py>(py: Python<'py>, v: &Value) -> PyResult<Bound<'py, PyAny>> {
     use ron::value::Number as N;
@@ -223,13 +233,8 @@ unsafe extern "C" fn ports(
     guarded(error, || {
         // SAFETY: the host's text.
         let text = unsafe { config.to_string_lossy() };
-        let w = match where_of(&text) {
-            Ok(w) => w,
-            Err(e) => {
-                // SAFETY: the host's buffer.
-                unsafe { write_error(error, &e.message, e.location) };
-                return STATUS_ERROR;
-            }
+        let Some(w) = where_or_refuse(&text, error) else {
+            return STATUS_ERROR;
         };
         start_python();
         Python::attach(|py| {
@@ -304,13 +309,8 @@ unsafe extern "C" fn create(
         let (text, ctx) = unsafe { (config.to_string_lossy(), &*context) };
         // SAFETY: as above.
         let robot = unsafe { ctx.robot.to_string_lossy() };
-        let w = match where_of(&text) {
-            Ok(w) => w,
-            Err(e) => {
-                // SAFETY: the host's buffer.
-                unsafe { write_error(error, &e.message, e.location) };
-                return STATUS_ERROR;
-            }
+        let Some(w) = where_or_refuse(&text, error) else {
+            return STATUS_ERROR;
         };
         start_python();
         Python::attach(|py| {

@@ -82,6 +82,31 @@ fn check_name(name: &str) -> Result<(), String> {
     Ok(())
 }
 
+/// `dir/name` for a new stage: a valid name, and no folder there yet.
+fn new_folder(name: &str, dir: &Path) -> Result<PathBuf, String> {
+    check_name(name)?;
+    let root = dir.join(name);
+    if root.exists() {
+        return Err(format!(
+            "{} already exists; pick another name or remove it",
+            root.display()
+        ));
+    }
+    Ok(root)
+}
+
+/// The SDK a new stage builds on: `--sdk`, else the one this pliant was built from.
+fn sdk_dir(sdk: Option<&Path>) -> Result<PathBuf, String> {
+    match sdk {
+        Some(p) => p.canonicalize().map_err(|e| {
+            format!("--sdk {}: {e}; give the folder of the pliant-sdk crate (core/sdk in the pliant repository)", p.display())
+        }),
+        None => sdk_path().ok_or_else(|| {
+            "the pliant-sdk sources this pliant was built from are gone; pass `--sdk PATH` (the folder core/sdk of a pliant checkout)".to_string()
+        }),
+    }
+}
+
 /// `my_detour_rule` → `MyDetourRule`.
 fn type_name_of(name: &str) -> String {
     name.split('_')
@@ -98,22 +123,8 @@ fn type_name_of(name: &str) -> String {
 /// Creates `dir/name` with a C++ stage from the template (examples/cpp/wrench_gain), its test
 /// and a Makefile whose include folder is the SDK's.
 fn create_cpp(name: &str, dir: &Path, sdk: Option<&Path>) -> Result<String, String> {
-    check_name(name)?;
-    let root = dir.join(name);
-    if root.exists() {
-        return Err(format!(
-            "{} already exists; pick another name or remove it",
-            root.display()
-        ));
-    }
-    let sdk = match sdk {
-        Some(p) => p.canonicalize().map_err(|e| {
-            format!("--sdk {}: {e}; give the folder of the pliant-sdk crate (core/sdk in the pliant repository)", p.display())
-        })?,
-        None => sdk_path().ok_or_else(|| {
-            "the pliant-sdk sources this pliant was built from are gone; pass `--sdk PATH` (the folder core/sdk of a pliant checkout)".to_string()
-        })?,
-    };
+    let root = new_folder(name, dir)?;
+    let sdk = sdk_dir(sdk)?;
     let include = sdk.join("include");
     if !include.join("pliant.hpp").exists() {
         return Err(format!(
@@ -146,20 +157,8 @@ fn create_cpp(name: &str, dir: &Path, sdk: Option<&Path>) -> Result<String, Stri
 /// Creates `dir/name` with a Python stage from the template (examples/python/wrench_gain.py)
 /// and its pytest test.
 fn create_python(name: &str, dir: &Path, sdk: Option<&Path>) -> Result<String, String> {
-    check_name(name)?;
-    let root = dir.join(name);
-    if root.exists() {
-        return Err(format!(
-            "{} already exists; pick another name or remove it",
-            root.display()
-        ));
-    }
-    let sdk = match sdk {
-        Some(p) => p.canonicalize().map_err(|e| format!("--sdk {}: {e}", p.display()))?,
-        None => sdk_path().ok_or_else(|| {
-            "the pliant-sdk sources this pliant was built from are gone; pass `--sdk PATH` (the folder core/sdk of a pliant checkout)".to_string()
-        })?,
-    };
+    let root = new_folder(name, dir)?;
+    let sdk = sdk_dir(sdk)?;
     let type_name = type_name_of(name);
     let fill = |text: &str| {
         text.replace(PY_TEMPLATE_TYPE, &type_name)
@@ -182,14 +181,7 @@ fn create_python(name: &str, dir: &Path, sdk: Option<&Path>) -> Result<String, S
 }
 
 fn create(name: &str, dir: &Path, sdk: Option<&Path>) -> Result<String, String> {
-    check_name(name)?;
-    let root = dir.join(name);
-    if root.exists() {
-        return Err(format!(
-            "{} already exists; pick another name or remove it",
-            root.display()
-        ));
-    }
+    let root = new_folder(name, dir)?;
     let workspace = find_workspace(dir);
     let (package_fields, sdk_dep, serde_dep) = match &workspace {
         Some(_) => (
@@ -199,14 +191,7 @@ fn create(name: &str, dir: &Path, sdk: Option<&Path>) -> Result<String, String> 
             "serde.workspace = true".to_string(),
         ),
         None => {
-            let sdk = match sdk {
-                Some(p) => p.canonicalize().map_err(|e| {
-                    format!("--sdk {}: {e}; give the folder of the pliant-sdk crate (core/sdk in the pliant repository)", p.display())
-                })?,
-                None => sdk_path().ok_or_else(|| {
-                    "the pliant-sdk sources this pliant was built from are gone; pass `--sdk PATH` (the folder core/sdk of a pliant checkout)".to_string()
-                })?,
-            };
+            let sdk = sdk_dir(sdk)?;
             (
                 "version = \"0.1.0\"\nedition = \"2024\"".to_string(),
                 format!("pliant-sdk = {{ path = {:?} }}", sdk.display().to_string()),

@@ -13,6 +13,8 @@ import enum
 ABI_VERSION = 5
 SDK_VERSION = "0.1.0"
 JOINTS = 4
+#: The ceilings of a pipeline without a `limits:` block.
+DEFAULT_LIMITS = {"cartesian_speed_m_s": 0.25, "cartesian_accel_m_s2": 2.5, "contact_threshold_n": 65.0, "joint_speed_rad_s": 6.283185307179586}
 
 
 class SafetyMode(enum.IntEnum):

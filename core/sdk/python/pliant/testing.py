@@ -12,14 +12,7 @@ passing as their bytes as in a frame, so what passes here is what the runtime do
 """
 
 from . import _host
-
-#: The ceilings of a pipeline without a `limits:` block.
-DEFAULT_LIMITS = {
-    "cartesian_speed_m_s": 0.25,
-    "cartesian_accel_m_s2": 2.5,
-    "contact_threshold_n": 65.0,
-    "joint_speed_rad_s": 6.283185307179586,
-}
+from .messages import DEFAULT_LIMITS
 
 
 class StageUnderTest:
