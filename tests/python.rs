@@ -7,7 +7,7 @@
 use std::path::PathBuf;
 
 use pliant_tests::pipelines::{
-    in_main, pliant_with, temp_dir, thesis_with_detour, thesis_with_gain,
+    in_main, pliant_with, temp_dir, thesis_with_detour, thesis_with_gain, thesis_with_sink,
 };
 use pliant_tests::{IpcPrefix, assert_success, python_package, target_dir, workspace_root};
 
@@ -333,6 +333,69 @@ fn an_edited_python_module_is_swapped_in_live() {
         || force_x(&prefix) == 0.125,
     );
     stop(prefix, run, &file, &run_name);
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn under_watch_an_edited_python_module_is_swapped_in_in_its_own_process() {
+    use pliant_tests::processes::{echo, start_in_standby_with, stop, wait_for};
+    let dir = temp_dir("py-watch");
+    let module = dir.join("gain.py");
+    std::fs::write(&module, GAIN).unwrap();
+    // Placed by default: the stage runs in a process group of its own.
+    let with_gain = thesis_with_sink(
+        &dir,
+        "python",
+        &format!(
+            "(module: {:?}, class: \"Gain\", gain: 1.0), swappable: true",
+            module.display().to_string()
+        ),
+    );
+    let text = std::fs::read_to_string(&with_gain)
+        .unwrap()
+        .replace("clock: Simulated", "clock: RealTime");
+    let prefix = IpcPrefix::new();
+    let (run, file, run_name) = start_in_standby_with(&prefix, "py_watch", &text, &["--watch"]);
+    let force_x =
+        |prefix: &IpcPrefix| pliant_tests::echoed_numbers(&echo(prefix, "gain.wrench"), "force")[0];
+    wait_for(
+        "the stage's first output",
+        std::time::Duration::from_secs(10),
+        || pliant_tests::echoed_fresh(&echo(&prefix, "gain.wrench")),
+    );
+    assert_ne!(force_x(&prefix), 0.125);
+    // The edit, and nothing else: no `pliant swap`, the pipeline file untouched.
+    std::fs::write(
+        &module,
+        GAIN.replace(
+            "            outputs.wrench = w",
+            "            w.force[0] = 0.125\n            outputs.wrench = w",
+        ),
+    )
+    .unwrap();
+    wait_for(
+        "the edited module's output",
+        std::time::Duration::from_secs(10),
+        || force_x(&prefix) == 0.125,
+    );
+    // An edit that does not import is said, and the running class goes on.
+    std::fs::write(&module, "this is not python(\n").unwrap();
+    std::thread::sleep(std::time::Duration::from_secs(1));
+    assert_eq!(force_x(&prefix), 0.125);
+    let said = stop(prefix, run, &file, &run_name);
+    let name = module.display().to_string();
+    assert!(
+        said.contains(&format!(
+            "{name}, named in stage `gain`'s config, changed: creating the stage again from it and swapping it in"
+        )),
+        "{said}"
+    );
+    assert!(
+        said.contains(&format!(
+            "{name}, named in stage `gain`'s config, changed, but the stage cannot be created from it; the old stage keeps running"
+        )) && said.contains("SyntaxError"),
+        "{said}"
+    );
     std::fs::remove_dir_all(&dir).ok();
 }
 

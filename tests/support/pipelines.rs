@@ -50,6 +50,20 @@ pub fn thesis_with_gain(dir: &Path, plugin: &str, config: &str) -> PathBuf {
     file
 }
 
+/// The thesis pipeline with stage `gain` (plugin `plugin`) reading the base wrench, its output
+/// read by no stage: a stage that the plan may run in a process of its own.
+pub fn thesis_with_sink(dir: &Path, plugin: &str, config: &str) -> PathBuf {
+    let text = std::fs::read_to_string(workspace_root().join("pipeline.ron")).unwrap();
+    let text = text.replacen(
+        "        Stage(name: \"detour\"",
+        &format!("        Stage(name: \"gain\", plugin: \"{plugin}\", config: {config}, inputs: {{\"wrench\": \"frame.wrench\"}}),\n        Stage(name: \"detour\""),
+        1,
+    );
+    let file = dir.join(format!("{plugin}-sink.ron"));
+    std::fs::write(&file, &text).unwrap();
+    file
+}
+
 /// A fresh folder for test `what`.
 pub fn temp_dir(what: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("pliant-stages-{what}-{}", std::process::id()));

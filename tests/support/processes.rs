@@ -192,19 +192,29 @@ pub fn start_in_standby(
     name: &str,
     text: &str,
 ) -> (Supervised, std::path::PathBuf, String) {
+    start_in_standby_with(prefix, name, text, &[])
+}
+
+/// [`start_in_standby`] with more arguments of `pliant run` (`--watch`).
+pub fn start_in_standby_with(
+    prefix: &IpcPrefix,
+    name: &str,
+    text: &str,
+    more: &[&str],
+) -> (Supervised, std::path::PathBuf, String) {
     let file = write(prefix, &format!("{name}.ron"), text);
     let run_name = format!("test_{name}_{}", prefix.0);
-    let child = spawn(
-        prefix,
-        &[
-            "run",
-            file.to_str().unwrap(),
-            "--var",
-            "scenario=tests/scenarios/idle.ron",
-            "--var",
-            &format!("run_name={run_name}"),
-        ],
-    );
+    let var = format!("run_name={run_name}");
+    let mut args = vec![
+        "run",
+        file.to_str().unwrap(),
+        "--var",
+        "scenario=tests/scenarios/idle.ron",
+        "--var",
+        &var,
+    ];
+    args.extend_from_slice(more);
+    let child = spawn(prefix, &args);
     wait_for("standby", Duration::from_secs(20), || {
         echoed_mode(&echo(prefix, "safety.mode")) == Some(SafetyMode::STANDBY)
     });

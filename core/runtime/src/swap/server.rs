@@ -54,6 +54,83 @@ impl LibraryStamp {
     }
 }
 
+/// The most files of a stage's config `--watch` looks at.
+const MAX_WATCHED_FILES: usize = 16;
+
+/// What `--watch` looks at for one swappable stage: its plugin's library, and the regular
+/// files its config names (a Python stage's module, a table a stage reads), as last seen.
+#[derive(Clone, Debug, PartialEq, Eq)]
+struct Sources {
+    library: Option<LibraryStamp>,
+    files: Vec<(PathBuf, Option<LibraryStamp>)>,
+}
+
+impl Sources {
+    fn of(library: &Path, config_text: &str) -> Sources {
+        Sources {
+            library: LibraryStamp::of(library),
+            files: config_files(config_text)
+                .into_iter()
+                .map(|p| {
+                    let stamp = LibraryStamp::of(&p);
+                    (p, stamp)
+                })
+                .collect(),
+        }
+    }
+
+    /// The same library and files, looked at again.
+    fn again(&self, library: &Path) -> Sources {
+        Sources {
+            library: LibraryStamp::of(library),
+            files: self
+                .files
+                .iter()
+                .map(|(p, _)| (p.clone(), LibraryStamp::of(p)))
+                .collect(),
+        }
+    }
+
+    /// The files whose stamp differs from `earlier`'s.
+    fn changed_files(&self, earlier: &Sources) -> Vec<&Path> {
+        self.files
+            .iter()
+            .zip(&earlier.files)
+            .filter(|(now, then)| now.1 != then.1)
+            .map(|(now, _)| now.0.as_path())
+            .collect()
+    }
+}
+
+/// The regular files a stage's config names: every string value (at any depth) that is the
+/// path of a regular file, relative to the working directory like every path of a pipeline
+/// file; at most [`MAX_WATCHED_FILES`]. A device (`/dev/ttyUSB0`), a folder or a name that is
+/// no file is not one.
+fn config_files(config_text: &str) -> Vec<PathBuf> {
+    fn walk(v: &ron::Value, out: &mut Vec<PathBuf>) {
+        match v {
+            ron::Value::String(s) if !s.is_empty() && s.len() < 4096 => {
+                let p = PathBuf::from(s);
+                if out.len() < MAX_WATCHED_FILES
+                    && !out.contains(&p)
+                    && std::fs::metadata(&p).is_ok_and(|m| m.is_file())
+                {
+                    out.push(p);
+                }
+            }
+            ron::Value::Option(Some(v)) => walk(v, out),
+            ron::Value::Seq(items) => items.iter().for_each(|i| walk(i, out)),
+            ron::Value::Map(map) => map.iter().for_each(|(_, v)| walk(v, out)),
+            _ => {}
+        }
+    }
+    let mut out = Vec::new();
+    if let Ok(value) = pliant_sdk::parse_config::<ron::Value>(config_text) {
+        walk(&value, &mut out);
+    }
+    out
+}
+
 /// A swap done and not yet answered: the answer waits for the new plugin's first step.
 struct Awaiting {
     id: Option<u64>,
@@ -186,11 +263,11 @@ struct Watch {
     modified: Option<SystemTime>,
     text: String,
     last_check: Instant,
-    /// The library file behind each swappable stage's plugin as last seen: a rebuild is
-    /// swapped in once the file stands still for one look.
-    libraries: Vec<Option<LibraryStamp>>,
-    /// Per stage: a changed stamp seen once (swapped in when the next look sees it again).
-    settling: Vec<Option<LibraryStamp>>,
+    /// What each swappable stage is made of as last seen (its library, the files its config
+    /// names): a change is swapped in once the files stand still for one look.
+    sources: Vec<Option<Sources>>,
+    /// Per stage: changed sources seen once (swapped in when the next look sees them again).
+    settling: Vec<Option<Sources>>,
     /// The last reason the file could not be read (said once, until it reads again).
     unreadable: Option<String>,
 }
@@ -247,12 +324,11 @@ impl Server {
             Watch {
                 modified: std::fs::metadata(&path).and_then(|m| m.modified()).ok(),
                 text: plan.file.text.clone(),
-                libraries: stages
+                sources: stages
                     .iter()
                     .map(|s: &StageView| {
                         s.swappable
-                            .then(|| LibraryStamp::of(&s.plugin.path))
-                            .flatten()
+                            .then(|| Sources::of(&s.plugin.path, &s.config_text))
                     })
                     .collect(),
                 settling: vec![None; stages.len()],
@@ -539,6 +615,13 @@ impl Server {
         view.plugin = flight.plugin;
         view.config_text = flight.config_text;
         view.binding = flight.binding;
+        if let Some(w) = &mut self.watch
+            && view.swappable
+        {
+            // What `--watch` looks at is now the new plugin's and config's.
+            w.sources[flight.index] = Some(Sources::of(&view.plugin.path, &view.config_text));
+            w.settling[flight.index] = None;
+        }
         let stopped = old.stop(&self.tick_info());
         drop(old);
         self.event(record.to_string());
@@ -604,7 +687,7 @@ impl Server {
             return;
         }
         w.last_check = Instant::now();
-        self.poll_libraries();
+        self.poll_sources();
         let Some(w) = &mut self.watch else { return };
         let meta = std::fs::metadata(&w.path);
         let modified = meta.as_ref().ok().and_then(|m| m.modified().ok());
@@ -702,68 +785,130 @@ impl Server {
     }
 
     /// Under `--watch`: a swappable stage whose library file was rebuilt (another file at its
-    /// path, standing still for one look) gets the new build swapped in with its config.
-    fn poll_libraries(&mut self) {
+    /// path, standing still for one look) gets the new build swapped in with its config; one
+    /// whose config names a file that changed (a Python stage's module) is created again from
+    /// it and swapped in.
+    fn poll_sources(&mut self) {
         let Some(w) = &mut self.watch else { return };
-        let mut rebuilt = Vec::new();
+        let mut changed = Vec::new();
         for (k, view) in self.stages.iter().enumerate() {
-            let Some(known) = w.libraries[k] else {
+            let Some(known) = &w.sources[k] else {
                 continue;
             };
-            let now = LibraryStamp::of(&view.plugin.path);
-            match now {
-                Some(n) if n != known => {
-                    if w.settling[k] == Some(n) {
-                        w.libraries[k] = Some(n);
-                        w.settling[k] = None;
-                        rebuilt.push(k);
-                    } else {
-                        w.settling[k] = Some(n);
-                    }
-                }
-                _ => w.settling[k] = None,
+            let now = known.again(&view.plugin.path);
+            if now == *known {
+                w.settling[k] = None;
+            } else if w.settling[k].as_ref() == Some(&now) {
+                let files: Vec<PathBuf> = now
+                    .changed_files(known)
+                    .into_iter()
+                    .map(Path::to_path_buf)
+                    .collect();
+                let rebuilt = now.library != known.library;
+                w.sources[k] = Some(now);
+                w.settling[k] = None;
+                changed.push((k, rebuilt, files));
+            } else {
+                w.settling[k] = Some(now);
             }
         }
+        for (index, rebuilt, files) in changed {
+            if rebuilt {
+                self.swap_rebuilt_library(index);
+            } else {
+                self.swap_changed_files(index, &files);
+            }
+        }
+    }
+
+    /// Swaps the rebuilt library of stage `index` in with the stage's config.
+    fn swap_rebuilt_library(&mut self, index: usize) {
         let seq = self.seq.load(Ordering::Relaxed);
-        for index in rebuilt {
-            let view = &self.stages[index];
-            let path = view.plugin.path.clone();
-            let loaded = crate::plugin::load(&path)
-                .map_err(|e| format!("{e}; {}", e.help()))
-                .and_then(|plugin| {
-                    if plugin.hash == self.stages[index].plugin.hash {
-                        return Err(
-                            "it holds the same bytes as the running code: nothing to swap".into(),
-                        );
-                    }
-                    let map = self.admit(index, &plugin)?;
-                    let instance = self
-                        .plan
-                        .create_instance(plugin.clone(), &self.stages[index].config_text)
-                        .map_err(|e| format!("{e:?}"))?;
-                    Ok((map, instance))
-                });
-            let name = self.stages[index].name.clone();
-            match loaded {
-                Ok((map, instance)) => {
-                    self.event(format!(
-                        "tick {seq}: the library of stage `{name}` was rebuilt ({}): swapping the new build in",
-                        path.display()
-                    ));
-                    let config_text = self.stages[index].config_text.clone();
-                    self.edits.push_back(Edit {
-                        index,
-                        map,
-                        instance,
-                        config_text,
-                    });
+        let view = &self.stages[index];
+        let path = view.plugin.path.clone();
+        let config_text = view.config_text.clone();
+        let loaded = crate::plugin::load(&path)
+            .map_err(|e| format!("{e}; {}", e.help()))
+            .and_then(|plugin| {
+                if plugin.hash == self.stages[index].plugin.hash {
+                    return Err(
+                        "it holds the same bytes as the running code: nothing to swap".into(),
+                    );
                 }
-                Err(e) => self.event(format!(
-                    "tick {seq}: the library of stage `{name}` changed ({}), not swapped in: {e}",
+                self.created_for_swap(index, &plugin, &config_text)
+            });
+        let name = self.stages[index].name.clone();
+        match loaded {
+            Ok((map, instance)) => {
+                self.event(format!(
+                    "tick {seq}: the library of stage `{name}` was rebuilt ({}): swapping the new build in",
                     path.display()
-                )),
+                ));
+                self.edits.push_back(Edit {
+                    index,
+                    map,
+                    instance,
+                    config_text,
+                });
             }
+            Err(e) => self.event(format!(
+                "tick {seq}: the library of stage `{name}` changed ({}), not swapped in: {e}",
+                path.display()
+            )),
         }
+    }
+
+    /// Creates stage `index` again from its plugin and config, after `files` (which its config
+    /// names) changed, and swaps it in.
+    fn swap_changed_files(&mut self, index: usize, files: &[PathBuf]) {
+        let seq = self.seq.load(Ordering::Relaxed);
+        let view = &self.stages[index];
+        let (plugin, config_text, name) = (
+            view.plugin.clone(),
+            view.config_text.clone(),
+            view.name.clone(),
+        );
+        let which = files
+            .iter()
+            .map(|p| p.display().to_string())
+            .collect::<Vec<_>>()
+            .join(", ");
+        match self.created_for_swap(index, &plugin, &config_text) {
+            Ok((map, instance)) => {
+                self.event(format!(
+                    "tick {seq}: {which}, named in stage `{name}`'s config, changed: creating the stage again from it and swapping it in"
+                ));
+                self.edits.push_back(Edit {
+                    index,
+                    map,
+                    instance,
+                    config_text,
+                });
+            }
+            Err(e) => self.event(format!(
+                "tick {seq}: {which}, named in stage `{name}`'s config, changed, but the stage cannot be created from it; the old stage keeps running: {e}"
+            )),
+        }
+    }
+
+    /// `plugin` made into stage `index` with `config_text`: its ports for that config,
+    /// admitted, and created.
+    fn created_for_swap(
+        &self,
+        index: usize,
+        plugin: &Arc<Plugin>,
+        config_text: &str,
+    ) -> Result<(PortMapping, StageInstance), String> {
+        let plugin = self
+            .plan
+            .plugin_for_config(plugin, config_text)
+            .map_err(|e| refused(&plugin.name, e))?;
+        let map = self.admit(index, &plugin)?;
+        let instance = self
+            .plan
+            .create_instance(plugin.clone(), config_text)
+            .map_err(|e| refused(&plugin.name, e))?;
+        Ok((map, instance))
     }
 
     /// Launches the next queued edit of the pipeline file (one swap at a time).

@@ -93,6 +93,10 @@ def describe(error, tb=None):
     """An exception as the stage author reads it: its traceback (`tb`, else its own) without
     pliant's frames, then the exception."""
     here = os.path.dirname(os.path.abspath(__file__))
-    frames = [f for f in traceback.extract_tb(tb or error.__traceback__) if os.path.dirname(os.path.abspath(f.filename)) != here]
+    def theirs(frame):
+        # Neither pliant's frames nor the import machinery's (`<frozen importlib…>`).
+        return not frame.filename.startswith("<frozen ") and os.path.dirname(os.path.abspath(frame.filename)) != here
+
+    frames = [f for f in traceback.extract_tb(tb or error.__traceback__) if theirs(f)]
     lines = traceback.format_list(frames) + traceback.format_exception_only(type(error), error)
     return "".join(lines).rstrip()
