@@ -956,3 +956,44 @@ fn refused(plugin: &str, e: CallError) -> String {
         CallError::Panicked(m) => format!("plugin {plugin} {m} in create"),
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_files_a_config_names_are_its_strings_that_are_regular_files() {
+        let dir = std::env::temp_dir().join(format!("pliant-config-files-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let module = dir.join("stage.py");
+        let table = dir.join("table.csv");
+        std::fs::write(&module, "").unwrap();
+        std::fs::write(&table, "").unwrap();
+        let config = format!(
+            "(module: {:?}, class: \"Stage\", device: \"/dev/null\", folder: {:?}, gone: {:?}, tables: [Some({:?}), {:?}], gain: 1.0)",
+            module.display().to_string(),
+            dir.display().to_string(),
+            dir.join("gone.py").display().to_string(),
+            table.display().to_string(),
+            module.display().to_string(),
+        );
+        let mut found = config_files(&config);
+        found.sort();
+        let mut expected = vec![module.clone(), table.clone()];
+        expected.sort();
+        assert_eq!(
+            found, expected,
+            "a device, a folder, a missing file or a repeat is none"
+        );
+        assert!(config_files("(gain: 1.0)").is_empty());
+        assert!(config_files("not ron (").is_empty());
+        // A change of one file is seen as that file's.
+        let before = Sources::of(Path::new("/nowhere.so"), &config);
+        std::thread::sleep(Duration::from_millis(20));
+        std::fs::write(&table, "x,y\n").unwrap();
+        let after = before.again(Path::new("/nowhere.so"));
+        assert_eq!(after.changed_files(&before), vec![table.as_path()]);
+        assert_eq!(after.library, before.library);
+        std::fs::remove_dir_all(&dir).ok();
+    }
+}
