@@ -182,6 +182,10 @@ pub fn write_group_report(
         "group": group, "ticks": summary.ticks, "overruns": summary.overruns, "wall_s": summary.wall_s, "cpu_s": cpu_s,
         "deadline_misses": summary.links.iter().map(|l| l.deadline_misses).sum::<u64>(),
         "resident_kib": pliant_runtime::os::resident_kib(),
+        "stages": summary.stages.iter().map(|s| serde_json::json!({
+            "name": s.name, "plugin": s.plugin, "steps": s.steps, "errors": s.errors,
+            "mean_ns": s.mean_ns, "p99_ns": s.p99_ns, "max_ns": s.max_ns,
+        })).collect::<Vec<_>>(),
     });
     std::fs::write(
         Path::new(dir).join(format!("{group}.json")),
@@ -242,6 +246,8 @@ fn measure_multi(
     let _ = crate::supervisor::supervise(pplan, &groups);
     let (mut overruns, mut misses, mut cpu_s, mut wall_s, mut ticks_run) = (0, 0, 0.0, 0.0_f64, 0);
     let mut resident_kib = Vec::new();
+    // Every group times its stages: their rows, in the plan's order.
+    let mut stages: Vec<pliant_runtime::stats::StageStats> = Vec::new();
     let mut wake =
         hdrhistogram::Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3).expect("bounds");
     let groups: Vec<&str> = pplan
@@ -261,6 +267,20 @@ fn measure_multi(
         wall_s = wall_s.max(v["wall_s"].as_f64().unwrap_or(0.0));
         if *g == to_group {
             ticks_run = v["ticks"].as_u64().unwrap_or(0);
+        }
+        for st in v["stages"].as_array().into_iter().flatten() {
+            stages.push(pliant_runtime::stats::StageStats {
+                name: st["name"].as_str().unwrap_or("").to_string(),
+                plugin: st["plugin"].as_str().unwrap_or("").to_string(),
+                steps: st["steps"].as_u64().unwrap_or(0),
+                errors: st["errors"].as_u64().unwrap_or(0),
+                panicked_at: None,
+                mean_ns: st["mean_ns"].as_f64().unwrap_or(0.0),
+                p99_ns: st["p99_ns"].as_u64().unwrap_or(0),
+                max_ns: st["max_ns"].as_u64().unwrap_or(0),
+                until_tick: None,
+                earlier: Vec::new(),
+            });
         }
         if let Some(h) = read_hist(&dir.join(format!("{g}.wake.hdr"))) {
             let _ = wake.add(&h);
@@ -283,8 +303,12 @@ fn measure_multi(
         wake_late_ns: wake,
         cpu_s,
         wall_s,
-        stages: Vec::new(),
-        stage_timing: false,
+        stages: {
+            let order = |name: &str| pplan.stages.iter().position(|s| s.name == name);
+            stages.sort_by_key(|s| order(&s.name));
+            stages
+        },
+        stage_timing: true,
         processes: groups.len(),
         deadline_misses: misses,
         resident_kib,
@@ -645,6 +669,8 @@ fn markdown(
         },
         if plan.options.stage_timing {
             "every stage (`--stage-timing`)"
+        } else if results.iter().any(|r| r.processes > 1) {
+            "every stage (a pipeline of several processes: each group times its stages)"
         } else {
             "first and last measured stage only (add `--stage-timing` for per-stage times)"
         },
