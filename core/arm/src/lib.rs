@@ -14,6 +14,7 @@ pub mod kinematics;
 pub mod robot;
 pub mod scenario;
 pub mod units;
+pub mod urdf;
 
 pub use kinematics::{ArmGeometry, IkError, JointLimits};
 pub use robot::{Drives, Robot, SensorMount, THESIS_ARM_RON, Tool, thesis_context};

@@ -19,6 +19,7 @@ pub mod send;
 pub mod swap;
 pub mod sweep;
 pub mod top;
+pub mod urdf;
 
 /// The commands.
 #[derive(clap::Subcommand)]
@@ -66,6 +67,9 @@ pub enum Command {
     Send(send::SendArgs),
     /// Create something new from a template.
     New(new::NewArgs),
+    /// Write the URDF of a robot description (RON), for robotics tools (Foxglove, RViz,
+    /// Pinocchio): `pliant urdf robots/thesis_arm.ron --out robots/thesis_arm.urdf`.
+    Urdf(urdf::UrdfArgs),
 }
 
 impl Command {
@@ -98,6 +102,7 @@ impl Command {
             Command::Swap(a) => swap::run(&a),
             Command::Send(a) => send::run(&a),
             Command::New(a) => new::run(&a),
+            Command::Urdf(a) => urdf::run(&a),
         }
     }
 }
