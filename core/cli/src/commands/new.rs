@@ -149,7 +149,7 @@ fn create_cpp(name: &str, dir: &Path, sdk: Option<&Path>) -> Result<String, Stri
             .map_err(|e| format!("cannot write {}: {e}", root.join(&file).display()))?;
     }
     Ok(format!(
-        "created {root}\n\nnext:\n  1. edit {root}/{name}.cpp (ports, settings, step)\n  2. make -C {root} test   (its tests)\n  3. make -C {root}        (the plugin: {root}/build/lib{name}.so)\n  4. let pliant find it: export PLIANT_PLUGIN_DIR={root}/build\n  5. add it to pipeline.ron:\n       Stage(name: \"{name}\", plugin: \"{name}\", config: (gain: 1.0), inputs: {{\"wrench\": \"calibration.wrench\"}}),\n  6. pliant check pipeline.ron",
+        "created {root}\n\nnext:\n  1. edit {root}/{name}.cpp (ports, settings, step)\n  2. make -C {root} test   (its tests)\n  3. make -C {root}        (the plugin: {root}/build/lib{name}.so)\n  4. let pliant find it: export PLIANT_PLUGIN_DIR={root}/build\n  5. add it to pipeline.ron:\n       Stage(name: \"{name}\", plugin: \"{name}\", config: (gain: 1.0), swappable: true, inputs: {{\"wrench\": \"calibration.wrench\"}}),\n  6. pliant check pipeline.ron\n  7. pliant run pipeline.ron --watch   (`make` again and the new build is swapped in live)",
         root = root.display()
     ))
 }
@@ -174,7 +174,7 @@ fn create_python(name: &str, dir: &Path, sdk: Option<&Path>) -> Result<String, S
             .map_err(|e| format!("cannot write {}: {e}", root.join(&file).display()))?;
     }
     Ok(format!(
-        "created {root}\n\nnext:\n  1. edit {root}/{name}.py (ports, settings, step)\n  2. PYTHONPATH={python}:{root} python3 -m pytest {root}   (its tests; pytest from PyPI)\n  3. add it to pipeline.ron (the `python` plugin, built by `cargo build --workspace`, runs it):\n       Stage(name: \"{name}\", plugin: \"python\", config: (module: \"{root}/{name}.py\", class: \"{type_name}\", gain: 1.0), inputs: {{\"wrench\": \"calibration.wrench\"}}),\n  4. pliant check pipeline.ron",
+        "created {root}\n\nnext:\n  1. edit {root}/{name}.py (ports, settings, step)\n  2. PYTHONPATH={python}:{root} python3 -m pytest {root}   (its tests; pytest from PyPI)\n  3. add it to pipeline.ron (the `python` plugin, built by `cargo build --workspace`, runs it):\n       Stage(name: \"{name}\", plugin: \"python\", config: (module: \"{root}/{name}.py\", class: \"{type_name}\", gain: 1.0), swappable: true, inputs: {{\"wrench\": \"calibration.wrench\"}}),\n  4. pliant check pipeline.ron\n  5. pliant run pipeline.ron --watch   (save {name}.py and the stage is swapped in live)",
         root = root.display(),
         python = sdk.join("python").display(),
     ))
@@ -230,7 +230,7 @@ fn create(name: &str, dir: &Path, sdk: Option<&Path>) -> Result<String, String> 
         ),
     };
     Ok(format!(
-        "created {root}\n\nnext:\n  1. edit {root}/src/lib.rs (ports, config, start, step, stop)\n  2. {build}\n  3. {find}\n  4. add it to pipeline.ron:\n       Stage(name: \"{name}\", plugin: \"{name}\", config: (gain: 1.0), inputs: {{\"wrench\": \"calibration.wrench\"}}),\n  5. pliant check pipeline.ron",
+        "created {root}\n\nnext:\n  1. edit {root}/src/lib.rs (ports, config, start, step, stop)\n  2. {build}\n  3. {find}\n  4. add it to pipeline.ron:\n       Stage(name: \"{name}\", plugin: \"{name}\", config: (gain: 1.0), swappable: true, inputs: {{\"wrench\": \"calibration.wrench\"}}),\n  5. pliant check pipeline.ron\n  6. pliant run pipeline.ron --watch   (build again and the new build is swapped in live)",
         root = root.display()
     ))
 }
