@@ -16,7 +16,11 @@ fn the_checked_in_urdf_is_what_pliant_urdf_writes_from_the_ron_description() {
         .current_dir(workspace_root())
         .output()
         .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let written = String::from_utf8(out.stdout).unwrap();
     let path = workspace_root().join(URDF);
     if std::env::var_os("PLIANT_BLESS").is_some() {
@@ -76,7 +80,8 @@ fn poses(chain: &[urdf_rs::Joint], q: &[f64; 4]) -> Vec<(String, Vector3<f64>, M
         p += r * xyz;
         r *= Rotation3::from_euler_angles(rpy[0], rpy[1], rpy[2]).into_inner();
         if matches!(j.joint_type, urdf_rs::JointType::Revolute) {
-            let axis = Unit::new_normalize(Vector3::new(j.axis.xyz[0], j.axis.xyz[1], j.axis.xyz[2]));
+            let axis =
+                Unit::new_normalize(Vector3::new(j.axis.xyz[0], j.axis.xyz[1], j.axis.xyz[2]));
             r *= Rotation3::from_axis_angle(&axis, q[k]).into_inner();
             k += 1;
         }

@@ -137,7 +137,7 @@ pub fn link_transforms(robot: &Robot, q: &[f64; 4]) -> [LinkTransform; 7] {
             let axis = nalgebra::Unit::new_normalize(Vector3::from(axis));
             r *= Rotation3::from_axis_angle(&axis, q[k]).into_inner();
         }
-        let quat = UnitQuaternion::from_matrix(&r);
+        let quat = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r));
         LinkTransform {
             parent: c.parent,
             child: c.child,
@@ -184,10 +184,7 @@ pub fn urdf(robot: &Robot) -> String {
     let links: [(&str, String); 8] = [
         (BASE_LINK, visual(cylinder(0.02, 0.06), 0.04, "joint")),
         ("shoulder_1", String::new()),
-        (
-            "shoulder_2",
-            visual(sphere(0.035), 0.0, "joint"),
-        ),
+        ("shoulder_2", visual(sphere(0.035), 0.0, "joint")),
         (
             "upper_arm",
             visual(
@@ -199,11 +196,7 @@ pub fn urdf(robot: &Robot) -> String {
         (
             "forearm",
             visual(sphere(0.03), 0.0, "joint")
-                + &visual(
-                    cylinder(g.forearm, 0.02),
-                    -g.forearm / 2.0,
-                    "arm",
-                ),
+                + &visual(cylinder(g.forearm, 0.02), -g.forearm / 2.0, "arm"),
         ),
         ("wrist", String::new()),
         (SENSOR_LINK, visual(cylinder(0.02, 0.035), 0.0, "sensor")),

@@ -158,6 +158,16 @@ pub fn positive_seconds(text: &str) -> Result<f64, String> {
     }
 }
 
+/// A rate [Hz] from 0 (no limit) to 1 MHz (`view --max-rate`).
+pub fn rate_limit(text: &str) -> Result<f64, String> {
+    match text.trim().parse::<f64>() {
+        Ok(r) if r.is_finite() && (0.0..=1e6).contains(&r) => Ok(r),
+        _ => Err(format!(
+            "a rate in Hz from 0 (every tick) to 1000000, not {text}"
+        )),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

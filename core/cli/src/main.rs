@@ -17,8 +17,10 @@ mod children;
 mod commands;
 mod encoding;
 mod error;
+mod foxglove_ws;
 mod recording;
 mod run_folder;
+mod scene;
 mod supervisor;
 
 /// pliant: a real-time robot force-control runtime built from stage plugins.

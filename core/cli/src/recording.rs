@@ -292,7 +292,9 @@ impl Decoded {
                         layout,
                     });
                     ChannelKind::Frame { group }
-                } else if ch.message_encoding == "json" {
+                } else if ch.message_encoding == "json" && ch.metadata.contains_key("type") {
+                    // A port (its catalog type named); the 3-D scene's channels (`/tf`, …)
+                    // are made from the ports and compared through them.
                     ChannelKind::Json
                 } else {
                     ChannelKind::Other

@@ -20,6 +20,7 @@ pub mod swap;
 pub mod sweep;
 pub mod top;
 pub mod urdf;
+pub mod view;
 
 /// The commands.
 #[derive(clap::Subcommand)]
@@ -70,6 +71,11 @@ pub enum Command {
     /// Write the URDF of a robot description (RON), for robotics tools (Foxglove, RViz,
     /// Pinocchio): `pliant urdf robots/thesis_arm.ron --out robots/thesis_arm.urdf`.
     Urdf(urdf::UrdfArgs),
+    /// Serve a running pipeline to Foxglove (or Lichtblick) over the Foxglove WebSocket
+    /// protocol, live: every port as a JSON channel and, with `--file`, the 3-D scene (the arm
+    /// from its URDF on `/tf`, the wrench, target, detour point and obstacles on `/scene`).
+    /// Loopback by default; read-only.
+    View(view::ViewArgs),
 }
 
 impl Command {
@@ -80,6 +86,7 @@ impl Command {
             Command::Top(a) => Some(&a.remote),
             Command::Echo(a) => Some(&a.remote),
             Command::Send(a) => Some(&a.remote),
+            Command::View(a) => Some(&a.remote),
             _ => None,
         }
     }
@@ -103,6 +110,7 @@ impl Command {
             Command::Send(a) => send::run(&a),
             Command::New(a) => new::run(&a),
             Command::Urdf(a) => urdf::run(&a),
+            Command::View(a) => view::run(&a),
         }
     }
 }

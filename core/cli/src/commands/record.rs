@@ -132,9 +132,9 @@ fn record(plan: &RecordArgs) -> Result<String, CliError> {
         &format!("pliant-record-{}", std::process::id()),
     )
     .map_err(|e| e.to_string())?;
-    let (mut meta, want_groups) = match &plan.file {
+    let (mut meta, want_groups, world) = match &plan.file {
         Some(path) => {
-            let (meta, mut groups, name) = file_metadata(path, &plan.vars.pairs())?;
+            let (meta, mut groups, name, world) = file_metadata(path, &plan.vars.pairs())?;
             if plan.one_process {
                 groups = vec!["main".to_string()];
             }
@@ -144,11 +144,20 @@ fn record(plan: &RecordArgs) -> Result<String, CliError> {
                     plan.pipeline.as_deref().unwrap_or_default()
                 )));
             }
-            (meta, Some((name, groups)))
+            (meta, Some((name, groups)), world)
         }
-        None => (BTreeMap::new(), None),
+        None => (
+            BTreeMap::new(),
+            None,
+            Err("no pipeline file (`--file`): no 3-D scene".to_string()),
+        ),
     };
-    let layouts = find_layouts(&ipc, plan, want_groups.as_ref())?;
+    let layouts = find_layouts(
+        &ipc,
+        plan.timeout,
+        plan.pipeline.as_deref(),
+        want_groups.as_ref(),
+    )?;
     // The file first: an unwritable path is said before anything waits for the recorder.
     let mut writer = create_recording(&plan.out)?;
     let written = |e: mcap::McapError| write_error(&plan.out, e);
@@ -157,6 +166,13 @@ fn record(plan: &RecordArgs) -> Result<String, CliError> {
         groups.push(open_group(&mut writer, &ipc, layout, &mut meta, &written)?);
     }
     meta.insert("pipeline".into(), groups[0].layout.pipeline.clone());
+    let mut scene = match world {
+        Ok(world) => Some(SceneChannels::open(&mut writer, world, &groups, &written)?),
+        Err(why) => {
+            eprintln!("pliant record: {why}");
+            None
+        }
+    };
     writer
         .write_metadata(&mcap::records::Metadata {
             name: METADATA.into(),
@@ -183,10 +199,22 @@ fn record(plan: &RecordArgs) -> Result<String, CliError> {
         channels: groups
             .iter()
             .map(|g| 1 + g.port_channels.iter().flatten().count())
-            .sum(),
+            .sum::<usize>()
+            + if scene.is_some() {
+                crate::scene::CHANNELS.len()
+            } else {
+                0
+            },
         ..Default::default()
     };
-    let why = record_until_done(plan, &mut groups, &mut writer, &mut summary, &stop)?;
+    let why = record_until_done(
+        plan,
+        &mut groups,
+        &mut writer,
+        &mut summary,
+        &stop,
+        &mut scene,
+    )?;
     writer.finish().map_err(written)?;
     let mut inner = writer.into_inner();
     inner
@@ -240,6 +268,7 @@ fn record_until_done(
     writer: &mut mcap::Writer<CommitWriter>,
     summary: &mut RecordSummary,
     stop: &AtomicBool,
+    scene: &mut Option<SceneChannels>,
 ) -> Result<String, String> {
     let written = |e: mcap::McapError| write_error(&plan.out, e);
     let t0 = Instant::now();
@@ -247,8 +276,8 @@ fn record_until_done(
     let mut stopping: Option<Instant> = None;
     loop {
         let mut got = 0;
-        for g in groups.iter_mut() {
-            got += take_frames(g, writer, summary).map_err(written)?;
+        for (k, g) in groups.iter_mut().enumerate() {
+            got += take_frames(g, k, writer, summary, scene.as_mut()).map_err(written)?;
         }
         let now = Instant::now();
         if got > 0 {
@@ -444,8 +473,10 @@ impl Seek for CommitWriter {
 /// Writes the frames waiting for group `g`; how many.
 fn take_frames<W: Write + Seek>(
     g: &mut Group,
+    group_index: usize,
     writer: &mut mcap::Writer<W>,
     summary: &mut RecordSummary,
+    mut scene: Option<&mut SceneChannels>,
 ) -> Result<u64, mcap::McapError> {
     let mut n = 0;
     // A bounded pass: on the simulated clock the queue is never empty, and the chunk must
@@ -494,6 +525,27 @@ fn take_frames<W: Write + Seek>(
                 summary.messages += 1;
             }
         }
+        if let Some(s) = scene.as_deref_mut() {
+            let made = s.scene.on_frame(
+                group_index,
+                &g.layout,
+                bytes,
+                (h.seq, h.stamp_ns),
+                crate::scene::Wanted::ALL,
+            );
+            for (message, channel) in [
+                (made.robot_description, s.channels[2]),
+                (made.tf, s.channels[0]),
+                (made.scene, s.channels[1]),
+            ] {
+                if let Some(v) = message {
+                    let text = v.to_string();
+                    summary.unflushed_bytes += text.len();
+                    writer.write_to_known_channel(&header(channel), text.as_bytes())?;
+                    summary.messages += 1;
+                }
+            }
+        }
         summary.frames += 1;
         n += 1;
         if h.flags & FrameHeader::LAST != 0 {
@@ -512,10 +564,65 @@ fn take_frames<W: Write + Seek>(
 }
 
 /// The pipeline file's metadata, its groups and its name.
-fn file_metadata(
-    path: &str,
-    vars: &[(String, String)],
-) -> Result<(BTreeMap<String, String>, Vec<String>, String), CliError> {
+/// The 3-D scene's channels in the recording.
+struct SceneChannels {
+    scene: crate::scene::Scene,
+    /// `/tf`, `/scene`, `/robot_description` (the order of [`crate::scene::CHANNELS`]).
+    channels: [u16; 3],
+}
+
+impl SceneChannels {
+    /// Adds the scene's channels and the URDF (an attachment) to the recording.
+    fn open<W: Write + Seek>(
+        writer: &mut mcap::Writer<W>,
+        world: crate::scene::World,
+        groups: &[Group],
+        written: &dyn Fn(mcap::McapError) -> String,
+    ) -> Result<SceneChannels, String> {
+        let mut channels = [0u16; 3];
+        for (k, (topic, name, schema)) in crate::scene::CHANNELS.iter().enumerate() {
+            let schema = writer
+                .add_schema(name, "jsonschema", schema.as_bytes())
+                .map_err(written)?;
+            channels[k] = writer
+                .add_channel(
+                    schema,
+                    topic,
+                    "json",
+                    &BTreeMap::from([(
+                        "made_from".to_string(),
+                        "the ports, by the recorder (pliant's 3-D scene)".to_string(),
+                    )]),
+                )
+                .map_err(written)?;
+        }
+        writer
+            .attach(&mcap::Attachment {
+                log_time: 0,
+                create_time: 0,
+                name: format!("{}.urdf", world.robot.name),
+                media_type: "application/xml".into(),
+                data: std::borrow::Cow::Borrowed(world.urdf.as_bytes()),
+            })
+            .map_err(written)?;
+        let layouts: Vec<&FrameLayout> = groups.iter().map(|g| &g.layout).collect();
+        Ok(SceneChannels {
+            scene: crate::scene::Scene::new(world, &layouts),
+            channels,
+        })
+    }
+}
+
+/// The pipeline file's metadata, its groups, its name, and the world its 3-D scene draws (or
+/// why there is none).
+type FileMetadata = (
+    BTreeMap<String, String>,
+    Vec<String>,
+    String,
+    Result<crate::scene::World, String>,
+);
+
+fn file_metadata(path: &str, vars: &[(String, String)]) -> Result<FileMetadata, CliError> {
     let mut f = pliant_runtime::config::PipelineFile::load(path)?;
     for (k, v) in vars {
         f.set_var(k, v);
@@ -554,20 +661,25 @@ fn file_metadata(
     );
     meta.insert("pliant_version".into(), env!("CARGO_PKG_VERSION").into());
     let groups = plan.groups.iter().map(|g| g.name.clone()).collect();
-    Ok((meta, groups, cfg.name.clone()))
+    Ok((
+        meta,
+        groups,
+        cfg.name.clone(),
+        crate::scene::World::of_plan(&plan),
+    ))
 }
 
 /// The layouts of every group of the pipeline: those the file names, or every group that
 /// announces itself within half a second of the first.
-fn find_layouts(
+pub fn find_layouts(
     ipc: &IpcNode,
-    plan: &RecordArgs,
+    timeout: Duration,
+    pipeline: Option<&str>,
     want: Option<&(String, Vec<String>)>,
 ) -> Result<Vec<FrameLayout>, String> {
-    let timeout = plan.timeout;
-    let pipeline = match (want, &plan.pipeline) {
+    let pipeline = match (want, pipeline) {
         (Some((name, _)), _) => name.clone(),
-        (None, Some(p)) => p.clone(),
+        (None, Some(p)) => p.to_string(),
         (None, None) => {
             let first = ipc
                 .find_layout(|_| true, timeout)
