@@ -531,7 +531,10 @@ fn the_latency_harness_runs_and_writes_its_reports() {
     assert!(json.contains("\"p999\"") && json.contains("\"overruns\""));
     let v: serde_json::Value = serde_json::from_str(&json).unwrap();
     assert_eq!(v["baseline"].as_array().map(|b| b.len()), Some(2), "{json}");
-    assert!(std::fs::metadata(out.join("latency.svg")).unwrap().len() > 1000);
+    let plot = std::fs::read_to_string(out.join("latency.svg")).unwrap();
+    for label in ["p90", "p99", "p99.9", "p99.99", "percentile", "latency [µs"] {
+        assert!(plot.contains(label), "latency.svg lacks `{label}`");
+    }
     let bad = pliant(&prefix, &["bench", "bench/chain9.ron", "--from", "nowhere"]);
     assert!(
         String::from_utf8_lossy(&bad.stderr)
@@ -997,4 +1000,88 @@ fn help_names_every_command_in_its_first_line() {
     for c in commands {
         assert!(first.contains(c), "`{c}` is missing from: {first}");
     }
+}
+
+/// The texts of an SVG plotters wrote.
+fn svg_texts(path: &std::path::Path) -> Vec<String> {
+    let svg = std::fs::read_to_string(path).unwrap();
+    svg.split("<text")
+        .skip(1)
+        .filter_map(|t| {
+            Some(
+                t.split_once('>')?
+                    .1
+                    .split_once("</text>")?
+                    .0
+                    .trim()
+                    .to_string(),
+            )
+        })
+        .collect()
+}
+
+#[test]
+fn the_run_logs_plots_label_their_axes_and_mark_start_targets_and_obstacles() {
+    let prefix = IpcPrefix::new();
+    let run_name = format!("plots_{}", std::process::id());
+    let out = pliant(
+        &prefix,
+        &[
+            "run",
+            "--scenario",
+            "detour_1",
+            "--var",
+            &format!("run_name={run_name}"),
+            "--quiet",
+        ],
+    );
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let dir = workspace_root().join("runs").join(&run_name);
+    let path = svg_texts(&dir.join("path.svg"));
+    // The x–y view and the x–z view.
+    for (label, n) in [("x [m]", 2), ("y [m]", 1), ("z [m]", 1)] {
+        assert_eq!(
+            path.iter().filter(|t| *t == label).count(),
+            n,
+            "path.svg: `{label}` in {path:?}"
+        );
+    }
+    for label in [
+        "measured (FK of the joints)",
+        "reference (safety stage)",
+        "start",
+        "target",
+        "obstacle",
+    ] {
+        // Both views carry each label.
+        assert_eq!(
+            path.iter().filter(|t| *t == label).count(),
+            2,
+            "path.svg: `{label}` in {path:?}"
+        );
+    }
+    for (file, y) in [
+        ("xyz.svg", "wrist position [m]"),
+        ("force.svg", "force [N]"),
+    ] {
+        let texts = svg_texts(&dir.join(file));
+        assert!(
+            texts.iter().any(|t| t == "time [s]") && texts.iter().any(|t| t == y),
+            "{file}: {texts:?}"
+        );
+    }
+    for file in ["path.svg", "xyz.svg", "force.svg"] {
+        let texts = svg_texts(&dir.join(file));
+        assert!(
+            !texts
+                .iter()
+                .any(|t| t.starts_with("-0") && t.chars().skip(1).all(|c| c == '0' || c == '.')),
+            "{file} has a negative zero: {texts:?}"
+        );
+    }
+    std::fs::remove_dir_all(&dir).ok();
 }

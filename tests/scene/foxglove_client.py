@@ -4,7 +4,7 @@ the subprotocol it names, reads Server Info and Advertise, subscribes to TOPICS,
 Message Data (opcode 0x01, uint32 subscription id, uint64 receive time [ns], payload; little-
 endian) for SECONDS of wall time.
 
-usage: foxglove_client.py URL SUBPROTOCOL SECONDS TOPIC...
+usage: foxglove_client.py URL SUBPROTOCOL SECONDS TOPIC...   (`*`: every advertised topic)
 prints one JSON object: the server's name and capabilities, the advertised topics, and per
 subscribed topic the number of messages, their first payload, and the first and last receive
 times.
@@ -25,11 +25,13 @@ def main():
         info = json.loads(ws.recv(timeout=5))
         assert info["op"] == "serverInfo", info
         channels = {}
-        while not all(t in channels for t in topics):
+        while not channels or not all(t in channels for t in topics if t != "*"):
             m = json.loads(ws.recv(timeout=5))
             if m["op"] == "advertise":
                 for c in m["channels"]:
                     channels[c["topic"]] = c
+        if topics == ["*"]:
+            topics = sorted(channels)
         subscriptions = [{"id": k, "channelId": channels[t]["id"]} for k, t in enumerate(topics)]
         ws.send(json.dumps({"op": "subscribe", "subscriptions": subscriptions}))
         got = {t: {"count": 0, "first": None, "first_ns": None, "last_ns": None} for t in topics}

@@ -148,7 +148,7 @@ impl Server {
         // The handshake blocks, briefly; then the socket is polled.
         stream.set_nonblocking(false).map_err(|e| e.to_string())?;
         stream
-            .set_read_timeout(Some(Duration::from_secs(2)))
+            .set_read_timeout(Some(Duration::from_secs(1)))
             .map_err(|e| e.to_string())?;
         let choose = |req: &Request, mut res: Response| {
             let asked: Vec<String> = req

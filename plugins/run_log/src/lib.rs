@@ -30,6 +30,8 @@ pub struct RunLogConfig {
     /// further rows are counted in the summary, not written, so a run of a day fills no disk.
     /// Everything of a long run: `pliant run --record` (MCAP).
     pub max_csv_mb: f64,
+    /// The scenario file the run plays, if any: its obstacles are drawn on the path plot.
+    pub scenario: Option<String>,
 }
 
 impl Default for RunLogConfig {
@@ -38,6 +40,7 @@ impl Default for RunLogConfig {
             out_dir: "runs/latest".into(),
             plots: true,
             max_csv_mb: 256.0,
+            scenario: None,
         }
     }
 }
@@ -89,6 +92,8 @@ struct TargetSummary {
 pub struct RunLog {
     config: RunLogConfig,
     geometry: ArmGeometry,
+    /// The scenario's obstacles (drawn on the path plot).
+    obstacles: Vec<pliant_arm::scenario::Obstacle>,
     rows_out: Option<rtrb::Producer<Row>>,
     /// The writer thread; it returns how many rows it left out at the size cap.
     writer: Option<std::thread::JoinHandle<std::io::Result<u64>>>,
@@ -129,10 +134,19 @@ impl Stage for RunLog {
         if config.out_dir.is_empty() {
             return Err("out_dir must name a folder, for example \"runs/latest\"".into());
         }
+        let obstacles = match &config.scenario {
+            Some(path) => {
+                pliant_arm::scenario::Scenario::load(path)
+                    .map_err(|e| pliant_sdk::Fields::of(text).error("scenario", e))?
+                    .obstacles
+            }
+            None => Vec::new(),
+        };
         // Files are created in `start`, so `pliant check` (which only creates) writes nothing.
         Ok(RunLog {
             config,
             geometry,
+            obstacles,
             rows_out: None,
             writer: None,
             dropped_rows: 0,
@@ -509,24 +523,39 @@ impl RunLog {
         mid - 0.5 * span..mid + 0.5 * span
     }
 
-    /// Three components of `pick` against time, in `file`.
+    /// Three components of `pick` against time, in `file`; `quantity` labels the y axis.
     fn time_plot(
         &self,
         file: &str,
         caption: &str,
+        quantity: &str,
         labels: [&str; 3],
         pick: fn(&Sample) -> [f64; 3],
     ) -> Result<(), Box<dyn std::error::Error>> {
         let root = SVGBackend::new(file, (900, 400)).into_drawing_area();
         root.fill(&WHITE)?;
         let (lo, hi) = self.range(pick);
+        let t_end = self.t_end.max(1e-3);
         let mut chart = ChartBuilder::on(&root)
             .caption(caption, ("sans-serif", 18))
             .margin(10)
-            .x_label_area_size(30)
-            .y_label_area_size(50)
-            .build_cartesian_2d(0.0..self.t_end.max(1e-3), lo..hi)?;
-        chart.configure_mesh().draw()?;
+            .x_label_area_size(40)
+            .y_label_area_size(60)
+            .build_cartesian_2d(0.0..t_end, lo..hi)?;
+        let (tx, ty) = (tick_label(t_end), tick_label(hi - lo));
+        chart
+            .configure_mesh()
+            .x_desc("time [s]")
+            .y_desc(quantity)
+            .x_label_formatter(&tx)
+            .y_label_formatter(&ty)
+            .draw()?;
+        let points: Vec<(f64, f64)> = self
+            .samples
+            .iter()
+            .flat_map(|s| pick(s).map(|v| (s.t, v)))
+            .collect();
+        let corner = quiet_corner(&points, (0.0, t_end), (lo, hi));
         for (k, color) in [(0, RED), (1, GREEN), (2, BLUE)] {
             let points = self
                 .samples
@@ -538,7 +567,12 @@ impl RunLog {
                 .label(labels[k])
                 .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color));
         }
-        chart.configure_series_labels().border_style(BLACK).draw()?;
+        chart
+            .configure_series_labels()
+            .position(corner)
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .draw()?;
         root.present()?;
         Ok(())
     }
@@ -548,55 +582,199 @@ impl RunLog {
             return Ok(());
         }
         let dir = &self.config.out_dir;
-        // Wrist path, two views.
+        // Wrist path, two views, with where it started, the targets and the obstacles.
         let file = format!("{dir}/path.svg");
         let root = SVGBackend::new(&file, (1000, 500)).into_drawing_area();
         root.fill(&WHITE)?;
+        let start = self
+            .samples
+            .iter()
+            .map(|s| s.wrist)
+            .find(|w| w.iter().all(|v| v.is_finite()));
         for (area, (a, b, name)) in root
             .split_evenly((1, 2))
             .iter()
             .zip([(0usize, 1usize, "x–y"), (0, 2, "x–z")])
         {
+            let (xr, yr) = (self.view_range(a), self.view_range(b));
             let mut chart = ChartBuilder::on(area)
-                .caption(format!("wrist path, {name} view [m]"), ("sans-serif", 18))
+                .caption(format!("wrist path, {name} view"), ("sans-serif", 18))
                 .margin(10)
-                .x_label_area_size(30)
-                .y_label_area_size(50)
-                .build_cartesian_2d(self.view_range(a), self.view_range(b))?;
-            chart.configure_mesh().draw()?;
+                .x_label_area_size(40)
+                .y_label_area_size(60)
+                .build_cartesian_2d(xr.clone(), yr.clone())?;
+            let axis = ["x [m]", "y [m]", "z [m]"];
+            let (tx, ty) = (tick_label(xr.end - xr.start), tick_label(yr.end - yr.start));
             chart
-                .draw_series(LineSeries::new(
-                    self.samples
-                        .iter()
-                        .map(|s| (s.wrist[a], s.wrist[b]))
-                        .filter(|p| p.0.is_finite() && p.1.is_finite()),
-                    &BLUE,
-                ))?
-                .label("measured");
+                .configure_mesh()
+                .x_desc(axis[a])
+                .y_desc(axis[b])
+                .x_label_formatter(&tx)
+                .y_label_formatter(&ty)
+                .draw()?;
+            for (k, o) in self.obstacles.iter().enumerate() {
+                let grey = RGBColor(150, 150, 160);
+                let shape = obstacle_outline(o, a, b);
+                let series =
+                    chart.draw_series(std::iter::once(Polygon::new(shape, grey.mix(0.35))))?;
+                if k == 0 {
+                    series.label("obstacle").legend(move |(x, y)| {
+                        Rectangle::new([(x, y - 5), (x + 20, y + 5)], grey.mix(0.35).filled())
+                    });
+                }
+            }
+            let path = |pick: fn(&Sample) -> [f64; 3]| {
+                self.samples
+                    .iter()
+                    .map(move |s| (pick(s)[a], pick(s)[b]))
+                    .filter(|p| p.0.is_finite() && p.1.is_finite())
+            };
             chart
-                .draw_series(LineSeries::new(
-                    self.samples
-                        .iter()
-                        .map(|s| (s.reference[a], s.reference[b]))
-                        .filter(|p| p.0.is_finite() && p.1.is_finite()),
-                    &RED.mix(0.5),
-                ))?
-                .label("reference");
+                .draw_series(LineSeries::new(path(|s| s.wrist), &BLUE))?
+                .label("measured (FK of the joints)")
+                .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLUE));
+            let reference = RED.mix(0.5);
+            chart
+                .draw_series(LineSeries::new(path(|s| s.reference), reference))?
+                .label("reference (safety stage)")
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], reference));
+            if let Some(w) = start {
+                chart
+                    .draw_series(std::iter::once(Circle::new(
+                        (w[a], w[b]),
+                        5,
+                        BLACK.filled(),
+                    )))?
+                    .label("start")
+                    .legend(|(x, y)| Circle::new((x + 10, y), 4, BLACK.filled()));
+            }
+            let targets: Vec<(f64, f64)> = self
+                .targets
+                .iter()
+                .map(|t| (t.target[a], t.target[b]))
+                .collect();
+            if !targets.is_empty() {
+                let green = RGBColor(20, 150, 40);
+                chart
+                    .draw_series(
+                        targets
+                            .iter()
+                            .map(|&p| Cross::new(p, 7, green.stroke_width(3))),
+                    )?
+                    .label("target")
+                    .legend(move |(x, y)| Cross::new((x + 10, y), 5, green.stroke_width(3)));
+            }
+            let mut points: Vec<(f64, f64)> =
+                path(|s| s.wrist).chain(path(|s| s.reference)).collect();
+            points.extend(targets);
+            let corner = quiet_corner(&points, (xr.start, xr.end), (yr.start, yr.end));
+            chart
+                .configure_series_labels()
+                .position(corner)
+                .background_style(WHITE.mix(0.85))
+                .border_style(BLACK)
+                .draw()?;
         }
         root.present()?;
         self.time_plot(
             &format!("{dir}/xyz.svg"),
-            "wrist x, y, z [m] against time [s]",
+            "wrist position against time",
+            "wrist position [m]",
             ["x", "y", "z"],
             |s| s.wrist,
         )?;
         self.time_plot(
             &format!("{dir}/force.svg"),
-            "force in the base frame [N] against time [s]",
+            "force in the base frame against time",
+            "force [N]",
             ["Fx", "Fy", "Fz"],
             |s| s.force,
         )?;
         Ok(())
+    }
+}
+
+/// A tick label formatter for an axis spanning `span`: as many decimals as the span needs,
+/// and never "-0" (a tick at zero reads 0).
+fn tick_label(span: f64) -> impl Fn(&f64) -> String {
+    let decimals = if !(span.is_finite() && span > 0.0) {
+        2
+    } else {
+        (1.0 - span.log10().floor()).clamp(0.0, 6.0) as usize
+    };
+    move |v: &f64| {
+        let text = format!("{v:.decimals$}");
+        match text.strip_prefix('-') {
+            Some(rest) if rest.chars().all(|c| c == '0' || c == '.') => rest.to_string(),
+            _ => text,
+        }
+    }
+}
+
+/// The corner of a plot (x range `xr`, y range `yr`) with the fewest of `points` near it:
+/// where its legend covers the least data.
+fn quiet_corner(points: &[(f64, f64)], xr: (f64, f64), yr: (f64, f64)) -> SeriesLabelPosition {
+    let (w, h) = ((xr.1 - xr.0).max(1e-12), (yr.1 - yr.0).max(1e-12));
+    let count = |left: bool, upper: bool| {
+        points
+            .iter()
+            .filter(|(x, y)| {
+                let fx = (x - xr.0) / w;
+                let fy = (y - yr.0) / h;
+                (if left { fx < 0.4 } else { fx > 0.6 })
+                    && (if upper { fy > 0.6 } else { fy < 0.4 })
+            })
+            .count()
+    };
+    [
+        (SeriesLabelPosition::UpperRight, count(false, true)),
+        (SeriesLabelPosition::UpperLeft, count(true, true)),
+        (SeriesLabelPosition::LowerRight, count(false, false)),
+        (SeriesLabelPosition::LowerLeft, count(true, false)),
+    ]
+    .into_iter()
+    .min_by_key(|(_, n)| *n)
+    .map_or(SeriesLabelPosition::UpperRight, |(p, _)| p)
+}
+
+/// The outline of obstacle `o` in the view of axes `a`, `b`: a sphere's circle, a box's
+/// rectangle, a bottle's disc from above or its side from the side (where it stands at the
+/// start).
+fn obstacle_outline(o: &pliant_arm::scenario::Obstacle, a: usize, b: usize) -> Vec<(f64, f64)> {
+    use pliant_arm::scenario::Obstacle;
+    let circle = |c: [f64; 3], r: f64| {
+        (0..48)
+            .map(|k| {
+                let t = k as f64 / 48.0 * core::f64::consts::TAU;
+                (c[a] + r * t.cos(), c[b] + r * t.sin())
+            })
+            .collect::<Vec<_>>()
+    };
+    let rect = |lo: [f64; 3], hi: [f64; 3]| {
+        vec![
+            (lo[a], lo[b]),
+            (hi[a], lo[b]),
+            (hi[a], hi[b]),
+            (lo[a], hi[b]),
+        ]
+    };
+    match *o {
+        Obstacle::Sphere { center, radius, .. } => circle(center, radius),
+        Obstacle::Box { min, max, .. } => rect(min, max),
+        Obstacle::Bottle {
+            base,
+            radius,
+            height,
+            ..
+        } => {
+            if b == 2 {
+                let lo = [base[0] - radius, base[1] - radius, base[2]];
+                let hi = [base[0] + radius, base[1] + radius, base[2] + height];
+                rect(lo, hi)
+            } else {
+                circle(base, radius)
+            }
+        }
     }
 }
 

@@ -734,6 +734,21 @@ fn json(
 }
 
 /// Latency against percentile ("nines" on x: 0 = p0, 1 = p90, 2 = p99, 3 = p99.9).
+/// The percentile at `nines` nines on the x axis: 0 → p0, 1 → p90, 2 → p99, 3 → p99.9 …
+fn percentile_label(nines: &f64) -> String {
+    let n = nines.round() as i32;
+    if (nines - f64::from(n)).abs() > 1e-9 {
+        return String::new();
+    }
+    match n {
+        0 => "p0".into(),
+        1 => "p90".into(),
+        n => format!("p99{}", ".".to_string() + &"9".repeat((n - 2) as usize))
+            .trim_end_matches('.')
+            .to_string(),
+    }
+}
+
 fn plot(file: &str, results: &[LatencyResult]) -> Result<(), Box<dyn std::error::Error>> {
     let root = SVGBackend::new(file, (900, 450)).into_drawing_area();
     root.fill(&WHITE)?;
@@ -750,15 +765,18 @@ fn plot(file: &str, results: &[LatencyResult]) -> Result<(), Box<dyn std::error:
         .max(0.001)
         * 0.8;
     let mut chart = ChartBuilder::on(&root)
-        .caption(
-            "end-to-end latency [µs, log] by percentile (x: 1 = p90, 2 = p99, 3 = p99.9, 4 = p99.99)",
-            ("sans-serif", 16),
-        )
+        .caption("end-to-end latency by percentile", ("sans-serif", 16))
         .margin(10)
-        .x_label_area_size(30)
-        .y_label_area_size(50)
+        .x_label_area_size(40)
+        .y_label_area_size(60)
         .build_cartesian_2d(0.0..4.0, (min_us..max_us).log_scale())?;
-    chart.configure_mesh().draw()?;
+    chart
+        .configure_mesh()
+        .x_labels(5)
+        .x_label_formatter(&percentile_label)
+        .x_desc("percentile (each step one more nine)")
+        .y_desc("end-to-end latency [µs, log scale]")
+        .draw()?;
     let colors = [RED, BLUE, GREEN, MAGENTA, CYAN, BLACK];
     for (k, r) in results.iter().enumerate() {
         let color = colors[k % colors.len()];
