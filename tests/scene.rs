@@ -317,3 +317,92 @@ fn a_client_written_from_the_protocol_spec_sees_the_live_arm_at_the_documented_r
     );
     stop(prefix, run, &file, &run_name);
 }
+
+#[test]
+fn a_pushed_bottle_moves_in_the_recorded_scene_as_the_simulated_sensor_says() {
+    let dir = std::env::temp_dir().join(format!("pliant-scene-bottle-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = dir.join("bottle.mcap");
+    let run_name = format!("scene_bottle_{}", std::process::id());
+    let prefix = IpcPrefix::new();
+    let out = pliant(
+        &prefix,
+        &[
+            "run",
+            "--var",
+            "scenario=tests/scenarios/bottle_tips.ron",
+            "--var",
+            &format!("run_name={run_name}"),
+            "--record",
+            file.to_str().unwrap(),
+            "--quiet",
+        ],
+    );
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let said = String::from_utf8_lossy(&out.stderr).into_owned();
+    std::fs::remove_dir_all(workspace_root().join("runs").join(&run_name)).ok();
+    let python = pliant_tests::python_package("python-mcap", "mcap==1.6.0", "mcap");
+    // Every /scene message's bottle: centre and orientation.
+    let script = r#"
+import sys, json
+from mcap.reader import make_reader
+with open(sys.argv[1], 'rb') as f:
+    for schema, ch, msg in make_reader(f).iter_messages(topics=['/scene']):
+        for e in json.loads(msg.data)['entities']:
+            if e['id'] == 'obstacle 1':
+                p = e['cylinders'][0]['pose']
+                print(json.dumps([p['position'][k] for k in 'xyz'] + [p['orientation'][k] for k in 'xyzw']))
+"#;
+    let read = Command::new("python3")
+        .args(["-c", script])
+        .arg(&file)
+        .env("PYTHONPATH", &python)
+        .output()
+        .unwrap();
+    assert!(
+        read.status.success(),
+        "{}",
+        String::from_utf8_lossy(&read.stderr)
+    );
+    let poses: Vec<Vec<f64>> = String::from_utf8_lossy(&read.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert!(poses.len() > 100, "{} poses", poses.len());
+    // It starts where the scenario stands it (base (0.30, −0.05, −0.60), 0.4 m tall) …
+    let first = &poses[0];
+    for (got, want) in first.iter().zip([0.30, -0.05, -0.40, 0.0, 0.0, 0.0, 1.0]) {
+        assert!((got - want).abs() < 1e-9, "first pose {first:?}");
+    }
+    // … rocks (its axis leaves the vertical) and ends where it slid, as the sensor said.
+    let tilt = |p: &Vec<f64>| 2.0 * (p[3] * p[3] + p[4] * p[4]).sqrt().atan2(p[6]);
+    let most = poses.iter().map(tilt).fold(0.0, f64::max);
+    assert!(
+        most > 0.5f64.to_radians(),
+        "largest tilt {:.2}°",
+        most.to_degrees()
+    );
+    // Its base's centre: the cylinder's centre less half its height along its axis.
+    let last = poses.last().unwrap();
+    let (x, y, z, w) = (last[3], last[4], last[5], last[6]);
+    let axis = [2.0 * (x * z + y * w), 2.0 * (y * z - x * w), 1.0 - 2.0 * (x * x + y * y)];
+    let base = [last[0] - 0.2 * axis[0], last[1] - 0.2 * axis[1]];
+    let moved = ((base[0] - 0.30).powi(2) + (base[1] + 0.05).powi(2)).sqrt();
+    let slid_mm: f64 = said
+        .split("slid ")
+        .nth(1)
+        .and_then(|s| s.split(' ').next())
+        .and_then(|s| s.parse().ok())
+        .unwrap_or_else(|| panic!("the sensor says how far the bottle slid: {said}"));
+    assert!(slid_mm > 1.0, "it slid {slid_mm} mm");
+    assert!(
+        (moved * 1e3 - slid_mm).abs() < 1.5,
+        "the scene's bottle moved {:.2} mm, the sensor says {slid_mm} mm",
+        moved * 1e3
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -376,6 +376,29 @@ pub struct BottleState {
     pub slid_m: f64,
 }
 
+impl BottleState {
+    /// Where the bottle of `base`, `radius` and `height` is now: the centre of its cylinder
+    /// [m] and the unit direction of its axis (up when it stands; tilted by `tilt` about the far
+    /// edge of its base, towards `lean`; lying on the table once it tipped over).
+    pub fn pose(&self, base: [f64; 3], radius: f64, height: f64) -> ([f64; 3], [f64; 3]) {
+        let tilt = if self.tipped_at_s.is_some() {
+            core::f64::consts::FRAC_PI_2
+        } else {
+            self.tilt
+        };
+        let lean = Vector3::new(self.lean[0], self.lean[1], 0.0);
+        let up = Vector3::z();
+        let pivot = Vector3::new(base[0] + self.offset[0], base[1] + self.offset[1], base[2])
+            + lean * radius;
+        let (s, c) = tilt.sin_cos();
+        // The base's centre turned about the pivot, then half the height along the axis.
+        let axis = up * c + lean * s;
+        let base_centre = pivot - lean * (radius * c) + up * (radius * s);
+        let centre = base_centre + axis * (height / 2.0);
+        ([centre.x, centre.y, centre.z], [axis.x, axis.y, axis.z])
+    }
+}
+
 /// The free bodies of a scenario and their state: the bottles, stepped with the wrist.
 #[derive(Debug, Clone, Default)]
 pub struct World {
@@ -475,6 +498,29 @@ impl World {
             }
         }
         f
+    }
+}
+
+#[cfg(test)]
+mod pose_tests {
+    use super::*;
+
+    #[test]
+    fn a_standing_bottle_is_upright_and_a_tipped_one_lies_beside_its_far_edge() {
+        let mut b = BottleState::default();
+        let (c, a) = b.pose([0.3, 0.1, -0.4], 0.05, 0.3);
+        assert_eq!((c, a), ([0.3, 0.1, -0.4 + 0.15], [0.0, 0.0, 1.0]));
+        b.lean = [1.0, 0.0];
+        b.tipped_at_s = Some(2.0);
+        let (c, a) = b.pose([0.3, 0.1, -0.4], 0.05, 0.3);
+        // Lying along +x, its base's rim on the far edge: the centre 0.05 + 0.15 beyond the
+        // base centre at the pivot's side, one radius above the table.
+        for (got, want) in c.iter().zip([0.3 + 0.05 + 0.15, 0.1, -0.4 + 0.05]) {
+            assert!((got - want).abs() < 1e-12, "{c:?}");
+        }
+        for (got, want) in a.iter().zip([1.0, 0.0, 0.0]) {
+            assert!((got - want).abs() < 1e-12, "{a:?}");
+        }
     }
 }
 

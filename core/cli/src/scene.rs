@@ -8,8 +8,9 @@
 //!   wrench in the sensor frame as an arrow on `ft_sensor` (the first `Wrench` port carrying a
 //!   sensor-frame wrench, [`ARROW_M_PER_N`]), the target, the detour point (while the proposal
 //!   is valid) and the wrist reference as spheres in `base_link`, and the obstacles of the
-//!   scenario the pipeline's `scenario` variable names (spheres, boxes, bottles as cylinders
-//!   where they stand at the start).
+//!   scenario the pipeline's `scenario` variable names (spheres, boxes, and bottles as
+//!   cylinders posed where the simulated sensor says they are — its `bottle_1_x_m`, …
+//!   values — or where they stand at the start).
 //! - `/robot_description` (`{"data": URDF}`, the form Foxglove's URDF layer reads from a
 //!   topic), once.
 //!
@@ -107,6 +108,9 @@ struct Ports {
     target: Option<usize>,
     detour: Option<usize>,
     reference: Option<usize>,
+    /// The values slot that says where the bottles are (`bottle_1_x_m`, …; the simulated
+    /// sensor's).
+    bottles: Option<usize>,
 }
 
 impl Ports {
@@ -124,6 +128,10 @@ impl Ports {
                 p.detour.get_or_insert(k);
             } else if is(pliant_sdk::WristReference::TYPE_ID) {
                 p.reference.get_or_insert(k);
+            } else if s.type_id == pliant_runtime::frame::STAGE_VALUES_TYPE_ID
+                && s.value_names.iter().any(|n| n == "bottle_1_x_m")
+            {
+                p.bottles.get_or_insert(k);
             }
         }
         p
@@ -137,6 +145,8 @@ struct Latest {
     target: Option<[f64; 3]>,
     detour: Option<Option<[f64; 3]>>,
     reference: Option<[f64; 3]>,
+    /// Bottles 1 and 2: the centre and axis of each, as last said.
+    bottles: [Option<([f64; 3], [f64; 3])>; 2],
 }
 
 /// Which of the scene's messages a frame should make (what nobody reads is not made).
@@ -243,6 +253,33 @@ impl Scene {
         {
             self.latest.detour = Some((d.valid != 0).then_some(d.point));
         }
+        if let Some((_, values)) = ports.bottles.and_then(|k| {
+            let slot = &layout.slots[k];
+            slot.read_values(frame)
+                .filter(|(written, _)| *written == seq)
+        }) {
+            let get = |name: String| {
+                values
+                    .iter()
+                    .find(|(n, _)| *n == name)
+                    .map(|(_, v)| *v)
+                    .filter(|v| v.is_finite())
+            };
+            for (b, pose) in self.latest.bottles.iter_mut().enumerate() {
+                let n = b + 1;
+                let read = |w: &str| get(format!("bottle_{n}_{w}"));
+                if let (Some(x), Some(y), Some(z), Some(ax), Some(ay), Some(az)) = (
+                    read("x_m"),
+                    read("y_m"),
+                    read("z_m"),
+                    read("axis_x"),
+                    read("axis_y"),
+                    read("axis_z"),
+                ) {
+                    *pose = Some(([x, y, z], [ax, ay, az]));
+                }
+            }
+        }
         if let Some(r) = ports
             .reference
             .and_then(fresh)
@@ -303,6 +340,7 @@ impl Scene {
         if let Some(p) = l.reference {
             entities.push(marker("reference", p, 0.015, [0.2, 0.45, 1.0, 0.9]));
         }
+        let mut bottle = 0;
         for (k, o) in self.world.obstacles.iter().enumerate() {
             let id = format!("obstacle {}", k + 1);
             let grey = [0.55, 0.55, 0.6, 0.6];
@@ -326,10 +364,16 @@ impl Scene {
                         height,
                         ..
                     } => {
-                        let c = [base[0], base[1], base[2] + height / 2.0];
+                        // Where the simulated sensor says it is now, else where it stood.
+                        let said = l.bottles.get(bottle).copied().flatten();
+                        bottle += 1;
+                        let (c, orientation) = match said {
+                            Some((centre, axis)) => (centre, axis_orientation(axis)),
+                            None => ([base[0], base[1], base[2] + height / 2.0], IDENTITY),
+                        };
                         e.cylinders.push(shape(
                             c,
-                            IDENTITY,
+                            orientation,
                             [2.0 * radius, 2.0 * radius, height],
                             [0.3, 0.6, 0.9, 0.7],
                             true,
@@ -343,6 +387,20 @@ impl Scene {
 }
 
 const IDENTITY: [f64; 4] = [0.0, 0.0, 0.0, 1.0];
+
+/// The orientation that turns a cylinder's z axis onto `axis`, as `[x, y, z, w]`.
+fn axis_orientation(axis: [f64; 3]) -> [f64; 4] {
+    let a = nalgebra::Vector3::from(axis);
+    let q = nalgebra::UnitQuaternion::rotation_between(&nalgebra::Vector3::z(), &a).unwrap_or_else(
+        || {
+            nalgebra::UnitQuaternion::from_axis_angle(
+                &nalgebra::Vector3::x_axis(),
+                core::f64::consts::PI,
+            )
+        },
+    );
+    [q.i, q.j, q.k, q.w]
+}
 
 /// A `foxglove.Time`.
 fn stamp(ns: u64) -> Value {

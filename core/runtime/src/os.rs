@@ -79,6 +79,29 @@ pub fn allowed_cpus() -> Vec<usize> {
     }
 }
 
+/// Keeps the calling thread, and the threads and processes it starts afterwards, off `cpu`
+/// (the CPU a loop runs on: a tool beside it must not take its time). `Ok(false)` when `cpu`
+/// is the only CPU allowed (nothing to move to).
+pub fn keep_off_cpu(cpu: usize) -> std::io::Result<bool> {
+    let others: Vec<usize> = allowed_cpus().into_iter().filter(|&c| c != cpu).collect();
+    if others.is_empty() {
+        return Ok(false);
+    }
+    // SAFETY: plain libc calls on a zeroed cpu_set_t.
+    let r = unsafe {
+        let mut set: libc::cpu_set_t = core::mem::zeroed();
+        for c in others {
+            libc::CPU_SET(c, &mut set);
+        }
+        libc::sched_setaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &set)
+    };
+    if r == 0 {
+        Ok(true)
+    } else {
+        Err(std::io::Error::last_os_error())
+    }
+}
+
 /// The highest-numbered CPU this process may run on (the shared CPU of
 /// [`Placement::OneCore`](crate::config::Placement::OneCore)).
 pub fn last_allowed_cpu() -> Option<usize> {

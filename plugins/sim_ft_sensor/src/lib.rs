@@ -102,11 +102,54 @@ impl SimFtSensor {
     }
 }
 
+/// The named values of the bottles' poses: per bottle 1, 2 its centre and axis.
+const BOTTLE_VALUES: [&str; 12] = [
+    "bottle_1_x_m",
+    "bottle_1_y_m",
+    "bottle_1_z_m",
+    "bottle_1_axis_x",
+    "bottle_1_axis_y",
+    "bottle_1_axis_z",
+    "bottle_2_x_m",
+    "bottle_2_y_m",
+    "bottle_2_z_m",
+    "bottle_2_axis_x",
+    "bottle_2_axis_y",
+    "bottle_2_axis_z",
+];
+
+impl SimFtSensor {
+    /// Sets the bottles' pose values for this tick.
+    fn say_bottles(&self, tick: &mut Tick) {
+        let bottles = self.scenario.obstacles.iter().filter_map(|o| match *o {
+            pliant_arm::scenario::Obstacle::Bottle {
+                base,
+                radius,
+                height,
+                ..
+            } => Some((base, radius, height)),
+            _ => None,
+        });
+        for (k, ((base, radius, height), state)) in
+            bottles.zip(&self.world.bottles).take(2).enumerate()
+        {
+            let (centre, axis) = state.pose(base, radius, height);
+            for (i, v) in centre.into_iter().chain(axis).enumerate() {
+                tick.set_value(6 * k + i, v);
+            }
+        }
+    }
+}
+
 impl Stage for SimFtSensor {
     type Inputs<'a> = SimSensorInputs<'a>;
     type Outputs<'a> = SimSensorOutputs<'a>;
 
     const USES_ROBOT: bool = true;
+    /// Where the scenario's first two bottles are (0 for a bottle the scenario lacks): the
+    /// centre of each cylinder [m] and the unit direction of its axis (what a 3-D view poses
+    /// it by; `pliant record` and `pliant view` draw it).
+    const VALUES: &'static [&'static str] = &BOTTLE_VALUES;
 
     fn create(text: &str, context: &Context<'_>) -> Result<Self, StageError> {
         let config: SimSensorConfig = parse_config(text)?;
@@ -217,6 +260,7 @@ impl Stage for SimFtSensor {
             + self
                 .world
                 .contact_force(&self.scenario, &p, &v, t, tick.dt());
+        self.say_bottles(tick);
         if self.scenario.noise_n > 0.0 {
             let n = self.scenario.noise_n;
             f += Vector3::new(

@@ -66,6 +66,13 @@ struct Watched {
 }
 
 fn view(a: &ViewArgs) -> Result<String, CliError> {
+    // Off the CPU the loop's sleeping groups share by default (`placement: OneCore`, the last
+    // one allowed): encoding JSON for viewers must not take the loop's time.
+    if let Some(cpu) = pliant_runtime::os::last_allowed_cpu()
+        && let Err(e) = pliant_runtime::os::keep_off_cpu(cpu)
+    {
+        eprintln!("pliant view: cannot keep off CPU {cpu}, the loop's: {e}");
+    }
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         signal_hook::flag::register(sig, stop.clone()).map_err(|e| e.to_string())?;

@@ -62,6 +62,11 @@ impl Replay {
     /// Where each output of stage `stage` (ports `outputs`: qualified name, offset, size,
     /// type id in this run's frame) is in the recording; `None` if the stage is not
     /// replayed; an error naming the port when the recording lacks it or holds another type.
+    /// Whether the recording has port `name` (`stage.port`).
+    pub(crate) fn has_port(&self, name: &str) -> bool {
+        self.layouts.values().any(|l| l.find(name).is_some())
+    }
+
     pub(crate) fn ports_of(
         &self,
         stage: &str,

@@ -1069,7 +1069,7 @@ fn replay_outputs(
     replay: &super::replay::Replay,
 ) -> Result<(), RunError> {
     for st in stages {
-        let outputs: Vec<(String, usize, usize, u64)> = st
+        let mut outputs: Vec<(String, usize, usize, u64)> = st
             .binding
             .outputs
             .iter()
@@ -1081,6 +1081,14 @@ fn replay_outputs(
                     .map(|s| (s.qualified(), offset, size, s.type_id))
             })
             .collect();
+        // Its named values too, where the recording has them (one made before the stage
+        // named any has not): a replayed stage's slot is the recorded one, whole.
+        if let Some((offset, _)) = st.binding.values
+            && let Some(slot) = layout.slots.iter().find(|s| s.offset == offset)
+            && replay.has_port(&slot.qualified())
+        {
+            outputs.push((slot.qualified(), offset, slot.size, slot.type_id));
+        }
         st.replayed = replay
             .ports_of(&st.name, &outputs)
             .map_err(RunError::Replay)?;
