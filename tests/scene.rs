@@ -234,6 +234,22 @@ fn a_client_written_from_the_protocol_spec_sees_the_live_arm_at_the_documented_r
         );
         std::thread::sleep(std::time::Duration::from_millis(100));
     }
+    // It keeps off the CPU the loop's groups share (the last one), where there is another.
+    let status = std::fs::read_to_string(format!("/proc/{}/status", view.id())).unwrap();
+    let allowed = status
+        .lines()
+        .find_map(|l| l.strip_prefix("Cpus_allowed_list:"))
+        .unwrap()
+        .trim()
+        .to_string();
+    let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
+    if cpus > 1 {
+        let last = (cpus - 1).to_string();
+        assert!(
+            !allowed.split([',', '-']).any(|c| c == last),
+            "pliant view may run on CPU {last}, the loop's: {allowed}"
+        );
+    }
     // A client that asks for no subprotocol of the protocol is refused at the handshake.
     let mut raw = std::net::TcpStream::connect(&listen).unwrap();
     write!(raw, "GET / HTTP/1.1\r\nHost: {listen}\r\nUpgrade: websocket\r\nConnection: Upgrade\r\nSec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\nSec-WebSocket-Protocol: chat\r\n\r\n").unwrap();

@@ -48,6 +48,10 @@ pub struct ViewArgs {
     /// How long to wait for a running pipeline [s].
     #[arg(long, default_value = "10", value_parser = crate::args::wait)]
     pub timeout: Duration,
+    /// Let the OS place the view on any CPU (by default it keeps off the last one, where the
+    /// loop's sleeping groups run under the default `placement: OneCore`).
+    #[arg(long)]
+    pub anywhere: bool,
 }
 
 pub fn run(a: &ViewArgs) -> Result<Done, CliError> {
@@ -68,7 +72,8 @@ struct Watched {
 fn view(a: &ViewArgs) -> Result<String, CliError> {
     // Off the CPU the loop's sleeping groups share by default (`placement: OneCore`, the last
     // one allowed): encoding JSON for viewers must not take the loop's time.
-    if let Some(cpu) = pliant_runtime::os::last_allowed_cpu()
+    if !a.anywhere
+        && let Some(cpu) = pliant_runtime::os::last_allowed_cpu()
         && let Err(e) = pliant_runtime::os::keep_off_cpu(cpu)
     {
         eprintln!("pliant view: cannot keep off CPU {cpu}, the loop's: {e}");
