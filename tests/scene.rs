@@ -405,7 +405,11 @@ with open(sys.argv[1], 'rb') as f:
     // Its base's centre: the cylinder's centre less half its height along its axis.
     let last = poses.last().unwrap();
     let (x, y, z, w) = (last[3], last[4], last[5], last[6]);
-    let axis = [2.0 * (x * z + y * w), 2.0 * (y * z - x * w), 1.0 - 2.0 * (x * x + y * y)];
+    let axis = [
+        2.0 * (x * z + y * w),
+        2.0 * (y * z - x * w),
+        1.0 - 2.0 * (x * x + y * y),
+    ];
     let base = [last[0] - 0.2 * axis[0], last[1] - 0.2 * axis[1]];
     let moved = ((base[0] - 0.30).powi(2) + (base[1] + 0.05).powi(2)).sqrt();
     let slid_mm: f64 = said

@@ -1,0 +1,167 @@
+//! pliant-ros2 against what nobody here wrote: the `rosbags` package's ROS 2 Jazzy type store
+//! (pure Python) computes the same RIHS01 type hashes for the types pliant speaks, and its CDR
+//! deserializer reads pliant's bytes back to the same values.
+
+use std::process::Command;
+
+use pliant_ros2::messages::{
+    Header, JointState, PoseStamped, Ros2Message, TfMessage, Time, TransformStamped, WrenchStamped,
+};
+use pliant_ros2::{Distro, type_hash};
+
+const TYPES: [&str; 6] = [
+    "std_msgs/msg/String",
+    "std_msgs/msg/Header",
+    "geometry_msgs/msg/WrenchStamped",
+    "geometry_msgs/msg/PoseStamped",
+    "tf2_msgs/msg/TFMessage",
+    "sensor_msgs/msg/JointState",
+];
+
+/// Runs `script` with the `rosbags` package (from PyPI, into the target folder); its stdout
+/// as JSON.
+fn rosbags(script: &str, args: &[String]) -> serde_json::Value {
+    let path = pliant_tests::python_package("python-rosbags", "rosbags==0.11.0", "rosbags");
+    let out = Command::new("python3")
+        .args(["-c", script])
+        .args(args)
+        .env("PYTHONPATH", path)
+        .output()
+        .expect("python3");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
+#[test]
+fn the_type_hashes_are_those_rosbags_computes_for_jazzy() {
+    let theirs = rosbags(
+        r#"
+import sys, json
+from rosbags.typesys import Stores, get_typestore
+ts = get_typestore(Stores.ROS2_JAZZY)
+print(json.dumps({t: ts.hash_rihs01(t) for t in sys.argv[1:]}))
+"#,
+        &TYPES.map(String::from),
+    );
+    for t in TYPES {
+        assert_eq!(
+            type_hash(t, Distro::Jazzy).as_deref(),
+            theirs[t].as_str(),
+            "{t}: pliant's hashed JSON is {}",
+            pliant_ros2::hash::hashed_json(t).unwrap()
+        );
+    }
+}
+
+fn header(frame: &str) -> Header {
+    Header {
+        stamp: Time::from_ns(12_345_678_901),
+        frame_id: frame.into(),
+    }
+}
+
+#[test]
+fn rosbags_reads_pliants_cdr_back_to_the_same_values() {
+    let wrench = WrenchStamped {
+        header: header("ft_sensor"),
+        force: [1.5, -2.25, 9.81],
+        torque: [0.01, -0.02, 0.03],
+    };
+    let pose = PoseStamped {
+        header: header("base_link"),
+        position: [0.4, -0.1, -0.1],
+        orientation: [0.0, 0.0, 0.6, 0.8],
+    };
+    let tf = TfMessage {
+        transforms: vec![
+            TransformStamped {
+                header: header("base_link"),
+                child_frame_id: "shoulder_1".into(),
+                translation: [0.0, 0.0, 0.0],
+                rotation: [0.0, 0.6, 0.0, 0.8],
+            },
+            TransformStamped {
+                header: header("upper_arm"),
+                child_frame_id: "forearm".into(),
+                translation: [0.0, 0.0, -0.27],
+                rotation: [0.0, 0.0, 0.0, 1.0],
+            },
+        ],
+    };
+    let joints = JointState {
+        header: header(""),
+        name: ["joint1", "joint2", "joint3", "joint4"]
+            .map(String::from)
+            .to_vec(),
+        position: vec![0.1, -0.2, 0.3, -0.4],
+        velocity: vec![1.0, 2.0, 3.0, 4.0],
+        effort: vec![],
+    };
+    let hex = |b: Vec<u8>| b.iter().map(|x| format!("{x:02x}")).collect::<String>();
+    let args = vec![
+        WrenchStamped::TYPE_NAME.to_string(),
+        hex(wrench.to_cdr()),
+        PoseStamped::TYPE_NAME.to_string(),
+        hex(pose.to_cdr()),
+        TfMessage::TYPE_NAME.to_string(),
+        hex(tf.to_cdr()),
+        JointState::TYPE_NAME.to_string(),
+        hex(joints.to_cdr()),
+    ];
+    let v = rosbags(
+        r#"
+import sys, json
+from rosbags.typesys import Stores, get_typestore
+ts = get_typestore(Stores.ROS2_JAZZY)
+def plain(m):
+    if hasattr(m, '__dataclass_fields__'):
+        return {k: plain(getattr(m, k)) for k in m.__dataclass_fields__ if k != '__msgtype__'}
+    if hasattr(m, 'tolist'):
+        return m.tolist()
+    if isinstance(m, list):
+        return [plain(x) for x in m]
+    return m
+out = {}
+args = sys.argv[1:]
+for typ, data in zip(args[::2], args[1::2]):
+    out[typ] = plain(ts.deserialize_cdr(bytes.fromhex(data), typ))
+print(json.dumps(out))
+"#,
+        &args,
+    );
+    let stamp = serde_json::json!({"sec": 12, "nanosec": 345_678_901});
+    let w = &v["geometry_msgs/msg/WrenchStamped"];
+    assert_eq!(w["header"]["stamp"], stamp);
+    assert_eq!(w["header"]["frame_id"], "ft_sensor");
+    assert_eq!(
+        w["wrench"]["force"],
+        serde_json::json!({"x": 1.5, "y": -2.25, "z": 9.81})
+    );
+    assert_eq!(
+        w["wrench"]["torque"],
+        serde_json::json!({"x": 0.01, "y": -0.02, "z": 0.03})
+    );
+    let p = &v["geometry_msgs/msg/PoseStamped"];
+    assert_eq!(
+        p["pose"]["position"],
+        serde_json::json!({"x": 0.4, "y": -0.1, "z": -0.1})
+    );
+    assert_eq!(p["pose"]["orientation"]["w"], 0.8);
+    let t = &v["tf2_msgs/msg/TFMessage"]["transforms"];
+    assert_eq!(t[1]["child_frame_id"], "forearm");
+    assert_eq!(t[1]["header"]["frame_id"], "upper_arm");
+    assert_eq!(t[1]["transform"]["translation"]["z"], -0.27);
+    assert_eq!(t[0]["transform"]["rotation"]["y"], 0.6);
+    let j = &v["sensor_msgs/msg/JointState"];
+    assert_eq!(
+        j["name"],
+        serde_json::json!(["joint1", "joint2", "joint3", "joint4"])
+    );
+    assert_eq!(j["position"], serde_json::json!([0.1, -0.2, 0.3, -0.4]));
+    assert_eq!(j["velocity"], serde_json::json!([1.0, 2.0, 3.0, 4.0]));
+    assert_eq!(j["effort"], serde_json::json!([]));
+}
