@@ -165,3 +165,45 @@ print(json.dumps(out))
     assert_eq!(j["velocity"], serde_json::json!([1.0, 2.0, 3.0, 4.0]));
     assert_eq!(j["effort"], serde_json::json!([]));
 }
+
+#[test]
+fn the_ros2msg_schemas_parse_in_rosbags_to_its_own_definitions_of_the_types() {
+    let mut args = Vec::new();
+    for t in TYPES {
+        args.push(t.to_string());
+        args.push(pliant_ros2::types::ros2msg_schema(t).unwrap());
+    }
+    // rosbags parses each schema (its `.msg` parser, as an MCAP ROS 2 reader does) and compares
+    // every type it defines with its own Jazzy definition of that type.
+    let v = rosbags(
+        r#"
+import sys, json
+from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+ts = get_typestore(Stores.ROS2_JAZZY)
+out = {}
+args = sys.argv[1:]
+for typ, text in zip(args[::2], args[1::2]):
+    parts = text.split('=' * 80 + '\n')
+    found = get_types_from_msg(parts[0], typ)
+    for p in parts[1:]:
+        head, body = p.split('\n', 1)
+        name = head.removeprefix('MSG: ')
+        pkg, n = name.split('/')
+        found.update(get_types_from_msg(body, f'{pkg}/msg/{n}'))
+    out[typ] = {name: str(defn) == str(ts.fielddefs[name]) for name, defn in found.items()}
+print(json.dumps(out))
+"#,
+        &args,
+    );
+    for t in TYPES {
+        let checked = v[t].as_object().unwrap();
+        assert!(checked.contains_key(t), "{t}: {v}");
+        for (name, same) in checked {
+            assert_eq!(
+                same,
+                &serde_json::json!(true),
+                "{t}: {name} differs from rosbags' definition"
+            );
+        }
+    }
+}

@@ -224,3 +224,43 @@ pub fn referenced(type_name: &str) -> Vec<&'static TypeDescription> {
     found.sort_by_key(|d| d.type_name);
     found
 }
+
+/// A field's type as a `.msg` file writes it (`float64`, `string[]`, `geometry_msgs/Vector3`).
+fn msg_type(t: &FieldType) -> String {
+    let (base, sequence) = if t.type_id > UNBOUNDED_SEQUENCE {
+        (t.type_id - UNBOUNDED_SEQUENCE, true)
+    } else {
+        (t.type_id, false)
+    };
+    let name = match base {
+        NESTED => t.nested_type_name.replace("/msg/", "/"),
+        INT32 => "int32".into(),
+        UINT32 => "uint32".into(),
+        DOUBLE => "float64".into(),
+        STRING => "string".into(),
+        other => format!("<field type {other}>"),
+    };
+    if sequence { format!("{name}[]") } else { name }
+}
+
+/// The `.msg` text of one type: a line `type name` per field.
+pub fn msg_text(t: &TypeDescription) -> String {
+    t.fields
+        .iter()
+        .map(|f| format!("{} {}\n", msg_type(&f.field_type), f.name))
+        .collect()
+}
+
+/// The `ros2msg` schema of `type_name` as MCAP's ROS 2 profile and `ros2 bag` write it: its
+/// `.msg` text, then each type it nests after a line of 80 `=` and `MSG: package/Name`.
+pub fn ros2msg_schema(type_name: &str) -> Option<String> {
+    let main = description(type_name)?;
+    let mut s = msg_text(main);
+    for d in referenced(type_name) {
+        s.push_str(&"=".repeat(80));
+        s.push('\n');
+        s.push_str(&format!("MSG: {}\n", d.type_name.replace("/msg/", "/")));
+        s.push_str(&msg_text(d));
+    }
+    Some(s)
+}
