@@ -207,3 +207,109 @@ print(json.dumps(out))
         }
     }
 }
+
+#[test]
+fn a_ros2_recording_reads_in_the_mcap_ros2_reader_with_the_json_recordings_values() {
+    let dir = std::env::temp_dir().join(format!("pliant-ros2-rec-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let record = |encoding: &str| {
+        let file = dir.join(format!("{encoding}.mcap"));
+        let run_name = format!("ros2_rec_{encoding}_{}", std::process::id());
+        let prefix = pliant_tests::IpcPrefix::new();
+        let out = pliant_tests::pliant(
+            &prefix,
+            &[
+                "run",
+                "--scenario",
+                "detour_1",
+                "--ticks",
+                "3000",
+                "--var",
+                &format!("run_name={run_name}"),
+                "--record",
+                file.to_str().unwrap(),
+                "--record-encoding",
+                encoding,
+                "--quiet",
+            ],
+        );
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        std::fs::remove_dir_all(pliant_tests::workspace_root().join("runs").join(run_name)).ok();
+        file
+    };
+    let (json, ros2) = (record("json"), record("ros2"));
+    let path = pliant_tests::python_package(
+        "python-mcap-ros2",
+        "mcap==1.6.0 mcap-ros2-support==0.5.5",
+        "mcap_ros2",
+    );
+    // The MCAP project's ROS 2 reader decodes every message from the schema text in the file.
+    let script = r#"
+import sys, json
+from mcap.reader import make_reader
+from mcap_ros2.reader import read_ros2_messages
+ros2, plain = sys.argv[1], sys.argv[2]
+counts, schemas, wrench, joints, tf_tool = {}, {}, {}, {}, None
+for m in read_ros2_messages(ros2):
+    t = m.channel.topic
+    counts[t] = counts.get(t, 0) + 1
+    schemas[t] = m.schema.name
+    if t == '/frame/wrench':
+        f = m.ros_msg.wrench.force
+        wrench[m.log_time_ns] = [f.x, f.y, f.z, m.ros_msg.header.frame_id]
+    elif t == '/drive/joint_state':
+        joints[m.log_time_ns] = [list(m.ros_msg.name), list(m.ros_msg.position)]
+    elif t == '/tf' and tf_tool is None:
+        tf_tool = [(x.header.frame_id, x.child_frame_id) for x in m.ros_msg.transforms]
+same = differ = 0
+with open(plain, 'rb') as f:
+    for schema, ch, msg in make_reader(f).iter_messages(topics=['/frame/wrench', '/drive/joint_state']):
+        v = json.loads(msg.data)
+        if ch.topic == '/frame/wrench':
+            got = wrench.get(msg.log_time)
+            ok = got is not None and got[:3] == v['force'] and got[3] == 'base_link'
+        else:
+            got = joints.get(msg.log_time)
+            ok = got is not None and got[1] == v['position'] and got[0] == ['joint1', 'joint2', 'joint3', 'joint4']
+        same += ok
+        differ += not ok
+print(json.dumps({'counts': counts, 'schemas': schemas, 'same': same, 'differ': differ, 'tf': tf_tool}))
+"#;
+    let out = Command::new("python3")
+        .args(["-c", script])
+        .arg(&ros2)
+        .arg(&json)
+        .env("PYTHONPATH", path)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(
+        v["schemas"]["/frame/wrench"],
+        "geometry_msgs/msg/WrenchStamped"
+    );
+    assert_eq!(
+        v["schemas"]["/drive/joint_state"],
+        "sensor_msgs/msg/JointState"
+    );
+    assert_eq!(
+        v["schemas"]["/safety/reference"],
+        "geometry_msgs/msg/PoseStamped"
+    );
+    assert_eq!(v["schemas"]["/tf"], "tf2_msgs/msg/TFMessage");
+    assert_eq!(v["counts"]["/tf"], 3000);
+    assert_eq!(v["counts"]["/robot_description"], 1);
+    // Every wrench and joint state of the json recording, the same values in the ROS 2 one.
+    assert_eq!(v["differ"], 0, "{v}");
+    assert!(v["same"].as_u64().unwrap() >= 5_998, "{v}");
+    assert_eq!(v["tf"][6], serde_json::json!(["ft_sensor", "tool"]));
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -120,6 +120,8 @@ pub struct RecorderProcess {
     pub follow_run: bool,
     /// The file's stages run in one process (`pliant replay`).
     pub one_process: bool,
+    /// How it writes messages.
+    pub encoding: crate::commands::record::Encoding,
 }
 
 impl Default for RecorderProcess {
@@ -133,6 +135,7 @@ impl Default for RecorderProcess {
             timeout: Duration::from_secs(10),
             follow_run: false,
             one_process: false,
+            encoding: crate::commands::record::Encoding::Json,
         }
     }
 }
@@ -162,6 +165,9 @@ impl RecorderProcess {
         }
         if self.one_process {
             a.push("--one-process".to_string());
+        }
+        if self.encoding == crate::commands::record::Encoding::Ros2 {
+            a.extend(["--encoding".to_string(), "ros2".to_string()]);
         }
         a
     }
@@ -285,6 +291,12 @@ mod tests {
                 out: "bench/results/r.mcap".into(),
                 pipeline: Some("thesis".into()),
                 timeout: Duration::from_secs(30),
+                ..RecorderProcess::default()
+            },
+            RecorderProcess {
+                out: "d1-ros2.mcap".into(),
+                file: Some("pipeline.ron".into()),
+                encoding: crate::commands::record::Encoding::Ros2,
                 ..RecorderProcess::default()
             },
         ] {

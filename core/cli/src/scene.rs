@@ -178,6 +178,8 @@ pub struct SceneMessages {
     pub scene: Option<Value>,
     /// `/robot_description`, with the first frame.
     pub robot_description: Option<Value>,
+    /// The fresh joints [rad] the frames are made from (for another encoding of `/tf`).
+    pub joints: Option<[f64; 4]>,
 }
 
 /// The scene of one pipeline, fed the frames of its groups.
@@ -294,6 +296,7 @@ impl Scene {
         else {
             return out;
         };
+        out.joints = Some(j.position);
         if wanted.tf {
             out.tf = Some(frame_transforms(&self.world.robot, &j.position, stamp_ns));
         }

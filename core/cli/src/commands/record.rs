@@ -61,6 +61,20 @@ pub struct RecordArgs {
     /// group, `main`.
     #[arg(long, hide = true)]
     pub one_process: bool,
+    /// How messages are written: `json` (every port, the frames and the 3-D scene; what
+    /// `diff` and `replay` read) or `ros2` (the ports ROS 2 has standard types for, `/tf` and
+    /// `/robot_description`, as `ros2msg` + `cdr`, for `ros2 bag` and the MCAP ROS 2 readers).
+    #[arg(long, value_enum, default_value_t = Encoding::Json)]
+    pub encoding: Encoding,
+}
+
+/// How `pliant record` writes messages.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum Encoding {
+    /// JSON with JSON schemas, the exact frames, the 3-D scene (Foxglove, Lichtblick, pliant).
+    Json,
+    /// ROS 2 messages (`ros2msg` schemas, `cdr`): what ROS 2 has standard types for.
+    Ros2,
 }
 
 impl RecordArgs {
@@ -76,6 +90,7 @@ impl RecordArgs {
             timeout: self.timeout,
             follow_run: self.follow_run,
             one_process: self.one_process,
+            encoding: self.encoding,
         }
     }
 }
@@ -90,7 +105,8 @@ struct Group {
     layout: FrameLayout,
     frames: FrameSubscriber,
     acks: transport::RecordedPublisher,
-    frame_channel: u16,
+    /// The frames' channel (none in a ROS 2 recording).
+    frame_channel: Option<u16>,
     /// Channel of each slot (same order as `layout.slots`); `None` for a type outside the
     /// catalog (its bytes are in the frame channel only).
     port_channels: Vec<Option<u16>>,
@@ -159,15 +175,45 @@ fn record(plan: &RecordArgs) -> Result<String, CliError> {
         want_groups.as_ref(),
     )?;
     // The file first: an unwritable path is said before anything waits for the recorder.
-    let mut writer = create_recording(&plan.out)?;
+    let mut writer = create_recording(&plan.out, plan.encoding)?;
     let written = |e: mcap::McapError| write_error(&plan.out, e);
     let mut groups = Vec::new();
     for layout in layouts {
-        groups.push(open_group(&mut writer, &ipc, layout, &mut meta, &written)?);
+        groups.push(open_group(
+            &mut writer,
+            &ipc,
+            layout,
+            &mut meta,
+            (plan.encoding, &written),
+        )?);
     }
     meta.insert("pipeline".into(), groups[0].layout.pipeline.clone());
+    if plan.encoding == Encoding::Ros2 {
+        let left: Vec<String> = groups
+            .iter()
+            .flat_map(|g| {
+                g.layout
+                    .slots
+                    .iter()
+                    .zip(&g.port_channels)
+                    .filter(|(_, c)| c.is_none())
+                    .map(|(s, _)| s.qualified())
+            })
+            .collect();
+        if !left.is_empty() {
+            eprintln!(
+                "pliant record: ROS 2 has no standard type for {}: not in this recording (`--encoding json`, the default, records every port)",
+                left.join(", ")
+            );
+        }
+    }
     let mut scene = match world {
-        Ok(world) => Some(SceneChannels::open(&mut writer, world, &groups, &written)?),
+        Ok(world) => Some(SceneChannels::open(
+            &mut writer,
+            world,
+            &groups,
+            (plan.encoding, &written),
+        )?),
         Err(why) => {
             eprintln!("pliant record: {why}");
             None
@@ -198,13 +244,13 @@ fn record(plan: &RecordArgs) -> Result<String, CliError> {
     let mut summary = RecordSummary {
         channels: groups
             .iter()
-            .map(|g| 1 + g.port_channels.iter().flatten().count())
+            .map(|g| {
+                usize::from(g.frame_channel.is_some()) + g.port_channels.iter().flatten().count()
+            })
             .sum::<usize>()
-            + if scene.is_some() {
-                crate::scene::CHANNELS.len()
-            } else {
-                0
-            },
+            + scene
+                .as_ref()
+                .map_or(0, |s| s.channels.iter().flatten().count()),
         ..Default::default()
     };
     let why = record_until_done(
@@ -235,14 +281,17 @@ fn record(plan: &RecordArgs) -> Result<String, CliError> {
 }
 
 /// The recording file, its MCAP writer started (lz4 chunks, committed as they close).
-fn create_recording(out: &str) -> Result<mcap::Writer<CommitWriter>, String> {
+fn create_recording(out: &str, encoding: Encoding) -> Result<mcap::Writer<CommitWriter>, String> {
     let file = std::fs::File::create(out)
         .map_err(|e| format!("cannot create the recording {out}: {e}"))?;
     mcap::WriteOptions::new()
         .compression(Some(mcap::Compression::Lz4))
         .chunk_size(None)
         .library(format!("pliant {}", env!("CARGO_PKG_VERSION")))
-        .profile("")
+        .profile(match encoding {
+            Encoding::Json => "",
+            Encoding::Ros2 => "ros2",
+        })
         .create(CommitWriter::new(file))
         .map_err(|e| format!("cannot start the recording {out}: {e}"))
 }
@@ -344,7 +393,7 @@ fn open_group<W: Write + Seek>(
     ipc: &IpcNode,
     layout: FrameLayout,
     meta: &mut BTreeMap<String, String>,
-    written: &dyn Fn(mcap::McapError) -> String,
+    (encoding, written): (Encoding, &dyn Fn(mcap::McapError) -> String),
 ) -> Result<Group, String> {
     let text = ron::ser::to_string_pretty(&layout, ron::ser::PrettyConfig::default())
         .expect("a layout serializes");
@@ -352,16 +401,47 @@ fn open_group<W: Write + Seek>(
     let schema = writer
         .add_schema(LAYOUT_SCHEMA, "ron", text.as_bytes())
         .map_err(written)?;
-    let frame_channel = writer
-        .add_channel(
-            schema,
-            &frame_topic(&layout.group),
-            FRAME_ENCODING,
-            &BTreeMap::from([("group".to_string(), layout.group.clone())]),
-        )
-        .map_err(written)?;
+    let frame_channel = match encoding {
+        Encoding::Json => Some(
+            writer
+                .add_channel(
+                    schema,
+                    &frame_topic(&layout.group),
+                    FRAME_ENCODING,
+                    &BTreeMap::from([("group".to_string(), layout.group.clone())]),
+                )
+                .map_err(written)?,
+        ),
+        Encoding::Ros2 => None,
+    };
     let mut port_channels = Vec::new();
     for slot in &layout.slots {
+        if encoding == Encoding::Ros2 {
+            let channel = match crate::ros2_encoding::port_type(slot.type_id) {
+                Some(ros_type) => {
+                    let text = pliant_ros2::types::ros2msg_schema(ros_type).expect("a known type");
+                    let schema = writer
+                        .add_schema(ros_type, "ros2msg", text.as_bytes())
+                        .map_err(written)?;
+                    Some(
+                        writer
+                            .add_channel(
+                                schema,
+                                &format!("/{}/{}", slot.stage, slot.port),
+                                "cdr",
+                                &BTreeMap::from([
+                                    ("group".to_string(), layout.group.clone()),
+                                    ("pliant_type".to_string(), slot.type_name.clone()),
+                                ]),
+                            )
+                            .map_err(written)?,
+                    )
+                }
+                None => None,
+            };
+            port_channels.push(channel);
+            continue;
+        }
         port_channels.push(match encoding::slot_schema(slot) {
             Some(s) => {
                 let schema = writer
@@ -506,8 +586,10 @@ fn take_frames<W: Write + Seek>(
             log_time: h.stamp_ns,
             publish_time: h.stamp_ns,
         };
-        writer.write_to_known_channel(&header(g.frame_channel), bytes)?;
-        summary.unflushed_bytes += bytes.len();
+        if let Some(frames) = g.frame_channel {
+            writer.write_to_known_channel(&header(frames), bytes)?;
+            summary.unflushed_bytes += bytes.len();
+        }
         for (slot, channel) in g.layout.slots.iter().zip(&g.port_channels) {
             let Some(channel) = channel else { continue };
             let Some(at) = bytes.get(slot.offset..slot.offset + slot.size) else {
@@ -518,10 +600,13 @@ fn take_frames<W: Write + Seek>(
             if seq != h.seq {
                 continue;
             }
-            if let Some(v) = encoding::slot_json(slot, at) {
-                let text = v.to_string();
-                summary.unflushed_bytes += text.len();
-                writer.write_to_known_channel(&header(*channel), text.as_bytes())?;
+            let message = match g.frame_channel {
+                Some(_) => encoding::slot_json(slot, at).map(|v| v.to_string().into_bytes()),
+                None => crate::ros2_encoding::port_cdr(slot.type_id, at),
+            };
+            if let Some(data) = message {
+                summary.unflushed_bytes += data.len();
+                writer.write_to_known_channel(&header(*channel), &data)?;
                 summary.messages += 1;
             }
         }
@@ -533,15 +618,36 @@ fn take_frames<W: Write + Seek>(
                 (h.seq, h.stamp_ns),
                 crate::scene::Wanted::ALL,
             );
-            for (message, channel) in [
-                (made.robot_description, s.channels[2]),
-                (made.tf, s.channels[0]),
-                (made.scene, s.channels[1]),
-            ] {
-                if let Some(v) = message {
-                    let text = v.to_string();
-                    summary.unflushed_bytes += text.len();
-                    writer.write_to_known_channel(&header(channel), text.as_bytes())?;
+            let messages: Vec<(Option<Vec<u8>>, Option<u16>)> = match s.encoding {
+                Encoding::Json => vec![
+                    (
+                        made.robot_description.map(|v| v.to_string().into_bytes()),
+                        s.channels[2],
+                    ),
+                    (made.tf.map(|v| v.to_string().into_bytes()), s.channels[0]),
+                    (
+                        made.scene.map(|v| v.to_string().into_bytes()),
+                        s.channels[1],
+                    ),
+                ],
+                Encoding::Ros2 => vec![
+                    (
+                        made.robot_description
+                            .map(|_| crate::ros2_encoding::string_cdr(&s.scene.world().urdf)),
+                        s.channels[2],
+                    ),
+                    (
+                        made.joints.map(|q| {
+                            crate::ros2_encoding::tf_cdr(&s.scene.world().robot, &q, h.stamp_ns)
+                        }),
+                        s.channels[0],
+                    ),
+                ],
+            };
+            for (message, channel) in messages {
+                if let (Some(data), Some(channel)) = (message, channel) {
+                    summary.unflushed_bytes += data.len();
+                    writer.write_to_known_channel(&header(channel), &data)?;
                     summary.messages += 1;
                 }
             }
@@ -567,8 +673,10 @@ fn take_frames<W: Write + Seek>(
 /// The 3-D scene's channels in the recording.
 struct SceneChannels {
     scene: crate::scene::Scene,
-    /// `/tf`, `/scene`, `/robot_description` (the order of [`crate::scene::CHANNELS`]).
-    channels: [u16; 3],
+    /// `/tf`, `/scene`, `/robot_description` (the order of [`crate::scene::CHANNELS`]); a
+    /// ROS 2 recording has no `/scene`.
+    channels: [Option<u16>; 3],
+    encoding: Encoding,
 }
 
 impl SceneChannels {
@@ -577,24 +685,52 @@ impl SceneChannels {
         writer: &mut mcap::Writer<W>,
         world: crate::scene::World,
         groups: &[Group],
-        written: &dyn Fn(mcap::McapError) -> String,
+        (encoding, written): (Encoding, &dyn Fn(mcap::McapError) -> String),
     ) -> Result<SceneChannels, String> {
-        let mut channels = [0u16; 3];
+        let mut channels = [None; 3];
         for (k, (topic, name, schema)) in crate::scene::CHANNELS.iter().enumerate() {
-            let schema = writer
-                .add_schema(name, "jsonschema", schema.as_bytes())
-                .map_err(written)?;
-            channels[k] = writer
-                .add_channel(
-                    schema,
-                    topic,
+            // In ROS 2's types: /tf and the URDF as a string; the markers have none.
+            let ros_type = match (encoding, *topic) {
+                (Encoding::Json, _) => None,
+                (Encoding::Ros2, crate::scene::TF_TOPIC) => Some("tf2_msgs/msg/TFMessage"),
+                (Encoding::Ros2, crate::scene::ROBOT_DESCRIPTION_TOPIC) => {
+                    Some("std_msgs/msg/String")
+                }
+                (Encoding::Ros2, _) => continue,
+            };
+            let (schema, message_encoding) = match ros_type {
+                None => (
+                    writer
+                        .add_schema(name, "jsonschema", schema.as_bytes())
+                        .map_err(written)?,
                     "json",
-                    &BTreeMap::from([(
-                        "made_from".to_string(),
-                        "the ports, by the recorder (pliant's 3-D scene)".to_string(),
-                    )]),
-                )
-                .map_err(written)?;
+                ),
+                Some(t) => (
+                    writer
+                        .add_schema(
+                            t,
+                            "ros2msg",
+                            pliant_ros2::types::ros2msg_schema(t)
+                                .expect("a known type")
+                                .as_bytes(),
+                        )
+                        .map_err(written)?,
+                    "cdr",
+                ),
+            };
+            channels[k] = Some(
+                writer
+                    .add_channel(
+                        schema,
+                        topic,
+                        message_encoding,
+                        &BTreeMap::from([(
+                            "made_from".to_string(),
+                            "the ports, by the recorder (pliant's 3-D scene)".to_string(),
+                        )]),
+                    )
+                    .map_err(written)?,
+            );
         }
         writer
             .attach(&mcap::Attachment {
@@ -609,6 +745,7 @@ impl SceneChannels {
         Ok(SceneChannels {
             scene: crate::scene::Scene::new(world, &layouts),
             channels,
+            encoding,
         })
     }
 }
@@ -747,6 +884,7 @@ impl Recorder {
         file: &str,
         vars: &[(String, String)],
         one_process: bool,
+        encoding: Encoding,
     ) -> Result<Recorder, String> {
         std::fs::OpenOptions::new()
             .create(true)
@@ -761,6 +899,7 @@ impl Recorder {
                 vars: vars.to_vec(),
                 follow_run: true,
                 one_process,
+                encoding,
                 ..RecorderProcess::default()
             }
             .args(),

@@ -184,7 +184,11 @@ pub fn run(p: &ReplayArgs) -> Result<Done, CliError> {
     );
     let recorder = match &p.out {
         Some(out) => Some(crate::commands::record::Recorder::start(
-            out, &file, &vars, true,
+            out,
+            &file,
+            &vars,
+            true,
+            crate::commands::record::Encoding::Json,
         )?),
         None => None,
     };

@@ -35,6 +35,10 @@ pub struct RunArgs {
     /// before the first tick and stopped after the last).
     #[arg(long, value_name = "OUT.mcap")]
     pub record: Option<String>,
+    /// How `--record` writes messages: `json` (every port, the frames, the 3-D scene) or
+    /// `ros2` (ROS 2's standard types as `ros2msg` + `cdr`, for `ros2 bag`).
+    #[arg(long, value_enum, default_value_t = record::Encoding::Json, requires = "record")]
+    pub record_encoding: record::Encoding,
     #[command(flatten)]
     pub child: GroupFlags,
 }
@@ -109,7 +113,7 @@ pub fn run(a: RunArgs) -> Result<Done, CliError> {
     let recorder = a
         .record
         .as_deref()
-        .map(|out| record::Recorder::start(out, file, &pairs, false))
+        .map(|out| record::Recorder::start(out, file, &pairs, false, a.record_encoding))
         .transpose()?;
     if plan.is_multi_process() {
         drop(instances);
