@@ -10,6 +10,7 @@
 #![warn(missing_docs)]
 
 pub mod admittance;
+pub mod chain;
 pub mod kinematics;
 pub mod robot;
 pub mod scenario;

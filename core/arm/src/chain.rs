@@ -1,0 +1,266 @@
+//! Any serial arm from its URDF: the chain from the root link to a tip link (revolute,
+//! prismatic and fixed joints), its forward kinematics and its geometric Jacobian — the
+//! kinematics issue 28's stages will take from a description file instead of the thesis arm's
+//! closed-form formulas. The URDF is read by `urdf-rs`; the formulas are URDF's own:
+//! `T_child = T_parent · Trans(xyz) · RPY(roll, pitch, yaw) · Motion(axis, q)`.
+
+use nalgebra::{DMatrix, Isometry3, Translation3, Unit, UnitQuaternion, Vector3};
+
+/// How a joint moves.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Motion {
+    /// About its axis by q [rad].
+    Revolute,
+    /// Along its axis by q [m].
+    Prismatic,
+    /// Not at all.
+    Fixed,
+}
+
+/// One joint of the chain.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Joint {
+    /// Its name in the URDF.
+    pub name: String,
+    /// How it moves.
+    pub motion: Motion,
+    /// Its frame in the parent link's frame.
+    pub origin: Isometry3<f64>,
+    /// Its axis in its own frame (unit).
+    pub axis: Unit<Vector3<f64>>,
+    /// Lower and upper limit [rad or m] (−∞, ∞ for none).
+    pub limits: (f64, f64),
+    /// Speed limit [rad/s or m/s] (∞ for none).
+    pub max_speed: f64,
+}
+
+/// A serial chain, root link to tip link.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Chain {
+    /// The root link (the base frame).
+    pub base: String,
+    /// The tip link.
+    pub tip: String,
+    /// The joints from base to tip.
+    pub joints: Vec<Joint>,
+}
+
+impl Chain {
+    /// The chain of the URDF `text` from its root link to `tip` (default: the one leaf link;
+    /// a tree with several leaves must name it). Continuous joints are revolute without limits;
+    /// floating and planar joints are refused, named.
+    pub fn from_urdf(text: &str, tip: Option<&str>) -> Result<Chain, String> {
+        let robot = urdf_rs::read_from_string(text).map_err(|e| format!("not a URDF: {e}"))?;
+        let is_child = |l: &str| robot.joints.iter().any(|j| j.child.link == l);
+        let roots: Vec<&str> = robot
+            .links
+            .iter()
+            .map(|l| l.name.as_str())
+            .filter(|l| !is_child(l))
+            .collect();
+        let [base] = roots[..] else {
+            return Err(format!(
+                "a URDF has one root link; this one has {}: {}",
+                roots.len(),
+                roots.join(", ")
+            ));
+        };
+        let tip = match tip {
+            Some(t) => t.to_string(),
+            None => {
+                let leaves: Vec<&str> = robot
+                    .links
+                    .iter()
+                    .map(|l| l.name.as_str())
+                    .filter(|l| !robot.joints.iter().any(|j| j.parent.link == *l))
+                    .collect();
+                match leaves[..] {
+                    [one] => one.to_string(),
+                    _ => {
+                        return Err(format!(
+                            "the URDF branches: name the tip link, one of {}",
+                            leaves.join(", ")
+                        ));
+                    }
+                }
+            }
+        };
+        // Walk up from the tip to the root.
+        let mut joints = Vec::new();
+        let mut link = tip.clone();
+        while link != base {
+            let j = robot
+                .joints
+                .iter()
+                .find(|j| j.child.link == link)
+                .ok_or_else(|| format!("link `{link}` is not reached from the root `{base}`"))?;
+            let motion = match j.joint_type {
+                urdf_rs::JointType::Revolute | urdf_rs::JointType::Continuous => Motion::Revolute,
+                urdf_rs::JointType::Prismatic => Motion::Prismatic,
+                urdf_rs::JointType::Fixed => Motion::Fixed,
+                ref other => {
+                    return Err(format!(
+                        "joint `{}` is {other:?}: a serial arm's joints are revolute, continuous, prismatic or fixed",
+                        j.name
+                    ));
+                }
+            };
+            let (x, y, z) = (j.origin.xyz[0], j.origin.xyz[1], j.origin.xyz[2]);
+            let (r, p, w) = (j.origin.rpy[0], j.origin.rpy[1], j.origin.rpy[2]);
+            let axis = Vector3::new(j.axis.xyz[0], j.axis.xyz[1], j.axis.xyz[2]);
+            if motion != Motion::Fixed && !(axis.norm() > 1e-12) {
+                return Err(format!("joint `{}` has no axis", j.name));
+            }
+            let limited = matches!(
+                j.joint_type,
+                urdf_rs::JointType::Revolute | urdf_rs::JointType::Prismatic
+            );
+            joints.push(Joint {
+                name: j.name.clone(),
+                motion,
+                origin: Isometry3::from_parts(
+                    Translation3::new(x, y, z),
+                    UnitQuaternion::from_euler_angles(r, p, w),
+                ),
+                axis: Unit::new_normalize(if axis.norm() > 1e-12 {
+                    axis
+                } else {
+                    Vector3::z()
+                }),
+                limits: if limited {
+                    (j.limit.lower, j.limit.upper)
+                } else {
+                    (f64::NEG_INFINITY, f64::INFINITY)
+                },
+                max_speed: if j.limit.velocity > 0.0 {
+                    j.limit.velocity
+                } else {
+                    f64::INFINITY
+                },
+            });
+            link = j.parent.link.clone();
+        }
+        joints.reverse();
+        Ok(Chain {
+            base: base.to_string(),
+            tip,
+            joints,
+        })
+    }
+
+    /// The joints that move, base to tip (what `q` holds, in this order).
+    pub fn movable(&self) -> impl Iterator<Item = &Joint> {
+        self.joints.iter().filter(|j| j.motion != Motion::Fixed)
+    }
+
+    /// Degrees of freedom.
+    pub fn dof(&self) -> usize {
+        self.movable().count()
+    }
+
+    /// The frame of every joint after its motion, base to tip, at joint values `q` (one per
+    /// movable joint, in [`Chain::movable`]'s order).
+    pub fn frames(&self, q: &[f64]) -> Vec<Isometry3<f64>> {
+        let mut t = Isometry3::identity();
+        let mut k = 0;
+        self.joints
+            .iter()
+            .map(|j| {
+                t *= j.origin;
+                match j.motion {
+                    Motion::Revolute => {
+                        t *= UnitQuaternion::from_axis_angle(&j.axis, q[k]);
+                        k += 1;
+                    }
+                    Motion::Prismatic => {
+                        t *= Translation3::from(j.axis.into_inner() * q[k]);
+                        k += 1;
+                    }
+                    Motion::Fixed => {}
+                }
+                t
+            })
+            .collect()
+    }
+
+    /// The tip link's pose in the base frame at `q`.
+    pub fn fk(&self, q: &[f64]) -> Isometry3<f64> {
+        self.frames(q)
+            .last()
+            .copied()
+            .unwrap_or_else(Isometry3::identity)
+    }
+
+    /// The geometric Jacobian at `q`, 6 × dof: rows 0–2 the tip origin's velocity [m/s], rows
+    /// 3–5 the tip's angular velocity [rad/s], both in the base frame, per unit joint speed.
+    pub fn jacobian(&self, q: &[f64]) -> DMatrix<f64> {
+        let frames = self.frames(q);
+        let tip = frames
+            .last()
+            .map_or(Vector3::zeros(), |t| t.translation.vector);
+        let mut jac = DMatrix::zeros(6, self.dof());
+        let mut k = 0;
+        for (j, t) in self.joints.iter().zip(&frames) {
+            // The axis is the same before and after the joint's own motion.
+            let z = t.rotation * j.axis.into_inner();
+            match j.motion {
+                Motion::Revolute => {
+                    let v = z.cross(&(tip - t.translation.vector));
+                    jac.fixed_view_mut::<3, 1>(0, k).copy_from(&v);
+                    jac.fixed_view_mut::<3, 1>(3, k).copy_from(&z);
+                    k += 1;
+                }
+                Motion::Prismatic => {
+                    jac.fixed_view_mut::<3, 1>(0, k).copy_from(&z);
+                    k += 1;
+                }
+                Motion::Fixed => {}
+            }
+        }
+        jac
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_thesis_urdf_as_a_chain_is_the_thesis_arms_kinematics() {
+        let robot = crate::Robot::thesis();
+        let chain = Chain::from_urdf(&crate::urdf::urdf(&robot), None).unwrap();
+        assert_eq!(
+            (chain.base.as_str(), chain.tip.as_str(), chain.dof()),
+            ("base_link", "tool", 4)
+        );
+        assert_eq!(
+            chain.joints[1].limits,
+            (robot.joints.min[1], robot.joints.max[1])
+        );
+        for q in [[0.0; 4], [0.3, -0.2, 1.1, 0.7], [-2.0, 1.5, -3.0, -1.2]] {
+            let p = chain.fk(&q).translation.vector;
+            assert!((p - robot.geometry.fk(&q)).norm() < 1e-12, "{q:?}");
+            // The Jacobian's linear rows are the derivative of the tip's position.
+            let jac = chain.jacobian(&q);
+            for k in 0..4 {
+                let h = 1e-6;
+                let (mut a, mut b) = (q, q);
+                a[k] += h;
+                b[k] -= h;
+                let d =
+                    (chain.fk(&a).translation.vector - chain.fk(&b).translation.vector) / (2.0 * h);
+                for r in 0..3 {
+                    assert!((jac[(r, k)] - d[r]).abs() < 1e-7, "∂p/∂q{k}");
+                }
+            }
+        }
+        assert!(
+            Chain::from_urdf(
+                "<robot name=\"x\"><link name=\"a\"/><link name=\"b\"/></robot>",
+                None
+            )
+            .unwrap_err()
+            .contains("one root link")
+        );
+    }
+}
