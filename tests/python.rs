@@ -380,7 +380,11 @@ fn under_watch_an_edited_python_module_is_swapped_in_in_its_own_process() {
     );
     // An edit that does not import is said, and the running class goes on.
     std::fs::write(&module, "this is not python(\n").unwrap();
-    std::thread::sleep(std::time::Duration::from_secs(1));
+    wait_for(
+        "the broken edit to be said",
+        std::time::Duration::from_secs(10),
+        || run.said().contains("cannot be created from it"),
+    );
     assert_eq!(force_x(&prefix), 0.125);
     let said = stop(prefix, run, &file, &run_name);
     let name = module.display().to_string();
