@@ -108,6 +108,17 @@ impl Chain {
             let (x, y, z) = (j.origin.xyz[0], j.origin.xyz[1], j.origin.xyz[2]);
             let (r, p, w) = (j.origin.rpy[0], j.origin.rpy[1], j.origin.rpy[2]);
             let axis = Vector3::new(j.axis.xyz[0], j.axis.xyz[1], j.axis.xyz[2]);
+            let numbers = [x, y, z, r, p, w, axis.x, axis.y, axis.z];
+            if !numbers.iter().all(|v| v.is_finite())
+                || j.limit.lower.is_nan()
+                || j.limit.upper.is_nan()
+                || j.limit.velocity.is_nan()
+            {
+                return Err(format!(
+                    "joint `{}` has a number that is not finite in its origin, axis or limits",
+                    j.name
+                ));
+            }
             if motion != Motion::Fixed && !(axis.norm() > 1e-12) {
                 return Err(format!("joint `{}` has no axis", j.name));
             }
@@ -254,6 +265,12 @@ mod tests {
                 }
             }
         }
+        let nan = crate::urdf::urdf(&robot).replace("xyz=\"0 0 -0.27\"", "xyz=\"0 0 nan\"");
+        assert!(
+            Chain::from_urdf(&nan, None)
+                .unwrap_err()
+                .contains("joint `joint4`")
+        );
         assert!(
             Chain::from_urdf(
                 "<robot name=\"x\"><link name=\"a\"/><link name=\"b\"/></robot>",

@@ -236,6 +236,7 @@ impl Scene {
         for &k in &ports.wrenches {
             if let Some(w) = fresh(k).and_then(pliant_sdk::from_bytes::<pliant_sdk::Wrench>)
                 && w.frame == pliant_sdk::FrameId::Sensor as u32
+                && w.force.iter().all(|f| f.is_finite())
             {
                 self.latest.wrench = Some(w.force);
                 break;
@@ -245,6 +246,7 @@ impl Scene {
             .target
             .and_then(fresh)
             .and_then(pliant_sdk::from_bytes::<pliant_sdk::CartesianTarget>)
+            && t.position.iter().all(|v| v.is_finite())
         {
             self.latest.target = Some(t.position);
         }
@@ -253,7 +255,8 @@ impl Scene {
             .and_then(fresh)
             .and_then(pliant_sdk::from_bytes::<pliant_sdk::DetourProposal>)
         {
-            self.latest.detour = Some((d.valid != 0).then_some(d.point));
+            let finite = d.point.iter().all(|v| v.is_finite());
+            self.latest.detour = Some((d.valid != 0 && finite).then_some(d.point));
         }
         if let Some((_, values)) = ports.bottles.and_then(|k| {
             let slot = &layout.slots[k];
@@ -286,6 +289,7 @@ impl Scene {
             .reference
             .and_then(fresh)
             .and_then(pliant_sdk::from_bytes::<pliant_sdk::WristReference>)
+            && r.position.iter().all(|v| v.is_finite())
         {
             self.latest.reference = Some(r.position);
         }
@@ -296,6 +300,10 @@ impl Scene {
         else {
             return out;
         };
+        // Joints that are not numbers make no frames (nor markers): the view keeps the last.
+        if !j.position.iter().all(|v| v.is_finite()) {
+            return out;
+        }
         out.joints = Some(j.position);
         if wanted.tf {
             out.tf = Some(frame_transforms(&self.world.robot, &j.position, stamp_ns));
