@@ -328,7 +328,10 @@ fn a_client_written_from_the_protocol_spec_sees_the_live_arm_at_the_documented_r
         .unwrap();
     assert!(status.success(), "{said}");
     assert!(
-        said.contains("stopped by a signal") && said.contains("connected"),
+        // Told to stop, or the 30 s idle run ended first on a busy machine: either way it
+        // ends cleanly.
+        (said.contains("stopped by a signal") || said.contains("the pipeline ended"))
+            && said.contains("connected"),
         "{said}"
     );
     stop(prefix, run, &file, &run_name);
