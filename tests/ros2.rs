@@ -3,6 +3,7 @@
 //! deserializer reads pliant's bytes back to the same values.
 
 use std::process::Command;
+use std::time::Duration;
 
 use pliant_ros2::messages::{
     Header, JointState, PoseStamped, Ros2Message, TfMessage, Time, TransformStamped, WrenchStamped,
@@ -312,4 +313,322 @@ print(json.dumps({'counts': counts, 'schemas': schemas, 'same': same, 'differ': 
     assert!(v["same"].as_u64().unwrap() >= 5_998, "{v}");
     assert_eq!(v["tf"][6], serde_json::json!(["ft_sensor", "tool"]));
     std::fs::remove_dir_all(&dir).ok();
+}
+
+/// A free loopback TCP port (closed again: the bridge takes it).
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// The loopback secret the robot's bridge keeps for `port` (owner-only; the bridge's
+/// session.rs says where).
+fn secret_file(port: u16) -> std::path::PathBuf {
+    let dir = match std::env::var_os("XDG_RUNTIME_DIR") {
+        Some(d) if !d.is_empty() => std::path::PathBuf::from(d).join("pliant"),
+        // SAFETY: geteuid has no preconditions.
+        _ => std::path::PathBuf::from(format!("/tmp/pliant-{}", unsafe { libc::geteuid() })),
+    };
+    dir.join(format!("bridge-loopback_{port}.secret"))
+}
+
+/// eclipse-zenoh and rosbags from PyPI, in the target folder.
+fn peer_packages() -> std::path::PathBuf {
+    pliant_tests::python_package(
+        "python-ros2-peer",
+        "rosbags==0.11.0 eclipse-zenoh==1.10.0",
+        "rosbags, zenoh",
+    )
+}
+
+/// Runs tests/ros2/zenoh_peer.py (eclipse-zenoh and rosbags from PyPI) with `args`; its JSON.
+fn zenoh_peer(args: &[String]) -> serde_json::Value {
+    let path = peer_packages();
+    let script = pliant_tests::workspace_root().join("tests/ros2/zenoh_peer.py");
+    let out = Command::new("python3")
+        .arg(script)
+        .args(args)
+        .env("PYTHONPATH", path)
+        .output()
+        .expect("python3");
+    assert!(
+        out.status.success(),
+        "zenoh_peer.py {args:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).unwrap_or_else(|e| {
+        panic!("{e}: {}", String::from_utf8_lossy(&out.stdout));
+    })
+}
+
+/// `pliant echo PORT --json` of every tick for `n` ticks, in a thread.
+fn echo_ticks(
+    prefix: &pliant_tests::IpcPrefix,
+    port: &'static str,
+    n: u32,
+) -> std::thread::JoinHandle<Vec<serde_json::Value>> {
+    let mut echo = Command::new(pliant_tests::pliant_bin());
+    echo.args([
+        "echo",
+        port,
+        "-n",
+        &n.to_string(),
+        "--every-ms",
+        "0",
+        "--timeout",
+        "10",
+        "--json",
+    ])
+    .current_dir(pliant_tests::workspace_root())
+    .env("PLIANT_IPC_PREFIX", &prefix.0);
+    std::thread::spawn(move || {
+        let out = echo.output().expect("pliant echo");
+        pliant_tests::echoed_values(&String::from_utf8_lossy(&out.stdout))
+            .into_iter()
+            .map(|e| e.value)
+            .collect()
+    })
+}
+
+fn numbers(v: &serde_json::Value) -> Vec<f64> {
+    v.as_array()
+        .unwrap_or_else(|| panic!("numbers: {v}"))
+        .iter()
+        .map(|x| x.as_f64().expect("a number"))
+        .collect()
+}
+
+fn same(a: &[f64], b: &[f64]) -> bool {
+    a.len() == b.len()
+        && a.iter()
+            .zip(b)
+            .all(|(x, y)| (x - y).abs() <= 1e-12 * x.abs().max(1.0))
+}
+
+/// The ROS 2 face of `ros2.ron`, seen by a peer written from rmw_zenoh's design document on
+/// eclipse-zenoh and rosbags: the node and its topics by their liveliness tokens, the wrench
+/// and the joints on their documented keys with the values `pliant echo` shows for the same
+/// ticks, and a PoseStamped on the target topic that moves the arm — one out of reach, or in
+/// another frame, refused and said.
+#[test]
+fn a_running_pipeline_is_a_ros2_node_to_an_eclipse_zenoh_peer() {
+    use pliant_tests::processes::{echo, spawn, wait_for, write};
+    // Installed first: the echoes below cover the peer's seconds, not pip's.
+    peer_packages();
+    let prefix = pliant_tests::IpcPrefix::new();
+    let port = free_port();
+    let text = std::fs::read_to_string(pliant_tests::workspace_root().join("ros2.ron")).unwrap();
+    assert!(text.contains("\"tcp/127.0.0.1:7447\""));
+    let text = text.replace(
+        "\"tcp/127.0.0.1:7447\"",
+        &format!("\"tcp/127.0.0.1:{port}\""),
+    );
+    let file = write(&prefix, "ros2.ron", &text);
+    let run_name = format!("test_ros2_{}", prefix.0);
+    let run = spawn(
+        &prefix,
+        &[
+            "run",
+            file.to_str().unwrap(),
+            "--var",
+            "scenario=tests/scenarios/idle.ron",
+            "--var",
+            &format!("run_name={run_name}"),
+        ],
+    );
+    wait_for("the arm in standby", Duration::from_secs(60), || {
+        pliant_tests::echoed_mode(&echo(&prefix, "safety.mode"))
+            == Some(pliant_sdk::SafetyMode::STANDBY)
+    });
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let secret = secret_file(port).display().to_string();
+    let wrench = echo_ticks(&prefix, "frame.wrench", 4000);
+    let joints = echo_ticks(&prefix, "drive.joint_state", 4000);
+    let seen = zenoh_peer(&[
+        endpoint.clone(),
+        secret.clone(),
+        "listen".into(),
+        "0".into(),
+        "/pliant".into(),
+        "20".into(),
+    ]);
+    let (wrench, joints) = (wrench.join().unwrap(), joints.join().unwrap());
+
+    // The node and its topics, as `ros2 node list` / `ros2 topic list` would find them.
+    let tokens = seen["tokens"].as_array().unwrap();
+    let node = tokens
+        .iter()
+        .find(|t| t["kind"] == "NN")
+        .unwrap_or_else(|| panic!("no node token in {tokens:?}"));
+    assert_eq!(
+        (node["namespace"].as_str(), node["node"].as_str()),
+        (Some("/pliant"), Some("pliant"))
+    );
+    let endpoint_of = |kind: &str, topic: &str| {
+        tokens
+            .iter()
+            .find(|t| t["kind"] == kind && t["topic"] == topic)
+            .unwrap_or_else(|| panic!("no {kind} token for {topic} in {tokens:?}"))
+    };
+    for (topic, ty) in [
+        ("/pliant/wrench", "geometry_msgs/msg/WrenchStamped"),
+        ("/pliant/joint_states", "sensor_msgs/msg/JointState"),
+        ("/pliant/reference", "geometry_msgs/msg/PoseStamped"),
+        ("/pliant/target_current", "geometry_msgs/msg/PoseStamped"),
+        ("/pliant/safety", "std_msgs/msg/String"),
+        ("/tf", "tf2_msgs/msg/TFMessage"),
+        ("/pliant/target_result", "std_msgs/msg/String"),
+    ] {
+        let t = endpoint_of("MP", topic);
+        assert_eq!(t["zid"], node["zid"], "{topic}: the node's session");
+        let dds = {
+            let mut p = ty.split('/');
+            let (pkg, kind, name) = (p.next().unwrap(), p.next().unwrap(), p.next().unwrap());
+            format!("{pkg}::{kind}::dds_::{name}_")
+        };
+        assert_eq!(t["type"], dds.as_str(), "{topic}");
+        assert_eq!(
+            t["hash"],
+            type_hash(ty, Distro::Jazzy).unwrap().as_str(),
+            "{topic}"
+        );
+    }
+    let sub = endpoint_of("MS", "/pliant/target");
+    assert_eq!(sub["type"], "geometry_msgs::msg::dds_::PoseStamped_");
+
+    // The samples: decoded by rosbags, equal to what echo printed for the same tick.
+    let by_stamp = |echoed: &[serde_json::Value]| {
+        echoed
+            .iter()
+            .map(|v| (v["header"]["stamp_ns"].as_u64().unwrap(), v.clone()))
+            .collect::<std::collections::HashMap<u64, serde_json::Value>>()
+    };
+    let (wrench, joints) = (by_stamp(&wrench), by_stamp(&joints));
+    let check_sequence = |samples: &[serde_json::Value], what: &str| {
+        let seqs: Vec<i64> = samples
+            .iter()
+            .map(|s| s["attachment"]["sequence"].as_i64().unwrap())
+            .collect();
+        assert!(
+            seqs.windows(2).all(|w| w[1] > w[0]),
+            "{what}: sequence numbers {seqs:?}"
+        );
+        let gid = &samples[0]["attachment"]["gid"];
+        assert!(
+            samples.iter().all(|s| &s["attachment"]["gid"] == gid),
+            "{what}: one GID"
+        );
+        let stamps: Vec<u64> = samples
+            .iter()
+            .map(|s| s["stamp_ns"].as_u64().unwrap())
+            .collect();
+        assert!(
+            stamps.windows(2).all(|w| w[1] >= w[0] + 9_000_000),
+            "{what}: at most 100 Hz of pipeline time: {stamps:?}"
+        );
+    };
+    let ws = seen["samples"]["wrench"].as_array().unwrap();
+    assert_eq!(ws.len(), 20, "{seen}");
+    check_sequence(ws, "wrench");
+    let mut matched = 0;
+    for s in ws {
+        assert_eq!(
+            s["frame_id"], "base_link",
+            "frame.wrench is in the base frame"
+        );
+        if let Some(e) = wrench.get(&s["stamp_ns"].as_u64().unwrap()) {
+            assert!(
+                same(&numbers(&s["force"]), &numbers(&e["force"])),
+                "{s} vs {e}"
+            );
+            assert!(
+                same(&numbers(&s["torque"]), &numbers(&e["torque"])),
+                "{s} vs {e}"
+            );
+            matched += 1;
+        }
+    }
+    assert!(
+        matched >= 5,
+        "only {matched} of 20 wrench samples had an echoed tick: theirs {:?}, echoed {} from {:?} to {:?}",
+        ws.iter()
+            .map(|s| s["stamp_ns"].as_u64().unwrap())
+            .collect::<Vec<_>>(),
+        wrench.len(),
+        wrench.keys().min(),
+        wrench.keys().max()
+    );
+    let js = seen["samples"]["joint_states"].as_array().unwrap();
+    assert_eq!(js.len(), 20, "{seen}");
+    check_sequence(js, "joint_states");
+    let mut matched = 0;
+    for s in js {
+        assert_eq!(
+            s["name"],
+            serde_json::json!(["joint1", "joint2", "joint3", "joint4"])
+        );
+        if let Some(e) = joints.get(&s["stamp_ns"].as_u64().unwrap()) {
+            assert!(
+                same(&numbers(&s["position"]), &numbers(&e["position"])),
+                "{s} vs {e}"
+            );
+            assert!(
+                same(&numbers(&s["velocity"]), &numbers(&e["velocity"])),
+                "{s} vs {e}"
+            );
+            matched += 1;
+        }
+    }
+    assert!(
+        matched >= 5,
+        "only {matched} of 20 joint samples had an echoed tick"
+    );
+
+    // A target from ROS 2 moves the arm; one out of reach, or in another frame, does not.
+    let target = |frame: &str, xyz: [&str; 3]| {
+        let mut args = vec![
+            endpoint.clone(),
+            secret.clone(),
+            "target".into(),
+            "0".into(),
+        ];
+        args.extend(["/pliant/target", frame, xyz[0], xyz[1], xyz[2]].map(String::from));
+        let v = zenoh_peer(&args);
+        v["results"][0].clone()
+    };
+    let before = pliant_tests::processes::joints(&echo(&prefix, "drive.joint_state"));
+    let far = target("base_link", ["3.0", "0.0", "0.0"]);
+    assert_eq!(far["decision"], "rejected", "{far}");
+    assert_eq!(far["by"], "safety", "{far}");
+    let elsewhere = target("camera", ["0.3", "-0.2", "-0.2"]);
+    assert_eq!(elsewhere["decision"], "refused", "{elsewhere}");
+    assert!(
+        elsewhere["why"].as_str().unwrap().contains("base_link"),
+        "{elsewhere}"
+    );
+    let near = target("base_link", ["0.3", "-0.2", "-0.2"]);
+    assert_eq!(near["decision"], "accepted", "{near}");
+    wait_for("the target reached", Duration::from_secs(30), || {
+        pliant_tests::echoed_event(&echo(&prefix, "safety.mode"))
+            == Some(pliant_sdk::SafetyEvent::TARGET_REACHED)
+    });
+    let after = pliant_tests::processes::joints(&echo(&prefix, "drive.joint_state"));
+    assert!(
+        before.iter().zip(&after).any(|(a, b)| (a - b).abs() > 1e-3),
+        "the arm moved: {before:?} → {after:?}"
+    );
+    let out = run.finish();
+    let err = String::from_utf8_lossy(&out.stderr);
+    for said in [
+        "ROS 2 node /pliant/pliant in domain 0",
+        "from /pliant/target: rejected by `safety`",
+        "from /pliant/target: refused: its frame is \"camera\"",
+        "from /pliant/target: accepted by `safety`",
+    ] {
+        assert!(err.contains(said), "the run says {said:?}: {err}");
+    }
+    let _ = std::fs::remove_dir_all(pliant_tests::workspace_root().join("runs").join(run_name));
 }

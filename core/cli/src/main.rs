@@ -19,7 +19,6 @@ mod encoding;
 mod error;
 mod foxglove_ws;
 mod recording;
-mod ros2_encoding;
 mod run_folder;
 mod scene;
 mod supervisor;

@@ -5,8 +5,8 @@
 //! its RIHS01 type hash (REP-2011: SHA-256 over the description's JSON in the form rosidl
 //! writes it; [`hash`]), and the message's CDR bytes, little-endian, after the encapsulation
 //! header `00 01 00 00` ([`cdr`]); the zenoh names rmw_zenoh gives topics, nodes and samples
-//! ([`keys`]). No dependency beyond SHA-256; nothing here touches a
-//! network.
+//! ([`keys`]); pliant's ports as those messages ([`ports`], the one mapping the recorder and the
+//! bridge share). Nothing here touches a network.
 //!
 //! Checked against what nobody here wrote (`tests/ros2.rs`): the `rosbags` package's Jazzy
 //! type store computes the same hashes and its CDR deserializer reads the bytes back to the
@@ -18,6 +18,7 @@ pub mod cdr;
 pub mod hash;
 pub mod keys;
 pub mod messages;
+pub mod ports;
 pub mod types;
 
 pub use hash::{Distro, type_hash};

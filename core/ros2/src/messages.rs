@@ -1,7 +1,7 @@
 //! The messages pliant publishes, as values, each with its CDR encoding (field order and types
 //! as [`crate::types::TYPES`] describes them).
 
-use crate::cdr::CdrWriter;
+use crate::cdr::{CdrError, CdrReader, CdrWriter};
 
 /// `builtin_interfaces/msg/Time`.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -167,5 +167,60 @@ impl Ros2Message for JointState {
         doubles(w, &self.position);
         doubles(w, &self.velocity);
         doubles(w, &self.effort);
+    }
+}
+
+impl Header {
+    fn read(r: &mut CdrReader<'_>) -> Result<Header, CdrError> {
+        let sec = r.i32()?;
+        let nanosec = r.u32()?;
+        Ok(Header {
+            stamp: Time { sec, nanosec },
+            frame_id: r.string()?.to_string(),
+        })
+    }
+}
+
+impl PoseStamped {
+    /// A `geometry_msgs/msg/PoseStamped` from its CDR bytes (a payload from the network:
+    /// bounds-checked, never panicking).
+    pub fn from_cdr(payload: &[u8]) -> Result<PoseStamped, CdrError> {
+        let mut r = CdrReader::new(payload)?;
+        let header = Header::read(&mut r)?;
+        let mut position = [0.0; 3];
+        for p in &mut position {
+            *p = r.f64()?;
+        }
+        let mut orientation = [0.0; 4];
+        for q in &mut orientation {
+            *q = r.f64()?;
+        }
+        Ok(PoseStamped {
+            header,
+            position,
+            orientation,
+        })
+    }
+}
+
+#[cfg(test)]
+mod read_tests {
+    use super::*;
+
+    #[test]
+    fn a_pose_reads_back_as_written() {
+        let p = PoseStamped {
+            header: Header {
+                stamp: Time {
+                    sec: 12,
+                    nanosec: 34,
+                },
+                frame_id: "base_link".into(),
+            },
+            position: [0.3, -0.1, 0.2],
+            orientation: [0.0, 0.0, 0.0, 1.0],
+        };
+        assert_eq!(PoseStamped::from_cdr(&p.to_cdr()), Ok(p));
+        assert!(PoseStamped::from_cdr(&[0, 1, 0, 0, 1]).is_err());
     }
 }

@@ -71,6 +71,86 @@ pub struct PipelineConfig {
     /// machine. `pliant run` starts the bridge as a process of its own, never in the loop.
     #[serde(default)]
     pub bridge: Option<BridgeConfig>,
+    /// The pipeline as a ROS 2 node over zenoh (rmw_zenoh's conventions), in the bridge's
+    /// process and session: ports published as topics of ROS 2's standard types, and targets
+    /// taken from one topic. Needs `bridge` (its endpoint is where ROS 2 connects).
+    #[serde(default)]
+    pub ros2: Option<Ros2Config>,
+}
+
+/// The pipeline's ROS 2 face (`ros2: Some(Ros2(…))`): which ports are published as which
+/// topics, and the one topic whose poses become targets.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(rename = "Ros2", deny_unknown_fields)]
+pub struct Ros2Config {
+    /// The ROS domain (`ROS_DOMAIN_ID`), 0–232.
+    #[serde(default)]
+    pub domain_id: u32,
+    /// The node's namespace; topics not starting with `/` are under it.
+    #[serde(default = "default_ros2_namespace")]
+    pub namespace: String,
+    /// The node's name (`ros2 node list` shows `<namespace>/<node>`).
+    #[serde(default = "default_ros2_node")]
+    pub node: String,
+    /// The type hashes in the keys: `Jazzy` (and later: `RIHS01_…`) or `Humble`.
+    #[serde(default)]
+    pub distro: Ros2Distro,
+    /// At most this many messages per second of pipeline time on each topic (1–1000).
+    #[serde(default = "default_ros2_rate")]
+    pub max_rate_hz: f64,
+    /// Ports published as topics, e.g. `Topic(port: "frame.wrench", topic: "wrench")`.
+    #[serde(default)]
+    pub publish: Vec<Ros2Topic>,
+    /// A `JointState` port whose joints pose the arm's links on `/tf`.
+    #[serde(default)]
+    pub tf: Option<String>,
+    /// The topic whose `geometry_msgs/msg/PoseStamped` (position in `base_link`) become targets
+    /// in `port` (an injectable `CartesianTarget` port), checked as `pliant send target`.
+    #[serde(default)]
+    pub target: Option<Ros2Topic>,
+}
+
+/// One port and its topic.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(rename = "Topic", deny_unknown_fields)]
+pub struct Ros2Topic {
+    /// `stage.port`.
+    pub port: String,
+    /// The topic: absolute (`/tf`) or under the namespace (`wrench`).
+    pub topic: String,
+}
+
+/// Which ROS 2 distribution's key form to speak.
+#[derive(Debug, Clone, Copy, Default, Deserialize, PartialEq, Eq)]
+pub enum Ros2Distro {
+    /// Humble: keys carry `TypeHashNotSupported`.
+    Humble,
+    /// Jazzy and later: keys carry the RIHS01 type hash.
+    #[default]
+    Jazzy,
+}
+
+fn default_ros2_namespace() -> String {
+    "/pliant".into()
+}
+fn default_ros2_node() -> String {
+    "pliant".into()
+}
+fn default_ros2_rate() -> f64 {
+    100.0
+}
+
+impl Ros2Config {
+    /// `topic` as an absolute name: under the namespace unless it starts with `/`.
+    pub fn absolute(&self, topic: &str) -> String {
+        if topic.starts_with('/') {
+            topic.to_string()
+        } else if self.namespace == "/" {
+            format!("/{topic}")
+        } else {
+            format!("{}/{topic}", self.namespace)
+        }
+    }
 }
 
 /// Where a pipeline's zenoh bridge listens, and how peers prove who they are.
@@ -380,6 +460,7 @@ impl PipelineConfig {
             limits,
             simulators,
             bridge,
+            ros2,
         } = self;
         let mut differ = Vec::new();
         let mut field = |name: &str, same: bool| {
@@ -409,6 +490,7 @@ impl PipelineConfig {
         field("limits", *limits == other.limits);
         field("simulators", *simulators == other.simulators);
         field("bridge", *bridge == other.bridge);
+        field("ros2", *ros2 == other.ros2);
         if stages.len() != other.stages.len() {
             differ.push("the stages (one added or removed)".into());
         } else {
@@ -774,6 +856,29 @@ impl PipelineFile {
     pub fn top_field_of(&self, top: &str, key: &str) -> Option<Location> {
         let f = self.root.as_ref()?.field(top)?.value.field(key)?;
         Some(self.locate(f.value.start, f.value.end))
+    }
+
+    /// Location of the value at `path` of nested struct fields (`["ros2", "target", "port"]`).
+    pub fn root_field(&self, path: &[&str]) -> Option<Location> {
+        let mut node = self.root.as_ref()?;
+        for key in path {
+            node = &node.field(key)?.value;
+        }
+        Some(self.locate(node.start, node.end))
+    }
+
+    /// Location of field `key` of item `k` of the list at nested `path` (`["ros2", "publish"]`);
+    /// the item itself without `key`.
+    pub fn root_item_field(&self, path: &[&str], k: usize, key: &str) -> Option<Location> {
+        let mut node = self.root.as_ref()?;
+        for p in path {
+            node = &node.field(p)?.value;
+        }
+        let item = node.items().get(k)?;
+        match item.field(key) {
+            Some(f) => Some(self.locate(f.value.start, f.value.end)),
+            None => Some(self.locate(item.start, item.end)),
+        }
     }
 
     /// Location of the value of field `key` of item `k` of the top-level list `top` (for

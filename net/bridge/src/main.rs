@@ -17,6 +17,7 @@
 
 mod hello;
 mod relay;
+mod ros2;
 mod say;
 mod session;
 
@@ -217,8 +218,31 @@ fn robot(file: &str, stop: Arc<AtomicBool>) -> Result<(), String> {
                 .join(", ")
         }
     );
+    // The pipeline as a ROS 2 node, on this session: declared before `ready`, so its errors
+    // end the start.
+    let face = ros2::Ros2Face::declare(&plan, &session)?;
+    let face = match (face, plan.file.config.ros2.clone()) {
+        (Some(face), Some(cfg)) => {
+            let (p, s) = (transport::prefix_from_env(), stop.clone());
+            Some(
+                std::thread::Builder::new()
+                    .name("bridge-ros2".into())
+                    .spawn(move || face.run(&cfg, &p, s))
+                    .map_err(|e| e.to_string())?,
+            )
+        }
+        _ => None,
+    };
     ready();
-    run_relays(session, inbound, rx, outbound, stop)
+    let relays = run_relays(session, inbound, rx, outbound, stop.clone());
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    let face = match face {
+        Some(f) => f
+            .join()
+            .unwrap_or_else(|_| Err("the ROS 2 side panicked".into())),
+        None => Ok(()),
+    };
+    relays.and(face)
 }
 
 /// Asks the robot's bridge who it is, for up to `wait`.

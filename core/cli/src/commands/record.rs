@@ -417,7 +417,7 @@ fn open_group<W: Write + Seek>(
     let mut port_channels = Vec::new();
     for slot in &layout.slots {
         if encoding == Encoding::Ros2 {
-            let channel = match crate::ros2_encoding::port_type(slot.type_id) {
+            let channel = match pliant_ros2::ports::port_type(slot.type_id) {
                 Some(ros_type) => {
                     let text = pliant_ros2::types::ros2msg_schema(ros_type).expect("a known type");
                     let schema = writer
@@ -602,7 +602,7 @@ fn take_frames<W: Write + Seek>(
             }
             let message = match g.frame_channel {
                 Some(_) => encoding::slot_json(slot, at).map(|v| v.to_string().into_bytes()),
-                None => crate::ros2_encoding::port_cdr(slot.type_id, at),
+                None => pliant_ros2::ports::port_cdr(slot.type_id, at),
             };
             if let Some(data) = message {
                 summary.unflushed_bytes += data.len();
@@ -633,12 +633,12 @@ fn take_frames<W: Write + Seek>(
                 Encoding::Ros2 => vec![
                     (
                         made.robot_description
-                            .map(|_| crate::ros2_encoding::string_cdr(&s.scene.world().urdf)),
+                            .map(|_| pliant_ros2::ports::string_cdr(&s.scene.world().urdf)),
                         s.channels[2],
                     ),
                     (
                         made.joints.map(|q| {
-                            crate::ros2_encoding::tf_cdr(&s.scene.world().robot, &q, h.stamp_ns)
+                            pliant_ros2::ports::tf_cdr(&s.scene.world().robot, &q, h.stamp_ns)
                         }),
                         s.channels[0],
                     ),

@@ -9,6 +9,7 @@ pub mod groups;
 mod passes;
 mod remote;
 mod robot;
+pub mod ros2;
 
 pub use robot::RobotDescription;
 

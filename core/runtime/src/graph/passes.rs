@@ -68,6 +68,7 @@ impl Plan {
         let mut groups = link_groups(cfg, &stages, &group_names, &automatic, group_slots);
         check_group_links(&file, &groups).map_err(|d| Diagnostics(vec![d]))?;
         super::remote::check_remote_groups(&file, &stages, &groups)?;
+        super::ros2::check_ros2(&file, &groups)?;
         choose_clock(&file, &mut groups).map_err(|d| Diagnostics(vec![d]))?;
         Ok(Plan {
             file,

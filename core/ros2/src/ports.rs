@@ -1,13 +1,14 @@
-//! `pliant record --encoding ros2`: the ports ROS 2 has standard types for, and the arm's
-//! frames, as `ros2msg` schemas with `cdr` messages (pliant-ros2), so that `ros2 bag` and the
-//! MCAP ROS 2 readers read the recording. A `Wrench` is a `geometry_msgs/msg/WrenchStamped` in
+//! pliant's ports in ROS 2's standard types — one mapping for `pliant record --encoding ros2`
+//! (MCAP with `ros2msg` schemas and `cdr` messages, which `ros2 bag` and the MCAP ROS 2 readers
+//! read) and for the bridge's live topics. A `Wrench` is a `geometry_msgs/msg/WrenchStamped` in
 //! `ft_sensor` or `base_link` (its frame), a `JointState` a `sensor_msgs/msg/JointState` with
 //! the URDF's joint names, a `WristReference` or `CartesianTarget` a
 //! `geometry_msgs/msg/PoseStamped` in `base_link` (position only: orientation the identity);
+//! a `ModeReport` a `std_msgs/msg/String` holding one JSON object ([`mode_json`]);
 //! `/tf` a `tf2_msgs/msg/TFMessage`, `/robot_description` a `std_msgs/msg/String`. Stamps are
 //! each message's time of validity.
 
-use pliant_ros2::messages::{
+use crate::messages::{
     Header, JointState, PoseStamped, Ros2Message, TfMessage, Time, TransformStamped, WrenchStamped,
 };
 use pliant_sdk::Message as _;
@@ -22,9 +23,46 @@ pub fn port_type(type_id: u64) -> Option<&'static str> {
         || type_id == pliant_sdk::CartesianTarget::TYPE_ID
     {
         Some(PoseStamped::TYPE_NAME)
+    } else if type_id == pliant_sdk::ModeReport::TYPE_ID {
+        Some(STRING)
     } else {
         None
     }
+}
+
+/// `std_msgs/msg/String`.
+pub const STRING: &str = "std_msgs/msg/String";
+
+/// The safety stage's report as one line of JSON: `mode`, `event` and `refusal` by name
+/// (lower case), `target_id`, `decided_id` (the target the last target event is about),
+/// `collisions`, `detours`, `peak_force_n`, `target_m`, `detour_point_m` and `stamp_ns`.
+pub fn mode_json(r: &pliant_sdk::ModeReport) -> String {
+    let name = |n: Option<&str>, code: u32| match n {
+        Some(n) => n.to_ascii_lowercase(),
+        None => code.to_string(),
+    };
+    let num = |v: f64| {
+        if v.is_finite() {
+            format!("{v}")
+        } else {
+            "null".into()
+        }
+    };
+    let triple = |v: &[f64; 3]| format!("[{},{},{}]", num(v[0]), num(v[1]), num(v[2]));
+    format!(
+        r#"{{"mode":"{}","event":"{}","refusal":"{}","target_id":{},"decided_id":{},"collisions":{},"detours":{},"peak_force_n":{},"target_m":{},"detour_point_m":{},"stamp_ns":{}}}"#,
+        name(r.mode.name(), r.mode.0),
+        name(r.event.name(), r.event.0),
+        name(r.refusal.name(), r.refusal.0),
+        r.target_id,
+        r.decided_id,
+        r.collisions,
+        r.detours,
+        num(r.peak_force),
+        triple(&r.target),
+        triple(&r.detour_point),
+        r.header.stamp_ns
+    )
 }
 
 fn header(stamp_ns: u64, frame: &str) -> Header {
@@ -82,6 +120,10 @@ pub fn port_cdr(type_id: u64, bytes: &[u8]) -> Option<Vec<u8>> {
         let t: pliant_sdk::CartesianTarget = pliant_sdk::from_bytes(bytes)?;
         return Some(pose(t.header.stamp_ns, t.position));
     }
+    if type_id == pliant_sdk::ModeReport::TYPE_ID {
+        let r: pliant_sdk::ModeReport = pliant_sdk::from_bytes(bytes)?;
+        return Some(string_cdr(&mode_json(&r)));
+    }
     None
 }
 
@@ -103,7 +145,7 @@ pub fn tf_cdr(robot: &pliant_arm::Robot, q: &[f64; 4], stamp_ns: u64) -> Vec<u8>
 
 /// A `std_msgs/msg/String`.
 pub fn string_cdr(text: &str) -> Vec<u8> {
-    let mut w = pliant_ros2::cdr::CdrWriter::new();
+    let mut w = crate::cdr::CdrWriter::new();
     w.string(text);
     w.finish()
 }
