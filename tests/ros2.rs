@@ -609,6 +609,31 @@ fn a_running_pipeline_is_a_ros2_node_to_an_eclipse_zenoh_peer() {
         elsewhere["why"].as_str().unwrap().contains("base_link"),
         "{elsewhere}"
     );
+    let mut args = vec![
+        endpoint.clone(),
+        secret.clone(),
+        "garbage".into(),
+        "0".into(),
+    ];
+    args.push("/pliant/target".into());
+    let junk = zenoh_peer(&args)["results"][0].clone();
+    assert_eq!(junk["decision"], "refused", "{junk}");
+    assert!(
+        junk["why"]
+            .as_str()
+            .unwrap()
+            .contains("not a geometry_msgs/msg/PoseStamped"),
+        "{junk}"
+    );
+    // Without this user's secret, nothing: no session (or one that receives nothing).
+    let stranger = zenoh_peer(&[
+        endpoint.clone(),
+        secret.clone(),
+        "stranger".into(),
+        "0".into(),
+        "/pliant".into(),
+    ]);
+    assert_eq!(stranger["samples"], 0, "{stranger}");
     let near = target("base_link", ["0.3", "-0.2", "-0.2"]);
     assert_eq!(near["decision"], "accepted", "{near}");
     wait_for("the target reached", Duration::from_secs(30), || {

@@ -8,6 +8,11 @@ type store: the RIHS01 hashes in the keys, CDR both ways).
         decoded; one JSON object on stdout.
     zenoh_peer.py ENDPOINT SECRET_FILE target DOMAIN TOPIC FRAME X Y Z
         puts one PoseStamped on TOPIC and prints the first message on TOPIC_result.
+    zenoh_peer.py ENDPOINT SECRET_FILE garbage DOMAIN TOPIC
+        puts bytes that are no PoseStamped on TOPIC; prints the first result.
+    zenoh_peer.py ENDPOINT SECRET_FILE stranger DOMAIN NAMESPACE
+        a peer with a wrong password: whether its session opened, and how many wrench
+        samples it received in 2 s.
 
 The session authenticates as the bridge's loopback peers do (user `pliant`, the password in
 SECRET_FILE, this user's only)."""
@@ -129,19 +134,37 @@ def listen(s, domain, namespace, count):
     print(json.dumps({"tokens": tokens, "samples": got}))
 
 
-def target(s, domain, topic, frame, xyz):
-    Time = TS.types["builtin_interfaces/msg/Time"]
-    Header = TS.types["std_msgs/msg/Header"]
-    Pose = TS.types["geometry_msgs/msg/Pose"]
-    Point = TS.types["geometry_msgs/msg/Point"]
-    Quaternion = TS.types["geometry_msgs/msg/Quaternion"]
-    PoseStamped = TS.types["geometry_msgs/msg/PoseStamped"]
-    now = time.time_ns()
-    msg = PoseStamped(
-        header=Header(stamp=Time(sec=now // 10**9, nanosec=now % 10**9), frame_id=frame),
-        pose=Pose(position=Point(x=xyz[0], y=xyz[1], z=xyz[2]), orientation=Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)),
-    )
-    payload = bytes(TS.serialize_cdr(msg, "geometry_msgs/msg/PoseStamped"))
+def garbage(s, domain, topic):
+    payload = bytes([0, 1, 0, 0]) + bytes(range(7))
+    put_until_answered(s, domain, topic, payload)
+
+
+def stranger(endpoint, secret_file, domain, namespace):
+    c = zenoh.Config()
+    c.insert_json5("mode", '"client"')
+    c.insert_json5("connect/endpoints", json.dumps([endpoint]))
+    c.insert_json5("scouting/multicast/enabled", "false")
+    c.insert_json5("connect/timeout_ms", "2000")
+    c.insert_json5("transport/auth/usrpwd/user", '"pliant"')
+    c.insert_json5("transport/auth/usrpwd/password", '"not-the-secret"')
+    try:
+        s = zenoh.open(c)
+    except Exception as e:  # refused at the handshake
+        print(json.dumps({"opened": False, "samples": 0, "error": str(e)}))
+        return
+    n = [0]
+
+    def on(_sample):
+        n[0] += 1
+
+    sub = s.declare_subscriber(key(domain, f"{namespace}/wrench", "geometry_msgs/msg/WrenchStamped"), on)
+    time.sleep(2.0)
+    sub.undeclare()
+    s.close()
+    print(json.dumps({"opened": True, "samples": n[0]}))
+
+
+def put_until_answered(s, domain, topic, payload):
     results = []
     got = threading.Event()
 
@@ -163,12 +186,33 @@ def target(s, domain, topic, frame, xyz):
     print(json.dumps({"results": results}))
 
 
+def target(s, domain, topic, frame, xyz):
+    Time = TS.types["builtin_interfaces/msg/Time"]
+    Header = TS.types["std_msgs/msg/Header"]
+    Pose = TS.types["geometry_msgs/msg/Pose"]
+    Point = TS.types["geometry_msgs/msg/Point"]
+    Quaternion = TS.types["geometry_msgs/msg/Quaternion"]
+    PoseStamped = TS.types["geometry_msgs/msg/PoseStamped"]
+    now = time.time_ns()
+    msg = PoseStamped(
+        header=Header(stamp=Time(sec=now // 10**9, nanosec=now % 10**9), frame_id=frame),
+        pose=Pose(position=Point(x=xyz[0], y=xyz[1], z=xyz[2]), orientation=Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)),
+    )
+    payload = bytes(TS.serialize_cdr(msg, "geometry_msgs/msg/PoseStamped"))
+    put_until_answered(s, domain, topic, payload)
+
+
 def main():
     endpoint, secret, mode, domain = sys.argv[1:5]
+    if mode == "stranger":
+        stranger(endpoint, secret, int(domain), sys.argv[5])
+        return
     s = session(endpoint, secret)
     try:
         if mode == "listen":
             listen(s, int(domain), sys.argv[5], int(sys.argv[6]))
+        elif mode == "garbage":
+            garbage(s, int(domain), sys.argv[5])
         else:
             frame, x, y, z = sys.argv[6], *map(float, sys.argv[7:10])
             target(s, int(domain), sys.argv[5], frame, (x, y, z))

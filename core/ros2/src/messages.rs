@@ -220,7 +220,28 @@ mod read_tests {
             position: [0.3, -0.1, 0.2],
             orientation: [0.0, 0.0, 0.0, 1.0],
         };
-        assert_eq!(PoseStamped::from_cdr(&p.to_cdr()), Ok(p));
+        assert_eq!(PoseStamped::from_cdr(&p.to_cdr()), Ok(p.clone()));
         assert!(PoseStamped::from_cdr(&[0, 1, 0, 0, 1]).is_err());
+        // Every cut of a good payload, and bytes from anywhere, are refused or read — never
+        // a panic (the payload comes from the network).
+        let good = p.to_cdr();
+        for cut in 0..good.len() {
+            assert!(PoseStamped::from_cdr(&good[..cut]).is_err(), "cut at {cut}");
+        }
+        let mut x = 0x9e37_79b9_7f4a_7c15u64;
+        for n in 0..20_000usize {
+            let mut bytes = vec![0u8, 1, 0, 0];
+            for _ in 0..(n % 130) {
+                x ^= x << 13;
+                x ^= x >> 7;
+                x ^= x << 17;
+                bytes.push(x as u8);
+            }
+            if n % 3 == 0 && bytes.len() > 16 {
+                // A plausible string length, so the reader gets past the header often.
+                bytes[12..16].copy_from_slice(&((n % 40) as u32).to_le_bytes());
+            }
+            let _ = PoseStamped::from_cdr(&bytes);
+        }
     }
 }
