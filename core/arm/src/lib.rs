@@ -11,6 +11,7 @@
 
 pub mod admittance;
 pub mod chain;
+pub mod chain_ik;
 pub mod kinematics;
 pub mod robot;
 pub mod scenario;
