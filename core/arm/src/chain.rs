@@ -34,6 +34,36 @@ pub struct Joint {
     pub max_speed: f64,
 }
 
+/// Joint values in a stage's config: a list (`[0.0, -1.57, …]`), or the same list as a text
+/// (`"[0.0, -1.57, …]"`, so a pipeline variable can give it: `start: "${start}"`); empty: none.
+#[derive(Debug, Clone, PartialEq, serde::Deserialize)]
+#[serde(untagged)]
+pub enum JointValues {
+    /// The values.
+    List(Vec<f64>),
+    /// A RON list as text.
+    Text(String),
+}
+
+impl Default for JointValues {
+    fn default() -> Self {
+        JointValues::List(Vec::new())
+    }
+}
+
+impl JointValues {
+    /// The values (an empty text is none); what a text that is not a list of numbers is.
+    pub fn values(&self) -> Result<Vec<f64>, String> {
+        match self {
+            JointValues::List(v) => Ok(v.clone()),
+            JointValues::Text(t) if t.trim().is_empty() => Ok(Vec::new()),
+            JointValues::Text(t) => ron::from_str::<Vec<f64>>(t).map_err(|e| {
+                format!("{t:?} is not a list of joint values such as \"[0.0, -1.57, 1.57]\": {e}")
+            }),
+        }
+    }
+}
+
 /// A serial chain, root link to tip link.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Chain {
@@ -157,6 +187,21 @@ impl Chain {
             tip,
             joints,
         })
+    }
+
+    /// The chain of the URDF file at `path` (a regular file; relative to the working
+    /// directory), as [`Chain::from_urdf`]; errors name the file.
+    pub fn load(path: &str, tip: Option<&str>) -> Result<Chain, String> {
+        let text = pliant_sdk::files::read_text(path).map_err(|e| format!("URDF {path:?}: {e}"))?;
+        Chain::from_urdf(&text, tip).map_err(|e| format!("URDF {path:?}: {e}"))
+    }
+
+    /// The middle of each movable joint's range (±π for a joint without limits, clipped to
+    /// ±3): a posture away from every limit.
+    pub fn mid_range(&self) -> Vec<f64> {
+        self.movable()
+            .map(|j| 0.5 * (j.limits.0.max(-3.0) + j.limits.1.min(3.0)))
+            .collect()
     }
 
     /// The joints that move, base to tip (what `q` holds, in this order).

@@ -122,6 +122,7 @@ fn default_limits() -> [(&'static str, f64); 4] {
 fn array_len(name: &str) -> usize {
     match name {
         "JOINTS" => pliant_sdk::JOINTS,
+        "MAX_ARM_JOINTS" => pliant_sdk::MAX_ARM_JOINTS,
         "EVENT_VALUES" => abi::EVENT_VALUES,
         other => panic!("an array length `{other}` the generator does not know: add it"),
     }
@@ -590,6 +591,7 @@ extern "C" {{
 #define PLIANT_ORIGIN_ROBOT {or}u
 #define PLIANT_NEVER_WRITTEN {never}u
 #define PLIANT_JOINTS {joints}
+#define PLIANT_MAX_ARM_JOINTS {arm_joints}
 
 "#,
             abi = abi::ABI_VERSION,
@@ -613,6 +615,7 @@ extern "C" {{
             or = abi::ORIGIN_ROBOT,
             never = abi::NEVER_WRITTEN,
             joints = pliant_sdk::JOINTS,
+            arm_joints = pliant_sdk::MAX_ARM_JOINTS,
         );
     }
 
@@ -866,6 +869,7 @@ import enum
 ABI_VERSION = {abi}
 SDK_VERSION = {sdk}
 JOINTS = {joints}
+MAX_ARM_JOINTS = {arm_joints}
 #: The ceilings of a pipeline without a `limits:` block.
 DEFAULT_LIMITS = {{{limits}}}
 
@@ -873,6 +877,7 @@ DEFAULT_LIMITS = {{{limits}}}
         abi = abi::ABI_VERSION,
         sdk = py_str(abi::SDK_VERSION),
         joints = pliant_sdk::JOINTS,
+        arm_joints = pliant_sdk::MAX_ARM_JOINTS,
         limits = default_limits()
             .iter()
             .map(|(n, v)| format!("{n:?}: {v:?}"))

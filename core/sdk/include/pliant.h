@@ -45,6 +45,7 @@ extern "C" {
 #define PLIANT_ORIGIN_ROBOT 1u
 #define PLIANT_NEVER_WRITTEN 4294967295u
 #define PLIANT_JOINTS 4
+#define PLIANT_MAX_ARM_JOINTS 8
 
 /* The ceilings of a pipeline without a `limits:` block (cartesian_speed_m_s, cartesian_accel_m_s2, contact_threshold_n, joint_speed_rad_s). */
 #define PLIANT_DEFAULT_LIMITS {0.25, 2.5, 65.0, 6.283185307179586}
@@ -66,6 +67,8 @@ typedef struct pliant_RawCounts pliant_RawCounts;
 typedef struct pliant_Wrench pliant_Wrench;
 typedef struct pliant_JointState pliant_JointState;
 typedef struct pliant_JointCommand pliant_JointCommand;
+typedef struct pliant_ArmJointState pliant_ArmJointState;
+typedef struct pliant_ArmJointCommand pliant_ArmJointCommand;
 typedef struct pliant_CartesianTarget pliant_CartesianTarget;
 typedef struct pliant_WristReference pliant_WristReference;
 typedef struct pliant_Twist pliant_Twist;
@@ -410,6 +413,38 @@ struct pliant_JointCommand {
 #define PLIANT_JOINT_COMMAND_TYPE_NAME "pliant.JointCommand/1"
 #define PLIANT_JOINT_COMMAND_TYPE_ID 0x2b409d279471f6f0ull
 
+/** Measured joints of any serial arm (its URDF's movable joints, base to tip): the first count entries are used, the rest are zero. */
+struct pliant_ArmJointState {
+    /** Tick and time of validity. */
+    pliant_Header header;
+    /** Joint positions [rad or m]. */
+    double position[8];
+    /** Joint velocities [rad/s or m/s]. */
+    double velocity[8];
+    /** How many joints the arm has (1–MAX_ARM_JOINTS). */
+    uint32_t count;
+    /** Padding: write 0. */
+    uint32_t _pad;
+};
+
+#define PLIANT_ARM_JOINT_STATE_TYPE_NAME "pliant.ArmJointState/1"
+#define PLIANT_ARM_JOINT_STATE_TYPE_ID 0x6e75bd09aeaa850cull
+
+/** Joint position command for the drives of any serial arm (the first count entries). */
+struct pliant_ArmJointCommand {
+    /** Tick and time of validity. */
+    pliant_Header header;
+    /** Commanded joint positions [rad or m]. */
+    double position[8];
+    /** How many joints the arm has. */
+    uint32_t count;
+    /** Non-zero: hold the current position (controlled stop, power kept). */
+    uint32_t hold;
+};
+
+#define PLIANT_ARM_JOINT_COMMAND_TYPE_NAME "pliant.ArmJointCommand/1"
+#define PLIANT_ARM_JOINT_COMMAND_TYPE_ID 0xca7f7491f12938e0ull
+
 /** A Cartesian goal for the wrist point, in the base frame. */
 struct pliant_CartesianTarget {
     /** Tick and time of validity. */
@@ -666,6 +701,19 @@ PLIANT_STATIC_ASSERT(offsetof(pliant_JointCommand, header) == 0, "pliant_JointCo
 PLIANT_STATIC_ASSERT(offsetof(pliant_JointCommand, position) == 16, "pliant_JointCommand.position is at byte 16 in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_JointCommand, hold) == 48, "pliant_JointCommand.hold is at byte 48 in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_JointCommand, _pad) == 52, "pliant_JointCommand._pad is at byte 52 in Rust");
+PLIANT_STATIC_ASSERT(sizeof(pliant_ArmJointState) == 152, "pliant_ArmJointState is 152 bytes in Rust");
+PLIANT_STATIC_ASSERT(PLIANT_ALIGNOF(pliant_ArmJointState) == 8, "pliant_ArmJointState is aligned to 8 bytes in Rust");
+PLIANT_STATIC_ASSERT(offsetof(pliant_ArmJointState, header) == 0, "pliant_ArmJointState.header is at byte 0 in Rust");
+PLIANT_STATIC_ASSERT(offsetof(pliant_ArmJointState, position) == 16, "pliant_ArmJointState.position is at byte 16 in Rust");
+PLIANT_STATIC_ASSERT(offsetof(pliant_ArmJointState, velocity) == 80, "pliant_ArmJointState.velocity is at byte 80 in Rust");
+PLIANT_STATIC_ASSERT(offsetof(pliant_ArmJointState, count) == 144, "pliant_ArmJointState.count is at byte 144 in Rust");
+PLIANT_STATIC_ASSERT(offsetof(pliant_ArmJointState, _pad) == 148, "pliant_ArmJointState._pad is at byte 148 in Rust");
+PLIANT_STATIC_ASSERT(sizeof(pliant_ArmJointCommand) == 88, "pliant_ArmJointCommand is 88 bytes in Rust");
+PLIANT_STATIC_ASSERT(PLIANT_ALIGNOF(pliant_ArmJointCommand) == 8, "pliant_ArmJointCommand is aligned to 8 bytes in Rust");
+PLIANT_STATIC_ASSERT(offsetof(pliant_ArmJointCommand, header) == 0, "pliant_ArmJointCommand.header is at byte 0 in Rust");
+PLIANT_STATIC_ASSERT(offsetof(pliant_ArmJointCommand, position) == 16, "pliant_ArmJointCommand.position is at byte 16 in Rust");
+PLIANT_STATIC_ASSERT(offsetof(pliant_ArmJointCommand, count) == 80, "pliant_ArmJointCommand.count is at byte 80 in Rust");
+PLIANT_STATIC_ASSERT(offsetof(pliant_ArmJointCommand, hold) == 84, "pliant_ArmJointCommand.hold is at byte 84 in Rust");
 PLIANT_STATIC_ASSERT(sizeof(pliant_CartesianTarget) == 56, "pliant_CartesianTarget is 56 bytes in Rust");
 PLIANT_STATIC_ASSERT(PLIANT_ALIGNOF(pliant_CartesianTarget) == 8, "pliant_CartesianTarget is aligned to 8 bytes in Rust");
 PLIANT_STATIC_ASSERT(offsetof(pliant_CartesianTarget, header) == 0, "pliant_CartesianTarget.header is at byte 0 in Rust");
@@ -745,6 +793,16 @@ template <> struct message<pliant_JointCommand> {
     static constexpr uint64_t type_id = 0x2b409d279471f6f0ull;
     static constexpr const char* type_name = "pliant.JointCommand/1";
     static constexpr const char* short_name = "JointCommand";
+};
+template <> struct message<pliant_ArmJointState> {
+    static constexpr uint64_t type_id = 0x6e75bd09aeaa850cull;
+    static constexpr const char* type_name = "pliant.ArmJointState/1";
+    static constexpr const char* short_name = "ArmJointState";
+};
+template <> struct message<pliant_ArmJointCommand> {
+    static constexpr uint64_t type_id = 0xca7f7491f12938e0ull;
+    static constexpr const char* type_name = "pliant.ArmJointCommand/1";
+    static constexpr const char* short_name = "ArmJointCommand";
 };
 template <> struct message<pliant_CartesianTarget> {
     static constexpr uint64_t type_id = 0x5609c6d2f3d5cdf4ull;

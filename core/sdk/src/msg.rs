@@ -127,6 +127,48 @@ pub struct JointState {
     pub velocity: [f64; JOINTS],
 }
 
+/// The most joints of an arm described by a URDF ([`ArmJointState`], [`ArmJointCommand`]).
+pub const MAX_ARM_JOINTS: usize = 8;
+
+/// Measured joints of any serial arm (its URDF's movable joints, base to tip): the first
+/// `count` entries are used, the rest are zero.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+pub struct ArmJointState {
+    /// Tick and time of validity.
+    pub header: Header,
+    /// Joint positions [rad or m].
+    pub position: [f64; MAX_ARM_JOINTS],
+    /// Joint velocities [rad/s or m/s].
+    pub velocity: [f64; MAX_ARM_JOINTS],
+    /// How many joints the arm has (1–[`MAX_ARM_JOINTS`]).
+    pub count: u32,
+    #[doc(hidden)]
+    #[serde(skip)]
+    pub _pad: u32,
+}
+
+impl ArmJointState {
+    /// The positions of the arm's joints.
+    pub fn positions(&self) -> &[f64] {
+        &self.position[..(self.count as usize).min(MAX_ARM_JOINTS)]
+    }
+}
+
+/// Joint position command for the drives of any serial arm (the first `count` entries).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+pub struct ArmJointCommand {
+    /// Tick and time of validity.
+    pub header: Header,
+    /// Commanded joint positions [rad or m].
+    pub position: [f64; MAX_ARM_JOINTS],
+    /// How many joints the arm has.
+    pub count: u32,
+    /// Non-zero: hold the current position (controlled stop, power kept).
+    pub hold: u32,
+}
+
 /// Joint position command for the drives.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
@@ -507,6 +549,8 @@ macro_rules! for_each_message {
             Wrench => "pliant.Wrench/1",
             JointState => "pliant.JointState/1",
             JointCommand => "pliant.JointCommand/1",
+            ArmJointState => "pliant.ArmJointState/1",
+            ArmJointCommand => "pliant.ArmJointCommand/1",
             CartesianTarget => "pliant.CartesianTarget/1",
             WristReference => "pliant.WristReference/2",
             Twist => "pliant.Twist/1",
@@ -613,6 +657,8 @@ mod tests {
         assert_eq!(core::mem::size_of::<Wrench>(), 16 + 48 + 8);
         assert_eq!(core::mem::size_of::<JointState>(), 16 + 64);
         assert_eq!(core::mem::size_of::<JointCommand>(), 16 + 32 + 8);
+        assert_eq!(core::mem::size_of::<ArmJointState>(), 16 + 128 + 8);
+        assert_eq!(core::mem::size_of::<ArmJointCommand>(), 16 + 64 + 8);
         assert_eq!(core::mem::size_of::<CartesianTarget>(), 16 + 24 + 8 + 8);
         assert_eq!(core::mem::size_of::<WristReference>(), 16 + 48 + 32 + 8);
         assert_eq!(core::mem::size_of::<Twist>(), 16 + 48);

@@ -13,6 +13,7 @@ import enum
 ABI_VERSION = 5
 SDK_VERSION = "0.1.0"
 JOINTS = 4
+MAX_ARM_JOINTS = 8
 #: The ceilings of a pipeline without a `limits:` block.
 DEFAULT_LIMITS = {"cartesian_speed_m_s": 0.25, "cartesian_accel_m_s2": 2.5, "contact_threshold_n": 65.0, "joint_speed_rad_s": 6.283185307179586}
 
@@ -152,6 +153,33 @@ class JointCommand(ctypes.Structure):
     ]
 
 
+class ArmJointState(ctypes.Structure):
+    "Measured joints of any serial arm (its URDF's movable joints, base to tip): the first count entries are used, the rest are zero."
+
+    TYPE_NAME = "pliant.ArmJointState/1"
+    TYPE_ID = 0x6e75bd09aeaa850c
+    _fields_ = [
+        ("header", Header),
+        ("position", (ctypes.c_double * 8)),
+        ("velocity", (ctypes.c_double * 8)),
+        ("count", ctypes.c_uint32),
+        ("_pad", ctypes.c_uint32),
+    ]
+
+
+class ArmJointCommand(ctypes.Structure):
+    "Joint position command for the drives of any serial arm (the first count entries)."
+
+    TYPE_NAME = "pliant.ArmJointCommand/1"
+    TYPE_ID = 0xca7f7491f12938e0
+    _fields_ = [
+        ("header", Header),
+        ("position", (ctypes.c_double * 8)),
+        ("count", ctypes.c_uint32),
+        ("hold", ctypes.c_uint32),
+    ]
+
+
 class CartesianTarget(ctypes.Structure):
     "A Cartesian goal for the wrist point, in the base frame."
 
@@ -255,7 +283,7 @@ class Probe(ctypes.Structure):
 
 
 #: Every message type, in the catalog's order.
-CATALOG = [RawCounts, Wrench, JointState, JointCommand, CartesianTarget, WristReference, Twist, DetourProposal, ModeReport, DeviceCommand, Probe]
+CATALOG = [RawCounts, Wrench, JointState, JointCommand, ArmJointState, ArmJointCommand, CartesianTarget, WristReference, Twist, DetourProposal, ModeReport, DeviceCommand, Probe]
 
 #: Each type by its catalog type id.
 BY_TYPE_ID = {m.TYPE_ID: m for m in CATALOG}
@@ -266,6 +294,8 @@ _SIZES = [
     (Wrench, 72),
     (JointState, 80),
     (JointCommand, 56),
+    (ArmJointState, 152),
+    (ArmJointCommand, 88),
     (CartesianTarget, 56),
     (WristReference, 104),
     (Twist, 64),
@@ -293,6 +323,15 @@ _OFFSETS = [
     (JointCommand, "position", 16),
     (JointCommand, "hold", 48),
     (JointCommand, "_pad", 52),
+    (ArmJointState, "header", 0),
+    (ArmJointState, "position", 16),
+    (ArmJointState, "velocity", 80),
+    (ArmJointState, "count", 144),
+    (ArmJointState, "_pad", 148),
+    (ArmJointCommand, "header", 0),
+    (ArmJointCommand, "position", 16),
+    (ArmJointCommand, "count", 80),
+    (ArmJointCommand, "hold", 84),
     (CartesianTarget, "header", 0),
     (CartesianTarget, "position", 16),
     (CartesianTarget, "speed", 40),

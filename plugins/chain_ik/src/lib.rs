@@ -1,0 +1,299 @@
+//! `chain_ik`: inverse kinematics of any serial arm described by a URDF — the stage that turns
+//! Cartesian targets into joint commands for a 6- or 7-axis arm, where the thesis arm uses its
+//! closed form (`ik`).
+//!
+//! A new target (by id) is first solved from where the arm is (pliant-arm's `chain_ik::solve`,
+//! from the measured joints and a few fixed starts): one that no joints within the limits
+//! reach to 1e-6 m is refused and said, and the arm keeps its goal. An accepted target is
+//! approached along a straight line at its speed (or `speed_m_s`), never above the pipeline's
+//! Cartesian ceiling; each tick the tip's point on that line is tracked by one bounded
+//! damped-least-squares step (`chain_ik::step`): within the joint limits, no joint faster than
+//! its URDF speed limit, a posture held in the null space. The tip's orientation is free
+//! (position task). With the measured joints stale or of another arm, it holds.
+//!
+//! Config: `(urdf: "robots/ur5e.urdf", tip: Some("flange"), speed_m_s: 0.1, posture: [..],
+//! max_stale_ticks: 3)`; `posture` empty: the middle of each joint's range.
+
+use nalgebra::Vector3;
+use pliant_arm::chain::Chain;
+use pliant_arm::chain_ik::{IkSettings, IkTarget, solve, step};
+use pliant_sdk::{
+    ArmJointCommand, ArmJointState, CartesianTarget, Context, Fields, MAX_ARM_JOINTS, Stage,
+    StageError, Tick, inputs, outputs, parse_config,
+};
+
+#[derive(serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ChainIkConfig {
+    /// The arm's URDF (relative to the working directory).
+    pub urdf: String,
+    /// Its tip link (default: the URDF's one leaf).
+    pub tip: Option<String>,
+    /// Approach speed [m/s] of a target that gives none.
+    pub speed_m_s: f64,
+    /// The posture held in the null space [rad or m]; empty: mid-range.
+    pub posture: pliant_arm::chain::JointValues,
+    /// Measured joints older than this many periods are stale: hold.
+    pub max_stale_ticks: u32,
+}
+
+impl Default for ChainIkConfig {
+    fn default() -> Self {
+        ChainIkConfig {
+            urdf: String::new(),
+            tip: None,
+            speed_m_s: 0.1,
+            posture: Default::default(),
+            max_stale_ticks: 3,
+        }
+    }
+}
+
+inputs! {
+    pub struct ChainIkInputs { target: CartesianTarget, joints: ArmJointState }
+}
+outputs! {
+    pub struct ChainIkOutputs { command: ArmJointCommand }
+}
+
+/// The straight path to an accepted target.
+#[derive(Clone, Copy, Debug)]
+struct Goal {
+    position: Vector3<f64>,
+    speed: f64,
+}
+
+pub struct ChainIk {
+    c: ChainIkConfig,
+    chain: Chain,
+    posture: Vec<f64>,
+    settings: IkSettings,
+    /// The Cartesian ceiling [m/s].
+    max_speed: f64,
+    goal: Option<Goal>,
+    /// The tip's point on the path, this tick.
+    reference: Option<Vector3<f64>>,
+    /// The joints last commanded (the IK's state between ticks).
+    commanded: Option<Vec<f64>>,
+    last_target_id: u32,
+    /// Holding (said once when it begins).
+    holding: bool,
+}
+
+/// What the stage says (events, by index).
+mod said {
+    pub const ACCEPTED: usize = 0;
+    pub const UNREACHABLE: usize = 1;
+    pub const NOT_FINITE: usize = 2;
+    pub const HOLD_STALE: usize = 3;
+    pub const HOLD_WRONG_ARM: usize = 4;
+}
+
+/// Relative starts tried after the measured joints, as fractions of each joint's range from
+/// its middle (fixed, so a run is deterministic).
+const STARTS: [f64; 4] = [0.0, 0.3, -0.3, 0.6];
+
+impl ChainIk {
+    /// Whether joints within the limits put the tip at `p` (to 1e-6 m), from `q` or one of the
+    /// fixed starts.
+    pub fn reachable(&self, p: &Vector3<f64>, q: &[f64]) -> Result<(), f64> {
+        let target = IkTarget {
+            position: *p,
+            orientation: None,
+        };
+        let mut closest = f64::INFINITY;
+        let mid = self.chain.mid_range();
+        let starts = std::iter::once(q.to_vec()).chain(STARTS.iter().map(|f| {
+            self.chain
+                .movable()
+                .zip(&mid)
+                .map(|(j, m)| m + f * (j.limits.1.min(3.0) - j.limits.0.max(-3.0)) * 0.5)
+                .collect()
+        }));
+        for q0 in starts {
+            match solve(
+                &self.chain,
+                &q0,
+                &target,
+                Some(&self.posture),
+                1e-6,
+                300,
+                &self.settings,
+            ) {
+                Ok(_) => return Ok(()),
+                Err(e) => closest = closest.min(e.position_error),
+            }
+        }
+        Err(closest)
+    }
+
+    fn hold(&mut self, q: Option<&[f64]>, o: &mut ChainIkOutputs<'_>) {
+        self.holding = true;
+        self.commanded = None;
+        self.reference = None;
+        let n = self.chain.dof();
+        let mut cmd = ArmJointCommand {
+            count: n as u32,
+            hold: 1,
+            ..Default::default()
+        };
+        if let Some(q) = q {
+            cmd.position[..n].copy_from_slice(&q[..n]);
+        }
+        o.command.put(cmd);
+    }
+}
+
+impl Stage for ChainIk {
+    type Inputs<'a> = ChainIkInputs<'a>;
+    type Outputs<'a> = ChainIkOutputs<'a>;
+
+    const EVENTS: &'static [&'static str] = &[
+        "target #{n} ({}, {}, {}) m accepted",
+        "target #{n} refused: out of reach of the arm within its joint limits ({} m short at best)",
+        "target #{n} refused: its position is not finite",
+        "holding: the measured joints are stale",
+        "holding: the measured joints are for {n} joints, the arm has {n}",
+    ];
+
+    fn create(config: &str, context: &Context<'_>) -> Result<Self, StageError> {
+        let c: ChainIkConfig = parse_config(config)?;
+        let f = Fields::of(config);
+        f.within("speed_m_s", c.speed_m_s, 0.0, 10.0, "m/s")?;
+        f.count("max_stale_ticks", c.max_stale_ticks, 1000, "periods")?;
+        if c.urdf.is_empty() {
+            return Err(StageError::new(
+                "name the arm's URDF: `urdf: \"robots/ur5e.urdf\"`",
+            ));
+        }
+        let chain = Chain::load(&c.urdf, c.tip.as_deref())?;
+        let n = chain.dof();
+        if n == 0 || n > MAX_ARM_JOINTS {
+            return Err(StageError::new(format!(
+                "{}: {n} movable joints; an arm has 1 to {MAX_ARM_JOINTS}",
+                c.urdf
+            )));
+        }
+        let posture = c.posture.values().map_err(|e| format!("`posture`: {e}"))?;
+        let posture = if posture.is_empty() {
+            chain.mid_range()
+        } else {
+            posture
+        };
+        if posture.len() != n || !posture.iter().all(|v| v.is_finite()) {
+            return Err(StageError::new(format!(
+                "`posture` must be {n} finite joint values for {}",
+                c.urdf
+            )));
+        }
+        Ok(ChainIk {
+            max_speed: context.limits().cartesian_speed_m_s,
+            c,
+            chain,
+            posture,
+            settings: IkSettings::default(),
+            goal: None,
+            reference: None,
+            commanded: None,
+            last_target_id: 0,
+            holding: false,
+        })
+    }
+
+    fn step(
+        &mut self,
+        tick: &mut Tick,
+        i: ChainIkInputs<'_>,
+        mut o: ChainIkOutputs<'_>,
+    ) -> Result<(), StageError> {
+        let n = self.chain.dof();
+        let measured = i.joints.get();
+        if i.joints
+            .staleness()
+            .is_none_or(|s| s > self.c.max_stale_ticks)
+        {
+            if !self.holding {
+                tick.event(said::HOLD_STALE, &[]);
+            }
+            self.hold(None, &mut o);
+            return Ok(());
+        }
+        if measured.count as usize != n {
+            if !self.holding {
+                tick.event(said::HOLD_WRONG_ARM, &[f64::from(measured.count), n as f64]);
+            }
+            self.hold(None, &mut o);
+            return Ok(());
+        }
+        self.holding = false;
+        let q_measured = &measured.position[..n];
+        let q = self
+            .commanded
+            .clone()
+            .unwrap_or_else(|| q_measured.to_vec());
+        let here = self.chain.fk(&q).translation.vector;
+        let reference = *self.reference.get_or_insert(here);
+        if let Some(t) = i.target.latest()
+            && t.id != 0
+            && t.id != self.last_target_id
+        {
+            self.last_target_id = t.id;
+            let p = Vector3::from(t.position);
+            if !p.iter().all(|v| v.is_finite()) {
+                tick.event(said::NOT_FINITE, &[f64::from(t.id)]);
+            } else {
+                match self.reachable(&p, &q) {
+                    Ok(()) => {
+                        let speed = if t.speed > 0.0 {
+                            t.speed
+                        } else {
+                            self.c.speed_m_s
+                        };
+                        self.goal = Some(Goal {
+                            position: p,
+                            speed: speed.min(self.max_speed),
+                        });
+                        tick.event(said::ACCEPTED, &[f64::from(t.id), p.x, p.y, p.z]);
+                    }
+                    Err(short) => tick.event(said::UNREACHABLE, &[f64::from(t.id), short]),
+                }
+            }
+        }
+        // The path's point this tick: at most speed × dt further toward the goal.
+        let reference = match self.goal {
+            Some(g) => {
+                let d = g.position - reference;
+                let reach = g.speed * tick.dt();
+                if d.norm() <= reach {
+                    g.position
+                } else {
+                    reference + d * (reach / d.norm())
+                }
+            }
+            None => reference,
+        };
+        self.reference = Some(reference);
+        let target = IkTarget {
+            position: reference,
+            orientation: None,
+        };
+        let next = step(
+            &self.chain,
+            &q,
+            &target,
+            Some(&self.posture),
+            tick.dt(),
+            &self.settings,
+        );
+        let mut cmd = ArmJointCommand {
+            count: n as u32,
+            ..Default::default()
+        };
+        cmd.position[..n].copy_from_slice(&next);
+        o.command.put(cmd);
+        self.commanded = Some(next);
+        Ok(())
+    }
+}
+
+pliant_sdk::export_stage!(ChainIk, "chain_ik");
