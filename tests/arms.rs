@@ -125,14 +125,14 @@ fn check_arm(urdf: &str, scenario: &str, start: &str) {
         assert!(
             events
                 .iter()
-                .any(|e| e.contains(&format!("target #{} (", k + 2)) && e.contains("accepted")),
+                .any(|e| e.contains(&format!("target #{} (", k + 1)) && e.contains("accepted")),
             "{urdf}: {events:?}"
         );
     }
     assert!(
         events
             .iter()
-            .any(|e| e.contains("target #4 refused: out of reach")),
+            .any(|e| e.contains("target #3 refused: out of reach")),
         "{urdf}: {events:?}"
     );
     let at_refusal = tip(&trace.joints[(s.targets[2].at_s * 1000.0) as usize]);

@@ -149,11 +149,11 @@ impl Stage for ChainIk {
     type Outputs<'a> = ChainIkOutputs<'a>;
 
     const EVENTS: &'static [&'static str] = &[
-        "target #{n} ({}, {}, {}) m accepted",
-        "target #{n} refused: out of reach of the arm within its joint limits ({} m short at best)",
-        "target #{n} refused: its position is not finite",
+        "target #{} ({}, {}, {}) m accepted",
+        "target #{} refused: out of reach of the arm within its joint limits ({} m short at best)",
+        "target #{} refused: its position is not finite",
         "holding: the measured joints are stale",
-        "holding: the measured joints are for {n} joints, the arm has {n}",
+        "holding: the measured joints are for {} joints, the arm has {}",
     ];
 
     fn create(config: &str, context: &Context<'_>) -> Result<Self, StageError> {
@@ -297,3 +297,131 @@ impl Stage for ChainIk {
 }
 
 pliant_sdk::export_stage!(ChainIk, "chain_ik");
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use pliant_sdk::testing::TestStage;
+
+    const HOME: [f64; 6] = [0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0];
+
+    fn urdf() -> String {
+        format!("{}/../../robots/ur5e.urdf", env!("CARGO_MANIFEST_DIR"))
+    }
+
+    fn ik() -> TestStage<ChainIk> {
+        TestStage::new(&format!(
+            "(urdf: {:?}, tip: Some(\"flange\"), posture: {HOME:?})",
+            urdf()
+        ))
+        .unwrap()
+    }
+
+    fn joints(q: &[f64]) -> ArmJointState {
+        let mut j = ArmJointState {
+            count: q.len() as u32,
+            ..Default::default()
+        };
+        j.position[..q.len()].copy_from_slice(q);
+        j
+    }
+
+    fn target(id: u32, p: [f64; 3]) -> CartesianTarget {
+        CartesianTarget {
+            position: p,
+            id,
+            ..Default::default()
+        }
+    }
+
+    fn command(s: &TestStage<ChainIk>) -> ArmJointCommand {
+        s.output::<ArmJointCommand>("command").unwrap()
+    }
+
+    #[test]
+    fn a_target_is_refused_when_out_of_reach_or_not_finite_and_approached_when_reachable() {
+        let mut s = ik();
+        s.set_input("joints", joints(&HOME));
+        s.set_input("target", target(1, [3.0, 0.0, 0.0]));
+        s.step().unwrap();
+        assert!(
+            s.said()
+                .iter()
+                .any(|e| e.contains("#1 refused: out of reach")),
+            "{:?}",
+            s.said()
+        );
+        let c = command(&s);
+        assert_eq!((c.count, c.hold), (6, 0));
+        for (a, b) in HOME.iter().zip(&c.position[..6]) {
+            assert!((a - b).abs() < 1e-6, "no goal: it stays");
+        }
+        s.set_input("target", target(2, [f64::NAN, 0.0, 0.0]));
+        s.step().unwrap();
+        assert!(
+            s.said()
+                .iter()
+                .any(|e| e.contains("#2 refused: its position is not finite"))
+        );
+        s.set_input("target", target(3, [-0.40, -0.30, 0.30]));
+        s.step().unwrap();
+        assert!(
+            s.said()
+                .iter()
+                .any(|e| e.contains("#3") && e.contains("accepted"))
+        );
+        let moved = command(&s);
+        let chain = Chain::load(&urdf(), Some("flange")).unwrap();
+        let from = chain.fk(&HOME).translation.vector;
+        let to = chain.fk(&moved.position[..6]).translation.vector;
+        // One tick along the line at 0.1 m/s: 0.1 mm.
+        assert!(
+            ((to - from).norm() - 1e-4).abs() < 1e-6,
+            "{}",
+            (to - from).norm()
+        );
+    }
+
+    #[test]
+    fn stale_joints_or_another_arms_joints_hold_the_arm_said_once() {
+        let mut s = ik();
+        s.set_input("joints", joints(&HOME));
+        s.step().unwrap();
+        assert_eq!(command(&s).hold, 0);
+        s.set_input_aged("joints", joints(&HOME), 10);
+        s.step().unwrap();
+        assert_eq!(command(&s).hold, 1);
+        assert!(
+            s.said().iter().any(|e| e.contains("stale")),
+            "{:?}",
+            s.said()
+        );
+        s.step().unwrap();
+        assert!(s.said().is_empty(), "said once: {:?}", s.said());
+        s.set_input("joints", joints(&[0.0; 7]));
+        s.step().unwrap();
+        assert_eq!(command(&s).hold, 1);
+        s.set_input("joints", joints(&HOME));
+        s.step().unwrap();
+        assert_eq!(
+            command(&s).hold,
+            0,
+            "fresh again: it goes on from where the arm is"
+        );
+        for (a, b) in HOME.iter().zip(&command(&s).position[..6]) {
+            assert!((a - b).abs() < 1e-6);
+        }
+    }
+
+    #[test]
+    fn a_posture_that_does_not_fit_is_refused() {
+        let e = TestStage::<ChainIk>::create(&format!("(urdf: {:?}, posture: [0.0, 1.0])", urdf()))
+            .err()
+            .unwrap();
+        assert!(e.contains("`posture` must be 6 finite joint values"), "{e}");
+        let e = TestStage::<ChainIk>::create(&format!("(urdf: {:?}, posture: \"nope\")", urdf()))
+            .err()
+            .unwrap();
+        assert!(e.contains("is not a list of joint values"), "{e}");
+    }
+}

@@ -194,3 +194,125 @@ impl Stage for ChainSimDrive {
 }
 
 pliant_sdk::export_stage!(ChainSimDrive, "chain_sim_drive");
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use pliant_sdk::testing::TestStage;
+
+    fn urdf() -> String {
+        format!("{}/../../robots/ur5e.urdf", env!("CARGO_MANIFEST_DIR"))
+    }
+
+    fn drive() -> TestStage<ChainSimDrive> {
+        TestStage::new(&format!(
+            "(urdf: {:?}, tip: Some(\"flange\"), start: [0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0])",
+            urdf()
+        ))
+        .unwrap()
+    }
+
+    fn command(q: [f64; 6]) -> ArmJointCommand {
+        let mut c = ArmJointCommand {
+            count: 6,
+            ..Default::default()
+        };
+        c.position[..6].copy_from_slice(&q);
+        c
+    }
+
+    fn joints(d: &TestStage<ChainSimDrive>) -> Vec<f64> {
+        d.output::<ArmJointState>("joint_state")
+            .unwrap()
+            .positions()
+            .to_vec()
+    }
+
+    #[test]
+    fn it_follows_a_command_within_the_urdf_speed_and_holds_on_every_bad_command() {
+        let mut d = drive();
+        let start = joints_after_step(&mut d);
+        assert!(
+            d.said()[0].contains("stale"),
+            "no command yet: {:?}",
+            d.said()
+        );
+        // A command: each joint moves at most π rad/s × 1 ms.
+        let goal = [0.5, -1.0, 1.0, -1.0, -1.0, 0.5];
+        d.set_input("command", command(goal));
+        d.step().unwrap();
+        let q = joints(&d);
+        for (a, b) in start.iter().zip(&q) {
+            assert!((b - a).abs() <= std::f64::consts::PI * 0.001 + 1e-12);
+            assert!(b != a);
+        }
+        // Not finite, another arm's, asking to hold, stale: the drives hold where they are.
+        let mut bad = command(goal);
+        bad.position[2] = f64::NAN;
+        let mut other = command(goal);
+        other.count = 7;
+        let mut hold = command(goal);
+        hold.hold = 1;
+        for (c, said) in [
+            (bad, "not finite"),
+            (other, "for 7 joints, the arm has 6"),
+            (hold, "asks to hold"),
+        ] {
+            // Moving again first, so each hold begins (and is said) anew.
+            d.set_input("command", command(goal));
+            d.step().unwrap();
+            let here = joints(&d);
+            d.set_input("command", c);
+            d.step().unwrap();
+            assert!(
+                d.said().iter().any(|e| e.contains(said)),
+                "{said}: {:?}",
+                d.said()
+            );
+            for _ in 0..4 {
+                d.step().unwrap();
+            }
+            let after = joints(&d);
+            // The lag's last velocity is not carried: the hold is where it stood, within a tick.
+            for (a, b) in here.iter().zip(&after) {
+                assert!(
+                    (a - b).abs() <= std::f64::consts::PI * 0.001 + 1e-12,
+                    "{said}"
+                );
+            }
+            d.step().unwrap();
+            assert_eq!(joints(&d), after, "{said}: held");
+        }
+        d.set_input_aged("command", command(goal), 10);
+        d.step().unwrap();
+        let held = joints(&d);
+        d.step().unwrap();
+        assert_eq!(joints(&d), held, "stale: held");
+    }
+
+    fn joints_after_step(d: &mut TestStage<ChainSimDrive>) -> Vec<f64> {
+        d.step().unwrap();
+        joints(d)
+    }
+
+    #[test]
+    fn a_start_or_urdf_that_does_not_fit_is_refused() {
+        let e = TestStage::<ChainSimDrive>::create(&format!("(urdf: {:?}, start: [0.0])", urdf()))
+            .err()
+            .unwrap();
+        assert!(e.contains("`start` has 1 joints"), "{e}");
+        let e = TestStage::<ChainSimDrive>::create(&format!(
+            "(urdf: {:?}, start: [0.0, 0.0, 9.0, 0.0, 0.0, 0.0])",
+            urdf()
+        ))
+        .err()
+        .unwrap();
+        assert!(e.contains("outside its range"), "{e}");
+        let e = TestStage::<ChainSimDrive>::create("(urdf: \"no/such.urdf\")")
+            .err()
+            .unwrap();
+        assert!(e.contains("no/such.urdf"), "{e}");
+        let e = TestStage::<ChainSimDrive>::create("()").err().unwrap();
+        assert!(e.contains("name the arm's URDF"), "{e}");
+    }
+}
