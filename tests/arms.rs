@@ -132,7 +132,7 @@ fn check_arm(urdf: &str, scenario: &str, start: &str) {
     assert!(
         events
             .iter()
-            .any(|e| e.contains("target #3 refused: out of reach")),
+            .any(|e| e.contains("target #3 refused: 1.5 m from the base, beyond the arm's reach")),
         "{urdf}: {events:?}"
     );
     let at_refusal = tip(&trace.joints[(s.targets[2].at_s * 1000.0) as usize]);

@@ -204,6 +204,21 @@ impl Chain {
             .collect()
     }
 
+    /// An upper bound of the tip's distance from the base frame's origin [m]: the lengths of
+    /// every joint's offset, and each prismatic joint's longest travel.
+    pub fn reach_bound(&self) -> f64 {
+        self.joints
+            .iter()
+            .map(|j| {
+                j.origin.translation.vector.norm()
+                    + match j.motion {
+                        Motion::Prismatic => j.limits.0.abs().max(j.limits.1.abs()),
+                        _ => 0.0,
+                    }
+            })
+            .sum()
+    }
+
     /// The joints that move, base to tip (what `q` holds, in this order).
     pub fn movable(&self) -> impl Iterator<Item = &Joint> {
         self.joints.iter().filter(|j| j.motion != Motion::Fixed)

@@ -2,9 +2,11 @@
 //! Cartesian targets into joint commands for a 6- or 7-axis arm, where the thesis arm uses its
 //! closed form (`ik`).
 //!
-//! A new target (by id) is first solved from where the arm is (pliant-arm's `chain_ik::solve`,
-//! from the measured joints and a few fixed starts): one that no joints within the limits
-//! reach to 1e-6 m is refused and said, and the arm keeps its goal. An accepted target is
+//! A new target (by id) farther from the base than the arm's links reach is refused at once;
+//! any other is checked by solving it (pliant-arm's `chain_ik::solve`, from the joints now and
+//! four fixed starts, 100 iterations each), at most 20 iterations per tick so no tick waits
+//! for it: one that no joints within the limits reach to 1e-6 m is refused and said; meanwhile,
+//! and after a refusal, the arm keeps its goal. An accepted target is
 //! approached along a straight line at its speed (or `speed_m_s`), never above the pipeline's
 //! Cartesian ceiling; each tick the tip's point on that line is tracked by one bounded
 //! damped-least-squares step (`chain_ik::step`): within the joint limits, no joint faster than
@@ -78,6 +80,11 @@ pub struct ChainIk {
     last_target_id: u32,
     /// Holding (said once when it begins).
     holding: bool,
+    /// A new target under check (the arm keeps its goal meanwhile).
+    checking: Option<Checking>,
+    /// An upper bound of the tip's distance from the base [m]: farther targets are refused
+    /// without a solve.
+    reach: f64,
 }
 
 /// What the stage says (events, by index).
@@ -87,6 +94,24 @@ mod said {
     pub const NOT_FINITE: usize = 2;
     pub const HOLD_STALE: usize = 3;
     pub const HOLD_WRONG_ARM: usize = 4;
+    pub const BEYOND_REACH: usize = 5;
+}
+
+/// The iterations a new target's check may take in one tick (~3.5 µs each on a 7-axis arm
+/// here): the check goes on over the next ticks, so no tick waits for it.
+const ITERATIONS_PER_TICK: usize = 20;
+/// The iterations tried from each start.
+const ITERATIONS_PER_START: usize = 100;
+
+/// A new target being checked, start by start, over as many ticks as it takes.
+struct Checking {
+    id: u32,
+    position: Vector3<f64>,
+    speed: f64,
+    starts: Vec<Vec<f64>>,
+    start: usize,
+    iterations: usize,
+    closest: f64,
 }
 
 /// Relative starts tried after the measured joints, as fractions of each joint's range from
@@ -94,37 +119,58 @@ mod said {
 const STARTS: [f64; 4] = [0.0, 0.3, -0.3, 0.6];
 
 impl ChainIk {
-    /// Whether joints within the limits put the tip at `p` (to 1e-6 m), from `q` or one of the
-    /// fixed starts.
-    pub fn reachable(&self, p: &Vector3<f64>, q: &[f64]) -> Result<(), f64> {
+    /// The starts a new target's check tries: the joints now, then the fixed ones.
+    fn starts(&self, q: &[f64]) -> Vec<Vec<f64>> {
+        let mid = self.chain.mid_range();
+        std::iter::once(q.to_vec())
+            .chain(STARTS.iter().map(|f| {
+                self.chain
+                    .movable()
+                    .zip(&mid)
+                    .map(|(j, m)| m + f * (j.limits.1.min(3.0) - j.limits.0.max(-3.0)) * 0.5)
+                    .collect()
+            }))
+            .collect()
+    }
+
+    /// Goes on with the check of a new target for at most [`ITERATIONS_PER_TICK`] iterations:
+    /// `Some(Ok)` reachable, `Some(Err(short))` not from any start, `None` not decided yet.
+    fn check(&mut self) -> Option<Result<(), f64>> {
+        let c = self.checking.as_mut()?;
         let target = IkTarget {
-            position: *p,
+            position: c.position,
             orientation: None,
         };
-        let mut closest = f64::INFINITY;
-        let mid = self.chain.mid_range();
-        let starts = std::iter::once(q.to_vec()).chain(STARTS.iter().map(|f| {
-            self.chain
-                .movable()
-                .zip(&mid)
-                .map(|(j, m)| m + f * (j.limits.1.min(3.0) - j.limits.0.max(-3.0)) * 0.5)
-                .collect()
-        }));
-        for q0 in starts {
+        let mut budget = ITERATIONS_PER_TICK;
+        while budget > 0 {
+            let Some(q0) = c.starts.get(c.start) else {
+                return Some(Err(c.closest));
+            };
+            let n = budget.min(ITERATIONS_PER_START - c.iterations);
             match solve(
                 &self.chain,
-                &q0,
+                q0,
                 &target,
                 Some(&self.posture),
                 1e-6,
-                300,
+                n,
                 &self.settings,
             ) {
-                Ok(_) => return Ok(()),
-                Err(e) => closest = closest.min(e.position_error),
+                Ok(_) => return Some(Ok(())),
+                Err(e) => {
+                    c.closest = c.closest.min(e.position_error);
+                    c.iterations += n;
+                    budget -= n;
+                    if c.iterations >= ITERATIONS_PER_START {
+                        c.start += 1;
+                        c.iterations = 0;
+                    } else {
+                        c.starts[c.start] = e.q;
+                    }
+                }
             }
         }
-        Err(closest)
+        None
     }
 
     fn hold(&mut self, q: Option<&[f64]>, o: &mut ChainIkOutputs<'_>) {
@@ -154,6 +200,7 @@ impl Stage for ChainIk {
         "target #{} refused: its position is not finite",
         "holding: the measured joints are stale",
         "holding: the measured joints are for {} joints, the arm has {}",
+        "target #{} refused: {} m from the base, beyond the arm's reach ({} m at most)",
     ];
 
     fn create(config: &str, context: &Context<'_>) -> Result<Self, StageError> {
@@ -188,6 +235,7 @@ impl Stage for ChainIk {
         }
         Ok(ChainIk {
             max_speed: context.limits().cartesian_speed_m_s,
+            reach: chain.reach_bound(),
             c,
             chain,
             posture,
@@ -197,6 +245,7 @@ impl Stage for ChainIk {
             commanded: None,
             last_target_id: 0,
             holding: false,
+            checking: None,
         })
     }
 
@@ -239,24 +288,40 @@ impl Stage for ChainIk {
         {
             self.last_target_id = t.id;
             let p = Vector3::from(t.position);
+            let speed = if t.speed > 0.0 {
+                t.speed
+            } else {
+                self.c.speed_m_s
+            };
             if !p.iter().all(|v| v.is_finite()) {
                 tick.event(said::NOT_FINITE, &[f64::from(t.id)]);
+            } else if p.norm() > self.reach {
+                tick.event(said::BEYOND_REACH, &[f64::from(t.id), p.norm(), self.reach]);
             } else {
-                match self.reachable(&p, &q) {
-                    Ok(()) => {
-                        let speed = if t.speed > 0.0 {
-                            t.speed
-                        } else {
-                            self.c.speed_m_s
-                        };
-                        self.goal = Some(Goal {
-                            position: p,
-                            speed: speed.min(self.max_speed),
-                        });
-                        tick.event(said::ACCEPTED, &[f64::from(t.id), p.x, p.y, p.z]);
-                    }
-                    Err(short) => tick.event(said::UNREACHABLE, &[f64::from(t.id), short]),
+                // A newer target replaces one still under check.
+                self.checking = Some(Checking {
+                    id: t.id,
+                    position: p,
+                    speed: speed.min(self.max_speed),
+                    starts: self.starts(&q),
+                    start: 0,
+                    iterations: 0,
+                    closest: f64::INFINITY,
+                });
+            }
+        }
+        if let Some(verdict) = self.check() {
+            let c = self.checking.take().expect("under check");
+            match verdict {
+                Ok(()) => {
+                    self.goal = Some(Goal {
+                        position: c.position,
+                        speed: c.speed,
+                    });
+                    let p = c.position;
+                    tick.event(said::ACCEPTED, &[f64::from(c.id), p.x, p.y, p.z]);
                 }
+                Err(short) => tick.event(said::UNREACHABLE, &[f64::from(c.id), short]),
             }
         }
         // The path's point this tick: at most speed × dt further toward the goal.
@@ -347,7 +412,7 @@ mod tests {
         assert!(
             s.said()
                 .iter()
-                .any(|e| e.contains("#1 refused: out of reach")),
+                .any(|e| e.contains("#1 refused: 3 m from the base, beyond the arm's reach")),
             "{:?}",
             s.said()
         );
@@ -356,6 +421,23 @@ mod tests {
         for (a, b) in HOME.iter().zip(&c.position[..6]) {
             assert!((a - b).abs() < 1e-6, "no goal: it stays");
         }
+        // Within the links' reach but not the arm's (the UR5e reaches ~0.9 m from its
+        // shoulder): checked over ticks, at most 20 iterations in each, then refused.
+        s.set_input("target", target(4, [1.1, 0.0, 0.16]));
+        let mut ticks = 0;
+        loop {
+            s.step().unwrap();
+            ticks += 1;
+            if s.said()
+                .iter()
+                .any(|e| e.contains("#4 refused: out of reach"))
+            {
+                break;
+            }
+            assert!(s.said().is_empty(), "{:?}", s.said());
+            assert!(ticks < 30, "decided within 5 × 100 / 20 = 25 ticks");
+        }
+        assert!(ticks > 1, "spread over ticks");
         s.set_input("target", target(2, [f64::NAN, 0.0, 0.0]));
         s.step().unwrap();
         assert!(
