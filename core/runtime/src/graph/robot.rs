@@ -62,6 +62,16 @@ pub(super) fn load_robot(
             return None;
         }
     };
+    // A URDF is a description too, but not the one the thesis stages read: said as such,
+    // at the pipeline's `robot:`, rather than as a RON syntax error inside the XML.
+    if path.ends_with(".urdf") || text.trim_start().starts_with('<') {
+        diags.push(
+            Diagnostic::new(format!("the robot description `{path}` is a URDF; `robot:` names the thesis arm's description (RON), which its closed-form stages (sim_ft_sensor, frame_rotation, detour, safety, ik, sim_drive) read"))
+                .at_opt(file.top_field("robot"))
+                .help("for an arm described by a URDF, give the URDF to the stages that take one — `chain_ik` and `chain_sim_drive`, `config: (urdf: \"robots/ur5e.urdf\", …)`, as arm.ron does — and leave `robot:` out or name robots/thesis_arm.ron"),
+        );
+        return None;
+    }
     if let Err(e) = ron::Options::default().from_str::<ron::Value>(&text) {
         diags.push(crate::config::syntax_diagnostic(path, &text, &e));
         return None;
