@@ -547,4 +547,168 @@ mod tests {
         let opposite = force_arrow([-3.0, 0.0, 0.0]);
         assert!(opposite["pose"]["orientation"]["z"].as_f64().unwrap().abs() > 0.99);
     }
+
+    /// A frame of one group with the ports the scene reads: tick `seq` at `stamp_ns`.
+    struct Frame {
+        layout: FrameLayout,
+        bytes: Vec<u8>,
+    }
+
+    impl Frame {
+        fn new() -> Frame {
+            fn slot<T: pliant_sdk::Message>(
+                stage: &str,
+                port: &str,
+            ) -> pliant_runtime::frame::PortSlot {
+                pliant_runtime::frame::PortSlot {
+                    stage: stage.into(),
+                    port: port.into(),
+                    type_id: T::TYPE_ID,
+                    type_name: T::TYPE_NAME.into(),
+                    offset: 0,
+                    size: core::mem::size_of::<T>(),
+                    injectable: false,
+                    value_names: Vec::new(),
+                }
+            }
+            let layout = FrameLayout::new(
+                "t",
+                "main",
+                vec![
+                    slot::<pliant_sdk::JointState>("drive", "joint_state"),
+                    slot::<pliant_sdk::Wrench>("calibration", "wrench"),
+                    slot::<pliant_sdk::CartesianTarget>("targets", "target"),
+                    slot::<pliant_sdk::DetourProposal>("detour", "proposal"),
+                    slot::<pliant_sdk::WristReference>("safety", "reference"),
+                ],
+            );
+            let bytes = vec![0u8; layout.words * 8];
+            Frame { layout, bytes }
+        }
+
+        fn put<T: pliant_sdk::Message>(&mut self, k: usize, value: T) {
+            let at = self.layout.slots[k].offset;
+            let b = pliant_sdk::as_bytes(&value);
+            self.bytes[at..at + b.len()].copy_from_slice(b);
+        }
+
+        /// Every port written at tick `seq`, finite or with NaN in each (`nan`).
+        fn tick(&mut self, seq: u64, nan: bool) {
+            let header = pliant_sdk::Header {
+                seq,
+                stamp_ns: seq * 30_000_000,
+            };
+            let x = |v: f64| if nan { f64::NAN } else { v };
+            self.put(
+                0,
+                pliant_sdk::JointState {
+                    header,
+                    position: [0.1, x(0.2), 0.3, 0.4],
+                    ..Default::default()
+                },
+            );
+            self.put(
+                1,
+                pliant_sdk::Wrench {
+                    header,
+                    force: [x(1.0), 2.0, 3.0],
+                    frame: pliant_sdk::FrameId::Sensor as u32,
+                    ..Default::default()
+                },
+            );
+            self.put(
+                2,
+                pliant_sdk::CartesianTarget {
+                    header,
+                    position: [x(0.3), -0.1, -0.2],
+                    id: 1,
+                    ..Default::default()
+                },
+            );
+            self.put(
+                3,
+                pliant_sdk::DetourProposal {
+                    header,
+                    point: [x(0.2), 0.0, -0.3],
+                    valid: 1,
+                    ..Default::default()
+                },
+            );
+            self.put(
+                4,
+                pliant_sdk::WristReference {
+                    header,
+                    position: [x(0.25), -0.05, -0.25],
+                    ..Default::default()
+                },
+            );
+        }
+    }
+
+    fn entity<'v>(scene: &'v Value, id: &str) -> Option<&'v Value> {
+        scene["entities"].as_array()?.iter().find(|e| e["id"] == id)
+    }
+
+    /// A port that is not finite is not drawn: the last good value stays (the detour point,
+    /// when not finite, is deleted), and joints that are not finite make no `/tf`.
+    #[test]
+    fn values_that_are_not_finite_are_never_drawn_and_the_last_good_ones_stay() {
+        let robot = Robot::thesis();
+        let world = World {
+            urdf: pliant_arm::urdf::urdf(&robot),
+            robot,
+            obstacles: Vec::new(),
+        };
+        let mut f = Frame::new();
+        let mut scene = Scene::new(world, &[&f.layout]);
+        f.tick(1, false);
+        let good = scene.on_frame(0, &f.layout, &f.bytes, (1, 30_000_000), Wanted::ALL);
+        assert!(good.tf.is_some());
+        let s = good.scene.expect("the first scene");
+        for id in ["wrench", "target", "detour", "reference"] {
+            assert!(entity(&s, id).is_some(), "{id} drawn: {s}");
+        }
+        f.tick(2, true);
+        let bad = scene.on_frame(0, &f.layout, &f.bytes, (2, 60_000_000), Wanted::ALL);
+        assert!(
+            bad.tf.is_none() && bad.joints.is_none() && bad.scene.is_none(),
+            "NaN joints: no frames"
+        );
+        // Good joints again, every marker NaN this tick: the last good markers are drawn.
+        f.tick(3, true);
+        f.put(
+            0,
+            pliant_sdk::JointState {
+                header: pliant_sdk::Header {
+                    seq: 3,
+                    stamp_ns: 90_000_000,
+                },
+                position: [0.1, 0.2, 0.3, 0.4],
+                ..Default::default()
+            },
+        );
+        let kept = scene.on_frame(0, &f.layout, &f.bytes, (3, 90_000_000), Wanted::ALL);
+        let s = kept.scene.expect("a scene");
+        let text = s.to_string();
+        assert!(!text.contains("NaN") && !text.contains("null"), "{text}");
+        let at = |id: &str| {
+            entity(&s, id).map(|e| e["spheres"][0]["pose"]["position"]["x"].as_f64().unwrap())
+        };
+        assert_eq!(at("target"), Some(0.3));
+        assert_eq!(at("reference"), Some(0.25));
+        assert!(
+            entity(&s, "detour").is_none(),
+            "a detour point that is not finite is not drawn"
+        );
+        assert!(
+            s["deletions"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .any(|d| d["id"] == "detour"),
+            "{s}"
+        );
+        let arrow = &entity(&s, "wrench").expect("the last good wrench")["arrows"][0];
+        assert!(arrow["shaft_length"].as_f64().unwrap().is_finite());
+    }
 }
