@@ -18,6 +18,8 @@ $P bench bench/thesis_hybrid.ron --to drive --duration "$D" --out bench/results/
 $P bench bench/thesis_per_stage.ron --to drive --duration "$D" --out bench/results/thesis-per-stage
 $P bench pipeline.ron --from sensor --to drive --wait spin --search --search-seconds 3 --duration 3 --out bench/results/thesis-rate-search
 bench/peers/run.sh --duration "$D" --out bench/results/peers
+# The machine around each round (steal, busy) in short rounds: what the median's spread follows.
+target/release/pliant-compare --rounds 7 --duration 2 --out bench/results/peers-machine
 # A remote group's link over loopback (two hosts, their zenoh bridges).
 target/release/pliant-remote --targets 300 --out bench/results/remote
 # Criterion: per-stage steps and the framework's per-tick and per-stage cost.

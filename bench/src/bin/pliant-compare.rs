@@ -54,6 +54,56 @@ struct Figures {
     p999: f64,
     max: f64,
     note: String,
+    /// What the machine did during the measurement (from /proc/stat), when known.
+    machine: Option<MachineShare>,
+}
+
+/// The whole machine's CPU time during one measurement, from `/proc/stat`'s `cpu` line: the
+/// share the hypervisor stole from this guest and the share busy (user, system, interrupts),
+/// of all CPUs' time [%].
+#[derive(Clone, Copy, Debug)]
+struct MachineShare {
+    steal_pct: f64,
+    busy_pct: f64,
+}
+
+/// `/proc/stat`'s first line: (total, steal, busy) in clock ticks.
+fn cpu_ticks() -> Option<(u64, u64, u64)> {
+    let text = std::fs::read_to_string("/proc/stat").ok()?;
+    let line = text.lines().next()?;
+    let v: Vec<u64> = line
+        .split_whitespace()
+        .skip(1)
+        .filter_map(|x| x.parse().ok())
+        .collect();
+    // user nice system idle iowait irq softirq steal guest guest_nice
+    let get = |k: usize| v.get(k).copied().unwrap_or(0);
+    let total: u64 = v.iter().take(8).sum();
+    let busy = get(0) + get(1) + get(2) + get(5) + get(6);
+    Some((total, get(7), busy))
+}
+
+impl MachineShare {
+    fn between(a: (u64, u64, u64), b: (u64, u64, u64)) -> Option<MachineShare> {
+        let total = b.0.checked_sub(a.0)?.max(1) as f64;
+        Some(MachineShare {
+            steal_pct: 100.0 * b.1.saturating_sub(a.1) as f64 / total,
+            busy_pct: 100.0 * b.2.saturating_sub(a.2) as f64 / total,
+        })
+    }
+}
+
+/// Pearson's correlation of `xs` and `ys` (NaN when either does not vary).
+fn correlation(xs: &[f64], ys: &[f64]) -> f64 {
+    let n = xs.len().min(ys.len()) as f64;
+    let (mx, my) = (xs.iter().sum::<f64>() / n, ys.iter().sum::<f64>() / n);
+    let (mut sxy, mut sxx, mut syy) = (0.0, 0.0, 0.0);
+    for (x, y) in xs.iter().zip(ys) {
+        sxy += (x - mx) * (y - my);
+        sxx += (x - mx) * (x - mx);
+        syy += (y - my) * (y - my);
+    }
+    sxy / (sxx * syy).sqrt()
 }
 
 impl Figures {
@@ -65,6 +115,7 @@ impl Figures {
             p999: q(h, 0.999),
             max: h.max() as f64 / 1e3,
             note,
+            machine: None,
         }
     }
     fn of_json(v: &serde_json::Value) -> Figures {
@@ -83,6 +134,7 @@ impl Figures {
             p999: f("p999_us"),
             max: f("max_us"),
             note,
+            machine: None,
         }
     }
 }
@@ -322,7 +374,13 @@ fn measure_in_rounds(
     for round in 1..=rounds {
         for (label, measure) in systems.iter_mut() {
             eprintln!("round {round}/{rounds}: {label} …");
-            for (system, f) in measure()? {
+            let before = cpu_ticks();
+            let figures = measure()?;
+            let share = before
+                .zip(cpu_ticks())
+                .and_then(|(a, b)| MachineShare::between(a, b));
+            for (system, mut f) in figures {
+                f.machine = share;
                 match results.iter_mut().find(|(s, _)| *s == system) {
                     Some((_, v)) => v.push(f),
                     None => results.push((system, vec![f])),
@@ -331,6 +389,57 @@ fn measure_in_rounds(
         }
     }
     Ok(results)
+}
+
+/// The machine around each round: steal and busy shares beside each system's p50 and p99.9,
+/// and how far the p50 follows them across the rounds (what the variance is not, or is).
+fn machine_section(results: &[(String, Vec<Figures>)]) -> String {
+    let thp = std::fs::read_to_string("/sys/kernel/mm/transparent_hugepage/enabled")
+        .map(|t| t.trim().to_string())
+        .unwrap_or_else(|_| "unknown".into());
+    let freq = std::path::Path::new("/sys/devices/system/cpu/cpu0/cpufreq").exists();
+    let mut md = format!(
+        "\n## The machine around each round\n\nFrom /proc/stat around each measurement: the share of all CPUs' time the hypervisor stole, and the share busy (user, system, interrupts — this run's processes included). Transparent huge pages: `{thp}`; CPU frequency {}.\n\n| system | round | p50 µs | p99.9 µs | steal % | busy % |\n|---|---|---|---|---|---|\n",
+        if freq {
+            "readable (cpufreq)"
+        } else {
+            "not exposed to this guest (no cpufreq): not measured"
+        }
+    );
+    let mut summary = String::from(
+        "\n| system | r(p50, steal) | r(p50, busy) | steal % (min–max) |\n|---|---|---|---|\n",
+    );
+    for (system, v) in results {
+        for (k, f) in v.iter().enumerate() {
+            if let Some(m) = f.machine {
+                md.push_str(&format!(
+                    "| {system} | {} | {:.2} | {:.2} | {:.2} | {:.1} |\n",
+                    k + 1,
+                    f.p50,
+                    f.p999,
+                    m.steal_pct,
+                    m.busy_pct
+                ));
+            }
+        }
+        let with: Vec<(f64, MachineShare)> = v
+            .iter()
+            .filter_map(|f| f.machine.map(|m| (f.p50, m)))
+            .collect();
+        if with.len() >= 3 {
+            let p50: Vec<f64> = with.iter().map(|(p, _)| *p).collect();
+            let steal: Vec<f64> = with.iter().map(|(_, m)| m.steal_pct).collect();
+            let busy: Vec<f64> = with.iter().map(|(_, m)| m.busy_pct).collect();
+            summary.push_str(&format!(
+                "| {system} | {:.2} | {:.2} | {:.2}–{:.2} |\n",
+                correlation(&p50, &steal),
+                correlation(&p50, &busy),
+                steal.iter().copied().fold(f64::INFINITY, f64::min),
+                steal.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+            ));
+        }
+    }
+    md + &summary
 }
 
 /// report.md and report.json in `out`: per system the medians over the rounds with their
@@ -382,7 +491,7 @@ fn report(
             "p999_us": med(v, |f| f.p999), "max_us": med(v, |f| f.max),
             "p50_spread_us": [p50_lo, p50_hi], "p999_spread_us": [p999_lo, p999_hi],
             "ratio_p50": p50 / base, "note": note,
-            "per_round": v.iter().map(|f| serde_json::json!({"p50_us": f.p50, "p99_us": f.p99, "p999_us": f.p999})).collect::<Vec<_>>(),
+            "per_round": v.iter().map(|f| serde_json::json!({"p50_us": f.p50, "p99_us": f.p99, "p999_us": f.p999, "steal_pct": f.machine.map(|m| m.steal_pct), "busy_pct": f.machine.map(|m| m.busy_pct)})).collect::<Vec<_>>(),
         }));
     }
     if !missing.is_empty() {
@@ -391,6 +500,7 @@ fn report(
             missing.join(", ")
         ));
     }
+    md.push_str(&machine_section(results));
     md.push_str(&pliant_runtime::floor::markdown(&floor));
     std::fs::create_dir_all(&out).map_err(|e| e.to_string())?;
     std::fs::write(format!("{out}/report.md"), &md).map_err(|e| e.to_string())?;
