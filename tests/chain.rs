@@ -47,6 +47,48 @@ fn pinocchio() -> std::path::PathBuf {
     dir
 }
 
+/// Pinocchio's tip pose (`p`, `R`) and frame Jacobian (`J`, LOCAL_WORLD_ALIGNED) of frame
+/// `tip` of the URDF at `urdf`, at each of `qs`: `{"names": [the joints], "at": [...]}`.
+fn pinocchio_at(
+    site: &std::path::Path,
+    urdf: &std::path::Path,
+    tip: &str,
+    qs: &[Vec<f64>],
+) -> serde_json::Value {
+    let script = r#"
+import site, sys, json
+site.addsitedir(sys.argv[1])
+import numpy as np
+import pinocchio as pin
+model = pin.buildModelFromUrdf(sys.argv[2])
+data = model.createData()
+fid = model.getFrameId(sys.argv[4])
+out = []
+for q in json.loads(sys.argv[3]):
+    q = np.array(q)
+    pin.forwardKinematics(model, data, q)
+    pin.updateFramePlacements(model, data)
+    m = data.oMf[fid]
+    J = pin.computeFrameJacobian(model, data, q, fid, pin.LOCAL_WORLD_ALIGNED)
+    out.append({'p': m.translation.tolist(), 'R': m.rotation.tolist(), 'J': J.tolist()})
+print(json.dumps({'names': [model.names[i] for i in range(1, model.njoints)], 'at': out}))
+"#;
+    let out = Command::new("python3")
+        .args(["-c", script])
+        .arg(site)
+        .arg(urdf)
+        .arg(serde_json::to_string(qs).unwrap())
+        .arg(tip)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
 /// A URDF of six joints, revolute and prismatic, with random origins, rotations and axes.
 fn random_chain(seed: u64) -> String {
     let mut state = seed
@@ -105,37 +147,7 @@ fn fk_and_jacobian_of_any_chain_agree_with_pinocchio() {
                     .collect()
             })
             .collect();
-        let script = r#"
-import site, sys, json
-site.addsitedir(sys.argv[1])
-import numpy as np
-import pinocchio as pin
-model = pin.buildModelFromUrdf(sys.argv[2])
-data = model.createData()
-fid = model.getFrameId('tool')
-out = []
-for q in json.loads(sys.argv[3]):
-    q = np.array(q)
-    pin.forwardKinematics(model, data, q)
-    pin.updateFramePlacements(model, data)
-    m = data.oMf[fid]
-    J = pin.computeFrameJacobian(model, data, q, fid, pin.LOCAL_WORLD_ALIGNED)
-    out.append({'p': m.translation.tolist(), 'R': m.rotation.tolist(), 'J': J.tolist()})
-print(json.dumps({'names': [model.names[i] for i in range(1, model.njoints)], 'at': out}))
-"#;
-        let out = Command::new("python3")
-            .args(["-c", script])
-            .arg(&site)
-            .arg(&file)
-            .arg(serde_json::to_string(&qs).unwrap())
-            .output()
-            .unwrap();
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        let v = pinocchio_at(&site, &file, "tool", &qs);
         let names: Vec<String> = chain.movable().map(|j| j.name.clone()).collect();
         assert_eq!(
             v["names"],
@@ -281,38 +293,7 @@ fn ur5e_and_panda_fk_and_jacobian_agree_with_pinocchio() {
     for (path, tip) in ARMS {
         let chain = arm(path, tip);
         let qs: Vec<Vec<f64>> = (0..20).map(|_| u.joints(&chain)).collect();
-        let script = r#"
-import site, sys, json
-site.addsitedir(sys.argv[1])
-import numpy as np
-import pinocchio as pin
-model = pin.buildModelFromUrdf(sys.argv[2])
-data = model.createData()
-fid = model.getFrameId(sys.argv[4])
-out = []
-for q in json.loads(sys.argv[3]):
-    q = np.array(q)
-    pin.forwardKinematics(model, data, q)
-    pin.updateFramePlacements(model, data)
-    m = data.oMf[fid]
-    J = pin.computeFrameJacobian(model, data, q, fid, pin.LOCAL_WORLD_ALIGNED)
-    out.append({'p': m.translation.tolist(), 'R': m.rotation.tolist(), 'J': J.tolist()})
-print(json.dumps(out))
-"#;
-        let out = Command::new("python3")
-            .args(["-c", script])
-            .arg(&site)
-            .arg(workspace_root().join(path))
-            .arg(serde_json::to_string(&qs).unwrap())
-            .arg(tip)
-            .output()
-            .unwrap();
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        let v = pinocchio_at(&site, &workspace_root().join(path), tip, &qs)["at"].clone();
         let num = |x: &serde_json::Value| x.as_f64().unwrap();
         for (q, theirs) in qs.iter().zip(v.as_array().unwrap()) {
             let t = chain.fk(q);

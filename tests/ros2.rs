@@ -634,6 +634,10 @@ fn a_running_pipeline_is_a_ros2_node_to_an_eclipse_zenoh_peer() {
         "/pliant".into(),
     ]);
     assert_eq!(stranger["samples"], 0, "{stranger}");
+    assert!(
+        stranger["owner_samples"].is_null() || stranger["owner_samples"].as_u64() >= Some(20),
+        "the window the stranger was watched: {stranger}"
+    );
     let near = target("base_link", ["0.3", "-0.2", "-0.2"]);
     assert_eq!(near["decision"], "accepted", "{near}");
     wait_for("the target reached", Duration::from_secs(30), || {

@@ -12,7 +12,7 @@ type store: the RIHS01 hashes in the keys, CDR both ways).
         puts bytes that are no PoseStamped on TOPIC; prints the first result.
     zenoh_peer.py ENDPOINT SECRET_FILE stranger DOMAIN NAMESPACE
         a peer with a wrong password: whether its session opened, and how many wrench
-        samples it received in 2 s.
+        samples it received while a session with the secret received 20.
 
 The session authenticates as the bridge's loopback peers do (user `pliant`, the password in
 SECRET_FILE, this user's only)."""
@@ -140,6 +140,8 @@ def garbage(s, domain, topic):
 
 
 def stranger(endpoint, secret_file, domain, namespace):
+    """A session with a wrong password beside one with the secret, both on the wrench: how
+    many samples the stranger got while the owner's session received 20."""
     c = zenoh.Config()
     c.insert_json5("mode", '"client"')
     c.insert_json5("connect/endpoints", json.dumps([endpoint]))
@@ -150,18 +152,31 @@ def stranger(endpoint, secret_file, domain, namespace):
     try:
         s = zenoh.open(c)
     except Exception as e:  # refused at the handshake
-        print(json.dumps({"opened": False, "samples": 0, "error": str(e)}))
+        print(json.dumps({"opened": False, "samples": 0, "owner_samples": None, "error": str(e)}))
         return
+    wrench = key(domain, f"{namespace}/wrench", "geometry_msgs/msg/WrenchStamped")
     n = [0]
+    owner_n = [0]
+    owner_done = threading.Event()
 
     def on(_sample):
         n[0] += 1
 
-    sub = s.declare_subscriber(key(domain, f"{namespace}/wrench", "geometry_msgs/msg/WrenchStamped"), on)
-    time.sleep(2.0)
+    def on_owner(_sample):
+        owner_n[0] += 1
+        if owner_n[0] >= 20:
+            owner_done.set()
+
+    sub = s.declare_subscriber(wrench, on)
+    owner = session(endpoint, secret_file)
+    owner_sub = owner.declare_subscriber(wrench, on_owner)
+    # The window is the owner's 20 samples (0.2 s at 100 Hz), at most 10 s.
+    owner_done.wait(timeout=10)
+    owner_sub.undeclare()
     sub.undeclare()
+    owner.close()
     s.close()
-    print(json.dumps({"opened": True, "samples": n[0]}))
+    print(json.dumps({"opened": True, "samples": n[0], "owner_samples": owner_n[0]}))
 
 
 def put_until_answered(s, domain, topic, payload):

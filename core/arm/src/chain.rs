@@ -196,6 +196,24 @@ impl Chain {
         Chain::from_urdf(&text, tip).map_err(|e| format!("URDF {path:?}: {e}"))
     }
 
+    /// The arm a stage's config names (`urdf`, `tip`): loaded as [`Chain::load`], with 1 to
+    /// [`pliant_sdk::MAX_ARM_JOINTS`] movable joints (what `ArmJointState` carries); an empty
+    /// path says what to write.
+    pub fn load_arm(urdf: &str, tip: Option<&str>) -> Result<Chain, String> {
+        if urdf.is_empty() {
+            return Err("name the arm's URDF: `urdf: \"robots/ur5e.urdf\"`".into());
+        }
+        let chain = Chain::load(urdf, tip)?;
+        let n = chain.dof();
+        if n == 0 || n > pliant_sdk::MAX_ARM_JOINTS {
+            return Err(format!(
+                "{urdf}: {n} movable joints; an arm has 1 to {}",
+                pliant_sdk::MAX_ARM_JOINTS
+            ));
+        }
+        Ok(chain)
+    }
+
     /// The middle of each movable joint's range (±π for a joint without limits, clipped to
     /// ±3): a posture away from every limit.
     pub fn mid_range(&self) -> Vec<f64> {

@@ -20,8 +20,8 @@ use nalgebra::Vector3;
 use pliant_arm::chain::Chain;
 use pliant_arm::chain_ik::{IkSettings, IkTarget, solve, step};
 use pliant_sdk::{
-    ArmJointCommand, ArmJointState, CartesianTarget, Context, Fields, MAX_ARM_JOINTS, Stage,
-    StageError, Tick, inputs, outputs, parse_config,
+    ArmJointCommand, ArmJointState, CartesianTarget, Context, Fields, Stage, StageError, Tick,
+    inputs, outputs, parse_config,
 };
 
 #[derive(serde::Deserialize)]
@@ -208,19 +208,8 @@ impl Stage for ChainIk {
         let f = Fields::of(config);
         f.within("speed_m_s", c.speed_m_s, 0.0, 10.0, "m/s")?;
         f.count("max_stale_ticks", c.max_stale_ticks, 1000, "periods")?;
-        if c.urdf.is_empty() {
-            return Err(StageError::new(
-                "name the arm's URDF: `urdf: \"robots/ur5e.urdf\"`",
-            ));
-        }
-        let chain = Chain::load(&c.urdf, c.tip.as_deref())?;
+        let chain = Chain::load_arm(&c.urdf, c.tip.as_deref())?;
         let n = chain.dof();
-        if n == 0 || n > MAX_ARM_JOINTS {
-            return Err(StageError::new(format!(
-                "{}: {n} movable joints; an arm has 1 to {MAX_ARM_JOINTS}",
-                c.urdf
-            )));
-        }
         let posture = c.posture.values().map_err(|e| format!("`posture`: {e}"))?;
         let posture = if posture.is_empty() {
             chain.mid_range()

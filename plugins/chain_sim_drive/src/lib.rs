@@ -9,8 +9,8 @@
 
 use pliant_arm::chain::Chain;
 use pliant_sdk::{
-    ArmJointCommand, ArmJointState, Context, Fields, MAX_ARM_JOINTS, Stage, StageError, Tick,
-    inputs, outputs, parse_config,
+    ArmJointCommand, ArmJointState, Context, Fields, Stage, StageError, Tick, inputs, outputs,
+    parse_config,
 };
 
 #[derive(serde::Deserialize)]
@@ -100,19 +100,8 @@ impl Stage for ChainSimDrive {
         let f = Fields::of(config);
         f.within("time_constant_s", c.time_constant_s, 0.0, 10.0, "s")?;
         f.count("max_stale_ticks", c.max_stale_ticks, 1000, "periods")?;
-        if c.urdf.is_empty() {
-            return Err(StageError::new(
-                "name the arm's URDF: `urdf: \"robots/ur5e.urdf\"`",
-            ));
-        }
-        let chain = Chain::load(&c.urdf, c.tip.as_deref())?;
+        let chain = Chain::load_arm(&c.urdf, c.tip.as_deref())?;
         let n = chain.dof();
-        if n == 0 || n > MAX_ARM_JOINTS {
-            return Err(StageError::new(format!(
-                "{}: {n} movable joints; an arm has 1 to {MAX_ARM_JOINTS}",
-                c.urdf
-            )));
-        }
         let limits: Vec<(f64, f64, f64)> = chain
             .movable()
             .map(|j| (j.limits.0, j.limits.1, j.max_speed))

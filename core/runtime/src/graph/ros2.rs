@@ -44,144 +44,198 @@ pub fn is_ros2_name(name: &str, absolute: bool) -> bool {
         })
 }
 
-/// Checks `ros2:` against the planned groups' layouts.
+/// Checks `ros2:` against the planned groups' layouts: the node's names and rate, what it
+/// publishes, `/tf`, and the target door.
 pub(super) fn check_ros2(file: &PipelineFile, groups: &[GroupPlan]) -> Result<(), Diagnostics> {
     let Some(ros2) = &file.config.ros2 else {
         return Ok(());
     };
-    let mut diags = Vec::new();
-    let top = |key: &str| {
-        file.top_field_of("ros2", key)
-            .or_else(|| file.top_field("ros2"))
+    let mut c = Ros2Check {
+        file,
+        ros2,
+        groups,
+        diags: Vec::new(),
+        seen_topics: Vec::new(),
     };
-    if file.config.bridge.is_none() {
-        diags.push(
-            Diagnostic::new("`ros2` needs the pipeline's `bridge`: ROS 2 reaches pliant through the bridge's zenoh endpoint, with its secret or TLS")
-                .at_opt(file.top_field("ros2"))
-                .help("add `bridge: Some(Bridge(endpoint: \"tcp/127.0.0.1:7447\"))` at the top of the file"),
-        );
+    c.node();
+    c.publish();
+    c.tf();
+    c.target();
+    if c.diags.is_empty() {
+        Ok(())
+    } else {
+        Err(Diagnostics(c.diags))
     }
-    if ros2.domain_id > MAX_DOMAIN_ID {
-        diags.push(
-            Diagnostic::new(format!(
-                "ROS domain id {} is beyond ROS 2's range 0–{MAX_DOMAIN_ID}",
-                ros2.domain_id
-            ))
-            .at_opt(top("domain_id"))
-            .help("write the `ROS_DOMAIN_ID` of your ROS 2 system, e.g. `domain_id: 0`"),
-        );
+}
+
+/// The port `port` names, and its group.
+fn find<'g>(groups: &'g [GroupPlan], port: &str) -> Option<(usize, &'g crate::frame::PortSlot)> {
+    groups
+        .iter()
+        .enumerate()
+        .find_map(|(g, gp)| gp.layout.find(port).map(|s| (g, s)))
+}
+
+/// One check of a `ros2:` section: what it has found wrong, and the topics named so far.
+struct Ros2Check<'a> {
+    file: &'a PipelineFile,
+    ros2: &'a crate::config::Ros2Config,
+    groups: &'a [GroupPlan],
+    diags: Vec<Diagnostic>,
+    seen_topics: Vec<String>,
+}
+
+impl Ros2Check<'_> {
+    /// Where field `key` of `ros2` is (the section itself without it).
+    fn top(&self, key: &str) -> Option<Location> {
+        self.file
+            .top_field_of("ros2", key)
+            .or_else(|| self.file.top_field("ros2"))
     }
-    if !is_ros2_name(&ros2.namespace, true) {
-        diags.push(
-            Diagnostic::new(format!("{:?} is not a ROS 2 namespace", ros2.namespace))
-                .at_opt(top("namespace"))
-                .help("write an absolute name of letters, digits and `_`, e.g. `namespace: \"/pliant\"`"),
-        );
+
+    /// Where `field` of item `k` of list `key` of `ros2` is.
+    fn item(&self, key: &str, k: usize, field: &str) -> Option<Location> {
+        self.file.root_item_field(&["ros2", key], k, field)
     }
-    if !is_ros2_name(&ros2.node, false) || ros2.node.contains('/') {
-        diags.push(
-            Diagnostic::new(format!("{:?} is not a ROS 2 node name", ros2.node))
-                .at_opt(top("node"))
-                .help("write one token of letters, digits and `_`, e.g. `node: \"pliant\"`"),
-        );
-    }
-    let r = ros2.max_rate_hz;
-    if !(r.is_finite() && (1.0..=1000.0).contains(&r)) {
-        diags.push(
-            Diagnostic::new(format!(
-                "ROS 2 publishing rate {r} Hz is outside 1–1000 Hz"
-            ))
-            .at_opt(top("max_rate_hz"))
-            .help("write for example `max_rate_hz: 100.0` (each topic at most that often, of pipeline time)"),
-        );
-    }
-    let find = |port: &str| -> Option<(usize, &crate::frame::PortSlot)> {
-        groups
-            .iter()
-            .enumerate()
-            .find_map(|(g, gp)| gp.layout.find(port).map(|s| (g, s)))
-    };
-    let mut seen_topics: Vec<String> = Vec::new();
-    let mut topic_ok = |topic: &str, at: Option<Location>, diags: &mut Vec<Diagnostic>| {
+
+    /// A topic name: valid, and not named before.
+    fn topic(&mut self, topic: &str, at: Option<Location>) {
         if !is_ros2_name(topic, topic.starts_with('/')) {
-            diags.push(
+            self.diags.push(
                 Diagnostic::new(format!("{topic:?} is not a ROS 2 topic name"))
                     .at_opt(at)
                     .help("write letters, digits and `_` in `/`-separated parts, e.g. `topic: \"wrench\"` (under the namespace) or `topic: \"/tf\"`"),
             );
             return;
         }
-        let abs = ros2.absolute(topic);
-        if seen_topics.contains(&abs) {
-            diags.push(
+        let abs = self.ros2.absolute(topic);
+        if self.seen_topics.contains(&abs) {
+            self.diags.push(
                 Diagnostic::new(format!("topic {abs} is named twice in `ros2`"))
                     .at_opt(at)
                     .help("give each port a topic of its own"),
             );
         }
-        seen_topics.push(abs);
-    };
-    let items = |key: &str, k: usize, field: &str| file.root_item_field(&["ros2", key], k, field);
-    for (k, t) in ros2.publish.iter().enumerate() {
-        topic_ok(&t.topic, items("publish", k, "topic"), &mut diags);
-        match find(&t.port) {
-            None => diags.push(
+        self.seen_topics.push(abs);
+    }
+
+    /// The bridge it rides on, the domain, the node's names, the rate.
+    fn node(&mut self) {
+        if self.file.config.bridge.is_none() {
+            self.diags.push(
+            Diagnostic::new("`ros2` needs the pipeline's `bridge`: ROS 2 reaches pliant through the bridge's zenoh endpoint, with its secret or TLS")
+                .at_opt(self.file.top_field("ros2"))
+                .help("add `bridge: Some(Bridge(endpoint: \"tcp/127.0.0.1:7447\"))` at the top of the file"),
+        );
+        }
+        if self.ros2.domain_id > MAX_DOMAIN_ID {
+            self.diags.push(
+                Diagnostic::new(format!(
+                    "ROS domain id {} is beyond ROS 2's range 0–{MAX_DOMAIN_ID}",
+                    self.ros2.domain_id
+                ))
+                .at_opt(self.top("domain_id"))
+                .help("write the `ROS_DOMAIN_ID` of your ROS 2 system, e.g. `domain_id: 0`"),
+            );
+        }
+        if !is_ros2_name(&self.ros2.namespace, true) {
+            self.diags.push(
+            Diagnostic::new(format!("{:?} is not a ROS 2 namespace", self.ros2.namespace))
+                .at_opt(self.top("namespace"))
+                .help("write an absolute name of letters, digits and `_`, e.g. `namespace: \"/pliant\"`"),
+        );
+        }
+        if !is_ros2_name(&self.ros2.node, false) || self.ros2.node.contains('/') {
+            self.diags.push(
+                Diagnostic::new(format!("{:?} is not a ROS 2 node name", self.ros2.node))
+                    .at_opt(self.top("node"))
+                    .help("write one token of letters, digits and `_`, e.g. `node: \"pliant\"`"),
+            );
+        }
+        let r = self.ros2.max_rate_hz;
+        if !(r.is_finite() && (1.0..=1000.0).contains(&r)) {
+            self.diags.push(
+            Diagnostic::new(format!(
+                "ROS 2 publishing rate {r} Hz is outside 1–1000 Hz"
+            ))
+            .at_opt(self.top("max_rate_hz"))
+            .help("write for example `max_rate_hz: 100.0` (each topic at most that often, of pipeline time)"),
+        );
+        }
+    }
+
+    /// Every published port: an output of a type with a standard ROS 2 message.
+    fn publish(&mut self) {
+        for (k, t) in self.ros2.publish.iter().enumerate() {
+            self.topic(&t.topic, self.item("publish", k, "topic"));
+            match find(self.groups, &t.port) {
+            None => self.diags.push(
                 Diagnostic::new(format!("`ros2` publishes `{}`, which no stage outputs", t.port))
-                    .at_opt(items("publish", k, "port"))
+                    .at_opt(self.item("publish", k, "port"))
                     .help("name an output as `stage.port`, e.g. `port: \"frame.wrench\"` (`pliant graph` lists them)"),
             ),
-            Some((_, slot)) if !PUBLISHABLE.contains(&slot.type_id) => diags.push(
+            Some((_, slot)) if !PUBLISHABLE.contains(&slot.type_id) => self.diags.push(
                 Diagnostic::new(format!(
                     "`{}` carries {}, which has no standard ROS 2 type",
                     t.port,
                     pliant_sdk::type_label(slot.type_id)
                 ))
-                .at_opt(items("publish", k, "port"))
+                .at_opt(self.item("publish", k, "port"))
                 .help("publish a Wrench, JointState, WristReference, CartesianTarget or ModeReport port (`pliant record` keeps every port)"),
             ),
             Some(_) => {}
         }
-    }
-    if let Some(port) = &ros2.tf {
-        topic_ok("/tf", top("tf"), &mut diags);
-        match find(port) {
-            Some((_, s)) if s.type_id == JointState::TYPE_ID => {
-                if file.config.robot.is_none() {
-                    diags.push(
-                        Diagnostic::new("`ros2.tf` poses the arm's links, but the pipeline names no robot description")
-                            .at_opt(top("tf"))
-                            .help("add `robot: Some(\"robots/thesis_arm.ron\")` at the top of the file"),
-                    );
-                }
-            }
-            other => diags.push(
-                Diagnostic::new(format!(
-                    "`ros2.tf` needs a JointState output; `{port}` {}",
-                    match other {
-                        Some((_, s)) => format!("carries {}", pliant_sdk::type_label(s.type_id)),
-                        None => "is no stage's output".into(),
-                    }
-                ))
-                .at_opt(top("tf"))
-                .help("name the drive's joints, e.g. `tf: Some(\"drive.joint_state\")`"),
-            ),
         }
     }
-    if let Some(t) = &ros2.target {
-        let at_port = file
-            .root_field(&["ros2", "target", "port"])
-            .or_else(|| top("target"));
-        topic_ok(
-            &t.topic,
-            file.root_field(&["ros2", "target", "topic"])
-                .or_else(|| top("target")),
-            &mut diags,
-        );
-        match find(&t.port) {
+
+    /// `/tf`: a JointState output, and the robot description that poses it.
+    fn tf(&mut self) {
+        if let Some(port) = &self.ros2.tf {
+            self.topic("/tf", self.top("tf"));
+            match find(self.groups, port) {
+                Some((_, s)) if s.type_id == JointState::TYPE_ID => {
+                    if self.file.config.robot.is_none() {
+                        self.diags.push(
+                        Diagnostic::new("`ros2.tf` poses the arm's links, but the pipeline names no robot description")
+                            .at_opt(self.top("tf"))
+                            .help("add `robot: Some(\"robots/thesis_arm.ron\")` at the top of the file"),
+                    );
+                    }
+                }
+                other => self.diags.push(
+                    Diagnostic::new(format!(
+                        "`ros2.tf` needs a JointState output; `{port}` {}",
+                        match other {
+                            Some((_, s)) =>
+                                format!("carries {}", pliant_sdk::type_label(s.type_id)),
+                            None => "is no stage's output".into(),
+                        }
+                    ))
+                    .at_opt(self.top("tf"))
+                    .help("name the drive's joints, e.g. `tf: Some(\"drive.joint_state\")`"),
+                ),
+            }
+        }
+    }
+
+    /// The one door in: an injectable CartesianTarget port on this machine.
+    fn target(&mut self) {
+        if let Some(t) = &self.ros2.target {
+            let at_port = self
+                .file
+                .root_field(&["ros2", "target", "port"])
+                .or_else(|| self.top("target"));
+            self.topic(
+                &t.topic,
+                self.file
+                    .root_field(&["ros2", "target", "topic"])
+                    .or_else(|| self.top("target")),
+            );
+            match find(self.groups, &t.port) {
             Some((g, s))
                 if s.type_id == CartesianTarget::TYPE_ID
                     && s.injectable
-                    && groups[g].remote.is_none() => {}
+                    && self.groups[g].remote.is_none() => {}
             Some((g, s)) => {
                 let (why, help) = if s.type_id != CartesianTarget::TYPE_ID {
                     (
@@ -204,19 +258,19 @@ pub(super) fn check_ros2(file: &PipelineFile, groups: &[GroupPlan]) -> Result<()
                     (
                         format!(
                             "is in group `{}`, which runs on another machine",
-                            groups[g].name
+                            self.groups[g].name
                         ),
                         "name a target port on the robot's computer (the bridge injects only here)"
                             .to_string(),
                     )
                 };
-                diags.push(
+                self.diags.push(
                     Diagnostic::new(format!("ROS 2 targets cannot enter `{}`: it {why}", t.port))
                         .at_opt(at_port)
                         .help(help),
                 );
             }
-            None => diags.push(
+            None => self.diags.push(
                 Diagnostic::new(format!(
                     "ROS 2 targets would enter `{}`, which no stage outputs",
                     t.port
@@ -227,11 +281,7 @@ pub(super) fn check_ros2(file: &PipelineFile, groups: &[GroupPlan]) -> Result<()
                 ),
             ),
         }
-    }
-    if diags.is_empty() {
-        Ok(())
-    } else {
-        Err(Diagnostics(diags))
+        }
     }
 }
 
