@@ -22,6 +22,11 @@ use super::RunError;
 /// How long a simulated-clock group waits for a frame before it gives up on the run.
 pub(crate) const LOCKSTEP_TIMEOUT: Duration = Duration::from_secs(10);
 
+/// How long a link may stay silent before it subscribes again. iceoryx2 0.10 does not retry a
+/// connection that failed to establish (a busy machine at the start) until the ports change:
+/// a new subscriber is that change, and it is handed the frame it missed (`FRAME`'s history).
+const RESUBSCRIBE_AFTER: Duration = Duration::from_secs(1);
+
 /// One link to another group, at run time.
 struct Link<S: Service> {
     plan: LinkPlan,
@@ -37,6 +42,8 @@ struct Link<S: Service> {
     missing: bool,
     /// Its tick numbers went backwards (the producer restarted and counts anew).
     restarted: bool,
+    /// Since when it has missed its deadlines (or last subscribed again): real time.
+    silent_since: Option<Instant>,
 }
 
 impl<S: Service> Link<S> {
@@ -47,6 +54,12 @@ impl<S: Service> Link<S> {
     /// Whether its lateness is counted (a this-tick link, or a remote group's).
     fn has_deadline(&self) -> bool {
         matches!(self.plan.kind, LinkKind::ThisTick | LinkKind::Remote)
+    }
+
+    /// Drops the subscriber so that the next drain opens a new one at once.
+    fn resubscribe(&mut self) {
+        self.subscriber = None;
+        self.last_open_attempt = None;
     }
 }
 
@@ -118,6 +131,7 @@ impl<S: Service> Links<S> {
                     misses: 0,
                     missing: false,
                     restarted: false,
+                    silent_since: None,
                 })
                 .collect(),
             wake,
@@ -125,6 +139,16 @@ impl<S: Service> Links<S> {
             frames: Vec::with_capacity(run.links.len()),
             zeros,
         })
+    }
+
+    /// Test: link `k` loses its connection the way a connection that failed to form does —
+    /// its subscriber stays, on a frame service nobody publishes to.
+    #[cfg(test)]
+    pub(crate) fn deafen(&mut self, k: usize, ipc: &ServiceNode<S>, plan: &Plan) {
+        let mut layout = plan.groups[self.links[k].plan.group].layout.clone();
+        layout.group.push_str("-deaf");
+        let _nobody = ipc.frame_publisher(&layout).unwrap();
+        self.links[k].subscriber = Some(ipc.link_subscriber(&layout).unwrap());
     }
 
     /// Whether the group reads any other group's frames.
@@ -225,7 +249,7 @@ impl<S: Service> Links<S> {
                         .is_none_or(|t| t.elapsed() > Duration::from_millis(100));
                 if due {
                     u.last_open_attempt = Some(Instant::now());
-                    u.subscriber = ipc.frame_subscriber(&plan.groups[u.plan.group].layout).ok();
+                    u.subscriber = ipc.link_subscriber(&plan.groups[u.plan.group].layout).ok();
                 }
             }
             let Some(sub) = &u.subscriber else { continue };
@@ -247,27 +271,32 @@ impl<S: Service> Links<S> {
     /// Whether every link is as far as tick `seq` needs (a link whose group has ended is as
     /// ready as it will be).
     fn ready(&self, seq: u64, simulated: bool) -> bool {
-        (0..self.links.len()).all(|k| {
-            let u = &self.links[k];
-            if self.ended(k) {
-                true
-            } else if u.this_tick() {
-                u.latest_seq >= seq || u.restarted
-            } else if simulated {
-                u.latest_seq + 1 >= seq
-            } else {
-                true
-            }
-        })
+        (0..self.links.len()).all(|k| self.link_ready(k, seq, simulated))
+    }
+
+    /// Whether link `k` has what tick `seq` needs from it.
+    fn link_ready(&self, k: usize, seq: u64, simulated: bool) -> bool {
+        let u = &self.links[k];
+        if self.ended(k) {
+            true
+        } else if u.this_tick() {
+            u.latest_seq >= seq || u.restarted
+        } else if simulated {
+            u.latest_seq + 1 >= seq
+        } else {
+            true
+        }
     }
 
     /// Waits until every this-tick link has delivered frame `seq` (and, under the simulated
     /// clock, every other link frame `seq − 1`), or the link deadline passes. Returns the tick
     /// to run: `seq`, or the producers' if they jumped (a restart, or this group fell behind).
+    /// `publisher` (this group's) connects to re-subscribed links while the group waits.
     pub fn await_inputs(
         &mut self,
         ipc: &ServiceNode<S>,
         ctx: &WaitContext,
+        publisher: &FramePublisher<S>,
         seq: u64,
         events: &mut EventSink,
     ) -> Result<u64, RunError> {
@@ -281,19 +310,35 @@ impl<S: Service> Links<S> {
         };
         // A notification left over from a tick that needed no wait ends the next wait at once:
         // one spurious look, never a lost wake-up (crate::wake).
+        let mut silent_since: Option<Instant> = None;
         loop {
             self.drain(ipc, ctx.plan, false);
             if ctx.stop.load(Ordering::Relaxed) || self.ready(seq, ctx.simulated) {
                 break; // (a signal: the runner ends the run)
             }
             let now = Instant::now();
+            if ctx.simulated {
+                // Waiting long: the frame may have been lost to a connection that never
+                // formed. Subscribe again to the links still missing it, and let the links
+                // re-subscribed to this group find its last frame.
+                let since = *silent_since.get_or_insert(now);
+                if now - since >= RESUBSCRIBE_AFTER {
+                    silent_since = Some(now);
+                    for k in 0..self.links.len() {
+                        if !self.link_ready(k, seq, true) {
+                            self.links[k].resubscribe();
+                        }
+                    }
+                }
+                if now - since >= Duration::from_millis(10) {
+                    publisher.refresh_connections();
+                }
+            }
             if now >= deadline {
                 if ctx.simulated {
-                    let late: Vec<&str> = self
-                        .links
-                        .iter()
-                        .filter(|u| u.latest_seq + 1 < seq)
-                        .map(|u| ctx.plan.groups[u.plan.group].name.as_str())
+                    let late: Vec<&str> = (0..self.links.len())
+                        .filter(|&k| !self.link_ready(k, seq, true))
+                        .map(|k| ctx.plan.groups[self.links[k].plan.group].name.as_str())
                         .collect();
                     return Err(RunError::LockstepTimeout {
                         group: ctx.plan.groups[ctx.group].name.clone(),
@@ -373,6 +418,7 @@ impl<S: Service> Links<S> {
             };
             u.restarted = false;
             if arrived {
+                u.silent_since = None;
                 if u.missing {
                     u.missing = false;
                     events.push(RunEvent::LinkBack {
@@ -383,6 +429,14 @@ impl<S: Service> Links<S> {
                 }
             } else {
                 u.misses += 1;
+                // A second of silence: subscribe again, in case the connection never formed
+                // (a clock read per missed tick only).
+                let now = Instant::now();
+                let since = *u.silent_since.get_or_insert(now);
+                if now - since >= RESUBSCRIBE_AFTER {
+                    u.silent_since = Some(now);
+                    u.resubscribe();
+                }
                 if !u.missing {
                     u.missing = true;
                     events.push(RunEvent::LinkMissed {

@@ -499,9 +499,9 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
             self.last_tick,
             &self.stop,
         );
-        let seq = self
-            .links
-            .await_inputs(&self.node, &ctx, seq, &mut self.events)?;
+        let seq =
+            self.links
+                .await_inputs(&self.node, &ctx, &self.publisher, seq, &mut self.events)?;
         let ended = self.links.ended_before(seq) || self.stop.load(Ordering::Relaxed);
         Ok((!ended).then_some(seq))
     }
@@ -1320,5 +1320,94 @@ mod tests {
         }
         assert_eq!(main.links[0].deadline_misses, 0);
         crate::transport::remove_files_with_prefix(&prefix);
+    }
+
+    /// What a busy machine did once to a CI run: a link's connection never formed, so its
+    /// first frame never came and each group waited for the other until the lockstep timeout.
+    #[test]
+    fn a_link_whose_connection_never_formed_subscribes_again_and_gets_the_frame_it_missed() {
+        let (ticks, outputs) = run_deafened("Simulated", 5);
+        assert_eq!(ticks, 5);
+        assert_eq!(
+            outputs,
+            [1.0, 2.0, 3.0, 4.0, 5.0],
+            "tick 1's sample, recovered"
+        );
+    }
+
+    /// The same in real time: the link is missing for a second, then subscribes again and
+    /// reads the producer's samples from then on.
+    #[test]
+    fn in_real_time_a_link_silent_for_a_second_subscribes_again() {
+        let (_, outputs) = run_deafened("RealTime", 10_000);
+        let first = outputs
+            .iter()
+            .position(|&v| v != 0.0)
+            .expect("the link came back");
+        assert!(
+            first > 100,
+            "silent for a second first: back at tick {first}"
+        );
+        let back = &outputs[first..];
+        assert_eq!(back.len(), 20, "main ran until 20 samples came");
+        assert!(
+            back.windows(2).all(|w| w[1] > w[0]),
+            "the producer's samples, rising: {back:?}"
+        );
+    }
+
+    /// Runs `relay` (main) and `source` (group `sensing`) under `clock`, main's link deafened
+    /// after the start handshake, until main has run `ticks` or read 20 samples; main's tick
+    /// count and `relay.output` per tick.
+    fn run_deafened(clock: &str, ticks: u64) -> (u64, Vec<f64>) {
+        let plan = plan_of(&format!(
+            r#"Pipeline(name: "deaf", clock: {clock}, stages: [{}, {}],
+               groups: [Group(name: "sensing", stages: ["source"])])"#,
+            stage("source", "source", &[], &[]),
+            stage("relay", "relay", &[("input", "source.sample")], &[]),
+        ));
+        let prefix = format!("pliant_test_rt_deaf_{clock}_{}_", std::process::id());
+        let connected = Arc::new(std::sync::Barrier::new(2));
+        let main_done = Arc::new(AtomicBool::new(false));
+        let run_group = |group: usize| {
+            let (plan, prefix, connected) = (plan.clone(), prefix.clone(), connected.clone());
+            let main_done = main_done.clone();
+            std::thread::spawn(move || {
+                let instances = plan.instantiate_group(group).unwrap();
+                let mut r = Runner::<ipc::Service>::open(&plan, group, instances, options(&prefix))
+                    .unwrap();
+                if group == 0 {
+                    // The link to `sensing` hears nothing from before its first frame on.
+                    r.links.deafen(0, &r.node, &plan);
+                }
+                connected.wait();
+                r.stop_after(ticks);
+                let mut outputs = Vec::new();
+                loop {
+                    let report = r.tick().map_err(|e| e.to_string())?;
+                    let enough = if group == 0 {
+                        outputs.push(probe(r.last_frame(), &plan, 0, "relay.output").value[0]);
+                        outputs.iter().filter(|&&v| v != 0.0).count() == 20
+                    } else {
+                        main_done.load(Ordering::Relaxed)
+                    };
+                    if report.stop_requested || enough {
+                        break;
+                    }
+                    r.pace();
+                }
+                if group == 0 {
+                    main_done.store(true, Ordering::Relaxed);
+                }
+                Ok::<_, String>((r.finish("test".into()).ticks, outputs))
+            })
+        };
+        let sensing = run_group(plan.group_index("sensing").unwrap());
+        let main = run_group(0);
+        let main = main.join().unwrap();
+        let sensing = sensing.join().unwrap();
+        crate::transport::remove_files_with_prefix(&prefix);
+        sensing.expect("the sensing group ran");
+        main.expect("the main group ran")
     }
 }

@@ -21,12 +21,15 @@ pub const RECORDER_BUFFER_FRAMES: usize = 1024;
 
 const LAYOUT_ATTRIBUTE: &str = "pliant.layout_hash";
 
-/// One publisher (the group), other groups and tools subscribe; no history: a frame is news
-/// only in its tick.
+/// One publisher (the group), other groups and tools subscribe. The last frame is kept as
+/// history for the other groups' links only (tools ask for none: to them a frame is news
+/// only in its tick): iceoryx2 0.10 retries a connection that failed to establish only when
+/// the port lists change, so a link that stays silent re-subscribes and must then get the
+/// frame it missed, or a simulated-clock pair of groups waits for each other forever.
 const FRAME: Shape = Shape {
     publishers: 1,
     subscribers: 16,
-    history: 0,
+    history: 1,
     buffer: RECORDER_BUFFER_FRAMES,
 };
 
@@ -150,12 +153,30 @@ impl<S: Service + 'static> ServiceNode<S> {
         self.frame_subscriber_buffered(layout, 4)
     }
 
+    /// A group's link to the frames of `layout`: as [`ServiceNode::frame_subscriber`], and
+    /// handed the publisher's last frame when it connects (see `FRAME`).
+    pub(crate) fn link_subscriber(
+        &self,
+        layout: &FrameLayout,
+    ) -> Result<FrameSubscriber<S>, TransportError> {
+        self.subscribe_frames(layout, 4, 1)
+    }
+
     /// [`ServiceNode::frame_subscriber`] holding up to `frames` unread frames (at most
     /// [`RECORDER_BUFFER_FRAMES`]): the recorder's, so a busy moment loses nothing.
     pub fn frame_subscriber_buffered(
         &self,
         layout: &FrameLayout,
         frames: usize,
+    ) -> Result<FrameSubscriber<S>, TransportError> {
+        self.subscribe_frames(layout, frames, 0)
+    }
+
+    fn subscribe_frames(
+        &self,
+        layout: &FrameLayout,
+        frames: usize,
+        history: usize,
     ) -> Result<FrameSubscriber<S>, TransportError> {
         let name = self.service_name(&layout.pipeline, &layout.group, "frame")?;
         let service = self
@@ -170,6 +191,7 @@ impl<S: Service + 'static> ServiceNode<S> {
         service
             .subscriber_builder()
             .buffer_size(frames.clamp(1, RECORDER_BUFFER_FRAMES))
+            .history_request(history)
             .create()
             .map_err(|e| subscriber_error(&name, e))
     }
@@ -201,6 +223,14 @@ impl<S: Service> FramePublisher<S> {
     /// small shared-state block per loan, the one allocation a tick makes.
     pub fn loans(&self) -> u64 {
         self.loans
+    }
+
+    /// Connects to subscribers that appeared since the last send (a send does this itself;
+    /// a group that waits instead of sending calls it, so a re-subscribed link gets the last
+    /// frame).
+    pub fn refresh_connections(&self) {
+        use iceoryx2::port::update_connections::UpdateConnections;
+        let _ = self.publisher.update_connections();
     }
 
     /// How many subscribers the frame service has (other groups, `pliant echo`, …).
