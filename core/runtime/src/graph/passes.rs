@@ -674,9 +674,14 @@ impl Wiring<'_> {
                 ))
                 .at_opt(val_loc)
                 .help(format!(
-                    "wire an output that gives {}{}",
+                    "wire an output that gives {}{}{}",
                     inp.type_label(),
-                    producers_of(inp.type_id, &s.name, cfg, self.plugins)
+                    producers_of(inp.type_id, &s.name, cfg, self.plugins),
+                    other_arm(
+                        (&p.name, &inp.type_label()),
+                        (&src_plugin.name, &out.type_label()),
+                        source
+                    )
                 )),
             ));
         }
@@ -932,6 +937,48 @@ fn port_list(lead: &str, ports: &[plugin::PortInfo]) -> String {
 }
 
 /// `; in this pipeline: "a.b", …` — the outputs of type `type_id` another stage could read.
+/// The thesis arm's stages and their counterparts for any arm from its URDF (`ArmJointState`,
+/// `ArmJointCommand` instead of the thesis's four-joint `JointState`, `JointCommand`).
+const ARM_COUNTERPARTS: [(&str, &str); 3] = [
+    ("ik", "chain_ik"),
+    ("sim_drive", "chain_sim_drive"),
+    ("frame_rotation", "chain_frame_rotation"),
+];
+
+/// When a stage of one arm kind reads the joints of the other (`consumer` and `producer` as
+/// plugin and type): what to use instead.
+fn other_arm(consumer: (&str, &str), producer: (&str, &str), source: &str) -> String {
+    let thesis = ["JointState", "JointCommand"];
+    let any_arm = ["ArmJointState", "ArmJointCommand"];
+    let chain_of = |plugin: &str| ARM_COUNTERPARTS.iter().find(|(t, _)| *t == plugin);
+    let thesis_of = |plugin: &str| ARM_COUNTERPARTS.iter().find(|(_, c)| *c == plugin);
+    let (plugin, takes) = consumer;
+    if thesis.contains(&takes) && any_arm.contains(&producer.1) {
+        let instead = match chain_of(plugin) {
+            Some((_, chain)) => format!("use plugin `{chain}` in its place"),
+            None => "it has no counterpart for other arms yet (README, \"Other arms\")".into(),
+        };
+        format!(
+            "\nplugin `{plugin}` is written for the thesis arm (four joints, its closed form), and `{source}` is the joints of an arm from a URDF: {instead}"
+        )
+    } else if any_arm.contains(&takes) && thesis.contains(&producer.1) {
+        let instead = match (chain_of(producer.0), thesis_of(plugin)) {
+            (Some((_, there)), Some((here, _))) => {
+                format!("use plugin `{there}` there, or plugin `{here}` here for the thesis arm")
+            }
+            (Some((_, there)), None) => format!("use plugin `{there}` there"),
+            (None, Some((here, _))) => format!("use plugin `{here}` here for the thesis arm"),
+            (None, None) => "drive the thesis arm from its URDF too (plugin `chain_sim_drive`, `urdf: \"robots/thesis_arm.urdf\"`)".into(),
+        };
+        format!(
+            "\nplugin `{plugin}` takes the joints of the arm its URDF describes, and `{source}` is the thesis arm's four (plugin `{}`): {instead}",
+            producer.0
+        )
+    } else {
+        String::new()
+    }
+}
+
 fn producers_of(type_id: u64, consumer: &str, cfg: &PipelineConfig, plugins: &Plugins) -> String {
     let mut v = Vec::new();
     for (s, p) in cfg

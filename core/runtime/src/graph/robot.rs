@@ -68,7 +68,7 @@ pub(super) fn load_robot(
         diags.push(
             Diagnostic::new(format!("the robot description `{path}` is a URDF; `robot:` names the thesis arm's description (RON), which its closed-form stages (sim_ft_sensor, frame_rotation, detour, safety, ik, sim_drive) read"))
                 .at_opt(file.top_field("robot"))
-                .help("for an arm described by a URDF, give the URDF to the stages that take one — `chain_ik` and `chain_sim_drive`, `config: (urdf: \"robots/ur5e.urdf\", …)`, as arm.ron does — and leave `robot:` out or name robots/thesis_arm.ron"),
+                .help("for an arm described by a URDF, give the URDF to the stages that take one — `chain_ik`, `chain_sim_drive` and `chain_frame_rotation`, `config: (urdf: \"robots/ur5e.urdf\", …)`, as arm.ron does — and leave `robot:` out or name robots/thesis_arm.ron"),
         );
         return None;
     }
