@@ -214,6 +214,32 @@ impl Chain {
         Ok(chain)
     }
 
+    /// The joint values a stage's `start` (or `name`d) config gives for this arm, `urdf` the
+    /// file for messages: its list (the middle of each range when empty), one finite value per
+    /// movable joint within its range, else what is wrong.
+    pub fn start_joints(
+        &self,
+        values: &JointValues,
+        name: &str,
+        urdf: &str,
+    ) -> Result<Vec<f64>, String> {
+        let q = values.values().map_err(|e| format!("`{name}`: {e}"))?;
+        let q = if q.is_empty() { self.mid_range() } else { q };
+        let n = self.dof();
+        if q.len() != n {
+            return Err(format!("`{name}` has {} joints; {urdf} has {n}", q.len()));
+        }
+        for (k, (v, j)) in q.iter().zip(self.movable()).enumerate() {
+            let (lo, hi) = j.limits;
+            if !(v.is_finite() && lo <= *v && *v <= hi) {
+                return Err(format!(
+                    "`{name}` joint {k} = {v} is outside its range {lo} … {hi}"
+                ));
+            }
+        }
+        Ok(q)
+    }
+
     /// The middle of each movable joint's range (±π for a joint without limits, clipped to
     /// ±3): a posture away from every limit.
     pub fn mid_range(&self) -> Vec<f64> {

@@ -17,6 +17,8 @@ pub mod robot;
 pub mod scenario;
 pub mod units;
 pub mod urdf;
+pub mod wrist;
 
 pub use kinematics::{ArmGeometry, IkError, JointLimits};
 pub use robot::{Drives, Robot, SensorMount, THESIS_ARM_RON, Tool, thesis_context};
+pub use wrist::{ArmJoints, ChainArm, ThesisArm, WristKinematics};

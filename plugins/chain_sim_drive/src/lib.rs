@@ -101,27 +101,11 @@ impl Stage for ChainSimDrive {
         f.within("time_constant_s", c.time_constant_s, 0.0, 10.0, "s")?;
         f.count("max_stale_ticks", c.max_stale_ticks, 1000, "periods")?;
         let chain = Chain::load_arm(&c.urdf, c.tip.as_deref())?;
-        let n = chain.dof();
         let limits: Vec<(f64, f64, f64)> = chain
             .movable()
             .map(|j| (j.limits.0, j.limits.1, j.max_speed))
             .collect();
-        let q = c.start.values().map_err(|e| format!("`start`: {e}"))?;
-        let q = if q.is_empty() { chain.mid_range() } else { q };
-        if q.len() != n {
-            return Err(StageError::new(format!(
-                "`start` has {} joints; {} has {n}",
-                q.len(),
-                c.urdf
-            )));
-        }
-        for (k, (v, (lo, hi, _))) in q.iter().zip(&limits).enumerate() {
-            if !(v.is_finite() && lo <= v && v <= hi) {
-                return Err(StageError::new(format!(
-                    "`start` joint {k} = {v} is outside its range {lo} … {hi}"
-                )));
-            }
-        }
+        let q = chain.start_joints(&c.start, "start", &c.urdf)?;
         Ok(ChainSimDrive {
             c,
             limits,

@@ -3,14 +3,61 @@
 //! free-mass model from rest, `x_n = x_o + gain · F·Δt²/(M + B·Δt)`, so it lies on the free
 //! side of the contact. With Δt = 10 ms that step is sub-millimetre; `gain` makes the retreat a
 //! useful distance, capped at `max_retreat_m` and clamped into the reachable workspace.
+//!
+//! The same source builds `chain_detour` (feature `chain`, plugins/chain_detour): the rule on
+//! any serial arm from its URDF (`urdf`, `tip`: the wrist link), the wrist by its chain's FK,
+//! the workspace the ball its links reach.
 
 use nalgebra::Vector3;
+use pliant_arm::WristKinematics;
 use pliant_arm::admittance::detour_displacement;
-use pliant_arm::{ArmGeometry, Robot};
 use pliant_sdk::{
-    Context, DetourProposal, Fields, JointState, ModeReport, Stage, StageError, Tick, Wrench,
-    inputs, outputs, parse_config,
+    Context, DetourProposal, Fields, ModeReport, Stage, StageError, Tick, Wrench, inputs, outputs,
+    parse_config,
 };
+
+/// The thesis arm, from the pipeline's robot description.
+#[cfg(not(feature = "chain"))]
+mod arm {
+    pub use pliant_arm::ThesisArm as Arm;
+    pub use pliant_sdk::JointState as Joints;
+
+    pub fn load(
+        _: &super::DetourThesisConfig,
+        context: &pliant_sdk::Context<'_>,
+    ) -> Result<Arm, pliant_sdk::StageError> {
+        Ok(Arm::of(&pliant_arm::Robot::from_context(context)?))
+    }
+
+    pub fn joints(_: &Arm, j: &Joints) -> Option<[f64; 4]> {
+        Some(j.position)
+    }
+
+    pub const USES_ROBOT: bool = true;
+}
+
+/// Any serial arm, from the URDF the config names.
+#[cfg(feature = "chain")]
+mod arm {
+    pub use pliant_arm::ChainArm as Arm;
+    pub use pliant_sdk::ArmJointState as Joints;
+
+    pub fn load(
+        c: &super::DetourThesisConfig,
+        _: &pliant_sdk::Context<'_>,
+    ) -> Result<Arm, pliant_sdk::StageError> {
+        Ok(Arm::new(pliant_arm::chain::Chain::load_arm(
+            &c.urdf,
+            c.tip.as_deref(),
+        )?))
+    }
+
+    pub fn joints(arm: &Arm, j: &Joints) -> Option<pliant_arm::ArmJoints> {
+        arm.joints_of(j)
+    }
+
+    pub const USES_ROBOT: bool = false;
+}
 
 /// Configuration of `detour_thesis`.
 #[derive(serde::Deserialize)]
@@ -27,8 +74,14 @@ pub struct DetourThesisConfig {
     /// Longest retreat [m] (above 0, at most 0.5).
     pub max_retreat_m: f64,
     /// Distance kept from the workspace boundary [m] (0…0.5). The workspace is the arm's of
-    /// the pipeline's robot description.
+    /// the pipeline's robot description (`chain_detour`: the ball its URDF's links reach).
     pub workspace_margin_m: f64,
+    /// `chain_detour`: the arm's URDF.
+    #[cfg(feature = "chain")]
+    pub urdf: String,
+    /// `chain_detour`: the wrist link (the URDF's last link when `None`).
+    #[cfg(feature = "chain")]
+    pub tip: Option<String>,
 }
 
 impl Default for DetourThesisConfig {
@@ -40,13 +93,17 @@ impl Default for DetourThesisConfig {
             gain: 400.0,
             max_retreat_m: 0.08,
             workspace_margin_m: 0.01,
+            #[cfg(feature = "chain")]
+            urdf: String::new(),
+            #[cfg(feature = "chain")]
+            tip: None,
         }
     }
 }
 
 inputs! {
     /// Contact wrench (base frame), joints and mode (feedback edges).
-    pub struct DetourInputs { wrench: Wrench, joints: JointState, mode: ModeReport }
+    pub struct DetourInputs { wrench: Wrench, joints: arm::Joints, mode: ModeReport }
 }
 outputs! {
     /// The proposed detour point.
@@ -56,7 +113,7 @@ outputs! {
 /// The stage.
 pub struct DetourThesis {
     config: DetourThesisConfig,
-    geometry: ArmGeometry,
+    arm: arm::Arm,
 }
 
 impl DetourThesis {
@@ -68,7 +125,7 @@ impl DetourThesis {
         if d.norm() > c.max_retreat_m {
             d *= c.max_retreat_m / d.norm();
         }
-        self.geometry
+        self.arm
             .clamp_to_workspace(&(x_o + d), c.workspace_margin_m)
     }
 }
@@ -77,7 +134,7 @@ impl Stage for DetourThesis {
     type Inputs<'a> = DetourInputs<'a>;
     type Outputs<'a> = DetourOutputs<'a>;
 
-    const USES_ROBOT: bool = true;
+    const USES_ROBOT: bool = arm::USES_ROBOT;
 
     fn create(text: &str, context: &Context<'_>) -> Result<Self, StageError> {
         let c: DetourThesisConfig = parse_config(text)?;
@@ -88,10 +145,9 @@ impl Stage for DetourThesis {
         f.within("gain", c.gain, 0.0, 1e6, "")?;
         f.positive("max_retreat_m", c.max_retreat_m, 0.5, "m")?;
         f.within("workspace_margin_m", c.workspace_margin_m, 0.0, 0.5, "m")?;
-        let robot = Robot::from_context(context)?;
         Ok(DetourThesis {
+            arm: arm::load(&c, context)?,
             config: c,
-            geometry: robot.geometry,
         })
     }
 
@@ -101,14 +157,15 @@ impl Stage for DetourThesis {
         inputs: DetourInputs<'_>,
         mut outputs: DetourOutputs<'_>,
     ) -> Result<(), StageError> {
-        let (Some(w), Some(_)) = (inputs.wrench.fresh(), inputs.joints.latest()) else {
+        let (Some(w), Some(j)) = (inputs.wrench.fresh(), inputs.joints.latest()) else {
             return Ok(());
         };
         let f = Vector3::from(w.force);
-        if !f.iter().all(|v| v.is_finite()) {
+        // (`chain_detour`: joints of another arm, or not finite, propose nothing)
+        let (true, Some(q)) = (f.iter().all(|v| v.is_finite()), arm::joints(&self.arm, j)) else {
             return Ok(());
-        }
-        let x_o = self.geometry.fk(&inputs.joints.get().position);
+        };
+        let x_o = self.arm.position(&q);
         outputs.proposal.put(DetourProposal {
             point: self.detour_point(&x_o, &f).into(),
             valid: 1,
@@ -118,9 +175,12 @@ impl Stage for DetourThesis {
     }
 }
 
+#[cfg(not(feature = "chain"))]
 pliant_sdk::export_stage!(DetourThesis, "detour_thesis");
+#[cfg(feature = "chain")]
+pliant_sdk::export_stage!(DetourThesis, "chain_detour");
 
-#[cfg(test)]
+#[cfg(all(test, not(feature = "chain")))]
 mod tests {
     use super::*;
 
@@ -155,5 +215,44 @@ mod tests {
         let p = s.detour_point(&x, &Vector3::new(0.0, 0.0, -50.0));
         assert!(p.norm() <= 0.522 - 0.01 + 1e-12);
         assert!((p - x).norm() <= 0.08 + 1e-12);
+    }
+}
+
+#[cfg(all(test, feature = "chain"))]
+mod chain_tests {
+    use super::*;
+
+    fn ur5e(config: &str) -> DetourThesis {
+        let urdf = concat!(env!("CARGO_MANIFEST_DIR"), "/../../robots/ur5e.urdf");
+        DetourThesis::create(
+            &format!("(urdf: {urdf:?}, tip: Some(\"flange\"), {config})"),
+            &pliant_arm::thesis_context(),
+        )
+        .unwrap()
+    }
+
+    #[test]
+    fn on_the_ur5e_the_detour_point_is_the_thesis_rule_from_the_flange() {
+        let s = ur5e("gain: 1.0, max_retreat_m: 0.5");
+        let x = Vector3::new(0.4, 0.1, 0.3);
+        let f = Vector3::new(-3.0, 1.0, 0.0);
+        let d = s.detour_point(&x, &f) - x;
+        assert!((d - f * (1e-4 / 2.2)).norm() < 1e-15);
+    }
+
+    #[test]
+    fn on_the_ur5e_the_retreat_stays_in_the_ball_its_links_reach() {
+        let s = ur5e("gain: 1e6");
+        let x = Vector3::new(0.0, 0.0, s.arm.reach - 0.02);
+        let p = s.detour_point(&x, &Vector3::new(0.0, 0.0, 50.0));
+        assert!(p.norm() <= s.arm.reach - 0.01 + 1e-12);
+    }
+
+    #[test]
+    fn a_missing_urdf_is_said_with_what_to_write() {
+        let e = DetourThesis::create("()", &pliant_arm::thesis_context())
+            .err()
+            .expect("refused");
+        assert!(e.message.contains("urdf: \"robots/ur5e.urdf\""), "{e:?}");
     }
 }

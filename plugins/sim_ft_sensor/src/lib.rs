@@ -6,15 +6,72 @@
 //! bias, seeded Gaussian noise, 16-bit saturation and scripted faults. It asks the runtime to
 //! stop when the scenario ends. The arm and the sensor's mounting come from the pipeline's
 //! robot description: the simulated world is the arm the other stages drive.
+//!
+//! The same source builds `chain_sim_sensor` (feature `chain`, plugins/chain_sim_sensor): the
+//! sensor on any serial arm from its URDF (`urdf`, `sensor_link`; the wrist point and the
+//! sensor's orientation are that link's frame by the chain's FK; `start`: the joints before
+//! the first are measured, as the drive's `start`). A scenario's places are in the arm's base
+//! frame: one written for the thesis arm is not one for another arm.
 
 use nalgebra::{Matrix3, Vector3};
-use pliant_arm::kinematics::mounting_rotation;
+use pliant_arm::WristKinematics;
 use pliant_arm::scenario::{FaultKind, Scenario, World};
 use pliant_arm::units::THESIS_FORCE_GAINS_N_PER_COUNT;
-use pliant_arm::{ArmGeometry, Robot};
 use pliant_sdk::{
-    Context, Fields, JointState, RawCounts, Stage, StageError, Tick, inputs, outputs, parse_config,
+    Context, Fields, RawCounts, Stage, StageError, Tick, inputs, outputs, parse_config,
 };
+
+/// The thesis arm, from the pipeline's robot description.
+#[cfg(not(feature = "chain"))]
+mod arm {
+    pub use pliant_arm::ThesisArm as Arm;
+    pub use pliant_sdk::JointState as Joints;
+
+    /// The arm and the joints it starts at (the scenario's start, solved).
+    pub fn load(
+        _: &super::SimSensorConfig,
+        context: &pliant_sdk::Context<'_>,
+        scenario: &pliant_arm::scenario::Scenario,
+    ) -> Result<(Arm, [f64; 4]), pliant_sdk::StageError> {
+        let robot = pliant_arm::Robot::from_context(context)?;
+        let start = robot.joints_at(scenario.start)?;
+        Ok((Arm::of(&robot), start))
+    }
+
+    pub fn joints(_: &Arm, j: &Joints) -> Option<[f64; 4]> {
+        Some(j.position)
+    }
+
+    pub const USES_ROBOT: bool = true;
+}
+
+/// Any serial arm, from the URDF the config names.
+#[cfg(feature = "chain")]
+mod arm {
+    pub use pliant_arm::ChainArm as Arm;
+    pub use pliant_sdk::ArmJointState as Joints;
+
+    /// The arm (base to the sensor's link) and the joints it starts at (`start`).
+    pub fn load(
+        c: &super::SimSensorConfig,
+        _: &pliant_sdk::Context<'_>,
+        _: &pliant_arm::scenario::Scenario,
+    ) -> Result<(Arm, pliant_arm::ArmJoints), pliant_sdk::StageError> {
+        let link = (!c.sensor_link.is_empty()).then_some(c.sensor_link.as_str());
+        let chain = pliant_arm::chain::Chain::load_arm(&c.urdf, link)?;
+        let start = chain.start_joints(&c.start, "start", &c.urdf)?;
+        Ok((Arm::new(chain), pliant_arm::ArmJoints::of(&start)))
+    }
+
+    pub fn joints(arm: &Arm, j: &Joints) -> Option<pliant_arm::ArmJoints> {
+        arm.joints_of(j)
+    }
+
+    pub const USES_ROBOT: bool = false;
+}
+
+/// One set of the arm's joint values.
+type Joints = <arm::Arm as WristKinematics>::Joints;
 
 /// Configuration of `sim_ft_sensor`.
 #[derive(serde::Deserialize)]
@@ -30,6 +87,15 @@ pub struct SimSensorConfig {
     /// A folder to write what became of the scenario's free bodies into, at the end
     /// (`world.summary.ron`: whether each bottle rocked, slid or tipped over); `None`: nowhere.
     pub report_dir: Option<String>,
+    /// `chain_sim_sensor`: the arm's URDF.
+    #[cfg(feature = "chain")]
+    pub urdf: String,
+    /// `chain_sim_sensor`: the link the sensor measures in (the URDF's last link when empty).
+    #[cfg(feature = "chain")]
+    pub sensor_link: String,
+    /// `chain_sim_sensor`: the joints before the first are measured (the drive's `start`).
+    #[cfg(feature = "chain")]
+    pub start: pliant_arm::chain::JointValues,
 }
 
 impl Default for SimSensorConfig {
@@ -40,13 +106,19 @@ impl Default for SimSensorConfig {
             gains: [g[0], g[1], g[2], g[0] * 0.01, g[1] * 0.01, g[2] * 0.01],
             full_scale_counts: 32767,
             report_dir: None,
+            #[cfg(feature = "chain")]
+            urdf: String::new(),
+            #[cfg(feature = "chain")]
+            sensor_link: String::new(),
+            #[cfg(feature = "chain")]
+            start: Default::default(),
         }
     }
 }
 
 inputs! {
     /// The measured joints (a feedback edge from the drive).
-    pub struct SimSensorInputs { joints: JointState }
+    pub struct SimSensorInputs { joints: arm::Joints }
 }
 outputs! {
     /// Raw sensor counts.
@@ -56,12 +128,11 @@ outputs! {
 /// The stage.
 pub struct SimFtSensor {
     config: SimSensorConfig,
-    geometry: ArmGeometry,
+    arm: arm::Arm,
     scenario: Scenario,
     /// The free bodies (bottles) and their state.
     world: World,
-    mounting: Matrix3<f64>,
-    start_joints: [f64; 4],
+    start_joints: Joints,
     last_wrist: Option<Vector3<f64>>,
     rng: u64,
     sample: u32,
@@ -83,11 +154,8 @@ impl SimFtSensor {
     }
 
     /// Counts for a base-frame force at joint angles `q` (no noise, no faults).
-    pub fn counts_for(&self, force_base: &Vector3<f64>, q: &[f64; 4]) -> [i32; 6] {
-        self.counts_at(
-            force_base,
-            &self.geometry.sensor_orientation(q, &self.mounting),
-        )
+    pub fn counts_for(&self, force_base: &Vector3<f64>, q: &Joints) -> [i32; 6] {
+        self.counts_at(force_base, &self.arm.wrist(q).1)
     }
 
     /// Counts for a base-frame force with the sensor at orientation `r` (base ← sensor).
@@ -145,7 +213,7 @@ impl Stage for SimFtSensor {
     type Inputs<'a> = SimSensorInputs<'a>;
     type Outputs<'a> = SimSensorOutputs<'a>;
 
-    const USES_ROBOT: bool = true;
+    const USES_ROBOT: bool = arm::USES_ROBOT;
     /// Where the scenario's first two bottles are (0 for a bottle the scenario lacks): the
     /// centre of each cylinder [m] and the unit direction of its axis (what a 3-D view poses
     /// it by; `pliant record` and `pliant view` draw it).
@@ -167,14 +235,12 @@ impl Stage for SimFtSensor {
             i32::MAX as f64,
             "counts",
         )?;
-        let robot = Robot::from_context(context)?;
         let scenario = Scenario::load(&config.scenario)?;
-        let start_joints = robot.joints_at(scenario.start)?;
+        let (arm, start_joints) = arm::load(&config, context, &scenario)?;
         let world = World::new(&scenario);
         Ok(SimFtSensor {
             world,
-            mounting: mounting_rotation(robot.sensor.mounting_rpy),
-            geometry: robot.geometry,
+            arm,
             rng: scenario.seed.max(1),
             config,
             scenario,
@@ -244,14 +310,15 @@ impl Stage for SimFtSensor {
         if t >= self.scenario.duration_s {
             tick.request_stop();
         }
+        // (`chain_sim_sensor`: joints of another arm count as none)
         let q = inputs
             .joints
             .latest()
-            .map_or(self.start_joints, |joints| joints.position);
+            .and_then(|joints| arm::joints(&self.arm, joints))
+            .unwrap_or(self.start_joints);
         // Position and sensor orientation from one FK (the orientation as
         // `ArmGeometry::sensor_orientation` gives it).
-        let (p, wrist) = self.geometry.wrist_pose(&q);
-        let sensor = wrist * self.mounting;
+        let (p, sensor) = self.arm.wrist(&q);
         let v = self
             .last_wrist
             .map_or(Vector3::zeros(), |last| (p - last) / tick.dt());
@@ -305,9 +372,12 @@ impl Stage for SimFtSensor {
     }
 }
 
+#[cfg(not(feature = "chain"))]
 pliant_sdk::export_stage!(SimFtSensor, "sim_ft_sensor");
+#[cfg(feature = "chain")]
+pliant_sdk::export_stage!(SimFtSensor, "chain_sim_sensor");
 
-#[cfg(test)]
+#[cfg(all(test, not(feature = "chain")))]
 mod tests {
     use super::*;
     use pliant_sdk::testing::TestStage;
@@ -387,5 +457,77 @@ mod tests {
         .err()
         .unwrap();
         assert!(e.contains("cannot read scenario `nowhere.ron`"), "{e}");
+    }
+}
+
+#[cfg(all(test, feature = "chain"))]
+mod chain_tests {
+    use super::*;
+    use pliant_sdk::ArmJointState;
+    use pliant_sdk::testing::TestStage;
+
+    const HOME: [f64; 6] = [0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0];
+
+    fn sensor(scenario_text: &str, name: &str) -> (TestStage<SimFtSensor>, std::path::PathBuf) {
+        let path = std::env::temp_dir().join(format!(
+            "pliant-chain-sensor-{name}-{}.ron",
+            std::process::id()
+        ));
+        std::fs::write(&path, scenario_text).unwrap();
+        let urdf = concat!(env!("CARGO_MANIFEST_DIR"), "/../../robots/ur5e.urdf");
+        let t = TestStage::<SimFtSensor>::new(&format!(
+            "(scenario: {path:?}, urdf: {urdf:?}, sensor_link: \"flange\", start: {HOME:?})"
+        ))
+        .unwrap();
+        (t, path)
+    }
+
+    #[test]
+    fn on_the_ur5e_an_obstacle_at_the_flange_is_felt_along_its_normal_in_the_sensor_frame() {
+        // The flange at the start joints, found by the chain: a sphere 1 cm into it from +z.
+        let urdf = concat!(env!("CARGO_MANIFEST_DIR"), "/../../robots/ur5e.urdf");
+        let arm = pliant_arm::ChainArm::new(
+            pliant_arm::chain::Chain::load(urdf, Some("flange")).unwrap(),
+        );
+        let (p, r) = arm.wrist(&pliant_arm::ArmJoints::of(&HOME));
+        let centre = p + Vector3::new(0.0, 0.0, 0.04);
+        let (mut t, path) = sensor(
+            &format!(
+                "Scenario(start: ({}, {}, {}), duration_s: 1.0, obstacles: [Sphere(center: ({}, {}, {}), radius: 0.05, stiffness: 1000.0, damping: 0.0)])",
+                p.x, p.y, p.z, centre.x, centre.y, centre.z
+            ),
+            "sphere",
+        );
+        let mut joints = ArmJointState::default();
+        joints.position[..6].copy_from_slice(&HOME);
+        joints.count = 6;
+        t.set_input("joints", joints);
+        t.step().unwrap();
+        let c = t.output::<RawCounts>("counts").unwrap();
+        let g = THESIS_FORCE_GAINS_N_PER_COUNT;
+        let f_sensor = Vector3::new(
+            c.counts[0] as f64 * g[0],
+            c.counts[1] as f64 * g[1],
+            c.counts[2] as f64 * g[2],
+        );
+        // 1 cm into a 1000 N/m sphere: 10 N pushing the flange down (−z, base frame).
+        let f_base = r * f_sensor;
+        assert!(
+            (f_base - Vector3::new(0.0, 0.0, -10.0)).norm() < 0.1,
+            "{f_base:?}"
+        );
+        std::fs::remove_file(path).ok();
+    }
+
+    #[test]
+    fn a_start_that_does_not_fit_the_arm_is_refused() {
+        let urdf = concat!(env!("CARGO_MANIFEST_DIR"), "/../../robots/ur5e.urdf");
+        let scenario = concat!(env!("CARGO_MANIFEST_DIR"), "/../../scenarios/detour_1.ron");
+        let e = TestStage::<SimFtSensor>::create(&format!(
+            "(scenario: {scenario:?}, urdf: {urdf:?}, start: [0.0])"
+        ))
+        .err()
+        .expect("refused");
+        assert!(e.contains("`start` has 1 joints"), "{e}");
     }
 }
