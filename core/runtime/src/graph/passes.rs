@@ -940,7 +940,7 @@ fn port_list(lead: &str, ports: &[plugin::PortInfo]) -> String {
 /// The thesis arm's stages and their counterparts for any arm from its URDF (`ArmJointState`,
 /// `ArmJointCommand` instead of the thesis's four-joint `JointState`, `JointCommand`).
 const ARM_COUNTERPARTS: [(&str, &str); 5] = [
-    ("ik", "chain_ik"),
+    ("ik", "chain_reference_ik"),
     ("sim_drive", "chain_sim_drive"),
     ("frame_rotation", "chain_frame_rotation"),
     ("sim_ft_sensor", "chain_sim_sensor"),
