@@ -8,14 +8,76 @@
 //! category-2 stop, power kept — until the inputs are healthy again, then standby).
 //! Events: [`SafetyEvent`], in `ModeReport::event`. Both are named constants of the message
 //! catalog (pliant-sdk), so every tool and test speaks of them by name.
+//!
+//! The same source builds `chain_safety` (feature `chain`, plugins/chain_safety): the machine
+//! on any serial arm from its URDF (`urdf`, `tip`: the wrist link) — a target's reach and the
+//! joint ranges along its path checked by solving the arm's chain (damped least squares within
+//! the ranges), the workspace the ball its links reach. The reference it publishes carries no
+//! joints for such an arm (`solved: 0`): `chain_reference_ik` solves it.
 
 use nalgebra::Vector3;
-use pliant_arm::{ArmGeometry, JointLimits, Robot};
+use pliant_arm::WristKinematics;
 use pliant_sdk::{
-    CartesianTarget, Context, DetourProposal, FaultCause, Fields, JointState, ModeReport,
-    MotionLimits, SafetyEvent, SafetyMode, Stage, StageError, TargetRefusal, Tick, Twist, Wrench,
-    WristReference, inputs, outputs, parse_config,
+    CartesianTarget, Context, DetourProposal, FaultCause, Fields, ModeReport, MotionLimits,
+    SafetyEvent, SafetyMode, Stage, StageError, TargetRefusal, Tick, Twist, Wrench, WristReference,
+    inputs, outputs, parse_config,
 };
+
+/// The thesis arm, from the pipeline's robot description.
+#[cfg(not(feature = "chain"))]
+mod arm {
+    pub use pliant_arm::ThesisArm as Arm;
+    pub use pliant_sdk::JointState as Joints;
+
+    pub fn load(
+        _: &super::SafetyConfig,
+        context: &pliant_sdk::Context<'_>,
+    ) -> Result<Arm, pliant_sdk::StageError> {
+        Ok(Arm::of(&pliant_arm::Robot::from_context(context)?))
+    }
+
+    pub fn joints(_: &Arm, j: &Joints) -> Option<[f64; 4]> {
+        Some(j.position)
+    }
+
+    /// The reference's joints and `solved` flag.
+    pub fn reference_joints(q: Option<[f64; 4]>) -> ([f64; 4], u32) {
+        (q.unwrap_or_default(), q.is_some() as u32)
+    }
+
+    pub const USES_ROBOT: bool = true;
+}
+
+/// Any serial arm, from the URDF the config names.
+#[cfg(feature = "chain")]
+mod arm {
+    pub use pliant_arm::ChainArm as Arm;
+    pub use pliant_sdk::ArmJointState as Joints;
+
+    pub fn load(
+        c: &super::SafetyConfig,
+        _: &pliant_sdk::Context<'_>,
+    ) -> Result<Arm, pliant_sdk::StageError> {
+        Ok(Arm::new(pliant_arm::chain::Chain::load_arm(
+            &c.urdf,
+            c.tip.as_deref(),
+        )?))
+    }
+
+    pub fn joints(arm: &Arm, j: &Joints) -> Option<pliant_arm::ArmJoints> {
+        arm.joints_of(j)
+    }
+
+    /// (A reference carries the thesis arm's four joints only: none here.)
+    pub fn reference_joints(_: Option<pliant_arm::ArmJoints>) -> ([f64; 4], u32) {
+        ([0.0; 4], 0)
+    }
+
+    pub const USES_ROBOT: bool = false;
+}
+
+/// One set of the arm's joint values.
+type Joints = <arm::Arm as WristKinematics>::Joints;
 
 /// Configuration of `safety`. The arm (geometry, joint ranges) comes from the pipeline's robot
 /// description; speed, acceleration and threshold are bounded by its motion ceilings.
@@ -46,6 +108,12 @@ pub struct SafetyConfig {
     pub workspace_margin_m: f64,
     /// Where the arm stops on a contact.
     pub contact_stop: ContactStop,
+    /// `chain_safety`: the arm's URDF.
+    #[cfg(feature = "chain")]
+    pub urdf: String,
+    /// `chain_safety`: the wrist link (the URDF's last link when `None`).
+    #[cfg(feature = "chain")]
+    pub tip: Option<String>,
 }
 
 /// Where the arm stops on a contact (docs/results/contact-vs-rate.md measures both).
@@ -75,13 +143,17 @@ impl Default for SafetyConfig {
             recover_s: 0.2,
             workspace_margin_m: 0.005,
             contact_stop: ContactStop::HoldReference,
+            #[cfg(feature = "chain")]
+            urdf: String::new(),
+            #[cfg(feature = "chain")]
+            tip: None,
         }
     }
 }
 
 inputs! {
     /// Base-frame wrench, compliant velocity, detour proposal, target and joints (feedback).
-    pub struct SafetyInputs { wrench: Wrench, twist: Twist, detour: DetourProposal, target: CartesianTarget, joints: JointState }
+    pub struct SafetyInputs { wrench: Wrench, twist: Twist, detour: DetourProposal, target: CartesianTarget, joints: arm::Joints }
 }
 outputs! {
     /// The wrist reference for IK and the mode report.
@@ -91,17 +163,15 @@ outputs! {
 /// The stage.
 pub struct Safety {
     c: SafetyConfig,
-    /// The arm, from the robot description.
-    geometry: ArmGeometry,
-    /// Its joint ranges, for checking targets.
-    joints: JointLimits,
+    /// The arm (its kinematics and joint ranges), from its description.
+    arm: arm::Arm,
     /// The ceilings in force (a target's speed is checked against them).
     limits: MotionLimits,
     mode: SafetyMode,
     reference: Option<Vector3<f64>>,
     /// The joints of the last reference published with a solution: the seed of the next
     /// solve, as the IK stage seeds with its last command (so its command does not change).
-    solution: Option<[f64; 4]>,
+    solution: Option<Joints>,
     speed: f64,
     target: Option<(Vector3<f64>, f64, u32)>,
     last_target_id: u32,
@@ -163,15 +233,12 @@ impl Safety {
     }
 
     /// Says why target `t` was refused (at joints `q`), with its numbers.
-    fn say_refusal(&mut self, refusal: TargetRefusal, t: &CartesianTarget, q: &[f64; 4]) {
+    fn say_refusal(&mut self, refusal: TargetRefusal, t: &CartesianTarget, q: &Joints) {
         let id = f64::from(t.id);
         let [x, y, z] = t.position;
         let ceiling = self.limits.cartesian_speed().value;
         let mm = |m: f64| (m * 1e4).round() / 10.0;
-        let reach = match self
-            .geometry
-            .ik(&Vector3::from(t.position), q, &self.joints)
-        {
+        let reach = match self.arm.solve(&Vector3::from(t.position), q) {
             Err(pliant_arm::IkError::OutOfReach { distance, min, max }) => {
                 Some([id, mm(distance), mm(min), mm(max)])
             }
@@ -227,10 +294,10 @@ impl Safety {
         &self,
         from: &Vector3<f64>,
         goal: &Vector3<f64>,
-        q: &[f64; 4],
+        q: &Joints,
     ) -> Result<(), (TargetRefusal, String)> {
         // The target itself first, so its own problem (reach, joint limit) is what is said.
-        self.geometry.ik(goal, q, &self.joints).map_err(|e| {
+        self.arm.solve(goal, q).map_err(|e| {
             let why = match e {
                 pliant_arm::IkError::OutOfReach { .. } => TargetRefusal::OUT_OF_REACH,
                 pliant_arm::IkError::NotFinite => TargetRefusal::NOT_FINITE,
@@ -241,7 +308,7 @@ impl Safety {
         let mut q = *q;
         for k in 1..=20 {
             let p = from + (goal - from) * (k as f64 / 20.0);
-            q = self.geometry.ik(&p, &q, &self.joints).map_err(|e| {
+            q = self.arm.solve(&p, &q).map_err(|e| {
                 (
                     TargetRefusal::PATH_LEAVES_WORKSPACE,
                     format!("the straight path to it leaves the workspace: {e}"),
@@ -292,7 +359,7 @@ impl Stage for Safety {
     type Inputs<'a> = SafetyInputs<'a>;
     type Outputs<'a> = SafetyOutputs<'a>;
 
-    const USES_ROBOT: bool = true;
+    const USES_ROBOT: bool = arm::USES_ROBOT;
     const EVENTS: &'static [&'static str] = &[
         "target #{} queued: the sensor is still taring (or the joints have not arrived); it is taken when the arm is ready",
         "target #{} rejected: the arm holds in a fault (stale, NaN or saturated inputs); send it again when the fault has cleared",
@@ -319,11 +386,9 @@ impl Stage for Safety {
         f.count("max_stale_ticks", c.max_stale_ticks, 1000, "periods")?;
         f.within("recover_s", c.recover_s, 0.0, 60.0, "s")?;
         f.within("workspace_margin_m", c.workspace_margin_m, 0.0, 0.5, "m")?;
-        let robot = Robot::from_context(context)?;
         Ok(Safety {
+            arm: arm::load(&c, context)?,
             c,
-            geometry: robot.geometry,
-            joints: robot.joints,
             limits,
             mode: SafetyMode::WAITING,
             reference: None,
@@ -347,12 +412,12 @@ impl Stage for Safety {
         i: SafetyInputs<'_>,
         mut o: SafetyOutputs<'_>,
     ) -> Result<(), StageError> {
-        let Some(joints) = i.joints.latest() else {
+        // (`chain_safety`: joints of another arm are none; the IK stage then holds too)
+        let Some(q) = i.joints.latest().and_then(|j| arm::joints(&self.arm, j)) else {
             return Ok(());
         };
-        let q = joints.position;
         if self.reference.is_none() {
-            self.reference = Some(self.geometry.fk(&q));
+            self.reference = Some(self.arm.position(&q));
         }
         let now = Now::of(tick, &q, self.solution.unwrap_or(q));
         let health = self.health(&i);
@@ -390,13 +455,13 @@ struct Now {
     time: f64,
     dt: f64,
     /// The measured joints.
-    q: [f64; 4],
+    q: Joints,
     /// The joints the next solve starts from (the last reference's, else the measured).
-    seed: [f64; 4],
+    seed: Joints,
 }
 
 impl Now {
-    fn of(tick: &Tick, q: &[f64; 4], seed: [f64; 4]) -> Now {
+    fn of(tick: &Tick, q: &Joints, seed: Joints) -> Now {
         Now {
             seq: tick.seq(),
             time: tick.time(),
@@ -432,7 +497,7 @@ impl Health {
 #[derive(Default)]
 struct Moved {
     velocity: Vector3<f64>,
-    solved: Option<(Vector3<f64>, [f64; 4])>,
+    solved: Option<(Vector3<f64>, Joints)>,
 }
 
 impl Safety {
@@ -595,11 +660,9 @@ impl Safety {
         };
         let v = Vector3::from(tw.linear);
         let r = self.reference.expect("set") + v * now.dt;
-        let clamped = self
-            .geometry
-            .clamp_to_workspace(&r, self.c.workspace_margin_m);
+        let clamped = self.arm.clamp_to_workspace(&r, self.c.workspace_margin_m);
         // Yield only where the arm can go (joint limits included).
-        match self.geometry.ik(&clamped, &now.seed, &self.joints) {
+        match self.arm.solve(&clamped, &now.seed) {
             Ok(joints) => {
                 self.reference = Some(clamped);
                 Moved {
@@ -643,7 +706,7 @@ impl Safety {
             self.mode = SafetyMode::CONTACT;
             self.hold_until = now.time + self.c.hold_s;
             if self.c.contact_stop == ContactStop::AtMeasured {
-                self.reference = Some(self.geometry.fk(&now.q));
+                self.reference = Some(self.arm.position(&now.q));
             }
         }
         self.speed = 0.0;
@@ -688,27 +751,33 @@ impl Safety {
         tick.set_value(1, force.abs().max());
         let joints = match moved.solved {
             Some((p, joints)) if p == r => Some(joints),
-            _ => self.geometry.ik(&r, &now.seed, &self.joints).ok(),
+            _ => self.arm.solve(&r, &now.seed).ok(),
         };
         if joints.is_some() {
             self.solution = joints;
         }
+        let (joints, solved) = arm::reference_joints(joints);
         o.reference.put(WristReference {
             position: r.into(),
             velocity: moved.velocity.into(),
-            joints: joints.unwrap_or_default(),
-            solved: joints.is_some() as u32,
+            joints,
+            solved,
             ..Default::default()
         });
         o.mode.put(self.report);
     }
 }
 
+#[cfg(not(feature = "chain"))]
 pliant_sdk::export_stage!(Safety, "safety");
+#[cfg(feature = "chain")]
+pliant_sdk::export_stage!(Safety, "chain_safety");
 
-#[cfg(test)]
+#[cfg(all(test, not(feature = "chain")))]
 mod tests {
     use super::*;
+    use pliant_arm::{ArmGeometry, JointLimits};
+    use pliant_sdk::JointState;
     use pliant_sdk::testing::TestStage;
 
     /// A base-frame wrench of `force` [N], tared and valid.
@@ -1124,5 +1193,131 @@ mod tests {
         let m = t.output::<ModeReport>("mode").unwrap();
         assert_eq!(m.mode, SafetyMode::FAULT, "a wrench 4 ticks old is a fault");
         assert_eq!(m.fault, FaultCause::WRENCH_STALE);
+    }
+}
+
+#[cfg(all(test, feature = "chain"))]
+mod chain_tests {
+    use super::*;
+    use pliant_arm::{ArmJoints, ChainArm};
+    use pliant_sdk::ArmJointState;
+    use pliant_sdk::testing::TestStage;
+
+    const HOME: [f64; 6] = [0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0];
+
+    fn urdf() -> String {
+        format!("{}/../../robots/ur5e.urdf", env!("CARGO_MANIFEST_DIR"))
+    }
+
+    fn arm() -> ChainArm {
+        ChainArm::new(pliant_arm::chain::Chain::load(&urdf(), Some("flange")).unwrap())
+    }
+
+    fn joints(q: &[f64]) -> ArmJointState {
+        let mut j = ArmJointState {
+            count: q.len() as u32,
+            ..Default::default()
+        };
+        j.position[..q.len()].copy_from_slice(q);
+        j
+    }
+
+    fn target(id: u32, p: Vector3<f64>) -> CartesianTarget {
+        CartesianTarget {
+            position: p.into(),
+            id,
+            ..Default::default()
+        }
+    }
+
+    /// The UR5e at home, tared, in standby.
+    fn ready() -> TestStage<Safety> {
+        let mut t = TestStage::<Safety>::new(&format!(
+            "(urdf: {:?}, tip: Some(\"flange\"), speed_m_s: 0.1)",
+            urdf()
+        ))
+        .unwrap();
+        t.set_input(
+            "wrench",
+            Wrench {
+                frame: 1,
+                ..Default::default()
+            },
+        );
+        t.set_input("twist", Twist::default());
+        t.set_input("detour", DetourProposal::default());
+        t.clear_input("target");
+        t.set_input("joints", joints(&HOME));
+        t.step().unwrap();
+        t.step().unwrap();
+        assert_eq!(
+            t.output::<ModeReport>("mode").unwrap().mode,
+            SafetyMode::STANDBY
+        );
+        t
+    }
+
+    #[test]
+    fn on_the_ur5e_a_reachable_target_is_driven_to_along_a_line_at_the_speed() {
+        let mut t = ready();
+        let home = arm().position(&ArmJoints::of(&HOME));
+        let goal = home + Vector3::new(0.05, 0.03, -0.04);
+        t.set_input("target", target(1, goal));
+        t.step().unwrap();
+        let m = t.output::<ModeReport>("mode").unwrap();
+        assert_eq!(
+            (m.mode, m.event),
+            (SafetyMode::MOTION, SafetyEvent::TARGET_ACCEPTED)
+        );
+        let mut last = home;
+        for _ in 0..2000 {
+            t.step().unwrap();
+            let r = Vector3::from(t.output::<WristReference>("reference").unwrap().position);
+            assert!((r - last).norm() <= 0.1 * 1e-3 + 1e-12, "at most 0.1 m/s");
+            // On the straight line from home to the goal.
+            let along = (goal - home).normalize();
+            assert!(((r - home) - along * (r - home).dot(&along)).norm() < 1e-9);
+            last = r;
+            if t.output::<ModeReport>("mode").unwrap().mode == SafetyMode::STANDBY {
+                break;
+            }
+        }
+        assert_eq!(last, goal, "arrived");
+        let r = t.output::<WristReference>("reference").unwrap();
+        assert_eq!(r.solved, 0, "no thesis joints for another arm");
+    }
+
+    #[test]
+    fn on_the_ur5e_a_target_beyond_its_links_or_its_joint_ranges_is_refused_and_said() {
+        let mut t = ready();
+        t.set_input("target", target(2, Vector3::new(3.0, 0.0, 0.0)));
+        t.step().unwrap();
+        let m = t.output::<ModeReport>("mode").unwrap();
+        assert_eq!(
+            (m.mode, m.refusal),
+            (SafetyMode::STANDBY, TargetRefusal::OUT_OF_REACH)
+        );
+        assert!(
+            t.said()[0].starts_with("target #2 rejected: unreachable"),
+            "{:?}",
+            t.said()
+        );
+        // Within the ball of its links but not of the arm (the UR5e reaches ~0.9 m from its
+        // shoulder): no joints within the ranges put the flange there.
+        t.set_input("target", target(3, Vector3::new(1.1, 0.0, 0.16)));
+        t.step().unwrap();
+        let m = t.output::<ModeReport>("mode").unwrap();
+        assert_eq!(
+            (m.mode, m.refusal),
+            (SafetyMode::STANDBY, TargetRefusal::JOINT_LIMIT)
+        );
+    }
+
+    #[test]
+    fn on_the_ur5e_another_arms_joints_give_no_reference() {
+        let mut t = ready();
+        t.set_input("joints", joints(&[0.0; 7]));
+        t.step().unwrap();
+        assert!(t.output::<WristReference>("reference").is_none());
     }
 }
