@@ -8,15 +8,89 @@
 //! row into a lock-free ring buffer (no file I/O, no lock, no system call in the loop). If the
 //! writer falls behind, rows are dropped
 //! and counted, never waited for; the summary says how many.
+//!
+//! The same source builds `chain_run_log` (feature `chain`, plugins/chain_run_log): the log of
+//! any serial arm from its URDF (`urdf`, `tip`: the wrist link), one CSV column per joint
+//! (`q1_rad` … or `_m` for a prismatic joint).
 
 use std::io::Write;
 
-use pliant_arm::{ArmGeometry, Robot};
+use pliant_arm::WristKinematics;
 use pliant_sdk::{
-    Context, JointState, ModeReport, SafetyEvent, SafetyMode, Stage, StageError, Tick, Wrench,
-    WristReference, inputs, outputs, parse_config,
+    Context, ModeReport, SafetyEvent, SafetyMode, Stage, StageError, Tick, Wrench, WristReference,
+    inputs, outputs, parse_config,
 };
 use plotters::prelude::*;
+
+/// The thesis arm, from the pipeline's robot description.
+#[cfg(not(feature = "chain"))]
+mod arm {
+    pub use pliant_arm::ThesisArm as Arm;
+    pub use pliant_sdk::JointState as Joints;
+
+    pub fn load(
+        _: &super::RunLogConfig,
+        context: &pliant_sdk::Context<'_>,
+    ) -> Result<Arm, pliant_sdk::StageError> {
+        Ok(Arm::of(&pliant_arm::Robot::from_context(context)?))
+    }
+
+    pub fn joints(_: &Arm, j: &Joints) -> Option<[f64; 4]> {
+        Some(j.position)
+    }
+
+    pub fn values(q: &[f64; 4]) -> &[f64] {
+        q
+    }
+
+    pub fn joint_header(_: &Arm) -> String {
+        "q1_rad,q2_rad,q3_rad,q4_rad".into()
+    }
+
+    pub const USES_ROBOT: bool = true;
+}
+
+/// Any serial arm, from the URDF the config names.
+#[cfg(feature = "chain")]
+mod arm {
+    pub use pliant_arm::ChainArm as Arm;
+    pub use pliant_sdk::ArmJointState as Joints;
+
+    pub fn load(
+        c: &super::RunLogConfig,
+        _: &pliant_sdk::Context<'_>,
+    ) -> Result<Arm, pliant_sdk::StageError> {
+        Ok(Arm::new(pliant_arm::chain::Chain::load_arm(
+            &c.urdf,
+            c.tip.as_deref(),
+        )?))
+    }
+
+    pub fn joints(arm: &Arm, j: &Joints) -> Option<pliant_arm::ArmJoints> {
+        arm.joints_of(j)
+    }
+
+    pub fn values(q: &pliant_arm::ArmJoints) -> &[f64] {
+        q.as_slice()
+    }
+
+    pub fn joint_header(arm: &Arm) -> String {
+        arm.chain
+            .movable()
+            .enumerate()
+            .map(|(k, j)| match j.motion {
+                pliant_arm::chain::Motion::Prismatic => format!("q{}_m", k + 1),
+                _ => format!("q{}_rad", k + 1),
+            })
+            .collect::<Vec<_>>()
+            .join(",")
+    }
+
+    pub const USES_ROBOT: bool = false;
+}
+
+/// One set of the arm's joint values.
+type Joints = <arm::Arm as WristKinematics>::Joints;
 
 /// Configuration of `run_log`.
 #[derive(serde::Deserialize)]
@@ -32,6 +106,12 @@ pub struct RunLogConfig {
     pub max_csv_mb: f64,
     /// The scenario file the run plays, if any: its obstacles are drawn on the path plot.
     pub scenario: Option<String>,
+    /// `chain_run_log`: the arm's URDF.
+    #[cfg(feature = "chain")]
+    pub urdf: String,
+    /// `chain_run_log`: the wrist link (the URDF's last link when `None`).
+    #[cfg(feature = "chain")]
+    pub tip: Option<String>,
 }
 
 impl Default for RunLogConfig {
@@ -41,13 +121,17 @@ impl Default for RunLogConfig {
             plots: true,
             max_csv_mb: 256.0,
             scenario: None,
+            #[cfg(feature = "chain")]
+            urdf: String::new(),
+            #[cfg(feature = "chain")]
+            tip: None,
         }
     }
 }
 
 inputs! {
     /// What is logged.
-    pub struct RunLogInputs { mode: ModeReport, reference: WristReference, joints: JointState, wrench: Wrench }
+    pub struct RunLogInputs { mode: ModeReport, reference: WristReference, joints: arm::Joints, wrench: Wrench }
 }
 outputs! {
     /// No outputs.
@@ -62,7 +146,7 @@ struct Row {
     event: SafetyEvent,
     wrist: [f64; 3],
     reference: [f64; 3],
-    joints: [f64; 4],
+    joints: Joints,
     force: [f64; 3],
     collisions: u32,
     detours: u32,
@@ -91,7 +175,7 @@ struct TargetSummary {
 /// The stage.
 pub struct RunLog {
     config: RunLogConfig,
-    geometry: ArmGeometry,
+    arm: arm::Arm,
     /// The scenario's obstacles (drawn on the path plot).
     obstacles: Vec<pliant_arm::scenario::Obstacle>,
     rows_out: Option<rtrb::Producer<Row>>,
@@ -123,14 +207,14 @@ impl Stage for RunLog {
     type Inputs<'a> = RunLogInputs<'a>;
     type Outputs<'a> = RunLogOutputs<'a>;
 
-    const USES_ROBOT: bool = true;
+    const USES_ROBOT: bool = arm::USES_ROBOT;
 
     fn create(config: &str, context: &Context<'_>) -> Result<Self, StageError> {
         let text = config;
         let config: RunLogConfig = parse_config(text)?;
         pliant_sdk::Fields::of(text).within("max_csv_mb", config.max_csv_mb, 0.001, 1e5, "MB")?;
         // The arm's FK turns the measured joints into the wrist path of the plots.
-        let geometry = Robot::from_context(context)?.geometry;
+        let arm = arm::load(&config, context)?;
         if config.out_dir.is_empty() {
             return Err("out_dir must name a folder, for example \"runs/latest\"".into());
         }
@@ -145,7 +229,7 @@ impl Stage for RunLog {
         // Files are created in `start`, so `pliant check` (which only creates) writes nothing.
         Ok(RunLog {
             config,
-            geometry,
+            arm,
             obstacles,
             rows_out: None,
             writer: None,
@@ -181,17 +265,16 @@ impl Stage for RunLog {
         i: RunLogInputs<'_>,
         _o: RunLogOutputs<'_>,
     ) -> Result<(), StageError> {
-        let (Some(_), Some(_)) = (i.mode.latest(), i.joints.latest()) else {
+        // (`chain_run_log`: joints of another arm are not logged)
+        let (Some(_), Some(q)) = (
+            i.mode.latest(),
+            i.joints.latest().and_then(|j| arm::joints(&self.arm, j)),
+        ) else {
             return Ok(());
         };
-        let (m, q, r, w) = (
-            i.mode.get(),
-            i.joints.get().position,
-            i.reference.get().position,
-            i.wrench.get(),
-        );
+        let (m, r, w) = (i.mode.get(), i.reference.get().position, i.wrench.get());
         let t = tick.time();
-        let p: [f64; 3] = self.geometry.fk(&q).into();
+        let p: [f64; 3] = self.arm.position(&q).into();
         if let Some(lp) = self.last_pos {
             self.path_length +=
                 ((p[0] - lp[0]).powi(2) + (p[1] - lp[1]).powi(2) + (p[2] - lp[2]).powi(2)).sqrt();
@@ -298,12 +381,15 @@ impl RunLog {
         })?;
         let (rows_out, mut rows_in) = rtrb::RingBuffer::<Row>::new(1 << 16);
         let cap_bytes = (self.config.max_csv_mb * 1e6) as usize;
+        let header = format!(
+            "t_s,mode,event,x_m,y_m,z_m,ref_x_m,ref_y_m,ref_z_m,{},fx_n,fy_n,fz_n,collisions,detours\n",
+            arm::joint_header(&self.arm)
+        );
         let writer = std::thread::Builder::new()
             .name("run_log writer".into())
             .spawn(move || {
                 let mut csv = std::io::BufWriter::new(file);
                 let mut line = String::with_capacity(256);
-                let header = "t_s,mode,event,x_m,y_m,z_m,ref_x_m,ref_y_m,ref_z_m,q1_rad,q2_rad,q3_rad,q4_rad,fx_n,fy_n,fz_n,collisions,detours\n";
                 let (mut written, mut over_cap) = (header.len(), 0u64);
                 csv.write_all(header.as_bytes())?;
                 // Poll the lock-free ring: the stage never makes a system call to wake us.
@@ -313,10 +399,18 @@ impl RunLog {
                         use std::fmt::Write as _;
                         let (p, rf, q, f) = (r.wrist, r.reference, r.joints, r.force);
                         line.clear();
+                        let _ = write!(
+                            line,
+                            "{:.4},{},{},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},",
+                            r.t, r.mode.0, r.event.0, p[0], p[1], p[2], rf[0], rf[1], rf[2]
+                        );
+                        for v in arm::values(&q) {
+                            let _ = write!(line, "{v:.6},");
+                        }
                         let _ = writeln!(
                             line,
-                            "{:.4},{},{},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.9},{:.9},{:.9},{},{}",
-                            r.t, r.mode.0, r.event.0, p[0], p[1], p[2], rf[0], rf[1], rf[2], q[0], q[1], q[2], q[3], f[0], f[1], f[2], r.collisions, r.detours
+                            "{:.9},{:.9},{:.9},{},{}",
+                            f[0], f[1], f[2], r.collisions, r.detours
                         );
                         if written + line.len() > cap_bytes {
                             over_cap += 1;
@@ -778,11 +872,15 @@ fn obstacle_outline(o: &pliant_arm::scenario::Obstacle, a: usize, b: usize) -> V
     }
 }
 
+#[cfg(not(feature = "chain"))]
 pliant_sdk::export_stage!(RunLog, "run_log");
+#[cfg(feature = "chain")]
+pliant_sdk::export_stage!(RunLog, "chain_run_log");
 
-#[cfg(test)]
+#[cfg(all(test, not(feature = "chain")))]
 mod tests {
     use super::*;
+    use pliant_sdk::JointState;
     use pliant_sdk::testing::TestStage;
 
     #[test]
@@ -940,6 +1038,60 @@ mod tests {
         assert!(!summary.contains("log_rows_over_cap"), "{summary}");
         for f in ["path.svg", "xyz.svg", "force.svg"] {
             assert!(dir.join(f).exists(), "{f}");
+        }
+        std::fs::remove_dir_all(dir).ok();
+    }
+}
+
+#[cfg(all(test, feature = "chain"))]
+mod chain_tests {
+    use super::*;
+    use pliant_sdk::ArmJointState;
+    use pliant_sdk::testing::TestStage;
+
+    #[test]
+    fn on_the_panda_the_csv_has_a_column_per_joint_and_the_wrist_by_its_chain() {
+        let dir = std::env::temp_dir().join(format!("pliant-chain-log-{}", std::process::id()));
+        let urdf = concat!(env!("CARGO_MANIFEST_DIR"), "/../../robots/panda.urdf");
+        let mut t = TestStage::<RunLog>::new(&format!(
+            "(out_dir: {:?}, plots: false, urdf: {urdf:?}, tip: Some(\"flange\"))",
+            dir.display().to_string()
+        ))
+        .unwrap();
+        let q = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785];
+        let mut joints = ArmJointState {
+            count: 7,
+            ..Default::default()
+        };
+        joints.position[..7].copy_from_slice(&q);
+        t.set_input("mode", ModeReport::default());
+        t.set_input("reference", WristReference::default());
+        t.set_input("wrench", Wrench::default());
+        t.set_input("joints", joints);
+        t.step().unwrap();
+        t.stop().unwrap();
+        let csv = std::fs::read_to_string(dir.join("log.csv")).unwrap();
+        let mut lines = csv.lines();
+        assert_eq!(
+            lines.next().unwrap(),
+            "t_s,mode,event,x_m,y_m,z_m,ref_x_m,ref_y_m,ref_z_m,q1_rad,q2_rad,q3_rad,q4_rad,q5_rad,q6_rad,q7_rad,fx_n,fy_n,fz_n,collisions,detours"
+        );
+        let row: Vec<f64> = lines
+            .next()
+            .unwrap()
+            .split(',')
+            .map(|v| v.parse().unwrap())
+            .collect();
+        assert_eq!(row.len(), 21);
+        let arm = pliant_arm::ChainArm::new(
+            pliant_arm::chain::Chain::load(urdf, Some("flange")).unwrap(),
+        );
+        let p = arm.position(&pliant_arm::ArmJoints::of(&q));
+        for k in 0..3 {
+            assert!((row[3 + k] - p[k]).abs() < 1e-6, "the flange by FK");
+        }
+        for k in 0..7 {
+            assert!((row[9 + k] - q[k]).abs() < 1e-6);
         }
         std::fs::remove_dir_all(dir).ok();
     }
