@@ -4,6 +4,10 @@
 //! 1e-5 m once the drives have settled, the IK's own command within 1e-6 m — no joint ever
 //! beyond its range or faster than its URDF speed, and a target out of reach is refused, said,
 //! and leaves the arm where it was.
+//!
+//! And `arm_thesis.ron`, the thesis's force loop on those arms (the chain_* builds of the
+//! thesis stages): on each arm's detour scenario the arm meets the obstacle, stops, detours and
+//! reaches its target; on the UR5e's compliance scenario it yields to the push and comes to rest.
 
 use std::cell::RefCell;
 use std::rc::Rc;
@@ -12,13 +16,15 @@ use pliant_arm::chain::Chain;
 use pliant_runtime::frame::FrameLayout;
 use pliant_runtime::plugin::PluginSearch;
 use pliant_runtime::scheduler::{self, TickObserver};
-use pliant_sdk::{ArmJointCommand, ArmJointState};
+use pliant_sdk::{ArmJointCommand, ArmJointState, ModeReport, SafetyEvent, SafetyMode};
 use pliant_tests::{IpcPrefix, workspace_root};
 
 #[derive(Default)]
 struct Trace {
     joints: Vec<Vec<f64>>,
     commands: Vec<Vec<f64>>,
+    /// The safety stage's report per tick (arm_thesis.ron).
+    modes: Vec<ModeReport>,
 }
 
 struct Obs(Rc<RefCell<Trace>>);
@@ -34,17 +40,25 @@ impl TickObserver for Obs {
         t.joints.push(j.positions().to_vec());
         let c: ArmJointCommand = layout.find("ik.command").unwrap().read(frame).unwrap();
         t.commands.push(c.position[..c.count as usize].to_vec());
+        if let Some(slot) = layout.find("safety.mode") {
+            t.modes.push(slot.read(frame).unwrap());
+        }
     }
 }
 
 /// Runs arm.ron with `vars`; the trace and the run's events.
 fn run(vars: &[(&str, &str)]) -> (Trace, Vec<String>) {
+    run_file("arm.ron", vars)
+}
+
+/// Runs pipeline `file` with `vars`; the trace and the run's events.
+fn run_file(file: &str, vars: &[(&str, &str)]) -> (Trace, Vec<String>) {
     let prefix = IpcPrefix::new();
     let vars: Vec<(String, String)> = vars
         .iter()
         .map(|(k, v)| (k.to_string(), v.to_string()))
         .collect();
-    let file = workspace_root().join("arm.ron");
+    let file = workspace_root().join(file);
     let (plan, stages) =
         pliant_runtime::check_with(file.to_str().unwrap(), &PluginSearch::from_env(), &vars)
             .unwrap_or_else(|d| panic!("{d}"));
@@ -159,4 +173,170 @@ fn the_panda_reaches_its_targets_within_its_limits_and_refuses_one_out_of_reach(
         "scenarios/panda_reach.ron",
         "[0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785]",
     );
+}
+
+/// Every joint of `series` within its range and its URDF speed, tick to tick.
+fn assert_within_limits(chain: &Chain, series: &[Vec<f64>], what: &str) {
+    let limits: Vec<_> = chain
+        .movable()
+        .map(|j| (j.limits.0, j.limits.1, j.max_speed))
+        .collect();
+    for w in series.windows(2).skip(2) {
+        if w[0].is_empty() || w[1].is_empty() {
+            continue;
+        }
+        for (k, (a, b)) in w[0].iter().zip(&w[1]).enumerate() {
+            let (lo, hi, speed) = limits[k];
+            assert!(
+                lo <= *b && *b <= hi,
+                "{what}: joint {k} = {b} beyond {lo} … {hi}"
+            );
+            assert!(
+                (b - a).abs() <= speed * 0.001 * (1.0 + 1e-9),
+                "{what}: joint {k} moved {} in a tick",
+                b - a
+            );
+        }
+    }
+}
+
+/// The thesis loop on `urdf` from `start` on detour scenario `scenario`: the target reached
+/// after at least one contact and one detour, the flange there, within the limits.
+fn check_detour(urdf: &str, scenario: &str, start: &str) {
+    let run_name = format!("test_{}", scenario.trim_end_matches(".ron").replace('/', "_"));
+    let (trace, events) = run_file(
+        "arm_thesis.ron",
+        &[
+            ("arm", urdf),
+            ("scenario", scenario),
+            ("start", start),
+            ("run_name", &run_name),
+        ],
+    );
+    let chain = Chain::load(
+        &workspace_root().join(urdf).display().to_string(),
+        Some("flange"),
+    )
+    .unwrap();
+    let s = pliant_arm::scenario::Scenario::load(
+        &workspace_root().join(scenario).display().to_string(),
+    )
+    .unwrap();
+    assert_within_limits(&chain, &trace.joints, urdf);
+    assert_within_limits(&chain, &trace.commands, urdf);
+    let happened = |e: SafetyEvent| {
+        trace
+            .modes
+            .iter()
+            .position(|m| m.event == e)
+            .unwrap_or_else(|| panic!("{urdf}: no {e:?} in the run; {events:?}"))
+    };
+    let (contact, detour, resumed, reached) = (
+        happened(SafetyEvent::CONTACT),
+        happened(SafetyEvent::DETOUR),
+        happened(SafetyEvent::RESUMED),
+        happened(SafetyEvent::TARGET_REACHED),
+    );
+    assert!(
+        contact < detour && detour < resumed && resumed < reached,
+        "{urdf}: in that order"
+    );
+    let last = trace.modes.last().unwrap();
+    assert!(
+        last.collisions >= 1 && last.detours >= 1,
+        "{urdf}: {last:?}"
+    );
+    assert_eq!(last.mode, SafetyMode::STANDBY, "{urdf}");
+    assert!(
+        last.peak_force < 20.0,
+        "{urdf}: it stopped on contact: {last:?}"
+    );
+    let want = nalgebra::Vector3::from(s.targets[0].position);
+    let at_end = chain.fk(trace.joints.last().unwrap()).translation.vector;
+    assert!(
+        (at_end - want).norm() < 1e-4,
+        "{urdf}: the flange ends {} m off",
+        (at_end - want).norm()
+    );
+    // Never into the sphere beyond what its stiffness at the peak force allows.
+    let Some(pliant_arm::scenario::Obstacle::Sphere {
+        center,
+        radius,
+        stiffness,
+        ..
+    }) = s.obstacles.first().cloned()
+    else {
+        panic!("a sphere")
+    };
+    let deepest = trace
+        .joints
+        .iter()
+        .filter(|q| !q.is_empty())
+        .map(|q| radius - (chain.fk(q).translation.vector - nalgebra::Vector3::from(center)).norm())
+        .fold(f64::MIN, f64::max);
+    assert!(deepest > 0.0, "{urdf}: it touched the sphere");
+    assert!(
+        deepest <= last.peak_force / stiffness + 1e-3,
+        "{urdf}: {deepest} m into the sphere"
+    );
+}
+
+#[test]
+fn on_the_ur5e_the_thesis_loop_meets_the_obstacle_detours_and_reaches_its_target() {
+    check_detour(
+        "robots/ur5e.urdf",
+        "scenarios/ur5e_detour.ron",
+        "[0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0]",
+    );
+}
+
+#[test]
+fn on_the_panda_the_thesis_loop_meets_the_obstacle_detours_and_reaches_its_target() {
+    check_detour(
+        "robots/panda.urdf",
+        "scenarios/panda_detour.ron",
+        "[0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785]",
+    );
+}
+
+#[test]
+fn on_the_ur5e_the_thesis_loop_yields_to_a_push_and_comes_to_rest() {
+    let urdf = "robots/ur5e.urdf";
+    let (trace, events) = run_file(
+        "arm_thesis.ron",
+        &[
+            ("scenario", "scenarios/ur5e_compliance.ron"),
+            ("run_name", "test_arm_compliance"),
+        ],
+    );
+    let chain = Chain::load(
+        &workspace_root().join(urdf).display().to_string(),
+        Some("flange"),
+    )
+    .unwrap();
+    assert_within_limits(&chain, &trace.joints, urdf);
+    assert!(
+        trace
+            .modes
+            .iter()
+            .skip(500)
+            .all(|m| m.mode == SafetyMode::STANDBY),
+        "standby throughout: {events:?}"
+    );
+    let tip = |k: usize| chain.fk(&trace.joints[k]).translation.vector;
+    // The push (1–6 s, 3 N around circles in x–y) moves the flange in x–y, not in z.
+    let (start, pushed) = (tip(900), (1000..6000).map(tip).collect::<Vec<_>>());
+    let farthest = pushed
+        .iter()
+        .map(|p| (p - start).xy().norm())
+        .fold(0.0, f64::max);
+    assert!(farthest > 0.05, "it yields: {farthest} m at most");
+    let climbed = pushed
+        .iter()
+        .map(|p| (p.z - start.z).abs())
+        .fold(0.0, f64::max);
+    assert!(climbed < 0.005, "in the push's plane: {climbed} m in z");
+    // Let go at 6 s: at rest by the end.
+    let n = trace.joints.len();
+    assert!((tip(n - 1) - tip(n - 200)).norm() < 1e-5, "at rest");
 }
