@@ -203,7 +203,10 @@ fn assert_within_limits(chain: &Chain, series: &[Vec<f64>], what: &str) {
 /// The thesis loop on `urdf` from `start` on detour scenario `scenario`: the target reached
 /// after at least one contact and one detour, the flange there, within the limits.
 fn check_detour(urdf: &str, scenario: &str, start: &str) {
-    let run_name = format!("test_{}", scenario.trim_end_matches(".ron").replace('/', "_"));
+    let run_name = format!(
+        "test_{}",
+        scenario.trim_end_matches(".ron").replace('/', "_")
+    );
     let (trace, events) = run_file(
         "arm_thesis.ron",
         &[
@@ -258,6 +261,17 @@ fn check_detour(urdf: &str, scenario: &str, start: &str) {
         "{urdf}: the flange ends {} m off",
         (at_end - want).norm()
     );
+    // The flange's orientation held: every command keeps the first measured one.
+    let first = trace.joints.iter().find(|q| !q.is_empty()).unwrap();
+    let held = chain.fk(first).rotation.to_rotation_matrix();
+    for c in trace.commands.iter().filter(|c| !c.is_empty()) {
+        let r = chain.fk(c).rotation.to_rotation_matrix();
+        let turned = (r.matrix() - held.matrix()).norm();
+        assert!(
+            turned < 1e-7,
+            "{urdf}: a command turned the flange by {turned}"
+        );
+    }
     // Never into the sphere beyond what its stiffness at the peak force allows.
     let Some(pliant_arm::scenario::Obstacle::Sphere {
         center,

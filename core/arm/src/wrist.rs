@@ -6,7 +6,7 @@
 //! [`ChainArm`] (forward kinematics of a [`Chain`], damped least squares of
 //! [`crate::chain_ik`]).
 
-use nalgebra::{Matrix3, Vector3};
+use nalgebra::{Matrix3, UnitQuaternion, Vector3};
 use pliant_sdk::{ArmJointState, MAX_ARM_JOINTS};
 
 use crate::chain::Chain;
@@ -109,6 +109,9 @@ pub struct ChainArm {
     pub settings: IkSettings,
     /// How far from the base the wrist can be at most [m] ([`Chain::reach_bound`]).
     pub reach: f64,
+    /// The wrist's orientation every solve keeps (base ← wrist), once [`ChainArm::hold`] set
+    /// it; `None`: free (a position task).
+    pub held: Option<UnitQuaternion<f64>>,
 }
 
 /// Iterations of one [`ChainArm::solve`] (a solve near its seed takes a handful).
@@ -121,7 +124,13 @@ impl ChainArm {
             reach: chain.reach_bound(),
             chain,
             settings: IkSettings::default(),
+            held: None,
         }
+    }
+
+    /// From now on every solve keeps the wrist's orientation at joints `q`.
+    pub fn hold(&mut self, q: &ArmJoints) {
+        self.held = Some(self.chain.fk(q.as_slice()).rotation);
     }
 
     /// The joints of `state` when they are this arm's (as many, all finite).
@@ -161,7 +170,7 @@ impl WristKinematics for ChainArm {
         }
         let target = IkTarget {
             position: *p,
-            orientation: None,
+            orientation: self.held,
         };
         solve(
             &self.chain,
@@ -206,6 +215,29 @@ mod tests {
             arm.solve(&p, &q).unwrap(),
             robot.geometry.ik(&p, &q, &robot.joints).unwrap()
         );
+    }
+
+    #[test]
+    fn a_chain_arm_holding_its_orientation_solves_the_position_and_keeps_the_orientation() {
+        let mut arm = ChainArm::new(
+            Chain::from_urdf(
+                &std::fs::read_to_string(concat!(
+                    env!("CARGO_MANIFEST_DIR"),
+                    "/../../robots/panda.urdf"
+                ))
+                .unwrap(),
+                Some("flange"),
+            )
+            .unwrap(),
+        );
+        let ready = ArmJoints::of(&[0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785]);
+        arm.hold(&ready);
+        let p = arm.position(&ready) + Vector3::new(0.05, -0.04, -0.06);
+        let q = arm.solve(&p, &ready).unwrap();
+        assert!((arm.position(&q) - p).norm() < 1e-9);
+        // (the matrices' difference: acos near 0 would measure only to ~1e-8)
+        let turned = (arm.wrist(&q).1 - arm.wrist(&ready).1).norm();
+        assert!(turned < 1e-8, "the orientation turned by {turned}");
     }
 
     #[test]

@@ -31,6 +31,9 @@ mod arm {
         Some(j.position)
     }
 
+    /// The joints first measured (nothing to keep for the thesis arm).
+    pub fn first_joints(_: &mut Arm, _: &super::IkConfig, _: &[f64; 4]) {}
+
     /// The joints solved with the reference, unless one is beyond its range.
     pub fn solved_with(arm: &Arm, r: &pliant_sdk::WristReference) -> Option<[f64; 4]> {
         (r.solved != 0 && arm.limits.violated_joint(&r.joints).is_none()).then_some(r.joints)
@@ -68,6 +71,14 @@ mod arm {
         arm.joints_of(j)
     }
 
+    /// The joints first measured: the wrist's orientation there is kept, unless
+    /// `hold_orientation` is false.
+    pub fn first_joints(arm: &mut Arm, c: &super::IkConfig, q: &ArmJoints) {
+        if c.hold_orientation {
+            arm.hold(q);
+        }
+    }
+
     /// (A reference carries the thesis arm's joints only.)
     pub fn solved_with(_: &Arm, _: &pliant_sdk::WristReference) -> Option<ArmJoints> {
         None
@@ -86,8 +97,8 @@ mod arm {
 }
 
 /// Configuration of `ik`: none (write `()` or leave `config` out). `chain_reference_ik`: the
-/// arm's `urdf` and its `tip` link (the URDF's last link when `None`).
-#[derive(serde::Deserialize, Default)]
+/// arm's `urdf`, its `tip` link (the URDF's last link when `None`) and `hold_orientation`.
+#[derive(serde::Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct IkConfig {
     /// `chain_reference_ik`: the arm's URDF.
@@ -96,6 +107,23 @@ pub struct IkConfig {
     /// `chain_reference_ik`: the wrist link.
     #[cfg(feature = "chain")]
     pub tip: Option<String>,
+    /// `chain_reference_ik`: the wrist keeps the orientation of the joints first measured
+    /// (true), or it is left free (false: a position task); as `chain_safety`'s.
+    #[cfg(feature = "chain")]
+    pub hold_orientation: bool,
+}
+
+impl Default for IkConfig {
+    fn default() -> Self {
+        IkConfig {
+            #[cfg(feature = "chain")]
+            urdf: String::new(),
+            #[cfg(feature = "chain")]
+            tip: None,
+            #[cfg(feature = "chain")]
+            hold_orientation: true,
+        }
+    }
 }
 
 inputs! {
@@ -109,6 +137,7 @@ outputs! {
 
 /// The stage.
 pub struct Ik {
+    c: IkConfig,
     arm: arm::Arm,
     /// The last command: the seed of the next solve.
     last: Option<<arm::Arm as WristKinematics>::Joints>,
@@ -124,6 +153,7 @@ impl Stage for Ik {
         let c: IkConfig = parse_config(config)?;
         Ok(Ik {
             arm: arm::load(&c, context)?,
+            c,
             last: None,
         })
     }
@@ -141,7 +171,10 @@ impl Stage for Ik {
         let measured = i.joints.latest().and_then(|j| arm::joints(&self.arm, j));
         let near = match (self.last, measured) {
             (Some(q), _) => q,
-            (None, Some(q)) => q,
+            (None, Some(q)) => {
+                arm::first_joints(&mut self.arm, &self.c, &q);
+                q
+            }
             (None, None) => return Ok(()),
         };
         // The safety stage solved this reference already (seeded as this stage would be):

@@ -40,6 +40,9 @@ mod arm {
         Some(j.position)
     }
 
+    /// The joints first measured (nothing to keep for the thesis arm).
+    pub fn first_joints(_: &mut Arm, _: &super::SafetyConfig, _: &[f64; 4]) {}
+
     /// The reference's joints and `solved` flag.
     pub fn reference_joints(q: Option<[f64; 4]>) -> ([f64; 4], u32) {
         (q.unwrap_or_default(), q.is_some() as u32)
@@ -66,6 +69,14 @@ mod arm {
 
     pub fn joints(arm: &Arm, j: &Joints) -> Option<pliant_arm::ArmJoints> {
         arm.joints_of(j)
+    }
+
+    /// The joints first measured: the wrist's orientation there is kept, unless
+    /// `hold_orientation` is false.
+    pub fn first_joints(arm: &mut Arm, c: &super::SafetyConfig, q: &pliant_arm::ArmJoints) {
+        if c.hold_orientation {
+            arm.hold(q);
+        }
     }
 
     /// (A reference carries the thesis arm's four joints only: none here.)
@@ -114,6 +125,10 @@ pub struct SafetyConfig {
     /// `chain_safety`: the wrist link (the URDF's last link when `None`).
     #[cfg(feature = "chain")]
     pub tip: Option<String>,
+    /// `chain_safety`: targets and pushes move the wrist with its orientation held at the one
+    /// first measured (true), or leave the orientation free (false); as `chain_reference_ik`'s.
+    #[cfg(feature = "chain")]
+    pub hold_orientation: bool,
 }
 
 /// Where the arm stops on a contact (docs/results/contact-vs-rate.md measures both).
@@ -147,6 +162,8 @@ impl Default for SafetyConfig {
             urdf: String::new(),
             #[cfg(feature = "chain")]
             tip: None,
+            #[cfg(feature = "chain")]
+            hold_orientation: true,
         }
     }
 }
@@ -417,6 +434,7 @@ impl Stage for Safety {
             return Ok(());
         };
         if self.reference.is_none() {
+            arm::first_joints(&mut self.arm, &self.c, &q);
             self.reference = Some(self.arm.position(&q));
         }
         let now = Now::of(tick, &q, self.solution.unwrap_or(q));
