@@ -1,6 +1,9 @@
 //! IK of any arm from its URDF (pliant-arm's chain_ik): one tick's bounded step and a solve to
 //! 1e-6 m from the arm's home, on the thesis arm's URDF, the UR5e (6 axes) and the Panda
 //! (7 axes), with the position task and (6, 7 axes) the pose task; and FK + Jacobian alone.
+//! And what the thesis loop on such an arm (arm_thesis.ron) solves every tick, in
+//! chain_safety and in chain_reference_ik each: the wrist reference 0.17 mm (0.17 m/s at
+//! 1 kHz) from the last solution, the orientation held (`ChainArm::solve`, to 1e-9).
 //! `cargo bench -p pliant-bench --bench chain_ik`.
 
 use std::hint::black_box;
@@ -8,6 +11,7 @@ use std::hint::black_box;
 use criterion::{Criterion, criterion_group, criterion_main};
 use pliant_arm::chain::Chain;
 use pliant_arm::chain_ik::{IkSettings, IkTarget, solve, step};
+use pliant_arm::{ArmJoints, ChainArm, WristKinematics};
 use pliant_bench::repo_path;
 
 fn arm(path: &str, tip: &str) -> Chain {
@@ -18,10 +22,21 @@ fn arm(path: &str, tip: &str) -> Chain {
 fn chain_ik(c: &mut Criterion) {
     let mut g = c.benchmark_group("chain_ik");
     let s = IkSettings::default();
-    for (name, path, tip) in [
-        ("thesis", "robots/thesis_arm.urdf", "tool"),
-        ("ur5e", "robots/ur5e.urdf", "flange"),
-        ("panda", "robots/panda.urdf", "flange"),
+    // Each arm's start in arm_thesis.ron (the thesis arm's: its URDF's mid-range).
+    for (name, path, tip, start) in [
+        ("thesis", "robots/thesis_arm.urdf", "tool", None),
+        (
+            "ur5e",
+            "robots/ur5e.urdf",
+            "flange",
+            Some(&[0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0][..]),
+        ),
+        (
+            "panda",
+            "robots/panda.urdf",
+            "flange",
+            Some(&[0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785][..]),
+        ),
     ] {
         let chain = arm(path, tip);
         let home: Vec<f64> = chain
@@ -48,6 +63,14 @@ fn chain_ik(c: &mut Criterion) {
                     black_box(chain.jacobian(&q)),
                 )
             })
+        });
+        let mut held = ChainArm::new(chain.clone());
+        let seed = ArmJoints::of(start.unwrap_or(&home));
+        held.hold(&seed);
+        let tick = held.position(&seed) + nalgebra::Vector3::new(1.2e-4, -0.8e-4, 0.8e-4);
+        assert!(held.solve(&tick, &seed).is_ok());
+        g.bench_function(format!("{name}/tick_solve_held"), |b| {
+            b.iter(|| held.solve(black_box(&tick), black_box(&seed)).is_ok())
         });
         for &pose in tasks {
             let task = if pose { "pose" } else { "position" };

@@ -128,9 +128,13 @@ impl ChainArm {
         }
     }
 
-    /// From now on every solve keeps the wrist's orientation at joints `q`.
+    /// From now on every solve keeps the wrist's orientation at joints `q` — on an arm of six
+    /// joints or more; one of fewer cannot keep an orientation while it moves its wrist, and
+    /// its orientation stays free.
     pub fn hold(&mut self, q: &ArmJoints) {
-        self.held = Some(self.chain.fk(q.as_slice()).rotation);
+        if self.chain.dof() >= 6 {
+            self.held = Some(self.chain.fk(q.as_slice()).rotation);
+        }
     }
 
     /// The joints of `state` when they are this arm's (as many, all finite).

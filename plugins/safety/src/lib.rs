@@ -72,7 +72,7 @@ mod arm {
     }
 
     /// The joints first measured: the wrist's orientation there is kept, unless
-    /// `hold_orientation` is false.
+    /// `hold_orientation` is false (or the arm has fewer than six joints).
     pub fn first_joints(arm: &mut Arm, c: &super::SafetyConfig, q: &pliant_arm::ArmJoints) {
         if c.hold_orientation {
             arm.hold(q);
