@@ -313,14 +313,20 @@ fn on_the_panda_the_thesis_loop_meets_the_obstacle_detours_and_reaches_its_targe
     );
 }
 
-#[test]
-fn on_the_ur5e_the_thesis_loop_yields_to_a_push_and_comes_to_rest() {
-    let urdf = "robots/ur5e.urdf";
+/// The thesis loop on `urdf` from `start` on compliance scenario `scenario`: standby
+/// throughout, the flange yields to the push in its plane, at rest at the end.
+fn check_compliance(urdf: &str, scenario: &str, start: &str) {
+    let run_name = format!(
+        "test_{}",
+        scenario.trim_end_matches(".ron").replace('/', "_")
+    );
     let (trace, events) = run_file(
         "arm_thesis.ron",
         &[
-            ("scenario", "scenarios/ur5e_compliance.ron"),
-            ("run_name", "test_arm_compliance"),
+            ("arm", urdf),
+            ("scenario", scenario),
+            ("start", start),
+            ("run_name", &run_name),
         ],
     );
     let chain = Chain::load(
@@ -335,7 +341,7 @@ fn on_the_ur5e_the_thesis_loop_yields_to_a_push_and_comes_to_rest() {
             .iter()
             .skip(500)
             .all(|m| m.mode == SafetyMode::STANDBY),
-        "standby throughout: {events:?}"
+        "{urdf}: standby throughout: {events:?}"
     );
     let tip = |k: usize| chain.fk(&trace.joints[k]).translation.vector;
     // The push (1–6 s, 3 N around circles in x–y) moves the flange in x–y, not in z.
@@ -344,13 +350,34 @@ fn on_the_ur5e_the_thesis_loop_yields_to_a_push_and_comes_to_rest() {
         .iter()
         .map(|p| (p - start).xy().norm())
         .fold(0.0, f64::max);
-    assert!(farthest > 0.05, "it yields: {farthest} m at most");
+    assert!(farthest > 0.05, "{urdf}: it yields: {farthest} m at most");
     let climbed = pushed
         .iter()
         .map(|p| (p.z - start.z).abs())
         .fold(0.0, f64::max);
-    assert!(climbed < 0.005, "in the push's plane: {climbed} m in z");
+    assert!(
+        climbed < 0.005,
+        "{urdf}: in the push's plane: {climbed} m in z"
+    );
     // Let go at 6 s: at rest by the end.
     let n = trace.joints.len();
-    assert!((tip(n - 1) - tip(n - 200)).norm() < 1e-5, "at rest");
+    assert!((tip(n - 1) - tip(n - 200)).norm() < 1e-5, "{urdf}: at rest");
+}
+
+#[test]
+fn on_the_ur5e_the_thesis_loop_yields_to_a_push_and_comes_to_rest() {
+    check_compliance(
+        "robots/ur5e.urdf",
+        "scenarios/ur5e_compliance.ron",
+        "[0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0]",
+    );
+}
+
+#[test]
+fn on_the_panda_the_thesis_loop_yields_to_a_push_and_comes_to_rest() {
+    check_compliance(
+        "robots/panda.urdf",
+        "scenarios/panda_compliance.ron",
+        "[0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785]",
+    );
 }

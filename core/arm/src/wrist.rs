@@ -199,6 +199,48 @@ impl WristKinematics for ChainArm {
     }
 }
 
+/// What a thesis stage built for the thesis arm reads: the pipeline's robot description and
+/// `JointState` (a stage's `mod arm` re-exports this, or [`any_arm`] when built with its
+/// `chain` feature: one source, two arms).
+pub mod thesis {
+    pub use super::ThesisArm as Arm;
+    pub use pliant_sdk::JointState as Joints;
+
+    /// The stage reads the pipeline's robot description.
+    pub const USES_ROBOT: bool = true;
+
+    /// The thesis arm of the pipeline's robot description.
+    pub fn load(context: &pliant_sdk::Context<'_>) -> Result<Arm, pliant_sdk::StageError> {
+        Ok(Arm::of(&crate::Robot::from_context(context)?))
+    }
+
+    /// The joints a message holds.
+    pub fn joints(_: &Arm, j: &Joints) -> Option<[f64; 4]> {
+        Some(j.position)
+    }
+}
+
+/// What a thesis stage built for any arm (feature `chain`) reads: the URDF its config names
+/// and `ArmJointState`.
+pub mod any_arm {
+    pub use super::ChainArm as Arm;
+    pub use pliant_sdk::ArmJointState as Joints;
+
+    /// The arm comes from the stage's config, not the pipeline's robot description.
+    pub const USES_ROBOT: bool = false;
+
+    /// The arm of `urdf`, base to `tip` (its last link when `None`).
+    pub fn load(urdf: &str, tip: Option<&str>) -> Result<Arm, pliant_sdk::StageError> {
+        Ok(Arm::new(crate::chain::Chain::load_arm(urdf, tip)?))
+    }
+
+    /// The joints a message holds when they are this arm's (else `None`: another arm's, or
+    /// not finite).
+    pub fn joints(arm: &Arm, j: &Joints) -> Option<super::ArmJoints> {
+        arm.joints_of(j)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -19,44 +19,27 @@ use pliant_sdk::{
 /// The thesis arm, from the pipeline's robot description.
 #[cfg(not(feature = "chain"))]
 mod arm {
-    pub use pliant_arm::ThesisArm as Arm;
-    pub use pliant_sdk::JointState as Joints;
+    pub use pliant_arm::wrist::thesis::*;
 
     pub fn load(
         _: &super::DetourThesisConfig,
         context: &pliant_sdk::Context<'_>,
     ) -> Result<Arm, pliant_sdk::StageError> {
-        Ok(Arm::of(&pliant_arm::Robot::from_context(context)?))
+        pliant_arm::wrist::thesis::load(context)
     }
-
-    pub fn joints(_: &Arm, j: &Joints) -> Option<[f64; 4]> {
-        Some(j.position)
-    }
-
-    pub const USES_ROBOT: bool = true;
 }
 
 /// Any serial arm, from the URDF the config names.
 #[cfg(feature = "chain")]
 mod arm {
-    pub use pliant_arm::ChainArm as Arm;
-    pub use pliant_sdk::ArmJointState as Joints;
+    pub use pliant_arm::wrist::any_arm::*;
 
     pub fn load(
         c: &super::DetourThesisConfig,
         _: &pliant_sdk::Context<'_>,
     ) -> Result<Arm, pliant_sdk::StageError> {
-        Ok(Arm::new(pliant_arm::chain::Chain::load_arm(
-            &c.urdf,
-            c.tip.as_deref(),
-        )?))
+        pliant_arm::wrist::any_arm::load(&c.urdf, c.tip.as_deref())
     }
-
-    pub fn joints(arm: &Arm, j: &Joints) -> Option<pliant_arm::ArmJoints> {
-        arm.joints_of(j)
-    }
-
-    pub const USES_ROBOT: bool = false;
 }
 
 /// Configuration of `detour_thesis`.

@@ -16,19 +16,14 @@ use pliant_sdk::{Context, Stage, StageError, Tick, WristReference, inputs, outpu
 /// The thesis arm, from the pipeline's robot description.
 #[cfg(not(feature = "chain"))]
 mod arm {
-    pub use pliant_arm::ThesisArm as Arm;
+    pub use pliant_arm::wrist::thesis::*;
     pub use pliant_sdk::JointCommand as Command;
-    pub use pliant_sdk::JointState as Joints;
 
     pub fn load(
         _: &super::IkConfig,
         context: &pliant_sdk::Context<'_>,
     ) -> Result<Arm, pliant_sdk::StageError> {
-        Ok(Arm::of(&pliant_arm::Robot::from_context(context)?))
-    }
-
-    pub fn joints(_: &Arm, j: &Joints) -> Option<[f64; 4]> {
-        Some(j.position)
+        pliant_arm::wrist::thesis::load(context)
     }
 
     /// The joints first measured (nothing to keep for the thesis arm).
@@ -45,30 +40,20 @@ mod arm {
             ..Default::default()
         }
     }
-
-    pub const USES_ROBOT: bool = true;
 }
 
 /// Any serial arm, from the URDF the config names.
 #[cfg(feature = "chain")]
 mod arm {
     use pliant_arm::ArmJoints;
-    pub use pliant_arm::ChainArm as Arm;
+    pub use pliant_arm::wrist::any_arm::*;
     pub use pliant_sdk::ArmJointCommand as Command;
-    pub use pliant_sdk::ArmJointState as Joints;
 
     pub fn load(
         c: &super::IkConfig,
         _: &pliant_sdk::Context<'_>,
     ) -> Result<Arm, pliant_sdk::StageError> {
-        Ok(Arm::new(pliant_arm::chain::Chain::load_arm(
-            &c.urdf,
-            c.tip.as_deref(),
-        )?))
-    }
-
-    pub fn joints(arm: &Arm, j: &Joints) -> Option<ArmJoints> {
-        arm.joints_of(j)
+        pliant_arm::wrist::any_arm::load(&c.urdf, c.tip.as_deref())
     }
 
     /// The joints first measured: the wrist's orientation there is kept, unless
@@ -92,8 +77,6 @@ mod arm {
         c.position[..q.count].copy_from_slice(q.as_slice());
         c
     }
-
-    pub const USES_ROBOT: bool = false;
 }
 
 /// Configuration of `ik`: none (write `()` or leave `config` out). `chain_reference_ik`: the

@@ -25,18 +25,13 @@ use plotters::prelude::*;
 /// The thesis arm, from the pipeline's robot description.
 #[cfg(not(feature = "chain"))]
 mod arm {
-    pub use pliant_arm::ThesisArm as Arm;
-    pub use pliant_sdk::JointState as Joints;
+    pub use pliant_arm::wrist::thesis::*;
 
     pub fn load(
         _: &super::RunLogConfig,
         context: &pliant_sdk::Context<'_>,
     ) -> Result<Arm, pliant_sdk::StageError> {
-        Ok(Arm::of(&pliant_arm::Robot::from_context(context)?))
-    }
-
-    pub fn joints(_: &Arm, j: &Joints) -> Option<[f64; 4]> {
-        Some(j.position)
+        pliant_arm::wrist::thesis::load(context)
     }
 
     pub fn values(q: &[f64; 4]) -> &[f64] {
@@ -46,28 +41,18 @@ mod arm {
     pub fn joint_header(_: &Arm) -> String {
         "q1_rad,q2_rad,q3_rad,q4_rad".into()
     }
-
-    pub const USES_ROBOT: bool = true;
 }
 
 /// Any serial arm, from the URDF the config names.
 #[cfg(feature = "chain")]
 mod arm {
-    pub use pliant_arm::ChainArm as Arm;
-    pub use pliant_sdk::ArmJointState as Joints;
+    pub use pliant_arm::wrist::any_arm::*;
 
     pub fn load(
         c: &super::RunLogConfig,
         _: &pliant_sdk::Context<'_>,
     ) -> Result<Arm, pliant_sdk::StageError> {
-        Ok(Arm::new(pliant_arm::chain::Chain::load_arm(
-            &c.urdf,
-            c.tip.as_deref(),
-        )?))
-    }
-
-    pub fn joints(arm: &Arm, j: &Joints) -> Option<pliant_arm::ArmJoints> {
-        arm.joints_of(j)
+        pliant_arm::wrist::any_arm::load(&c.urdf, c.tip.as_deref())
     }
 
     pub fn values(q: &pliant_arm::ArmJoints) -> &[f64] {
@@ -85,8 +70,6 @@ mod arm {
             .collect::<Vec<_>>()
             .join(",")
     }
-
-    pub const USES_ROBOT: bool = false;
 }
 
 /// One set of the arm's joint values.

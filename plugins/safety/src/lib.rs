@@ -26,18 +26,13 @@ use pliant_sdk::{
 /// The thesis arm, from the pipeline's robot description.
 #[cfg(not(feature = "chain"))]
 mod arm {
-    pub use pliant_arm::ThesisArm as Arm;
-    pub use pliant_sdk::JointState as Joints;
+    pub use pliant_arm::wrist::thesis::*;
 
     pub fn load(
         _: &super::SafetyConfig,
         context: &pliant_sdk::Context<'_>,
     ) -> Result<Arm, pliant_sdk::StageError> {
-        Ok(Arm::of(&pliant_arm::Robot::from_context(context)?))
-    }
-
-    pub fn joints(_: &Arm, j: &Joints) -> Option<[f64; 4]> {
-        Some(j.position)
+        pliant_arm::wrist::thesis::load(context)
     }
 
     /// The joints first measured (nothing to keep for the thesis arm).
@@ -47,28 +42,18 @@ mod arm {
     pub fn reference_joints(q: Option<[f64; 4]>) -> ([f64; 4], u32) {
         (q.unwrap_or_default(), q.is_some() as u32)
     }
-
-    pub const USES_ROBOT: bool = true;
 }
 
 /// Any serial arm, from the URDF the config names.
 #[cfg(feature = "chain")]
 mod arm {
-    pub use pliant_arm::ChainArm as Arm;
-    pub use pliant_sdk::ArmJointState as Joints;
+    pub use pliant_arm::wrist::any_arm::*;
 
     pub fn load(
         c: &super::SafetyConfig,
         _: &pliant_sdk::Context<'_>,
     ) -> Result<Arm, pliant_sdk::StageError> {
-        Ok(Arm::new(pliant_arm::chain::Chain::load_arm(
-            &c.urdf,
-            c.tip.as_deref(),
-        )?))
-    }
-
-    pub fn joints(arm: &Arm, j: &Joints) -> Option<pliant_arm::ArmJoints> {
-        arm.joints_of(j)
+        pliant_arm::wrist::any_arm::load(&c.urdf, c.tip.as_deref())
     }
 
     /// The joints first measured: the wrist's orientation there is kept, unless
@@ -83,8 +68,6 @@ mod arm {
     pub fn reference_joints(_: Option<pliant_arm::ArmJoints>) -> ([f64; 4], u32) {
         ([0.0; 4], 0)
     }
-
-    pub const USES_ROBOT: bool = false;
 }
 
 /// One set of the arm's joint values.

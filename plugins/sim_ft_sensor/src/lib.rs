@@ -24,8 +24,7 @@ use pliant_sdk::{
 /// The thesis arm, from the pipeline's robot description.
 #[cfg(not(feature = "chain"))]
 mod arm {
-    pub use pliant_arm::ThesisArm as Arm;
-    pub use pliant_sdk::JointState as Joints;
+    pub use pliant_arm::wrist::thesis::*;
 
     /// The arm and the joints it starts at (the scenario's start, solved).
     pub fn load(
@@ -37,19 +36,12 @@ mod arm {
         let start = robot.joints_at(scenario.start)?;
         Ok((Arm::of(&robot), start))
     }
-
-    pub fn joints(_: &Arm, j: &Joints) -> Option<[f64; 4]> {
-        Some(j.position)
-    }
-
-    pub const USES_ROBOT: bool = true;
 }
 
 /// Any serial arm, from the URDF the config names.
 #[cfg(feature = "chain")]
 mod arm {
-    pub use pliant_arm::ChainArm as Arm;
-    pub use pliant_sdk::ArmJointState as Joints;
+    pub use pliant_arm::wrist::any_arm::*;
 
     /// The arm (base to the sensor's link) and the joints it starts at (`start`).
     pub fn load(
@@ -62,12 +54,6 @@ mod arm {
         let start = chain.start_joints(&c.start, "start", &c.urdf)?;
         Ok((Arm::new(chain), pliant_arm::ArmJoints::of(&start)))
     }
-
-    pub fn joints(arm: &Arm, j: &Joints) -> Option<pliant_arm::ArmJoints> {
-        arm.joints_of(j)
-    }
-
-    pub const USES_ROBOT: bool = false;
 }
 
 /// One set of the arm's joint values.

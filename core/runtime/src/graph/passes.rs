@@ -939,12 +939,13 @@ fn port_list(lead: &str, ports: &[plugin::PortInfo]) -> String {
 /// `; in this pipeline: "a.b", …` — the outputs of type `type_id` another stage could read.
 /// The thesis arm's stages and their counterparts for any arm from its URDF (`ArmJointState`,
 /// `ArmJointCommand` instead of the thesis's four-joint `JointState`, `JointCommand`).
-const ARM_COUNTERPARTS: [(&str, &str); 7] = [
+const ARM_COUNTERPARTS: [(&str, &str); 8] = [
     ("ik", "chain_reference_ik"),
     ("sim_drive", "chain_sim_drive"),
     ("frame_rotation", "chain_frame_rotation"),
     ("sim_ft_sensor", "chain_sim_sensor"),
     ("detour_thesis", "chain_detour"),
+    ("detour_slide", "chain_detour_slide"),
     ("safety", "chain_safety"),
     ("run_log", "chain_run_log"),
 ];
