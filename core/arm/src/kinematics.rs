@@ -37,17 +37,41 @@ impl JointLimits {
         (0..4).find(|&i| q[i] < self.min[i] - 1e-9 || q[i] > self.max[i] + 1e-9)
     }
 
-    /// The first joint outside its range, as a message naming it.
-    pub fn violation(&self, q: &[f64; 4]) -> Option<String> {
-        self.violated_joint(q).map(|i| {
-            format!(
-                "θ{} = {:.1}° is outside its range {:.0}…{:.0}°",
-                i + 1,
-                q[i].to_degrees(),
-                self.min[i].to_degrees(),
-                self.max[i].to_degrees()
-            )
+    /// The first joint outside its range, with its value and range (no allocation: said by
+    /// its `Display`).
+    pub fn violation(&self, q: &[f64; 4]) -> Option<JointViolation> {
+        self.violated_joint(q).map(|i| JointViolation {
+            joint: i,
+            value: q[i],
+            min: self.min[i],
+            max: self.max[i],
         })
+    }
+}
+
+/// A joint outside its range: which (0-based), its value and range [rad].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct JointViolation {
+    /// The joint, 0-based (θ1 is 0).
+    pub joint: usize,
+    /// Its value [rad].
+    pub value: f64,
+    /// Its range [rad].
+    pub min: f64,
+    /// Its range [rad].
+    pub max: f64,
+}
+
+impl core::fmt::Display for JointViolation {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        write!(
+            f,
+            "θ{} = {:.1}° is outside its range {:.0}…{:.0}°",
+            self.joint + 1,
+            self.value.to_degrees(),
+            self.min.to_degrees(),
+            self.max.to_degrees()
+        )
     }
 }
 
@@ -90,8 +114,16 @@ pub enum IkError {
     },
     /// Not a finite position.
     NotFinite,
-    /// Every branch puts some joint outside its range.
-    JointLimit(String),
+    /// Every branch puts some joint outside its range (the first branch's joint that is).
+    /// A value, not a message: a failed solve in the loop allocates nothing.
+    JointLimit(Option<JointViolation>),
+    /// An arm from a URDF: the solve ended within the ranges this far from the target [m, rad].
+    Unreached {
+        /// Position error left [m].
+        position_error: f64,
+        /// Orientation error left [rad] (0 when the orientation is free).
+        orientation_error: f64,
+    },
 }
 
 impl core::fmt::Display for IkError {
@@ -105,7 +137,15 @@ impl core::fmt::Display for IkError {
                 max * 1e3
             ),
             IkError::NotFinite => write!(f, "the target is not a finite position"),
-            IkError::JointLimit(m) => write!(f, "outside the joint limits: {m}"),
+            IkError::JointLimit(Some(v)) => write!(f, "outside the joint limits: {v}"),
+            IkError::JointLimit(None) => write!(f, "outside the joint limits: "),
+            IkError::Unreached {
+                position_error,
+                orientation_error,
+            } => write!(
+                f,
+                "not reached within the joint limits: {position_error:.3e} m and {orientation_error:.3e} rad remain"
+            ),
         }
     }
 }
@@ -176,14 +216,8 @@ impl ArmGeometry {
             .filter(|q| limits.violated_joint(q).is_none())
             .min_by(|a, b| dist(a).total_cmp(&dist(b)));
         // The message is formatted only when there is no solution.
-        best.copied().ok_or_else(|| {
-            IkError::JointLimit(
-                candidates
-                    .iter()
-                    .find_map(|q| limits.violation(q))
-                    .unwrap_or_default(),
-            )
-        })
+        best.copied()
+            .ok_or_else(|| IkError::JointLimit(candidates.iter().find_map(|q| limits.violation(q))))
     }
 
     /// The four exact solution branches for `p` (both signs of cos θ2 and of sin θ4; some may

@@ -19,6 +19,6 @@ pub mod units;
 pub mod urdf;
 pub mod wrist;
 
-pub use kinematics::{ArmGeometry, IkError, JointLimits};
+pub use kinematics::{ArmGeometry, IkError, JointLimits, JointViolation};
 pub use robot::{Drives, Robot, SensorMount, THESIS_ARM_RON, Tool, thesis_context};
 pub use wrist::{ArmJoints, ChainArm, ThesisArm, WristKinematics};

@@ -186,7 +186,10 @@ impl WristKinematics for ChainArm {
             &self.settings,
         )
         .map(|q| ArmJoints::of(&q))
-        .map_err(|u| IkError::JointLimit(u.to_string()))
+        .map_err(|u| IkError::Unreached {
+            position_error: u.position_error,
+            orientation_error: u.orientation_error,
+        })
     }
 
     /// Into the ball the links reach (`margin` inside it): the workspace's bound the URDF

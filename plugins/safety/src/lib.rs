@@ -301,7 +301,9 @@ impl Safety {
             let why = match e {
                 pliant_arm::IkError::OutOfReach { .. } => TargetRefusal::OUT_OF_REACH,
                 pliant_arm::IkError::NotFinite => TargetRefusal::NOT_FINITE,
-                pliant_arm::IkError::JointLimit(_) => TargetRefusal::JOINT_LIMIT,
+                pliant_arm::IkError::JointLimit(_) | pliant_arm::IkError::Unreached { .. } => {
+                    TargetRefusal::JOINT_LIMIT
+                }
             };
             (why, e.to_string())
         })?;
@@ -780,6 +782,91 @@ mod tests {
     use pliant_arm::{ArmGeometry, JointLimits};
     use pliant_sdk::JointState;
     use pliant_sdk::testing::TestStage;
+
+    /// This test binary's allocator: counts the allocations of the thread that asks.
+    mod counting {
+        use std::alloc::{GlobalAlloc, Layout, System};
+        use std::cell::Cell;
+
+        pub struct Counting;
+
+        std::thread_local! {
+            pub static ON: Cell<bool> = const { Cell::new(false) };
+            pub static COUNT: Cell<u64> = const { Cell::new(0) };
+        }
+
+        fn note() {
+            let _ = ON.try_with(|on| {
+                if on.get() {
+                    let _ = COUNT.try_with(|c| c.set(c.get() + 1));
+                }
+            });
+        }
+
+        // SAFETY: forwards to the system allocator; only counts.
+        unsafe impl GlobalAlloc for Counting {
+            unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+                note();
+                // SAFETY: same contract.
+                unsafe { System.alloc(layout) }
+            }
+            unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+                // SAFETY: same contract.
+                unsafe { System.dealloc(ptr, layout) }
+            }
+            unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, size: usize) -> *mut u8 {
+                note();
+                // SAFETY: same contract.
+                unsafe { System.realloc(ptr, layout, size) }
+            }
+        }
+
+        #[global_allocator]
+        static ALLOCATOR: Counting = Counting;
+
+        /// The allocations `f` makes on this thread.
+        pub fn allocations(f: impl FnOnce()) -> u64 {
+            COUNT.with(|c| c.set(0));
+            ON.with(|on| on.set(true));
+            f();
+            ON.with(|on| on.set(false));
+            COUNT.with(|c| c.get())
+        }
+    }
+
+    #[test]
+    fn a_push_against_the_joint_limits_holds_the_reference_and_allocates_nothing() {
+        let (mut t, joints) = ready();
+        // Up, toward the shoulder: the wrist yields until no joint solution is in range.
+        t.set_input(
+            "twist",
+            Twist {
+                linear: [0.0, 0.0, 0.25],
+                ..Default::default()
+            },
+        );
+        // The test harness's own allocations per step (binding ports, collecting what was
+        // said), measured on a step at rest: the stage's are what a step makes beyond them.
+        let (mut held_steps, mut beyond) = (0, 0);
+        let mut last = [f64::NAN; 3];
+        for _ in 0..3000 {
+            t.set_input("joints", joints);
+            let a = counting::allocations(|| t.step().unwrap());
+            let r = t.output::<WristReference>("reference").unwrap().position;
+            if r == last {
+                held_steps += 1;
+                beyond = beyond.max(a);
+            }
+            last = r;
+        }
+        assert!(held_steps > 100, "the push reached a joint limit: {last:?}");
+        let mut rest = ready().0;
+        let harness = counting::allocations(|| rest.step().unwrap());
+        assert_eq!(
+            beyond, harness,
+            "a step held at the limits allocates beyond the harness's {harness}"
+        );
+    }
 
     /// A base-frame wrench of `force` [N], tared and valid.
     fn base_wrench(force: [f64; 3]) -> Wrench {
