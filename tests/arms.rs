@@ -17,7 +17,7 @@ use pliant_runtime::frame::FrameLayout;
 use pliant_runtime::plugin::PluginSearch;
 use pliant_runtime::scheduler::{self, TickObserver};
 use pliant_sdk::{ArmJointCommand, ArmJointState, ModeReport, SafetyEvent, SafetyMode};
-use pliant_tests::{IpcPrefix, workspace_root};
+use pliant_tests::{IpcPrefix, assert_success, pliant, workspace_root};
 
 #[derive(Default)]
 struct Trace {
@@ -380,4 +380,50 @@ fn on_the_panda_the_thesis_loop_yields_to_a_push_and_comes_to_rest() {
         "scenarios/panda_compliance.ron",
         "[0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785]",
     );
+}
+
+/// What the thesis stages never do in the loop, they do not do on another arm either: every
+/// stage of arm_thesis.ron on the UR5e, fed a recording of its detour (the target taken, the
+/// contact, the detour, the arrival), makes no allocation in a step — counted by `pliant
+/// bench-stage` in front of the C library's allocator, which plugins' allocations go to.
+#[test]
+fn on_the_ur5e_the_thesis_loops_stages_allocate_nothing_in_a_step() {
+    let prefix = IpcPrefix::new();
+    let rec = std::env::temp_dir().join(format!("pliant-arm-thesis-{}.mcap", prefix.0));
+    assert_success(&pliant(
+        &prefix,
+        &[
+            "run",
+            "arm_thesis.ron",
+            "--ticks",
+            "5000",
+            "--var",
+            "run_name=test_arm_alloc",
+            "--record",
+            rec.to_str().unwrap(),
+        ],
+    ));
+    for stage in [
+        "sensor",
+        "calibration",
+        "frame",
+        "admittance",
+        "detour",
+        "safety",
+        "ik",
+        "drive",
+    ] {
+        let out = pliant(
+            &prefix,
+            &["bench-stage", stage, rec.to_str().unwrap(), "--rounds", "1"],
+        );
+        assert_success(&out);
+        let said = String::from_utf8_lossy(&out.stdout);
+        assert!(
+            said.contains("5000 steps, 0 returned an error")
+                && said.contains("allocations: 0 in 5000 steps"),
+            "{stage}: {said}"
+        );
+    }
+    std::fs::remove_file(rec).ok();
 }

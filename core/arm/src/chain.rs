@@ -273,68 +273,83 @@ impl Chain {
         self.movable().count()
     }
 
-    /// The frame of every joint after its motion, base to tip, at joint values `q` (one per
-    /// movable joint, in [`Chain::movable`]'s order).
-    pub fn frames(&self, q: &[f64]) -> Vec<Isometry3<f64>> {
+    /// The tip link's pose in the base frame at `q` (composed joint by joint: no allocation).
+    pub fn fk(&self, q: &[f64]) -> Isometry3<f64> {
         let mut t = Isometry3::identity();
         let mut k = 0;
-        self.joints
-            .iter()
-            .map(|j| {
-                t *= j.origin;
-                match j.motion {
-                    Motion::Revolute => {
-                        t *= UnitQuaternion::from_axis_angle(&j.axis, q[k]);
-                        k += 1;
-                    }
-                    Motion::Prismatic => {
-                        t *= Translation3::from(j.axis.into_inner() * q[k]);
-                        k += 1;
-                    }
-                    Motion::Fixed => {}
-                }
-                t
-            })
-            .collect()
-    }
-
-    /// The tip link's pose in the base frame at `q`.
-    pub fn fk(&self, q: &[f64]) -> Isometry3<f64> {
-        self.frames(q)
-            .last()
-            .copied()
-            .unwrap_or_else(Isometry3::identity)
-    }
-
-    /// The geometric Jacobian at `q`, 6 × dof: rows 0–2 the tip origin's velocity [m/s], rows
-    /// 3–5 the tip's angular velocity [rad/s], both in the base frame, per unit joint speed.
-    pub fn jacobian(&self, q: &[f64]) -> DMatrix<f64> {
-        let frames = self.frames(q);
-        let tip = frames
-            .last()
-            .map_or(Vector3::zeros(), |t| t.translation.vector);
-        let mut jac = DMatrix::zeros(6, self.dof());
-        let mut k = 0;
-        for (j, t) in self.joints.iter().zip(&frames) {
-            // The axis is the same before and after the joint's own motion.
-            let z = t.rotation * j.axis.into_inner();
+        for j in &self.joints {
+            t *= j.origin;
             match j.motion {
                 Motion::Revolute => {
-                    let v = z.cross(&(tip - t.translation.vector));
-                    jac.fixed_view_mut::<3, 1>(0, k).copy_from(&v);
-                    jac.fixed_view_mut::<3, 1>(3, k).copy_from(&z);
+                    t *= UnitQuaternion::from_axis_angle(&j.axis, q[k]);
                     k += 1;
                 }
                 Motion::Prismatic => {
-                    jac.fixed_view_mut::<3, 1>(0, k).copy_from(&z);
+                    t *= Translation3::from(j.axis.into_inner() * q[k]);
                     k += 1;
                 }
                 Motion::Fixed => {}
             }
         }
+        t
+    }
+
+    /// The geometric Jacobian's columns at `q`, one per movable joint: `f(k, linear, angular)`
+    /// — the tip origin's velocity [m/s] and the tip's angular velocity [rad/s], both in the
+    /// base frame, per unit speed of joint k. No allocation.
+    fn jacobian_columns(&self, q: &[f64], mut f: impl FnMut(usize, Vector3<f64>, Vector3<f64>)) {
+        let tip = self.fk(q).translation.vector;
+        let mut t = Isometry3::identity();
+        let mut k = 0;
+        for j in &self.joints {
+            t *= j.origin;
+            match j.motion {
+                Motion::Revolute => {
+                    t *= UnitQuaternion::from_axis_angle(&j.axis, q[k]);
+                    // The axis is the same before and after the joint's own motion.
+                    let z = t.rotation * j.axis.into_inner();
+                    f(k, z.cross(&(tip - t.translation.vector)), z);
+                    k += 1;
+                }
+                Motion::Prismatic => {
+                    t *= Translation3::from(j.axis.into_inner() * q[k]);
+                    f(k, t.rotation * j.axis.into_inner(), Vector3::zeros());
+                    k += 1;
+                }
+                Motion::Fixed => {}
+            }
+        }
+    }
+
+    /// The geometric Jacobian at `q`, 6 × dof: rows 0–2 the tip origin's velocity [m/s], rows
+    /// 3–5 the tip's angular velocity [rad/s], both in the base frame, per unit joint speed.
+    pub fn jacobian(&self, q: &[f64]) -> DMatrix<f64> {
+        let mut jac = DMatrix::zeros(6, self.dof());
+        self.jacobian_columns(q, |k, v, w| {
+            jac.fixed_view_mut::<3, 1>(0, k).copy_from(&v);
+            jac.fixed_view_mut::<3, 1>(3, k).copy_from(&w);
+        });
+        jac
+    }
+
+    /// [`Chain::jacobian`] in fixed-size storage for an arm of at most
+    /// [`pliant_sdk::MAX_ARM_JOINTS`] joints (the columns past the arm's are 0): the loop's,
+    /// without the heap.
+    pub fn jacobian_fixed(&self, q: &[f64]) -> ArmJacobian {
+        let mut jac = ArmJacobian::zeros();
+        self.jacobian_columns(q, |k, v, w| {
+            if k < pliant_sdk::MAX_ARM_JOINTS {
+                jac.fixed_view_mut::<3, 1>(0, k).copy_from(&v);
+                jac.fixed_view_mut::<3, 1>(3, k).copy_from(&w);
+            }
+        });
         jac
     }
 }
+
+/// A geometric Jacobian in fixed-size storage: 6 rows, a column per joint up to
+/// [`pliant_sdk::MAX_ARM_JOINTS`].
+pub type ArmJacobian = nalgebra::SMatrix<f64, 6, { pliant_sdk::MAX_ARM_JOINTS }>;
 
 #[cfg(test)]
 mod tests {

@@ -11,7 +11,7 @@
 //! position-only admittance needs), or its pose (6 rows: position and orientation, the
 //! orientation weighted by [`IkSettings::orientation_weight`] [m/rad]).
 
-use nalgebra::{DMatrix, DVector, UnitQuaternion, Vector3};
+use nalgebra::{Matrix6, SMatrix, SVector, UnitQuaternion, Vector3, Vector6};
 
 use crate::chain::{Chain, Motion};
 
@@ -69,17 +69,23 @@ impl std::fmt::Display for Unreached {
     }
 }
 
-/// The task error at `q`: position rows [m], then (pose task) the weighted orientation error
-/// (the rotation vector from the tip's orientation to the target's, in the base frame).
-fn task_error(chain: &Chain, q: &[f64], target: &IkTarget, w: f64) -> (DVector<f64>, f64, f64) {
+/// Joint values in fixed-size storage: the first [`Chain::dof`] are the arm's.
+pub type FixedJoints = [f64; N];
+
+const N: usize = pliant_sdk::MAX_ARM_JOINTS;
+
+/// The task error at `q`: position rows [m], then the weighted orientation error (the rotation
+/// vector from the tip's orientation to the target's, in the base frame; 0 in a position
+/// task).
+fn task_error(chain: &Chain, q: &[f64], target: &IkTarget, w: f64) -> (Vector6<f64>, f64, f64) {
     let tip = chain.fk(q);
     let dp = target.position - tip.translation.vector;
+    let mut e = Vector6::zeros();
+    e.fixed_rows_mut::<3>(0).copy_from(&dp);
     match target.orientation {
-        None => (DVector::from_column_slice(dp.as_slice()), dp.norm(), 0.0),
+        None => (e, dp.norm(), 0.0),
         Some(r) => {
             let dr = (r * tip.rotation.inverse()).scaled_axis();
-            let mut e = DVector::zeros(6);
-            e.fixed_rows_mut::<3>(0).copy_from(&dp);
             e.fixed_rows_mut::<3>(3).copy_from(&(dr * w));
             (e, dp.norm(), dr.norm())
         }
@@ -87,61 +93,69 @@ fn task_error(chain: &Chain, q: &[f64], target: &IkTarget, w: f64) -> (DVector<f
 }
 
 /// The movable joints' limits, shrunk by the margin.
-fn limits(chain: &Chain, margin: f64) -> Vec<(f64, f64)> {
-    chain
-        .movable()
-        .map(|j| (j.limits.0 + margin, j.limits.1 - margin))
-        .collect()
+fn limits(chain: &Chain, margin: f64) -> [(f64, f64); N] {
+    let mut lim = [(f64::NEG_INFINITY, f64::INFINITY); N];
+    for (l, j) in lim.iter_mut().zip(chain.movable()) {
+        *l = (j.limits.0 + margin, j.limits.1 - margin);
+    }
+    lim
+}
+
+/// The arm's joint count, at most [`pliant_sdk::MAX_ARM_JOINTS`] (what these functions hold).
+fn dof(chain: &Chain) -> usize {
+    let n = chain.dof();
+    assert!(
+        n <= N,
+        "an arm of {n} joints: the IK holds at most {N} ([`Chain::load_arm`] refuses more)"
+    );
+    n
 }
 
 /// One damped least-squares update from `q` (not bounded in size): the Cartesian task, the
-/// posture in its null space, joints that would pass a limit held at it.
+/// posture in its null space, joints that would pass a limit held at it. Fixed-size storage
+/// throughout (a position task's orientation rows are 0): no allocation.
 fn update(
     chain: &Chain,
     q: &[f64],
     target: &IkTarget,
     posture: Option<&[f64]>,
     s: &IkSettings,
-) -> (Vec<f64>, f64, f64) {
-    let n = chain.dof();
+) -> (FixedJoints, f64, f64) {
+    let n = dof(chain);
     let (e, pe, oe) = task_error(chain, q, target, s.orientation_weight);
-    let mut jac = chain.jacobian(q);
-    let rows = e.len();
-    if rows == 3 {
-        jac = jac.rows(0, 3).into_owned();
+    let mut jac = chain.jacobian_fixed(q);
+    if target.orientation.is_none() {
+        jac.fixed_rows_mut::<3>(3).fill(0.0);
     } else {
-        jac.rows_mut(3, 3).scale_mut(s.orientation_weight);
+        jac.fixed_rows_mut::<3>(3).scale_mut(s.orientation_weight);
     }
     let lim = limits(chain, s.limit_margin);
     let lambda = 0.5 * e.norm_squared() + s.damping_floor;
     // Joints held at a limit they would pass, and how far each moves to reach it.
-    let mut held: Vec<Option<f64>> = vec![None; n];
-    let mut dq = DVector::zeros(n);
+    let mut held: [Option<f64>; N] = [None; N];
+    let mut dq = SVector::<f64, N>::zeros();
     for _ in 0..=n {
-        let mut j = jac.clone();
-        let mut e_free = e.clone();
+        let mut j = jac;
+        let mut e_free = e;
         for (k, h) in held.iter().enumerate() {
             if let Some(moved) = h {
                 e_free -= jac.column(k) * *moved;
                 j.column_mut(k).fill(0.0);
             }
         }
-        let jjt = &j * j.transpose() + DMatrix::identity(rows, rows) * lambda;
+        let jjt = j * j.transpose() + Matrix6::identity() * lambda;
         let Some(inv) = jjt.try_inverse() else { break };
         let pinv = j.transpose() * inv;
-        dq = &pinv * &e_free;
+        dq = pinv * e_free;
         if let Some(p) = posture {
-            let toward = DVector::from_iterator(
-                n,
-                (0..n).map(|k| {
-                    if held[k].is_none() {
-                        s.posture_gain * (p[k] - q[k])
-                    } else {
-                        0.0
-                    }
-                }),
-            );
-            let null = DMatrix::identity(n, n) - &pinv * &j;
+            let toward = SVector::<f64, N>::from_fn(|k, _| {
+                if k < n && held[k].is_none() {
+                    s.posture_gain * (p[k] - q[k])
+                } else {
+                    0.0
+                }
+            });
+            let null = SMatrix::<f64, N, N>::identity() - pinv * j;
             dq += null * toward;
         }
         let mut clamped = false;
@@ -161,10 +175,39 @@ fn update(
             break;
         }
     }
-    let next = (0..n)
-        .map(|k| (q[k] + dq[k]).clamp(lim[k].0, lim[k].1))
-        .collect();
+    let mut next = [0.0; N];
+    for k in 0..n {
+        next[k] = (q[k] + dq[k]).clamp(lim[k].0, lim[k].1);
+    }
     (next, pe, oe)
+}
+
+/// [`step`] in fixed-size storage (the first [`Chain::dof`] values): no allocation.
+pub fn step_fixed(
+    chain: &Chain,
+    q: &[f64],
+    target: &IkTarget,
+    posture: Option<&[f64]>,
+    dt: f64,
+    s: &IkSettings,
+) -> FixedJoints {
+    let n = dof(chain);
+    let (next, _, _) = update(chain, q, target, posture, s);
+    let mut scale: f64 = 1.0;
+    for ((j, &a), &b) in chain.movable().zip(&q[..n]).zip(&next) {
+        let bound = j.max_speed * dt;
+        let moved = (b - a).abs();
+        if bound.is_finite() && moved > bound {
+            scale = scale.min(bound / moved);
+        }
+    }
+    let lim = limits(chain, s.limit_margin);
+    let mut out = [0.0; N];
+    for k in 0..n {
+        let (a, b, (lo, hi)) = (q[k], next[k], lim[k]);
+        out[k] = (a + (b - a) * scale).clamp(lo.min(a), hi.max(a));
+    }
+    out
 }
 
 /// One tick of IK: the joints that move the tip toward `target` from `q`, each within its
@@ -178,21 +221,43 @@ pub fn step(
     dt: f64,
     s: &IkSettings,
 ) -> Vec<f64> {
-    let (next, _, _) = update(chain, q, target, posture, s);
-    let mut scale: f64 = 1.0;
-    for ((j, &a), &b) in chain.movable().zip(q).zip(&next) {
-        let bound = j.max_speed * dt;
-        let moved = (b - a).abs();
-        if bound.is_finite() && moved > bound {
-            scale = scale.min(bound / moved);
-        }
-    }
+    step_fixed(chain, q, target, posture, dt, s)[..chain.dof()].to_vec()
+}
+
+/// [`solve`] in fixed-size storage (the first [`Chain::dof`] values): no allocation. Its
+/// error: the joints it ended at, the position and orientation errors left.
+#[allow(clippy::type_complexity)]
+pub fn solve_fixed(
+    chain: &Chain,
+    q0: &[f64],
+    target: &IkTarget,
+    posture: Option<&[f64]>,
+    tolerance_m: f64,
+    iterations: usize,
+    s: &IkSettings,
+) -> Result<FixedJoints, (FixedJoints, f64, f64)> {
+    let n = dof(chain);
     let lim = limits(chain, s.limit_margin);
-    q.iter()
-        .zip(&next)
-        .zip(&lim)
-        .map(|((&a, &b), &(lo, hi))| (a + (b - a) * scale).clamp(lo.min(a), hi.max(a)))
-        .collect()
+    let mut q = [0.0; N];
+    for k in 0..n {
+        q[k] = q0[k].clamp(lim[k].0, lim[k].1);
+    }
+    // Near the solution the posture task would pull it off the target by its own small step:
+    // it is let go once the task error is small.
+    for _ in 0..iterations {
+        let (_, pe, oe) = task_error(chain, &q[..n], target, s.orientation_weight);
+        if pe <= tolerance_m && oe <= tolerance_m {
+            return Ok(q);
+        }
+        let pull = if pe > 1e-3 { posture } else { None };
+        q = update(chain, &q[..n], target, pull, s).0;
+    }
+    let (_, pe, oe) = task_error(chain, &q[..n], target, s.orientation_weight);
+    if pe <= tolerance_m && oe <= tolerance_m {
+        Ok(q)
+    } else {
+        Err((q, pe, oe))
+    }
 }
 
 /// Solves to `tolerance_m` (and `tolerance_m` rad for a pose) from `q0` in at most
@@ -206,32 +271,14 @@ pub fn solve(
     iterations: usize,
     s: &IkSettings,
 ) -> Result<Vec<f64>, Unreached> {
-    let lim = limits(chain, s.limit_margin);
-    let mut q: Vec<f64> = q0
-        .iter()
-        .zip(&lim)
-        .map(|(&v, &(lo, hi))| v.clamp(lo, hi))
-        .collect();
-    // Near the solution the posture task would pull it off the target by its own small step:
-    // it is let go once the task error is small.
-    for _ in 0..iterations {
-        let (_, pe, oe) = task_error(chain, &q, target, s.orientation_weight);
-        if pe <= tolerance_m && oe <= tolerance_m {
-            return Ok(q);
-        }
-        let pull = if pe > 1e-3 { posture } else { None };
-        q = update(chain, &q, target, pull, s).0;
-    }
-    let (_, pe, oe) = task_error(chain, &q, target, s.orientation_weight);
-    if pe <= tolerance_m && oe <= tolerance_m {
-        Ok(q)
-    } else {
-        Err(Unreached {
-            q,
-            position_error: pe,
-            orientation_error: oe,
+    let n = chain.dof();
+    solve_fixed(chain, q0, target, posture, tolerance_m, iterations, s)
+        .map(|q| q[..n].to_vec())
+        .map_err(|(q, position_error, orientation_error)| Unreached {
+            q: q[..n].to_vec(),
+            position_error,
+            orientation_error,
         })
-    }
 }
 
 /// Whether every joint of `q` lies within the chain's limits.

@@ -10,7 +10,7 @@ use nalgebra::{Matrix3, UnitQuaternion, Vector3};
 use pliant_sdk::{ArmJointState, MAX_ARM_JOINTS};
 
 use crate::chain::Chain;
-use crate::chain_ik::{IkSettings, IkTarget, solve};
+use crate::chain_ik::{IkSettings, IkTarget, solve_fixed};
 use crate::kinematics::{ArmGeometry, IkError, JointLimits};
 
 /// An arm's kinematics as the thesis stages use them.
@@ -176,7 +176,7 @@ impl WristKinematics for ChainArm {
             position: *p,
             orientation: self.held,
         };
-        solve(
+        solve_fixed(
             &self.chain,
             seed.as_slice(),
             &target,
@@ -185,11 +185,16 @@ impl WristKinematics for ChainArm {
             CHAIN_SOLVE_ITERATIONS,
             &self.settings,
         )
-        .map(|q| ArmJoints::of(&q))
-        .map_err(|u| IkError::Unreached {
-            position_error: u.position_error,
-            orientation_error: u.orientation_error,
+        .map(|values| ArmJoints {
+            values,
+            count: seed.count,
         })
+        .map_err(
+            |(_, position_error, orientation_error)| IkError::Unreached {
+                position_error,
+                orientation_error,
+            },
+        )
     }
 
     /// Into the ball the links reach (`margin` inside it): the workspace's bound the URDF

@@ -7,10 +7,11 @@
 //! Config: `(urdf: "robots/ur5e.urdf", tip: Some("flange"), start: [..], time_constant_s:
 //! 0.02, max_stale_ticks: 3)`; `start` empty: the middle of each joint's range.
 
+use pliant_arm::ArmJoints;
 use pliant_arm::chain::Chain;
 use pliant_sdk::{
-    ArmJointCommand, ArmJointState, Context, Fields, Stage, StageError, Tick, inputs, outputs,
-    parse_config,
+    ArmJointCommand, ArmJointState, Context, Fields, MAX_ARM_JOINTS, Stage, StageError, Tick,
+    inputs, outputs, parse_config,
 };
 
 #[derive(serde::Deserialize)]
@@ -51,8 +52,9 @@ pub struct ChainSimDrive {
     c: ChainSimDriveConfig,
     /// Range and speed limit of each joint.
     limits: Vec<(f64, f64, f64)>,
-    q: Vec<f64>,
-    hold: Vec<f64>,
+    /// The joints now, and those held (fixed-size: a step allocates nothing).
+    q: ArmJoints,
+    hold: ArmJoints,
     holding: bool,
 }
 
@@ -66,21 +68,21 @@ mod said {
 
 impl ChainSimDrive {
     /// Moves every joint toward `target` for `dt`: returns the velocities.
-    pub fn advance(&mut self, target: &[f64], dt: f64) -> Vec<f64> {
-        (0..self.q.len())
-            .map(|k| {
-                let (lo, hi, speed) = self.limits[k];
-                let want = (target[k] - self.q[k]) / self.c.time_constant_s.max(dt);
-                let v = want.clamp(-speed, speed);
-                self.q[k] = (self.q[k] + v * dt).clamp(lo, hi);
-                v
-            })
-            .collect()
+    pub fn advance(&mut self, target: &[f64], dt: f64) -> [f64; MAX_ARM_JOINTS] {
+        let mut v = [0.0; MAX_ARM_JOINTS];
+        for (k, vk) in v.iter_mut().enumerate().take(self.q.count) {
+            let (lo, hi, speed) = self.limits[k];
+            let q = &mut self.q.values[k];
+            let want = (target[k] - *q) / self.c.time_constant_s.max(dt);
+            *vk = want.clamp(-speed, speed);
+            *q = (*q + *vk * dt).clamp(lo, hi);
+        }
+        v
     }
 
     /// The joints now.
     pub fn joints(&self) -> &[f64] {
-        &self.q
+        self.q.as_slice()
     }
 }
 
@@ -105,11 +107,11 @@ impl Stage for ChainSimDrive {
             .movable()
             .map(|j| (j.limits.0, j.limits.1, j.max_speed))
             .collect();
-        let q = chain.start_joints(&c.start, "start", &c.urdf)?;
+        let q = ArmJoints::of(&chain.start_joints(&c.start, "start", &c.urdf)?);
         Ok(ChainSimDrive {
             c,
             limits,
-            hold: q.clone(),
+            hold: q,
             q,
             holding: false,
         })
@@ -121,46 +123,46 @@ impl Stage for ChainSimDrive {
         i: ChainDriveInputs<'_>,
         mut o: ChainDriveOutputs<'_>,
     ) -> Result<(), StageError> {
-        let n = self.q.len();
+        let n = self.q.count;
         let cmd = i.command.get();
         let why = if i
             .command
             .staleness()
             .is_none_or(|s| s > self.c.max_stale_ticks)
         {
-            Some((said::STALE, vec![]))
+            Some((said::STALE, [0.0; 2], 0))
         } else if cmd.hold != 0 {
-            Some((said::ASKED, vec![]))
+            Some((said::ASKED, [0.0; 2], 0))
         } else if cmd.count as usize != n {
-            Some((said::WRONG_COUNT, vec![f64::from(cmd.count), n as f64]))
+            Some((said::WRONG_COUNT, [f64::from(cmd.count), n as f64], 2))
         } else if !cmd.position[..n].iter().all(|v| v.is_finite()) {
-            Some((said::NOT_FINITE, vec![]))
+            Some((said::NOT_FINITE, [0.0; 2], 0))
         } else {
             None
         };
-        let target: Vec<f64> = match &why {
-            None => cmd.position[..n].to_vec(),
-            Some(_) => self.hold.clone(),
+        let target = match &why {
+            None => cmd.position,
+            Some(_) => self.hold.values,
         };
         // Said once per hold (the first command's absence at start is a hold too).
         match why {
-            Some((event, values)) if !self.holding => {
+            Some((event, values, count)) if !self.holding => {
                 self.holding = true;
-                tick.event(event, &values);
+                tick.event(event, &values[..count]);
             }
             Some(_) => {}
             None => self.holding = false,
         }
         let v = self.advance(&target, tick.dt());
         if !self.holding {
-            self.hold = self.q.clone();
+            self.hold = self.q;
         }
         let mut state = ArmJointState {
             count: n as u32,
             ..Default::default()
         };
-        state.position[..n].copy_from_slice(&self.q);
-        state.velocity[..n].copy_from_slice(&v);
+        state.position[..n].copy_from_slice(self.q.as_slice());
+        state.velocity = v;
         o.joint_state.put(state);
         Ok(())
     }
