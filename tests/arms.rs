@@ -388,22 +388,7 @@ fn on_the_panda_the_thesis_loop_yields_to_a_push_and_comes_to_rest() {
 /// bench-stage` in front of the C library's allocator, which plugins' allocations go to.
 #[test]
 fn on_the_ur5e_the_thesis_loops_stages_allocate_nothing_in_a_step() {
-    let prefix = IpcPrefix::new();
-    let rec = std::env::temp_dir().join(format!("pliant-arm-thesis-{}.mcap", prefix.0));
-    assert_success(&pliant(
-        &prefix,
-        &[
-            "run",
-            "arm_thesis.ron",
-            "--ticks",
-            "5000",
-            "--var",
-            "run_name=test_arm_alloc",
-            "--record",
-            rec.to_str().unwrap(),
-        ],
-    ));
-    for stage in [
+    let stages = [
         "sensor",
         "calibration",
         "frame",
@@ -412,7 +397,37 @@ fn on_the_ur5e_the_thesis_loops_stages_allocate_nothing_in_a_step() {
         "safety",
         "ik",
         "drive",
-    ] {
+    ];
+    assert_no_allocation(
+        "arm_thesis.ron",
+        &["--var", "run_name=test_arm_alloc"],
+        &stages,
+    );
+}
+
+/// And arm.ron's `chain_ik`, which checks a new target over ticks (target 1 arrives at
+/// 0.5 s) and tracks its line, and its drive.
+#[test]
+fn on_the_ur5e_chain_ik_allocates_nothing_in_a_step() {
+    assert_no_allocation("arm.ron", &[], &["ik", "drive"]);
+}
+
+/// Records 5 000 ticks of `file` (with `args`), then `pliant bench-stage` counts 0
+/// allocations in every step of each of `stages`.
+fn assert_no_allocation(file: &str, args: &[&str], stages: &[&str]) {
+    let prefix = IpcPrefix::new();
+    let rec = std::env::temp_dir().join(format!("pliant-alloc-{}.mcap", prefix.0));
+    let mut run = vec![
+        "run",
+        file,
+        "--ticks",
+        "5000",
+        "--record",
+        rec.to_str().unwrap(),
+    ];
+    run.extend_from_slice(args);
+    assert_success(&pliant(&prefix, &run));
+    for &stage in stages {
         let out = pliant(
             &prefix,
             &["bench-stage", stage, rec.to_str().unwrap(), "--rounds", "1"],

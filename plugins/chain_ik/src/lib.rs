@@ -18,7 +18,7 @@
 
 use nalgebra::Vector3;
 use pliant_arm::chain::Chain;
-use pliant_arm::chain_ik::{IkSettings, IkTarget, solve, step};
+use pliant_arm::chain_ik::{FixedJoints, IkSettings, IkTarget, solve_fixed, step_fixed};
 use pliant_sdk::{
     ArmJointCommand, ArmJointState, CartesianTarget, Context, Fields, Stage, StageError, Tick,
     inputs, outputs, parse_config,
@@ -75,8 +75,9 @@ pub struct ChainIk {
     goal: Option<Goal>,
     /// The tip's point on the path, this tick.
     reference: Option<Vector3<f64>>,
-    /// The joints last commanded (the IK's state between ticks).
-    commanded: Option<Vec<f64>>,
+    /// The joints last commanded (the IK's state between ticks; fixed-size, as everything a
+    /// step touches: a step allocates nothing).
+    commanded: Option<FixedJoints>,
     last_target_id: u32,
     /// Holding (said once when it begins).
     holding: bool,
@@ -108,7 +109,7 @@ struct Checking {
     id: u32,
     position: Vector3<f64>,
     speed: f64,
-    starts: Vec<Vec<f64>>,
+    starts: [FixedJoints; 1 + STARTS.len()],
     start: usize,
     iterations: usize,
     closest: f64,
@@ -120,17 +121,16 @@ const STARTS: [f64; 4] = [0.0, 0.3, -0.3, 0.6];
 
 impl ChainIk {
     /// The starts a new target's check tries: the joints now, then the fixed ones.
-    fn starts(&self, q: &[f64]) -> Vec<Vec<f64>> {
-        let mid = self.chain.mid_range();
-        std::iter::once(q.to_vec())
-            .chain(STARTS.iter().map(|f| {
-                self.chain
-                    .movable()
-                    .zip(&mid)
-                    .map(|(j, m)| m + f * (j.limits.1.min(3.0) - j.limits.0.max(-3.0)) * 0.5)
-                    .collect()
-            }))
-            .collect()
+    fn starts(&self, q: &FixedJoints) -> [FixedJoints; 1 + STARTS.len()] {
+        let mut starts = [*q; 1 + STARTS.len()];
+        for (start, f) in starts[1..].iter_mut().zip(STARTS) {
+            for (v, j) in start.iter_mut().zip(self.chain.movable()) {
+                // The middle of the range (as `Chain::mid_range`) and a fraction of it.
+                let (lo, hi) = (j.limits.0.max(-3.0), j.limits.1.min(3.0));
+                *v = 0.5 * (lo + hi) + f * (hi - lo) * 0.5;
+            }
+        }
+        starts
     }
 
     /// Goes on with the check of a new target for at most [`ITERATIONS_PER_TICK`] iterations:
@@ -147,9 +147,9 @@ impl ChainIk {
                 return Some(Err(c.closest));
             };
             let n = budget.min(ITERATIONS_PER_START - c.iterations);
-            match solve(
+            match solve_fixed(
                 &self.chain,
-                q0,
+                &q0[..self.chain.dof()],
                 &target,
                 Some(&self.posture),
                 1e-6,
@@ -157,15 +157,15 @@ impl ChainIk {
                 &self.settings,
             ) {
                 Ok(_) => return Some(Ok(())),
-                Err(e) => {
-                    c.closest = c.closest.min(e.position_error);
+                Err((q, position_error, _)) => {
+                    c.closest = c.closest.min(position_error);
                     c.iterations += n;
                     budget -= n;
                     if c.iterations >= ITERATIONS_PER_START {
                         c.start += 1;
                         c.iterations = 0;
                     } else {
-                        c.starts[c.start] = e.q;
+                        c.starts[c.start] = q;
                     }
                 }
             }
@@ -265,11 +265,12 @@ impl Stage for ChainIk {
         }
         self.holding = false;
         let q_measured = &measured.position[..n];
-        let q = self
-            .commanded
-            .clone()
-            .unwrap_or_else(|| q_measured.to_vec());
-        let here = self.chain.fk(&q).translation.vector;
+        let q = self.commanded.unwrap_or_else(|| {
+            let mut q = [0.0; pliant_sdk::MAX_ARM_JOINTS];
+            q[..n].copy_from_slice(q_measured);
+            q
+        });
+        let here = self.chain.fk(&q[..n]).translation.vector;
         let reference = *self.reference.get_or_insert(here);
         if let Some(t) = i.target.latest()
             && t.id != 0
@@ -331,9 +332,9 @@ impl Stage for ChainIk {
             position: reference,
             orientation: None,
         };
-        let next = step(
+        let next = step_fixed(
             &self.chain,
-            &q,
+            &q[..n],
             &target,
             Some(&self.posture),
             tick.dt(),
@@ -343,7 +344,7 @@ impl Stage for ChainIk {
             count: n as u32,
             ..Default::default()
         };
-        cmd.position[..n].copy_from_slice(&next);
+        cmd.position[..n].copy_from_slice(&next[..n]);
         o.command.put(cmd);
         self.commanded = Some(next);
         Ok(())
