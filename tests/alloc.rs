@@ -13,8 +13,6 @@
 //! 100 ms one more sample announces the layout. The test pins exactly that: allocations equal
 //! the samples loaned, whatever the tick does.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
 use std::time::{Duration, Instant};
 
 use pliant_runtime::scheduler::Runner;
@@ -23,50 +21,10 @@ use pliant_runtime::transport::IpcNode;
 use pliant_sdk::{Message, Probe};
 use pliant_tests::IpcPrefix;
 
-struct Counting;
-
-std::thread_local! {
-    static COUNTING: Cell<bool> = const { Cell::new(false) };
-    static ALLOCATIONS: Cell<u64> = const { Cell::new(0) };
-}
-
-fn note() {
-    let _ = COUNTING.try_with(|c| {
-        if c.get() {
-            let _ = ALLOCATIONS.try_with(|a| a.set(a.get() + 1));
-        }
-    });
-}
-
-// SAFETY: forwards to the system allocator; only counts.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        note();
-        // SAFETY: same contract.
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: same contract.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        note();
-        // SAFETY: same contract.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
 #[global_allocator]
-static ALLOCATOR: Counting = Counting;
+static ALLOCATOR: pliant_sdk::testing::CountingAllocator = pliant_sdk::testing::CountingAllocator;
 
-/// Runs `f` counting this thread's allocations.
-fn counted<R>(f: impl FnOnce() -> R) -> (R, u64) {
-    ALLOCATIONS.with(|a| a.set(0));
-    COUNTING.with(|c| c.set(true));
-    let r = f();
-    COUNTING.with(|c| c.set(false));
-    (r, ALLOCATIONS.with(|a| a.get()))
-}
+use pliant_sdk::testing::counted;
 
 #[test]
 fn a_tick_allocates_nothing_also_when_it_takes_an_injection_or_swaps_a_stage() {

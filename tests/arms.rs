@@ -200,9 +200,9 @@ fn assert_within_limits(chain: &Chain, series: &[Vec<f64>], what: &str) {
     }
 }
 
-/// The thesis loop on `urdf` from `start` on detour scenario `scenario`: the target reached
-/// after at least one contact and one detour, the flange there, within the limits.
-fn check_detour(urdf: &str, scenario: &str, start: &str) {
+/// Runs arm_thesis.ron on `urdf` from `start` on `scenario`: the trace, the run's events and
+/// the arm's chain to its flange.
+fn run_thesis_loop(urdf: &str, scenario: &str, start: &str) -> (Trace, Vec<String>, Chain) {
     let run_name = format!(
         "test_{}",
         scenario.trim_end_matches(".ron").replace('/', "_")
@@ -221,6 +221,13 @@ fn check_detour(urdf: &str, scenario: &str, start: &str) {
         Some("flange"),
     )
     .unwrap();
+    (trace, events, chain)
+}
+
+/// The thesis loop on `urdf` from `start` on detour scenario `scenario`: the target reached
+/// after at least one contact and one detour, the flange there, within the limits.
+fn check_detour(urdf: &str, scenario: &str, start: &str) {
+    let (trace, events, chain) = run_thesis_loop(urdf, scenario, start);
     let s = pliant_arm::scenario::Scenario::load(
         &workspace_root().join(scenario).display().to_string(),
     )
@@ -316,24 +323,7 @@ fn on_the_panda_the_thesis_loop_meets_the_obstacle_detours_and_reaches_its_targe
 /// The thesis loop on `urdf` from `start` on compliance scenario `scenario`: standby
 /// throughout, the flange yields to the push in its plane, at rest at the end.
 fn check_compliance(urdf: &str, scenario: &str, start: &str) {
-    let run_name = format!(
-        "test_{}",
-        scenario.trim_end_matches(".ron").replace('/', "_")
-    );
-    let (trace, events) = run_file(
-        "arm_thesis.ron",
-        &[
-            ("arm", urdf),
-            ("scenario", scenario),
-            ("start", start),
-            ("run_name", &run_name),
-        ],
-    );
-    let chain = Chain::load(
-        &workspace_root().join(urdf).display().to_string(),
-        Some("flange"),
-    )
-    .unwrap();
+    let (trace, events, chain) = run_thesis_loop(urdf, scenario, start);
     assert_within_limits(&chain, &trace.joints, urdf);
     assert!(
         trace

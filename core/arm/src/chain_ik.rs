@@ -244,19 +244,19 @@ pub fn solve_fixed(
     }
     // Near the solution the posture task would pull it off the target by its own small step:
     // it is let go once the task error is small.
-    for _ in 0..iterations {
+    // The error is looked at after each of the `iterations` updates, and before the first.
+    let mut done = 0;
+    loop {
         let (_, pe, oe) = task_error(chain, &q[..n], target, s.orientation_weight);
         if pe <= tolerance_m && oe <= tolerance_m {
             return Ok(q);
         }
+        if done == iterations {
+            return Err((q, pe, oe));
+        }
         let pull = if pe > 1e-3 { posture } else { None };
         q = update(chain, &q[..n], target, pull, s).0;
-    }
-    let (_, pe, oe) = task_error(chain, &q[..n], target, s.orientation_weight);
-    if pe <= tolerance_m && oe <= tolerance_m {
-        Ok(q)
-    } else {
-        Err((q, pe, oe))
+        done += 1;
     }
 }
 

@@ -353,3 +353,50 @@ impl<S: Stage> Drop for TestStage<S> {
         unsafe { crate::__glue::destroy::<S>(self.handle) };
     }
 }
+
+/// A global allocator for a test binary that counts the allocations of the thread that asks
+/// ([`counted`]): install it with
+/// `#[global_allocator] static A: pliant_sdk::testing::CountingAllocator = pliant_sdk::testing::CountingAllocator;`.
+/// It forwards to the system allocator.
+pub struct CountingAllocator;
+
+std::thread_local! {
+    static COUNTING: core::cell::Cell<bool> = const { core::cell::Cell::new(false) };
+    static ALLOCATIONS: core::cell::Cell<u64> = const { core::cell::Cell::new(0) };
+}
+
+fn note_allocation() {
+    let _ = COUNTING.try_with(|c| {
+        if c.get() {
+            let _ = ALLOCATIONS.try_with(|a| a.set(a.get() + 1));
+        }
+    });
+}
+
+// SAFETY: forwards to the system allocator; only counts.
+unsafe impl std::alloc::GlobalAlloc for CountingAllocator {
+    unsafe fn alloc(&self, layout: std::alloc::Layout) -> *mut u8 {
+        note_allocation();
+        // SAFETY: same contract.
+        unsafe { std::alloc::System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: std::alloc::Layout) {
+        // SAFETY: same contract.
+        unsafe { std::alloc::System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: std::alloc::Layout, size: usize) -> *mut u8 {
+        note_allocation();
+        // SAFETY: same contract.
+        unsafe { std::alloc::System.realloc(ptr, layout, size) }
+    }
+}
+
+/// Runs `f`, counting the allocations this thread makes meanwhile (with [`CountingAllocator`]
+/// installed; 0 without it).
+pub fn counted<R>(f: impl FnOnce() -> R) -> (R, u64) {
+    ALLOCATIONS.with(|a| a.set(0));
+    COUNTING.with(|c| c.set(true));
+    let r = f();
+    COUNTING.with(|c| c.set(false));
+    (r, ALLOCATIONS.with(|a| a.get()))
+}

@@ -783,56 +783,9 @@ mod tests {
     use pliant_sdk::JointState;
     use pliant_sdk::testing::TestStage;
 
-    /// This test binary's allocator: counts the allocations of the thread that asks.
-    mod counting {
-        use std::alloc::{GlobalAlloc, Layout, System};
-        use std::cell::Cell;
-
-        pub struct Counting;
-
-        std::thread_local! {
-            pub static ON: Cell<bool> = const { Cell::new(false) };
-            pub static COUNT: Cell<u64> = const { Cell::new(0) };
-        }
-
-        fn note() {
-            let _ = ON.try_with(|on| {
-                if on.get() {
-                    let _ = COUNT.try_with(|c| c.set(c.get() + 1));
-                }
-            });
-        }
-
-        // SAFETY: forwards to the system allocator; only counts.
-        unsafe impl GlobalAlloc for Counting {
-            unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-                note();
-                // SAFETY: same contract.
-                unsafe { System.alloc(layout) }
-            }
-            unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-                // SAFETY: same contract.
-                unsafe { System.dealloc(ptr, layout) }
-            }
-            unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, size: usize) -> *mut u8 {
-                note();
-                // SAFETY: same contract.
-                unsafe { System.realloc(ptr, layout, size) }
-            }
-        }
-
-        #[global_allocator]
-        static ALLOCATOR: Counting = Counting;
-
-        /// The allocations `f` makes on this thread.
-        pub fn allocations(f: impl FnOnce()) -> u64 {
-            COUNT.with(|c| c.set(0));
-            ON.with(|on| on.set(true));
-            f();
-            ON.with(|on| on.set(false));
-            COUNT.with(|c| c.get())
-        }
-    }
+    #[global_allocator]
+    static ALLOCATOR: pliant_sdk::testing::CountingAllocator =
+        pliant_sdk::testing::CountingAllocator;
 
     #[test]
     fn a_push_against_the_joint_limits_holds_the_reference_and_allocates_nothing() {
@@ -851,7 +804,7 @@ mod tests {
         let mut last = [f64::NAN; 3];
         for _ in 0..3000 {
             t.set_input("joints", joints);
-            let a = counting::allocations(|| t.step().unwrap());
+            let a = pliant_sdk::testing::counted(|| t.step().unwrap()).1;
             let r = t.output::<WristReference>("reference").unwrap().position;
             if r == last {
                 held_steps += 1;
@@ -861,7 +814,7 @@ mod tests {
         }
         assert!(held_steps > 100, "the push reached a joint limit: {last:?}");
         let mut rest = ready().0;
-        let harness = counting::allocations(|| rest.step().unwrap());
+        let harness = pliant_sdk::testing::counted(|| rest.step().unwrap()).1;
         assert_eq!(
             beyond, harness,
             "a step held at the limits allocates beyond the harness's {harness}"
