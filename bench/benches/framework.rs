@@ -4,6 +4,7 @@
 //! intercept the cost per tick. Needs the release build's plugins: `cargo build --release`.
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
+use pliant_runtime::os::StepClock;
 use pliant_runtime::scheduler::{RunOptions, Runner, StageTiming};
 
 fn chain(n: usize) -> String {
@@ -41,6 +42,29 @@ fn framework(c: &mut Criterion) {
         g.bench_with_input(BenchmarkId::from_parameter(n), &n, |b, _| {
             b.iter(|| runner.tick().unwrap())
         });
+        drop(runner);
+    }
+    g.finish();
+    // What timing every stage (the summary's and `pliant top`'s step times, on by default in
+    // `pliant run`) costs a tick of 9 stages, in one run: the end-to-end span only (as
+    // `pliant bench` measures), one reading of the time-stamp counter between two stages (the
+    // default where the kernel keeps time by it), one CLOCK_MONOTONIC reading between two.
+    let path = dir.join("chain9.ron");
+    std::fs::write(&path, chain(9)).unwrap();
+    let mut g = c.benchmark_group("stage_timing");
+    for variant in ["span_only", "every_step_tsc", "every_step_monotonic"] {
+        let (plan, stages) = pliant_runtime::check(path.to_str().unwrap()).unwrap();
+        let mut options = RunOptions::new();
+        options.prefix = prefix.clone();
+        options.handle_signals = false;
+        options.live_swap = false;
+        let mut runner = Runner::new(&plan, stages, options).unwrap();
+        match variant {
+            "span_only" => runner.set_timing(StageTiming::Span { from: 0, to: 8 }),
+            "every_step_monotonic" => runner.set_step_clock(StepClock::monotonic()),
+            _ => {}
+        }
+        g.bench_function(variant, |b| b.iter(|| runner.tick().unwrap()));
         drop(runner);
     }
     g.finish();

@@ -191,3 +191,120 @@ pub fn resident_kib() -> u64 {
         })
         .unwrap_or(0)
 }
+
+/// The clock that times stage steps for the summary and `pliant top`: read between every two
+/// stages of every tick, so its cost is on the loop's path. Where the kernel itself keeps time
+/// by the CPU's time-stamp counter (clocksource `tsc`: invariant and synchronised across
+/// CPUs), one `rdtsc` (≈ 12 ns on this VM) instead of `clock_gettime` (≈ 50 ns), converted to
+/// nanoseconds by a factor measured against CLOCK_MONOTONIC when the clock is made; anywhere
+/// else CLOCK_MONOTONIC itself.
+#[derive(Clone, Copy, Debug)]
+pub struct StepClock {
+    /// Nanoseconds per count, in 32.32 fixed point; `None`: the counts are nanoseconds.
+    ns_per_count_q32: Option<u64>,
+}
+
+impl StepClock {
+    /// How long the counter is measured against CLOCK_MONOTONIC: ≈ 1e-4 relative error from
+    /// the two clocks' reads (≈ 50 ns each) over this span.
+    const CALIBRATION_NS: u64 = 1_000_000;
+
+    /// The counter where the kernel trusts it, measured; else CLOCK_MONOTONIC.
+    pub fn new() -> StepClock {
+        StepClock {
+            ns_per_count_q32: Self::kernel_keeps_time_by_tsc()
+                .then(Self::calibrate)
+                .flatten(),
+        }
+    }
+
+    /// CLOCK_MONOTONIC only (for comparisons, and where the counter is not wanted).
+    pub fn monotonic() -> StepClock {
+        StepClock {
+            ns_per_count_q32: None,
+        }
+    }
+
+    /// Whether the time-stamp counter is used.
+    pub fn uses_tsc(&self) -> bool {
+        self.ns_per_count_q32.is_some()
+    }
+
+    /// A reading, in counts.
+    #[inline]
+    pub fn read(&self) -> u64 {
+        #[cfg(target_arch = "x86_64")]
+        if self.ns_per_count_q32.is_some() {
+            // SAFETY: rdtsc has no preconditions on x86_64.
+            return unsafe { core::arch::x86_64::_rdtsc() };
+        }
+        monotonic_ns()
+    }
+
+    /// Nanoseconds between two readings (0 if `later` is not later).
+    #[inline]
+    pub fn ns_between(&self, earlier: u64, later: u64) -> u64 {
+        let counts = later.saturating_sub(earlier);
+        match self.ns_per_count_q32 {
+            Some(q) => ((counts as u128 * q as u128) >> 32) as u64,
+            None => counts,
+        }
+    }
+
+    fn kernel_keeps_time_by_tsc() -> bool {
+        cfg!(target_arch = "x86_64")
+            && std::fs::read_to_string(
+                "/sys/devices/system/clocksource/clocksource0/current_clocksource",
+            )
+            .is_ok_and(|s| s.trim() == "tsc")
+    }
+
+    #[allow(unreachable_code)]
+    fn calibrate() -> Option<u64> {
+        #[cfg(target_arch = "x86_64")]
+        {
+            // SAFETY: rdtsc has no preconditions on x86_64.
+            let tsc = || unsafe { core::arch::x86_64::_rdtsc() };
+            let (t0, c0) = (monotonic_ns(), tsc());
+            let (mut t1, mut c1) = (t0, c0);
+            while t1 - t0 < Self::CALIBRATION_NS {
+                (t1, c1) = (monotonic_ns(), tsc());
+            }
+            let counts = c1.checked_sub(c0).filter(|&c| c > 0)?;
+            return Some((((t1 - t0) as u128) << 32).checked_div(counts as u128)? as u64);
+        }
+        None
+    }
+}
+
+impl Default for StepClock {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+#[cfg(test)]
+mod step_clock_tests {
+    use super::*;
+
+    #[test]
+    fn a_step_clock_measures_nanoseconds_as_the_monotonic_clock_does() {
+        let clock = StepClock::new();
+        // A sleep of 20 ms measured by both clocks: the same to within 2 % (the two reads
+        // of each are not simultaneous; the sleep itself may be longer, for both alike).
+        let (t0, c0) = (monotonic_ns(), clock.read());
+        std::thread::sleep(std::time::Duration::from_millis(20));
+        let (c1, t1) = (clock.read(), monotonic_ns());
+        let by_clock = clock.ns_between(c0, c1) as f64;
+        let by_monotonic = (t1 - t0) as f64;
+        assert!(
+            (by_clock - by_monotonic).abs() < 0.02 * by_monotonic,
+            "step clock {by_clock} ns against CLOCK_MONOTONIC {by_monotonic} ns (tsc: {})",
+            clock.uses_tsc()
+        );
+        assert_eq!(clock.ns_between(c1, c0), 0, "a reading before is no time");
+        let m = StepClock::monotonic();
+        assert!(!m.uses_tsc());
+        assert_eq!(m.ns_between(10, 25), 15);
+    }
+}

@@ -78,10 +78,12 @@ impl Default for RunOptions {
     }
 }
 
-/// Which stage steps the runner times (two clock reads each).
+/// Which stage steps the runner times.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum StageTiming {
-    /// Every stage: the summary's per-stage step times.
+    /// Every stage: the summary's per-stage step times. One reading of
+    /// [`crate::os::StepClock`] between two stages (a step's time includes the runtime's
+    /// binding and committing of its ports).
     Every,
     /// Only the start of stage `from` and the end of stage `to` (execution order): the
     /// end-to-end latency, with the least measurement in the loop.

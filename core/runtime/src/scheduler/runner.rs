@@ -102,9 +102,13 @@ pub struct Runner<'p, S: Service + 'static = ipc::Service> {
     written_this_tick: WrittenThisTick,
     /// The previous tick's frame: feedback inputs read it, failed stages are restored from it.
     shadow: Vec<u64>,
-    /// Start and end of each stage's last step.
+    /// Start and end of the measured stages' last steps (`StageTiming::Span`).
     spans: Vec<(Instant, Instant)>,
     timing: StageTiming,
+    /// Times every stage's step (`StageTiming::Every`): one reading between two stages.
+    step_clock: crate::os::StepClock,
+    /// Each stage's last step time [ns] (`StageTiming::Every`), for `pliant top`.
+    step_ns: Vec<u64>,
     /// The real-time schedule: next start, overruns, wake-up lateness.
     pacer: Pacer,
     observers: Vec<Box<dyn TickObserver>>,
@@ -135,6 +139,19 @@ pub struct Runner<'p, S: Service + 'static = ipc::Service> {
     /// publishes it.
     board: Arc<super::status::Board>,
     _status_thread: super::status::StatusThread,
+}
+
+/// How a stage's turn in a tick went.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Stepped {
+    /// Not stepped (it panicked earlier in the run).
+    Not,
+    /// Stepped.
+    Yes,
+    /// Its recorded outputs written (`pliant replay`).
+    Replayed,
+    /// Stepped (or replayed), and asked the pipeline to stop.
+    AskedToStop,
 }
 
 /// The tick being run: its record for the stages and where its frames are.
@@ -235,6 +252,8 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
             group,
             spans: vec![(now, now); stages.len()],
             timing: StageTiming::Every,
+            step_clock: crate::os::StepClock::new(),
+            step_ns: vec![0; stages.len()],
             pacer: Pacer::new(Duration::from_nanos(run.period_ns), now),
             stages,
             injections,
@@ -389,8 +408,14 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
         crate::frame::words_as_bytes(&self.shadow)
     }
 
-    /// Start and end of stage `k`'s (execution order) step in the last tick (only for stages
-    /// that [`StageTiming`] times).
+    /// The clock that times every stage's step (`StageTiming::Every`): the counter where the
+    /// kernel trusts it by default; [`crate::os::StepClock::monotonic`] to compare.
+    pub fn set_step_clock(&mut self, clock: crate::os::StepClock) {
+        self.step_clock = clock;
+    }
+
+    /// Start and end of stage `k`'s (execution order) step in the last tick (only for the
+    /// stages [`StageTiming::Span`] times).
     pub fn stage_span(&self, k: usize) -> (Instant, Instant) {
         self.spans[k]
     }
@@ -444,6 +469,10 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
         // The clock group's last tick ends every group downstream of it.
         let mut stop_requested =
             self.stop_after.is_some_and(|n| seq >= n) || self.links.any_ended();
+        // With every stage timed, one reading between two stages: a stage's step time runs
+        // from the end of the one before (its ports bound, its outputs committed: the
+        // runtime's share of the stage included).
+        let mut mark = (self.timing == StageTiming::Every).then(|| self.step_clock.read());
         for k in 0..self.stages.len() {
             if !self.pending.is_empty() {
                 // SAFETY: injections were checked against the layout; they fill whole slots.
@@ -458,7 +487,15 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
                     )
                 };
             }
-            stop_requested |= self.step_stage(k, &mut t);
+            let stepped = self.step_stage(k, &mut t);
+            stop_requested |= stepped == Stepped::AskedToStop;
+            if let Some(mark) = &mut mark {
+                let now = self.step_clock.read();
+                if stepped != Stepped::Not {
+                    self.record_step(k, self.step_clock.ns_between(*mark, now));
+                }
+                *mark = now;
+            }
         }
         if !self.pending.is_empty() {
             // SAFETY: as above.
@@ -516,17 +553,16 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
         } else {
             self.links.clock_header(seq)
         };
-        let stamp_ns = match clock_header {
-            _ if simulated => seq * self.run.period_ns,
-            Some(h) => h.stamp_ns,
-            None => monotonic_ns() - self.start_ns,
-        };
-        // The origin of end-to-end latency: when the clock group began this tick (a simulated
-        // run's frames must not depend on the wall clock).
-        let origin_ns = match clock_header {
-            _ if simulated => stamp_ns,
-            Some(h) => h.origin_ns,
-            None => monotonic_ns(),
+        // The time of validity and the origin of end-to-end latency: when the clock group
+        // began this tick (one clock reading; a simulated run's frames must not depend on the
+        // wall clock).
+        let (stamp_ns, origin_ns) = match clock_header {
+            _ if simulated => (seq * self.run.period_ns, seq * self.run.period_ns),
+            Some(h) => (h.stamp_ns, h.origin_ns),
+            None => {
+                let now = monotonic_ns();
+                (now - self.start_ns, now)
+            }
         };
         self.last_stamp = stamp_ns;
         // SAFETY: the header fits in the frame.
@@ -600,22 +636,26 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
     }
 
     /// Binds stage `k`'s ports into this tick's frames, steps it, and commits its outputs
-    /// (stamped) or withdraws them (restored from the previous frame). Returns whether it
-    /// asked the pipeline to stop.
-    fn step_stage(&mut self, k: usize, t: &mut TickFrames) -> bool {
+    /// (stamped) or withdraws them (restored from the previous frame). Says whether it
+    /// stepped and whether it asked the pipeline to stop.
+    fn step_stage(&mut self, k: usize, t: &mut TickFrames) -> Stepped {
         let seq = t.info.seq;
         let st = &mut self.stages[k];
         if st.panicked_at.is_some() {
-            return false;
+            return Stepped::Not;
         }
         if let (Some(ports), Some(replay)) = (&st.replayed, &self.replay) {
             st.steps += 1;
             // SAFETY: the offsets come from this group's layout.
-            return !unsafe { replay.write(ports, seq, t.base) };
+            return if unsafe { replay.write(ports, seq, t.base) } {
+                Stepped::Replayed
+            } else {
+                Stepped::AskedToStop
+            };
         }
         self.bind_ports(k, t);
         let timed = match self.timing {
-            StageTiming::Every => true,
+            StageTiming::Every => false,
             StageTiming::Span { from, to } => k == from || k == to,
         };
         let t0 = timed.then(Instant::now);
@@ -640,7 +680,11 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
         }
         let stop = t.info.stop_request != 0;
         t.info.stop_request = 0;
-        stop
+        if stop {
+            Stepped::AskedToStop
+        } else {
+            Stepped::Yes
+        }
     }
 
     /// Points stage `k`'s input slots at this tick's messages (with their staleness) and its
@@ -735,15 +779,15 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
         }
     }
 
-    /// Keeps stage `k`'s step span from `t0` to now (and its histogram with `--stage-timing`).
+    /// Keeps stage `k`'s step span from `t0` to now (`StageTiming::Span`).
     fn record_span(&mut self, k: usize, t0: Instant) {
-        let t1 = Instant::now();
-        self.spans[k] = (t0, t1);
-        if self.timing == StageTiming::Every {
-            let _ = self.stages[k]
-                .histogram
-                .record(((t1 - t0).as_nanos() as u64).max(1));
-        }
+        self.spans[k] = (t0, Instant::now());
+    }
+
+    /// Keeps stage `k`'s step time in its histogram (`StageTiming::Every`).
+    fn record_step(&mut self, k: usize, ns: u64) {
+        self.step_ns[k] = ns;
+        let _ = self.stages[k].histogram.record(ns.max(1));
     }
 
     /// Tells the swap's hand-off how the first step of a stage swapped in went.
@@ -838,8 +882,7 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
         b.set_tick(self.seq, self.last_stamp, self.pacer.overruns);
         let timed = self.timing == StageTiming::Every;
         for (k, st) in self.stages.iter().enumerate() {
-            let (t0, t1) = self.spans[k];
-            let step_ns = (timed && t1 > t0).then(|| (t1 - t0).as_nanos() as u64);
+            let step_ns = (timed && self.step_ns[k] > 0).then_some(self.step_ns[k]);
             b.set_stage(k, st.steps, st.errors, st.panicked_at, step_ns);
         }
         for k in 0..b.links() {
@@ -1350,9 +1393,12 @@ mod tests {
         );
         let back = &outputs[first..];
         assert_eq!(back.len(), 20, "main ran until 20 samples came");
+        // In real time the groups pace themselves: a tick of main may come before the
+        // producer's next frame (a busy machine) and read the same sample again, never an
+        // older one.
         assert!(
-            back.windows(2).all(|w| w[1] > w[0]),
-            "the producer's samples, rising: {back:?}"
+            back.windows(2).all(|w| w[1] >= w[0]) && back[19] > back[0],
+            "the producer's samples, never falling: {back:?}"
         );
     }
 
