@@ -280,39 +280,76 @@ impl ArmGeometry {
         };
         let e = pm + gamma * radius;
 
-        let mut out = [[0.0; 4]; 4];
-        let mut n = 0;
-        // Step 6: θ1, θ2 from the elbow, both signs of cos θ2. The rotations are built from
-        // the sines and cosines the elbow gives directly (no sin/cos of the angles).
+        // Step 6: θ1, θ2 from the elbow, both signs of cos θ2 (branch A: cos θ2 ≥ 0, B: ≤ 0).
+        // The rotations are built from the sines and cosines the elbow gives directly (no
+        // sin/cos of the angles). B's angles follow from A's by half turns, which saves
+        // six of the ten atan2 (the stage's largest cost): θ2_B = ±π − θ2_A,
+        // θ1_B = θ1_A ± π, and B's upper-arm frame is A's turned half a turn about its z axis
+        // (Ry(θ1+π)Rx(π−θ2) = Ry(θ1)Rx(θ2)Rz(π)), so B's forearm is A's with x and y negated
+        // (bit for bit: the same products, signs flipped) — its θ4 the same, its two θ3
+        // A's swapped. The half turns are rounded once more than an atan2 of their own
+        // (≤ 1 ulp of π, 4.4e-16 rad).
         let h = (e.x * e.x + e.z * e.z).sqrt();
         let r2 = (e.y * e.y + h * h).sqrt();
-        for c2_sign in [1.0, -1.0] {
-            let th2 = (e.y).atan2(c2_sign * h);
-            let (th1, sc1) = if h > 1e-12 {
-                let (s1, c1) = (-c2_sign * e.x / h, -c2_sign * e.z / h);
-                (s1.atan2(c1), (s1, c1))
-            } else {
-                (current[0], current[0].sin_cos())
-            };
-            let sc2 = (e.y / r2, c2_sign * h / r2);
-            // Forearm in the upper-arm frame: w = (Ry(θ1)Rx(θ2))ᵀ (p − e) = Rz(θ3)·(−L2 s4, 0, −L2 c4).
-            let w = (ry_sc(sc1) * rx_sc(sc2)).transpose() * (p - e);
-            let c4 = (-w.z / l2).clamp(-1.0, 1.0);
-            let s4_abs = (w.x * w.x + w.y * w.y).sqrt() / l2;
-            // atan2 is odd in its first argument: the second branch's θ4 is −θ4.
-            let th4_pos = s4_abs.atan2(c4);
-            for s4_sign in [1.0, -1.0] {
-                let th4 = s4_sign * th4_pos;
-                let th3 = if s4_abs > 1e-12 {
-                    (-s4_sign * w.y).atan2(-s4_sign * w.x)
-                } else {
-                    current[2]
-                };
-                out[n] = [wrap(th1), wrap(th2), wrap(th3), wrap(th4)];
-                n += 1;
+        let th2_a = e.y.atan2(h);
+        let th2_b = core::f64::consts::PI.copysign(e.y) - th2_a;
+        let sc2_a = (e.y / r2, h / r2);
+        let forearm =
+            |sc1, sc2| -> Vector3<f64> { (ry_sc(sc1) * rx_sc(sc2)).transpose() * (p - e) };
+        let (th1_a, th1_b, w_a, w_b) = if h > 1e-12 {
+            let (s1, c1) = (-e.x / h, -e.z / h);
+            let th1 = s1.atan2(c1);
+            let w = forearm((s1, c1), sc2_a);
+            (th1, half_turn(th1), w, Vector3::new(-w.x, -w.y, w.z))
+        } else {
+            // The elbow on the y axis: θ1 is free, kept from `current` in both branches.
+            let sc1 = current[0].sin_cos();
+            let w_b = forearm(sc1, (e.y / r2, -h / r2));
+            (current[0], current[0], forearm(sc1, sc2_a), w_b)
+        };
+        // Step 7: θ3, θ4 from the forearm in the upper-arm frame,
+        // w = (Ry(θ1)Rx(θ2))ᵀ (p − e) = Rz(θ3)·(−L2 s4, 0, −L2 c4), both signs of sin θ4.
+        let wrist_a = wrist_angles(&w_a, l2, current[2]);
+        let wrist_b = if h > 1e-12 {
+            [(wrist_a[1].0, wrist_a[0].1), (wrist_a[0].0, wrist_a[1].1)]
+        } else {
+            wrist_angles(&w_b, l2, current[2])
+        };
+        let mut out = [[0.0; 4]; 4];
+        for (k, (th1, th2, wrist)) in [(th1_a, th2_a, wrist_a), (th1_b, th2_b, wrist_b)]
+            .into_iter()
+            .enumerate()
+        {
+            for (j, (th3, th4)) in wrist.into_iter().enumerate() {
+                out[2 * k + j] = [wrap(th1), wrap(th2), wrap(th3), wrap(th4)];
             }
         }
         Ok(out)
+    }
+}
+
+/// θ3 and θ4 for the forearm `w` in the upper-arm frame, for sin θ4 ≥ 0 and ≤ 0 (θ3 is
+/// `current_th3` where it is undetermined: the forearm along the upper arm).
+fn wrist_angles(w: &Vector3<f64>, l2: f64, current_th3: f64) -> [(f64, f64); 2] {
+    let c4 = (-w.z / l2).clamp(-1.0, 1.0);
+    let s4_abs = (w.x * w.x + w.y * w.y).sqrt() / l2;
+    // atan2 is odd in its first argument: the second branch's θ4 is −θ4.
+    let th4 = s4_abs.atan2(c4);
+    if s4_abs > 1e-12 {
+        // sin θ4 < 0: θ3 = atan2(w.y, w.x); sin θ4 > 0: atan2(−w.y, −w.x), half a turn on.
+        let th3 = w.y.atan2(w.x);
+        [(half_turn(th3), th4), (th3, -th4)]
+    } else {
+        [(current_th3, th4), (current_th3, -th4)]
+    }
+}
+
+/// The angle half a turn on from `a` ∈ [−π, π], in [−π, π]: atan2(−y, −x) from atan2(y, x).
+fn half_turn(a: f64) -> f64 {
+    if a > 0.0 {
+        a - core::f64::consts::PI
+    } else {
+        a + core::f64::consts::PI
     }
 }
 
@@ -326,10 +363,20 @@ fn smoothstep(x: f64) -> f64 {
 }
 
 /// Wraps an angle to (−π, π].
+#[inline]
 pub fn wrap(a: f64) -> f64 {
     if a > -core::f64::consts::PI && a <= core::f64::consts::PI {
         return a; // the common case, and no fmod
     }
+    wrap_far(a)
+}
+
+/// [`wrap`] beyond (−π, π]: out of line, so that the optimiser cannot compute its `fmod` (a
+/// library call) on every path and select the result, as it did inline (3 % of the safety
+/// stage's step in a profile).
+#[cold]
+#[inline(never)]
+fn wrap_far(a: f64) -> f64 {
     let t = core::f64::consts::TAU;
     let mut r = a.rem_euclid(t);
     if r > core::f64::consts::PI {
@@ -389,11 +436,23 @@ mod tests {
                 + rng.next() * (g.reach() - 2e-6 - (g.upper_arm - g.forearm).abs());
             let p = dir.normalize() * d;
             let cands = g.ik_candidates(&p, &[0.0; 4]).unwrap();
-            for c in &cands {
+            for (k, c) in cands.iter().enumerate() {
                 assert!(
                     (g.fk(c) - p).norm() < 1e-9,
                     "branch {c:?} misses {p:?} by {}",
                     (g.fk(c) - p).norm()
+                );
+                // The branches in their documented order: cos θ2 ≥ 0 first, then ≤ 0; within
+                // each, sin θ4 ≥ 0 then ≤ 0 (the half turns that derive B from A keep it).
+                let (cos2, sin4) = (c[1].cos(), c[3].sin());
+                assert!(
+                    (if k < 2 { cos2 >= -1e-12 } else { cos2 <= 1e-12 })
+                        && (if k % 2 == 0 {
+                            sin4 >= -1e-12
+                        } else {
+                            sin4 <= 1e-12
+                        }),
+                    "branch {k} of {p:?}: {c:?}"
                 );
             }
             if g.ik(&p, &[0.0; 4], &lim).is_ok() {
