@@ -364,33 +364,43 @@ fn zenoh_peer(args: &[String]) -> serde_json::Value {
     })
 }
 
-/// `pliant echo PORT --json` of every tick for `n` ticks, in a thread.
-fn echo_ticks(
-    prefix: &pliant_tests::IpcPrefix,
-    port: &'static str,
-    n: u32,
-) -> std::thread::JoinHandle<Vec<serde_json::Value>> {
-    let mut echo = Command::new(pliant_tests::pliant_bin());
-    echo.args([
-        "echo",
-        port,
-        "-n",
-        &n.to_string(),
-        "--every-ms",
-        "0",
-        "--timeout",
-        "10",
-        "--json",
-    ])
-    .current_dir(pliant_tests::workspace_root())
-    .env("PLIANT_IPC_PREFIX", &prefix.0);
-    std::thread::spawn(move || {
-        let out = echo.output().expect("pliant echo");
-        pliant_tests::echoed_values(&String::from_utf8_lossy(&out.stdout))
+/// `pliant echo --json PORT` of every tick from now until [`EchoUntil::stop`]: the values of
+/// a window that holds whatever a peer received meanwhile, however late that peer started (a
+/// Python interpreter importing zenoh took over 4 s on a busy CI machine once).
+struct EchoUntil {
+    child: std::process::Child,
+    reader: std::thread::JoinHandle<String>,
+}
+
+fn echo_until(prefix: &pliant_tests::IpcPrefix, port: &'static str) -> EchoUntil {
+    let mut child = Command::new(pliant_tests::pliant_bin())
+        .args(["echo", port, "--every-ms", "0", "--timeout", "10", "--json"])
+        .current_dir(pliant_tests::workspace_root())
+        .env("PLIANT_IPC_PREFIX", &prefix.0)
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .expect("pliant echo");
+    let mut stdout = child.stdout.take().expect("piped");
+    // Read as it comes: a full pipe would stall the echo.
+    let reader = std::thread::spawn(move || {
+        let mut text = String::new();
+        let _ = std::io::Read::read_to_string(&mut stdout, &mut text);
+        text
+    });
+    EchoUntil { child, reader }
+}
+
+impl EchoUntil {
+    /// Ends the echo (SIGTERM: it closes its subscriber and exits); the values it printed.
+    fn stop(mut self) -> Vec<serde_json::Value> {
+        pliant_tests::kill(self.child.id() as i32, 15);
+        let _ = self.child.wait();
+        let text = self.reader.join().expect("echo reader");
+        pliant_tests::echoed_values(&text)
             .into_iter()
             .map(|e| e.value)
             .collect()
-    })
+    }
 }
 
 fn numbers(v: &serde_json::Value) -> Vec<f64> {
@@ -445,8 +455,8 @@ fn a_running_pipeline_is_a_ros2_node_to_an_eclipse_zenoh_peer() {
     });
     let endpoint = format!("tcp/127.0.0.1:{port}");
     let secret = secret_file(port).display().to_string();
-    let wrench = echo_ticks(&prefix, "frame.wrench", 4000);
-    let joints = echo_ticks(&prefix, "drive.joint_state", 4000);
+    let wrench = echo_until(&prefix, "frame.wrench");
+    let joints = echo_until(&prefix, "drive.joint_state");
     let seen = zenoh_peer(&[
         endpoint.clone(),
         secret.clone(),
@@ -455,7 +465,7 @@ fn a_running_pipeline_is_a_ros2_node_to_an_eclipse_zenoh_peer() {
         "/pliant".into(),
         "20".into(),
     ]);
-    let (wrench, joints) = (wrench.join().unwrap(), joints.join().unwrap());
+    let (wrench, joints) = (wrench.stop(), joints.stop());
 
     // The node and its topics, as `ros2 node list` / `ros2 topic list` would find them.
     let tokens = seen["tokens"].as_array().unwrap();
