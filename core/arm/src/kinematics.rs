@@ -183,13 +183,37 @@ impl ArmGeometry {
     /// Wrist position [m] and orientation (as [`ArmGeometry::fk`] and
     /// [`ArmGeometry::wrist_orientation`] give them, bit for bit) from one set of sines and
     /// cosines: for a stage that needs both.
+    ///
+    /// `Ry(θ1)Rx(θ2)Rz(θ3)` applied to `(0, 0, −L1) + Ry(θ4)(0, 0, −L2)`, and `Ry(θ1)Rx(θ2)Rz(θ3)Ry(θ4)`,
+    /// written out: the products the 3×3 matrix products would form with their exact zeros and
+    /// ones left out, the rest summed in the same order, so the result is theirs bit for bit
+    /// (the six thesis scenarios record byte-identical frames) at a third of the arithmetic.
     pub fn wrist_pose(&self, q: &[f64; 4]) -> (Vector3<f64>, Matrix3<f64>) {
-        let upper = ry(q[0]) * rx(q[1]) * rz(q[2]);
-        let elbow_joint = ry(q[3]);
-        let p = upper
-            * (Vector3::new(0.0, 0.0, -self.upper_arm)
-                + elbow_joint * Vector3::new(0.0, 0.0, -self.forearm));
-        (p, upper * elbow_joint)
+        let (s1, c1) = q[0].sin_cos();
+        let (s2, c2) = q[1].sin_cos();
+        let (s3, c3) = q[2].sin_cos();
+        let (s4, c4) = q[3].sin_cos();
+        // Ry(θ1)·Rx(θ2), row by row.
+        let m = [
+            [c1, s1 * s2, s1 * c2],
+            [0.0, c2, -s2],
+            [-s1, c1 * s2, c1 * c2],
+        ];
+        // ·Rz(θ3): columns (c3, s3, 0), (−s3, c3, 0), (0, 0, 1).
+        let u = m.map(|r| [r[0] * c3 + r[1] * s3, r[0] * -s3 + r[1] * c3, r[2]]);
+        // (0, 0, −L1) + Ry(θ4)·(0, 0, −L2) = (s4·(−L2), 0, −L1 + c4·(−L2)).
+        let (l1, l2) = (-self.upper_arm, -self.forearm);
+        let (vx, vz) = (s4 * l2, l1 + c4 * l2);
+        let p = Vector3::from(u.map(|r| r[0] * vx + r[2] * vz));
+        // ·Ry(θ4): columns (c4, 0, −s4), (0, 1, 0), (s4, 0, c4).
+        let r = u.map(|r| [r[0] * c4 + r[2] * -s4, r[1], r[0] * s4 + r[2] * c4]);
+        #[rustfmt::skip]
+        let r = Matrix3::new(
+            r[0][0], r[0][1], r[0][2],
+            r[1][0], r[1][1], r[1][2],
+            r[2][0], r[2][1], r[2][2],
+        );
+        (p, r)
     }
 
     /// Elbow position [m] (eq. 3.23).
@@ -414,6 +438,22 @@ mod tests {
             -g.upper_arm * q[0].cos() * q[1].cos(),
         );
         assert!((e - printed).norm() < 1e-12);
+    }
+
+    #[test]
+    fn the_written_out_wrist_pose_is_the_matrix_products_bit_for_bit() {
+        let g = ArmGeometry::default();
+        let mut rng = Lcg(11);
+        for _ in 0..10_000 {
+            let q: [f64; 4] = core::array::from_fn(|_| (rng.next() * 2.0 - 1.0) * 3.2);
+            let upper = ry(q[0]) * rx(q[1]) * rz(q[2]);
+            let elbow_joint = ry(q[3]);
+            let p = upper
+                * (Vector3::new(0.0, 0.0, -g.upper_arm)
+                    + elbow_joint * Vector3::new(0.0, 0.0, -g.forearm));
+            // `==`: equal values (a zero's sign may differ, nothing else).
+            assert_eq!(g.wrist_pose(&q), (p, upper * elbow_joint), "at {q:?}");
+        }
     }
 
     #[test]
