@@ -146,10 +146,8 @@ pub struct Runner<'p, S: Service + 'static = ipc::Service> {
 enum Stepped {
     /// Not stepped (it panicked earlier in the run).
     Not,
-    /// Stepped.
+    /// Stepped (or, replayed, its recorded outputs written).
     Yes,
-    /// Its recorded outputs written (`pliant replay`).
-    Replayed,
     /// Stepped (or replayed), and asked the pipeline to stop.
     AskedToStop,
 }
@@ -648,7 +646,7 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
             st.steps += 1;
             // SAFETY: the offsets come from this group's layout.
             return if unsafe { replay.write(ports, seq, t.base) } {
-                Stepped::Replayed
+                Stepped::Yes
             } else {
                 Stepped::AskedToStop
             };
