@@ -77,13 +77,18 @@ fn a_plugin_that_segfaults_in_its_own_process_is_reported_and_the_rest_keeps_run
     let _slot = realtime_slot();
     let prefix = IpcPrefix::new();
     let run = spawn(&prefix, &["run", "tests/pipelines/isolated_fault.ron"]);
-    // `healthy` keeps getting fresh values; `after`, downstream of the crashed stage, goes stale.
-    wait_for("the crash", Duration::from_secs(15), || {
-        pliant_tests::echoed(&echo(&prefix, "after.output"))
-            .is_some_and(|e| e.age_ticks.is_some_and(|a| a > 0))
+    // Waited for by what the supervisor says, not by a stale port: on a loaded machine a port
+    // also goes stale for a few ticks before the crash (deadline misses), and a run stopped then
+    // never reached tick 500.
+    wait_for("the crash", Duration::from_secs(20), || {
+        run.said().contains("group `research` (flaky) crashed")
     });
-    let healthy = echo(&prefix, "healthy.output");
-    assert!(pliant_tests::echoed_fresh(&healthy), "{healthy}");
+    // `healthy`, fed by `source` around the crashed stage, keeps getting fresh values.
+    wait_for(
+        "fresh values past the crash",
+        Duration::from_secs(5),
+        || pliant_tests::echoed_fresh(&echo(&prefix, "healthy.output")),
+    );
     let out = run.finish();
     let log = String::from_utf8_lossy(&out.stderr);
     assert!(log.contains("group `research` (flaky) crashed (segmentation fault); its consumers hold on stale inputs; restarting in 0.20 s (restart 1 of 2)"), "{log}");
