@@ -10,6 +10,11 @@
 //! Peers measured: the chain over Unix domain sockets with serde (postcard), one process per
 //! stage; copper-rs (bench/peers/copper_chain) in one process and zenoh
 //! (bench/peers/zenoh_chain) with one process per stage, each its own workspace, when built.
+//!
+//! The thesis loop, second table: pipeline.ron in one process (`pliant bench pipeline.ron
+//! --from sensor --to drive`) beside copper-rs running the same ten stages — the same plugin
+//! libraries, stepped by copper tasks (bench/peers/copper_chain/src/thesis.rs) — sensor → drive.
+//! `--workload thesis` measures only that table, `--workload trivial` only the chain.
 
 use std::path::PathBuf;
 
@@ -33,6 +38,9 @@ struct Args {
     /// Report folder.
     #[arg(long, default_value = "bench/results/peers")]
     out: String,
+    /// What to compare: `all`, `trivial` (the 9-stage chain) or `thesis` (the thesis loop).
+    #[arg(long, default_value = "all", value_parser = ["all", "trivial", "thesis"])]
+    workload: String,
     /// Internal: run relay K of the UDS chain (the chain starts this binary with it).
     #[arg(long, hide = true)]
     relay: Option<usize>,
@@ -48,6 +56,8 @@ fn q(h: &Histogram<u64>, x: f64) -> f64 {
 /// One system's figures in one round [µs].
 #[derive(Clone, Debug)]
 struct Figures {
+    /// The mean [µs] (NaN where a peer does not report it).
+    mean: f64,
     p50: f64,
     p90: f64,
     p99: f64,
@@ -109,6 +119,7 @@ fn correlation(xs: &[f64], ys: &[f64]) -> f64 {
 impl Figures {
     fn of(h: &Histogram<u64>, note: String) -> Figures {
         Figures {
+            mean: h.mean() / 1e3,
             p50: q(h, 0.5),
             p90: q(h, 0.9),
             p99: q(h, 0.99),
@@ -128,6 +139,7 @@ impl Figures {
             ));
         }
         Figures {
+            mean: f("mean_us"),
             p50: f("p50_us"),
             p90: f("p90_us"),
             p99: f("p99_us"),
@@ -162,10 +174,21 @@ fn main() -> Result<(), String> {
     let exe = std::env::current_exe().map_err(|e| e.to_string())?;
     let mut systems: Vec<(String, Measure)> = Vec::new();
     let mut missing: Vec<String> = Vec::new();
-    pliant_in_one_process(&mut systems, rate, duration);
-    pliant_in_nine_processes(&mut systems, &mut missing, rate, duration);
-    uds_chains(&mut systems, &exe, rate, duration);
-    peers(&mut systems, &mut missing, rate, duration);
+    let (trivial, thesis) = match args.workload.as_str() {
+        "trivial" => (true, false),
+        "thesis" => (false, true),
+        _ => (true, true),
+    };
+    if trivial {
+        pliant_in_one_process(&mut systems, rate, duration);
+        pliant_in_nine_processes(&mut systems, &mut missing, rate, duration);
+        uds_chains(&mut systems, &exe, rate, duration);
+        peers(&mut systems, &mut missing, rate, duration);
+    }
+    if thesis {
+        pliant_thesis_loop(&mut systems, rate, duration);
+        copper_thesis_loop(&mut systems, &mut missing, rate, duration);
+    }
     let results = measure_in_rounds(&mut systems, rounds)?;
     report(&results, &missing, rate, duration, rounds, &out)
 }
@@ -202,6 +225,117 @@ fn pliant_in_one_process(systems: &mut Vec<(String, Measure)>, rate: f64, durati
                     label.to_string(),
                     Figures::of(&r.e2e_ns, format!("{} overruns", r.overruns)),
                 )])
+            }),
+        ));
+    }
+}
+
+/// The thesis loop of pipeline.ron in one process, sensor → drive, spinning and sleeping.
+fn pliant_thesis_loop(systems: &mut Vec<(String, Measure)>, rate: f64, duration: f64) {
+    let pipeline = pliant_bench::repo_path("pipeline.ron");
+    let prefix = format!("pliant_compare_thesis_{}_", std::process::id());
+    for (label, wait) in [
+        (THESIS_PLIANT_SPIN, WaitStrategy::Spin),
+        (
+            "pliant, thesis loop, one process, sleep",
+            WaitStrategy::Sleep,
+        ),
+    ] {
+        let (pipeline, prefix) = (pipeline.clone(), prefix.clone());
+        systems.push((
+            label.to_string(),
+            Box::new(move || {
+                // The stages open their scenario files relative to the repository.
+                std::env::set_current_dir(pliant_bench::repo_path("."))
+                    .map_err(|e| e.to_string())?;
+                let r = latency::measure(
+                    &pipeline,
+                    &LatencyOptions {
+                        rate_hz: rate,
+                        duration_s: duration,
+                        from: Some("sensor".into()),
+                        to: Some("drive".into()),
+                        wait: Some(wait),
+                        cpu: None,
+                        stage_timing: false,
+                        prefix: prefix.clone(),
+                        vars: vec![("run_name".into(), "compare_thesis".into())],
+                        recorder: false,
+                    },
+                )?;
+                pliant_runtime::transport::remove_files_with_prefix(&prefix);
+                std::fs::remove_dir_all(pliant_bench::repo_path("runs/compare_thesis")).ok();
+                Ok(vec![(
+                    label.to_string(),
+                    Figures::of(&r.e2e_ns, format!("{} overruns", r.overruns)),
+                )])
+            }),
+        ));
+    }
+}
+
+/// The label of the thesis table's reference row.
+const THESIS_PLIANT_SPIN: &str = "pliant, thesis loop, one process, spin";
+
+/// copper-rs running the thesis loop's plugin libraries (bench/peers/copper_chain, `--chain
+/// thesis`), spinning and sleeping, when built.
+fn copper_thesis_loop(
+    systems: &mut Vec<(String, Measure)>,
+    missing: &mut Vec<String>,
+    rate: f64,
+    duration: f64,
+) {
+    let bin = PathBuf::from(pliant_bench::repo_path(
+        "bench/peers/copper_chain/target/release/copper_chain",
+    ));
+    if !bin.exists() {
+        missing.push("copper-rs running the thesis loop (not built)".into());
+        return;
+    }
+    for wait in ["spin", "sleep"] {
+        let bin = bin.clone();
+        let args: Vec<String> = [
+            "--chain",
+            "thesis",
+            "--rate",
+            &rate.to_string(),
+            "--duration",
+            &duration.to_string(),
+            "--wait",
+            wait,
+        ]
+        .iter()
+        .map(|a| a.to_string())
+        .collect();
+        systems.push((
+            format!("copper-rs thesis loop ({wait})"),
+            Box::new(move || {
+                let out = std::process::Command::new(&bin)
+                    .args(&args)
+                    .current_dir(pliant_bench::repo_path("."))
+                    .stderr(std::process::Stdio::null())
+                    .output()
+                    .map_err(|e| format!("copper thesis loop: {e}"))?;
+                if !out.status.success() {
+                    return Err(format!(
+                        "copper thesis loop failed: {}",
+                        String::from_utf8_lossy(&out.stdout)
+                    ));
+                }
+                Ok(String::from_utf8_lossy(&out.stdout)
+                    .lines()
+                    .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+                    .map(|mut v| {
+                        let system = v["system"].as_str().unwrap_or("copper-rs").to_string();
+                        let system = if wait == "sleep" {
+                            format!("{system}, sleep")
+                        } else {
+                            system
+                        };
+                        v["note"] = format!("{wait} pacing").into();
+                        (system, Figures::of_json(&v))
+                    })
+                    .collect())
             }),
         ));
     }
@@ -442,6 +576,52 @@ fn machine_section(results: &[(String, Vec<Figures>)]) -> String {
     md + &summary
 }
 
+/// The median over the rounds of one figure.
+fn med(v: &[Figures], get: fn(&Figures) -> f64) -> f64 {
+    median(&mut v.iter().map(get).collect::<Vec<_>>())
+}
+
+/// One table of systems measuring the same workload, each with its ratio to the first (pliant
+/// spinning); their JSON records appended to `json`.
+fn table(results: &[&(String, Vec<Figures>)], json: &mut Vec<serde_json::Value>) -> String {
+    let spread = |v: &[Figures], get: fn(&Figures) -> f64| {
+        let xs: Vec<f64> = v.iter().map(get).collect();
+        (
+            xs.iter().copied().fold(f64::INFINITY, f64::min),
+            xs.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+        )
+    };
+    let base = med(&results[0].1, |f| f.p50).max(1e-3);
+    let mut md = format!(
+        "| system | mean µs | p50 µs | p50 spread | p90 µs | p99 µs | p99.9 µs | p99.9 spread | max µs | p50 ÷ {} | notes |\n|---|---|---|---|---|---|---|---|---|---|---|\n",
+        results[0].0
+    );
+    for (system, v) in results.iter().map(|r| (&r.0, &r.1)) {
+        let (p50_lo, p50_hi) = spread(v, |f| f.p50);
+        let (p999_lo, p999_hi) = spread(v, |f| f.p999);
+        let p50 = med(v, |f| f.p50);
+        let note = v.last().map(|f| f.note.clone()).unwrap_or_default();
+        md.push_str(&format!(
+            "| {system} | {:.2} | {p50:.2} | {p50_lo:.2}–{p50_hi:.2} | {:.2} | {:.2} | {:.2} | {p999_lo:.2}–{p999_hi:.2} | {:.2} | {:.1}× | {note} |\n",
+            med(v, |f| f.mean),
+            med(v, |f| f.p90),
+            med(v, |f| f.p99),
+            med(v, |f| f.p999),
+            med(v, |f| f.max),
+            p50 / base
+        ));
+        json.push(serde_json::json!({
+            "system": system, "rounds": v.len(), "mean_us": med(v, |f| f.mean),
+            "p50_us": p50, "p90_us": med(v, |f| f.p90), "p99_us": med(v, |f| f.p99),
+            "p999_us": med(v, |f| f.p999), "max_us": med(v, |f| f.max),
+            "p50_spread_us": [p50_lo, p50_hi], "p999_spread_us": [p999_lo, p999_hi],
+            "ratio_p50": p50 / base, "note": note,
+            "per_round": v.iter().map(|f| serde_json::json!({"mean_us": f.mean, "p50_us": f.p50, "p99_us": f.p99, "p999_us": f.p999, "steal_pct": f.machine.map(|m| m.steal_pct), "busy_pct": f.machine.map(|m| m.busy_pct)})).collect::<Vec<_>>(),
+        }));
+    }
+    md
+}
+
 /// report.md and report.json in `out`: per system the medians over the rounds with their
 /// spread, its ratio to pliant's spin p50, and the machine's floor measured right after.
 fn report(
@@ -455,44 +635,22 @@ fn report(
     // The machine's own limits, right after the rounds, so each ratio has its floor beside it.
     eprintln!("the machine's floor: a futex ping-pong on one CPU, a cache line between two …");
     let floor = pliant_runtime::floor::measure()?;
-    let med = |v: &[Figures], get: fn(&Figures) -> f64| {
-        median(&mut v.iter().map(get).collect::<Vec<_>>())
-    };
-    let spread = |v: &[Figures], get: fn(&Figures) -> f64| {
-        let xs: Vec<f64> = v.iter().map(get).collect();
-        (
-            xs.iter().copied().fold(f64::INFINITY, f64::min),
-            xs.iter().copied().fold(f64::NEG_INFINITY, f64::max),
-        )
-    };
-    let base = med(&results[0].1, |f| f.p50).max(1e-3);
+    let is_thesis = |system: &str| system.contains("thesis loop");
+    let (trivial, thesis): (Vec<_>, Vec<_>) =
+        results.iter().partition(|(system, _)| !is_thesis(system));
     let mut md = format!(
-        "# pliant and peers: a chain of 9 trivial stages, 64-byte messages\n\n- machine: {}\n- commit: {}\n- rate {rate} Hz; {rounds} rounds of {duration} s per system, the systems alternating within each round; each figure is the median over the rounds, with the spread (lowest–highest round) for p50 and p99.9; source → sink latency\n\n| system | p50 µs | p50 spread | p90 µs | p99 µs | p99.9 µs | p99.9 spread | max µs | p50 ÷ pliant (spin) | notes |\n|---|---|---|---|---|---|---|---|---|---|\n",
+        "# pliant and peers\n\n- machine: {}\n- commit: {}\n- rate {rate} Hz; {rounds} rounds of {duration} s per system, the systems alternating within each round; each figure is the median over the rounds, with the spread (lowest–highest round) for p50 and p99.9\n",
         latency::machine(),
         latency::commit()
     );
     let mut json: Vec<serde_json::Value> = Vec::new();
-    for (system, v) in results {
-        let (p50_lo, p50_hi) = spread(v, |f| f.p50);
-        let (p999_lo, p999_hi) = spread(v, |f| f.p999);
-        let p50 = med(v, |f| f.p50);
-        let note = v.last().map(|f| f.note.clone()).unwrap_or_default();
-        md.push_str(&format!(
-            "| {system} | {p50:.2} | {p50_lo:.2}–{p50_hi:.2} | {:.2} | {:.2} | {:.2} | {p999_lo:.2}–{p999_hi:.2} | {:.2} | {:.1}× | {note} |\n",
-            med(v, |f| f.p90),
-            med(v, |f| f.p99),
-            med(v, |f| f.p999),
-            med(v, |f| f.max),
-            p50 / base
-        ));
-        json.push(serde_json::json!({
-            "system": system, "rounds": v.len(),
-            "p50_us": p50, "p90_us": med(v, |f| f.p90), "p99_us": med(v, |f| f.p99),
-            "p999_us": med(v, |f| f.p999), "max_us": med(v, |f| f.max),
-            "p50_spread_us": [p50_lo, p50_hi], "p999_spread_us": [p999_lo, p999_hi],
-            "ratio_p50": p50 / base, "note": note,
-            "per_round": v.iter().map(|f| serde_json::json!({"p50_us": f.p50, "p99_us": f.p99, "p999_us": f.p999, "steal_pct": f.machine.map(|m| m.steal_pct), "busy_pct": f.machine.map(|m| m.busy_pct)})).collect::<Vec<_>>(),
-        }));
+    if !trivial.is_empty() {
+        md.push_str("\n## A chain of 9 trivial stages, 64-byte messages (source → sink)\n\n");
+        md.push_str(&table(&trivial, &mut json));
+    }
+    if !thesis.is_empty() {
+        md.push_str("\n## The thesis loop: pipeline.ron's ten stages, the same plugin libraries in both (sensor → drive)\n\n");
+        md.push_str(&table(&thesis, &mut json));
     }
     if !missing.is_empty() {
         md.push_str(&format!(

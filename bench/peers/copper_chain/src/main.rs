@@ -5,6 +5,14 @@
 //! on stdout.
 //!
 //! `copper_chain --rate 1000 --duration 10 [--wait spin|sleep]`
+//!
+//! `--chain thesis` runs pipeline.ron's ten thesis stages instead (src/thesis.rs: the plugin
+//! libraries of pliant's release build, stepped by copper tasks); latency from the start of the
+//! sensor's step to the end of the drive's, as `pliant bench pipeline.ron --from sensor --to
+//! drive`. `--chain thesis --check N` runs N cycles on the simulated clock and prints the
+//! folder of the run log it wrote.
+
+mod thesis;
 
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
@@ -130,6 +138,24 @@ macro_rules! chain_app {
                 drop(running.stop()?);
                 Ok(f)
             }
+
+            /// `cycles` cycles unpaced on the simulated clock (tick k at k periods).
+            #[allow(dead_code)]
+            pub fn run_simulated(
+                log: &std::path::Path,
+                bytes: Option<usize>,
+                cycles: u64,
+                period_ns: u64,
+            ) -> CuResult<()> {
+                let app = $app::builder().with_log_path(log, bytes)?.build()?;
+                let mut running = app.start()?;
+                for seq in 1..=cycles {
+                    thesis::set_tick(seq, seq * period_ns);
+                    running.run_one_iteration()?;
+                }
+                drop(running.stop()?);
+                Ok(())
+            }
         }
     };
 }
@@ -138,6 +164,9 @@ macro_rules! chain_app {
 chain_app!(logged, ChainLogged, "chain9.ron");
 // Task logging off.
 chain_app!(unlogged, ChainUnlogged, "chain9_nolog.ron");
+// The thesis loop (src/thesis.rs), logged and not.
+chain_app!(thesis_logged, ThesisLogged, "thesis.ron");
+chain_app!(thesis_unlogged, ThesisUnlogged, "thesis_nolog.ron");
 
 fn arg<T: std::str::FromStr>(args: &[String], name: &str, default: T) -> T {
     args.iter()
@@ -166,8 +195,9 @@ fn drive(
     let period = Duration::from_secs_f64(1.0 / rate);
     let mut overruns = 0;
     let mut next = Instant::now() + period;
-    for _ in 0..(duration * rate) as u64 {
+    for seq in 1..=(duration * rate) as u64 {
         let c0 = monotonic_ns();
+        thesis::set_tick(seq, c0);
         iterate().expect("copper cycle");
         let c1 = monotonic_ns();
         let _ = cycle.record((c1 - c0).max(1));
@@ -202,7 +232,8 @@ fn drive(
 fn report(label: &str, f: &Figures) {
     let q = |h: &hdrhistogram::Histogram<u64>, x: f64| h.value_at_quantile(x) as f64 / 1e3;
     println!(
-        "{{\"system\": \"{label}\", \"p50_us\": {:.3}, \"p90_us\": {:.3}, \"p99_us\": {:.3}, \"p999_us\": {:.3}, \"max_us\": {:.3}, \"count\": {}, \"cycle_mean_us\": {:.3}, \"cycle_p999_us\": {:.3}, \"cycle_max_us\": {:.3}, \"overruns\": {}}}",
+        "{{\"system\": \"{label}\", \"mean_us\": {:.3}, \"p50_us\": {:.3}, \"p90_us\": {:.3}, \"p99_us\": {:.3}, \"p999_us\": {:.3}, \"max_us\": {:.3}, \"count\": {}, \"cycle_mean_us\": {:.3}, \"cycle_p999_us\": {:.3}, \"cycle_max_us\": {:.3}, \"overruns\": {}}}",
+        f.e2e.mean() / 1e3,
         q(&f.e2e, 0.5),
         q(&f.e2e, 0.9),
         q(&f.e2e, 0.99),
@@ -225,6 +256,9 @@ fn main() -> CuResult<()> {
     std::fs::create_dir_all(&dir).map_err(|e| CuError::from(e.to_string()))?;
     // Room for every CopperList of the run (9 × 64-byte messages plus metadata per cycle).
     let log_bytes = Some(((duration * rate) as usize * 4096).max(64 << 20));
+    if arg(&args, "--chain", "trivial".to_string()) == "thesis" {
+        return run_thesis(&args, &dir, log_bytes, rate, duration, spin);
+    }
 
     let f = logged::run(&dir.join("logged.copper"), log_bytes, rate, duration, spin)?;
     report("copper-rs 1.3.1, task logging on (default)", &f);
@@ -237,5 +271,67 @@ fn main() -> CuResult<()> {
     )?;
     report("copper-rs 1.3.1, task logging off", &f);
     std::fs::remove_dir_all(&dir).ok();
+    Ok(())
+}
+
+/// The thesis loop: both logging configurations, or `--check N` on the simulated clock.
+fn run_thesis(
+    args: &[String],
+    dir: &std::path::Path,
+    log_bytes: Option<usize>,
+    rate: f64,
+    duration: f64,
+    spin: bool,
+) -> CuResult<()> {
+    let plugin_dir: String = arg(args, "--plugins", "target/release".to_string());
+    let robot = std::fs::read_to_string("robots/thesis_arm.ron").map_err(|e| {
+        CuError::from(format!(
+            "robots/thesis_arm.ron: {e} (run from pliant's root)"
+        ))
+    })?;
+    let period_ns = (1e9 / rate).round() as u64;
+    let settings = |run_dir: std::path::PathBuf, simulated: bool| thesis::Settings {
+        plugin_dir: plugin_dir.clone().into(),
+        robot: robot.clone(),
+        run_dir,
+        scenario: arg(
+            args,
+            "--scenario",
+            "scenarios/compliance_circles.ron".to_string(),
+        ),
+        simulated,
+        period_ns,
+    };
+    let check: u64 = arg(args, "--check", 0);
+    if check > 0 {
+        // Unpaced, on the simulated clock: tick k at k periods, as `clock: Simulated`.
+        let run_dir = dir.join("check");
+        thesis::configure(settings(run_dir.clone(), true));
+        thesis_unlogged::run_simulated(&dir.join("check.copper"), log_bytes, check, period_ns)?;
+        println!("{}", run_dir.display());
+        return Ok(());
+    }
+    thesis::configure(settings(dir.join("logged"), false));
+    let f = thesis_logged::run(
+        &dir.join("thesis_logged.copper"),
+        log_bytes,
+        rate,
+        duration,
+        spin,
+    )?;
+    report(
+        "copper-rs 1.3.1, thesis loop, task logging on (default)",
+        &f,
+    );
+    thesis::configure(settings(dir.join("unlogged"), false));
+    let f = thesis_unlogged::run(
+        &dir.join("thesis_unlogged.copper"),
+        log_bytes,
+        rate,
+        duration,
+        spin,
+    )?;
+    report("copper-rs 1.3.1, thesis loop, task logging off", &f);
+    std::fs::remove_dir_all(dir).ok();
     Ok(())
 }
