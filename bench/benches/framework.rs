@@ -111,6 +111,50 @@ fn framework(c: &mut Criterion) {
         drop(runner);
     }
     g.finish();
+    // What publishing costs, from the end of the last stage's step to the end of the tick:
+    // with nobody subscribed and with one subscriber reading every frame (what `pliant echo`,
+    // the recorder or a bridge is; it drains outside the measured time), the stages writing
+    // into the process's own frame, copied into shared memory only while subscribed (the
+    // default), or into a frame loaned from shared memory and sent every tick.
+    let mut g = c.benchmark_group("publish");
+    for (subscribers, only_subscribed) in [(0usize, true), (0, false), (1, true), (1, false)] {
+        let (plan, stages) = pliant_runtime::check(path.to_str().unwrap()).unwrap();
+        let mut options = RunOptions::new();
+        options.prefix = prefix.clone();
+        options.handle_signals = false;
+        options.live_swap = false;
+        options.publish_only_subscribed = only_subscribed;
+        let mut runner = Runner::new(&plan, stages, options).unwrap();
+        runner.set_timing(StageTiming::Span { from: 0, to: 3 });
+        let node = pliant_runtime::transport::IpcNode::new(&prefix, "bench_subscriber").unwrap();
+        let subscriber =
+            (subscribers == 1).then(|| node.frame_subscriber(&plan.groups[0].layout).unwrap());
+        let name = format!(
+            "{subscribers}_subscribers+{}",
+            if only_subscribed {
+                "own_frame"
+            } else {
+                "shared_frame"
+            }
+        );
+        g.bench_function(BenchmarkId::new("after_last_stage", name), |b| {
+            b.iter_custom(|iters| {
+                let mut total = std::time::Duration::ZERO;
+                for _ in 0..iters {
+                    runner.tick().unwrap();
+                    let end = std::time::Instant::now();
+                    total += end - runner.stage_span(3).1;
+                    if let Some(s) = &subscriber {
+                        while let Ok(Some(_)) = s.receive() {}
+                    }
+                }
+                total
+            })
+        });
+        drop(subscriber);
+        drop(runner);
+    }
+    g.finish();
     std::fs::remove_dir_all(&dir).ok();
     pliant_runtime::transport::remove_files_with_prefix(&prefix);
 }

@@ -16,7 +16,11 @@ cargo build --release --manifest-path bench/peers/zenoh_chain/Cargo.toml
 check=$(mktemp -d)
 trap 'rm -rf "$check"' EXIT
 for scenario in compliance_circles detour_1 detour_2; do
-  target/release/pliant run --scenario "$scenario" --var "run_name=peer_check_$scenario" >/dev/null
+  if ! target/release/pliant run --scenario "$scenario" --var "run_name=peer_check_$scenario" \
+       >/dev/null 2>"$check/err"; then
+    cat "$check/err" >&2
+    exit 1
+  fi
   rows=$(wc -l < "runs/peer_check_$scenario/log.csv")
   dir=$(bench/peers/copper_chain/target/release/copper_chain --chain thesis --check "$rows" \
         --scenario "scenarios/$scenario.ron" 2>/dev/null | tail -n 1)

@@ -49,6 +49,11 @@ pub struct RunOptions {
     /// Ask the injection service for values only while a sender exists (default on; a
     /// benchmark knob).
     pub gate_injections: bool,
+    /// In a pipeline of one group, tick in a frame of the process's own memory and copy it
+    /// into shared memory only while a subscriber (`pliant echo`, the recorder, a bridge) is
+    /// connected (default on; a benchmark knob). Groups of several processes always publish:
+    /// their links are handed the last frame sent when they connect.
+    pub publish_only_subscribed: bool,
 }
 
 impl RunOptions {
@@ -68,6 +73,7 @@ impl RunOptions {
             replay: None,
             preloan: true,
             gate_injections: true,
+            publish_only_subscribed: true,
         }
     }
 }

@@ -102,6 +102,10 @@ pub struct Runner<'p, S: Service + 'static = ipc::Service> {
     written_this_tick: WrittenThisTick,
     /// The previous tick's frame: feedback inputs read it, failed stages are restored from it.
     shadow: Vec<u64>,
+    /// This tick's frame in the process's own memory, when frames are copied into shared
+    /// memory only while someone subscribes ([`RunOptions::publish_only_subscribed`], one
+    /// group); `None`: the stages write into the loaned sample itself.
+    private: Option<Vec<u64>>,
     /// Start and end of the measured stages' last steps (`StageTiming::Span`).
     spans: Vec<(Instant, Instant)>,
     timing: StageTiming,
@@ -238,6 +242,10 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
             eprintln!("{w}");
         }
         let shadow = first_frame(layout);
+        // Links (other groups) ask for the last frame sent when they connect: a group with
+        // links publishes every frame.
+        let private =
+            (options.publish_only_subscribed && plan.groups.len() == 1).then(|| shadow.clone());
         let status_thread = super::status::StatusThread::spawn::<S>(
             board.clone(),
             options.prefix.clone(),
@@ -264,6 +272,7 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
             pending: Vec::with_capacity(MAX_PENDING_INJECTIONS),
             written_this_tick: WrittenThisTick::default(),
             shadow,
+            private,
             observers: options.observers,
             events,
             reporter: Some(reporter),
@@ -455,12 +464,19 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
         self.seq = seq;
         self.last_tick = Instant::now();
         self.take_swap(seq);
-        let mut sample = match self.next_frame.take() {
-            Some(s) => s,
-            None => self.publisher.loan(&self.shadow)?,
+        // This tick's frame: the process's own (copied into shared memory when published),
+        // or a sample loaned from shared memory (the stages write into it).
+        let mut sample = match (&self.private, self.next_frame.take()) {
+            (Some(_), _) => None,
+            (None, Some(s)) => Some(s),
+            (None, None) => Some(self.publisher.loan(&self.shadow)?),
         };
-        let frame = sample.payload_mut();
-        let mut t = self.begin(seq, frame.as_mut_ptr() as *mut u8);
+        let base = match (&mut sample, &mut self.private) {
+            (Some(s), _) => s.payload_mut().as_mut_ptr() as *mut u8,
+            (None, Some(own)) => own.as_mut_ptr() as *mut u8,
+            (None, None) => unreachable!("a tick has a frame"),
+        };
+        let mut t = self.begin(seq, base);
         self.written_this_tick.clear();
         self.take_injections(seq);
         self.links.bind_frames(seq);
@@ -854,11 +870,27 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
 
     /// Keeps this tick's frame for the next one, publishes it, wakes the groups that wait for
     /// it and shows it to the observers.
-    fn publish(&mut self, sample: crate::transport::FrameSampleMut<S>) {
-        self.shadow.copy_from_slice(sample.payload());
-        let _ = sample.send();
+    fn publish(&mut self, sample: Option<crate::transport::FrameSampleMut<S>>) {
+        match (sample, &mut self.private) {
+            (Some(sample), _) => {
+                self.shadow.copy_from_slice(sample.payload());
+                let _ = sample.send();
+            }
+            (None, Some(own)) => {
+                // Into shared memory only for someone to read it; the next tick starts from
+                // this frame, off the path to its first stage.
+                if self.publisher.subscribers() > 0
+                    && let Ok(s) = self.publisher.loan(own)
+                {
+                    let _ = s.send();
+                }
+                core::mem::swap(&mut self.shadow, own);
+                own.copy_from_slice(&self.shadow);
+            }
+            (None, None) => unreachable!("a tick has a frame"),
+        }
         self.links.notify();
-        if self.preloan {
+        if self.preloan && self.private.is_none() {
             // Filled with this frame, as a loan at the next tick's start would be.
             self.next_frame = self.publisher.loan(&self.shadow).ok();
         }
