@@ -9,9 +9,10 @@
 //!
 //! The one allocation a tick makes is iceoryx2's, not pliant's: iceoryx2 0.10 allocates a
 //! small shared-state block for every loaned sample (`Publisher::loan_slice_uninit` →
-//! `SampleMutUninit::new` → `ChunkMutSharedState::new`): a tick loans its frame, and every
-//! 100 ms one more sample announces the layout. The test pins exactly that: allocations equal
-//! the samples loaned, whatever the tick does.
+//! `SampleMutUninit::new` → `ChunkMutSharedState::new`): a tick loans a sample for its frame
+//! while someone subscribes (none while nobody does), and every 100 ms one more sample
+//! announces the layout. The test pins exactly that: allocations equal the samples loaned,
+//! whatever the tick does.
 
 use std::time::{Duration, Instant};
 
@@ -61,22 +62,51 @@ fn a_tick_allocates_nothing_also_when_it_takes_an_injection_or_swaps_a_stage() {
     for _ in 0..50 {
         runner.tick().unwrap(); // warm-up: first loans, lazily built state
     }
+    // Nobody subscribed: the frame stays in the process's own memory — no loan, nothing
+    // allocated (but a layout announcement's sample, if 100 ms passed).
     let loans = runner.samples_loaned();
-    let (_, plain) = counted(|| {
+    let (_, unobserved) = counted(|| {
         for _ in 0..500 {
             runner.tick().unwrap();
         }
     });
     let loaned = runner.samples_loaned() - loans;
-    assert!(loaned >= 500);
+    assert!(
+        loaned < 50,
+        "{loaned} samples loaned in 500 ticks nobody read"
+    );
+    assert_eq!(
+        unobserved, loaned,
+        "500 ticks nobody subscribed to allocated {unobserved} times for {loaned} loaned samples"
+    );
+    // With a subscriber (what `pliant echo` or the recorder is), every frame is loaned and sent.
+    let ipc = IpcNode::new(&prefix.0, "alloc-test-tools").unwrap();
+    let layout = plan.layout().clone();
+    let reader = ipc.frame_subscriber(&layout).unwrap();
+    // The first sends to a new subscriber connect the ports (iceoryx2 maps its memory once).
+    for _ in 0..50 {
+        runner.tick().unwrap();
+        while let Ok(Some(_)) = reader.receive() {}
+    }
+    let (loans, mut plain, mut received) = (runner.samples_loaned(), 0, 0);
+    for _ in 0..500 {
+        plain += counted(|| runner.tick().unwrap()).1;
+        while let Ok(Some(_)) = reader.receive() {
+            received += 1;
+        }
+    }
+    let loaned = runner.samples_loaned() - loans;
+    assert!(
+        loaned >= 500 && received >= 490,
+        "{loaned} loaned, {received} received"
+    );
     assert_eq!(
         plain, loaned,
         "500 plain ticks allocated {plain} times for {loaned} loaned samples"
     );
+    drop(reader);
 
     // An injected value into `source.sample`, taken by the next tick.
-    let ipc = IpcNode::new(&prefix.0, "alloc-test-tools").unwrap();
-    let layout = plan.layout().clone();
     let slot = layout.find("source.sample").unwrap().clone();
     let injector = ipc.injector(&layout).unwrap();
     let value = Probe {
