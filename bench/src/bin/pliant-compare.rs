@@ -386,7 +386,7 @@ fn pliant_in_nine_processes(
                 Ok(vec![(
                     label.to_string(),
                     Figures::of_json(&serde_json::json!({
-                        "p50_us": e["p50"], "p90_us": e["p90"], "p99_us": e["p99"], "p999_us": e["p999"], "max_us": e["max"],
+                        "mean_us": e["mean"], "p50_us": e["p50"], "p90_us": e["p90"], "p99_us": e["p99"], "p999_us": e["p999"], "max_us": e["max"],
                         "note": format!("{} deadline misses", run["deadline_misses"]),
                     })),
                 )])
