@@ -466,15 +466,16 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
         self.take_swap(seq);
         // This tick's frame: the process's own (copied into shared memory when published),
         // or a sample loaned from shared memory (the stages write into it).
-        let mut sample = match (&self.private, self.next_frame.take()) {
-            (Some(_), _) => None,
-            (None, Some(s)) => Some(s),
-            (None, None) => Some(self.publisher.loan(&self.shadow)?),
-        };
-        let base = match (&mut sample, &mut self.private) {
-            (Some(s), _) => s.payload_mut().as_mut_ptr() as *mut u8,
-            (None, Some(own)) => own.as_mut_ptr() as *mut u8,
-            (None, None) => unreachable!("a tick has a frame"),
+        let (sample, base) = match &mut self.private {
+            Some(own) => (None, own.as_mut_ptr() as *mut u8),
+            None => {
+                let mut s = match self.next_frame.take() {
+                    Some(s) => s,
+                    None => self.publisher.loan(&self.shadow)?,
+                };
+                let base = s.payload_mut().as_mut_ptr() as *mut u8;
+                (Some(s), base)
+            }
         };
         let mut t = self.begin(seq, base);
         self.written_this_tick.clear();
