@@ -280,6 +280,11 @@ impl Loaded {
         };
     }
 
+    /// Feedback input `k`: the drive's joints as it wrote them last cycle.
+    pub fn bind_last_joints(&mut self, k: usize) {
+        self.bind(k, Some(&LAST_JOINTS.with(|c| c.get())), true);
+    }
+
     /// One step with this cycle's tick; stamps what it produced with the tick.
     pub fn step(&mut self) -> CuResult<()> {
         let (seq, stamp_ns) = TICK.with(|t| t.get());
@@ -415,8 +420,7 @@ impl CuSrcTask for Sensor {
     }
     fn process(&mut self, _: &CuContext, out: &mut Self::Output<'_>) -> CuResult<()> {
         SOURCE_START_NS.store(monotonic_ns(), Ordering::Relaxed);
-        let j = LAST_JOINTS.with(|c| c.get());
-        self.s.bind(self.joints, Some(&j), true);
+        self.s.bind_last_joints(self.joints);
         self.s.step()?;
         set(out, self.s.output(self.counts).map(CountsMsg));
         Ok(())
@@ -489,8 +493,7 @@ impl CuTask for Frame {
     ) -> CuResult<()> {
         self.s
             .bind(self.wrench_in, input.payload().map(|m| &m.0), false);
-        let j = LAST_JOINTS.with(|c| c.get());
-        self.s.bind(self.joints, Some(&j), true);
+        self.s.bind_last_joints(self.joints);
         self.s.step()?;
         set(out, self.s.output(self.wrench).map(WrenchMsg));
         Ok(())
@@ -568,10 +571,9 @@ impl CuTask for Detour {
     ) -> CuResult<()> {
         self.s
             .bind(self.wrench, input.payload().map(|m| &m.0), false);
-        let j = LAST_JOINTS.with(|c| c.get());
-        self.s.bind(self.joints, Some(&j), true);
-        let m = LAST_MODE.with(|c| c.get());
-        self.s.bind(self.mode, Some(&m), true);
+        self.s.bind_last_joints(self.joints);
+        self.s
+            .bind(self.mode, Some(&LAST_MODE.with(|c| c.get())), true);
         self.s.step()?;
         set(out, self.s.output(self.proposal).map(DetourMsg));
         Ok(())
@@ -624,8 +626,7 @@ impl CuTask for Safety {
             .bind(self.detour, detour.payload().map(|m| &m.0), false);
         self.s
             .bind(self.target, target.payload().map(|m| &m.0), false);
-        let j = LAST_JOINTS.with(|c| c.get());
-        self.s.bind(self.joints, Some(&j), true);
+        self.s.bind_last_joints(self.joints);
         self.s.step()?;
         set(&mut out.0, self.s.output(self.reference).map(ReferenceMsg));
         set(&mut out.1, self.s.output(self.mode).map(ModeMsg));
@@ -666,8 +667,7 @@ impl CuTask for Ik {
     ) -> CuResult<()> {
         self.s
             .bind(self.reference, input.payload().map(|m| &m.0), false);
-        let j = LAST_JOINTS.with(|c| c.get());
-        self.s.bind(self.joints, Some(&j), true);
+        self.s.bind_last_joints(self.joints);
         self.s.step()?;
         set(out, self.s.output(self.command).map(CommandMsg));
         Ok(())
