@@ -168,12 +168,24 @@ chain_app!(unlogged, ChainUnlogged, "chain9_nolog.ron");
 chain_app!(thesis_logged, ThesisLogged, "thesis.ron");
 chain_app!(thesis_unlogged, ThesisUnlogged, "thesis_nolog.ron");
 
+/// Option `name`'s value, `default` when absent; a value that does not parse (or a missing
+/// one) ends the program with a usage error instead of running with the default.
 fn arg<T: std::str::FromStr>(args: &[String], name: &str, default: T) -> T {
-    args.iter()
-        .position(|a| a == name)
-        .and_then(|i| args.get(i + 1))
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(default)
+    let Some(i) = args.iter().position(|a| a == name) else {
+        return default;
+    };
+    match args.get(i + 1).map(|v| (v, v.parse())) {
+        Some((_, Ok(v))) => v,
+        Some((v, Err(_))) => usage(&format!("{name} {v}: not a valid value")),
+        None => usage(&format!("{name} needs a value")),
+    }
+}
+
+fn usage(why: &str) -> ! {
+    eprintln!(
+        "copper_chain: {why}\nusage: copper_chain [--rate HZ] [--duration S] [--wait spin|sleep] [--chain trivial|thesis] [--check N] [--scenario FILE] [--plugins DIR]"
+    );
+    std::process::exit(2)
 }
 
 /// Figures of one run.
@@ -251,6 +263,16 @@ fn main() -> CuResult<()> {
     let args: Vec<String> = std::env::args().collect();
     let rate: f64 = arg(&args, "--rate", 1000.0);
     let duration: f64 = arg(&args, "--duration", 10.0);
+    if !(rate.is_finite() && rate > 0.0 && rate <= 1e6) {
+        usage(&format!(
+            "--rate {rate}: a rate in Hz, above 0 and at most 1e6"
+        ));
+    }
+    if !(duration.is_finite() && duration > 0.0 && duration * rate <= 1e9) {
+        usage(&format!(
+            "--duration {duration}: seconds, above 0 and at most 1e9 cycles"
+        ));
+    }
     let spin = arg(&args, "--wait", "spin".to_string()) == "spin";
     let dir = std::env::temp_dir().join(format!("copper_chain_{}", std::process::id()));
     std::fs::create_dir_all(&dir).map_err(|e| CuError::from(e.to_string()))?;
