@@ -102,6 +102,17 @@ pub fn keep_off_cpu(cpu: usize) -> std::io::Result<bool> {
     }
 }
 
+/// Called first in a helper thread of a loop (status, events, swaps): keeps it off the CPU
+/// the loop is pinned to, `loop_cpu`, where there is another CPU to run on. A helper started
+/// before the loop's thread is pinned would otherwise run anywhere, the loop's CPU included,
+/// and one started after it would inherit the pin: either way its wake-ups take the loop's
+/// CPU for microseconds. Advice: when it cannot move, it shares the CPU.
+pub fn keep_helper_off_loop_cpu(loop_cpu: Option<usize>) {
+    if let Some(cpu) = loop_cpu {
+        let _ = keep_off_cpu(cpu);
+    }
+}
+
 /// The highest-numbered CPU this process may run on (the shared CPU of
 /// [`Placement::OneCore`](crate::config::Placement::OneCore)).
 pub fn last_allowed_cpu() -> Option<usize> {

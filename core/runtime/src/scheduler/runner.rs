@@ -217,8 +217,10 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
         if let Some(r) = &options.replay {
             replay_outputs(&mut stages, layout, r)?;
         }
-        // The swap server starts before this thread is pinned and raised to SCHED_FIFO, so it
-        // never competes with the tick for its CPU.
+        // The helper threads (swaps, events, status) start before this thread is pinned and
+        // raised to SCHED_FIFO, and keep off the CPU it is pinned to: their wake-ups never take
+        // the tick's CPU.
+        let cpu = run.pinning.resolve(crate::os::last_allowed_cpu());
         let board = Arc::new(super::status::Board::new(
             &stages
                 .iter()
@@ -231,13 +233,20 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
                 .collect(),
         ));
         let (swap_server, swap_side) =
-            Self::serve_swaps(plan, group, &run, &stages, &options, &board);
+            Self::serve_swaps(plan, group, &run, &stages, &options, &board, cpu);
         let (events, reporter) = Reporter::start(
             event_names(plan, group, &stages),
             options.report_events,
             board.clone(),
+            cpu,
         );
-        let cpu = run.pinning.resolve(crate::os::last_allowed_cpu());
+        let status_thread = super::status::StatusThread::spawn::<S>(
+            board.clone(),
+            options.prefix.clone(),
+            cfg.name.clone(),
+            plan.groups[group].name.clone(),
+            cpu,
+        );
         for w in apply_thread_settings(cpu, cfg.fifo_priority) {
             eprintln!("{w}");
         }
@@ -246,12 +255,6 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
         // links publishes every frame.
         let private =
             (options.publish_only_subscribed && plan.groups.len() == 1).then(|| shadow.clone());
-        let status_thread = super::status::StatusThread::spawn::<S>(
-            board.clone(),
-            options.prefix.clone(),
-            cfg.name.clone(),
-            plan.groups[group].name.clone(),
-        );
         let now = Instant::now();
         let mut runner = Runner {
             plan,
@@ -332,6 +335,7 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
         stages: &[BoundStage],
         options: &RunOptions,
         board: &Arc<super::status::Board>,
+        loop_cpu: Option<usize>,
     ) -> (
         Option<crate::swap::SwapServer>,
         Option<crate::swap::TickSide>,
@@ -349,6 +353,7 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
             watch: options.watch.clone(),
             bindings: stages.iter().map(|s| s.binding.clone()).collect(),
             board: Some(board.clone() as Arc<dyn crate::swap::SwapWitness>),
+            loop_cpu,
         });
         (Some(server), Some(side))
     }
@@ -1345,6 +1350,75 @@ mod tests {
             1
         );
         assert_eq!(s.stages[1].errors, 0, "saying is not failing");
+    }
+
+    /// The CPUs thread `tid` of this process may run on, and its name.
+    fn thread_affinity(tid: &str) -> Option<(String, Vec<usize>)> {
+        let dir = format!("/proc/self/task/{tid}");
+        let name = std::fs::read_to_string(format!("{dir}/comm")).ok()?;
+        let status = std::fs::read_to_string(format!("{dir}/status")).ok()?;
+        let list = status
+            .lines()
+            .find_map(|l| l.strip_prefix("Cpus_allowed_list:"))?
+            .trim();
+        let mut cpus = Vec::new();
+        for part in list.split(',') {
+            let (a, b) = part.split_once('-').unwrap_or((part, part));
+            cpus.extend(a.parse::<usize>().ok()?..=b.parse::<usize>().ok()?);
+        }
+        Some((name.trim().to_string(), cpus))
+    }
+
+    #[test]
+    fn a_pinned_loops_helper_threads_keep_off_its_cpu() {
+        let allowed = crate::os::allowed_cpus();
+        let Some(&cpu) = allowed.last().filter(|_| allowed.len() > 1) else {
+            eprintln!("one CPU allowed: nothing to keep off (not checked)");
+            return;
+        };
+        let plan = plan_of(&format!(
+            r#"Pipeline(name: "pinned", clock: Simulated, cpu: Some({cpu}), stages: [{}, {}])"#,
+            stage("source", "source", &[], &[]),
+            stage("relay", "relay", &[("input", "source.sample")], &[]),
+        ));
+        let (opened_tx, opened_rx) = std::sync::mpsc::channel();
+        let (done_tx, done_rx) = std::sync::mpsc::channel::<()>();
+        let runner = std::thread::spawn(move || {
+            let instances = plan.instantiate().unwrap();
+            let mut o = options("rt_pinned_");
+            o.report_events = true;
+            let mut r = Runner::<local::Service>::open(&plan, 0, instances, o).unwrap();
+            r.tick().unwrap();
+            let me = thread_affinity(&unsafe { libc::gettid() }.to_string()).unwrap();
+            opened_tx.send(me.1).unwrap();
+            let _ = done_rx.recv();
+            r.finish("test".into());
+        });
+        let loop_cpus = opened_rx.recv().unwrap();
+        assert_eq!(loop_cpus, [cpu], "the tick thread is pinned");
+        let helpers: Vec<(String, Vec<usize>)> = std::fs::read_dir("/proc/self/task")
+            .unwrap()
+            .filter_map(|e| thread_affinity(e.ok()?.file_name().to_str()?))
+            .filter(|(name, _)| name == "pliant status" || name == "pliant-events")
+            .collect();
+        done_tx.send(()).unwrap();
+        runner.join().unwrap();
+        let others: Vec<usize> = allowed.iter().copied().filter(|&c| c != cpu).collect();
+        // Other tests' loops run unpinned beside this one (their helpers may run anywhere);
+        // none may be pinned to the loop's CPU, and this loop's two run on the others only.
+        for (name, cpus) in &helpers {
+            assert_ne!(
+                cpus,
+                &[cpu],
+                "`{name}` inherited the loop's pin: {helpers:?}"
+            );
+        }
+        for name in ["pliant status", "pliant-events"] {
+            assert!(
+                helpers.iter().any(|(n, c)| n == name && *c == others),
+                "no `{name}` thread kept off CPU {cpu}: {helpers:?}"
+            );
+        }
     }
 
     #[test]

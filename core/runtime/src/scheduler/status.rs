@@ -316,11 +316,14 @@ pub(crate) struct StatusThread {
 
 impl StatusThread {
     /// Starts it (no thread when its service cannot be had: a status is advice).
+    ///
+    /// `loop_cpu`: the CPU the group's tick thread is pinned to (the status thread keeps off it).
     pub(crate) fn spawn<S: iceoryx2::prelude::Service + 'static>(
         board: Arc<Board>,
         prefix: String,
         pipeline: String,
         group: String,
+        loop_cpu: Option<usize>,
     ) -> StatusThread {
         let shutdown = Arc::new(AtomicBool::new(false));
         let flag = shutdown.clone();
@@ -328,6 +331,7 @@ impl StatusThread {
         let thread = std::thread::Builder::new()
             .name("pliant status".into())
             .spawn(move || {
+                crate::os::keep_helper_off_loop_cpu(loop_cpu);
                 let Ok(node) = crate::transport::ServiceNode::<S>::new(
                     &prefix,
                     &format!("pliant-status-{pipeline}-{group}-{}", std::process::id()),
@@ -337,18 +341,21 @@ impl StatusThread {
                 let Ok(publisher) = node.status_publisher(&pipeline, &group) else {
                     return;
                 };
+                let mut next = Instant::now();
                 while !flag.load(Ordering::Relaxed) {
+                    let now = Instant::now();
+                    if now < next {
+                        // Woken four times a second, and at once by `Drop` (unpark): a wake-up
+                        // is a thread the kernel may put on the loop's CPU, ahead of the loop.
+                        std::thread::park_timeout(next - now);
+                        continue;
+                    }
+                    next = now + Duration::from_millis(250);
                     let watched = publisher.subscribers() > 0;
                     // The first snapshot of a watch comes a period after the board fills.
                     let filled = board.wanted.swap(watched, Ordering::Relaxed);
                     if watched && filled {
                         publisher.send(&board.snapshot(&pipeline, &group, start).encode());
-                    }
-                    for _ in 0..25 {
-                        if flag.load(Ordering::Relaxed) {
-                            break;
-                        }
-                        std::thread::sleep(Duration::from_millis(10));
                     }
                 }
             })
@@ -361,6 +368,7 @@ impl Drop for StatusThread {
     fn drop(&mut self) {
         self.shutdown.store(true, Ordering::Relaxed);
         if let Some(t) = self.thread.take() {
+            t.thread().unpark();
             let _ = t.join();
         }
     }
