@@ -544,6 +544,49 @@ fn the_latency_harness_runs_and_writes_its_reports() {
 }
 
 #[test]
+fn with_every_stage_timed_the_harness_still_measures_end_to_end() {
+    // `--stage-timing` used to leave the end-to-end columns at 0.00 (the span it read is kept
+    // only when two stages are timed). Not a timing assertion: a latency of zero is no
+    // measurement.
+    let prefix = IpcPrefix::new();
+    let out = std::env::temp_dir().join(format!("pliant-bench-every-{}", prefix.0));
+    let run = pliant(
+        &prefix,
+        &[
+            "bench",
+            "bench/chain9.ron",
+            "--duration",
+            "0.2",
+            "--wait",
+            "spin",
+            "--stage-timing",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+    );
+    assert_success(&run);
+    let json = std::fs::read_to_string(out.join("report.json")).unwrap();
+    let v: serde_json::Value = serde_json::from_str(&json).unwrap();
+    let run = &v["runs"][0];
+    let e2e = |q: &str| run["e2e_us"][q].as_f64().unwrap_or(0.0);
+    let stage_sum: f64 = run["stages"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| s["mean_us"].as_f64().unwrap_or(0.0))
+        .sum();
+    assert!(e2e("p50") > 0.0 && e2e("max") >= e2e("p50"), "{json}");
+    // From s0's step start to s8's step end: every stage's step lies inside it.
+    assert!(e2e("mean") >= 0.9 * stage_sum, "{json}");
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(
+        md.contains("Per-stage step time") && md.contains("| s8 | probe_relay |"),
+        "{md}"
+    );
+    std::fs::remove_dir_all(&out).ok();
+}
+
+#[test]
 fn the_peer_comparison_runs_pliant_and_the_uds_chain_in_one_run() {
     // A smoke test of `pliant-compare` (copper-rs and zenoh are skipped unless
     // bench/peers/run.sh built them). No timing is asserted.

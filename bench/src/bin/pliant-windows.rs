@@ -54,9 +54,7 @@ fn main() -> Result<(), String> {
             let mut e2e = Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3).expect("bounds");
             for _ in 0..args.ticks {
                 runner.tick().map_err(|e| e.to_string())?;
-                let (start, _) = runner.stage_span(0);
-                let (_, end) = runner.stage_span(last);
-                let _ = e2e.record(((end - start).as_nanos() as u64).max(1));
+                let _ = e2e.record(runner.span_ns(0, last).max(1));
                 runner.pace();
             }
             line += &format!(" {:.2}", e2e.value_at_quantile(0.5) as f64 / 1e3);

@@ -167,9 +167,7 @@ pub fn measure(path: &str, options: &LatencyOptions) -> Result<LatencyResult, St
         runner.tick().map_err(|e| e.to_string())?;
         let t1 = Instant::now();
         let _ = tick_h.record(((t1 - t0).as_nanos() as u64).max(1));
-        let (start, _) = runner.stage_span(from);
-        let (_, end) = runner.stage_span(to);
-        let _ = e2e.record(((end - start).as_nanos() as u64).max(1));
+        let _ = e2e.record(runner.span_ns(from, to).max(1));
         if runner.pace().is_some() {
             break;
         }

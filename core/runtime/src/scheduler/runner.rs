@@ -113,6 +113,9 @@ pub struct Runner<'p, S: Service + 'static = ipc::Service> {
     step_clock: crate::os::StepClock,
     /// Each stage's last step time [ns] (`StageTiming::Every`), for `pliant top`.
     step_ns: Vec<u64>,
+    /// With every stage timed: the step clock's reading before the first stage (`[0]`) and
+    /// after each stage k (`[k + 1]`), this tick.
+    marks: Vec<u64>,
     /// The real-time schedule: next start, overruns, wake-up lateness.
     pacer: Pacer,
     observers: Vec<Box<dyn TickObserver>>,
@@ -263,6 +266,7 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
             timing: StageTiming::Every,
             step_clock: crate::os::StepClock::new(),
             step_ns: vec![0; stages.len()],
+            marks: vec![0; stages.len() + 1],
             pacer: Pacer::new(Duration::from_nanos(run.period_ns), now),
             stages,
             injections,
@@ -432,6 +436,22 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
         self.spans[k]
     }
 
+    /// Nanoseconds from the start of stage `from`'s step to the end of stage `to`'s in the
+    /// last tick (execution order), with either timing: the two stages [`StageTiming::Span`]
+    /// times, or every stage's readings (a stage's step then starts where the one before it
+    /// ended, the runtime's share between them included).
+    pub fn span_ns(&self, from: usize, to: usize) -> u64 {
+        match self.timing {
+            StageTiming::Span { .. } => self.spans[to]
+                .1
+                .saturating_duration_since(self.spans[from].0)
+                .as_nanos() as u64,
+            StageTiming::Every => self
+                .step_clock
+                .ns_between(self.marks[from], self.marks[to + 1]),
+        }
+    }
+
     /// Which stages are timed (default: every stage, for the summary's step times).
     pub fn set_timing(&mut self, timing: StageTiming) {
         self.timing = timing;
@@ -492,7 +512,10 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
         // With every stage timed, one reading between two stages: a stage's step time runs
         // from the end of the one before (its ports bound, its outputs committed: the
         // runtime's share of the stage included).
-        let mut mark = (self.timing == StageTiming::Every).then(|| self.step_clock.read());
+        let every = self.timing == StageTiming::Every;
+        if every {
+            self.marks[0] = self.step_clock.read();
+        }
         for k in 0..self.stages.len() {
             if !self.pending.is_empty() {
                 // SAFETY: injections were checked against the layout; they fill whole slots.
@@ -509,12 +532,12 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
             }
             let stepped = self.step_stage(k, &mut t);
             stop_requested |= stepped == Stepped::AskedToStop;
-            if let Some(mark) = &mut mark {
+            if every {
                 let now = self.step_clock.read();
                 if stepped != Stepped::Not {
-                    self.record_step(k, self.step_clock.ns_between(*mark, now));
+                    self.record_step(k, self.step_clock.ns_between(self.marks[k], now));
                 }
-                *mark = now;
+                self.marks[k + 1] = now;
             }
         }
         if !self.pending.is_empty() {
