@@ -616,6 +616,10 @@ fn the_peer_comparison_runs_pliant_and_the_uds_chain_in_one_run() {
         "| pliant, one process, spin |",
         "| UDS + serde (postcard), 9 processes, blocking |",
         "| UDS + serde (postcard), 9 processes, blocking (one CPU) |",
+        // The thesis loop, its own table (copper-rs's rows when bench/peers built it).
+        "## The thesis loop: pipeline.ron's ten stages",
+        "| pliant, thesis loop, one process, spin |",
+        "| pliant, thesis loop, one process, sleep |",
         "## Machine floor",
         "| futex ping-pong, two processes on CPU",
     ] {
