@@ -12,7 +12,10 @@
 //! The same source builds `chain_safety` (feature `chain`, plugins/chain_safety): the machine
 //! on any serial arm from its URDF (`urdf`, `tip`: the wrist link) — a target's reach and the
 //! joint ranges along its path checked by solving the arm's chain (damped least squares within
-//! the ranges), the workspace the ball its links reach. The reference it publishes carries no
+//! the ranges), the workspace the ball its links reach. A solve there is up to 100 iterations,
+//! so a new target's check (the target, then 20 points of its path) runs one solve a tick: the
+//! target is decided 21 ticks after it arrives, the arm staying where it is meanwhile (the
+//! thesis arm's closed form decides in the arrival tick). The reference it publishes carries no
 //! joints for such an arm (`solved: 0`): `chain_reference_ik` solves it.
 
 use nalgebra::Vector3;
@@ -42,6 +45,10 @@ mod arm {
     pub fn reference_joints(q: Option<[f64; 4]>) -> ([f64; 4], u32) {
         (q.unwrap_or_default(), q.is_some() as u32)
     }
+
+    /// Solves of a new target's check per tick: all of them — the closed form's 21 solves
+    /// are a few microseconds, so a target is decided in the tick it arrives.
+    pub const CHECK_SOLVES_PER_TICK: usize = usize::MAX;
 }
 
 /// Any serial arm, from the URDF the config names.
@@ -68,6 +75,11 @@ mod arm {
     pub fn reference_joints(_: Option<pliant_arm::ArmJoints>) -> ([f64; 4], u32) {
         ([0.0; 4], 0)
     }
+
+    /// Solves of a new target's check per tick: one — a solve is up to 100 damped-least-squares
+    /// iterations (a tenth of a millisecond or more when it fails), and 21 in one tick would
+    /// overrun a 1 kHz period; a target is decided 21 ticks after it arrives.
+    pub const CHECK_SOLVES_PER_TICK: usize = 1;
 }
 
 /// One set of the arm's joint values.
@@ -182,6 +194,9 @@ pub struct Safety {
     healthy_s: f64,
     /// A target that arrived and waits to be checked (or, while taring, to be taken).
     next_target: Option<CartesianTarget>,
+    /// The check of the target taken, while it goes on (over ticks on arms whose solves are
+    /// long: [`arm::CHECK_SOLVES_PER_TICK`]).
+    checking: Option<TargetCheck>,
     report: ModeReport,
     /// What this step decided about a target, said when the step publishes ([`said`]).
     to_say: Option<Said>,
@@ -238,10 +253,14 @@ impl Safety {
         let [x, y, z] = t.position;
         let ceiling = self.limits.cartesian_speed().value;
         let mm = |m: f64| (m * 1e4).round() / 10.0;
-        let reach = match self.arm.solve(&Vector3::from(t.position), q) {
-            Err(pliant_arm::IkError::OutOfReach { distance, min, max }) => {
-                Some([id, mm(distance), mm(min), mm(max)])
-            }
+        // The numbers of the reach (a solve that says it at once), only where they are said.
+        let reach = match refusal {
+            TargetRefusal::OUT_OF_REACH => match self.arm.solve(&Vector3::from(t.position), q) {
+                Err(pliant_arm::IkError::OutOfReach { distance, min, max }) => {
+                    Some([id, mm(distance), mm(min), mm(max)])
+                }
+                _ => None,
+            },
             _ => None,
         };
         match refusal {
@@ -288,41 +307,15 @@ impl Safety {
         }
     }
 
-    /// Why `goal` cannot be a target from `from` at joints `q`, if it cannot: the target, or
-    /// a point of the straight path to it, is out of reach or outside the joint limits.
-    pub fn check_target(
-        &self,
-        from: &Vector3<f64>,
-        goal: &Vector3<f64>,
-        q: &Joints,
-    ) -> Result<(), (TargetRefusal, String)> {
-        // The target itself first, so its own problem (reach, joint limit) is what is said.
-        self.arm.solve(goal, q).map_err(|e| {
-            let why = match e {
-                pliant_arm::IkError::OutOfReach { .. } => TargetRefusal::OUT_OF_REACH,
-                pliant_arm::IkError::NotFinite => TargetRefusal::NOT_FINITE,
-                pliant_arm::IkError::JointLimit(_) | pliant_arm::IkError::Unreached { .. } => {
-                    TargetRefusal::JOINT_LIMIT
-                }
-            };
-            (why, e.to_string())
-        })?;
-        let mut q = *q;
-        for k in 1..=20 {
-            let p = from + (goal - from) * (k as f64 / 20.0);
-            q = self.arm.solve(&p, &q).map_err(|e| {
-                (
-                    TargetRefusal::PATH_LEAVES_WORKSPACE,
-                    format!("the straight path to it leaves the workspace: {e}"),
-                )
-            })?;
-        }
-        Ok(())
-    }
-
-    /// A target that arrives during the fault hold is refused, with the reason.
+    /// A target that arrives during the fault hold is refused, with the reason — the one under
+    /// check first (a step says one decision; the next step refuses a waiting one).
     fn refuse_in_fault(&mut self, seq: u64) {
-        if let Some(t) = self.next_target.take() {
+        if let Some(t) = self
+            .checking
+            .take()
+            .map(|c| c.target)
+            .or_else(|| self.next_target.take())
+        {
             self.say(said::IN_FAULT, &[f64::from(t.id)]);
             self.decide(
                 SafetyEvent::TARGET_REJECTED,
@@ -403,6 +396,7 @@ impl Stage for Safety {
             armed: true,
             healthy_s: 0.0,
             next_target: None,
+            checking: None,
             to_say: None,
             report: ModeReport::default(),
         })
@@ -449,6 +443,78 @@ impl Stage for Safety {
         };
         self.publish(tick, &now, &health.force, moved, &mut o);
         Ok(())
+    }
+}
+
+/// Points of a target's straight path that its check solves, after the target itself.
+const PATH_POINTS: usize = 20;
+
+/// The check of a new target: the target itself, then [`PATH_POINTS`] points of the straight
+/// path from the reference to it, each solved from the joints of the one before — within reach
+/// and the joint ranges, or refused with the first reason found.
+struct TargetCheck {
+    target: CartesianTarget,
+    from: Vector3<f64>,
+    goal: Vector3<f64>,
+    /// The measured joints when the check began: the first solves' seed, and where a refusal's
+    /// numbers are said.
+    q: Joints,
+    /// The seed of the next path point's solve.
+    seed: Joints,
+    /// The next solve: 0 the target, k = 1…PATH_POINTS the path's k-th point.
+    next: usize,
+}
+
+impl TargetCheck {
+    fn new(target: CartesianTarget, from: Vector3<f64>, q: Joints) -> TargetCheck {
+        TargetCheck {
+            goal: Vector3::from(target.position),
+            target,
+            from,
+            q,
+            seed: q,
+            next: 0,
+        }
+    }
+
+    /// At most `solves` more solves: `Some(Ok)` when the target and its path are within reach
+    /// and the ranges, `Some(Err)` with the reason when not, `None` while undecided.
+    fn advance(
+        &mut self,
+        arm: &arm::Arm,
+        solves: usize,
+    ) -> Option<Result<(), (TargetRefusal, String)>> {
+        for _ in 0..solves {
+            if self.next == 0 {
+                // The target itself first, so its own problem (reach, joint limit) is said.
+                if let Err(e) = arm.solve(&self.goal, &self.q) {
+                    let why = match e {
+                        pliant_arm::IkError::OutOfReach { .. } => TargetRefusal::OUT_OF_REACH,
+                        pliant_arm::IkError::NotFinite => TargetRefusal::NOT_FINITE,
+                        pliant_arm::IkError::JointLimit(_)
+                        | pliant_arm::IkError::Unreached { .. } => TargetRefusal::JOINT_LIMIT,
+                    };
+                    return Some(Err((why, e.to_string())));
+                }
+            } else {
+                let k = self.next;
+                let p = self.from + (self.goal - self.from) * (k as f64 / PATH_POINTS as f64);
+                match arm.solve(&p, &self.seed) {
+                    Ok(q) => self.seed = q,
+                    Err(e) => {
+                        return Some(Err((
+                            TargetRefusal::PATH_LEAVES_WORKSPACE,
+                            format!("the straight path to it leaves the workspace: {e}"),
+                        )));
+                    }
+                }
+            }
+            self.next += 1;
+            if self.next > PATH_POINTS {
+                return Some(Ok(()));
+            }
+        }
+        None
     }
 }
 
@@ -578,18 +644,27 @@ impl Safety {
         }
     }
 
-    /// A waiting target, checked (speed, reach, path): accepted into motion, or refused with
-    /// its reason while the arm stays.
+    /// A waiting target, checked (speed, reach, path; the path's solves spread over ticks
+    /// where they are long): accepted into motion, or refused with its reason while the arm
+    /// stays.
     fn take_next_target(&mut self, now: &Now) {
-        let Some(t) = self.next_target.take() else {
-            return;
+        if self.checking.is_none() {
+            let Some(t) = self.next_target.take() else {
+                return;
+            };
+            if let Some((refusal, _)) = self.refuse_speed(&t) {
+                self.say_refusal(refusal, &t, &now.q);
+                self.decide(SafetyEvent::TARGET_REJECTED, t.id, refusal, now.seq);
+                return;
+            }
+            self.checking = Some(TargetCheck::new(t, self.reference.expect("set"), now.q));
+        }
+        let c = self.checking.as_mut().expect("a check");
+        let Some(verdict) = c.advance(&self.arm, arm::CHECK_SOLVES_PER_TICK) else {
+            return; // decided in a later tick
         };
+        let TargetCheck { target: t, q, .. } = self.checking.take().expect("a check");
         let goal = Vector3::from(t.position);
-        let from = self.reference.expect("set");
-        let verdict = match self.refuse_speed(&t) {
-            Some(refusal) => Err(refusal),
-            None => self.check_target(&from, &goal, &now.q),
-        };
         match verdict {
             Ok(()) => {
                 let speed = if t.speed > 0.0 {
@@ -613,7 +688,7 @@ impl Safety {
                 );
             }
             Err((refusal, _)) => {
-                self.say_refusal(refusal, &t, &now.q);
+                self.say_refusal(refusal, &t, &q);
                 self.decide(SafetyEvent::TARGET_REJECTED, t.id, refusal, now.seq);
             }
         }
@@ -1304,11 +1379,24 @@ mod chain_tests {
         let home = arm().position(&ArmJoints::of(&HOME));
         let goal = home + Vector3::new(0.05, 0.03, -0.04);
         t.set_input("target", target(1, goal));
+        // Its check is one solve a tick (the target, then 20 points of its path), so no tick
+        // waits for 21 solves; meanwhile the arm stays in standby where it is.
+        for tick in 1..PATH_POINTS + 1 {
+            t.step().unwrap();
+            let m = t.output::<ModeReport>("mode").unwrap();
+            assert_eq!(
+                (m.mode, m.decided_id),
+                (SafetyMode::STANDBY, 0),
+                "undecided at tick {tick}"
+            );
+            let r = Vector3::from(t.output::<WristReference>("reference").unwrap().position);
+            assert_eq!(r, home, "the arm stays while its target is checked");
+        }
         t.step().unwrap();
         let m = t.output::<ModeReport>("mode").unwrap();
         assert_eq!(
-            (m.mode, m.event),
-            (SafetyMode::MOTION, SafetyEvent::TARGET_ACCEPTED)
+            (m.mode, m.event, m.decided_id),
+            (SafetyMode::MOTION, SafetyEvent::TARGET_ACCEPTED, 1)
         );
         let mut last = home;
         for _ in 0..2000 {
@@ -1326,6 +1414,46 @@ mod chain_tests {
         assert_eq!(last, goal, "arrived");
         let r = t.output::<WristReference>("reference").unwrap();
         assert_eq!(r.solved, 0, "no thesis joints for another arm");
+    }
+
+    #[test]
+    fn on_the_ur5e_a_fault_during_a_targets_check_refuses_it_and_the_arm_never_moves() {
+        let mut t = ready();
+        let home = arm().position(&ArmJoints::of(&HOME));
+        t.set_input("target", target(4, home + Vector3::new(0.05, 0.0, 0.0)));
+        for _ in 0..5 {
+            t.step().unwrap();
+        }
+        assert_eq!(t.output::<ModeReport>("mode").unwrap().decided_id, 0);
+        t.set_input(
+            "wrench",
+            Wrench {
+                frame: 1,
+                force: [f64::NAN, 0.0, 0.0],
+                ..Default::default()
+            },
+        );
+        t.step().unwrap();
+        let m = t.output::<ModeReport>("mode").unwrap();
+        assert_eq!(
+            (m.mode, m.decided_id, m.refusal),
+            (SafetyMode::FAULT, 4, TargetRefusal::IN_FAULT)
+        );
+        // Healthy again: the check is gone, not resumed; the arm stayed throughout.
+        t.set_input(
+            "wrench",
+            Wrench {
+                frame: 1,
+                ..Default::default()
+            },
+        );
+        for _ in 0..2000 {
+            t.step().unwrap();
+            let r = Vector3::from(t.output::<WristReference>("reference").unwrap().position);
+            assert_eq!(r, home);
+        }
+        let m = t.output::<ModeReport>("mode").unwrap();
+        assert_eq!((m.mode, m.target_id), (SafetyMode::STANDBY, 0));
     }
 
     #[test]
