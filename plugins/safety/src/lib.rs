@@ -14,7 +14,7 @@
 //! joint ranges along its path checked by solving the arm's chain (damped least squares within
 //! the ranges), the workspace the ball its links reach. A solve there is up to 100 iterations,
 //! so a new target's check (the target, then 20 points of its path) runs one solve a tick: the
-//! target is decided 21 ticks after it arrives, the machine in standby meanwhile (the
+//! target is decided 21 ticks after it arrives, the machine going on as it was meanwhile (the
 //! thesis arm's closed form decides in the arrival tick). The reference it publishes carries no
 //! joints for such an arm (`solved: 0`): `chain_reference_ik` solves it.
 
