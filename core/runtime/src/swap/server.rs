@@ -188,7 +188,7 @@ pub(crate) struct SwapServer {
 impl SwapServer {
     /// Starts the server thread.
     pub fn spawn(setup: ServerSetup) -> (SwapServer, TickSide) {
-        let setup_loop_cpu = setup.loop_cpu;
+        let loop_cpu = setup.loop_cpu;
         let (prepared_tx, prepared_rx) = sync_channel::<Prepared>(1);
         let (retired_tx, retired_rx) = sync_channel::<Retired>(1);
         let seq = Arc::new(AtomicU64::new(0));
@@ -203,7 +203,6 @@ impl SwapServer {
         let mut state = Server::new(setup, prepared_tx, retired_rx, seq.clone(), log.clone());
         state.first_step = first_step.clone();
         let flag = shutdown.clone();
-        let loop_cpu = setup_loop_cpu;
         let thread = std::thread::Builder::new()
             .name("pliant swap".into())
             .spawn(move || {
