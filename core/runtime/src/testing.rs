@@ -81,6 +81,54 @@ impl Stage for Pair {
     }
 }
 
+/// `spawner`: passes its input on, and starts a thread of its own in `start` (named
+/// `stage thread`, parked until `stop`) — as a log writer or a device's reader does.
+#[derive(Default)]
+pub struct Spawner {
+    thread: Option<std::thread::JoinHandle<()>>,
+    stop: Arc<std::sync::atomic::AtomicBool>,
+}
+impl Stage for Spawner {
+    type Inputs<'a> = OneInput<'a>;
+    type Outputs<'a> = OneOutput<'a>;
+    fn create(_: &str, _: &pliant_sdk::Context<'_>) -> Result<Self, StageError> {
+        Ok(Spawner::default())
+    }
+    fn start(&mut self, _: &Tick) -> Result<(), StageError> {
+        let stop = self.stop.clone();
+        self.thread = Some(
+            std::thread::Builder::new()
+                .name("stage thread".into())
+                .spawn(move || {
+                    while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                        std::thread::park();
+                    }
+                })
+                .map_err(|e| e.to_string())?,
+        );
+        Ok(())
+    }
+    fn step(
+        &mut self,
+        _: &mut Tick,
+        i: OneInput<'_>,
+        mut o: OneOutput<'_>,
+    ) -> Result<(), StageError> {
+        if let Some(v) = i.input.fresh() {
+            o.output.put(*v);
+        }
+        Ok(())
+    }
+    fn stop(&mut self, _: &Tick) -> Result<(), StageError> {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            t.thread().unpark();
+            let _ = t.join();
+        }
+        Ok(())
+    }
+}
+
 /// `talker`: passes its input on, and says how far each tick is from the last multiple of
 /// ten (event 0) and, at every tenth tick, that it reached it (event 1) — nine times in that
 /// step, beyond what one step keeps; at tick 15 it says an event it does not declare (7).
@@ -288,11 +336,12 @@ pub mod fanout {
     }
 }
 
-/// A plugin search that finds the linked-in test stages `source`, `relay`, `pair`, `talker`
-/// and `fanout`.
+/// A plugin search that finds the linked-in test stages `source`, `relay`, `pair`, `talker`,
+/// `spawner` and `fanout`.
 pub fn search() -> PluginSearch {
     let statics = [
         pliant_sdk::__glue::static_header::<Talker>("talker", "0"),
+        pliant_sdk::__glue::static_header::<Spawner>("spawner", "0"),
         pliant_sdk::__glue::static_header::<Source>("source", "0"),
         pliant_sdk::__glue::static_header::<Relay>("relay", "0"),
         pliant_sdk::__glue::static_header::<Pair>("pair", "0"),

@@ -329,7 +329,9 @@ pub trait Stage: Sized + Send + 'static {
     /// the [`Context`]: parse and check every setting (see [`crate::Fields`]), touch nothing.
     fn create(config: &str, context: &Context<'_>) -> Result<Self, StageError>;
     /// Acquires what the stage needs to run. `tick` describes the first tick to come
-    /// (`seq() == 0`; period and clock as they will be). Default: nothing to do.
+    /// (`seq() == 0`; period and clock as they will be). A thread started here (a writer, a
+    /// device's reader) runs off the CPU a pinned loop runs on, at the normal priority: start
+    /// threads here rather than in `create`. Default: nothing to do.
     fn start(&mut self, tick: &Tick) -> Result<(), StageError> {
         let _ = tick;
         Ok(())

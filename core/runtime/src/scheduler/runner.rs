@@ -250,9 +250,11 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
             plan.groups[group].name.clone(),
             cpu,
         );
-        for w in apply_thread_settings(cpu, cfg.fifo_priority) {
-            eprintln!("{w}");
-        }
+        // Until the stages have started, this thread keeps off the loop's CPU too: a thread a
+        // stage starts in `start` (a log writer, a device's reader) inherits its placement and
+        // its scheduling class, so it lands on the other CPUs at the normal priority, not on
+        // the loop's CPU at the loop's. Pinned (and raised to SCHED_FIFO) after `start`.
+        crate::os::keep_helper_off_loop_cpu(cpu);
         let shadow = first_frame(layout);
         // Links (other groups) ask for the last frame sent when they connect: a group with
         // links publishes every frame.
@@ -302,6 +304,9 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
         };
         runner.connect(options.recorder)?;
         runner.start_stages()?;
+        for w in apply_thread_settings(cpu, cfg.fifo_priority) {
+            eprintln!("{w}");
+        }
         // The schedule starts now: waiting for a recorder or a slow `start` is not an overrun.
         runner.pacer = Pacer::new(Duration::from_nanos(runner.run.period_ns), Instant::now());
         Ok(runner)
@@ -1393,7 +1398,7 @@ mod tests {
     }
 
     #[test]
-    fn a_pinned_loops_helper_threads_keep_off_its_cpu() {
+    fn a_pinned_loops_helper_threads_and_its_stages_threads_keep_off_its_cpu() {
         let allowed = crate::os::allowed_cpus();
         let Some(&cpu) = allowed.last().filter(|_| allowed.len() > 1) else {
             eprintln!("one CPU allowed: nothing to keep off (not checked)");
@@ -1402,7 +1407,7 @@ mod tests {
         let plan = plan_of(&format!(
             r#"Pipeline(name: "pinned", clock: Simulated, cpu: Some({cpu}), stages: [{}, {}])"#,
             stage("source", "source", &[], &[]),
-            stage("relay", "relay", &[("input", "source.sample")], &[]),
+            stage("relay", "spawner", &[("input", "source.sample")], &[]),
         ));
         let (opened_tx, opened_rx) = std::sync::mpsc::channel();
         let (done_tx, done_rx) = std::sync::mpsc::channel::<()>();
@@ -1422,13 +1427,16 @@ mod tests {
         let helpers: Vec<(String, Vec<usize>)> = std::fs::read_dir("/proc/self/task")
             .unwrap()
             .filter_map(|e| thread_affinity(e.ok()?.file_name().to_str()?))
-            .filter(|(name, _)| name == "pliant status" || name == "pliant-events")
+            .filter(|(name, _)| {
+                ["pliant status", "pliant-events", "stage thread"].contains(&name.as_str())
+            })
             .collect();
         done_tx.send(()).unwrap();
         runner.join().unwrap();
         let others: Vec<usize> = allowed.iter().copied().filter(|&c| c != cpu).collect();
         // Other tests' loops run unpinned beside this one (their helpers may run anywhere);
-        // none may be pinned to the loop's CPU, and this loop's two run on the others only.
+        // none may be pinned to the loop's CPU, and this loop's run on the others only — the
+        // runtime's helpers and the thread its stage started in `start`.
         for (name, cpus) in &helpers {
             assert_ne!(
                 cpus,
@@ -1436,7 +1444,7 @@ mod tests {
                 "`{name}` inherited the loop's pin: {helpers:?}"
             );
         }
-        for name in ["pliant status", "pliant-events"] {
+        for name in ["pliant status", "pliant-events", "stage thread"] {
             assert!(
                 helpers.iter().any(|(n, c)| n == name && *c == others),
                 "no `{name}` thread kept off CPU {cpu}: {helpers:?}"

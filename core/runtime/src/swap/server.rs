@@ -160,6 +160,9 @@ struct StageView {
     binding: StageBinding,
 }
 
+/// How often an idle server looks for a request or an edit of the watched file [ms].
+const IDLE_POLL_MS: u64 = 50;
+
 /// What the server needs from the runner.
 pub(crate) struct ServerSetup {
     pub plan: Plan,
@@ -417,7 +420,13 @@ impl Server {
                 }
                 self.poll_watch();
             }
-            std::thread::sleep(Duration::from_millis(10));
+            // Every 10 ms while a swap goes on (its hand-over, its first step, its answer);
+            // idle, every 50 ms: a request or an edit of the file waits at most that long, and
+            // the thread wakes 20 times a second instead of 100 (a wake-up may land on the
+            // CPU of an unpinned loop).
+            let busy =
+                self.in_flight.is_some() || self.awaiting.is_some() || !self.edits.is_empty();
+            std::thread::sleep(Duration::from_millis(if busy { 10 } else { IDLE_POLL_MS }));
         }
         // The runner ends: finish a swap it already took; one it did not take is dropped
         // with the channel (its stage is stopped and destroyed then).
