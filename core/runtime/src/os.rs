@@ -102,12 +102,13 @@ pub fn keep_off_cpu(cpu: usize) -> std::io::Result<bool> {
     }
 }
 
-/// Called first in a helper thread of a loop (status, events, swaps): keeps it off the CPU
-/// the loop is pinned to, `loop_cpu`, where there is another CPU to run on. A helper started
-/// before the loop's thread is pinned would otherwise run anywhere, the loop's CPU included,
-/// and one started after it would inherit the pin: either way its wake-ups take the loop's
-/// CPU for microseconds. Advice: when it cannot move, it shares the CPU.
-pub fn keep_helper_off_loop_cpu(loop_cpu: Option<usize>) {
+/// Called by a loop's thread before it starts its helpers and stages and pins itself: keeps it
+/// off the CPU the loop will be pinned to, `loop_cpu`, where there is another CPU to run on,
+/// so every thread it starts meanwhile inherits that placement. A helper started after the pin
+/// would inherit the pin, one started with no placement could run on the loop's CPU: either
+/// way its wake-ups take the loop's CPU for microseconds. Advice: when it cannot move, it
+/// shares the CPU.
+pub fn keep_off_loop_cpu(loop_cpu: Option<usize>) {
     if let Some(cpu) = loop_cpu {
         let _ = keep_off_cpu(cpu);
     }

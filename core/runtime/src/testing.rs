@@ -108,16 +108,8 @@ impl Stage for Spawner {
         );
         Ok(())
     }
-    fn step(
-        &mut self,
-        _: &mut Tick,
-        i: OneInput<'_>,
-        mut o: OneOutput<'_>,
-    ) -> Result<(), StageError> {
-        if let Some(v) = i.input.fresh() {
-            o.output.put(*v);
-        }
-        Ok(())
+    fn step(&mut self, t: &mut Tick, i: OneInput<'_>, o: OneOutput<'_>) -> Result<(), StageError> {
+        Relay.step(t, i, o)
     }
     fn stop(&mut self, _: &Tick) -> Result<(), StageError> {
         self.stop.store(true, std::sync::atomic::Ordering::Relaxed);

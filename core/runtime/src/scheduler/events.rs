@@ -295,20 +295,11 @@ pub(crate) struct Reporter {
 
 impl Reporter {
     /// Starts the reporter of a group named by `names`; `report`: print as they happen.
-    /// `loop_cpu`: the CPU the group's tick thread is pinned to (the reporter keeps off it).
-    pub(crate) fn start(
-        names: Names,
-        report: bool,
-        board: Arc<Board>,
-        loop_cpu: Option<usize>,
-    ) -> (EventSink, Reporter) {
+    pub(crate) fn start(names: Names, report: bool, board: Arc<Board>) -> (EventSink, Reporter) {
         let (tx, rx) = sync_channel::<RunEvent>(IN_FLIGHT);
         let thread = std::thread::Builder::new()
             .name("pliant-events".into())
-            .spawn(move || {
-                crate::os::keep_helper_off_loop_cpu(loop_cpu);
-                report_events(rx, &names, report, &board)
-            })
+            .spawn(move || report_events(rx, &names, report, &board))
             .ok();
         let sink = EventSink {
             to_reporter: thread.is_some().then_some(tx),

@@ -220,10 +220,13 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
         if let Some(r) = &options.replay {
             replay_outputs(&mut stages, layout, r)?;
         }
-        // The helper threads (swaps, events, status) start before this thread is pinned and
-        // raised to SCHED_FIFO, and keep off the CPU it is pinned to: their wake-ups never take
-        // the tick's CPU.
+        // Until the stages have started, this thread keeps off the loop's CPU: every thread
+        // started from here on — the helpers (swaps, events, status) and any a stage starts in
+        // `start` (a log writer, a device's reader) — inherits that placement and this thread's
+        // scheduling class, so their wake-ups land on the other CPUs at the normal priority,
+        // never on the loop's CPU at the loop's. Pinned (and raised to SCHED_FIFO) after `start`.
         let cpu = run.pinning.resolve(crate::os::last_allowed_cpu());
+        crate::os::keep_off_loop_cpu(cpu);
         let board = Arc::new(super::status::Board::new(
             &stages
                 .iter()
@@ -236,25 +239,18 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
                 .collect(),
         ));
         let (swap_server, swap_side) =
-            Self::serve_swaps(plan, group, &run, &stages, &options, &board, cpu);
+            Self::serve_swaps(plan, group, &run, &stages, &options, &board);
         let (events, reporter) = Reporter::start(
             event_names(plan, group, &stages),
             options.report_events,
             board.clone(),
-            cpu,
         );
         let status_thread = super::status::StatusThread::spawn::<S>(
             board.clone(),
             options.prefix.clone(),
             cfg.name.clone(),
             plan.groups[group].name.clone(),
-            cpu,
         );
-        // Until the stages have started, this thread keeps off the loop's CPU too: a thread a
-        // stage starts in `start` (a log writer, a device's reader) inherits its placement and
-        // its scheduling class, so it lands on the other CPUs at the normal priority, not on
-        // the loop's CPU at the loop's. Pinned (and raised to SCHED_FIFO) after `start`.
-        crate::os::keep_helper_off_loop_cpu(cpu);
         let shadow = first_frame(layout);
         // Links (other groups) ask for the last frame sent when they connect: a group with
         // links publishes every frame.
@@ -344,7 +340,6 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
         stages: &[BoundStage],
         options: &RunOptions,
         board: &Arc<super::status::Board>,
-        loop_cpu: Option<usize>,
     ) -> (
         Option<crate::swap::SwapServer>,
         Option<crate::swap::TickSide>,
@@ -362,7 +357,6 @@ impl<'p, S: Service + 'static> Runner<'p, S> {
             watch: options.watch.clone(),
             bindings: stages.iter().map(|s| s.binding.clone()).collect(),
             board: Some(board.clone() as Arc<dyn crate::swap::SwapWitness>),
-            loop_cpu,
         });
         (Some(server), Some(side))
     }

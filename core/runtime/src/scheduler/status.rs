@@ -316,14 +316,11 @@ pub(crate) struct StatusThread {
 
 impl StatusThread {
     /// Starts it (no thread when its service cannot be had: a status is advice).
-    ///
-    /// `loop_cpu`: the CPU the group's tick thread is pinned to (the status thread keeps off it).
     pub(crate) fn spawn<S: iceoryx2::prelude::Service + 'static>(
         board: Arc<Board>,
         prefix: String,
         pipeline: String,
         group: String,
-        loop_cpu: Option<usize>,
     ) -> StatusThread {
         let shutdown = Arc::new(AtomicBool::new(false));
         let flag = shutdown.clone();
@@ -331,7 +328,6 @@ impl StatusThread {
         let thread = std::thread::Builder::new()
             .name("pliant status".into())
             .spawn(move || {
-                crate::os::keep_helper_off_loop_cpu(loop_cpu);
                 let Ok(node) = crate::transport::ServiceNode::<S>::new(
                     &prefix,
                     &format!("pliant-status-{pipeline}-{group}-{}", std::process::id()),

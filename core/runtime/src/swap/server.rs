@@ -177,8 +177,6 @@ pub(crate) struct ServerSetup {
     pub bindings: Vec<StageBinding>,
     /// The group's status board (`pliant top`): a swapped-out plugin's row goes on it.
     pub board: Option<Arc<dyn SwapWitness>>,
-    /// The CPU the group's tick thread is pinned to: the server's thread keeps off it.
-    pub loop_cpu: Option<usize>,
 }
 
 /// The running server: a thread and the flag that ends it.
@@ -191,7 +189,6 @@ pub(crate) struct SwapServer {
 impl SwapServer {
     /// Starts the server thread.
     pub fn spawn(setup: ServerSetup) -> (SwapServer, TickSide) {
-        let loop_cpu = setup.loop_cpu;
         let (prepared_tx, prepared_rx) = sync_channel::<Prepared>(1);
         let (retired_tx, retired_rx) = sync_channel::<Retired>(1);
         let seq = Arc::new(AtomicU64::new(0));
@@ -208,10 +205,7 @@ impl SwapServer {
         let flag = shutdown.clone();
         let thread = std::thread::Builder::new()
             .name("pliant swap".into())
-            .spawn(move || {
-                crate::os::keep_helper_off_loop_cpu(loop_cpu);
-                state.run(&flag)
-            })
+            .spawn(move || state.run(&flag))
             .ok();
         (
             SwapServer {
