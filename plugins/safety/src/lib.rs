@@ -278,30 +278,16 @@ impl Safety {
         }
     }
 
-    /// Why a target's own numbers (not its place) refuse it: a speed above the ceiling.
-    fn refuse_speed(&self, t: &CartesianTarget) -> Option<(TargetRefusal, String)> {
-        let ceiling = self.limits.cartesian_speed();
+    /// Why a target's own numbers (not its place) refuse it: a speed that is not a number of
+    /// m/s ≥ 0, below [`MIN_SPEED_M_S`] (it would never arrive) or above the ceiling. Said
+    /// by [`Safety::say_refusal`], with the numbers.
+    fn refuse_speed(&self, t: &CartesianTarget) -> Option<TargetRefusal> {
         if !t.speed.is_finite() || t.speed < 0.0 {
-            Some((
-                TargetRefusal::NOT_FINITE,
-                format!("its speed {} is not a number of m/s ≥ 0", t.speed),
-            ))
+            Some(TargetRefusal::NOT_FINITE)
         } else if t.speed > 0.0 && t.speed < MIN_SPEED_M_S {
-            Some((
-                TargetRefusal::SPEED_TOO_LOW,
-                format!(
-                    "its speed {} m/s is below {MIN_SPEED_M_S} m/s: the arm would never arrive (0 asks for the configured speed)",
-                    pliant_sdk::number(t.speed)
-                ),
-            ))
-        } else if t.speed > ceiling.value {
-            Some((
-                TargetRefusal::SPEED_ABOVE_CEILING,
-                format!(
-                    "its speed {} m/s is above the pipeline's ceiling {} m/s (limits: {})",
-                    t.speed, ceiling.value, ceiling.field
-                ),
-            ))
+            Some(TargetRefusal::SPEED_TOO_LOW)
+        } else if t.speed > self.limits.cartesian_speed().value {
+            Some(TargetRefusal::SPEED_ABOVE_CEILING)
         } else {
             None
         }
@@ -478,35 +464,26 @@ impl TargetCheck {
     }
 
     /// At most `solves` more solves: `Some(Ok)` when the target and its path are within reach
-    /// and the ranges, `Some(Err)` with the reason when not, `None` while undecided.
-    fn advance(
-        &mut self,
-        arm: &arm::Arm,
-        solves: usize,
-    ) -> Option<Result<(), (TargetRefusal, String)>> {
+    /// and the ranges, `Some(Err)` with the reason when not (said by [`Safety::say_refusal`],
+    /// nothing formatted here), `None` while undecided.
+    fn advance(&mut self, arm: &arm::Arm, solves: usize) -> Option<Result<(), TargetRefusal>> {
         for _ in 0..solves {
             if self.next == 0 {
                 // The target itself first, so its own problem (reach, joint limit) is said.
                 if let Err(e) = arm.solve(&self.goal, &self.q) {
-                    let why = match e {
+                    return Some(Err(match e {
                         pliant_arm::IkError::OutOfReach { .. } => TargetRefusal::OUT_OF_REACH,
                         pliant_arm::IkError::NotFinite => TargetRefusal::NOT_FINITE,
                         pliant_arm::IkError::JointLimit(_)
                         | pliant_arm::IkError::Unreached { .. } => TargetRefusal::JOINT_LIMIT,
-                    };
-                    return Some(Err((why, e.to_string())));
+                    }));
                 }
             } else {
                 let k = self.next;
                 let p = self.from + (self.goal - self.from) * (k as f64 / PATH_POINTS as f64);
                 match arm.solve(&p, &self.seed) {
                     Ok(q) => self.seed = q,
-                    Err(e) => {
-                        return Some(Err((
-                            TargetRefusal::PATH_LEAVES_WORKSPACE,
-                            format!("the straight path to it leaves the workspace: {e}"),
-                        )));
-                    }
+                    Err(_) => return Some(Err(TargetRefusal::PATH_LEAVES_WORKSPACE)),
                 }
             }
             self.next += 1;
@@ -652,7 +629,7 @@ impl Safety {
             let Some(t) = self.next_target.take() else {
                 return;
             };
-            if let Some((refusal, _)) = self.refuse_speed(&t) {
+            if let Some(refusal) = self.refuse_speed(&t) {
                 self.say_refusal(refusal, &t, &now.q);
                 self.decide(SafetyEvent::TARGET_REJECTED, t.id, refusal, now.seq);
                 return;
@@ -663,8 +640,9 @@ impl Safety {
         let Some(verdict) = c.advance(&self.arm, arm::CHECK_SOLVES_PER_TICK) else {
             return; // decided in a later tick
         };
-        let TargetCheck { target: t, q, .. } = self.checking.take().expect("a check");
-        let goal = Vector3::from(t.position);
+        let TargetCheck {
+            target: t, q, goal, ..
+        } = self.checking.take().expect("a check");
         match verdict {
             Ok(()) => {
                 let speed = if t.speed > 0.0 {
@@ -687,7 +665,7 @@ impl Safety {
                     now.seq,
                 );
             }
-            Err((refusal, _)) => {
+            Err(refusal) => {
                 self.say_refusal(refusal, &t, &q);
                 self.decide(SafetyEvent::TARGET_REJECTED, t.id, refusal, now.seq);
             }
