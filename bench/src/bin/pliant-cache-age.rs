@@ -5,6 +5,7 @@
 //! and what makes the tick slower than back-to-back ticks lies elsewhere (code, predictors,
 //! the hypervisor).
 
+use std::io::Write;
 use std::time::{Duration, Instant};
 
 use clap::Parser;
@@ -13,13 +14,15 @@ use clap::Parser;
 #[derive(clap::Parser)]
 struct Args {
     /// Buffer sizes [KiB] (the machine's L1d is 32–64 KiB, its L2 512 KiB–1 MiB).
-    #[arg(long, default_values_t = [64usize, 256])]
-    kib: Vec<usize>,
+    /// 1 KiB to 1 GiB each.
+    #[arg(long, default_values_t = [64u64, 256],
+          value_parser = clap::value_parser!(u64).range(1..=1 << 20))]
+    kib: Vec<u64>,
 }
 
 fn main() {
     let args = Args::parse();
-    for &kib in &args.kib {
+    for kib in args.kib.iter().map(|&k| k as usize) {
         let buf: Vec<u8> = (0..kib * 1024).map(|i| i as u8).collect();
         for period_us in [10u64, 100, 1000, 10_000] {
             let mut times = Vec::new();
@@ -40,12 +43,17 @@ fn main() {
             }
             times.sort_unstable();
             let n = times.len();
-            println!(
+            if writeln!(
+                std::io::stdout(),
                 "{kib} KiB ({} lines) read after {period_us} µs of spinning: p50 {} ns, p90 {} ns",
                 kib * 1024 / 64,
                 times[n / 2],
                 times[n * 9 / 10]
-            );
+            )
+            .is_err()
+            {
+                return; // the reader went away (`| head`): nothing more to say
+            }
         }
     }
 }
