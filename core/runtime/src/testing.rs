@@ -96,16 +96,20 @@ impl Stage for Spawner {
     }
     fn start(&mut self, _: &Tick) -> Result<(), StageError> {
         let stop = self.stop.clone();
+        let (running_tx, running_rx) = std::sync::mpsc::channel();
         self.thread = Some(
             std::thread::Builder::new()
                 .name("stage thread".into())
                 .spawn(move || {
+                    let _ = running_tx.send(());
                     while !stop.load(std::sync::atomic::Ordering::Relaxed) {
                         std::thread::park();
                     }
                 })
                 .map_err(|e| e.to_string())?,
         );
+        // Running, so named: a thread takes its name when it first runs.
+        running_rx.recv().map_err(|e| e.to_string())?;
         Ok(())
     }
     fn step(&mut self, t: &mut Tick, i: OneInput<'_>, o: OneOutput<'_>) -> Result<(), StageError> {

@@ -1418,13 +1418,24 @@ mod tests {
         });
         let loop_cpus = opened_rx.recv().unwrap();
         assert_eq!(loop_cpus, [cpu], "the tick thread is pinned");
-        let helpers: Vec<(String, Vec<usize>)> = std::fs::read_dir("/proc/self/task")
-            .unwrap()
-            .filter_map(|e| thread_affinity(e.ok()?.file_name().to_str()?))
-            .filter(|(name, _)| {
-                ["pliant status", "pliant-events", "stage thread"].contains(&name.as_str())
-            })
-            .collect();
+        let names = ["pliant status", "pliant-events", "stage thread"];
+        let list = || -> Vec<(String, Vec<usize>)> {
+            std::fs::read_dir("/proc/self/task")
+                .unwrap()
+                .filter_map(|e| thread_affinity(e.ok()?.file_name().to_str()?))
+                .filter(|(name, _)| names.contains(&name.as_str()))
+                .collect()
+        };
+        // A thread takes its name when it first runs: on a loaded machine, wait (up to 10 s)
+        // until each has run once.
+        let mut helpers = list();
+        for _ in 0..1000 {
+            if names.iter().all(|n| helpers.iter().any(|(h, _)| h == n)) {
+                break;
+            }
+            std::thread::sleep(std::time::Duration::from_millis(10));
+            helpers = list();
+        }
         done_tx.send(()).unwrap();
         runner.join().unwrap();
         let others: Vec<usize> = allowed.iter().copied().filter(|&c| c != cpu).collect();
@@ -1438,7 +1449,7 @@ mod tests {
                 "`{name}` inherited the loop's pin: {helpers:?}"
             );
         }
-        for name in ["pliant status", "pliant-events", "stage thread"] {
+        for name in names {
             assert!(
                 helpers.iter().any(|(n, c)| n == name && *c == others),
                 "no `{name}` thread kept off CPU {cpu}: {helpers:?}"
